@@ -1,0 +1,221 @@
+"""Triangulated flat sheets: the reference disc, loading through trimesh, and
+the connectivity the force terms need (hinges, rings of neighbours).
+
+Every sheet lives in the x-z plane (normal along y) with its centroid at the
+origin; loaded meshes are rotated there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+
+class MeshError(ValueError):
+    """A mesh that cannot be simulated; the message says what is wrong."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SheetMesh:
+    """A flat triangulated sheet: vertices (N,3) in the x-z plane, triangles (M,3)."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def n_triangles(self) -> int:
+        return len(self.triangles)
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        """Unique undirected edges (E,2), i < j."""
+        t = self.triangles
+        e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+        return np.unique(np.sort(e, axis=1), axis=0)
+
+    @cached_property
+    def edge_lengths(self) -> np.ndarray:
+        e = self.edges
+        return np.linalg.norm(self.vertices[e[:, 0]] - self.vertices[e[:, 1]], axis=1)
+
+    @property
+    def l_min(self) -> float:
+        """Shortest edge of the reference mesh."""
+        return float(self.edge_lengths.min())
+
+    @cached_property
+    def hinges(self) -> np.ndarray:
+        """Interior edges as (i, j, k, l): triangles (i, j, k) and (j, i, l), same orientation."""
+        directed = {}
+        for tri in self.triangles:
+            for a in range(3):
+                i, j, k = tri[a], tri[(a + 1) % 3], tri[(a + 2) % 3]
+                directed[(int(i), int(j))] = int(k)
+        out = [(i, j, k, directed[(j, i)]) for (i, j), k in directed.items() if i < j and (j, i) in directed]
+        return np.array(out, dtype=np.int32).reshape(-1, 4)
+
+    @cached_property
+    def boundary_nodes(self) -> np.ndarray:
+        t = self.triangles
+        e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+        uniq, counts = np.unique(e, axis=0, return_counts=True)
+        return np.unique(uniq[counts == 1])
+
+    def neighbours_within(self, rings: int) -> list[np.ndarray]:
+        """For each node, the sorted nodes within `rings` edges of it (itself included)."""
+        n = self.n_nodes
+        adjacency = [[] for _ in range(n)]
+        for i, j in self.edges:
+            adjacency[i].append(j)
+            adjacency[j].append(i)
+        result = []
+        for start in range(n):
+            seen = {start}
+            frontier = [start]
+            for _ in range(rings):
+                frontier = [m for v in frontier for m in adjacency[v] if m not in seen]
+                seen.update(frontier)
+            result.append(np.array(sorted(seen), dtype=np.int32))
+        return result
+
+    @cached_property
+    def reference_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per triangle: inverse reference edge matrix Dm^-1 (M,2,2) and reference area (M,)."""
+        xz = self.vertices[:, [0, 2]]
+        t = self.triangles
+        dm = np.stack([xz[t[:, 1]] - xz[t[:, 0]], xz[t[:, 2]] - xz[t[:, 0]]], axis=2)  # columns = edges
+        det = dm[:, 0, 0] * dm[:, 1, 1] - dm[:, 0, 1] * dm[:, 1, 0]
+        return np.linalg.inv(dm), 0.5 * np.abs(det)
+
+    def signed_areas(self, positions: np.ndarray) -> np.ndarray:
+        """Signed triangle areas of `positions` projected on the x-z plane."""
+        p = positions[..., [0, 2]]
+        t = self.triangles
+        a = p[..., t[:, 1], :] - p[..., t[:, 0], :]
+        b = p[..., t[:, 2], :] - p[..., t[:, 0], :]
+        return 0.5 * (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
+
+    def export(self, path: str | Path, positions: np.ndarray | None = None) -> None:
+        """Write the sheet (or a deformed state of it) through trimesh, format by extension."""
+        import trimesh
+
+        verts = self.vertices if positions is None else positions
+        trimesh.Trimesh(verts, self.triangles, process=False).export(str(path))
+
+
+def disc(n: int = 20) -> SheetMesh:
+    """The reference disc of radius 1: a diamond of 4 fan triangles, each split
+    into n^2, with every node pushed radially so its L1 norm becomes its radius.
+    n = 20 gives 841 nodes, 1600 triangles, 80 boundary nodes, shortest edge 0.05."""
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise MeshError(f"mesh.n = {n!r}: must be an integer >= 1")
+    index = {}
+    points = []
+    for i in range(-n, n + 1):
+        for j in range(-n, n + 1):
+            if abs(i) + abs(j) <= n:
+                index[(i, j)] = len(points)
+                points.append((i / n, j / n))
+    triangles = []
+    for sx, sz in ((1, 1), (-1, 1), (-1, -1), (1, -1)):
+        for i in range(n):
+            for j in range(n - i):
+                p = lambda a, b: index[(sx * a, sz * b)]  # noqa: E731
+                triangles.append((p(i, j), p(i + 1, j), p(i, j + 1)))
+                if i + j + 2 <= n:
+                    triangles.append((p(i + 1, j), p(i + 1, j + 1), p(i, j + 1)))
+    xz = np.array(points, dtype=np.float64)
+    l1 = np.abs(xz).sum(axis=1)
+    l2 = np.linalg.norm(xz, axis=1)
+    scale = np.divide(l1, l2, out=np.ones_like(l1), where=l2 > 0)
+    xz *= scale[:, None]
+    vertices = np.zeros((len(xz), 3))
+    vertices[:, 0], vertices[:, 2] = xz[:, 0], xz[:, 1]
+    tris = _orient_positive(vertices, np.array(triangles, dtype=np.int32))
+    return SheetMesh(vertices, tris)
+
+
+def _orient_positive(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Flip triangles so all have positive signed area in the (x, z) plane."""
+    mesh = SheetMesh(vertices, triangles)
+    flip = mesh.signed_areas(vertices) < 0
+    out = triangles.copy()
+    out[flip] = out[flip][:, [0, 2, 1]]
+    return out
+
+
+def load(path: str | Path, flat_tolerance: float = 1e-8) -> SheetMesh:
+    """Load a flat triangulated sheet through trimesh and check it can be simulated:
+    one connected, edge-manifold piece, planar, no degenerate triangles and no
+    duplicate vertices. It is rotated into the x-z plane with its centroid at 0."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"mesh.file = '{path}': no such file")
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds for unreadable files
+        raise MeshError(f"mesh.file = '{path}': trimesh could not read it ({exc})") from None
+    vertices = np.asarray(loaded.vertices, dtype=np.float64)
+    triangles = np.asarray(loaded.faces, dtype=np.int64)
+    return from_arrays(vertices, triangles, source=f"mesh.file = '{path}'", flat_tolerance=flat_tolerance)
+
+
+def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float = 1e-8) -> SheetMesh:
+    """Check and normalise a flat sheet given as arrays (see `load`)."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    triangles = np.asarray(triangles)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 3:
+        raise MeshError(f"{source}: vertices must be an (N,3) array with N >= 3")
+    if triangles.ndim != 2 or triangles.shape[1] != 3 or len(triangles) < 1:
+        raise MeshError(f"{source}: triangles must be an (M,3) array with M >= 1")
+    if triangles.min() < 0 or triangles.max() >= len(vertices):
+        raise MeshError(f"{source}: triangle indices out of range")
+    if not np.all(np.isfinite(vertices)):
+        raise MeshError(f"{source}: vertices contain NaN or infinity")
+    _, first, counts = np.unique(vertices, axis=0, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        raise MeshError(f"{source}: {int((counts > 1).sum())} duplicate vertices (e.g. vertex {int(first[counts > 1][0])})")
+    used = np.unique(triangles)
+    if len(used) != len(vertices):
+        raise MeshError(f"{source}: {len(vertices) - len(used)} vertices belong to no triangle")
+
+    centred = vertices - vertices.mean(axis=0)
+    _, sing, vt = np.linalg.svd(centred, full_matrices=False)
+    if sing[2] > flat_tolerance * max(sing[0], 1e-300):
+        raise MeshError(f"{source}: not flat (out-of-plane extent {sing[2]:.3g} vs in-plane {sing[0]:.3g})")
+    # Map principal axes (u, v, normal) to (x, z, y).
+    u, v, normal = vt
+    planar = np.stack([centred @ u, np.zeros(len(centred)), centred @ v], axis=1)
+
+    a = planar[triangles[:, 1]] - planar[triangles[:, 0]]
+    b = planar[triangles[:, 2]] - planar[triangles[:, 0]]
+    area = 0.5 * np.abs(a[:, 0] * b[:, 2] - a[:, 2] * b[:, 0])
+    scale = np.median(area)
+    if np.any(area <= 1e-10 * scale) or scale <= 0:
+        raise MeshError(f"{source}: {int((area <= 1e-10 * scale).sum())} degenerate (zero-area) triangles")
+
+    e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    _, edge_counts = np.unique(e, axis=0, return_counts=True)
+    if np.any(edge_counts > 2):
+        raise MeshError(f"{source}: not manifold ({int((edge_counts > 2).sum())} edges shared by more than 2 triangles)")
+
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    rows = np.concatenate([triangles[:, 0], triangles[:, 1], triangles[:, 2]])
+    cols = np.concatenate([triangles[:, 1], triangles[:, 2], triangles[:, 0]])
+    graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(vertices),) * 2)
+    pieces, _ = connected_components(graph, directed=False)
+    if pieces != 1:
+        raise MeshError(f"{source}: the mesh has {pieces} separate pieces; one connected sheet is needed")
+
+    return SheetMesh(planar, _orient_positive(planar, triangles.astype(np.int32)))

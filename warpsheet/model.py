@@ -1,0 +1,205 @@
+"""Model assembly: the static mesh data on the device and the force terms a scene needs.
+
+A `Model` holds one or more sheets (a batch) that share a mesh, precision and
+device; each sheet has its own rate, bending, hardening and repulsion strength.
+Only the terms the scenes need are built; `Model.left_out` says which were
+skipped and why. `Model.velocity(x, v)` is the right-hand side dx/dt = v(x).
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import warp as wp
+
+from kernels import bending, elastic, flow, repulsion, stokeslet
+from kernels._types import types_for
+
+from .mesh import SheetMesh
+from .scene import Scene
+
+BENDING_PREFACTOR = 1.5 * math.sqrt(3.0)  # k_b = (3 sqrt 3 / 2) KB
+# Hash-grid cells (hashed, so a sheet larger than the grid only adds candidates);
+# small enough that rebuilding every evaluation stays cheap on the CPU.
+GRID_DIMS = (32, 32, 32)
+MIN_NODES_PER_THREAD = 250
+
+_WARP_SCALAR = {"float64": wp.float64, "float32": wp.float32}
+
+
+def warp_scalar(precision: str):
+    return _WARP_SCALAR[precision]
+
+
+class Model:
+    """Static data and force terms for a batch of sheets on one mesh."""
+
+    def __init__(self, scenes: list[Scene], mesh: SheetMesh, device: str | None = None, cpu_threads: int = 1):
+        if not scenes:
+            raise ValueError("a model needs at least one scene")
+        first = scenes[0]
+        for s in scenes[1:]:
+            for field in ("stiff", "precision", "flow", "kappa_lmin", "sigma", "exclusion_rings", "mesh"):
+                if getattr(s, field) != getattr(first, field):
+                    raise ValueError(f"scenes of one batch must share {field}")
+        self.scenes = scenes
+        self.mesh = mesh
+        self.device = wp.get_device(device or first.device)
+        self.scalar = warp_scalar(first.precision)
+        self.types = types_for(self.scalar)
+        self.n_sheets = len(scenes)
+        self.n_nodes = mesh.n_nodes
+        self.stiff = first.stiff
+        self.kappa = first.kappa(mesh.l_min)
+        # Threads pay only when each has enough targets to amortise the launch.
+        big_enough = self.n_sheets * self.n_nodes >= MIN_NODES_PER_THREAD * cpu_threads
+        self.cpu_threads = max(1, int(cpu_threads)) if self.device.is_cpu and big_enough else 1
+        self._pool = ThreadPoolExecutor(self.cpu_threads) if self.cpu_threads > 1 else None
+        if self._pool is not None:
+            # Load before threads launch it: concurrent first launches would compile twice.
+            wp.load_module(stokeslet.build(self.scalar).node_velocity.module, device=self.device)
+
+        dev, s = self.device, self.scalar
+        dm_inv, area0 = mesh.reference_frames
+        self.triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.int32, device=dev)
+        self.dm_inv = wp.array(dm_inv, dtype=self.types.mat22, device=dev)
+        self.area0 = wp.array(area0, dtype=s, device=dev)
+        self.rate = wp.array([sc.ca for sc in scenes], dtype=s, device=dev)
+        self.yeoh_c = wp.array([sc.c for sc in scenes], dtype=s, device=dev)
+        self.gradient = self.types.mat33(*first.velocity_gradient.flatten())
+        self.elastic = elastic.build(s)
+        self.stokeslet = stokeslet.build(s)
+        self.flow = flow.build(s)
+
+        self.active: list[str] = ["elastic (Yeoh, c per sheet)", "hydrodynamics (regularized Stokeslets + background flow)"]
+        self.left_out: list[tuple[str, str]] = []
+
+        self.bending = None
+        if self.stiff:
+            self.left_out.append(("bending", "stiff sheet (kb = inf) stays flat"))
+            self.active.append("in-plane constraint (stiff sheet: no out-of-plane motion)")
+        else:
+            self.hinges = wp.array(mesh.hinges, dtype=wp.int32, device=dev)
+            self.k_b = wp.array([BENDING_PREFACTOR * sc.kb for sc in scenes], dtype=s, device=dev)
+            self.bending = bending.build(s)
+            self.active.append(f"bending ({len(mesh.hinges)} hinges)")
+
+        self.repulsion = None
+        if self.stiff:
+            self.left_out.append(("repulsion", "stiff sheet (kb = inf) cannot fold onto itself"))
+        elif all(sc.phi0 == 0 for sc in scenes):
+            self.left_out.append(("repulsion", "phi0 = 0"))
+        else:
+            rings = mesh.neighbours_within(first.exclusion_rings)
+            offsets = np.concatenate([[0], np.cumsum([len(r) for r in rings])]).astype(np.int32)
+            self.exclusion_offsets = wp.array(offsets, dtype=wp.int32, device=dev)
+            self.exclusion_list = wp.array(np.concatenate(rings).astype(np.int32), dtype=wp.int32, device=dev)
+            self.phi0 = wp.array([sc.phi0 for sc in scenes], dtype=s, device=dev)
+            self.sigma = s(first.sigma)
+            groups = np.repeat(np.arange(self.n_sheets, dtype=np.int32), self.n_nodes)
+            self.groups = wp.array(groups, dtype=wp.int32, device=dev)
+            self.grid = wp.HashGrid(*GRID_DIMS, device=dev, dtype=s)
+            self.repulsion = repulsion.build(s)
+            self.active.append(f"repulsion (truncated LJ, {first.exclusion_rings}-ring exclusion, hash grid)")
+
+    # -- the right-hand side --------------------------------------------------
+
+    def forces(self, x: wp.array, f: wp.array) -> None:
+        """Elastic force on each node (the force it passes to the fluid)."""
+        f.zero_()
+        dims = (self.n_sheets, self.mesh.n_triangles)
+        wp.launch(
+            self.elastic.forces,
+            dim=dims,
+            inputs=[x, self.triangles, self.dm_inv, self.area0, self.yeoh_c, self.n_nodes, f],
+            device=self.device,
+        )
+        if self.bending is not None:
+            wp.launch(
+                self.bending.forces,
+                dim=(self.n_sheets, len(self.mesh.hinges)),
+                inputs=[x, self.hinges, self.k_b, self.n_nodes, f],
+                device=self.device,
+            )
+        if self.repulsion is not None:
+            self.grid.build(x, float(self.scenes[0].sigma), groups=self.groups)
+            wp.launch(
+                self.repulsion.forces,
+                dim=(self.n_sheets, self.n_nodes),
+                inputs=[self.grid.id, x, self.exclusion_offsets, self.exclusion_list, self.sigma, self.phi0, self.n_nodes, f],
+                device=self.device,
+            )
+
+    def velocity(self, x: wp.array, f: wp.array, v: wp.array) -> None:
+        """Nodal velocities v(x): forces into f, then the Stokeslet sum plus background flow."""
+        self.forces(x, f)
+        self.node_velocity(x, f, v)
+
+    def node_velocity(self, x, f, v, far_cut: float | None = None) -> None:
+        """Stokeslet sum at the nodes; on the CPU split over `cpu_threads` target ranges."""
+        cut = self.scalar(self.stokeslet.far_cut if far_cut is None else far_cut)
+        in_plane = 1 if self.stiff else 0
+
+        def launch(start, count):
+            wp.launch(
+                self.stokeslet.node_velocity,
+                dim=(self.n_sheets, count),
+                inputs=[x, f, self.n_nodes, start, self.scalar(self.kappa), cut, self.gradient, self.rate, in_plane, v],
+                device=self.device,
+            )
+
+        if self._pool is None:
+            launch(0, self.n_nodes)
+            return
+        bounds = np.linspace(0, self.n_nodes, self.cpu_threads + 1).astype(int)
+        jobs = [self._pool.submit(launch, a, b - a) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        for job in jobs:
+            job.result()
+
+    # -- diagnostics ----------------------------------------------------------
+
+    def energies(self, x: wp.array) -> dict[str, np.ndarray]:
+        """Energy of each active term, per sheet."""
+        out = {}
+        e = wp.zeros((self.n_sheets, self.mesh.n_triangles), dtype=self.scalar, device=self.device)
+        wp.launch(
+            self.elastic.energy,
+            dim=e.shape,
+            inputs=[x, self.triangles, self.dm_inv, self.area0, self.yeoh_c, self.n_nodes, e],
+            device=self.device,
+        )
+        out["elastic"] = e.numpy().sum(axis=1)
+        if self.bending is not None:
+            e = wp.zeros((self.n_sheets, len(self.mesh.hinges)), dtype=self.scalar, device=self.device)
+            wp.launch(self.bending.energy, dim=e.shape, inputs=[x, self.hinges, self.k_b, self.n_nodes, e], device=self.device)
+            out["bending"] = e.numpy().sum(axis=1)
+        if self.repulsion is not None:
+            energy, _ = self.repulsion_stats(x, radius=self.scenes[0].sigma)
+            out["repulsion"] = energy
+        return out
+
+    def repulsion_stats(self, x: wp.array, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Repulsion energy per sheet and the smallest non-excluded node distance (capped at radius)."""
+        if self.repulsion is None:
+            raise RuntimeError("repulsion is not active in this model")
+        n = self.n_sheets * self.n_nodes
+        energy = wp.zeros(n, dtype=self.scalar, device=self.device)
+        nearest = wp.zeros(n, dtype=self.scalar, device=self.device)
+        grid = wp.HashGrid(*GRID_DIMS, device=self.device, dtype=self.scalar)
+        grid.build(x, float(radius), groups=self.groups)
+        wp.launch(
+            self.repulsion.pair_stats,
+            dim=(self.n_sheets, self.n_nodes),
+            inputs=[grid.id, x, self.exclusion_offsets, self.exclusion_list, self.sigma, self.scalar(radius), self.phi0, self.n_nodes, energy, nearest],
+            device=self.device,
+        )
+        shape = (self.n_sheets, self.n_nodes)
+        return energy.numpy().reshape(shape).sum(axis=1), nearest.numpy().reshape(shape).min(axis=1)
+
+    def describe(self) -> str:
+        lines = ["active terms: " + "; ".join(self.active)]
+        for name, why in self.left_out:
+            lines.append(f"left out: {name} ({why})")
+        return "\n".join(lines)

@@ -1,0 +1,295 @@
+"""A scene: every input of a run, as validated data.
+
+Scenes load from TOML (`Scene.from_toml`), from dicts, or are built directly.
+Every field is checked; a bad value raises `SceneError` naming the field, the
+value and what is allowed. `Scene.to_toml()` writes a file that loads back to
+the same scene, and that text is what run files store.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FLOWS = {
+    "uniaxial": np.diag([-0.5, -0.5, 1.0]),
+    "planar": np.diag([0.0, -1.0, 1.0]),
+    "biaxial": np.diag([0.5, -1.0, 0.5]),
+    # Simple shear in the sheet's plane: v_x = rate * z.
+    "shear": np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+}
+PRECISIONS = ("float64", "float32")
+INTEGRATORS = ("rk4",)
+
+
+class SceneError(ValueError):
+    """A scene field with a value that is not allowed; the message names it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MeshSpec:
+    """The `[mesh]` table: either the reference disc with `n` subdivisions, or a `file`."""
+
+    n: int | None = 20
+    file: str | None = None
+
+    def __post_init__(self):
+        if self.file is not None:
+            if not isinstance(self.file, str) or not self.file:
+                _fail("mesh.file", self.file, "a path to a mesh file that trimesh reads")
+            object.__setattr__(self, "n", None)
+        elif not _is_int(self.n) or not 1 <= self.n <= 400:
+            _fail("mesh.n", self.n, "an integer from 1 to 400 (n = 20 gives 841 nodes)")
+
+    def estimated_nodes(self) -> int | None:
+        return None if self.n is None else 2 * self.n * self.n + 2 * self.n + 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """Inputs of one run, in units of the disc radius a, the in-plane modulus G and eta.
+
+    Times are strains (t * rate); rate = ca in these units.
+    """
+
+    ca: float = 0.2  # capillary number = strain rate
+    kb: float = math.inf  # bending parameter K_B/(a^2 G); inf = stiff sheet (stays flat)
+    c: float = 0.0  # Yeoh strain hardening; 0 = neo-Hookean
+    flow: Any = "uniaxial"  # uniaxial | planar | biaxial | shear | 3x3 velocity gradient
+    phi0: float = 4e-6  # Lennard-Jones strength; 0 turns repulsion off
+    sigma: float = 0.06  # Lennard-Jones range (cut-off)
+    exclusion_rings: int = 3  # node pairs this close in the mesh graph do not repel
+    kappa_lmin: float = 2.1842  # regularisation: kappa * l_min
+    dt: Any = "auto"  # strain per step, or "auto" = min(dt_factor * ca * l_min, dt_max)
+    dt_factor: float = 0.1
+    dt_max: float = 5e-4
+    strain: float = 10.0  # total strain to run
+    integrator: str = "rk4"
+    initial: str = "rest"  # rest | RUN.h5 (last frame) | RUN.h5@STRAIN
+    perturb: float = 1e-3  # out-of-plane random perturbation amplitude (flexible sheets)
+    perturb_inplane: float = 0.0  # in-plane random perturbation amplitude
+    seed: int = 0
+    output_every: float = 0.1  # strain between saved frames
+    steady_tol: float = 1e-4  # relative change of l and largest dipole eigenvalue per window; 0 = off
+    steady_window: float = 1.0  # strain window of the steady test
+    max_half_length: float = 10.0  # stop as "unbounded" when the half-length passes this
+    precision: str = "float64"
+    device: str = "cpu"
+    mesh: MeshSpec = dataclasses.field(default_factory=MeshSpec)
+
+    def __post_init__(self):
+        _check_number("ca", self.ca, lo=0.0, lo_open=True, allowed="a finite number > 0")
+        if isinstance(self.kb, bool) or not isinstance(self.kb, (int, float)) or math.isnan(self.kb) or self.kb <= 0:
+            _fail("kb", self.kb, "a number > 0, or inf for a stiff sheet")
+        _check_number("c", self.c, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
+        object.__setattr__(self, "flow", _check_flow(self.flow))
+        _check_number("phi0", self.phi0, lo=0.0, hi=1e-2, allowed="a number from 0 to 1e-2")
+        _check_number("sigma", self.sigma, lo=0.0, hi=0.5, lo_open=True, allowed="a number in (0, 0.5]")
+        if not _is_int(self.exclusion_rings) or not 0 <= self.exclusion_rings <= 10:
+            _fail("exclusion_rings", self.exclusion_rings, "an integer from 0 to 10")
+        _check_number("kappa_lmin", self.kappa_lmin, lo=0.0, hi=100.0, lo_open=True, allowed="a number in (0, 100]")
+        if self.dt != "auto":
+            _check_number("dt", self.dt, lo=0.0, hi=1.0, lo_open=True, allowed='"auto" or a strain step in (0, 1]')
+        _check_number("dt_factor", self.dt_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]")
+        _check_number("dt_max", self.dt_max, lo=0.0, hi=1.0, lo_open=True, allowed="a number in (0, 1]")
+        _check_number("strain", self.strain, lo=0.0, hi=1e6, lo_open=True, allowed="a number in (0, 1e6]")
+        if self.integrator not in INTEGRATORS:
+            _fail("integrator", self.integrator, " or ".join(INTEGRATORS))
+        if not isinstance(self.initial, str) or not (self.initial == "rest" or _initial_file(self.initial)):
+            _fail("initial", self.initial, '"rest", "RUN.h5" or "RUN.h5@STRAIN"')
+        _check_number("perturb", self.perturb, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
+        _check_number("perturb_inplane", self.perturb_inplane, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
+        if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
+            _fail("seed", self.seed, "an integer >= 0")
+        _check_number("output_every", self.output_every, lo=0.0, lo_open=True, allowed="a strain interval > 0")
+        _check_number("steady_tol", self.steady_tol, lo=0.0, hi=1.0, allowed="a number from 0 (off) to 1")
+        _check_number("steady_window", self.steady_window, lo=0.0, lo_open=True, allowed="a strain window > 0")
+        _check_number("max_half_length", self.max_half_length, lo=1.0, lo_open=True, allowed="a length > 1")
+        if self.precision not in PRECISIONS:
+            _fail("precision", self.precision, " or ".join(PRECISIONS))
+        if not isinstance(self.device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", self.device):
+            _fail("device", self.device, '"cpu", "cuda" or "cuda:N"')
+        if isinstance(self.mesh, dict):
+            object.__setattr__(self, "mesh", _mesh_from_dict(self.mesh))
+        elif not isinstance(self.mesh, MeshSpec):
+            _fail("mesh", self.mesh, "a table with n or file")
+
+    # -- derived quantities -------------------------------------------------
+
+    @property
+    def stiff(self) -> bool:
+        """A stiff sheet (kb = inf) stays exactly in its plane."""
+        return math.isinf(self.kb)
+
+    @property
+    def velocity_gradient(self) -> np.ndarray:
+        return np.array(FLOWS[self.flow] if isinstance(self.flow, str) else self.flow, dtype=np.float64)
+
+    @property
+    def stretching_axis(self) -> np.ndarray:
+        """Unit eigenvector of the largest strain-rate eigenvalue (z for the extensional flows)."""
+        sym = 0.5 * (self.velocity_gradient + self.velocity_gradient.T)
+        w, v = np.linalg.eigh(sym)
+        axis = v[:, np.argmax(w)]
+        return axis * np.sign(axis[np.argmax(np.abs(axis))])
+
+    def step_size(self, l_min: float) -> float:
+        """Strain per RK4 step: explicit dt, else min(dt_factor * ca * l_min, dt_max)."""
+        if self.dt != "auto":
+            return float(self.dt)
+        return min(self.dt_factor * self.ca * l_min, self.dt_max)
+
+    def kappa(self, l_min: float) -> float:
+        return self.kappa_lmin / l_min
+
+    def initial_source(self) -> tuple[Path, float | None] | None:
+        """(run file, strain or None for the last frame) of a file initial state; None for rest."""
+        return _initial_file(self.initial)
+
+    # -- (de)serialisation --------------------------------------------------
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["mesh"] = {k: v for k, v in d["mesh"].items() if v is not None}
+        if isinstance(d["flow"], np.ndarray):
+            d["flow"] = d["flow"].tolist()
+        return d
+
+    def to_toml(self) -> str:
+        import tomli_w
+
+        d = self.to_dict()
+        lines = []
+        for key, value in d.items():
+            if key == "mesh":
+                continue
+            if isinstance(value, float) and math.isinf(value):
+                lines.append(f"{key} = inf")
+            else:
+                lines.append(tomli_w.dumps({key: value}).strip())
+        lines.append("")
+        lines.append(tomli_w.dumps({"mesh": d["mesh"]}).strip())
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Scene":
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - fields)
+        if unknown:
+            raise SceneError(f"scene: unknown key {unknown[0]!r}; allowed keys are {', '.join(sorted(fields))}")
+        return cls(**data)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, overrides: list[str] | None = None) -> "Scene":
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except FileNotFoundError:
+            raise SceneError(f"scene file '{path}': no such file") from None
+        except OSError as exc:
+            raise SceneError(f"scene file '{path}': cannot be read ({exc.strerror})") from None
+        data = cls.parse_toml_text(text, source=str(path))
+        scene = cls.from_dict(apply_overrides(data, overrides or []))
+        mesh_file = scene.mesh.file
+        if mesh_file is not None and not Path(mesh_file).is_absolute():
+            # Mesh paths in a scene file are relative to that file.
+            scene = scene.replace(mesh=MeshSpec(file=str((path.parent / mesh_file).resolve())))
+        return scene
+
+    @staticmethod
+    def parse_toml_text(text: str, source: str = "scene") -> dict:
+        try:
+            return tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise SceneError(f"scene file '{source}': TOML syntax error: {exc}") from None
+
+    def replace(self, **changes) -> "Scene":
+        return dataclasses.replace(self, **changes)
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply `key=value` strings (values in TOML syntax, bare words as strings; `mesh.n=8`)."""
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for item in overrides:
+        if "=" not in item:
+            raise SceneError(f"--set {item!r}: expected key=value")
+        key, raw = (s.strip() for s in item.split("=", 1))
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        if "." in key:
+            table, sub = key.split(".", 1)
+            if table != "mesh":
+                raise SceneError(f"--set {key}: only the mesh table has sub-keys (mesh.n, mesh.file)")
+            mesh = dict(data.get("mesh", {}))
+            if sub in ("n", "file"):
+                mesh.pop("n", None)
+                mesh.pop("file", None)
+            mesh[sub] = value
+            data["mesh"] = mesh
+        else:
+            data[key] = value
+    return data
+
+
+def _mesh_from_dict(d: dict) -> MeshSpec:
+    unknown = sorted(set(d) - {"n", "file"})
+    if unknown:
+        raise SceneError(f"mesh: unknown key {unknown[0]!r}; allowed keys are file, n")
+    if "n" in d and "file" in d:
+        raise SceneError("mesh: give either n (the reference disc) or file, not both")
+    if "file" in d:
+        return MeshSpec(n=None, file=d["file"])
+    return MeshSpec(n=d.get("n", 20))
+
+
+def _check_flow(flow):
+    if isinstance(flow, str):
+        if flow not in FLOWS:
+            _fail("flow", flow, f"one of {', '.join(FLOWS)} or a 3x3 velocity-gradient tensor")
+        return flow
+    try:
+        grad = np.array(flow, dtype=np.float64)
+    except (TypeError, ValueError):
+        grad = None
+    if grad is None or grad.shape != (3, 3) or not np.all(np.isfinite(grad)):
+        _fail("flow", flow, f"one of {', '.join(FLOWS)} or a 3x3 velocity-gradient tensor")
+    if abs(np.trace(grad)) > 1e-12 * max(1.0, np.abs(grad).max()):
+        _fail("flow", flow, "a traceless tensor (the fluid is incompressible)")
+    if np.abs(grad).max() == 0:
+        _fail("flow", flow, "a non-zero tensor")
+    return tuple(tuple(float(v) for v in row) for row in grad)
+
+
+def _initial_file(value: str):
+    m = re.fullmatch(r"(.+\.h5)(?:@([-+0-9.eE]+))?", value)
+    if not m:
+        return None
+    try:
+        strain = None if m.group(2) is None else float(m.group(2))
+    except ValueError:
+        return None
+    return Path(m.group(1)), strain
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _check_number(name, value, lo=None, hi=None, lo_open=False, allowed=""):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        _fail(name, value, allowed)
+    v = float(value)
+    if not math.isfinite(v) or (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and v > hi):
+        _fail(name, value, allowed)
+
+
+def _fail(name, value, allowed):
+    raise SceneError(f"scene.{name} = {value!r}: must be {allowed}")
