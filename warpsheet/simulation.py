@@ -188,8 +188,12 @@ class Simulation:
 
     # -- running --------------------------------------------------------------
 
-    def run(self, out: str | Path | None = None, progress: bool = True, overwrite: bool = False) -> RunResult:
-        """Run to the scene's total strain, a steady state, or unbounded stretching."""
+    def run(self, out: str | Path | None = None, progress: bool = True, overwrite: bool = False,
+            observers: list | tuple = ()) -> RunResult:
+        """Run to the scene's total strain, a steady state, or unbounded stretching.
+
+        Every saved frame goes to the run file `out` (if given) and to each observer's
+        `append(obs)`; at the end each gets `finish(stop_reason, steps, wall_time, blowup=None)`."""
         from tqdm import tqdm
 
         from .io import RunWriter
@@ -198,7 +202,9 @@ class Simulation:
         self.log(self.model.describe())
         self.log(f"mesh: {self.mesh.n_nodes} nodes, {self.mesh.n_triangles} triangles, l_min = {self.mesh.l_min:.4g}; "
                  f"dt = {self.dt:.4g} strain; device {self.device}, {scene.precision}")
-        writer = RunWriter(out, scene, self.mesh, self.model, overwrite=overwrite) if out is not None else None
+        sinks = list(observers)
+        if out is not None:
+            sinks.insert(0, RunWriter(out, scene, self.mesh, self.model, overwrite=overwrite))
         total_steps = max(1, math.ceil(scene.strain / self.dt - 1e-9))
         every = max(1, round(scene.output_every / self.dt))
         window = max(1, round(scene.steady_window / (every * self.dt)))
@@ -207,8 +213,8 @@ class Simulation:
         t0 = time.perf_counter()
         obs = self.observe()
         last_good, last_good_strain = obs["positions"], 0.0
-        if writer:
-            writer.append(obs)
+        for sink in sinks:
+            sink.append(obs)
         bar = tqdm(total=round(scene.strain, 6), unit="strain", disable=not progress, leave=False,
                    bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]")
         try:
@@ -218,8 +224,8 @@ class Simulation:
                 obs = self.observe()
                 self.check_health(obs["positions"], last_good, last_good_strain)
                 last_good, last_good_strain = obs["positions"], self.strain
-                if writer:
-                    writer.append(obs)
+                for sink in sinks:
+                    sink.append(obs)
                 history.append((obs["half_length"], obs["dipole_eigenvalues"][-1]))
                 rate = self.steps / (time.perf_counter() - t0)
                 bar.set_postfix_str(f"l={obs['half_length']:.4f}, {rate:.0f} steps/s", refresh=False)
@@ -231,14 +237,14 @@ class Simulation:
                     stop = "steady"
                     break
         except BlowUp as exc:
-            if writer:
-                writer.finish("blowup", self.steps, time.perf_counter() - t0, blowup=exc)
+            for sink in sinks:
+                sink.finish("blowup", self.steps, time.perf_counter() - t0, blowup=exc)
             raise
         finally:
             bar.close()
         wall = time.perf_counter() - t0
-        if writer:
-            writer.finish(stop, self.steps, wall)
+        for sink in sinks:
+            sink.finish(stop, self.steps, wall)
         return RunResult(stop, self.strain, self.steps, obs["half_length"], obs["dipole_eigenvalues"], wall,
                          obs["positions"], None if out is None else Path(out))
 
