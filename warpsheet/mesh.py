@@ -164,6 +164,9 @@ def load(path: str | Path, flat_tolerance: float = 1e-8) -> SheetMesh:
         loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many kinds for unreadable files
         raise MeshError(f"mesh.file = '{path}': trimesh could not read it ({exc})") from None
+    if path.suffix.lower() == ".stl":
+        # STL stores every triangle's corners separately: share them before checking.
+        loaded.merge_vertices()
     vertices = np.asarray(loaded.vertices, dtype=np.float64)
     triangles = np.asarray(loaded.faces, dtype=np.int64)
     return from_arrays(vertices, triangles, source=f"mesh.file = '{path}'", flat_tolerance=flat_tolerance)

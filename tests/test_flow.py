@@ -1,0 +1,69 @@
+"""Tests of kernels/flow.py: background linear flows v_inf = rate * L x, fused into the
+node kernel (Model.node_velocity with zero forces) and standalone (add_background).
+The velocity gradients are written here from the design brief, not imported."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from kernels import flow
+from warpsheet.model import Model
+from warpsheet.scene import Scene
+
+CUSTOM = [[0.1, 0.4, -0.2], [0.3, -0.5, 0.2], [0.0, 0.1, 0.4]]  # traceless, with out-of-plane parts
+GRADIENTS = {
+    "uniaxial": np.diag([-0.5, -0.5, 1.0]),
+    "planar": np.diag([0.0, -1.0, 1.0]),
+    "biaxial": np.diag([0.5, -1.0, 0.5]),
+    "shear": np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),  # v_x = rate z
+    "custom": np.array(CUSTOM),
+}
+
+
+def scene_flow(name):
+    return CUSTOM if name == "custom" else name
+
+
+def node_velocity_without_forces(model, x):
+    xw = wp.array(x, dtype=model.types.vec3, device=model.device)
+    v = wp.zeros_like(xw)
+    model.node_velocity(xw, wp.zeros_like(xw), v)
+    return v.numpy().astype(np.float64)
+
+
+@pytest.mark.parametrize("name", list(GRADIENTS))
+def test_node_kernel_adds_rate_times_gradient(cpu, disc4, rng, name):
+    ca = 0.37
+    model = Model([Scene(ca=ca, kb=1e-2, phi0=0.0, flow=scene_flow(name))], disc4, cpu)
+    x = rng.normal(size=(disc4.n_nodes, 3))
+    np.testing.assert_allclose(node_velocity_without_forces(model, x), ca * x @ GRADIENTS[name].T, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", list(GRADIENTS))
+def test_stiff_sheet_flow_has_no_out_of_plane_part(cpu, disc4, rng, name):
+    ca = 0.37
+    model = Model([Scene(ca=ca, flow=scene_flow(name))], disc4, cpu)
+    x = disc4.vertices + 0.1 * rng.normal(size=disc4.vertices.shape) * [1, 0, 1]
+    v = node_velocity_without_forces(model, x)
+    expected = ca * x @ GRADIENTS[name].T
+    assert np.all(v[:, 1] == 0.0)
+    np.testing.assert_allclose(v[:, [0, 2]], expected[:, [0, 2]], rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_add_background_on_targets_of_a_batch(cpu, rng, precision):
+    scalar = {"float64": wp.float64, "float32": wp.float32}[precision]
+    kern = flow.build(scalar)
+    vec3, mat33 = wp.types.vector(3, scalar), wp.types.matrix((3, 3), scalar)
+    rates = np.array([0.2, 1.5])
+    n_targets = 30
+    targets = rng.normal(size=(2 * n_targets, 3))
+    v0 = rng.normal(size=targets.shape)
+    v = wp.array(v0, dtype=vec3, device=cpu)
+    grad = GRADIENTS["custom"]
+    wp.launch(kern.add_background, dim=(2, n_targets),
+              inputs=[wp.array(targets, dtype=vec3, device=cpu), mat33(*grad.flatten()),
+                      wp.array(rates, dtype=scalar, device=cpu), n_targets, v], device=cpu)
+    expected = v0 + np.repeat(rates, n_targets)[:, None] * targets @ grad.T
+    tol = 1e-14 if precision == "float64" else 1e-5
+    np.testing.assert_allclose(v.numpy(), expected, rtol=0, atol=tol * np.abs(expected).max())

@@ -1,0 +1,160 @@
+"""Tests of warpsheet/mesh.py: the reference disc, its connectivity, trimesh round
+trips, and the loader's refusal of sheets that cannot be simulated."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import warpsheet as ws
+from warpsheet.mesh import MeshError, SheetMesh, from_arrays
+
+
+def interior_and_boundary_edges(mesh):
+    t = mesh.triangles
+    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return int((counts == 2).sum()), int((counts == 1).sum())
+
+
+def test_reference_disc_n20():
+    mesh = ws.disc(20)
+    assert (mesh.n_nodes, mesh.n_triangles, len(mesh.boundary_nodes)) == (841, 1600, 80)
+    assert mesh.vertices.shape == (841, 3) and mesh.vertices.dtype == np.float64
+    assert mesh.triangles.shape == (1600, 3) and np.issubdtype(mesh.triangles.dtype, np.integer)
+    assert mesh.l_min == pytest.approx(0.05, rel=1e-12)
+    assert np.all(mesh.vertices[:, 1] == 0.0)  # the x-z plane
+    radius = np.linalg.norm(mesh.vertices, axis=1)
+    np.testing.assert_allclose(radius[mesh.boundary_nodes], 1.0, rtol=1e-14)  # the rim is the unit circle
+    assert radius.max() == pytest.approx(1.0, rel=1e-14)
+    np.testing.assert_allclose(mesh.vertices.mean(axis=0), 0.0, atol=1e-15)
+    interior, boundary = interior_and_boundary_edges(mesh)
+    assert (interior, boundary) == (2360, 80)
+    assert len(mesh.hinges) == interior
+    assert mesh.n_nodes - (interior + boundary) + mesh.n_triangles == 1  # Euler characteristic of a disc
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 7])
+def test_disc_counts_follow_the_construction(n):
+    mesh = ws.disc(n)
+    assert mesh.n_nodes == 2 * n * n + 2 * n + 1
+    assert mesh.n_triangles == 4 * n * n
+    assert len(mesh.boundary_nodes) == 4 * n
+    assert len(mesh.hinges) == interior_and_boundary_edges(mesh)[0]
+
+
+def test_disc_is_consistently_oriented():
+    mesh = ws.disc(8)
+    assert np.all(mesh.signed_areas(mesh.vertices) > 0)
+    # Consistent orientation: every directed edge is used by at most one triangle.
+    t = mesh.triangles
+    directed = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    assert len(np.unique(directed, axis=0)) == len(directed)
+    # and the reference areas add up to the polygon inscribed in the unit circle, < pi
+    _, area0 = mesh.reference_frames
+    assert np.all(area0 > 0) and 0.95 * np.pi < area0.sum() < np.pi
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, "20"])
+def test_disc_refuses_bad_n(bad):
+    with pytest.raises(MeshError, match="mesh.n"):
+        ws.disc(bad)
+
+
+@pytest.mark.parametrize("ext, precision", [("obj", 1e-7), ("ply", 1e-6)])
+def test_trimesh_round_trip(tmp_path, ext, precision):
+    """Export through trimesh and load back: the same sheet, up to the rigid motion
+    that the loader applies (centroid to 0, principal axes to x and z)."""
+    mesh = ws.disc(6)
+    path = tmp_path / f"disc.{ext}"
+    mesh.export(path)
+    loaded = ws.load(path)
+    assert loaded.n_nodes == mesh.n_nodes and loaded.n_triangles == mesh.n_triangles
+    assert np.all(loaded.vertices[:, 1] == 0.0)
+    same_order = np.all(loaded.triangles == mesh.triangles, axis=1)
+    flipped = np.all(loaded.triangles == mesh.triangles[:, [0, 2, 1]], axis=1)
+    assert np.all(same_order) or np.all(flipped)  # one orientation flip at most, for a mirror image
+    # The in-plane map between the two is orthogonal (a rotation or a reflection).
+    a, b = mesh.vertices[:, [0, 2]], loaded.vertices[:, [0, 2]]
+    q, *_ = np.linalg.lstsq(a, b, rcond=None)
+    np.testing.assert_allclose(q.T @ q, np.eye(2), atol=10 * precision)
+    np.testing.assert_allclose(a @ q, b, atol=precision)
+    assert loaded.l_min == pytest.approx(mesh.l_min, rel=10 * precision)
+    assert np.all(loaded.signed_areas(loaded.vertices) > 0)
+
+
+def test_tilted_sheet_is_moved_into_the_xz_plane(rng):
+    mesh = ws.disc(5)
+    x = mesh.vertices * [1.7, 0.0, 1.0]  # an ellipse, so that the principal axes are unique
+    tilted = Rotation.random(random_state=3).apply(x) + [1.0, 2.0, -3.0]
+    loaded = from_arrays(tilted, mesh.triangles)
+    assert np.all(loaded.vertices[:, 1] == 0.0)
+    np.testing.assert_allclose(loaded.vertices.mean(axis=0), 0.0, atol=1e-14)
+    np.testing.assert_allclose(np.sort(loaded.edge_lengths), np.sort(SheetMesh(x, mesh.triangles).edge_lengths), rtol=1e-12)
+    assert np.all(loaded.signed_areas(loaded.vertices) > 0)
+    extent = np.ptp(loaded.vertices, axis=0)
+    assert extent[0] == pytest.approx(2 * 1.7, rel=1e-12)  # longest principal axis along x
+
+
+def square_strip():
+    """Two unit squares side by side in the x-z plane (6 vertices, 4 triangles)."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 0, 1], [1, 0, 1], [2, 0, 1]], dtype=float)
+    t = np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]])
+    return v, t
+
+
+def bad_meshes():
+    disc = ws.disc(4)
+    v, t = disc.vertices, disc.triangles
+    bumped = v.copy()
+    bumped[:, 1] = 0.1 * v[:, 0] ** 2
+    # An extra triangle on an interior edge: that edge is then shared by three triangles.
+    i, j = disc.hinges[0][:2]
+    fin_v = np.vstack([v, [[0.13, 0.0, 0.07]]])
+    fin_t = np.vstack([t, [[i, j, len(v)]]])
+    sv, st = square_strip()
+    degenerate_v = np.vstack([sv, [[3, 0, 1]]])  # (4, 5, 6) lie on the line z = 1
+    degenerate_t = np.vstack([st, [[4, 5, 6]]])
+    dup_v = np.vstack([v, v[t[0, 0]]])
+    dup_t = t.copy()
+    dup_t[0, 0] = len(v)
+    two_v = np.vstack([v, v + [3.0, 0.0, 0.0]])
+    two_t = np.vstack([t, t + len(v)])
+    return {
+        "not flat": (bumped, t),
+        "not manifold": (fin_v, fin_t),
+        "degenerate": (degenerate_v, degenerate_t),
+        "duplicate vertices": (dup_v, dup_t),
+        "2 separate pieces": (two_v, two_t),
+    }
+
+
+@pytest.mark.parametrize("problem", list(bad_meshes()))
+def test_loader_refuses_bad_sheets(tmp_path, problem):
+    vertices, triangles = bad_meshes()[problem]
+    path = tmp_path / "bad.obj"
+    SheetMesh(vertices, np.asarray(triangles)).export(path)
+    with pytest.raises(MeshError, match=problem) as info:
+        ws.load(path)
+    assert "mesh.file" in str(info.value)
+
+
+def test_loader_refuses_unused_vertices():
+    # (trimesh drops unreferenced vertices when it writes a file, so check the arrays directly)
+    disc = ws.disc(4)
+    with pytest.raises(MeshError, match="belong to no triangle"):
+        from_arrays(np.vstack([disc.vertices, [[5.0, 0.0, 5.0]]]), disc.triangles)
+
+
+def test_loader_accepts_the_square_strip():
+    v, t = square_strip()
+    mesh = from_arrays(v, t)
+    assert mesh.n_triangles == 4 and len(mesh.hinges) == 3
+
+
+def test_loader_refuses_missing_and_unreadable_files(tmp_path):
+    with pytest.raises(MeshError, match="no such file"):
+        ws.load(tmp_path / "nothing.obj")
+    garbage = tmp_path / "garbage.ply"
+    garbage.write_bytes(b"ply\nthis is not a mesh\n\x00\x01")
+    with pytest.raises(MeshError, match="mesh.file"):
+        ws.load(garbage)

@@ -1,0 +1,146 @@
+"""Tests of warpsheet/simulation.py (with the model assembly and RK4 it drives):
+stiff sheets stay in their plane, runs repeat bit for bit (also across CPU
+threads), the stop rules (steady, unbounded), and starting from an earlier run."""
+
+import h5py
+import numpy as np
+import pytest
+
+import warpsheet as ws
+from warpsheet.model import Model
+from warpsheet.scene import MeshSpec, Scene
+
+OUT_OF_PLANE_FLOW = [[0.1, 0.4, -0.2], [0.3, -0.5, 0.2], [0.0, 0.1, 0.4]]  # traceless; moves nodes along y
+
+
+class Frames:
+    """Observer that keeps every saved frame."""
+
+    def __init__(self):
+        self.frames, self.finished = [], None
+
+    def append(self, obs):
+        self.frames.append({k: np.copy(v) for k, v in obs.items()})
+
+    def finish(self, stop_reason, steps, wall_time, blowup=None):
+        self.finished = (stop_reason, steps)
+
+    def stacked(self, key):
+        return np.array([f[key] for f in self.frames])
+
+
+def run_frames(scene, **kwargs):
+    frames = Frames()
+    sim = ws.Simulation(scene, **kwargs)
+    result = sim.run(progress=False, observers=[frames])
+    return sim, result, frames
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_stiff_sheet_stays_exactly_in_its_plane(cpu, precision):
+    scene = Scene(ca=0.3, flow=OUT_OF_PLANE_FLOW, perturb=1e-2, perturb_inplane=1e-3, strain=0.05,
+                  output_every=0.01, precision=precision, mesh=MeshSpec(n=4))
+    sim, result, frames = run_frames(scene)
+    positions = frames.stacked("positions")
+    assert len(positions) == 6 and frames.finished == ("strain", result.steps)
+    assert np.all(positions[:, :, 1] == 0.0)
+    assert np.all(sim.velocities()[:, 1] == 0.0)
+    assert np.abs(positions[-1] - positions[0]).max() > 1e-3  # it did move, in the plane
+
+
+def test_model_leaves_out_the_terms_a_scene_does_not_need(disc4):
+    stiff = Model([Scene()], disc4, "cpu")
+    assert stiff.bending is None and stiff.repulsion is None
+    assert {name for name, _ in stiff.left_out} == {"bending", "repulsion"}
+    assert "left out: bending (stiff sheet" in stiff.describe()
+    no_lj = Model([Scene(kb=1e-3, phi0=0.0)], disc4, "cpu")
+    assert no_lj.bending is not None and no_lj.repulsion is None
+    assert no_lj.left_out == [("repulsion", "phi0 = 0")]
+    full = Model([Scene(kb=1e-3)], disc4, "cpu")
+    assert full.left_out == [] and full.repulsion is not None
+    assert "repulsion" in full.describe() and "bending" in full.describe()
+
+
+def flexible_scene(**fields):
+    base = dict(ca=0.2, kb=1e-3, c=0.1, perturb=1e-2, perturb_inplane=1e-3, seed=3, strain=0.01,
+                output_every=0.0025, mesh=MeshSpec(n=6))
+    return Scene(**{**base, **fields})
+
+
+def test_short_run_is_deterministic(cpu):
+    _, first, a = run_frames(flexible_scene())
+    _, second, b = run_frames(flexible_scene())
+    assert len(a.frames) == 5 and first.steps == second.steps == 20
+    for key in ("positions", "dipole", "half_length", "strain"):
+        np.testing.assert_array_equal(a.stacked(key), b.stacked(key))
+    _, _, other = run_frames(flexible_scene(seed=4))
+    assert not np.array_equal(other.stacked("positions")[0], a.stacked("positions")[0])  # the seed matters
+
+
+def test_cpu_threads_give_bit_identical_positions(cpu):
+    scene = Scene(ca=0.2, kb=1e-3, perturb=1e-2, seed=5, mesh=MeshSpec(n=16))  # 545 nodes
+    one = ws.Simulation(scene, cpu_threads=1)
+    two = ws.Simulation(scene, cpu_threads=2)
+    assert one.model.cpu_threads == 1 and two.model.cpu_threads == 2  # the split is really used
+    np.testing.assert_array_equal(one.velocities(), two.velocities())
+    one.step(3)
+    two.step(3)
+    np.testing.assert_array_equal(one.positions(), two.positions())
+    assert np.abs(one.positions() - one.mesh.vertices).max() > 0
+
+
+def test_stiff_sheet_at_small_ca_reaches_a_steady_state(cpu):
+    scene = Scene(ca=0.05, strain=20.0, dt_max=2e-3, steady_window=0.5, steady_tol=1e-4, mesh=MeshSpec(n=4))
+    sim, result, frames = run_frames(scene)
+    assert result.stop_reason == "steady" and result.strain < scene.strain
+    assert 1.0 < result.half_length < 1.5  # stretched, but not far
+    # Steady shape: in the sheet's frame the nodes hardly move (strain units: v / ca).
+    v = sim.velocities()
+    assert np.abs(v - v.mean(axis=0)).max() / scene.ca < scene.steady_tol
+    assert frames.finished[0] == "steady"
+
+
+def test_neo_hookean_sheet_at_large_ca_stretches_without_bound(cpu):
+    scene = Scene(ca=1.0, c=0.0, strain=5.0, max_half_length=1.5, mesh=MeshSpec(n=4))
+    _, result, frames = run_frames(scene)
+    assert result.stop_reason == "unbounded" and result.strain < scene.strain
+    assert result.half_length > scene.max_half_length
+    assert np.all(np.diff(frames.stacked("half_length")) > 0)  # it only ever grows
+
+
+def test_step_rule_and_output_cadence(cpu):
+    scene = Scene(ca=0.1, strain=0.02, output_every=0.005, mesh=MeshSpec(n=4))
+    sim, result, frames = run_frames(scene)
+    assert sim.dt == pytest.approx(min(0.1 * 0.1 * sim.mesh.l_min, 5e-4))
+    np.testing.assert_allclose(frames.stacked("strain"), [0.0, 0.005, 0.01, 0.015, 0.02])
+    assert result.steps == 40 and result.strain == pytest.approx(0.02)
+
+
+def test_initial_state_from_an_earlier_run(cpu, tmp_path):
+    first = tmp_path / "first.h5"
+    ws.Simulation(Scene(ca=0.5, strain=0.05, output_every=0.025, mesh=MeshSpec(n=4))).run(out=first, progress=False)
+    with h5py.File(first) as f:
+        last = f["trajectory/positions"][-1]
+        middle = f["trajectory/positions"][1]
+    resumed = ws.Simulation(Scene(ca=0.5, initial=str(first), mesh=MeshSpec(n=4)))
+    np.testing.assert_allclose(resumed.positions(), last, atol=1e-15)
+    at = ws.Simulation(Scene(ca=0.5, initial=f"{first}@0.025", mesh=MeshSpec(n=4)))
+    np.testing.assert_allclose(at.positions(), middle, atol=1e-15)
+    with pytest.raises(ws.SceneError, match="scene.initial"):
+        ws.Simulation(Scene(initial=str(first), mesh=MeshSpec(n=5)))  # wrong node count
+
+
+def test_rk4_converges_at_fourth_order(cpu):
+    """Positions after a fixed strain, at halved steps, against a fine-step reference:
+    the error falls by 2^4 per halving (a flexible sheet, so all three components move)."""
+    strain = 0.4
+
+    def final(dt):
+        sim = ws.Simulation(Scene(ca=0.5, kb=1e-2, phi0=0.0, perturb=0.05, seed=2, dt=dt, mesh=MeshSpec(n=4)))
+        sim.step(round(strain / dt))
+        return sim.positions()
+
+    reference = final(strain / 640)
+    errors = [np.abs(final(strain / steps) - reference).max() for steps in (10, 20, 40)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 3.5) & (orders < 4.6)), (errors, orders)
