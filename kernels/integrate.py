@@ -1,8 +1,13 @@
-"""Time integration on the device: RK4 stage updates and recentring on the centroid.
+"""Time integration on the device: RK4 stage updates, the stages and error norm
+of embedded (adaptive) Runge-Kutta pairs, and recentring on the centroid.
 
 Integration runs in strain units: dx/d(strain) = v / rate, so each sheet of a
 batch scales by its own rate. The step `dt` (strain) lives in a one-element
 device array so that a captured graph reads its current value.
+
+Embedded pairs keep their stage velocities in one (stages, nodes) array and
+their Butcher tableau on the device, one row of coefficients per combination,
+so one kernel forms every stage input, the solution and the error estimate.
 """
 
 import functools
@@ -16,7 +21,7 @@ from ._types import types_for
 @functools.cache
 def build(scalar) -> types.SimpleNamespace:
     t = types_for(scalar)
-    vec3 = t.vec3
+    vec3, mat33 = t.vec3, t.mat33
 
     @wp.kernel(enable_backward=False, module="unique")
     def stage(
@@ -65,6 +70,91 @@ def build(scalar) -> types.SimpleNamespace:
         gi = sheet * n_nodes + i
         x[gi] = x[gi] - centre[sheet]
 
+    @wp.func
+    def stage_sum(stages: wp.array2d(dtype=vec3), coeffs: wp.array2d(dtype=scalar), row: int, n_terms: int, gi: int) -> vec3:
+        """sum_j coeffs[row, j] * stages[j, gi] over the first n_terms stages."""
+        acc = vec3()
+        for j in range(n_terms):
+            acc = acc + stages[j, gi] * coeffs[row, j]
+        return acc
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def rk_combine_stages(
+        x: wp.array(dtype=vec3),
+        stages: wp.array2d(dtype=vec3),
+        coeffs: wp.array2d(dtype=scalar),
+        row: int,
+        n_terms: int,
+        dt: wp.array(dtype=scalar),
+        rate: wp.array(dtype=scalar),
+        n_nodes: int,
+        x_out: wp.array(dtype=vec3),
+    ):
+        """x_out = x + dt / rate * sum_j coeffs[row, j] k_j (a stage input or the new solution)."""
+        sheet, i = wp.tid()
+        gi = sheet * n_nodes + i
+        x_out[gi] = x[gi] + stage_sum(stages, coeffs, row, n_terms, gi) * (dt[0] / rate[sheet])
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def rk_error_norm(
+        x: wp.array(dtype=vec3),
+        x_new: wp.array(dtype=vec3),
+        stages: wp.array2d(dtype=vec3),
+        coeffs: wp.array2d(dtype=scalar),
+        row: int,
+        n_terms: int,
+        dt: wp.array(dtype=scalar),
+        rate: wp.array(dtype=scalar),
+        atol: scalar,
+        rtol: scalar,
+        n_nodes: int,
+        sum_sq: wp.array(dtype=scalar),
+    ):
+        """Per sheet, sum over nodes of (|e_i| / (atol + rtol max(|x_i|, |x_new_i|)))^2,
+        e_i = dt / rate * sum_j coeffs[row, j] k_j the embedded error estimate of node i.
+        Node vectors (not components) are scaled, so the norm does not depend on the frame's
+        orientation. NaN or Inf anywhere makes the sum non-finite, which rejects the step."""
+        sheet, i = wp.tid()
+        gi = sheet * n_nodes + i
+        e = stage_sum(stages, coeffs, row, n_terms, gi) * (dt[0] / rate[sheet])
+        scale = atol + rtol * wp.max(wp.length(x[gi]), wp.length(x_new[gi]))
+        r = wp.length(e) / scale
+        wp.atomic_add(sum_sq, sheet, r * r)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def shift_velocity(
+        v: wp.array(dtype=vec3),
+        centre: wp.array(dtype=vec3),
+        gradient: mat33,
+        rate: wp.array(dtype=scalar),
+        in_plane: int,
+        n_nodes: int,
+    ):
+        """v(x - c) = v(x) - rate L c: the velocity after the sheet is moved by -c.
+        Forces and the Stokeslet sum depend on node differences only; the background
+        flow is linear. Lets a first-same-as-last stage survive recentring."""
+        sheet, i = wp.tid()
+        gi = sheet * n_nodes + i
+        vi = v[gi] - rate[sheet] * (gradient @ centre[sheet])
+        if in_plane != 0:
+            vi[1] = scalar(0.0)
+        v[gi] = vi
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def count_changed(a: wp.array(dtype=vec3), b: wp.array(dtype=vec3), count: wp.array(dtype=wp.int32)):
+        """Number of nodes where a and b differ (0 when a state was left untouched)."""
+        i = wp.tid()
+        d = a[i] - b[i]
+        if d[0] != scalar(0.0) or d[1] != scalar(0.0) or d[2] != scalar(0.0):
+            wp.atomic_add(count, 0, 1)
+
     return types.SimpleNamespace(
-        stage=stage, rk4_combine=rk4_combine, centroid=centroid, subtract_centroid=subtract_centroid
+        stage=stage,
+        rk4_combine=rk4_combine,
+        centroid=centroid,
+        subtract_centroid=subtract_centroid,
+        rk_combine_stages=rk_combine_stages,
+        rk_error_norm=rk_error_norm,
+        shift_velocity=shift_velocity,
+        count_changed=count_changed,
     )

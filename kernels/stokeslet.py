@@ -7,6 +7,21 @@ For k r > `far_cut` the pair is evaluated as the plain Stokeslet: erf = 1 and
 the exponential term is below round-off there (far_cut = 6 in float64, 4.5 in
 float32), which skips erf and exp for most pairs. Pass a huge far_cut for the
 plain kernel. Needed by every scene.
+
+`build(scalar)` holds the plain kernels (one thread per target, any device).
+`build_blocked(scalar)` holds the CPU fast path, the same sum reorganised for SIMD:
+
+- the nodes of a sheet are grouped into blocks of `lanes` spatially close nodes
+  (the grouping is launch data: any permutation gives the same sum), stored as
+  one lane vector per coordinate, so LLVM's SLP vectoriser turns each pair
+  operation into one AVX instruction over the lanes of a target block;
+- `far_blocks` sums the plain Stokeslet over every source, branch-free: pairs
+  closer than far_cut / kappa (and the self pair) are masked to zero;
+- `near_blocks` adds the full regularized kernel for exactly those masked pairs,
+  visiting only source blocks whose bounding sphere comes within far_cut / kappa
+  of the target block's, then writes v = background + sum per node.
+Each target's sum is computed by one launch thread whatever the split of target
+blocks over CPU threads, so any thread count gives bit-identical results.
 """
 
 import functools
@@ -23,6 +38,12 @@ INV_4PI_15 = 1.0 / (4.0 * math.pi**1.5)
 SELF_COEFF = 1.0 / (2.0 * math.pi**1.5)
 FAR_CUT = {wp.float64: 6.0, wp.float32: 4.5}
 NO_CUT = 1.0e30
+INV_8PI_SQ64 = 64.0 * math.pi**2  # (1/r)^2 = 64 pi^2 (1/(8 pi r))^2
+# Lanes per target block: one AVX-512 register of float64, or two AVX2 ones; float32 twice as many.
+BLOCK_LANES = {wp.float64: 8, wp.float32: 8}
+# Host SIMD features with LLVM's default SLP-vectoriser depth. Warp's default CPU flags cap
+# that depth at 4, which leaves the lane arithmetic of the blocked kernels scalar (2x slower).
+BLOCKED_CPU_FLAGS = "-march=native"
 
 
 @functools.cache
@@ -96,5 +117,199 @@ def build(scalar) -> types.SimpleNamespace:
         regularized_stokeslet=regularized_stokeslet,
         node_velocity=node_velocity,
         target_velocity=target_velocity,
+        far_cut=FAR_CUT[scalar],
+    )
+
+
+@functools.cache
+def build_blocked(scalar) -> types.SimpleNamespace:
+    """CPU SIMD kernels of the Stokeslet sum over blocks of `lanes` nodes (see the module docstring)."""
+    t = types_for(scalar)
+    vec3, mat33 = t.vec3, t.mat33
+    lanes = BLOCK_LANES[scalar]
+    lane_vec = wp.types.vector(lanes, scalar)
+    sphere_t = wp.types.vector(4, scalar)  # centre, radius
+    inv_lanes = 1.0 / lanes
+    background_velocity = flow.build(scalar).background_velocity
+    options = {"enable_backward": False, "cpu_compiler_flags": BLOCKED_CPU_FLAGS}
+
+    @wp.kernel(module="unique", module_options=options)
+    def pack_blocks(
+        x: wp.array(dtype=vec3),
+        f: wp.array(dtype=vec3),
+        slot_node: wp.array(dtype=wp.int32),
+        n_nodes: int,
+        n_blocks: int,
+        xb: wp.array2d(dtype=lane_vec),
+        fb: wp.array2d(dtype=lane_vec),
+        sphere: wp.array(dtype=sphere_t),
+    ):
+        """Gather positions and forces into lane vectors (xb[c, block]) and the block's bounding sphere.
+        Slots past n_nodes pad the last block: a copy of a real node's position with zero force."""
+        sheet, block = wp.tid()
+        base = sheet * n_nodes
+        px = lane_vec()
+        py = lane_vec()
+        pz = lane_vec()
+        qx = lane_vec()
+        qy = lane_vec()
+        qz = lane_vec()
+        for lane in range(wp.static(lanes)):
+            slot = block * lanes + lane
+            node = base + slot_node[slot]
+            p = x[node]
+            px[lane] = p[0]
+            py[lane] = p[1]
+            pz[lane] = p[2]
+            if slot < n_nodes:
+                q = f[node]
+                qx[lane] = q[0]
+                qy[lane] = q[1]
+                qz[lane] = q[2]
+        k = sheet * n_blocks + block
+        xb[0, k] = px
+        xb[1, k] = py
+        xb[2, k] = pz
+        fb[0, k] = qx
+        fb[1, k] = qy
+        fb[2, k] = qz
+        mean = lane_vec(scalar(inv_lanes))
+        cx = wp.dot(px, mean)
+        cy = wp.dot(py, mean)
+        cz = wp.dot(pz, mean)
+        ex = px - lane_vec(cx)
+        ey = py - lane_vec(cy)
+        ez = pz - lane_vec(cz)
+        radius = wp.sqrt(wp.max(wp.cw_mul(ex, ex) + wp.cw_mul(ey, ey) + wp.cw_mul(ez, ez)))
+        # Pad by a relative epsilon so that rounding in the sphere test can never drop a near pair.
+        sphere[k] = sphere_t(cx, cy, cz, radius * scalar(1.0 + 1.0e-6))
+
+    @wp.kernel(module="unique", module_options=options)
+    def far_blocks(
+        xb: wp.array2d(dtype=lane_vec),
+        fb: wp.array2d(dtype=lane_vec),
+        n_blocks: int,
+        block_start: int,
+        near_r2: scalar,
+        vb: wp.array2d(dtype=lane_vec),
+    ):
+        """Plain Stokeslet from every source onto the lanes of one target block, one
+        SIMD operation per source; pairs with r^2 < near_r2 contribute zero here."""
+        sheet, i = wp.tid()
+        first = sheet * n_blocks
+        ki = first + block_start + i
+        tx = xb[0, ki]
+        ty = xb[1, ki]
+        tz = xb[2, ki]
+        ax = lane_vec()
+        ay = lane_vec()
+        az = lane_vec()
+        for jb in range(n_blocks):
+            kj = first + jb
+            sx = xb[0, kj]
+            sy = xb[1, kj]
+            sz = xb[2, kj]
+            gx = fb[0, kj]
+            gy = fb[1, kj]
+            gz = fb[2, kj]
+            for jl in range(lanes):
+                dx = tx - lane_vec(sx[jl])
+                dy = ty - lane_vec(sy[jl])
+                dz = tz - lane_vec(sz[jl])
+                r2 = wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz)
+                c1 = lane_vec()  # 1/(8 pi r), zero for near pairs
+                for lane in range(wp.static(lanes)):
+                    c1[lane] = wp.where(r2[lane] < near_r2, scalar(0.0), scalar(INV_8PI) / wp.sqrt(r2[lane]))
+                proj = dx * gx[jl] + dy * gy[jl] + dz * gz[jl]
+                c2 = wp.cw_mul(wp.cw_mul(c1, c1), wp.cw_mul(c1, proj)) * scalar(INV_8PI_SQ64)
+                ax = ax + c1 * gx[jl] + wp.cw_mul(c2, dx)
+                ay = ay + c1 * gy[jl] + wp.cw_mul(c2, dy)
+                az = az + c1 * gz[jl] + wp.cw_mul(c2, dz)
+        vb[0, ki] = ax
+        vb[1, ki] = ay
+        vb[2, ki] = az
+
+    @wp.kernel(module="unique", module_options=options)
+    def near_blocks(
+        xb: wp.array2d(dtype=lane_vec),
+        fb: wp.array2d(dtype=lane_vec),
+        sphere: wp.array(dtype=sphere_t),
+        slot_node: wp.array(dtype=wp.int32),
+        n_nodes: int,
+        n_blocks: int,
+        block_start: int,
+        kappa: scalar,
+        r_cut: scalar,
+        gradient: mat33,
+        rate: wp.array(dtype=scalar),
+        in_plane: int,
+        vb: wp.array2d(dtype=lane_vec),
+        v: wp.array(dtype=vec3),
+    ):
+        """Add the pairs far_blocks masked (r < r_cut: full regularized kernel, self term at r = 0)
+        to its sums, then v = v_inf + sum at every real node of the block."""
+        sheet, i = wp.tid()
+        first = sheet * n_blocks
+        ki = first + block_start + i
+        tx = xb[0, ki]
+        ty = xb[1, ki]
+        tz = xb[2, ki]
+        ax = vb[0, ki]
+        ay = vb[1, ki]
+        az = vb[2, ki]
+        near_r2 = r_cut * r_cut
+        si = sphere[ki]
+        reach_i = si[3] + r_cut
+        for jb in range(n_blocks):
+            kj = first + jb
+            sj = sphere[kj]
+            cx = si[0] - sj[0]
+            cy = si[1] - sj[1]
+            cz = si[2] - sj[2]
+            reach = reach_i + sj[3]
+            if cx * cx + cy * cy + cz * cz <= reach * reach:
+                sx = xb[0, kj]
+                sy = xb[1, kj]
+                sz = xb[2, kj]
+                gx = fb[0, kj]
+                gy = fb[1, kj]
+                gz = fb[2, kj]
+                # Run-time loops: unrolling these 64 near-pair branches only bloats the compile.
+                for jl in range(lanes):
+                    for lane in range(lanes):
+                        dx = tx[lane] - sx[jl]
+                        dy = ty[lane] - sy[jl]
+                        dz = tz[lane] - sz[jl]
+                        r2 = dx * dx + dy * dy + dz * dz
+                        if r2 < near_r2:
+                            c1 = kappa * scalar(SELF_COEFF)
+                            c2 = scalar(0.0)
+                            if r2 > scalar(0.0):
+                                inv_r = scalar(1.0) / wp.sqrt(r2)
+                                kr = kappa * r2 * inv_r
+                                a = wp.erf(kr) * inv_r * scalar(INV_8PI)
+                                b = kappa * wp.exp(-kr * kr) * scalar(INV_4PI_15)
+                                c1 = a + b
+                                c2 = (a - b) * (dx * gx[jl] + dy * gy[jl] + dz * gz[jl]) * inv_r * inv_r
+                            ax[lane] += c1 * gx[jl] + c2 * dx
+                            ay[lane] += c1 * gy[jl] + c2 * dy
+                            az[lane] += c1 * gz[jl] + c2 * dz
+        base = sheet * n_nodes
+        r = rate[sheet]
+        for lane in range(wp.static(lanes)):
+            slot = (block_start + i) * lanes + lane
+            if slot < n_nodes:
+                vi = vec3(ax[lane], ay[lane], az[lane]) + background_velocity(gradient, r, vec3(tx[lane], ty[lane], tz[lane]))
+                if in_plane != 0:
+                    vi[1] = scalar(0.0)
+                v[base + slot_node[slot]] = vi
+
+    return types.SimpleNamespace(
+        lanes=lanes,
+        lane_vec=lane_vec,
+        sphere_t=sphere_t,
+        pack_blocks=pack_blocks,
+        far_blocks=far_blocks,
+        near_blocks=near_blocks,
         far_cut=FAR_CUT[scalar],
     )

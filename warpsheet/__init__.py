@@ -12,6 +12,7 @@ import warp as _wp
 _wp.config.log_level = _wp.LOG_WARNING
 
 from .api import stokeslet_velocity  # noqa: E402
+from .classify import classify  # noqa: E402  (the function; the module stays importable as warpsheet.classify)
 from .mesh import SheetMesh, disc, load  # noqa: E402
 from .scene import MeshSpec, Scene, SceneError  # noqa: E402
 from .simulation import BlowUp, RunResult, Simulation  # noqa: E402
@@ -24,6 +25,7 @@ __all__ = [
     "SceneError",
     "SheetMesh",
     "Simulation",
+    "classify",
     "disc",
     "load",
     "stokeslet_velocity",

@@ -3,10 +3,21 @@ with every stage on the device (no copies to NumPy inside a step).
 
 An integrator keeps its stage buffers; `state()` / `load_state()` carry whatever
 it needs beyond positions (an adaptive step size, say) across a checkpoint.
+
+`RK4` takes a fixed step. `DormandPrince54` ("dopri5") and `BogackiShampine32`
+("bs32") are embedded pairs with error control: each step is accepted only when
+the error estimate, measured per node against `atol + rtol |x|`, has an RMS norm
+of at most 1; the next step grows or shrinks with that norm. Their stages, the
+solution and the error norm are formed on the device; only one scalar per step
+(the norm) comes back to the host to decide acceptance.
 """
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+import scipy.integrate
 import warp as wp
 
 from kernels import integrate
@@ -61,8 +72,172 @@ def recentre(model, kern, x: wp.array, centre: wp.array) -> None:
     wp.launch(kern.subtract_centroid, dim=(model.n_sheets, model.n_nodes), inputs=[x, centre, model.n_nodes], device=model.device)
 
 
-INTEGRATORS = {"rk4": RK4}
+class StepSizeError(RuntimeError):
+    """An adaptive integrator could not meet its tolerance with any reasonable step."""
 
 
-def make(name: str, model, dt: float):
-    return INTEGRATORS[name](model, dt)
+class EmbeddedRK:
+    """Explicit embedded Runge-Kutta pair with error control and first-same-as-last reuse.
+
+    `step(x, max_step)` retries with smaller steps until the error norm is <= 1, then
+    proposes the next step with a PI controller (Hairer, Norsett & Wanner, II.4).
+    `dt` is the step the next call will try; `last_step`, `accepted`, `rejected`
+    record what happened. The tableau is a scipy one (scipy.integrate.RK45/RK23).
+    """
+
+    adaptive = True
+    tableau = None  # a scipy.integrate.RungeKutta subclass: A, B, E, error_estimator_order
+    SAFETY, FAC_MIN, FAC_MAX = 0.9, 0.2, 5.0
+    BETA = 0.04  # PI-controller memory: damps the step oscillation at the stability boundary
+    MAX_REJECTIONS = 60
+    MIN_STEP_FRACTION = 1e-7  # of the starting step: below that the tolerance is out of reach
+
+    def __init__(self, model, dt: float, rtol: float = 1e-6, atol: float = 1e-8):
+        self.model = model
+        self.kernels = integrate.build(model.scalar)
+        dev, vec3 = model.device, model.types.vec3
+        n = model.n_sheets * model.n_nodes
+        tab = self.tableau
+        self.n_stages = tab.n_stages
+        self.order_low = tab.error_estimator_order
+        coeffs = np.zeros((self.n_stages + 1, self.n_stages + 1))
+        for s in range(1, self.n_stages):
+            coeffs[s - 1, :s] = tab.A[s, :s]
+        coeffs[self.n_stages - 1, : self.n_stages] = tab.B
+        coeffs[self.n_stages, : self.n_stages + 1] = tab.E
+        self.coeffs = wp.array(coeffs, dtype=model.scalar, device=dev)
+        self.stages = wp.zeros((self.n_stages + 1, n), dtype=vec3, device=dev)
+        self.x_stage = wp.zeros(n, dtype=vec3, device=dev)
+        self.x_new = wp.zeros(n, dtype=vec3, device=dev)
+        self.f = wp.zeros(n, dtype=vec3, device=dev)
+        self.centre = wp.zeros(model.n_sheets, dtype=vec3, device=dev)
+        self.sum_sq = wp.zeros(model.n_sheets, dtype=model.scalar, device=dev)
+        self.changed = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
+        # Below ~100 eps the error estimate is round-off; tighter tolerances only shrink the step.
+        eps = float(np.finfo(np.float32 if model.scalar == wp.float32 else np.float64).eps)
+        self.rtol = max(float(rtol), 100.0 * eps)
+        self.atol = max(float(atol), 0.0)
+        self.dt = float(dt)
+        self.min_step = self.MIN_STEP_FRACTION * float(dt)
+        self.last_step = float("nan")
+        self.last_error = float("nan")  # error norm of the last accepted step (<= 1)
+        self.err_prev = 1.0
+        self.accepted = 0
+        self.rejected = 0
+        self._fsal = False  # stages[0] holds v(x) for the state in x_new
+
+    def step(self, x: wp.array, max_step: float | None = None) -> float:
+        """Advance x in place by one accepted step of at most `max_step`; returns the strain advanced."""
+        m, kern, dev = self.model, self.kernels, self.model.device
+        dims = (m.n_sheets, m.n_nodes)
+        ns = self.n_stages
+        k = [self.stages[j] for j in range(ns + 1)]
+        if not self._still_fsal(x):
+            m.velocity(x, self.f, k[0])
+        h = self.dt
+        if max_step is not None and float(max_step) < 2.0 * self.dt:
+            # Land on max_step in one step, or in two even ones: never leave a sliver for later.
+            h = float(max_step) if max_step <= self.dt * (1 + 1e-9) else 0.5 * float(max_step)
+        clipped = h < self.dt
+        rejected_here = False
+        for _ in range(self.MAX_REJECTIONS):
+            self.dt_device.assign([h])
+            for s in range(1, ns):
+                wp.launch(kern.rk_combine_stages, dim=dims,
+                          inputs=[x, self.stages, self.coeffs, s - 1, s, self.dt_device, m.rate, m.n_nodes, self.x_stage], device=dev)
+                m.velocity(self.x_stage, self.f, k[s])
+            wp.launch(kern.rk_combine_stages, dim=dims,
+                      inputs=[x, self.stages, self.coeffs, ns - 1, ns, self.dt_device, m.rate, m.n_nodes, self.x_new], device=dev)
+            m.velocity(self.x_new, self.f, k[ns])
+            self.sum_sq.zero_()
+            wp.launch(kern.rk_error_norm, dim=dims,
+                      inputs=[x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device, m.rate,
+                              m.scalar(self.atol), m.scalar(self.rtol), m.n_nodes, self.sum_sq], device=dev)
+            err = math.sqrt(float(self.sum_sq.numpy().max()) / m.n_nodes)
+            if math.isfinite(err) and err <= 1.0:
+                break
+            self.rejected += 1
+            rejected_here = True
+            shrink = self.FAC_MIN if not math.isfinite(err) else max(self.FAC_MIN, self.SAFETY * err ** (-1.0 / (self.order_low + 1)))
+            h *= shrink
+            if h < self.min_step:
+                raise StepSizeError(f"adaptive step fell below {self.min_step:.3g} strain (error norm {err:.3g})")
+        else:
+            raise StepSizeError(f"{self.MAX_REJECTIONS} rejected steps in a row (error norm {err:.3g})")
+
+        # Accept: recentre the new state, carry its velocity over as the next first stage.
+        recentre(m, kern, self.x_new, self.centre)
+        wp.launch(kern.shift_velocity, dim=dims,
+                  inputs=[k[ns], self.centre, m.gradient, m.rate, 1 if getattr(m, "stiff", False) else 0, m.n_nodes], device=dev)
+        wp.copy(k[0], k[ns])
+        wp.copy(x, self.x_new)
+        self._fsal = True
+
+        alpha = 1.0 / (self.order_low + 1) - 0.75 * self.BETA
+        if err == 0.0:
+            factor = self.FAC_MAX
+        else:
+            factor = self.SAFETY * err ** (-alpha) * self.err_prev ** self.BETA
+            factor = min(self.FAC_MAX, max(self.FAC_MIN, factor))
+        if rejected_here:
+            factor = min(factor, 1.0)
+        proposal = h * factor
+        # A step shortened to land on an output strain says little about the step the
+        # dynamics allows, so it may only lower the proposal, never raise it.
+        self.dt = min(self.dt, proposal) if clipped else proposal
+        self.err_prev = max(err, 1e-4)
+        self.last_error = err
+        self.last_step = h
+        self.accepted += 1
+        return h
+
+    def _still_fsal(self, x: wp.array) -> bool:
+        """True if x is still the state whose velocity sits in stages[0] (nobody moved it)."""
+        if not self._fsal:
+            return False
+        self.changed.zero_()
+        wp.launch(self.kernels.count_changed, dim=len(x), inputs=[x, self.x_new, self.changed], device=self.model.device)
+        return int(self.changed.numpy()[0]) == 0
+
+    def state(self) -> dict:
+        state = {"dt": self.dt, "err_prev": self.err_prev, "accepted": self.accepted, "rejected": self.rejected}
+        if self._fsal:
+            # The carried-over first stage is a shifted velocity, not one evaluated at x: a resume
+            # that re-evaluated it would differ in the last bits, so it travels with the checkpoint.
+            state["fsal_velocity"] = self.stages[0].numpy()
+            state["fsal_positions"] = self.x_new.numpy()
+        return state
+
+    def load_state(self, state: dict) -> None:
+        self.dt = float(state["dt"])
+        self.err_prev = float(state.get("err_prev", 1.0))
+        self.accepted = int(state.get("accepted", 0))
+        self.rejected = int(state.get("rejected", 0))
+        self._fsal = "fsal_velocity" in state
+        if self._fsal:
+            self.stages[0].assign(state["fsal_velocity"])
+            self.x_new.assign(state["fsal_positions"])
+
+
+class DormandPrince54(EmbeddedRK):
+    """Dormand-Prince 5(4): fifth-order solution, fourth-order error estimate, 6 velocity evaluations per step."""
+
+    name = "dopri5"
+    tableau = scipy.integrate.RK45
+
+
+class BogackiShampine32(EmbeddedRK):
+    """Bogacki-Shampine 3(2): third-order solution, second-order error estimate, 3 velocity evaluations per step."""
+
+    name = "bs32"
+    tableau = scipy.integrate.RK23
+
+
+INTEGRATORS = {"rk4": RK4, "dopri5": DormandPrince54, "bs32": BogackiShampine32}
+
+
+def make(name: str, model, dt: float, rtol: float = 1e-6, atol: float = 1e-8):
+    """The integrator called `name`; rtol and atol reach the adaptive ones only."""
+    cls = INTEGRATORS[name]
+    return cls(model, dt, rtol=rtol, atol=atol) if cls.adaptive else cls(model, dt)

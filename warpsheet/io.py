@@ -10,8 +10,13 @@ Layout of RUN.h5:
     /observables/dipole        (T,3,3)
     /observables/dipole_eigenvalues (T,3), ascending
     /last_good/positions       (N,3), only after a blow-up
+    /checkpoint                the state to resume from (see warpsheet/checkpoint.py)
     attrs: scene (TOML text), warpsheet_version, warp_version, device, precision,
-           active_terms, left_out, stop_reason, steps, wall_time, dt, status
+           active_terms, left_out, stop_reason, steps, wall_time, dt,
+           status (running | interrupted | finished | blew up), resumed (count)
+
+The file on disk is replaced whole at each commit, never edited in place, so a
+killed run leaves a readable file (see warpsheet/checkpoint.py).
 """
 
 from __future__ import annotations
@@ -35,65 +40,110 @@ def _version() -> str:
 
 
 class RunWriter:
-    """Writes a run file frame by frame, flushing after each so a killed run keeps what it had."""
+    """Writes a run file. The file on disk is only ever replaced whole, by an atomic
+    commit (`checkpoint.atomic_update`): saved frames collect in memory and reach the
+    disk with each checkpoint, at an interrupt and at the end. A killed run therefore
+    leaves its last commit, a complete file that `warpsheet run --resume` continues.
 
-    def __init__(self, path, scene: Scene, mesh, model, overwrite: bool = False):
+    `resume` (a Checkpoint read from `path`) reopens an existing run instead: frames
+    after the checkpoint are dropped and new ones are appended after them."""
+
+    def __init__(self, path, scene: Scene, mesh, model, overwrite: bool = False, checkpoint=None, resume=None):
         import warp as wp
 
+        from .checkpoint import atomic_update, stale_temporaries
+
         self.path = Path(path)
+        self._pending: list[tuple[int, dict]] = []  # (frame index, observation) not yet on disk
+        if resume is not None:
+            for stale in stale_temporaries(self.path):
+                stale.unlink(missing_ok=True)
+            self.frames = resume.frames
+            with atomic_update(self.path) as f:
+                if f["mesh/reference"].shape != mesh.vertices.shape:
+                    raise RunFileError(f"run file '{self.path}': its mesh has {f['mesh/reference'].shape[0]} nodes, "
+                                       f"the scene's {mesh.n_nodes}")
+                for key in FRAME_DATASETS:
+                    f[key].resize(self.frames, axis=0)
+                f.attrs.update(status="running", resumed=int(f.attrs.get("resumed", 0)) + 1)
+                # What the run loop needs to carry on as if never stopped (steady-state history, last good frame).
+                self.saved = {key: f[key][: self.frames] for key in FRAME_DATASETS}
+            return
         check_writable(self.path, overwrite)
-        self.file = h5py.File(self.path, "w")
-        f = self.file
-        f.attrs.update(
-            scene=scene.to_toml(),
-            warpsheet_version=_version(),
-            warp_version=wp.__version__,
-            device=str(model.device),
-            precision=scene.precision,
-            active_terms=model.active,
-            left_out=[f"{name}: {why}" for name, why in model.left_out] or [""],
-            status="running",
-        )
-        f["mesh/triangles"] = mesh.triangles.astype(np.int32)
-        f["mesh/reference"] = mesh.vertices
+        self.frames = 0
         n = mesh.n_nodes
-        self._sets = {
-            "trajectory/strain": f.create_dataset("trajectory/strain", (0,), maxshape=(None,), dtype="f8"),
-            "trajectory/positions": f.create_dataset(
-                "trajectory/positions", (0, n, 3), maxshape=(None, n, 3), dtype="f8", chunks=(1, n, 3)
-            ),
-            "observables/strain": f.create_dataset("observables/strain", (0,), maxshape=(None,), dtype="f8"),
-            "observables/half_length": f.create_dataset("observables/half_length", (0,), maxshape=(None,), dtype="f8"),
-            "observables/dipole": f.create_dataset("observables/dipole", (0, 3, 3), maxshape=(None, 3, 3), dtype="f8"),
-            "observables/dipole_eigenvalues": f.create_dataset(
-                "observables/dipole_eigenvalues", (0, 3), maxshape=(None, 3), dtype="f8"
-            ),
-        }
+        with atomic_update(self.path, create=True) as f:
+            f.attrs.update(
+                scene=scene.to_toml(),
+                warpsheet_version=_version(),
+                warp_version=wp.__version__,
+                device=str(model.device),
+                precision=scene.precision,
+                active_terms=model.active,
+                left_out=[f"{name}: {why}" for name, why in model.left_out] or [""],
+                status="running",
+            )
+            f["mesh/triangles"] = mesh.triangles.astype(np.int32)
+            f["mesh/reference"] = mesh.vertices
+            for key, shape in FRAME_DATASETS.items():
+                dims = tuple(n if d == "N" else d for d in shape)
+                chunks = (1, *dims) if key == "trajectory/positions" else True
+                f.create_dataset(key, (0, *dims), maxshape=(None, *dims), dtype="f8", chunks=chunks)
+            if checkpoint is not None:
+                checkpoint.write(f)
 
     def append(self, obs: dict) -> None:
-        values = {
-            "trajectory/strain": obs["strain"],
-            "trajectory/positions": obs["positions"],
-            "observables/strain": obs["strain"],
-            "observables/half_length": obs["half_length"],
-            "observables/dipole": obs["dipole"],
-            "observables/dipole_eigenvalues": obs["dipole_eigenvalues"],
-        }
-        for key, value in values.items():
-            ds = self._sets[key]
-            ds.resize(ds.shape[0] + 1, axis=0)
-            ds[-1] = value
-        self.file.flush()
+        """Keep a saved frame; it reaches the file with the next commit."""
+        self._pending.append((self.frames, obs))
+        self.frames += 1
+        if len(self._pending) * np.asarray(obs["positions"]).nbytes > MAX_PENDING_BYTES:
+            self.commit()  # bound the memory when checkpoints are rare or off (a resume drops these frames)
+
+    def commit(self, checkpoint=None, extra=None, **attrs) -> None:
+        """Atomically add the frames kept since the last commit, a new checkpoint (if given),
+        root attributes and whatever `extra(file)` writes."""
+        from .checkpoint import atomic_update
+
+        with atomic_update(self.path) as f:
+            on_disk = f["trajectory/strain"].shape[0]
+            new = [obs for index, obs in self._pending if index >= on_disk]  # an interrupted commit may have landed
+            if new:
+                for key in FRAME_DATASETS:
+                    ds = f[key]
+                    ds.resize(on_disk + len(new), axis=0)
+                    ds[on_disk:] = np.stack([np.asarray(obs[key.split("/")[1]], dtype=np.float64) for obs in new])
+            if checkpoint is not None:
+                checkpoint.write(f)
+            f.attrs.update(attrs)
+            if extra is not None:
+                extra(f)
+        self._pending.clear()
 
     def finish(self, stop_reason: str, steps: int, wall_time: float, blowup=None) -> None:
-        a = self.file.attrs
-        a.update(stop_reason=stop_reason, steps=steps, wall_time=wall_time, status="finished")
-        if blowup is not None:
-            a.update(status="blew up", blowup_cause=blowup.cause, blowup_strain=blowup.strain, blowup_knob=blowup.knob)
+        attrs = dict(stop_reason=stop_reason, steps=steps, wall_time=wall_time, status="finished")
+
+        def last_good(f):
             if blowup.last_good is not None:
-                self.file["last_good/positions"] = blowup.last_good
-                self.file["last_good"].attrs["strain"] = blowup.last_good_strain
-        self.file.close()
+                f["last_good/positions"] = blowup.last_good
+                f["last_good"].attrs["strain"] = blowup.last_good_strain
+
+        if blowup is not None:
+            attrs.update(status="blew up", blowup_cause=blowup.cause, blowup_strain=blowup.strain, blowup_knob=blowup.knob)
+        self.commit(extra=last_good if blowup is not None else None, **attrs)
+
+
+MAX_PENDING_BYTES = 256 * 2**20  # frames kept in memory between commits
+
+# Per-frame datasets and their shape after the frame axis ("N": nodes). `trajectory/positions`
+# and `observables/strain` are filled from obs["positions"] and obs["strain"], and so on.
+FRAME_DATASETS = {
+    "trajectory/strain": (),
+    "trajectory/positions": ("N", 3),
+    "observables/strain": (),
+    "observables/half_length": (),
+    "observables/dipole": (3, 3),
+    "observables/dipole_eigenvalues": (3,),
+}
 
 
 def check_writable(path: Path, overwrite: bool) -> None:
@@ -107,6 +157,16 @@ def check_writable(path: Path, overwrite: bool) -> None:
         raise SceneError(f"output '{path}': directory '{parent}' does not exist")
     if not os.access(parent, os.W_OK):
         raise SceneError(f"output '{path}': directory '{parent}' is not writable")
+    # os.access says yes to root everywhere; creating a file is the real test.
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=parent, prefix=".warpsheet-probe-"):
+            pass
+    except OSError as exc:
+        raise SceneError(f"output '{path}': directory '{parent}' is not writable ({exc.strerror})") from None
+    if path.is_dir():
+        raise SceneError(f"output '{path}': is a directory, not a run file")
 
 
 def open_run(path) -> h5py.File:
@@ -166,10 +226,30 @@ def summary(path) -> str:
         ]
         if len(hl):
             lines.append(f"final half-length l = {hl[-1]:.6g}; dipole eigenvalues = {np.array2string(eig[-1], precision=5)}")
+        if last is not None:
+            lines.append(_shape_line(last, f["mesh/triangles"][:], str(a["scene"])))
         if "blowup_cause" in a:
             lines.append(f"blew up at strain {a['blowup_strain']:.4g}: {a['blowup_cause']}")
+        if "checkpoint" in f:
+            c = f["checkpoint"].attrs
+            resume = "; continue with: warpsheet run --resume " + str(path) if a.get("status") in ("running", "interrupted") else ""
+            lines.append(f"checkpoint: step {c['step']}, strain {c['strain']:.4g}, {c['frames']} frames{resume}")
         lines.append("active terms: " + "; ".join(a.get("active_terms", [])))
         lines.extend(f"left out: {s}" for s in a.get("left_out", []) if s)
         lines.append("scene:")
         lines.extend("  " + s for s in str(a["scene"]).strip().splitlines())
     return "\n".join(lines)
+
+
+def _shape_line(positions, triangles, scene_text: str) -> str:
+    """The classifier's name for the last frame's shape (see warpsheet/classify.py)."""
+    from .classify import classify
+
+    try:
+        axis = Scene.from_dict(Scene.parse_toml_text(scene_text)).stretching_axis
+        name, feat = classify(positions, axis=axis, triangles=triangles)
+    except (ValueError, SceneError) as exc:
+        return f"shape of the last frame: not classified ({exc})"
+    return (f"shape of the last frame: {name} (central cut: {len(feat['lobes'])} curvature lobes, turning "
+            f"{feat['total_turning']:.2f} rad, mirror symmetry {feat['mirror_symmetry']:.2f}, "
+            f"deviation from flat {feat['deviation']:.3f})")

@@ -9,7 +9,6 @@ skipped and why. `Model.velocity(x, v)` is the right-hand side dx/dt = v(x).
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import warp as wp
@@ -19,6 +18,7 @@ from kernels._types import types_for
 
 from .mesh import SheetMesh
 from .scene import Scene
+from .stokeslet_sum import StokesletSum
 
 BENDING_PREFACTOR = 1.5 * math.sqrt(3.0)  # k_b = (3 sqrt 3 / 2) KB
 # Hash-grid cells (hashed, so a sheet larger than the grid only adds candidates);
@@ -36,7 +36,8 @@ def warp_scalar(precision: str):
 class Model:
     """Static data and force terms for a batch of sheets on one mesh."""
 
-    def __init__(self, scenes: list[Scene], mesh: SheetMesh, device: str | None = None, cpu_threads: int = 1):
+    def __init__(self, scenes: list[Scene], mesh: SheetMesh, device: str | None = None, cpu_threads: int = 1,
+                 stokeslet_method: str = "auto"):
         if not scenes:
             raise ValueError("a model needs at least one scene")
         first = scenes[0]
@@ -56,10 +57,9 @@ class Model:
         # Threads pay only when each has enough targets to amortise the launch.
         big_enough = self.n_sheets * self.n_nodes >= MIN_NODES_PER_THREAD * cpu_threads
         self.cpu_threads = max(1, int(cpu_threads)) if self.device.is_cpu and big_enough else 1
-        self._pool = ThreadPoolExecutor(self.cpu_threads) if self.cpu_threads > 1 else None
-        if self._pool is not None:
-            # Load before threads launch it: concurrent first launches would compile twice.
-            wp.load_module(stokeslet.build(self.scalar).node_velocity.module, device=self.device)
+        # The Stokeslet sum picks its path (CPU SIMD blocks, CUDA tiles, ...) and owns the thread split.
+        self.stokeslet_sum = StokesletSum(self.scalar, self.n_sheets, mesh.vertices, self.kappa, self.device,
+                                          cpu_threads=self.cpu_threads, method=stokeslet_method)
 
         dev, s = self.device, self.scalar
         dm_inv, area0 = mesh.reference_frames
@@ -137,26 +137,11 @@ class Model:
         self.forces(x, f)
         self.node_velocity(x, f, v)
 
-    def node_velocity(self, x, f, v, far_cut: float | None = None) -> None:
-        """Stokeslet sum at the nodes; on the CPU split over `cpu_threads` target ranges."""
-        cut = self.scalar(self.stokeslet.far_cut if far_cut is None else far_cut)
-        in_plane = 1 if self.stiff else 0
-
-        def launch(start, count):
-            wp.launch(
-                self.stokeslet.node_velocity,
-                dim=(self.n_sheets, count),
-                inputs=[x, f, self.n_nodes, start, self.scalar(self.kappa), cut, self.gradient, self.rate, in_plane, v],
-                device=self.device,
-            )
-
-        if self._pool is None:
-            launch(0, self.n_nodes)
-            return
-        bounds = np.linspace(0, self.n_nodes, self.cpu_threads + 1).astype(int)
-        jobs = [self._pool.submit(launch, a, b - a) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        for job in jobs:
-            job.result()
+    def node_velocity(self, x, f, v, far_cut: float | None = None, method: str | None = None) -> None:
+        """Stokeslet sum plus background flow at the nodes (y zeroed for stiff sheets).
+        method: a `stokeslet_sum.METHODS` path, default the model's; far_cut: k r past which
+        pairs take the plain Stokeslet (default: exact for the precision; 1e30 = never)."""
+        self.stokeslet_sum(x, f, self.gradient, self.rate, 1 if self.stiff else 0, v, far_cut=far_cut, method=method)
 
     # -- diagnostics ----------------------------------------------------------
 

@@ -25,7 +25,7 @@ FLOWS = {
     "shear": np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
 }
 PRECISIONS = ("float64", "float32")
-INTEGRATORS = ("rk4",)
+INTEGRATORS = ("rk4", "dopri5", "bs32")
 
 
 class SceneError(ValueError):
@@ -66,16 +66,23 @@ class Scene:
     sigma: float = 0.06  # Lennard-Jones range (cut-off)
     exclusion_rings: int = 3  # node pairs this close in the mesh graph do not repel
     kappa_lmin: float = 2.1842  # regularisation: kappa * l_min
-    dt: Any = "auto"  # strain per step, or "auto" = min(dt_factor * ca * l_min, dt_max)
+    dt: Any = "auto"  # strain per step, or "auto" (see step_size); the first step of adaptive integrators
     dt_factor: float = 0.1
     dt_max: float = 5e-4
+    # Bending limit of the auto rule: dt <= dt_bending_factor * ca * l_min^3 / kb (strain).
+    # Linear RK4 stability is 0.22 l_min^3 / kb in time units (docs/accuracy.md); 0.1 halves it.
+    dt_bending_factor: float = 0.1
     strain: float = 10.0  # total strain to run
-    integrator: str = "rk4"
-    initial: str = "rest"  # rest | RUN.h5 (last frame) | RUN.h5@STRAIN
+    integrator: str = "rk4"  # rk4 (fixed dt) | dopri5 | bs32 (adaptive, error-controlled)
+    rtol: float = 1e-6  # adaptive integrators: relative tolerance per node and step
+    atol: float = 1e-8  # adaptive integrators: absolute tolerance (lengths in a)
+    initial: str = "rest"  # rest | RUN.h5 (last frame) | RUN.h5@STRAIN | mode:STABILITY.h5#K (perturb = amplitude)
     perturb: float = 1e-3  # out-of-plane random perturbation amplitude (flexible sheets)
     perturb_inplane: float = 0.0  # in-plane random perturbation amplitude
     seed: int = 0
     output_every: float = 0.1  # strain between saved frames
+    checkpoint_every: int = 10000  # steps between checkpoints in the run file; 0 = off
+    checkpoint_seconds: float = 120.0  # wall-time seconds between checkpoints; 0 = off
     steady_tol: float = 1e-4  # relative change of l and largest dipole eigenvalue per window; 0 = off
     steady_window: float = 1.0  # strain window of the steady test
     max_half_length: float = 10.0  # stop as "unbounded" when the half-length passes this
@@ -98,16 +105,26 @@ class Scene:
             _check_number("dt", self.dt, lo=0.0, hi=1.0, lo_open=True, allowed='"auto" or a strain step in (0, 1]')
         _check_number("dt_factor", self.dt_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]")
         _check_number("dt_max", self.dt_max, lo=0.0, hi=1.0, lo_open=True, allowed="a number in (0, 1]")
+        _check_number("dt_bending_factor", self.dt_bending_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]")
         _check_number("strain", self.strain, lo=0.0, hi=1e6, lo_open=True, allowed="a number in (0, 1e6]")
         if self.integrator not in INTEGRATORS:
             _fail("integrator", self.integrator, " or ".join(INTEGRATORS))
-        if not isinstance(self.initial, str) or not (self.initial == "rest" or _initial_file(self.initial)):
-            _fail("initial", self.initial, '"rest", "RUN.h5" or "RUN.h5@STRAIN"')
+        _check_number("rtol", self.rtol, lo=0.0, hi=0.1, lo_open=True, allowed="a relative tolerance in (0, 0.1]")
+        _check_number("atol", self.atol, lo=0.0, hi=0.1, allowed="an absolute tolerance in [0, 0.1]")
+        if not isinstance(self.initial, str) or not (
+            self.initial == "rest" or _initial_file(self.initial) or _initial_mode(self.initial)
+        ):
+            _fail("initial", self.initial, '"rest", "RUN.h5", "RUN.h5@STRAIN" or "mode:STABILITY.h5#K"')
+        if _initial_mode(self.initial) and self.stiff:
+            _fail("initial", self.initial, "a run file or rest for a stiff sheet (an out-of-plane mode needs finite kb)")
         _check_number("perturb", self.perturb, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
         _check_number("perturb_inplane", self.perturb_inplane, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
         if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
             _fail("seed", self.seed, "an integer >= 0")
         _check_number("output_every", self.output_every, lo=0.0, lo_open=True, allowed="a strain interval > 0")
+        if not _is_int(self.checkpoint_every) or self.checkpoint_every < 0:
+            _fail("checkpoint_every", self.checkpoint_every, "a number of steps >= 0 (0 = off)")
+        _check_number("checkpoint_seconds", self.checkpoint_seconds, lo=0.0, allowed="a number of seconds >= 0 (0 = off)")
         _check_number("steady_tol", self.steady_tol, lo=0.0, hi=1.0, allowed="a number from 0 (off) to 1")
         _check_number("steady_window", self.steady_window, lo=0.0, lo_open=True, allowed="a strain window > 0")
         _check_number("max_half_length", self.max_half_length, lo=1.0, lo_open=True, allowed="a length > 1")
@@ -136,14 +153,20 @@ class Scene:
         """Unit eigenvector of the largest strain-rate eigenvalue (z for the extensional flows)."""
         sym = 0.5 * (self.velocity_gradient + self.velocity_gradient.T)
         w, v = np.linalg.eigh(sym)
-        axis = v[:, np.argmax(w)]
+        # eigh sorts ascending; the last column breaks ties (biaxial: x and z) towards z.
+        axis = v[:, -1]
         return axis * np.sign(axis[np.argmax(np.abs(axis))])
 
     def step_size(self, l_min: float) -> float:
-        """Strain per RK4 step: explicit dt, else min(dt_factor * ca * l_min, dt_max)."""
+        """Strain per RK4 step: explicit dt, else the smallest of the elastic scale
+        dt_factor * ca * l_min, the cap dt_max and, for flexible sheets, the bending
+        scale dt_bending_factor * ca * l_min^3 / kb (time scales times ca = strain)."""
         if self.dt != "auto":
             return float(self.dt)
-        return min(self.dt_factor * self.ca * l_min, self.dt_max)
+        dt = min(self.dt_factor * self.ca * l_min, self.dt_max)
+        if not self.stiff:
+            dt = min(dt, self.dt_bending_factor * self.ca * l_min**3 / self.kb)
+        return dt
 
     def kappa(self, l_min: float) -> float:
         return self.kappa_lmin / l_min
@@ -151,6 +174,10 @@ class Scene:
     def initial_source(self) -> tuple[Path, float | None] | None:
         """(run file, strain or None for the last frame) of a file initial state; None for rest."""
         return _initial_file(self.initial)
+
+    def initial_mode(self) -> tuple[Path, int] | None:
+        """(stability file, mode index) of a mode-seeded initial state (`mode:FILE.h5#K`); else None."""
+        return _initial_mode(self.initial)
 
     # -- (de)serialisation --------------------------------------------------
 
@@ -277,6 +304,11 @@ def _initial_file(value: str):
     except ValueError:
         return None
     return Path(m.group(1)), strain
+
+
+def _initial_mode(value: str):
+    m = re.fullmatch(r"mode:(.+\.h5)#(\d+)", value) if isinstance(value, str) else None
+    return None if m is None else (Path(m.group(1)), int(m.group(2)))
 
 
 def _is_int(v) -> bool:

@@ -1,0 +1,437 @@
+"""Every figure of docs/reproduction.md, from the run files and results tables that
+examples/reproduction/run_all.sh writes (a figure whose data is missing is skipped
+with a message). Each figure names the mesh and the device that made its runs.
+
+    python examples/reproduction/make_figures.py --data out/reproduction --figures docs/figures
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import sys
+from pathlib import Path
+
+import h5py
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from warpsheet.field import load_state, plane_field, write_field  # noqa: E402
+from warpsheet.permeation import fitted_order, permeation, trend  # noqa: E402
+from warpsheet.ramp import load_manifest, plot_branches  # noqa: E402
+from warpsheet.sweep import read_table  # noqa: E402
+
+SHAPE_COLOURS = {"flat": "tab:blue", "taco": "tab:orange", "S": "tab:green", "M": "tab:red", "heart": "tab:pink",
+                 "double S": "tab:olive", "roll": "tab:purple", "other": "tab:gray", "unclassified": "black"}
+FIELD_SHAPES = ("flat", "taco", "S")
+RAMP_COLOURS = {"up": "tab:blue", "down": "tab:red"}
+RELAX = 0.1  # strain each carried shape is advanced before its permeation is measured
+
+
+def device_note(paths) -> str:
+    """'mesh n=8, cpu' from the run files (all runs of a figure share them)."""
+    ns, devices = set(), set()
+    for p in paths:
+        with h5py.File(p, "r") as f:
+            devices.add(str(f.attrs.get("device", "?")))
+            n_nodes = f["mesh/reference"].shape[0]
+        ns.add(int(round((-2 + np.sqrt(4 + 8 * (n_nodes - 1))) / 4)))  # N = 2n^2 + 2n + 1
+    return f"mesh n={','.join(map(str, sorted(ns)))}, {'/'.join(sorted(devices))} (2 shared cores)"
+
+
+def series(path):
+    with h5py.File(path, "r") as f:
+        return (f["observables/strain"][:], f["observables/half_length"][:], f["observables/dipole_eigenvalues"][:, -1],
+                f["trajectory/positions"][-1], f["mesh/triangles"][:])
+
+
+def cross_section(ax, x, triangles, colour="k", scale=1.0, offset=(0.0, 0.0)):
+    """The cut of the sheet by the plane across the stretching axis at its middle (x-y)."""
+    from warpsheet.field import plane_trace
+
+    z = x[:, 2]
+    seg = plane_trace(x, triangles, axis=2, offset=0.5 * (z.max() + z.min()) + 1e-9)
+    for a, b in seg:
+        ax.plot([offset[0] + scale * a[0], offset[0] + scale * b[0]], [offset[1] + scale * a[1], offset[1] + scale * b[1]],
+                "-", color=colour, lw=1.2)
+
+
+def square_limits(ax, x):
+    """Equal axes around the cross-section, wide enough to show a flat one as flat."""
+    r = 1.1 * max(np.abs(x[:, [0, 1]]).max(), 0.3)
+    ax.set_xlim(-r, r)
+    ax.set_ylim(-r, r)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=6)
+
+
+def ramps_by(data: Path, sweep: str, key: str):
+    """{value of key (from the step rows): [RampResult, ...]} for every ramp of a sweep."""
+    out = {}
+    for d in sorted(glob.glob(str(data / sweep / "ramps" / "*"))):
+        res = load_manifest(d)
+        if res is None or not res.steps:
+            print(f"  skipping unfinished ramp {d}", file=sys.stderr)
+            continue
+        out.setdefault(res.steps[0].row[key], []).append(res)
+    return out
+
+
+def all_paths(results):
+    return [s.path for r in results for s in r.steps if Path(s.path).is_file()]
+
+
+# -- figures ---------------------------------------------------------------------------
+
+
+def stiff_bifurcation(data, figs):
+    groups = ramps_by(data, "stiff_ramps", "c")
+    if not groups:
+        return None
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.8), dpi=150, sharey=True)
+    lines = []
+    ext_table = data / "stiff_extensions" / "results.h5"
+    ext = read_table(ext_table) if ext_table.is_file() else {}
+    extensions = [{k: v[i] for k, v in ext.items()} for i in range(len(ext.get("run_id", [])))]
+    for ax, (c, results) in zip(np.atleast_1d(axes), sorted(groups.items())):
+        results = sorted(results, key=lambda r: r.spec.name, reverse=True)  # up first
+        plot_branches(ax, results, labels=[{"up": "from rest (Ca up)", "down": "from l=6 (Ca down)"}[r.spec.name] for r in results],
+                      colors=[RAMP_COLOURS[r.spec.name] for r in results])
+        ax.set_title(f"stiff sheet, c = {c:g}", fontsize=9)
+        for row in extensions:
+            if row["c"] == c and row["status"] == "finished":
+                colour = RAMP_COLOURS[row["run_id"].split("_")[0]]
+                y = row["half_length"] if row["stop_reason"] != "unbounded" else 0.97
+                ax.plot(row["ca"], y, "x", color=colour, ms=7, mew=1.5,
+                        transform=ax.transData if row["stop_reason"] != "unbounded" else ax.get_xaxis_transform())
+                lines.append(f"c={c:g} {row['run_id']} continued {row['strain']:.3g} more strain: {row['stop_reason']}, "
+                             f"l={row['half_length']:.4g}")
+        for r in results:
+            for b in r.brackets:
+                lines.append(f"c={c:g} {r.spec.name}: Ca in [{b.lo:.4g}, {b.hi:.4g}] ({b.bisections} bisections; "
+                             f"{b.from_outcome} -> {b.to_outcome})")
+    np.atleast_1d(axes)[0].legend(fontsize=7, loc="upper left")
+    note = device_note([p for rs in groups.values() for p in all_paths(rs)])
+    fig.suptitle(f"l_s against Ca (triangles: ran away past l=20; open: not settled by strain 30; small dots: bisection "
+                 f"runs; x: those continued 40 more strain; shaded: brackets) - {note}", fontsize=7)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / "stiff_bifurcation.png")
+    plt.close(fig)
+    return lines
+
+
+def transients(data, figs):
+    t = _table(data / "transients")
+    if t is None:
+        return None
+    fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=150)
+    styles = {0.25: "tab:blue", 0.35: "tab:red"}
+    lines = []
+    for i in np.argsort(t["ca"]):
+        s, l, _, _, _ = series(t["run_file"][i])
+        start = "rest" if t["initial"][i] == "rest" else "stretched (l=6)"
+        ax.plot(s, l, "-" if start == "rest" else "--", color=styles.get(t["ca"][i], "k"),
+                label=f"Ca={t['ca'][i]:g}, from {start}")
+        lines.append(f"Ca={t['ca'][i]:g} from {start}: l_s={t['half_length'][i]:.4g} ({t['stop_reason'][i]} at strain "
+                     f"{t['strain'][i]:.3g})")
+    ax.set_xlabel("strain")
+    ax.set_ylabel("half-length l")
+    ax.legend(fontsize=7)
+    ax.set_title(f"stiff sheet c=1e-5: transients - {device_note(t['run_file'])}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(figs / "transients.png")
+    plt.close(fig)
+    return lines
+
+
+def _table(directory: Path):
+    path = directory / "results.h5"
+    if not path.is_file():
+        print(f"  no table {path}", file=sys.stderr)
+        return None
+    t = read_table(path)
+    ok = t["status"] != "failed"
+    return {k: v[ok] for k, v in t.items()}
+
+
+def flexible_ca025(data, figs):
+    t = _table(data / "flexible_ca025")
+    if t is None:
+        return None
+    order = np.argsort(-t["kb"])
+    fig = plt.figure(figsize=(11, 6.6), dpi=150)
+    grid = fig.add_gridspec(2, 2 * len(order))
+    ax_l, ax_d = fig.add_subplot(grid[0, :len(order)]), fig.add_subplot(grid[0, len(order):])
+    lines = []
+    for k, i in enumerate(order):
+        s, l, dmax, x, tri = series(t["run_file"][i])
+        label = f"KB={t['kb'][i]:g}"
+        ax_l.plot(s, l, label=label)
+        ax_d.plot(s, dmax, label=label)
+        ax = fig.add_subplot(grid[1, 2 * k:2 * k + 2])
+        cross_section(ax, x, tri, colour=SHAPE_COLOURS.get(t["shape"][i], "k"))
+        square_limits(ax, x)
+        ax.set_title(f"{label}: {t['shape'][i]}\nl_s={t['half_length'][i]:.3f} ({t['stop_reason'][i]})", fontsize=8)
+        ax.tick_params(labelsize=6)
+        lines.append(f"KB={t['kb'][i]:g}: {t['shape'][i]}, l={t['half_length'][i]:.4g}, largest dipole eigenvalue "
+                     f"{t['dipole_eigenvalues'][i, -1]:.4g}, stop {t['stop_reason'][i]} at strain {t['strain'][i]:.3g}")
+    ax_l.set_xlabel("strain")
+    ax_l.set_ylabel("half-length l")
+    ax_d.set_xlabel("strain")
+    ax_d.set_ylabel("largest dipole eigenvalue")
+    ax_l.legend(fontsize=7)
+    fig.suptitle(f"flexible neo-Hookean sheets, Ca = 0.25, from rest + 1e-3 perturbation; bottom: cross-sections "
+                 f"(x-y) at mid-length - {device_note(t['run_file'])}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(figs / "flexible_ca025.png")
+    plt.close(fig)
+    return lines
+
+
+def above_critical(data, figs):
+    t = _table(data / "flexible_above_critical")
+    if t is None:
+        return None
+    fig, (ax_l, ax_d, ax_x) = plt.subplots(1, 3, figsize=(12, 3.6), dpi=150)
+    lines = []
+    for i in range(len(t["kb"])):
+        s, l, dmax, x, tri = series(t["run_file"][i])
+        label = "stiff" if np.isinf(t["kb"][i]) else f"KB={t['kb'][i]:g}"
+        ax_l.plot(s, l, label=label)
+        ax_d.plot(s, dmax, label=label)
+        if not np.isinf(t["kb"][i]):
+            cross_section(ax_x, x, tri, colour=SHAPE_COLOURS.get(t["shape"][i], "k"))
+            square_limits(ax_x, x)
+            ax_x.set_title(f"{label} final cross-section: {t['shape'][i]}", fontsize=8)
+        lines.append(f"{label}: {t['stop_reason'][i]} at strain {t['strain'][i]:.3g}, l={t['half_length'][i]:.4g}, "
+                     f"shape {t['shape'][i]}, largest dipole eigenvalue {t['dipole_eigenvalues'][i, -1]:.4g}")
+    for ax, name in ((ax_l, "half-length l"), (ax_d, "largest dipole eigenvalue")):
+        ax.set_xlabel("strain")
+        ax.set_ylabel(name)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Ca = 0.4 from rest, neo-Hookean - {device_note(t['run_file'])}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(figs / "above_critical.png")
+    plt.close(fig)
+    return lines
+
+
+def shape_map(data, figs, sweep, title, name):
+    t = _table(data / sweep)
+    if t is None:
+        return None
+    cas, kbs = np.unique(t["ca"]), np.unique(t["kb"])[::-1]
+    fig, ax = plt.subplots(figsize=(1.9 * len(kbs) + 1.5, 1.7 * len(cas) + 1.2), dpi=150)
+    lines = []
+    for i in range(len(t["ca"])):
+        col, row = list(kbs).index(t["kb"][i]), list(cas).index(t["ca"][i])
+        _, _, _, x, tri = series(t["run_file"][i])
+        span = max(np.abs(x[:, [0, 1]]).max(), 1e-9)
+        colour = SHAPE_COLOURS.get(t["shape"][i], "k")
+        cross_section(ax, x, tri, colour=colour, scale=0.38 / span, offset=(col, row))
+        ax.text(col, row - 0.42, f"{t['shape'][i]}  l={t['half_length'][i]:.2f}" +
+                ("" if t["stop_reason"][i] == "steady" else f"\n({t['stop_reason'][i]})"), ha="center", va="top",
+                fontsize=6, color=colour)
+        lines.append(f"Ca={t['ca'][i]:g}, KB={t['kb'][i]:g}: {t['shape'][i]}, l={t['half_length'][i]:.3g}, "
+                     f"{t['stop_reason'][i]} at strain {t['strain'][i]:.3g}")
+    ax.set_xticks(range(len(kbs)), [f"{k:g}" for k in kbs])
+    ax.set_yticks(range(len(cas)), [f"{c:g}" for c in cas])
+    ax.set_xlim(-0.6, len(kbs) - 0.4)
+    ax.set_ylim(-0.75, len(cas) - 0.4)
+    ax.set_xlabel("KB (bending parameter)")
+    ax.set_ylabel("Ca")
+    ax.set_title(f"{title}\ncross-sections at mid-length, each scaled to its cell - {device_note(t['run_file'])}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(figs / name)
+    plt.close(fig)
+    return lines
+
+
+def flexible_bifurcation(data, figs):
+    groups = ramps_by(data, "flexible_ramps", "kb")
+    if not groups:
+        return None
+    keys = sorted(groups, reverse=True)
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.6 * len(keys), 3.6), dpi=150, sharey=True)
+    lines = []
+    for ax, kb in zip(np.atleast_1d(axes), keys):
+        results = sorted(groups[kb], key=lambda r: r.spec.name, reverse=True)
+        plot_branches(ax, results, labels=[{"up": "from rest", "down": "from l=6"}[r.spec.name] for r in results],
+                      colors=[RAMP_COLOURS[r.spec.name] for r in results], show_refine=False)
+        for r in results:
+            for s in r.steps:
+                if s.outcome == "bounded" and s.role != "prestretch":
+                    wrinkled = s.row.get("shape") not in ("flat", "unclassified", "")
+                    ax.plot(s.value, s.row["half_length"], "*" if wrinkled else "o", ms=9 if wrinkled else 3,
+                            mfc=SHAPE_COLOURS.get(s.row.get("shape"), "k"), mec="k", mew=0.4, zorder=5)
+                    lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.row.get('shape')}, "
+                                 f"l={s.row['half_length']:.3g} ({s.row.get('stop_reason')})")
+                elif s.role != "prestretch":
+                    lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.outcome}")
+            for b in r.brackets:
+                lines.append(f"KB={kb:g} {r.spec.name}: branch end Ca in [{b.lo:.3g}, {b.hi:.3g}]")
+        ax.set_title(f"c=1e-5, KB={kb:g}", fontsize=9)
+    handles = [plt.Line2D([], [], marker="*" if k != "flat" else "o", ls="", mfc=v, mec="k", label=k)
+               for k, v in SHAPE_COLOURS.items() if k in ("flat", "taco", "S", "M", "roll", "other")]
+    np.atleast_1d(axes)[-1].legend(handles=handles, fontsize=6, loc="upper left")
+    note = device_note([p for rs in groups.values() for p in all_paths(rs)])
+    fig.suptitle(f"flexible sheets: l_s against Ca; stars: wrinkled, circles: flat - {note}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(figs / "flexible_bifurcation.png")
+    plt.close(fig)
+    return lines
+
+
+def pick_states(data) -> dict:
+    """A steady (or final) run file per shape name in FIELD_SHAPES, from any table."""
+    found = {}
+    for table in sorted(glob.glob(str(data / "*" / "results.h5"))):
+        t = read_table(table)
+        for shape in FIELD_SHAPES:
+            if shape in found:
+                continue
+            ok = np.flatnonzero((t["shape"] == shape) & (t["status"] == "finished") & (t["kb"] < np.inf))
+            if shape == "flat":  # a flexible sheet that stayed flat
+                ok = np.flatnonzero((t["shape"] == "flat") & (t["status"] == "finished"))
+            if len(ok):
+                steady = [i for i in ok if t["stop_reason"][i] == "steady"]
+                found[shape] = str(t["run_file"][(steady or list(ok))[0]])
+    return found
+
+
+def fields(data, figs):
+    states = pick_states(data)
+    if not states:
+        return None
+    fig, axes = plt.subplots(1, len(states), figsize=(4.2 * len(states), 3.8), dpi=150)
+    lines = []
+    for ax, (shape, path) in zip(np.atleast_1d(axes), states.items()):
+        state = load_state(path)
+        z = state.positions[:, 2]
+        offset = 0.5 * (z.max() + z.min())
+        field = plane_field(state, axis=2, offset=offset, resolution=101)
+        write_field(field, state, _mkdir(data / "fields") / f"{shape}_z0")  # the data (HDF5) and a plot of each
+        mag = field.magnitude / state.scene.ca
+        im = ax.imshow(mag, origin="lower", extent=(field.u[0], field.u[-1], field.v[0], field.v[-1]), cmap="viridis")
+        for a, b in field.trace:
+            ax.plot([a[0], b[0]], [a[1], b[1]], "w-", lw=1.5)
+        fig.colorbar(im, ax=ax, shrink=0.8, label="|v| / (rate a)")
+        ax.set_title(f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, strain {state.strain:.3g}\n"
+                     f"{Path(path).parent.name[:28]}/{Path(path).name[:30]}", fontsize=6)
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        inside = _inside_fold(field)
+        lines.append(f"{shape}: {path} (strain {state.strain:.3g}); |v|/rate on the plane from {mag.min():.3g} to "
+                     f"{mag.max():.3g}; {inside}")
+    fig.suptitle(f"velocity magnitude on the plane across the stretching axis at mid-length - "
+                 f"{device_note(states.values())}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(figs / "fields.png")
+    plt.close(fig)
+    return lines
+
+
+def _inside_fold(field) -> str:
+    """Mean |v| within 0.2 of the sheet against the background flow's |v| there (screening measure)."""
+    trace = field.trace.reshape(-1, 3)
+    if not len(trace):
+        return "no trace"
+    from scipy.spatial import cKDTree
+
+    pts = field.points.reshape(-1, 3)
+    d, _ = cKDTree(trace[:, :2]).query(pts[:, :2])
+    near = d < 0.2
+    v = np.linalg.norm(field.velocity.reshape(-1, 3), axis=1)
+    v_inf = np.linalg.norm(field.velocity.reshape(-1, 3) - field.disturbance.reshape(-1, 3), axis=1)
+    return f"near the sheet (<0.2 a): mean |v| = {v[near].mean():.3g} vs background {v_inf[near].mean():.3g} (x rate a)"
+
+
+def _mkdir(p: Path) -> Path:
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def permeation_figure(data, figs):
+    t = _table(data / "flexible_ca025")
+    if t is None:
+        return None
+    lines = []
+    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(9.5, 3.6), dpi=150)
+    taco = None
+    for i in np.argsort(-t["kb"]):
+        state = load_state(t["run_file"][i])
+        p = permeation(state.scene, state.mesh, state.positions, state.forces)
+        ax_s.bar(f"{t['kb'][i]:g}\n{t['shape'][i]}", p.mean_abs / p.rate, color=SHAPE_COLOURS.get(t["shape"][i], "k"))
+        lines.append(f"KB={t['kb'][i]:g} ({t['shape'][i]}, n={state.scene.mesh.n}): mean |w|/rate = {p.mean_abs / p.rate:.3g}")
+        if taco is None or t["shape"][i] == "taco":
+            taco = state
+    ax_s.set_ylabel("mean |n.(v_interp - v_S)| / (rate a)")
+    ax_s.set_title("final states, Ca=0.25 (run mesh)", fontsize=8)
+    sizes = (8, 12, 16, 20, 28)
+    carried = trend(taco, sizes=sizes)
+    rows = trend(taco, sizes=sizes, relax_strain=RELAX, progress=True)
+    n = [r["n"] for r in rows]
+    ax_t.loglog(n, [r["mean_abs"] / r["rate"] for r in rows], "o-", label=f"carried, then relaxed {RELAX:g} strain")
+    ax_t.loglog(n, [r["mean_abs"] / r["rate"] for r in carried], "s--", ms=4, label="carried only (mesh-scale force noise)")
+    ax_t.set_xticks(n, [str(k) for k in n])
+    ax_t.set_xlabel("mesh n")
+    ax_t.set_ylabel("mean |w| / (rate a)")
+    ax_t.legend(fontsize=7)
+    ax_t.set_title(f"{taco.path.name[:40]} ({taco.scene.mesh.n=}) on discs n; slope {fitted_order(rows):.2f} "
+                   f"(relaxed), {fitted_order(carried):.2f} (carried)", fontsize=7)
+    for r, c in zip(rows, carried):
+        lines.append(f"trend n={r['n']}: relaxed mean |w|/rate = {r['mean_abs'] / r['rate']:.4g} (area-weighted "
+                     f"{r['area_weighted'] / r['rate']:.4g}, max {r['max_abs'] / r['rate']:.4g}); carried only "
+                     f"{c['mean_abs'] / c['rate']:.4g}")
+    lines.append(f"fitted slope: relaxed {fitted_order(rows):.3f}, carried {fitted_order(carried):.3f}")
+    fig.suptitle(f"permeation error (forces and Stokeslet sums on the CPU) - runs {device_note(t['run_file'])}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(figs / "permeation.png")
+    plt.close(fig)
+    return lines
+
+
+FIGURES = {
+    "stiff_bifurcation": stiff_bifurcation,
+    "transients": transients,
+    "flexible_ca025": flexible_ca025,
+    "above_critical": above_critical,
+    "map_compact": lambda d, f: shape_map(d, f, "map_compact", "compact neo-Hookean sheets (from rest)", "map_compact.png"),
+    "map_stretched": lambda d, f: shape_map(d, f, "map_stretched", "initially stretched sheets (l=6), c=1e-5",
+                                            "map_stretched.png"),
+    "flexible_bifurcation": flexible_bifurcation,
+    "fields": fields,
+    "permeation": permeation_figure,
+}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default="out/reproduction")
+    p.add_argument("--figures", default="docs/figures")
+    p.add_argument("--only", nargs="*", choices=list(FIGURES), help="make only these figures")
+    args = p.parse_args(argv)
+    data, figs = Path(args.data), Path(args.figures)
+    figs.mkdir(parents=True, exist_ok=True)
+    summary = {}
+    for name, make in FIGURES.items():
+        if args.only and name not in args.only:
+            continue
+        print(f"figure {name}", file=sys.stderr)
+        lines = make(data, figs)
+        if lines is None:
+            print("  skipped (no data yet)", file=sys.stderr)
+            continue
+        summary[name] = lines
+        for line in lines:
+            print(f"  {line}")
+    (data / "figures_summary.json").write_text(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

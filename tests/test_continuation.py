@@ -1,0 +1,206 @@
+"""Pseudo-arclength continuation: the folds of an analytic S-curve through the same
+tracer that sheets use, the S-shaped l_s(Ca) of a coarse stiff sheet with an
+unstable middle branch that really separates the two stable ones, the branch
+file and plot, and clear errors for bad requests."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+import warpsheet as ws
+from warpsheet.cli import main
+from warpsheet.continuation import (ContinuationError, NoFoldError, load_branch, load_overlay, plot_branch,
+                                    save_branch, trace, trace_sheet)
+from warpsheet.observables import half_length
+from warpsheet.scene import SceneError
+
+A = 1.0  # S-curve p = y^3 - A y: folds at y = +-sqrt(A/3), p = -+2 (A/3)^1.5
+FOLD = 2.0 * (A / 3.0) ** 1.5
+
+
+class MixedSCurve:
+    """dy/dt = f(y, p) with an S-shaped branch in y1, slaved y2 and y3, seen through a
+    fixed rotation z = Q y so that every unknown takes part. Folds at p = +-FOLD;
+    the middle branch (|y1| < sqrt(A/3)) has one unstable mode."""
+
+    fd_step = 1e-7
+
+    def __init__(self):
+        rng = np.random.default_rng(3)
+        self.q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+
+    def f(self, y, p):
+        return np.array([p - y[0] ** 3 + A * y[0], -2.0 * y[1] + y[0] ** 2, -y[2] + y[0] * y[1]])
+
+    def residual(self, z, param):
+        return self.q @ self.f(self.q.T @ z, param[1])
+
+    def measure(self, z):
+        return float((self.q.T @ z)[0])
+
+    def state(self, y1):
+        y2 = y1**2 / 2
+        return self.q @ np.array([y1, y2, y1 * y2])
+
+
+@pytest.fixture(scope="module")
+def s_curve_branch():
+    problem = MixedSCurve()
+    y1 = np.roots([1, 0, -A, 1.0])  # p = -1: y^3 - y = -1, the one real root
+    y1 = float(y1[np.abs(y1.imag) < 1e-12].real[0])
+    return problem, trace(problem, "p", -1.0, 1.0, problem.state(y1), ds=0.05, ds_max=0.1, progress=False)
+
+
+def test_analytic_s_curve_folds_are_found_where_they_are(s_curve_branch):
+    _, branch = s_curve_branch
+    assert branch.stop_reason == "reached_end"
+    assert [f.kind for f in branch.folds] == ["max", "min"]
+    for fold, exact in zip(branch.folds, (FOLD, -FOLD)):
+        assert abs(fold.param - exact) < 1e-6
+        assert abs(fold.param - exact) <= fold.error  # the error estimate bounds the actual error
+        assert fold.error < 1e-4
+        assert fold.measure == pytest.approx(-np.sign(exact) * np.sqrt(A / 3), abs=1e-3)
+    # Every point is on the curve.
+    y1 = branch.measures
+    assert np.abs(branch.params - (y1**3 - A * y1)).max() < 1e-8
+
+
+def test_analytic_s_curve_stability_changes_at_the_folds(s_curve_branch):
+    _, branch = s_curve_branch
+    y1 = branch.measures
+    middle = np.abs(y1) < np.sqrt(A / 3) - 1e-3
+    outer = np.abs(y1) > np.sqrt(A / 3) + 1e-3
+    assert middle.sum() >= 3 and outer.sum() >= 6
+    assert np.all(branch.n_unstable[middle] == 1)
+    assert np.all(branch.n_unstable[outer] == 0)
+    assert np.all(branch.det_sign[middle] == 1) and np.all(branch.det_sign[outer] == -1)  # 3 eigenvalues
+    # The leading growth rate is df1/dy1 = A - 3 y1^2.
+    assert np.allclose(branch.leading_growth[middle], A - 3 * y1[middle] ** 2, atol=1e-6)
+
+
+def test_branch_file_plot_and_overlay(s_curve_branch, tmp_path):
+    problem, branch = s_curve_branch
+    save_branch(tmp_path / "b.h5", branch)
+    data = load_branch(tmp_path / "b.h5")
+    assert np.array_equal(data["param"], branch.params)
+    assert np.array_equal(data["n_unstable"], branch.n_unstable)
+    assert np.allclose(data["folds"]["param"], [f.param for f in branch.folds])
+    with pytest.raises(SceneError, match="exists"):
+        save_branch(tmp_path / "b.h5", branch)
+
+    ramp = tmp_path / "ramp.h5"
+    with h5py.File(ramp, "w") as f:
+        f["ramp/p"] = [-1.0, 0.0, 0.3]
+        f["ramp/half_length"] = [-1.32, -1.0, -0.85]
+        f["ramp"].attrs["direction"] = "up"
+    overlay = load_overlay(ramp, "p")
+    assert overlay["kind"] == "ramp up" and np.allclose(overlay["param"], [-1.0, 0.0, 0.3])
+    plot_branch(tmp_path / "b.png", branch, [overlay], title="S-curve")
+    assert (tmp_path / "b.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SceneError, match="no such file"):
+        load_overlay(tmp_path / "missing.h5", "p")
+
+
+@pytest.fixture(scope="module")
+def sheet_branch(cpu):
+    scene = ws.Scene(ca=0.3, c=1e-5, mesh=ws.MeshSpec(n=4), max_half_length=12)
+    return trace_sheet(scene, "ca", 0.3, 0.4, ds=0.05, ds_max=0.1, progress=False)
+
+
+def test_stiff_sheet_s_curve_has_two_folds_and_an_unstable_middle(sheet_branch):
+    branch, problem = sheet_branch
+    assert branch.stop_reason == "reached_end"
+    upper, lower = branch.folds
+    assert (upper.kind, lower.kind) == ("max", "min")
+    assert lower.param < upper.param  # bistable between the folds
+    assert upper.measure < lower.measure  # the compact branch ends first, the stretched one later
+    assert upper.error < 1e-4 and lower.error < 1e-4
+    k1, k2 = upper.index, lower.index
+    # Stable, then one mirror-symmetric unstable mode between the folds, then stable again.
+    assert np.all(branch.n_unstable_symmetric[:k1 - 1] == 0)
+    assert np.all(branch.n_unstable_symmetric[k1 + 2:k2 - 1] == 1)
+    assert np.all(branch.n_unstable_symmetric[k2 + 2:] == 0)
+    # The determinant changes sign at each fold.
+    assert branch.det_sign[k1 - 2] == -branch.det_sign[k1 + 2]
+    assert branch.det_sign[k2 - 2] == -branch.det_sign[k2 + 2]
+    # Every point is steady: Newton from it at the same Ca does not move.
+    mid = (k1 + k2) // 2
+    z = branch.states[mid]
+    assert np.abs(problem.residual(z, ("ca", branch.params[mid]))).max() < 1e-8
+
+
+def test_middle_branch_separates_compact_from_stretched(sheet_branch):
+    """Nudged along its unstable mode, a middle-branch state runs to the stretched side
+    one way and to the compact side the other, in RK4."""
+    branch, problem = sheet_branch
+    k = (branch.folds[0].index + branch.folds[1].index) // 2
+    ca, x_s = branch.params[k], problem.positions(branch.states[k])
+    problem.set_param("ca", ca)
+    q = problem._gauge_basis(x_s)
+    sym = problem._symmetric_basis(q)
+    lam, vecs = np.linalg.eig(sym.T @ problem.jacobian(x_s, q) @ sym)
+    j = int(np.argmax(lam.real))
+    assert lam[j].real > 0.05
+    mode = (q @ sym @ vecs[:, j].real).reshape(-1, 2)
+    mode /= np.abs(mode).max()
+    axis = problem.scene.stretching_axis
+    l_s = half_length(x_s, axis)
+    strain = 8.0  # grows by exp(lambda strain) ~ 2.6 in the linear regime
+    starts, ends = [], []
+    for sign in (+1, -1):
+        x0 = x_s.copy()
+        x0[:, [0, 2]] += sign * 1e-3 * mode
+        sim = ws.Simulation(problem.scene.replace(ca=float(ca), dt=4e-3), cpu_threads=1, positions=x0)
+        sim.step(round(strain / 4e-3))
+        starts.append(half_length(x0, axis) - l_s)
+        ends.append(half_length(sim.positions(), axis) - l_s)
+    assert ends[0] * ends[1] < 0  # to opposite sides
+    # Moving away at the predicted growth rate, not settling back.
+    for s0, e in zip(starts, ends):
+        assert e / s0 == pytest.approx(np.exp(lam[j].real * strain), rel=0.05)
+
+
+def test_unknown_parameter_and_empty_ranges_are_refused(cpu):
+    scene = ws.Scene(ca=0.3, mesh=ws.MeshSpec(n=4))
+    with pytest.raises(SceneError, match=r"--param 'eta'.*choose one of ca"):
+        trace_sheet(scene, "eta", 0.1, 0.2)
+    with pytest.raises(SceneError, match="kb = inf"):
+        trace_sheet(scene, "kb", 1e-3, 1e-2)
+    with pytest.raises(ContinuationError, match="two different"):
+        trace_sheet(scene, "ca", 0.2, 0.2)
+    with pytest.raises(SceneError, match=r"--from ca = -0.1"):
+        trace_sheet(scene, "ca", -0.1, 0.2)
+    with pytest.raises(SceneError, match=r"--to c = 2"):
+        trace_sheet(scene, "c", 0.0, 2.0)
+
+
+def test_range_without_a_fold_is_an_error_when_folds_are_required(cpu):
+    # A strongly hardening sheet: l_s grows monotonically with Ca.
+    scene = ws.Scene(ca=0.2, c=1e-2, mesh=ws.MeshSpec(n=4))
+    with pytest.raises(NoFoldError, match=r"no fold in this range.*monotonically"):
+        trace_sheet(scene, "ca", 0.2, 0.5, ds=0.1, ds_max=0.2, stability=False, require_folds=True, progress=False)
+    problem = MixedSCurve()
+    with pytest.raises(NoFoldError, match="--from 1 --to 2"):
+        trace(problem, "p", 1.0, 2.0, problem.state(1.3247), require_folds=True, progress=False, stability=False)
+
+
+def test_continue_command_exit_codes(tmp_path, cpu, capsys):
+    scene_file = tmp_path / "s.toml"
+    scene_file.write_text("ca = 0.2\nc = 1e-2\n[mesh]\nn = 4\n")
+    out = tmp_path / "b.h5"
+    assert main(["continue", str(scene_file), "--param", "nope", "--from", "0.1", "--to", "0.2"]) == 2
+    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.2", "--to", "0.2"]) == 2
+    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.2", "--to", "0.3", "--require-folds",
+                 "--no-stability", "--quiet", "--out", str(out)]) == 2
+    lines = [s for s in capsys.readouterr().err.splitlines() if s.startswith("warpsheet:")]
+    assert len(lines) == 3
+    assert "nope" in lines[0] and "two different" in lines[1] and "no fold" in lines[2]
+    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.2", "--to", "0.3", "--ds-max", "0.2",
+                 "--quiet", "--out", str(out)]) == 0
+    with h5py.File(out) as f:
+        assert f.attrs["param"] == "ca" and "scene" in f.attrs
+        assert f["branch/positions"].shape[1:] == (41, 3)
+        assert np.all(f["branch/n_unstable"][:] == 0)
+    assert out.with_suffix(".png").is_file()

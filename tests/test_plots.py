@@ -1,0 +1,83 @@
+"""Pictures of a run file: the plot, the snapshot and the movie have the size asked
+for and are not blank; bad outputs are refused with one line (exit code 2)."""
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import warpsheet as ws
+from warpsheet import cli, plots
+
+
+@pytest.fixture(scope="module")
+def run_file(tmp_path_factory, cpu):
+    path = tmp_path_factory.mktemp("plots") / "run.h5"
+    scene = ws.Scene(ca=0.3, kb=1e-3, strain=0.4, output_every=0.1, dt_max=2e-3, perturb=0.05, steady_tol=0.0,
+                     seed=2, mesh=ws.MeshSpec(n=4))
+    ws.Simulation(scene).run(out=path, progress=False)
+    return path
+
+
+def pixels(image) -> np.ndarray:
+    return np.asarray(image.convert("RGB"), dtype=np.float64)
+
+
+def assert_not_blank(rgb: np.ndarray):
+    # A blank (single-colour) picture has zero variance; a drawn figure has lines, text and a sheet.
+    assert rgb.std() > 10.0
+    assert len(np.unique(rgb.reshape(-1, 3), axis=0)) > 50
+
+
+def test_plot_size_and_content(run_file, tmp_path):
+    out = plots.plot(run_file, tmp_path / "plot.png")
+    with Image.open(out) as im:
+        assert im.size == plots.PLOT_SIZE
+        assert_not_blank(pixels(im))
+
+
+def test_snapshot_size_content_and_frame_choice(run_file, tmp_path):
+    first = plots.snapshot(run_file, tmp_path / "first.png", strain=0.0, size=(1200, 600), dpi=150)
+    last = plots.snapshot(run_file, tmp_path / "last.png")
+    with Image.open(first) as a, Image.open(last) as b:
+        assert a.size == (1200, 600) and b.size == plots.SNAPSHOT_SIZE
+        assert_not_blank(pixels(a))
+        assert_not_blank(pixels(b))
+    # The sheet is drawn in both panels: the left and right halves both hold coloured (non-grey) pixels.
+    rgb = pixels(Image.open(last))
+    colourful = (rgb.max(axis=2) - rgb.min(axis=2)) > 40
+    width = rgb.shape[1]
+    assert colourful[:, : width // 2].sum() > 100 and colourful[:, width // 2 :].sum() > 100
+    with pytest.raises(ws.SceneError, match="strain"):
+        plots.snapshot(run_file, tmp_path / "late.png", strain=5.0)
+
+
+def test_gif_movie_frames(run_file, tmp_path):
+    out = plots.movie(run_file, tmp_path / "movie.gif", every=2, size=(400, 200), dpi=50, progress=False)
+    with Image.open(out) as im:
+        assert im.size == (400, 200)
+        assert im.n_frames == 3  # frames 0, 2, 4 of 5
+        im.seek(im.n_frames - 1)
+        assert_not_blank(pixels(im))
+
+
+def test_mp4_needs_ffmpeg(run_file, tmp_path):
+    from matplotlib import animation
+
+    if animation.writers.is_available("ffmpeg"):
+        out = plots.movie(run_file, tmp_path / "movie.mp4", every=2, size=(400, 200), dpi=50, progress=False)
+        assert out.stat().st_size > 0
+    else:
+        with pytest.raises(ws.SceneError, match="ffmpeg"):
+            plots.movie(run_file, tmp_path / "movie.mp4")
+        assert not (tmp_path / "movie.mp4").exists()
+
+
+def test_command_line(run_file, tmp_path):
+    snap = tmp_path / "snap.png"
+    assert cli.main(["snapshot", str(run_file), "--strain", "0.2", "--out", str(snap)]) == 0
+    with Image.open(snap) as im:
+        assert im.size == plots.SNAPSHOT_SIZE
+    assert cli.main(["snapshot", str(run_file), "--out", str(snap)]) == 2  # exists, no --overwrite
+    assert cli.main(["plot", str(run_file), "--out", str(tmp_path / "plot.jpg")]) == 2  # unknown extension
+    assert cli.main(["movie", str(run_file), str(tmp_path / "movie.avi")]) == 2
+    assert cli.main(["plot", str(tmp_path / "missing.h5")]) == 2

@@ -1,0 +1,157 @@
+"""Steady-state detection (rotation about the stretching axis counts as steady) and
+quasi-static Ca ramps: continuation from the previous state, branch-end brackets
+narrowed by bisection, restarts after runaways, resumption without rerunning."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warpsheet as ws
+from warpsheet import mesh as meshes
+from warpsheet.field import elastic_forces
+from warpsheet.observables import dipole_eigenvalues, force_dipole, half_length
+from warpsheet.ramp import RampSpec, expand_values, load_manifest, run_ramp
+from warpsheet.simulation import SteadyState
+
+AXIS = np.array([0.0, 0.0, 1.0])
+
+
+def rotation(axis, angle):
+    """Rodrigues rotation matrix about a unit axis."""
+    k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+
+
+@pytest.fixture(scope="module")
+def wrinkled_state():
+    """An asymmetric, S-like bent and stretched disc with its real elastic + bending forces."""
+    mesh = meshes.disc(5)
+    x = mesh.vertices.copy()
+    x[:, 2] *= 1.4
+    x[:, 0] *= 0.8
+    x[:, 1] = 0.25 * np.sin(2.5 * x[:, 0]) + 0.05 * x[:, 2] * x[:, 0]
+    scene = ws.Scene(ca=0.25, kb=1e-3, phi0=0.0, mesh=ws.MeshSpec(n=5))
+    return x, elastic_forces(scene, mesh, x)
+
+
+def feed(detector, frames):
+    return [detector.update(half_length(x, AXIS), dipole_eigenvalues(force_dipole(x, f))) for x, f in frames]
+
+
+def test_rigidly_rotating_shape_counts_as_steady(wrinkled_state):
+    x, f = wrinkled_state
+    frames = [(x @ rotation(AXIS, 0.2 * k).T, f @ rotation(AXIS, 0.2 * k).T) for k in range(8)]
+    # The nodes really move: a test on positions would never call this steady.
+    assert np.abs(frames[-1][0] - frames[0][0]).max() > 0.2
+    verdicts = feed(SteadyState(tol=1e-9, window=4), frames)
+    assert verdicts[:4] == [False] * 4  # not before a full window
+    assert all(verdicts[4:])
+
+
+def test_rotation_about_another_axis_or_stretching_is_not_steady(wrinkled_state):
+    x, f = wrinkled_state
+    tilted = [(x @ rotation([1.0, 0.0, 0.0], 0.05 * k).T, f @ rotation([1.0, 0.0, 0.0], 0.05 * k).T) for k in range(8)]
+    assert not any(feed(SteadyState(tol=1e-4, window=4), tilted))
+    growing = [(x * [1.0, 1.0, 1.0 + 1e-3 * k], f) for k in range(8)]
+    assert not any(feed(SteadyState(tol=1e-4, window=4), growing))
+    # A change in a small dipole eigenvalue alone (l fixed) also keeps the state unsteady.
+    detector = SteadyState(tol=1e-4, window=2)
+    verdicts = [detector.update(1.5, [-0.3, -0.01 * (1 + 0.1 * k), 4.0]) for k in range(6)]
+    assert not any(verdicts)
+    assert not any(feed(SteadyState(tol=0.0, window=1), [(x, f)] * 4))  # tol = 0 turns it off
+
+
+def test_ramp_spec_from_table_and_ranges():
+    spec = RampSpec.from_dict({"name": "down", "ca": {"start": 0.4, "stop": 0.2, "step": 0.1}, "refine": 2, "strain": 5.0})
+    assert spec.parameter == "ca" and spec.values == (0.4, 0.3, 0.2)
+    assert spec.overrides == {"strain": 5.0} and spec.refine == 2
+    assert expand_values("0.1:0.3:0.1", "x") == [0.1, 0.2, 0.3]
+    assert expand_values("0.3,0.1", "x") == [0.3, 0.1]
+    with pytest.raises(ws.SceneError, match="exactly one scene field"):
+        RampSpec.from_dict({"ca": [0.1], "kb": [1.0]})
+    with pytest.raises(ws.SceneError, match="on_unbounded"):
+        RampSpec.from_dict({"ca": [0.1], "on_unbounded": "sometimes"})
+    with pytest.raises(ws.SceneError, match="step"):
+        expand_values({"start": 0.1, "stop": 0.3, "step": -0.1}, "ramp.ca")
+
+
+STIFF = dict(kb=float("inf"), strain=20.0, dt_max=2.5e-3, output_every=0.1, steady_tol=1e-4, max_half_length=4.0,
+             mesh=ws.MeshSpec(n=3))
+
+
+def test_up_ramp_brackets_the_end_of_the_compact_branch(tmp_path):
+    base = ws.Scene(ca=0.2, **STIFF)
+    spec = RampSpec(parameter="ca", values=(0.3, 0.6), refine=1, name="up")
+    result = run_ramp(base, spec, tmp_path / "up")
+    steps = result.ramp_steps()
+    assert result.complete and [s.value for s in steps] == [0.3, 0.6]
+    low, high = steps
+    assert low.initial == "rest" and low.row["stop_reason"] == "steady" and low.row["half_length"] > 1.1
+    assert high.initial == low.path  # continuation from the previous steady state
+    assert high.row["stop_reason"] == "unbounded" and high.row["half_length"] > base.max_half_length
+    (bracket,) = result.brackets
+    refine = [s for s in result.steps if s.role == "refine"]
+    assert len(refine) == 1 and refine[0].value == pytest.approx(0.45) and refine[0].initial == low.path
+    # The bisection run lands on the side it resembles, halving the bracket.
+    if refine[0].outcome == "unbounded":
+        assert (bracket.from_value, bracket.to_value) == (0.3, pytest.approx(0.45))
+    else:
+        assert (bracket.from_value, bracket.to_value) == (pytest.approx(0.45), 0.6)
+    assert bracket.to_outcome == "unbounded" and bracket.bisections == 1
+
+    # Resumable: a second call reuses every finished file and finds the same bracket.
+    mtimes = {s.path: Path(s.path).stat().st_mtime_ns for s in result.steps}
+    again = run_ramp(base, spec, tmp_path / "up")
+    assert {s.path: Path(s.path).stat().st_mtime_ns for s in again.steps} == mtimes
+    assert (again.brackets[0].lo, again.brackets[0].hi) == (bracket.lo, bracket.hi)
+    loaded = load_manifest(tmp_path / "up")
+    assert loaded.complete and [s.path for s in loaded.steps] == [s.path for s in result.steps]
+
+
+def test_down_ramp_from_a_stretched_state_restarts_after_runaways(tmp_path):
+    base = ws.Scene(ca=0.2, **STIFF)
+    spec = RampSpec(parameter="ca", values=(0.6, 0.2), stretch_to=2.5, stretch_ca=0.6, on_unbounded="restart", name="down")
+    result = run_ramp(base, spec, tmp_path / "down")
+    pre, high, low = result.steps
+    assert pre.role == "prestretch" and pre.row["half_length"] > 2.5 and pre.row["stop_reason"] == "unbounded"
+    assert high.initial == pre.path and high.outcome == "unbounded"
+    assert low.initial == pre.path  # restarted from the stretched state, not from the runaway
+    assert low.outcome == "bounded" and low.row["half_length"] < 2.0  # collapsed to the compact branch
+    (bracket,) = result.brackets
+    assert (bracket.from_value, bracket.to_value) == (0.6, 0.2)
+
+
+def _fake_runs(l_of_value):
+    """A stand-in for run_ramp's runner: the outcome is a given function of the value."""
+    from warpsheet.ramp import Step
+
+    made = []
+
+    def run(role, index, value, initial, path, **changes):
+        l_s = l_of_value(value)
+        row = {"status": "finished", "stop_reason": "unbounded" if l_s is None else "steady", "half_length": l_s or 99.0}
+        made.append(Step(role, index, value, str(path), initial, row))
+        return made[-1]
+
+    return run, made
+
+
+def test_bisection_drops_a_steep_continuous_change_and_keeps_a_jump(tmp_path):
+    from warpsheet.ramp import _bisect
+
+    spec = RampSpec(parameter="ca", values=(0.2, 0.3), refine=4, jump=0.15)
+    steep = lambda ca: 1.0 + 40.0 * (ca - 0.2) ** 2  # noqa: E731  continuous, 40% change over the step
+    run, made = _fake_runs(steep)
+    a, b = run("step", 0, 0.2, "rest", "a"), run("step", 1, 0.3, "a", "b")
+    assert _bisect(a, b, spec, tmp_path, run) is None
+    jump = lambda ca: 1.2 + ca if ca < 0.263 else None  # noqa: E731  runs away above 0.263
+    run, made = _fake_runs(jump)
+    a, b = run("step", 0, 0.2, "rest", "a"), run("step", 1, 0.3, "a", "b")
+    bracket = _bisect(a, b, spec, tmp_path, run)
+    assert bracket.lo < 0.263 < bracket.hi and bracket.hi - bracket.lo == pytest.approx(0.1 / 2**4)
+    assert bracket.bisections == 4 and bracket.to_outcome == "unbounded"
+    assert all(s.initial == "a" for s in made[2:])  # every bisection run starts where the off-branch step did

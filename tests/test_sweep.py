@@ -1,0 +1,125 @@
+"""Sweeps on a Dask LocalCluster (in-process workers): the results table, resumption
+without rerunning finished runs, rebuilding a lost table, failures recorded."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from warpsheet.cli import main
+from warpsheet.scene import SceneError
+from warpsheet.sweep import load_sweep, read_table
+
+SWEEP = """\
+kb = inf
+strain = 0.3
+output_every = 0.1
+steady_tol = 0.0
+[mesh]
+n = 3
+[grid]
+ca = [0.15, 0.3]
+"mesh.n" = [3, 4]
+"""
+
+
+def sweep(path, out, capsys):
+    code = main(["sweep", str(path), "--out", str(out), "--workers", "1", "--in-process", "--quiet"])
+    return code, capsys.readouterr().err
+
+
+def mtimes(out: Path) -> dict:
+    return {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.h5")}
+
+
+def test_grid_sweep_writes_table_and_resumes(tmp_path, capsys):
+    toml = tmp_path / "sweep.toml"
+    toml.write_text(SWEEP)
+    out = tmp_path / "out"
+    code, err = sweep(toml, out, capsys)
+    assert code == 0, err
+    t = read_table(out / "results.h5")
+    assert len(t["run_id"]) == 4
+    combos = sorted(zip(t["ca"].tolist(), t["mesh.n"].tolist()))
+    assert combos == [(0.15, 3), (0.15, 4), (0.3, 3), (0.3, 4)]
+    assert set(t["status"]) == {"finished"} and set(t["stop_reason"]) == {"strain"}
+    assert t["dipole_eigenvalues"].shape == (4, 3) and np.all(t["wall_time"] > 0)
+    assert np.all(t["strain"] == pytest.approx(0.3))
+    # Physics sanity: the stiff sheet stretches along the flow, more at the larger Ca.
+    for n in (3, 4):
+        l_low, l_high = (t["half_length"][(t["mesh.n"] == n) & (t["ca"] == ca)][0] for ca in (0.15, 0.3))
+        assert 1.0 < l_low < l_high
+    for path, l_s in zip(t["run_file"], t["half_length"]):
+        with h5py.File(path) as f:
+            assert f.attrs["status"] == "finished" and f["observables/half_length"][-1] == l_s
+    assert set(t["shape"]) <= {"flat", "unclassified"}
+
+    # Second invocation: nothing runs and no run file is touched.
+    before = mtimes(out)
+    code, err = sweep(toml, out, capsys)
+    assert code == 0 and "4 already finished (skipped), 0 to run" in err
+    assert mtimes(out) == before
+
+    # A lost table is rebuilt from the finished run files, still without running anything.
+    (out / "results.h5").unlink()
+    code, err = sweep(toml, out, capsys)
+    assert "4 already finished" in err and mtimes(out) == before
+    assert sorted(read_table(out / "results.h5")["run_id"]) == sorted(t["run_id"])
+
+    # A new grid axis whose one value the base already had renames nothing that ran: still all skipped.
+    toml.write_text(SWEEP + "seed = [0]\n")
+    code, err = sweep(toml, out, capsys)
+    assert "4 already finished (skipped), 0 to run" in err and mtimes(out) == before
+
+    # A run killed mid-way (file not finished) is run again; the finished ones are kept.
+    victim = next(iter(sorted(before)))
+    with h5py.File(out / "runs" / victim, "r+") as f:
+        f.attrs["status"] = "running"
+    code, err = sweep(toml, out, capsys)
+    assert "3 already finished (skipped), 1 to run" in err
+    after = mtimes(out)
+    assert after[victim] != before[victim] and all(after[k] == v for k, v in before.items() if k != victim)
+
+
+def test_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys):
+    toml = tmp_path / "sweep.toml"
+    toml.write_text(SWEEP.replace('"mesh.n" = [3, 4]', 'initial = ["rest", "missing.h5"]').replace("[0.15, 0.3]", "[0.3]"))
+    out = tmp_path / "out"
+    code, err = sweep(toml, out, capsys)
+    assert code == 1 and "failed" in err
+    t = read_table(out / "results.h5")
+    by_initial = {Path(i).name: k for k, i in enumerate(t["initial"])}
+    bad, good = by_initial["missing.h5"], by_initial["rest"]
+    assert t["status"][bad] == "failed" and "missing.h5" in t["error"][bad] and np.isnan(t["half_length"][bad])
+    assert t["status"][good] == "finished" and t["half_length"][good] > 1.0
+
+
+def test_sweep_file_errors_name_the_field(tmp_path):
+    def check(text, match):
+        path = tmp_path / "bad.toml"
+        path.write_text(text)
+        with pytest.raises(SceneError, match=match):
+            load_sweep(path)
+
+    check("[grid]\nspeed = [1, 2]\n", "grid.speed: not a scene field")
+    check("[grid]\nca = []\n", "grid.ca")
+    check("[grid]\nca = [0.1, -1.0]\n", r"grid point \(ca=-1.0\).*scene.ca")
+    check("[[ramp]]\nname = 'a'\n", "exactly one scene field")
+    check("[sweep]\ncolour = 1\n", "sweep.colour")
+
+
+def test_sweep_on_an_existing_scheduler(tmp_path, capsys):
+    import warp as wp
+    from dask.distributed import LocalCluster
+
+    wp.init()  # this process's Warp cache stays as it is when the in-process worker joins
+    toml = tmp_path / "sweep.toml"
+    toml.write_text(SWEEP.replace('"mesh.n" = [3, 4]', "").replace("[0.15, 0.3]", "[0.3]"))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
+        code = main(["sweep", str(toml), "--out", str(tmp_path / "out"), "--scheduler", cluster.scheduler_address, "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    t = read_table(tmp_path / "out" / "results.h5")
+    assert list(t["status"]) == ["finished"] and t["half_length"][0] > 1.0

@@ -1,0 +1,195 @@
+"""Launching the Stokeslet sum at the nodes: picks the fastest exact path for the
+device and keeps the buffers it needs, so that a step launches nothing but kernels
+(nothing is allocated, nothing is copied to the host: CUDA graphs capture it).
+
+Paths (`method`):
+- ``plain``: `kernels.stokeslet` node kernel, one thread per target (the reference);
+- ``blocked``: CPU SIMD blocks (`kernels.stokeslet.build_blocked`); default on the CPU;
+- ``tiled``: CUDA, sources staged through shared memory (`kernels.stokeslet_tiled`);
+- ``split``: CUDA, each target's source loop shared by a block of threads; default
+  on CUDA while the batch has few targets.
+``auto`` picks per device and batch size. On the CPU, ``plain`` and ``blocked``
+split their targets over `cpu_threads` Python threads, each launching a disjoint
+range on an already loaded module (a Warp CPU launch runs on one core); every
+target is summed by one launch thread whatever the split, so all thread counts
+give bit-identical velocities.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import warp as wp
+
+from kernels import stokeslet, stokeslet_tiled
+
+METHODS = ("auto", "plain", "blocked", "tiled", "split")
+# CUDA: below this many targets in the batch the shared-memory tiles leave most SMs idle.
+SPLIT_BELOW_TARGETS = 12_000
+SPLIT_THREADS = 32  # threads per target on the split path
+
+
+def block_order(points: np.ndarray, size: int) -> np.ndarray:
+    """Node permutation whose consecutive groups of `size` are spatially compact
+    (recursive coordinate bisection of the reference positions). Every group is
+    full except the last one, so padding to a multiple of `size` only pads that one."""
+    points = np.asarray(points, dtype=np.float64)
+
+    def split(index: np.ndarray) -> list[np.ndarray]:
+        if len(index) <= size:
+            return [index]
+        p = points[index]
+        axis = int(np.argmax(np.ptp(p, axis=0)))
+        left = (-(-len(index) // size) // 2) * size  # a whole number of groups on the left
+        ordered = index[np.argsort(p[:, axis], kind="stable")]
+        return split(ordered[:left]) + split(ordered[left:])
+
+    return np.concatenate(split(np.arange(len(points))))
+
+
+def padded_slots(points: np.ndarray, size: int) -> np.ndarray:
+    """Slot -> node map: `block_order`, padded to a multiple of `size` by repeating the last node."""
+    order = block_order(points, size)
+    pad = (-len(order)) % size
+    return np.concatenate([order, np.full(pad, order[-1])]).astype(np.int32)
+
+
+class StokesletSum:
+    """v = v_inf + sum_j G_k(x_i - x_j) f_j at every node of a batch of sheets on one mesh."""
+
+    def __init__(self, scalar, n_sheets: int, reference: np.ndarray, kappa: float, device,
+                 cpu_threads: int = 1, method: str = "auto"):
+        self.scalar = scalar
+        self.device = wp.get_device(device)
+        self.n_sheets = int(n_sheets)
+        self.n_nodes = len(reference)
+        self.kappa = float(kappa)
+        self.cpu_threads = max(1, int(cpu_threads)) if self.device.is_cpu else 1
+        self.reference = np.asarray(reference, dtype=np.float64)
+        self.plain = stokeslet.build(scalar)
+        self.vec3 = wp.types.vector(3, scalar)
+        self.split_threads = SPLIT_THREADS
+        self._pool = ThreadPoolExecutor(self.cpu_threads) if self.cpu_threads > 1 else None
+        self._buffers: dict[str, dict] = {}
+        self.method = self.resolve(method)
+        self.prepare(self.method)
+
+    def prepare(self, method: str) -> None:
+        """Allocate the path's buffers and load its kernels now, not inside a step (or a graph capture)."""
+        method = self.resolve(method)
+        if method in self._buffers:
+            return
+        dev = self.device
+        if method == "plain":
+            buf = {"kernel": self.plain.node_velocity}
+            wp.load_module(self.plain.node_velocity.module, device=dev)
+        elif method == "blocked":
+            k = stokeslet.build_blocked(self.scalar)
+            slots = padded_slots(self.reference, k.lanes)
+            n_blocks = len(slots) // k.lanes
+            nb = self.n_sheets * n_blocks
+            buf = dict(kernels=k, n_blocks=n_blocks, slot_node=wp.array(slots, dtype=wp.int32, device=dev),
+                       xb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), fb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
+                       vb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev))
+            for kernel in (k.pack_blocks, k.far_blocks, k.near_blocks):
+                wp.load_module(kernel.module, device=dev)
+        elif method == "tiled":
+            k = stokeslet_tiled.build(self.scalar)
+            slots = padded_slots(self.reference, k.tile)
+            n = self.n_sheets * len(slots)
+            buf = dict(kernels=k, n_slots=len(slots), slot_node=wp.array(slots, dtype=wp.int32, device=dev),
+                       xp=wp.zeros(n, dtype=self.vec3, device=dev), fp=wp.zeros(n, dtype=self.vec3, device=dev))
+            wp.load_module(k.pack.module, device=dev)
+            wp.load_module(k.tiled_velocity.module, device=dev, block_dim=k.tile)
+        else:  # split
+            k = stokeslet_tiled.build(self.scalar)
+            buf = dict(kernels=k)
+            wp.load_module(k.split_velocity(self.split_threads).module, device=dev, block_dim=self.split_threads)
+        self._buffers[method] = buf
+
+    def resolve(self, method: str) -> str:
+        """The path `method` stands for on this device and batch (tiled and split also
+        run on the CPU, one thread per block, which is how the CPU tests check them)."""
+        if method not in METHODS:
+            raise ValueError(f"method = {method!r}: must be one of {', '.join(METHODS)}")
+        if method != "auto":
+            return method
+        if self.device.is_cpu:
+            return "blocked"
+        return "split" if self.n_sheets * self.n_nodes < SPLIT_BELOW_TARGETS else "tiled"
+
+    def __call__(self, x, f, gradient, rate, in_plane: int, v, far_cut: float | None = None,
+                 method: str | None = None) -> None:
+        method = self.method if method is None else self.resolve(method)
+        self.prepare(method)
+        cut = self.plain.far_cut if far_cut is None else float(far_cut)
+        getattr(self, "_" + method)(x, f, gradient, rate, int(in_plane), v, cut)
+
+    # -- helpers ------------------------------------------------------------------
+
+    def _run_ranges(self, launch, count: int) -> None:
+        """Call launch(start, n) over `count` items, split over the CPU threads."""
+        if self._pool is None or count < 2:
+            launch(0, count)
+            return
+        bounds = np.linspace(0, count, self.cpu_threads + 1).astype(int)
+        jobs = [self._pool.submit(launch, a, b - a) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        for job in jobs:
+            job.result()
+
+    def _near_r2(self, cut: float):
+        r_cut = cut / self.kappa
+        return self.scalar(min(r_cut * r_cut, 1e300)), self.scalar(min(r_cut, 1e150))
+
+    # -- paths ----------------------------------------------------------------------
+
+    def _plain(self, x, f, gradient, rate, in_plane, v, cut):
+        s, kernel = self.scalar, self._buffers["plain"]["kernel"]
+
+        def launch(start, count):
+            wp.launch(kernel, dim=(self.n_sheets, count),
+                      inputs=[x, f, self.n_nodes, start, s(self.kappa), s(cut), gradient, rate, in_plane, v],
+                      device=self.device)
+
+        self._run_ranges(launch, self.n_nodes)
+
+    def _blocked(self, x, f, gradient, rate, in_plane, v, cut):
+        b = self._buffers["blocked"]
+        k, s, dev, nb = b["kernels"], self.scalar, self.device, b["n_blocks"]
+        near_r2, r_cut = self._near_r2(cut)
+        wp.launch(k.pack_blocks, dim=(self.n_sheets, nb),
+                  inputs=[x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]], device=dev)
+
+        def launch(start, count):
+            wp.launch(k.far_blocks, dim=(self.n_sheets, count),
+                      inputs=[b["xb"], b["fb"], nb, start, near_r2, b["vb"]], device=dev)
+            wp.launch(k.near_blocks, dim=(self.n_sheets, count),
+                      inputs=[b["xb"], b["fb"], b["sphere"], b["slot_node"], self.n_nodes, nb, start,
+                              s(self.kappa), r_cut, gradient, rate, in_plane, b["vb"], v], device=dev)
+
+        self._run_ranges(launch, nb)
+
+    def _tiled(self, x, f, gradient, rate, in_plane, v, cut):
+        b = self._buffers["tiled"]
+        k, s, dev, ns = b["kernels"], self.scalar, self.device, b["n_slots"]
+        near_r2, _ = self._near_r2(cut)
+        wp.launch(k.pack, dim=(self.n_sheets, ns),
+                  inputs=[x, f, b["slot_node"], self.n_nodes, ns, b["xp"], b["fp"]], device=dev)
+        wp.launch(k.tiled_velocity, dim=(self.n_sheets, ns),
+                  inputs=[b["xp"], b["fp"], b["slot_node"], self.n_nodes, ns, s(self.kappa), near_r2,
+                          gradient, rate, in_plane, v], device=dev, block_dim=k.tile)
+
+    def _split(self, x, f, gradient, rate, in_plane, v, cut):
+        k, s, threads = self._buffers["split"]["kernels"], self.scalar, self.split_threads
+        near_r2, _ = self._near_r2(cut)
+        wp.launch_tiled(k.split_velocity(threads), dim=(self.n_sheets, self.n_nodes),
+                        inputs=[x, f, self.n_nodes, s(self.kappa), near_r2, gradient, rate, in_plane, v],
+                        device=self.device, block_dim=threads)
+
+    def set_split_threads(self, threads: int) -> None:
+        """Threads per target of the split path (benchmarks tune it)."""
+        self.split_threads = int(threads)
+        self._buffers.pop("split", None)
+        if self.method == "split":
+            self.prepare("split")
