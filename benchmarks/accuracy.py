@@ -42,6 +42,7 @@ import json
 import math
 import os
 import platform
+import textwrap
 import time
 from pathlib import Path
 
@@ -185,6 +186,8 @@ def time_knobs(problem: str, quick: bool, log) -> dict:
     rows = []
     for setting in ref_settings + settings:
         row = run_setting(problem, **setting)
+        if problem != "taco":
+            row["positions"] = None  # only the taco's shape error needs them
         rows.append(row)
         log(f"  {label(row)}: l = {row['l_final']:.10f}, {row['steps']} steps, cpu {row['cpu']:.1f} s"
             + (f", BLOWUP {row['blowup']}" if row["blowup"] else ""))
@@ -372,7 +375,7 @@ def plot_time_knobs(problem: str, res: dict, path: Path, header: str) -> None:
         ax.set_title(title, fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
-    fig.suptitle(f"{problem}: {header}", fontsize=8)
+    fig.suptitle(textwrap.fill(f"{problem}: {header}", 190), fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -393,10 +396,10 @@ def plot_mesh(stiff: dict, taco: dict | None, path: Path, header: str) -> None:
     for n, x, y in zip(ns, cpu, errs):
         ax.annotate(f"n={n}", (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
     if taco:
-        tn = sorted(taco["l"], key=int)[:-1]
+        tn = sorted(taco["l"], key=int)
         ref_n = taco["reference_n"]
-        te = [abs(taco["l"][n] - taco["l"][ref_n]) / taco["l"][ref_n] for n in tn]
-        ax.loglog([taco["cpu"][n] for n in tn], te, "s-", color="C4", label=f"taco: l(12) vs n={ref_n}")
+        te = [abs(taco["l"][n] - taco["l_inf"]) / taco["l_inf"] for n in tn]
+        ax.loglog([taco["cpu"][n] for n in tn], te, "s-", color="C4", label="taco: l(12) vs extrapolated (dopri5 1e-7)")
         for n, x, y in zip(tn, [taco["cpu"][n] for n in tn], te):
             ax.annotate(f"n={n}", (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax.set_xlabel("run time (CPU s, one thread; n=20, 28 stiff: restarted, strain 1.6)")
@@ -408,13 +411,14 @@ def plot_mesh(stiff: dict, taco: dict | None, path: Path, header: str) -> None:
     h = [stiff["l_min"][n] for n in ns]
     ax.loglog(h, errs, "o-", color="C3", label=f"stiff (fitted order {stiff['order']:.2f})")
     if taco:
-        ax.loglog([ws.disc(int(n)).l_min for n in tn], [taco["shape_rms"][n] for n in tn], "s-", color="C4",
-                  label=f"taco shape RMS vs n={ref_n} (a)")
+        ax.loglog([ws.disc(int(n)).l_min for n in tn], te, "s-", color="C4", label=f"taco l(12) (order {taco['order']:.2f})")
+        ax.loglog([ws.disc(int(n)).l_min for n in tn[:-1]], [taco["shape_rms"][n] for n in tn[:-1]], "s--", color="C4",
+                  mfc="none", label=f"taco shape RMS vs n={ref_n} (a)")
     ax.set_xlabel("l_min (a)")
     ax.set_title("mesh knob: error against l_min", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
-    fig.suptitle(header, fontsize=8)
+    fig.suptitle(textwrap.fill(header, 190), fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -462,11 +466,14 @@ def tables(data: dict, analysed: dict, header: str) -> str:
     if "taco_mesh" in analysed:
         m = analysed["taco_mesh"]
         ref_n = m["reference_n"]
-        parts.append(f"### taco, mesh knob (dopri5, rtol 1e-7; reference n = {ref_n}, not extrapolated)\n")
-        parts.append("| n | l(12) | error in l vs finest | shape RMS vs finest on the 41 common nodes (a) | steps | CPU s | wall s |")
+        parts.append(f"### taco, mesh knob (dopri5, rtol 1e-7; shapes against n = {ref_n})\n")
+        parts.append(f"l(12) extrapolated in l_min from the three finest meshes: {m['l_inf']:.6f} (fitted order "
+                     f"{m['order']:.2f}; uncertainty {_e(m['l_inf_uncertainty'])} from the next-coarser triple). "
+                     f"Shapes have no extrapolation: their RMS distances are to the finest mesh.\n")
+        parts.append("| n | l(12) | error in l vs extrapolated | shape RMS vs finest on the 41 common nodes (a) | steps | CPU s | wall s |")
         parts.append("|---|---|---|---|---|---|---|")
         for n in sorted(m["l"], key=int):
-            parts.append(f"| {n} | {m['l'][n]:.6f} | {_e(abs(m['l'][n] - m['l'][ref_n]) / m['l'][ref_n])} | "
+            parts.append(f"| {n} | {m['l'][n]:.6f} | {_e(abs(m['l'][n] - m['l_inf']) / m['l_inf'])} | "
                          f"{_e(m['shape_rms'][n])} | {m['steps'][n]} | {m['cpu'][n]:.1f} | {m['wall'][n]:.1f} |")
         parts.append("")
     if "steady" in data:
@@ -527,19 +534,25 @@ def main(argv=None):
         data = json.loads(store.read_text())  # one form (string keys) for fresh and saved results
 
     meta = data.get("meta", {})
-    runs = sorted({f"`{m['command']}` ({m['date']})" for k, m in meta.items() if isinstance(m, dict)})
-    header = (f"Produced by {', '.join(runs) or command} on the CPU device ({meta.get('machine', '?')}), "
+    by_command = {}
+    for part, m in meta.items():
+        if isinstance(m, dict):
+            by_command.setdefault(m["command"], []).append(f"{part} {m['date']}")
+    runs = "; ".join(f"`{cmd}` ({', '.join(parts)})" for cmd, parts in by_command.items())
+    header = (f"Produced by {runs or command} on the CPU device ({meta.get('machine', '?')}), "
               f"warp {meta.get('warp', '?')}, cpu_threads = 1")
     analysed = {}
     for problem in ("stiff", "taco"):
         if problem in data:
             analysed[problem] = analyse_time_knobs(problem, data[problem])
             plot_time_knobs(problem, analysed[problem], args.figdir / f"accuracy-{problem}.png", header)
+    if "taco_mesh" in data:
+        taco = data["taco_mesh"]
+        taco.update(mesh_extrapolation({n: ws.disc(int(n)).l_min for n in taco["l"]}, taco["l"]))
     if "stiff_mesh" in data:
         analysed["stiff_mesh"] = data["stiff_mesh"]
-        analysed["taco_mesh"] = data.get("taco_mesh")
-        if analysed["taco_mesh"] is None:
-            del analysed["taco_mesh"]
+        if "taco_mesh" in data:
+            analysed["taco_mesh"] = data["taco_mesh"]
         plot_mesh(data["stiff_mesh"], data.get("taco_mesh"), args.figdir / "accuracy-mesh.png", header)
     text = tables(data, analysed, header)
     (args.outdir / "accuracy.md").write_text(text + "\n")

@@ -7,6 +7,9 @@ eigenvalues of the right-hand side's Jacobian at rest, the elastic scale
 ca * l_min and the bending scale ca * l_min^3 / KB (strain units), and the step
 the automatic rule picks.
 
+Part 3, `guard`: the step-doubling gap the blow-up guard tests, along fixed-step
+runs below and above the stability limit (the guard switched off).
+
 Part 2, `cases`: extreme scenes run to a meaningful status with the automatic
 step rule (RK4) and with the adaptive dopri5: finished or not, stop reason,
 steps, wall time, smallest and largest step, the smallest distance between
@@ -283,6 +286,44 @@ def cases_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+# -- part 3: what the step-doubling guard sees ----------------------------------------
+
+
+def guard_part(quick: bool) -> list[dict]:
+    """The step-doubling gap (in l_min) along fixed-step RK4 runs below and above the
+    stability limit, every 50 steps, with the guard itself switched off."""
+    from warpsheet import simulation
+
+    bending = dict(ca=0.02, kb=1.0, perturb=1e-3, perturb_inplane=1e-3, seed=3, mesh=ws.MeshSpec(n=8))
+    stiff = dict(ca=0.1, kb=math.inf, perturb_inplane=1e-3, seed=3, mesh=ws.MeshSpec(n=8))
+    bending_limit = 8.5e-6  # measured in part 1 (n = 8, ca = 0.02, KB = 1)
+    stiff_limit = linear_rk4_limit(ws.Scene(**stiff), ws.disc(8)) * stiff["ca"]
+    runs = [("KB = 1", bending, bending_limit, f) for f in (0.46, 0.94, 1.17, 3.5)]
+    runs += [("stiff", stiff, stiff_limit, f) for f in (0.3, 0.6, 1.05)]
+    rows = []
+    saved = simulation.UNRESOLVED_STEP_GAP
+    simulation.UNRESOLVED_STEP_GAP = math.inf
+    try:
+        for name, fields, limit, factor in runs[:3] if quick else runs:
+            sim = ws.Simulation(ws.Scene(dt=factor * limit, steady_tol=0.0, **fields), cpu_threads=1)
+            gaps = []
+            for _ in range(8):
+                sim.step(50)
+                gaps.append(sim.step_doubling_gap())
+            rows.append({"case": name, "dt_over_limit": factor, "dt": factor * limit, "gaps": gaps})
+            print(f"{name}, dt = {factor:g} x limit: gaps " + " ".join(f"{g:.1e}" for g in gaps), flush=True)
+    finally:
+        simulation.UNRESOLVED_STEP_GAP = saved
+    return rows
+
+
+def guard_table(rows: list[dict]) -> str:
+    lines = ["| case (n = 8) | dt / linear RK4 limit | step-doubling gap / l_min, every 50 steps |", "|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['dt_over_limit']:g} | " + " ".join(f"{g:.1e}" for g in r["gaps"]) + " |")
+    return "\n".join(lines)
+
+
 # -- driver ---------------------------------------------------------------------------
 
 
@@ -297,7 +338,7 @@ def _header(command: str) -> str:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--part", choices=["stability", "cases", "all"], default="all")
+    p.add_argument("--part", choices=["stability", "cases", "guard", "all"], default="all")
     p.add_argument("--quick", action="store_true", help="fewer cells, coarser mesh, shorter runs (a smoke test)")
     p.add_argument("--outdir", type=Path, default=RESULTS)
     args = p.parse_args(argv)
@@ -305,11 +346,14 @@ def main(argv=None):
     args.outdir.mkdir(parents=True, exist_ok=True)
     command = "python benchmarks/extremes.py" + (f" --part {args.part}" if args.part != "all" else "") + (
         " --quick" if args.quick else "")
-    parts = ["stability", "cases"] if args.part == "all" else [args.part]
+    parts = ["stability", "cases", "guard"] if args.part == "all" else [args.part]
+    run_part = {"stability": (stability_part, stability_table), "cases": (cases_part, cases_table),
+                "guard": (guard_part, guard_table)}
     for part in parts:
         t0 = time.perf_counter()
-        rows = stability_part(args.quick) if part == "stability" else cases_part(args.quick)
-        table = stability_table(rows) if part == "stability" else cases_table(rows)
+        compute, tabulate = run_part[part]
+        rows = compute(args.quick)
+        table = tabulate(rows)
         text = f"{_header(command)} Total {time.perf_counter() - t0:.0f} s.\n\n{table}\n"
         (args.outdir / f"extremes-{part}.json").write_text(json.dumps(rows, indent=1, default=str))
         (args.outdir / f"extremes-{part}.md").write_text(text)

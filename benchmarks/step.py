@@ -56,9 +56,7 @@ def sync(device: str) -> None:
 
 
 def time_steps(stepper, device: str, chunk: int, chunks: int, budget: float) -> float:
-    """Median seconds per step of stepper.step(chunk), after two warm-up steps."""
-    stepper.step(2)
-    sync(device)
+    """Median seconds per step of stepper.step(chunk) (warm it up first: `probe`)."""
     samples = []
     start = time.perf_counter()
     for _ in range(chunks):
@@ -76,7 +74,8 @@ def chunk_for(seconds_per_step_guess: float) -> int:
 
 
 def probe(stepper, device: str) -> float:
-    """Rough seconds per step (one step, after one warm-up), to size the timed chunks."""
+    """Warm up (compilation, graph capture: one step) and return a rough seconds per step
+    (one more step), to size the timed chunks."""
     stepper.step(1)
     sync(device)
     t0 = time.perf_counter()

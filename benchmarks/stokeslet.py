@@ -7,7 +7,8 @@ precision, against a dense NumPy reference and pykeops measured in the same run.
 
 Paths (warpsheet/stokeslet_sum.py): plain (one thread per target; "nocut" = without the
 far-pair shortcut, the reference every other path is checked against), blocked (CPU
-SIMD blocks), tiled (CUDA shared-memory tiles), split (CUDA, threads per target).
+SIMD blocks), pairs (the same, each block pair once), tiled (CUDA shared-memory tiles),
+split (CUDA, threads per target).
 CPU paths run with 1 and with --threads CPU threads. Times are medians of repeated
 evaluations: on the CPU wall-clock (the CPU time per core is reported beside it, since
 the machine may be shared), on CUDA a captured graph of one evaluation replayed and
@@ -45,6 +46,7 @@ KAPPA_LMIN = 2.1842
 SCALARS = {"float64": wp.float64, "float32": wp.float32}
 NUMPY_MAX_N = 2200  # the dense reference costs ~0.4 us a pair: stop before it dominates the run
 KEOPS_MAX_N = {"cpu": 2200, "cuda": 20_000}
+SPLIT_MAX_N = 20_000  # past this the tiles fill the GPU and the split path only costs time
 
 
 def disc_n_for(nodes: int) -> int:
@@ -194,7 +196,8 @@ def machine_info(devices: list[str]) -> dict:
 
 
 def bench_device(device: str, precision: str, sizes: list[int], threads: int, repeats: int, budget: float,
-                 split_threads: list[int], keops, log, warp_paths: bool = True, outside: bool = True) -> list[dict]:
+                 split_threads: list[int], keops, log, warp_paths: bool = True, outside: bool = True,
+                 tiles: tuple[int, ...] = (64,)) -> list[dict]:
     """Time every Warp path (warp_paths) and/or the outside references (outside: NumPy, pykeops)
     at each size; errors are against the shortcut-free plain kernel on the same device."""
     scalar = SCALARS[precision]
@@ -214,14 +217,20 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
 
         variants = [("plain-nocut", one, "plain", 1e30, None), ("plain", one, "plain", None, None)]
         if is_cuda:
-            variants.append(("tiled", one, "tiled", None, None))
-            variants += [(f"split{p}", one, "split", None, p) for p in split_threads]
+            for size in tiles:
+                summer = StokesletSum(scalar, 1, mesh.vertices, k, device, method="tiled", tile=size)
+                variants.append((f"tiled{size}", summer, "tiled", None, None))
+            if n <= SPLIT_MAX_N:
+                variants += [(f"split{p}", one, "split", None, p) for p in split_threads]
         else:
             if threads > 1:
                 variants.append((f"plain-{threads}t", many, "plain", None, None))
             variants.append(("blocked", one, "blocked", None, None))
             if threads > 1:
                 variants.append((f"blocked-{threads}t", many, "blocked", None, None))
+            variants.append(("pairs", one, "pairs", None, None))
+            if threads > 1:
+                variants.append((f"pairs-{threads}t", many, "pairs", None, None))
 
         reference = None
         if not warp_paths:
@@ -323,6 +332,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--budget", type=float, default=20.0, help="seconds per CPU measurement at most")
     ap.add_argument("--split-threads", default="32,64", help="threads per target tried on the CUDA split path")
+    ap.add_argument("--tiles", default="64,128", help="sources per shared-memory tile tried on the CUDA tiled path")
     ap.add_argument("--no-keops", action="store_true")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
@@ -344,7 +354,8 @@ def main(argv=None) -> int:
         for warp_paths, outside in ((True, False), (False, True)):
             for precision in args.precision.split(","):
                 rows += bench_device(device, precision, sizes, args.threads, args.repeats, args.budget, split,
-                                     keops, log, warp_paths=warp_paths, outside=outside)
+                                     keops, log, warp_paths=warp_paths, outside=outside,
+                                     tiles=tuple(int(t) for t in args.tiles.split(",")))
                 add_ratios(rows)
                 save(args.json, info, rows)  # after each series, so that a run cut short keeps what it measured
     print_table(rows)

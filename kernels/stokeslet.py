@@ -44,6 +44,8 @@ BLOCK_LANES = {wp.float64: 8, wp.float32: 8}
 # Host SIMD features with LLVM's default SLP-vectoriser depth. Warp's default CPU flags cap
 # that depth at 4, which leaves the lane arithmetic of the blocked kernels scalar (2x slower).
 BLOCKED_CPU_FLAGS = "-march=native"
+# The symmetric kernel rotates lanes: one permute per vector when a block fills one AVX-512 register.
+PAIRS_CPU_FLAGS = "-march=native -mprefer-vector-width=512"
 
 
 @functools.cache
@@ -304,6 +306,237 @@ def build_blocked(scalar) -> types.SimpleNamespace:
                     vi[1] = scalar(0.0)
                 v[base + slot_node[slot]] = vi
 
+    # -- symmetric variant: each pair of blocks once, G(d) = G(-d) --------------------------
+
+    pair_options = {"enable_backward": False, "cpu_compiler_flags": PAIRS_CPU_FLAGS}
+
+    @wp.func
+    def rotate(v: lane_vec) -> lane_vec:
+        """Lanes shifted by one (lane l takes lane l + 1): one permute instruction."""
+        out = lane_vec()
+        for lane in range(wp.static(lanes)):
+            out[lane] = v[(lane + 1) % lanes]
+        return out
+
+    @wp.kernel(module="unique", module_options=pair_options)
+    def far_pairs(
+        xb: wp.array2d(dtype=lane_vec),
+        fb: wp.array2d(dtype=lane_vec),
+        rows: wp.array(dtype=wp.int32),
+        n_blocks: int,
+        near_r2: scalar,
+        part: int,
+        acc: wp.array2d(dtype=lane_vec),
+    ):
+        """Far pairs of block row I with every block J >= I, each unordered pair once: the
+        same coefficients give both I's velocity and J's (G is even). J's lanes are rotated
+        through I's, so every operation stays a SIMD one. Sums go to this part's buffer
+        acc[3 part + c, block]; pairs with r^2 < near_r2 contribute zero here."""
+        sheet, r = wp.tid()
+        first = sheet * n_blocks
+        row = rows[r]
+        ki = first + row
+        tx = xb[0, ki]
+        ty = xb[1, ki]
+        tz = xb[2, ki]
+        hx = fb[0, ki]
+        hy = fb[1, ki]
+        hz = fb[2, ki]
+        ax = lane_vec()
+        ay = lane_vec()
+        az = lane_vec()
+        for jl in range(lanes):  # the diagonal block: all ordered pairs, onto I only
+            dx = tx - lane_vec(tx[jl])
+            dy = ty - lane_vec(ty[jl])
+            dz = tz - lane_vec(tz[jl])
+            r2 = wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz)
+            c1 = lane_vec()
+            for lane in range(wp.static(lanes)):
+                c1[lane] = wp.where(r2[lane] < near_r2, scalar(0.0), scalar(INV_8PI) / wp.sqrt(r2[lane]))
+            proj = dx * hx[jl] + dy * hy[jl] + dz * hz[jl]
+            c2 = wp.cw_mul(wp.cw_mul(c1, c1), wp.cw_mul(c1, proj)) * scalar(INV_8PI_SQ64)
+            ax = ax + c1 * hx[jl] + wp.cw_mul(c2, dx)
+            ay = ay + c1 * hy[jl] + wp.cw_mul(c2, dy)
+            az = az + c1 * hz[jl] + wp.cw_mul(c2, dz)
+        for jb in range(row + 1, n_blocks):
+            kj = first + jb
+            sx = xb[0, kj]
+            sy = xb[1, kj]
+            sz = xb[2, kj]
+            gx = fb[0, kj]
+            gy = fb[1, kj]
+            gz = fb[2, kj]
+            bx = lane_vec()
+            by = lane_vec()
+            bz = lane_vec()
+            for step in range(lanes):
+                dx = tx - sx
+                dy = ty - sy
+                dz = tz - sz
+                r2 = wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz)
+                c1 = lane_vec()
+                for lane in range(wp.static(lanes)):
+                    c1[lane] = wp.where(r2[lane] < near_r2, scalar(0.0), scalar(INV_8PI) / wp.sqrt(r2[lane]))
+                c3 = wp.cw_mul(wp.cw_mul(c1, c1), c1) * scalar(INV_8PI_SQ64)
+                qj = wp.cw_mul(c3, wp.cw_mul(dx, gx) + wp.cw_mul(dy, gy) + wp.cw_mul(dz, gz))
+                qi = wp.cw_mul(c3, wp.cw_mul(dx, hx) + wp.cw_mul(dy, hy) + wp.cw_mul(dz, hz))
+                ax = ax + wp.cw_mul(c1, gx) + wp.cw_mul(qj, dx)
+                ay = ay + wp.cw_mul(c1, gy) + wp.cw_mul(qj, dy)
+                az = az + wp.cw_mul(c1, gz) + wp.cw_mul(qj, dz)
+                bx = bx + wp.cw_mul(c1, hx) + wp.cw_mul(qi, dx)
+                by = by + wp.cw_mul(c1, hy) + wp.cw_mul(qi, dy)
+                bz = bz + wp.cw_mul(c1, hz) + wp.cw_mul(qi, dz)
+                # After `lanes` rotations J's data (and its sums) are back in their own lanes.
+                sx = rotate(sx)
+                sy = rotate(sy)
+                sz = rotate(sz)
+                gx = rotate(gx)
+                gy = rotate(gy)
+                gz = rotate(gz)
+                bx = rotate(bx)
+                by = rotate(by)
+                bz = rotate(bz)
+            c = 3 * part
+            acc[c, kj] = acc[c, kj] + bx
+            acc[c + 1, kj] = acc[c + 1, kj] + by
+            acc[c + 2, kj] = acc[c + 2, kj] + bz
+        c = 3 * part
+        acc[c, ki] = acc[c, ki] + ax
+        acc[c + 1, ki] = acc[c + 1, ki] + ay
+        acc[c + 2, ki] = acc[c + 2, ki] + az
+
+    @wp.func
+    def near_pair(dx: scalar, dy: scalar, dz: scalar, kappa: scalar) -> vec3:
+        """(a + b, (a - b) / r^2, 0) of G_k = (a + b) I + (a - b) d d^T / r^2; the self term at r = 0."""
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 == scalar(0.0):
+            return vec3(kappa * scalar(SELF_COEFF), scalar(0.0), scalar(0.0))
+        inv_r = scalar(1.0) / wp.sqrt(r2)
+        kr = kappa * r2 * inv_r
+        a = wp.erf(kr) * inv_r * scalar(INV_8PI)
+        b = kappa * wp.exp(-kr * kr) * scalar(INV_4PI_15)
+        return vec3(a + b, (a - b) * inv_r * inv_r, scalar(0.0))
+
+    @wp.kernel(module="unique", module_options=options)
+    def near_pairs(
+        xb: wp.array2d(dtype=lane_vec),
+        fb: wp.array2d(dtype=lane_vec),
+        sphere: wp.array(dtype=sphere_t),
+        rows: wp.array(dtype=wp.int32),
+        n_blocks: int,
+        kappa: scalar,
+        r_cut: scalar,
+        part: int,
+        acc: wp.array2d(dtype=lane_vec),
+    ):
+        """The pairs far_pairs masked, full regularized kernel, each unordered pair once (both
+        ends), visiting only blocks J >= I whose bounding sphere comes within r_cut of I's."""
+        sheet, r = wp.tid()
+        first = sheet * n_blocks
+        row = rows[r]
+        ki = first + row
+        tx = xb[0, ki]
+        ty = xb[1, ki]
+        tz = xb[2, ki]
+        hx = fb[0, ki]
+        hy = fb[1, ki]
+        hz = fb[2, ki]
+        ax = lane_vec()
+        ay = lane_vec()
+        az = lane_vec()
+        near_r2 = r_cut * r_cut
+        si = sphere[ki]
+        reach_i = si[3] + r_cut
+        c = 3 * part
+        for lane in range(lanes):  # the diagonal block, all ordered pairs onto I
+            for jl in range(lanes):
+                dx = tx[lane] - tx[jl]
+                dy = ty[lane] - ty[jl]
+                dz = tz[lane] - tz[jl]
+                if dx * dx + dy * dy + dz * dz < near_r2:
+                    g = near_pair(dx, dy, dz, kappa)
+                    q = g[1] * (dx * hx[jl] + dy * hy[jl] + dz * hz[jl])
+                    ax[lane] += g[0] * hx[jl] + q * dx
+                    ay[lane] += g[0] * hy[jl] + q * dy
+                    az[lane] += g[0] * hz[jl] + q * dz
+        for jb in range(row + 1, n_blocks):
+            kj = first + jb
+            sj = sphere[kj]
+            cx = si[0] - sj[0]
+            cy = si[1] - sj[1]
+            cz = si[2] - sj[2]
+            reach = reach_i + sj[3]
+            if cx * cx + cy * cy + cz * cz <= reach * reach:
+                sx = xb[0, kj]
+                sy = xb[1, kj]
+                sz = xb[2, kj]
+                gx = fb[0, kj]
+                gy = fb[1, kj]
+                gz = fb[2, kj]
+                bx = acc[c, kj]
+                by = acc[c + 1, kj]
+                bz = acc[c + 2, kj]
+                touched = int(0)
+                for jl in range(lanes):
+                    for lane in range(lanes):
+                        # Same operations, same order as far_pairs' mask: a pair is in exactly one of the two.
+                        dx = tx[lane] - sx[jl]
+                        dy = ty[lane] - sy[jl]
+                        dz = tz[lane] - sz[jl]
+                        if dx * dx + dy * dy + dz * dz < near_r2:
+                            g = near_pair(dx, dy, dz, kappa)
+                            qj = g[1] * (dx * gx[jl] + dy * gy[jl] + dz * gz[jl])
+                            qi = g[1] * (dx * hx[lane] + dy * hy[lane] + dz * hz[lane])
+                            ax[lane] += g[0] * gx[jl] + qj * dx
+                            ay[lane] += g[0] * gy[jl] + qj * dy
+                            az[lane] += g[0] * gz[jl] + qj * dz
+                            bx[jl] += g[0] * hx[lane] + qi * dx
+                            by[jl] += g[0] * hy[lane] + qi * dy
+                            bz[jl] += g[0] * hz[lane] + qi * dz
+                            touched = 1
+                if touched != 0:
+                    acc[c, kj] = bx
+                    acc[c + 1, kj] = by
+                    acc[c + 2, kj] = bz
+        acc[c, ki] = acc[c, ki] + ax
+        acc[c + 1, ki] = acc[c + 1, ki] + ay
+        acc[c + 2, ki] = acc[c + 2, ki] + az
+
+    @wp.kernel(module="unique", module_options=options)
+    def sum_parts(
+        xb: wp.array2d(dtype=lane_vec),
+        acc: wp.array2d(dtype=lane_vec),
+        slot_node: wp.array(dtype=wp.int32),
+        n_nodes: int,
+        n_blocks: int,
+        n_parts: int,
+        gradient: mat33,
+        rate: wp.array(dtype=scalar),
+        in_plane: int,
+        v: wp.array(dtype=vec3),
+    ):
+        """v = v_inf + the parts' sums, added in part order (deterministic), at every real node."""
+        sheet, block = wp.tid()
+        k = sheet * n_blocks + block
+        sx = acc[0, k]
+        sy = acc[1, k]
+        sz = acc[2, k]
+        for p in range(1, n_parts):
+            sx = sx + acc[3 * p, k]
+            sy = sy + acc[3 * p + 1, k]
+            sz = sz + acc[3 * p + 2, k]
+        px = xb[0, k]
+        py = xb[1, k]
+        pz = xb[2, k]
+        r = rate[sheet]
+        for lane in range(lanes):
+            slot = block * lanes + lane
+            if slot < n_nodes:
+                vi = vec3(sx[lane], sy[lane], sz[lane]) + background_velocity(gradient, r, vec3(px[lane], py[lane], pz[lane]))
+                if in_plane != 0:
+                    vi[1] = scalar(0.0)
+                v[sheet * n_nodes + slot_node[slot]] = vi
+
     return types.SimpleNamespace(
         lanes=lanes,
         lane_vec=lane_vec,
@@ -311,5 +544,8 @@ def build_blocked(scalar) -> types.SimpleNamespace:
         pack_blocks=pack_blocks,
         far_blocks=far_blocks,
         near_blocks=near_blocks,
+        far_pairs=far_pairs,
+        near_pairs=near_pairs,
+        sum_parts=sum_parts,
         far_cut=FAR_CUT[scalar],
     )

@@ -191,7 +191,7 @@ def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
 
     proc = subprocess.run([sys.executable, "-m", "warpsheet", "info", str(flexible)],
                           capture_output=True, text=True, env=subprocess_env(), timeout=120)
-    assert proc.returncode == 0 and "41 nodes" in proc.stdout and "kb = 0.001" in proc.stdout
+    assert proc.returncode == 0 and "41 nodes" in proc.stdout and f"kb = {scene.kb!r}" in proc.stdout
 
 
 def test_info_refuses_a_file_that_is_not_a_run(tmp_path, capsys):

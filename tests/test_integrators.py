@@ -183,6 +183,7 @@ def test_non_finite_stages_never_reach_the_state(name, start):
 
 @pytest.mark.parametrize("name", ADAPTIVE)
 def test_state_round_trip(name, start):
+    """state() / load_state() (what a checkpoint keeps) continue a run bit for bit."""
     model = LinearFlowModel([1.0, 1.0], 12)
     x = wp.array(start, dtype=model.types.vec3)
     integ = integrators.make(name, model, 0.01, rtol=1e-6)
@@ -195,8 +196,10 @@ def test_state_round_trip(name, start):
     other = integrators.make(name, LinearFlowModel([1.0, 1.0], 12), 0.5)
     y = wp.array(x_saved, dtype=other.model.types.vec3)
     other.load_state(saved)
+    before = other.model.evaluations
     assert other.step(y) == h_next
-    np.testing.assert_allclose(y.numpy(), x_next, rtol=0, atol=1e-14)
+    assert other.model.evaluations - before == other.n_stages  # the saved first stage was reused
+    np.testing.assert_array_equal(y.numpy(), x_next)  # bit for bit
 
 
 def test_integrator_names_are_registered_and_validated():

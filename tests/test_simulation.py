@@ -144,3 +144,23 @@ def test_rk4_converges_at_fourth_order(cpu):
     errors = [np.abs(final(strain / steps) - reference).max() for steps in (10, 20, 40)]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert np.all((orders > 3.5) & (orders < 4.6)), (errors, orders)
+
+
+def test_steady_test_waits_for_a_growing_wrinkle():
+    """l and the dipole change only at second order in a wrinkle's amplitude; the
+    thickness (first order) keeps a flat state with a growing wrinkle from counting as steady."""
+    from warpsheet.simulation import SteadyState, sheet_thickness
+
+    flat = ws.disc(4).vertices
+    bump = np.cos(np.pi * flat[:, 0])  # a taco-like out-of-plane shape
+    eig = np.array([-0.1, 0.0, 0.5])
+    growing = [flat + np.outer(1e-3 * 1.3**k * bump, [0, 1, 0]) for k in range(6)]
+    assert sheet_thickness(flat) < 1e-12
+    assert sheet_thickness(growing[-1]) > sheet_thickness(growing[0])
+    # Same l and dipole in every frame, so only the thickness can tell them apart.
+    without = SteadyState(tol=1e-4, window=3)
+    assert any(without.update(1.0, eig) for _ in growing)
+    with_thickness = SteadyState(tol=1e-4, window=3)
+    assert not any(with_thickness.update(1.0, eig, x) for x in growing)
+    settled = SteadyState(tol=1e-4, window=3)
+    assert any(settled.update(1.0, eig, flat) for _ in range(6))

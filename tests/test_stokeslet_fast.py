@@ -3,7 +3,8 @@
 
 The reference is the plain one-thread-per-target kernel with the far-pair shortcut
 off (far_cut = 1e30) on one CPU thread. Every lever must reproduce it to round-off:
-the SIMD blocks (with their near/far split and the block-sphere test), the CUDA
+the SIMD blocks (with their near/far split and the block-sphere test), their
+symmetric pair-triangle variant (G(d) = G(-d), lanes rotated through each other), the CUDA
 tile and split kernels (run here on the CPU, with real multi-thread blocks through
 Warp's CPU fibers), the far-pair shortcut and the two-thread target split.
 """
@@ -61,7 +62,7 @@ def summer_for(mesh, precision, n_sheets=2, threads=1, method="auto"):
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-@pytest.mark.parametrize("method", ["blocked", "tiled", "split"])
+@pytest.mark.parametrize("method", ["blocked", "pairs", "tiled", "split"])
 def test_fast_paths_match_the_plain_kernel(cpu, sheets, precision, method):
     mesh, xs, fs = sheets
     reference = velocities(summer_for(mesh, precision, method="plain"), xs, fs, [0.3, 0.7], far_cut=1e30)
@@ -100,10 +101,12 @@ def test_in_plane_sheets_have_no_normal_velocity(cpu, sheets, precision):
     np.testing.assert_allclose(fast, reference, rtol=0, atol=TOL[precision] * np.abs(reference).max())
 
 
-@pytest.mark.parametrize("method", ["plain", "blocked"])
+@pytest.mark.parametrize("method", ["plain", "blocked", "pairs"])
 def test_two_cpu_threads_are_bit_identical_to_one(cpu, sheets, method):
-    """Each target is summed by one launch thread whatever the split of targets over CPU
-    threads, so the split cannot change a bit; and nothing varies between runs."""
+    """plain, blocked: each target is summed by one launch thread whatever the split of targets
+    over CPU threads. pairs: the pair triangle is always cut into the same two parts, summed
+    into separate buffers and added in a fixed order, whether one thread runs both or two
+    threads one each. So the split cannot change a bit; and nothing varies between runs."""
     mesh, xs, fs = sheets
     one = velocities(summer_for(mesh, "float64", threads=1, method=method), xs, fs, [0.3, 0.7])
     two = summer_for(mesh, "float64", threads=2, method=method)
@@ -127,11 +130,11 @@ def test_split_and_tiled_blocks_with_many_threads(cpu, sheets, monkeypatch, thre
                                reference, rtol=0, atol=tol)
 
 
-def test_model_uses_the_blocked_path_and_matches_the_plain_one(cpu, sheets):
-    """Model.node_velocity (what the integrators call) goes through the SIMD blocks on the CPU."""
+def test_model_uses_the_pairs_path_and_matches_the_plain_one(cpu, sheets):
+    """Model.node_velocity (what the integrators call) goes through the symmetric SIMD blocks on the CPU."""
     mesh, xs, fs = sheets
     model = ws.model.Model([ws.Scene(ca=0.3, kb=1e-2), ws.Scene(ca=0.7, kb=1e-2)], mesh, "cpu")
-    assert model.stokeslet_sum.method == "blocked"
+    assert model.stokeslet_sum.method == "pairs"
     x = wp.array(np.concatenate(xs), dtype=model.types.vec3, device="cpu")
     f = wp.array(np.concatenate(fs), dtype=model.types.vec3, device="cpu")
     fast, plain = wp.zeros_like(x), wp.zeros_like(x)
@@ -159,3 +162,14 @@ def test_block_order_is_a_compact_permutation():
 def test_unknown_method_is_refused(cpu):
     with pytest.raises(ValueError, match="method"):
         StokesletSum(wp.float64, 1, ws.disc(2).vertices, 10.0, "cpu", method="fastest")
+
+
+def test_pair_triangle_parts_cover_every_row_once_with_equal_work():
+    from warpsheet.stokeslet_sum import balanced_rows
+
+    for n_blocks, parts in [(106, 2), (13, 2), (50, 3), (1, 2)]:
+        rows = balanced_rows(n_blocks, parts)
+        assert len(rows) == parts
+        assert np.array_equal(np.sort(np.concatenate(rows)), np.arange(n_blocks))
+        work = [int(sum(n_blocks - r for r in part)) for part in rows]
+        assert max(work) - min(work) <= n_blocks  # within one row of each other

@@ -18,18 +18,18 @@ from .io import RunFileError
 from .mesh import MeshError
 from .scene import Scene, SceneError
 
-# The main job: a flexible neo-Hookean sheet wrinkling in uniaxial extension,
-# on a coarse disc so that it finishes in a few minutes on 2 CPU cores.
+# The main job: a flexible neo-Hookean sheet wrinkling into a taco in uniaxial
+# extension, on a coarse disc (n = 10, 221 nodes) so that it finishes in about
+# three minutes on 2 CPU cores (60000 RK4 steps at the reference step rule).
 DEFAULT_SCENE = """\
-ca = 0.25
-kb = 1e-3
+ca = 0.35
+kb = 2e-3
 c = 0.0
 flow = "uniaxial"
-strain = 6.0
+strain = 30.0
 perturb = 1e-3
-seed = 1
+seed = 5
 output_every = 0.1
-steady_tol = 0.0
 
 [mesh]
 n = 10

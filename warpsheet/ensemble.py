@@ -153,7 +153,7 @@ class Ensemble:
                         reasons[b] = "blowup"
                     elif obs["half_length"][b] > sc.max_half_length:
                         reasons[b] = "unbounded"
-                    elif steadies[b].update(obs["half_length"][b], obs["dipole_eigenvalues"][b]):
+                    elif steadies[b].update(obs["half_length"][b], obs["dipole_eigenvalues"][b], obs["positions"][b]):
                         reasons[b] = "steady"
                     if reasons[b]:
                         frozen[b] = {k: obs[k][b] for k in ("half_length", "dipole_eigenvalues", "positions")}

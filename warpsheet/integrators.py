@@ -205,8 +205,9 @@ class EmbeddedRK:
         if self._fsal:
             # The carried-over first stage is a shifted velocity, not one evaluated at x: a resume
             # that re-evaluated it would differ in the last bits, so it travels with the checkpoint.
-            state["fsal_velocity"] = self.stages[0].numpy()
-            state["fsal_positions"] = self.x_new.numpy()
+            # Copies: on the CPU .numpy() is a view that the next step would overwrite.
+            state["fsal_velocity"] = self.stages[0].numpy().copy()
+            state["fsal_positions"] = self.x_new.numpy().copy()
         return state
 
     def load_state(self, state: dict) -> None:

@@ -355,8 +355,9 @@ class Simulation:
         if ckpt is not None and writer.frames > 0:
             # Carry on from the saved frames: the steady-state history and the last good state.
             saved = writer.saved
-            for hl, eig in zip(saved["observables/half_length"][1:], saved["observables/dipole_eigenvalues"][1:]):
-                steady.update(hl, eig)
+            for hl, eig, pos in zip(saved["observables/half_length"][1:], saved["observables/dipole_eigenvalues"][1:],
+                                    saved["trajectory/positions"][1:]):
+                steady.update(hl, eig, pos)
             last_good, last_good_strain = saved["trajectory/positions"][-1], float(saved["trajectory/strain"][-1])
         else:
             last_good, last_good_strain = obs["positions"], 0.0
@@ -381,7 +382,7 @@ class Simulation:
                 last_good, last_good_strain = obs["positions"], self.strain
                 for sink in sinks:
                     sink.append(obs)
-                settled = steady.update(obs["half_length"], obs["dipole_eigenvalues"])
+                settled = steady.update(obs["half_length"], obs["dipole_eigenvalues"], obs["positions"])
                 rate = self.steps / (time.perf_counter() - t0)
                 bar.set_postfix_str(f"l={obs['half_length']:.4f}, {rate:.0f} steps/s", refresh=False)
                 bar.update(round(min(self.strain, scene.strain), 6) - bar.n)
@@ -423,19 +424,39 @@ class SteadyState:
     settles while slowly rotating (an S, a roll) counts as steady although its node
     positions never stop moving. Steady means: over the last `window` saved frames,
     the half-length spread by at most `tol * l` and every dipole eigenvalue by at most
-    `tol` times the largest eigenvalue magnitude. tol = 0 turns the test off."""
+    `tol` times the largest eigenvalue magnitude. tol = 0 turns the test off.
+
+    l and the dipole change only at second order in a wrinkle's amplitude, so a
+    flat state with a growing (or still decaying) wrinkle would pass that test. When
+    positions are given, the sheet's thickness (the smallest principal extent, also
+    rotation-invariant, first order in the amplitude) must settle too: its spread at
+    most `tol * max(thickness, THICKNESS_FLOOR)`."""
+
+    THICKNESS_FLOOR = 1e-5  # lengths in a; below this a wrinkle counts as absent
 
     def __init__(self, tol: float, window: int):
         self.tol, self.window = float(tol), max(1, int(window))
         self.history: list[np.ndarray] = []
 
-    def update(self, half_length: float, dipole_eigenvalues) -> bool:
+    def update(self, half_length: float, dipole_eigenvalues, positions=None) -> bool:
         """Record one saved frame; True once the last `window` frames agree within tol."""
-        self.history.append(np.concatenate([[half_length], np.asarray(dipole_eigenvalues, dtype=np.float64)]))
+        width = 0.0 if positions is None else sheet_thickness(positions)
+        self.history.append(np.concatenate([[half_length, width], np.asarray(dipole_eigenvalues, dtype=np.float64)]))
         del self.history[: -self.window - 1]
         if self.tol <= 0 or len(self.history) <= self.window:
             return False
         h = np.array(self.history)
         spread = h.max(axis=0) - h.min(axis=0)
-        eig_scale = max(float(np.abs(h[:, 1:]).max()), 1e-12)
-        return bool(spread[0] <= self.tol * abs(h[-1, 0]) and np.all(spread[1:] <= self.tol * eig_scale))
+        eig_scale = max(float(np.abs(h[:, 2:]).max()), 1e-12)
+        return bool(
+            spread[0] <= self.tol * abs(h[-1, 0])
+            and spread[1] <= self.tol * max(h[-1, 1], self.THICKNESS_FLOOR)
+            and np.all(spread[2:] <= self.tol * eig_scale)
+        )
+
+
+def sheet_thickness(positions) -> float:
+    """Square root of the smallest eigenvalue of the gyration tensor: 0 for a flat sheet."""
+    x = np.asarray(positions, dtype=np.float64)
+    centred = x - x.mean(axis=0)
+    return float(np.sqrt(max(np.linalg.eigvalsh(centred.T @ centred / len(x))[0], 0.0)))

@@ -4,7 +4,10 @@ device and keeps the buffers it needs, so that a step launches nothing but kerne
 
 Paths (`method`):
 - ``plain``: `kernels.stokeslet` node kernel, one thread per target (the reference);
-- ``blocked``: CPU SIMD blocks (`kernels.stokeslet.build_blocked`); default on the CPU;
+- ``blocked``: CPU SIMD blocks (`kernels.stokeslet.build_blocked`), one target block per
+  launch thread;
+- ``pairs``: the same blocks, each pair of blocks once (G(d) = G(-d)): about half the
+  square roots and erfs; default on the CPU;
 - ``tiled``: CUDA, sources staged through shared memory (`kernels.stokeslet_tiled`);
 - ``split``: CUDA, each target's source loop shared by a block of threads; default
   on CUDA while the batch has few targets.
@@ -12,7 +15,10 @@ Paths (`method`):
 split their targets over `cpu_threads` Python threads, each launching a disjoint
 range on an already loaded module (a Warp CPU launch runs on one core); every
 target is summed by one launch thread whatever the split, so all thread counts
-give bit-identical velocities.
+give bit-identical velocities. ``pairs`` splits the triangle of block pairs into
+max(2, cpu_threads) parts of equal work, each summed into its own buffer and the
+buffers added in a fixed order: bit-identical for one and two threads (and run to
+run for any count; other counts differ from these in the last bits).
 """
 
 from __future__ import annotations
@@ -24,7 +30,8 @@ import warp as wp
 
 from kernels import stokeslet, stokeslet_tiled
 
-METHODS = ("auto", "plain", "blocked", "tiled", "split")
+METHODS = ("auto", "plain", "blocked", "pairs", "tiled", "split")
+PARTS = 2  # symmetric CPU path: pair-triangle parts, each summed into its own buffer
 # CUDA: below this many targets in the batch the shared-memory tiles leave most SMs idle.
 SPLIT_BELOW_TARGETS = 12_000
 SPLIT_THREADS = 32  # threads per target on the split path
@@ -55,12 +62,26 @@ def padded_slots(points: np.ndarray, size: int) -> np.ndarray:
     return np.concatenate([order, np.full(pad, order[-1])]).astype(np.int32)
 
 
+def balanced_rows(n_blocks: int, parts: int) -> list[np.ndarray]:
+    """Rows of the block-pair triangle (row I holds the pairs I <= J) dealt to `parts` parts
+    of nearly equal work (longest rows first, each to the lightest part); rows ascending."""
+    load = [0] * parts
+    rows: list[list[int]] = [[] for _ in range(parts)]
+    for row in range(n_blocks):  # row 0 is the longest
+        p = min(range(parts), key=lambda q: (load[q], q))
+        rows[p].append(row)
+        load[p] += n_blocks - row
+    return [np.array(sorted(r), dtype=np.int32) for r in rows]
+
+
 class StokesletSum:
     """v = v_inf + sum_j G_k(x_i - x_j) f_j at every node of a batch of sheets on one mesh."""
 
     def __init__(self, scalar, n_sheets: int, reference: np.ndarray, kappa: float, device,
-                 cpu_threads: int = 1, method: str = "auto"):
+                 cpu_threads: int = 1, method: str = "auto", tile: int | None = None):
+        """tile: sources per shared-memory tile of the tiled path (default per precision)."""
         self.scalar = scalar
+        self.tile = tile
         self.device = wp.get_device(device)
         self.n_sheets = int(n_sheets)
         self.n_nodes = len(reference)
@@ -70,7 +91,7 @@ class StokesletSum:
         self.plain = stokeslet.build(scalar)
         self.vec3 = wp.types.vector(3, scalar)
         self.split_threads = SPLIT_THREADS
-        self._pool = ThreadPoolExecutor(self.cpu_threads) if self.cpu_threads > 1 else None
+        self._pool = ThreadPoolExecutor(self.cpu_threads - 1) if self.cpu_threads > 1 else None
         self._buffers: dict[str, dict] = {}
         self.method = self.resolve(method)
         self.prepare(self.method)
@@ -94,8 +115,22 @@ class StokesletSum:
                        vb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev))
             for kernel in (k.pack_blocks, k.far_blocks, k.near_blocks):
                 wp.load_module(kernel.module, device=dev)
+        elif method == "pairs":
+            k = stokeslet.build_blocked(self.scalar)
+            slots = padded_slots(self.reference, k.lanes)
+            n_blocks = len(slots) // k.lanes
+            nb = self.n_sheets * n_blocks
+            parts = max(PARTS, self.cpu_threads)
+            buf = dict(kernels=k, n_blocks=n_blocks, parts=parts,
+                       rows=[wp.array(r, dtype=wp.int32, device=dev) for r in balanced_rows(n_blocks, parts)],
+                       slot_node=wp.array(slots, dtype=wp.int32, device=dev),
+                       xb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), fb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
+                       acc=wp.zeros((3 * parts, nb), dtype=k.lane_vec, device=dev),
+                       sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev))
+            for kernel in (k.pack_blocks, k.far_pairs, k.near_pairs, k.sum_parts):
+                wp.load_module(kernel.module, device=dev)
         elif method == "tiled":
-            k = stokeslet_tiled.build(self.scalar)
+            k = stokeslet_tiled.build(self.scalar, self.tile)
             slots = padded_slots(self.reference, k.tile)
             n = self.n_sheets * len(slots)
             buf = dict(kernels=k, n_slots=len(slots), slot_node=wp.array(slots, dtype=wp.int32, device=dev),
@@ -116,7 +151,7 @@ class StokesletSum:
         if method != "auto":
             return method
         if self.device.is_cpu:
-            return "blocked"
+            return "pairs"
         return "split" if self.n_sheets * self.n_nodes < SPLIT_BELOW_TARGETS else "tiled"
 
     def __call__(self, x, f, gradient, rate, in_plane: int, v, far_cut: float | None = None,
@@ -134,7 +169,13 @@ class StokesletSum:
             launch(0, count)
             return
         bounds = np.linspace(0, count, self.cpu_threads + 1).astype(int)
-        jobs = [self._pool.submit(launch, a, b - a) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        ranges = [(a, b - a) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        self._in_parallel([lambda a=a, n=n: launch(a, n) for a, n in ranges])
+
+    def _in_parallel(self, tasks) -> None:
+        """Run the tasks on the pool, the first one on this thread (one wake-up fewer)."""
+        jobs = [self._pool.submit(task) for task in tasks[1:]]
+        tasks[0]()
         for job in jobs:
             job.result()
 
@@ -169,6 +210,30 @@ class StokesletSum:
                               s(self.kappa), r_cut, gradient, rate, in_plane, b["vb"], v], device=dev)
 
         self._run_ranges(launch, nb)
+
+    def _pairs(self, x, f, gradient, rate, in_plane, v, cut):
+        b = self._buffers["pairs"]
+        k, s, dev, nb = b["kernels"], self.scalar, self.device, b["n_blocks"]
+        near_r2, r_cut = self._near_r2(cut)
+        wp.launch(k.pack_blocks, dim=(self.n_sheets, nb),
+                  inputs=[x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]], device=dev)
+        b["acc"].zero_()
+
+        def part(p):
+            rows = b["rows"][p]
+            wp.launch(k.far_pairs, dim=(self.n_sheets, len(rows)),
+                      inputs=[b["xb"], b["fb"], rows, nb, near_r2, p, b["acc"]], device=dev)
+            wp.launch(k.near_pairs, dim=(self.n_sheets, len(rows)),
+                      inputs=[b["xb"], b["fb"], b["sphere"], rows, nb, s(self.kappa), r_cut, p, b["acc"]], device=dev)
+
+        if self._pool is None:
+            for p in range(b["parts"]):
+                part(p)
+        else:
+            self._in_parallel([lambda p=p: part(p) for p in range(b["parts"])])
+        wp.launch(k.sum_parts, dim=(self.n_sheets, nb),
+                  inputs=[b["xb"], b["acc"], b["slot_node"], self.n_nodes, nb, b["parts"], gradient, rate, in_plane, v],
+                  device=dev)
 
     def _tiled(self, x, f, gradient, rate, in_plane, v, cut):
         b = self._buffers["tiled"]

@@ -418,9 +418,14 @@ class ResultsTable:
         return f"{row['job_id']}:{row['ramp']}:{row['from_value']:.9g}:{row['to_value']:.9g}"
 
     def upsert(self, result: dict) -> None:
-        for group in self.groups:
+        """Add a job's rows, replacing every earlier row of the same job (a ramp run again with
+        other bisections keeps no stale rows)."""
+        jobs = {row.get("job_id") for group in self.groups for row in result.get(group, [])} - {None}
+        for group, rows in self.groups.items():
+            for key in [k for k, row in rows.items() if row.get("job_id") in jobs]:
+                del rows[key]
             for row in result.get(group, []):
-                self.groups[group][self._key(group, row)] = row
+                rows[self._key(group, row)] = row
 
     @property
     def runs(self) -> list[dict]:

@@ -119,7 +119,7 @@ def stiff_bifurcation(data, figs):
     fig.suptitle(f"l_s against Ca (triangles: ran away past l=20; open: not settled by strain 30; small dots: bisection "
                  f"runs; x: those continued 40 more strain; shaded: brackets) - {note}", fontsize=7)
     fig.tight_layout(rect=(0, 0, 1, 0.94))
-    fig.savefig(figs / "stiff_bifurcation.png")
+    fig.savefig(figs / "reproduction-stiff_bifurcation.png")
     plt.close(fig)
     return lines
 
@@ -142,8 +142,8 @@ def transients(data, figs):
     ax.set_ylabel("half-length l")
     ax.legend(fontsize=7)
     ax.set_title(f"stiff sheet c=1e-5: transients - {device_note(t['run_file'])}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(figs / "transients.png")
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / "reproduction-transients.png")
     plt.close(fig)
     return lines
 
@@ -186,8 +186,8 @@ def flexible_ca025(data, figs):
     ax_l.legend(fontsize=7)
     fig.suptitle(f"flexible neo-Hookean sheets, Ca = 0.25, from rest + 1e-3 perturbation; bottom: cross-sections "
                  f"(x-y) at mid-length - {device_note(t['run_file'])}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(figs / "flexible_ca025.png")
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / "reproduction-flexible_ca025.png")
     plt.close(fig)
     return lines
 
@@ -198,15 +198,19 @@ def above_critical(data, figs):
         return None
     fig, (ax_l, ax_d, ax_x) = plt.subplots(1, 3, figsize=(12, 3.6), dpi=150)
     lines = []
-    for i in range(len(t["kb"])):
+    stiff_done = False
+    for i in np.lexsort((t["perturb"], -t["kb"])):
+        if np.isinf(t["kb"][i]) and stiff_done:
+            continue  # the stiff sheet loses any out-of-plane perturbation: one curve is enough
         s, l, dmax, x, tri = series(t["run_file"][i])
-        label = "stiff" if np.isinf(t["kb"][i]) else f"KB={t['kb'][i]:g}"
-        ax_l.plot(s, l, label=label)
+        stiff_done |= bool(np.isinf(t["kb"][i]))
+        label = "stiff" if np.isinf(t["kb"][i]) else f"KB={t['kb'][i]:g}, perturbation {t['perturb'][i]:g}"
+        line, = ax_l.plot(s, l, label=label)
         ax_d.plot(s, dmax, label=label)
         if not np.isinf(t["kb"][i]):
-            cross_section(ax_x, x, tri, colour=SHAPE_COLOURS.get(t["shape"][i], "k"))
+            cross_section(ax_x, x, tri, colour=line.get_color())
             square_limits(ax_x, x)
-            ax_x.set_title(f"{label} final cross-section: {t['shape'][i]}", fontsize=8)
+            ax_x.set_title("final cross-sections (x-y, mid-length)", fontsize=8)
         lines.append(f"{label}: {t['stop_reason'][i]} at strain {t['strain'][i]:.3g}, l={t['half_length'][i]:.4g}, "
                      f"shape {t['shape'][i]}, largest dipole eigenvalue {t['dipole_eigenvalues'][i, -1]:.4g}")
     for ax, name in ((ax_l, "half-length l"), (ax_d, "largest dipole eigenvalue")):
@@ -214,8 +218,8 @@ def above_critical(data, figs):
         ax.set_ylabel(name)
         ax.legend(fontsize=7)
     fig.suptitle(f"Ca = 0.4 from rest, neo-Hookean - {device_note(t['run_file'])}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(figs / "above_critical.png")
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / "reproduction-above_critical.png")
     plt.close(fig)
     return lines
 
@@ -245,8 +249,8 @@ def shape_map(data, figs, sweep, title, name):
     ax.set_xlabel("KB (bending parameter)")
     ax.set_ylabel("Ca")
     ax.set_title(f"{title}\ncross-sections at mid-length, each scaled to its cell - {device_note(t['run_file'])}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(figs / name)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / f"reproduction-{name}")
     plt.close(fig)
     return lines
 
@@ -265,9 +269,9 @@ def flexible_bifurcation(data, figs):
         for r in results:
             for s in r.steps:
                 if s.outcome == "bounded" and s.role != "prestretch":
-                    wrinkled = s.row.get("shape") not in ("flat", "unclassified", "")
-                    ax.plot(s.value, s.row["half_length"], "*" if wrinkled else "o", ms=9 if wrinkled else 3,
-                            mfc=SHAPE_COLOURS.get(s.row.get("shape"), "k"), mec="k", mew=0.4, zorder=5)
+                    if s.row.get("shape") not in ("flat", "unclassified", ""):  # wrinkled: a star in the shape's colour
+                        ax.plot(s.value, s.row["half_length"], "*", ms=10, mfc=SHAPE_COLOURS.get(s.row.get("shape"), "k"),
+                                mec="k", mew=0.4, zorder=5)
                     lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.row.get('shape')}, "
                                  f"l={s.row['half_length']:.3g} ({s.row.get('stop_reason')})")
                 elif s.role != "prestretch":
@@ -275,79 +279,96 @@ def flexible_bifurcation(data, figs):
             for b in r.brackets:
                 lines.append(f"KB={kb:g} {r.spec.name}: branch end Ca in [{b.lo:.3g}, {b.hi:.3g}]")
         ax.set_title(f"c=1e-5, KB={kb:g}", fontsize=9)
-    handles = [plt.Line2D([], [], marker="*" if k != "flat" else "o", ls="", mfc=v, mec="k", label=k)
-               for k, v in SHAPE_COLOURS.items() if k in ("flat", "taco", "S", "M", "roll", "other")]
+    handles = [plt.Line2D([], [], marker="*", ms=9, ls="", mfc=v, mec="k", label=k)
+               for k, v in SHAPE_COLOURS.items() if k in ("taco", "S", "M", "heart", "double S", "roll", "other")]
     np.atleast_1d(axes)[-1].legend(handles=handles, fontsize=6, loc="upper left")
     note = device_note([p for rs in groups.values() for p in all_paths(rs)])
-    fig.suptitle(f"flexible sheets: l_s against Ca; stars: wrinkled, circles: flat - {note}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(figs / "flexible_bifurcation.png")
+    fig.suptitle(f"flexible sheets, c=1e-5: l_s against Ca (blue: from rest, Ca up; red: from l=6, Ca down; circles: flat, "
+                 f"open: not settled by strain 30; stars: wrinkled, by shape; shaded: brackets) - {note}", fontsize=7)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / "reproduction-flexible_bifurcation.png")
     plt.close(fig)
     return lines
 
 
 def pick_states(data) -> dict:
-    """A steady (or final) run file per shape name in FIELD_SHAPES, from any table."""
-    found = {}
+    """A run file per shape name in FIELD_SHAPES from any table: a flexible sheet that did
+    not run away, preferring steady states, then the finer mesh."""
+    candidates = {shape: [] for shape in FIELD_SHAPES}
     for table in sorted(glob.glob(str(data / "*" / "results.h5"))):
         t = read_table(table)
-        for shape in FIELD_SHAPES:
-            if shape in found:
-                continue
-            ok = np.flatnonzero((t["shape"] == shape) & (t["status"] == "finished") & (t["kb"] < np.inf))
-            if shape == "flat":  # a flexible sheet that stayed flat
-                ok = np.flatnonzero((t["shape"] == "flat") & (t["status"] == "finished"))
-            if len(ok):
-                steady = [i for i in ok if t["stop_reason"][i] == "steady"]
-                found[shape] = str(t["run_file"][(steady or list(ok))[0]])
-    return found
+        for i in range(len(t["run_id"])):
+            if (t["shape"][i] in candidates and t["status"][i] == "finished" and np.isfinite(t["kb"][i])
+                    and t["stop_reason"][i] in ("steady", "strain")):
+                rank = (t["stop_reason"][i] == "steady", t["mesh.n"][i])
+                candidates[t["shape"][i]].append((rank, str(t["run_file"][i])))
+    return {shape: max(c)[1] for shape, c in candidates.items() if c}
 
 
 def fields(data, figs):
     states = pick_states(data)
     if not states:
         return None
-    fig, axes = plt.subplots(1, len(states), figsize=(4.2 * len(states), 3.8), dpi=150)
+    fig, axes = plt.subplots(2, len(states), figsize=(4.2 * len(states), 7.4), dpi=150, squeeze=False)
     lines = []
-    for ax, (shape, path) in zip(np.atleast_1d(axes), states.items()):
+    for k, (shape, path) in enumerate(states.items()):
         state = load_state(path)
         z = state.positions[:, 2]
         offset = 0.5 * (z.max() + z.min())
-        field = plane_field(state, axis=2, offset=offset, resolution=101)
+        from warpsheet.field import plane_trace
+
+        cut = plane_trace(state.positions, state.mesh.triangles, 2, offset).reshape(-1, 3)
+        extent = max(1.4 * np.abs(cut[:, :2]).max(), 0.6)
+        field = plane_field(state, axis=2, offset=offset, extent=extent, resolution=121)
         write_field(field, state, _mkdir(data / "fields") / f"{shape}_z0")  # the data (HDF5) and a plot of each
-        mag = field.magnitude / state.scene.ca
-        im = ax.imshow(mag, origin="lower", extent=(field.u[0], field.u[-1], field.v[0], field.v[-1]), cmap="viridis")
-        for a, b in field.trace:
-            ax.plot([a[0], b[0]], [a[1], b[1]], "w-", lw=1.5)
-        fig.colorbar(im, ax=ax, shrink=0.8, label="|v| / (rate a)")
-        ax.set_title(f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, strain {state.strain:.3g}\n"
-                     f"{Path(path).parent.name[:28]}/{Path(path).name[:30]}", fontsize=6)
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
-        inside = _inside_fold(field)
-        lines.append(f"{shape}: {path} (strain {state.strain:.3g}); |v|/rate on the plane from {mag.min():.3g} to "
-                     f"{mag.max():.3g}; {inside}")
-    fig.suptitle(f"velocity magnitude on the plane across the stretching axis at mid-length - "
-                 f"{device_note(states.values())}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(figs / "fields.png")
+        speed = field.magnitude
+        ratio = in_plane_strain_rate(field) / in_plane_strain_rate(field, background=True)
+        box = (field.u[0], field.u[-1], field.v[0], field.v[-1])
+        for row, (values, label, cmap, vmax) in enumerate(((speed / state.scene.ca, "|v| / (rate a)", "viridis", None),
+                                                           (ratio, "in-plane strain rate / background's", "magma", 2.0))):
+            ax = axes[row, k]
+            im = ax.imshow(values, origin="lower", extent=box, cmap=cmap, vmin=0, vmax=vmax)
+            for a, b in field.trace:
+                ax.plot([a[0], b[0]], [a[1], b[1]], "c-", lw=1.5)
+            fig.colorbar(im, ax=ax, shrink=0.8, label=label)
+            ax.set_xlabel("x")
+            ax.set_ylabel("y")
+        axes[0, k].set_title(f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, n={state.scene.mesh.n}, strain "
+                             f"{state.strain:.3g}\n{Path(path).parent.parent.name}/{Path(path).name[:34]}", fontsize=6)
+        lines.append(f"{shape}: {path} (n={state.scene.mesh.n}, strain {state.strain:.3g}); {_inside_fold(field)}")
+    fig.suptitle(f"velocity on the plane across the stretching axis at mid-length (top: |v|; bottom: in-plane strain "
+                 f"rate |sym grad v| over the background flow's) - {device_note(states.values())}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.savefig(figs / "reproduction-fields.png")
     plt.close(fig)
     return lines
 
 
-def _inside_fold(field) -> str:
-    """Mean |v| within 0.2 of the sheet against the background flow's |v| there (screening measure)."""
-    trace = field.trace.reshape(-1, 3)
-    if not len(trace):
-        return "no trace"
-    from scipy.spatial import cKDTree
+def in_plane_strain_rate(field, background: bool = False) -> np.ndarray:
+    """|sym grad v| of the velocity components in the plane (x, y on a z plane), by finite differences."""
+    v = field.velocity - field.disturbance if background else field.velocity
+    du = np.gradient(v[..., 0], field.v, field.u)  # d/dy (rows), d/dx (columns)
+    dv = np.gradient(v[..., 1], field.v, field.u)
+    exx, eyy, exy = du[1], dv[0], 0.5 * (du[0] + dv[1])
+    return np.sqrt(exx**2 + eyy**2 + 2 * exy**2)
 
-    pts = field.points.reshape(-1, 3)
-    d, _ = cKDTree(trace[:, :2]).query(pts[:, :2])
-    near = d < 0.2
-    v = np.linalg.norm(field.velocity.reshape(-1, 3), axis=1)
-    v_inf = np.linalg.norm(field.velocity.reshape(-1, 3) - field.disturbance.reshape(-1, 3), axis=1)
-    return f"near the sheet (<0.2 a): mean |v| = {v[near].mean():.3g} vs background {v_inf[near].mean():.3g} (x rate a)"
+
+def _inside_fold(field) -> str:
+    """The in-plane strain rate of the fluid the cut encloses (its convex hull) against the background's."""
+    from matplotlib.path import Path as Polygon
+    from scipy.spatial import ConvexHull, QhullError
+
+    trace = field.trace.reshape(-1, 3)[:, :2]
+    rate = (in_plane_strain_rate(field) / in_plane_strain_rate(field, background=True)).reshape(-1)
+    try:
+        hull = ConvexHull(trace)
+    except QhullError:
+        hull = None
+    if hull is None or hull.volume < 1e-3:
+        return "the cut encloses no fluid (flat)"
+    inside = Polygon(trace[hull.vertices]).contains_points(field.points.reshape(-1, 3)[:, :2])
+    return (f"fluid inside the cut's convex hull ({hull.volume:.3g} a^2): in-plane strain rate mean "
+            f"{rate[inside].mean():.3g}, median {np.median(rate[inside]):.3g} of the background's")
 
 
 def _mkdir(p: Path) -> Path:
@@ -381,17 +402,29 @@ def permeation_figure(data, figs):
     ax_t.set_xlabel("mesh n")
     ax_t.set_ylabel("mean |w| / (rate a)")
     ax_t.legend(fontsize=7)
-    ax_t.set_title(f"{taco.path.name[:40]} ({taco.scene.mesh.n=}) on discs n; slope {fitted_order(rows):.2f} "
-                   f"(relaxed), {fitted_order(carried):.2f} (carried)", fontsize=7)
+    ax_t.set_title(f"the KB={taco.scene.kb:g} taco (run n={taco.scene.mesh.n}) on discs n: slope {fitted_order(rows):.2f} "
+                   f"relaxed, {fitted_order(carried):.2f} carried", fontsize=7)
     for r, c in zip(rows, carried):
         lines.append(f"trend n={r['n']}: relaxed mean |w|/rate = {r['mean_abs'] / r['rate']:.4g} (area-weighted "
                      f"{r['area_weighted'] / r['rate']:.4g}, max {r['max_abs'] / r['rate']:.4g}); carried only "
                      f"{c['mean_abs'] / c['rate']:.4g}")
     lines.append(f"fitted slope: relaxed {fitted_order(rows):.3f}, carried {fitted_order(carried):.3f}")
     fig.suptitle(f"permeation error (forces and Stokeslet sums on the CPU) - runs {device_note(t['run_file'])}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(figs / "permeation.png")
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / "reproduction-permeation.png")
     plt.close(fig)
+    return lines
+
+
+def compute(data, figs):
+    """Runs, steps and summed run wall time per sweep (wall time on a shared CPU overstates CPU time)."""
+    lines = []
+    for table in sorted(glob.glob(str(data / "*" / "results.h5"))):
+        t = read_table(table)
+        done = t["status"] != "failed"
+        lines.append(f"{Path(table).parent.name}: {int(done.sum())} runs ({int((~done).sum())} failed), "
+                     f"{int(t['steps'][done].sum())} steps, {t['wall_time'][done].sum() / 60:.1f} min summed run wall time, "
+                     f"mesh n={sorted(set(int(n) for n in t['mesh.n']))}")
     return lines
 
 
@@ -406,6 +439,7 @@ FIGURES = {
     "flexible_bifurcation": flexible_bifurcation,
     "fields": fields,
     "permeation": permeation_figure,
+    "compute": compute,
 }
 
 
