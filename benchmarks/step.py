@@ -55,17 +55,24 @@ def sync(device: str) -> None:
         wp.synchronize_device(device)
 
 
+LAST_CPU_TIME = {"seconds_per_step": float("nan")}
+
+
 def time_steps(stepper, device: str, chunk: int, chunks: int, budget: float) -> float:
-    """Median seconds per step of stepper.step(chunk) (warm it up first: `probe`)."""
-    samples = []
+    """Median wall seconds per step of stepper.step(chunk) (warm it up first: `probe`); the
+    median CPU time per step of this process goes to LAST_CPU_TIME (on a shared machine
+    the CPU time shows the work, the wall time what other processes left of the cores)."""
+    samples, cpu = [], []
     start = time.perf_counter()
     for _ in range(chunks):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         stepper.step(chunk)
         sync(device)
         samples.append((time.perf_counter() - t0) / chunk)
+        cpu.append((time.process_time() - c0) / chunk)
         if time.perf_counter() - start > budget and len(samples) >= 2:
             break
+    LAST_CPU_TIME["seconds_per_step"] = statistics.median(cpu)
     return statistics.median(samples)
 
 
@@ -97,6 +104,7 @@ def bench_steps(device, precision, threads_list, log, budget) -> list[dict]:
                 continue
             row = dict(kind="step", device=device, device_name=wp.get_device(device).name, precision=precision,
                        scene=kind, n_nodes=sim.mesh.n_nodes, threads=sim.model.cpu_threads, seconds_per_step=t,
+                       cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
                        graph=sim._graph is not None, stokeslet_path=sim.model.stokeslet_sum.method)
             if kind == "flexible":
                 # Full run: steps of the scene's own step rule, plus the per-frame observation and checks.
@@ -114,7 +122,7 @@ def bench_steps(device, precision, threads_list, log, budget) -> list[dict]:
             rows.append(row)
             extra = f", full run {row['full_run_seconds']:.1f} s" if "full_run_seconds" in row else ""
             log(f"  {device} {precision} {kind:15s} threads={row['threads']} {t * 1e6:10.1f} us/step "
-                f"(graph {row['graph']}, {row['stokeslet_path']}){extra}")
+                f"(cpu {row['cpu_seconds_per_step'] * 1e6:.0f} us; graph {row['graph']}, {row['stokeslet_path']}){extra}")
     return rows
 
 
@@ -137,7 +145,8 @@ def bench_ensembles(device, precision, batches, threads, log, budget, kinds) -> 
             steps_per_run = math.ceil(FULL_RUN_STRAIN / ens.dt - 1e-9)
             row = dict(kind="ensemble", device=device, device_name=wp.get_device(device).name, precision=precision,
                        scene=kind, batch=b, n_nodes=ens.mesh.n_nodes, threads=ens.model.cpu_threads,
-                       seconds_per_step=t, sheet_steps_per_s=b / t, steps_per_run=steps_per_run,
+                       seconds_per_step=t, cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
+                       sheet_steps_per_s=b / t, steps_per_run=steps_per_run,
                        runs_per_s=b / (steps_per_run * t), graph=ens._graph is not None,
                        stokeslet_path=ens.model.stokeslet_sum.method)
             rows.append(row)
@@ -158,6 +167,7 @@ def bench_scaling(device, precision, sizes, threads, log, budget) -> list[dict]:
             continue
         rows.append(dict(kind="scaling", device=device, device_name=wp.get_device(device).name, precision=precision,
                          scene="stiff", n_nodes=sim.mesh.n_nodes, threads=sim.model.cpu_threads, seconds_per_step=t,
+                         cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
                          stokeslet_path=sim.model.stokeslet_sum.method))
         log(f"  {device} {precision} scaling N={sim.mesh.n_nodes:6d} {t * 1e3:10.3f} ms/step ({sim.model.stokeslet_sum.method})")
     if not rows:
@@ -190,6 +200,7 @@ def plot(out: str, files: list[str]) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     rows = []
     for fname in files:
@@ -197,17 +208,19 @@ def plot(out: str, files: list[str]) -> None:
         for r in data["results"]:
             r["_source"] = fname
             rows.append(r)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.8))
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12.5, 5.2))
     sums = [r for r in rows if "pairs_per_s" in r]
     keys = sorted({(r["device_name"], r["path"], r["precision"]) for r in sums})
+    paths = sorted({(name, path) for name, path, _ in keys})
+    colours = {key: plt.cm.tab20(i % 20) for i, key in enumerate(paths)}
     for name, path, prec in keys:
         pts = sorted((r["n_nodes"], r["pairs_per_s"]) for r in sums if (r["device_name"], r["path"], r["precision"]) == (name, path, prec))
-        if len(pts) < 1:
-            continue
-        style = "-" if prec == "float64" else "--"
-        ax1.plot(*zip(*pts), style, marker="o", ms=3, label=f"{name[:18]} {path} {prec[-2:]}")
-    ax1.set(xscale="log", yscale="log", xlabel="nodes N", ylabel="pairs / s", title="Stokeslet sum at the nodes")
-    ax1.legend(fontsize=6, ncol=2)
+        label = path if name == path else f"{name[:14]} {path}"
+        ax1.plot(*zip(*pts), "-" if prec == "float64" else "--", marker="o", ms=3, color=colours[(name, path)],
+                 label=f"{label} {'f64' if prec == 'float64' else 'f32'}")
+    ax1.set(xscale="log", yscale="log", xlabel="nodes N", ylabel="pairs / s (N^2 per evaluation / time)",
+            title="Stokeslet sum at the nodes (solid f64, dashed f32)")
+    ax1.legend(fontsize=6, ncol=3, loc="lower right")
     scaling = [r for r in rows if r.get("kind") == "scaling"]
     for name, prec in sorted({(r["device_name"], r["precision"]) for r in scaling}):
         pts = sorted((r["n_nodes"], r["seconds_per_step"]) for r in scaling if (r["device_name"], r["precision"]) == (name, prec))
@@ -218,6 +231,8 @@ def plot(out: str, files: list[str]) -> None:
     ax2.set(xscale="log", yscale="log", xlabel="nodes N", ylabel="seconds per RK4 step",
             title="RK4 step, stiff sheet (fit over N >= 2000)")
     ax2.legend(fontsize=7)
+    for ax in (ax1, ax2):
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     fig.tight_layout()
     fig.savefig(out, dpi=130)
     print(f"wrote {out}")
@@ -250,7 +265,7 @@ def main(argv=None) -> int:
     threads_list = [1] if is_cuda else [int(t) for t in args.threads.split(",")]
     batches = [int(b) for b in args.batches.split(",")] if args.batches else ([1, 16, 64, 256] if is_cuda else [1, 4, 16])
     sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else (
-        [841, 4141, 16381, 40000, 65161, 99905] if is_cuda else [221, 841, 1861, 3281, 5101])
+        [841, 4141, 16381, 40000, 65161, 99905] if is_cuda else [221, 841, 2113, 3281, 5101])
     skip = set(filter(None, args.skip.split(",")))
     rows = []
     for precision in args.precision.split(","):

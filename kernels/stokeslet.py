@@ -22,6 +22,10 @@ plain kernel. Needed by every scene.
   of the target block's, then writes v = background + sum per node.
 Each target's sum is computed by one launch thread whatever the split of target
 blocks over CPU threads, so any thread count gives bit-identical results.
+`far_pairs` / `near_pairs` / `sum_parts` are the symmetric variant: each pair of
+blocks once (G(d) = G(-d)), the second block's lanes rotated through the first's,
+rows of the pair triangle grouped into parts that sum into their own buffers,
+added in a fixed order at the end (see warpsheet/stokeslet_sum.py).
 """
 
 import functools

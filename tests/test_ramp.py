@@ -39,7 +39,7 @@ def wrinkled_state():
 
 
 def feed(detector, frames):
-    return [detector.update(half_length(x, AXIS), dipole_eigenvalues(force_dipole(x, f))) for x, f in frames]
+    return [detector.update(half_length(x, AXIS), dipole_eigenvalues(force_dipole(x, f)), x) for x, f in frames]
 
 
 def test_rigidly_rotating_shape_counts_as_steady(wrinkled_state):

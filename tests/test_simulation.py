@@ -164,3 +164,9 @@ def test_steady_test_waits_for_a_growing_wrinkle():
     assert not any(with_thickness.update(1.0, eig, x) for x in growing)
     settled = SteadyState(tol=1e-4, window=3)
     assert any(settled.update(1.0, eig, flat) for _ in range(6))
+    # A small wrinkle decaying on a stable flat state counts as steady once l and D settle.
+    decaying = SteadyState(tol=1e-4, window=3)
+    assert any(decaying.update(1.0, eig, x) for x in reversed(growing))
+    # ... but not while l still moves.
+    moving = SteadyState(tol=1e-4, window=3)
+    assert not any(moving.update(1.0 + 0.01 * k, eig, x) for k, x in enumerate(reversed(growing)))

@@ -123,3 +123,33 @@ def test_sweep_on_an_existing_scheduler(tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     t = read_table(tmp_path / "out" / "results.h5")
     assert list(t["status"]) == ["finished"] and t["half_length"][0] > 1.0
+
+
+def test_interrupted_run_continues_from_its_checkpoint(tmp_path):
+    import warpsheet as ws
+    from warpsheet.sweep import run_scene
+
+    scene = ws.Scene(ca=0.3, kb=float("inf"), strain=0.5, output_every=0.05, steady_tol=0.0, checkpoint_every=20,
+                     mesh=ws.MeshSpec(n=3))
+    path = tmp_path / "r.h5"
+
+    class Interrupt:  # stands in for Ctrl-C after a few frames
+        frames = 0
+
+        def append(self, obs):
+            Interrupt.frames += 1
+            if Interrupt.frames == 6:
+                raise KeyboardInterrupt
+
+        def finish(self, *args, **kwargs):
+            pass
+
+    with pytest.raises(KeyboardInterrupt):
+        ws.Simulation(scene).run(out=path, progress=False, observers=[Interrupt()])
+    with h5py.File(path) as f:
+        assert f.attrs["status"] == "interrupted"
+    row = run_scene(scene, path)
+    with h5py.File(path) as f:
+        assert f.attrs["status"] == "finished" and f.attrs["resumed"] == 1  # continued, not started again
+        np.testing.assert_allclose(f["trajectory/strain"][:], np.arange(11) * 0.05, atol=1e-9)
+    assert row["status"] == "finished" and row["strain"] == pytest.approx(0.5)

@@ -383,7 +383,7 @@ def ramp_command(args) -> int:
     from .sweep import ResultsTable, ramp_rows
 
     scene = cli.load_scene(args.scene, args.set, args.device)
-    spec = RampSpec(parameter=args.parameter, values=tuple(expand_values(args.values, f"--values")), name=args.name,
+    spec = RampSpec(parameter=args.parameter, values=tuple(expand_values(args.values, "--values")), name=args.name,
                     refine=args.refine, jump=args.jump, stretch_to=args.stretch_to, stretch_ca=args.stretch_ca,
                     on_unbounded=args.on_unbounded)
     out = Path(args.out)

@@ -430,9 +430,12 @@ class SteadyState:
     flat state with a growing (or still decaying) wrinkle would pass that test. When
     positions are given, the sheet's thickness (the smallest principal extent, also
     rotation-invariant, first order in the amplitude) must settle too: its spread at
-    most `tol * max(thickness, THICKNESS_FLOOR)`."""
+    most `tol * max(thickness, THICKNESS_FLOOR)`, or, for a nearly flat sheet
+    (thickness below FLAT_THICKNESS), shrinking over the window: a decaying wrinkle
+    on a stable flat state, which would take long to settle in relative terms."""
 
     THICKNESS_FLOOR = 1e-5  # lengths in a; below this a wrinkle counts as absent
+    FLAT_THICKNESS = 1e-3  # lengths in a: the size of the default out-of-plane noise
 
     def __init__(self, tol: float, window: int):
         self.tol, self.window = float(tol), max(1, int(window))
@@ -450,7 +453,8 @@ class SteadyState:
         eig_scale = max(float(np.abs(h[:, 2:]).max()), 1e-12)
         return bool(
             spread[0] <= self.tol * abs(h[-1, 0])
-            and spread[1] <= self.tol * max(h[-1, 1], self.THICKNESS_FLOOR)
+            and (spread[1] <= self.tol * max(h[-1, 1], self.THICKNESS_FLOOR)
+                 or (h[-1, 1] <= self.FLAT_THICKNESS and h[-1, 1] < h[0, 1]))
             and np.all(spread[2:] <= self.tol * eig_scale)
         )
 

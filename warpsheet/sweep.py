@@ -305,7 +305,8 @@ def failed_row(scene: Scene | None, error: BaseException | str, path, wall_time:
 def run_scene(scene: Scene, path, threads: int = 1) -> dict:
     """Run one scene into `path` unless that file is already finished; returns its row.
 
-    An unfinished file (a run killed mid-way) is replaced; a finished one never is."""
+    An unfinished file (a run killed mid-way) continues from its last checkpoint, or
+    starts again where it cannot; a finished file is never touched."""
     from .simulation import BlowUp, Simulation
 
     path = Path(path)
@@ -313,6 +314,14 @@ def run_scene(scene: Scene, path, threads: int = 1) -> dict:
         return summarize_run(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    if path.is_file():
+        try:
+            Simulation(scene, cpu_threads=threads).run(out=path, progress=False, resume=True)
+            return summarize_run(path)
+        except BlowUp:
+            return summarize_run(path)
+        except Exception:  # no usable checkpoint (or another scene): run it again from the start
+            pass
     try:
         Simulation(scene, cpu_threads=threads).run(out=path, progress=False, overwrite=True)
     except BlowUp:
@@ -334,7 +343,8 @@ def run_job(job: dict) -> dict:
     try:
         scene = _scene_from_toml(job["scene_toml"])
     except Exception as exc:
-        return {"runs": [{**failed_row(None, exc, job["path"], 0.0), **common, "kind": job["kind"]}], "brackets": []}
+        return {"runs": [{**failed_row(None, exc, job["path"], 0.0), **common, "kind": job["kind"], "run_id": job["job_id"]}],
+                "brackets": []}
     if job["kind"] == "run":
         row = run_scene(scene, job["path"], threads=threads)
         return {"runs": [{**row, **common, "kind": "run", "ramp": "", "step": -1, "run_id": job["job_id"]}], "brackets": []}

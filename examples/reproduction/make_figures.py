@@ -213,6 +213,19 @@ def above_critical(data, figs):
             ax_x.set_title("final cross-sections (x-y, mid-length)", fontsize=8)
         lines.append(f"{label}: {t['stop_reason'][i]} at strain {t['strain'][i]:.3g}, l={t['half_length'][i]:.4g}, "
                      f"shape {t['shape'][i]}, largest dipole eigenvalue {t['dipole_eigenvalues'][i, -1]:.4g}")
+    for res in ramps_by(data, "above_critical_ramp", "kb").get(5e-4, []):
+        for step in res.ramp_steps():
+            if step.value != 0.4 or not Path(step.path).is_file():
+                continue
+            s, l, dmax, x, tri = series(step.path)
+            label = f"KB=5e-4, from the folded Ca=0.25 state ({res.ramp_steps()[0].row['shape']})"
+            line, = ax_l.plot(s, l, "k--", label=label)
+            ax_d.plot(s, dmax, "k--", label=label)
+            cross_section(ax_x, x, tri, colour="k")
+            square_limits(ax_x, x)
+            lines.append(f"{label}: {step.row['stop_reason']} at strain {step.row['strain']:.3g}, "
+                         f"l={step.row['half_length']:.4g}, shape {step.row['shape']}, largest dipole eigenvalue "
+                         f"{step.row['dipole_eigenvalues'][-1]:.4g}")
     for ax, name in ((ax_l, "half-length l"), (ax_d, "largest dipole eigenvalue")):
         ax.set_xlabel("strain")
         ax.set_ylabel(name)
@@ -416,6 +429,17 @@ def permeation_figure(data, figs):
     return lines
 
 
+def stiff_mesh(data, figs):
+    """No figure: the up-ramp steps and brackets of the stiff c = 0 sheet on discs n = 6 and 10 (n = 8: stiff_ramps)."""
+    lines = []
+    for n, results in sorted(ramps_by(data, "stiff_mesh", "mesh.n").items()):
+        for r in results:
+            for st in sorted(r.steps, key=lambda st: st.value):
+                lines.append(f"n={n} {st.role} Ca={st.value:.4g}: {st.describe()} at strain {st.row['strain']:.3g}")
+            lines.extend(f"n={n} bracket Ca in [{b.lo:.4g}, {b.hi:.4g}]: {b.from_outcome} -> {b.to_outcome}" for b in r.brackets)
+    return lines or None
+
+
 def compute(data, figs):
     """Runs, steps and summed run wall time per sweep (wall time on a shared CPU overstates CPU time)."""
     lines = []
@@ -439,6 +463,7 @@ FIGURES = {
     "flexible_bifurcation": flexible_bifurcation,
     "fields": fields,
     "permeation": permeation_figure,
+    "stiff_mesh": stiff_mesh,
     "compute": compute,
 }
 
@@ -451,7 +476,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     data, figs = Path(args.data), Path(args.figures)
     figs.mkdir(parents=True, exist_ok=True)
-    summary = {}
+    summary_path = data / "figures_summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}  # --only updates its entries
     for name, make in FIGURES.items():
         if args.only and name not in args.only:
             continue
@@ -463,7 +489,7 @@ def main(argv=None) -> int:
         summary[name] = lines
         for line in lines:
             print(f"  {line}")
-    (data / "figures_summary.json").write_text(json.dumps(summary, indent=1))
+    summary_path.write_text(json.dumps(summary, indent=1))
     return 0
 
 

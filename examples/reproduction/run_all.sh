@@ -24,8 +24,10 @@ stretched() {  # stretched N FILE: a flat stiff c = 1e-5 sheet stretched to l = 
 }
 
 sweep stiff_ramps
+sweep stiff_mesh
 sweep flexible_ca025
 sweep flexible_above_critical
+sweep above_critical_ramp
 sweep map_compact
 stretched 6 "$OUT/stretched_c1e-5_n6.h5"
 sweep map_stretched --set initial="$OUT/stretched_c1e-5_n6.h5"
