@@ -26,7 +26,7 @@ from warpsheet.plots import snapshot  # noqa: E402
 from warpsheet.usd import UsdWriter  # noqa: E402
 
 SCENES = HERE / "shapes"
-ORDER = ["stretched", "taco", "S", "M", "heart", "double-S", "roll", "roll-attempt"]
+ORDER = ["stretched", "folded", "taco", "S", "M", "heart", "double-S", "roll", "roll-attempt"]
 
 
 def scene_paths(only: list[str] | None) -> list[Path]:
