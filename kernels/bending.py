@@ -3,6 +3,8 @@
 A hinge (i, j, k, l) joins triangles (i, j, k) and (j, i, l). The gradient of
 n1 . n2 is taken directly (no acos), so it stays finite when flat.
 k_b = (3 sqrt 3 / 2) KB is passed per sheet. Needed by flexible sheets only.
+With deterministic=True the scatter uses Warp's run-to-run deterministic mode, so
+CUDA runs repeat exactly (CPU launches are serial and repeat anyway).
 """
 
 import functools
@@ -14,7 +16,8 @@ from ._types import types_for
 
 
 @functools.cache
-def build(scalar) -> types.SimpleNamespace:
+def build(scalar, deterministic: bool = False) -> types.SimpleNamespace:
+    scatter_options = {"deterministic": wp.DeterministicMode.RUN_TO_RUN} if deterministic else {}
     t = types_for(scalar)
     vec3 = t.vec3
 
@@ -23,7 +26,7 @@ def build(scalar) -> types.SimpleNamespace:
         """Unnormalised normals of triangles (i, j, k) and (j, i, l)."""
         return wp.cross(xj - xi, xk - xi), wp.cross(xi - xj, xl - xj)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options=scatter_options)
     def forces(
         x: wp.array(dtype=vec3),
         hinges: wp.array2d(dtype=wp.int32),

@@ -3,6 +3,8 @@
 W = 1/2 (I1 - 3) + c (I1 - 3)^3 per reference area (G = 1), with
 I1 = tr C + 1/det C, C = F^T F, F = Ds Dm^-1 (3x2). c = 0 is neo-Hookean.
 Forces are -dE/dx, scattered to the three nodes with atomic adds.
+With deterministic=True the scatter uses Warp's run-to-run deterministic mode, so
+CUDA runs repeat exactly (CPU launches are serial and repeat anyway).
 Needed by every scene.
 """
 
@@ -15,7 +17,8 @@ from ._types import types_for
 
 
 @functools.cache
-def build(scalar) -> types.SimpleNamespace:
+def build(scalar, deterministic: bool = False) -> types.SimpleNamespace:
+    scatter_options = {"deterministic": wp.DeterministicMode.RUN_TO_RUN} if deterministic else {}
     t = types_for(scalar)
     vec3, mat22 = t.vec3, t.mat22
 
@@ -36,7 +39,7 @@ def build(scalar) -> types.SimpleNamespace:
         d = i1 - scalar(3.0)
         return scalar(0.5) + scalar(3.0) * c * d * d
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options=scatter_options)
     def forces(
         x: wp.array(dtype=vec3),
         triangles: wp.array2d(dtype=wp.int32),

@@ -62,3 +62,41 @@ def test_the_seed_is_what_decides_the_perturbation(tmp_path):
     b = run_arrays(tmp_path / "b.h5", SCENE.replace(strain=0.02, seed=12))
     assert not np.array_equal(a["trajectory/positions"][0], b["trajectory/positions"][0])
     assert not np.array_equal(a["trajectory/positions"][-1], b["trajectory/positions"][-1])
+
+
+def test_deterministic_scatter_kernels_give_the_same_forces_on_the_cpu():
+    """The fixed-order (deterministic-mode) force kernels used on CUDA compute the same
+    forces as the plain atomic scatter; on the CPU both are serial, so bit for bit."""
+    import warp as wp
+
+    from kernels import bending, elastic
+    from warpsheet.model import BENDING_PREFACTOR
+
+    mesh = ws.disc(6)
+    rng = np.random.default_rng(3)
+    x_np = mesh.vertices + 0.05 * rng.standard_normal(mesh.vertices.shape)
+    dm_inv, area0 = mesh.reference_frames
+    vec3, mat22 = wp.types.vector(3, wp.float64), wp.types.matrix((2, 2), wp.float64)
+    x = wp.array(x_np, dtype=vec3, device="cpu")
+    tris = wp.array(mesh.triangles, dtype=wp.int32, device="cpu")
+    hinges = wp.array(mesh.hinges, dtype=wp.int32, device="cpu")
+    results = []
+    for deterministic in (False, True):
+        f = wp.zeros(mesh.n_nodes, dtype=vec3, device="cpu")
+        wp.launch(elastic.build(wp.float64, deterministic).forces, dim=(1, mesh.n_triangles),
+                  inputs=[x, tris, wp.array(dm_inv, dtype=mat22), wp.array(area0, dtype=wp.float64),
+                          wp.array([1e-2], dtype=wp.float64), mesh.n_nodes, f], device="cpu")
+        wp.launch(bending.build(wp.float64, deterministic).forces, dim=(1, len(mesh.hinges)),
+                  inputs=[x, hinges, wp.array([BENDING_PREFACTOR * 1e-3], dtype=wp.float64), mesh.n_nodes, f],
+                  device="cpu")
+        results.append(f.numpy())
+    assert np.abs(results[0]).max() > 0
+    np.testing.assert_array_equal(results[0], results[1])
+
+
+@pytest.mark.skipif(not any(d.is_cuda for d in __import__("warp").get_devices()), reason="needs a CUDA device")
+def test_cuda_runs_repeat_exactly():
+    scene = ws.Scene(ca=0.3, kb=1e-3, strain=0.05, output_every=0.025, mesh=ws.MeshSpec(n=8), device="cuda")
+    a = ws.Simulation(scene).run(progress=False)
+    b = ws.Simulation(scene).run(progress=False)
+    np.testing.assert_array_equal(a.positions, b.positions)

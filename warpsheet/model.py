@@ -42,7 +42,7 @@ class Model:
             raise ValueError("a model needs at least one scene")
         first = scenes[0]
         for s in scenes[1:]:
-            for field in ("stiff", "precision", "flow", "kappa_lmin", "sigma", "exclusion_rings", "mesh"):
+            for field in ("stiff", "precision", "flow", "kappa_lmin", "sigma", "exclusion_rings", "mesh", "deterministic"):
                 if getattr(s, field) != getattr(first, field):
                     raise ValueError(f"scenes of one batch must share {field}")
         self.scenes = scenes
@@ -69,7 +69,9 @@ class Model:
         self.rate = wp.array([sc.ca for sc in scenes], dtype=s, device=dev)
         self.yeoh_c = wp.array([sc.c for sc in scenes], dtype=s, device=dev)
         self.gradient = self.types.mat33(*first.velocity_gradient.flatten())
-        self.elastic = elastic.build(s)
+        # Fixed-order force scatter on CUDA, so that runs repeat exactly (scene.deterministic).
+        deterministic = self.device.is_cuda and first.deterministic
+        self.elastic = elastic.build(s, deterministic)
         self.stokeslet = stokeslet.build(s)
         self.flow = flow.build(s)
 
@@ -83,7 +85,7 @@ class Model:
         else:
             self.hinges = wp.array(mesh.hinges, dtype=wp.int32, device=dev)
             self.k_b = wp.array([BENDING_PREFACTOR * sc.kb for sc in scenes], dtype=s, device=dev)
-            self.bending = bending.build(s)
+            self.bending = bending.build(s, deterministic)
             self.active.append(f"bending ({len(mesh.hinges)} hinges)")
 
         self.repulsion = None

@@ -87,6 +87,7 @@ class Scene:
     steady_window: float = 1.0  # strain window of the steady test
     max_half_length: float = 10.0  # stop as "unbounded" when the half-length passes this
     precision: str = "float64"
+    deterministic: bool = True  # CUDA: reduce element and hinge forces in a fixed order (runs repeat exactly)
     device: str = "cpu"
     mesh: MeshSpec = dataclasses.field(default_factory=MeshSpec)
 
@@ -128,6 +129,8 @@ class Scene:
         _check_number("steady_tol", self.steady_tol, lo=0.0, hi=1.0, allowed="a number from 0 (off) to 1")
         _check_number("steady_window", self.steady_window, lo=0.0, lo_open=True, allowed="a strain window > 0")
         _check_number("max_half_length", self.max_half_length, lo=1.0, lo_open=True, allowed="a length > 1")
+        if not isinstance(self.deterministic, bool):
+            _fail("deterministic", self.deterministic, "true or false")
         if self.precision not in PRECISIONS:
             _fail("precision", self.precision, " or ".join(PRECISIONS))
         if not isinstance(self.device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", self.device):
