@@ -56,14 +56,19 @@ def permeation(scene: Scene, mesh, positions: np.ndarray, forces: np.ndarray | N
     import warp as wp
 
     from .api import stokeslet_velocity
-    from .field import elastic_forces
     from .model import Model
 
     x = np.asarray(positions, dtype=np.float64)
-    f = elastic_forces(scene, mesh, x, device) if forces is None else np.asarray(forces, dtype=np.float64)
+    # One model serves both the forces (when not given) and the nodal velocities.
     model = Model([scene.replace(precision="float64", device=device)], mesh, device)
     xw = wp.array(x, dtype=model.types.vec3, device=model.device)
-    fw = wp.array(f, dtype=model.types.vec3, device=model.device)
+    if forces is None:
+        fw = wp.zeros_like(xw)
+        model.forces(xw, fw)
+        f = fw.numpy().astype(np.float64)
+    else:
+        f = np.asarray(forces, dtype=np.float64)
+        fw = wp.array(f, dtype=model.types.vec3, device=model.device)
     vw = wp.zeros_like(xw)
     model.node_velocity(xw, fw, vw)  # what the nodes do in the simulation (stiff sheets: in-plane)
     v_nodes = vw.numpy().astype(np.float64)

@@ -233,19 +233,14 @@ def is_finished(path) -> bool:
 
 
 def classify_state(positions: np.ndarray, axis, triangles) -> tuple[str, dict]:
-    """Shape name and features from warpsheet.classify, or "unclassified" while it is missing or fails."""
+    """Shape name and features from warpsheet.classify; "unclassified" (with the error) if it fails."""
+    from .classify import classify
+
     try:
-        from .classify import classify
-    except ImportError:
-        return "unclassified", {}
-    try:
-        result = classify(positions, axis=axis, triangles=triangles)
+        name, features = classify(positions, axis=axis, triangles=triangles)
     except Exception as exc:  # a classifier bug must not lose the run's row
         return "unclassified", {"error": f"{type(exc).__name__}: {exc}"}
-    if isinstance(result, str):
-        return result, {}
-    name, features = result[0], result[1] if len(result) > 1 else {}
-    return str(name), dict(features or {})
+    return str(name), dict(features)
 
 
 def summarize_run(path) -> dict:
