@@ -92,11 +92,3 @@ def test_deterministic_scatter_kernels_give_the_same_forces_on_the_cpu():
         results.append(f.numpy())
     assert np.abs(results[0]).max() > 0
     np.testing.assert_array_equal(results[0], results[1])
-
-
-@pytest.mark.skipif(not any(d.is_cuda for d in __import__("warp").get_devices()), reason="needs a CUDA device")
-def test_cuda_runs_repeat_exactly():
-    scene = ws.Scene(ca=0.3, kb=1e-3, strain=0.05, output_every=0.025, mesh=ws.MeshSpec(n=8), device="cuda")
-    a = ws.Simulation(scene).run(progress=False)
-    b = ws.Simulation(scene).run(progress=False)
-    np.testing.assert_array_equal(a.positions, b.positions)

@@ -10,8 +10,7 @@ b * n_nodes + i). This is what fills a GPU at n = 20 and what sweeps use.
 All sheets take the same strain step, the smallest that any scene's step rule
 asks for, so each sheet is integrated at least as finely as it would be alone.
 Sheets do not interact: each sees only its own Stokeslet sum and forces. On CUDA
-one RK4 step of the whole batch is captured in a graph (unless repulsion is on:
-the hash-grid rebuild is not captured) and replayed.
+one RK4 step of the whole batch is captured in a graph and replayed.
 """
 
 from __future__ import annotations
@@ -83,7 +82,11 @@ class Ensemble:
         x0 = np.concatenate([initial_positions(sc, self.mesh) for sc in self.scenes])
         self.x = wp.array(x0, dtype=self.model.types.vec3, device=self.model.device)
         self.steps = 0
-        self._graph = None
+        self._step = integrators.GraphStep(self.integrator, self.x)
+
+    @property
+    def _graph(self):
+        return self._step.graph
 
     @property
     def n_sheets(self) -> int:
@@ -96,14 +99,7 @@ class Ensemble:
     def step(self, count: int = 1) -> None:
         """Advance every sheet by `count` RK4 steps (a captured CUDA graph is replayed on GPUs)."""
         for _ in range(count):
-            if self._graph is None and wp.get_device(self.device).is_cuda and self.model.repulsion is None:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self.integrator.step(self.x)
-                self._graph = capture.graph
-            if self._graph is not None:
-                wp.capture_launch(self._graph)
-            else:
-                self.integrator.step(self.x)
+            self._step()
             self.steps += 1
 
     def positions(self) -> np.ndarray:

@@ -66,6 +66,34 @@ class RK4:
         self.dt_device.assign([self.dt])
 
 
+class GraphStep:
+    """One fixed integrator step captured as a CUDA graph on first use and replayed after
+    (about 2 us a kernel instead of 13). The repulsion's hash grid is rebuilt inside the
+    graph from the current positions. Elsewhere (CPU, adaptive steps, `enabled = False`)
+    the step is launched kernel by kernel; both give the same bits (tests/test_cuda.py)."""
+
+    def __init__(self, integrator, x: wp.array, enabled: bool = True):
+        self.integrator, self.x = integrator, x
+        device = integrator.model.device
+        self.enabled = bool(enabled) and device.is_cuda and not integrator.adaptive
+        self.graph = None
+
+    def __call__(self) -> float:
+        """Advance x by one step; returns the strain advanced."""
+        if not self.enabled:
+            return self.integrator.step(self.x)
+        if self.graph is None:
+            # One evaluation outside the capture allocates what the terms allocate lazily
+            # (the hash grid's buffers), so the graph holds launches only.
+            m = self.integrator.model
+            m.forces(self.x, self.integrator.f)
+            with wp.ScopedCapture(device=m.device) as capture:
+                self.integrator.step(self.x)
+            self.graph = capture.graph
+        wp.capture_launch(self.graph)
+        return self.integrator.dt
+
+
 def recentre(model, kern, x: wp.array, centre: wp.array) -> None:
     """Move each sheet's centroid to the origin (the frame follows the sheet)."""
     wp.launch(kern.centroid, dim=model.n_sheets, inputs=[x, model.n_nodes, centre], device=model.device)

@@ -129,7 +129,7 @@ class Simulation:
         self.steps = 0
         self.strain = 0.0  # accumulated from the steps taken (adaptive steps vary)
         self.step_min, self.step_max, self.last_step = math.inf, 0.0, math.nan
-        self._graph = None
+        self._step = integrators.GraphStep(self.integrator, self.x)
         self._before_step = None  # set by run(): writes a checkpoint when one is due between frames
         self._reference_sign = np.sign(self.mesh.signed_areas(self.mesh.vertices))
 
@@ -150,21 +150,25 @@ class Simulation:
 
     # -- stepping -------------------------------------------------------------
 
+    @property
+    def use_graph(self) -> bool:
+        """Whether fixed steps on CUDA replay a captured graph (default True)."""
+        return self._step.enabled
+
+    @use_graph.setter
+    def use_graph(self, value: bool) -> None:
+        self._step = integrators.GraphStep(self.integrator, self.x, enabled=value)
+
+    @property
+    def _graph(self):
+        return self._step.graph
+
     def step(self, count: int = 1) -> None:
         """Advance `count` integrator steps (a captured CUDA graph of a fixed step is replayed on GPUs)."""
         for _ in range(count):
             if self._before_step is not None:
                 self._before_step()
-            if (self._graph is None and wp.get_device(self.device).is_cuda and self.model.repulsion is None
-                    and not self.integrator.adaptive):
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self.integrator.step(self.x)
-                self._graph = capture.graph
-            if self._graph is not None:
-                wp.capture_launch(self._graph)
-                self._count_step(self.integrator.dt)
-            else:
-                self._count_step(self.integrator.step(self.x))
+            self._count_step(self._step())
 
     def advance_to(self, target: float) -> None:
         """Step until the strain reaches `target`; adaptive steps are clipped to land on it."""

@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Everything issue 16 measures on a GPU, in one call of a short lease, in order of worth:
+#   1. pytest -m cuda (every CUDA test), 2. the whole n = 20 runs (benchmarks/full_run.py),
+#   3. benchmarks/cuda_run.sh (Stokeslet pairs/s, RK4 step, ensembles, scaling).
+# Results go to $WORK and are packed into $OUT/results.tar after every part, so a lease
+# taken back mid-call still returns what was measured. Needs Warp on PYTHONPATH.
+#   OUT=out bash benchmarks/cuda_session.sh [PARTS]     # PARTS: tests,full,bench (default all)
+set -u
+OUT=${OUT:-out}
+PARTS=${1:-tests,full,bench}
+WORK=$(mktemp -d)
+mkdir -p "$OUT"
+export PYTHONUNBUFFERED=1 WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp-cache} MPLBACKEND=Agg
+pack() { tar -cf "$OUT/results.tar" -C "$WORK" . ; }
+{ date -Is; nvidia-smi --query-gpu=name,driver_version,clocks.sm,clocks.max.sm,clocks.mem,power.draw --format=csv
+  python3 -c 'import sys, numpy, scipy, warp; print(sys.version); print("numpy", numpy.__version__, "scipy", scipy.__version__, "warp", warp.__version__)'
+  nproc; grep -m1 "model name" /proc/cpuinfo; uptime; } > "$WORK/env.txt" 2>&1
+cat "$WORK/env.txt"; pack
+if [[ $PARTS == *tests* ]]; then
+  timeout 210 python3 -m pytest -m cuda -q -p no:cacheprovider tests/test_cuda.py > "$WORK/pytest_cuda.log" 2>&1
+  echo "pytest rc=$?" >> "$WORK/env.txt"; tail -n 25 "$WORK/pytest_cuda.log"; pack
+fi
+if [[ $PARTS == *full* ]]; then
+  timeout 130 python3 benchmarks/full_run.py --device cuda:0 --out "$WORK/full_cuda" > "$WORK/full_cuda.log" 2>&1
+  echo "full_run rc=$?" >> "$WORK/env.txt"; cat "$WORK/full_cuda.log"; pack
+fi
+if [[ $PARTS == *bench* ]]; then
+  OUT="$WORK/bench" bash benchmarks/cuda_run.sh > "$WORK/cuda_run.log" 2>&1
+  tail -n 60 "$WORK/cuda_run.log"; pack
+fi
+tail -n 4 "$WORK/env.txt"
