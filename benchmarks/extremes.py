@@ -39,7 +39,7 @@ import numpy as np
 import warp as wp
 
 import warpsheet as ws
-from warpsheet.model import Model
+from warpsheet.core.model import Model
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RK4_REAL_BOUNDARY = 2.785  # |R(z)| = 1 on the negative real axis for classical RK4
@@ -292,7 +292,7 @@ def cases_table(rows: list[dict]) -> str:
 def guard_part(quick: bool) -> list[dict]:
     """The step-doubling gap (in l_min) along fixed-step RK4 runs below and above the
     stability limit, every 50 steps, with the guard itself switched off."""
-    from warpsheet import simulation
+    from warpsheet.core import engine as simulation
 
     bending = dict(ca=0.02, kb=1.0, perturb=1e-3, perturb_inplane=1e-3, seed=3, mesh=ws.MeshSpec(n=8))
     stiff = dict(ca=0.1, kb=math.inf, perturb_inplane=1e-3, seed=3, mesh=ws.MeshSpec(n=8))

@@ -39,7 +39,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from warpsheet import checkpoint  # noqa: E402
+from warpsheet.io import checkpoint  # noqa: E402
 
 DATASETS = ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
             "observables/dipole", "observables/dipole_eigenvalues")

@@ -30,7 +30,7 @@ wp.config.quiet = True
 
 import warpsheet as ws  # noqa: E402
 from stokeslet import machine_info  # noqa: E402
-from warpsheet.ensemble import Ensemble  # noqa: E402
+from warpsheet.study.ensemble import Ensemble  # noqa: E402
 
 KBS = (5e-3, 1e-3, 3e-4, 1e-4)
 

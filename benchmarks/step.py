@@ -36,7 +36,7 @@ wp.config.quiet = True
 
 import warpsheet as ws  # noqa: E402
 from stokeslet import disc_n_for, machine_info, save  # noqa: E402
-from warpsheet.ensemble import Ensemble  # noqa: E402
+from warpsheet.study.ensemble import Ensemble  # noqa: E402
 
 FULL_RUN_STRAIN = 20.0
 SCENES = {

@@ -5,7 +5,7 @@ precision, against a dense NumPy reference and pykeops measured in the same run.
     python benchmarks/stokeslet.py                       # CPU, float64 and float32, N = 841 and 2113
     python benchmarks/stokeslet.py --device cuda:0 --sizes 841,4141,16381,65161,99905 --json out.json
 
-Paths (warpsheet/stokeslet_sum.py): plain (one thread per target; "nocut" = without the
+Paths (warpsheet/core/stokeslet_sum.py): plain (one thread per target; "nocut" = without the
 far-pair shortcut, the reference every other path is checked against), blocked (CPU
 SIMD blocks), pairs (the same, each block pair once), tiled (CUDA shared-memory tiles),
 split (CUDA, threads per target).
@@ -40,7 +40,7 @@ wp.config.quiet = True
 
 import warpsheet as ws  # noqa: E402
 from kernels._types import types_for  # noqa: E402
-from warpsheet.stokeslet_sum import StokesletSum  # noqa: E402
+from warpsheet.core.stokeslet_sum import StokesletSum  # noqa: E402
 
 KAPPA_LMIN = 2.1842
 SCALARS = {"float64": wp.float64, "float32": wp.float32}

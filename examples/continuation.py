@@ -6,7 +6,7 @@
 Stages:
   branch    pseudo-arclength continuation of l_s(Ca), stiff sheet, c = 1e-5, n = 8, with stability
   family    branches for c = 0, 1e-5, 5e-5, 1e-4, 1e-3 on n = 8 (no stability), and c = 1e-5 on n = 6, 10
-  ramps     quasi-static RK4 ramps in Ca (warpsheet.ramp), up from rest and down from a stretched state,
+  ramps     quasi-static RK4 ramps in Ca (warpsheet.study.ramp), up from rest and down from a stretched state,
             branch ends bracketed by bisection; same mesh as `branch`
   passage   RK4 just past each fold: the passage time through the fold's ghost, fitted for Ca_c
   agree     Newton-Krylov from the end state of every steady ramp step: the same l_s?
@@ -28,10 +28,11 @@ from pathlib import Path
 import numpy as np
 
 import warpsheet as ws
-from warpsheet.continuation import load_overlay, plot_branch, save_branch, trace_sheet
-from warpsheet.io import read_scene
-from warpsheet.observables import half_length
-from warpsheet.steady import SteadyProblem, compare_with_rk4, solve_steady, write_steady
+from warpsheet.analysis.continuation import plot_branch, save_branch, trace_sheet
+from warpsheet.study.overlays import load_overlay
+from warpsheet.io.runfile import read_scene
+from warpsheet.core.observables import half_length
+from warpsheet.analysis.steady import SteadyProblem, compare_with_rk4, solve_steady, write_steady
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "continuation"
 C_S = 1e-5  # the hardening whose curve is S-shaped on the coarse mesh
@@ -78,7 +79,7 @@ def stage_family(out: Path, results: dict) -> None:
 
 
 def stage_ramps(out: Path, results: dict) -> None:
-    from warpsheet.ramp import RampSpec, run_ramp
+    from warpsheet.study.ramp import RampSpec, run_ramp
 
     base = stiff(dt=RAMP_DT, strain=60.0, output_every=0.5)
     # Down ramp starts from the stretched steady state at Ca = 0.40 (Newton from the continuation's state there).
@@ -238,7 +239,7 @@ def stage_figure(out: Path, results: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from warpsheet.continuation import Branch, Fold, load_branch
+    from warpsheet.analysis.continuation import Branch, Fold, load_branch
 
     DOCS.mkdir(parents=True, exist_ok=True)
     data = load_branch(out / "branch.h5")

@@ -22,8 +22,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import warpsheet as ws  # noqa: E402
-from warpsheet.plots import snapshot  # noqa: E402
-from warpsheet.usd import UsdWriter  # noqa: E402
+from warpsheet.analysis.plots import snapshot  # noqa: E402
+from warpsheet.io.usd import UsdWriter  # noqa: E402
 
 SCENES = HERE / "shapes"
 ORDER = ["stretched", "folded", "taco", "S", "M", "heart", "double-S", "roll", "roll-attempt"]

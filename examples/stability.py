@@ -30,8 +30,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import warpsheet as ws  # noqa: E402
-from warpsheet import stability as st  # noqa: E402
-from warpsheet.io import read_frame  # noqa: E402
+from warpsheet.analysis import stability as st  # noqa: E402
+from warpsheet.io.runfile import read_frame  # noqa: E402
 
 INF = math.inf
 SPECTRA_MESH, MAP_MESH = 8, 6
@@ -109,11 +109,11 @@ class Cache:
 
 
 def classify_final(run: Path) -> str:
-    """Name of the final shape of a run (warpsheet.classify), or 'unbounded'.
+    """Name of the final shape of a run (warpsheet.analysis.classify), or 'unbounded'.
 
     Cuts at the centre and half-way to either end: a long stretched sheet can
     wrinkle away from its middle. The most deformed cut names the shape."""
-    from warpsheet.classify import classify
+    from warpsheet.analysis.classify import classify
 
     with h5py.File(run) as f:
         if f.attrs.get("stop_reason") == "unbounded":

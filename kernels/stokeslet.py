@@ -25,7 +25,7 @@ blocks over CPU threads, so any thread count gives bit-identical results.
 `far_pairs` / `near_pairs` / `sum_parts` are the symmetric variant: each pair of
 blocks once (G(d) = G(-d)), the second block's lanes rotated through the first's,
 rows of the pair triangle grouped into parts that sum into their own buffers,
-added in a fixed order at the end (see warpsheet/stokeslet_sum.py).
+added in a fixed order at the end (see warpsheet/core/stokeslet_sum.py).
 """
 
 import functools

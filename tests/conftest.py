@@ -12,7 +12,7 @@ import warp as wp
 from scipy.spatial.transform import Rotation
 
 import warpsheet as ws
-from warpsheet.model import Model
+from warpsheet.core.model import Model
 
 
 @pytest.fixture(scope="session")

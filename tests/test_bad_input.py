@@ -15,7 +15,7 @@ import h5py
 import pytest
 
 import warpsheet as ws
-import warpsheet.simulation
+import warpsheet.core.engine
 from warpsheet import cli
 
 
@@ -104,7 +104,7 @@ def tiny_memory(monkeypatch):
     def no_disc(n):
         raise AssertionError("the mesh was built before the memory estimate refused it")
 
-    monkeypatch.setattr(warpsheet.simulation.meshes, "disc", no_disc)
+    monkeypatch.setattr(warpsheet.core.engine.meshes, "disc", no_disc)
 
 
 def _blown_up(tmp: Path) -> Path:

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from warpsheet.mesh import SheetMesh
-from warpsheet.model import Model
-from warpsheet.scene import Scene
+from warpsheet.core.mesh import SheetMesh
+from warpsheet.core.model import Model
+from warpsheet.core.scene import Scene
 
 KB = 0.02
 

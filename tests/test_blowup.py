@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet import cli, integrators
+from warpsheet import cli
+from warpsheet.core import integrators
 
 # A stiff disc of n = 4 (l_min = 0.25): RK4 is linearly stable up to about 1.2 l_min
 # in time units here, i.e. 0.03 strain at ca = 0.1 (docs/accuracy.md). 0.12 is 4x that.
@@ -106,7 +107,7 @@ def test_bounded_oscillation_past_the_stability_limit_is_caught(cpu, monkeypatch
     limit = 0.219 * 0.02 * ws.disc(4).l_min ** 3 / 1.0  # linear RK4 limit in strain (docs/accuracy.md)
     scene = ws.Scene(ca=0.02, kb=1.0, dt=1.5 * limit, strain=300 * limit, output_every=50 * limit,
                      steady_tol=0.0, perturb=1e-3, mesh=ws.MeshSpec(n=4))
-    from warpsheet import simulation
+    from warpsheet.core import engine as simulation
 
     monkeypatch.setattr(simulation, "UNRESOLVED_STEP_GAP", math.inf)
     wrong = ws.Simulation(scene, cpu_threads=1).run(progress=False)

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet import checkpoint
-from warpsheet.scene import SceneError
+from warpsheet.core.scene import SceneError
+from warpsheet.io import atomic, checkpoint
 
 # A flexible sheet (bending and repulsion active, random perturbation from the seed) on a
 # tiny disc: 600 steps, a frame every 100 steps, checkpoints every 25 steps, so most
@@ -186,7 +186,7 @@ def test_a_failed_commit_leaves_the_run_file_untouched(reference, tmp_path):
     path.write_bytes(reference["float64"][0].read_bytes())
     before = file_digest(path)
     with pytest.raises(RuntimeError):
-        with checkpoint.atomic_update(path) as f:
+        with atomic.atomic_update(path) as f:
             f["trajectory/strain"][0] = 99.0
             f.attrs["status"] = "garbage"
             raise RuntimeError("killed mid-commit")
@@ -200,7 +200,7 @@ def test_a_failed_commit_leaves_the_run_file_untouched(reference, tmp_path):
 KILL_SCRIPT = textwrap.dedent("""
     import os, signal, sys
     import warpsheet as ws
-    from warpsheet import checkpoint
+    from warpsheet.io import atomic, checkpoint
     point, path = sys.argv[1], sys.argv[2]
     commits = [0]
     if point == "mid-write":
@@ -220,7 +220,7 @@ KILL_SCRIPT = textwrap.dedent("""
             if commits[0] == 5:
                 os.kill(os.getpid(), signal.SIGKILL)
             replace(src, dst)
-        checkpoint.os.replace = dying_replace
+        atomic.os.replace = dying_replace
     scene = ws.Scene.from_dict(ws.Scene.parse_toml_text(sys.argv[3]))
     ws.Simulation(scene).run(out=path, progress=False)
 """)

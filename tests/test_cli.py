@@ -1,4 +1,4 @@
-"""Tests of warpsheet/cli.py: bad input gives exit code 2 and one line (no traceback,
+"""Tests of warpsheet/cli/: bad input gives exit code 2 and one line (no traceback,
 no output file), and `warpsheet run` writes a run file with the layout documented
 in the README, which `warpsheet info` describes."""
 
@@ -14,7 +14,7 @@ import warp as wp
 
 import warpsheet as ws
 from warpsheet.cli import main
-from warpsheet.model import Model
+from warpsheet.core.model import Model
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = "strain = 0.01\noutput_every = 0.005\n[mesh]\nn = 4\n"

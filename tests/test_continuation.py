@@ -11,10 +11,11 @@ import pytest
 
 import warpsheet as ws
 from warpsheet.cli import main
-from warpsheet.continuation import (ContinuationError, NoFoldError, load_branch, load_overlay, plot_branch,
+from warpsheet.study.overlays import load_overlay
+from warpsheet.analysis.continuation import (ContinuationError, NoFoldError, load_branch, plot_branch,
                                     save_branch, trace, trace_sheet)
-from warpsheet.observables import half_length
-from warpsheet.scene import SceneError
+from warpsheet.core.observables import half_length
+from warpsheet.core.scene import SceneError
 
 A = 1.0  # S-curve p = y^3 - A y: folds at y = +-sqrt(A/3), p = -+2 (A/3)^1.5
 FOLD = 2.0 * (A / 3.0) ** 1.5

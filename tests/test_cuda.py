@@ -20,8 +20,8 @@ import warp as wp
 
 import warpsheet as ws
 from kernels._types import types_for
-from warpsheet.ensemble import Ensemble
-from warpsheet.stokeslet_sum import StokesletSum
+from warpsheet.study.ensemble import Ensemble
+from warpsheet.core.stokeslet_sum import StokesletSum
 
 
 def _cuda_available() -> bool:

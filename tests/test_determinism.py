@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-import warpsheet.model
+import warpsheet.core.model
 
 DATASETS = ("trajectory/strain", "trajectory/positions", "observables/half_length", "observables/dipole",
             "observables/dipole_eigenvalues")
@@ -48,7 +48,7 @@ def test_two_identical_runs_give_identical_arrays(tmp_path, precision):
 def test_two_cpu_threads_give_the_arrays_of_one(tmp_path, monkeypatch):
     one = run_arrays(tmp_path / "one.h5", cpu_threads=1)
     # The tiny test mesh is below the size where threads pay; lower that bar so two are used.
-    monkeypatch.setattr(warpsheet.model, "MIN_NODES_PER_THREAD", 1)
+    monkeypatch.setattr(warpsheet.core.model, "MIN_NODES_PER_THREAD", 1)
     two = run_arrays(tmp_path / "two.h5", cpu_threads=2)
     again = run_arrays(tmp_path / "again.h5", cpu_threads=2)
     assert (one["threads"], two["threads"]) == (1, 2)
@@ -70,7 +70,7 @@ def test_deterministic_scatter_kernels_give_the_same_forces_on_the_cpu():
     import warp as wp
 
     from kernels import bending, elastic
-    from warpsheet.model import BENDING_PREFACTOR
+    from warpsheet.core.model import BENDING_PREFACTOR
 
     mesh = ws.disc(6)
     rng = np.random.default_rng(3)

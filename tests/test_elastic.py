@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from warpsheet.model import Model
-from warpsheet.scene import Scene
+from warpsheet.core.model import Model
+from warpsheet.core.scene import Scene
 
 
 def reference_area(mesh) -> float:

@@ -1,4 +1,4 @@
-"""Tests of warpsheet/ensemble.py: B independent sheets advanced in one batch.
+"""Tests of warpsheet/study/ensemble.py: B independent sheets advanced in one batch.
 
 A batch must be a set of independent runs: each sheet ends where its own
 Simulation would, whatever the other sheets do (different ca, kb, c, seed), and
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet.ensemble import Ensemble
-from warpsheet.scene import SceneError
+from warpsheet.study.ensemble import Ensemble
+from warpsheet.core.scene import SceneError
 
 MESH = ws.MeshSpec(n=4)
 DT = 2e-3  # one explicit step for every sheet, so single runs and the batch take the same steps

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
+from warpsheet.io.runfile import read_scene
 from warpsheet.cli import main
-from warpsheet.field import load_state, flow_velocity, parse_plane, plane_trace
+from warpsheet.analysis.field import load_state, flow_velocity, parse_plane, plane_trace
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +30,7 @@ def test_far_field_approaches_the_background_flow(tiny_run, tmp_path):
     with h5py.File(prefix.with_suffix(".h5")) as f:
         points, velocity, disturbance = f["points"][:], f["velocity"][:], f["disturbance"][:]
         assert f.attrs["plane"] == "y=0"
-    scene = ws.io.read_scene(path)
+    scene = read_scene(path)
     background = scene.ca * points @ scene.velocity_gradient.T
     np.testing.assert_allclose(velocity - background, disturbance, atol=1e-14)
     r = np.linalg.norm(points, axis=-1)

@@ -7,8 +7,8 @@ import pytest
 import warp as wp
 
 from kernels import flow
-from warpsheet.model import Model
-from warpsheet.scene import Scene
+from warpsheet.core.model import Model
+from warpsheet.core.scene import Scene
 
 CUSTOM = [[0.1, 0.4, -0.2], [0.3, -0.5, 0.2], [0.0, 0.1, 0.4]]  # traceless, with out-of-plane parts
 GRADIENTS = {

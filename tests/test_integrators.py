@@ -18,7 +18,7 @@ import warp as wp
 import warpsheet as ws
 from kernels import flow
 from kernels._types import types_for
-from warpsheet import integrators
+from warpsheet.core import integrators
 
 # Non-normal, with rotation, stretching and compression: a fair test of error control.
 GRADIENT = np.array([[-0.3, 1.0, 0.2], [-1.0, -0.1, 0.0], [0.5, 0.0, 0.4]])

@@ -1,4 +1,4 @@
-"""Tests of warpsheet/mesh.py: the reference disc, its connectivity, trimesh round
+"""Tests of warpsheet/core/mesh.py: the reference disc, its connectivity, trimesh round
 trips, and the loader's refusal of sheets that cannot be simulated."""
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import warpsheet as ws
-from warpsheet.mesh import MeshError, SheetMesh, from_arrays
+from warpsheet.core.mesh import MeshError, SheetMesh, from_arrays
 
 
 def interior_and_boundary_edges(mesh):

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet import mesh as meshes
-from warpsheet.permeation import carry_shape, permeation, trend
-from warpsheet.scene import FLOWS
+from warpsheet.core import mesh as meshes
+from warpsheet.analysis.permeation import carry_shape, permeation, trend
+from warpsheet.core.scene import FLOWS
 
 
 def rotation_matrix(seed):
@@ -64,7 +64,7 @@ def test_trend_rows_cover_the_sizes(tmp_path):
     path = tmp_path / "r.h5"
     ws.Simulation(ws.Scene(ca=0.3, kb=1e-3, strain=0.1, output_every=0.1, perturb=0.05, steady_tol=0.0,
                            mesh=ws.MeshSpec(n=4))).run(out=path, progress=False)
-    from warpsheet.field import load_state
+    from warpsheet.analysis.field import load_state
 
     state = load_state(path)
     rows = trend(state, sizes=(4, 6))

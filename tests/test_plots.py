@@ -6,7 +6,8 @@ import pytest
 from PIL import Image
 
 import warpsheet as ws
-from warpsheet import cli, plots
+from warpsheet import cli
+from warpsheet.analysis import plots
 
 
 @pytest.fixture(scope="module")

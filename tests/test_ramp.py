@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet import mesh as meshes
-from warpsheet.field import elastic_forces
-from warpsheet.observables import dipole_eigenvalues, force_dipole, half_length
-from warpsheet.ramp import RampSpec, expand_values, load_manifest, run_ramp
-from warpsheet.simulation import SteadyState
+from warpsheet.core import mesh as meshes
+from warpsheet.analysis.field import elastic_forces
+from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_length
+from warpsheet.study.ramp import RampSpec, expand_values, load_manifest, run_ramp
+from warpsheet.runner import SteadyState
 
 AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -127,7 +127,7 @@ def test_down_ramp_from_a_stretched_state_restarts_after_runaways(tmp_path):
 
 def _fake_runs(l_of_value):
     """A stand-in for run_ramp's runner: the outcome is a given function of the value."""
-    from warpsheet.ramp import Step
+    from warpsheet.study.ramp import Step
 
     made = []
 
@@ -141,7 +141,7 @@ def _fake_runs(l_of_value):
 
 
 def test_bisection_drops_a_steep_continuous_change_and_keeps_a_jump(tmp_path):
-    from warpsheet.ramp import _bisect
+    from warpsheet.study.ramp import _bisect
 
     spec = RampSpec(parameter="ca", values=(0.2, 0.3), refine=4, jump=0.15)
     steep = lambda ca: 1.0 + 40.0 * (ca - 0.2) ** 2  # noqa: E731  continuous, 40% change over the step

@@ -13,8 +13,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import shortest_path
 from scipy.spatial.transform import Rotation
 
-from warpsheet.model import Model
-from warpsheet.scene import Scene
+from warpsheet.core.model import Model
+from warpsheet.core.scene import Scene
 
 SIGMA = 0.3
 GAP = 0.2

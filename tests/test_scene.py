@@ -1,4 +1,4 @@
-"""Tests of warpsheet/scene.py: validation that names the field, TOML round trips,
+"""Tests of warpsheet/core/scene.py: validation that names the field, TOML round trips,
 `--set` overrides and the derived quantities (step rule, kappa, stretching axis)."""
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from warpsheet.scene import MeshSpec, Scene, SceneError, apply_overrides
+from warpsheet.core.scene import MeshSpec, Scene, SceneError, apply_overrides
 
 BAD_VALUES = [
     ("ca", -1.0), ("ca", 0.0), ("ca", math.inf), ("ca", "fast"), ("ca", True),

@@ -1,4 +1,4 @@
-"""Tests of warpsheet/simulation.py (with the model assembly and RK4 it drives):
+"""Tests of warpsheet/runner.py (with the model assembly and RK4 it drives):
 stiff sheets stay in their plane, runs repeat bit for bit (also across CPU
 threads), the stop rules (steady, unbounded), and starting from an earlier run."""
 
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet.model import Model
-from warpsheet.scene import MeshSpec, Scene
+from warpsheet.core.model import Model
+from warpsheet.core.scene import MeshSpec, Scene
 
 OUT_OF_PLANE_FLOW = [[0.1, 0.4, -0.2], [0.3, -0.5, 0.2], [0.0, 0.1, 0.4]]  # traceless; moves nodes along y
 
@@ -149,7 +149,7 @@ def test_rk4_converges_at_fourth_order(cpu):
 def test_steady_test_waits_for_a_growing_wrinkle():
     """l and the dipole change only at second order in a wrinkle's amplitude; the
     thickness (first order) keeps a flat state with a growing wrinkle from counting as steady."""
-    from warpsheet.simulation import SteadyState, sheet_thickness
+    from warpsheet.runner import SteadyState, sheet_thickness
 
     flat = ws.disc(4).vertices
     bump = np.cos(np.pi * flat[:, 0])  # a taco-like out-of-plane shape

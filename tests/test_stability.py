@@ -1,4 +1,4 @@
-"""Tests of the linear stability analysis (warpsheet/stability.py, `warpsheet stability`).
+"""Tests of the linear stability analysis (warpsheet/analysis/stability.py, `warpsheet stability`).
 
 Exact checks on a linear problem with known eigenvalues; physics on a coarse
 disc (n = 4, 41 nodes) in uniaxial extension at Ca = 0.2: the rotation about the
@@ -21,7 +21,7 @@ from scipy.linalg import expm
 
 import warpsheet as ws
 from warpsheet import cli
-from warpsheet import stability as st
+from warpsheet.analysis import stability as st
 
 # A coarse disc and a step cap 4x the default (still below the elastic rule
 # 0.1 Ca l_min) keep each operator application at 25 RK4 steps.

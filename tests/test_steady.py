@@ -10,8 +10,8 @@ import pytest
 
 import warpsheet as ws
 from warpsheet.cli import main
-from warpsheet.observables import half_length
-from warpsheet.steady import SteadyProblem, gauge_rotation_axes, solve_steady
+from warpsheet.core.observables import half_length
+from warpsheet.analysis.steady import SteadyProblem, gauge_rotation_axes, solve_steady
 
 # A coarse stiff, slightly hardening sheet, well below its critical Ca.
 STIFF = dict(ca=0.2, c=1e-5, mesh=ws.MeshSpec(n=4))

@@ -17,7 +17,7 @@ import pytest
 import warp as wp
 
 import warpsheet as ws
-from warpsheet.model import Model
+from warpsheet.core.model import Model
 
 
 def rk4_amplification(z: np.ndarray) -> np.ndarray:

@@ -14,8 +14,8 @@ import warp as wp
 from scipy.special import erf
 
 import warpsheet as ws
-from warpsheet.model import Model
-from warpsheet.scene import Scene
+from warpsheet.core.model import Model
+from warpsheet.core.scene import Scene
 
 KAPPA = 2.1842 / 0.05  # the n = 20 disc
 

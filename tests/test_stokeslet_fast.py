@@ -1,4 +1,4 @@
-"""Tests of the fast Stokeslet paths (warpsheet/stokeslet_sum.py, kernels/stokeslet.py
+"""Tests of the fast Stokeslet paths (warpsheet/core/stokeslet_sum.py, kernels/stokeslet.py
 `build_blocked`, kernels/stokeslet_tiled.py) against the plain kernel.
 
 The reference is the plain one-thread-per-target kernel with the far-pair shortcut
@@ -14,8 +14,9 @@ import pytest
 import warp as wp
 
 import warpsheet as ws
+from warpsheet.core.model import Model
 from kernels._types import types_for
-from warpsheet.stokeslet_sum import StokesletSum, block_order, padded_slots
+from warpsheet.core.stokeslet_sum import StokesletSum, block_order, padded_slots
 
 UNIAXIAL = np.diag([-0.5, -0.5, 1.0])
 TOL = {"float64": 1e-13, "float32": 3e-5}
@@ -133,7 +134,7 @@ def test_split_and_tiled_blocks_with_many_threads(cpu, sheets, monkeypatch, thre
 def test_model_uses_the_pairs_path_and_matches_the_plain_one(cpu, sheets):
     """Model.node_velocity (what the integrators call) goes through the symmetric SIMD blocks on the CPU."""
     mesh, xs, fs = sheets
-    model = ws.model.Model([ws.Scene(ca=0.3, kb=1e-2), ws.Scene(ca=0.7, kb=1e-2)], mesh, "cpu")
+    model = Model([ws.Scene(ca=0.3, kb=1e-2), ws.Scene(ca=0.7, kb=1e-2)], mesh, "cpu")
     assert model.stokeslet_sum.method == "pairs"
     x = wp.array(np.concatenate(xs), dtype=model.types.vec3, device="cpu")
     f = wp.array(np.concatenate(fs), dtype=model.types.vec3, device="cpu")
@@ -165,7 +166,7 @@ def test_unknown_method_is_refused(cpu):
 
 
 def test_pair_triangle_parts_cover_every_row_once_with_equal_work():
-    from warpsheet.stokeslet_sum import balanced_rows
+    from warpsheet.core.stokeslet_sum import balanced_rows
 
     for n_blocks, parts in [(106, 2), (13, 2), (50, 3), (1, 2)]:
         rows = balanced_rows(n_blocks, parts)

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from warpsheet.cli import main
-from warpsheet.scene import SceneError
-from warpsheet.sweep import load_sweep, read_table
+from warpsheet.core.scene import SceneError
+from warpsheet.study.runs import read_table
+from warpsheet.study.sweep import load_sweep
 
 SWEEP = """\
 kb = inf
@@ -127,7 +128,7 @@ def test_sweep_on_an_existing_scheduler(tmp_path, capsys):
 
 def test_interrupted_run_continues_from_its_checkpoint(tmp_path):
     import warpsheet as ws
-    from warpsheet.sweep import run_scene
+    from warpsheet.study.runs import run_scene
 
     scene = ws.Scene(ca=0.3, kb=float("inf"), strain=0.5, output_every=0.05, steady_tol=0.0, checkpoint_every=20,
                      mesh=ws.MeshSpec(n=3))

@@ -7,8 +7,9 @@ import pytest
 from pxr import Usd, UsdGeom
 
 import warpsheet as ws
+from warpsheet.io.runfile import read_scene
 from warpsheet import cli
-from warpsheet.usd import UsdWriter, export_usd
+from warpsheet.io.usd import UsdWriter, export_usd
 
 RUN_SETTINGS = ["mesh.n=4", "ca=0.3", "kb=1e-3", "strain=0.6", "output_every=0.1", "dt_max=2e-3",
                 "perturb=0.05", "steady_tol=0", "seed=3"]
@@ -98,7 +99,7 @@ def test_stage_metadata_and_scene_parameters(run):
     data = sheet(stage).GetPrim().GetCustomData()["warpsheet"]
     scene = data["scene"]
     assert scene["ca"] == 0.3 and scene["kb"] == 1e-3 and scene["mesh"] == "n = 4"
-    assert ws.Scene.from_dict(ws.Scene.parse_toml_text(scene["toml"])) == ws.io.read_scene(h5)
+    assert ws.Scene.from_dict(ws.Scene.parse_toml_text(scene["toml"])) == read_scene(h5)
     assert data["stop_reason"] == "strain"
 
 

@@ -1,32 +1,54 @@
 """warpsheet: thin elastic sheets suspended in viscous flow, simulated with NVIDIA Warp.
 
-    import warpsheet
-    scene = warpsheet.Scene(ca=0.25, kb=1e-3, mesh=warpsheet.MeshSpec(n=12), strain=5)
-    result = warpsheet.Simulation(scene).run(out="run.h5")
+    import warpsheet as ws
+    scene = ws.Scene(ca=0.25, kb=1e-3, mesh=ws.MeshSpec(n=12), strain=5)
+    result = ws.Simulation(scene).run(out="run.h5")
+    run = ws.load_run("run.h5")                      # frames, observables, scene
+    v = ws.stokeslet_velocity(points, forces, kappa)  # the engine's fast Stokeslet sum
+
+Names are loaded on first use, so `import warpsheet` (and the command line's
+--help) does not wait for Warp or SciPy.
+
+Layers, each importing only those before it (enforced by import-linter,
+`.importlinter`): kernels < core < io < runner < analysis < study < cli.
 """
+
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
 
-import warp as _wp
+# public name -> module that defines it
+_PUBLIC = {
+    "Scene": "warpsheet.core.scene",
+    "MeshSpec": "warpsheet.core.scene",
+    "SceneError": "warpsheet.core.scene",
+    "SheetMesh": "warpsheet.core.mesh",
+    "disc": "warpsheet.core.mesh",
+    "load": "warpsheet.core.mesh",
+    "Engine": "warpsheet.core.engine",
+    "BlowUp": "warpsheet.core.engine",
+    "Simulation": "warpsheet.runner",
+    "RunResult": "warpsheet.runner",
+    "load_run": "warpsheet.io.runfile",
+    "stokeslet_velocity": "warpsheet.core.velocity",
+    "classify": "warpsheet.analysis.classify",
+    "stability": "warpsheet.api",
+    "continue_branch": "warpsheet.api",
+    "Ensemble": "warpsheet.study.ensemble",
+}
 
-_wp.config.log_level = _wp.LOG_WARNING
+__all__ = sorted(_PUBLIC)
 
-from .api import stokeslet_velocity  # noqa: E402
-from .classify import classify  # noqa: E402  (the function; the module stays importable as warpsheet.classify)
-from .mesh import SheetMesh, disc, load  # noqa: E402
-from .scene import MeshSpec, Scene, SceneError  # noqa: E402
-from .simulation import BlowUp, RunResult, Simulation  # noqa: E402
 
-__all__ = [
-    "BlowUp",
-    "MeshSpec",
-    "RunResult",
-    "Scene",
-    "SceneError",
-    "SheetMesh",
-    "Simulation",
-    "classify",
-    "disc",
-    "load",
-    "stokeslet_velocity",
-]
+def __getattr__(name: str):
+    if name not in _PUBLIC:
+        raise AttributeError(f"module 'warpsheet' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_PUBLIC[name]), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + __all__)

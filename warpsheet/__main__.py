@@ -1,5 +1,5 @@
 """`python -m warpsheet` is the `warpsheet` command."""
 
-from .cli import main
+from warpsheet.cli import main
 
 raise SystemExit(main())

@@ -1,34 +1,29 @@
-"""NumPy-in, NumPy-out entry points for scripts."""
+"""Entry points for driver scripts that reach across layers: linear stability and
+continuation of a scene, as one call each (the modules behind them have the options)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
-import warp as wp
 
-from kernels import stokeslet
-from kernels._types import types_for
+from warpsheet.analysis import continuation
+from warpsheet.analysis import stability as _stability
+from warpsheet.core.scene import Scene
 
 
-def stokeslet_velocity(points, forces, kappa: float, targets=None, device: str = "cpu", precision: str = "float64",
-                       far_cut: float | None = None) -> np.ndarray:
-    """Regularized Stokeslet velocity (eta = 1, no background flow) of point `forces`
-    at `points`, evaluated at `targets` (default: the points themselves).
-    far_cut: k r beyond which the plain Stokeslet is used (default: exact for the precision)."""
-    points = np.asarray(points, dtype=np.float64)
-    forces = np.asarray(forces, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or forces.shape != points.shape:
-        raise ValueError("points and forces must both be (N,3) arrays")
-    if not kappa > 0:
-        raise ValueError(f"kappa = {kappa!r}: must be > 0")
-    scalar = {"float64": wp.float64, "float32": wp.float32}[precision]
-    t = types_for(scalar)
-    k = stokeslet.build(scalar)
-    cut = k.far_cut if far_cut is None else far_cut
-    tgt = points if targets is None else np.asarray(targets, dtype=np.float64).reshape(-1, 3)
-    x = wp.array(points, dtype=t.vec3, device=device)
-    f = wp.array(forces, dtype=t.vec3, device=device)
-    xt = wp.array(tgt, dtype=t.vec3, device=device)
-    v = wp.zeros(len(tgt), dtype=t.vec3, device=device)
-    wp.launch(k.target_velocity, dim=(1, len(tgt)), inputs=[xt, len(tgt), x, f, len(points), scalar(kappa), scalar(cut), v],
-              device=device)
-    return v.numpy().astype(np.float64)
+def stability(source: Scene | str | Path, progress: bool = False, **options) -> _stability.StabilityResult:
+    """Dominant out-of-plane eigenpairs of a flat steady state: of a flexible scene (its stiff
+    twin run to steady gives the state) or of a run file's last frame. Options (k, tau, eps, ...)
+    are those of `warpsheet.analysis.stability.analyse`."""
+    if isinstance(source, Scene):
+        return _stability.analyse_scene(source, progress=progress, **options)
+    return _stability.analyse_run(source, progress=progress, **options)
+
+
+def continue_branch(scene: Scene, parameter: str, start: float, stop: float, guess: np.ndarray | None = None,
+                    **options) -> continuation.Branch:
+    """Steady states of `scene` from `parameter` = start to stop (ca, c or kb) by pseudo-arclength
+    continuation, with folds and stability marks (options: those of `continuation.trace`)."""
+    branch, _ = continuation.trace_sheet(scene, parameter, start, stop, guess=guess, **options)
+    return branch

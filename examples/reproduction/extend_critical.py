@@ -17,9 +17,9 @@ import glob
 import sys
 from pathlib import Path
 
-from warpsheet.io import read_scene
-from warpsheet.ramp import load_manifest
-from warpsheet.sweep import ResultsTable, run_scene
+from warpsheet.io.runfile import read_scene
+from warpsheet.study.ramp import load_manifest
+from warpsheet.study.runs import ResultsTable, run_scene
 
 
 def unsettled_near_brackets(data: Path, window: float) -> list[tuple[str, str]]:
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     from dask.distributed import as_completed
     from tqdm import tqdm
 
-    from warpsheet.sweep import _connect  # a LocalCluster whose workers have private Warp caches
+    from warpsheet.study.sweep import _connect  # a LocalCluster whose workers have private Warp caches
 
     table = ResultsTable(out / "results.h5")
     client, cluster = _connect(None, args.workers, True, lambda msg: print(msg, file=sys.stderr))

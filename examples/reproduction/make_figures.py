@@ -20,10 +20,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from warpsheet.field import load_state, plane_field, write_field  # noqa: E402
-from warpsheet.permeation import fitted_order, permeation, trend  # noqa: E402
-from warpsheet.ramp import load_manifest, plot_branches  # noqa: E402
-from warpsheet.sweep import read_table  # noqa: E402
+from warpsheet.analysis.field import load_state, plane_field, write_field  # noqa: E402
+from warpsheet.analysis.permeation import fitted_order, permeation, trend  # noqa: E402
+from warpsheet.study.ramp import load_manifest, plot_branches  # noqa: E402
+from warpsheet.study.runs import read_table  # noqa: E402
 
 SHAPE_COLOURS = {"flat": "tab:blue", "taco": "tab:orange", "S": "tab:green", "M": "tab:red", "heart": "tab:pink",
                  "double S": "tab:olive", "roll": "tab:purple", "other": "tab:gray", "unclassified": "black"}
@@ -51,7 +51,7 @@ def series(path):
 
 def cross_section(ax, x, triangles, colour="k", scale=1.0, offset=(0.0, 0.0)):
     """The cut of the sheet by the plane across the stretching axis at its middle (x-y)."""
-    from warpsheet.field import plane_trace
+    from warpsheet.analysis.field import plane_trace
 
     z = x[:, 2]
     seg = plane_trace(x, triangles, axis=2, offset=0.5 * (z.max() + z.min()) + 1e-9)
@@ -328,7 +328,7 @@ def fields(data, figs):
         state = load_state(path)
         z = state.positions[:, 2]
         offset = 0.5 * (z.max() + z.min())
-        from warpsheet.field import plane_trace
+        from warpsheet.analysis.field import plane_trace
 
         cut = plane_trace(state.positions, state.mesh.triangles, 2, offset).reshape(-1, 3)
         extent = max(1.4 * np.abs(cut[:, :2]).max(), 0.6)

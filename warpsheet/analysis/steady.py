@@ -24,7 +24,7 @@ The unknowns are the free position components (x and z for a stiff sheet, which
 stays in its plane; x, y, z otherwise), then `u`, then `omega`. The square system
 goes to `scipy.optimize.newton_krylov` (finite-difference Jacobian-vector
 products of the residual, LGMRES inner solves). `SteadyProblem` is also the
-problem that `warpsheet.continuation` traces in a scene parameter.
+problem that `warpsheet.analysis.continuation` traces in a scene parameter.
 
     result = solve_steady(Scene(ca=0.2, c=5e-5, mesh=MeshSpec(n=8)))
     print(result.half_length, result.residual_history)
@@ -37,13 +37,17 @@ import math
 import time
 from functools import cached_property
 
+import h5py
 import numpy as np
 import warp as wp
+from scipy.optimize import NoConvergence, newton_krylov
+from scipy.sparse.linalg import LinearOperator, eigs
 
-from .model import BENDING_PREFACTOR
-from .observables import dipole_eigenvalues, force_dipole, half_length
-from .scene import Scene, SceneError
-from .simulation import Simulation
+from warpsheet.core.model import Model
+from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_length
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.io.runfile import RunWriter
+from warpsheet.runner import Simulation
 
 # Parameters that continuation (and `set_param`) can change on a built model,
 # with the check of the value each takes.
@@ -178,12 +182,7 @@ class SteadyProblem:
         if self.params[name] == value:
             return
         self.params[name] = value
-        if name == "ca":
-            self.model.rate.assign(np.array([value]))
-        elif name == "c":
-            self.model.yeoh_c.assign(np.array([value]))
-        else:
-            self.model.k_b.assign(np.array([BENDING_PREFACTOR * value]))
+        self.model.set_parameters(**{name: value})
 
     def scene_at(self, name: str, value: float) -> Scene:
         """The scene with one parameter changed (for time-stepping the same state)."""
@@ -281,8 +280,6 @@ class SteadyProblem:
 
     def _batch_velocity(self, states: np.ndarray) -> np.ndarray:
         """Velocities per unit strain of many states (B,N,3) in batched launches."""
-        from .model import Model
-
         size = 64
         if getattr(self, "_batch", None) is None:
             self._batch = Model([self.scene] * size, self.mesh, self.model.device)
@@ -292,10 +289,7 @@ class SteadyProblem:
             self._bf, self._bv = wp.zeros_like(self._bx), wp.zeros_like(self._bx)
         b = self._batch
         if self._batch_params != self.params:
-            b.rate.assign(np.full(size, self.params["ca"]))
-            b.yeoh_c.assign(np.full(size, self.params["c"]))
-            if b.bending is not None:
-                b.k_b.assign(np.full(size, BENDING_PREFACTOR * self.params["kb"]))
+            b.set_parameters(**self.params)
             self._batch_params = dict(self.params)
         out = np.empty_like(states)
         buf = np.repeat(states[:1], size, axis=0)
@@ -343,8 +337,6 @@ class SteadyProblem:
         x = self.positions(z_or_positions) if z_or_positions.ndim == 1 else z_or_positions
         q = self._gauge_basis(x)
         if q.shape[1] > DENSE_JACOBIAN_LIMIT:
-            from scipy.sparse.linalg import LinearOperator, eigs
-
             apply = self.jacobian_action(x)
             op = LinearOperator((q.shape[1],) * 2, matvec=lambda y: q.T @ apply(q @ y), dtype=np.float64)
             lam = eigs(op, k=count, which="LR", return_eigenvectors=False)
@@ -368,8 +360,6 @@ class SteadyProblem:
     def solve(self, z0: np.ndarray, tol: float | None = None, max_iter: int = 40, param: tuple[str, float] | None = None,
               inner_maxiter: int = 60) -> tuple[np.ndarray, bool, list[float], str]:
         """Newton-Krylov from z0; returns (z, converged, residual history, message)."""
-        from scipy.optimize import NoConvergence, newton_krylov
-
         if param is not None:
             self.set_param(*param)
         tol = DEFAULT_TOL[self.scene.precision] if tol is None else tol
@@ -469,10 +459,6 @@ def write_steady(path, scene: Scene, problem: SteadyProblem, result: SteadyResul
                  rk4: dict | None = None) -> None:
     """A run file with the steady state as its one frame (so `initial = "STEADY.h5"`
     and `warpsheet info` work), plus /steady with the Newton history."""
-    import h5py
-
-    from .io import RunWriter
-
     writer = RunWriter(path, scene, problem.mesh, problem.model, overwrite=overwrite)
     problem._x.assign(result.positions)
     problem.model.forces(problem._x, problem._f)

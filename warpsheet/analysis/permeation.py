@@ -25,12 +25,19 @@ physical states.
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 
+import h5py
 import numpy as np
+import warp as wp
+from scipy.interpolate import RBFInterpolator
+from tqdm import tqdm
 
-from .scene import MeshSpec, Scene, SceneError
+from warpsheet.core import mesh as meshes
+from warpsheet.core.model import Model
+from warpsheet.core.scene import MeshSpec, Scene, SceneError
+from warpsheet.core.velocity import stokeslet_velocity
+from warpsheet.runner import Simulation
 
 TREND_SIZES = (8, 12, 16, 20, 28)
 
@@ -53,10 +60,7 @@ class Permeation:
 def permeation(scene: Scene, mesh, positions: np.ndarray, forces: np.ndarray | None = None,
                device: str = "cpu") -> Permeation:
     """w = n . (v_interp - v_stokeslet) at every triangle centre of the state `positions`."""
-    import warp as wp
 
-    from .api import stokeslet_velocity
-    from .model import Model
 
     x = np.asarray(positions, dtype=np.float64)
     # One model serves both the forces (when not given) and the nodal velocities.
@@ -87,8 +91,6 @@ def permeation(scene: Scene, mesh, positions: np.ndarray, forces: np.ndarray | N
 def carry_shape(reference: np.ndarray, positions: np.ndarray, target_reference: np.ndarray) -> np.ndarray:
     """The displacement field of (reference -> positions), interpolated with a thin-plate
     spline over the reference disc, applied to another mesh's reference nodes."""
-    from scipy.interpolate import RBFInterpolator
-
     uv = reference[:, [0, 2]]
     spline = RBFInterpolator(uv, positions - reference, kernel="thin_plate_spline")
     return target_reference + spline(target_reference[:, [0, 2]])
@@ -97,8 +99,6 @@ def carry_shape(reference: np.ndarray, positions: np.ndarray, target_reference: 
 def relax(scene: Scene, mesh, positions: np.ndarray, strain: float, device: str = "cpu") -> np.ndarray:
     """Advance a state by `strain` with the engine (no perturbation): a carried shape's
     mesh-scale force noise relaxes within a small fraction of a strain unit."""
-    from .simulation import Simulation
-
     run_scene = scene.replace(initial="rest", perturb=0.0, perturb_inplane=0.0, strain=max(strain, 1e-9),
                               steady_tol=0.0, device=device)
     sim = Simulation(run_scene, cpu_threads=1, mesh=mesh, positions=positions - positions.mean(axis=0))
@@ -109,10 +109,6 @@ def relax(scene: Scene, mesh, positions: np.ndarray, strain: float, device: str 
 def trend(state, sizes=TREND_SIZES, device: str = "cpu", relax_strain: float = 0.0, progress: bool = False) -> list[dict]:
     """Mean |w| of the saved state carried to reference discs with n in `sizes`
     (then advanced by `relax_strain` on each disc, if > 0)."""
-    from tqdm import tqdm
-
-    from . import mesh as meshes
-
     if state.scene.mesh.n is None:
         raise SceneError("--trend: needs a run on the reference disc (mesh.n), not a mesh file")
     rows = []
@@ -141,11 +137,10 @@ def fitted_order(rows: list[dict]) -> float:
 
 
 def write_trend(rows: list[dict], state, prefix, device: str = "cpu") -> tuple[Path, Path]:
-    import h5py
-    import matplotlib
+    import matplotlib  # optional and slow to load: only for pictures
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional and slow to load: only for pictures
 
     prefix = Path(prefix)
     h5_path, png_path = prefix.with_suffix(".h5"), prefix.with_suffix(".png")
@@ -170,36 +165,3 @@ def write_trend(rows: list[dict], state, prefix, device: str = "cpu") -> tuple[P
     fig.savefig(png_path)
     plt.close(fig)
     return h5_path, png_path
-
-
-def permeation_command(args) -> int:
-    from .field import load_state
-
-    state = load_state(args.run, args.strain, args.device)
-    p = permeation(state.scene, state.mesh, state.positions, state.forces, args.device)
-    print(f"{args.run} @ strain {state.strain:.4g} (mesh n={state.scene.mesh.n}): mean |w| = {p.mean_abs:.4g} "
-          f"({p.mean_abs / p.rate:.4g} rate a), area-weighted {p.area_weighted:.4g}, max {np.abs(p.w).max():.4g}")
-    if args.trend:
-        sizes = [int(s) for s in args.trend.split(",")]
-        rows = trend(state, sizes, args.device, relax_strain=args.relax, progress=True)
-        for r in rows:
-            print(f"  n={r['n']:3d} ({r['nodes']:5d} nodes): mean |w|/rate = {r['mean_abs'] / r['rate']:.4g}, "
-                  f"area-weighted {r['area_weighted'] / r['rate']:.4g}, max {r['max_abs'] / r['rate']:.4g}")
-        print(f"  fitted slope d log|w| / d log n = {fitted_order(rows):.3f}")
-        prefix = Path(args.out) if args.out else Path(args.run).with_name(f"{Path(args.run).stem}_permeation")
-        h5_path, png_path = write_trend(rows, state, prefix, args.device)
-        print(f"wrote {png_path} and {h5_path}", file=sys.stderr)
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("permeation", help="permeation error n.(v_interp - v_stokeslet) of a saved state")
-    p.add_argument("run", help="run file")
-    p.add_argument("--strain", type=float, help="frame nearest this strain (default: the last)")
-    p.add_argument("--trend", nargs="?", const=",".join(map(str, TREND_SIZES)),
-                   help=f"also carry the shape to discs of these n (default {','.join(map(str, TREND_SIZES))})")
-    p.add_argument("--relax", type=float, default=0.0,
-                   help="advance each carried shape by this strain before measuring (e.g. 0.1: mesh-scale force noise relaxes)")
-    p.add_argument("--out", help="output prefix of the trend PNG/HDF5 (default: RUN_permeation)")
-    p.add_argument("--device", default="cpu")
-    p.set_defaults(func=permeation_command)

@@ -1,14 +1,7 @@
-"""Checkpoints: everything a run needs to continue exactly, kept in its run file,
-and the atomic commit that makes a killed run leave a readable file.
+"""Checkpoints: everything a run needs to continue exactly, kept in its run file.
 
-HDF5 is not crash-safe: a process killed while the library writes metadata (a
-dataset resize, an attribute) can leave a file that no longer opens. So a run
-file is never modified in place. Each commit (`atomic_update`) copies the
-committed file to a hidden temporary beside it, makes the changes there (the
-frames saved since the last commit and the new `/checkpoint`), closes and fsyncs
-it, and `os.replace`s it over the run file, which is atomic on POSIX. A kill at
-any moment leaves either the previous commit or the new one, each a closed,
-complete HDF5 file; a stale temporary is removed by the next resume. Frames
+Each commit of the run file (`warpsheet/io/atomic.py`: copy, write, fsync, rename)
+carries the frames saved since the last commit and the new `/checkpoint`. Frames
 between commits stay in memory: a killed run loses them, and the resume
 computes them again, bit for bit. A commit costs a copy of the file and two
 fsyncs (about 20 ms for a small run file on this project's 2-core machine, see
@@ -33,16 +26,14 @@ there is no generator state to keep (the `rng` attribute says so).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import os
-import re
-import shutil
 import time
-from pathlib import Path
 
 import h5py
 import numpy as np
+
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.io.runfile import open_run
 
 GROUP = "checkpoint"
 RNG_NOTE = "none used after the start (initial perturbations come from scene.seed)"
@@ -114,8 +105,6 @@ class Checkpoint:
 
 def read(path) -> Checkpoint:
     """The checkpoint of a run file, with a clear error for a missing, corrupt or foreign file."""
-    from .io import open_run
-
     with open_run(path) as f:
         try:
             return Checkpoint.from_file(f, str(path))
@@ -128,72 +117,6 @@ def scene_differences(stored, given) -> list[str]:
     a, b = stored.to_dict(), given.to_dict()
     return [f"{key}: stored {a.get(key)!r}, given {b.get(key)!r}"
             for key in a if key not in RESUME_MAY_CHANGE and a.get(key) != b.get(key)]
-
-
-# -- the atomic commit -----------------------------------------------------------
-
-
-def _temporary(path: Path) -> Path:
-    return path.with_name(f".{path.name}.commit-{os.getpid()}.h5")
-
-
-def stale_temporaries(path: Path) -> list[Path]:
-    """Temporaries of `path` left by commits that were killed (their process is gone)."""
-    pattern = re.compile(rf"\.{re.escape(path.name)}\.commit-(\d+)\.h5")
-    stale = []
-    for entry in path.parent.iterdir() if path.parent.is_dir() else []:
-        m = pattern.fullmatch(entry.name)
-        if m and not _alive(int(m.group(1))):
-            stale.append(entry)
-    return stale
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-@contextlib.contextmanager
-def atomic_update(path, create: bool = False):
-    """Yield an h5py.File holding a copy of the run file (a new, empty file if `create`);
-    when the block ends without an exception, it replaces the run file atomically.
-    On an exception the run file is untouched and the copy removed."""
-    path = Path(path)
-    tmp = _temporary(path)
-    try:
-        if create:
-            f = h5py.File(tmp, "w")
-        else:
-            shutil.copyfile(path, tmp)
-            f = h5py.File(tmp, "r+")
-        with f:
-            yield f
-        _fsync(tmp)  # the data must be on disk before the name points at it
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent if str(path.parent) else ".", os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)  # ... and the new name too
-        finally:
-            os.close(dir_fd)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
 
 
 class Cadence:
@@ -241,12 +164,11 @@ def _plain(value):
     return value
 
 
-def resume_point(path, scene) -> Checkpoint:
-    """The checkpoint to continue run file `path` from, checked against `scene`: a changed
-    scene, or a run that finished or blew up, is refused with a SceneError."""
-    from .scene import Scene, SceneError
-
-    ckpt = read(path)
+def resume_point(path, scene, ckpt: Checkpoint | None = None) -> Checkpoint:
+    """The checkpoint to continue run file `path` from (`ckpt`, if already read from it),
+    checked against `scene`: a changed scene, or a run that finished or blew up, is refused
+    with a SceneError."""
+    ckpt = read(path) if ckpt is None else ckpt
     stored = Scene.from_dict(Scene.parse_toml_text(ckpt.scene, source=f"{path}:/checkpoint"))
     changed = scene_differences(stored, scene)
     if changed:

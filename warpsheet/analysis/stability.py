@@ -33,10 +33,19 @@ import math
 import time
 from pathlib import Path
 
+import h5py
 import numpy as np
+import warp as wp
 from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigs
+from tqdm import tqdm
 
-from .scene import Scene, SceneError
+from warpsheet import __version__
+from warpsheet.core.engine import build_mesh
+from warpsheet.core.scene import Scene, SceneError, apply_overrides
+from warpsheet.io.modes import MODE_FILE_KIND, real_shape
+from warpsheet.io.runfile import check_writable, read_frame, read_scene
+from warpsheet.io.usd import UsdWriter
+from warpsheet.runner import Simulation
 
 DEFAULT_TAU = 0.0125  # strain per application of Phi_tau; the tau study in docs/stability.md
 DEFAULT_EPS = {"float64": 1e-5, "float32": 1e-3}  # from the eps study in docs/stability.md
@@ -45,7 +54,6 @@ STEADY_LIMIT = 1e-3  # largest node speed (a per unit strain) of a state accepte
 FLAT_LIMIT = 1e-4  # largest distance (a) from the plane of a state accepted as flat
 UNSTABLE_MIN = 1e-3  # Re(lambda_L) above this counts as unstable; keeps the neutral rotation out
 NEUTRAL_MAX = 1e-2  # |lambda_L| below this is called neutral
-MODE_FILE_KIND = "warpsheet stability"
 
 
 class NotSteadyError(SceneError):
@@ -110,8 +118,6 @@ def stepper_scene(scene: Scene) -> Scene:
 
 def steady_from_scene(scene: Scene, progress: bool = False, log=None) -> np.ndarray:
     """Flat steady state of a flexible scene: its stiff twin (same in-plane physics, kept flat) run to steady."""
-    from .simulation import Simulation
-
     tol = scene.steady_tol if scene.steady_tol > 0 else 1e-5
     initial = "rest" if scene.initial_mode() is not None else scene.initial  # a mode needs a flexible sheet
     stiff = scene.replace(kb=math.inf, perturb=0.0, steady_tol=tol, initial=initial)
@@ -127,9 +133,6 @@ def steady_from_scene(scene: Scene, progress: bool = False, log=None) -> np.ndar
 
 def steady_from_run(path, overrides: list[str] | None = None) -> tuple[Scene, np.ndarray]:
     """Scene (with `key=value` overrides) and last frame of a run file."""
-    from .io import read_frame, read_scene
-    from .scene import apply_overrides
-
     scene = read_scene(path)
     if overrides:
         scene = Scene.from_dict(apply_overrides(scene.to_dict(), overrides))
@@ -147,8 +150,6 @@ class TimeStepper:
     the scene has no repulsion: Simulation.step decides)."""
 
     def __init__(self, scene: Scene, tau: float = DEFAULT_TAU, mesh=None, cpu_threads: int | None = None):
-        from .simulation import Simulation
-
         if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
             raise SceneError(f"--tau = {tau!r}: must be a strain > 0")
         self.sim = Simulation(stepper_scene(scene), cpu_threads=cpu_threads, mesh=mesh)
@@ -301,7 +302,7 @@ def _strongest_line(interp, fixed: np.ndarray, span: tuple[float, float], across
 def mode_pattern(w: np.ndarray, u: np.ndarray, s: np.ndarray, triangles: np.ndarray):
     """`line_shape` across (on the cut perpendicular to the stretching axis where the mode is
     largest) and along (on the line parallel to the axis where it is largest)."""
-    from matplotlib.tri import LinearTriInterpolator, Triangulation
+    from matplotlib.tri import LinearTriInterpolator, Triangulation  # optional and slow to load: only for pictures
 
     interp = LinearTriInterpolator(Triangulation(u, s, triangles), np.real(w))
     half_u, half_s = np.abs(u).max(), np.abs(s).max()
@@ -338,17 +339,6 @@ def name_mode(w: np.ndarray, u: np.ndarray, s: np.ndarray, triangles: np.ndarray
     if extra > 0:
         name += f", {extra} nodal line{'s' if extra > 1 else ''} across the stretching axis"
     return name
-
-
-def real_shape(mode: np.ndarray) -> np.ndarray:
-    """A real picture of a (possibly complex) mode: phase turned to the largest real part, max |w| = 1."""
-    mode = np.asarray(mode, dtype=np.complex128)
-    # The phase maximising |Re(e^{i a} w)| is half the angle of sum(w^2).
-    phase = -0.5 * np.angle(np.sum(mode * mode))
-    w = np.real(mode * np.exp(1j * phase))
-    big = np.abs(w).max()
-    w = w / big if big > 0 else w
-    return w * np.sign(w[np.argmax(np.abs(w))])
 
 
 # -- the analysis -------------------------------------------------------------------------
@@ -411,11 +401,7 @@ class StabilityResult:
 
     def save(self, path, overwrite: bool = False) -> Path:
         """Eigenvalues, modes and the steady state into an HDF5 file (layout in docs/stability.md)."""
-        import h5py
-        import warp as wp
 
-        from . import __version__
-        from .io import check_writable
 
         path = Path(path)
         check_writable(path, overwrite)
@@ -445,8 +431,6 @@ class StabilityResult:
     @classmethod
     def load(cls, path) -> "StabilityResult":
         """Read back a file written by `save`."""
-        import h5py
-
         path = Path(path)
         try:
             f = h5py.File(path, "r")
@@ -470,12 +454,12 @@ class StabilityResult:
 
     def plot(self, path, title: str | None = None, columns: int = 4) -> Path:
         """Top views (looking along the normal) of the modes' out-of-plane shapes, one panel each."""
-        import matplotlib
+        import matplotlib  # optional and slow to load: only for pictures
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        from matplotlib.colors import TwoSlopeNorm
-        from matplotlib.tri import Triangulation
+        import matplotlib.pyplot as plt  # optional and slow to load: only for pictures
+        from matplotlib.colors import TwoSlopeNorm  # optional and slow to load: only for pictures
+        from matplotlib.tri import Triangulation  # optional and slow to load: only for pictures
 
         u, s = self.state.coordinates()
         tri = Triangulation(u, s, self.triangles)
@@ -507,9 +491,7 @@ class StabilityResult:
     def write_usd(self, path, amplitude: float = 0.15, spacing: float = 0.6, overwrite: bool = True) -> Path:
         """The modes (steady state + amplitude * mode, largest displacement `amplitude`) as one USD
         frame, one mesh prim per mode (/World/sheet_k), side by side across the stretching axis,
-        coloured by the out-of-plane displacement (warpsheet.usd)."""
-        from .usd import UsdWriter
-
+        coloured by the out-of-plane displacement (warpsheet.io.usd)."""
         u, _ = self.state.coordinates()
         width = float(np.ptp(u)) + spacing
         sheets = [self.seeded(i, amplitude) + i * width * self.state.across for i in range(len(self.multipliers))]
@@ -530,8 +512,6 @@ def analyse(scene: Scene, positions: np.ndarray, k: int = DEFAULT_K, tau: float 
             steady_limit: float = STEADY_LIMIT, progress: bool = False, cpu_threads: int | None = None,
             source: str = "", mesh=None) -> StabilityResult:
     """Dominant out-of-plane eigenpairs of Phi_tau about the flat steady state `positions` of `scene`."""
-    from tqdm import tqdm
-
     check_flexible(scene)
     eps = DEFAULT_EPS[scene.precision] if eps is None else eps
     t0 = time.perf_counter()
@@ -568,8 +548,6 @@ def analyse(scene: Scene, positions: np.ndarray, k: int = DEFAULT_K, tau: float 
 
 def analyse_scene(scene: Scene, progress: bool = False, log=None, **options) -> StabilityResult:
     """Stability of the flat steady state of a flexible scene (found by running its stiff twin)."""
-    from .simulation import build_mesh
-
     check_flexible(scene)
     check_k(options.get("k", DEFAULT_K), build_mesh(scene.mesh).n_nodes)
     return analyse(scene, steady_from_scene(scene, progress=progress, log=log), progress=progress,
@@ -581,32 +559,3 @@ def analyse_run(path, overrides: list[str] | None = None, progress: bool = False
     scene, positions = steady_from_run(path, overrides)
     check_flexible(scene)
     return analyse(scene, positions, progress=progress, source=f"run file '{path}' (last frame)", **options)
-
-
-# -- seeding runs from saved modes -----------------------------------------------------------
-
-
-def seeded_state(path, k: int, amplitude: float, n_nodes: int, field: str = "initial") -> np.ndarray:
-    """Steady state of a stability file plus its mode k, scaled to a largest out-of-plane displacement `amplitude`."""
-    import h5py
-
-    path = Path(path)
-    where = f"scene.{field} = 'mode:{path}#{k}'"
-    if not path.is_file():
-        raise SceneError(f"{where}: no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise SceneError(f"{where}: not a readable HDF5 file ({exc})") from None
-    with f:
-        if f.attrs.get("kind") != MODE_FILE_KIND or "stability/modes" not in f:
-            raise SceneError(f"{where}: not a file written by `warpsheet stability`")
-        modes = f["stability/modes"]
-        if not 0 <= k < modes.shape[0]:
-            raise SceneError(f"{where}: the file has modes 0 to {modes.shape[0] - 1}")
-        steady = f["steady/positions"][:]
-        if len(steady) != n_nodes:
-            raise SceneError(f"{where}: has {len(steady)} nodes but the mesh has {n_nodes}")
-        mode = modes[k]
-        normal = f["steady"].attrs["normal"]
-    return steady + amplitude * np.outer(real_shape(mode), normal)

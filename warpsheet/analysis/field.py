@@ -14,12 +14,17 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import sys
 from pathlib import Path
 
+import h5py
 import numpy as np
+import warp as wp
 
-from .scene import Scene, SceneError
+from warpsheet.core import mesh as meshes
+from warpsheet.core.model import Model
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.core.velocity import stokeslet_velocity
+from warpsheet.io.runfile import open_run, read_scene
 
 AXES = "xyz"
 
@@ -46,9 +51,7 @@ class SavedState:
 
 def elastic_forces(scene: Scene, mesh, positions: np.ndarray, device: str = "cpu") -> np.ndarray:
     """Force each node passes to the fluid at `positions`, from the scene's active terms (float64)."""
-    import warp as wp
 
-    from .model import Model
 
     model = Model([scene.replace(precision="float64", device=device)], mesh, device)
     x = wp.array(np.asarray(positions, dtype=np.float64), dtype=model.types.vec3, device=model.device)
@@ -59,9 +62,6 @@ def elastic_forces(scene: Scene, mesh, positions: np.ndarray, device: str = "cpu
 
 def load_state(path, strain: float | None = None, device: str = "cpu") -> SavedState:
     """The frame nearest `strain` (default: the last) of a run file, with its forces."""
-    from . import mesh as meshes
-    from .io import open_run, read_scene
-
     with open_run(path) as f:
         strains = f["trajectory/strain"][:]
         if len(strains) == 0:
@@ -100,8 +100,6 @@ def plane_grid(axis: int, offset: float, extent: tuple[float, float], resolution
 
 def flow_velocity(state: SavedState, points: np.ndarray, device: str = "cpu") -> np.ndarray:
     """Background flow plus the regularized Stokeslet sum of the nodal forces at `points` (...,3)."""
-    from .api import stokeslet_velocity
-
     flat = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     v = stokeslet_velocity(state.positions, state.forces, state.kappa, targets=flat, device=device) + state.background(flat)
     return v.reshape(np.shape(points))
@@ -164,12 +162,11 @@ def plane_field(state: SavedState, axis: int, offset: float, extent=None, resolu
 
 def write_field(field: PlaneField, state: SavedState, prefix, what: str = "velocity", device: str = "cpu") -> tuple[Path, Path]:
     """PREFIX.h5 (the data) and PREFIX.png (heat map of |v|, or of |v - v_inf| with what="disturbance")."""
-    import h5py
-    import matplotlib
+    import matplotlib  # optional and slow to load: only for pictures
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
+    import matplotlib.pyplot as plt  # optional and slow to load: only for pictures
+    from matplotlib.collections import LineCollection  # optional and slow to load: only for pictures
 
     prefix = Path(prefix)
     h5_path, png_path = prefix.with_suffix(".h5"), prefix.with_suffix(".png")
@@ -203,29 +200,3 @@ def write_field(field: PlaneField, state: SavedState, prefix, what: str = "veloc
     fig.savefig(png_path)
     plt.close(fig)
     return h5_path, png_path
-
-
-def field_command(args) -> int:
-    axis, offset = parse_plane(args.plane)
-    state = load_state(args.run, args.strain, args.device)
-    field = plane_field(state, axis, offset, args.extent, args.resolution, args.device)
-    prefix = Path(args.out) if args.out else Path(args.run).with_name(
-        f"{Path(args.run).stem}_field_{AXES[axis]}{offset:g}")
-    h5_path, png_path = write_field(field, state, prefix, "disturbance" if args.disturbance else "velocity", args.device)
-    mag = field.magnitude / state.scene.ca
-    print(f"field on {AXES[axis]}={offset:g} at strain {state.strain:.4g}: |v|/rate from {mag.min():.3g} to {mag.max():.3g}; "
-          f"wrote {png_path} and {h5_path}", file=sys.stderr)
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("field", help="velocity magnitude on a plane through a saved state (PNG + HDF5)")
-    p.add_argument("run", help="run file")
-    p.add_argument("--plane", default="x=0", help="AXIS=OFFSET, e.g. x=0 (a cut across the stretching axis: z=0)")
-    p.add_argument("--strain", type=float, help="frame nearest this strain (default: the last)")
-    p.add_argument("--extent", type=float, help="half-width of the square grid (default: from the sheet's size)")
-    p.add_argument("--resolution", type=int, default=121, help="grid points per side")
-    p.add_argument("--disturbance", action="store_true", help="plot |v - v_inf| instead of |v|")
-    p.add_argument("--out", help="output prefix (default: RUN_field_AXISOFFSET)")
-    p.add_argument("--device", default="cpu", help="device for the Stokeslet sums")
-    p.set_defaults(func=field_command)

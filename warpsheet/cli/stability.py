@@ -8,13 +8,15 @@ with top-view pictures (PNG) and USD of the modes.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
+
+from warpsheet.cli.common import add_device_arg, add_output_args, log
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.io.runfile import check_writable
+from warpsheet.io.usd import check_usd_path
 
 
 def register(subparsers) -> None:
-    from .stability import DEFAULT_K, DEFAULT_TAU, STEADY_LIMIT
-
     p = subparsers.add_parser(
         "stability",
         help="linear stability of a flat steady state (ARPACK on the time-stepper)",
@@ -24,32 +26,25 @@ def register(subparsers) -> None:
     )
     p.add_argument("input", metavar="RUN.h5|SCENE.toml")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)")
-    p.add_argument("--tau", type=float, default=DEFAULT_TAU, help=f"strain per application of Phi_tau (default {DEFAULT_TAU})")
+    p.add_argument("--tau", type=float, default=None, help="strain per application of Phi_tau (default 0.0125: docs/stability.md)")
     p.add_argument("--eps", type=float, default=None, help="finite-difference amplitude (default 1e-5; 1e-3 in float32)")
-    p.add_argument("--k", type=int, default=DEFAULT_K, help=f"number of eigenpairs (default {DEFAULT_K})")
+    p.add_argument("--k", type=int, default=None, help="number of eigenpairs (default 8)")
     p.add_argument("--ncv", type=int, default=None, help="Arnoldi basis size (default max(2k+1, 20))")
     p.add_argument("--tol", type=float, default=1e-7, help="ARPACK relative tolerance (default 1e-7)")
-    p.add_argument("--steady-limit", type=float, default=STEADY_LIMIT,
-                   help=f"largest node speed (a per strain) accepted as steady (default {STEADY_LIMIT:g})")
-    p.add_argument("--device", help="cpu, cuda or cuda:N (overrides the scene)")
+    p.add_argument("--steady-limit", type=float, default=None,
+                   help="largest node speed (a per strain) accepted as steady (default 1e-3)")
+    add_device_arg(p)
     p.add_argument("--out", help="HDF5 file of eigenvalues and modes (default: INPUT-stability.h5)")
     p.add_argument("--png", help="top views of the modes (default: next to --out, .png)")
     p.add_argument("--usd", help="the modes as USD (default: next to --out, .usda)")
     p.add_argument("--no-pictures", action="store_true", help="write neither PNG nor USD")
-    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--threads", type=int, default=None, help="CPU threads for the Stokeslet sum")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_output_args(p)
     p.set_defaults(func=cmd_stability)
 
 
-def _log(msg: str) -> None:
-    print(msg, file=sys.stderr)
-
-
 def cmd_stability(args) -> int:
-    from .io import check_writable
-    from .scene import Scene, SceneError
-    from . import stability
+    from warpsheet.analysis import stability  # loads Warp and SciPy: only when the command runs
 
     source = Path(args.input)
     if source.suffix not in (".h5", ".toml"):
@@ -61,19 +56,19 @@ def cmd_stability(args) -> int:
         if path is not None:
             check_writable(path, args.overwrite)
     if usd is not None:
-        from .usd import check_usd_path
-
         check_usd_path(usd, args.overwrite)
     overrides = list(args.set) + ([f'device="{args.device}"'] if args.device else [])
-    options = dict(k=args.k, tau=args.tau, eps=args.eps, ncv=args.ncv, tol=args.tol,
-                   steady_limit=args.steady_limit, cpu_threads=args.threads)
+    defaults = dict(k=stability.DEFAULT_K, tau=stability.DEFAULT_TAU, steady_limit=stability.STEADY_LIMIT)
+    given = dict(k=args.k, tau=args.tau, steady_limit=args.steady_limit)
+    options = dict(eps=args.eps, ncv=args.ncv, tol=args.tol, cpu_threads=args.threads,
+                   **{key: defaults[key] if value is None else value for key, value in given.items()})
     if source.suffix == ".h5":
         result = stability.analyse_run(source, overrides, progress=not args.quiet, **options)
     else:
         scene = Scene.from_toml(source, overrides)
         stability.check_flexible(scene)
-        _log("finding the flat steady state (the scene's stiff twin run to steady)")
-        result = stability.analyse_scene(scene, progress=not args.quiet, log=_log, **options)
+        log("finding the flat steady state (the scene's stiff twin run to steady)")
+        result = stability.analyse_scene(scene, progress=not args.quiet, log=log, **options)
     print(result.table())
     print(result.summary())
     result.save(out, overwrite=args.overwrite)
@@ -82,5 +77,5 @@ def cmd_stability(args) -> int:
         written.append(str(result.plot(png)))
     if usd is not None:
         written.append(str(result.write_usd(usd)))
-    _log("wrote " + ", ".join(written) + f"; seed a run with initial = \"mode:{out}#K\" and perturb = amplitude")
+    log("wrote " + ", ".join(written) + f"; seed a run with initial = \"mode:{out}#K\" and perturb = amplitude")
     return 0

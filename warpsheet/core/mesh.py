@@ -104,7 +104,7 @@ class SheetMesh:
 
     def export(self, path: str | Path, positions: np.ndarray | None = None) -> None:
         """Write the sheet (or a deformed state of it) through trimesh, format by extension."""
-        import trimesh
+        import trimesh  # only for mesh files
 
         verts = self.vertices if positions is None else positions
         trimesh.Trimesh(verts, self.triangles, process=False).export(str(path))
@@ -155,7 +155,7 @@ def load(path: str | Path, flat_tolerance: float = 1e-8) -> SheetMesh:
     """Load a flat triangulated sheet through trimesh and check it can be simulated:
     one connected, edge-manifold piece, planar, no degenerate triangles and no
     duplicate vertices. It is rotated into the x-z plane with its centroid at 0."""
-    import trimesh
+    import trimesh  # only for mesh files
 
     path = Path(path)
     if not path.is_file():
@@ -211,7 +211,7 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     if np.any(edge_counts > 2):
         raise MeshError(f"{source}: not manifold ({int((edge_counts > 2).sum())} edges shared by more than 2 triangles)")
 
-    import scipy.sparse as sp
+    import scipy.sparse as sp  # SciPy loads in ~0.3 s: only for connectivity, not at --help (cli imports MeshError)
     from scipy.sparse.csgraph import connected_components
 
     rows = np.concatenate([triangles[:, 0], triangles[:, 1], triangles[:, 2]])

@@ -33,8 +33,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from .scene import Scene, SceneError
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_scene
 
 FORMATS = (".usda", ".usdc", ".usd", ".usdz")
 COLOR_FIELDS = ("displacement", "energy", "speed")
@@ -60,7 +62,7 @@ class UsdWriter:
         overwrite: bool = False,
         save_interval_s: float = 10.0,
     ):
-        from pxr import Sdf, Usd, UsdGeom
+        from pxr import Sdf, Usd, UsdGeom  # usd-core loads in seconds: only for USD output
 
         self.path = Path(path)
         check_usd_path(self.path, overwrite)
@@ -168,7 +170,7 @@ class UsdWriter:
         self._update_range()
         self.stage.GetRootLayer().Save()
         if self._tmpdir is not None:
-            from pxr import UsdUtils
+            from pxr import UsdUtils  # usd-core loads in seconds: only for USD output
 
             if self.path.exists():
                 self.path.unlink()
@@ -219,8 +221,8 @@ class UsdWriter:
         return np.linalg.norm(sheets - x0, axis=2) / (strain - s0)
 
     def _write_colors(self) -> None:
-        import matplotlib
-        from pxr import Gf
+        import matplotlib  # optional and slow to load: only for pictures
+        from pxr import Gf  # usd-core loads in seconds: only for USD output
 
         values = np.stack(self._fields)  # (T, B, N)
         if self.color == "displacement":
@@ -254,18 +256,12 @@ def export_usd(
     progress: bool = False,
 ) -> Path:
     """Write every `every`-th frame of run file `run` (and its last frame) to the USD file `out`."""
-    from tqdm import tqdm
-
-    from .io import open_run, read_scene
-
     if not isinstance(every, int) or isinstance(every, bool) or every < 1:
         raise SceneError(f"--every {every!r}: must be an integer >= 1")
     scene = read_scene(run)
     with open_run(run) as f:
         strains = f["trajectory/strain"][:]
         if len(strains) == 0:
-            from .io import RunFileError
-
             raise RunFileError(f"run file '{run}': has no frames")
         picks = list(range(0, len(strains), every))
         if picks[-1] != len(strains) - 1:
@@ -292,8 +288,6 @@ def export_usd(
 
 def check_usd_path(path: Path, overwrite: bool) -> None:
     """A known USD extension, and a place we may write (see io.check_writable)."""
-    from .io import check_writable
-
     if path.suffix not in FORMATS:
         raise SceneError(f"USD output '{path}': the extension must be one of {', '.join(FORMATS)}")
     check_writable(path, overwrite)
@@ -354,12 +348,12 @@ def node_energy_density(x: np.ndarray, reference: np.ndarray, triangles: np.ndar
 
 
 def _vec3f_array(a: np.ndarray):
-    from pxr import Vt
+    from pxr import Vt  # usd-core loads in seconds: only for USD output
 
     return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(a, dtype=np.float32))
 
 
 def _float_array(a: np.ndarray):
-    from pxr import Vt
+    from pxr import Vt  # usd-core loads in seconds: only for USD output
 
     return Vt.FloatArray.FromNumpy(np.ascontiguousarray(a, dtype=np.float32))

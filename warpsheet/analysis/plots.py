@@ -17,8 +17,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from .scene import SceneError
+from warpsheet.analysis.classify import classify
+from warpsheet.core.scene import SceneError
+from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_scene
+from warpsheet.io.usd import out_of_plane_displacement
 
 # Image sizes in pixels (width, height).
 PLOT_SIZE = (1600, 700)
@@ -27,8 +31,8 @@ MOVIE_SIZE = (960, 480)
 
 
 def _figure(size, dpi):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # optional and slow to load: only for pictures
+    from matplotlib.figure import Figure  # optional and slow to load: only for pictures
 
     width, height = size
     if not (isinstance(width, int) and isinstance(height, int) and width >= 100 and height >= 100):
@@ -39,8 +43,6 @@ def _figure(size, dpi):
 
 
 def _check_out(out, overwrite: bool, suffixes: tuple[str, ...]) -> Path:
-    from .io import check_writable
-
     out = Path(out)
     if out.suffix.lower() not in suffixes:
         raise SceneError(f"output '{out}': the extension must be one of {', '.join(suffixes)}")
@@ -50,8 +52,6 @@ def _check_out(out, overwrite: bool, suffixes: tuple[str, ...]) -> Path:
 
 def _read(run, strain: float | None = None):
     """(strains, frame index, positions of that frame, triangles, half-lengths) of a run file."""
-    from .io import RunFileError, open_run
-
     with open_run(run) as f:
         strains = f["trajectory/strain"][:]
         if len(strains) == 0:
@@ -69,8 +69,6 @@ def _read(run, strain: float | None = None):
 
 def plot(run, out, size=PLOT_SIZE, dpi: int = 200, overwrite: bool = False) -> Path:
     """Half-length l and the largest dipole eigenvalue against strain, side by side."""
-    from .io import open_run, read_scene
-
     out = _check_out(out, overwrite, (".png", ".pdf", ".svg"))
     with open_run(run) as f:
         strain = f["observables/strain"][:]
@@ -96,8 +94,6 @@ def plot(run, out, size=PLOT_SIZE, dpi: int = 200, overwrite: bool = False) -> P
 def snapshot(run, out, strain: float | None = None, size=SNAPSHOT_SIZE, dpi: int = 200,
              overwrite: bool = False) -> Path:
     """Top view (x-y) and front view (x-z) of the frame nearest `strain` (default: the last)."""
-    from .io import read_scene
-
     out = _check_out(out, overwrite, (".png", ".pdf", ".svg"))
     strains, k, x, triangles, half = _read(run, strain)
     scene = read_scene(run)
@@ -113,10 +109,8 @@ def snapshot(run, out, strain: float | None = None, size=SNAPSHOT_SIZE, dpi: int
 def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int = 100,
           overwrite: bool = False, progress: bool = True) -> Path:
     """Both views over the run, one picture per `every` saved frames; .gif or .mp4."""
-    from matplotlib import animation
-    from tqdm import tqdm
+    from matplotlib import animation  # optional and slow to load: only for pictures
 
-    from .io import open_run, read_scene
 
     out = _check_out(out, overwrite, (".gif", ".mp4"))
     if not isinstance(every, int) or isinstance(every, bool) or every < 1:
@@ -135,8 +129,6 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
         strains = f["trajectory/strain"][:]
         picks = list(range(0, len(strains), every))
         if not picks:
-            from .io import RunFileError
-
             raise RunFileError(f"run file '{run}': has no frames")
         frames = f["trajectory/positions"][picks].astype(np.float64)
         triangles = f["mesh/triangles"][:]
@@ -165,8 +157,6 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
 
 def draw_views(axes, x: np.ndarray, triangles: np.ndarray, limits: dict, axis=(0.0, 0.0, 1.0)) -> None:
     """Top view (x-y, seen from +z) into axes[0], front view (x-z, seen from -y) into axes[1]."""
-    from .usd import out_of_plane_displacement
-
     displacement = out_of_plane_displacement(x)
     scale = max(float(np.abs(displacement).max()), 1e-3)
     face_value = displacement[triangles].mean(axis=1) / scale
@@ -182,8 +172,8 @@ def draw_views(axes, x: np.ndarray, triangles: np.ndarray, limits: dict, axis=(0
 
 
 def _draw_projected(ax, x, triangles, face_value, dims, depth, toward_viewer) -> None:
-    import matplotlib
-    from matplotlib.collections import PolyCollection
+    import matplotlib  # optional and slow to load: only for pictures
+    from matplotlib.collections import PolyCollection  # optional and slow to load: only for pictures
 
     corners = x[triangles]  # (M,3,3)
     normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
@@ -199,8 +189,6 @@ def _draw_projected(ax, x, triangles, face_value, dims, depth, toward_viewer) ->
 
 
 def _draw_profile(ax, x, triangles, axis) -> None:
-    from .classify import classify
-
     try:
         _, features = classify(x, axis=axis, triangles=triangles)
     except ValueError:
@@ -232,8 +220,6 @@ def _scene_title(scene) -> str:
 
 
 def _frame_title(scene, strain, half_length, x, triangles) -> str:
-    from .classify import classify
-
     try:
         shape = classify(x, axis=scene.stretching_axis, triangles=triangles).name
     except ValueError:

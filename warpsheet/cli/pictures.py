@@ -14,6 +14,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from warpsheet.cli.common import add_output_args
+
 
 def _default_out(run: str, tag: str, suffix: str) -> Path:
     run_path = Path(run)
@@ -21,7 +23,7 @@ def _default_out(run: str, tag: str, suffix: str) -> Path:
 
 
 def cmd_export(args) -> int:
-    from .usd import export_usd
+    from warpsheet.io.usd import export_usd
 
     out = export_usd(args.run, args.usd, every=args.every, color=args.color, codes_per_second=args.fps,
                      meters_per_unit=args.meters_per_unit, overwrite=args.overwrite, progress=not args.quiet)
@@ -30,7 +32,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot
+    from warpsheet.analysis.plots import plot
 
     out = plot(args.run, args.out or _default_out(args.run, "plot", ".png"), overwrite=args.overwrite)
     print(f"wrote {out}", file=sys.stderr)
@@ -38,7 +40,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_snapshot(args) -> int:
-    from .plots import snapshot
+    from warpsheet.analysis.plots import snapshot
 
     tag = "snapshot" if args.strain is None else f"snapshot-{args.strain:g}"
     out = snapshot(args.run, args.out or _default_out(args.run, tag, ".png"), strain=args.strain,
@@ -48,7 +50,7 @@ def cmd_snapshot(args) -> int:
 
 
 def cmd_movie(args) -> int:
-    from .plots import movie
+    from warpsheet.analysis.plots import movie
 
     out = movie(args.run, args.out, every=args.every, fps=args.fps, overwrite=args.overwrite,
                 progress=not args.quiet)
@@ -57,7 +59,7 @@ def cmd_movie(args) -> int:
 
 
 def register(subparsers) -> None:
-    from .usd import COLOR_FIELDS
+    from warpsheet.io.usd import COLOR_FIELDS
 
     p = subparsers.add_parser("export", help="write a run file's trajectory as a USD movie")
     p.add_argument("run", help="run file (HDF5)")
@@ -66,21 +68,20 @@ def register(subparsers) -> None:
     p.add_argument("--color", choices=COLOR_FIELDS, default=None, help="per-vertex displayColor from this field")
     p.add_argument("--fps", type=float, default=24.0, help="time codes per second (default 24)")
     p.add_argument("--meters-per-unit", type=float, default=1.0, help="stage metersPerUnit (1 unit = disc radius)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_output_args(p)
     p.set_defaults(func=cmd_export)
 
     p = subparsers.add_parser("plot", help="half-length and largest dipole eigenvalue against strain")
     p.add_argument("run", help="run file (HDF5)")
     p.add_argument("--out", help="picture to write (.png, .pdf, .svg; default RUN-plot.png)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_output_args(p, quiet=False)
     p.set_defaults(func=cmd_plot)
 
     p = subparsers.add_parser("snapshot", help="top and front view of one frame, for a paper")
     p.add_argument("run", help="run file (HDF5)")
     p.add_argument("--strain", type=float, default=None, help="the frame nearest this strain (default: the last)")
     p.add_argument("--out", help="picture to write (.png, .pdf, .svg; default RUN-snapshot.png)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_output_args(p, quiet=False)
     p.set_defaults(func=cmd_snapshot)
 
     p = subparsers.add_parser("movie", help="top and front view over time (.gif, or .mp4 with ffmpeg)")
@@ -88,6 +89,5 @@ def register(subparsers) -> None:
     p.add_argument("out", help="movie to write: OUT.gif or OUT.mp4")
     p.add_argument("--every", type=int, default=1, metavar="K", help="one picture per K saved frames (default 1)")
     p.add_argument("--fps", type=float, default=10.0, help="pictures per second (default 10)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_output_args(p)
     p.set_defaults(func=cmd_movie)

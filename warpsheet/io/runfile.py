@@ -10,33 +10,41 @@ Layout of RUN.h5:
     /observables/dipole        (T,3,3)
     /observables/dipole_eigenvalues (T,3), ascending
     /last_good/positions       (N,3), only after a blow-up
-    /checkpoint                the state to resume from (see warpsheet/checkpoint.py)
+    /checkpoint                the state to resume from (see warpsheet/io/checkpoint.py)
     attrs: scene (TOML text), warpsheet_version, warp_version, device, precision,
            active_terms, left_out, stop_reason, steps, wall_time, dt,
            status (running | interrupted | finished | blew up), resumed (count)
 
 The file on disk is replaced whole at each commit, never edited in place, so a
-killed run leaves a readable file (see warpsheet/checkpoint.py).
+killed run leaves a readable file (see warpsheet/io/atomic.py).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import os
+import tempfile
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _package_version
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from .scene import Scene, SceneError
+from warpsheet import __version__
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.io.atomic import atomic_update, stale_temporaries
 
 
 class RunFileError(ValueError):
     """A run file that is missing, unreadable or not a warpsheet run."""
 
 
-def _version() -> str:
-    from . import __version__
-
-    return __version__
+def _warp_version() -> str:
+    try:
+        return _package_version("warp-lang")
+    except PackageNotFoundError:  # Warp on PYTHONPATH, not installed
+        return "unknown"
 
 
 class RunWriter:
@@ -49,10 +57,6 @@ class RunWriter:
     after the checkpoint are dropped and new ones are appended after them."""
 
     def __init__(self, path, scene: Scene, mesh, model, overwrite: bool = False, checkpoint=None, resume=None):
-        import warp as wp
-
-        from .checkpoint import atomic_update, stale_temporaries
-
         self.path = Path(path)
         self._pending: list[tuple[int, dict]] = []  # (frame index, observation) not yet on disk
         if resume is not None:
@@ -75,8 +79,8 @@ class RunWriter:
         with atomic_update(self.path, create=True) as f:
             f.attrs.update(
                 scene=scene.to_toml(),
-                warpsheet_version=_version(),
-                warp_version=wp.__version__,
+                warpsheet_version=__version__,
+                warp_version=_warp_version(),
                 device=str(model.device),
                 precision=scene.precision,
                 active_terms=model.active,
@@ -102,8 +106,6 @@ class RunWriter:
     def commit(self, checkpoint=None, extra=None, **attrs) -> None:
         """Atomically add the frames kept since the last commit, a new checkpoint (if given),
         root attributes and whatever `extra(file)` writes."""
-        from .checkpoint import atomic_update
-
         with atomic_update(self.path) as f:
             on_disk = f["trajectory/strain"].shape[0]
             new = [obs for index, obs in self._pending if index >= on_disk]  # an interrupted commit may have landed
@@ -148,8 +150,6 @@ FRAME_DATASETS = {
 
 def check_writable(path: Path, overwrite: bool) -> None:
     """Refuse an existing output (unless overwrite) or a directory we cannot write to."""
-    import os
-
     if path.exists() and not overwrite:
         raise SceneError(f"output '{path}' exists; pass --overwrite to replace it")
     parent = path.parent if str(path.parent) else Path(".")
@@ -158,8 +158,6 @@ def check_writable(path: Path, overwrite: bool) -> None:
     if not os.access(parent, os.W_OK):
         raise SceneError(f"output '{path}': directory '{parent}' is not writable")
     # os.access says yes to root everywhere; creating a file is the real test.
-    import tempfile
-
     try:
         with tempfile.TemporaryFile(dir=parent, prefix=".warpsheet-probe-"):
             pass
@@ -205,51 +203,34 @@ def read_scene(path) -> Scene:
     return Scene.from_dict(Scene.parse_toml_text(text, source=str(path)))
 
 
-def summary(path) -> str:
-    """Human-readable description of a run file (for `warpsheet info`)."""
+@dataclasses.dataclass
+class Run:
+    """A run file read into memory (`load_run`): the scene, the saved frames and observables."""
+
+    path: Path
+    scene: Scene
+    status: str  # running | interrupted | finished | blew up
+    stop_reason: str | None
+    strain: np.ndarray  # (T,) strain of each saved frame
+    positions: np.ndarray  # (T, N, 3)
+    half_length: np.ndarray  # (T,)
+    dipole: np.ndarray  # (T, 3, 3)
+    dipole_eigenvalues: np.ndarray  # (T, 3), ascending
+    triangles: np.ndarray  # (M, 3)
+    reference: np.ndarray  # (N, 3) rest shape
+    attrs: dict  # every root attribute (versions, device, active and left-out terms, ...)
+
+
+def load_run(path) -> Run:
+    """Everything a run file holds that a script needs, as NumPy arrays."""
     with open_run(path) as f:
-        a = dict(f.attrs)
-        strain = f["observables/strain"][:]
-        hl = f["observables/half_length"][:]
-        eig = f["observables/dipole_eigenvalues"][:]
-        n = f["mesh/reference"].shape[0]
-        m = f["mesh/triangles"].shape[0]
-        frames = f["trajectory/positions"].shape[0]
-        last = f["trajectory/positions"][-1] if frames else None
-        lines = [
-            f"run file: {path}",
-            f"status: {a.get('status', '?')}, stop reason: {a.get('stop_reason', '?')}, steps: {a.get('steps', '?')}, "
-            f"wall time: {float(a.get('wall_time', float('nan'))):.2f} s",
-            f"mesh: {n} nodes, {m} triangles; device {a.get('device')}, {a.get('precision')}; "
-            f"warpsheet {a.get('warpsheet_version')}, warp {a.get('warp_version')}",
-            f"frames: {frames}, strain {strain[0] if len(strain) else 0:.4g} to {strain[-1] if len(strain) else 0:.4g}",
-        ]
-        if len(hl):
-            lines.append(f"final half-length l = {hl[-1]:.6g}; dipole eigenvalues = {np.array2string(eig[-1], precision=5)}")
-        if last is not None:
-            lines.append(_shape_line(last, f["mesh/triangles"][:], str(a["scene"])))
-        if "blowup_cause" in a:
-            lines.append(f"blew up at strain {a['blowup_strain']:.4g}: {a['blowup_cause']}")
-        if "checkpoint" in f:
-            c = f["checkpoint"].attrs
-            resume = "; continue with: warpsheet run --resume " + str(path) if a.get("status") in ("running", "interrupted") else ""
-            lines.append(f"checkpoint: step {c['step']}, strain {c['strain']:.4g}, {c['frames']} frames{resume}")
-        lines.append("active terms: " + "; ".join(a.get("active_terms", [])))
-        lines.extend(f"left out: {s}" for s in a.get("left_out", []) if s)
-        lines.append("scene:")
-        lines.extend("  " + s for s in str(a["scene"]).strip().splitlines())
-    return "\n".join(lines)
-
-
-def _shape_line(positions, triangles, scene_text: str) -> str:
-    """The classifier's name for the last frame's shape (see warpsheet/classify.py)."""
-    from .classify import classify
-
-    try:
-        axis = Scene.from_dict(Scene.parse_toml_text(scene_text)).stretching_axis
-        name, feat = classify(positions, axis=axis, triangles=triangles)
-    except (ValueError, SceneError) as exc:
-        return f"shape of the last frame: not classified ({exc})"
-    return (f"shape of the last frame: {name} (central cut: {len(feat['lobes'])} curvature lobes, turning "
-            f"{feat['total_turning']:.2f} rad, mirror symmetry {feat['mirror_symmetry']:.2f}, "
-            f"deviation from flat {feat['deviation']:.3f})")
+        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        try:
+            return Run(path=Path(path), scene=Scene.from_dict(Scene.parse_toml_text(str(attrs["scene"]), str(path))),
+                       status=str(attrs.get("status", "?")), stop_reason=attrs.get("stop_reason"),
+                       strain=f["trajectory/strain"][:], positions=f["trajectory/positions"][:],
+                       half_length=f["observables/half_length"][:], dipole=f["observables/dipole"][:],
+                       dipole_eigenvalues=f["observables/dipole_eigenvalues"][:],
+                       triangles=f["mesh/triangles"][:], reference=f["mesh/reference"][:], attrs=attrs)
+        except KeyError as exc:
+            raise RunFileError(f"run file '{path}': missing dataset ({exc})") from None

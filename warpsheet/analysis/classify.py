@@ -31,6 +31,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from warpsheet.core.mesh import disc
 
 NAMES = ("flat", "taco", "S", "M", "heart", "double S", "roll", "other")
 
@@ -155,8 +158,6 @@ def _lobes(dtheta: np.ndarray, min_turning: float) -> list[float]:
 
 def _smooth(values: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian smoothing that keeps a linear trend at the ends (constant curvature stays constant)."""
-    from scipy.ndimage import gaussian_filter1d
-
     pad = int(np.ceil(4 * sigma))
     fit = max(2, min(len(values) // 4, pad))
     head_slope = (values[fit - 1] - values[0]) / (fit - 1)
@@ -238,6 +239,5 @@ def _default_triangles(n_nodes: int) -> np.ndarray:
         raise ValueError(
             f"{n_nodes} nodes is not a reference disc (2n^2+2n+1 nodes); pass triangles= for other meshes"
         )
-    from .mesh import disc
 
     return disc(n).triangles.astype(np.int64)

@@ -15,10 +15,9 @@ import warp as wp
 
 from kernels import bending, elastic, flow, repulsion, stokeslet
 from kernels._types import types_for
-
-from .mesh import SheetMesh
-from .scene import Scene
-from .stokeslet_sum import StokesletSum
+from warpsheet.core.mesh import SheetMesh
+from warpsheet.core.scene import Scene
+from warpsheet.core.stokeslet_sum import StokesletSum
 
 BENDING_PREFACTOR = 1.5 * math.sqrt(3.0)  # k_b = (3 sqrt 3 / 2) KB
 # Hash-grid cells (hashed, so a sheet larger than the grid only adds candidates);
@@ -105,6 +104,17 @@ class Model:
             self.grid = wp.HashGrid(*GRID_DIMS, device=dev, dtype=s)
             self.repulsion = repulsion.build(s)
             self.active.append(f"repulsion (truncated LJ, {first.exclusion_rings}-ring exclusion, hash grid)")
+
+    def set_parameters(self, ca: float | None = None, c: float | None = None, kb: float | None = None) -> None:
+        """Change ca, c or kb of every sheet on the built model (no rebuild, no recompile): the one
+        place that maps these scene values to device arrays (k_b = (3 sqrt 3 / 2) KB)."""
+        n = self.n_sheets
+        if ca is not None:
+            self.rate.assign(np.full(n, float(ca)))
+        if c is not None:
+            self.yeoh_c.assign(np.full(n, float(c)))
+        if kb is not None and self.bending is not None:
+            self.k_b.assign(np.full(n, BENDING_PREFACTOR * float(kb)))
 
     # -- the right-hand side --------------------------------------------------
 

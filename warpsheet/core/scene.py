@@ -192,7 +192,7 @@ class Scene:
         return d
 
     def to_toml(self) -> str:
-        import tomli_w
+        import tomli_w  # only when a scene is written
 
         d = self.to_dict()
         lines = []

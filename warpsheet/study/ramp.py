@@ -31,12 +31,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from .scene import Scene, SceneError
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.study.runs import is_finished, run_scene, summarize_run
 
 MANIFEST = "ramp.json"
 OPTION_KEYS = ("name", "parameter", "values", "refine", "jump", "stretch_to", "stretch_ca", "on_unbounded")
@@ -157,7 +158,7 @@ class Step:
     value: float
     path: str
     initial: str
-    row: dict  # warpsheet.sweep.summarize_run of its run file (or a failed row)
+    row: dict  # warpsheet.study.runs.summarize_run of its run file (or a failed row)
 
     @property
     def outcome(self) -> str:
@@ -217,8 +218,6 @@ def _jsonable(row: dict) -> dict:
 
 def load_manifest(directory) -> RampResult | None:
     """The ramp recorded in DIRECTORY/ramp.json, rows re-read from its run files; None if absent or broken."""
-    from .sweep import is_finished, summarize_run
-
     path = Path(directory) / MANIFEST
     if not path.is_file():
         return None
@@ -256,10 +255,6 @@ def _distance(a: Step, b: Step) -> float:
 
 def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress: bool = False, log=None) -> RampResult:
     """Run the ramp into `directory` (reusing finished step files); see the module docstring."""
-    from tqdm import tqdm
-
-    from .sweep import run_scene
-
     log = log or (lambda msg: None)
     directory = Path(directory).resolve()
     directory.mkdir(parents=True, exist_ok=True)
@@ -354,7 +349,7 @@ def _bisect(on_branch: Step, off_branch: Step, spec: RampSpec, directory: Path, 
 def plot_branches(ax, results: list[RampResult], labels: list[str] | None = None, colors=None, show_refine: bool = True):
     """Draw l_s against the ramp parameter for each ramp: steady states as filled markers
     (open where the strain limit came first), runaways as triangles along the top edge, brackets shaded."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional and slow to load: only for pictures
 
     colors = colors or plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, res in enumerate(results):
@@ -376,57 +371,3 @@ def plot_branches(ax, results: list[RampResult], labels: list[str] | None = None
             ax.axvspan(b.lo, b.hi, color=color, alpha=0.15, lw=0)
     ax.set_xlabel(results[0].spec.parameter if results else "ca")
     ax.set_ylabel("steady half-length $l_s$")
-
-
-def ramp_command(args) -> int:
-    from . import cli
-    from .sweep import ResultsTable, ramp_rows
-
-    scene = cli.load_scene(args.scene, args.set, args.device)
-    spec = RampSpec(parameter=args.parameter, values=tuple(expand_values(args.values, "--values")), name=args.name,
-                    refine=args.refine, jump=args.jump, stretch_to=args.stretch_to, stretch_ca=args.stretch_ca,
-                    on_unbounded=args.on_unbounded)
-    out = Path(args.out)
-    result = run_ramp(scene, spec, out, threads=args.threads or 1, progress=not args.quiet,
-                      log=lambda msg: print(msg, file=sys.stderr))
-    table = ResultsTable(out / "results.h5")
-    table.upsert(ramp_rows(result, {"job_id": "ramp", "label": spec.name}))
-    table.save({"ramp": result.to_json()})
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.6), dpi=150)
-    plot_branches(ax, [result])
-    n = scene.mesh.n if scene.mesh.n is not None else Path(scene.mesh.file).name
-    ax.set_title(f"ramp {spec.name}: kb={scene.kb:g}, c={scene.c:g}, mesh n={n}, {scene.device}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "ramp.png")
-    plt.close(fig)
-    for b in result.brackets:
-        print(f"branch end: {spec.parameter} in [{b.lo:.6g}, {b.hi:.6g}] ({b.bisections} bisections): "
-              f"{spec.parameter}={b.from_value:.6g} {b.from_outcome} -> {spec.parameter}={b.to_value:.6g} {b.to_outcome}")
-    if not result.brackets:
-        print("no branch end within the ramp")
-    print(f"wrote {out / MANIFEST}, {out / 'results.h5'}, {out / 'ramp.png'}")
-    return 0 if result.complete else 1
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("ramp", help="quasi-static ramp of Ca (or another field), each step from the last state")
-    p.add_argument("scene", nargs="?", help="scene TOML (the embedded default when omitted)")
-    p.add_argument("--values", required=True, help="ramp values: v1,v2,... or start:stop:step (stop included, either direction)")
-    p.add_argument("--parameter", default="ca", help="scene field to ramp (default ca)")
-    p.add_argument("--name", default="ramp")
-    p.add_argument("--refine", type=int, default=0, help="bisection runs per branch end")
-    p.add_argument("--jump", type=float, default=0.15, help="relative change of l_s that counts as leaving a branch")
-    p.add_argument("--stretch-to", type=float, help="start from a state stretched to this half-length")
-    p.add_argument("--stretch-ca", type=float, help="Ca of that stretching run (default: the largest ramp value)")
-    p.add_argument("--on-unbounded", choices=ON_UNBOUNDED, default="stop")
-    p.add_argument("--out", required=True, help="directory for the step run files, ramp.json, results.h5, ramp.png")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field")
-    p.add_argument("--device", help="cpu, cuda or cuda:N")
-    p.add_argument("--threads", type=int, help="CPU threads per run")
-    p.add_argument("--quiet", action="store_true")
-    p.set_defaults(func=ramp_command)

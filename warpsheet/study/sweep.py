@@ -8,7 +8,7 @@ A sweep file is a scene (the same keys as `warpsheet run`) plus
     kb = [1e-3, 3e-4]
     "mesh.n" = [8, 10]          # or a [grid.mesh] table with n = [...]
 
-    [[ramp]]                    # optional: a list of quasi-static ramps (see warpsheet.ramp);
+    [[ramp]]                    # optional: a list of quasi-static ramps (see warpsheet.study.ramp);
     name = "up"                 # with a grid, every grid point runs every ramp
     ca = [0.1, 0.2, 0.3]
 
@@ -31,22 +31,30 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import math
+import logging
 import os
 import re
+import shutil
 import sys
 import time
-import traceback
 from pathlib import Path
 
-import numpy as np
+from tqdm import tqdm
 
-from .scene import Scene, SceneError
+from warpsheet.core.scene import Scene, SceneError, apply_overrides
+from warpsheet.study.ramp import RampSpec, load_manifest, run_ramp
+from warpsheet.study.runs import (  # noqa: F401
+    ResultsTable,
+    failed_row,
+    is_finished,
+    param_columns,
+    ramp_rows,
+    read_table,
+    run_scene,
+    summarize_run,
+)
 
 TABLE_NAME = "results.h5"
-FINISHED = ("finished", "blew up")  # run-file statuses that are final (a blow-up repeats if rerun)
-# Columns every run row has, from the run's own scene (grid keys beyond these get their own column).
-SCENE_COLUMNS = ("ca", "kb", "c", "seed", "mesh.n", "perturb", "initial")
 SWEEP_OPTIONS = ("workers", "threads_per_run")
 
 
@@ -71,8 +79,6 @@ class SweepSpec:
 
 def load_sweep(path, overrides: list[str] | None = None, device: str | None = None) -> SweepSpec:
     """Read and check a sweep file; errors name the field (SceneError)."""
-    from .scene import apply_overrides
-
     path = Path(path)
     try:
         text = path.read_text()
@@ -100,7 +106,6 @@ def load_sweep(path, overrides: list[str] | None = None, device: str | None = No
             raise SceneError(f"grid.{key}: not a scene field; allowed keys are {', '.join(sorted(fields))}, mesh.n, mesh.file")
         if not isinstance(values, list) or not values:
             raise SceneError(f"grid.{key} = {values!r}: must be a non-empty list of values")
-    from .ramp import RampSpec
 
     names = []
     for i, r in enumerate(ramps):
@@ -215,117 +220,6 @@ def _existing(directory: Path, run_id: str, suffix: str) -> str | None:
     return str(found[0]) if found else None
 
 
-# -- one run ----------------------------------------------------------------------
-
-
-def is_finished(path) -> bool:
-    """A run file that exists and was closed by a finished run (or a recorded blow-up)."""
-    import h5py
-
-    path = Path(path)
-    if not path.is_file():
-        return False
-    try:
-        with h5py.File(path, "r") as f:
-            return str(f.attrs.get("status", "")) in FINISHED
-    except OSError:
-        return False
-
-
-def classify_state(positions: np.ndarray, axis, triangles) -> tuple[str, dict]:
-    """Shape name and features from warpsheet.classify; "unclassified" (with the error) if it fails."""
-    from .classify import classify
-
-    try:
-        name, features = classify(positions, axis=axis, triangles=triangles)
-    except Exception as exc:  # a classifier bug must not lose the run's row
-        return "unclassified", {"error": f"{type(exc).__name__}: {exc}"}
-    return str(name), dict(features)
-
-
-def summarize_run(path) -> dict:
-    """The table row of a run file: final l_s, dipole eigenvalues, shape, stop reason, ..."""
-    from .io import open_run, read_scene
-
-    with open_run(path) as f:
-        a = f.attrs
-        hl = f["observables/half_length"][:]
-        eig = f["observables/dipole_eigenvalues"][:]
-        strain = f["observables/strain"][:]
-        positions = f["trajectory/positions"][-1] if f["trajectory/positions"].shape[0] else None
-        triangles = f["mesh/triangles"][:]
-        status = str(a.get("status", "running"))
-        row = dict(
-            status=status,
-            stop_reason=str(a.get("stop_reason", "")),
-            error=str(a.get("blowup_cause", "")),
-            wall_time=float(a.get("wall_time", math.nan)),
-            steps=int(a.get("steps", 0)),
-        )
-    scene = read_scene(path)
-    row.update(_scene_columns(scene))
-    row.update(
-        half_length=float(hl[-1]) if len(hl) else math.nan,
-        strain=float(strain[-1]) if len(strain) else math.nan,
-        dipole_eigenvalues=np.asarray(eig[-1] if len(eig) else [math.nan] * 3, dtype=np.float64),
-        run_file=str(Path(path).resolve()),
-    )
-    shape, features = ("", {}) if positions is None else classify_state(positions, scene.stretching_axis, triangles)
-    row.update(shape=shape, shape_features=json.dumps(features, default=_json_default))
-    return row
-
-
-def _scene_columns(scene: Scene) -> dict:
-    return {"ca": scene.ca, "kb": scene.kb, "c": scene.c, "seed": scene.seed,
-            "mesh.n": -1 if scene.mesh.n is None else scene.mesh.n, "perturb": scene.perturb, "initial": scene.initial}
-
-
-def _json_default(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
-    return str(value)
-
-
-def failed_row(scene: Scene | None, error: BaseException | str, path, wall_time: float) -> dict:
-    text = error if isinstance(error, str) else "".join(traceback.format_exception_only(type(error), error)).strip()
-    row = dict(status="failed", stop_reason="failed", error=text, wall_time=wall_time, steps=0, half_length=math.nan,
-               strain=math.nan, dipole_eigenvalues=np.full(3, math.nan), run_file=str(path), shape="", shape_features="{}")
-    if scene is not None:
-        row.update(_scene_columns(scene))
-    return row
-
-
-def run_scene(scene: Scene, path, threads: int = 1) -> dict:
-    """Run one scene into `path` unless that file is already finished; returns its row.
-
-    An unfinished file (a run killed mid-way) continues from its last checkpoint, or
-    starts again where it cannot; a finished file is never touched."""
-    from .simulation import BlowUp, Simulation
-
-    path = Path(path)
-    if is_finished(path):
-        return summarize_run(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    if path.is_file():
-        try:
-            Simulation(scene, cpu_threads=threads).run(out=path, progress=False, resume=True)
-            return summarize_run(path)
-        except BlowUp:
-            return summarize_run(path)
-        except Exception:  # no usable checkpoint (or another scene): run it again from the start
-            pass
-    try:
-        Simulation(scene, cpu_threads=threads).run(out=path, progress=False, overwrite=True)
-    except BlowUp:
-        pass  # the run file records the blow-up and the last good state
-    except Exception as exc:
-        return failed_row(scene, exc, path, time.perf_counter() - t0)
-    return summarize_run(path)
-
-
 def _scene_from_toml(text: str) -> Scene:
     return Scene.from_dict(Scene.parse_toml_text(text))
 
@@ -333,7 +227,7 @@ def _scene_from_toml(text: str) -> Scene:
 def run_job(job: dict) -> dict:
     """A Dask task: run one job; returns {"runs": [rows], "brackets": [rows]}. Never raises."""
     t0 = time.perf_counter()
-    common = dict(job_id=job["job_id"], label=job["label"], **_param_columns(job["params"]))
+    common = dict(job_id=job["job_id"], label=job["label"], **param_columns(job["params"]))
     threads = int(job.get("threads", 1))
     try:
         scene = _scene_from_toml(job["scene_toml"])
@@ -343,7 +237,6 @@ def run_job(job: dict) -> dict:
     if job["kind"] == "run":
         row = run_scene(scene, job["path"], threads=threads)
         return {"runs": [{**row, **common, "kind": "run", "ramp": "", "step": -1, "run_id": job["job_id"]}], "brackets": []}
-    from .ramp import RampSpec, run_ramp
 
     try:
         spec = RampSpec.from_dict(job["ramp"])
@@ -355,149 +248,18 @@ def run_job(job: dict) -> dict:
     return ramp_rows(result, common)
 
 
-def ramp_rows(result, common: dict) -> dict:
-    """Table rows of a finished ramp: one per step (and per bisection run), one per bracket."""
-    runs = []
-    for step in result.steps:
-        runs.append({**step.row, **common, "kind": f"ramp-{step.role}", "ramp": result.spec.name, "step": step.index,
-                     "run_id": f"{common['job_id']}-{step.role}-{step.index}-{step.value:.9g}"})
-    brackets = [{**common, **_bracket_row(b, result.spec)} for b in result.brackets]
-    return {"runs": runs, "brackets": brackets}
-
-
-def _bracket_row(b, spec) -> dict:
-    return dict(ramp=spec.name, parameter=spec.parameter, below=b.lo, above=b.hi, from_value=b.from_value,
-                to_value=b.to_value, from_outcome=b.from_outcome, to_outcome=b.to_outcome, bisections=b.bisections)
-
-
-def _param_columns(params: dict) -> dict:
-    """Grid values that are not already scene columns, as table columns (prefixed grid.)."""
-    out = {}
-    for key, value in params.items():
-        if key in SCENE_COLUMNS or key == "ramp":
-            continue
-        out[f"grid.{key}"] = value if isinstance(value, (int, float, str)) and not isinstance(value, bool) else json.dumps(value)
-    return out
-
-
 def finished_result(job: dict) -> dict | None:
     """The rows of a job whose runs are all finished (read back from files), else None."""
     if job["kind"] == "run":
         if not is_finished(job["path"]):
             return None
         return run_job(job)  # reads the finished file; runs nothing
-    from .ramp import load_manifest
 
     manifest = load_manifest(job["path"])
     if manifest is None or not manifest.complete:
         return None
-    common = dict(job_id=job["job_id"], label=job["label"], **_param_columns(job["params"]))
+    common = dict(job_id=job["job_id"], label=job["label"], **param_columns(job["params"]))
     return ramp_rows(manifest, common)
-
-
-# -- the results table -------------------------------------------------------------
-
-
-class ResultsTable:
-    """Rows keyed by run id (`/runs`) and by bracket (`/brackets`) in one HDF5 file.
-
-    Each column is one dataset (numbers as float64/int64, text as UTF-8,
-    dipole eigenvalues as an (R,3) array); read it back with `read_table`."""
-
-    def __init__(self, path):
-        self.path = Path(path)
-        self.groups: dict[str, dict[str, dict]] = {"runs": {}, "brackets": {}}
-        if self.path.is_file():
-            for group in self.groups:
-                columns = read_table(self.path, group)
-                if columns:
-                    keys = list(columns)
-                    for i in range(len(columns[keys[0]])):
-                        row = {k: _py(columns[k][i]) for k in keys}
-                        self.groups[group][self._key(group, row)] = row
-
-    @staticmethod
-    def _key(group: str, row: dict) -> str:
-        if group == "runs":
-            return str(row["run_id"])
-        return f"{row['job_id']}:{row['ramp']}:{row['from_value']:.9g}:{row['to_value']:.9g}"
-
-    def upsert(self, result: dict) -> None:
-        """Add a job's rows, replacing every earlier row of the same job (a ramp run again with
-        other bisections keeps no stale rows)."""
-        jobs = {row.get("job_id") for group in self.groups for row in result.get(group, [])} - {None}
-        for group, rows in self.groups.items():
-            for key in [k for k, row in rows.items() if row.get("job_id") in jobs]:
-                del rows[key]
-            for row in result.get(group, []):
-                rows[self._key(group, row)] = row
-
-    @property
-    def runs(self) -> list[dict]:
-        return list(self.groups["runs"].values())
-
-    def save(self, attrs: dict | None = None) -> None:
-        """Write atomically (a temporary file renamed over the table)."""
-        import h5py
-
-        tmp = self.path.with_suffix(".h5.tmp")
-        with h5py.File(tmp, "w") as f:
-            for group, rows in self.groups.items():
-                g = f.create_group(group)
-                _write_columns(g, list(rows.values()))
-            for key, value in (attrs or {}).items():
-                f.attrs[key] = value
-        os.replace(tmp, self.path)
-
-
-def _py(value):
-    if isinstance(value, bytes):
-        return value.decode()
-    if isinstance(value, np.ndarray):
-        return value.copy()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
-def _write_columns(group, rows: list[dict]) -> None:
-    import h5py
-
-    group.attrs["rows"] = len(rows)
-    if not rows:
-        return
-    keys = []
-    for row in rows:
-        keys.extend(k for k in row if k not in keys)
-    for key in keys:
-        values = [row.get(key) for row in rows]
-        present = [v for v in values if v is not None]
-        if key == "dipole_eigenvalues" or any(isinstance(v, np.ndarray) for v in present):
-            data = np.array([np.full(3, np.nan) if v is None else np.asarray(v, dtype=np.float64) for v in values])
-            group.create_dataset(key, data=data)
-        elif present and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in present):
-            group.create_dataset(key, data=np.array([-1 if v is None else v for v in values], dtype=np.int64))
-        elif present and all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in present):
-            group.create_dataset(key, data=np.array([np.nan if v is None else v for v in values], dtype=np.float64))
-        else:
-            group.create_dataset(key, data=["" if v is None else str(v) for v in values], dtype=h5py.string_dtype())
-
-
-def read_table(path, group: str = "runs") -> dict[str, np.ndarray]:
-    """Columns of a results table as NumPy arrays (text as str); {} if the group is empty."""
-    import h5py
-
-    with h5py.File(path, "r") as f:
-        if group not in f:
-            return {}
-        g = f[group]
-        out = {}
-        for key, ds in g.items():
-            data = ds[()]
-            if ds.dtype.kind in "OS":
-                data = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in data], dtype=object)
-            out[key] = data
-        return out
 
 
 # -- running a sweep on Dask -------------------------------------------------------
@@ -517,12 +279,14 @@ def _private_warp_cache_plugin():
     """A Dask worker plugin: each worker compiles into its own Warp cache directory
     (named after the worker, so it is reused next time), because processes compiling
     into one cache at the same moment can race."""
-    from dask.distributed import WorkerPlugin
+    from dask.distributed import WorkerPlugin  # Dask loads in seconds: only for sweeps
 
     class PrivateWarpCache(WorkerPlugin):
         name = "warpsheet-private-warp-cache"
 
         def setup(self, worker):
+            # Imported here: this class travels to the workers by value (cloudpickle), and a
+            # module-level Warp would travel with it and fail to pickle.
             import warp
 
             if warp.config.kernel_cache_dir is not None:
@@ -534,8 +298,6 @@ def _private_warp_cache_plugin():
             private = os.path.join(base, f"dask-worker-{name}")
             if not os.path.exists(private) and os.path.isdir(base):
                 # Start from what the shared cache already compiled (copying is race-free for us).
-                import shutil
-
                 try:
                     shutil.copytree(base, private, ignore=shutil.ignore_patterns("dask-worker-*"))
                 except OSError:
@@ -553,8 +315,6 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
               overrides: list[str] | None = None, device: str | None = None, progress: bool = True,
               log=None) -> SweepSummary:
     """Plan the sweep, skip finished runs, run the rest as Dask tasks, keep the table current."""
-    from tqdm import tqdm
-
     log = log or (lambda msg: print(msg, file=sys.stderr))
     spec = load_sweep(sweep_path, overrides, device)
     out = Path(out).resolve()
@@ -582,7 +342,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
         client, cluster = _connect(scheduler, min(workers, len(todo)), processes, log)
         futures = []
         try:
-            from dask.distributed import as_completed
+            from dask.distributed import as_completed  # Dask loads in seconds: only for sweeps
 
             futures = client.map(run_job, todo, pure=False, key=[f"warpsheet-{j['label']}-{j['job_id']}" for j in todo])
             job_of = {f.key: j for f, j in zip(futures, todo)}
@@ -594,7 +354,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
                     job = job_of[future.key]
                     row = failed_row(None, exc, job["path"], 0.0)
                     result = {"runs": [{**row, "job_id": job["job_id"], "label": job["label"], "run_id": job["job_id"],
-                                        "kind": job["kind"], **_param_columns(job["params"])}]}
+                                        "kind": job["kind"], **param_columns(job["params"])}]}
                 bad = [r for r in result.get("runs", []) if r.get("status") == "failed"]
                 failed += bool(bad)
                 for r in bad:
@@ -616,9 +376,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
 
 
 def _connect(scheduler: str | None, workers: int, processes: bool, log):
-    import logging
-
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client, LocalCluster  # Dask loads in seconds: only for sweeps
 
     if scheduler:
         try:
@@ -635,26 +393,6 @@ def _connect(scheduler: str | None, workers: int, processes: bool, log):
         client.register_plugin(_private_warp_cache_plugin())
     log(f"sweep: LocalCluster with {workers} worker{'s' if workers > 1 else ''} ({'processes' if processes else 'threads'})")
     return client, cluster
-
-
-def sweep_command(args) -> int:
-    summary = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
-                        processes=not args.in_process, overrides=args.set, device=args.device, progress=not args.quiet)
-    return 1 if summary.failed else 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("sweep", help="run a parameter sweep (grid or ramps) on Dask distributed")
-    p.add_argument("sweep", help="sweep TOML: a base scene plus [grid] lists and/or [[ramp]] tables")
-    p.add_argument("--out", required=True, help="output directory (results.h5, runs/, ramps/)")
-    p.add_argument("--scheduler", help="address of a running Dask scheduler (default: start a LocalCluster)")
-    p.add_argument("--workers", type=int, help="LocalCluster workers (default: [sweep] workers, else the core count)")
-    p.add_argument("--in-process", action="store_true", help="LocalCluster workers as threads of this process")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a base scene field")
-    p.add_argument("--device", help="cpu, cuda or cuda:N for every run")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=sweep_command)
-
 
 __all__ = ["ResultsTable", "SweepSpec", "SweepSummary", "load_sweep", "plan", "read_table", "run_scene", "run_sweep",
            "summarize_run"]

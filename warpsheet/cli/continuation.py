@@ -6,23 +6,18 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-
-def _log(msg: str) -> None:
-    print(msg, file=sys.stderr)
+from warpsheet.cli.common import add_output_args, add_scene_args, load_scene, log
+from warpsheet.io.runfile import check_writable
 
 
 def _common(p) -> None:
-    p.add_argument("scene", help="scene TOML file (its `initial` is the starting guess: rest or RUN.h5)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)")
-    p.add_argument("--device", help="cpu, cuda or cuda:N (overrides the scene)")
+    add_scene_args(p, "scene TOML file (its `initial` is the starting guess: rest or RUN.h5)", optional=False)
     p.add_argument("--tol", type=float, default=None,
                    help="max |residual| (node velocity per unit strain); default 1e-9 (float64), 1e-4 (float32)")
-    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     p.add_argument("--threads", type=int, default=1, help="CPU threads for the Stokeslet sum (default 1)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_output_args(p)
 
 
 def register(subparsers) -> None:
@@ -56,42 +51,39 @@ def register(subparsers) -> None:
 
 
 def _scene(args):
-    from .cli import load_scene
-
     return load_scene(args.scene, args.set, args.device)
 
 
 def cmd_steady(args) -> int:
-    from .io import check_writable
-    from .steady import SteadyProblem, compare_with_rk4, solve_steady, write_steady
+    from warpsheet.analysis.steady import SteadyProblem, compare_with_rk4, solve_steady, write_steady
 
     scene = _scene(args)
     out = Path(args.out) if args.out else Path(Path(args.scene).stem + "-steady.h5")
     check_writable(out, args.overwrite)
-    problem = SteadyProblem(scene, cpu_threads=args.threads, log=_log)
-    _log(problem.model.describe())
-    _log(f"mesh: {problem.n_nodes} nodes, {problem.n_unknowns} unknowns; gauge: translation"
+    problem = SteadyProblem(scene, cpu_threads=args.threads, log=log)
+    log(problem.model.describe())
+    log(f"mesh: {problem.n_nodes} nodes, {problem.n_unknowns} unknowns; gauge: translation"
          + "".join(f", rotation about {a.tolist()}" for a in problem.axes))
     result = solve_steady(scene, tol=args.tol, max_iter=args.max_iter, warmup=args.warmup,
-                          retry_strain=args.retry_strain, problem=problem, log=_log)
-    _log("residual history (max |r|): " + " ".join(f"{h:.2e}" for h in result.residual_history))
+                          retry_strain=args.retry_strain, problem=problem, log=log)
+    log("residual history (max |r|): " + " ".join(f"{h:.2e}" for h in result.residual_history))
     rk4 = None
     if args.compare_rk4 and result.converged:
-        _log("running RK4 from the same guess to its steady test ...")
+        log("running RK4 from the same guess to its steady test ...")
         rk4 = compare_with_rk4(scene, result, cpu_threads=args.threads, progress=not args.quiet)
-        _log(f"RK4: {rk4['stop_reason']} at strain {rk4['strain']:.4g} after {rk4['steps']} steps in "
+        log(f"RK4: {rk4['stop_reason']} at strain {rk4['strain']:.4g} after {rk4['steps']} steps in "
              f"{rk4['wall_time']:.2f} s; half-length {rk4['half_length']:.6f} (|diff| {rk4['half_length_difference']:.2e}), "
              f"its max |r| {rk4['residual']:.2e}; Newton-Krylov speed-up {rk4['speedup']:.1f}x")
     write_steady(out, scene, problem, result, overwrite=args.overwrite, rk4=rk4)
     status = "steady" if result.converged else "NOT converged"
-    _log(f"done: {status}: {result.message}; half-length {result.half_length:.6f}; max |r| {result.residual:.2e}; "
+    log(f"done: {status}: {result.message}; half-length {result.half_length:.6f}; max |r| {result.residual:.2e}; "
          f"{result.evaluations} residual evaluations in {result.wall_time:.2f} s; wrote {out}")
     return 0 if result.converged else 1
 
 
 def cmd_continue(args) -> int:
-    from .continuation import check_sheet_request, load_overlay, plot_branch, save_branch, trace_sheet
-    from .io import check_writable
+    from warpsheet.analysis.continuation import check_sheet_request, plot_branch, save_branch, trace_sheet
+    from warpsheet.study.overlays import load_overlay
 
     scene = _scene(args)
     check_sheet_request(scene, args.param, args.start, args.stop)
@@ -100,7 +92,7 @@ def cmd_continue(args) -> int:
     check_writable(out, args.overwrite)
     check_writable(plot, args.overwrite)
     overlays = [load_overlay(path, args.param) for path in args.overlay]
-    branch, problem = trace_sheet(scene, args.param, args.start, args.stop, cpu_threads=args.threads, log=_log,
+    branch, problem = trace_sheet(scene, args.param, args.start, args.stop, cpu_threads=args.threads, log=log,
                                   ds=args.ds, ds_max=args.ds_max, max_points=args.max_points,
                                   stability=not args.no_stability, require_folds=args.require_folds,
                                   progress=not args.quiet, **({} if args.tol is None else {"tol": args.tol}))
@@ -109,17 +101,17 @@ def cmd_continue(args) -> int:
     title = (f"{'stiff' if scene.stiff else f'kb = {scene.kb:g}'} sheet, c = {scene.c:g}, mesh {mesh} "
              f"({problem.n_nodes} nodes), {problem.model.device}")
     plot_branch(plot, branch, overlays, title=title)
-    _log(f"branch: {len(branch.params)} points, {args.param} from {branch.params.min():.6g} to {branch.params.max():.6g}, "
+    log(f"branch: {len(branch.params)} points, {args.param} from {branch.params.min():.6g} to {branch.params.max():.6g}, "
          f"half-length {branch.measures.min():.4f} to {branch.measures.max():.4f}; stopped: {branch.stop_reason}; "
          f"{branch.evaluations} residual evaluations in {branch.wall_time:.1f} s")
     for fold in branch.folds:
-        _log(f"fold ({fold.kind} of {args.param}): {args.param} = {fold.param:.7g} +- {fold.error:.1g}, "
+        log(f"fold ({fold.kind} of {args.param}): {args.param} = {fold.param:.7g} +- {fold.error:.1g}, "
              f"half-length {fold.measure:.4f}")
     if not args.no_stability:
         changes = [k for k in range(1, len(branch.params)) if branch.n_unstable[k] != branch.n_unstable[k - 1]]
         for k in changes:
-            _log(f"stability: {branch.n_unstable[k - 1]} -> {branch.n_unstable[k]} unstable modes "
+            log(f"stability: {branch.n_unstable[k - 1]} -> {branch.n_unstable[k]} unstable modes "
                  f"(mirror-symmetric: {branch.n_unstable_symmetric[k - 1]} -> {branch.n_unstable_symmetric[k]}) between "
                  f"{args.param} = {branch.params[k - 1]:.6g} and {branch.params[k]:.6g} (l = {branch.measures[k]:.4f})")
-    _log(f"wrote {out} and {plot}")
+    log(f"wrote {out} and {plot}")
     return 0

@@ -23,7 +23,7 @@ turn, refined twice by re-tracing that stretch with 4x shorter steps; the error
 estimate is the change of the vertex between the last two refinements.
 
 Any object with `residual(z, param=(name, value))` and `measure(z)` can be
-traced: `warpsheet.steady.SteadyProblem` for sheets, a few lines of NumPy for
+traced: `warpsheet.analysis.steady.SteadyProblem` for sheets, a few lines of NumPy for
 a test function.
 """
 
@@ -34,9 +34,15 @@ import math
 import time
 from pathlib import Path
 
+import h5py
 import numpy as np
+from scipy.optimize import NoConvergence, newton_krylov
+from tqdm import tqdm
 
-from .scene import SceneError
+from warpsheet import __version__
+from warpsheet.analysis.steady import DEFAULT_TOL, SteadyProblem, check_parameter
+from warpsheet.core.scene import SceneError
+from warpsheet.io.runfile import check_writable
 
 
 class ContinuationError(SceneError):
@@ -119,8 +125,6 @@ class Tracer:
     # -- Newton solves ----------------------------------------------------------
 
     def _newton(self, func, x0: np.ndarray, maxiter: int) -> tuple[np.ndarray | None, int]:
-        from scipy.optimize import NoConvergence, newton_krylov
-
         steps = [0]
 
         def count(x, f):
@@ -198,7 +202,6 @@ class Tracer:
             raise ContinuationError(f"--from {start:g}: could not take a first step from {self.name} = {start:g}")
         points = [first, second]
 
-        from tqdm import tqdm
 
         bar = tqdm(total=max_points, disable=not progress, leave=False, unit="pt",
                    bar_format="{l_bar}{bar}| {n}/{total} points [{elapsed}{postfix}]")
@@ -364,8 +367,6 @@ def trace(problem, name: str, start: float, stop: float, z0: np.ndarray, ds: flo
 
 def check_sheet_request(scene, name: str, start: float, stop: float) -> None:
     """Refuse an unknown parameter, a value it cannot take, or an empty range, before any work."""
-    from .steady import check_parameter
-
     check_parameter(name, None, scene)
     check_range(start, stop)
     check_parameter(name, start, scene, flag="--from")
@@ -375,8 +376,6 @@ def check_sheet_request(scene, name: str, start: float, stop: float) -> None:
 def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray | None = None, cpu_threads: int = 1,
                 log=None, **kwargs):
     """Trace l_s of a sheet scene in `name` (ca, c or kb); returns (branch, problem)."""
-    from .steady import DEFAULT_TOL, SteadyProblem
-
     check_sheet_request(scene, name, start, stop)
     problem = SteadyProblem(scene.replace(**{name: float(start)}), cpu_threads=cpu_threads, log=log, guess=guess)
     z0 = problem.pack(problem.sim.positions() if guess is None else guess)
@@ -390,11 +389,6 @@ def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray |
 
 def save_branch(path, branch: Branch, problem=None, scene=None, overwrite: bool = False) -> None:
     """Write the branch (and its folds) to HDF5."""
-    import h5py
-
-    from . import __version__
-    from .io import check_writable
-
     path = Path(path)
     check_writable(path, overwrite)
     with h5py.File(path, "w") as f:
@@ -432,8 +426,6 @@ def save_branch(path, branch: Branch, problem=None, scene=None, overwrite: bool 
 
 def load_branch(path) -> dict:
     """The arrays of a saved branch, as a dict (for overlays and reports)."""
-    import h5py
-
     with h5py.File(path, "r") as f:
         out = {k: f["branch"][k][()] for k in f["branch"] if k not in ("positions", "states")}
         out["folds"] = {k: f["folds"][k][()] for k in f["folds"]}
@@ -441,70 +433,13 @@ def load_branch(path) -> dict:
     return out
 
 
-def load_overlay(path, name: str) -> dict:
-    """Time-stepping results to draw over a branch, from any of:
-    a warpsheet run file (one point: its scene's `name` and final half-length);
-    a ramp file with datasets `name` (or `param`) and `half_length`, at the root
-    or under /ramp, optional `direction` attribute; or another branch file."""
-    import h5py
-
-    from .io import RunFileError
-
-    path = Path(path)
-    if path.is_dir() or path.name.endswith(".json"):
-        return _ramp_overlay(path)
-    if not path.is_file():
-        raise SceneError(f"--overlay '{path}': no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise RunFileError(f"--overlay '{path}': not a readable HDF5 file ({exc})") from None
-    with f:
-        if "scene" in f.attrs and "observables/half_length" in f and "branch" not in f:
-            from .scene import Scene
-
-            scene = Scene.from_dict(Scene.parse_toml_text(f.attrs["scene"], str(path)))
-            hl = f["observables/half_length"][-1]
-            return {"label": f"RK4 run {path.name} ({f.attrs.get('stop_reason', '?')})",
-                    "param": np.array([getattr(scene, name)]), "half_length": np.array([hl]), "kind": "run"}
-        for group in (f.get("ramp"), f):
-            if group is None:
-                continue
-            key = name if name in group else "param" if "param" in group else None
-            if key is not None and "half_length" in group and isinstance(group[key], h5py.Dataset):
-                direction = group.attrs.get("direction", "")
-                return {"label": f"RK4 ramp {direction}".strip() + f" ({path.name})", "param": group[key][()],
-                        "half_length": group["half_length"][()], "kind": f"ramp {direction}".strip()}
-        if "branch" in f:
-            return {"label": f"branch {path.name}", "param": f["branch/param"][()],
-                    "half_length": f["branch/half_length"][()], "kind": "branch"}
-    raise RunFileError(f"--overlay '{path}': neither a run file, a ramp (datasets {name}/param and half_length) "
-                       "nor a branch file")
-
-
-def _ramp_overlay(path: Path) -> dict:
-    """The bounded steady states of a `warpsheet ramp` directory (or its ramp.json)."""
-    from .ramp import load_manifest
-
-    directory = path.parent if path.name.endswith(".json") else path
-    result = load_manifest(directory)
-    if result is None:
-        raise SceneError(f"--overlay '{path}': no readable ramp.json (a `warpsheet ramp` output directory) there")
-    steps = [s for s in result.steps if s.role in ("step", "refine") and s.outcome == "bounded"]
-    values = result.spec.values
-    direction = "up" if values[-1] >= values[0] else "down"
-    return {"label": f"RK4 ramp {direction} ({result.spec.name})", "param": np.array([s.value for s in steps]),
-            "half_length": np.array([s.row["half_length"] for s in steps]), "kind": f"ramp {direction}",
-            "brackets": [(b.lo, b.hi) for b in result.brackets]}
-
-
 def plot_branch(path, branch: Branch, overlays: list[dict] = (), title: str | None = None) -> None:
     """l_s against the parameter: stable solid, unstable dashed, folds with error bars,
     time-stepping results as markers."""
-    import matplotlib
+    import matplotlib  # optional and slow to load: only for pictures
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional and slow to load: only for pictures
 
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
     p, m = branch.params, branch.measures

@@ -21,12 +21,15 @@ import time
 
 import numpy as np
 import warp as wp
+from tqdm import tqdm
 
-from . import integrators
-from .model import Model
-from .observables import dipole_eigenvalues, force_dipole, half_length
-from .scene import Scene, SceneError
-from .simulation import SteadyState, build_mesh, check_device, default_cpu_threads, initial_positions
+from warpsheet.core import integrators
+from warpsheet.core.device import check_device, default_cpu_threads
+from warpsheet.core.engine import build_mesh
+from warpsheet.core.model import Model
+from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_length
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.runner import SteadyState, initial_positions
 
 # Fields every sheet of one batch must share (one mesh, one kernel build, one flow).
 SHARED_FIELDS = ("mesh", "precision", "device", "flow", "kappa_lmin", "sigma", "exclusion_rings", "integrator")
@@ -126,8 +129,6 @@ class Ensemble:
         `blowup`, a half-length past its max_half_length as `unbounded`, a settled half-length
         and dipole as `steady`. Stopped sheets are left to drift (they cannot disturb the
         others); the run ends at `strain` or when every sheet has stopped."""
-        from tqdm import tqdm
-
         total = max(sc.strain for sc in self.scenes) if strain is None else float(strain)
         total_steps = max(1, math.ceil(total / self.dt - 1e-9))
         every = max(1, round(min(sc.output_every for sc in self.scenes) / self.dt))

@@ -1,0 +1,57 @@
+"""`warpsheet info`: a human-readable description of a run file, with the shape of its last frame."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from warpsheet.analysis.classify import classify
+from warpsheet.core.scene import Scene, SceneError
+from warpsheet.io.runfile import open_run
+
+
+def summary(path) -> str:
+    """Human-readable description of a run file (for `warpsheet info`)."""
+    with open_run(path) as f:
+        a = dict(f.attrs)
+        strain = f["observables/strain"][:]
+        hl = f["observables/half_length"][:]
+        eig = f["observables/dipole_eigenvalues"][:]
+        n = f["mesh/reference"].shape[0]
+        m = f["mesh/triangles"].shape[0]
+        frames = f["trajectory/positions"].shape[0]
+        last = f["trajectory/positions"][-1] if frames else None
+        lines = [
+            f"run file: {path}",
+            f"status: {a.get('status', '?')}, stop reason: {a.get('stop_reason', '?')}, steps: {a.get('steps', '?')}, "
+            f"wall time: {float(a.get('wall_time', float('nan'))):.2f} s",
+            f"mesh: {n} nodes, {m} triangles; device {a.get('device')}, {a.get('precision')}; "
+            f"warpsheet {a.get('warpsheet_version')}, warp {a.get('warp_version')}",
+            f"frames: {frames}, strain {strain[0] if len(strain) else 0:.4g} to {strain[-1] if len(strain) else 0:.4g}",
+        ]
+        if len(hl):
+            lines.append(f"final half-length l = {hl[-1]:.6g}; dipole eigenvalues = {np.array2string(eig[-1], precision=5)}")
+        if last is not None:
+            lines.append(_shape_line(last, f["mesh/triangles"][:], str(a["scene"])))
+        if "blowup_cause" in a:
+            lines.append(f"blew up at strain {a['blowup_strain']:.4g}: {a['blowup_cause']}")
+        if "checkpoint" in f:
+            c = f["checkpoint"].attrs
+            resume = "; continue with: warpsheet run --resume " + str(path) if a.get("status") in ("running", "interrupted") else ""
+            lines.append(f"checkpoint: step {c['step']}, strain {c['strain']:.4g}, {c['frames']} frames{resume}")
+        lines.append("active terms: " + "; ".join(a.get("active_terms", [])))
+        lines.extend(f"left out: {s}" for s in a.get("left_out", []) if s)
+        lines.append("scene:")
+        lines.extend("  " + s for s in str(a["scene"]).strip().splitlines())
+    return "\n".join(lines)
+
+
+def _shape_line(positions, triangles, scene_text: str) -> str:
+    """The classifier's name for the last frame's shape (see warpsheet/analysis/classify.py)."""
+    try:
+        axis = Scene.from_dict(Scene.parse_toml_text(scene_text)).stretching_axis
+        name, feat = classify(positions, axis=axis, triangles=triangles)
+    except (ValueError, SceneError) as exc:
+        return f"shape of the last frame: not classified ({exc})"
+    return (f"shape of the last frame: {name} (central cut: {len(feat['lobes'])} curvature lobes, turning "
+            f"{feat['total_turning']:.2f} rad, mirror symmetry {feat['mirror_symmetry']:.2f}, "
+            f"deviation from flat {feat['deviation']:.3f})")

@@ -1,0 +1,41 @@
+"""The `warpsheet` command line: one module per command group, flags they share in common.py.
+
+Exit codes: 0 success, 2 bad input (one line, no traceback), 3 the run blew up,
+130 interrupted (the run file keeps every frame written so far).
+
+Each handler imports the engine when it runs: the parser and the input checks
+answer before Warp, SciPy, h5py's users or matplotlib load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from warpsheet import __version__
+from warpsheet.cli import continuation, pictures, run, stability, study
+from warpsheet.cli.common import BAD_INPUT
+
+COMMAND_GROUPS = (run, stability, pictures, study, continuation)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="warpsheet", description="Elastic sheets in viscous flow, on NVIDIA Warp.")
+    p.add_argument("--version", action="version", version=f"warpsheet {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    for group in COMMAND_GROUPS:
+        group.register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except BAD_INPUT as exc:
+        print(f"warpsheet: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("warpsheet: interrupted; the frames so far are kept (continue with: warpsheet run --resume RUN.h5)",
+              file=sys.stderr)
+        return 130

@@ -1,0 +1,65 @@
+"""What the commands share: the scene flags (SCENE, --set, --device), the output flags
+(--out, --overwrite, --quiet), the embedded default scene, the log line, and the errors
+that count as bad input (exit 2, one line). Light on purpose: the parser and these checks
+run before Warp, SciPy or matplotlib load."""
+
+from __future__ import annotations
+
+import sys
+
+from warpsheet.core.mesh import MeshError
+from warpsheet.core.scene import Scene, SceneError, apply_overrides
+from warpsheet.io.checkpoint import CheckpointError
+from warpsheet.io.runfile import RunFileError
+
+# The main job: a flexible neo-Hookean sheet wrinkling into a taco in uniaxial
+# extension, on a coarse disc (n = 10, 221 nodes) so that it finishes in about
+# three minutes on 2 CPU cores (60000 RK4 steps at the reference step rule).
+DEFAULT_SCENE = """\
+ca = 0.35
+kb = 2e-3
+c = 0.0
+flow = "uniaxial"
+strain = 30.0
+perturb = 1e-3
+seed = 5
+output_every = 0.1
+
+[mesh]
+n = 10
+"""
+
+BAD_INPUT = (SceneError, MeshError, RunFileError, CheckpointError)
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+def add_scene_args(p, scene_help: str = "scene TOML file (the embedded default when omitted)", optional: bool = True) -> None:
+    """SCENE, --set KEY=VALUE (repeatable) and --device."""
+    p.add_argument("scene", nargs="?" if optional else None, help=scene_help)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)")
+    add_device_arg(p)
+
+
+def add_device_arg(p, default: str | None = None) -> None:
+    p.add_argument("--device", default=default, help="cpu, cuda or cuda:N" + (" (overrides the scene)" if default is None else ""))
+
+
+def add_output_args(p, overwrite: bool = True, quiet: bool = True) -> None:
+    if overwrite:
+        p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    if quiet:
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def load_scene(path: str | None, overrides: list[str], device: str | None) -> Scene:
+    """The scene file (or the embedded default) with --set overrides and --device applied."""
+    if path is None:
+        scene = Scene.from_dict(apply_overrides(Scene.parse_toml_text(DEFAULT_SCENE, "default"), overrides))
+    else:
+        scene = Scene.from_toml(path, overrides)
+    if device is not None:
+        scene = Scene.from_dict({**scene.to_dict(), "device": device})
+    return scene
