@@ -15,8 +15,6 @@ from warpsheet.io.usd import COLOR_FIELDS, UsdWriter
 
 
 def cmd_run(args) -> int:
-    from warpsheet.runner import BlowUp, Simulation  # loads Warp: only once the arguments are checked
-
     if args.resume:
         target = resume_target(args)
         if target is None:
@@ -28,6 +26,8 @@ def cmd_run(args) -> int:
         out = Path(args.out) if args.out else Path((Path(args.scene).stem if args.scene else "warpsheet-default") + ".h5")
         check_writable(out, args.overwrite)
         positions, ckpt = None, None
+    from warpsheet.runner import BlowUp, Simulation  # loads Warp: only once the input has been checked
+
     sim = Simulation(scene, cpu_threads=args.threads, log=log, positions=positions)
     observers = []
     if args.usd:
