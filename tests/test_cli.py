@@ -171,7 +171,10 @@ def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
             "--out", str(flexible), "--device", "cpu", "--quiet"]
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert "done: strain" in err and "active terms" in err
+    assert "done: ran to the end strain" in err and "active terms" in err and "kernels ready in" in err
+    # The main job leaves a movie and a picture beside its run file, and says where.
+    for picture in (flexible.with_suffix(".usdc"), flexible.with_suffix(".png")):
+        assert picture.is_file() and picture.stat().st_size > 0 and str(picture) in err
     with h5py.File(flexible) as f:
         scene = ws.Scene.from_dict(ws.Scene.parse_toml_text(f.attrs["scene"]))
     assert not scene.stiff and scene.mesh.n == 4

@@ -43,11 +43,14 @@ def test_snapshot_size_content_and_frame_choice(run_file, tmp_path):
         assert a.size == (1200, 600) and b.size == plots.SNAPSHOT_SIZE
         assert_not_blank(pixels(a))
         assert_not_blank(pixels(b))
-    # The sheet is drawn in both panels: the left and right halves both hold coloured (non-grey) pixels.
+    # The sheet is drawn in both panels: the left and right halves both hold shaded (non-white)
+    # pixels beyond the axes' lines and text, and the colour bar adds the coloured scale.
     rgb = pixels(Image.open(last))
-    colourful = (rgb.max(axis=2) - rgb.min(axis=2)) > 40
+    shaded = rgb.max(axis=2) < 200
     width = rgb.shape[1]
-    assert colourful[:, : width // 2].sum() > 100 and colourful[:, width // 2 :].sum() > 100
+    assert shaded[:, : width // 2].sum() > 2000 and shaded[:, width // 2 :].sum() > 2000
+    colourful = (rgb.max(axis=2) - rgb.min(axis=2)) > 40
+    assert colourful.sum() > 1000
     with pytest.raises(ws.SceneError, match="strain"):
         plots.snapshot(run_file, tmp_path / "late.png", strain=5.0)
 
@@ -82,3 +85,21 @@ def test_command_line(run_file, tmp_path):
     assert cli.main(["plot", str(run_file), "--out", str(tmp_path / "plot.jpg")]) == 2  # unknown extension
     assert cli.main(["movie", str(run_file), str(tmp_path / "movie.avi")]) == 2
     assert cli.main(["plot", str(tmp_path / "missing.h5")]) == 2
+
+
+def test_colour_scale_is_fixed_across_frames_and_flat_sheets_say_so(run_file):
+    """Every frame of a run is coloured on one scale: the run's largest out-of-plane displacement,
+    never below the floor; a frame flatter than FLAT_WITHIN is called flat in its title."""
+    from warpsheet.io.runfile import load_run, read_scene
+    from warpsheet.io.usd import out_of_plane_displacement
+
+    run = load_run(run_file)
+    largest = max(np.abs(out_of_plane_displacement(x)).max() for x in run.positions)
+    assert plots.displacement_scale(run_file) == max(largest, plots.DISPLACEMENT_FLOOR)
+    scene = read_scene(run_file)
+    flat = run.reference.copy()
+    flat[:, 1] = 1e-4 * np.sin(flat[:, 0])
+    assert "flat to within" in plots._frame_title(scene, 0.0, 1.0, flat, run.triangles)
+    bent = run.reference.copy()
+    bent[:, 1] = 0.3 * bent[:, 0] ** 2
+    assert "flat to within" not in plots._frame_title(scene, 0.0, 1.0, bent, run.triangles)

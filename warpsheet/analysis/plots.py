@@ -24,6 +24,12 @@ from warpsheet.core.scene import SceneError
 from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_scene
 from warpsheet.io.usd import out_of_plane_displacement
 
+# Colour scale of the out-of-plane displacement (units of a): the run's largest displacement,
+# the same for every frame of a movie and for a snapshot, never below DISPLACEMENT_FLOOR, so
+# that round-off on a flat sheet is not painted as a wrinkle.
+DISPLACEMENT_FLOOR = 0.05
+# A frame whose largest out-of-plane displacement is below this (a) is called flat in its title.
+FLAT_WITHIN = 0.01
 # Image sizes in pixels (width, height).
 PLOT_SIZE = (1600, 700)
 SNAPSHOT_SIZE = (1600, 800)
@@ -97,11 +103,13 @@ def snapshot(run, out, strain: float | None = None, size=SNAPSHOT_SIZE, dpi: int
     out = _check_out(out, overwrite, (".png", ".pdf", ".svg"))
     strains, k, x, triangles, half = _read(run, strain)
     scene = read_scene(run)
+    scale = displacement_scale(run)
     fig = _figure(size, dpi)
     axes = fig.subplots(1, 2)
-    draw_views(axes, x, triangles, _limits(x[None]), axis=scene.stretching_axis)
+    draw_views(axes, x, triangles, _limits(x[None]), axis=scene.stretching_axis, scale=scale)
     fig.suptitle(_frame_title(scene, strains[k], half[k], x, triangles), fontsize="medium")
     fig.tight_layout()
+    colour_bar(fig, axes, scale)
     fig.savefig(out, dpi=dpi)
     return out
 
@@ -110,7 +118,6 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
           overwrite: bool = False, progress: bool = True) -> Path:
     """Both views over the run, one picture per `every` saved frames; .gif or .mp4."""
     from matplotlib import animation  # optional and slow to load: only for pictures
-
 
     out = _check_out(out, overwrite, (".gif", ".mp4"))
     if not isinstance(every, int) or isinstance(every, bool) or every < 1:
@@ -134,18 +141,20 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
         triangles = f["mesh/triangles"][:]
         half = f["observables/half_length"][picks]
     limits = _limits(frames)
+    scale = displacement_scale(run)
     fig = _figure(size, dpi)
     axes = fig.subplots(1, 2)
 
     def draw(i):
         for ax in axes:
             ax.clear()
-        draw_views(axes, frames[i], triangles, limits, axis=scene.stretching_axis)
+        draw_views(axes, frames[i], triangles, limits, axis=scene.stretching_axis, scale=scale)
         fig.suptitle(_frame_title(scene, strains[picks[i]], half[i], frames[i], triangles), fontsize="medium")
         return []
 
     draw(0)
     fig.tight_layout()
+    colour_bar(fig, axes, scale)
     anim = animation.FuncAnimation(fig, draw, frames=len(picks), blit=False, repeat=False)
     with tqdm(total=len(picks), desc="movie frames", disable=not progress, leave=False) as bar:
         anim.save(str(out), writer=writer, dpi=dpi, progress_callback=lambda i, n: bar.update(1))
@@ -155,10 +164,32 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
 # -- drawing ---------------------------------------------------------------------
 
 
-def draw_views(axes, x: np.ndarray, triangles: np.ndarray, limits: dict, axis=(0.0, 0.0, 1.0)) -> None:
-    """Top view (x-y, seen from +z) into axes[0], front view (x-z, seen from -y) into axes[1]."""
+def displacement_scale(run) -> float:
+    """The colour scale of a run's pictures: its largest out-of-plane displacement over every
+    saved frame (units of a), at least DISPLACEMENT_FLOOR."""
+    with open_run(run) as f:
+        positions = f["trajectory/positions"]
+        largest = max((float(np.abs(out_of_plane_displacement(positions[k].astype(np.float64))).max())
+                       for k in range(positions.shape[0])), default=0.0)
+    return max(largest, DISPLACEMENT_FLOOR)
+
+
+def colour_bar(fig, axes, scale: float) -> None:
+    """The labelled colour bar of draw_views' colouring (-scale to +scale, units of a)."""
+    import matplotlib  # optional and slow to load: only for pictures
+    from matplotlib.cm import ScalarMappable  # optional and slow to load: only for pictures
+
+    mappable = ScalarMappable(norm=matplotlib.colors.Normalize(-scale, scale), cmap="coolwarm")
+    bar = fig.colorbar(mappable, ax=list(axes), shrink=0.8, pad=0.02)
+    bar.set_label("out-of-plane displacement / a", fontsize="small")
+    bar.ax.tick_params(labelsize="small")
+
+
+def draw_views(axes, x: np.ndarray, triangles: np.ndarray, limits: dict, axis=(0.0, 0.0, 1.0),
+               scale: float = DISPLACEMENT_FLOOR) -> None:
+    """Top view (x-y, seen from +z) into axes[0], front view (x-z, seen from -y) into axes[1],
+    triangles coloured by out-of-plane displacement on a fixed scale of +-`scale` (units of a)."""
     displacement = out_of_plane_displacement(x)
-    scale = max(float(np.abs(displacement).max()), 1e-3)
     face_value = displacement[triangles].mean(axis=1) / scale
     top, front = axes
     _draw_projected(top, x, triangles, face_value, dims=(0, 1), depth=2, toward_viewer=+1)
@@ -224,4 +255,7 @@ def _frame_title(scene, strain, half_length, x, triangles) -> str:
         shape = classify(x, axis=scene.stretching_axis, triangles=triangles).name
     except ValueError:
         shape = "?"
+    largest = float(np.abs(out_of_plane_displacement(x)).max())
+    if largest < FLAT_WITHIN:
+        shape = f"flat to within {FLAT_WITHIN:g} a (largest out-of-plane displacement {largest:.2g} a)"
     return f"{_scene_title(scene)}\nstrain {strain:.3g}, l = {half_length:.4g}, shape: {shape}"

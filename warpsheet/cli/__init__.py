@@ -36,6 +36,5 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warpsheet: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("warpsheet: interrupted; the frames so far are kept (continue with: warpsheet run --resume RUN.h5)",
-              file=sys.stderr)
+        print("warpsheet: interrupted", file=sys.stderr)  # `run` names its file and how to continue
         return 130

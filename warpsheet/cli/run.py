@@ -11,10 +11,25 @@ from warpsheet.cli.common import add_output_args, add_scene_args, load_scene, lo
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io import checkpoint
 from warpsheet.io.runfile import check_writable
-from warpsheet.io.usd import COLOR_FIELDS, UsdWriter
+from warpsheet.io.usd import COLOR_FIELDS, UsdWriter, check_usd_path
+
+
+STOPPED = {
+    "steady": "reached a steady state",
+    "strain": "ran to the end strain (no steady state yet)",
+    "unbounded": "stretched without bound (half-length past scene.max_half_length)",
+}
+
+
+def default_out(scene_path: str | None) -> Path:
+    """RUN file name when --out is not given: SCENE.h5 beside the scene, run.h5 for the main job."""
+    return Path(scene_path).with_suffix(".h5") if scene_path else Path("run.h5")
 
 
 def cmd_run(args) -> int:
+    if args.show_scene:
+        print(load_scene(args.scene, args.set, args.device).to_toml(), end="")
+        return 0
     if args.resume:
         target = resume_target(args)
         if target is None:
@@ -23,16 +38,25 @@ def cmd_run(args) -> int:
         positions = ckpt.positions
     else:
         scene = load_scene(args.scene, args.set, args.device)
-        out = Path(args.out) if args.out else Path((Path(args.scene).stem if args.scene else "warpsheet-default") + ".h5")
+        out = Path(args.out) if args.out else default_out(args.scene)
         check_writable(out, args.overwrite)
         positions, ckpt = None, None
+    # The main job (no scene file) also leaves a movie and a picture to look at.
+    pictures = args.scene is None and not args.resume and not args.no_pictures
+    usd = args.usd or (str(out.with_suffix(".usdc")) if pictures else None)
+    snapshot_path = out.with_suffix(".png") if pictures else None
+    if usd:
+        check_usd_path(Path(usd), args.overwrite)
+    if snapshot_path is not None:
+        check_writable(snapshot_path, args.overwrite)
     from warpsheet.runner import BlowUp, Simulation  # loads Warp: only once the input has been checked
 
     sim = Simulation(scene, cpu_threads=args.threads, log=log, positions=positions)
     observers = []
-    if args.usd:
-        observers.append(UsdWriter(args.usd, sim.mesh.triangles, scene=scene, reference=sim.mesh.vertices,
-                                   color=args.usd_color, overwrite=args.overwrite))
+    if usd:
+        observers.append(UsdWriter(usd, sim.mesh.triangles, scene=scene, reference=sim.mesh.vertices,
+                                   color=args.usd_color or ("displacement" if pictures else None),
+                                   overwrite=args.overwrite))
     try:
         with _sigterm_as_interrupt():
             result = sim.run(out=out, progress=not args.quiet, overwrite=args.overwrite, observers=observers,
@@ -40,10 +64,20 @@ def cmd_run(args) -> int:
     except BlowUp as exc:
         log(f"warpsheet: {exc}. The last good state (strain {exc.last_good_strain:.4g}) is in {out}:/last_good")
         return 3
-    log(
-        f"done: {result.stop_reason} at strain {result.strain:.4g} after {result.steps} steps in {result.wall_time:.1f} s "
-        f"({1e3 * result.seconds_per_step:.2f} ms/step); half-length {result.half_length:.5f}; wrote {out}"
-    )
+    except KeyboardInterrupt:
+        log(f"warpsheet: interrupted; the frames so far are kept in {out} (continue with: warpsheet run --resume {out})")
+        return 130
+    log(f"done: {STOPPED.get(result.stop_reason, result.stop_reason)} at strain {result.strain:.4g} after "
+        f"{result.steps} steps in {result.wall_time:.1f} s ({1e3 * result.seconds_per_step:.2f} ms/step, compile "
+        f"excluded); half-length {result.half_length:.5f}")
+    written = [f"{out} (warpsheet info {out})"]
+    if usd:
+        written.append(f"{usd} (USD movie)")
+    if snapshot_path is not None:
+        from warpsheet.analysis.plots import snapshot  # matplotlib: only for the picture
+
+        written.append(f"{snapshot(out, snapshot_path, overwrite=args.overwrite)} (snapshot of the last frame)")
+    log("wrote " + ", ".join(written))
     return 0
 
 
@@ -93,9 +127,11 @@ def cmd_info(args) -> int:
 
 
 def register(subparsers) -> None:
-    run = subparsers.add_parser("run", help="run a scene (the embedded default when no file is given)")
-    add_scene_args(run)
-    run.add_argument("--out", help="run file to write (default: SCENE.h5)")
+    run = subparsers.add_parser("run", help="run a scene (the main job, an embedded default, when no file is given)")
+    add_scene_args(run, "scene TOML file; omitted: the main job (see --show-scene), which also writes RUN.usdc and RUN.png")
+    run.add_argument("--out", help="run file to write (default: SCENE.h5, or run.h5 for the main job)")
+    run.add_argument("--show-scene", action="store_true", help="print the full scene (with --set applied) as TOML and exit")
+    run.add_argument("--no-pictures", action="store_true", help="main job: write no USD movie or PNG snapshot")
     run.add_argument("--resume", metavar="RUN.h5", help="continue a stopped run from its last checkpoint (same scene)")
     run.add_argument("--threads", type=int, default=None, help="CPU threads for the Stokeslet sum (default: all cores)")
     add_output_args(run)
