@@ -1,6 +1,7 @@
 """Speed of the regularized Stokeslet sum at the nodes, in pairs per second (N^2 per
-evaluation of all N node velocities divided by its time), for every path, device and
-precision, against a dense NumPy reference and pykeops measured in the same run.
+evaluation of the sum at all N nodes divided by its time; the sum alone, without the
+background flow), for every path, device and precision, against a dense NumPy
+reference and pykeops measured in the same run.
 
     python benchmarks/stokeslet.py                       # CPU, float64 and float32, N = 841 and 2113
     python benchmarks/stokeslet.py --device cuda:0 --sizes 841,4141,16381,65161,99905 --json out.json
@@ -210,8 +211,6 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
         pairs = float(n) * n
         x = wp.array(xn, dtype=t.vec3, device=device)
         f = wp.array(fn_, dtype=t.vec3, device=device)
-        gradient = t.mat33(*np.diag([-0.5, -0.5, 1.0]).flatten())
-        rate = wp.array([0.25], dtype=scalar, device=device)
         one = StokesletSum(scalar, 1, mesh.vertices, k, device, cpu_threads=1, method="plain")
         many = StokesletSum(scalar, 1, mesh.vertices, k, device, cpu_threads=threads, method="plain") if not is_cuda else one
 
@@ -235,7 +234,7 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
         reference = None
         if not warp_paths:
             v = wp.zeros_like(x)
-            one(x, f, gradient, rate, 0, v, far_cut=1e30)
+            one(x, f, v, far_cut=1e30)
             reference = v.numpy().astype(np.float64)
             variants = []
         for name, summer, method, cut, p in variants:
@@ -248,7 +247,7 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
             v = wp.zeros_like(x)
 
             def call(summer=summer, method=method, cut=cut, v=v):
-                summer(x, f, gradient, rate, 0, v, far_cut=cut, method=method)
+                summer(x, f, v, far_cut=cut, method=method)
 
             try:
                 if is_cuda:
@@ -280,10 +279,9 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
         extra = []
         if not outside:
             continue
-        background = 0.25 * xn @ np.diag([-0.5, -0.5, 1.0]).T
         if precision == "float64" and n <= NUMPY_MAX_N:
             wall, _ = median_time_cpu(lambda: numpy_velocity(xn, fn_, k), 3, budget)
-            ref_np = numpy_velocity(xn, fn_, k) + background
+            ref_np = numpy_velocity(xn, fn_, k)
             extra.append(("numpy-dense", wall, ref_np))
         kdev = "cuda" if is_cuda else "cpu"
         if keops[0] is not None and n <= KEOPS_MAX_N[kdev]:
@@ -291,7 +289,7 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
             try:
                 kcall, to_numpy = keops[0](xn.astype(cast), fn_.astype(cast), k)
                 wall, _ = median_time_cpu(kcall, max(3, repeats // 2), budget)
-                extra.append(("pykeops", wall, to_numpy(kcall()).astype(np.float64) + background))
+                extra.append(("pykeops", wall, to_numpy(kcall()).astype(np.float64)))
             except Exception as exc:
                 log(f"  pykeops failed at N={n}: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}")
         for name, wall, out in extra:

@@ -1,6 +1,7 @@
 """Background linear flow: v_inf(x) = rate * L x, L the velocity-gradient tensor
 (uniaxial, planar, biaxial extension, simple shear, or any traceless tensor).
-Needed by every scene; fused into the Stokeslet node kernel, standalone for targets.
+Needed by every scene: the nodal velocity is the Stokeslet sum plus this flow, with
+the out-of-plane (y) component zeroed for stiff sheets, which stay in the x-z plane.
 """
 
 import functools
@@ -22,15 +23,20 @@ def build(scalar) -> types.SimpleNamespace:
         return rate * (gradient @ x)
 
     @wp.kernel(enable_backward=False, module="unique")
-    def add_background(
-        targets: wp.array(dtype=vec3),
+    def add_background_flow(
+        x: wp.array(dtype=vec3),
         gradient: mat33,
         rate: wp.array(dtype=scalar),
-        n_targets: int,
+        in_plane: int,
+        n_points: int,
         v: wp.array(dtype=vec3),
     ):
+        """v += rate[sheet] * L x at every point of every sheet; then, if in_plane != 0, v_y = 0."""
         sheet, i = wp.tid()
-        gi = sheet * n_targets + i
-        v[gi] = v[gi] + background_velocity(gradient, rate[sheet], targets[gi])
+        gi = sheet * n_points + i
+        vi = v[gi] + background_velocity(gradient, rate[sheet], x[gi])
+        if in_plane != 0:
+            vi[1] = scalar(0.0)
+        v[gi] = vi
 
-    return types.SimpleNamespace(background_velocity=background_velocity, add_background=add_background)
+    return types.SimpleNamespace(background_velocity=background_velocity, add_background_flow=add_background_flow)

@@ -1,12 +1,11 @@
-"""Hydrodynamics: the all-pairs regularized Stokeslet sum (eta = 1).
+"""Hydrodynamics: the all-pairs regularized Stokeslet sum v_i = sum_j G_k(x_i - x_j) f_j
+(eta = 1; the pair formula G_k is `stokeslet_pair.py`). The sums return only this sum:
+the background flow and the in-plane constraint are added after it (`flow.py`).
 
-    G_k(d) = erf(k r)/(8 pi r) (I + d d^T/r^2) + k exp(-k^2 r^2)/(4 pi^1.5) (I - d d^T/r^2),
-    G_k(0) = k/(2 pi^1.5) I.
-
-For k r > `far_cut` the pair is evaluated as the plain Stokeslet: erf = 1 and
-the exponential term is below round-off there (far_cut = 6 in float64, 4.5 in
-float32), which skips erf and exp for most pairs. Pass a huge far_cut for the
-plain kernel. Needed by every scene.
+For k r > `far_cut` the pair is evaluated as the plain Stokeslet: erf = 1 and the
+exponential term is below round-off there (far_cut = 6 in float64, 4.5 in float32),
+which skips erf and exp for most pairs. Kernels take the cut as near_r2 = (far_cut / k)^2
+(`stokeslet_pair.near_radius`); a huge far_cut gives the plain kernel. Needed by every scene.
 
 `build(scalar)` holds the plain kernels (one thread per target, any device).
 `build_blocked(scalar)` holds the CPU fast path, the same sum reorganised for SIMD:
@@ -19,30 +18,30 @@ plain kernel. Needed by every scene.
   closer than far_cut / kappa (and the self pair) are masked to zero;
 - `near_blocks` adds the full regularized kernel for exactly those masked pairs,
   visiting only source blocks whose bounding sphere comes within far_cut / kappa
-  of the target block's, then writes v = background + sum per node.
+  of the target block's, and writes the sum of every real node.
 Each target's sum is computed by one launch thread whatever the split of target
 blocks over CPU threads, so any thread count gives bit-identical results.
 `far_pairs` / `near_pairs` / `sum_parts` are the symmetric variant: each pair of
 blocks once (G(d) = G(-d)), the second block's lanes rotated through the first's,
 rows of the pair triangle grouped into parts that sum into their own buffers,
 added in a fixed order at the end (see warpsheet/stokeslet_sum.py).
+
+The near pairs call the shared `stokeslet_pair` functions. The far lanes keep their own
+plain-Stokeslet arithmetic on lane vectors: per-lane `stokeslet_coefficients` calls
+measured 3-6% slower, and round differently (these paths' bits are kept).
 """
 
 import functools
-import math
 import types
 
 import warp as wp
 
-from . import flow
+from . import stokeslet_pair
 from ._types import types_for
+from .stokeslet_pair import INV_8PI, INV_8PI_SQ64
 
-INV_8PI = 1.0 / (8.0 * math.pi)
-INV_4PI_15 = 1.0 / (4.0 * math.pi**1.5)
-SELF_COEFF = 1.0 / (2.0 * math.pi**1.5)
 FAR_CUT = {wp.float64: 6.0, wp.float32: 4.5}
 NO_CUT = 1.0e30
-INV_8PI_SQ64 = 64.0 * math.pi**2  # (1/r)^2 = 64 pi^2 (1/(8 pi r))^2
 # Lanes per target block: one AVX-512 register of float64, or two AVX2 ones; float32 twice as many.
 BLOCK_LANES = {wp.float64: 8, wp.float32: 8}
 # Host SIMD features with LLVM's default SLP-vectoriser depth. Warp's default CPU flags cap
@@ -54,24 +53,8 @@ PAIRS_CPU_FLAGS = "-march=native -mprefer-vector-width=512"
 
 @functools.cache
 def build(scalar) -> types.SimpleNamespace:
-    t = types_for(scalar)
-    vec3, mat33 = t.vec3, t.mat33
-    background_velocity = flow.build(scalar).background_velocity
-
-    @wp.func
-    def regularized_stokeslet(d: vec3, force: vec3, kappa: scalar, far_cut: scalar) -> vec3:
-        """G_k(d) force."""
-        r2 = wp.dot(d, d)
-        if r2 == scalar(0.0):
-            return force * (kappa * scalar(SELF_COEFF))
-        inv_r = scalar(1.0) / wp.sqrt(r2)
-        kr = kappa * r2 * inv_r
-        proj = wp.dot(d, force) * inv_r * inv_r
-        if kr > far_cut:
-            return (force + d * proj) * (inv_r * scalar(INV_8PI))
-        a = wp.erf(kr) * inv_r * scalar(INV_8PI)
-        b = kappa * wp.exp(-kr * kr) * scalar(INV_4PI_15)
-        return force * (a + b) + d * (proj * (a - b))
+    vec3 = types_for(scalar).vec3
+    pair_velocity = stokeslet_pair.build(scalar).pair_velocity
 
     @wp.kernel(enable_backward=False, module="unique")
     def node_velocity(
@@ -80,24 +63,18 @@ def build(scalar) -> types.SimpleNamespace:
         n_nodes: int,
         target_start: int,
         kappa: scalar,
-        far_cut: scalar,
-        gradient: mat33,
-        rate: wp.array(dtype=scalar),
-        in_plane: int,
+        near_r2: scalar,
         v: wp.array(dtype=vec3),
     ):
-        """v_i = v_inf(x_i) + sum_j G_k(x_i - x_j) f_j; y component zeroed for in-plane sheets."""
+        """v_i = sum_j G_k(x_i - x_j) f_j at nodes target_start + t of each sheet."""
         sheet, t = wp.tid()
         base = sheet * n_nodes
         gi = base + target_start + t
         xi = x[gi]
         acc = vec3()
         for j in range(n_nodes):
-            acc = acc + regularized_stokeslet(xi - x[base + j], f[base + j], kappa, far_cut)
-        vi = acc + background_velocity(gradient, rate[sheet], xi)
-        if in_plane != 0:
-            vi[1] = scalar(0.0)
-        v[gi] = vi
+            acc = acc + pair_velocity(xi - x[base + j], f[base + j], kappa, near_r2)
+        v[gi] = acc
 
     @wp.kernel(enable_backward=False, module="unique")
     def target_velocity(
@@ -107,39 +84,70 @@ def build(scalar) -> types.SimpleNamespace:
         f: wp.array(dtype=vec3),
         n_nodes: int,
         kappa: scalar,
-        far_cut: scalar,
+        near_r2: scalar,
         v: wp.array(dtype=vec3),
     ):
-        """Stokeslet sum (no background flow) at arbitrary target points of each sheet."""
+        """The same sum at arbitrary target points of each sheet."""
         sheet, t = wp.tid()
         base = sheet * n_nodes
         xt = targets[sheet * n_targets + t]
         acc = vec3()
         for j in range(n_nodes):
-            acc = acc + regularized_stokeslet(xt - x[base + j], f[base + j], kappa, far_cut)
+            acc = acc + pair_velocity(xt - x[base + j], f[base + j], kappa, near_r2)
         v[sheet * n_targets + t] = acc
 
     return types.SimpleNamespace(
-        regularized_stokeslet=regularized_stokeslet,
         node_velocity=node_velocity,
         target_velocity=target_velocity,
         far_cut=FAR_CUT[scalar],
     )
 
 
+# -- CPU SIMD blocks ---------------------------------------------------------------------
+
+
+@functools.cache
+def block_types(scalar) -> types.SimpleNamespace:
+    """Types of the blocked kernels: lanes per block, its lane vector, a bounding sphere."""
+    lanes = BLOCK_LANES[scalar]
+    return types.SimpleNamespace(
+        scalar=scalar,
+        vec3=types_for(scalar).vec3,
+        lanes=lanes,
+        lane_vec=wp.types.vector(lanes, scalar),
+        sphere_t=wp.types.vector(4, scalar),  # centre, radius
+    )
+
+
 @functools.cache
 def build_blocked(scalar) -> types.SimpleNamespace:
     """CPU SIMD kernels of the Stokeslet sum over blocks of `lanes` nodes (see the module docstring)."""
-    t = types_for(scalar)
-    vec3, mat33 = t.vec3, t.mat33
-    lanes = BLOCK_LANES[scalar]
-    lane_vec = wp.types.vector(lanes, scalar)
-    sphere_t = wp.types.vector(4, scalar)  # centre, radius
-    inv_lanes = 1.0 / lanes
-    background_velocity = flow.build(scalar).background_velocity
-    options = {"enable_backward": False, "cpu_compiler_flags": BLOCKED_CPU_FLAGS}
+    bt = block_types(scalar)
+    return types.SimpleNamespace(
+        lanes=bt.lanes,
+        lane_vec=bt.lane_vec,
+        sphere_t=bt.sphere_t,
+        pack_blocks=pack_blocks_kernel(scalar),
+        far_blocks=far_blocks_kernel(scalar),
+        near_blocks=near_blocks_kernel(scalar),
+        far_pairs=far_pairs_kernel(scalar),
+        near_pairs=near_pairs_kernel(scalar),
+        sum_parts=sum_parts_kernel(scalar),
+        far_cut=FAR_CUT[scalar],
+    )
 
-    @wp.kernel(module="unique", module_options=options)
+
+BLOCKED_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": BLOCKED_CPU_FLAGS}
+PAIRS_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": PAIRS_CPU_FLAGS}
+
+
+@functools.cache
+def pack_blocks_kernel(scalar):
+    bt = block_types(scalar)
+    vec3, lane_vec, sphere_t, lanes = bt.vec3, bt.lane_vec, bt.sphere_t, bt.lanes
+    inv_lanes = 1.0 / lanes
+
+    @wp.kernel(module="unique", module_options=BLOCKED_OPTIONS)
     def pack_blocks(
         x: wp.array(dtype=vec3),
         f: wp.array(dtype=vec3),
@@ -190,7 +198,42 @@ def build_blocked(scalar) -> types.SimpleNamespace:
         # Pad by a relative epsilon so that rounding in the sphere test can never drop a near pair.
         sphere[k] = sphere_t(cx, cy, cz, radius * scalar(1.0 + 1.0e-6))
 
-    @wp.kernel(module="unique", module_options=options)
+    return pack_blocks
+
+
+@functools.cache
+def far_lane_funcs(scalar) -> types.SimpleNamespace:
+    """Lane-vector helpers of the far kernels: the masked plain-Stokeslet coefficient 1/(8 pi r)
+    and the lane rotation of the symmetric variant."""
+    bt = block_types(scalar)
+    lane_vec, lanes = bt.lane_vec, bt.lanes
+
+    @wp.func
+    def far_inv_8pi_r(r2: lane_vec, near_r2: scalar) -> lane_vec:
+        """1/(8 pi r) per lane, zero for the near pairs (r^2 < near_r2, the self pair included)."""
+        c1 = lane_vec()
+        for lane in range(wp.static(lanes)):
+            c1[lane] = wp.where(r2[lane] < near_r2, scalar(0.0), scalar(INV_8PI) / wp.sqrt(r2[lane]))
+        return c1
+
+    @wp.func
+    def rotate(v: lane_vec) -> lane_vec:
+        """Lanes shifted by one (lane l takes lane l + 1): one permute instruction."""
+        out = lane_vec()
+        for lane in range(wp.static(lanes)):
+            out[lane] = v[(lane + 1) % lanes]
+        return out
+
+    return types.SimpleNamespace(far_inv_8pi_r=far_inv_8pi_r, rotate=rotate)
+
+
+@functools.cache
+def far_blocks_kernel(scalar):
+    bt = block_types(scalar)
+    lane_vec, lanes = bt.lane_vec, bt.lanes
+    far_inv_8pi_r = far_lane_funcs(scalar).far_inv_8pi_r
+
+    @wp.kernel(module="unique", module_options=BLOCKED_OPTIONS)
     def far_blocks(
         xb: wp.array2d(dtype=lane_vec),
         fb: wp.array2d(dtype=lane_vec),
@@ -222,12 +265,9 @@ def build_blocked(scalar) -> types.SimpleNamespace:
                 dx = tx - lane_vec(sx[jl])
                 dy = ty - lane_vec(sy[jl])
                 dz = tz - lane_vec(sz[jl])
-                r2 = wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz)
-                c1 = lane_vec()  # 1/(8 pi r), zero for near pairs
-                for lane in range(wp.static(lanes)):
-                    c1[lane] = wp.where(r2[lane] < near_r2, scalar(0.0), scalar(INV_8PI) / wp.sqrt(r2[lane]))
+                c1 = far_inv_8pi_r(wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz), near_r2)
                 proj = dx * gx[jl] + dy * gy[jl] + dz * gz[jl]
-                c2 = wp.cw_mul(wp.cw_mul(c1, c1), wp.cw_mul(c1, proj)) * scalar(INV_8PI_SQ64)
+                c2 = wp.cw_mul(wp.cw_mul(c1, c1), wp.cw_mul(c1, proj)) * scalar(INV_8PI_SQ64)  # (d . f) / (8 pi r^3)
                 ax = ax + c1 * gx[jl] + wp.cw_mul(c2, dx)
                 ay = ay + c1 * gy[jl] + wp.cw_mul(c2, dy)
                 az = az + c1 * gz[jl] + wp.cw_mul(c2, dz)
@@ -235,7 +275,16 @@ def build_blocked(scalar) -> types.SimpleNamespace:
         vb[1, ki] = ay
         vb[2, ki] = az
 
-    @wp.kernel(module="unique", module_options=options)
+    return far_blocks
+
+
+@functools.cache
+def near_blocks_kernel(scalar):
+    bt = block_types(scalar)
+    vec3, lane_vec, sphere_t, lanes = bt.vec3, bt.lane_vec, bt.sphere_t, bt.lanes
+    regularized_terms = stokeslet_pair.build(scalar).regularized_terms
+
+    @wp.kernel(module="unique", module_options=BLOCKED_OPTIONS)
     def near_blocks(
         xb: wp.array2d(dtype=lane_vec),
         fb: wp.array2d(dtype=lane_vec),
@@ -246,14 +295,11 @@ def build_blocked(scalar) -> types.SimpleNamespace:
         block_start: int,
         kappa: scalar,
         r_cut: scalar,
-        gradient: mat33,
-        rate: wp.array(dtype=scalar),
-        in_plane: int,
         vb: wp.array2d(dtype=lane_vec),
         v: wp.array(dtype=vec3),
     ):
         """Add the pairs far_blocks masked (r < r_cut: full regularized kernel, self term at r = 0)
-        to its sums, then v = v_inf + sum at every real node of the block."""
+        to its sums, then write the sum of every real node of the block to v."""
         sheet, i = wp.tid()
         first = sheet * n_blocks
         ki = first + block_start + i
@@ -288,41 +334,32 @@ def build_blocked(scalar) -> types.SimpleNamespace:
                         dz = tz[lane] - sz[jl]
                         r2 = dx * dx + dy * dy + dz * dz
                         if r2 < near_r2:
-                            c1 = kappa * scalar(SELF_COEFF)
-                            c2 = scalar(0.0)
-                            if r2 > scalar(0.0):
-                                inv_r = scalar(1.0) / wp.sqrt(r2)
-                                kr = kappa * r2 * inv_r
-                                a = wp.erf(kr) * inv_r * scalar(INV_8PI)
-                                b = kappa * wp.exp(-kr * kr) * scalar(INV_4PI_15)
-                                c1 = a + b
-                                c2 = (a - b) * (dx * gx[jl] + dy * gy[jl] + dz * gz[jl]) * inv_r * inv_r
-                            ax[lane] += c1 * gx[jl] + c2 * dx
-                            ay[lane] += c1 * gy[jl] + c2 * dy
-                            az[lane] += c1 * gz[jl] + c2 * dz
+                            # (a + b, a - b, 1/r): this path has always formed (a - b)(d . f)/r/r in this order.
+                            g = regularized_terms(r2, kappa)
+                            c2 = g[1] * (dx * gx[jl] + dy * gy[jl] + dz * gz[jl]) * g[2] * g[2]
+                            ax[lane] += g[0] * gx[jl] + c2 * dx
+                            ay[lane] += g[0] * gy[jl] + c2 * dy
+                            az[lane] += g[0] * gz[jl] + c2 * dz
         base = sheet * n_nodes
-        r = rate[sheet]
         for lane in range(wp.static(lanes)):
             slot = (block_start + i) * lanes + lane
             if slot < n_nodes:
-                vi = vec3(ax[lane], ay[lane], az[lane]) + background_velocity(gradient, r, vec3(tx[lane], ty[lane], tz[lane]))
-                if in_plane != 0:
-                    vi[1] = scalar(0.0)
-                v[base + slot_node[slot]] = vi
+                v[base + slot_node[slot]] = vec3(ax[lane], ay[lane], az[lane])
 
-    # -- symmetric variant: each pair of blocks once, G(d) = G(-d) --------------------------
+    return near_blocks
 
-    pair_options = {"enable_backward": False, "cpu_compiler_flags": PAIRS_CPU_FLAGS}
 
-    @wp.func
-    def rotate(v: lane_vec) -> lane_vec:
-        """Lanes shifted by one (lane l takes lane l + 1): one permute instruction."""
-        out = lane_vec()
-        for lane in range(wp.static(lanes)):
-            out[lane] = v[(lane + 1) % lanes]
-        return out
+# -- symmetric variant: each pair of blocks once, G(d) = G(-d) -----------------------------
 
-    @wp.kernel(module="unique", module_options=pair_options)
+
+@functools.cache
+def far_pairs_kernel(scalar):
+    bt = block_types(scalar)
+    lane_vec, lanes = bt.lane_vec, bt.lanes
+    lane_funcs = far_lane_funcs(scalar)
+    far_inv_8pi_r, rotate = lane_funcs.far_inv_8pi_r, lane_funcs.rotate
+
+    @wp.kernel(module="unique", module_options=PAIRS_OPTIONS)
     def far_pairs(
         xb: wp.array2d(dtype=lane_vec),
         fb: wp.array2d(dtype=lane_vec),
@@ -353,15 +390,13 @@ def build_blocked(scalar) -> types.SimpleNamespace:
             dx = tx - lane_vec(tx[jl])
             dy = ty - lane_vec(ty[jl])
             dz = tz - lane_vec(tz[jl])
-            r2 = wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz)
-            c1 = lane_vec()
-            for lane in range(wp.static(lanes)):
-                c1[lane] = wp.where(r2[lane] < near_r2, scalar(0.0), scalar(INV_8PI) / wp.sqrt(r2[lane]))
+            c1 = far_inv_8pi_r(wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz), near_r2)
             proj = dx * hx[jl] + dy * hy[jl] + dz * hz[jl]
             c2 = wp.cw_mul(wp.cw_mul(c1, c1), wp.cw_mul(c1, proj)) * scalar(INV_8PI_SQ64)
             ax = ax + c1 * hx[jl] + wp.cw_mul(c2, dx)
             ay = ay + c1 * hy[jl] + wp.cw_mul(c2, dy)
             az = az + c1 * hz[jl] + wp.cw_mul(c2, dz)
+        c = 3 * part
         for jb in range(row + 1, n_blocks):
             kj = first + jb
             sx = xb[0, kj]
@@ -377,11 +412,8 @@ def build_blocked(scalar) -> types.SimpleNamespace:
                 dx = tx - sx
                 dy = ty - sy
                 dz = tz - sz
-                r2 = wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz)
-                c1 = lane_vec()
-                for lane in range(wp.static(lanes)):
-                    c1[lane] = wp.where(r2[lane] < near_r2, scalar(0.0), scalar(INV_8PI) / wp.sqrt(r2[lane]))
-                c3 = wp.cw_mul(wp.cw_mul(c1, c1), c1) * scalar(INV_8PI_SQ64)
+                c1 = far_inv_8pi_r(wp.cw_mul(dx, dx) + wp.cw_mul(dy, dy) + wp.cw_mul(dz, dz), near_r2)
+                c3 = wp.cw_mul(wp.cw_mul(c1, c1), c1) * scalar(INV_8PI_SQ64)  # 1 / (8 pi r^3)
                 qj = wp.cw_mul(c3, wp.cw_mul(dx, gx) + wp.cw_mul(dy, gy) + wp.cw_mul(dz, gz))
                 qi = wp.cw_mul(c3, wp.cw_mul(dx, hx) + wp.cw_mul(dy, hy) + wp.cw_mul(dz, hz))
                 ax = ax + wp.cw_mul(c1, gx) + wp.cw_mul(qj, dx)
@@ -400,28 +432,23 @@ def build_blocked(scalar) -> types.SimpleNamespace:
                 bx = rotate(bx)
                 by = rotate(by)
                 bz = rotate(bz)
-            c = 3 * part
             acc[c, kj] = acc[c, kj] + bx
             acc[c + 1, kj] = acc[c + 1, kj] + by
             acc[c + 2, kj] = acc[c + 2, kj] + bz
-        c = 3 * part
         acc[c, ki] = acc[c, ki] + ax
         acc[c + 1, ki] = acc[c + 1, ki] + ay
         acc[c + 2, ki] = acc[c + 2, ki] + az
 
-    @wp.func
-    def near_pair(dx: scalar, dy: scalar, dz: scalar, kappa: scalar) -> vec3:
-        """(a + b, (a - b) / r^2, 0) of G_k = (a + b) I + (a - b) d d^T / r^2; the self term at r = 0."""
-        r2 = dx * dx + dy * dy + dz * dz
-        if r2 == scalar(0.0):
-            return vec3(kappa * scalar(SELF_COEFF), scalar(0.0), scalar(0.0))
-        inv_r = scalar(1.0) / wp.sqrt(r2)
-        kr = kappa * r2 * inv_r
-        a = wp.erf(kr) * inv_r * scalar(INV_8PI)
-        b = kappa * wp.exp(-kr * kr) * scalar(INV_4PI_15)
-        return vec3(a + b, (a - b) * inv_r * inv_r, scalar(0.0))
+    return far_pairs
 
-    @wp.kernel(module="unique", module_options=options)
+
+@functools.cache
+def near_pairs_kernel(scalar):
+    bt = block_types(scalar)
+    lane_vec, sphere_t, lanes = bt.lane_vec, bt.sphere_t, bt.lanes
+    regularized_coefficients = stokeslet_pair.build(scalar).regularized_coefficients
+
+    @wp.kernel(module="unique", module_options=BLOCKED_OPTIONS)
     def near_pairs(
         xb: wp.array2d(dtype=lane_vec),
         fb: wp.array2d(dtype=lane_vec),
@@ -457,8 +484,9 @@ def build_blocked(scalar) -> types.SimpleNamespace:
                 dx = tx[lane] - tx[jl]
                 dy = ty[lane] - ty[jl]
                 dz = tz[lane] - tz[jl]
-                if dx * dx + dy * dy + dz * dz < near_r2:
-                    g = near_pair(dx, dy, dz, kappa)
+                r2 = dx * dx + dy * dy + dz * dz
+                if r2 < near_r2:
+                    g = regularized_coefficients(r2, kappa)
                     q = g[1] * (dx * hx[jl] + dy * hy[jl] + dz * hz[jl])
                     ax[lane] += g[0] * hx[jl] + q * dx
                     ay[lane] += g[0] * hy[jl] + q * dy
@@ -487,8 +515,9 @@ def build_blocked(scalar) -> types.SimpleNamespace:
                         dx = tx[lane] - sx[jl]
                         dy = ty[lane] - sy[jl]
                         dz = tz[lane] - sz[jl]
-                        if dx * dx + dy * dy + dz * dz < near_r2:
-                            g = near_pair(dx, dy, dz, kappa)
+                        r2 = dx * dx + dy * dy + dz * dz
+                        if r2 < near_r2:
+                            g = regularized_coefficients(r2, kappa)
                             qj = g[1] * (dx * gx[jl] + dy * gy[jl] + dz * gz[jl])
                             qi = g[1] * (dx * hx[lane] + dy * hy[lane] + dz * hz[lane])
                             ax[lane] += g[0] * gx[jl] + qj * dx
@@ -506,20 +535,24 @@ def build_blocked(scalar) -> types.SimpleNamespace:
         acc[c + 1, ki] = acc[c + 1, ki] + ay
         acc[c + 2, ki] = acc[c + 2, ki] + az
 
-    @wp.kernel(module="unique", module_options=options)
+    return near_pairs
+
+
+@functools.cache
+def sum_parts_kernel(scalar):
+    bt = block_types(scalar)
+    vec3, lane_vec, lanes = bt.vec3, bt.lane_vec, bt.lanes
+
+    @wp.kernel(module="unique", module_options=BLOCKED_OPTIONS)
     def sum_parts(
-        xb: wp.array2d(dtype=lane_vec),
         acc: wp.array2d(dtype=lane_vec),
         slot_node: wp.array(dtype=wp.int32),
         n_nodes: int,
         n_blocks: int,
         n_parts: int,
-        gradient: mat33,
-        rate: wp.array(dtype=scalar),
-        in_plane: int,
         v: wp.array(dtype=vec3),
     ):
-        """v = v_inf + the parts' sums, added in part order (deterministic), at every real node."""
+        """v = the parts' sums, added in part order (deterministic), at every real node."""
         sheet, block = wp.tid()
         k = sheet * n_blocks + block
         sx = acc[0, k]
@@ -529,27 +562,9 @@ def build_blocked(scalar) -> types.SimpleNamespace:
             sx = sx + acc[3 * p, k]
             sy = sy + acc[3 * p + 1, k]
             sz = sz + acc[3 * p + 2, k]
-        px = xb[0, k]
-        py = xb[1, k]
-        pz = xb[2, k]
-        r = rate[sheet]
         for lane in range(lanes):
             slot = block * lanes + lane
             if slot < n_nodes:
-                vi = vec3(sx[lane], sy[lane], sz[lane]) + background_velocity(gradient, r, vec3(px[lane], py[lane], pz[lane]))
-                if in_plane != 0:
-                    vi[1] = scalar(0.0)
-                v[sheet * n_nodes + slot_node[slot]] = vi
+                v[sheet * n_nodes + slot_node[slot]] = vec3(sx[lane], sy[lane], sz[lane])
 
-    return types.SimpleNamespace(
-        lanes=lanes,
-        lane_vec=lane_vec,
-        sphere_t=sphere_t,
-        pack_blocks=pack_blocks,
-        far_blocks=far_blocks,
-        near_blocks=near_blocks,
-        far_pairs=far_pairs,
-        near_pairs=near_pairs,
-        sum_parts=sum_parts,
-        far_cut=FAR_CUT[scalar],
-    )
+    return sum_parts

@@ -1,4 +1,5 @@
-"""CUDA fast paths of the regularized Stokeslet sum (same formula as `stokeslet.py`).
+"""CUDA fast paths of the regularized Stokeslet sum (the pair formula of `stokeslet_pair.py`;
+like every sum, without the background flow, which `flow.py` adds).
 
 - `tiled_velocity`: one thread per target; each thread block walks the sources in
   tiles of `tile` nodes staged through shared memory with `wp.tile_load`, as in
@@ -11,75 +12,28 @@
   with `wp.tile_sum` (a fixed tree, so runs repeat bit for bit).
 
 Far pairs (r >= far_cut / kappa) take the plain Stokeslet with one reciprocal
-square root (CUDA's rsqrt, 1 ulp); near pairs the full regularized kernel, the
-self pair its limit. Both kernels also run on the CPU (tile kernels with one
-thread per block), which is how the CPU tests check them.
+square root (CUDA's rsqrt, 1 ulp: `stokeslet_pair.fast_pair_velocity`); near pairs
+the full regularized kernel, the self pair its limit. Both kernels also run on the
+CPU (tile kernels with one thread per block), which is how the CPU tests check them.
 """
 
 import functools
-import math
 import types
 
 import warp as wp
 
-from . import flow
+from . import stokeslet_pair
 from ._types import types_for
-
-INV_8PI = 1.0 / (8.0 * math.pi)
-INV_4PI_15 = 1.0 / (4.0 * math.pi**1.5)
-SELF_COEFF = 1.0 / (2.0 * math.pi**1.5)
 
 # Sources per shared-memory tile (= threads per block of tiled_velocity).
 TILE = {wp.float64: 64, wp.float32: 128}
 
 
-@wp.func_native(
-    """
-#if defined(__CUDA_ARCH__)
-return rsqrt(x);
-#else
-return 1.0 / sqrt(x);
-#endif
-"""
-)
-def rsqrt64(x: wp.float64) -> wp.float64: ...
-
-
-@wp.func_native(
-    """
-#if defined(__CUDA_ARCH__)
-return rsqrtf(x);
-#else
-return 1.0f / sqrtf(x);
-#endif
-"""
-)
-def rsqrt32(x: wp.float32) -> wp.float32: ...
-
-
 @functools.cache
 def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
-    t = types_for(scalar)
-    vec3, mat33 = t.vec3, t.mat33
+    vec3 = types_for(scalar).vec3
     tile = TILE[scalar] if tile is None else int(tile)
-    rsqrt = rsqrt64 if scalar == wp.float64 else rsqrt32
-    background_velocity = flow.build(scalar).background_velocity
-
-    @wp.func
-    def pair_velocity(d: vec3, force: vec3, kappa: scalar, near_r2: scalar) -> vec3:
-        """G_k(d) force; the plain Stokeslet (one rsqrt) when r^2 >= near_r2."""
-        r2 = wp.dot(d, d)
-        if r2 >= near_r2:
-            inv_r = rsqrt(r2)
-            c1 = inv_r * scalar(INV_8PI)
-            return (force + d * (wp.dot(d, force) * inv_r * inv_r)) * c1
-        if r2 == scalar(0.0):
-            return force * (kappa * scalar(SELF_COEFF))
-        inv_r = scalar(1.0) / wp.sqrt(r2)
-        kr = kappa * r2 * inv_r
-        a = wp.erf(kr) * inv_r * scalar(INV_8PI)
-        b = kappa * wp.exp(-kr * kr) * scalar(INV_4PI_15)
-        return force * (a + b) + d * (wp.dot(d, force) * inv_r * inv_r * (a - b))
+    pair_velocity = stokeslet_pair.build(scalar).fast_pair_velocity
 
     @wp.kernel(enable_backward=False, module="unique")
     def pack(
@@ -111,12 +65,9 @@ def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
         n_slots: int,
         kappa: scalar,
         near_r2: scalar,
-        gradient: mat33,
-        rate: wp.array(dtype=scalar),
-        in_plane: int,
         v: wp.array(dtype=vec3),
     ):
-        """v = v_inf + sum over sources, one thread per (padded) target, launched with block_dim = tile."""
+        """v = sum over sources, one thread per (padded) target, launched with block_dim = tile."""
         sheet, slot = wp.tid()
         first = sheet * n_slots
         xi = xp[first + slot]
@@ -127,10 +78,7 @@ def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
             for j in range(tile):
                 acc = acc + pair_velocity(xi - xs[j], fs[j], kappa, near_r2)
         if slot < n_nodes:
-            vi = acc + background_velocity(gradient, rate[sheet], xi)
-            if in_plane != 0:
-                vi[1] = scalar(0.0)
-            v[sheet * n_nodes + slot_node[slot]] = vi
+            v[sheet * n_nodes + slot_node[slot]] = acc
 
     @functools.cache
     def split_velocity(threads: int):
@@ -143,12 +91,9 @@ def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
             n_nodes: int,
             kappa: scalar,
             near_r2: scalar,
-            gradient: mat33,
-            rate: wp.array(dtype=scalar),
-            in_plane: int,
             v: wp.array(dtype=vec3),
         ):
-            """v = v_inf + sum over sources; lane l of target i's block sums sources l, l + threads, ..."""
+            """v = sum over sources; lane l of target i's block sums sources l, l + threads, ..."""
             sheet, i, lane = wp.tid()
             base = sheet * n_nodes
             xi = x[base + i]
@@ -157,10 +102,7 @@ def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
                 acc = acc + pair_velocity(xi - x[base + j], f[base + j], kappa, near_r2)
             total = wp.tile_sum(wp.tile(acc, preserve_type=True))
             if lane == 0:
-                vi = wp.tile_extract(total, 0) + background_velocity(gradient, rate[sheet], xi)
-                if in_plane != 0:
-                    vi[1] = scalar(0.0)
-                v[base + i] = vi
+                v[base + i] = wp.tile_extract(total, 0)
 
         return split_kernel
 

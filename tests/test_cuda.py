@@ -19,6 +19,7 @@ import pytest
 import warp as wp
 
 import warpsheet as ws
+from kernels import flow
 from kernels._types import types_for
 from warpsheet.ensemble import Ensemble
 from warpsheet.stokeslet_sum import StokesletSum
@@ -44,7 +45,9 @@ def velocities(summer: StokesletSum, x: np.ndarray, f: np.ndarray, rates, device
     fw = wp.array(f, dtype=t.vec3, device=device)
     v = wp.array(np.full(x.shape, np.nan), dtype=t.vec3, device=device)  # poisoned: every node must be written
     rate = wp.array(rates, dtype=summer.scalar, device=device)
-    summer(xw, fw, t.mat33(*UNIAXIAL.flatten()), rate, 0, v, **kwargs)
+    summer(xw, fw, v, **kwargs)
+    wp.launch(flow.build(summer.scalar).add_background_flow, dim=(summer.n_sheets, summer.n_nodes),
+              inputs=[xw, t.mat33(*UNIAXIAL.flatten()), rate, 0, summer.n_nodes, v], device=device)
     return v.numpy().astype(np.float64)
 
 

@@ -1,5 +1,6 @@
-"""Tests of kernels/flow.py: background linear flows v_inf = rate * L x, fused into the
-node kernel (Model.node_velocity with zero forces) and standalone (add_background).
+"""Tests of kernels/flow.py: background linear flows v_inf = rate * L x and the in-plane
+constraint of stiff sheets, added after the Stokeslet sum (Model.node_velocity with zero
+forces) and on their own (add_background_flow).
 The velocity gradients are written here from the design brief, not imported."""
 
 import numpy as np
@@ -50,20 +51,27 @@ def test_stiff_sheet_flow_has_no_out_of_plane_part(cpu, disc4, rng, name):
     np.testing.assert_allclose(v[:, [0, 2]], expected[:, [0, 2]], rtol=0, atol=1e-14)
 
 
+@pytest.mark.parametrize("in_plane", [0, 1])
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-def test_add_background_on_targets_of_a_batch(cpu, rng, precision):
+def test_add_background_flow_on_a_batch(cpu, rng, precision, in_plane):
+    """v += rate[sheet] * L x per sheet of a batch, and for in-plane sheets v_y = 0 exactly
+    (whatever v_y was before: the constraint holds for the sum plus the flow)."""
     scalar = {"float64": wp.float64, "float32": wp.float32}[precision]
     kern = flow.build(scalar)
     vec3, mat33 = wp.types.vector(3, scalar), wp.types.matrix((3, 3), scalar)
     rates = np.array([0.2, 1.5])
-    n_targets = 30
-    targets = rng.normal(size=(2 * n_targets, 3))
-    v0 = rng.normal(size=targets.shape)
+    n_points = 30
+    x = rng.normal(size=(2 * n_points, 3))
+    v0 = rng.normal(size=x.shape)
     v = wp.array(v0, dtype=vec3, device=cpu)
     grad = GRADIENTS["custom"]
-    wp.launch(kern.add_background, dim=(2, n_targets),
-              inputs=[wp.array(targets, dtype=vec3, device=cpu), mat33(*grad.flatten()),
-                      wp.array(rates, dtype=scalar, device=cpu), n_targets, v], device=cpu)
-    expected = v0 + np.repeat(rates, n_targets)[:, None] * targets @ grad.T
+    wp.launch(kern.add_background_flow, dim=(2, n_points),
+              inputs=[wp.array(x, dtype=vec3, device=cpu), mat33(*grad.flatten()),
+                      wp.array(rates, dtype=scalar, device=cpu), in_plane, n_points, v], device=cpu)
+    expected = v0 + np.repeat(rates, n_points)[:, None] * x @ grad.T
+    if in_plane:
+        expected[:, 1] = 0.0
+    out = v.numpy()
     tol = 1e-14 if precision == "float64" else 1e-5
-    np.testing.assert_allclose(v.numpy(), expected, rtol=0, atol=tol * np.abs(expected).max())
+    np.testing.assert_allclose(out, expected, rtol=0, atol=tol * np.abs(expected).max())
+    assert np.all(out[:, 1] == 0.0) if in_plane else np.all(out[:, 1] != 0.0)

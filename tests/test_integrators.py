@@ -46,8 +46,8 @@ class LinearFlowModel:
             v.fill_(self.types.vec3(math.nan, math.nan, math.nan))
             return
         v.zero_()
-        wp.launch(self.flow.add_background, dim=(self.n_sheets, self.n_nodes),
-                  inputs=[x, self.gradient, self.rate, self.n_nodes, v], device=self.device)
+        wp.launch(self.flow.add_background_flow, dim=(self.n_sheets, self.n_nodes),
+                  inputs=[x, self.gradient, self.rate, 0, self.n_nodes, v], device=self.device)
 
 
 def exact(x0: np.ndarray, n_sheets: int, strain: float) -> np.ndarray:

@@ -14,6 +14,7 @@ import pytest
 import warp as wp
 
 import warpsheet as ws
+from kernels import flow
 from kernels._types import types_for
 from warpsheet.stokeslet_sum import StokesletSum, block_order, padded_slots
 
@@ -23,13 +24,16 @@ SCALAR = {"float64": wp.float64, "float32": wp.float32}
 
 
 def velocities(summer, xs, fs, rates, in_plane=0, **kwargs) -> np.ndarray:
-    """Run one StokesletSum path on a batch of sheets; returns (B*N, 3) float64."""
+    """Node velocities of a batch of sheets: one StokesletSum path, then the background
+    flow (as Model.node_velocity does); returns (B*N, 3) float64."""
     t = types_for(summer.scalar)
     x = wp.array(np.concatenate(xs), dtype=t.vec3, device="cpu")
     f = wp.array(np.concatenate(fs), dtype=t.vec3, device="cpu")
     v = wp.array(np.full((len(x), 3), np.nan), dtype=t.vec3, device="cpu")  # poisoned: every node must be written
     rate = wp.array(rates, dtype=summer.scalar, device="cpu")
-    summer(x, f, t.mat33(*UNIAXIAL.flatten()), rate, in_plane, v, **kwargs)
+    summer(x, f, v, **kwargs)
+    wp.launch(flow.build(summer.scalar).add_background_flow, dim=(summer.n_sheets, summer.n_nodes),
+              inputs=[x, t.mat33(*UNIAXIAL.flatten()), rate, in_plane, summer.n_nodes, v], device="cpu")
     return v.numpy().astype(np.float64)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from kernels import stokeslet
+from kernels import stokeslet, stokeslet_pair
 from kernels._types import types_for
 
 
@@ -23,12 +23,12 @@ def stokeslet_velocity(points, forces, kappa: float, targets=None, device: str =
     scalar = {"float64": wp.float64, "float32": wp.float32}[precision]
     t = types_for(scalar)
     k = stokeslet.build(scalar)
-    cut = k.far_cut if far_cut is None else far_cut
+    _, near_r2 = stokeslet_pair.near_radius(k.far_cut if far_cut is None else float(far_cut), float(kappa))
     tgt = points if targets is None else np.asarray(targets, dtype=np.float64).reshape(-1, 3)
     x = wp.array(points, dtype=t.vec3, device=device)
     f = wp.array(forces, dtype=t.vec3, device=device)
     xt = wp.array(tgt, dtype=t.vec3, device=device)
     v = wp.zeros(len(tgt), dtype=t.vec3, device=device)
-    wp.launch(k.target_velocity, dim=(1, len(tgt)), inputs=[xt, len(tgt), x, f, len(points), scalar(kappa), scalar(cut), v],
+    wp.launch(k.target_velocity, dim=(1, len(tgt)), inputs=[xt, len(tgt), x, f, len(points), scalar(kappa), scalar(near_r2), v],
               device=device)
     return v.numpy().astype(np.float64)

@@ -74,6 +74,7 @@ class Model:
         self.elastic = elastic.build(s, deterministic)
         self.stokeslet = stokeslet.build(s)
         self.flow = flow.build(s)
+        wp.load_module(self.flow.add_background_flow.module, device=dev)  # now, not inside a graph capture
 
         self.active: list[str] = ["elastic (Yeoh, c per sheet)", "hydrodynamics (regularized Stokeslets + background flow)"]
         self.left_out: list[tuple[str, str]] = []
@@ -143,7 +144,13 @@ class Model:
         """Stokeslet sum plus background flow at the nodes (y zeroed for stiff sheets).
         method: a `stokeslet_sum.METHODS` path, default the model's; far_cut: k r past which
         pairs take the plain Stokeslet (default: exact for the precision; 1e30 = never)."""
-        self.stokeslet_sum(x, f, self.gradient, self.rate, 1 if self.stiff else 0, v, far_cut=far_cut, method=method)
+        self.stokeslet_sum(x, f, v, far_cut=far_cut, method=method)
+        wp.launch(
+            self.flow.add_background_flow,
+            dim=(self.n_sheets, self.n_nodes),
+            inputs=[x, self.gradient, self.rate, 1 if self.stiff else 0, self.n_nodes, v],
+            device=self.device,
+        )
 
     # -- diagnostics ----------------------------------------------------------
 

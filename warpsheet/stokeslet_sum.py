@@ -1,6 +1,7 @@
-"""Launching the Stokeslet sum at the nodes: picks the fastest exact path for the
-device and keeps the buffers it needs, so that a step launches nothing but kernels
-(nothing is allocated, nothing is copied to the host: CUDA graphs capture it).
+"""Launching the Stokeslet sum v_i = sum_j G_k(x_i - x_j) f_j at the nodes (no background
+flow: `Model.node_velocity` adds it): picks the fastest exact path for the device and
+keeps the buffers it needs, so that a step launches nothing but kernels (nothing is
+allocated, nothing is copied to the host: CUDA graphs capture it).
 
 Paths (`method`):
 - ``plain``: `kernels.stokeslet` node kernel, one thread per target (the reference);
@@ -28,7 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import warp as wp
 
-from kernels import stokeslet, stokeslet_tiled
+from kernels import stokeslet, stokeslet_pair, stokeslet_tiled
 
 METHODS = ("auto", "plain", "blocked", "pairs", "tiled", "split")
 PARTS = 2  # symmetric CPU path: pair-triangle parts, each summed into its own buffer
@@ -75,7 +76,7 @@ def balanced_rows(n_blocks: int, parts: int) -> list[np.ndarray]:
 
 
 class StokesletSum:
-    """v = v_inf + sum_j G_k(x_i - x_j) f_j at every node of a batch of sheets on one mesh."""
+    """v_i = sum_j G_k(x_i - x_j) f_j at every node of a batch of sheets on one mesh."""
 
     def __init__(self, scalar, n_sheets: int, reference: np.ndarray, kappa: float, device,
                  cpu_threads: int = 1, method: str = "auto", tile: int | None = None):
@@ -154,12 +155,13 @@ class StokesletSum:
             return "pairs"
         return "split" if self.n_sheets * self.n_nodes < SPLIT_BELOW_TARGETS else "tiled"
 
-    def __call__(self, x, f, gradient, rate, in_plane: int, v, far_cut: float | None = None,
-                 method: str | None = None) -> None:
+    def __call__(self, x, f, v, far_cut: float | None = None, method: str | None = None) -> None:
+        """v = the sum at every node; far_cut: k r past which pairs take the plain Stokeslet
+        (default: exact for the precision); method: a path of METHODS (default: this sum's)."""
         method = self.method if method is None else self.resolve(method)
         self.prepare(method)
         cut = self.plain.far_cut if far_cut is None else float(far_cut)
-        getattr(self, "_" + method)(x, f, gradient, rate, int(in_plane), v, cut)
+        getattr(self, "_" + method)(x, f, v, cut)
 
     # -- helpers ------------------------------------------------------------------
 
@@ -180,22 +182,23 @@ class StokesletSum:
             job.result()
 
     def _near_r2(self, cut: float):
-        r_cut = cut / self.kappa
-        return self.scalar(min(r_cut * r_cut, 1e300)), self.scalar(min(r_cut, 1e150))
+        """(r_cut^2, r_cut) in the sum's precision."""
+        r_cut, near_r2 = stokeslet_pair.near_radius(cut, self.kappa)
+        return self.scalar(near_r2), self.scalar(r_cut)
 
     # -- paths ----------------------------------------------------------------------
 
-    def _plain(self, x, f, gradient, rate, in_plane, v, cut):
+    def _plain(self, x, f, v, cut):
         s, kernel = self.scalar, self._buffers["plain"]["kernel"]
+        near_r2, _ = self._near_r2(cut)
 
         def launch(start, count):
             wp.launch(kernel, dim=(self.n_sheets, count),
-                      inputs=[x, f, self.n_nodes, start, s(self.kappa), s(cut), gradient, rate, in_plane, v],
-                      device=self.device)
+                      inputs=[x, f, self.n_nodes, start, s(self.kappa), near_r2, v], device=self.device)
 
         self._run_ranges(launch, self.n_nodes)
 
-    def _blocked(self, x, f, gradient, rate, in_plane, v, cut):
+    def _blocked(self, x, f, v, cut):
         b = self._buffers["blocked"]
         k, s, dev, nb = b["kernels"], self.scalar, self.device, b["n_blocks"]
         near_r2, r_cut = self._near_r2(cut)
@@ -207,11 +210,11 @@ class StokesletSum:
                       inputs=[b["xb"], b["fb"], nb, start, near_r2, b["vb"]], device=dev)
             wp.launch(k.near_blocks, dim=(self.n_sheets, count),
                       inputs=[b["xb"], b["fb"], b["sphere"], b["slot_node"], self.n_nodes, nb, start,
-                              s(self.kappa), r_cut, gradient, rate, in_plane, b["vb"], v], device=dev)
+                              s(self.kappa), r_cut, b["vb"], v], device=dev)
 
         self._run_ranges(launch, nb)
 
-    def _pairs(self, x, f, gradient, rate, in_plane, v, cut):
+    def _pairs(self, x, f, v, cut):
         b = self._buffers["pairs"]
         k, s, dev, nb = b["kernels"], self.scalar, self.device, b["n_blocks"]
         near_r2, r_cut = self._near_r2(cut)
@@ -232,24 +235,23 @@ class StokesletSum:
         else:
             self._in_parallel([lambda p=p: part(p) for p in range(b["parts"])])
         wp.launch(k.sum_parts, dim=(self.n_sheets, nb),
-                  inputs=[b["xb"], b["acc"], b["slot_node"], self.n_nodes, nb, b["parts"], gradient, rate, in_plane, v],
-                  device=dev)
+                  inputs=[b["acc"], b["slot_node"], self.n_nodes, nb, b["parts"], v], device=dev)
 
-    def _tiled(self, x, f, gradient, rate, in_plane, v, cut):
+    def _tiled(self, x, f, v, cut):
         b = self._buffers["tiled"]
         k, s, dev, ns = b["kernels"], self.scalar, self.device, b["n_slots"]
         near_r2, _ = self._near_r2(cut)
         wp.launch(k.pack, dim=(self.n_sheets, ns),
                   inputs=[x, f, b["slot_node"], self.n_nodes, ns, b["xp"], b["fp"]], device=dev)
         wp.launch(k.tiled_velocity, dim=(self.n_sheets, ns),
-                  inputs=[b["xp"], b["fp"], b["slot_node"], self.n_nodes, ns, s(self.kappa), near_r2,
-                          gradient, rate, in_plane, v], device=dev, block_dim=k.tile)
+                  inputs=[b["xp"], b["fp"], b["slot_node"], self.n_nodes, ns, s(self.kappa), near_r2, v],
+                  device=dev, block_dim=k.tile)
 
-    def _split(self, x, f, gradient, rate, in_plane, v, cut):
+    def _split(self, x, f, v, cut):
         k, s, threads = self._buffers["split"]["kernels"], self.scalar, self.split_threads
         near_r2, _ = self._near_r2(cut)
         wp.launch_tiled(k.split_velocity(threads), dim=(self.n_sheets, self.n_nodes),
-                        inputs=[x, f, self.n_nodes, s(self.kappa), near_r2, gradient, rate, in_plane, v],
+                        inputs=[x, f, self.n_nodes, s(self.kappa), near_r2, v],
                         device=self.device, block_dim=threads)
 
     def set_split_threads(self, threads: int) -> None:
