@@ -16,7 +16,7 @@ import warp as wp
 from scipy.special import erf
 
 from kernels import stokeslet_pair
-from warpsheet.stokeslet_sum import METHODS, StokesletSum, padded_slots
+from warpsheet.core.stokeslet_sum import METHODS, StokesletSum, padded_slots
 
 SCALAR = {"float64": wp.float64, "float32": wp.float32}
 KAPPA = 2.1842 / 0.05  # the n = 20 disc's regularisation

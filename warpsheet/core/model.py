@@ -13,7 +13,7 @@ import math
 import numpy as np
 import warp as wp
 
-from kernels import bending, elastic, flow, repulsion, stokeslet
+from kernels import bending, elastic, flow, repulsion
 from kernels._types import types_for
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.scene import Scene
@@ -71,7 +71,6 @@ class Model:
         # Fixed-order force scatter on CUDA, so that runs repeat exactly (scene.deterministic).
         deterministic = self.device.is_cuda and first.deterministic
         self.elastic = elastic.build(s, deterministic)
-        self.stokeslet = stokeslet.build(s)
         self.flow = flow.build(s)
         wp.load_module(self.flow.add_background_flow.module, device=dev)  # now, not inside a graph capture
 
