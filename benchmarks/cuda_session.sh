@@ -17,11 +17,11 @@ pack() { tar -cf "$OUT/results.tar" -C "$WORK" . ; }
   nproc; grep -m1 "model name" /proc/cpuinfo; uptime; } > "$WORK/env.txt" 2>&1
 cat "$WORK/env.txt"; pack
 if [[ $PARTS == *tests* ]]; then
-  timeout 210 python3 -m pytest -m cuda -q -p no:cacheprovider tests/test_cuda.py > "$WORK/pytest_cuda.log" 2>&1
+  timeout 180 python3 -m pytest -m cuda -q -p no:cacheprovider tests/test_cuda.py > "$WORK/pytest_cuda.log" 2>&1
   echo "pytest rc=$?" >> "$WORK/env.txt"; tail -n 25 "$WORK/pytest_cuda.log"; pack
 fi
 if [[ $PARTS == *full* ]]; then
-  timeout 130 python3 benchmarks/full_run.py --device cuda:0 --out "$WORK/full_cuda" > "$WORK/full_cuda.log" 2>&1
+  timeout 110 python3 benchmarks/full_run.py --device cuda:0 --out "$WORK/full_cuda" > "$WORK/full_cuda.log" 2>&1
   echo "full_run rc=$?" >> "$WORK/env.txt"; cat "$WORK/full_cuda.log"; pack
 fi
 if [[ $PARTS == *bench* ]]; then

@@ -38,7 +38,7 @@ def test_unstable_step_stops_with_cause_and_knob(cpu, tmp_path):
 
 def test_warpsheet_run_exits_with_code_3_and_names_the_knob(cpu, tmp_path, capsys):
     out = tmp_path / "cli.h5"
-    argv = ["run", "--quiet", "--out", str(out), "--threads", "1"]
+    argv = ["run", "--quiet", "--out", str(out), "--threads", "1", "--set", "integrator=rk4"]  # the main job's is adaptive
     for key, value in UNSTABLE.items():
         argv += ["--set", f"{key}={'inf' if value == math.inf else value}"] if key != "mesh" else ["--set", "mesh.n=4"]
     assert cli.main(argv) == 3

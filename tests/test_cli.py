@@ -167,7 +167,8 @@ def check_run_file(path: Path, scene: ws.Scene, stiff: bool):
 def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
     # A tiny flexible sheet: the embedded default scene, cut down with --set.
     flexible = tmp_path / "flexible.h5"
-    argv = ["run", "--set", "strain=0.01", "--set", "output_every=0.005", "--set", "mesh.n=4",
+    # (integrator=rk4: the file's step count below is that of fixed steps; the main job's is adaptive)
+    argv = ["run", "--set", "strain=0.01", "--set", "output_every=0.005", "--set", "mesh.n=4", "--set", "integrator=rk4",
             "--out", str(flexible), "--device", "cpu", "--quiet"]
     assert main(argv) == 0
     err = capsys.readouterr().err
@@ -208,7 +209,7 @@ def test_info_refuses_a_file_that_is_not_a_run(tmp_path, capsys):
 def test_blow_up_exits_3_and_keeps_the_last_good_state(tmp_path, capsys):
     # A stiff sheet at a step 100 times too large inverts a triangle on its first output step.
     out = tmp_path / "blown.h5"
-    argv = ["run", "--set", "kb=inf", "--set", "ca=0.02", "--set", "dt=0.5", "--set", "output_every=0.5",
+    argv = ["run", "--set", "kb=inf", "--set", "ca=0.02", "--set", "dt=0.5", "--set", "output_every=0.5", "--set", "integrator=rk4",
             "--set", "mesh.n=4", "--out", str(out), "--quiet"]
     assert main(argv) == 3
     err = capsys.readouterr().err

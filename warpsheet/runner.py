@@ -184,7 +184,8 @@ class Simulation(Engine):
             raise
         except KeyboardInterrupt:
             if writer is not None:  # keep the frames, and resume from the last frame (a step may be half done)
-                writer.commit(checkpoint=interrupt_point, status="interrupted")
+                writer.commit(checkpoint=interrupt_point, status="interrupted", stop_reason="interrupted",
+                              steps=self.steps, wall_time=time.perf_counter() - t0)
             raise
         finally:
             self._before_step = None

@@ -31,7 +31,7 @@ def summary(path) -> str:
         if len(hl):
             lines.append(f"final half-length l = {hl[-1]:.6g}; dipole eigenvalues = {np.array2string(eig[-1], precision=5)}")
         if last is not None:
-            lines.append(_shape_line(last, f["mesh/triangles"][:], str(a["scene"])))
+            lines.append(shape_line(last, f["mesh/triangles"][:], str(a["scene"])))
         if "blowup_cause" in a:
             lines.append(f"blew up at strain {a['blowup_strain']:.4g}: {a['blowup_cause']}")
         if "checkpoint" in f:
@@ -45,13 +45,31 @@ def summary(path) -> str:
     return "\n".join(lines)
 
 
-def _shape_line(positions, triangles, scene_text: str) -> str:
-    """The classifier's name for the last frame's shape (see warpsheet/analysis/classify.py)."""
+def shape_line(positions, triangles, scene) -> str:
+    """The classifier's name for a frame's shape, with the features behind it (`scene`: a Scene
+    or its TOML text; see warpsheet/analysis/classify.py)."""
     try:
-        axis = Scene.from_dict(Scene.parse_toml_text(scene_text)).stretching_axis
+        if not isinstance(scene, Scene):
+            scene = Scene.from_dict(Scene.parse_toml_text(scene))
+        axis = scene.stretching_axis
         name, feat = classify(positions, axis=axis, triangles=triangles)
     except (ValueError, SceneError) as exc:
         return f"shape of the last frame: not classified ({exc})"
-    return (f"shape of the last frame: {name} (central cut: {len(feat['lobes'])} curvature lobes, turning "
+    return (f"shape of the last frame: {name} (central cut: {_count(len(feat['lobes']), 'curvature lobe')}, turning "
             f"{feat['total_turning']:.2f} rad, mirror symmetry {feat['mirror_symmetry']:.2f}, "
-            f"deviation from flat {feat['deviation']:.3f})")
+            f"fold depth {fold_depth(feat['profile']):.3f} a, deviation from flat {feat['deviation']:.3f})")
+
+
+def fold_depth(profile: np.ndarray) -> float:
+    """Largest distance of the central cut from the chord joining its ends (units of a)."""
+    p = np.asarray(profile, dtype=np.float64)
+    chord = p[-1] - p[0]
+    length = float(np.linalg.norm(chord))
+    if length == 0.0:
+        return 0.0
+    d = p - p[0]
+    return float(np.abs(chord[0] * d[:, 1] - chord[1] * d[:, 0]).max()) / length
+
+
+def _count(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")

@@ -12,21 +12,25 @@ from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io.checkpoint import CheckpointError
 from warpsheet.io.runfile import RunFileError
 
-# The main job: a flexible neo-Hookean sheet wrinkling into a taco in uniaxial
-# extension, on a coarse disc (n = 10, 221 nodes) so that it finishes in about
-# three minutes on 2 CPU cores (60000 RK4 steps at the reference step rule).
+# The main job: a flexible neo-Hookean sheet in uniaxial extension that folds into a taco
+# and settles there (the steady test stops it near strain 76), on a coarse disc (n = 8,
+# 145 nodes) with the adaptive Dormand-Prince integrator (about 2000 steps), so that it
+# ends in well under a minute on 2 CPU cores. The perturbation (1e-2 a, seed 1) is large
+# enough that the fold grows within the run and mirror-symmetric (docs/shapes.md).
 DEFAULT_SCENE = """\
-ca = 0.35
-kb = 2e-3
+ca = 0.3
+kb = 1e-3
 c = 0.0
 flow = "uniaxial"
-strain = 30.0
-perturb = 1e-3
-seed = 5
-output_every = 0.1
+strain = 100.0
+integrator = "dopri5"
+rtol = 1e-5
+perturb = 1e-2
+seed = 1
+output_every = 0.5
 
 [mesh]
-n = 10
+n = 8
 """
 
 BAD_INPUT = (SceneError, MeshError, RunFileError, CheckpointError)

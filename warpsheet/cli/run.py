@@ -49,7 +49,8 @@ def cmd_run(args) -> int:
         check_usd_path(Path(usd), args.overwrite)
     if snapshot_path is not None:
         check_writable(snapshot_path, args.overwrite)
-    from warpsheet.runner import BlowUp, Simulation  # loads Warp: only once the input has been checked
+    from warpsheet.analysis.summary import shape_line  # SciPy and Warp: only once the input has been checked
+    from warpsheet.runner import BlowUp, Simulation
 
     sim = Simulation(scene, cpu_threads=args.threads, log=log, positions=positions)
     observers = []
@@ -70,6 +71,7 @@ def cmd_run(args) -> int:
     log(f"done: {STOPPED.get(result.stop_reason, result.stop_reason)} at strain {result.strain:.4g} after "
         f"{result.steps} steps in {result.wall_time:.1f} s ({1e3 * result.seconds_per_step:.2f} ms/step, compile "
         f"excluded); half-length {result.half_length:.5f}")
+    log(shape_line(result.positions, sim.mesh.triangles, scene))
     written = [f"{out} (warpsheet info {out})"]
     if usd:
         written.append(f"{usd} (USD movie)")

@@ -256,9 +256,11 @@ class Engine:
         scratch = wp.clone(self.x)
         try:
             self.integrator.step(scratch)
-            self.forces()  # observe() evaluates the forces on their own
+        except integrators.StepSizeError:
+            pass  # every kernel has run by then; the run meets (and reports) the failing step itself
         finally:
             self.integrator.load_state(saved)
+        self.forces()  # observe() also evaluates the forces on their own
         wp.synchronize_device(self.device)
         return time.perf_counter() - start
 
