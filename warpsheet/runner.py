@@ -121,6 +121,14 @@ class Simulation(Engine):
             self.log(f"resuming {out} at strain {self.strain:.4g} (step {self.steps}, {writer.frames} frames kept)")
         elif out is not None:
             writer = RunWriter(out, scene, self.mesh, self.model, overwrite=overwrite, checkpoint=self.checkpoint())
+        try:
+            return self._run_frames(out, writer, ckpt, sinks, progress)
+        finally:
+            if writer is not None:
+                writer.close()  # the run file's lock goes with the run, however it ends
+
+    def _run_frames(self, out, writer, ckpt, sinks, progress) -> RunResult:
+        scene = self.scene
         if writer is not None:
             sinks.insert(0, writer)
         total_steps = max(1, math.ceil(scene.strain / self.dt - 1e-9))

@@ -43,6 +43,7 @@ from warpsheet import __version__
 from warpsheet.analysis.steady import DEFAULT_TOL, SteadyProblem, check_parameter
 from warpsheet.core.scene import SceneError
 from warpsheet.io.runfile import check_writable
+from warpsheet.io.safety import open_checked
 
 
 class ContinuationError(SceneError):
@@ -426,7 +427,7 @@ def save_branch(path, branch: Branch, problem=None, scene=None, overwrite: bool 
 
 def load_branch(path) -> dict:
     """The arrays of a saved branch, as a dict (for overlays and reports)."""
-    with h5py.File(path, "r") as f:
+    with open_checked(path, "r") as f:
         out = {k: f["branch"][k][()] for k in f["branch"] if k not in ("positions", "states")}
         out["folds"] = {k: f["folds"][k][()] for k in f["folds"]}
         out["param_name"] = str(f.attrs["param"])

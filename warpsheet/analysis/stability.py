@@ -44,6 +44,7 @@ from warpsheet.core.engine import build_mesh
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io.modes import MODE_FILE_KIND, real_shape
 from warpsheet.io.runfile import check_writable, read_frame, read_scene
+from warpsheet.io.safety import check_plain_hdf5
 from warpsheet.io.usd import UsdWriter
 from warpsheet.runner import Simulation
 
@@ -437,6 +438,7 @@ class StabilityResult:
         except OSError as exc:
             raise SceneError(f"stability file '{path}': not a readable HDF5 file ({exc})") from None
         with f:
+            check_plain_hdf5(f, str(path), SceneError)  # before anything is read
             if f.attrs.get("kind") != MODE_FILE_KIND:
                 raise SceneError(f"stability file '{path}': not written by `warpsheet stability`")
             a, g, st = f.attrs, f["steady"].attrs, f["stability"]

@@ -37,7 +37,6 @@ import math
 import time
 from functools import cached_property
 
-import h5py
 import numpy as np
 import warp as wp
 from scipy.optimize import NoConvergence, newton_krylov
@@ -459,14 +458,11 @@ def write_steady(path, scene: Scene, problem: SteadyProblem, result: SteadyResul
                  rk4: dict | None = None) -> None:
     """A run file with the steady state as its one frame (so `initial = "STEADY.h5"`
     and `warpsheet info` work), plus /steady with the Newton history."""
-    writer = RunWriter(path, scene, problem.mesh, problem.model, overwrite=overwrite)
     problem._x.assign(result.positions)
     problem.model.forces(problem._x, problem._f)
     d = force_dipole(result.positions, problem._f.numpy().astype(np.float64))
-    writer.append({"strain": 0.0, "positions": result.positions, "half_length": result.half_length,
-                   "dipole": d, "dipole_eigenvalues": dipole_eigenvalues(d)})
-    writer.finish("steady" if result.converged else "not converged", 0, result.wall_time)
-    with h5py.File(path, "a") as f:
+
+    def steady_group(f):  # in the last commit, under the writer's lock (no in-place edit after it)
         g = f.create_group("steady")
         g["residual_history"] = np.array(result.residual_history)
         g["frame_velocity"] = result.frame_velocity
@@ -477,3 +473,10 @@ def write_steady(path, scene: Scene, problem: SteadyProblem, result: SteadyResul
         if rk4 is not None:
             r = g.create_group("rk4")
             r.attrs.update(**rk4)
+    writer = RunWriter(path, scene, problem.mesh, problem.model, overwrite=overwrite)
+    try:
+        writer.append({"strain": 0.0, "positions": result.positions, "half_length": result.half_length,
+                       "dipole": d, "dipole_eigenvalues": dipole_eigenvalues(d)})
+        writer.finish("steady" if result.converged else "not converged", 0, result.wall_time, extra=steady_group)
+    finally:
+        writer.close()

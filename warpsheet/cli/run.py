@@ -10,7 +10,7 @@ from pathlib import Path
 from warpsheet.cli.common import add_output_args, add_scene_args, load_scene, log
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io import checkpoint
-from warpsheet.io.runfile import check_writable
+from warpsheet.io.runfile import RunLock, check_writable
 from warpsheet.io.usd import COLOR_FIELDS, UsdWriter
 
 
@@ -26,6 +26,7 @@ def cmd_run(args) -> int:
         out = Path(args.out) if args.out else Path((Path(args.scene).stem if args.scene else "warpsheet-default") + ".h5")
         check_writable(out, args.overwrite)
         positions, ckpt = None, None
+    RunLock(out).acquire().release()  # another writer of this file: say so now, not after Warp loads
     from warpsheet.runner import BlowUp, Simulation  # loads Warp: only once the input has been checked
 
     sim = Simulation(scene, cpu_threads=args.threads, log=log, positions=positions)

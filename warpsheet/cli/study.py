@@ -51,7 +51,8 @@ def permeation_command(args) -> int:
 def sweep_command(args) -> int:
     from warpsheet.study import sweep  # loads Warp and Dask: only when the command runs
     summary = sweep.run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
-                        processes=not args.in_process, overrides=args.set, device=args.device, progress=not args.quiet)
+                        processes=not args.in_process, overrides=args.set, device=args.device, progress=not args.quiet,
+                        dashboard=args.dashboard)
     return 1 if summary.failed else 0
 
 
@@ -120,6 +121,8 @@ def register(subparsers) -> None:
     p.add_argument("--scheduler", help="address of a running Dask scheduler (default: start a LocalCluster)")
     p.add_argument("--workers", type=int, help="LocalCluster workers (default: [sweep] workers, else the core count)")
     p.add_argument("--in-process", action="store_true", help="LocalCluster workers as threads of this process")
+    p.add_argument("--dashboard", nargs="?", const="127.0.0.1:8787", default=None, metavar="HOST:PORT",
+                   help="serve the LocalCluster's Dask dashboard (default off; bare flag: 127.0.0.1:8787)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a base scene field")
     add_device_arg(p)
     add_output_args(p, overwrite=False)

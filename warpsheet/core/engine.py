@@ -169,6 +169,10 @@ class Engine:
         if state.positions.shape != (self.mesh.n_nodes, 3) or state.integrator_name != self.integrator.name:
             raise SceneError(f"checkpoint of {state.positions.shape[0]} nodes, {state.integrator_name} does not fit "
                              f"this run ({self.mesh.n_nodes} nodes, {self.integrator.name})")
+        dt = float(state.integrator.get("dt", math.nan))
+        if not self.integrator.adaptive and not abs(dt - self.dt) <= 1e-12 * self.dt:
+            # A fixed step other than the scene's would change the run (or, tiny, make it endless).
+            raise SceneError(f"checkpoint integrator dt = {dt!r} is not this scene's fixed step {self.dt!r}")
         self.x.assign(np.asarray(state.positions, dtype=self.x.numpy().dtype))
         self.steps, self.strain = int(state.step), float(state.strain)
         for key in DRIVER_COUNTERS:

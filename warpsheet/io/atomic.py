@@ -6,7 +6,9 @@ file is never modified in place: `atomic_update` copies the committed file to a
 hidden temporary beside it, makes the changes there, closes and fsyncs it, and
 `os.replace`s it over the run file, which is atomic on POSIX. A kill at any
 moment leaves either the previous commit or the new one; a stale temporary is
-removed by the next resume (`stale_temporaries`).
+removed by the next resume (`stale_temporaries`). The copy is checked to hold plain
+data (`safety.check_plain_hdf5`) before anything is written to it: a dataset with
+external storage would otherwise write into whatever file it names.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import shutil
 from pathlib import Path
 
 import h5py
+
+from warpsheet.io.safety import check_plain_hdf5
 
 
 def _temporary(path: Path) -> Path:
@@ -68,6 +72,11 @@ def atomic_update(path, create: bool = False):
         else:
             shutil.copyfile(path, tmp)
             f = h5py.File(tmp, "r+")
+            try:
+                check_plain_hdf5(f, str(path))
+            except BaseException:
+                f.close()
+                raise
         with f:
             yield f
         _fsync(tmp)  # the data must be on disk before the name points at it

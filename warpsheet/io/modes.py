@@ -9,6 +9,7 @@ import h5py
 import numpy as np
 
 from warpsheet.core.scene import SceneError
+from warpsheet.io.safety import check_plain_hdf5
 
 MODE_FILE_KIND = "warpsheet stability"
 
@@ -35,6 +36,7 @@ def seeded_state(path, k: int, amplitude: float, n_nodes: int, field: str = "ini
     except OSError as exc:
         raise SceneError(f"{where}: not a readable HDF5 file ({exc})") from None
     with f:
+        check_plain_hdf5(f, str(path), SceneError)  # before anything is read
         if f.attrs.get("kind") != MODE_FILE_KIND or "stability/modes" not in f:
             raise SceneError(f"{where}: not a file written by `warpsheet stability`")
         modes = f["stability/modes"]

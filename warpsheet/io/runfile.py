@@ -11,17 +11,21 @@ Layout of RUN.h5:
     /observables/dipole_eigenvalues (T,3), ascending
     /last_good/positions       (N,3), only after a blow-up
     /checkpoint                the state to resume from (see warpsheet/io/checkpoint.py)
-    attrs: scene (TOML text), warpsheet_version, warp_version, device, precision,
+    attrs: scene (TOML text), mesh_sha256 (see mesh_digest), warpsheet_version, warp_version, device, precision,
            active_terms, left_out, stop_reason, steps, wall_time, dt,
            status (running | interrupted | finished | blew up), resumed (count)
 
 The file on disk is replaced whole at each commit, never edited in place, so a
-killed run leaves a readable file (see warpsheet/io/atomic.py).
+killed run leaves a readable file (see warpsheet/io/atomic.py). One process writes a
+run file at a time (warpsheet/io/lock.py), and every file is checked to hold plain
+data before it is read or written (warpsheet/io/safety.py, docs/security.md).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import os
 import tempfile
 from importlib.metadata import PackageNotFoundError
@@ -34,10 +38,19 @@ import numpy as np
 from warpsheet import __version__
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.atomic import atomic_update, stale_temporaries
+from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401
+from warpsheet.io.safety import RunFileError, check_plain_hdf5
 
 
-class RunFileError(ValueError):
-    """A run file that is missing, unreadable or not a warpsheet run."""
+def mesh_digest(vertices, triangles) -> str:
+    """SHA-256 of a mesh's rest positions (float64) and triangles (int32), shapes included:
+    what a resume compares, so a mesh file edited since the start is noticed."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    t = np.ascontiguousarray(triangles, dtype=np.int32)
+    h = hashlib.sha256(f"vertices {v.shape} triangles {t.shape}\n".encode())
+    h.update(v.astype("<f8").tobytes())
+    h.update(t.astype("<i4").tobytes())
+    return h.hexdigest()
 
 
 def _warp_version() -> str:
@@ -54,19 +67,45 @@ class RunWriter:
     leaves its last commit, a complete file that `warpsheet run --resume` continues.
 
     `resume` (a Checkpoint read from `path`) reopens an existing run instead: frames
-    after the checkpoint are dropped and new ones are appended after them."""
+    after the checkpoint are dropped and new ones are appended after them.
+
+    The writer holds the run file's lock (`RunLock`) from here to `finish` or `close`:
+    a second writer of the same file is refused with RunFileLocked naming our pid."""
 
     def __init__(self, path, scene: Scene, mesh, model, overwrite: bool = False, checkpoint=None, resume=None):
         self.path = Path(path)
         self._pending: list[tuple[int, dict]] = []  # (frame index, observation) not yet on disk
+        self.lock = RunLock(self.path).acquire()
+        try:
+            self._open(scene, mesh, model, overwrite, checkpoint, resume)
+        except BaseException:
+            self.lock.release()
+            raise
+
+    def _open(self, scene, mesh, model, overwrite, checkpoint, resume) -> None:
         if resume is not None:
             for stale in stale_temporaries(self.path):
                 stale.unlink(missing_ok=True)
             self.frames = resume.frames
             with atomic_update(self.path) as f:
+                # The checkpoint was read before we held the lock: another writer may have moved on since.
+                on_file = f["checkpoint"].attrs.get("checksums") if "checkpoint" in f else None
+                if on_file is not None and hasattr(resume, "checksums") and \
+                        json.loads(on_file) != resume.checksums():
+                    raise RunFileError(f"run file '{self.path}': its checkpoint changed since it was read "
+                                       "(another writer?); run the resume again")
                 if f["mesh/reference"].shape != mesh.vertices.shape:
                     raise RunFileError(f"run file '{self.path}': its mesh has {f['mesh/reference'].shape[0]} nodes, "
                                        f"the scene's {mesh.n_nodes}")
+                # The same node count is not the same mesh: compare contents (a mesh file may have been edited).
+                # Files from before mesh_sha256 are compared with the mesh they store.
+                stored = f.attrs.get("mesh_sha256")
+                if stored is None:
+                    stored = mesh_digest(f["mesh/reference"][()], f["mesh/triangles"][()])
+                if str(stored) != mesh_digest(mesh.vertices, mesh.triangles):
+                    source = f"mesh.file '{scene.mesh.file}'" if scene.mesh.file else "the scene's mesh"
+                    raise RunFileError(f"run file '{self.path}': {source} differs from the mesh the run started with "
+                                       f"(attribute mesh_sha256); a resume needs the same mesh")
                 for key in FRAME_DATASETS:
                     f[key].resize(self.frames, axis=0)
                 f.attrs.update(status="running", resumed=int(f.attrs.get("resumed", 0)) + 1)
@@ -86,6 +125,7 @@ class RunWriter:
                 active_terms=model.active,
                 left_out=[f"{name}: {why}" for name, why in model.left_out] or [""],
                 status="running",
+                mesh_sha256=mesh_digest(mesh.vertices, mesh.triangles),
             )
             f["mesh/triangles"] = mesh.triangles.astype(np.int32)
             f["mesh/reference"] = mesh.vertices
@@ -121,17 +161,27 @@ class RunWriter:
                 extra(f)
         self._pending.clear()
 
-    def finish(self, stop_reason: str, steps: int, wall_time: float, blowup=None) -> None:
+    def finish(self, stop_reason: str, steps: int, wall_time: float, blowup=None, extra=None) -> None:
+        """The last commit (with whatever `extra(file)` adds); releases the lock."""
         attrs = dict(stop_reason=stop_reason, steps=steps, wall_time=wall_time, status="finished")
 
-        def last_good(f):
-            if blowup.last_good is not None:
+        def last(f):
+            if blowup is not None and blowup.last_good is not None:
                 f["last_good/positions"] = blowup.last_good
                 f["last_good"].attrs["strain"] = blowup.last_good_strain
+            if extra is not None:
+                extra(f)
 
         if blowup is not None:
             attrs.update(status="blew up", blowup_cause=blowup.cause, blowup_strain=blowup.strain, blowup_knob=blowup.knob)
-        self.commit(extra=last_good if blowup is not None else None, **attrs)
+        try:
+            self.commit(extra=last, **attrs)
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Release the run file's lock (what is not committed stays uncommitted)."""
+        self.lock.release()
 
 
 MAX_PENDING_BYTES = 256 * 2**20  # frames kept in memory between commits
@@ -176,6 +226,11 @@ def open_run(path) -> h5py.File:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise RunFileError(f"run file '{path}': not a readable HDF5 file ({exc})") from None
+    try:
+        check_plain_hdf5(f, str(path))  # before anything is read: no links, external storage, plugins
+    except BaseException:
+        f.close()
+        raise
     if "scene" not in f.attrs or "trajectory/positions" not in f:
         f.close()
         raise RunFileError(f"run file '{path}': not a warpsheet run (no scene or trajectory)")

@@ -42,6 +42,23 @@ from warpsheet.study.runs import is_finished, run_scene, summarize_run
 MANIFEST = "ramp.json"
 OPTION_KEYS = ("name", "parameter", "values", "refine", "jump", "stretch_to", "stretch_ca", "on_unbounded")
 ON_UNBOUNDED = ("stop", "restart")
+MAX_NAME = 100
+
+
+def check_name(name, field: str) -> str:
+    """A name that becomes part of a file or directory name under the output directory:
+    one plain path component, so it can never point outside it (SceneError naming `field`)."""
+    if not isinstance(name, str) or not name:
+        raise SceneError(f"{field} = {name!r}: must be non-empty text")
+    bad = ("contains '/'" if "/" in name else "contains '\\'" if "\\" in name
+           else "contains NUL" if "\0" in name
+           else "contains control characters" if any(ord(ch) < 32 or ord(ch) == 127 for ch in name)
+           else "starts with '.'" if name.startswith(".")
+           else f"is longer than {MAX_NAME} characters" if len(name) > MAX_NAME else None)
+    if bad:
+        raise SceneError(f"{field} = {name!r}: {bad}; a name becomes a file name under the output "
+                         "directory (letters, digits, -, _, = ...; no path)")
+    return name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +76,7 @@ class RampSpec:
     overrides: dict = dataclasses.field(default_factory=dict)  # scene fields set for every step
 
     def __post_init__(self):
+        check_name(self.name, "ramp name")
         fields = {f.name for f in dataclasses.fields(Scene)} - {"mesh", "initial"}
         where = f"ramp {self.name!r}"
         if self.parameter not in fields:
@@ -87,6 +105,8 @@ class RampSpec:
             raise SceneError(f"{field}: must be a table")
         d = dict(d)
         options = {k: d.pop(k) for k in OPTION_KEYS if k in d}
+        if "name" in options:
+            check_name(options["name"], f"{field}.name")
         ramped = {k: v for k, v in d.items() if isinstance(v, (list, dict))}
         if "values" in options:
             parameter = options.pop("parameter", "ca")

@@ -17,6 +17,7 @@ import numpy as np
 from warpsheet.analysis.classify import classify
 from warpsheet.core.scene import Scene
 from warpsheet.io.runfile import open_run, read_scene
+from warpsheet.io.safety import RunFileError, open_checked
 from warpsheet.runner import BlowUp, Simulation
 
 FINISHED = ("finished", "blew up")  # run-file statuses that are final (a blow-up repeats if rerun)
@@ -30,9 +31,9 @@ def is_finished(path) -> bool:
     if not path.is_file():
         return False
     try:
-        with h5py.File(path, "r") as f:
+        with open_checked(path, "r") as f:
             return str(f.attrs.get("status", "")) in FINISHED
-    except OSError:
+    except (OSError, RunFileError):  # not plain data: not finished (run_scene refuses it)
         return False
 
 
@@ -108,6 +109,12 @@ def run_scene(scene: Scene, path, threads: int = 1) -> dict:
     path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if path.is_file():
+        try:
+            open_checked(path, "r").close()
+        except RunFileError as exc:  # links or external storage: refused, and kept for a look (not run over)
+            return failed_row(scene, exc, path, 0.0)
+        except OSError:
+            pass  # not readable HDF5 (a run killed while creating it): run it again below
         try:
             Simulation(scene, cpu_threads=threads).run(out=path, progress=False, resume=True)
             return summarize_run(path)
@@ -235,7 +242,7 @@ def _write_columns(group, rows: list[dict]) -> None:
 
 def read_table(path, group: str = "runs") -> dict[str, np.ndarray]:
     """Columns of a results table as NumPy arrays (text as str); {} if the group is empty."""
-    with h5py.File(path, "r") as f:
+    with open_checked(path, "r") as f:  # refuses links and external storage (RunFileError)
         if group not in f:
             return {}
         g = f[group]

@@ -42,7 +42,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
-from warpsheet.study.ramp import RampSpec, load_manifest, run_ramp
+from warpsheet.study.ramp import RampSpec, check_name, load_manifest, run_ramp
 from warpsheet.study.runs import (  # noqa: F401
     ResultsTable,
     failed_row,
@@ -109,7 +109,7 @@ def load_sweep(path, overrides: list[str] | None = None, device: str | None = No
 
     names = []
     for i, r in enumerate(ramps):
-        spec = RampSpec.from_dict(r, field=f"ramp[{i}]")
+        spec = RampSpec.from_dict(r, field=f"ramp[{i}]")  # checks the name: it becomes a directory under --out
         names.append(spec.name)
     if len(set(names)) != len(names):
         raise SceneError(f"sweep.ramp: ramp names must differ (got {names})")
@@ -194,22 +194,27 @@ def run_id_for(scene_toml: str, ramp: dict | None = None) -> str:
 
 
 def plan(spec: SweepSpec, out: Path) -> list[dict]:
-    """One job per grid point (or per grid point and ramp): plain dicts, cheap to ship to workers."""
+    """One job per grid point (or per grid point and ramp): plain dicts, cheap to ship to workers.
+    Every output path is checked to lie inside `out`."""
     jobs = []
     for point in spec.points():
         scene = scene_for(spec, point)
         toml = scene.to_toml()
-        label = label_for(point)
+        label = check_name(label_for(point), "sweep run label")
         if not spec.ramps:
             rid = run_id_for(toml)
             jobs.append(dict(kind="run", job_id=rid, label=label, params=point, scene_toml=toml,
                              path=_existing(out / "runs", rid, ".h5") or str(out / "runs" / f"{label}__{rid}.h5")))
         for ramp in spec.ramps:
             rid = run_id_for(toml, ramp)
-            name = ramp.get("name", "ramp")
+            name = check_name(ramp.get("name", "ramp"), "ramp name")
             jobs.append(dict(kind="ramp", job_id=rid, label=f"{name}_{label}", params={**point, "ramp": name},
                              scene_toml=toml, ramp=ramp,
                              path=_existing(out / "ramps", rid, "") or str(out / "ramps" / f"{name}_{label}__{rid}")))
+    root = out.resolve()
+    for job in jobs:
+        if not Path(job["path"]).resolve().is_relative_to(root):
+            raise SceneError(f"sweep {job['label']!r}: its output {job['path']} would lie outside --out {out}")
     return jobs
 
 
@@ -313,7 +318,7 @@ def default_workers() -> int:
 
 def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None = None, processes: bool = True,
               overrides: list[str] | None = None, device: str | None = None, progress: bool = True,
-              log=None) -> SweepSummary:
+              log=None, dashboard: str | None = None) -> SweepSummary:
     """Plan the sweep, skip finished runs, run the rest as Dask tasks, keep the table current."""
     log = log or (lambda msg: print(msg, file=sys.stderr))
     spec = load_sweep(sweep_path, overrides, device)
@@ -339,7 +344,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     failed = 0
     if todo:
         workers = workers or int(spec.options.get("workers", 0)) or default_workers()
-        client, cluster = _connect(scheduler, min(workers, len(todo)), processes, log)
+        client, cluster = _connect(scheduler, min(workers, len(todo)), processes, log, dashboard=dashboard)
         futures = []
         try:
             from dask.distributed import as_completed  # Dask loads in seconds: only for sweeps
@@ -375,7 +380,13 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     return SweepSummary(out / TABLE_NAME, len(jobs), skipped, len(todo), failed, wall)
 
 
-def _connect(scheduler: str | None, workers: int, processes: bool, log):
+LOOPBACK = "127.0.0.1"
+
+
+def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboard: str | None = None):
+    """A client of `scheduler`, or of a LocalCluster that listens on loopback only (its
+    scheduler runs whatever a connecting client sends, so it must not face the network)
+    with no dashboard unless `dashboard` ("127.0.0.1:8787") asks for one."""
     from dask.distributed import Client, LocalCluster  # Dask loads in seconds: only for sweeps
 
     if scheduler:
@@ -386,12 +397,17 @@ def _connect(scheduler: str | None, workers: int, processes: bool, log):
         client.register_plugin(_private_warp_cache_plugin())
         log(f"sweep: connected to {scheduler} ({len(client.scheduler_info()['workers'])} workers)")
         return client, None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
+    # dashboard_address=None alone still serves the dashboard on :8787; the scheduler's own switch turns it off.
+    # Its HTTP server (/health, /info) starts anyway: bind it to loopback too (in-process clusters would
+    # otherwise put it on every interface). Threads talk inproc://, which takes no host.
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
+                           host=LOOPBACK if processes else None, dashboard_address=dashboard or f"{LOOPBACK}:0",
+                           scheduler_kwargs={"dashboard": dashboard is not None}, silence_logs=logging.ERROR)
     client = Client(cluster)
     if processes:
         client.register_plugin(_private_warp_cache_plugin())
-    log(f"sweep: LocalCluster with {workers} worker{'s' if workers > 1 else ''} ({'processes' if processes else 'threads'})")
+    log(f"sweep: LocalCluster with {workers} worker{'s' if workers > 1 else ''} ({'processes' if processes else 'threads'}) "
+        f"on {LOOPBACK}" + (f", dashboard {cluster.dashboard_link}" if dashboard else ""))
     return client, cluster
 
 __all__ = ["ResultsTable", "SweepSpec", "SweepSummary", "load_sweep", "plan", "read_table", "run_scene", "run_sweep",

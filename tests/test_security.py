@@ -1,0 +1,343 @@
+"""Security (issue 14): run files are data, never pointers; checkpoints are read by a
+fixed schema and verified by checksums; the sweep's LocalCluster listens on loopback
+only; names from a sweep file cannot leave --out; one writer per run file; a resumed
+mesh file must be the same mesh. See docs/security.md."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import urllib.error
+import urllib.request
+import warnings
+
+import h5py
+import numpy as np
+import pytest
+
+import warpsheet as ws
+from warpsheet.cli import main
+from warpsheet.core.scene import SceneError
+from warpsheet.io import atomic, checkpoint
+from warpsheet.io.lock import RunFileLocked, RunLock
+from warpsheet.io.modes import MODE_FILE_KIND, seeded_state
+from warpsheet.io.runfile import RunFileError, load_run, read_frame, read_scene
+from warpsheet.study.ramp import RampSpec
+
+SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.1, output_every=0.02, steady_tol=0.0, seed=1,
+                 checkpoint_every=10, checkpoint_seconds=0.0, mesh=ws.MeshSpec(n=4))
+
+
+class StopAfter:
+    """An observer that raises `error` at saved frame `frames` (counting from 1)."""
+
+    def __init__(self, frames, error):
+        self.frames, self.error, self.seen = frames, error, 0
+
+    def append(self, obs):
+        self.seen += 1
+        if self.seen == self.frames:
+            raise self.error()
+
+    def finish(self, *args, **kwargs):
+        pass
+
+
+def interrupted_run(path, scene=SCENE, frames=3):
+    with pytest.raises(KeyboardInterrupt):
+        ws.Simulation(scene).run(out=path, progress=False, observers=[StopAfter(frames, KeyboardInterrupt)])
+    return path
+
+
+@pytest.fixture(scope="module")
+def stopped(tmp_path_factory):
+    """A run interrupted at frame 3: status interrupted, a checkpoint to resume from."""
+    return interrupted_run(tmp_path_factory.mktemp("stopped") / "run.h5")
+
+
+@pytest.fixture
+def run_file(stopped, tmp_path):
+    path = tmp_path / "run.h5"
+    shutil.copyfile(stopped, path)
+    return path
+
+
+def scene_file(tmp_path, scene=SCENE):
+    path = tmp_path / "scene.toml"
+    path.write_text(scene.to_toml())
+    return path
+
+
+# -- 1. run files are data, never pointers -----------------------------------------
+
+
+def add_pointer(f: h5py.File, kind: str, root) -> None:
+    """Give an open file one of the things warpsheet never writes."""
+    if kind == "external link":
+        f["observables/extra"] = h5py.ExternalLink(str(root / "elsewhere.h5"), "/x")
+    elif kind == "soft link":
+        f["observables/alias"] = h5py.SoftLink("/mesh/reference")
+    elif kind == "external storage":
+        f.create_dataset("observables/raw", (4,), "f8", external=[(str(root / "raw.bin"), 0, 32)])
+    elif kind == "virtual dataset":
+        layout = h5py.VirtualLayout((3,), "f8")
+        layout[:] = h5py.VirtualSource(str(root / "elsewhere.h5"), "x", shape=(3,))
+        f.create_virtual_dataset("observables/virtual", layout)
+    elif kind == "plugin filter":
+        f.create_dataset("observables/packed", data=np.ones(16), compression="lzf")
+
+
+POINTERS = ("external link", "soft link", "external storage", "virtual dataset", "plugin filter")
+
+
+@pytest.mark.parametrize("kind", POINTERS)
+def test_every_reader_refuses_a_file_that_points_elsewhere(run_file, tmp_path, kind):
+    with h5py.File(tmp_path / "elsewhere.h5", "w") as g:
+        g["x"] = np.arange(3.0)
+    with h5py.File(run_file, "a") as f:
+        add_pointer(f, kind, tmp_path)
+    from warpsheet.analysis.continuation import load_branch
+    from warpsheet.study.overlays import load_overlay
+    from warpsheet.study.runs import ResultsTable, is_finished, read_table
+
+    for reader in (load_run, read_scene, checkpoint.read, load_branch, read_table, ResultsTable,
+                   lambda p: load_overlay(p, "ca")):
+        with pytest.raises(RunFileError, match="refused"):
+            reader(run_file)
+    with pytest.raises(SceneError, match="refused"):
+        read_frame(run_file)
+    assert not is_finished(run_file)
+    with pytest.raises(RunFileError, match="refused"):  # a commit checks its copy before writing
+        with atomic.atomic_update(run_file):
+            pass
+    # Stability files (initial = "mode:FILE#K" and `StabilityResult.load`) too.
+    modes = tmp_path / "modes.h5"
+    with h5py.File(modes, "w") as f:
+        f.attrs["kind"] = MODE_FILE_KIND
+        f["stability/modes"] = np.zeros((1, 41))
+        f["steady/positions"] = np.zeros((41, 3))
+        f["steady"].attrs["normal"] = np.array([0.0, 0.0, 1.0])
+        add_pointer(f, kind, tmp_path)
+    from warpsheet.analysis.stability import StabilityResult
+
+    with pytest.raises(SceneError, match="refused"):
+        seeded_state(modes, 0, 0.01, 41)
+    with pytest.raises(SceneError, match="refused"):
+        StabilityResult.load(modes)
+
+
+def test_resume_never_writes_through_external_storage(run_file, tmp_path, capsys):
+    """Today's bug: /checkpoint/positions with external storage made --resume write into the file it names."""
+    victim = tmp_path / "victim.bin"
+    with h5py.File(run_file, "a") as f:
+        data = f["checkpoint/positions"][()]
+        victim.write_bytes(b"\0" * data.nbytes)
+        del f["checkpoint/positions"]
+        f.create_dataset("checkpoint/positions", data.shape, data.dtype, data=data,
+                         external=[(str(victim), 0, data.nbytes)])
+    before = victim.read_bytes()
+    assert main(["run", "--resume", str(run_file), "--quiet"]) == 2
+    assert "external file" in capsys.readouterr().err
+    with pytest.raises(RunFileError, match="external file"):
+        ws.Simulation(SCENE).run(out=run_file, progress=False, resume=True)
+    assert victim.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.h5", "victim.bin"]  # no commit copy left
+
+
+def test_initial_run_file_with_an_external_link_is_a_scene_error(run_file, tmp_path, capsys):
+    with h5py.File(run_file, "a") as f:
+        f["trajectory/more"] = h5py.ExternalLink(str(tmp_path / "elsewhere.h5"), "/x")
+    scene = scene_file(tmp_path, SCENE.replace(initial=str(run_file)))
+    assert main(["run", str(scene), "--out", str(tmp_path / "new.h5"), "--quiet"]) == 2
+    assert "scene.initial" in capsys.readouterr().err
+
+
+# -- 2. checkpoints are read by a fixed schema ----------------------------------------
+
+
+CRAFTED = [
+    ("step", -1, "step"), ("step", "ten", "step"), ("step", 1.5, "step"),
+    ("strain", np.nan, "strain"), ("strain", -1.0, "strain"),
+    ("frames", -3, "frames"), ("wall_time", np.inf, "wall_time"),
+    ("integrator", "os.system", "integrator"), ("integrator", 7, "integrator"),
+    ("integrator/dt", np.nan, "dt"), ("integrator/dt", 0.0, "dt"), ("integrator/dt", "fast", "dt"),
+    ("integrator/__class__", 1.0, "__class__"), ("driver/__dict__", 1.0, "__dict__"), ("driver/step_max", "big", "step_max"),
+    ("positions", "nan", "/checkpoint/positions"), ("positions", "shape", "/checkpoint/positions"),
+    ("integrator/fsal_velocity", "dataset", "fsal"), ("integrator/evil", "dataset", "evil"),
+]
+
+
+@pytest.mark.parametrize("target,value,named", CRAFTED, ids=[f"{t}={v!r}" for t, v, _ in CRAFTED])
+def test_a_crafted_checkpoint_gets_a_checkpoint_error_naming_the_attribute(run_file, target, value, named):
+    with h5py.File(run_file, "a") as f:
+        g = f["checkpoint"]
+        group, _, key = target.rpartition("/")
+        where = g[group] if group else g
+        if value == "dataset":
+            where[key] = np.zeros((3, 3))
+        elif target == "positions":
+            x = g["positions"][()]
+            del g["positions"]
+            g["positions"] = np.where(np.arange(len(x))[:, None] == 2, np.nan, x) if value == "nan" else x[:, :2]
+        else:
+            where.attrs[key] = value
+    with pytest.raises(checkpoint.CheckpointError, match=re.escape(named)) as info:
+        checkpoint.read(run_file)
+    assert "run file" in str(info.value)
+
+
+def test_crafted_checkpoint_exits_2_on_resume(run_file, capsys):
+    with h5py.File(run_file, "a") as f:
+        f["checkpoint"].attrs["step"] = -7
+    assert main(["run", "--resume", str(run_file), "--quiet"]) == 2
+    assert "attribute step = -7" in capsys.readouterr().err
+
+
+def test_a_fixed_step_that_is_not_the_scenes_is_refused(run_file):
+    """An unverified (pre-checksum) file may not make a fixed-step run crawl: dt must be the scene's."""
+    with h5py.File(run_file, "a") as f:
+        del f["checkpoint"].attrs["checksums"]
+        f["checkpoint/integrator"].attrs["dt"] = 1e-300
+    with pytest.warns(checkpoint.UnverifiedCheckpointWarning):
+        ckpt = checkpoint.read(run_file)
+    with pytest.raises(SceneError, match="fixed step"):
+        ws.Simulation(SCENE).restore(ckpt)
+
+
+# -- 3. the sweep listens on loopback only ------------------------------------------------
+
+
+def test_sweep_local_cluster_binds_loopback_and_has_no_dashboard_by_default():
+    from warpsheet.cli import build_parser
+    from warpsheet.study.sweep import _connect
+
+    from distributed.comm.utils import get_tcp_server_addresses
+
+    def status_page(cluster) -> int:
+        """HTTP status of the dashboard's /status page on the scheduler's HTTP server."""
+        host, port = get_tcp_server_addresses(cluster.scheduler.http_server)[0]
+        try:
+            return urllib.request.urlopen(f"http://{host}:{port}/status", timeout=10).status
+        except urllib.error.HTTPError as exc:
+            return exc.code
+
+    # The dashboard case last: once served, Bokeh's routes stay registered in this process.
+    for processes, dashboard, page in ((True, None, 404), (False, None, 404), (True, "127.0.0.1:0", 200)):
+        client, cluster = _connect(None, 0, processes, lambda msg: None, dashboard=dashboard)
+        try:
+            assert cluster.scheduler_address.startswith("tcp://127.0.0.1:" if processes else "inproc://")
+            # Dask's scheduler always serves /health and /info; that server must face loopback only too.
+            assert {host for host, _ in get_tcp_server_addresses(cluster.scheduler.http_server)} == {"127.0.0.1"}
+            assert status_page(cluster) == page
+        finally:
+            client.close()
+            cluster.close()
+    assert build_parser().parse_args(["sweep", "s.toml", "--out", "o"]).dashboard is None
+    assert build_parser().parse_args(["sweep", "s.toml", "--out", "o", "--dashboard"]).dashboard == "127.0.0.1:8787"
+
+
+# -- 4. no path escapes --out ---------------------------------------------------------------
+
+
+BAD_NAMES = ["../../x", "/tmp/elsewhere", "a/b", "nul\\u0000byte", ".hidden", ".."]
+
+
+@pytest.mark.parametrize("name", BAD_NAMES)
+def test_ramp_names_from_a_sweep_file_cannot_leave_out(tmp_path, capsys, name):
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(f'ca = 0.2\n[mesh]\nn = 4\n[[ramp]]\nname = "{name}"\nca = [0.1, 0.2]\n')
+    out = tmp_path / "deep" / "out"
+    assert main(["sweep", str(sweep), "--out", str(out), "--quiet"]) == 2
+    assert "ramp[0].name" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.toml"]  # nothing created, inside or out
+    with pytest.raises(SceneError, match="ramp name"):
+        RampSpec(parameter="ca", values=(0.1,), name=name.replace("\\u0000", "\0"))
+
+
+def test_ramp_command_name_cannot_leave_out(tmp_path, capsys):
+    assert main(["ramp", "--values", "0.1,0.2", "--name", "../up", "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert "ramp name" in capsys.readouterr().err
+
+
+# -- 5. checkpoint integrity ------------------------------------------------------------------
+
+
+def test_a_flipped_bit_in_checkpoint_positions_is_refused(run_file, capsys):
+    with h5py.File(run_file, "r") as f:
+        ds = f["checkpoint/positions"]
+        offset = ds.id.get_offset()  # contiguous: its bytes lie at this offset in the file
+        assert offset is not None
+    with open(run_file, "r+b") as raw:
+        raw.seek(offset + 8 * 7 + 1)  # a low mantissa bit of one coordinate: still a finite number
+        byte = raw.read(1)[0]
+        raw.seek(offset + 8 * 7 + 1)
+        raw.write(bytes([byte ^ 0x01]))
+    with pytest.raises(checkpoint.CheckpointError, match="/checkpoint/positions does not match its checksum"):
+        checkpoint.read(run_file)
+    assert main(["run", "--resume", str(run_file), "--quiet"]) == 2
+    assert "/checkpoint/positions" in capsys.readouterr().err
+
+
+def test_an_edited_step_is_refused_and_an_old_file_is_accepted_with_a_warning(run_file):
+    with h5py.File(run_file, "a") as f:
+        f["checkpoint"].attrs["step"] = int(f["checkpoint"].attrs["step"]) + 10
+    with pytest.raises(checkpoint.CheckpointError, match="/checkpoint attributes does not match"):
+        checkpoint.read(run_file)
+    with h5py.File(run_file, "a") as f:  # a file from before checksums: read with a warning
+        f["checkpoint"].attrs["step"] = int(f["checkpoint"].attrs["step"]) - 10
+        del f["checkpoint"].attrs["checksums"]
+    with pytest.warns(checkpoint.UnverifiedCheckpointWarning, match="predates checksums"):
+        assert checkpoint.read(run_file).step > 0
+
+
+def test_a_resumed_run_keeps_verifiable_checksums(run_file):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "unverified" warning on our own files
+        result = ws.Simulation(SCENE).run(out=run_file, progress=False, resume=True)
+        assert result.stop_reason == "strain"
+        checkpoint.read(run_file)
+
+
+# -- 6. one writer per run file ----------------------------------------------------------------
+
+
+def test_a_second_writer_is_refused_naming_the_pid(run_file, tmp_path):
+    scene = scene_file(tmp_path)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p)}
+    with RunLock(run_file):
+        for args in (["run", str(scene), "--out", str(run_file), "--overwrite"], ["run", "--resume", str(run_file)]):
+            proc = subprocess.run([sys.executable, "-m", "warpsheet", *args, "--quiet"], capture_output=True, text=True,
+                                  env=env, timeout=120)
+            assert proc.returncode == 2, proc.stderr
+            assert f"pid {os.getpid()} is writing it" in proc.stderr
+        with pytest.raises(RunFileLocked, match=f"pid {os.getpid()}"):
+            ws.Simulation(SCENE).run(out=run_file, progress=False, overwrite=True)
+    # Released: the run goes, and its lock goes with it, however the run ends.
+    run_file.unlink()
+    interrupted_run(run_file)
+    ws.Simulation(SCENE).run(out=run_file, progress=False, resume=True)
+    assert not RunLock(run_file).path.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.h5", "scene.toml"]
+
+
+# -- 7. a resumed mesh file must be the same mesh ----------------------------------------------
+
+
+def test_resume_refuses_an_edited_mesh_file_with_the_same_node_count(tmp_path, capsys):
+    mesh_path = tmp_path / "sheet.obj"
+    disc = ws.disc(4)
+    disc.export(mesh_path)
+    scene = SCENE.replace(mesh=ws.MeshSpec(file=str(mesh_path)))
+    path = interrupted_run(tmp_path / "run.h5", scene)
+    with h5py.File(path, "r") as f:
+        assert len(f.attrs["mesh_sha256"]) == 64
+    moved = disc.vertices.copy()
+    moved[5, :2] *= 1.01  # in-plane, same node count and triangles
+    ws.SheetMesh(moved, disc.triangles).export(mesh_path)
+    with pytest.raises(RunFileError, match="mesh_sha256"):
+        ws.Simulation(scene).run(out=path, progress=False, resume=True)
+    assert main(["run", "--resume", str(path), "--quiet"]) == 2
+    assert "differs from the mesh the run started with" in capsys.readouterr().err

@@ -1,0 +1,96 @@
+"""Run files are data, never pointers: the check every HDF5 opener of warpsheet calls
+before it reads or writes anything.
+
+HDF5 lets a file point elsewhere: an external link makes `f["a"]` open another file,
+a dataset with external storage keeps its bytes in some other file (and a write
+through it writes *that* file), a virtual dataset maps other files' datasets, and a
+filter may name a plugin library that HDF5 loads from disk. None of that is written
+by warpsheet, so a file that uses any of it did not come from us and is refused
+(`check_plain_hdf5`). What is allowed: hard links, plain (contiguous, compact or
+chunked) datasets, and the filters in ALLOWED_FILTERS. See docs/security.md.
+"""
+
+from __future__ import annotations
+
+import h5py
+from h5py import h5d, h5l, h5z
+
+
+class RunFileError(ValueError):
+    """A run file that is missing, unreadable or not a warpsheet run."""
+
+
+# Filters HDF5 applies from its own code (no plugin library is loaded for them).
+ALLOWED_FILTERS = {h5z.FILTER_DEFLATE: "gzip", h5z.FILTER_SHUFFLE: "shuffle", h5z.FILTER_FLETCHER32: "fletcher32"}
+LINK_KINDS = {h5l.TYPE_SOFT: "a soft link", h5l.TYPE_EXTERNAL: "an external link"}
+
+
+def check_plain_hdf5(f: h5py.File, source: str, error: type[Exception] = RunFileError) -> None:
+    """Raise `error` naming the object if the open file `f` holds anything but plain data:
+    a soft, external or user-defined link, a virtual dataset, a dataset with external
+    storage, a filter other than gzip/shuffle/fletcher32, or an object reference."""
+    problems: list[str] = []
+
+    def link(name, info):
+        # H5Lvisit walks hard links only, so nothing here is followed; it only reports.
+        if info.type != h5l.TYPE_HARD:
+            problems.append(f"/{name.decode(errors='replace')} is {LINK_KINDS.get(info.type, 'a user-defined link')}")
+
+    f.id.links.visit(link, info=True)
+    if problems:
+        raise error(f"run file '{source}': refused, {problems[0]} (warpsheet files hold only data, "
+                    "never links to other objects or files)")
+
+    def item(name, obj):
+        _check_attrs(obj, f"/{name}", problems)
+        if isinstance(obj, h5py.Dataset):
+            problems.extend(_dataset_problems(obj, f"/{name}"))
+
+    _check_attrs(f, "/", problems)
+    if not problems:
+        f.visititems(item)  # hard links only (no external link is opened)
+    if problems:
+        raise error(f"run file '{source}': refused, {problems[0]} (warpsheet files hold only their own data)")
+
+
+def _dataset_problems(ds: h5py.Dataset, where: str) -> list[str]:
+    plist = ds.id.get_create_plist()
+    if plist.get_layout() == h5d.VIRTUAL or ds.is_virtual:
+        return [f"{where} is a virtual dataset (its data lives in other files)"]
+    if plist.get_external_count() > 0:
+        name = plist.get_external(0)[0]
+        return [f"{where} keeps its data in an external file ({name.decode(errors='replace')!r})"]
+    for i in range(plist.get_nfilters()):
+        code, _flags, _values, fname = plist.get_filter(i)
+        if code not in ALLOWED_FILTERS:
+            return [f"{where} uses HDF5 filter {code} ({fname.decode(errors='replace')!r}); "
+                    f"allowed: {', '.join(ALLOWED_FILTERS.values())}"]
+    if _is_reference(ds.dtype):
+        return [f"{where} holds object references"]
+    return []
+
+
+def _check_attrs(obj, where: str, problems: list[str]) -> None:
+    for name in obj.attrs:
+        if _is_reference(obj.attrs.get_id(name).dtype):
+            problems.append(f"attribute {name!r} of {where} holds object references")
+
+
+def _is_reference(dtype) -> bool:
+    if h5py.check_dtype(ref=dtype) is not None:
+        return True
+    if dtype.fields:
+        return any(_is_reference(dtype.fields[k][0]) for k in dtype.fields)
+    base = h5py.check_dtype(vlen=dtype)
+    return base is not None and base not in (str, bytes) and _is_reference(base)
+
+
+def open_checked(path, mode: str, source: str | None = None, error: type[Exception] = RunFileError) -> h5py.File:
+    """h5py.File(path, mode) that has passed `check_plain_hdf5` (closed again if not)."""
+    f = h5py.File(path, mode)
+    try:
+        check_plain_hdf5(f, str(path) if source is None else source, error)
+    except BaseException:
+        f.close()
+        raise
+    return f
