@@ -10,7 +10,7 @@ from pathlib import Path
 from warpsheet.cli.common import add_output_args, add_scene_args, load_scene, log
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io import checkpoint
-from warpsheet.io.runfile import check_writable
+from warpsheet.io.runfile import RunLock, check_writable
 from warpsheet.io.usd import COLOR_FIELDS, UsdWriter, check_usd_path
 
 
@@ -41,6 +41,7 @@ def cmd_run(args) -> int:
         out = Path(args.out) if args.out else default_out(args.scene)
         check_writable(out, args.overwrite)
         positions, ckpt = None, None
+    RunLock(out).acquire().release()  # another writer of this file: say so now, not after Warp loads
     # The main job (no scene file) also leaves a movie and a picture to look at.
     pictures = args.scene is None and not args.resume and not args.no_pictures
     usd = args.usd or (str(out.with_suffix(".usdc")) if pictures else None)
