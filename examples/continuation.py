@@ -34,7 +34,8 @@ from warpsheet.io.runfile import read_scene
 from warpsheet.core.observables import half_length
 from warpsheet.analysis.steady import SteadyProblem, compare_with_rk4, solve_steady, write_steady
 
-DOCS = Path(__file__).resolve().parents[1] / "docs" / "continuation"
+# Figures go under runs/ unless WARPSHEET_FIGURES names a folder (docs/continuation refreshes the docs).
+DOCS = Path(os.environ.get("WARPSHEET_FIGURES", Path(__file__).resolve().parents[1] / "runs" / "continuation"))
 C_S = 1e-5  # the hardening whose curve is S-shaped on the coarse mesh
 N = 8  # the mesh of the comparison: 145 nodes, 256 triangles
 RAMP_DT = 2.5e-3  # RK4 strain step of the ramps: steady states do not depend on it, and it is stable here

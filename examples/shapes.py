@@ -8,7 +8,7 @@ name the final shape with the classifier.
 
 Scenes whose `initial` is a run file (e.g. "stretched.h5") start from a run of
 the same directory: `stretched.toml` (a stiff sheet stretched at high Ca) runs
-first when another scene needs it. Snapshots go to docs/shapes/NAME.png.
+first when another scene needs it. Snapshots go to runs/shapes/NAME.png (--docs docs/shapes refreshes the docs).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--only", nargs="+", help="scene names (file stems in examples/shapes/)")
     p.add_argument("--out", default="runs/shapes", help="directory for run files and USD movies")
-    p.add_argument("--docs", default=str(HERE.parent / "docs" / "shapes"), help="directory for snapshot PNGs")
+    p.add_argument("--docs", default=str(HERE.parent / "runs" / "shapes"), help="directory for snapshot PNGs (docs/shapes to refresh the docs)")
     p.add_argument("--device", help="cpu, cuda or cuda:N (overrides the scenes)")
     args = p.parse_args(argv)
     out_dir, docs_dir = Path(args.out), Path(args.docs)

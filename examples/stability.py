@@ -290,7 +290,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("parts", nargs="*", default=["spectra", "seeded", "study", "compact", "stretched"],
                    help="spectra seeded study compact stretched (default: all)")
-    p.add_argument("--out", default="docs/stability", help="figures and tables")
+    p.add_argument("--out", default="runs/stability", help="figures and tables (docs/stability to refresh the docs)")
     p.add_argument("--work", default="runs/stability", help="cache of steady states, analyses and runs")
     p.add_argument("--device", default="cpu")
     args = p.parse_args()

@@ -51,7 +51,7 @@ def test_stokeslet_velocity_takes_the_engine_fast_path_and_matches_the_plain_ker
 
 
 def test_stability_and_continuation_entry_points(cpu):
-    scene = ws.Scene(ca=0.2, kb=1e-2, mesh=ws.MeshSpec(n=4), strain=40.0)
+    scene = ws.Scene(ca=0.2, kb=1e-2, mesh=ws.MeshSpec(n=4), strain=40.0, dt_max=5e-3)  # the stiff twin settles fast
     modes = ws.stability(scene, k=3, progress=False)
     assert len(modes.growth) == 3 and modes.n_unstable == 0  # a stiff-ish small disc stays flat
     branch = ws.continue_branch(ws.Scene(ca=0.1, mesh=ws.MeshSpec(n=4)), "ca", 0.1, 0.15, progress=False, stability=False)

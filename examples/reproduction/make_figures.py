@@ -471,7 +471,7 @@ FIGURES = {
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default="out/reproduction")
-    p.add_argument("--figures", default="docs/figures")
+    p.add_argument("--figures", default="runs/figures", help="where the figures go (docs/figures to refresh the docs)")
     p.add_argument("--only", nargs="*", choices=list(FIGURES), help="make only these figures")
     args = p.parse_args(argv)
     data, figs = Path(args.data), Path(args.figures)

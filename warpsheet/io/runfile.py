@@ -38,7 +38,7 @@ import numpy as np
 from warpsheet import __version__
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.atomic import atomic_update, stale_temporaries
-from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401
+from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401  (re-exported: callers catch them with the other run-file errors)
 from warpsheet.io.safety import RunFileError, check_plain_hdf5
 
 

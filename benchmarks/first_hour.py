@@ -1,0 +1,114 @@
+"""What a new user waits for: `warpsheet --help`, `--version`, `run --help`, a bad-input
+error, and the main job (`warpsheet run --out run.h5`, the embedded default) with a warm
+and with a cold Warp kernel cache. Each is timed idle and again while a second process
+keeps one core busy (the machine is 2-core and shared), and the table says which.
+
+    python benchmarks/first_hour.py                 # everything, about 5 minutes on 2 cores
+    python benchmarks/first_hour.py --skip cold     # no cold-cache run (the slow part)
+    python benchmarks/first_hour.py --json first_hour.json
+
+Commands run as subprocesses of this interpreter (`python -m warpsheet`), in a scratch
+directory; wall times are medians of --repeats runs (main job: one run each). The main
+job's own closing line gives its run time without compilation; it is reported beside.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def burn(stop) -> None:
+    """Keep one core busy until `stop` is set (the 'second process' of a shared machine)."""
+    x = 0
+    while not stop.is_set():
+        for _ in range(100_000):
+            x += 1
+
+
+def timed(argv: list[str], cwd: Path, env: dict) -> tuple[float, subprocess.CompletedProcess]:
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "warpsheet", *argv], cwd=cwd, env=env, capture_output=True, text=True)
+    return time.perf_counter() - t0, done
+
+
+def main_job(cwd: Path, env: dict) -> dict:
+    for f in cwd.glob("run.*"):
+        f.unlink()
+    wall, done = timed(["run", "--out", "run.h5", "--quiet"], cwd, env)
+    if done.returncode != 0:
+        raise RuntimeError(f"main job failed ({done.returncode}): {done.stderr[-2000:]}")
+    err = done.stderr
+    run = re.search(r"in ([\d.]+) s \(([\d.]+) ms/step", err)
+    kernels = re.search(r"kernels ready in ([\d.]+) s", err)
+    shape = re.search(r"shape of the last frame: (.*)", err)
+    stop = re.search(r"done: (.*?) at strain ([\d.]+) after (\d+) steps", err)
+    return dict(wall_seconds=wall, run_seconds=float(run.group(1)), ms_per_step=float(run.group(2)),
+                kernel_seconds=float(kernels.group(1)), stop=stop.group(1), strain=float(stop.group(2)),
+                steps=int(stop.group(3)), shape=shape.group(1) if shape else "?")
+
+
+def measure(label: str, skip: set, repeats: int, cache: Path, work: Path) -> list[dict]:
+    env = {**os.environ, "WARP_CACHE_PATH": str(cache), "PYTHONUNBUFFERED": "1"}
+    rows = []
+    for name, argv in (("--help", ["--help"]), ("--version", ["--version"]), ("run --help", ["run", "--help"]),
+                       ("bad input", ["run", "--set", "ca=-1", "--out", "bad.h5"])):
+        times = [timed(argv, work, env)[0] for _ in range(repeats)]
+        rows.append(dict(load=label, what=name, wall_seconds=statistics.median(times)))
+        print(f"{label:>9}  {name:<12} {rows[-1]['wall_seconds']:.2f} s", flush=True)
+    if "cold" not in skip:
+        cold = Path(tempfile.mkdtemp(prefix="warp-cold-"))
+        row = main_job(work, {**env, "WARP_CACHE_PATH": str(cold)})
+        rows.append(dict(load=label, what="main job, cold cache", **row))
+        print(f"{label:>9}  main job, cold cache: {row}", flush=True)
+    if "warm" not in skip:
+        main_job(work, env)  # fills the cache if it was empty
+        row = main_job(work, env)
+        rows.append(dict(load=label, what="main job, warm cache", **row))
+        print(f"{label:>9}  main job, warm cache: {row}", flush=True)
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--skip", default="", help="comma-separated: cold, warm, loaded")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    skip = set(filter(None, args.skip.split(",")))
+    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
+               platform.processor())
+    import warp  # noqa: F401  (only for its version in the report)
+
+    info = dict(date=time.strftime("%Y-%m-%dT%H:%M:%S"), cpu=cpu, cores=os.cpu_count(), load=os.getloadavg(),
+                python=platform.python_version(), warp=warp.__version__, command=" ".join(sys.argv))
+    print(info, flush=True)
+    work = Path(tempfile.mkdtemp(prefix="first-hour-"))
+    cache = Path(tempfile.mkdtemp(prefix="warp-cache-"))
+    rows = measure("idle", skip, args.repeats, cache, work)
+    if "loaded" not in skip:
+        stop = multiprocessing.Event()
+        hog = multiprocessing.Process(target=burn, args=(stop,), daemon=True)
+        hog.start()
+        try:
+            rows += measure("1 busy", skip, args.repeats, cache, work)
+        finally:
+            stop.set()
+            hog.join()
+    if args.json:
+        Path(args.json).write_text(json.dumps({"meta": info, "results": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
