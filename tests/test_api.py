@@ -57,3 +57,13 @@ def test_stability_and_continuation_entry_points(cpu):
     branch = ws.continue_branch(ws.Scene(ca=0.1, mesh=ws.MeshSpec(n=4)), "ca", 0.1, 0.15, progress=False, stability=False)
     assert branch.params[0] == pytest.approx(0.1) and branch.params.max() >= 0.15 - 1e-9
     assert np.all(np.diff(branch.measures) > 0)  # the compact branch lengthens with Ca
+
+
+def test_help_and_bad_input_answer_before_warp_scipy_or_matplotlib_load(tmp_path):
+    """The command line parses and validates before the engine loads (README: instant commands)."""
+    code = ("import sys; from warpsheet.cli import build_parser, main; build_parser(); "
+            f"rc = main(['run', '--set', 'ca=-1', '--out', {str(tmp_path / 'x.h5')!r}]); assert rc == 2, rc; "
+            "heavy = {'warp', 'scipy', 'matplotlib'} & set(sys.modules); assert not heavy, heavy")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "scene.ca = -1" in done.stderr and not (tmp_path / "x.h5").exists()

@@ -24,6 +24,7 @@ from warpsheet.core.device import check_device, default_cpu_threads
 from warpsheet.core.model import Model
 from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_length
 from warpsheet.core.scene import MeshSpec, Scene, SceneError
+from warpsheet.core.snapshot import DRIVER_COUNTERS
 
 # Rough device-memory need per node of one sheet (positions, forces, 4 RK stages, ...)
 BYTES_PER_NODE = 16 * 3 * 8
@@ -34,8 +35,6 @@ RUNAWAY_EDGE_STRAIN_PER_STEP = 0.5
 UNRESOLVED_STEP_GAP = 1e-3
 
 
-# The run loop's counters that travel with a snapshot (read back by name, as floats).
-DRIVER_COUNTERS = ("last_step", "step_min", "step_max")
 
 
 class BlowUp(RuntimeError):

@@ -44,9 +44,8 @@ import warnings
 import h5py
 import numpy as np
 
-from warpsheet.core.engine import DRIVER_COUNTERS
-from warpsheet.core.integrators import INTEGRATORS
-from warpsheet.core.scene import Scene, SceneError
+from warpsheet.core.scene import INTEGRATORS, Scene, SceneError
+from warpsheet.core.snapshot import DRIVER_COUNTERS
 from warpsheet.io.runfile import open_run
 
 GROUP = "checkpoint"
