@@ -201,3 +201,10 @@ def test_bad_outputs_are_refused(run, tmp_path):
     assert cli.main(["export", str(tmp_path / "missing.h5"), "--usd", str(tmp_path / "x.usda")]) == 2
     assert cli.main(["export", str(h5), "--usd", str(tmp_path / "cli.usda"), "--every", "3", "--quiet"]) == 0
     assert (tmp_path / "cli.usda").is_file()
+
+
+def test_the_command_lines_colour_choices_are_the_writers():
+    from warpsheet.cli.common import COLOR_CHOICES
+    from warpsheet.io.usd import COLOR_FIELDS
+
+    assert COLOR_CHOICES == COLOR_FIELDS

@@ -137,8 +137,7 @@ class Simulation(Engine):
         window = max(1, round(scene.steady_window / frame_strain))
         steady = SteadyState(scene.steady_tol, window)
         stop = "strain"
-        self.log("loading kernels (a first run on this machine compiles them: up to a minute) ...")
-        seconds = self.load_kernels()
+        seconds = self.setup_seconds + self.load_kernels()
         self.log(f"kernels ready in {seconds:.1f} s" + (" (compiled now; cached for later runs)" if seconds > COMPILED_AFTER else "")
                  + "; the run's time and ms/step below leave this out")
         t0 = time.perf_counter() - (ckpt.wall_time if ckpt is not None else 0.0)

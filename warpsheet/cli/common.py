@@ -9,14 +9,14 @@ import sys
 
 from warpsheet.core.mesh import MeshError
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
-from warpsheet.io.checkpoint import CheckpointError
-from warpsheet.io.runfile import RunFileError
+from warpsheet.io.errors import CheckpointError, RunFileError
 
 # The main job: a flexible neo-Hookean sheet in uniaxial extension that folds into a taco
-# and settles there (the steady test stops it near strain 76), on a coarse disc (n = 8,
-# 145 nodes) with the adaptive Dormand-Prince integrator (about 2000 steps), so that it
-# ends in well under a minute on 2 CPU cores. The perturbation (1e-2 a, seed 1) is large
-# enough that the fold grows within the run and mirror-symmetric (docs/shapes.md).
+# and settles there, on a coarse disc (n = 8, 145 nodes) with the adaptive Dormand-Prince
+# integrator (about 1650 steps, set by stability, not by rtol), so that it ends in under
+# 30 s on 2 idle CPU cores. The perturbation (1e-2 a, seed 1) is large enough that the fold
+# grows within the run, mirror-symmetric. steady_tol = 3e-4 stops it at strain 66.5 with
+# l = 1.58075; the default 1e-4 runs on to strain 76 for l = 1.58064 (7e-5 apart).
 DEFAULT_SCENE = """\
 ca = 0.3
 kb = 1e-3
@@ -28,10 +28,14 @@ rtol = 1e-5
 perturb = 1e-2
 seed = 1
 output_every = 0.5
+steady_tol = 3e-4
 
 [mesh]
 n = 8
 """
+
+# USD colour fields (= warpsheet.io.usd.COLOR_FIELDS, which loads h5py; tests/test_usd.py checks they agree).
+COLOR_CHOICES = ("displacement", "energy", "speed")
 
 BAD_INPUT = (SceneError, MeshError, RunFileError, CheckpointError)
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from warpsheet.cli.common import add_output_args, add_scene_args, load_scene, log
-from warpsheet.io.runfile import check_writable
 
 
 def _common(p) -> None:
@@ -55,6 +54,7 @@ def _scene(args):
 
 
 def cmd_steady(args) -> int:
+    from warpsheet.io.runfile import check_writable  # h5py: only once the command runs
     from warpsheet.analysis.steady import SteadyProblem, compare_with_rk4, solve_steady, write_steady
 
     scene = _scene(args)
@@ -82,6 +82,7 @@ def cmd_steady(args) -> int:
 
 
 def cmd_continue(args) -> int:
+    from warpsheet.io.runfile import check_writable  # h5py: only once the command runs
     from warpsheet.analysis.continuation import check_sheet_request, plot_branch, save_branch, trace_sheet
     from warpsheet.study.overlays import load_overlay
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from warpsheet.cli.common import add_output_args
+from warpsheet.cli.common import COLOR_CHOICES, add_output_args
 
 
 def _default_out(run: str, tag: str, suffix: str) -> Path:
@@ -59,13 +59,11 @@ def cmd_movie(args) -> int:
 
 
 def register(subparsers) -> None:
-    from warpsheet.io.usd import COLOR_FIELDS
-
     p = subparsers.add_parser("export", help="write a run file's trajectory as a USD movie")
     p.add_argument("run", help="run file (HDF5)")
     p.add_argument("--usd", required=True, metavar="OUT.usd[a|c|z]", help="USD file to write (format by extension)")
     p.add_argument("--every", type=int, default=1, metavar="K", help="keep every K-th saved frame (default 1)")
-    p.add_argument("--color", choices=COLOR_FIELDS, default=None, help="per-vertex displayColor from this field")
+    p.add_argument("--color", choices=COLOR_CHOICES, default=None, help="per-vertex displayColor from this field")
     p.add_argument("--fps", type=float, default=24.0, help="time codes per second (default 24)")
     p.add_argument("--meters-per-unit", type=float, default=1.0, help="stage metersPerUnit (1 unit = disc radius)")
     add_output_args(p)

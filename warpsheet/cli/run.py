@@ -7,11 +7,8 @@ import signal
 import threading
 from pathlib import Path
 
-from warpsheet.cli.common import add_output_args, add_scene_args, load_scene, log
+from warpsheet.cli.common import COLOR_CHOICES, add_output_args, add_scene_args, load_scene, log
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
-from warpsheet.io import checkpoint
-from warpsheet.io.runfile import RunLock, check_writable
-from warpsheet.io.usd import COLOR_FIELDS, UsdWriter, check_usd_path
 
 
 STOPPED = {
@@ -27,6 +24,8 @@ def default_out(scene_path: str | None) -> Path:
 
 
 def cmd_run(args) -> int:
+    from warpsheet.io.runfile import RunLock, check_writable  # h5py: only once the command runs
+    from warpsheet.io.usd import UsdWriter, check_usd_path
     if args.show_scene:
         print(load_scene(args.scene, args.set, args.device).to_toml(), end="")
         return 0
@@ -87,6 +86,8 @@ def cmd_run(args) -> int:
 def resume_target(args):
     """(scene, run file, checkpoint) to continue `--resume RUN.h5`, or None when it already finished.
     A scene file, --set or --device may only repeat what the run file stores."""
+    from warpsheet.io import checkpoint  # h5py: only once the command runs
+
     out = Path(args.resume)
     if args.out and Path(args.out).resolve() != out.resolve():
         raise SceneError(f"--out {args.out}: a resume continues its own run file ({out}); leave --out out")
@@ -139,7 +140,7 @@ def register(subparsers) -> None:
     run.add_argument("--threads", type=int, default=None, help="CPU threads for the Stokeslet sum (default: all cores)")
     add_output_args(run)
     run.add_argument("--usd", metavar="RUN.usd[a|c|z]", help="also write a USD movie while the run goes")
-    run.add_argument("--usd-color", choices=COLOR_FIELDS, default=None,
+    run.add_argument("--usd-color", choices=COLOR_CHOICES, default=None,
                      help="per-vertex displayColor of the USD movie")
     run.set_defaults(func=cmd_run)
 

@@ -12,8 +12,6 @@ from pathlib import Path
 
 from warpsheet.cli.common import add_device_arg, add_output_args, log
 from warpsheet.core.scene import Scene, SceneError
-from warpsheet.io.runfile import check_writable
-from warpsheet.io.usd import check_usd_path
 
 
 def register(subparsers) -> None:
@@ -45,6 +43,8 @@ def register(subparsers) -> None:
 
 def cmd_stability(args) -> int:
     from warpsheet.analysis import stability  # loads Warp and SciPy: only when the command runs
+    from warpsheet.io.runfile import check_writable
+    from warpsheet.io.usd import check_usd_path
 
     source = Path(args.input)
     if source.suffix not in (".h5", ".toml"):

@@ -81,11 +81,15 @@ class Engine:
         self.mesh = mesh if mesh is not None else build_mesh(scene.mesh)
         self._check_memory()
         threads = default_cpu_threads() if cpu_threads is None else cpu_threads
+        # The starting state before the kernels: a bad initial file is refused without compiling anything.
+        x0 = self.initial_positions() if positions is None else np.asarray(positions, dtype=np.float64)
+        self.log("loading kernels (a first run on this machine compiles them: up to a minute) ...")
+        start = time.perf_counter()
         self.model = Model([scene], self.mesh, self.device, cpu_threads=threads)
         self.dt = scene.step_size(self.mesh.l_min)
 
         self.integrator = integrators.make(scene.integrator, self.model, self.dt, rtol=scene.rtol, atol=scene.atol)
-        x0 = self.initial_positions() if positions is None else np.asarray(positions, dtype=np.float64)
+        self.setup_seconds = time.perf_counter() - start  # building the model loads (compiles) its kernels
         self.x = wp.array(x0, dtype=self.model.types.vec3, device=self.model.device)
         self.steps = 0
         self.strain = 0.0  # accumulated from the steps taken (adaptive steps vary)

@@ -46,16 +46,13 @@ import numpy as np
 
 from warpsheet.core.scene import INTEGRATORS, Scene, SceneError
 from warpsheet.core.snapshot import DRIVER_COUNTERS
+from warpsheet.io.errors import CheckpointError  # noqa: F401  (raised here; importable from here)
 from warpsheet.io.runfile import open_run
 
 GROUP = "checkpoint"
 RNG_NOTE = "none used after the start (initial perturbations come from scene.seed)"
 # Scene fields that may differ on a resume: they change how often state is saved, not the trajectory.
 RESUME_MAY_CHANGE = ("checkpoint_every", "checkpoint_seconds")
-
-
-class CheckpointError(ValueError):
-    """A run file whose checkpoint is missing, unreadable or does not fit the run."""
 
 
 class UnverifiedCheckpointWarning(UserWarning):

@@ -23,11 +23,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-from warpsheet.io.safety import RunFileError
-
-
-class RunFileLocked(RunFileError):
-    """Another process is writing this run file."""
+from warpsheet.io.errors import RunFileError, RunFileLocked
 
 
 def lock_directory() -> Path:

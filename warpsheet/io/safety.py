@@ -15,9 +15,7 @@ from __future__ import annotations
 import h5py
 from h5py import h5d, h5l, h5z
 
-
-class RunFileError(ValueError):
-    """A run file that is missing, unreadable or not a warpsheet run."""
+from warpsheet.io.errors import RunFileError
 
 
 # Filters HDF5 applies from its own code (no plugin library is loaded for them).
