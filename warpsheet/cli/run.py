@@ -24,8 +24,6 @@ def default_out(scene_path: str | None) -> Path:
 
 
 def cmd_run(args) -> int:
-    from warpsheet.io.runfile import RunLock, check_writable  # h5py: only once the command runs
-    from warpsheet.io.usd import UsdWriter, check_usd_path
     if args.show_scene:
         print(load_scene(args.scene, args.set, args.device).to_toml(), end="")
         return 0
@@ -36,7 +34,11 @@ def cmd_run(args) -> int:
         scene, out, ckpt = target
         positions = ckpt.positions
     else:
-        scene = load_scene(args.scene, args.set, args.device)
+        scene = load_scene(args.scene, args.set, args.device)  # a bad scene is refused before h5py loads
+    from warpsheet.io.runfile import RunLock, check_writable  # h5py: only once the scene is good
+    from warpsheet.io.usd import UsdWriter, check_usd_path
+
+    if not args.resume:
         out = Path(args.out) if args.out else default_out(args.scene)
         check_writable(out, args.overwrite)
         positions, ckpt = None, None
