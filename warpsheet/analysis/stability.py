@@ -44,7 +44,7 @@ from warpsheet.core.engine import build_mesh
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io.modes import MODE_FILE_KIND, real_shape
 from warpsheet.io.runfile import check_writable, read_frame, read_scene
-from warpsheet.io.safety import check_plain_hdf5
+from warpsheet.io.safety import open_plain
 from warpsheet.io.usd import UsdWriter
 from warpsheet.runner import Simulation
 
@@ -433,12 +433,7 @@ class StabilityResult:
     def load(cls, path) -> "StabilityResult":
         """Read back a file written by `save`."""
         path = Path(path)
-        try:
-            f = h5py.File(path, "r")
-        except OSError as exc:
-            raise SceneError(f"stability file '{path}': not a readable HDF5 file ({exc})") from None
-        with f:
-            check_plain_hdf5(f, str(path), SceneError)  # before anything is read
+        with open_plain(path, f"stability file '{path}'", SceneError) as f:  # plain data before anything is read
             if f.attrs.get("kind") != MODE_FILE_KIND:
                 raise SceneError(f"stability file '{path}': not written by `warpsheet stability`")
             a, g, st = f.attrs, f["steady"].attrs, f["stability"]

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from warpsheet.core.scene import SceneError
-from warpsheet.io.safety import check_plain_hdf5
+from warpsheet.io.safety import open_plain
 
 MODE_FILE_KIND = "warpsheet stability"
 
@@ -29,14 +28,7 @@ def seeded_state(path, k: int, amplitude: float, n_nodes: int, field: str = "ini
     """Steady state of a stability file plus its mode k, scaled to a largest out-of-plane displacement `amplitude`."""
     path = Path(path)
     where = f"scene.{field} = 'mode:{path}#{k}'"
-    if not path.is_file():
-        raise SceneError(f"{where}: no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise SceneError(f"{where}: not a readable HDF5 file ({exc})") from None
-    with f:
-        check_plain_hdf5(f, str(path), SceneError)  # before anything is read
+    with open_plain(path, where, SceneError) as f:  # checked as plain data before anything is read
         if f.attrs.get("kind") != MODE_FILE_KIND or "stability/modes" not in f:
             raise SceneError(f"{where}: not a file written by `warpsheet stability`")
         modes = f["stability/modes"]

@@ -39,7 +39,7 @@ from warpsheet import __version__
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.atomic import atomic_update, stale_temporaries
 from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401  (re-exported: callers catch them with the other run-file errors)
-from warpsheet.io.safety import RunFileError, check_plain_hdf5
+from warpsheet.io.safety import RunFileError, open_plain
 
 
 def mesh_digest(vertices, triangles) -> str:
@@ -219,18 +219,7 @@ def check_writable(path: Path, overwrite: bool) -> None:
 
 def open_run(path) -> h5py.File:
     """Open a run file for reading, with a clear error for missing or corrupt files."""
-    path = Path(path)
-    if not path.is_file():
-        raise RunFileError(f"run file '{path}': no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise RunFileError(f"run file '{path}': not a readable HDF5 file ({exc})") from None
-    try:
-        check_plain_hdf5(f, str(path))  # before anything is read: no links, external storage, plugins
-    except BaseException:
-        f.close()
-        raise
+    f = open_plain(path, f"run file '{path}'")  # no links, external storage or plugins: checked before any read
     if "scene" not in f.attrs or "trajectory/positions" not in f:
         f.close()
         raise RunFileError(f"run file '{path}': not a warpsheet run (no scene or trajectory)")

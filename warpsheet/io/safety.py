@@ -12,6 +12,8 @@ chunked) datasets, and the filters in ALLOWED_FILTERS. See docs/security.md.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import h5py
 from h5py import h5d, h5l, h5z
 
@@ -81,6 +83,17 @@ def _is_reference(dtype) -> bool:
         return any(_is_reference(dtype.fields[k][0]) for k in dtype.fields)
     base = h5py.check_dtype(vlen=dtype)
     return base is not None and base not in (str, bytes) and _is_reference(base)
+
+
+def open_plain(path, where: str, error: type[Exception] = RunFileError) -> h5py.File:
+    """An existing HDF5 file opened for reading and checked as plain data; `where` ("run file
+    'x'", "scene.initial = ...") starts the messages for a missing or unreadable file."""
+    if not Path(path).is_file():
+        raise error(f"{where}: no such file")
+    try:
+        return open_checked(path, "r", error=error)
+    except OSError as exc:
+        raise error(f"{where}: not a readable HDF5 file ({exc})") from None
 
 
 def open_checked(path, mode: str, source: str | None = None, error: type[Exception] = RunFileError) -> h5py.File:

@@ -10,7 +10,7 @@ import numpy as np
 
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.runfile import RunFileError
-from warpsheet.io.safety import check_plain_hdf5
+from warpsheet.io.safety import open_plain
 from warpsheet.study.ramp import load_manifest
 
 
@@ -24,12 +24,7 @@ def load_overlay(path, name: str) -> dict:
         return _ramp_overlay(path)
     if not path.is_file():
         raise SceneError(f"--overlay '{path}': no such file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise RunFileError(f"--overlay '{path}': not a readable HDF5 file ({exc})") from None
-    with f:
-        check_plain_hdf5(f, str(path))  # before anything is read
+    with open_plain(path, f"--overlay '{path}'") as f:  # checked as plain data before anything is read
         if "scene" in f.attrs and "observables/half_length" in f and "branch" not in f:
             scene = Scene.from_dict(Scene.parse_toml_text(f.attrs["scene"], str(path)))
             hl = f["observables/half_length"][-1]
