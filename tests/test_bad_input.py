@@ -17,23 +17,11 @@ import pytest
 import warpsheet as ws
 import warpsheet.core.engine
 from warpsheet import cli
+from run_observers import StopAfter
 
 
 class Killed(BaseException):
     pass
-
-
-class StopAfter:
-    def __init__(self, frames):
-        self.frames, self.seen = frames, 0
-
-    def append(self, obs):
-        self.seen += 1
-        if self.seen == self.frames:
-            raise Killed
-
-    def finish(self, *args, **kwargs):
-        pass
 
 
 RESUMABLE_SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.02, output_every=0.005, steady_tol=0.0,
@@ -45,7 +33,7 @@ def stopped_run(tmp_path_factory) -> Path:
     """A run file of a run that was killed mid-way (status running, with a checkpoint)."""
     path = tmp_path_factory.mktemp("stopped") / "stopped.h5"
     with pytest.raises(Killed):
-        ws.Simulation(RESUMABLE_SCENE).run(out=path, progress=False, observers=[StopAfter(3)])
+        ws.Simulation(RESUMABLE_SCENE).run(out=path, progress=False, observers=[StopAfter(3, Killed)])
     return path
 
 

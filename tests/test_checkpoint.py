@@ -18,6 +18,7 @@ import pytest
 import warpsheet as ws
 from warpsheet.core.scene import SceneError
 from warpsheet.io import atomic, checkpoint
+from run_observers import StopAfter
 
 # A flexible sheet (bending and repulsion active, random perturbation from the seed) on a
 # tiny disc: 600 steps, a frame every 100 steps, checkpoints every 25 steps, so most
@@ -30,21 +31,6 @@ DATASETS = ("trajectory/strain", "trajectory/positions", "observables/strain", "
 
 class Killed(BaseException):
     """Stands in for SIGKILL in-process: nothing in the run loop handles it, so no commit follows."""
-
-
-class StopAfter:
-    """An observer that raises `error` when the run saves frame number `frames` (counting from 1)."""
-
-    def __init__(self, frames: int, error: type[BaseException]):
-        self.frames, self.error, self.seen = frames, error, 0
-
-    def append(self, obs):
-        self.seen += 1
-        if self.seen == self.frames:
-            raise self.error()
-
-    def finish(self, *args, **kwargs):
-        pass
 
 
 def arrays(path) -> dict[str, np.ndarray]:

@@ -26,24 +26,10 @@ from warpsheet.io.lock import RunFileLocked, RunLock
 from warpsheet.io.modes import MODE_FILE_KIND, seeded_state
 from warpsheet.io.runfile import RunFileError, load_run, read_frame, read_scene
 from warpsheet.study.ramp import RampSpec
+from run_observers import StopAfter
 
 SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.1, output_every=0.02, steady_tol=0.0, seed=1,
                  checkpoint_every=10, checkpoint_seconds=0.0, mesh=ws.MeshSpec(n=4))
-
-
-class StopAfter:
-    """An observer that raises `error` at saved frame `frames` (counting from 1)."""
-
-    def __init__(self, frames, error):
-        self.frames, self.error, self.seen = frames, error, 0
-
-    def append(self, obs):
-        self.seen += 1
-        if self.seen == self.frames:
-            raise self.error()
-
-    def finish(self, *args, **kwargs):
-        pass
 
 
 def interrupted_run(path, scene=SCENE, frames=3):
