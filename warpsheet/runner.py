@@ -61,7 +61,7 @@ def initial_positions(scene: Scene, mesh: SheetMesh) -> np.ndarray:
     return perturbed(scene, x)
 
 
-# Loading kernels that Warp has cached takes well under a second; longer means they were compiled.
+# Where the cache cannot be inspected (CUDA): loading cached kernels takes well under a second.
 COMPILED_AFTER = 1.0
 
 
@@ -138,7 +138,8 @@ class Simulation(Engine):
         steady = SteadyState(scene.steady_tol, window)
         stop = "strain"
         seconds = self.setup_seconds + self.load_kernels()
-        self.log(f"kernels ready in {seconds:.1f} s" + (" (compiled now; cached for later runs)" if seconds > COMPILED_AFTER else "")
+        compiled = self.compiled_modules if self.compiled_modules is not None else seconds > COMPILED_AFTER
+        self.log(f"kernels ready in {seconds:.1f} s" + (" (compiled now; cached for later runs)" if compiled else "")
                  + "; the run's time and ms/step below leave this out")
         t0 = time.perf_counter() - (ckpt.wall_time if ckpt is not None else 0.0)
         obs = self.observe()

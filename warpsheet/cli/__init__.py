@@ -13,10 +13,10 @@ import argparse
 import sys
 
 from warpsheet import __version__
-from warpsheet.cli import continuation, pictures, run, stability, study
+from warpsheet.cli import continuation, pictures, run, stability, study, warmup
 from warpsheet.cli.common import BAD_INPUT
 
-COMMAND_GROUPS = (run, stability, pictures, study, continuation)
+COMMAND_GROUPS = (run, stability, pictures, study, continuation, warmup)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,7 +18,7 @@ import numpy as np
 import psutil
 import warp as wp
 
-from warpsheet.core import integrators
+from warpsheet.core import integrators, kernel_loading
 from warpsheet.core import mesh as meshes
 from warpsheet.core.device import check_device, default_cpu_threads
 from warpsheet.core.model import Model
@@ -83,13 +83,22 @@ class Engine:
         threads = default_cpu_threads() if cpu_threads is None else cpu_threads
         # The starting state before the kernels: a bad initial file is refused without compiling anything.
         x0 = self.initial_positions() if positions is None else np.asarray(positions, dtype=np.float64)
-        self.log("loading kernels (a first run on this machine compiles them: up to a minute) ...")
         start = time.perf_counter()
-        self.model = Model([scene], self.mesh, self.device, cpu_threads=threads)
+        self.model = Model([scene], self.mesh, self.device, cpu_threads=threads, load=False)
         self.dt = scene.step_size(self.mesh.l_min)
-
         self.integrator = integrators.make(scene.integrator, self.model, self.dt, rtol=scene.rtol, atol=scene.atol)
-        self.setup_seconds = time.perf_counter() - start  # building the model loads (compiles) its kernels
+        # Every module a step launches, compiled in one parallel batch (only the scene's terms).
+        modules = kernel_loading.modules_of(self.model.kernels() + self.integrator.kernels_used())
+        to_compile = kernel_loading.uncached(modules, self.device)
+        self.compiled_modules = len(to_compile) if to_compile is not None else None
+        if to_compile is None:  # CUDA: Warp compiles what its cache lacks
+            self.log(f"loading {len(modules)} kernel modules (a first run compiles them; cached in "
+                     f"{kernel_loading.cache_dir()}) ...")
+        elif to_compile:
+            self.log(f"compiling {len(to_compile)} of {len(modules)} kernel modules (first run on this machine only, "
+                     f"about a minute on 2 cores; then cached in {kernel_loading.cache_dir()}) ...")
+        kernel_loading.load(modules, self.device)
+        self.setup_seconds = time.perf_counter() - start  # mostly the compile, on a first run
         self.x = wp.array(x0, dtype=self.model.types.vec3, device=self.model.device)
         self.steps = 0
         self.strain = 0.0  # accumulated from the steps taken (adaptive steps vary)

@@ -21,6 +21,7 @@ import scipy.integrate
 import warp as wp
 
 from kernels import integrate
+from warpsheet.core.launches import Launcher
 
 
 class RK4:
@@ -32,6 +33,7 @@ class RK4:
     def __init__(self, model, dt: float):
         self.model = model
         self.kernels = integrate.build(model.scalar)
+        self.launch = Launcher(model.device)  # the step's launches repeat: packed once, replayed after
         n = model.n_sheets * model.n_nodes
         vec3, dev = model.types.vec3, model.device
         self.x_stage = wp.zeros(n, dtype=vec3, device=dev)
@@ -41,21 +43,26 @@ class RK4:
         self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
         self.dt = dt
 
+    def kernels_used(self) -> list:
+        """The kernels a step launches besides the model's."""
+        k = self.kernels
+        return [k.stage, k.rk4_combine, k.centroid, k.subtract_centroid]
+
     def step(self, x: wp.array) -> float:
         """Advance x in place by one step; returns the strain advanced."""
-        m, kern, dev = self.model, self.kernels, self.model.device
+        m, kern = self.model, self.kernels
         dims = (m.n_sheets, m.n_nodes)
         xs, f, (k1, k2, k3, k4) = self.x_stage, self.f, self.k
         s = m.scalar
         m.velocity(x, f, k1)
-        wp.launch(kern.stage, dim=dims, inputs=[x, k1, s(0.5), self.dt_device, m.rate, m.n_nodes, xs], device=dev)
+        self.launch(kern.stage, dims, [x, k1, s(0.5), self.dt_device, m.rate, m.n_nodes, xs])
         m.velocity(xs, f, k2)
-        wp.launch(kern.stage, dim=dims, inputs=[x, k2, s(0.5), self.dt_device, m.rate, m.n_nodes, xs], device=dev)
+        self.launch(kern.stage, dims, [x, k2, s(0.5), self.dt_device, m.rate, m.n_nodes, xs])
         m.velocity(xs, f, k3)
-        wp.launch(kern.stage, dim=dims, inputs=[x, k3, s(1.0), self.dt_device, m.rate, m.n_nodes, xs], device=dev)
+        self.launch(kern.stage, dims, [x, k3, s(1.0), self.dt_device, m.rate, m.n_nodes, xs])
         m.velocity(xs, f, k4)
-        wp.launch(kern.rk4_combine, dim=dims, inputs=[k1, k2, k3, k4, self.dt_device, m.rate, m.n_nodes, x], device=dev)
-        recentre(m, kern, x, self.centre)
+        self.launch(kern.rk4_combine, dims, [k1, k2, k3, k4, self.dt_device, m.rate, m.n_nodes, x])
+        recentre(m, kern, x, self.centre, self.launch)
         return self.dt
 
     def state(self) -> dict:
@@ -94,10 +101,10 @@ class GraphStep:
         return self.integrator.dt
 
 
-def recentre(model, kern, x: wp.array, centre: wp.array) -> None:
-    """Move each sheet's centroid to the origin (the frame follows the sheet)."""
-    wp.launch(kern.centroid, dim=model.n_sheets, inputs=[x, model.n_nodes, centre], device=model.device)
-    wp.launch(kern.subtract_centroid, dim=(model.n_sheets, model.n_nodes), inputs=[x, centre, model.n_nodes], device=model.device)
+def recentre(model, kern, x: wp.array, centre: wp.array, launch) -> None:
+    """Move each sheet's centroid to the origin (the frame follows the sheet); `launch` a `Launcher`."""
+    launch(kern.centroid, model.n_sheets, [x, model.n_nodes, centre])
+    launch(kern.subtract_centroid, (model.n_sheets, model.n_nodes), [x, centre, model.n_nodes])
 
 
 class StepSizeError(RuntimeError):
@@ -123,6 +130,7 @@ class EmbeddedRK:
     def __init__(self, model, dt: float, rtol: float = 1e-6, atol: float = 1e-8):
         self.model = model
         self.kernels = integrate.build(model.scalar)
+        self.launch = Launcher(model.device)  # the step's launches repeat: packed once, replayed after
         dev, vec3 = model.device, model.types.vec3
         n = model.n_sheets * model.n_nodes
         tab = self.tableau
@@ -142,6 +150,8 @@ class EmbeddedRK:
         self.sum_sq = wp.zeros(model.n_sheets, dtype=model.scalar, device=dev)
         self.changed = wp.zeros(1, dtype=wp.int32, device=dev)
         self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
+        # On the CPU the step size is written through a NumPy view (assign() costs ~50 us a call).
+        self._dt_host = self.dt_device.numpy() if self.dt_device.device.is_cpu else None
         # Below ~100 eps the error estimate is round-off; tighter tolerances only shrink the step.
         eps = float(np.finfo(np.float32 if model.scalar == wp.float32 else np.float64).eps)
         self.rtol = max(float(rtol), 100.0 * eps)
@@ -155,9 +165,14 @@ class EmbeddedRK:
         self.rejected = 0
         self._fsal = False  # stages[0] holds v(x) for the state in x_new
 
+    def kernels_used(self) -> list:
+        """The kernels a step launches besides the model's."""
+        k = self.kernels
+        return [k.rk_combine_stages, k.rk_error_norm, k.centroid, k.subtract_centroid, k.shift_velocity, k.count_changed]
+
     def step(self, x: wp.array, max_step: float | None = None) -> float:
         """Advance x in place by one accepted step of at most `max_step`; returns the strain advanced."""
-        m, kern, dev = self.model, self.kernels, self.model.device
+        m, kern = self.model, self.kernels
         dims = (m.n_sheets, m.n_nodes)
         ns = self.n_stages
         k = [self.stages[j] for j in range(ns + 1)]
@@ -170,18 +185,21 @@ class EmbeddedRK:
         clipped = h < self.dt
         rejected_here = False
         for _ in range(self.MAX_REJECTIONS):
-            self.dt_device.assign([h])
+            if self._dt_host is not None:
+                self._dt_host[0] = h
+            else:
+                self.dt_device.assign([h])
             for s in range(1, ns):
-                wp.launch(kern.rk_combine_stages, dim=dims,
-                          inputs=[x, self.stages, self.coeffs, s - 1, s, self.dt_device, m.rate, m.n_nodes, self.x_stage], device=dev)
+                self.launch(kern.rk_combine_stages, dims,
+                            [x, self.stages, self.coeffs, s - 1, s, self.dt_device, m.rate, m.n_nodes, self.x_stage])
                 m.velocity(self.x_stage, self.f, k[s])
-            wp.launch(kern.rk_combine_stages, dim=dims,
-                      inputs=[x, self.stages, self.coeffs, ns - 1, ns, self.dt_device, m.rate, m.n_nodes, self.x_new], device=dev)
+            self.launch(kern.rk_combine_stages, dims,
+                        [x, self.stages, self.coeffs, ns - 1, ns, self.dt_device, m.rate, m.n_nodes, self.x_new])
             m.velocity(self.x_new, self.f, k[ns])
             self.sum_sq.zero_()
-            wp.launch(kern.rk_error_norm, dim=dims,
-                      inputs=[x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device, m.rate,
-                              m.scalar(self.atol), m.scalar(self.rtol), m.n_nodes, self.sum_sq], device=dev)
+            self.launch(kern.rk_error_norm, dims,
+                        [x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device, m.rate,
+                         m.scalar(self.atol), m.scalar(self.rtol), m.n_nodes, self.sum_sq])
             err = math.sqrt(float(self.sum_sq.numpy().max()) / m.n_nodes)
             if math.isfinite(err) and err <= 1.0:
                 break
@@ -195,9 +213,9 @@ class EmbeddedRK:
             raise StepSizeError(f"{self.MAX_REJECTIONS} rejected steps in a row (error norm {err:.3g})")
 
         # Accept: recentre the new state, carry its velocity over as the next first stage.
-        recentre(m, kern, self.x_new, self.centre)
-        wp.launch(kern.shift_velocity, dim=dims,
-                  inputs=[k[ns], self.centre, m.gradient, m.rate, 1 if getattr(m, "stiff", False) else 0, m.n_nodes], device=dev)
+        recentre(m, kern, self.x_new, self.centre, self.launch)
+        self.launch(kern.shift_velocity, dims,
+                    [k[ns], self.centre, m.gradient, m.rate, 1 if getattr(m, "stiff", False) else 0, m.n_nodes])
         wp.copy(k[0], k[ns])
         wp.copy(x, self.x_new)
         self._fsal = True
@@ -225,7 +243,7 @@ class EmbeddedRK:
         if not self._fsal:
             return False
         self.changed.zero_()
-        wp.launch(self.kernels.count_changed, dim=len(x), inputs=[x, self.x_new, self.changed], device=self.model.device)
+        self.launch(self.kernels.count_changed, len(x), [x, self.x_new, self.changed])
         return int(self.changed.numpy()[0]) == 0
 
     def state(self) -> dict:

@@ -15,6 +15,8 @@ import warp as wp
 
 from kernels import bending, elastic, flow, repulsion
 from kernels._types import types_for
+from warpsheet.core import kernel_loading
+from warpsheet.core.launches import Launcher
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.scene import Scene
 from warpsheet.core.stokeslet_sum import StokesletSum
@@ -36,7 +38,9 @@ class Model:
     """Static data and force terms for a batch of sheets on one mesh."""
 
     def __init__(self, scenes: list[Scene], mesh: SheetMesh, device: str | None = None, cpu_threads: int = 1,
-                 stokeslet_method: str = "auto"):
+                 stokeslet_method: str = "auto", load: bool = True):
+        """load: compile (where not cached) and load the kernels of `kernels()` now, in parallel;
+        False leaves that to the caller (the engine adds the integrator's and loads them together)."""
         if not scenes:
             raise ValueError("a model needs at least one scene")
         first = scenes[0]
@@ -57,10 +61,13 @@ class Model:
         big_enough = self.n_sheets * self.n_nodes >= MIN_NODES_PER_THREAD * cpu_threads
         self.cpu_threads = max(1, int(cpu_threads)) if self.device.is_cpu and big_enough else 1
         # The Stokeslet sum picks its path (CPU SIMD blocks, CUDA tiles, ...) and owns the thread split.
+        # CPU paths join the model's parallel load; CUDA paths load themselves (their own block sizes).
         self.stokeslet_sum = StokesletSum(self.scalar, self.n_sheets, mesh.vertices, self.kappa, self.device,
-                                          cpu_threads=self.cpu_threads, method=stokeslet_method)
+                                          cpu_threads=self.cpu_threads, method=stokeslet_method,
+                                          load=not self.device.is_cpu)
 
         dev, s = self.device, self.scalar
+        self.launch = Launcher(dev)  # the step's launches repeat: packed once, replayed after
         dm_inv, area0 = mesh.reference_frames
         self.triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.int32, device=dev)
         self.dm_inv = wp.array(dm_inv, dtype=self.types.mat22, device=dev)
@@ -72,7 +79,6 @@ class Model:
         deterministic = self.device.is_cuda and first.deterministic
         self.elastic = elastic.build(s, deterministic)
         self.flow = flow.build(s)
-        wp.load_module(self.flow.add_background_flow.module, device=dev)  # now, not inside a graph capture
 
         self.active: list[str] = ["elastic (Yeoh, c per sheet)", "hydrodynamics (regularized Stokeslets + background flow)"]
         self.left_out: list[tuple[str, str]] = []
@@ -104,6 +110,19 @@ class Model:
             self.grid = wp.HashGrid(*GRID_DIMS, device=dev, dtype=s)
             self.repulsion = repulsion.build(s)
             self.active.append(f"repulsion (truncated LJ, {first.exclusion_rings}-ring exclusion, hash grid)")
+        if load:
+            kernel_loading.load(self.kernels(), dev)  # now, not inside a step or a graph capture
+
+    def kernels(self) -> list:
+        """The kernels a velocity evaluation launches (only the active terms'; no energy kernels),
+        the slowest to compile first."""
+        out = list(self.stokeslet_sum.kernels()) if self.device.is_cpu else []
+        out += [self.flow.add_background_flow, self.elastic.forces]
+        if self.bending is not None:
+            out.append(self.bending.forces)
+        if self.repulsion is not None:
+            out.append(self.repulsion.forces)
+        return out
 
     def set_parameters(self, ca: float | None = None, c: float | None = None, kb: float | None = None) -> None:
         """Change ca, c or kb of every sheet on the built model (no rebuild, no recompile): the one
@@ -121,28 +140,15 @@ class Model:
     def forces(self, x: wp.array, f: wp.array) -> None:
         """Elastic force on each node (the force it passes to the fluid)."""
         f.zero_()
-        dims = (self.n_sheets, self.mesh.n_triangles)
-        wp.launch(
-            self.elastic.forces,
-            dim=dims,
-            inputs=[x, self.triangles, self.dm_inv, self.area0, self.yeoh_c, self.n_nodes, f],
-            device=self.device,
-        )
+        self.launch(self.elastic.forces, (self.n_sheets, self.mesh.n_triangles),
+                    [x, self.triangles, self.dm_inv, self.area0, self.yeoh_c, self.n_nodes, f])
         if self.bending is not None:
-            wp.launch(
-                self.bending.forces,
-                dim=(self.n_sheets, len(self.mesh.hinges)),
-                inputs=[x, self.hinges, self.k_b, self.n_nodes, f],
-                device=self.device,
-            )
+            self.launch(self.bending.forces, (self.n_sheets, len(self.mesh.hinges)),
+                        [x, self.hinges, self.k_b, self.n_nodes, f])
         if self.repulsion is not None:
             self.grid.build(x, float(self.scenes[0].sigma), groups=self.groups)
-            wp.launch(
-                self.repulsion.forces,
-                dim=(self.n_sheets, self.n_nodes),
-                inputs=[self.grid.id, x, self.exclusion_offsets, self.exclusion_list, self.sigma, self.phi0, self.n_nodes, f],
-                device=self.device,
-            )
+            self.launch(self.repulsion.forces, (self.n_sheets, self.n_nodes),
+                        [self.grid.id, x, self.exclusion_offsets, self.exclusion_list, self.sigma, self.phi0, self.n_nodes, f])
 
     def velocity(self, x: wp.array, f: wp.array, v: wp.array) -> None:
         """Nodal velocities v(x): forces into f, then the Stokeslet sum plus background flow."""
@@ -154,12 +160,8 @@ class Model:
         method: a `stokeslet_sum.METHODS` path, default the model's; far_cut: k r past which
         pairs take the plain Stokeslet (default: exact for the precision; 1e30 = never)."""
         self.stokeslet_sum(x, f, v, far_cut=far_cut, method=method)
-        wp.launch(
-            self.flow.add_background_flow,
-            dim=(self.n_sheets, self.n_nodes),
-            inputs=[x, self.gradient, self.rate, 1 if self.stiff else 0, self.n_nodes, v],
-            device=self.device,
-        )
+        self.launch(self.flow.add_background_flow, (self.n_sheets, self.n_nodes),
+                    [x, self.gradient, self.rate, 1 if self.stiff else 0, self.n_nodes, v])
 
     # -- diagnostics ----------------------------------------------------------
 

@@ -30,6 +30,8 @@ import numpy as np
 import warp as wp
 
 from kernels import stokeslet, stokeslet_pair, stokeslet_tiled
+from warpsheet.core import kernel_loading
+from warpsheet.core.launches import Launcher
 
 METHODS = ("auto", "plain", "blocked", "pairs", "tiled", "split")
 PARTS = 2  # symmetric CPU path: pair-triangle parts, each summed into its own buffer
@@ -79,8 +81,10 @@ class StokesletSum:
     """v_i = sum_j G_k(x_i - x_j) f_j at every node of a batch of sheets on one mesh."""
 
     def __init__(self, scalar, n_sheets: int, reference: np.ndarray, kappa: float, device,
-                 cpu_threads: int = 1, method: str = "auto", tile: int | None = None):
-        """tile: sources per shared-memory tile of the tiled path (default per precision)."""
+                 cpu_threads: int = 1, method: str = "auto", tile: int | None = None, load: bool = True):
+        """tile: sources per shared-memory tile of the tiled path (default per precision);
+        load=False: the kernels load at the caller's `kernel_loading.load(self.kernels())`
+        (or at their first launch)."""
         self.scalar = scalar
         self.tile = tile
         self.device = wp.get_device(device)
@@ -94,18 +98,36 @@ class StokesletSum:
         self.split_threads = SPLIT_THREADS
         self._pool = ThreadPoolExecutor(self.cpu_threads - 1) if self.cpu_threads > 1 else None
         self._buffers: dict[str, dict] = {}
+        self.launch = Launcher(self.device)  # CPU paths: packed once, replayed after
         self.method = self.resolve(method)
-        self.prepare(self.method)
+        self.prepare(self.method, load=load)
 
-    def prepare(self, method: str) -> None:
-        """Allocate the path's buffers and load its kernels now, not inside a step (or a graph capture)."""
+    def kernels(self, method: str | None = None) -> list:
+        """The kernels path `method` (default: this sum's) launches, the slowest to compile first."""
+        method = self.resolve(self.method if method is None else method)
+        if method == "plain":
+            return [self.plain.node_velocity]
+        if method == "blocked":
+            k = stokeslet.build_blocked(self.scalar)
+            return [k.far_blocks, k.near_blocks, k.pack_blocks]
+        if method == "pairs":
+            k = stokeslet.build_blocked(self.scalar)
+            return [k.far_pairs, k.near_pairs, k.pack_blocks, k.sum_parts]
+        k = stokeslet_tiled.build(self.scalar, self.tile if method == "tiled" else None)
+        if method == "tiled":
+            return [k.pack, k.tiled_velocity]
+        return [k.split_velocity(self.split_threads)]
+
+    def prepare(self, method: str, load: bool = True) -> None:
+        """Allocate the path's buffers and (with `load`) load its kernels now, not inside a step or a
+        graph capture. load=False leaves loading to the caller (`Model`, which compiles every module
+        of a run in one parallel batch) or to the first launch."""
         method = self.resolve(method)
         if method in self._buffers:
             return
         dev = self.device
         if method == "plain":
             buf = {"kernel": self.plain.node_velocity}
-            wp.load_module(self.plain.node_velocity.module, device=dev)
         elif method == "blocked":
             k = stokeslet.build_blocked(self.scalar)
             slots = padded_slots(self.reference, k.lanes)
@@ -114,8 +136,6 @@ class StokesletSum:
             buf = dict(kernels=k, n_blocks=n_blocks, slot_node=wp.array(slots, dtype=wp.int32, device=dev),
                        xb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), fb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
                        vb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev))
-            for kernel in (k.pack_blocks, k.far_blocks, k.near_blocks):
-                wp.load_module(kernel.module, device=dev)
         elif method == "pairs":
             k = stokeslet.build_blocked(self.scalar)
             slots = padded_slots(self.reference, k.lanes)
@@ -128,20 +148,22 @@ class StokesletSum:
                        xb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), fb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
                        acc=wp.zeros((3 * parts, nb), dtype=k.lane_vec, device=dev),
                        sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev))
-            for kernel in (k.pack_blocks, k.far_pairs, k.near_pairs, k.sum_parts):
-                wp.load_module(kernel.module, device=dev)
         elif method == "tiled":
             k = stokeslet_tiled.build(self.scalar, self.tile)
             slots = padded_slots(self.reference, k.tile)
             n = self.n_sheets * len(slots)
             buf = dict(kernels=k, n_slots=len(slots), slot_node=wp.array(slots, dtype=wp.int32, device=dev),
                        xp=wp.zeros(n, dtype=self.vec3, device=dev), fp=wp.zeros(n, dtype=self.vec3, device=dev))
-            wp.load_module(k.pack.module, device=dev)
-            wp.load_module(k.tiled_velocity.module, device=dev, block_dim=k.tile)
         else:  # split
-            k = stokeslet_tiled.build(self.scalar)
-            buf = dict(kernels=k)
-            wp.load_module(k.split_velocity(self.split_threads).module, device=dev, block_dim=self.split_threads)
+            buf = dict(kernels=stokeslet_tiled.build(self.scalar))
+        if load:
+            if method == "tiled":  # the tiled kernel's block size is its tile
+                kernel_loading.load([buf["kernels"].pack], dev)
+                wp.load_module(buf["kernels"].tiled_velocity.module, device=dev, block_dim=buf["kernels"].tile)
+            elif method == "split":
+                wp.load_module(self.kernels("split")[0].module, device=dev, block_dim=self.split_threads)
+            else:
+                kernel_loading.load(self.kernels(method), dev)
         self._buffers[method] = buf
 
     def resolve(self, method: str) -> str:
@@ -193,49 +215,43 @@ class StokesletSum:
         near_r2, _ = self._near_r2(cut)
 
         def launch(start, count):
-            wp.launch(kernel, dim=(self.n_sheets, count),
-                      inputs=[x, f, self.n_nodes, start, s(self.kappa), near_r2, v], device=self.device)
+            self.launch(kernel, (self.n_sheets, count), [x, f, self.n_nodes, start, s(self.kappa), near_r2, v])
 
         self._run_ranges(launch, self.n_nodes)
 
     def _blocked(self, x, f, v, cut):
         b = self._buffers["blocked"]
-        k, s, dev, nb = b["kernels"], self.scalar, self.device, b["n_blocks"]
+        k, s, nb = b["kernels"], self.scalar, b["n_blocks"]
         near_r2, r_cut = self._near_r2(cut)
-        wp.launch(k.pack_blocks, dim=(self.n_sheets, nb),
-                  inputs=[x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]], device=dev)
+        self.launch(k.pack_blocks, (self.n_sheets, nb), [x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]])
 
         def launch(start, count):
-            wp.launch(k.far_blocks, dim=(self.n_sheets, count),
-                      inputs=[b["xb"], b["fb"], nb, start, near_r2, b["vb"]], device=dev)
-            wp.launch(k.near_blocks, dim=(self.n_sheets, count),
-                      inputs=[b["xb"], b["fb"], b["sphere"], b["slot_node"], self.n_nodes, nb, start,
-                              s(self.kappa), r_cut, b["vb"], v], device=dev)
+            self.launch(k.far_blocks, (self.n_sheets, count), [b["xb"], b["fb"], nb, start, near_r2, b["vb"]])
+            self.launch(k.near_blocks, (self.n_sheets, count),
+                        [b["xb"], b["fb"], b["sphere"], b["slot_node"], self.n_nodes, nb, start,
+                         s(self.kappa), r_cut, b["vb"], v])
 
         self._run_ranges(launch, nb)
 
     def _pairs(self, x, f, v, cut):
         b = self._buffers["pairs"]
-        k, s, dev, nb = b["kernels"], self.scalar, self.device, b["n_blocks"]
+        k, s, nb = b["kernels"], self.scalar, b["n_blocks"]
         near_r2, r_cut = self._near_r2(cut)
-        wp.launch(k.pack_blocks, dim=(self.n_sheets, nb),
-                  inputs=[x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]], device=dev)
+        self.launch(k.pack_blocks, (self.n_sheets, nb), [x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]])
         b["acc"].zero_()
 
         def part(p):
             rows = b["rows"][p]
-            wp.launch(k.far_pairs, dim=(self.n_sheets, len(rows)),
-                      inputs=[b["xb"], b["fb"], rows, nb, near_r2, p, b["acc"]], device=dev)
-            wp.launch(k.near_pairs, dim=(self.n_sheets, len(rows)),
-                      inputs=[b["xb"], b["fb"], b["sphere"], rows, nb, s(self.kappa), r_cut, p, b["acc"]], device=dev)
+            self.launch(k.far_pairs, (self.n_sheets, len(rows)), [b["xb"], b["fb"], rows, nb, near_r2, p, b["acc"]])
+            self.launch(k.near_pairs, (self.n_sheets, len(rows)),
+                        [b["xb"], b["fb"], b["sphere"], rows, nb, s(self.kappa), r_cut, p, b["acc"]])
 
         if self._pool is None:
             for p in range(b["parts"]):
                 part(p)
         else:
             self._in_parallel([lambda p=p: part(p) for p in range(b["parts"])])
-        wp.launch(k.sum_parts, dim=(self.n_sheets, nb),
-                  inputs=[b["acc"], b["slot_node"], self.n_nodes, nb, b["parts"], v], device=dev)
+        self.launch(k.sum_parts, (self.n_sheets, nb), [b["acc"], b["slot_node"], self.n_nodes, nb, b["parts"], v])
 
     def _tiled(self, x, f, v, cut):
         b = self._buffers["tiled"]
