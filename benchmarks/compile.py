@@ -7,14 +7,20 @@ CPU seconds of each module) or all together over `--workers` threads (wall secon
 the batch). After the compile it times one velocity evaluation at the main job's size
 (n = 8, 145 nodes) and the Stokeslet sum at n = 20 (841 nodes), so that an option that
 compiles faster but runs slower shows, and checks that the velocities equal those of
-the reference configuration bit for bit (max |dv| / max |v| otherwise).
+the reference configuration bit for bit (max |dv| / max |v| otherwise). Compile and
+evaluation times are CPU seconds of the thread doing them (the machine is shared; CPU time
+is what other processes change least), the batch time is wall-clock.
 
     python benchmarks/compile.py                          # every configuration, 3 repeats
     python benchmarks/compile.py --configs current,O1 --repeats 5 --json compile.json
 
-Configurations (CONFIGS below): `current` is what the code does; the others change one
-thing: Warp's optimisation level, precompiled headers, fast math, loop unrolling of the
-SIMD Stokeslet kernels, the thread count of the batch.
+Configurations (CONFIGS below): `current` is what the code does (one parallel batch);
+`serial` the same options one module at a time (per-module times); the others change one
+thing, serially: `unrolled` lets Warp unroll the lane loops of the symmetric Stokeslet
+kernels again (max_unroll 16, Warp's default; the code sets 1), `O1`/`O3` Warp's
+optimisation level (default O2 on the CPU), `no-pch` turns precompiled headers off,
+`fast_math` turns fast math on. Backward (adjoint) code is off in every configuration:
+every kernel is declared enable_backward=False and nothing uses wp.Tape.
 """
 
 from __future__ import annotations
@@ -36,15 +42,11 @@ ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = {
     "serial": ({}, {}, 0),
     "current": ({}, {}, None),
+    "unrolled": ({}, {"near_pairs": {"max_unroll": 16}, "far_pairs": {"max_unroll": 16}}, 0),
     "O1": ({"optimization_level": 1}, {}, 0),
     "O3": ({"optimization_level": 3}, {}, 0),
-    "O0": ({"optimization_level": 0}, {}, 0),
     "no-pch": ({"use_precompiled_headers": False}, {}, 0),
     "fast_math": ({}, {"*": {"fast_math": True}}, 0),
-    "unroll-near-1": ({}, {"near_pairs": {"max_unroll": 1}}, 0),
-    "unroll-far-1": ({}, {"far_pairs": {"max_unroll": 1}}, 0),
-    "unroll-pairs-1": ({}, {"near_pairs": {"max_unroll": 1}, "far_pairs": {"max_unroll": 1}}, 0),
-    "O1-small": ({}, {"small": {"optimization_level": 1}}, 0),
 }
 REFERENCE = "serial"
 
@@ -102,12 +104,14 @@ def child(config: str, out: str) -> None:
     v = wp.zeros_like(x)
 
     def per_call(fn, repeats=200):
+        """Median CPU seconds of this thread per call (one thread launches everything here, and
+        CPU time is what a busy machine changes least)."""
         fn()
         times = []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             fn()
-            times.append(time.perf_counter() - t0)
+            times.append(time.thread_time() - t0)
         return statistics.median(times)
 
     velocity_ms = 1e3 * per_call(lambda: model.velocity(x, f, v))
@@ -134,8 +138,6 @@ def measure(config: str, scratch: Path, index: int) -> dict:
     row = json.loads(out.read_text())
     row["load_before"] = load0
     row["load_after"] = os.getloadavg()[0]
-    import numpy as np
-
     row["arrays"] = str(out) + ".npz"
     return row
 

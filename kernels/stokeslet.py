@@ -139,6 +139,10 @@ def build_blocked(scalar) -> types.SimpleNamespace:
 
 BLOCKED_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": BLOCKED_CPU_FLAGS}
 PAIRS_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": PAIRS_CPU_FLAGS}
+# The symmetric kernels' lane loops stay loops (wp.static ones still unroll): Warp's unrolling
+# of them made 120 kB and 840 kB of C++ that took 31 s and 21 s of CPU to compile, against
+# 6.6 s and 2-4 s now, with the same bits and the same speed (benchmarks/compile.py).
+ROLLED = {"max_unroll": 1}
 
 
 @functools.cache
@@ -359,7 +363,7 @@ def far_pairs_kernel(scalar):
     lane_funcs = far_lane_funcs(scalar)
     far_inv_8pi_r, rotate = lane_funcs.far_inv_8pi_r, lane_funcs.rotate
 
-    @wp.kernel(module="unique", module_options=PAIRS_OPTIONS)
+    @wp.kernel(module="unique", module_options=PAIRS_OPTIONS | ROLLED)
     def far_pairs(
         xb: wp.array2d(dtype=lane_vec),
         fb: wp.array2d(dtype=lane_vec),
@@ -448,7 +452,7 @@ def near_pairs_kernel(scalar):
     lane_vec, sphere_t, lanes = bt.lane_vec, bt.sphere_t, bt.lanes
     regularized_coefficients = stokeslet_pair.build(scalar).regularized_coefficients
 
-    @wp.kernel(module="unique", module_options=BLOCKED_OPTIONS)
+    @wp.kernel(module="unique", module_options=BLOCKED_OPTIONS | ROLLED)
     def near_pairs(
         xb: wp.array2d(dtype=lane_vec),
         fb: wp.array2d(dtype=lane_vec),
