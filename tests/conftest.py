@@ -116,6 +116,7 @@ def kit(cpu):
 QUICK_MODULES = {
     "test_elastic", "test_bending", "test_repulsion", "test_stokeslet", "test_stokeslet_pair", "test_stokeslet_fast",
     "test_flow", "test_scene", "test_mesh", "test_classify", "test_api", "test_bad_input", "test_cli", "test_simulation",
+    "test_launches",
 }
 
 

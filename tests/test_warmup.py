@@ -1,0 +1,101 @@
+"""Compiling ahead: warpsheet.core.kernel_loading (which modules a cache lacks, the parallel
+load) and the `warpsheet warmup` command, each on a fresh Warp kernel cache."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+import warp as wp
+from warp._src import build as warp_build
+
+from warpsheet.cli import main
+from warpsheet.core import integrators, kernel_loading
+from warpsheet.core.model import Model
+from warpsheet.core.scene import Scene
+import warpsheet as ws
+
+
+@contextlib.contextmanager
+def fresh_kernel_cache(path):
+    """Point Warp's kernel cache at `path` for the block (modules loaded before stay loaded)."""
+    saved = wp.config.kernel_cache_dir
+    warp_build.init_kernel_cache(str(path))
+    try:
+        yield wp.config.kernel_cache_dir
+    finally:
+        warp_build.init_kernel_cache(saved)
+
+
+def test_uncached_lists_what_compiles_and_load_compiles_it(cpu, tmp_path):
+    model = Model([Scene(kb=1e-3, phi0=0.0)], ws.disc(2), cpu, load=False)
+    integ = integrators.make("rk4", model, 1e-3)
+    modules = kernel_loading.modules_of(integ.kernels_used() + [model.flow.add_background_flow])
+    with fresh_kernel_cache(tmp_path) as cache:
+        assert kernel_loading.uncached(modules, cpu) == modules
+        loaded = []
+        kernel_loading.load(modules, cpu, workers=2, on_loaded=loaded.append)
+        assert sorted(map(id, loaded)) == sorted(map(id, modules))  # each reported once
+        assert kernel_loading.uncached(modules, cpu) == []
+        assert len([d for d in os.listdir(cache) if d.startswith("wp_")]) == len(modules)
+
+
+def test_model_kernels_are_only_the_scenes_terms(cpu):
+    names = lambda model: {k.key.split("__")[-1] + "@" + k.func.__module__ for k in model.kernels()}  # noqa: E731
+    stiff = names(Model([Scene()], ws.disc(2), cpu, load=False))
+    no_lj = names(Model([Scene(kb=1e-3, phi0=0.0)], ws.disc(2), cpu, load=False))
+    full = names(Model([Scene(kb=1e-3)], ws.disc(2), cpu, load=False))
+    assert not any("bending" in n or "repulsion" in n for n in stiff)
+    assert {n for n in no_lj - stiff} == {"forces@kernels.bending"}
+    assert {n for n in full - no_lj} == {"forces@kernels.repulsion"}
+    assert not any("energy" in n or "float32" in n for n in full)  # no diagnostics, one precision
+    f32 = Model([Scene(kb=1e-3, precision="float32")], ws.disc(2), cpu, load=False)
+    assert not set(map(id, f32.kernels())) & set(map(id, Model([Scene(kb=1e-3)], ws.disc(2), cpu, load=False).kernels()))
+
+
+def warmup(argv, cache, cwd):
+    """`python -m warpsheet warmup ARGV` with its own kernel cache (a process of its own: modules
+    this test process loaded already would not be compiled into the fresh cache)."""
+    return subprocess.run([sys.executable, "-m", "warpsheet", "warmup", *argv], capture_output=True, text=True,
+                          cwd=cwd, env={**os.environ, "WARP_CACHE_PATH": str(cache), "PYTHONPATH": os.getcwd()})
+
+
+def test_warmup_compiles_a_scene_once_and_then_only_counts(tmp_path):
+    scene = tmp_path / "small.toml"
+    scene.write_text("kb = 1e-3\nphi0 = 0.0\n[mesh]\nn = 3\n")
+    first = warmup([str(scene), "--quiet"], tmp_path / "cache", tmp_path)
+    second = warmup([str(scene), "--quiet"], tmp_path / "cache", tmp_path)
+    assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
+    # flexible sheet without repulsion, RK4: 4 Stokeslet, flow, elastic, bending, 4 integrator modules
+    assert "11 kernel modules" in first.stderr and "0 already cached, 11 to compile" in first.stderr
+    assert "11 already cached, 0 to compile" in second.stderr
+    cache = tmp_path / "cache" / wp.config.version
+    assert f"kernel cache: {cache}" in second.stderr
+    assert len([d for d in os.listdir(cache) if d.startswith("wp_")]) == 11
+
+
+@pytest.mark.parametrize("argv", [
+    ["warmup", "--precision", "float16"],
+    ["warmup", "--workers", "-1"],
+    ["warmup", "--no-such-flag"],
+])
+def test_warmup_refuses_bad_flags(argv, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    assert "warmup" in capsys.readouterr().err
+
+
+def test_warmup_refuses_bad_flags_before_warp_loads(tmp_path):
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", "import sys; from warpsheet.cli import main; rc = main(['warmup', "
+                           "'--set', 'ca=1']); print('warp' in sys.modules); sys.exit(rc)"],
+                          capture_output=True, text=True, cwd=tmp_path, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    assert done.returncode == 2
+    assert "--set: give scene files" in done.stderr
+    assert done.stdout.strip() == "False"  # refused without loading Warp
+    assert time.perf_counter() - start < 30  # generous: the machine is shared
