@@ -88,7 +88,7 @@ def child(config: str, out: str) -> None:
     assert len(modules) == len(kernels), "one module per kernel expected"
     assert kernel_loading.uncached(modules, "cpu") == modules, "the cache is not fresh"
     rows = []
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     if workers == 0:
         for name, m in zip(names, modules):
             w0, c0 = time.perf_counter(), time.thread_time()
@@ -96,7 +96,7 @@ def child(config: str, out: str) -> None:
             rows.append(dict(module=name, wall=time.perf_counter() - w0, cpu=time.thread_time() - c0))
     else:
         kernel_loading.load(modules, "cpu", workers=workers)
-    total = time.perf_counter() - start
+    total, total_cpu = time.perf_counter() - start, time.process_time() - cpu_start  # process_time: all threads
     assert not kernel_loading.uncached(modules, "cpu")
 
     x = wp.array(perturbed(scene, mesh.vertices), dtype=model.types.vec3, device="cpu")
@@ -124,7 +124,7 @@ def child(config: str, out: str) -> None:
     vb = wp.zeros_like(xb)
     sum_ms = 1e3 * per_call(lambda: big_model.stokeslet_sum(xb, fb, vb), repeats=50)
     np.savez(out + ".npz", v_main=v_main, v_big=vb.numpy())
-    Path(out).write_text(json.dumps(dict(config=config, workers=workers, total=total, modules=rows,
+    Path(out).write_text(json.dumps(dict(config=config, workers=workers, total=total, total_cpu=total_cpu, modules=rows,
                                          velocity_ms_n8=velocity_ms, stokeslet_sum_ms_n20_1thread=sum_ms)))
 
 
@@ -186,7 +186,7 @@ def main() -> int:
             if reference is None and config == REFERENCE:
                 reference = row["arrays"]
             results.append(row)
-            print(f"{config:>15} #{i}: batch {row['total']:.1f} s, cpu {sum(m['cpu'] for m in row['modules']):.1f} s, "
+            print(f"{config:>15} #{i}: batch {row['total']:.1f} s, cpu {row['total_cpu']:.1f} s, "
                   f"v(n=8) {row['velocity_ms_n8']:.3f} ms, sum(n=20) {row['stokeslet_sum_ms_n20_1thread']:.3f} ms, "
                   f"load {row['load_before']:.2f}-{row['load_after']:.2f}", flush=True)
     summary = {}
@@ -199,7 +199,7 @@ def main() -> int:
         summary[config] = dict(
             batch_wall_median=statistics.median(r["total"] for r in rows),
             batch_wall_all=[round(r["total"], 2) for r in rows],
-            cpu_sum_median=statistics.median(sum(m["cpu"] for m in r["modules"]) for r in rows) if rows[0]["modules"] else None,
+            cpu_sum_median=statistics.median(r["total_cpu"] for r in rows),
             modules={k: dict(wall=statistics.median(m["wall"] for m in v), cpu=statistics.median(m["cpu"] for m in v))
                      for k, v in per_module.items()},
             velocity_ms_n8=statistics.median(r["velocity_ms_n8"] for r in rows),

@@ -44,10 +44,10 @@ FAR_CUT = {wp.float64: 6.0, wp.float32: 4.5}
 NO_CUT = 1.0e30
 # Lanes per target block: one AVX-512 register of float64, or two AVX2 ones; float32 twice as many.
 BLOCK_LANES = {wp.float64: 8, wp.float32: 8}
-# Host SIMD features with LLVM's default SLP-vectoriser depth. Warp's default CPU flags cap
-# that depth at 4, which leaves the lane arithmetic of the blocked kernels scalar (2x slower).
-BLOCKED_CPU_FLAGS = "-march=native"
-# The symmetric kernel rotates lanes: one permute per vector when a block fills one AVX-512 register.
+# Host SIMD features with LLVM's default SLP-vectoriser depth (Warp's default CPU flags cap
+# that depth at 4, which leaves the lane arithmetic of the blocked kernels scalar, 2x slower),
+# and 512-bit vectors preferred: the symmetric kernel rotates lanes, one permute per vector
+# when a block fills one AVX-512 register.
 PAIRS_CPU_FLAGS = "-march=native -mprefer-vector-width=512"
 
 
@@ -137,7 +137,11 @@ def build_blocked(scalar) -> types.SimpleNamespace:
     )
 
 
-BLOCKED_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": BLOCKED_CPU_FLAGS}
+# Every blocked and symmetric kernel compiles with the symmetric kernels' flags: Warp builds a
+# precompiled header per compiler-flag set (about 6 s of CPU on the first module of each), so
+# one set for the SIMD modules saves one. The wider vector preference does not change results
+# (no fast math: the same IEEE operations, vectorised or not).
+BLOCKED_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": PAIRS_CPU_FLAGS}
 PAIRS_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": PAIRS_CPU_FLAGS}
 # The symmetric kernels' lane loops stay loops (wp.static ones still unroll): Warp's unrolling
 # of them made 120 kB and 840 kB of C++ that took 31 s and 21 s of CPU to compile, against

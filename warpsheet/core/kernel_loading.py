@@ -2,11 +2,13 @@
 
 Warp compiles a module the first time it is loaded on a device and keeps the object
 file in its kernel cache (`~/.cache/warp/<version>`, or `WARP_CACHE_PATH`); later
-loads take milliseconds. A cold start of the main job compiles 14 modules, one of
-which (the symmetric far-pair Stokeslet kernel) takes about half of the total, so
-`load` compiles them in parallel threads (Warp's native compile releases the GIL),
-the slowest first so that it starts at once and the others share the other cores.
-`uncached` says beforehand which modules will compile, for the log line of a first run.
+loads take milliseconds. A cold start of the main job compiles 14 modules, about 23 s
+of CPU on this project's machine: the four SIMD Stokeslet modules (their own compiler
+flags) 14 s, the ten others 9 s, 6 of it for the precompiled header of Warp's default
+flags, which Warp builds once per thread. `load` therefore compiles the two flag groups
+in two threads at once (Warp's native compile releases the GIL), each group in the
+order given (slowest first). `uncached` says beforehand which modules will compile, for
+the log line of a first run.
 """
 
 from __future__ import annotations
@@ -63,11 +65,24 @@ def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, MAX_WORKERS))
 
 
+def _compile_groups(modules, device) -> list[list]:
+    """Modules in the groups that load() hands to one thread each: on the CPU one group per
+    compiler-flag set, because Warp builds its precompiled header once per thread and flag set
+    (about 6 s of CPU here), so that each thread builds it once; on CUDA one module a group."""
+    if not device.is_cpu:
+        return [[m] for m in modules]
+    groups: dict = {}
+    for m in modules:
+        groups.setdefault(str(m.options.get("cpu_compiler_flags")), []).append(m)
+    return list(groups.values())
+
+
 def load(modules, device, workers: int | None = None, on_loaded=None) -> float:
-    """Compile (where not cached) and load `modules` on `device`, `workers` at a time
+    """Compile (where not cached) and load `modules` on `device`, `workers` threads at a time
     (default: one per core, at most MAX_WORKERS; 0 or 1: one after the other); returns the
-    seconds it took. Modules start in the given order: put the slowest first.
-    `on_loaded(module)` is called (from the calling thread) as each one is ready."""
+    seconds it took. Modules start in the given order within their group (see
+    `_compile_groups`): put the slowest first. `on_loaded(module)` is called from the calling
+    thread as each one is ready."""
     start = time.perf_counter()
     device = wp.get_device(device)
     modules = modules_of(modules)
@@ -78,15 +93,21 @@ def load(modules, device, workers: int | None = None, on_loaded=None) -> float:
         wp.force_load(device=device, modules=[module], max_workers=0)
         return module
 
-    if workers <= 1 or len(modules) <= 1:
+    def group(members):
+        for m in members:
+            one(m)
+        return members
+
+    groups = _compile_groups(modules, device)
+    if workers <= 1 or len(groups) <= 1:
         for m in modules:
             one(m)
             if on_loaded is not None:
                 on_loaded(m)
     else:
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            for job in as_completed([pool.submit(one, m) for m in modules]):
-                module = job.result()
-                if on_loaded is not None:
-                    on_loaded(module)
+            for job in as_completed([pool.submit(group, g) for g in groups]):
+                for module in job.result():
+                    if on_loaded is not None:
+                        on_loaded(module)
     return time.perf_counter() - start
