@@ -96,7 +96,7 @@ class Engine:
                      f"{kernel_loading.cache_dir()}) ...")
         elif to_compile:
             self.log(f"compiling {len(to_compile)} of {len(modules)} kernel modules (first run on this machine only, "
-                     f"about a minute on 2 cores; then cached in {kernel_loading.cache_dir()}) ...")
+                     f"about 20 s of CPU time for the main job; then cached in {kernel_loading.cache_dir()}) ...")
         kernel_loading.load(modules, self.device)
         self.setup_seconds = time.perf_counter() - start  # mostly the compile, on a first run
         self.x = wp.array(x0, dtype=self.model.types.vec3, device=self.model.device)
