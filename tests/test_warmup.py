@@ -14,7 +14,7 @@ import warp as wp
 from warp._src import build as warp_build
 
 from warpsheet.cli import main
-from warpsheet.core import integrators, kernel_loading
+from warpsheet.core import kernel_loading
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene
 import warpsheet as ws
@@ -31,10 +31,26 @@ def fresh_kernel_cache(path):
         warp_build.init_kernel_cache(saved)
 
 
+def fresh_kernels(salt: float) -> list:
+    """Three small kernels whose modules this process has never loaded (the salt is part of
+    their code, so of their module hashes): a module loaded already would not compile again."""
+
+    def make(scale):
+        @wp.kernel(enable_backward=False, module="unique")
+        def shifted(x: wp.array(dtype=wp.float64)):
+            i = wp.tid()
+            x[i] = x[i] * wp.float64(scale) + wp.float64(salt)
+
+        return shifted
+
+    return [make(scale) for scale in (1.0, 2.0, 3.0)]
+
+
 def test_uncached_lists_what_compiles_and_load_compiles_it(cpu, tmp_path):
-    model = Model([Scene(kb=1e-3, phi0=0.0)], ws.disc(2), cpu, load=False)
-    integ = integrators.make("rk4", model, 1e-3)
-    modules = kernel_loading.modules_of(integ.kernels_used() + [model.flow.add_background_flow])
+    salt = time.time_ns() % 1_000_003 + 0.5
+    kernels = fresh_kernels(salt)
+    modules = kernel_loading.modules_of(kernels)
+    assert len(modules) == 3
     with fresh_kernel_cache(tmp_path) as cache:
         assert kernel_loading.uncached(modules, cpu) == modules
         loaded = []
@@ -42,6 +58,9 @@ def test_uncached_lists_what_compiles_and_load_compiles_it(cpu, tmp_path):
         assert sorted(map(id, loaded)) == sorted(map(id, modules))  # each reported once
         assert kernel_loading.uncached(modules, cpu) == []
         assert len([d for d in os.listdir(cache) if d.startswith("wp_")]) == len(modules)
+    x = wp.array([1.0, 2.0], dtype=wp.float64)
+    wp.launch(kernels[1], dim=2, inputs=[x])  # the loaded module runs
+    assert list(x.numpy()) == [2.0 + salt, 4.0 + salt]
 
 
 def test_model_kernels_are_only_the_scenes_terms(cpu):
