@@ -31,6 +31,8 @@ import tempfile
 import time
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parent.parent
+
 
 def burn(stop) -> None:
     """Keep one core busy until `stop` is set (the 'second process' of a shared machine)."""
@@ -86,7 +88,8 @@ def with_load(fn):
 
 
 def measure(label: str, skip: set, repeats: int, main_repeats: int, cache: Path, work: Path) -> list[dict]:
-    env = {**os.environ, "WARP_CACHE_PATH": str(cache), "PYTHONUNBUFFERED": "1"}
+    # PYTHONPATH: the checkout this script is in, not whatever warpsheet the interpreter has installed.
+    env = {**os.environ, "WARP_CACHE_PATH": str(cache), "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)}
     rows = []
     for name, argv in (("--help", ["--help"]), ("--version", ["--version"]), ("run --help", ["run", "--help"]),
                        ("bad input", ["run", "--set", "ca=-1", "--out", "bad.h5"])):
