@@ -158,7 +158,7 @@ CASES = [
     ("device-missing", lambda t, o, r, m: ["--device", "cuda:3"], "scene.device = 'cuda:3': not available"),
     ("device-unknown", lambda t, o, r, m: ["--device", "tpu"], "scene.device = 'tpu'"),
     ("mesh-too-large-for-memory", lambda t, o, r, m: tiny_memory(m) or ["--set", "mesh.n=100"],
-     "scene.mesh: 20201 nodes need"),
+     "20201 nodes"),
     ("resume-changed-scene", lambda t, o, r, m: ["--resume", str(copy(r, t)), "--set", "ca=0.25"],
      "ca: stored 0.3, given 0.25"),
     ("resume-changed-scene-file", lambda t, o, r, m: ["--resume", str(copy(r, t)),
@@ -206,7 +206,7 @@ def test_the_real_command_exits_2_without_traceback(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == "warpsheet: error: scene.ca = -1: must be a finite number > 0"
+    assert proc.stderr.strip().splitlines()[-1] == "warpsheet: error: scene.ca = -1: must be a finite number > 0 and <= 1000"
     assert not out.exists()
 
 

@@ -24,7 +24,7 @@ from warpsheet.core import mesh as meshes
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.core.velocity import stokeslet_velocity
-from warpsheet.io.runfile import open_run, read_scene
+from warpsheet.io.runfile import frame_index, frame_positions, open_run, read_scene
 
 AXES = "xyz"
 
@@ -64,10 +64,8 @@ def load_state(path, strain: float | None = None, device: str = "cpu") -> SavedS
     """The frame nearest `strain` (default: the last) of a run file, with its forces."""
     with open_run(path) as f:
         strains = f["trajectory/strain"][:]
-        if len(strains) == 0:
-            raise SceneError(f"run file '{path}': has no frames")
-        frame = len(strains) - 1 if strain is None else int(np.argmin(np.abs(strains - strain)))
-        positions = f["trajectory/positions"][frame].astype(np.float64)
+        frame = frame_index(f, str(path), strain)
+        positions = frame_positions(f, str(path), frame)
         reference = f["mesh/reference"][:]
         triangles = f["mesh/triangles"][:]
     scene = read_scene(path)

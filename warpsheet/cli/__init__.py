@@ -10,7 +10,9 @@ answer before Warp, SciPy, h5py's users or matplotlib load.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 
 from warpsheet import __version__
 from warpsheet.cli import continuation, pictures, run, stability, study
@@ -28,9 +30,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    # SIGTERM (a batch scheduler's stop) ends any command like Ctrl-C, from the first line on:
+    # during start-up (imports, kernel compiles) too, exit 130 without a traceback.
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
     try:
+        args = build_parser().parse_args(argv)
         return args.func(args)
     except BAD_INPUT as exc:
         print(f"warpsheet: error: {exc}", file=sys.stderr)
@@ -38,3 +48,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("warpsheet: interrupted", file=sys.stderr)  # `run` names its file and how to continue
         return 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)

@@ -5,6 +5,8 @@ run before Warp, SciPy or matplotlib load."""
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 
 from warpsheet.core.mesh import MeshError
@@ -37,7 +39,63 @@ n = 8
 # USD colour fields (= warpsheet.io.usd.COLOR_FIELDS, which loads h5py; tests/test_usd.py checks they agree).
 COLOR_CHOICES = ("displacement", "energy", "speed")
 
-BAD_INPUT = (SceneError, MeshError, RunFileError, CheckpointError)
+BAD_INPUT = (SceneError, MeshError, RunFileError, CheckpointError)  # StorageError (disk full) is a RunFileError
+
+
+# Argument types: a bad flag value is refused by the parser (exit 2, usage and the flag named).
+
+def count(text: str) -> int:
+    """An integer >= 1 (--threads, --workers, --every, ...)."""
+    return int_range(1, None)(text)
+
+
+def int_range(lo: int, hi: int | None):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < lo or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"{value} must be " + (f">= {lo}" if hi is None else f"from {lo} to {hi}"))
+        return value
+    parse.__name__ = "integer"
+    return parse
+
+
+def _number(text: str, lo: float | None, open_lo: bool) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or (lo is not None and (value < lo or (open_lo and value == lo))):
+        raise argparse.ArgumentTypeError(f"{text} must be a finite number" + ("" if lo is None else f" {'>' if open_lo else '>='} {lo:g}"))
+    return value
+
+
+def finite(text: str) -> float:
+    return _number(text, None, False)
+
+
+def positive(text: str) -> float:
+    return _number(text, 0.0, True)
+
+
+def nonnegative(text: str) -> float:
+    return _number(text, 0.0, False)
+
+
+def path_text(text: str) -> str:
+    """A file path: not empty (which would mean the working directory) and without control characters."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path")
+    if any(ord(ch) < 32 for ch in text):
+        raise argparse.ArgumentTypeError(f"{text!r} contains a control character")
+    return text
+
+
+finite.__name__ = positive.__name__ = nonnegative.__name__ = "number"
+count.__name__ = "integer"
+path_text.__name__ = "path"
 
 
 def log(msg: str) -> None:
@@ -46,7 +104,7 @@ def log(msg: str) -> None:
 
 def add_scene_args(p, scene_help: str = "scene TOML file (the embedded default when omitted)", optional: bool = True) -> None:
     """SCENE, --set KEY=VALUE (repeatable) and --device."""
-    p.add_argument("scene", nargs="?" if optional else None, help=scene_help)
+    p.add_argument("scene", nargs="?" if optional else None, type=path_text, help=scene_help)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)")
     add_device_arg(p)
 

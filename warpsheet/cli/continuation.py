@@ -8,25 +8,25 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from warpsheet.cli.common import add_output_args, add_scene_args, load_scene, log
+from warpsheet.cli.common import add_output_args, add_scene_args, count, finite, load_scene, log, nonnegative, path_text, positive
 
 
 def _common(p) -> None:
     add_scene_args(p, "scene TOML file (its `initial` is the starting guess: rest or RUN.h5)", optional=False)
-    p.add_argument("--tol", type=float, default=None,
+    p.add_argument("--tol", type=positive, default=None,
                    help="max |residual| (node velocity per unit strain); default 1e-9 (float64), 1e-4 (float32)")
-    p.add_argument("--threads", type=int, default=1, help="CPU threads for the Stokeslet sum (default 1)")
+    p.add_argument("--threads", type=count, default=1, help="CPU threads for the Stokeslet sum (default 1)")
     add_output_args(p)
 
 
 def register(subparsers) -> None:
     st = subparsers.add_parser("steady", help="solve for a steady shape by Newton-Krylov")
     _common(st)
-    st.add_argument("--out", help="run file with the steady state (default: SCENE-steady.h5)")
-    st.add_argument("--max-iter", type=int, default=40, help="Newton steps per attempt (default 40)")
-    st.add_argument("--warmup", type=float, default=0.0, metavar="STRAIN",
+    st.add_argument("--out", type=path_text, help="run file with the steady state (default: SCENE-steady.h5)")
+    st.add_argument("--max-iter", type=count, default=40, help="Newton steps per attempt (default 40)")
+    st.add_argument("--warmup", type=nonnegative, default=0.0, metavar="STRAIN",
                     help="RK4 strain before the first Newton attempt (default 0)")
-    st.add_argument("--retry-strain", type=float, default=1.0, metavar="STRAIN",
+    st.add_argument("--retry-strain", type=nonnegative, default=1.0, metavar="STRAIN",
                     help="RK4 strain between failed attempts, up to the scene's strain (default 1; 0 = no retries)")
     st.add_argument("--compare-rk4", action="store_true",
                     help="also run RK4 from the same guess to its steady test; report the speed-up")
@@ -35,14 +35,14 @@ def register(subparsers) -> None:
     co = subparsers.add_parser("continue", help="trace a branch of steady states by pseudo-arclength continuation")
     _common(co)
     co.add_argument("--param", required=True, help="parameter to vary: ca, c or kb")
-    co.add_argument("--from", dest="start", type=float, required=True, help="parameter value to start at")
-    co.add_argument("--to", dest="stop", type=float, required=True, help="parameter value to trace towards")
-    co.add_argument("--ds", type=float, default=0.02, help="first arclength step (the range has length 1; default 0.02)")
-    co.add_argument("--ds-max", type=float, default=0.05, help="largest arclength step (default 0.05)")
-    co.add_argument("--max-points", type=int, default=400, help="stop after this many points (default 400)")
+    co.add_argument("--from", dest="start", type=finite, required=True, help="parameter value to start at")
+    co.add_argument("--to", dest="stop", type=finite, required=True, help="parameter value to trace towards")
+    co.add_argument("--ds", type=positive, default=0.02, help="first arclength step (the range has length 1; default 0.02)")
+    co.add_argument("--ds-max", type=positive, default=0.05, help="largest arclength step (default 0.05)")
+    co.add_argument("--max-points", type=count, default=400, help="stop after this many points (default 400)")
     co.add_argument("--no-stability", action="store_true", help="skip the eigenvalues at each point")
     co.add_argument("--require-folds", action="store_true", help="exit 2 if the range holds no fold")
-    co.add_argument("--out", help="branch file (default: SCENE-branch.h5)")
+    co.add_argument("--out", type=path_text, help="branch file (default: SCENE-branch.h5)")
     co.add_argument("--plot", help="PNG plot (default: the branch file with .png)")
     co.add_argument("--overlay", action="append", default=[], metavar="FILE.h5",
                     help="time-stepping results to draw on the plot: run files or ramp files (repeatable)")

@@ -14,7 +14,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from warpsheet.cli.common import COLOR_CHOICES, add_output_args
+from warpsheet.cli.common import COLOR_CHOICES, add_output_args, count, finite, path_text, positive
 
 
 def _default_out(run: str, tag: str, suffix: str) -> Path:
@@ -61,31 +61,31 @@ def cmd_movie(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("export", help="write a run file's trajectory as a USD movie")
     p.add_argument("run", help="run file (HDF5)")
-    p.add_argument("--usd", required=True, metavar="OUT.usd[a|c|z]", help="USD file to write (format by extension)")
-    p.add_argument("--every", type=int, default=1, metavar="K", help="keep every K-th saved frame (default 1)")
+    p.add_argument("--usd", type=path_text, required=True, metavar="OUT.usd[a|c|z]", help="USD file to write (format by extension)")
+    p.add_argument("--every", type=count, default=1, metavar="K", help="keep every K-th saved frame (default 1)")
     p.add_argument("--color", choices=COLOR_CHOICES, default=None, help="per-vertex displayColor from this field")
-    p.add_argument("--fps", type=float, default=24.0, help="time codes per second (default 24)")
-    p.add_argument("--meters-per-unit", type=float, default=1.0, help="stage metersPerUnit (1 unit = disc radius)")
+    p.add_argument("--fps", type=positive, default=24.0, help="time codes per second (default 24)")
+    p.add_argument("--meters-per-unit", type=positive, default=1.0, help="stage metersPerUnit (1 unit = disc radius)")
     add_output_args(p)
     p.set_defaults(func=cmd_export)
 
     p = subparsers.add_parser("plot", help="half-length and largest dipole eigenvalue against strain")
     p.add_argument("run", help="run file (HDF5)")
-    p.add_argument("--out", help="picture to write (.png, .pdf, .svg; default RUN-plot.png)")
+    p.add_argument("--out", type=path_text, help="picture to write (.png, .pdf, .svg; default RUN-plot.png)")
     add_output_args(p, quiet=False)
     p.set_defaults(func=cmd_plot)
 
     p = subparsers.add_parser("snapshot", help="top and front view of one frame, for a paper")
     p.add_argument("run", help="run file (HDF5)")
-    p.add_argument("--strain", type=float, default=None, help="the frame nearest this strain (default: the last)")
-    p.add_argument("--out", help="picture to write (.png, .pdf, .svg; default RUN-snapshot.png)")
+    p.add_argument("--strain", type=finite, default=None, help="the frame nearest this strain (default: the last)")
+    p.add_argument("--out", type=path_text, help="picture to write (.png, .pdf, .svg; default RUN-snapshot.png)")
     add_output_args(p, quiet=False)
     p.set_defaults(func=cmd_snapshot)
 
     p = subparsers.add_parser("movie", help="top and front view over time (.gif, or .mp4 with ffmpeg)")
     p.add_argument("run", help="run file (HDF5)")
     p.add_argument("out", help="movie to write: OUT.gif or OUT.mp4")
-    p.add_argument("--every", type=int, default=1, metavar="K", help="one picture per K saved frames (default 1)")
-    p.add_argument("--fps", type=float, default=10.0, help="pictures per second (default 10)")
+    p.add_argument("--every", type=count, default=1, metavar="K", help="one picture per K saved frames (default 1)")
+    p.add_argument("--fps", type=positive, default=10.0, help="pictures per second (default 10)")
     add_output_args(p)
     p.set_defaults(func=cmd_movie)

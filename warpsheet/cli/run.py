@@ -7,7 +7,7 @@ import signal
 import threading
 from pathlib import Path
 
-from warpsheet.cli.common import COLOR_CHOICES, add_output_args, add_scene_args, load_scene, log
+from warpsheet.cli.common import COLOR_CHOICES, add_output_args, add_scene_args, count, load_scene, log, path_text
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 
 
@@ -35,6 +35,8 @@ def cmd_run(args) -> int:
         positions = ckpt.positions
     else:
         scene = load_scene(args.scene, args.set, args.device)  # a bad scene is refused before h5py loads
+        out = Path(args.out) if args.out else default_out(args.scene)
+        check_cost(scene, out, args.allow_costly)  # ... and so is an absurd cost, for the disc
     from warpsheet.io.runfile import RunLock, check_writable  # h5py: only once the scene is good
     from warpsheet.io.usd import UsdWriter, check_usd_path
 
@@ -47,14 +49,18 @@ def cmd_run(args) -> int:
     pictures = args.scene is None and not args.resume and not args.no_pictures
     usd = args.usd or (str(out.with_suffix(".usdc")) if pictures else None)
     snapshot_path = out.with_suffix(".png") if pictures else None
+    outputs = {"the run file": out, "--usd": usd and Path(usd), "the snapshot": snapshot_path}
+    check_distinct({name: path for name, path in outputs.items() if path is not None})
     if usd:
         check_usd_path(Path(usd), args.overwrite)
     if snapshot_path is not None:
         check_writable(snapshot_path, args.overwrite)
+    mesh = preflight(scene, out, args.allow_costly)
     from warpsheet.analysis.summary import shape_line  # SciPy and Warp: only once the input has been checked
     from warpsheet.runner import BlowUp, Simulation
 
-    sim = Simulation(scene, cpu_threads=args.threads, log=log, positions=positions)
+    sim = Simulation(scene, cpu_threads=args.threads, log=log, positions=positions, mesh=mesh,
+                     allow_costly=args.allow_costly)
     observers = []
     if usd:
         observers.append(UsdWriter(usd, sim.mesh.triangles, scene=scene, reference=sim.mesh.vertices,
@@ -83,6 +89,51 @@ def cmd_run(args) -> int:
         written.append(f"{snapshot(out, snapshot_path, overwrite=args.overwrite)} (snapshot of the last frame)")
     log("wrote " + ", ".join(written))
     return 0
+
+
+def check_distinct(outputs: dict[str, Path]) -> None:
+    """Refuse two outputs of one command that are the same file (`--usd x.usda --out x.usda`)."""
+    seen: dict[Path, str] = {}
+    for name, path in outputs.items():
+        key = path.resolve()
+        if key in seen:
+            raise SceneError(f"{name} '{path}' is also {seen[key]}: give them different files")
+        seen[key] = name
+
+
+def check_cost(scene: Scene, out: Path, allow_costly: bool, nodes: int | None = None, l_min: float | None = None,
+               memory: bool = False) -> None:
+    """The run's cost estimate against the limits of core/budget.py and (`memory`: once the
+    output has been checked) the free memory and the free disk where `out` goes; the disc's size
+    is known from the scene, so it needs no mesh."""
+    import shutil
+
+    from warpsheet.core import budget
+
+    nodes = scene.mesh.estimated_nodes() if nodes is None else nodes
+    l_min = scene.mesh.estimated_l_min() if l_min is None else l_min
+    if nodes is None:
+        return  # a mesh file: checked once it is loaded (`preflight`)
+    parent = out.parent if str(out.parent) else Path(".")
+    free_disk = shutil.disk_usage(parent).free if memory and parent.is_dir() else None
+    free_memory = None
+    if memory and scene.device == "cpu":
+        import psutil  # 60 ms to load: not for the first, scene-only check
+
+        free_memory = psutil.virtual_memory().available
+    budget.check(scene, nodes, l_min, allow_costly, free_disk=free_disk, free_memory=free_memory)
+
+
+def preflight(scene: Scene, out: Path, allow_costly: bool):
+    """The scene's mesh, built and checked, with the run's cost (`check_cost`): before Warp loads."""
+    from warpsheet.core import mesh as meshes
+
+    check_cost(scene, out, allow_costly, memory=True)  # the disc: refused before it is built
+    if scene.mesh.n is not None:
+        return meshes.disc(scene.mesh.n)
+    mesh = meshes.load(scene.mesh.file, max_nodes=None if allow_costly else meshes.MAX_NODES)
+    check_cost(scene, out, allow_costly, mesh.n_nodes, mesh.l_min, memory=True)
+    return mesh
 
 
 def resume_target(args):
@@ -135,13 +186,15 @@ def cmd_info(args) -> int:
 def register(subparsers) -> None:
     run = subparsers.add_parser("run", help="run a scene (the main job, an embedded default, when no file is given)")
     add_scene_args(run, "scene TOML file; omitted: the main job (see --show-scene), which also writes RUN.usdc and RUN.png")
-    run.add_argument("--out", help="run file to write (default: SCENE.h5, or run.h5 for the main job)")
+    run.add_argument("--out", type=path_text, help="run file to write (default: SCENE.h5, or run.h5 for the main job)")
     run.add_argument("--show-scene", action="store_true", help="print the full scene (with --set applied) as TOML and exit")
     run.add_argument("--no-pictures", action="store_true", help="main job: write no USD movie or PNG snapshot")
-    run.add_argument("--resume", metavar="RUN.h5", help="continue a stopped run from its last checkpoint (same scene)")
-    run.add_argument("--threads", type=int, default=None, help="CPU threads for the Stokeslet sum (default: all cores)")
+    run.add_argument("--resume", type=path_text, metavar="RUN.h5", help="continue a stopped run from its last checkpoint (same scene)")
+    run.add_argument("--threads", type=count, default=None, help="CPU threads for the Stokeslet sum (default: all cores)")
     add_output_args(run)
-    run.add_argument("--usd", metavar="RUN.usd[a|c|z]", help="also write a USD movie while the run goes")
+    run.add_argument("--usd", type=path_text, metavar="RUN.usd[a|c|z]", help="also write a USD movie while the run goes")
+    run.add_argument("--allow-costly", action="store_true",
+                     help="run even if the estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations (docs/faults.md)")
     run.add_argument("--usd-color", choices=COLOR_CHOICES, default=None,
                      help="per-vertex displayColor of the USD movie")
     run.set_defaults(func=cmd_run)

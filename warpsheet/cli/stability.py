@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from warpsheet.cli.common import add_device_arg, add_output_args, log
+from warpsheet.cli.common import add_device_arg, add_output_args, count, log, path_text, positive
 from warpsheet.core.scene import Scene, SceneError
 
 
@@ -24,19 +24,19 @@ def register(subparsers) -> None:
     )
     p.add_argument("input", metavar="RUN.h5|SCENE.toml")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)")
-    p.add_argument("--tau", type=float, default=None, help="strain per application of Phi_tau (default 0.0125: docs/stability.md)")
-    p.add_argument("--eps", type=float, default=None, help="finite-difference amplitude (default 1e-5; 1e-3 in float32)")
-    p.add_argument("--k", type=int, default=None, help="number of eigenpairs (default 8)")
-    p.add_argument("--ncv", type=int, default=None, help="Arnoldi basis size (default max(2k+1, 20))")
-    p.add_argument("--tol", type=float, default=1e-7, help="ARPACK relative tolerance (default 1e-7)")
-    p.add_argument("--steady-limit", type=float, default=None,
+    p.add_argument("--tau", type=positive, default=None, help="strain per application of Phi_tau (default 0.0125: docs/stability.md)")
+    p.add_argument("--eps", type=positive, default=None, help="finite-difference amplitude (default 1e-5; 1e-3 in float32)")
+    p.add_argument("--k", type=count, default=None, help="number of eigenpairs (default 8)")
+    p.add_argument("--ncv", type=count, default=None, help="Arnoldi basis size (default max(2k+1, 20))")
+    p.add_argument("--tol", type=positive, default=1e-7, help="ARPACK relative tolerance (default 1e-7)")
+    p.add_argument("--steady-limit", type=positive, default=None,
                    help="largest node speed (a per strain) accepted as steady (default 1e-3)")
     add_device_arg(p)
-    p.add_argument("--out", help="HDF5 file of eigenvalues and modes (default: INPUT-stability.h5)")
-    p.add_argument("--png", help="top views of the modes (default: next to --out, .png)")
-    p.add_argument("--usd", help="the modes as USD (default: next to --out, .usda)")
+    p.add_argument("--out", type=path_text, help="HDF5 file of eigenvalues and modes (default: INPUT-stability.h5)")
+    p.add_argument("--png", type=path_text, help="top views of the modes (default: next to --out, .png)")
+    p.add_argument("--usd", type=path_text, help="the modes as USD (default: next to --out, .usda)")
     p.add_argument("--no-pictures", action="store_true", help="write neither PNG nor USD")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads for the Stokeslet sum")
+    p.add_argument("--threads", type=count, default=None, help="CPU threads for the Stokeslet sum")
     add_output_args(p)
     p.set_defaults(func=cmd_stability)
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from warpsheet.cli.common import add_device_arg, add_output_args, add_scene_args, load_scene
+from warpsheet.cli.common import add_device_arg, add_output_args, add_scene_args, count, finite, int_range, load_scene, nonnegative, path_text, positive
 
 
 def field_command(args) -> int:
@@ -96,30 +96,30 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("field", help="velocity magnitude on a plane through a saved state (PNG + HDF5)")
     p.add_argument("run", help="run file")
     p.add_argument("--plane", default="x=0", help="AXIS=OFFSET, e.g. x=0 (a cut across the stretching axis: z=0)")
-    p.add_argument("--strain", type=float, help="frame nearest this strain (default: the last)")
-    p.add_argument("--extent", type=float, help="half-width of the square grid (default: from the sheet's size)")
-    p.add_argument("--resolution", type=int, default=121, help="grid points per side")
+    p.add_argument("--strain", type=finite, help="frame nearest this strain, within the run's range (default: the last)")
+    p.add_argument("--extent", type=positive, help="half-width of the square grid (default: from the sheet's size)")
+    p.add_argument("--resolution", type=int_range(2, 2001), default=121, help="grid points per side")
     p.add_argument("--disturbance", action="store_true", help="plot |v - v_inf| instead of |v|")
-    p.add_argument("--out", help="output prefix (default: RUN_field_AXISOFFSET)")
+    p.add_argument("--out", type=path_text, help="output prefix (default: RUN_field_AXISOFFSET)")
     add_device_arg(p, default="cpu")
     p.set_defaults(func=field_command)
 
     p = subparsers.add_parser("permeation", help="permeation error n.(v_interp - v_stokeslet) of a saved state")
     p.add_argument("run", help="run file")
-    p.add_argument("--strain", type=float, help="frame nearest this strain (default: the last)")
+    p.add_argument("--strain", type=finite, help="frame nearest this strain, within the run's range (default: the last)")
     p.add_argument("--trend", nargs="?", const="8,12,16,20,28",
                    help="also carry the shape to discs of these n (default 8,12,16,20,28)")
-    p.add_argument("--relax", type=float, default=0.0,
+    p.add_argument("--relax", type=nonnegative, default=0.0,
                    help="advance each carried shape by this strain before measuring (e.g. 0.1: mesh-scale force noise relaxes)")
-    p.add_argument("--out", help="output prefix of the trend PNG/HDF5 (default: RUN_permeation)")
+    p.add_argument("--out", type=path_text, help="output prefix of the trend PNG/HDF5 (default: RUN_permeation)")
     add_device_arg(p, default="cpu")
     p.set_defaults(func=permeation_command)
 
     p = subparsers.add_parser("sweep", help="run a parameter sweep (grid or ramps) on Dask distributed")
     p.add_argument("sweep", help="sweep TOML: a base scene plus [grid] lists and/or [[ramp]] tables")
-    p.add_argument("--out", required=True, help="output directory (results.h5, runs/, ramps/)")
+    p.add_argument("--out", type=path_text, required=True, help="output directory (results.h5, runs/, ramps/)")
     p.add_argument("--scheduler", help="address of a running Dask scheduler (default: start a LocalCluster)")
-    p.add_argument("--workers", type=int, help="LocalCluster workers (default: [sweep] workers, else the core count)")
+    p.add_argument("--workers", type=count, help="LocalCluster workers (default: [sweep] workers, else the core count)")
     p.add_argument("--in-process", action="store_true", help="LocalCluster workers as threads of this process")
     p.add_argument("--dashboard", nargs="?", const="127.0.0.1:8787", default=None, metavar="HOST:PORT",
                    help="serve the LocalCluster's Dask dashboard (default off; bare flag: 127.0.0.1:8787)")
@@ -133,12 +133,12 @@ def register(subparsers) -> None:
     p.add_argument("--values", required=True, help="ramp values: v1,v2,... or start:stop:step (stop included, either direction)")
     p.add_argument("--parameter", default="ca", help="scene field to ramp (default ca)")
     p.add_argument("--name", default="ramp")
-    p.add_argument("--refine", type=int, default=0, help="bisection runs per branch end")
-    p.add_argument("--jump", type=float, default=0.15, help="relative change of l_s that counts as leaving a branch")
-    p.add_argument("--stretch-to", type=float, help="start from a state stretched to this half-length")
-    p.add_argument("--stretch-ca", type=float, help="Ca of that stretching run (default: the largest ramp value)")
+    p.add_argument("--refine", type=int_range(0, 50), default=0, help="bisection runs per branch end")
+    p.add_argument("--jump", type=positive, default=0.15, help="relative change of l_s that counts as leaving a branch")
+    p.add_argument("--stretch-to", type=positive, help="start from a state stretched to this half-length")
+    p.add_argument("--stretch-ca", type=positive, help="Ca of that stretching run (default: the largest ramp value)")
     p.add_argument("--on-unbounded", default="stop")
-    p.add_argument("--out", required=True, help="directory for the step run files, ramp.json, results.h5, ramp.png")
-    p.add_argument("--threads", type=int, help="CPU threads per run")
+    p.add_argument("--out", type=path_text, required=True, help="directory for the step run files, ramp.json, results.h5, ramp.png")
+    p.add_argument("--threads", type=count, help="CPU threads per run")
     add_output_args(p, overwrite=False)
     p.set_defaults(func=ramp_command)

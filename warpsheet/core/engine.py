@@ -18,7 +18,7 @@ import numpy as np
 import psutil
 import warp as wp
 
-from warpsheet.core import integrators
+from warpsheet.core import budget, integrators
 from warpsheet.core import mesh as meshes
 from warpsheet.core.device import check_device, default_cpu_threads
 from warpsheet.core.model import Model
@@ -26,8 +26,7 @@ from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_le
 from warpsheet.core.scene import MeshSpec, Scene, SceneError
 from warpsheet.core.snapshot import DRIVER_COUNTERS
 
-# Rough device-memory need per node of one sheet (positions, forces, 4 RK stages, ...)
-BYTES_PER_NODE = 16 * 3 * 8
+BYTES_PER_NODE = budget.BYTES_PER_NODE
 MAX_NODES_CPU = 2_000_000
 # Blow-up guard: largest relative edge change the velocity field may cause in one step.
 RUNAWAY_EDGE_STRAIN_PER_STEP = 0.5
@@ -46,8 +45,10 @@ class BlowUp(RuntimeError):
         self.last_good, self.last_good_strain = last_good, last_good_strain
 
 
-def build_mesh(spec: MeshSpec) -> meshes.SheetMesh:
-    return meshes.disc(spec.n) if spec.file is None else meshes.load(spec.file)
+def build_mesh(spec: MeshSpec, allow_costly: bool = False) -> meshes.SheetMesh:
+    if spec.file is None:
+        return meshes.disc(spec.n)
+    return meshes.load(spec.file, max_nodes=None if allow_costly else meshes.MAX_NODES)
 
 
 def perturbed(scene: Scene, x: np.ndarray) -> np.ndarray:
@@ -71,15 +72,18 @@ class Engine:
     `snapshot()` / `restore()` carry the exact state across a stop (the runner stores it)."""
 
     def __init__(self, scene: Scene, cpu_threads: int | None = None, log=None, mesh: meshes.SheetMesh | None = None,
-                 positions: np.ndarray | None = None):
-        """`positions`: the starting state (default: `initial_positions()`)."""
+                 positions: np.ndarray | None = None, allow_costly: bool = False):
+        """`positions`: the starting state (default: `initial_positions()`). A run whose cost
+        estimate is absurd (core/budget.py) is refused unless `allow_costly`."""
         self.scene = scene
         self.log = log or (lambda msg: None)
         self.device = check_device(scene.device)
         if mesh is None and scene.mesh.estimated_nodes() is not None:
             self._check_memory(scene.mesh.estimated_nodes())  # refuse before building anything
-        self.mesh = mesh if mesh is not None else build_mesh(scene.mesh)
+            budget.check(scene, scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min(), allow_costly)
+        self.mesh = mesh if mesh is not None else build_mesh(scene.mesh, allow_costly)
         self._check_memory()
+        budget.check(scene, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
         threads = default_cpu_threads() if cpu_threads is None else cpu_threads
         # The starting state before the kernels: a bad initial file is refused without compiling anything.
         x0 = self.initial_positions() if positions is None else np.asarray(positions, dtype=np.float64)

@@ -151,25 +151,87 @@ def _orient_positive(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return out
 
 
-def load(path: str | Path, flat_tolerance: float = 1e-8) -> SheetMesh:
+# The finest reference disc (mesh.n = 400) has 320801 nodes: a mesh file may have as many
+# (the all-pairs Stokeslet sum costs N^2 per stage; docs/faults.md, "Cost refused up front").
+MAX_NODES = 2 * 400 * 400 + 2 * 400 + 1
+TEXT_FORMATS = (".obj", ".off")  # read as text by trimesh (decoded here, see `load`)
+# Shape quality 4 sqrt(3) A / (a^2 + b^2 + c^2): 1 for an equilateral triangle, ~ sqrt(3) x the
+# smallest angle (radians) for a thin one. Below 0.01 (an angle of about 0.3 degrees) the
+# triangle's inverse reference matrix, and so its elastic stiffness, is ~100x that of a good one.
+MIN_QUALITY = 0.01
+# Lengths are in units of the disc radius a: a sheet far from size 1 was drawn in other units.
+SIZE_RANGE = (1e-3, 1e3)
+
+
+def count_vertices(data: bytes, suffix: str) -> int | None:
+    """The vertex count a mesh file declares, read without parsing it (None: unknown format)."""
+    if suffix == ".obj":
+        return data.count(b"\nv ") + data.count(b"\nv\t") + int(data.startswith((b"v ", b"v\t")))
+    if suffix == ".off":
+        words = b" ".join(line.split(b"#")[0] for line in data[:4096].splitlines()).split()
+        words = words[1:] if words[:1] == [b"OFF"] else words
+        return int(words[0]) if words and words[0].isdigit() else None
+    if suffix == ".ply":
+        import re
+
+        m = re.search(rb"element\s+vertex\s+(\d+)", data[:4096])
+        return int(m.group(1)) if m else None
+    if suffix == ".stl":
+        if data[:5].lower() == b"solid" and b"facet" in data[:4096]:
+            return 3 * data.count(b"facet normal")
+        return 3 * int.from_bytes(data[80:84], "little") if len(data) >= 84 else None
+    return None
+
+
+def load(path: str | Path, flat_tolerance: float = 1e-8, max_nodes: int | None = MAX_NODES) -> SheetMesh:
     """Load a flat triangulated sheet through trimesh and check it can be simulated:
-    one connected, edge-manifold piece, planar, no degenerate triangles and no
-    duplicate vertices. It is rotated into the x-z plane with its centroid at 0."""
+    one connected, edge-manifold piece, planar, no degenerate or sliver triangles, no
+    duplicate vertices or triangles, a size of order 1. It is rotated into the x-z plane
+    with its centroid at 0. A file declaring more than `max_nodes` vertices (None: no
+    limit) is refused before it is parsed."""
+    import io
+
     import trimesh  # only for mesh files
 
     path = Path(path)
+    source = f"mesh.file = '{path}'"
     if not path.is_file():
-        raise MeshError(f"mesh.file = '{path}': no such file")
+        raise MeshError(f"{source}: no such file")
+    suffix = path.suffix.lower()
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=False)
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshError(f"{source}: cannot be read ({exc.strerror})") from None
+    declared = count_vertices(data, suffix)
+    if max_nodes is not None and declared is not None and declared > max_nodes:
+        raise MeshError(f"{source}: {declared} vertices, more than the {max_nodes} of the finest disc (mesh.n = 400); "
+                        f"the all-pairs Stokeslet sum would need {float(declared) ** 2:.2g} pair evaluations per stage "
+                        "(a coarser mesh, or warpsheet run --allow-costly)")
+    if suffix in TEXT_FORMATS:
+        # Numbers and keywords are ASCII; a comment or name in Latin-1 (or another 8-bit
+        # code) must not stop the load, and trimesh would need charset_normalizer to guess.
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            text = data.decode("latin-1")
+        file_obj = io.StringIO(text)
+    else:
+        file_obj = io.BytesIO(data)
+    try:
+        loaded = trimesh.load(file_obj, file_type=suffix.lstrip("."), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many kinds for unreadable files
-        raise MeshError(f"mesh.file = '{path}': trimesh could not read it ({exc})") from None
-    if path.suffix.lower() == ".stl":
+        raise MeshError(f"{source}: trimesh could not read it ({type(exc).__name__}: {exc})"[:400]) from None
+    if not hasattr(loaded, "faces") or len(getattr(loaded, "faces", ())) == 0:
+        raise MeshError(f"{source}: holds no triangles")
+    if suffix == ".stl":
         # STL stores every triangle's corners separately: share them before checking.
         loaded.merge_vertices()
     vertices = np.asarray(loaded.vertices, dtype=np.float64)
     triangles = np.asarray(loaded.faces, dtype=np.int64)
-    return from_arrays(vertices, triangles, source=f"mesh.file = '{path}'", flat_tolerance=flat_tolerance)
+    if max_nodes is not None and len(vertices) > max_nodes:
+        raise MeshError(f"{source}: {len(vertices)} vertices, more than the {max_nodes} of the finest disc "
+                        "(mesh.n = 400) (a coarser mesh, or warpsheet run --allow-costly)")
+    return from_arrays(vertices, triangles, source=source, flat_tolerance=flat_tolerance)
 
 
 def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float = 1e-8) -> SheetMesh:
@@ -178,8 +240,8 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     triangles = np.asarray(triangles)
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 3:
         raise MeshError(f"{source}: vertices must be an (N,3) array with N >= 3")
-    if triangles.ndim != 2 or triangles.shape[1] != 3 or len(triangles) < 1:
-        raise MeshError(f"{source}: triangles must be an (M,3) array with M >= 1")
+    if triangles.ndim != 2 or triangles.shape[1] != 3 or len(triangles) < 1 or triangles.dtype.kind not in "iu":
+        raise MeshError(f"{source}: triangles must be an (M,3) integer array with M >= 1")
     if triangles.min() < 0 or triangles.max() >= len(vertices):
         raise MeshError(f"{source}: triangle indices out of range")
     if not np.all(np.isfinite(vertices)):
@@ -187,11 +249,22 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     _, first, counts = np.unique(vertices, axis=0, return_index=True, return_counts=True)
     if np.any(counts > 1):
         raise MeshError(f"{source}: {int((counts > 1).sum())} duplicate vertices (e.g. vertex {int(first[counts > 1][0])})")
+    repeated = np.any(np.diff(np.sort(triangles, axis=1), axis=1) == 0, axis=1)
+    if np.any(repeated):
+        raise MeshError(f"{source}: {int(repeated.sum())} triangles use one vertex twice (e.g. triangle {int(np.argmax(repeated))})")
+    _, first_face, face_counts = np.unique(np.sort(triangles, axis=1), axis=0, return_index=True, return_counts=True)
+    if np.any(face_counts > 1):
+        raise MeshError(f"{source}: {int((face_counts > 1).sum())} duplicate triangles (the same three vertices twice, "
+                        f"e.g. triangle {int(first_face[face_counts > 1][0])})")
     used = np.unique(triangles)
     if len(used) != len(vertices):
         raise MeshError(f"{source}: {len(vertices) - len(used)} vertices belong to no triangle")
 
     centred = vertices - vertices.mean(axis=0)
+    size = float(np.abs(centred).max())
+    if not SIZE_RANGE[0] <= size <= SIZE_RANGE[1]:
+        raise MeshError(f"{source}: the sheet reaches {size:.3g} from its centroid; lengths are in units of the "
+                        f"disc radius a, so it must be between {SIZE_RANGE[0]:g} and {SIZE_RANGE[1]:g} (rescale the file)")
     _, sing, vt = np.linalg.svd(centred, full_matrices=False)
     if sing[2] > flat_tolerance * max(sing[0], 1e-300):
         raise MeshError(f"{source}: not flat (out-of-plane extent {sing[2]:.3g} vs in-plane {sing[0]:.3g})")
@@ -205,6 +278,14 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     scale = np.median(area)
     if np.any(area <= 1e-10 * scale) or scale <= 0:
         raise MeshError(f"{source}: {int((area <= 1e-10 * scale).sum())} degenerate (zero-area) triangles")
+    squared_edges = (np.sum(a * a, axis=1) + np.sum(b * b, axis=1)
+                     + np.sum((planar[triangles[:, 2]] - planar[triangles[:, 1]]) ** 2, axis=1))
+    quality = 4.0 * np.sqrt(3.0) * area / squared_edges
+    if np.any(quality < MIN_QUALITY):
+        worst = int(np.argmin(quality))
+        raise MeshError(f"{source}: {int((quality < MIN_QUALITY).sum())} sliver triangles (shape quality "
+                        f"4*sqrt(3)*area/sum(edge^2) below {MIN_QUALITY:g}; worst {quality[worst]:.2g} at triangle {worst}, "
+                        "1 is equilateral): remesh them")
 
     e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
     _, edge_counts = np.unique(e, axis=0, return_counts=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,11 @@ FLOWS = {
     "shear": np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
 }
 PRECISIONS = ("float64", "float32")
+# Largest |entry| of a flow tensor and largest ca: beyond them velocities overflow long before a step
+# is resolved (ca = 1e3 is already 1e4 times the critical Ca of a neo-Hookean disc).
+MAX_RATE = 1e3
+# Strain-valued fields (strain, output_every, steady_window) share the bound of `strain`.
+MAX_STRAIN = 1e6
 INTEGRATORS = ("rk4", "dopri5", "bs32")
 
 
@@ -49,6 +55,10 @@ class MeshSpec:
 
     def estimated_nodes(self) -> int | None:
         return None if self.n is None else 2 * self.n * self.n + 2 * self.n + 1
+
+    def estimated_l_min(self) -> float | None:
+        """Shortest edge of the reference disc: 1/n (its edges along the axes; tests/test_bad_input.py checks)."""
+        return None if self.n is None else 1.0 / self.n
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,9 +102,10 @@ class Scene:
     mesh: MeshSpec = dataclasses.field(default_factory=MeshSpec)
 
     def __post_init__(self):
-        _check_number("ca", self.ca, lo=0.0, lo_open=True, allowed="a finite number > 0")
+        _check_number("ca", self.ca, lo=0.0, hi=MAX_RATE, lo_open=True, allowed=f"a finite number > 0 and <= {MAX_RATE:g}")
         if isinstance(self.kb, bool) or not isinstance(self.kb, (int, float)) or math.isnan(self.kb) or self.kb <= 0:
             _fail("kb", self.kb, "a number > 0, or inf for a stiff sheet")
+        _check_normal("kb", self.kb)
         _check_number("c", self.c, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
         object.__setattr__(self, "flow", _check_flow(self.flow))
         _check_number("phi0", self.phi0, lo=0.0, hi=1e-2, allowed="a number from 0 to 1e-2")
@@ -107,7 +118,7 @@ class Scene:
         _check_number("dt_factor", self.dt_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]")
         _check_number("dt_max", self.dt_max, lo=0.0, hi=1.0, lo_open=True, allowed="a number in (0, 1]")
         _check_number("dt_bending_factor", self.dt_bending_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]")
-        _check_number("strain", self.strain, lo=0.0, hi=1e6, lo_open=True, allowed="a number in (0, 1e6]")
+        _check_number("strain", self.strain, lo=0.0, hi=MAX_STRAIN, lo_open=True, allowed="a number in (0, 1e6]")
         if self.integrator not in INTEGRATORS:
             _fail("integrator", self.integrator, " or ".join(INTEGRATORS))
         _check_number("rtol", self.rtol, lo=0.0, hi=0.1, lo_open=True, allowed="a relative tolerance in (0, 0.1]")
@@ -122,13 +133,13 @@ class Scene:
         _check_number("perturb_inplane", self.perturb_inplane, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
         if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
             _fail("seed", self.seed, "an integer >= 0")
-        _check_number("output_every", self.output_every, lo=0.0, lo_open=True, allowed="a strain interval > 0")
-        if not _is_int(self.checkpoint_every) or self.checkpoint_every < 0:
+        _check_number("output_every", self.output_every, lo=0.0, hi=MAX_STRAIN, lo_open=True, allowed="a strain interval in (0, 1e6]")
+        if not _is_int(self.checkpoint_every) or not 0 <= self.checkpoint_every < 2**63:
             _fail("checkpoint_every", self.checkpoint_every, "a number of steps >= 0 (0 = off)")
-        _check_number("checkpoint_seconds", self.checkpoint_seconds, lo=0.0, allowed="a number of seconds >= 0 (0 = off)")
+        _check_number("checkpoint_seconds", self.checkpoint_seconds, lo=0.0, hi=1e9, allowed="a number of seconds from 0 (off) to 1e9")
         _check_number("steady_tol", self.steady_tol, lo=0.0, hi=1.0, allowed="a number from 0 (off) to 1")
-        _check_number("steady_window", self.steady_window, lo=0.0, lo_open=True, allowed="a strain window > 0")
-        _check_number("max_half_length", self.max_half_length, lo=1.0, lo_open=True, allowed="a length > 1")
+        _check_number("steady_window", self.steady_window, lo=0.0, hi=MAX_STRAIN, lo_open=True, allowed="a strain window in (0, 1e6]")
+        _check_number("max_half_length", self.max_half_length, lo=1.0, hi=1e6, lo_open=True, allowed="a length in (1, 1e6]")
         if not isinstance(self.deterministic, bool):
             _fail("deterministic", self.deterministic, "true or false")
         if self.precision not in PRECISIONS:
@@ -217,20 +228,12 @@ class Scene:
 
     @classmethod
     def from_toml(cls, path: str | Path, overrides: list[str] | None = None) -> "Scene":
+        """A scene file with `--set` overrides. Relative paths (`mesh.file`, the file of `initial`)
+        in the file are relative to the file; in overrides, to the working directory."""
         path = Path(path)
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise SceneError(f"scene file '{path}': no such file") from None
-        except OSError as exc:
-            raise SceneError(f"scene file '{path}': cannot be read ({exc.strerror})") from None
-        data = cls.parse_toml_text(text, source=str(path))
-        scene = cls.from_dict(apply_overrides(data, overrides or []))
-        mesh_file = scene.mesh.file
-        if mesh_file is not None and not Path(mesh_file).is_absolute():
-            # Mesh paths in a scene file are relative to that file.
-            scene = scene.replace(mesh=MeshSpec(file=str((path.parent / mesh_file).resolve())))
-        return scene
+        data = cls.parse_toml_text(read_text(path, "scene file"), source=str(path))
+        data = resolve_paths(data, path.parent)
+        return cls.from_dict(resolve_paths(apply_overrides(data, overrides or []), Path.cwd()))
 
     @staticmethod
     def parse_toml_text(text: str, source: str = "scene") -> dict:
@@ -238,21 +241,81 @@ class Scene:
             return tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise SceneError(f"scene file '{source}': TOML syntax error: {exc}") from None
+        except RecursionError:
+            raise SceneError(f"scene file '{source}': TOML nested too deeply to read") from None
 
     def replace(self, **changes) -> "Scene":
         return dataclasses.replace(self, **changes)
+
+
+# Text files (scenes, sweeps) are read whole; a real one is a few KiB.
+MAX_TEXT_BYTES = 4 * 2**20
+
+
+def read_text(path: Path, what: str) -> str:
+    """The UTF-8 text of a scene or sweep file (TOML is UTF-8 by definition); a missing,
+    unreadable, oversized or non-UTF-8 file is a SceneError naming the file and the byte."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_TEXT_BYTES:
+            raise SceneError(f"{what} '{path}': {size} bytes, more than the {MAX_TEXT_BYTES // 2**20} MiB "
+                             "a scene or sweep file may have")
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise SceneError(f"{what} '{path}': no such file") from None
+    except IsADirectoryError:
+        raise SceneError(f"{what} '{path}': is a directory, not a file") from None
+    except OSError as exc:
+        raise SceneError(f"{what} '{path}': cannot be read ({exc.strerror})") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise SceneError(f"{what} '{path}': not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}); "
+                         "TOML files must be UTF-8 (re-save it as UTF-8)") from None
+    return text.removeprefix("\ufeff")  # a byte-order mark some editors write
+
+
+def resolve_paths(data: dict, root: Path) -> dict:
+    """Scene data with a relative `mesh.file` and the file of a relative `initial` made
+    absolute against `root`: one rule for runs and sweeps (docs/faults.md, "Relative paths")."""
+    data = dict(data)
+    initial = data.get("initial")
+    if isinstance(initial, str) and initial != "rest":
+        data["initial"] = resolve_initial(initial, root)
+    mesh = data.get("mesh")
+    if isinstance(mesh, dict) and isinstance(mesh.get("file"), str) and mesh["file"] \
+            and not Path(mesh["file"]).is_absolute():
+        data["mesh"] = {**mesh, "file": str((root / mesh["file"]).resolve())}
+    return data
+
+
+def resolve_initial(initial: str, root: Path) -> str:
+    """Make the run-file part of an `initial` value (RUN.h5, RUN.h5@S, mode:RUN.h5#k) absolute."""
+    m = re.fullmatch(r"((?:[a-z]+:)?)(.+?\.h5)(.*)", initial)
+    if not m or Path(m.group(2)).is_absolute():
+        return initial
+    return f"{m.group(1)}{(root / m.group(2)).resolve()}{m.group(3)}"
+
+
+OVERRIDE_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)?")
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
     """Apply `key=value` strings (values in TOML syntax, bare words as strings; `mesh.n=8`)."""
     data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
     for item in overrides:
+        if any(ord(ch) < 32 or ord(ch) == 127 for ch in item):
+            # A newline would let one --set smuggle a second key past its own parse.
+            raise SceneError(f"--set {item!r}: contains a control character (newline, tab, ...)")
         if "=" not in item:
             raise SceneError(f"--set {item!r}: expected key=value")
         key, raw = (s.strip() for s in item.split("=", 1))
+        if not OVERRIDE_KEY.fullmatch(key):
+            raise SceneError(f"--set {item!r}: {key!r} is not a field name (e.g. ca, mesh.n)")
         try:
             value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
+        except (tomllib.TOMLDecodeError, RecursionError):
             value = raw
         if "." in key:
             table, sub = key.split(".", 1)
@@ -291,10 +354,16 @@ def _check_flow(flow):
         grad = None
     if grad is None or grad.shape != (3, 3) or not np.all(np.isfinite(grad)):
         _fail("flow", flow, f"one of {', '.join(FLOWS)} or a 3x3 velocity-gradient tensor")
-    if abs(np.trace(grad)) > 1e-12 * max(1.0, np.abs(grad).max()):
-        _fail("flow", flow, "a traceless tensor (the fluid is incompressible)")
-    if np.abs(grad).max() == 0:
+    size = float(np.abs(grad).max())
+    if size == 0:
         _fail("flow", flow, "a non-zero tensor")
+    if size > MAX_RATE:
+        _fail("flow", flow, f"a tensor with entries of at most {MAX_RATE:g} in magnitude (ca sets the rate)")
+    if np.any((grad != 0) & (np.abs(grad) < sys.float_info.min)):
+        _fail("flow", flow, "a tensor without subnormal entries (below 2.2e-308)")
+    # Relative to the tensor's size: a tiny gradient is no more incompressible than a large one.
+    if abs(float(np.trace(grad / size))) > 1e-12:
+        _fail("flow", flow, "a traceless tensor (the fluid is incompressible)")
     return tuple(tuple(float(v) for v in row) for row in grad)
 
 
@@ -305,6 +374,8 @@ def _initial_file(value: str):
     try:
         strain = None if m.group(2) is None else float(m.group(2))
     except ValueError:
+        return None
+    if strain is not None and not math.isfinite(strain):
         return None
     return Path(m.group(1)), strain
 
@@ -321,9 +392,22 @@ def _is_int(v) -> bool:
 def _check_number(name, value, lo=None, hi=None, lo_open=False, allowed=""):
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         _fail(name, value, allowed)
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond any float
+        _fail(name, value, allowed)
     if not math.isfinite(v) or (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and v > hi):
         _fail(name, value, allowed)
+    _check_normal(name, v)
+
+
+def _check_normal(name, value) -> None:
+    """Refuse subnormal numbers (0 < |v| < 2.2e-308): they lose precision and every operation
+    on them runs on the CPU's slow path; no field means anything at that scale."""
+    v = float(value)
+    if v != 0.0 and abs(v) < sys.float_info.min:
+        raise SceneError(f"scene.{name} = {value!r}: a subnormal number (below {sys.float_info.min:.3g}); "
+                         "use 0 or a normal number")
 
 
 def _fail(name, value, allowed):

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import h5py
 
+from warpsheet.io.errors import StorageError
 from warpsheet.io.safety import check_plain_hdf5
 
 
@@ -63,7 +64,8 @@ def _fsync(path: Path) -> None:
 def atomic_update(path, create: bool = False):
     """Yield an h5py.File holding a copy of the run file (a new, empty file if `create`);
     when the block ends without an exception, it replaces the run file atomically.
-    On an exception the run file is untouched and the copy removed."""
+    On an exception the run file is untouched and the copy removed; an OSError of the file
+    system (disk full, quota, file-size limit) comes out as a StorageError that says so."""
     path = Path(path)
     tmp = _temporary(path)
     try:
@@ -86,7 +88,17 @@ def atomic_update(path, create: bool = False):
             os.fsync(dir_fd)  # ... and the new name too
         finally:
             os.close(dir_fd)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(exc, OSError):
+            raise storage_error(path, exc, create) from None
         raise
+
+
+def storage_error(path: Path, exc: OSError, create: bool = False) -> StorageError:
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    state = "was not created" if create else "is intact at its last commit"
+    return StorageError(f"run file '{path}': a commit failed ({reason}); the file {state} "
+                        "(free some space, then continue with warpsheet run --resume)" if not create else
+                        f"run file '{path}': could not be written ({reason}); the file {state}")

@@ -12,3 +12,8 @@ class CheckpointError(ValueError):
 
 class RunFileLocked(RunFileError):
     """Another process is writing this run file."""
+
+
+class StorageError(RunFileError):
+    """A commit that the file system refused (disk full, quota, file-size limit, I/O error);
+    the file on disk is as it was at its last commit."""

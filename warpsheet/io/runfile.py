@@ -39,7 +39,7 @@ from warpsheet import __version__
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.atomic import atomic_update, stale_temporaries
 from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401  (re-exported: callers catch them with the other run-file errors)
-from warpsheet.io.safety import RunFileError, open_plain
+from warpsheet.io.safety import RunFileError, open_plain, unwritten_part
 
 
 def mesh_digest(vertices, triangles) -> str:
@@ -218,25 +218,92 @@ def check_writable(path: Path, overwrite: bool) -> None:
 
 
 def open_run(path) -> h5py.File:
-    """Open a run file for reading, with a clear error for missing or corrupt files."""
+    """Open a run file for reading, with a clear error for missing, corrupt, foreign or
+    damaged files (`check_layout`)."""
     f = open_plain(path, f"run file '{path}'")  # no links, external storage or plugins: checked before any read
-    if "scene" not in f.attrs or "trajectory/positions" not in f:
+    try:
+        if "scene" not in f.attrs or "trajectory/positions" not in f:
+            raise RunFileError(f"run file '{path}': not a warpsheet run (no scene or trajectory)")
+        check_layout(f, str(path))
+    except BaseException:
         f.close()
-        raise RunFileError(f"run file '{path}': not a warpsheet run (no scene or trajectory)")
+        raise
     return f
 
 
+def check_layout(f: h5py.File, source: str) -> None:
+    """The run file's datasets as RunWriter writes them, or a RunFileError naming the first
+    one that is missing, of the wrong kind or shape, claims rows it does not store (a resize
+    to 10^13 rows would otherwise be read into memory), or indexes nodes that do not exist."""
+    where = f"run file '{source}'"
+    if not isinstance(_plain_attr(f.attrs["scene"]), str):
+        raise RunFileError(f"{where}: attribute scene must be TOML text (the file is damaged)")
+    sets = {}
+    for name in ("mesh/reference", "mesh/triangles", *FRAME_DATASETS):
+        ds = f.get(name)
+        if not isinstance(ds, h5py.Dataset):
+            raise RunFileError(f"{where}: dataset /{name} is missing (the file is damaged)")
+        kind = "iu" if name == "mesh/triangles" else "f"
+        if ds.dtype.kind not in kind:
+            raise RunFileError(f"{where}: dataset /{name} holds {ds.dtype}, not {'integers' if kind == 'iu' else 'floats'}")
+        problem = unwritten_part(ds)
+        if problem:
+            raise RunFileError(f"{where}: dataset /{name} {problem} (the file is damaged)")
+        sets[name] = ds
+    ref, tri = sets["mesh/reference"], sets["mesh/triangles"]
+    n = ref.shape[0] if ref.ndim == 2 else 0
+    if ref.ndim != 2 or ref.shape[1] != 3 or n < 3:
+        raise RunFileError(f"{where}: dataset /mesh/reference must have shape (N, 3), N >= 3; has {ref.shape}")
+    if tri.ndim != 2 or tri.shape[1] != 3 or tri.shape[0] < 1:
+        raise RunFileError(f"{where}: dataset /mesh/triangles must have shape (M, 3); has {tri.shape}")
+    frames = sets["trajectory/strain"].shape[0] if sets["trajectory/strain"].ndim == 1 else -1
+    for name, dims in FRAME_DATASETS.items():
+        want = (frames, *(n if d == "N" else d for d in dims))
+        if sets[name].shape != want:
+            raise RunFileError(f"{where}: dataset /{name} has shape {sets[name].shape}; "
+                               f"the run's {max(frames, 0)} frames of {n} nodes need {want}")
+    triangles = tri[()]
+    if triangles.min() < 0 or triangles.max() >= n:
+        raise RunFileError(f"{where}: dataset /mesh/triangles indexes node {int(triangles.max() if triangles.max() >= n else triangles.min())}, "
+                           f"outside the {n} nodes of /mesh/reference")
+    if not np.all(np.isfinite(ref[()])):
+        raise RunFileError(f"{where}: dataset /mesh/reference holds NaN or infinity")
+    if not np.all(np.isfinite(sets["trajectory/strain"][()])):
+        raise RunFileError(f"{where}: dataset /trajectory/strain holds NaN or infinity")
+
+
+def _plain_attr(value):
+    return value.decode() if isinstance(value, bytes) else value
+
+
+def frame_index(f: h5py.File, source: str, strain: float | None) -> int:
+    """The last frame (strain None) or the frame nearest `strain`, which must lie within the
+    run's strain range (a strain outside it has no frame: the nearest would be a different state)."""
+    strains = f["trajectory/strain"][()]
+    if len(strains) == 0:
+        raise RunFileError(f"run file '{source}': has no frames")
+    if strain is None:
+        return len(strains) - 1
+    lo, hi = float(strains.min()), float(strains.max())
+    slack = 1e-9 * max(1.0, abs(hi))
+    if not lo - slack <= strain <= hi + slack:
+        raise RunFileError(f"run file '{source}': no frame at strain {strain:g}; its frames cover strain {lo:g} to {hi:g}")
+    return int(np.argmin(np.abs(strains - strain)))
+
+
+def frame_positions(f: h5py.File, source: str, index: int) -> np.ndarray:
+    """Positions of frame `index`, refused if they hold NaN or infinity (a damaged file)."""
+    x = f["trajectory/positions"][index].astype(np.float64)
+    if not np.all(np.isfinite(x)):
+        raise RunFileError(f"run file '{source}': frame {index} of /trajectory/positions holds NaN or infinity")
+    return x
+
+
 def read_frame(path, strain: float | None = None, field: str = "initial") -> np.ndarray:
-    """Positions of the last frame, or of the frame nearest `strain`."""
+    """Positions of the last frame, or of the frame nearest `strain` (within the run's range)."""
     try:
         with open_run(path) as f:
-            traj = f["trajectory/positions"]
-            if traj.shape[0] == 0:
-                raise RunFileError(f"run file '{path}': has no frames")
-            if strain is None:
-                return traj[-1].astype(np.float64)
-            strains = f["trajectory/strain"][:]
-            return traj[int(np.argmin(np.abs(strains - strain)))].astype(np.float64)
+            return frame_positions(f, str(path), frame_index(f, str(path), strain))
     except RunFileError as exc:
         raise SceneError(f"scene.{field}: {exc}") from None
 
@@ -269,10 +336,13 @@ def load_run(path) -> Run:
     """Everything a run file holds that a script needs, as NumPy arrays."""
     with open_run(path) as f:
         attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        positions = f["trajectory/positions"][()]
+        if not np.all(np.isfinite(positions)):
+            raise RunFileError(f"run file '{path}': dataset /trajectory/positions holds NaN or infinity")
         try:
             return Run(path=Path(path), scene=Scene.from_dict(Scene.parse_toml_text(str(attrs["scene"]), str(path))),
                        status=str(attrs.get("status", "?")), stop_reason=attrs.get("stop_reason"),
-                       strain=f["trajectory/strain"][:], positions=f["trajectory/positions"][:],
+                       strain=f["trajectory/strain"][:], positions=positions,
                        half_length=f["observables/half_length"][:], dipole=f["observables/dipole"][:],
                        dipole_eigenvalues=f["observables/dipole_eigenvalues"][:],
                        triangles=f["mesh/triangles"][:], reference=f["mesh/reference"][:], attrs=attrs)

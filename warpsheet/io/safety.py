@@ -85,6 +85,23 @@ def _is_reference(dtype) -> bool:
     return base is not None and base not in (str, bytes) and _is_reference(base)
 
 
+# Deflate cannot compress by more than about 1032:1, so a dataset whose stored bytes are
+# fewer than this fraction of its size was never written whole (resized, truncated or edited).
+DEFLATE_MAX_RATIO = 1032
+
+
+def unwritten_part(ds: h5py.Dataset) -> str | None:
+    """Why `ds` cannot hold data for all its elements (a damaged or crafted file), or None.
+    Reading such a dataset would return fill values, or ask for its full size in memory."""
+    if ds.nbytes == 0 or ds.id.get_create_plist().get_layout() == h5d.COMPACT:
+        return None
+    stored = ds.id.get_storage_size()
+    filtered = ds.id.get_create_plist().get_nfilters() > 0
+    if stored * (DEFLATE_MAX_RATIO if filtered else 1) < ds.nbytes:
+        return f"has shape {ds.shape} ({ds.nbytes} bytes) but only {stored} bytes are stored"
+    return None
+
+
 def open_plain(path, where: str, error: type[Exception] = RunFileError) -> h5py.File:
     """An existing HDF5 file opened for reading and checked as plain data; `where` ("run file
     'x'", "scene.initial = ...") starts the messages for a missing or unreadable file."""

@@ -18,6 +18,7 @@ from warpsheet.analysis.classify import classify
 from warpsheet.core.scene import Scene
 from warpsheet.io.runfile import open_run, read_scene
 from warpsheet.io.safety import RunFileError, open_checked
+from warpsheet.io.errors import StorageError
 from warpsheet.runner import BlowUp, Simulation
 
 FINISHED = ("finished", "blew up")  # run-file statuses that are final (a blow-up repeats if rerun)
@@ -200,13 +201,18 @@ class ResultsTable:
     def save(self, attrs: dict | None = None) -> None:
         """Write atomically (a temporary file renamed over the table)."""
         tmp = self.path.with_suffix(".h5.tmp")
-        with h5py.File(tmp, "w") as f:
-            for group, rows in self.groups.items():
-                g = f.create_group(group)
-                _write_columns(g, list(rows.values()))
-            for key, value in (attrs or {}).items():
-                f.attrs[key] = value
-        os.replace(tmp, self.path)
+        try:
+            with h5py.File(tmp, "w") as f:
+                for group, rows in self.groups.items():
+                    g = f.create_group(group)
+                    _write_columns(g, list(rows.values()))
+                for key, value in (attrs or {}).items():
+                    f.attrs[key] = value
+            os.replace(tmp, self.path)
+        except OSError as exc:  # disk full: the table keeps its last version
+            tmp.unlink(missing_ok=True)
+            raise StorageError(f"results table '{self.path}': could not be saved ({exc.strerror or exc}); "
+                               "it keeps its last version") from None
 
 
 def _py(value):

@@ -41,7 +41,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from warpsheet.core.scene import Scene, SceneError, apply_overrides
+from warpsheet.core.scene import Scene, SceneError, apply_overrides, read_text, resolve_initial, resolve_paths  # noqa: F401 (resolve_initial: re-exported)
 from warpsheet.study.ramp import RampSpec, check_name, load_manifest, run_ramp
 from warpsheet.study.runs import (  # noqa: F401
     ResultsTable,
@@ -80,10 +80,7 @@ class SweepSpec:
 def load_sweep(path, overrides: list[str] | None = None, device: str | None = None) -> SweepSpec:
     """Read and check a sweep file; errors name the field (SceneError)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise SceneError(f"sweep file '{path}': no such file") from None
+    text = read_text(path, "sweep file")
     data = Scene.parse_toml_text(text, source=str(path))
     grid = _flatten_grid(data.pop("grid", {}))
     ramps = data.pop("ramp", [])
@@ -92,11 +89,16 @@ def load_sweep(path, overrides: list[str] | None = None, device: str | None = No
     if not isinstance(ramps, list) or not all(isinstance(r, dict) for r in ramps):
         raise SceneError("sweep.ramp: must be a table or a list of tables ([[ramp]])")
     options = data.pop("sweep", {})
+    if not isinstance(options, dict):
+        raise SceneError("sweep.sweep: must be a table ([sweep] workers = 2)")
     unknown = sorted(set(options) - set(SWEEP_OPTIONS))
     if unknown:
         raise SceneError(f"sweep.{unknown[0]}: unknown option; allowed: {', '.join(SWEEP_OPTIONS)}")
-    base = _resolve_paths(data, path.parent)
-    base = _resolve_paths(apply_overrides(base, overrides or []), Path.cwd())  # --set paths: relative to here
+    for key, value in options.items():
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1024:
+            raise SceneError(f"sweep.{key} = {value!r}: must be an integer from 1 to 1024")
+    base = resolve_paths(data, path.parent)
+    base = resolve_paths(apply_overrides(base, overrides or []), Path.cwd())  # --set paths: relative to here
     if device is not None:
         base["device"] = device
     Scene.from_dict(base)  # the base scene alone must be valid
@@ -129,26 +131,6 @@ def _flatten_grid(grid, prefix="") -> dict:
         else:
             flat[prefix + key] = value
     return flat
-
-
-def _resolve_paths(data: dict, root: Path) -> dict:
-    """Paths in a sweep file (initial run files, mesh files) are relative to that file."""
-    data = dict(data)
-    initial = data.get("initial")
-    if isinstance(initial, str):
-        data["initial"] = resolve_initial(initial, root)
-    mesh = data.get("mesh")
-    if isinstance(mesh, dict) and isinstance(mesh.get("file"), str) and not Path(mesh["file"]).is_absolute():
-        data["mesh"] = {**mesh, "file": str((root / mesh["file"]).resolve())}
-    return data
-
-
-def resolve_initial(initial: str, root: Path) -> str:
-    """Make the run-file part of an `initial` value (RUN.h5, RUN.h5@S, mode:RUN.h5#k) absolute."""
-    m = re.fullmatch(r"((?:[a-z]+:)?)(.+?\.h5)(.*)", initial)
-    if not m or Path(m.group(2)).is_absolute():
-        return initial
-    return f"{m.group(1)}{(root / m.group(2)).resolve()}{m.group(3)}"
 
 
 def with_value(data: dict, key: str, value) -> dict:
@@ -323,13 +305,22 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     log = log or (lambda msg: print(msg, file=sys.stderr))
     spec = load_sweep(sweep_path, overrides, device)
     out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    check_out_dir(out)
     jobs = plan(spec, out)
+    client = cluster = None
+    if scheduler:  # an unreachable scheduler is refused before anything is created
+        client, cluster = _connect(scheduler, 0, processes, log)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        if client is not None:
+            client.close()
+        raise SceneError(f"sweep --out {out}: cannot create it ({exc.strerror})") from None
     threads = int(spec.options.get("threads_per_run", 1))
     for job in jobs:
         job["threads"] = threads
     table = ResultsTable(out / TABLE_NAME)
-    attrs = {"sweep_file": str(Path(sweep_path).resolve()), "sweep": Path(sweep_path).read_text()}
+    attrs = {"sweep_file": str(Path(sweep_path).resolve()), "sweep": read_text(Path(sweep_path), "sweep file")}
     todo = []
     for job in jobs:
         done = finished_result(job)
@@ -344,7 +335,8 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     failed = 0
     if todo:
         workers = workers or int(spec.options.get("workers", 0)) or default_workers()
-        client, cluster = _connect(scheduler, min(workers, len(todo)), processes, log, dashboard=dashboard)
+        if client is None:
+            client, cluster = _connect(scheduler, min(workers, len(todo)), processes, log, dashboard=dashboard)
         futures = []
         try:
             from dask.distributed import as_completed  # Dask loads in seconds: only for sweeps
@@ -375,9 +367,20 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
             client.close()
             if cluster is not None:
                 cluster.close()
+    elif client is not None:
+        client.close()
     wall = time.perf_counter() - t0
     log(f"sweep: ran {len(todo)} tasks ({failed} failed) in {wall:.1f} s; table {out / TABLE_NAME}")
     return SweepSummary(out / TABLE_NAME, len(jobs), skipped, len(todo), failed, wall)
+
+
+def check_out_dir(out: Path) -> None:
+    """--out is a directory or will be one: not a file, and under a directory that exists."""
+    if out.exists() and not out.is_dir():
+        raise SceneError(f"sweep --out {out}: is a file, not a directory")
+    parent = next((p for p in out.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise SceneError(f"sweep --out {out}: {parent} is a file, not a directory")
 
 
 LOOPBACK = "127.0.0.1"

@@ -1,0 +1,111 @@
+"""What a run will cost, estimated before anything is built: steps, pair evaluations of the
+all-pairs Stokeslet sum, memory, and the size of the run file. A run that cannot end in
+any sensible time or space (`dt_max = 1e-300`, a 2-million-node mesh, a frame per step for
+a million steps) is refused with the estimate (`check`), unless the caller allows it
+(`warpsheet run --allow-costly`, `Simulation(..., allow_costly=True)`).
+
+Light on purpose (math only): the command line calls it before Warp loads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from warpsheet.core.scene import Scene, SceneError
+
+# Rough memory need per node of one sheet (positions, forces, integrator stages, ...), bytes.
+BYTES_PER_NODE = 16 * 3 * 8
+# Refused unless allowed: more steps than this (1e8 steps of even a 5-node sheet is hours of
+# launch overhead; of the 841-node disc on 2 CPU cores, months) ...
+MAX_STEPS = 10**8
+# ... or more Stokeslet pair evaluations than this (1e15: about 12 days at 1e9 pairs/s, a CPU's
+# order; hours on a GPU; the 841-node disc to strain 10 with RK4 needs 6e10).
+MAX_PAIR_EVALUATIONS = 1e15
+# Velocity evaluations per step (dopri5: 6 new stages per accepted step, first-same-as-last).
+STAGES = {"rk4": 4, "dopri5": 6, "bs32": 3}
+# Adaptive steps are limited by stability, not by rtol: about the elastic time ca * l_min and
+# 0.22 ca l_min^3 / kb for bending (docs/accuracy.md); the main job's 1894 steps vs 2667 estimated.
+ADAPTIVE_BENDING_LIMIT = 0.22
+# Saved per frame besides the positions: strains (2), half-length, dipole (9), eigenvalues (3).
+FRAME_SCALARS = 15
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    nodes: int
+    steps: float  # math.inf when the step underflows
+    pair_evaluations: float
+    frames: float
+    file_bytes: float  # the run file at the end
+    memory_bytes: float
+
+    def describe(self) -> str:
+        return (f"{_count(self.steps)} steps, {self.pair_evaluations:.3g} Stokeslet pair evaluations, "
+                f"{_count(self.frames)} frames ({_bytes(self.file_bytes)} run file), {_bytes(self.memory_bytes)} memory")
+
+
+def steps(scene: Scene, l_min: float) -> float:
+    """Steps to run the scene's strain: strain/dt for fixed steps; for the adaptive pairs,
+    strain over their stability-limited step (module docstring)."""
+    if scene.integrator == "rk4":
+        dt = scene.step_size(l_min)
+    else:
+        dt = scene.ca * l_min
+        if not scene.stiff:
+            dt = min(dt, ADAPTIVE_BENDING_LIMIT * scene.ca * l_min**3 / scene.kb)
+    if not dt > 0 or not math.isfinite(scene.strain / dt):
+        return math.inf
+    return float(math.ceil(scene.strain / dt - 1e-9))
+
+
+def estimate(scene: Scene, nodes: int, l_min: float) -> Estimate:
+    n_steps = steps(scene, l_min)
+    if scene.integrator != "rk4":
+        n_steps = max(n_steps, math.ceil(scene.strain / scene.output_every))  # adaptive steps land on every frame
+    pairs = n_steps * STAGES[scene.integrator] * float(nodes) ** 2
+    if scene.integrator == "rk4" and math.isfinite(n_steps):
+        dt = scene.step_size(l_min)
+        frames = math.ceil(n_steps / max(1, round(scene.output_every / dt))) + 1
+    else:
+        frames = scene.strain / scene.output_every + 1
+    per_frame = (3 * nodes + FRAME_SCALARS) * 8
+    return Estimate(nodes=nodes, steps=n_steps, pair_evaluations=pairs, frames=float(frames),
+                    file_bytes=frames * per_frame + nodes * 3 * 8 * 2, memory_bytes=float(nodes) * BYTES_PER_NODE)
+
+
+def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
+          free_disk: float | None = None, free_memory: float | None = None) -> Estimate:
+    """The estimate, or a SceneError naming it when the run is beyond MAX_STEPS,
+    MAX_PAIR_EVALUATIONS, 80% of `free_memory` or (twice the file: a commit copies it)
+    `free_disk` bytes. `allow_costly` lifts the step and pair limits, never the memory or disk."""
+    est = estimate(scene, nodes, l_min)
+    why = None
+    if not math.isfinite(est.steps):
+        why = f"the step size underflows (dt = {scene.step_size(l_min):.3g} strain for strain {scene.strain:g})"
+    elif not allow_costly and est.steps > MAX_STEPS:
+        why = f"{_count(est.steps)} steps is more than {MAX_STEPS:.0e}"
+    elif not allow_costly and est.pair_evaluations > MAX_PAIR_EVALUATIONS:
+        why = f"{est.pair_evaluations:.3g} Stokeslet pair evaluations is more than {MAX_PAIR_EVALUATIONS:.0e}"
+    elif free_memory is not None and est.memory_bytes > 0.8 * free_memory:
+        why = f"{_bytes(est.memory_bytes)} of memory is more than 80% of the {_bytes(free_memory)} free"
+    elif free_disk is not None and 2 * est.file_bytes > free_disk:
+        why = (f"the run file would reach {_bytes(est.file_bytes)} (twice that while a commit copies it), "
+               f"more than the {_bytes(free_disk)} free where it goes (raise output_every)")
+    if why is None:
+        return est
+    allow = "" if not math.isfinite(est.steps) or "free" in why else "; pass --allow-costly to run it anyway"
+    raise SceneError(f"scene: refused before start, {why}: {nodes} nodes, l_min = {l_min:.3g}, "
+                     f"{scene.integrator}, strain {scene.strain:g} -> {est.describe()} "
+                     f"(docs/faults.md, 'Cost refused up front'){allow}")
+
+
+def _count(value: float) -> str:
+    return "infinitely many" if not math.isfinite(value) else (f"{value:.3g}" if value >= 1e6 else f"{int(value)}")
+
+
+def _bytes(value: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if value >= size:
+            return f"{value / size:.3g} {unit}"
+    return f"{int(value)} bytes"
