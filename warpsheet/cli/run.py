@@ -130,10 +130,28 @@ def preflight(scene: Scene, out: Path, allow_costly: bool):
 
     check_cost(scene, out, allow_costly, memory=True)  # the disc: refused before it is built
     if scene.mesh.n is not None:
-        return meshes.disc(scene.mesh.n)
-    mesh = meshes.load(scene.mesh.file, max_nodes=None if allow_costly else meshes.MAX_NODES)
-    check_cost(scene, out, allow_costly, mesh.n_nodes, mesh.l_min, memory=True)
+        mesh = meshes.disc(scene.mesh.n)
+    else:
+        mesh = meshes.load(scene.mesh.file, max_nodes=None if allow_costly else meshes.MAX_NODES)
+        check_cost(scene, out, allow_costly, mesh.n_nodes, mesh.l_min, memory=True)
+    check_initial(scene, mesh.n_nodes)
     return mesh
+
+
+def check_initial(scene: Scene, n_nodes: int) -> None:
+    """Read the scene's initial state file (a run frame or a stability mode) once before Warp loads:
+    a missing, damaged or non-finite state, or one of another node count, is refused here."""
+    from warpsheet.io.modes import seeded_state
+    from warpsheet.io.runfile import read_frame
+
+    if scene.initial_mode() is not None:
+        path, k = scene.initial_mode()
+        seeded_state(path, k, scene.perturb, n_nodes)
+    elif scene.initial_source() is not None:
+        path, strain = scene.initial_source()
+        x = read_frame(path, strain, field="initial")
+        if x.shape != (n_nodes, 3):
+            raise SceneError(f"scene.initial = {scene.initial!r}: has {len(x)} nodes but the mesh has {n_nodes}")
 
 
 def resume_target(args):

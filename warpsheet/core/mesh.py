@@ -295,11 +295,15 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     import scipy.sparse as sp  # SciPy loads in ~0.3 s: only for connectivity, not at --help (cli imports MeshError)
     from scipy.sparse.csgraph import connected_components
 
-    rows = np.concatenate([triangles[:, 0], triangles[:, 1], triangles[:, 2]])
-    cols = np.concatenate([triangles[:, 1], triangles[:, 2], triangles[:, 0]])
-    graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(vertices),) * 2)
-    pieces, _ = connected_components(graph, directed=False)
+    # Pieces of the sheet: triangles joined through shared edges (a bowtie, two triangles that
+    # meet at one vertex only, is two pieces: nothing holds them together but a point).
+    _, edge_of = np.unique(e, axis=0, return_inverse=True)
+    m = len(triangles)
+    tri_of = np.tile(np.arange(m), 3)
+    incidence = sp.coo_matrix((np.ones(3 * m), (tri_of, edge_of.ravel())), shape=(m, edge_of.max() + 1)).tocsr()
+    pieces, _ = connected_components(incidence @ incidence.T, directed=False)
     if pieces != 1:
-        raise MeshError(f"{source}: the mesh has {pieces} separate pieces; one connected sheet is needed")
+        raise MeshError(f"{source}: the mesh has {pieces} separate pieces (triangles joined through shared edges); "
+                        "one connected sheet is needed")
 
     return SheetMesh(planar, _orient_positive(planar, triangles.astype(np.int32)))

@@ -384,6 +384,7 @@ def check_out_dir(out: Path) -> None:
 
 
 LOOPBACK = "127.0.0.1"
+CONNECT_TIMEOUT = "20s"  # for --scheduler
 
 
 def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboard: str | None = None):
@@ -394,7 +395,7 @@ def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboar
 
     if scheduler:
         try:
-            client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         except OSError as exc:
             raise SceneError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         client.register_plugin(_private_warp_cache_plugin())
