@@ -652,7 +652,6 @@ def test_a_stability_file_with_a_deleted_dataset_names_it(tmp_path):
 def test_a_refused_commit_leaves_the_file_at_its_last_commit(tmp_path, monkeypatch, stopped_run, errno_name):
     import errno
     import os as _os
-    import shutil
 
     from warpsheet.io import atomic
     from warpsheet.io.errors import StorageError
@@ -661,10 +660,11 @@ def test_a_refused_commit_leaves_the_file_at_its_last_commit(tmp_path, monkeypat
     before = run.read_bytes()
     code = getattr(errno, errno_name)
 
-    def full(src, dst):
+    def full(tmp, data):
+        tmp.write_bytes(bytes(data)[:100])  # a part was written, then the file system said no
         raise OSError(code, _os.strerror(code))
 
-    monkeypatch.setattr(shutil, "copyfile", full)
+    monkeypatch.setattr(atomic, "_write_file", full)
     with pytest.raises(StorageError, match=rf"a commit failed \({_os.strerror(code)}\); the file is intact"):
         with atomic.atomic_update(run) as f:
             f.attrs["x"] = 1

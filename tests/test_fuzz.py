@@ -18,6 +18,7 @@ import hashlib
 import io
 import math
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -26,6 +27,7 @@ import h5py
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
+from hypothesis.errors import InvalidArgument
 from hypothesis import strategies as st
 
 import warpsheet as ws
@@ -73,6 +75,12 @@ def workspace():
             yield work, outside
 
 
+def _event(text: str) -> None:
+    """A hypothesis event (shown by --hypothesis-show-statistics); nothing outside a @given test."""
+    with contextlib.suppress(InvalidArgument):
+        event(text)
+
+
 def check(argv: list[str], work: Path, outside: Path) -> int:
     """Run `warpsheet ARGV` and assert the properties of the module docstring; the exit code."""
     before, beside = snapshot(work), snapshot(outside)
@@ -84,14 +92,15 @@ def check(argv: list[str], work: Path, outside: Path) -> int:
             code = 0
         except SystemExit as stop:  # the parser's refusal of a flag
             code = stop.code
-            event("exit 2 (parser)")
+            _event("exit 2 (parser)")
             assert code == 2 and "error: argument" in err.getvalue(), err.getvalue()
             assert snapshot(work) == before
             return code
     text = err.getvalue()
-    event(f"exit {code}")
-    if code == 2:  # which check refused it: the text up to the first ':' after the prefix
-        event("refused by: " + text.strip().splitlines()[-1].removeprefix("warpsheet: error: ").split(":")[0][:40])
+    _event(f"exit {code}")
+    if code == 2:  # which check refused it: the message's start, paths and values left out
+        last = text.strip().splitlines()[-1].removeprefix("warpsheet: error: ")
+        _event("refused by: " + re.sub(r"'[^']*'|\"[^\"]*\"|= \S+", "_", last).split(":")[0][:40])
     assert code in EXPECTED_CODES, text
     assert "Traceback" not in text
     if code == 2:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import h5py
 import numpy as np
 
 from warpsheet.analysis.classify import classify
@@ -10,7 +11,8 @@ from warpsheet.io.runfile import open_run
 
 
 def summary(path) -> str:
-    """Human-readable description of a run file (for `warpsheet info`)."""
+    """Human-readable description of a run file (for `warpsheet info`). The datasets were checked
+    by `open_run`; attributes are shown as found, a damaged one as `?` (never a traceback)."""
     with open_run(path) as f:
         a = dict(f.attrs)
         strain = f["observables/strain"][:]
@@ -22,10 +24,10 @@ def summary(path) -> str:
         last = f["trajectory/positions"][-1] if frames else None
         lines = [
             f"run file: {path}",
-            f"status: {a.get('status', '?')}, stop reason: {a.get('stop_reason', '?')}, steps: {a.get('steps', '?')}, "
-            f"wall time: {float(a.get('wall_time', float('nan'))):.2f} s",
-            f"mesh: {n} nodes, {m} triangles; device {a.get('device')}, {a.get('precision')}; "
-            f"warpsheet {a.get('warpsheet_version')}, warp {a.get('warp_version')}",
+            f"status: {_text(a, 'status')}, stop reason: {_text(a, 'stop_reason')}, steps: {_text(a, 'steps')}, "
+            f"wall time: {_number(a, 'wall_time', '.2f')} s",
+            f"mesh: {n} nodes, {m} triangles; device {_text(a, 'device')}, {_text(a, 'precision')}; "
+            f"warpsheet {_text(a, 'warpsheet_version')}, warp {_text(a, 'warp_version')}",
             f"frames: {frames}, strain {strain[0] if len(strain) else 0:.4g} to {strain[-1] if len(strain) else 0:.4g}",
         ]
         if len(hl):
@@ -33,16 +35,41 @@ def summary(path) -> str:
         if last is not None:
             lines.append(shape_line(last, f["mesh/triangles"][:], str(a["scene"])))
         if "blowup_cause" in a:
-            lines.append(f"blew up at strain {a['blowup_strain']:.4g}: {a['blowup_cause']}")
-        if "checkpoint" in f:
-            c = f["checkpoint"].attrs
-            resume = "; continue with: warpsheet run --resume " + str(path) if a.get("status") in ("running", "interrupted") else ""
-            lines.append(f"checkpoint: step {c['step']}, strain {c['strain']:.4g}, {c['frames']} frames{resume}")
-        lines.append("active terms: " + "; ".join(a.get("active_terms", [])))
-        lines.extend(f"left out: {s}" for s in a.get("left_out", []) if s)
+            lines.append(f"blew up at strain {_number(a, 'blowup_strain', '.4g')}: {_text(a, 'blowup_cause')}")
+        if isinstance(f.get("checkpoint"), h5py.Group):
+            c = dict(f["checkpoint"].attrs)
+            resume = "; continue with: warpsheet run --resume " + str(path) if _text(a, "status") in ("running", "interrupted") else ""
+            lines.append(f"checkpoint: step {_text(c, 'step')}, strain {_number(c, 'strain', '.4g')}, "
+                         f"{_text(c, 'frames')} frames{resume}")
+        lines.append("active terms: " + "; ".join(_texts(a, "active_terms")))
+        lines.extend(f"left out: {s}" for s in _texts(a, "left_out") if s)
         lines.append("scene:")
         lines.extend("  " + s for s in str(a["scene"]).strip().splitlines())
     return "\n".join(lines)
+
+
+def _plain(value):
+    if isinstance(value, bytes):
+        return value.decode(errors="replace")
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _text(attrs: dict, key: str) -> str:
+    return str(_plain(attrs[key])) if key in attrs else "?"
+
+
+def _number(attrs: dict, key: str, spec: str) -> str:
+    value = _plain(attrs.get(key))
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return format(float(value), spec)
+    return "?"
+
+
+def _texts(attrs: dict, key: str) -> list[str]:
+    value = attrs.get(key, [])
+    if isinstance(value, (str, bytes)) or np.ndim(value) == 0:
+        return [str(_plain(value))]
+    return [str(_plain(v)) for v in np.ravel(value)]
 
 
 def shape_line(positions, triangles, scene) -> str:

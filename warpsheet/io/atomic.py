@@ -14,6 +14,8 @@ external storage would otherwise write into whatever file it names.
 from __future__ import annotations
 
 import contextlib
+import errno
+import io
 import os
 import re
 import shutil
@@ -60,20 +62,36 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
+# Run files up to this size are committed through memory: HDF5 edits an in-memory copy and
+# the result is written out with plain os.write, so a full disk is a clean OSError before the
+# rename. (HDF5 writing to a full disk itself fails on close, leaves its library in a state
+# that crashed the interpreter at exit: measured, docs/faults.md.) Larger files are edited in
+# an on-disk copy after a free-space check.
+IN_MEMORY_BYTES = 512 * 2**20
+# Room a commit asks for beyond the file and its new data (HDF5 metadata, a checkpoint).
+COMMIT_SLACK_BYTES = 2**20
+
+
 @contextlib.contextmanager
-def atomic_update(path, create: bool = False):
+def atomic_update(path, create: bool = False, new_bytes: int = 0):
     """Yield an h5py.File holding a copy of the run file (a new, empty file if `create`);
     when the block ends without an exception, it replaces the run file atomically.
-    On an exception the run file is untouched and the copy removed; an OSError of the file
-    system (disk full, quota, file-size limit) comes out as a StorageError that says so."""
+    On an exception the run file is untouched and the copy removed. A commit that the file
+    system cannot take (too little free space for the copy and `new_bytes` more, disk full,
+    quota, file-size limit) is a StorageError saying so, with the file as it was."""
     path = Path(path)
     tmp = _temporary(path)
+    size = 0 if create else path.stat().st_size
     try:
-        if create:
-            f = h5py.File(tmp, "w")
+        _check_room(path, size + new_bytes + COMMIT_SLACK_BYTES)
+        if size + new_bytes <= IN_MEMORY_BYTES:
+            buffer = io.BytesIO() if create else io.BytesIO(path.read_bytes())
+            f = h5py.File(buffer, "w" if create else "r+")
         else:
+            buffer = None
             shutil.copyfile(path, tmp)
             f = h5py.File(tmp, "r+")
+        if not create:
             try:
                 check_plain_hdf5(f, str(path))
             except BaseException:
@@ -81,7 +99,10 @@ def atomic_update(path, create: bool = False):
                 raise
         with f:
             yield f
-        _fsync(tmp)  # the data must be on disk before the name points at it
+        if buffer is not None:
+            _write_file(tmp, buffer.getbuffer())  # fsyncs: the data must be on disk before the name points at it
+        else:
+            _fsync(tmp)
         os.replace(tmp, path)
         dir_fd = os.open(path.parent if str(path.parent) else ".", os.O_RDONLY)
         try:
@@ -94,6 +115,25 @@ def atomic_update(path, create: bool = False):
         if isinstance(exc, OSError):
             raise storage_error(path, exc, create) from None
         raise
+
+
+def _check_room(path: Path, need: int) -> None:
+    free = shutil.disk_usage(path.parent if str(path.parent) else ".").free
+    if free < need:
+        raise OSError(errno.ENOSPC, f"No space left on device (the commit needs about {need / 2**20:.1f} MiB, "
+                                    f"{free / 2**20:.1f} MiB are free)")
+
+
+def _write_file(tmp: Path, data) -> None:
+    """Write `data` to a new file `tmp` and fsync it; any failure is the file system's OSError."""
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def storage_error(path: Path, exc: OSError, create: bool = False) -> StorageError:

@@ -146,7 +146,8 @@ class RunWriter:
     def commit(self, checkpoint=None, extra=None, **attrs) -> None:
         """Atomically add the frames kept since the last commit, a new checkpoint (if given),
         root attributes and whatever `extra(file)` writes."""
-        with atomic_update(self.path) as f:
+        pending = sum(np.asarray(obs["positions"]).nbytes for _, obs in self._pending)
+        with atomic_update(self.path, new_bytes=pending + (0 if checkpoint is None else 4 * checkpoint.positions.nbytes)) as f:
             on_disk = f["trajectory/strain"].shape[0]
             new = [obs for index, obs in self._pending if index >= on_disk]  # an interrupted commit may have landed
             if new:
