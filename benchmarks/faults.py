@@ -16,6 +16,12 @@ reference run, bit for bit. Kills come in three kinds:
     python benchmarks/faults.py                  # until 24 kills, n = 8, about 6 minutes on 2 CPU cores
     python benchmarks/faults.py --kills 30 --n 6 --json faults.json
     python benchmarks/faults.py --inplace-control 40   # negative control: h5py appends in place
+    python benchmarks/faults.py --kills 0 --bitflips 3000 --writers 4 --writer-trials 6 --disk-full 6
+
+The last line runs the file and machine faults of benchmarks/faults_files.py instead of
+kills: single-bit flips of the reference run file (each refused or harmless), concurrent
+writers of one run file (one wins, the others exit 2), and a disk filling up mid-run
+(a 2 MiB tmpfs: root only, skipped otherwise).
 
 It prints one line per trial and a summary: how many kills, how many during a
 checkpoint write, how many files were unreadable, how many resumed, how many
@@ -39,7 +45,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from warpsheet.io import checkpoint  # noqa: E402
+from warpsheet.io import atomic, checkpoint  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import faults_files  # noqa: E402
 
 DATASETS = ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
             "observables/dipole", "observables/dipole_eigenvalues")
@@ -179,6 +188,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--json", help="also write the trial records here")
     ap.add_argument("--workdir", help="where the run files go (default: a temporary directory)")
+    ap.add_argument("--bitflips", type=int, default=0, metavar="N", help="flip N random single bits of the reference file")
+    ap.add_argument("--writers", type=int, default=0, metavar="K", help="start K writers of one run file at once")
+    ap.add_argument("--writer-trials", type=int, default=5)
+    ap.add_argument("--disk-full", type=int, default=0, metavar="T", help="fill a 2 MiB tmpfs mid-run, T times (root)")
     ap.add_argument("--inplace-control", type=int, default=0, metavar="KILLS",
                     help="only run the negative control: an in-place appending h5py writer killed KILLS times")
     args = ap.parse_args(argv)
@@ -212,11 +225,37 @@ def main(argv=None) -> int:
     probe.write_bytes(ref.read_bytes())
     t_commit = time.perf_counter()
     for _ in range(20):
-        with checkpoint.atomic_update(probe) as f:
+        with atomic.atomic_update(probe) as f:
             f.attrs["probe"] = time.time()
     commit_ms = (time.perf_counter() - t_commit) / 20 * 1e3
     print(f"one commit of a {probe.stat().st_size / 1024:.0f} KiB run file: {commit_ms:.1f} ms", flush=True)
     probe.unlink()
+
+    extra = {}
+    if args.bitflips:
+        extra["bit_flips"] = faults_files.bit_flips(ref, args.bitflips, rng, work)
+        print("bit flips: " + ", ".join(f"{k} = {v}" for k, v in extra["bit_flips"].items() if k != "examples"), flush=True)
+        for example in extra["bit_flips"]["examples"]:
+            print(f"  bit {example['bit']}: {example['outcome']} {example.get('why', '')}", flush=True)
+    if args.writers:
+        extra["concurrent_writers"] = faults_files.concurrent_writers(scene, reference, args.writers, args.writer_trials,
+                                                                      work, start, identical)
+        print("concurrent writers: " + ", ".join(f"{k} = {v}" for k, v in extra["concurrent_writers"].items()
+                                                 if k != "records"), flush=True)
+    if args.disk_full:
+        extra["disk_full"] = faults_files.disk_full(scene, reference, args.disk_full, rng, work, start, identical,
+                                                    run_seconds)
+        print("disk full: " + ", ".join(f"{k} = {v}" for k, v in extra["disk_full"].items() if k != "records"), flush=True)
+    if extra and not args.kills:
+        if args.json:
+            Path(args.json).write_text(json.dumps({**extra, "args": vars(args)}, indent=1))
+        flips = extra.get("bit_flips", {})
+        bad = flips.get("traceback", 0) + flips.get("crash", 0) + flips.get("silently different", 0)
+        writers = extra.get("concurrent_writers", {})
+        bad += writers.get("trials", 0) - writers.get("one_winner", 0)
+        full = extra.get("disk_full", {})
+        bad += full.get("other_exit", 0) + full.get("tracebacks", 0)
+        return 0 if bad == 0 else 1
 
     kinds = ["random", "in-commit", "twice", "in-commit"]
     records = []

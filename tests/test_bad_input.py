@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -791,3 +793,35 @@ def test_sweeps_resolve_paths_by_the_same_rule(tmp_path, monkeypatch):
     write(tmp_path / "sweeps" / "s.toml", 'initial = "runs/a.h5"\n[mesh]\nfile = "sheet.obj"\n')
     from_scene = ws.Scene.from_toml(tmp_path / "sweeps" / "s.toml")
     assert (from_sweep.initial, from_sweep.mesh.file) == (from_scene.initial, from_scene.mesh.file)
+
+
+# -- signals during start-up ---------------------------------------------------------------
+
+
+def _in_our_code(pid: int) -> bool:
+    """NumPy is mapped: the process is importing the command line (past `python -m`'s own start-up,
+    whose first ~50 ms keep Python's default handlers, and past __main__'s handler)."""
+    try:
+        return "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.3, 1.0, 2.5])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path, sig, delay):
+    """Imports, input checks, Warp loading, kernels: a stop at any of these moments is exit 130, one line."""
+    proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "run", "--quiet", "--set", "mesh.n=2", "--set",
+                             "strain=1000", "--set", "integrator=rk4", "--set", "kb=inf", "--out", "out.h5"],
+                            cwd=tmp_path, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not _in_our_code(proc.pid) and proc.poll() is None and time.monotonic() - t0 < 60:
+        time.sleep(0.001)
+    time.sleep(delay)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert "interrupted" in err.strip().splitlines()[-1]
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name != "out.h5"]
+    assert leftovers == []  # no commit temporary; the run file, if created, is a complete commit

@@ -219,7 +219,10 @@ def test_a_kill_during_a_checkpoint_write_keeps_the_previous_checkpoint(tmp_path
                           capture_output=True, text=True, env=os.environ.copy(), timeout=120)
     assert proc.returncode == -9, proc.stderr
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "run.h5"]
-    assert len(leftovers) == 1 and leftovers[0].startswith(".run.h5.commit-")  # the dead commit's copy
+    # A commit edits its copy in memory (io/atomic.py): killed mid-write it leaves nothing on disk;
+    # killed before the rename, its written-out temporary.
+    assert len(leftovers) == (1 if point == "before-rename" else 0)
+    assert all(name.startswith(".run.h5.commit-") for name in leftovers)
     # Commit 1 creates the file (checkpoint at step 0), commits 2..4 are at steps 25, 50, 75 and
     # the killed 5th would have added frame 1 (step 100): the file still ends at step 75, frame 0.
     ckpt = checkpoint.read(path)

@@ -24,7 +24,7 @@ from warpsheet.core import mesh as meshes
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.core.velocity import stokeslet_velocity
-from warpsheet.io.runfile import frame_index, frame_positions, open_run, read_scene
+from warpsheet.io.runfile import frame_index, frame_positions, open_run, read_scene, reading
 
 AXES = "xyz"
 
@@ -62,7 +62,7 @@ def elastic_forces(scene: Scene, mesh, positions: np.ndarray, device: str = "cpu
 
 def load_state(path, strain: float | None = None, device: str = "cpu") -> SavedState:
     """The frame nearest `strain` (default: the last) of a run file, with its forces."""
-    with open_run(path) as f:
+    with open_run(path) as f, reading(path):
         strains = f["trajectory/strain"][:]
         frame = frame_index(f, str(path), strain)
         positions = frame_positions(f, str(path), frame)

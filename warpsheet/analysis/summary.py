@@ -7,13 +7,13 @@ import numpy as np
 
 from warpsheet.analysis.classify import classify
 from warpsheet.core.scene import Scene, SceneError
-from warpsheet.io.runfile import open_run
+from warpsheet.io.runfile import open_run, reading
 
 
 def summary(path) -> str:
     """Human-readable description of a run file (for `warpsheet info`). The datasets were checked
     by `open_run`; attributes are shown as found, a damaged one as `?` (never a traceback)."""
-    with open_run(path) as f:
+    with open_run(path) as f, reading(path):
         a = dict(f.attrs)
         strain = f["observables/strain"][:]
         hl = f["observables/half_length"][:]

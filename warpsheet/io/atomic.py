@@ -23,7 +23,7 @@ from pathlib import Path
 
 import h5py
 
-from warpsheet.io.errors import StorageError
+from warpsheet.io.errors import RunFileError, StorageError
 from warpsheet.io.safety import check_plain_hdf5
 
 
@@ -136,7 +136,10 @@ def _write_file(tmp: Path, data) -> None:
         os.close(fd)
 
 
-def storage_error(path: Path, exc: OSError, create: bool = False) -> StorageError:
+def storage_error(path: Path, exc: OSError, create: bool = False) -> RunFileError:
+    if "checksum" in str(exc).lower():  # a Fletcher-32 mismatch reading the copy: damage, not storage
+        return RunFileError(f"run file '{path}': damaged data ({str(exc).splitlines()[0][:160]}); "
+                            "the file is unchanged")
     reason = exc.strerror or str(exc) or type(exc).__name__
     state = "was not created" if create else "is intact at its last commit"
     return StorageError(f"run file '{path}': a commit failed ({reason}); the file {state} "

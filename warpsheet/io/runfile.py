@@ -23,6 +23,7 @@ data before it is read or written (warpsheet/io/safety.py, docs/security.md).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -127,12 +128,14 @@ class RunWriter:
                 status="running",
                 mesh_sha256=mesh_digest(mesh.vertices, mesh.triangles),
             )
-            f["mesh/triangles"] = mesh.triangles.astype(np.int32)
-            f["mesh/reference"] = mesh.vertices
+            # Fletcher-32 on every dataset: a flipped bit in stored data is an error on read, not a
+            # silently different number (benchmarks/faults.py --bitflips measured 2 in 40 before).
+            f.create_dataset("mesh/triangles", data=mesh.triangles.astype(np.int32), fletcher32=True)
+            f.create_dataset("mesh/reference", data=mesh.vertices, fletcher32=True)
             for key, shape in FRAME_DATASETS.items():
                 dims = tuple(n if d == "N" else d for d in shape)
                 chunks = (1, *dims) if key == "trajectory/positions" else True
-                f.create_dataset(key, (0, *dims), maxshape=(None, *dims), dtype="f8", chunks=chunks)
+                f.create_dataset(key, (0, *dims), maxshape=(None, *dims), dtype="f8", chunks=chunks, fletcher32=True)
             if checkpoint is not None:
                 checkpoint.write(f)
 
@@ -218,6 +221,15 @@ def check_writable(path: Path, overwrite: bool) -> None:
         raise SceneError(f"output '{path}': is a directory, not a run file")
 
 
+@contextlib.contextmanager
+def reading(path):
+    """Turn an HDF5 read error (a Fletcher-32 mismatch, a damaged chunk) into a RunFileError."""
+    try:
+        yield
+    except OSError as exc:
+        raise RunFileError(f"run file '{path}': damaged data ({str(exc).splitlines()[0][:160]})") from None
+
+
 def open_run(path) -> h5py.File:
     """Open a run file for reading, with a clear error for missing, corrupt, foreign or
     damaged files (`check_layout`)."""
@@ -225,7 +237,8 @@ def open_run(path) -> h5py.File:
     try:
         if "scene" not in f.attrs or "trajectory/positions" not in f:
             raise RunFileError(f"run file '{path}': not a warpsheet run (no scene or trajectory)")
-        check_layout(f, str(path))
+        with reading(path):
+            check_layout(f, str(path))
     except BaseException:
         f.close()
         raise
@@ -303,7 +316,7 @@ def frame_positions(f: h5py.File, source: str, index: int) -> np.ndarray:
 def read_frame(path, strain: float | None = None, field: str = "initial") -> np.ndarray:
     """Positions of the last frame, or of the frame nearest `strain` (within the run's range)."""
     try:
-        with open_run(path) as f:
+        with open_run(path) as f, reading(path):
             return frame_positions(f, str(path), frame_index(f, str(path), strain))
     except RunFileError as exc:
         raise SceneError(f"scene.{field}: {exc}") from None
@@ -335,7 +348,7 @@ class Run:
 
 def load_run(path) -> Run:
     """Everything a run file holds that a script needs, as NumPy arrays."""
-    with open_run(path) as f:
+    with open_run(path) as f, reading(path):
         attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
         positions = f["trajectory/positions"][()]
         if not np.all(np.isfinite(positions)):
