@@ -28,7 +28,19 @@ LINK_KINDS = {h5l.TYPE_SOFT: "a soft link", h5l.TYPE_EXTERNAL: "an external link
 def check_plain_hdf5(f: h5py.File, source: str, error: type[Exception] = RunFileError) -> None:
     """Raise `error` naming the object if the open file `f` holds anything but plain data:
     a soft, external or user-defined link, a virtual dataset, a dataset with external
-    storage, a filter other than gzip/shuffle/fletcher32, or an object reference."""
+    storage, a filter other than gzip/shuffle/fletcher32, or an object reference. A file
+    whose structure cannot be walked (damaged metadata: HDF5 raises RuntimeError, OSError,
+    ...) is refused the same way."""
+    try:
+        _check_plain(f, source, error)
+    except (RuntimeError, OSError, KeyError, ValueError, TypeError) as exc:
+        if isinstance(exc, error):
+            raise
+        raise error(f"run file '{source}': damaged HDF5 structure ({type(exc).__name__}: "
+                    f"{str(exc).splitlines()[0][:160] if str(exc) else ''})") from None
+
+
+def _check_plain(f: h5py.File, source: str, error: type[Exception]) -> None:
     problems: list[str] = []
 
     def link(name, info):
