@@ -29,6 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 # Run in a child per batch of flips: prints one JSON line per flip as it goes.
 FLIP_CHECKER = r"""
 import json, sys, warnings
+import numpy as np
 warnings.simplefilter("ignore")
 from warpsheet.io import checkpoint
 from warpsheet.io.runfile import load_run
