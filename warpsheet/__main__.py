@@ -1,5 +1,6 @@
 """`python -m warpsheet` is the `warpsheet` command."""
 
+import os
 import signal
 import sys
 
@@ -17,4 +18,16 @@ except KeyboardInterrupt:
     print("warpsheet: interrupted", file=sys.stderr)
     raise SystemExit(130) from None
 
-raise SystemExit(main())
+try:
+    code = main()
+except KeyboardInterrupt:  # a second stop while the first was being handled
+    print("warpsheet: interrupted", file=sys.stderr)
+    code = 130
+if code == 130:
+    # Interrupted: everything is committed and the lock released by now. Leave without the
+    # interpreter's shutdown, which exits by SIGINT (status -2, not 130) when the interrupt
+    # landed inside code that Python ran through its own evaluation during imports.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(130)
+raise SystemExit(code)

@@ -244,7 +244,7 @@ def _put(group: h5py.Group, name: str, value: np.ndarray) -> None:
     else:
         if name in group:
             del group[name]
-        group.create_dataset(name, data=value, fletcher32=value.ndim > 0 and value.size > 0)
+        group.create_dataset(name, data=value)  # contiguous: the checkpoint's SHA-256 checksums cover it
 
 
 def _array_digest(value) -> str:
