@@ -640,7 +640,7 @@ def test_a_stability_file_with_a_deleted_dataset_names_it(tmp_path):
     with pytest.raises(ws.SceneError, match=r"dataset /steady/positions is missing"):
         seeded_state(path, 0, 1e-3, 5)
     with h5py.File(path, "r+") as f:
-        f.create_dataset("steady/positions", (5, 3), maxshape=(None, 3), chunks=True)
+        f.create_dataset("steady/positions", (5, 3), dtype="f8", maxshape=(None, 3), chunks=True)
         f["steady"].attrs["normal"] = [0.0, 1.0, 0.0]
         f["steady/positions"].resize(10**12, axis=0)
     with pytest.raises(ws.SceneError, match=r"dataset /steady/positions has shape \(1000000000000, 3\)"):
