@@ -28,7 +28,19 @@ LINK_KINDS = {h5l.TYPE_SOFT: "a soft link", h5l.TYPE_EXTERNAL: "an external link
 def check_plain_hdf5(f: h5py.File, source: str, error: type[Exception] = RunFileError) -> None:
     """Raise `error` naming the object if the open file `f` holds anything but plain data:
     a soft, external or user-defined link, a virtual dataset, a dataset with external
-    storage, a filter other than gzip/shuffle/fletcher32, or an object reference."""
+    storage, a filter other than gzip/shuffle/fletcher32, or an object reference. A file
+    whose structure cannot be walked (damaged metadata: HDF5 raises RuntimeError, OSError,
+    ...) is refused the same way."""
+    try:
+        _check_plain(f, source, error)
+    except (RuntimeError, OSError, KeyError, ValueError, TypeError) as exc:
+        if isinstance(exc, error):
+            raise
+        raise error(f"run file '{source}': damaged HDF5 structure ({type(exc).__name__}: "
+                    f"{str(exc).splitlines()[0][:160] if str(exc) else ''})") from None
+
+
+def _check_plain(f: h5py.File, source: str, error: type[Exception]) -> None:
     problems: list[str] = []
 
     def link(name, info):
@@ -83,6 +95,23 @@ def _is_reference(dtype) -> bool:
         return any(_is_reference(dtype.fields[k][0]) for k in dtype.fields)
     base = h5py.check_dtype(vlen=dtype)
     return base is not None and base not in (str, bytes) and _is_reference(base)
+
+
+# Deflate cannot compress by more than about 1032:1, so a dataset whose stored bytes are
+# fewer than this fraction of its size was never written whole (resized, truncated or edited).
+DEFLATE_MAX_RATIO = 1032
+
+
+def unwritten_part(ds: h5py.Dataset) -> str | None:
+    """Why `ds` cannot hold data for all its elements (a damaged or crafted file), or None.
+    Reading such a dataset would return fill values, or ask for its full size in memory."""
+    if ds.nbytes == 0 or ds.id.get_create_plist().get_layout() == h5d.COMPACT:
+        return None
+    stored = ds.id.get_storage_size()
+    filtered = ds.id.get_create_plist().get_nfilters() > 0
+    if stored * (DEFLATE_MAX_RATIO if filtered else 1) < ds.nbytes:
+        return f"has shape {ds.shape} ({ds.nbytes} bytes) but only {stored} bytes are stored"
+    return None
 
 
 def open_plain(path, where: str, error: type[Exception] = RunFileError) -> h5py.File:
