@@ -205,3 +205,134 @@ def test_continue_command_exit_codes(tmp_path, cpu, capsys):
         assert f["branch/positions"].shape[1:] == (41, 3)
         assert np.all(f["branch/n_unstable"][:] == 0)
     assert out.with_suffix(".png").is_file()
+
+
+# -- branch points: a mirror-symmetric toy with an exact pitchfork ------------------------------
+
+P0 = 0.3  # pitchfork at p = 2 P0 on the trivial branch a = c = 0, b = p/2
+PITCHFORK = 2 * P0
+
+
+class Pitchfork:
+    """F = ((p - P0) a - a^3 - a b, -b + p/2 + a^2, -c + a b), odd in (a, c) under the mirror
+    M = diag(-1, 1, -1). Trivial branch a = c = 0, b = p/2, whose eigenvalue p/2 - P0 in the
+    odd sector crosses zero at p = 2 P0 (a supercritical pitchfork); the two halves of the
+    other branch are a = +-sqrt((p - 2 P0)/4), b = p/2 + a^2, c = a b, stable."""
+
+    fd_step = 1e-7
+    symmetry_operators = {"mirror": np.diag([-1.0, 1.0, -1.0])}
+
+    def residual(self, z, param):
+        a, b, c = z
+        p = param[1]
+        return np.array([(p - P0) * a - a**3 - a * b, -b + p / 2 + a**2, -c + a * b])
+
+    def measure(self, z):
+        return float(z[1])
+
+
+class PitchforkNoSymmetry(Pitchfork):
+    """The same system, declaring no symmetry: found by det(J) * sign(dp/ds) alone."""
+
+    symmetry_operators = None
+
+
+def _pitchfork_branches(problem, ds, switch=True):
+    return trace(problem, "p", 0.2, 1.0, np.array([0.0, 0.1, 0.0]), ds=ds, ds_max=max(ds, 0.1), switch=switch,
+                 progress=False)
+
+
+@pytest.fixture(scope="module")
+def pitchfork_branches():
+    return _pitchfork_branches(Pitchfork(), 0.05)
+
+
+def test_pitchfork_is_located_where_it_is(pitchfork_branches):
+    main_branch = pitchfork_branches[0]
+    assert main_branch.symmetries == ["mirror"] and main_branch.sectors == ["even", "odd in mirror"]
+    assert main_branch.stop_reason == "reached_end" and not main_branch.folds
+    bp, = main_branch.branch_points
+    assert bp.sector == "odd in mirror" and bp.broken == ["mirror"]
+    assert abs(bp.param - PITCHFORK) < 1e-8
+    assert abs(bp.param - PITCHFORK) <= bp.error < 1e-6  # the error estimate bounds the actual error
+    assert abs(bp.eigenvalue) < 1e-6
+    # The null vector of J there: (1, 0, b) with b = p/2 (dF3/da = b, dF3/dc = -1), unit RMS length.
+    phi = bp.null_vector / bp.null_vector[0]
+    assert np.allclose(phi, [1.0, 0.0, PITCHFORK / 2], atol=1e-6)
+    assert np.linalg.norm(bp.null_vector) == pytest.approx(np.sqrt(3))
+    # The trivial branch: stable below the pitchfork, one unstable (mirror-odd) mode above.
+    below, above = main_branch.params < PITCHFORK - 1e-3, main_branch.params > PITCHFORK + 1e-3
+    assert np.all(main_branch.n_unstable[below] == 0) and np.all(main_branch.n_unstable[above] == 1)
+    assert np.all(main_branch.n_unstable_symmetric == 0)
+    assert np.allclose(main_branch.states[:, 1], main_branch.params / 2, atol=1e-9)
+
+
+def test_branch_switching_finds_both_halves(pitchfork_branches):
+    halves = pitchfork_branches[1:]
+    assert len(halves) == 2
+    signs = []
+    for half in halves:
+        assert half.stop_reason == "left_range" and half.params.max() > 1.0 - 1e-9
+        assert half.symmetries == []  # the mirror is broken
+        a, b, c = half.states[1:].T
+        p = half.params[1:]
+        assert np.allclose(a**2, (p - PITCHFORK) / 4, atol=1e-8)
+        assert np.allclose(b, p / 2 + a**2, atol=1e-8) and np.allclose(c, a * b, atol=1e-8)
+        assert np.all(half.n_unstable[1:] == 0)  # supercritical: the new branch takes over stability
+        assert not half.branch_points[1:]  # nothing else happens on it
+        signs.append(np.sign(a[-1]))
+        assert np.all(np.sign(half.asymmetry[1:]) == np.sign(half.asymmetry[1]))
+    assert sorted(signs) == [-1, 1]
+
+
+def test_branch_point_location_does_not_depend_on_the_step():
+    located = []
+    for ds in (0.05, 0.013, 0.0071):
+        branch = _pitchfork_branches(Pitchfork(), ds, switch=False)
+        located.append(branch.branch_points[0].param)
+    assert max(located) - min(located) < 2e-8
+    assert abs(np.mean(located) - PITCHFORK) < 1e-8
+
+
+def test_branch_point_without_declared_symmetry():
+    branches = _pitchfork_branches(PitchforkNoSymmetry(), 0.05)
+    main_branch = branches[0]
+    assert main_branch.sectors == ["all"]
+    bp, = main_branch.branch_points
+    assert bp.sector == "all" and bp.broken == []
+    assert abs(bp.param - PITCHFORK) < 1e-7 and abs(bp.param - PITCHFORK) <= bp.error
+    # Switching along the null vector still reaches both halves.
+    ends = sorted(float(np.sign(b.states[-1, 0])) for b in branches[1:])
+    assert ends == [-1.0, 1.0]
+
+
+P1, P2 = 0.4, 0.7  # bridge: a second branch a^2 = (p - P1)(P2 - p) between two pitchforks
+
+
+class Bridge:
+    """F = (a ((p - P1)(P2 - p) - a^2), -b + p): the trivial branch a = 0 loses stability at
+    p = P1 and regains it at P2; the branch between them rejoins it at P2."""
+
+    fd_step = 1e-7
+    symmetry_operators = {"mirror": np.diag([-1.0, 1.0])}
+
+    def residual(self, z, param):
+        a, b = z
+        p = param[1]
+        return np.array([a * ((p - P1) * (P2 - p) - a**2), -b + p])
+
+    def measure(self, z):
+        return float(z[1])
+
+
+def test_switched_branch_stops_where_it_rejoins():
+    branches = trace(Bridge(), "p", 0.2, 0.9, np.array([0.0, 0.2]), ds=0.05, switch=True, progress=False)
+    main_branch = branches[0]
+    assert [round(bp.param, 7) for bp in main_branch.branch_points] == [P1, P2]
+    from_p1 = [b for b in branches[1:] if abs(b.params[0] - P1) < 1e-6]
+    assert len(from_p1) == 2
+    for b in from_p1:
+        assert b.stop_reason == "rejoined_branch"
+        assert abs(b.params[-1] - P2) < 0.05  # crossed the trivial branch next to the other pitchfork
+        a, p = b.states[1:-1, 0], b.params[1:-1]
+        assert np.allclose(a**2, (p - P1) * (P2 - p), atol=1e-8)

@@ -1,4 +1,5 @@
-"""Branches of steady states by pseudo-arclength continuation in one parameter.
+"""Branches of steady states by pseudo-arclength continuation in one parameter,
+with their folds, branch points and the branches that leave at them.
 
 A branch is a curve of roots of F(z, p) = 0 (z the unknowns, p the parameter).
 Stepping along its arclength instead of along p gets round folds (saddle-nodes),
@@ -12,19 +13,42 @@ Each step:
 - corrector: `scipy.optimize.newton_krylov` on the bordered system
   [F(z, p); <t, (z, p) - (z_k, p_k)> - ds] = 0, which stays regular at folds;
 - step control: the step grows after easy corrections, shrinks after hard or
-  failed ones, and is rejected if the branch turns by more than `max_turn`.
+  failed ones, and is rejected if the branch turns by more than `max_turn`;
+  once it falls below `ds_min` one step of the starting size is tried (to step
+  over a near-singular stretch) before the trace stops, and the stop reason
+  names the eigenvalues nearest zero there.
 
-Stability at each point comes from the eigenvalues of the linearised dynamics
-(`problem.stability(z)` when the problem has it, else a dense
-finite-difference Jacobian of F in z, F taken as dz/dt), and the sign of their
-product (the Jacobian determinant) is kept too. A fold shows as a sign change
-of dp/ds; it is located by a parabola p(s) through the three points around the
-turn, refined twice by re-tracing that stretch with 4x shorter steps; the error
-estimate is the change of the vertex between the last two refinements.
+Symmetry. A problem may declare `symmetry_operators` (name -> matrix on z;
+commuting involutions S with F(S z) = S F(z), e.g. the mesh mirrors of a sheet).
+A branch that starts at a state invariant under some of them is traced in their
+fixed-point subspace (`keep_symmetry`): Newton then never sees an eigenvalue of
+a mode that breaks them, however close to zero it is. The Jacobian at such a
+state is block-diagonal in the symmetry sectors (`warpsheet.analysis.symmetry`),
+and each sector's eigenvalues are kept apart.
+
+Stability at each point: the eigenvalues of the linearised dynamics in each
+sector (`problem.spectral_sectors` and `problem.sector_jacobian` when the problem
+has them, else a dense central-difference Jacobian of F in z, F taken as dz/dt).
+
+Bifurcations found along a branch:
+- fold: a sign change of dp/ds; located by a parabola p(s) through the three
+  points around the turn, refined twice by re-tracing that stretch with 4x
+  shorter steps; the error estimate is the change of the vertex between the last
+  two refinements;
+- branch point: a sign change of the test function det(J_s) in a sector that is
+  odd under some symmetry (a mirror breaks there), or of det(J) * sign(dp/ds) in
+  the sector that holds the branch's own tangent (there det(J) alone also flips
+  at folds; the product is the sign of the bordered determinant
+  det [[F_z, F_p], [t_z, t_p]]). Located by the Illinois (regula falsi) method on
+  the real eigenvalue of that sector nearest zero, as a function of arclength
+  from the last point before the change; the error estimate is the parameter
+  width of the final bracket.
+`Tracer.switch` starts the branch that leaves a branch point along the null
+vector (both ways: `direction` +-1), keeping the symmetries the null vector keeps.
 
 Any object with `residual(z, param=(name, value))` and `measure(z)` can be
-traced: `warpsheet.analysis.steady.SteadyProblem` for sheets, a few lines of NumPy for
-a test function.
+traced: `warpsheet.analysis.steady.SteadyProblem` for sheets, a few lines of
+NumPy for a test function.
 """
 
 from __future__ import annotations
@@ -41,9 +65,12 @@ from tqdm import tqdm
 
 from warpsheet import __version__
 from warpsheet.analysis.steady import DEFAULT_TOL, SteadyProblem, check_parameter
+from warpsheet.analysis.symmetry import broken_by, fixed_subspace, is_invariant, isotypic_bases
 from warpsheet.core.scene import SceneError
 from warpsheet.io.runfile import check_writable
 from warpsheet.io.safety import open_checked
+
+SYMMETRY_TOL = 1e-7  # relative max-norm asymmetry below which a state counts as invariant
 
 
 class ContinuationError(SceneError):
@@ -67,6 +94,25 @@ class Fold:
 
 
 @dataclasses.dataclass
+class BranchPoint:
+    """A point where a real eigenvalue crosses zero without a fold: another branch meets this one."""
+
+    param: float  # located parameter
+    error: float  # parameter width of the final bracket (bounds |param - true point| of the discrete problem)
+    measure: float  # observable at the located point
+    index: int  # last branch point before the crossing
+    sector: str  # symmetry sector of the null vector ("odd in mirror x", ..., or "even"/"all")
+    broken: list[str]  # symmetries the leaving branch breaks (empty: none declared or none broken)
+    eigenvalue: float  # the tracked eigenvalue at the located point (about 0)
+    bracket_eigenvalues: tuple[float, float]  # the tracked eigenvalue at the two branch points around it
+    estimates: list[float]  # parameter estimate after each test-function evaluation
+    state: np.ndarray  # z at the last evaluated point (the nearest steady state computed)
+    state_param: float  # its parameter
+    null_vector: np.ndarray  # direction in z of the zero mode, unit weighted norm
+    evaluations: int  # test-function evaluations (corrector + sector Jacobian each)
+
+
+@dataclasses.dataclass
 class Branch:
     """A traced branch: one row per accepted point."""
 
@@ -84,6 +130,16 @@ class Branch:
     stop_reason: str
     wall_time: float
     evaluations: int
+    branch_points: list[BranchPoint] = dataclasses.field(default_factory=list)
+    symmetries: list[str] = dataclasses.field(default_factory=list)  # symmetries every state keeps (traced in their subspace)
+    sectors: list[str] = dataclasses.field(default_factory=list)  # sector labels of the columns below
+    sector_unstable: np.ndarray | None = None  # (K, S) unstable eigenvalues per sector
+    sector_det_sign: np.ndarray | None = None  # (K, S) determinant sign per sector
+    sector_near_zero: np.ndarray | None = None  # (K, S) real eigenvalue nearest zero per sector (nan: none real)
+    asymmetry: np.ndarray | None = None  # (K,) projection on the null vector it left along (switched branches)
+    origin: str = "traced"  # "traced" or how it was started ("switched at ... +")
+    stop_detail: str = ""  # for step_too_small: the eigenvalues nearest zero there
+    steps_tried: int = 0  # corrector solves, accepted or not
 
     @property
     def stable(self) -> np.ndarray:
@@ -101,7 +157,8 @@ class Tracer:
     """Pseudo-arclength continuation of `problem` in parameter `name`."""
 
     def __init__(self, problem, name: str, p_scale: float, tol: float = 1e-9, corrector_iter: int = 14,
-                 inner_maxiter: int = 60, fd_step: float | None = None, max_turn: float = 0.5):
+                 inner_maxiter: int = 60, fd_step: float | None = None, max_turn: float = 0.5,
+                 keep_symmetry: bool = True):
         self.problem, self.name = problem, name
         self.p_scale = float(p_scale)
         self.tol = tol
@@ -109,7 +166,12 @@ class Tracer:
         self.inner_maxiter = inner_maxiter
         self.fd_step = fd_step if fd_step is not None else getattr(problem, "fd_step", 1e-7)
         self.max_turn = max_turn  # largest angle (rad) between successive secants
+        self.keep_symmetry = keep_symmetry
         self.rejected = {"corrector": 0, "turn": 0}  # rejected steps, by reason
+        self.ops = dict(getattr(problem, "symmetry_operators", None) or {})
+        self.kept: list[str] = []  # symmetries of the current chart
+        self.basis = None  # orthonormal basis of their fixed-point subspace in z (None: all of z)
+        self.solves = 0
 
     # -- geometry in the weighted norm ----------------------------------------
 
@@ -123,10 +185,34 @@ class Tracer:
     def residual(self, z: np.ndarray, p: float) -> np.ndarray:
         return self.problem.residual(z, param=(self.name, p))
 
+    # -- symmetry ----------------------------------------------------------------
+
+    def symmetries_of(self, z: np.ndarray) -> list[str]:
+        """Names of the declared symmetries that leave z unchanged."""
+        return [name for name, op in self.ops.items() if is_invariant(op, z, SYMMETRY_TOL)]
+
+    def use_chart(self, names: list[str]) -> None:
+        """Trace in the fixed-point subspace of these symmetries from now on ([]: all of z)."""
+        self.kept = list(names)
+        self.basis = None
+        if names:
+            dim = next(iter(self.ops.values())).shape[0]
+            self.basis = fixed_subspace([self.ops[n] for n in names], dim)
+
+    def _reduce(self, z):
+        return z if self.basis is None else self.basis.T @ z
+
+    def _embed(self, w):
+        return w if self.basis is None else self.basis @ w
+
+    def symmetrise(self, z: np.ndarray) -> np.ndarray:
+        return self._embed(self._reduce(z))
+
     # -- Newton solves ----------------------------------------------------------
 
     def _newton(self, func, x0: np.ndarray, maxiter: int) -> tuple[np.ndarray | None, int]:
         steps = [0]
+        self.solves += 1
 
         def count(x, f):
             steps[0] += 1
@@ -142,57 +228,88 @@ class Tracer:
         return x, steps[0]
 
     def solve_at(self, z0: np.ndarray, p: float, maxiter: int = 40) -> _Point | None:
-        """A steady state at fixed p (natural parameter), from z0."""
-        z, steps = self._newton(lambda z: self.residual(z, p), z0, maxiter)
-        return None if z is None else _Point(z, float(p), steps)
+        """A steady state at fixed p (natural parameter), from z0, in the current chart."""
+        w, steps = self._newton(lambda w: self._reduce(self.residual(self._embed(w), p)), self._reduce(z0), maxiter)
+        return None if w is None else _Point(self._embed(w), float(p), steps)
 
     def correct(self, last: _Point, tangent: np.ndarray, ds: float) -> _Point | None:
-        """Predict ds along `tangent` from `last`, then correct on the arclength plane."""
-        y_last = np.append(last.z, last.p)
-        w_tangent = tangent.copy()
-        w_tangent[:-1] /= len(last.z)
-        w_tangent[-1] /= self.p_scale**2
+        """Predict ds along `tangent` from `last`, then correct on the arclength plane (current chart)."""
+        n = len(last.z)
+        w_last = np.append(self._reduce(last.z), last.p)
+        w_tangent = np.append(self._reduce(tangent[:-1]) / n, tangent[-1] / self.p_scale**2)
+        t_reduced = np.append(self._reduce(tangent[:-1]), tangent[-1])
 
         def bordered(y):
-            r = self.residual(y[:-1], y[-1])
-            return np.append(r, float(w_tangent @ (y - y_last)) - ds)
+            r = self._reduce(self.residual(self._embed(y[:-1]), y[-1]))
+            return np.append(r, float(w_tangent @ (y - w_last)) - ds)
 
-        y, steps = self._newton(bordered, y_last + ds * tangent, self.corrector_iter)
-        return None if y is None else _Point(y[:-1], float(y[-1]), steps)
+        y, steps = self._newton(bordered, w_last + ds * t_reduced, self.corrector_iter)
+        return None if y is None else _Point(self._embed(y[:-1]), float(y[-1]), steps)
 
-    # -- stability --------------------------------------------------------------
+    # -- linearisation by symmetry sector ------------------------------------------
 
-    def stability(self, point: _Point) -> tuple[np.ndarray, np.ndarray | None]:
-        """(eigenvalues, eigenvalues of the mirror-symmetric modes or None) at a point."""
+    def sectors(self, z: np.ndarray) -> dict[str, np.ndarray]:
+        """Bases of the symmetry sectors at z (in the problem's mode space), for the chart's symmetries."""
+        if hasattr(self.problem, "spectral_sectors"):
+            return self.problem.spectral_sectors(z, self.kept)
+        return isotypic_bases([self.ops[n] for n in self.kept], self.kept, len(z))
+
+    def sector_matrix(self, point: _Point, basis: np.ndarray) -> np.ndarray:
+        """basis^T J basis, J the Jacobian of the dynamics at the point."""
         self.residual(point.z, point.p)  # leave the problem at this parameter value
-        if hasattr(self.problem, "stability"):
-            return self.problem.stability(point.z)
-        n = len(point.z)
+        if hasattr(self.problem, "sector_jacobian"):
+            return self.problem.sector_jacobian(point.z, basis)
         h = self.fd_step * max(1.0, np.abs(point.z).max())
-        jac = np.empty((n, n))
-        for k in range(n):
-            e = np.zeros(n)
-            e[k] = h
-            jac[:, k] = (self.residual(point.z + e, point.p) - self.residual(point.z - e, point.p)) / (2 * h)
-        lam = np.linalg.eigvals(jac)
-        return lam[np.argsort(-lam.real)], None
+        cols = [(self.residual(point.z + h * b, point.p) - self.residual(point.z - h * b, point.p)) / (2 * h)
+                for b in basis.T]
+        return basis.T @ np.array(cols).T
+
+    def mode_to_z(self, mode: np.ndarray) -> np.ndarray:
+        return self.problem.mode_to_z(mode) if hasattr(self.problem, "mode_to_z") else mode
+
+    def spectrum(self, point: _Point) -> dict[str, np.ndarray]:
+        """Eigenvalues of each sector at a point, largest real part first."""
+        out = {}
+        for label, basis in self.sectors(point.z).items():
+            lam = np.linalg.eigvals(self.sector_matrix(point, basis))
+            out[label] = lam[np.argsort(-lam.real)]
+        return out
+
+    def near_zero(self, point: _Point, label: str) -> tuple[float, np.ndarray, float]:
+        """(real eigenvalue of sector `label` nearest zero, its eigenvector mapped into z,
+        the round-off level of the finite-difference eigenvalues there)."""
+        basis = self.sectors(point.z)[label]
+        lam, vecs = np.linalg.eig(self.sector_matrix(point, basis))
+        noise = np.finfo(float).eps / self.fd_step * max(1.0, float(np.abs(lam).max()))
+        real = np.abs(lam.imag) <= 1e-10 * max(1.0, np.abs(lam).max())
+        if not real.any():
+            return float("nan"), np.zeros_like(point.z), noise
+        j = np.flatnonzero(real)[np.argmin(np.abs(lam.real[real]))]
+        return float(lam[j].real), self.mode_to_z(basis @ vecs[:, j].real), noise
 
     # -- tracing ----------------------------------------------------------------
 
     def trace(self, z0: np.ndarray, start: float, stop: float, ds: float = 0.02, ds_min: float = 1e-5,
               ds_max: float = 0.1, max_points: int = 400, stability: bool = True, max_measure: float | None = None,
-              refine_folds: bool = True, progress: bool = True, log=None) -> Branch:
+              refine_folds: bool = True, branch_points: bool = True, progress: bool = True, log=None) -> Branch:
         log = log or (lambda msg: None)
-        lo, hi = min(start, stop), max(start, stop)
         direction = 1.0 if stop > start else -1.0
         t0 = time.perf_counter()
         evals0 = getattr(self.problem, "evaluations", 0)
+        solves0 = self.solves
 
+        self.use_chart([])
         first = self.solve_at(z0, start)
         if first is None:
             raise ContinuationError(
                 f"--from {start:g}: no steady state found at {self.name} = {start:g} from the initial guess "
                 f"(Newton-Krylov did not converge); start where the guess is close to steady")
+        if self.keep_symmetry and self.ops:
+            kept = self.symmetries_of(first.z)
+            if kept:
+                self.use_chart(kept)
+                first = self.solve_at(self.symmetrise(first.z), start) or first
+                log(f"continuation: the start keeps {', '.join(kept)}; traced in that symmetric subspace")
         # A natural-parameter step gives the first secant (and the direction along p).
         second, dp = None, direction * ds * self.p_scale
         while second is None and abs(dp) >= ds_min * self.p_scale:
@@ -201,32 +318,94 @@ class Tracer:
                 dp *= 0.5
         if second is None:
             raise ContinuationError(f"--from {start:g}: could not take a first step from {self.name} = {start:g}")
-        points = [first, second]
+        points, stop_reason, detail = self._march([first, second], start, stop, ds, ds_min, ds_max, max_points,
+                                                  max_measure, progress, log)
+        return self._finish(points, stop_reason, detail, stability, refine_folds, branch_points, ds_min, progress, log,
+                            t0, evals0, solves0)
 
+    def switch(self, bp: BranchPoint, direction: int, start: float, stop: float, ds: float = 0.02,
+               ds_min: float = 1e-5, ds_max: float = 0.1, max_points: int = 400, stability: bool = True,
+               max_measure: float | None = None, refine_folds: bool = True, branch_points: bool = True,
+               progress: bool = True, log=None) -> Branch:
+        """The branch that leaves `bp` along its null vector (direction +1 or -1), traced until it
+        leaves [start, stop], rejoins the branch it left (the null-vector component changes sign),
+        or runs out of points. It keeps the symmetries both the point and the null vector keep."""
+        log = log or (lambda msg: None)
+        t0 = time.perf_counter()
+        evals0 = getattr(self.problem, "evaluations", 0)
+        solves0 = self.solves
+        phi = bp.null_vector / self.norm(np.append(bp.null_vector, 0.0))
+        keep = [n for n in self.symmetries_of(bp.state) if is_invariant(self.ops[n], phi, 1e-6)]
+        self.use_chart(keep)
+        origin = _Point(self.symmetrise(bp.state), bp.state_param, 0)
+        tangent = np.append(phi, 0.0)  # a symmetry-breaking branch leaves with dp/ds = 0
+        first, h = None, ds
+        while first is None and h >= ds_min:
+            first = self.correct(origin, direction * tangent, h)
+            if first is not None and abs(self._asym(first.z, phi, origin.z)) < 0.25 * h:
+                first = None  # fell back onto the branch it left
+            if first is None:
+                h *= 0.5
+        if first is None:
+            raise ContinuationError(f"branch switching at {self.name} = {bp.param:.6g}: no point found off the branch "
+                                    f"along the null vector ({bp.sector})")
+        log(f"switched at {self.name} = {bp.param:.7g} ({bp.sector}), direction {direction:+d}; "
+            f"keeps {', '.join(keep) or 'no symmetry'}")
+        lo, hi = min(start, stop), max(start, stop)
+        sign0 = math.copysign(1.0, self._asym(first.z, phi, origin.z))
 
+        def rejoined(pt):
+            return self._asym(pt.z, phi, origin.z) * sign0 < 0
+
+        points, stop_reason, detail = self._march([origin, first], lo, hi, h, ds_min, ds_max, max_points, max_measure,
+                                                  progress, log, extra_stop=(rejoined, "rejoined_branch"), any_end=True)
+        asym = np.abs([self._asym(pt.z, phi, origin.z) for pt in points])
+        if stop_reason == "step_too_small" and asym[-1] < 0.05 * asym.max():
+            # Stuck where it meets the branch it left again: that crossing is itself a branch
+            # point, singular for the bordered corrector.
+            stop_reason = "rejoined_branch"
+            detail = f"stuck {asym[-1] / asym.max():.2g} of its largest asymmetry away from the branch it left; " + detail
+        branch = self._finish(points, stop_reason, detail, stability, refine_folds, branch_points, ds_min, progress,
+                              log, t0, evals0, solves0)
+        branch.asymmetry = np.array([self._asym(z, phi, origin.z) for z in branch.states])
+        branch.origin = f"switched at {self.name} = {bp.param:.7g} ({bp.sector}), direction {direction:+d}"
+        return branch
+
+    @staticmethod
+    def _asym(z: np.ndarray, phi: np.ndarray, origin: np.ndarray) -> float:
+        """RMS component of z - origin along phi: zero on a branch that phi breaks a symmetry of."""
+        return float(phi @ (z - origin)) / len(z)
+
+    def _march(self, points, start, stop, ds, ds_min, ds_max, max_points, max_measure, progress, log,
+               extra_stop=None, any_end=False):
+        """Extend `points` along the branch; returns (points, stop reason, detail)."""
+        lo, hi = min(start, stop), max(start, stop)
+        direction = 1.0 if stop > start else -1.0
         bar = tqdm(total=max_points, disable=not progress, leave=False, unit="pt",
                    bar_format="{l_bar}{bar}| {n}/{total} points [{elapsed}{postfix}]")
-        stop_reason = "max_points"
-        ds = min(max(ds, ds_min), ds_max)
+        stop_reason, detail = "max_points", ""
+        ds0 = ds = min(max(ds, ds_min), ds_max)
+        jumped_at = None
         try:
             while len(points) < max_points:
                 last, prev = points[-1], points[-2]
                 secant = np.append(last.z - prev.z, last.p - prev.p)
                 tangent = secant / self.norm(secant)
-                new = self.correct(last, tangent, ds)
-                if new is None:
-                    self.rejected["corrector"] += 1
-                else:
-                    step = np.append(new.z - last.z, new.p - last.p)
-                    cos = self.inner(step, tangent) / max(self.norm(step), 1e-300)
-                    if cos < math.cos(self.max_turn):
-                        self.rejected["turn"] += 1
-                        new = None  # turned too sharply: likely jumped to another branch
+                new = self._accept(last, tangent, ds)
+                if new is None and ds * 0.5 < ds_min and jumped_at is not len(points):
+                    # A near-singular stretch (two eigenvalues near zero) can defeat short steps:
+                    # try once to step over it with a step of the starting size.
+                    jumped_at = len(points)
+                    new = self._accept(last, tangent, ds0)
+                    if new is not None:
+                        log(f"continuation: stepped over a hard stretch at {self.name} = {last.p:.6g} (ds {ds0:g})")
+                        ds = ds0
                 if new is None:
                     ds *= 0.5
                     if ds < ds_min:
                         stop_reason = "step_too_small"
-                        log(f"continuation: step fell below {ds_min:g} at {self.name} = {last.p:.6g}")
+                        detail = self._stuck_detail(last)
+                        log(f"continuation: step fell below {ds_min:g} at {self.name} = {last.p:.6g}; {detail}")
                         break
                     continue
                 points.append(new)
@@ -240,14 +419,49 @@ class Tracer:
                 elif new.steps >= self.corrector_iter - 1:
                     ds = max(0.6 * ds, ds_min)
                 if not lo <= new.p <= hi:
-                    stop_reason = "reached_end" if (new.p - stop) * direction >= 0 else "left_range_at_start"
+                    if any_end:
+                        stop_reason = "left_range"
+                    else:
+                        stop_reason = "reached_end" if (new.p - stop) * direction >= 0 else "left_range_at_start"
                     break
                 if max_measure is not None and m > max_measure:
                     stop_reason = "unbounded"
                     break
+                if extra_stop is not None and extra_stop[0](new):
+                    stop_reason = extra_stop[1]
+                    break
         finally:
             bar.close()
+        return points, stop_reason, detail
 
+    def _accept(self, last: _Point, tangent: np.ndarray, ds: float) -> _Point | None:
+        new = self.correct(last, tangent, ds)
+        if new is None:
+            self.rejected["corrector"] += 1
+            return None
+        step = np.append(new.z - last.z, new.p - last.p)
+        cos = self.inner(step, tangent) / max(self.norm(step), 1e-300)
+        if cos < math.cos(self.max_turn):
+            self.rejected["turn"] += 1
+            return None  # turned too sharply: likely jumped to another branch
+        return new
+
+    def _stuck_detail(self, point: _Point) -> str:
+        """The eigenvalues nearest zero, per sector, where the trace got stuck."""
+        try:
+            spec = self.spectrum(point)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            return "no spectrum there"
+        parts = []
+        for label, lam in spec.items():
+            near = lam[np.argsort(np.abs(lam))[:2]]
+            parts.append(f"{label}: " + ", ".join(f"{v.real:+.4g}" + (f"{v.imag:+.2g}j" if abs(v.imag) > 1e-10 else "")
+                                                  for v in near))
+        kept = f" (traced keeping {', '.join(self.kept)})" if self.kept else ""
+        return f"eigenvalues nearest zero at {self.name} = {point.p:.6g}{kept}: " + "; ".join(parts)
+
+    def _finish(self, points, stop_reason, detail, stability, refine_folds, find_bps, ds_min, progress, log,
+                t0, evals0, solves0) -> Branch:
         params = np.array([pt.p for pt in points])
         states = np.array([pt.z for pt in points])
         steps = np.array([pt.steps for pt in points])
@@ -259,27 +473,143 @@ class Tracer:
         for k in range(1, len(points) - 1):
             if (params[k + 1] - params[k]) * (params[k] - params[k - 1]) < 0:
                 folds.append(self._locate_fold(points, arclength, measures, k, refine_folds, ds_min))
-                log(f"fold at {self.name} = {folds[-1].param:.6g} +- {folds[-1].error:.2g} "
+                log(f"fold at {self.name} = {folds[-1].param:.7g} +- {folds[-1].error:.2g} "
                     f"(l = {folds[-1].measure:.4f})")
 
-        n_unstable = np.full(len(points), -1)
-        n_unstable_sym = np.full(len(points), -1)
-        leading = np.full(len(points), np.nan)
-        det_sign = np.zeros(len(points), dtype=int)
+        K = len(points)
+        n_unstable = np.full(K, -1)
+        n_unstable_sym = np.full(K, -1)
+        leading = np.full(K, np.nan)
+        det_sign = np.zeros(K, dtype=int)
+        labels, sec_unst, sec_det, sec_near = [], None, None, None
+        bps = []
         if stability:
-            for k, pt in enumerate(tqdm(points, disable=not progress, leave=False, desc="stability")):
-                lam, lam_sym = self.stability(pt)
+            spectra = [self.spectrum(pt) for pt in tqdm(points, disable=not progress, leave=False, desc="stability")]
+            labels = list(spectra[0])
+            sec_unst = np.full((K, len(labels)), -1)
+            sec_det = np.zeros((K, len(labels)), dtype=int)
+            sec_near = np.full((K, len(labels)), np.nan)
+            for k, spec in enumerate(spectra):
+                lam = np.concatenate(list(spec.values()))
                 # Eigenvalues within round-off of zero are neutral, not unstable.
                 neutral = 1e-8 * max(1.0, np.abs(lam).max())
                 n_unstable[k] = int(np.sum(lam.real > neutral))
-                if lam_sym is not None:
-                    n_unstable_sym[k] = int(np.sum(lam_sym.real > neutral))
+                if "even" in spec:
+                    n_unstable_sym[k] = int(np.sum(spec["even"].real > neutral))
                 leading[k] = float(lam.real.max())
-                # sign(det) = product of the signs of the real parts (a complex pair counts +).
-                det_sign[k] = int(np.prod(np.sign(lam.real)))
+                for j, label in enumerate(labels):
+                    ls = spec[label]
+                    sec_unst[k, j] = int(np.sum(ls.real > neutral))
+                    # sign(det) = product of the signs of the real parts (a complex pair counts +).
+                    sec_det[k, j] = int(np.prod(np.sign(ls.real)))
+                    real = ls[np.abs(ls.imag) <= 1e-10 * max(1.0, np.abs(ls).max())].real
+                    if real.size:
+                        sec_near[k, j] = real[np.argmin(np.abs(real))]
+                det_sign[k] = int(np.prod(sec_det[k]))
+            if find_bps:
+                for k, label in self._branch_point_candidates(params, labels, sec_det, folds):
+                    bp = self._locate_branch_point(points, arclength, k, label, sec_near[k - 1, labels.index(label)],
+                                                   sec_near[k, labels.index(label)])
+                    bps.append(bp)
+                    log(f"branch point at {self.name} = {bp.param:.7g} +- {bp.error:.2g} (l = {bp.measure:.4f}), "
+                        f"{bp.sector}, tracked eigenvalue {bp.bracket_eigenvalues[0]:+.3g} -> "
+                        f"{bp.bracket_eigenvalues[1]:+.3g}")
 
-        return Branch(self.name, params, measures, arclength, states, n_unstable, n_unstable_sym, leading, det_sign, steps, folds,
-                      stop_reason, time.perf_counter() - t0, getattr(self.problem, "evaluations", 0) - evals0)
+        return Branch(self.name, params, measures, arclength, states, n_unstable, n_unstable_sym, leading, det_sign,
+                      steps, folds, stop_reason, time.perf_counter() - t0,
+                      getattr(self.problem, "evaluations", 0) - evals0, branch_points=bps, symmetries=list(self.kept),
+                      sectors=labels, sector_unstable=sec_unst, sector_det_sign=sec_det, sector_near_zero=sec_near,
+                      stop_detail=detail, steps_tried=self.solves - solves0)
+
+    @staticmethod
+    def _branch_point_candidates(params, labels, sec_det, folds) -> list[tuple[int, str]]:
+        """(k, sector) for each interval (k-1, k) where a branch-point test function changes sign.
+
+        In a sector that cannot hold the tangent (odd under a kept symmetry) the test is det(J_s);
+        in the tangent sector det(J) also flips at each fold, so a flip next to a fold is the fold's."""
+        out = []
+        fold_at = {f.index for f in folds}
+        for j, label in enumerate(labels):
+            flips = [k for k in range(1, len(params)) if sec_det[k, j] * sec_det[k - 1, j] < 0]
+            if label in ("even", "all"):
+                unexplained = []
+                for k in flips:
+                    owner = next((f for f in (k - 1, k) if f in fold_at), None)
+                    if owner is None:
+                        unexplained.append(k)
+                    else:
+                        fold_at.discard(owner)
+                flips = unexplained
+            out += [(k, label) for k in flips]
+        return sorted(out)
+
+    def _locate_branch_point(self, points, arclength, k, label, g_a, g_b, max_evals: int = 12) -> BranchPoint:
+        """Illinois iteration on h -> (eigenvalue of sector `label` nearest zero) at the point a
+        distance h along the secant from point k-1 towards point k."""
+        a, b = points[k - 1], points[k]
+        tangent = self._unit(b, a)
+        h_hi = self.norm(np.append(b.z - a.z, b.p - a.p))
+        lo = (0.0, g_a, a)
+        hi = (h_hi, g_b, b)
+        estimates, evals = [], 0
+        best = None
+        if not (np.isfinite(g_a) and np.isfinite(g_b) and g_a * g_b < 0):
+            # The determinant flipped but no single real eigenvalue did (e.g. two crossings): report the interval.
+            mid = a if abs(g_a) <= abs(g_b) else b
+            phi = self.near_zero(mid, label)[1]
+            return self._bp(mid, label, float("nan"), abs(b.p - a.p), k - 1, (g_a, g_b), [], phi, 0)
+        side = 0
+        while evals < max_evals:
+            h_lo, gl, _ = lo
+            h_hi_, gh, _ = hi
+            h = (h_lo * gh - h_hi_ * gl) / (gh - gl)
+            if not h_lo < h < h_hi_:
+                h = 0.5 * (h_lo + h_hi_)
+            pt = self.correct(a, tangent, h) if h > 0 else a
+            if pt is None:
+                h = 0.5 * (h_lo + h_hi_)
+                pt = self.correct(a, tangent, h)
+                if pt is None:
+                    break
+            g, phi, noise = self.near_zero(pt, label)
+            evals += 1
+            best = (pt, g, phi)
+            if g * gl > 0:
+                lo = (h, g, pt)
+                if side == -1:
+                    hi = (hi[0], 0.5 * hi[1], hi[2])  # Illinois: halve the stale end
+                side = -1
+            else:
+                hi = (h, g, pt)
+                if side == 1:
+                    lo = (lo[0], 0.5 * lo[1], lo[2])
+                side = 1
+            # The parameter where the tracked eigenvalue vanishes, by linear interpolation in the bracket.
+            p_lo, p_hi = lo[2].p, hi[2].p
+            glo, ghi = lo[1], hi[1]
+            estimates.append(float(p_lo + (p_hi - p_lo) * glo / (glo - ghi)))
+            if abs(p_hi - p_lo) <= 1e-9 * self.p_scale or abs(g) <= 1e-11 or (
+                    len(estimates) > 2 and abs(estimates[-1] - estimates[-2]) <= 1e-10 * self.p_scale):
+                break
+        if best is None:
+            pt, g, phi, noise = a, g_a, self.near_zero(a, label)[1], 0.0
+        else:
+            pt, g, phi = best
+        width = abs(hi[2].p - lo[2].p)
+        p_est = estimates[-1] if estimates else pt.p
+        # The bracket bounds the crossing; inside it, the linearised distance to the root, the last
+        # change of the estimate and the eigenvalues' own round-off say how close the estimate is.
+        slope = abs((hi[1] - lo[1]) / (hi[2].p - lo[2].p)) if hi[2].p != lo[2].p else float("inf")
+        change = abs(estimates[-1] - estimates[-2]) if len(estimates) > 1 else 0.0
+        error = min(width, max((abs(g) + noise) / slope, change)) if slope > 0 else width
+        return self._bp(pt, label, g, error, k - 1, (g_a, g_b), estimates, phi, evals, p_est)
+
+    def _bp(self, pt, label, g, error, index, bracket, estimates, phi, evals, param=None) -> BranchPoint:
+        phi = phi / max(self.norm(np.append(phi, 0.0)), 1e-300)
+        broken = broken_by(label) if label not in ("even", "all") else []
+        return BranchPoint(float(pt.p if param is None else param), float(error), float(self.problem.measure(pt.z)),
+                           int(index), label, broken, float(g), (float(bracket[0]), float(bracket[1])),
+                           [float(e) for e in estimates], pt.z.copy(), float(pt.p), phi, int(evals))
 
     def _locate_fold(self, points, arclength, measures, k, refine: bool, ds_min: float) -> Fold:
         """Vertex of p(s) around point k; then re-trace that stretch with 4x, then 16x shorter steps."""
@@ -346,24 +676,49 @@ def check_range(start, stop) -> None:
         raise ContinuationError(f"--from {start!r} --to {stop!r}: the range needs two different finite ends")
 
 
+TRACER_OPTIONS = ("corrector_iter", "inner_maxiter", "fd_step", "max_turn", "keep_symmetry")
+
+
+def make_tracer(problem, name: str, start: float, stop: float, tol: float, kwargs: dict) -> Tracer:
+    """A Tracer for the range [start, stop]; pops its own options out of kwargs."""
+    return Tracer(problem, name, p_scale=abs(stop - start), tol=tol,
+                  **{k: kwargs.pop(k) for k in TRACER_OPTIONS if k in kwargs})
+
+
 def trace(problem, name: str, start: float, stop: float, z0: np.ndarray, ds: float = 0.02, tol: float = 1e-9,
-          require_folds: bool = False, **kwargs) -> Branch:
+          require_folds: bool = False, switch: bool = False, **kwargs) -> Branch | list[Branch]:
     """Trace the branch of `problem` from (z0 near steady at `start`) towards `stop`.
 
     ds, ds_min, ds_max are arclength steps in the weighted norm, where the whole
     requested parameter range has length 1. With `require_folds`, a branch that
     crosses the range without a fold raises `NoFoldError`."""
     check_range(start, stop)
-    tracer = Tracer(problem, name, p_scale=abs(stop - start), tol=tol,
-                    **{k: kwargs.pop(k) for k in ("corrector_iter", "inner_maxiter", "fd_step", "max_turn")
-                       if k in kwargs})
+    tracer = make_tracer(problem, name, start, stop, tol, kwargs)
     branch = tracer.trace(np.asarray(z0, dtype=np.float64), float(start), float(stop), ds=ds, **kwargs)
     if require_folds and not branch.folds:
         raise NoFoldError(
             f"--from {start:g} --to {stop:g}: no fold in this range; {name} moved monotonically along the branch "
             f"from {branch.params[0]:.6g} to {branch.params[-1]:.6g} ({branch.stop_reason}), "
             f"half-length {branch.measures[0]:.4f} to {branch.measures[-1]:.4f}")
-    return branch
+    if not switch:
+        return branch
+    return [branch] + switch_all(tracer, branch, start, stop, ds=ds, **kwargs)
+
+
+def switch_all(tracer: Tracer, branch: Branch, start: float, stop: float, directions=(1, -1), **kwargs) -> list[Branch]:
+    """The branches leaving every branch point of `branch` that breaks a symmetry (or, without
+    declared symmetries, every branch point), both ways, in the range [start, stop]."""
+    out = []
+    for bp in branch.branch_points:
+        if not np.isfinite(bp.eigenvalue):
+            continue  # not located (no single real eigenvalue crossed): no null vector to leave along
+        for d in directions:
+            try:
+                out.append(tracer.switch(bp, d, start, stop, **kwargs))
+            except ContinuationError as exc:
+                log = kwargs.get("log") or (lambda msg: None)
+                log(f"continuation: {exc}")
+    return out
 
 
 def check_sheet_request(scene, name: str, start: float, stop: float) -> None:
@@ -379,7 +734,10 @@ def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray |
     """Trace l_s of a sheet scene in `name` (ca, c or kb); returns (branch, problem)."""
     check_sheet_request(scene, name, start, stop)
     problem = SteadyProblem(scene.replace(**{name: float(start)}), cpu_threads=cpu_threads, log=log, guess=guess)
-    z0 = problem.pack(problem.sim.positions() if guess is None else guess)
+    x0 = problem.sim.positions() if guess is None else np.asarray(guess, dtype=np.float64)
+    x0 = x0 - x0.mean(axis=0)  # centroid at the origin, so that the mesh mirrors map z to z
+    problem.set_reference(x0)
+    z0 = problem.pack(x0)
     kwargs.setdefault("tol", DEFAULT_TOL[scene.precision])
     kwargs.setdefault("max_measure", scene.max_half_length)
     return trace(problem, name, start, stop, z0, log=log, **kwargs), problem

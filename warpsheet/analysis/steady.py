@@ -40,8 +40,10 @@ from functools import cached_property
 import numpy as np
 import warp as wp
 from scipy.optimize import NoConvergence, newton_krylov
+import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, eigs
 
+from warpsheet.analysis.symmetry import isotypic_bases
 from warpsheet.core.model import Model
 from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_length
 from warpsheet.core.scene import Scene, SceneError
@@ -131,6 +133,7 @@ class SteadyProblem:
         self.axes = gauge_rotation_axes(scene)
         self.params = {"ca": float(scene.ca), "c": float(scene.c), "kb": float(scene.kb)}
         self.fd_step = FD_STEP[scene.precision]
+        self.jacobian_differences = "central"  # or "forward", for the dense stability Jacobian
         self.evaluations = 0
         self._x = wp.zeros(self.n_nodes, dtype=self.model.types.vec3, device=self.model.device)
         self._f = wp.zeros_like(self._x)
@@ -220,6 +223,12 @@ class SteadyProblem:
     def _gauge_basis(self, x: np.ndarray) -> np.ndarray:
         """Orthonormal basis of the free-component space with translations and
         gauge rotations removed (those modes are neutral by symmetry)."""
+        modes = self._gauge_modes(x)
+        q, _ = np.linalg.qr(modes, mode="complete")
+        return q[:, modes.shape[1]:]
+
+    def _gauge_modes(self, x: np.ndarray) -> np.ndarray:
+        """Translations and gauge rotations as columns (free-component displacements)."""
         nf = len(self.free)
         modes = []
         for c in range(nf):
@@ -229,13 +238,17 @@ class SteadyProblem:
         xc = x - x.mean(axis=0)
         for a in self.axes:
             modes.append(np.cross(a, xc)[:, self.free].ravel())
-        q, _ = np.linalg.qr(np.array(modes).T, mode="complete")
-        return q[:, len(modes):]
+        return np.array(modes).T
 
-    @cached_property
-    def mirrors(self) -> list[np.ndarray]:
+    @property
+    def mirrors(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Mirror planes x = 0 and z = 0 that map the mesh onto itself and the flow onto
         itself, as (node permutation, sign per free component) pairs."""
+        return [(perm, sign[self.free]) for _, perm, sign in self._mirror_maps]
+
+    @cached_property
+    def _mirror_maps(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """(name, node permutation, sign of each of x, y, z) of every mirror of mesh and flow."""
         out = []
         grad = self.scene.velocity_gradient
         v = self.mesh.vertices - self.mesh.vertices.mean(axis=0)
@@ -253,8 +266,59 @@ class SteadyProblem:
             perm = np.array(perm)
             if {tuple(sorted(perm[t])) for t in self.mesh.triangles.tolist()} != tri_set:
                 continue
-            out.append((perm, sign[self.free]))
+            out.append((f"mirror {'xyz'[axis]}", perm, sign))
         return out
+
+    def _signed_permutation(self, perm: np.ndarray, sign: np.ndarray, with_frame: bool):
+        """The mirror as a sparse matrix on the free node components (and, with_frame, on u and omega too)."""
+        nf = len(self.free)
+        rows = np.arange(self.n_nodes * nf)
+        cols = (perm[:, None] * nf + np.arange(nf)[None, :]).ravel()
+        vals = np.tile(sign[self.free], self.n_nodes)
+        if with_frame:
+            k = self.n_nodes * nf
+            extra = np.arange(k, k + nf + len(self.axes))
+            # u is a vector; each rotation rate about a coordinate axis a pseudo-vector component.
+            pseudo = [-float(sign[int(np.argmax(np.abs(a)))]) for a in self.axes]
+            rows, cols = np.concatenate([rows, extra]), np.concatenate([cols, extra])
+            vals = np.concatenate([vals, sign[self.free], pseudo])
+        n = len(rows)
+        return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+
+    @cached_property
+    def symmetry_operators(self) -> dict:
+        """Mirrors acting on the unknown vector z, by name ("mirror x": x -> -x, ...); the residual
+        is equivariant under them when the guess's centroid is at the origin (as `trace_sheet` puts it)."""
+        return {name: self._signed_permutation(perm, sign, True) for name, perm, sign in self._mirror_maps}
+
+    @cached_property
+    def _mode_operators(self) -> dict:
+        return {name: self._signed_permutation(perm, sign, False) for name, perm, sign in self._mirror_maps}
+
+    def spectral_sectors(self, z: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+        """Orthonormal bases of the symmetry sectors (for the mirrors `names`) of the free-component
+        displacements, translations and gauge rotations removed. Used by continuation."""
+        key = tuple(names)
+        cache = self.__dict__.setdefault("_sector_cache", {})
+        if key not in cache:
+            cache[key] = isotypic_bases([self._mode_operators[n] for n in names], list(names), self.n_nodes * len(self.free))
+        x = self.positions(z)
+        gauge = self._gauge_modes(x)
+        out = {}
+        for label, e in cache[key].items():
+            c = e.T @ gauge
+            u, sv, _ = np.linalg.svd(c, full_matrices=True)
+            rank = int(np.sum(sv > 1e-10 * max(1.0, np.sqrt(self.n_nodes))))
+            out[label] = e @ u[:, rank:] if rank else e
+        return out
+
+    def sector_jacobian(self, z: np.ndarray, basis: np.ndarray) -> np.ndarray:
+        """basis^T J basis at the state z (J: the centred free-component velocity Jacobian)."""
+        return self.jacobian(self.positions(z), basis)
+
+    def mode_to_z(self, mode: np.ndarray) -> np.ndarray:
+        """A displacement of the free node components as a change of z (frame unknowns unchanged)."""
+        return np.concatenate([mode, np.zeros(len(self.free) + len(self.axes))])
 
     def is_symmetric(self, x: np.ndarray, tol: float = 1e-7) -> bool:
         """Whether the state has every mirror symmetry of the mesh and flow."""
@@ -308,8 +372,12 @@ class SteadyProblem:
         h = self.fd_step * max(1.0, np.abs(x).max())
         d = np.zeros((basis.shape[1], self.n_nodes, 3))
         d[:, :, self.free] = basis.T.reshape(-1, self.n_nodes, nf)
-        v = self._batch_velocity(np.concatenate([x + h * d, x - h * d]))[:, :, self.free]
-        jv = (v[:len(d)] - v[len(d):]) / (2 * h)
+        if self.jacobian_differences == "forward":  # half the cost, error O(h) instead of O(h^2)
+            v = self._batch_velocity(np.concatenate([x[None], x + h * d]))[:, :, self.free]
+            jv = (v[1:] - v[:1]) / h
+        else:
+            v = self._batch_velocity(np.concatenate([x + h * d, x - h * d]))[:, :, self.free]
+            jv = (v[:len(d)] - v[len(d):]) / (2 * h)
         jv -= jv.mean(axis=1, keepdims=True)
         return basis.T @ jv.reshape(len(d), -1).T
 

@@ -1,0 +1,87 @@
+"""Symmetry sectors of a vector space under commuting involutions (mirrors).
+
+Continuation uses them twice: a state invariant under mirrors S_1..S_k is traced
+in the fixed-point subspace {z : S_i z = z} (there a mirror-breaking eigenvalue
+of the Jacobian cannot touch the Newton solves), and the Jacobian at such a
+state is block-diagonal in the 2^k isotypic sectors {z : S_i z = s_i z}, s_i = +-1,
+so each sector's eigenvalues, determinant sign and null vector can be watched
+apart. A real eigenvalue that crosses zero in a sector that is odd under S_i is a
+branch point where the mirror S_i breaks.
+
+Operators are matrices (dense or scipy.sparse). Signed permutations (each row one
+entry +-1, the case of mesh mirrors) get an exact sparse orbit basis; anything
+else an eigen-decomposition of the dense projector.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def sector_label(names: list[str], signs: tuple[int, ...]) -> str:
+    """'all' without symmetries, 'even' in the fixed-point sector, else 'odd in NAME & NAME'."""
+    if not names:
+        return "all"
+    odd = [n for n, s in zip(names, signs) if s < 0]
+    return "even" if not odd else "odd in " + " & ".join(odd)
+
+
+def broken_by(label: str) -> list[str]:
+    """Names of the symmetries a sector's vectors are odd under."""
+    return label[len("odd in "):].split(" & ") if label.startswith("odd in ") else []
+
+
+def _is_signed_permutation(op: sp.csr_matrix) -> bool:
+    op = op.tocsr()
+    op.eliminate_zeros()
+    return bool(np.all(np.diff(op.indptr) == 1) and np.allclose(np.abs(op.data), 1.0)
+                and len(np.unique(op.indices)) == op.shape[1])
+
+
+def isotypic_bases(ops: list, names: list[str], dim: int) -> dict[str, np.ndarray]:
+    """Orthonormal bases (dim x m_s) of every sector, keyed by `sector_label`.
+
+    The ops must be commuting involutions (S^2 = I, S_i S_j = S_j S_i); sectors
+    that are empty are left out. Without ops: {'all': identity}."""
+    if not ops:
+        return {"all": np.eye(dim)}
+    mats = [sp.csr_matrix(op) for op in ops]
+    eye = sp.identity(dim, format="csr")
+    out = {}
+    signed = all(_is_signed_permutation(m) for m in mats)
+    if signed:
+        # Orbit of each index under the group; one representative (its smallest index) per orbit.
+        support = eye.copy()
+        for m in mats:
+            support = support + abs(m) @ support
+        support = support.tocsc()
+        reps = [j for j in range(dim) if support.indices[support.indptr[j]:support.indptr[j + 1]].min() == j]
+    for signs in itertools.product((1, -1), repeat=len(mats)):
+        proj = eye
+        for s, m in zip(signs, mats):
+            proj = (0.5 * (eye + s * m)) @ proj
+        if signed:
+            cols = proj[:, reps].toarray()
+            norms = np.linalg.norm(cols, axis=0)
+            keep = norms > 1e-12
+            basis = cols[:, keep] / norms[keep]  # projections of distinct orbits are orthogonal
+        else:
+            w, vecs = np.linalg.eigh(proj.toarray())
+            basis = vecs[:, w > 0.5]
+        if basis.shape[1]:
+            out[sector_label(names, signs)] = basis
+    return out
+
+
+def fixed_subspace(ops: list, dim: int) -> np.ndarray:
+    """Orthonormal basis of the vectors every op leaves unchanged."""
+    names = [f"s{i}" for i in range(len(ops))]
+    return isotypic_bases(ops, names, dim).get("even" if ops else "all", np.zeros((dim, 0)))
+
+
+def is_invariant(op, z: np.ndarray, tol: float = 1e-7) -> bool:
+    """|S z - z| small against |z| (max-norm)."""
+    return float(np.abs(op @ z - z).max()) <= tol * max(1.0, float(np.abs(z).max()))
