@@ -12,8 +12,8 @@ import pytest
 import warpsheet as ws
 from warpsheet.cli import main
 from warpsheet.study.overlays import load_overlay
-from warpsheet.analysis.continuation import (ContinuationError, NoFoldError, load_branch, plot_branch,
-                                    save_branch, trace, trace_sheet)
+from warpsheet.analysis.continuation import (ContinuationError, NoFoldError, Tracer, load_branch, load_branches,
+                                             plot_branch, save_branch, trace, trace_sheet)
 from warpsheet.core.observables import half_length
 from warpsheet.core.scene import SceneError
 
@@ -161,6 +161,34 @@ def test_middle_branch_separates_compact_from_stretched(sheet_branch):
     # Moving away at the predicted growth rate, not settling back.
     for s0, e in zip(starts, ends):
         assert e / s0 == pytest.approx(np.exp(lam[j].real * strain), rel=0.05)
+
+
+def test_stretched_sheet_branch_point_breaks_the_fore_aft_mirror(sheet_branch):
+    """On n = 4 the symmetric stretched branch loses stability to a mode odd under z -> -z
+    (the mirror across the stretching axis's normal plane) at a branch point; the branch
+    that leaves it keeps x -> -x, is steady, and is really asymmetric."""
+    branch, problem = sheet_branch
+    assert branch.symmetries == ["mirror x", "mirror z"]
+    bp, = branch.branch_points
+    assert bp.sector == "odd in mirror z" and bp.broken == ["mirror z"]
+    assert branch.folds[1].param < bp.param and bp.measure > branch.folds[1].measure  # on the stretched branch
+    assert bp.error < 1e-6 and abs(bp.eigenvalue) < 1e-6
+    j = branch.sectors.index("odd in mirror z")
+    k = bp.index
+    assert branch.sector_near_zero[k, j] * branch.sector_near_zero[k + 1, j] < 0
+    assert branch.sector_unstable[k, j] == 0 and branch.sector_unstable[k + 1, j] == 1  # the mode goes unstable there
+    tracer = Tracer(problem, "ca", p_scale=0.1, tol=1e-9)
+    half = tracer.switch(bp, +1, 0.3, 0.4, ds=0.05, ds_max=0.1, max_points=8, progress=False)
+    assert half.symmetries == ["mirror x"] and half.sectors == ["even", "odd in mirror x"]
+    ops = problem.symmetry_operators
+    for z, ca in zip(half.states[1:], half.params[1:]):
+        assert np.abs(problem.residual(z, ("ca", ca))).max() < 1e-8
+        assert np.abs(ops["mirror x"] @ z - z).max() < 1e-10
+        assert np.abs(ops["mirror z"] @ z - z).max() > 1e-4  # broken
+        # Its mirror image is the other half: steady too.
+        assert np.abs(problem.residual(ops["mirror z"] @ z, ("ca", ca))).max() < 1e-8
+    assert np.all(np.diff(np.abs(half.asymmetry)) > 0)  # moving away from the symmetric branch
+    assert np.all(half.n_unstable[1:] == 0)  # supercritical on this mesh: the asymmetric states are stable
 
 
 def test_unknown_parameter_and_empty_ranges_are_refused(cpu):
@@ -336,3 +364,28 @@ def test_switched_branch_stops_where_it_rejoins():
         assert abs(b.params[-1] - P2) < 0.05  # crossed the trivial branch next to the other pitchfork
         a, p = b.states[1:-1, 0], b.params[1:-1]
         assert np.allclose(a**2, (p - P1) * (P2 - p), atol=1e-8)
+
+
+def test_continue_command_reports_and_switches_at_branch_points(tmp_path, cpu, capsys):
+    """`warpsheet continue --switch` on n = 4: the branch point on the stretched branch is
+    reported, the branch leaving it is traced both ways, and every branch is in the file."""
+    scene_file = tmp_path / "s.toml"
+    scene_file.write_text("ca = 0.345\nc = 1e-5\nmax_half_length = 12\n[mesh]\nn = 4\n")
+    out = tmp_path / "b.h5"
+    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.345", "--to", "0.356", "--switch",
+                 "--no-stability", "--quiet", "--out", str(out)]) == 2
+    assert "--switch: needs branch points" in capsys.readouterr().err
+    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.3", "--to", "0.356", "--ds-max", "0.15",
+                 "--switch", "--stability-stride", "3", "--max-points", "40", "--quiet", "--out", str(out),
+                 "--overwrite"]) == 0
+    err = capsys.readouterr().err
+    assert "branch point: ca = 0.35276" in err and "sector 'odd in mirror z', breaks mirror z" in err
+    branches = load_branches(out)
+    assert len(branches) == 3
+    assert branches[0]["symmetries"] == "mirror x,mirror z"
+    assert {b["origin"].split("direction ")[1] for b in branches[1:]} == {"+1", "-1"}
+    for b in branches[1:]:
+        assert b["symmetries"] == "mirror x" and b["stop_reason"] == "left_range"
+    assert np.allclose(branches[1]["half_length"][-1], branches[2]["half_length"][-1], atol=1e-8)  # mirror images
+    assert np.allclose(branches[1]["asymmetry"], -branches[2]["asymmetry"], atol=1e-8)
+    assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"

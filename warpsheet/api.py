@@ -22,8 +22,10 @@ def stability(source: Scene | str | Path, progress: bool = False, **options) -> 
 
 
 def continue_branch(scene: Scene, parameter: str, start: float, stop: float, guess: np.ndarray | None = None,
-                    **options) -> continuation.Branch:
+                    switch: bool = False, **options) -> continuation.Branch | list[continuation.Branch]:
     """Steady states of `scene` from `parameter` = start to stop (ca, c or kb) by pseudo-arclength
-    continuation, with folds and stability marks (options: those of `continuation.trace`)."""
-    branch, _ = continuation.trace_sheet(scene, parameter, start, stop, guess=guess, **options)
+    continuation, with folds, branch points and stability marks (options: those of
+    `continuation.trace`). With switch=True, a list: the branch, then the branches that leave
+    its branch points (both halves of each)."""
+    branch, _ = continuation.trace_sheet(scene, parameter, start, stop, guess=guess, switch=switch, **options)
     return branch

@@ -140,6 +140,7 @@ class Branch:
     origin: str = "traced"  # "traced" or how it was started ("switched at ... +")
     stop_detail: str = ""  # for step_too_small: the eigenvalues nearest zero there
     steps_tried: int = 0  # corrector solves, accepted or not
+    spectrum_computed: np.ndarray | None = None  # (K,) False where the spectrum was inferred (stability_stride)
 
     @property
     def stable(self) -> np.ndarray:
@@ -158,7 +159,7 @@ class Tracer:
 
     def __init__(self, problem, name: str, p_scale: float, tol: float = 1e-9, corrector_iter: int = 14,
                  inner_maxiter: int = 60, fd_step: float | None = None, max_turn: float = 0.5,
-                 keep_symmetry: bool = True):
+                 keep_symmetry: bool = True, log_points: bool = False, stability_stride: int = 1):
         self.problem, self.name = problem, name
         self.p_scale = float(p_scale)
         self.tol = tol
@@ -172,6 +173,10 @@ class Tracer:
         self.kept: list[str] = []  # symmetries of the current chart
         self.basis = None  # orthonormal basis of their fixed-point subspace in z (None: all of z)
         self.solves = 0
+        self.log_points = log_points  # log every accepted point (long runs)
+        self.stability_stride = stability_stride  # spectra at every s-th point, then where something changed
+        self.spectra_computed: list[bool] = []
+        self._switched_origin = False  # while finishing a switched branch, whose first point is its branch point
 
     # -- geometry in the weighted norm ----------------------------------------
 
@@ -365,8 +370,12 @@ class Tracer:
             # point, singular for the bordered corrector.
             stop_reason = "rejoined_branch"
             detail = f"stuck {asym[-1] / asym.max():.2g} of its largest asymmetry away from the branch it left; " + detail
-        branch = self._finish(points, stop_reason, detail, stability, refine_folds, branch_points, ds_min, progress,
-                              log, t0, evals0, solves0)
+        self._switched_origin = True
+        try:
+            branch = self._finish(points, stop_reason, detail, stability, refine_folds, branch_points, ds_min,
+                                  progress, log, t0, evals0, solves0)
+        finally:
+            self._switched_origin = False
         branch.asymmetry = np.array([self._asym(z, phi, origin.z) for z in branch.states])
         branch.origin = f"switched at {self.name} = {bp.param:.7g} ({bp.sector}), direction {direction:+d}"
         return branch
@@ -412,6 +421,9 @@ class Tracer:
                 bar.update(1)
                 m = self.problem.measure(new.z)
                 bar.set_postfix_str(f"{self.name}={new.p:.5g}, l={m:.4f}, ds={ds:.3g}", refresh=False)
+                if self.log_points:
+                    log(f"point {len(points) - 1}: {self.name} = {new.p:.7g}, measure {m:.5f}, ds {ds:.3g}, "
+                        f"{new.steps} Newton steps")
                 # Inexact Newton (Eisenstat-Walker forcing) takes 5-8 steps almost whatever ds is,
                 # so only a corrector that nearly ran out of steps asks for a shorter step.
                 if new.steps <= self.corrector_iter - 4:
@@ -484,7 +496,7 @@ class Tracer:
         labels, sec_unst, sec_det, sec_near = [], None, None, None
         bps = []
         if stability:
-            spectra = [self.spectrum(pt) for pt in tqdm(points, disable=not progress, leave=False, desc="stability")]
+            spectra = self._spectra(points, folds, progress, log)
             labels = list(spectra[0])
             sec_unst = np.full((K, len(labels)), -1)
             sec_det = np.zeros((K, len(labels)), dtype=int)
@@ -508,6 +520,8 @@ class Tracer:
                 det_sign[k] = int(np.prod(sec_det[k]))
             if find_bps:
                 for k, label in self._branch_point_candidates(params, labels, sec_det, folds):
+                    if k == 1 and points[0].steps == 0 and self._switched_origin:
+                        continue  # the first point of a switched branch is the branch point it left
                     bp = self._locate_branch_point(points, arclength, k, label, sec_near[k - 1, labels.index(label)],
                                                    sec_near[k, labels.index(label)])
                     bps.append(bp)
@@ -519,7 +533,58 @@ class Tracer:
                       steps, folds, stop_reason, time.perf_counter() - t0,
                       getattr(self.problem, "evaluations", 0) - evals0, branch_points=bps, symmetries=list(self.kept),
                       sectors=labels, sector_unstable=sec_unst, sector_det_sign=sec_det, sector_near_zero=sec_near,
-                      stop_detail=detail, steps_tried=self.solves - solves0)
+                      stop_detail=detail, steps_tried=self.solves - solves0,
+                      spectrum_computed=np.array(self.spectra_computed) if stability else None)
+
+    def _spectra(self, points, folds, progress, log) -> list[dict]:
+        """The spectrum at every point; with `stability_stride` s > 1 at every s-th point first, then
+        between two such points wherever the sector signature (unstable count and determinant sign
+        per sector) differs or a fold lies, by bisection, down to neighbours. Points left out lie
+        between two with the same signature and no fold, and get the nearer one's spectrum (a pair
+        of crossings within s steps would be missed: that is the price of the stride)."""
+        spectra: list[dict | None] = [None] * len(points)
+        bar = tqdm(total=len(points), disable=not progress, leave=False, desc="stability")
+
+        def at(k):
+            if spectra[k] is None:
+                spectra[k] = self.spectrum(points[k])
+                bar.update(1)
+                if self.log_points:
+                    lead = {lab: f"{v[0].real:+.4f}" for lab, v in spectra[k].items()}
+                    log(f"spectrum at point {k}/{len(points) - 1}: leading by sector {lead}")
+            return spectra[k]
+
+        def signature(spec):
+            neutral = 1e-8 * max(1.0, max(np.abs(v).max() for v in spec.values()))
+            return tuple((int(np.sum(v.real > neutral)), int(np.prod(np.sign(v.real)))) for v in spec.values())
+
+        fold_at = {f.index for f in folds}
+
+        def fill(i, j):
+            if j - i <= 1:
+                return
+            if signature(at(i)) == signature(at(j)) and not any(i - 1 <= f <= j + 1 for f in fold_at):
+                return
+            m = (i + j) // 2
+            at(m)
+            fill(i, m)
+            fill(m, j)
+
+        stride = max(1, int(self.stability_stride))
+        marks = sorted(set(range(0, len(points), stride)) | {len(points) - 1})
+        try:
+            for k in marks:
+                at(k)
+            for i, j in zip(marks[:-1], marks[1:]):
+                fill(i, j)
+        finally:
+            bar.close()
+        self.spectra_computed = [s is not None for s in spectra]
+        for k in range(len(points)):
+            if spectra[k] is None:
+                prev = max(i for i in range(k) if self.spectra_computed[i])
+                spectra[k] = spectra[prev]
+        return spectra
 
     @staticmethod
     def _branch_point_candidates(params, labels, sec_det, folds) -> list[tuple[int, str]]:
@@ -676,7 +741,8 @@ def check_range(start, stop) -> None:
         raise ContinuationError(f"--from {start!r} --to {stop!r}: the range needs two different finite ends")
 
 
-TRACER_OPTIONS = ("corrector_iter", "inner_maxiter", "fd_step", "max_turn", "keep_symmetry")
+TRACER_OPTIONS = ("corrector_iter", "inner_maxiter", "fd_step", "max_turn", "keep_symmetry", "log_points",
+                  "stability_stride")
 
 
 def make_tracer(problem, name: str, start: float, stop: float, tol: float, kwargs: dict) -> Tracer:
@@ -694,6 +760,7 @@ def trace(problem, name: str, start: float, stop: float, z0: np.ndarray, ds: flo
     crosses the range without a fold raises `NoFoldError`."""
     check_range(start, stop)
     tracer = make_tracer(problem, name, start, stop, tol, kwargs)
+    directions = kwargs.pop("directions", (1, -1))
     branch = tracer.trace(np.asarray(z0, dtype=np.float64), float(start), float(stop), ds=ds, **kwargs)
     if require_folds and not branch.folds:
         raise NoFoldError(
@@ -702,7 +769,7 @@ def trace(problem, name: str, start: float, stop: float, z0: np.ndarray, ds: flo
             f"half-length {branch.measures[0]:.4f} to {branch.measures[-1]:.4f}")
     if not switch:
         return branch
-    return [branch] + switch_all(tracer, branch, start, stop, ds=ds, **kwargs)
+    return [branch] + switch_all(tracer, branch, start, stop, directions=directions, ds=ds, **kwargs)
 
 
 def switch_all(tracer: Tracer, branch: Branch, start: float, stop: float, directions=(1, -1), **kwargs) -> list[Branch]:
@@ -730,10 +797,16 @@ def check_sheet_request(scene, name: str, start: float, stop: float) -> None:
 
 
 def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray | None = None, cpu_threads: int = 1,
-                log=None, **kwargs):
-    """Trace l_s of a sheet scene in `name` (ca, c or kb); returns (branch, problem)."""
+                log=None, jacobian_differences: str = "central", **kwargs):
+    """Trace l_s of a sheet scene in `name` (ca, c or kb); returns (branch, problem), or with
+    switch=True (list of branches: the traced one, then those switched to, problem).
+    `jacobian_differences` ("central" or "forward", half the cost) is the scheme of the dense
+    stability Jacobians."""
     check_sheet_request(scene, name, start, stop)
+    if jacobian_differences not in ("central", "forward"):
+        raise ContinuationError(f"jacobian_differences = {jacobian_differences!r}: choose 'central' or 'forward'")
     problem = SteadyProblem(scene.replace(**{name: float(start)}), cpu_threads=cpu_threads, log=log, guess=guess)
+    problem.jacobian_differences = jacobian_differences
     x0 = problem.sim.positions() if guess is None else np.asarray(guess, dtype=np.float64)
     x0 = x0 - x0.mean(axis=0)  # centroid at the origin, so that the mesh mirrors map z to z
     problem.set_reference(x0)
@@ -746,13 +819,16 @@ def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray |
 # -- output ----------------------------------------------------------------------
 
 
-def save_branch(path, branch: Branch, problem=None, scene=None, overwrite: bool = False) -> None:
-    """Write the branch (and its folds) to HDF5."""
+def save_branch(path, branch: Branch | list[Branch], problem=None, scene=None, overwrite: bool = False) -> None:
+    """Write the branch (and its folds and branch points) to HDF5; given a list, the first is
+    written to /branch and the others (switched branches) to /switched/0, /switched/1, ..."""
     path = Path(path)
     check_writable(path, overwrite)
+    branches = branch if isinstance(branch, list) else [branch]
     with h5py.File(path, "w") as f:
-        f.attrs.update(param=branch.param_name, stop_reason=branch.stop_reason, wall_time=branch.wall_time,
-                       evaluations=branch.evaluations, warpsheet_version=__version__,
+        f.attrs.update(param=branches[0].param_name, stop_reason=branches[0].stop_reason,
+                       wall_time=sum(b.wall_time for b in branches), evaluations=sum(b.evaluations for b in branches),
+                       warpsheet_version=__version__,
                        method="pseudo-arclength continuation, scipy.optimize.newton_krylov corrector")
         if scene is not None:
             f.attrs["scene"] = scene.to_toml()
@@ -760,35 +836,85 @@ def save_branch(path, branch: Branch, problem=None, scene=None, overwrite: bool 
             f.attrs.update(device=str(problem.model.device), precision=problem.scene.precision)
             f["mesh/triangles"] = problem.mesh.triangles.astype(np.int32)
             f["mesh/reference"] = problem.mesh.vertices
-        g = f.create_group("branch")
-        g["param"] = branch.params
-        g["half_length"] = branch.measures
-        g["arclength"] = branch.arclength
-        g["n_unstable"] = branch.n_unstable
-        g["n_unstable_symmetric"] = branch.n_unstable_symmetric
-        g["stable"] = branch.stable
-        g["leading_growth_rate"] = branch.leading_growth
-        g["det_sign"] = branch.det_sign
-        g["newton_steps"] = branch.newton_steps
-        g.attrs["param_name"] = branch.param_name
-        if problem is not None and hasattr(problem, "positions"):
-            g["positions"] = np.array([problem.positions(z) for z in branch.states])
-        else:
-            g["states"] = branch.states
-        fg = f.create_group("folds")
-        fg["param"] = np.array([fo.param for fo in branch.folds], dtype=np.float64)
-        fg["error"] = np.array([fo.error for fo in branch.folds], dtype=np.float64)
-        fg["half_length"] = np.array([fo.measure for fo in branch.folds], dtype=np.float64)
-        fg["index"] = np.array([fo.index for fo in branch.folds], dtype=np.int64)
-        fg["kind"] = np.array([fo.kind for fo in branch.folds], dtype="S3")
+        _write_branch(f.create_group("branch"), branches[0], problem)
+        for k, b in enumerate(branches[1:]):
+            _write_branch(f.create_group(f"switched/{k}"), b, problem)
+        # Folds of the first branch at the top level, as before switched branches existed.
+        f.copy(f["branch/folds"], "folds")
+
+
+def _write_branch(g, branch: Branch, problem) -> None:
+    g["param"] = branch.params
+    g["half_length"] = branch.measures
+    g["arclength"] = branch.arclength
+    g["n_unstable"] = branch.n_unstable
+    g["n_unstable_symmetric"] = branch.n_unstable_symmetric
+    g["stable"] = branch.stable
+    g["leading_growth_rate"] = branch.leading_growth
+    g["det_sign"] = branch.det_sign
+    g["newton_steps"] = branch.newton_steps
+    g.attrs.update(param_name=branch.param_name, stop_reason=branch.stop_reason, stop_detail=branch.stop_detail,
+                   origin=branch.origin, symmetries=",".join(branch.symmetries), sectors="|".join(branch.sectors),
+                   wall_time=branch.wall_time, evaluations=branch.evaluations, steps_tried=branch.steps_tried)
+    if branch.sector_unstable is not None:
+        g["sector_unstable"] = branch.sector_unstable
+        g["sector_det_sign"] = branch.sector_det_sign
+        g["sector_near_zero"] = branch.sector_near_zero
+    if branch.asymmetry is not None:
+        g["asymmetry"] = branch.asymmetry
+    if branch.spectrum_computed is not None:
+        g["spectrum_computed"] = branch.spectrum_computed
+    if problem is not None and hasattr(problem, "positions"):
+        g["positions"] = np.array([problem.positions(z) for z in branch.states])
+    else:
+        g["states"] = branch.states
+    fg = g.create_group("folds")
+    fg["param"] = np.array([fo.param for fo in branch.folds], dtype=np.float64)
+    fg["error"] = np.array([fo.error for fo in branch.folds], dtype=np.float64)
+    fg["half_length"] = np.array([fo.measure for fo in branch.folds], dtype=np.float64)
+    fg["index"] = np.array([fo.index for fo in branch.folds], dtype=np.int64)
+    fg["kind"] = np.array([fo.kind for fo in branch.folds], dtype="S3")
+    bg = g.create_group("branch_points")
+    bps = branch.branch_points
+    bg["param"] = np.array([b.param for b in bps], dtype=np.float64)
+    bg["error"] = np.array([b.error for b in bps], dtype=np.float64)
+    bg["half_length"] = np.array([b.measure for b in bps], dtype=np.float64)
+    bg["index"] = np.array([b.index for b in bps], dtype=np.int64)
+    bg["eigenvalue"] = np.array([b.eigenvalue for b in bps], dtype=np.float64)
+    bg["sector"] = np.array([b.sector for b in bps], dtype=h5py.string_dtype())
+    if bps:
+        bg["null_vector"] = np.array([b.null_vector for b in bps])
+        bg["state"] = np.array([b.state for b in bps])
+
+
+def _read_branch(g) -> dict:
+    skip = ("positions", "states", "folds", "branch_points")
+    out = {k: g[k][()] for k in g if k not in skip}
+    out["folds"] = {k: g["folds"][k][()] for k in g["folds"]}
+    if "branch_points" in g:
+        bp = {k: g["branch_points"][k][()] for k in g["branch_points"] if k not in ("null_vector", "state")}
+        bp["sector"] = [s.decode() if isinstance(s, bytes) else str(s) for s in bp.get("sector", [])]
+        out["branch_points"] = bp
+    out.update({k: (v.decode() if isinstance(v, bytes) else v) for k, v in g.attrs.items()})
+    return out
 
 
 def load_branch(path) -> dict:
     """The arrays of a saved branch, as a dict (for overlays and reports)."""
     with open_checked(path, "r") as f:
-        out = {k: f["branch"][k][()] for k in f["branch"] if k not in ("positions", "states")}
-        out["folds"] = {k: f["folds"][k][()] for k in f["folds"]}
+        out = _read_branch(f["branch"])
         out["param_name"] = str(f.attrs["param"])
+    return out
+
+
+def load_branches(path) -> list[dict]:
+    """Every branch of a saved file: the traced one first, then the switched ones."""
+    with open_checked(path, "r") as f:
+        out = [_read_branch(f["branch"])]
+        if "switched" in f:
+            out += [_read_branch(f["switched"][k]) for k in sorted(f["switched"], key=int)]
+        for d in out:
+            d["param_name"] = str(f.attrs["param"])
     return out
 
 
@@ -836,6 +962,79 @@ def plot_branch(path, branch: Branch, overlays: list[dict] = (), title: str | No
         ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _as_dict(b) -> dict:
+    """A Branch or a loaded branch dict, as the dict `load_branches` gives."""
+    if isinstance(b, dict):
+        return b
+    return {"param": b.params, "half_length": b.measures, "n_unstable": b.n_unstable,
+            "n_unstable_symmetric": b.n_unstable_symmetric, "origin": b.origin,
+            "asymmetry": b.asymmetry, "symmetries": ",".join(b.symmetries),
+            "folds": {"param": np.array([f.param for f in b.folds]), "half_length": np.array([f.measure for f in b.folds]),
+                      "error": np.array([f.error for f in b.folds])},
+            "branch_points": {"param": np.array([p.param for p in b.branch_points]),
+                              "half_length": np.array([p.measure for p in b.branch_points]),
+                              "error": np.array([p.error for p in b.branch_points]),
+                              "sector": [p.sector for p in b.branch_points]},
+            "param_name": b.param_name}
+
+
+def plot_branches(path, branches, overlays: list[dict] = (), title: str | None = None) -> None:
+    """Every branch: l_s against the parameter (left) and the asymmetry of switched branches
+    (right; the traced branch keeps its symmetry, so it lies on 0). Stable solid, unstable
+    dashed, one colour per branch; x folds, squares branch points, with their parameter."""
+    import matplotlib  # optional and slow to load: only for pictures
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # optional and slow to load: only for pictures
+
+    data = [_as_dict(b) for b in branches]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 4.8), gridspec_kw={"width_ratios": [1.5, 1]})
+    colours = ["tab:blue", "tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan", "tab:pink"]
+    for i, d in enumerate(data):
+        p, m = np.asarray(d["param"]), np.asarray(d["half_length"])
+        a = d.get("asymmetry")
+        a = np.zeros_like(p) if a is None or np.ndim(a) == 0 else np.asarray(a)
+        colour = colours[i % len(colours)]
+        nu = np.asarray(d.get("n_unstable", np.full(len(p), -1)))
+        label = "traced branch" if i == 0 else f"switched: {d.get('origin', '')}".replace("switched at ", "from ")
+        keeps = d.get("symmetries") or "no mirror"
+        label += f" (keeps {keeps})"
+        for k in range(len(p) - 1):
+            ls = "-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) >= 0 else "-.")
+            kw = {"label": label} if k == 0 else {}
+            ax.plot(p[k:k + 2], m[k:k + 2], ls, color=colour, lw=1.8, **kw)
+            ax2.plot(p[k:k + 2], a[k:k + 2], ls, color=colour, lw=1.8)
+            if i > 0:  # the other half: the mirror image, same l_s and spectrum
+                ax2.plot(p[k:k + 2], -a[k:k + 2], ls, color=colour, lw=1.0, alpha=0.5)
+        f = d["folds"]
+        for fp, fm in zip(f["param"], f["half_length"]):
+            ax.plot([fp], [fm], "kx", ms=9)
+            ax.annotate(f"{fp:.5f}", (fp, fm), textcoords="offset points", xytext=(5, -11), fontsize=7)
+        bp = d.get("branch_points", {})
+        for bpp, bpm, sec in zip(bp.get("param", []), bp.get("half_length", []), bp.get("sector", [])):
+            ax.plot([bpp], [bpm], "s", mfc="none", mec="k", ms=8)
+            ax.annotate(f"BP {bpp:.5f}\n{sec}", (bpp, bpm), textcoords="offset points", xytext=(6, 4), fontsize=7)
+            ax2.plot([bpp], [0.0], "s", mfc="none", mec="k", ms=8)
+    markers = {"run": "o", "ramp up": "^", "ramp down": "v", "branch": "s"}
+    for ov in overlays:
+        ax.plot(ov["param"], ov["half_length"], markers.get(ov["kind"], "o"), mfc="none", ms=7, label=ov["label"])
+    ax.plot([], [], "k-", label="stable")
+    ax.plot([], [], "k--", label="unstable")
+    ax.set_xlabel(data[0].get("param_name", "ca"))
+    ax.set_ylabel("steady half-length $l_s / a$")
+    ax2.set_xlabel(data[0].get("param_name", "ca"))
+    ax2.set_ylabel("component along the branch point's null vector (RMS)")
+    ax2.set_title("asymmetry (faint: the mirror-image half)", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    for a_ in (ax, ax2):
+        a_.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)

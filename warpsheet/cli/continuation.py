@@ -1,7 +1,7 @@
 """The `warpsheet steady` and `warpsheet continue` sub-commands.
 
     warpsheet steady SCENE.toml [--compare-rk4] [--out STEADY.h5]
-    warpsheet continue SCENE.toml --param ca --from 0.2 --to 0.45 [--out BRANCH.h5] [--plot BRANCH.png]
+    warpsheet continue SCENE.toml --param ca --from 0.2 --to 0.45 [--switch] [--out BRANCH.h5] [--plot BRANCH.png]
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from warpsheet.cli.common import add_output_args, add_scene_args, load_scene, log
+from warpsheet.core.scene import SceneError
 
 
 def _common(p) -> None:
@@ -42,6 +43,16 @@ def register(subparsers) -> None:
     co.add_argument("--max-points", type=int, default=400, help="stop after this many points (default 400)")
     co.add_argument("--no-stability", action="store_true", help="skip the eigenvalues at each point")
     co.add_argument("--require-folds", action="store_true", help="exit 2 if the range holds no fold")
+    co.add_argument("--switch", action="store_true",
+                    help="at each branch point, trace the branch that leaves it (both halves) into the same file")
+    co.add_argument("--no-branch-points", action="store_true",
+                    help="do not look for branch points (they need the stability eigenvalues)")
+    co.add_argument("--no-symmetry", action="store_true",
+                    help="trace in all unknowns, not in the subspace of the mirrors the start keeps")
+    co.add_argument("--stability-stride", type=int, default=1, metavar="S",
+                    help="eigenvalues at every S-th point, then by bisection where they changed (default 1)")
+    co.add_argument("--jacobian", choices=("central", "forward"), default="central",
+                    help="finite differences of the dense stability Jacobian (forward: half the cost)")
     co.add_argument("--out", help="branch file (default: SCENE-branch.h5)")
     co.add_argument("--plot", help="PNG plot (default: the branch file with .png)")
     co.add_argument("--overlay", action="append", default=[], metavar="FILE.h5",
@@ -83,7 +94,8 @@ def cmd_steady(args) -> int:
 
 def cmd_continue(args) -> int:
     from warpsheet.io.runfile import check_writable  # h5py: only once the command runs
-    from warpsheet.analysis.continuation import check_sheet_request, plot_branch, save_branch, trace_sheet
+    from warpsheet.analysis.continuation import (check_sheet_request, plot_branch, plot_branches, save_branch,
+                                                 trace_sheet)
     from warpsheet.study.overlays import load_overlay
 
     scene = _scene(args)
@@ -93,26 +105,50 @@ def cmd_continue(args) -> int:
     check_writable(out, args.overwrite)
     check_writable(plot, args.overwrite)
     overlays = [load_overlay(path, args.param) for path in args.overlay]
-    branch, problem = trace_sheet(scene, args.param, args.start, args.stop, cpu_threads=args.threads, log=log,
+    if args.switch and (args.no_stability or args.no_branch_points):
+        raise SceneError("--switch: needs branch points, which need the stability eigenvalues "
+                         "(drop --no-stability / --no-branch-points)")
+    if args.stability_stride < 1:
+        raise SceneError(f"--stability-stride {args.stability_stride}: must be 1 or more")
+    result, problem = trace_sheet(scene, args.param, args.start, args.stop, cpu_threads=args.threads, log=log,
                                   ds=args.ds, ds_max=args.ds_max, max_points=args.max_points,
                                   stability=not args.no_stability, require_folds=args.require_folds,
-                                  progress=not args.quiet, **({} if args.tol is None else {"tol": args.tol}))
-    save_branch(out, branch, problem=problem, scene=scene, overwrite=args.overwrite)
+                                  branch_points=not args.no_branch_points, switch=args.switch,
+                                  keep_symmetry=not args.no_symmetry, stability_stride=args.stability_stride,
+                                  jacobian_differences=args.jacobian, progress=not args.quiet,
+                                  **({} if args.tol is None else {"tol": args.tol}))
+    branches = result if isinstance(result, list) else [result]
+    save_branch(out, branches, problem=problem, scene=scene, overwrite=args.overwrite)
     mesh = f"n = {scene.mesh.n}" if scene.mesh.n else Path(scene.mesh.file).name
     title = (f"{'stiff' if scene.stiff else f'kb = {scene.kb:g}'} sheet, c = {scene.c:g}, mesh {mesh} "
              f"({problem.n_nodes} nodes), {problem.model.device}")
-    plot_branch(plot, branch, overlays, title=title)
-    log(f"branch: {len(branch.params)} points, {args.param} from {branch.params.min():.6g} to {branch.params.max():.6g}, "
-         f"half-length {branch.measures.min():.4f} to {branch.measures.max():.4f}; stopped: {branch.stop_reason}; "
-         f"{branch.evaluations} residual evaluations in {branch.wall_time:.1f} s")
+    if len(branches) > 1:
+        plot_branches(plot, branches, overlays, title=title)
+    else:
+        plot_branch(plot, branches[0], overlays, title=title)
+    for i, branch in enumerate(branches):
+        _report(args, branch, "branch" if i == 0 else f"switched branch {i} ({branch.origin})")
+    log(f"wrote {out} and {plot}")
+    return 0
+
+
+def _report(args, branch, what: str) -> None:
+    log(f"{what}: {len(branch.params)} points, {args.param} from {branch.params.min():.6g} to "
+        f"{branch.params.max():.6g}, half-length {branch.measures.min():.4f} to {branch.measures.max():.4f}; "
+        f"stopped: {branch.stop_reason}{'; ' + branch.stop_detail if branch.stop_detail else ''}; "
+        f"{branch.evaluations} residual evaluations in {branch.wall_time:.1f} s")
+    if branch.symmetries:
+        log(f"  traced keeping {', '.join(branch.symmetries)}")
     for fold in branch.folds:
-        log(f"fold ({fold.kind} of {args.param}): {args.param} = {fold.param:.7g} +- {fold.error:.1g}, "
-             f"half-length {fold.measure:.4f}")
+        log(f"  fold ({fold.kind} of {args.param}): {args.param} = {fold.param:.7g} +- {fold.error:.1g}, "
+            f"half-length {fold.measure:.4f}")
+    for bp in branch.branch_points:
+        breaks = f", breaks {' & '.join(bp.broken)}" if bp.broken else ""
+        log(f"  branch point: {args.param} = {bp.param:.7g} +- {bp.error:.1g}, half-length {bp.measure:.4f}, "
+            f"zero eigenvalue in sector '{bp.sector}'{breaks}")
     if not args.no_stability:
         changes = [k for k in range(1, len(branch.params)) if branch.n_unstable[k] != branch.n_unstable[k - 1]]
         for k in changes:
-            log(f"stability: {branch.n_unstable[k - 1]} -> {branch.n_unstable[k]} unstable modes "
-                 f"(mirror-symmetric: {branch.n_unstable_symmetric[k - 1]} -> {branch.n_unstable_symmetric[k]}) between "
-                 f"{args.param} = {branch.params[k - 1]:.6g} and {branch.params[k]:.6g} (l = {branch.measures[k]:.4f})")
-    log(f"wrote {out} and {plot}")
-    return 0
+            log(f"  stability: {branch.n_unstable[k - 1]} -> {branch.n_unstable[k]} unstable modes "
+                f"(mirror-symmetric: {branch.n_unstable_symmetric[k - 1]} -> {branch.n_unstable_symmetric[k]}) between "
+                f"{args.param} = {branch.params[k - 1]:.6g} and {branch.params[k]:.6g} (l = {branch.measures[k]:.4f})")

@@ -1,0 +1,246 @@
+"""Every branch of the stiff sheet's l_s(Ca), with folds and branch points (issue 17).
+
+    python examples/reproduction/branch_points.py --n 20 --c 1e-5            # one case
+    python examples/reproduction/branch_points.py --n 20 --c 0 1e-5 5e-5 --stages trace,rk4
+    python examples/reproduction/branch_points.py --n 10 14 20 --c 1e-5 --stages table
+    python examples/reproduction/branch_points.py --n 20 --c 0 1e-5 5e-5 --stages figures --figures docs/figures
+
+Resumable: a case whose result file exists is skipped (delete it to redo it).
+Results go under --out (default out/branch_points): NAME.h5 (every branch, as
+`warpsheet continue --switch` writes it) and NAME.json (folds, branch points, the
+stability of each segment, cost). Figures are written only by the `figures`
+stage, into --figures (default: --out).
+
+Stages:
+  trace    continuation from rest at Ca = 0.30 to 0.42 (or l = max_half_length), in the
+           mirror-symmetric subspace, with the spectrum per symmetry sector at every
+           point; at each branch point the leaving branch is traced (one half: the other
+           is its mirror image, same l_s and spectrum)
+  rk4      RK4 from a compact start (rest) and a stretched start (the symmetric stretched
+           state plus a random in-plane perturbation 1e-4) at a few Ca: which state is reached
+  table    folds and branch points for every n given, Richardson extrapolation in l_min
+  figures  one figure per (n, c) with every branch
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+import warpsheet as ws
+from warpsheet.analysis.continuation import load_branches, plot_branches, save_branch, trace_sheet
+from warpsheet.core.observables import half_length
+
+CA_RANGE = (0.30, 0.42)
+MAX_HALF_LENGTH = 12.0
+DS_MAX = 0.08  # largest arclength step (the range has length 1)
+STRIDE = 3  # spectra at every 3rd point, then by bisection wherever the sector signature changed
+RK4_CA = {0.0: (0.37,), 1e-5: (0.35, 0.36, 0.37), 5e-5: (0.37, 0.38)}
+
+
+def log(msg):
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def name(n: int, c: float) -> str:
+    return f"n{n}-c{c:g}"
+
+
+def scene_for(n: int, c: float) -> ws.Scene:
+    return ws.Scene(ca=CA_RANGE[0], c=c, kb=float("inf"), mesh=ws.MeshSpec(n=n), max_half_length=MAX_HALF_LENGTH)
+
+
+def segments(branch) -> list[dict]:
+    """Runs of points with the same unstable counts per sector."""
+    out = []
+    if branch.sector_unstable is None:
+        return out
+    key = [tuple(int(v) for v in row) for row in branch.sector_unstable]
+    start = 0
+    for k in range(1, len(key) + 1):
+        if k == len(key) or key[k] != key[start]:
+            out.append({"ca_from": float(branch.params[start]), "ca_to": float(branch.params[k - 1]),
+                        "l_from": float(branch.measures[start]), "l_to": float(branch.measures[k - 1]),
+                        "unstable_by_sector": dict(zip(branch.sectors, key[start])),
+                        "stable": sum(key[start]) == 0, "points": k - start})
+            start = k
+    return out
+
+
+def summary(branch) -> dict:
+    return {
+        "origin": branch.origin, "symmetries": branch.symmetries, "stop_reason": branch.stop_reason,
+        "stop_detail": branch.stop_detail, "points": len(branch.params), "corrector_solves": branch.steps_tried,
+        "evaluations": branch.evaluations, "wall_time_s": branch.wall_time,
+        "ca_range": [float(branch.params.min()), float(branch.params.max())],
+        "l_range": [float(branch.measures.min()), float(branch.measures.max())],
+        "folds": [{"ca": f.param, "error": f.error, "l": f.measure, "kind": f.kind} for f in branch.folds],
+        "branch_points": [{"ca": b.param, "error": b.error, "l": b.measure, "sector": b.sector, "breaks": b.broken,
+                           "eigenvalue_bracket": list(b.bracket_eigenvalues), "evaluations": b.evaluations}
+                          for b in branch.branch_points],
+        "segments": segments(branch),
+    }
+
+
+def stage_trace(out: Path, n: int, c: float, threads: int, differences: str) -> None:
+    path = out / f"{name(n, c)}.json"
+    if path.is_file():
+        log(f"trace {name(n, c)}: done before, skipped")
+        return
+    scene = scene_for(n, c)
+    t0, load0 = time.perf_counter(), os.getloadavg()
+    branches, problem = trace_sheet(scene, "ca", *CA_RANGE, ds=0.02, ds_max=DS_MAX, cpu_threads=threads,
+                                    stability_stride=STRIDE,
+                                    progress=False, switch=True, directions=(1,), log=log, log_points=True,
+                                    jacobian_differences=differences)
+    save_branch(out / f"{name(n, c)}.h5", branches, problem=problem, scene=scene, overwrite=True)
+    result = {"n": n, "c": c, "nodes": problem.n_nodes, "unknowns": problem.n_unknowns,
+              "l_min": float(problem.mesh.l_min),
+              "jacobian_differences": differences, "ds_max": DS_MAX, "stability_stride": STRIDE,
+              "spectra_computed": [int(np.sum(b.spectrum_computed)) for b in branches], "wall_time_s": time.perf_counter() - t0,
+              "load_before": load0, "load_after": os.getloadavg(), "cpu": cpu_name(), "threads": threads,
+              "warp": __import__("warp").__version__, "ca_range": CA_RANGE, "max_half_length": MAX_HALF_LENGTH,
+              "other_half": "the mirror image of each switched branch (same l_s and spectrum), not traced",
+              "branches": [summary(b) for b in branches]}
+    path.write_text(json.dumps(result, indent=1))
+    log(f"trace {name(n, c)}: {result['wall_time_s']:.0f} s, "
+        f"{sum(b['points'] for b in result['branches'])} points; wrote {path}")
+
+
+def _asymmetry(problem, x: np.ndarray) -> dict:
+    xc = (x - x.mean(axis=0))[:, problem.free]
+    return {nm: float(np.abs(xc[perm] * sign[problem.free] - xc).max()) for nm, perm, sign in problem._mirror_maps}
+
+
+def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
+    """RK4 from a compact and a stretched start at a few Ca; the stretched start is the
+    symmetric stretched state nearest that Ca (l largest) plus an in-plane perturbation."""
+    from warpsheet.analysis.steady import SteadyProblem
+
+    path = out / f"{name(n, c)}-rk4.json"
+    rows = json.loads(path.read_text()) if path.is_file() else []
+    done = {(r["ca"], r["start"]) for r in rows}
+    branches = load_branches(out / f"{name(n, c)}.h5")
+    import h5py
+
+    with h5py.File(out / f"{name(n, c)}.h5") as f:
+        positions = f["branch/positions"][:]
+    main = branches[0]
+    scene0 = scene_for(n, c)
+    problem = SteadyProblem(scene0)
+    # The explicit RK4 step limit from the most negative eigenvalue is about 2.8/|lambda|; keep half of it.
+    near = np.nanmin(main["leading_growth_rate"]) if "leading_growth_rate" in main else -100.0
+    for ca in RK4_CA.get(c, ()):
+        for start in ("compact", "stretched"):
+            if (ca, start) in done:
+                continue
+            t0 = time.perf_counter()
+            scene = scene0.replace(ca=ca, strain=strain, steady_tol=1e-5, output_every=0.5, dt_max=4e-3,
+                                   perturb_inplane=1e-4 if start == "stretched" else 0.0, seed=3,
+                                   max_half_length=14.0)
+            if start == "stretched":
+                upper = np.where(main["half_length"] > 7.0)[0]
+                if not len(upper):
+                    continue
+                k = upper[np.argmin(np.abs(main["param"][upper] - ca))]
+                x0 = positions[k]
+                sim = ws.Simulation(scene.replace(perturb_inplane=0.0), cpu_threads=threads, positions=x0)
+                rng = np.random.default_rng(3)
+                x0 = x0.copy()
+                x0[:, [0, 2]] += 1e-4 * rng.standard_normal((len(x0), 2))
+                sim = ws.Simulation(scene.replace(perturb_inplane=0.0), cpu_threads=threads, positions=x0)
+            else:
+                sim = ws.Simulation(scene, cpu_threads=threads)
+            traj = []
+            x = sim.positions()
+            traj.append([0.0, float(half_length(x, scene.stretching_axis)), _asymmetry(problem, x)])
+            steady = False
+            while sim.strain < strain - 1e-9:
+                before = sim.positions()
+                sim.advance_to(min(sim.strain + 1.0, strain))
+                x = sim.positions()
+                l_now = float(half_length(x, scene.stretching_axis))
+                traj.append([sim.strain, l_now, _asymmetry(problem, x)])
+                change = abs(l_now - float(half_length(before, scene.stretching_axis)))
+                if change < 1e-4 and sim.strain > 5:
+                    steady = True
+                    break
+                if l_now > 14.0:
+                    break
+            row = {"ca": ca, "start": start, "final_l": traj[-1][1], "final_asymmetry": traj[-1][2],
+                   "strain": sim.strain, "steady": steady, "dt": sim.dt, "steps": sim.steps,
+                   "wall_time_s": time.perf_counter() - t0, "load": os.getloadavg(), "trajectory": traj}
+            rows.append(row)
+            path.write_text(json.dumps(rows, indent=1))
+            log(f"rk4 {name(n, c)} ca={ca} {start}: l={row['final_l']:.4f} asym={row['final_asymmetry']} "
+                f"strain {row['strain']:.1f} ({row['steps']} steps, dt {row['dt']:.3g}) in {row['wall_time_s']:.0f} s")
+
+
+def stage_figures(out: Path, figures: Path, n: int, c: float) -> None:
+    path = out / f"{name(n, c)}.h5"
+    if not path.is_file():
+        log(f"figures {name(n, c)}: no result file, skipped")
+        return
+    info = json.loads((out / f"{name(n, c)}.json").read_text())
+    rk4_path = out / f"{name(n, c)}-rk4.json"
+    rk4 = json.loads(rk4_path.read_text()) if rk4_path.is_file() else []
+    figures.mkdir(parents=True, exist_ok=True)
+    target = figures / f"branch_points-{name(n, c)}.png"
+    title = (f"stiff sheet, c = {c:g}, n = {n} ({info['nodes']} nodes); continuation + branch switching; "
+             f"CPU {info['cpu']}, Warp {info['warp']}, {info['wall_time_s'] / 60:.0f} min")
+    overlays = [{"param": [r["ca"]], "half_length": [r["final_l"]],
+                 "label": f"RK4 from {r['start']} start" + ("" if r["steady"] else " (not steady)"),
+                 "kind": "run"} for r in rk4]
+    plot_branches(target, load_branches(path), overlays=overlays, title=title)
+    log(f"figures: wrote {target}")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--n", type=int, nargs="+", default=[20])
+    p.add_argument("--c", type=float, nargs="+", default=[1e-5])
+    p.add_argument("--stages", default="trace")
+    p.add_argument("--out", default="out/branch_points")
+    p.add_argument("--figures", default=None, help="folder for the figures (default: --out)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--differences", default="forward", choices=("forward", "central"),
+                   help="finite differences of the dense stability Jacobian (forward: half the cost)")
+    p.add_argument("--rk4-strain", type=float, default=30.0)
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stages = args.stages.split(",")
+    for n in args.n:
+        for c in args.c:
+            if "trace" in stages:
+                stage_trace(out, n, c, args.threads, args.differences)
+            if "rk4" in stages:
+                stage_rk4(out, n, c, args.threads, args.rk4_strain)
+            if "figures" in stages:
+                stage_figures(out, Path(args.figures or out), n, c)
+    if "table" in stages:
+        from mesh_trend import write_table  # noqa: E402  (sibling script)
+
+        write_table(out, args.n, args.c)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
