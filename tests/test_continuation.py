@@ -237,15 +237,16 @@ def test_continue_command_exit_codes(tmp_path, cpu, capsys):
 
 # -- branch points: a mirror-symmetric toy with an exact pitchfork ------------------------------
 
-P0 = 0.3  # pitchfork at p = 2 P0 on the trivial branch a = c = 0, b = p/2
-PITCHFORK = 2 * P0
+P0 = 0.2  # pitchfork where p - P0 - p^2 = 0 on the trivial branch a = c = 0, b = p^2
+PITCHFORK = (1 - np.sqrt(1 - 4 * P0)) / 2
 
 
 class Pitchfork:
-    """F = ((p - P0) a - a^3 - a b, -b + p/2 + a^2, -c + a b), odd in (a, c) under the mirror
-    M = diag(-1, 1, -1). Trivial branch a = c = 0, b = p/2, whose eigenvalue p/2 - P0 in the
-    odd sector crosses zero at p = 2 P0 (a supercritical pitchfork); the two halves of the
-    other branch are a = +-sqrt((p - 2 P0)/4), b = p/2 + a^2, c = a b, stable."""
+    """F = ((p - P0) a - a^3 - a b, -b + p^2 + a^2, -c + a b), odd in (a, c) under the mirror
+    M = diag(-1, 1, -1). Trivial branch a = c = 0, b = p^2, whose eigenvalue p - P0 - p^2 in
+    the odd sector crosses zero at p = (1 - sqrt(1 - 4 P0))/2 (a supercritical pitchfork;
+    the eigenvalue is not linear in p, so locating it takes iterations); the two halves of
+    the other branch are a = +-sqrt((p - P0 - p^2)/2), b = p^2 + a^2, c = a b."""
 
     fd_step = 1e-7
     symmetry_operators = {"mirror": np.diag([-1.0, 1.0, -1.0])}
@@ -253,7 +254,7 @@ class Pitchfork:
     def residual(self, z, param):
         a, b, c = z
         p = param[1]
-        return np.array([(p - P0) * a - a**3 - a * b, -b + p / 2 + a**2, -c + a * b])
+        return np.array([(p - P0) * a - a**3 - a * b, -b + p**2 + a**2, -c + a * b])
 
     def measure(self, z):
         return float(z[1])
@@ -266,7 +267,7 @@ class PitchforkNoSymmetry(Pitchfork):
 
 
 def _pitchfork_branches(problem, ds, switch=True):
-    return trace(problem, "p", 0.2, 1.0, np.array([0.0, 0.1, 0.0]), ds=ds, ds_max=max(ds, 0.1), switch=switch,
+    return trace(problem, "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=ds, ds_max=max(ds, 0.1), switch=switch,
                  progress=False)
 
 
@@ -284,15 +285,15 @@ def test_pitchfork_is_located_where_it_is(pitchfork_branches):
     assert abs(bp.param - PITCHFORK) < 1e-8
     assert abs(bp.param - PITCHFORK) <= bp.error < 1e-6  # the error estimate bounds the actual error
     assert abs(bp.eigenvalue) < 1e-6
-    # The null vector of J there: (1, 0, b) with b = p/2 (dF3/da = b, dF3/dc = -1), unit RMS length.
+    # The null vector of J there: (1, 0, b) with b = p^2 (dF3/da = b, dF3/dc = -1), unit RMS length.
     phi = bp.null_vector / bp.null_vector[0]
-    assert np.allclose(phi, [1.0, 0.0, PITCHFORK / 2], atol=1e-6)
+    assert np.allclose(phi, [1.0, 0.0, PITCHFORK**2], atol=1e-6)
     assert np.linalg.norm(bp.null_vector) == pytest.approx(np.sqrt(3))
     # The trivial branch: stable below the pitchfork, one unstable (mirror-odd) mode above.
     below, above = main_branch.params < PITCHFORK - 1e-3, main_branch.params > PITCHFORK + 1e-3
     assert np.all(main_branch.n_unstable[below] == 0) and np.all(main_branch.n_unstable[above] == 1)
     assert np.all(main_branch.n_unstable_symmetric == 0)
-    assert np.allclose(main_branch.states[:, 1], main_branch.params / 2, atol=1e-9)
+    assert np.allclose(main_branch.states[:, 1], main_branch.params**2, atol=1e-9)
 
 
 def test_branch_switching_finds_both_halves(pitchfork_branches):
@@ -300,12 +301,12 @@ def test_branch_switching_finds_both_halves(pitchfork_branches):
     assert len(halves) == 2
     signs = []
     for half in halves:
-        assert half.stop_reason == "left_range" and half.params.max() > 1.0 - 1e-9
+        assert half.stop_reason == "left_range" and half.params.max() > 0.6 - 1e-9
         assert half.symmetries == []  # the mirror is broken
         a, b, c = half.states[1:].T
         p = half.params[1:]
-        assert np.allclose(a**2, (p - PITCHFORK) / 4, atol=1e-8)
-        assert np.allclose(b, p / 2 + a**2, atol=1e-8) and np.allclose(c, a * b, atol=1e-8)
+        assert np.allclose(a**2, (p - P0 - p**2) / 2, atol=1e-8)
+        assert np.allclose(b, p**2 + a**2, atol=1e-8) and np.allclose(c, a * b, atol=1e-8)
         assert np.all(half.n_unstable[1:] == 0)  # supercritical: the new branch takes over stability
         assert not half.branch_points[1:]  # nothing else happens on it
         signs.append(np.sign(a[-1]))
@@ -317,9 +318,10 @@ def test_branch_point_location_does_not_depend_on_the_step():
     located = []
     for ds in (0.05, 0.013, 0.0071):
         branch = _pitchfork_branches(Pitchfork(), ds, switch=False)
-        located.append(branch.branch_points[0].param)
-    assert max(located) - min(located) < 2e-8
-    assert abs(np.mean(located) - PITCHFORK) < 1e-8
+        bp = branch.branch_points[0]
+        assert abs(bp.param - PITCHFORK) <= bp.error < 2e-8
+        located.append(bp.param)
+    assert max(located) - min(located) < 5e-9
 
 
 def test_branch_point_without_declared_symmetry():

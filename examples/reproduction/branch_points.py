@@ -42,7 +42,8 @@ CA_RANGE = (0.30, 0.42)
 MAX_HALF_LENGTH = 12.0
 DS_MAX = 0.08  # largest arclength step (the range has length 1)
 STRIDE = 3  # spectra at every 3rd point, then by bisection wherever the sector signature changed
-RK4_CA = {0.0: (0.37,), 1e-5: (0.35, 0.36, 0.37), 5e-5: (0.37, 0.38)}
+RK4_CA = {1e-5: (0.36, 0.35)}  # where a stretched start decides between the branches
+RK4_DT = 4e-3
 
 
 def log(msg):
@@ -145,27 +146,22 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
     main = branches[0]
     scene0 = scene_for(n, c)
     problem = SteadyProblem(scene0)
-    # The explicit RK4 step limit from the most negative eigenvalue is about 2.8/|lambda|; keep half of it.
-    near = np.nanmin(main["leading_growth_rate"]) if "leading_growth_rate" in main else -100.0
     for ca in RK4_CA.get(c, ()):
         for start in ("compact", "stretched"):
             if (ca, start) in done:
                 continue
             t0 = time.perf_counter()
-            scene = scene0.replace(ca=ca, strain=strain, steady_tol=1e-5, output_every=0.5, dt_max=4e-3,
-                                   perturb_inplane=1e-4 if start == "stretched" else 0.0, seed=3,
-                                   max_half_length=14.0)
+            # A fixed step well inside RK4's stability limit (2.8 / the fastest decay rate, about 0.01 at n = 20);
+            # steady states do not depend on it.
+            scene = scene0.replace(ca=ca, strain=strain, steady_tol=0.0, dt=RK4_DT, max_half_length=14.0)
             if start == "stretched":
                 upper = np.where(main["half_length"] > 7.0)[0]
                 if not len(upper):
                     continue
                 k = upper[np.argmin(np.abs(main["param"][upper] - ca))]
-                x0 = positions[k]
-                sim = ws.Simulation(scene.replace(perturb_inplane=0.0), cpu_threads=threads, positions=x0)
-                rng = np.random.default_rng(3)
-                x0 = x0.copy()
-                x0[:, [0, 2]] += 1e-4 * rng.standard_normal((len(x0), 2))
-                sim = ws.Simulation(scene.replace(perturb_inplane=0.0), cpu_threads=threads, positions=x0)
+                x0 = positions[k].copy()
+                x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
+                sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
             else:
                 sim = ws.Simulation(scene, cpu_threads=threads)
             traj = []
@@ -184,7 +180,14 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
                     break
                 if l_now > 14.0:
                     break
+            # Newton from where RK4 stopped: the steady state it was heading for, and its symmetry.
+            from warpsheet.analysis.steady import solve_steady
+
+            polished = solve_steady(scene0.replace(ca=ca), guess=x, retry_strain=0, cpu_threads=threads)
             row = {"ca": ca, "start": start, "final_l": traj[-1][1], "final_asymmetry": traj[-1][2],
+                   "newton_from_end": {"converged": polished.converged, "l": polished.half_length,
+                                       "asymmetry": _asymmetry(problem, polished.positions),
+                                       "message": polished.message},
                    "strain": sim.strain, "steady": steady, "dt": sim.dt, "steps": sim.steps,
                    "wall_time_s": time.perf_counter() - t0, "load": os.getloadavg(), "trajectory": traj}
             rows.append(row)
@@ -222,7 +225,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--differences", default="forward", choices=("forward", "central"),
                    help="finite differences of the dense stability Jacobian (forward: half the cost)")
-    p.add_argument("--rk4-strain", type=float, default=30.0)
+    p.add_argument("--rk4-strain", type=float, default=15.0)
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,154 @@
+"""Mesh trend of the points that decide the stiff sheet's bistable range, with Richardson
+extrapolation to l_min -> 0 (issue 17 item 5; the discrete and extrapolated critical Ca of issue 15).
+
+    python examples/reproduction/mesh_trend.py --out out/branch_points --n 6 8 10 14 20 --c 0 1e-5 5e-5
+
+Reads the NAME.json results of branch_points.py and writes out/branch_points/critical_ca.json
+and critical_ca.md (or --table PATH.md, e.g. into docs/). Each point is matched across meshes
+by its role:
+  upper fold       the compact branch ends (largest-Ca fold of the traced symmetric branch)
+  lower fold       the symmetric stretched branch ends (the min fold of the traced branch)
+  BP <sector> #k   branch points of the symmetric branch, by increasing l, per symmetry sector
+  asym fold        folds of the branches switched to (the asymmetric stretched branch's end)
+  lowest stable stretched Ca  the smallest Ca of a stable state with l above the upper fold's l,
+                   over every branch: the lower end of the bistable range
+Fit: Ca(h) = Ca_0 + A h^p, h = l_min, by least squares (scipy.optimize.curve_fit) over the meshes
+from n = 8 up; the uncertainty of Ca_0 and p is the fit's standard error, raised to the change
+of Ca_0 when the coarsest mesh of the fit is dropped (when that leaves 3 meshes, the exact
+three-point solution), whichever is larger.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import brentq, curve_fit
+
+
+def roles(result: dict) -> dict[str, dict]:
+    """Points of one (n, c) result by role."""
+    out = {}
+    main, switched = result["branches"][0], result["branches"][1:]
+    folds = main["folds"]
+    maxes = [f for f in folds if f["kind"] == "max"]
+    mins = [f for f in folds if f["kind"] == "min"]
+    if maxes:
+        out["upper fold"] = min(maxes, key=lambda f: f["l"])
+    if mins:
+        out["lower fold"] = min(mins, key=lambda f: f["l"])
+    by_sector: dict[str, list] = {}
+    for bp in main["branch_points"]:
+        by_sector.setdefault(bp["sector"], []).append(bp)
+    for sector, bps in by_sector.items():
+        for k, bp in enumerate(sorted(bps, key=lambda b: b["l"])):
+            out[f"BP {sector} #{k + 1}"] = bp
+    asym = [f for b in switched for f in b["folds"]]
+    for k, f in enumerate(sorted(asym, key=lambda f: f["l"])):
+        out[f"asym fold #{k + 1}"] = f
+    l_upper = out["upper fold"]["l"] if "upper fold" in out else None
+    if l_upper is not None:
+        stable = [s for b in result["branches"] for s in b["segments"] if s["stable"] and min(s["l_from"], s["l_to"]) > l_upper]
+        if stable:
+            lowest = min(stable, key=lambda s: min(s["ca_from"], s["ca_to"]))
+            ca = min(lowest["ca_from"], lowest["ca_to"])
+            # At a fold the segment ends on a continuation point; the fold itself is the located end.
+            ends = [f for f in list(out.values()) if "kind" in f and f["kind"] == "min" and f["l"] > l_upper]
+            near = [f for f in ends if abs(f["ca"] - ca) < 5e-3]
+            out["lowest stable stretched Ca"] = min(near, key=lambda f: f["ca"]) if near else {"ca": ca, "error": float("nan"), "l": None}
+    return out
+
+
+def richardson(h: np.ndarray, f: np.ndarray) -> dict:
+    """Ca_0, p and their uncertainties from Ca(h) = Ca_0 + A h^p."""
+    order = np.argsort(h)
+    h, f = h[order], f[order]
+    if len(h) < 3:
+        return {"ca0": float("nan"), "ca0_err": float("nan"), "p": float("nan"), "p_err": float("nan"), "meshes": len(h)}
+
+    def model(x, c0, a, p):
+        return c0 + a * x**p
+
+    def fit(hh, ff):
+        if len(hh) == 3:
+            # Exact: the order from the two differences, then Ca_0.
+            def g(p):
+                return (ff[1] - ff[0]) * (hh[2]**p - hh[1]**p) - (ff[2] - ff[1]) * (hh[1]**p - hh[0]**p)
+            grid = np.linspace(0.2, 6, 300)
+            vals = [g(p) for p in grid]
+            roots = [brentq(g, grid[i], grid[i + 1]) for i in range(len(grid) - 1) if vals[i] * vals[i + 1] < 0]
+            if not roots:
+                return float("nan"), float("nan"), float("nan"), float("nan")
+            p = roots[0]
+            a = (ff[1] - ff[0]) / (hh[1]**p - hh[0]**p)
+            return ff[0] - a * hh[0]**p, float("nan"), p, float("nan")
+        p0 = (f[0], (f[-1] - f[0]) / (h[-1] - h[0]), 1.0)
+        popt, pcov = curve_fit(model, hh, ff, p0=p0, maxfev=20000)
+        err = np.sqrt(np.diag(pcov)) if np.all(np.isfinite(pcov)) else [float("nan")] * 3
+        return popt[0], err[0], popt[2], err[2]
+
+    c0, c0e, p, pe = fit(h, f)
+    c0_drop, _, p_drop, _ = fit(h[:-1], f[:-1]) if len(h) > 3 else (float("nan"),) * 4
+    spread = abs(c0 - c0_drop) if np.isfinite(c0_drop) else float("nan")
+    err = np.nanmax([c0e, spread]) if np.isfinite([c0e, spread]).any() else float("nan")
+    perr = np.nanmax([pe, abs(p - p_drop) if np.isfinite(p_drop) else np.nan]) if np.isfinite([pe, p_drop]).any() else float("nan")
+    return {"ca0": float(c0), "ca0_err": float(err), "p": float(p), "p_err": float(perr), "meshes": int(len(h)),
+            "ca0_without_coarsest": float(c0_drop), "fit_std_error": float(c0e)}
+
+
+def write_table(out: Path, ns: list[int], cs: list[float], table: Path | None = None, min_n: int = 8) -> dict:
+    results = {}
+    for c in cs:
+        for n in ns:
+            path = out / f"n{n}-c{c:g}.json"
+            if path.is_file():
+                results[(n, c)] = json.loads(path.read_text())
+    rows = []
+    for c in cs:
+        have = sorted(n for (n, cc) in results if cc == c)
+        names: list[str] = []
+        per_n = {n: roles(results[(n, c)]) for n in have}
+        for n in have:
+            names += [k for k in per_n[n] if k not in names]
+        for role in names:
+            pts = {n: per_n[n][role] for n in have if role in per_n[n]}
+            h = np.array([results[(n, c)]["l_min"] for n in pts if n >= min_n])
+            f = np.array([pts[n]["ca"] for n in pts if n >= min_n])
+            rows.append({"c": c, "role": role,
+                         "discrete": {str(n): {"ca": p["ca"], "error": p.get("error"), "l": p.get("l")} for n, p in pts.items()},
+                         "extrapolated": richardson(h, f)})
+    doc = {"method": __doc__.split("\n\n")[0], "rows": rows}
+    (out / "critical_ca.json").write_text(json.dumps(doc, indent=1))
+    lines = ["| c | point | " + " | ".join(f"n = {n}" for n in ns) + " | Ca_0 (l_min -> 0) | order p |",
+             "|---|---|" + "---|" * len(ns) + "---|---|"]
+    for r in rows:
+        cells = []
+        for n in ns:
+            d = r["discrete"].get(str(n))
+            cells.append("" if d is None else f"{d['ca']:.5f}")
+        ex = r["extrapolated"]
+        ca0 = "" if not math.isfinite(ex["ca0"]) else f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}"
+        pp = "" if not math.isfinite(ex["p"]) else f"{ex['p']:.2f} +- {ex['p_err']:.1g}"
+        lines.append(f"| {r['c']:g} | {r['role']} | " + " | ".join(cells) + f" | {ca0} | {pp} |")
+    text = "\n".join(lines) + "\n"
+    (table or out / "critical_ca.md").write_text(text)
+    print(text)
+    return doc
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="out/branch_points")
+    p.add_argument("--n", type=int, nargs="+", default=[6, 8, 10, 14, 20])
+    p.add_argument("--c", type=float, nargs="+", default=[0.0, 1e-5, 5e-5])
+    p.add_argument("--table", default=None, help="markdown table path (default OUT/critical_ca.md)")
+    args = p.parse_args(argv)
+    write_table(Path(args.out), args.n, args.c, Path(args.table) if args.table else None)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
