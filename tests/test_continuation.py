@@ -391,3 +391,36 @@ def test_continue_command_reports_and_switches_at_branch_points(tmp_path, cpu, c
     assert np.allclose(branches[1]["half_length"][-1], branches[2]["half_length"][-1], atol=1e-8)  # mirror images
     assert np.allclose(branches[1]["asymmetry"], -branches[2]["asymmetry"], atol=1e-8)
     assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+
+
+
+
+class TwoMirrorPitchfork:
+    """F = (a (p - P0 - b) - a^3, -b + p^2 + a^2, -d) under the mirrors m1 = diag(-1, 1, -1) and
+    m2 = diag(-1, 1, 1). The pitchfork's mode a is odd under both but even under their product
+    m1*m2 = diag(1, 1, -1) (for a sheet, the half-turn about its normal), which the branch that
+    leaves keeps."""
+
+    fd_step = 1e-7
+    symmetry_operators = {"m1": np.diag([-1.0, 1.0, -1.0]), "m2": np.diag([-1.0, 1.0, 1.0])}
+
+    def residual(self, z, param):
+        a, b, d = z
+        p = param[1]
+        return np.array([a * (p - P0 - b) - a**3, -b + p**2 + a**2, -d])
+
+    def measure(self, z):
+        return float(z[1])
+
+
+def test_mode_odd_under_two_mirrors_keeps_their_product():
+    branches = trace(TwoMirrorPitchfork(), "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=0.05, switch=True,
+                     directions=(1,), progress=False)
+    main_branch, half = branches
+    bp, = main_branch.branch_points
+    assert bp.sector == "odd in m1 & m2" and bp.broken == ["m1", "m2"]
+    assert abs(bp.param - PITCHFORK) <= bp.error
+    assert half.symmetries == ["m1*m2"] and half.sectors == ["even", "odd in m1*m2"]
+    a, b, d = half.states[1:].T
+    assert np.all(np.abs(a) > 0) and np.allclose(d, 0.0)
+    assert np.allclose(a**2, (half.params[1:] - P0 - half.params[1:] ** 2) / 2, atol=1e-8)

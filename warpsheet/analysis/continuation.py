@@ -340,7 +340,7 @@ class Tracer:
         evals0 = getattr(self.problem, "evaluations", 0)
         solves0 = self.solves
         phi = bp.null_vector / self.norm(np.append(bp.null_vector, 0.0))
-        keep = [n for n in self.symmetries_of(bp.state) if is_invariant(self.ops[n], phi, 1e-6)]
+        keep = self._kept_by(bp.state, phi)
         self.use_chart(keep)
         origin = _Point(self.symmetrise(bp.state), bp.state_param, 0)
         tangent = np.append(phi, 0.0)  # a symmetry-breaking branch leaves with dp/ds = 0
@@ -379,6 +379,23 @@ class Tracer:
         branch.asymmetry = np.array([self._asym(z, phi, origin.z) for z in branch.states])
         branch.origin = f"switched at {self.name} = {bp.param:.7g} ({bp.sector}), direction {direction:+d}"
         return branch
+
+    def _kept_by(self, state: np.ndarray, phi: np.ndarray) -> list[str]:
+        """Independent generators of the symmetries of `state` that `phi` is even under. A mode odd
+        under two mirrors is even under their product (for a sheet's x and z mirrors: the half-turn
+        about the normal), which is then declared as a symmetry "A*B" of its own."""
+        have = self.symmetries_of(state)
+        keep = [n for n in have if is_invariant(self.ops[n], phi, 1e-6)]
+        odd = [n for n in have if n not in keep]
+        for i, a in enumerate(odd):
+            for b in odd[i + 1:]:
+                if any(a in k.split("*") or b in k.split("*") for k in keep):
+                    continue  # already generated
+                product = self.ops[a] @ self.ops[b]
+                if is_invariant(product, phi, 1e-6):
+                    self.ops[f"{a}*{b}"] = product
+                    keep.append(f"{a}*{b}")
+        return keep
 
     @staticmethod
     def _asym(z: np.ndarray, phi: np.ndarray, origin: np.ndarray) -> float:

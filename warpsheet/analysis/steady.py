@@ -301,7 +301,13 @@ class SteadyProblem:
         key = tuple(names)
         cache = self.__dict__.setdefault("_sector_cache", {})
         if key not in cache:
-            cache[key] = isotypic_bases([self._mode_operators[n] for n in names], list(names), self.n_nodes * len(self.free))
+            ops = []
+            for n in names:  # "A*B": the product of two mirrors (a half-turn), kept by a mode odd under both
+                op = None
+                for part in n.split("*"):
+                    op = self._mode_operators[part] if op is None else op @ self._mode_operators[part]
+                ops.append(op)
+            cache[key] = isotypic_bases(ops, list(names), self.n_nodes * len(self.free))
         x = self.positions(z)
         gauge = self._gauge_modes(x)
         out = {}
