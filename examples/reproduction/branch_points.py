@@ -138,23 +138,35 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
     path = out / f"{name(n, c)}-rk4.json"
     rows = json.loads(path.read_text()) if path.is_file() else []
     done = {(r["ca"], r["start"]) for r in rows}
-    branches = load_branches(out / f"{name(n, c)}.h5")
-    import h5py
-
-    with h5py.File(out / f"{name(n, c)}.h5") as f:
-        positions = f["branch/positions"][:]
-    main = branches[0]
     scene0 = scene_for(n, c)
     problem = SteadyProblem(scene0)
+    branch_file = out / f"{name(n, c)}.h5"
+    if branch_file.is_file():
+        import h5py
+
+        main = load_branches(branch_file)[0]
+        with h5py.File(branch_file) as f:
+            positions = f["branch/positions"][:]
+        starts = ("compact", "stretched")
+    else:
+        # No branch yet: the stretched start is the rest disc stretched affinely (area kept) to l = 8.5.
+        main, starts = None, ("stretched-affine", "compact")
     for ca in RK4_CA.get(c, ()):
-        for start in ("compact", "stretched"):
+        for start in starts:
             if (ca, start) in done:
                 continue
             t0 = time.perf_counter()
             # A fixed step well inside RK4's stability limit (2.8 / the fastest decay rate, about 0.01 at n = 20);
             # steady states do not depend on it.
             scene = scene0.replace(ca=ca, strain=strain, steady_tol=0.0, dt=RK4_DT, max_half_length=14.0)
-            if start == "stretched":
+            if start == "stretched-affine":
+                x0 = problem.sim.positions().copy()
+                stretch = 8.5 / float(half_length(x0, scene.stretching_axis))
+                x0[:, 2] *= stretch
+                x0[:, 0] /= stretch
+                x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
+                sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
+            elif start == "stretched":
                 upper = np.where(main["half_length"] > 7.0)[0]
                 if not len(upper):
                     continue
@@ -174,6 +186,8 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
                 x = sim.positions()
                 l_now = float(half_length(x, scene.stretching_axis))
                 traj.append([sim.strain, l_now, _asymmetry(problem, x)])
+                log(f"rk4 {name(n, c)} ca={ca} {start}: strain {sim.strain:.1f}, l = {l_now:.4f}, "
+                    f"asymmetry {traj[-1][2]}")
                 change = abs(l_now - float(half_length(before, scene.stretching_axis)))
                 if change < 1e-4 and sim.strain > 5:
                     steady = True
@@ -183,11 +197,14 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
             # Newton from where RK4 stopped: the steady state it was heading for, and its symmetry.
             from warpsheet.analysis.steady import solve_steady
 
-            polished = solve_steady(scene0.replace(ca=ca), guess=x, retry_strain=0, cpu_threads=threads)
+            try:
+                polished = solve_steady(scene0.replace(ca=ca), guess=x, retry_strain=0, cpu_threads=threads)
+                newton = {"converged": polished.converged, "l": polished.half_length,
+                          "asymmetry": _asymmetry(problem, polished.positions), "message": polished.message}
+            except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+                newton = {"converged": False, "message": f"Newton from the RK4 end failed: {exc}"}
             row = {"ca": ca, "start": start, "final_l": traj[-1][1], "final_asymmetry": traj[-1][2],
-                   "newton_from_end": {"converged": polished.converged, "l": polished.half_length,
-                                       "asymmetry": _asymmetry(problem, polished.positions),
-                                       "message": polished.message},
+                   "newton_from_end": newton,
                    "strain": sim.strain, "steady": steady, "dt": sim.dt, "steps": sim.steps,
                    "wall_time_s": time.perf_counter() - t0, "load": os.getloadavg(), "trajectory": traj}
             rows.append(row)
@@ -196,8 +213,74 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
                 f"strain {row['strain']:.1f} ({row['steps']} steps, dt {row['dt']:.3g}) in {row['wall_time_s']:.0f} s")
 
 
-def stage_figures(out: Path, figures: Path, n: int, c: float) -> None:
+def parse_log(path: Path) -> list[dict]:
+    """Branches as far as a trace's log got (for a run stopped before it wrote its files):
+    every accepted point, the leading eigenvalue per sector where the spectrum was computed,
+    the folds and branch points it located. Spectra come after all points of a branch."""
+    import ast
+    import re
+
+    branches, cur = [], None
+    for line in path.read_text().splitlines():
+        msg = line.split("] ", 1)[-1]
+        if msg.startswith("continuation: the start keeps") or msg.startswith("switched at"):
+            keeps = (msg.split("keeps ", 1)[1].split(";")[0] if "keeps " in msg else "").replace(", ", ",")
+            cur = {"origin": "traced" if msg.startswith("continuation") else msg.split(";")[0], "param": [],
+                   "symmetries": "" if keeps == "no symmetry" else keeps,
+                   "half_length": [], "leading": {}, "folds": [], "branch_points": []}
+            branches.append(cur)
+        elif cur is None:
+            continue
+        elif m := re.match(r"point (\d+): ca = ([-\d.e]+), measure ([-\d.e]+)", msg):
+            cur["param"].append(float(m.group(2)))
+            cur["half_length"].append(float(m.group(3)))
+        elif m := re.match(r"spectrum at point (\d+)/(\d+): leading by sector (\{.*\})", msg):
+            cur["leading"][int(m.group(1))] = {k: float(v) for k, v in ast.literal_eval(m.group(3)).items()}
+        elif m := re.match(r"fold at ca = ([-\d.e]+) \+- ([-\d.e]+) \(l = ([-\d.e]+)\)", msg):
+            cur["folds"].append({"ca": float(m.group(1)), "error": float(m.group(2)), "l": float(m.group(3))})
+        elif m := re.match(r"branch point at ca = ([-\d.e]+) \+- ([-\d.e]+) \(l = ([-\d.e]+)\), (.*), tracked", msg):
+            cur["branch_points"].append({"ca": float(m.group(1)), "error": float(m.group(2)), "l": float(m.group(3)),
+                                         "sector": m.group(4)})
+    return branches
+
+
+def _log_as_branches(parsed: list[dict]) -> list[dict]:
+    """parse_log output in the layout plot_branches draws (points 0 and 1 of each branch are not
+    logged; unstable where a computed spectrum had a positive leading eigenvalue, else unknown)."""
+    out = []
+    for b in parsed:
+        k0 = 2
+        nu = np.full(len(b["param"]), -1)
+        for k, lead in b["leading"].items():
+            if 0 <= k - k0 < len(nu):
+                nu[k - k0] = int(sum(v > 1e-8 for v in lead.values()))
+        # Fill between computed spectra that agree (what the stride does).
+        known = np.flatnonzero(nu >= 0)
+        for i, j in zip(known[:-1], known[1:]):
+            if nu[i] == nu[j]:
+                nu[i:j] = nu[i]
+        out.append({"param": np.array(b["param"]), "half_length": np.array(b["half_length"]), "n_unstable": nu,
+                    "origin": b["origin"], "asymmetry": None, "symmetries": b["symmetries"],
+                    "folds": {"param": [f["ca"] for f in b["folds"]], "half_length": [f["l"] for f in b["folds"]]},
+                    "branch_points": {"param": [p["ca"] for p in b["branch_points"]],
+                                      "half_length": [p["l"] for p in b["branch_points"]],
+                                      "sector": [p["sector"] for p in b["branch_points"]]},
+                    "param_name": "ca"})
+    return out
+
+
+def stage_figures(out: Path, figures: Path, n: int, c: float, from_log: Path | None = None) -> None:
     path = out / f"{name(n, c)}.h5"
+    if from_log is not None:
+        figures.mkdir(parents=True, exist_ok=True)
+        target = figures / f"branch_points-{name(n, c)}.png"
+        parsed = parse_log(from_log)
+        (out / f"{name(n, c)}-from-log.json").write_text(json.dumps(parsed, indent=1))
+        plot_branches(target, _log_as_branches(parsed),
+                      title=f"stiff sheet, c = {c:g}, n = {n}: PARTIAL (from the run log {from_log.name}; "
+                            f"dash-dot: spectrum not computed); CPU {cpu_name()}, Warp {__import__('warp').__version__}")
+        log(f"figures: wrote {target} from {from_log}")
+        return
     if not path.is_file():
         log(f"figures {name(n, c)}: no result file, skipped")
         return
@@ -226,6 +309,7 @@ def main(argv=None) -> int:
     p.add_argument("--differences", default="forward", choices=("forward", "central"),
                    help="finite differences of the dense stability Jacobian (forward: half the cost)")
     p.add_argument("--rk4-strain", type=float, default=15.0)
+    p.add_argument("--from-log", default=None, help="figures stage: draw a run that did not finish from its log")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -237,7 +321,7 @@ def main(argv=None) -> int:
             if "rk4" in stages:
                 stage_rk4(out, n, c, args.threads, args.rk4_strain)
             if "figures" in stages:
-                stage_figures(out, Path(args.figures or out), n, c)
+                stage_figures(out, Path(args.figures or out), n, c, Path(args.from_log) if args.from_log else None)
     if "table" in stages:
         from mesh_trend import write_table  # noqa: E402  (sibling script)
 

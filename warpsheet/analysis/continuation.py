@@ -1049,7 +1049,7 @@ def plot_branches(path, branches, overlays: list[dict] = (), title: str | None =
     ax2.set_title("asymmetry (faint: the mirror-image half)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=6.5, loc="lower right")
     for a_ in (ax, ax2):
         a_.grid(alpha=0.3)
     fig.tight_layout()
