@@ -42,7 +42,7 @@ CA_RANGE = (0.30, 0.42)
 MAX_HALF_LENGTH = 12.0
 DS_MAX = 0.08  # largest arclength step (the range has length 1)
 STRIDE = 3  # spectra at every 3rd point, then by bisection wherever the sector signature changed
-RK4_CA = {1e-5: (0.36, 0.35)}  # where a stretched start decides between the branches
+RK4_CA = {1e-5: (0.34, 0.36)}  # where a stretched start decides between the branches
 RK4_DT = 4e-3
 
 
@@ -147,7 +147,7 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
         main = load_branches(branch_file)[0]
         with h5py.File(branch_file) as f:
             positions = f["branch/positions"][:]
-        starts = ("compact", "stretched")
+        starts = ("stretched", "compact")
     else:
         # No branch yet: the stretched start is the rest disc stretched affinely (area kept) to l = 8.5.
         main, starts = None, ("stretched-affine", "compact")

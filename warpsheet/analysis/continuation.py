@@ -635,11 +635,24 @@ class Tracer:
         hi = (h_hi, g_b, b)
         estimates, evals = [], 0
         best = None
+        test, on_determinant = self.near_zero, False
         if not (np.isfinite(g_a) and np.isfinite(g_b) and g_a * g_b < 0):
-            # The determinant flipped but no single real eigenvalue did (e.g. two crossings): report the interval.
-            mid = a if abs(g_a) <= abs(g_b) else b
-            phi = self.near_zero(mid, label)[1]
-            return self._bp(mid, label, float("nan"), abs(b.p - a.p), k - 1, (g_a, g_b), [], phi, 0)
+            # The determinant flipped but the real eigenvalue nearest zero did not (another one crossed
+            # fast while it stayed put): iterate on the determinant itself, relative to its value at a.
+            _, log_a = np.linalg.slogdet(self.sector_matrix(a, self.sectors(a.z)[label]))
+
+            def test(pt, label):
+                basis = self.sectors(pt.z)[label]
+                sign, logdet = np.linalg.slogdet(self.sector_matrix(pt, basis))
+                lam, phi, noise = self.near_zero(pt, label)
+                return float(sign * math.exp(logdet - log_a)), phi, 0.0
+
+            on_determinant = True
+            sign_b, log_b = np.linalg.slogdet(self.sector_matrix(b, self.sectors(b.z)[label]))
+            lo, hi = (0.0, 1.0, a), (h_hi, float(sign_b * math.exp(log_b - log_a)), b)
+            if lo[1] * hi[1] > 0:  # no flip after all (round-off at a sign decision): report the interval
+                phi = self.near_zero(a, label)[1]
+                return self._bp(a, label, float("nan"), abs(b.p - a.p), k - 1, (g_a, g_b), [], phi, 0)
         side = 0
         while evals < max_evals:
             h_lo, gl, _ = lo
@@ -653,7 +666,7 @@ class Tracer:
                 pt = self.correct(a, tangent, h)
                 if pt is None:
                     break
-            g, phi, noise = self.near_zero(pt, label)
+            g, phi, noise = test(pt, label)
             evals += 1
             best = (pt, g, phi)
             if g * gl > 0:
@@ -677,6 +690,12 @@ class Tracer:
             pt, g, phi, noise = a, g_a, self.near_zero(a, label)[1], 0.0
         else:
             pt, g, phi = best
+        if on_determinant:  # the error from the bracket alone
+            width = abs(hi[2].p - lo[2].p)
+            lam = self.near_zero(pt, label)[0]
+            p_est = estimates[-1] if estimates else pt.p
+            return self._bp(pt, label, lam, max(width, abs(p_est - pt.p)), k - 1, (g_a, g_b), estimates, phi, evals,
+                            p_est)
         width = abs(hi[2].p - lo[2].p)
         p_est = estimates[-1] if estimates else pt.p
         # The bracket bounds the crossing; inside it, the linearised distance to the root, the last
