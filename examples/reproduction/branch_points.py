@@ -189,7 +189,9 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
                 log(f"rk4 {name(n, c)} ca={ca} {start}: strain {sim.strain:.1f}, l = {l_now:.4f}, "
                     f"asymmetry {traj[-1][2]}")
                 change = abs(l_now - float(half_length(before, scene.stretching_axis)))
-                if change < 1e-4 and sim.strain > 5:
+                asym_change = max(abs(a - b) for a, b in zip(traj[-1][2].values(), traj[-2][2].values()))
+                # Steady only when neither l nor the asymmetry moves: a growing asymmetry can leave l still.
+                if change < 1e-4 and asym_change < 1e-5 and sim.strain > 5:
                     steady = True
                     break
                 if l_now > 14.0:
