@@ -7,7 +7,8 @@ Reads the NAME.json results of branch_points.py and writes out/branch_points/cri
 and critical_ca.md (or --table PATH.md, e.g. into docs/). Each point is matched across meshes
 by its role:
   upper fold       the compact branch ends (largest-Ca fold of the traced symmetric branch)
-  lower fold       the symmetric stretched branch ends (the min fold of the traced branch)
+  lower fold       the symmetric stretched branch ends (the min fold of largest l)
+  middle-branch fold  any other fold of the traced branch
   BP <sector> #k   branch points of the symmetric branch, by increasing l, per symmetry sector
   asym fold        folds of the branches switched to (the asymmetric stretched branch's end)
   lowest stable stretched Ca  the smallest Ca of a stable state with l above the upper fold's l,
@@ -39,7 +40,12 @@ def roles(result: dict) -> dict[str, dict]:
     if maxes:
         out["upper fold"] = min(maxes, key=lambda f: f["l"])
     if mins:
-        out["lower fold"] = min(mins, key=lambda f: f["l"])
+        out["lower fold"] = max(mins, key=lambda f: f["l"])
+    # Folds in between (a wiggle of the middle branch, n = 14): named by kind and order in l.
+    extra = sorted((f for f in folds if f is not out.get("upper fold") and f is not out.get("lower fold")),
+                   key=lambda f: f["l"])
+    for k, f in enumerate(extra):
+        out[f"middle-branch fold ({f['kind']}) #{k + 1}"] = f
     by_sector: dict[str, list] = {}
     for bp in main["branch_points"]:
         by_sector.setdefault(bp["sector"], []).append(bp)
@@ -99,13 +105,32 @@ def richardson(h: np.ndarray, f: np.ndarray) -> dict:
             "ca0_without_coarsest": float(c0_drop), "fit_std_error": float(c0e)}
 
 
+def from_log(path: Path, n: int) -> dict:
+    """A result dict (folds and branch points of the traced branch only) from the parsed log of a
+    trace that did not finish (branch_points.py --stages figures --from-log writes it)."""
+    parsed = json.loads(path.read_text())[0]
+    p = np.array(parsed["param"])
+    folds = []
+    for f in parsed["folds"]:
+        k = int(np.argmin(np.abs(p - f["ca"]) + np.abs(np.array(parsed["half_length"]) - f["l"])))
+        k = min(max(k, 1), len(p) - 2)
+        kind = "max" if p[k] >= max(p[k - 1], p[k + 1]) else "min"
+        folds.append({**f, "kind": kind})
+    bps = [{**b, "breaks": []} for b in parsed["branch_points"]]
+    return {"n": n, "l_min": 1.0 / n, "partial": True,
+            "branches": [{"folds": folds, "branch_points": bps, "segments": []}]}
+
+
 def write_table(out: Path, ns: list[int], cs: list[float], table: Path | None = None, min_n: int = 8) -> dict:
     results = {}
     for c in cs:
         for n in ns:
             path = out / f"n{n}-c{c:g}.json"
+            partial = out / f"n{n}-c{c:g}-from-log.json"
             if path.is_file():
                 results[(n, c)] = json.loads(path.read_text())
+            elif partial.is_file():
+                results[(n, c)] = from_log(partial, n)
     rows = []
     for c in cs:
         have = sorted(n for (n, cc) in results if cc == c)
@@ -117,7 +142,7 @@ def write_table(out: Path, ns: list[int], cs: list[float], table: Path | None = 
             pts = {n: per_n[n][role] for n in have if role in per_n[n]}
             h = np.array([results[(n, c)]["l_min"] for n in pts if n >= min_n])
             f = np.array([pts[n]["ca"] for n in pts if n >= min_n])
-            rows.append({"c": c, "role": role,
+            rows.append({"c": c, "role": role, "partial_meshes": [n for n in pts if results[(n, c)].get("partial")],
                          "discrete": {str(n): {"ca": p["ca"], "error": p.get("error"), "l": p.get("l")} for n, p in pts.items()},
                          "extrapolated": richardson(h, f)})
     doc = {"method": __doc__.split("\n\n")[0], "rows": rows}
@@ -128,11 +153,14 @@ def write_table(out: Path, ns: list[int], cs: list[float], table: Path | None = 
         cells = []
         for n in ns:
             d = r["discrete"].get(str(n))
-            cells.append("" if d is None else f"{d['ca']:.5f}")
+            mark = "*" if n in r["partial_meshes"] else ""
+            cells.append("" if d is None else f"{d['ca']:.6f}{mark}")
         ex = r["extrapolated"]
         ca0 = "" if not math.isfinite(ex["ca0"]) else f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}"
         pp = "" if not math.isfinite(ex["p"]) else f"{ex['p']:.2f} +- {ex['p_err']:.1g}"
         lines.append(f"| {r['c']:g} | {r['role']} | " + " | ".join(cells) + f" | {ca0} | {pp} |")
+    lines.append("")
+    lines.append("\\* from the log of a run that had not finished (folds and branch points of the traced branch only).")
     text = "\n".join(lines) + "\n"
     (table or out / "critical_ca.md").write_text(text)
     print(text)
