@@ -3,8 +3,13 @@ the c = 5e-5 branch that branch_points.py wrote (out/branch_points/n20-c5e-05.h5
 
     python examples/reproduction/jacobian_differences.py
 """
-c = 5e-5 branch (out/branch_points/n20-c5e-05.h5)."""
-import time, os, h5py, numpy as np, warpsheet as ws
+import os
+import time
+
+import h5py
+import numpy as np
+
+import warpsheet as ws
 from warpsheet.analysis.steady import SteadyProblem
 from warpsheet.analysis.continuation import Tracer, _Point
 with h5py.File("out/branch_points/n20-c5e-05.h5") as f:
