@@ -144,7 +144,10 @@ def write_table(out: Path, ns: list[int], cs: list[float], table: Path | None = 
             f = np.array([pts[n]["ca"] for n in pts if n >= min_n])
             rows.append({"c": c, "role": role, "partial_meshes": [n for n in pts if results[(n, c)].get("partial")],
                          "discrete": {str(n): {"ca": p["ca"], "error": p.get("error"), "l": p.get("l")} for n, p in pts.items()},
-                         "extrapolated": richardson(h, f)})
+                         # Branch points are matched by sector and order only, and change branch with the
+                         # mesh (stretched branch on n <= 10, middle branch on n >= 14): not extrapolated.
+                         "extrapolated": richardson(h, f) if role in ("upper fold", "lower fold")
+                         else richardson(h[:0], f[:0])})
     doc = {"method": __doc__.split("\n\n")[0], "rows": rows}
     (out / "critical_ca.json").write_text(json.dumps(doc, indent=1))
     lines = ["| c | point | " + " | ".join(f"n = {n}" for n in ns) + " | Ca_0 (l_min -> 0) | order p |",
