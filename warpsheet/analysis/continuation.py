@@ -641,13 +641,13 @@ class Tracer:
             # fast while it stayed put): iterate on the determinant itself, relative to its value at a.
             _, log_a = np.linalg.slogdet(self.sector_matrix(a, self.sectors(a.z)[label]))
 
-            def test(pt, label):
+            def determinant_test(pt, label):
                 basis = self.sectors(pt.z)[label]
                 sign, logdet = np.linalg.slogdet(self.sector_matrix(pt, basis))
-                lam, phi, noise = self.near_zero(pt, label)
+                phi = self.near_zero(pt, label)[1]  # a second Jacobian: only this fallback pays for it
                 return float(sign * math.exp(logdet - log_a)), phi, 0.0
 
-            on_determinant = True
+            test, on_determinant = determinant_test, True
             sign_b, log_b = np.linalg.slogdet(self.sector_matrix(b, self.sectors(b.z)[label]))
             lo, hi = (0.0, 1.0, a), (h_hi, float(sign_b * math.exp(log_b - log_a)), b)
             if lo[1] * hi[1] > 0:  # no flip after all (round-off at a sign decision): report the interval
