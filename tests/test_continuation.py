@@ -12,8 +12,8 @@ import pytest
 import warpsheet as ws
 from warpsheet.cli import main
 from warpsheet.study.overlays import load_overlay
-from warpsheet.analysis.continuation import (ContinuationError, NoFoldError, load_branch, plot_branch,
-                                    save_branch, trace, trace_sheet)
+from warpsheet.analysis.continuation import (ContinuationError, NoFoldError, Tracer, load_branch, load_branches,
+                                             plot_branch, save_branch, trace, trace_sheet)
 from warpsheet.core.observables import half_length
 from warpsheet.core.scene import SceneError
 
@@ -163,6 +163,34 @@ def test_middle_branch_separates_compact_from_stretched(sheet_branch):
         assert e / s0 == pytest.approx(np.exp(lam[j].real * strain), rel=0.05)
 
 
+def test_stretched_sheet_branch_point_breaks_the_fore_aft_mirror(sheet_branch):
+    """On n = 4 the symmetric stretched branch loses stability to a mode odd under z -> -z
+    (the mirror across the stretching axis's normal plane) at a branch point; the branch
+    that leaves it keeps x -> -x, is steady, and is really asymmetric."""
+    branch, problem = sheet_branch
+    assert branch.symmetries == ["mirror x", "mirror z"]
+    bp, = branch.branch_points
+    assert bp.sector == "odd in mirror z" and bp.broken == ["mirror z"]
+    assert branch.folds[1].param < bp.param and bp.measure > branch.folds[1].measure  # on the stretched branch
+    assert bp.error < 1e-6 and abs(bp.eigenvalue) < 1e-6
+    j = branch.sectors.index("odd in mirror z")
+    k = bp.index
+    assert branch.sector_near_zero[k, j] * branch.sector_near_zero[k + 1, j] < 0
+    assert branch.sector_unstable[k, j] == 0 and branch.sector_unstable[k + 1, j] == 1  # the mode goes unstable there
+    tracer = Tracer(problem, "ca", p_scale=0.1, tol=1e-9)
+    half = tracer.switch(bp, +1, 0.3, 0.4, ds=0.05, ds_max=0.1, max_points=8, progress=False)
+    assert half.symmetries == ["mirror x"] and half.sectors == ["even", "odd in mirror x"]
+    ops = problem.symmetry_operators
+    for z, ca in zip(half.states[1:], half.params[1:]):
+        assert np.abs(problem.residual(z, ("ca", ca))).max() < 1e-8
+        assert np.abs(ops["mirror x"] @ z - z).max() < 1e-10
+        assert np.abs(ops["mirror z"] @ z - z).max() > 1e-4  # broken
+        # Its mirror image is the other half: steady too.
+        assert np.abs(problem.residual(ops["mirror z"] @ z, ("ca", ca))).max() < 1e-8
+    assert np.all(np.diff(np.abs(half.asymmetry)) > 0)  # moving away from the symmetric branch
+    assert np.all(half.n_unstable[1:] == 0)  # supercritical on this mesh: the asymmetric states are stable
+
+
 def test_unknown_parameter_and_empty_ranges_are_refused(cpu):
     scene = ws.Scene(ca=0.3, mesh=ws.MeshSpec(n=4))
     with pytest.raises(SceneError, match=r"--param 'eta'.*choose one of ca"):
@@ -205,3 +233,194 @@ def test_continue_command_exit_codes(tmp_path, cpu, capsys):
         assert f["branch/positions"].shape[1:] == (41, 3)
         assert np.all(f["branch/n_unstable"][:] == 0)
     assert out.with_suffix(".png").is_file()
+
+
+# -- branch points: a mirror-symmetric toy with an exact pitchfork ------------------------------
+
+P0 = 0.2  # pitchfork where p - P0 - p^2 = 0 on the trivial branch a = c = 0, b = p^2
+PITCHFORK = (1 - np.sqrt(1 - 4 * P0)) / 2
+
+
+class Pitchfork:
+    """F = ((p - P0) a - a^3 - a b, -b + p^2 + a^2, -c + a b), odd in (a, c) under the mirror
+    M = diag(-1, 1, -1). Trivial branch a = c = 0, b = p^2, whose eigenvalue p - P0 - p^2 in
+    the odd sector crosses zero at p = (1 - sqrt(1 - 4 P0))/2 (a supercritical pitchfork;
+    the eigenvalue is not linear in p, so locating it takes iterations); the two halves of
+    the other branch are a = +-sqrt((p - P0 - p^2)/2), b = p^2 + a^2, c = a b."""
+
+    fd_step = 1e-7
+    symmetry_operators = {"mirror": np.diag([-1.0, 1.0, -1.0])}
+
+    def residual(self, z, param):
+        a, b, c = z
+        p = param[1]
+        return np.array([(p - P0) * a - a**3 - a * b, -b + p**2 + a**2, -c + a * b])
+
+    def measure(self, z):
+        return float(z[1])
+
+
+class PitchforkNoSymmetry(Pitchfork):
+    """The same system, declaring no symmetry: found by det(J) * sign(dp/ds) alone."""
+
+    symmetry_operators = None
+
+
+def _pitchfork_branches(problem, ds, switch=True):
+    return trace(problem, "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=ds, ds_max=max(ds, 0.1), switch=switch,
+                 progress=False)
+
+
+@pytest.fixture(scope="module")
+def pitchfork_branches():
+    return _pitchfork_branches(Pitchfork(), 0.05)
+
+
+def test_pitchfork_is_located_where_it_is(pitchfork_branches):
+    main_branch = pitchfork_branches[0]
+    assert main_branch.symmetries == ["mirror"] and main_branch.sectors == ["even", "odd in mirror"]
+    assert main_branch.stop_reason == "reached_end" and not main_branch.folds
+    bp, = main_branch.branch_points
+    assert bp.sector == "odd in mirror" and bp.broken == ["mirror"]
+    assert abs(bp.param - PITCHFORK) < 1e-8
+    assert abs(bp.param - PITCHFORK) <= bp.error < 1e-6  # the error estimate bounds the actual error
+    assert abs(bp.eigenvalue) < 1e-6
+    # The null vector of J there: (1, 0, b) with b = p^2 (dF3/da = b, dF3/dc = -1), unit RMS length.
+    phi = bp.null_vector / bp.null_vector[0]
+    assert np.allclose(phi, [1.0, 0.0, PITCHFORK**2], atol=1e-6)
+    assert np.linalg.norm(bp.null_vector) == pytest.approx(np.sqrt(3))
+    # The trivial branch: stable below the pitchfork, one unstable (mirror-odd) mode above.
+    below, above = main_branch.params < PITCHFORK - 1e-3, main_branch.params > PITCHFORK + 1e-3
+    assert np.all(main_branch.n_unstable[below] == 0) and np.all(main_branch.n_unstable[above] == 1)
+    assert np.all(main_branch.n_unstable_symmetric == 0)
+    assert np.allclose(main_branch.states[:, 1], main_branch.params**2, atol=1e-9)
+
+
+def test_branch_switching_finds_both_halves(pitchfork_branches):
+    halves = pitchfork_branches[1:]
+    assert len(halves) == 2
+    signs = []
+    for half in halves:
+        assert half.stop_reason == "left_range" and half.params.max() > 0.6 - 1e-9
+        assert half.symmetries == []  # the mirror is broken
+        a, b, c = half.states[1:].T
+        p = half.params[1:]
+        assert np.allclose(a**2, (p - P0 - p**2) / 2, atol=1e-8)
+        assert np.allclose(b, p**2 + a**2, atol=1e-8) and np.allclose(c, a * b, atol=1e-8)
+        assert np.all(half.n_unstable[1:] == 0)  # supercritical: the new branch takes over stability
+        assert not half.branch_points[1:]  # nothing else happens on it
+        signs.append(np.sign(a[-1]))
+        assert np.all(np.sign(half.asymmetry[1:]) == np.sign(half.asymmetry[1]))
+    assert sorted(signs) == [-1, 1]
+
+
+def test_branch_point_location_does_not_depend_on_the_step():
+    located = []
+    for ds in (0.05, 0.013, 0.0071):
+        branch = _pitchfork_branches(Pitchfork(), ds, switch=False)
+        bp = branch.branch_points[0]
+        assert abs(bp.param - PITCHFORK) <= bp.error < 2e-8
+        located.append(bp.param)
+    assert max(located) - min(located) < 5e-9
+
+
+def test_branch_point_without_declared_symmetry():
+    branches = _pitchfork_branches(PitchforkNoSymmetry(), 0.05)
+    main_branch = branches[0]
+    assert main_branch.sectors == ["all"]
+    bp, = main_branch.branch_points
+    assert bp.sector == "all" and bp.broken == []
+    assert abs(bp.param - PITCHFORK) < 1e-7 and abs(bp.param - PITCHFORK) <= bp.error
+    # Switching along the null vector still reaches both halves.
+    ends = sorted(float(np.sign(b.states[-1, 0])) for b in branches[1:])
+    assert ends == [-1.0, 1.0]
+
+
+P1, P2 = 0.4, 0.7  # bridge: a second branch a^2 = (p - P1)(P2 - p) between two pitchforks
+
+
+class Bridge:
+    """F = (a ((p - P1)(P2 - p) - a^2), -b + p): the trivial branch a = 0 loses stability at
+    p = P1 and regains it at P2; the branch between them rejoins it at P2."""
+
+    fd_step = 1e-7
+    symmetry_operators = {"mirror": np.diag([-1.0, 1.0])}
+
+    def residual(self, z, param):
+        a, b = z
+        p = param[1]
+        return np.array([a * ((p - P1) * (P2 - p) - a**2), -b + p])
+
+    def measure(self, z):
+        return float(z[1])
+
+
+def test_switched_branch_stops_where_it_rejoins():
+    branches = trace(Bridge(), "p", 0.2, 0.9, np.array([0.0, 0.2]), ds=0.05, switch=True, progress=False)
+    main_branch = branches[0]
+    assert [round(bp.param, 7) for bp in main_branch.branch_points] == [P1, P2]
+    from_p1 = [b for b in branches[1:] if abs(b.params[0] - P1) < 1e-6]
+    assert len(from_p1) == 2
+    for b in from_p1:
+        assert b.stop_reason == "rejoined_branch"
+        assert abs(b.params[-1] - P2) < 0.05  # crossed the trivial branch next to the other pitchfork
+        a, p = b.states[1:-1, 0], b.params[1:-1]
+        assert np.allclose(a**2, (p - P1) * (P2 - p), atol=1e-8)
+
+
+def test_continue_command_reports_and_switches_at_branch_points(tmp_path, cpu, capsys):
+    """`warpsheet continue --switch` on n = 4: the branch point on the stretched branch is
+    reported, the branch leaving it is traced both ways, and every branch is in the file."""
+    scene_file = tmp_path / "s.toml"
+    scene_file.write_text("ca = 0.345\nc = 1e-5\nmax_half_length = 12\n[mesh]\nn = 4\n")
+    out = tmp_path / "b.h5"
+    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.345", "--to", "0.356", "--switch",
+                 "--no-stability", "--quiet", "--out", str(out)]) == 2
+    assert "--switch: needs branch points" in capsys.readouterr().err
+    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.3", "--to", "0.356", "--ds-max", "0.15",
+                 "--switch", "--stability-stride", "3", "--max-points", "40", "--quiet", "--out", str(out),
+                 "--overwrite"]) == 0
+    err = capsys.readouterr().err
+    assert "branch point: ca = 0.35276" in err and "sector 'odd in mirror z', breaks mirror z" in err
+    branches = load_branches(out)
+    assert len(branches) == 3
+    assert branches[0]["symmetries"] == "mirror x,mirror z"
+    assert {b["origin"].split("direction ")[1] for b in branches[1:]} == {"+1", "-1"}
+    for b in branches[1:]:
+        assert b["symmetries"] == "mirror x" and b["stop_reason"] == "left_range"
+    assert np.allclose(branches[1]["half_length"][-1], branches[2]["half_length"][-1], atol=1e-8)  # mirror images
+    assert np.allclose(branches[1]["asymmetry"], -branches[2]["asymmetry"], atol=1e-8)
+    assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+
+
+
+
+class TwoMirrorPitchfork:
+    """F = (a (p - P0 - b) - a^3, -b + p^2 + a^2, -d) under the mirrors m1 = diag(-1, 1, -1) and
+    m2 = diag(-1, 1, 1). The pitchfork's mode a is odd under both but even under their product
+    m1*m2 = diag(1, 1, -1) (for a sheet, the half-turn about its normal), which the branch that
+    leaves keeps."""
+
+    fd_step = 1e-7
+    symmetry_operators = {"m1": np.diag([-1.0, 1.0, -1.0]), "m2": np.diag([-1.0, 1.0, 1.0])}
+
+    def residual(self, z, param):
+        a, b, d = z
+        p = param[1]
+        return np.array([a * (p - P0 - b) - a**3, -b + p**2 + a**2, -d])
+
+    def measure(self, z):
+        return float(z[1])
+
+
+def test_mode_odd_under_two_mirrors_keeps_their_product():
+    branches = trace(TwoMirrorPitchfork(), "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=0.05, switch=True,
+                     directions=(1,), progress=False)
+    main_branch, half = branches
+    bp, = main_branch.branch_points
+    assert bp.sector == "odd in m1 & m2" and bp.broken == ["m1", "m2"]
+    assert abs(bp.param - PITCHFORK) <= bp.error
+    assert half.symmetries == ["m1*m2"] and half.sectors == ["even", "odd in m1*m2"]
+    a, b, d = half.states[1:].T
+    assert np.all(np.abs(a) > 0) and np.allclose(d, 0.0)
+    assert np.allclose(a**2, (half.params[1:] - P0 - half.params[1:] ** 2) / 2, atol=1e-8)
