@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from warpsheet.analysis.classify import classify
+from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE, intrinsic_viscosity
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.runfile import open_run
 
@@ -16,6 +17,7 @@ def summary(path) -> str:
         strain = f["observables/strain"][:]
         hl = f["observables/half_length"][:]
         eig = f["observables/dipole_eigenvalues"][:]
+        dipole = f["observables/dipole"][-1] if f["observables/dipole"].shape[0] else None
         n = f["mesh/reference"].shape[0]
         m = f["mesh/triangles"].shape[0]
         frames = f["trajectory/positions"].shape[0]
@@ -30,6 +32,8 @@ def summary(path) -> str:
         ]
         if len(hl):
             lines.append(f"final half-length l = {hl[-1]:.6g}; dipole eigenvalues = {np.array2string(eig[-1], precision=5)}")
+        if dipole is not None:
+            lines.append(viscosity_line(dipole, str(a["scene"])))
         if last is not None:
             lines.append(shape_line(last, f["mesh/triangles"][:], str(a["scene"])))
         if "blowup_cause" in a:
@@ -58,6 +62,18 @@ def shape_line(positions, triangles, scene) -> str:
     return (f"shape of the last frame: {name} (central cut: {_count(len(feat['lobes']), 'curvature lobe')}, turning "
             f"{feat['total_turning']:.2f} rad, mirror symmetry {feat['mirror_symmetry']:.2f}, "
             f"fold depth {fold_depth(feat['profile']):.3f} a, deviation from flat {feat['deviation']:.3f})")
+
+
+def viscosity_line(dipole, scene) -> str:
+    """The sheet's intrinsic viscosity in its flow, per n a^3 (warpsheet/analysis/viscosity.py)."""
+    if not np.all(np.isfinite(dipole)):
+        return "intrinsic viscosity: not defined (non-finite dipole)"
+    if not isinstance(scene, Scene):
+        scene = Scene.from_dict(Scene.parse_toml_text(scene))
+    value = float(intrinsic_viscosity(dipole, scene.velocity_gradient, scene.ca))
+    what = "extensional viscosity" if isinstance(scene.flow, str) and scene.flow == "uniaxial" else "viscosity in the scene's flow"
+    return (f"intrinsic {what} [eta] = {value:.5g} per n a^3 (eta_eff = eta (1 + [eta] n a^3); "
+            f"a rigid disc in the stretching plane: 28/9 = {RIGID_DISC_IN_PLANE:.4f})")
 
 
 def fold_depth(profile: np.ndarray) -> float:

@@ -15,6 +15,7 @@ import h5py
 import numpy as np
 
 from warpsheet.analysis.classify import classify
+from warpsheet.analysis.viscosity import intrinsic_viscosity
 from warpsheet.core.scene import Scene
 from warpsheet.io.runfile import open_run, read_scene
 from warpsheet.io.safety import RunFileError, open_checked
@@ -52,6 +53,7 @@ def summarize_run(path) -> dict:
         a = f.attrs
         hl = f["observables/half_length"][:]
         eig = f["observables/dipole_eigenvalues"][:]
+        dipole = f["observables/dipole"][-1] if f["observables/dipole"].shape[0] else None
         strain = f["observables/strain"][:]
         positions = f["trajectory/positions"][-1] if f["trajectory/positions"].shape[0] else None
         triangles = f["mesh/triangles"][:]
@@ -69,11 +71,19 @@ def summarize_run(path) -> dict:
         half_length=float(hl[-1]) if len(hl) else math.nan,
         strain=float(strain[-1]) if len(strain) else math.nan,
         dipole_eigenvalues=np.asarray(eig[-1] if len(eig) else [math.nan] * 3, dtype=np.float64),
+        intrinsic_viscosity=final_viscosity(dipole, scene),
         run_file=str(Path(path).resolve()),
     )
     shape, features = ("", {}) if positions is None else classify_state(positions, scene.stretching_axis, triangles)
     row.update(shape=shape, shape_features=json.dumps(features, default=_json_default))
     return row
+
+
+def final_viscosity(dipole, scene: Scene) -> float:
+    """[eta] of the sheet in its flow (warpsheet.analysis.viscosity); NaN without a finite dipole."""
+    if dipole is None or not np.all(np.isfinite(dipole)):
+        return math.nan
+    return float(intrinsic_viscosity(dipole, scene.velocity_gradient, scene.ca))
 
 
 def _scene_columns(scene: Scene) -> dict:
@@ -92,7 +102,7 @@ def _json_default(value):
 def failed_row(scene: Scene | None, error: BaseException | str, path, wall_time: float) -> dict:
     text = error if isinstance(error, str) else "".join(traceback.format_exception_only(type(error), error)).strip()
     row = dict(status="failed", stop_reason="failed", error=text, wall_time=wall_time, steps=0, half_length=math.nan,
-               strain=math.nan, dipole_eigenvalues=np.full(3, math.nan), run_file=str(path), shape="", shape_features="{}")
+               strain=math.nan, dipole_eigenvalues=np.full(3, math.nan), intrinsic_viscosity=math.nan, run_file=str(path), shape="", shape_features="{}")
     if scene is not None:
         row.update(_scene_columns(scene))
     return row
