@@ -20,7 +20,10 @@ sweep() {  # sweep NAME: a failed run is recorded in the table and does not stop
 
 sweep flexible_ca025           # item 2, seed 1: KB = 1e-3, 3e-4, 1e-4, 5e-3
 sweep above_critical           # item 3: Ca = 0.4, KB = 5e-4 and the stiff sheet
+sweep taco_mesh              # item 7: the taco on n = 8, 12, 16
 sweep flexible_ca025_seeds     # item 2, seeds 2 and 3
+sweep viscosity_stiff          # item 9: stiff branches, n = 8 and 12
+sweep map_compact              # item 9: the flexible (Ca, KB) map, n = 8
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures
 fi

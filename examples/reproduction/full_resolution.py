@@ -1,0 +1,465 @@
+"""Numbers and figures of the full-resolution (n = 20) section of docs/reproduction.md, from
+the run files and results tables that examples/reproduction/full_resolution.sh writes
+under out/n20. A part whose data is missing is skipped with a message; every number it
+prints is also kept in OUT/full_resolution_summary.json.
+
+    python examples/reproduction/full_resolution.py --data out/n20 --figures docs/figures [--only PART ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from make_figures import (  # noqa: E402
+    SHAPE_COLOURS,
+    _inside_fold,
+    cross_section,
+    in_plane_strain_rate,
+    ramps_by,
+    square_limits,
+)
+
+from warpsheet.analysis.field import load_state, plane_field, plane_trace, write_field  # noqa: E402
+from warpsheet.analysis.permeation import fitted_order, permeation, trend  # noqa: E402
+from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE, intrinsic_viscosity  # noqa: E402
+from warpsheet.io.runfile import read_scene  # noqa: E402
+from warpsheet.study.runs import read_table, summarize_run  # noqa: E402
+
+KB_COLOURS = {5e-3: "tab:blue", 1e-3: "tab:orange", 3e-4: "tab:green", 1e-4: "tab:red", 5e-4: "tab:purple"}
+SEED_STYLES = {1: "-", 2: "--", 3: ":"}
+RELAX = 0.1  # strain each carried shape is advanced before its permeation is measured
+TREND_SIZES = (8, 12, 16, 20, 28)
+
+
+def nodes(n: int) -> int:
+    return 2 * n * n + 2 * n + 1
+
+
+def cpu_note() -> str:
+    try:
+        model = [ln.split(":", 1)[1].strip() for ln in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
+                 if ln.startswith("Model name")][0]
+    except (OSError, IndexError):
+        model = platform.processor() or "CPU"
+    return f"{model}, 2 shared cores, float64"
+
+
+def table(directory: Path, n: int | None = None):
+    """Rows of a results table that did not fail (and on disc n, if given); None if missing."""
+    path = directory / "results.h5"
+    if not path.is_file():
+        print(f"  no table {path}", file=sys.stderr)
+        return None
+    t = read_table(path)
+    if "status" not in t:  # no finished run yet
+        return None
+    keep = t["status"] != "failed"
+    if n is not None:
+        keep &= t["mesh.n"] == n
+    return {k: v[keep] for k, v in t.items()}
+
+
+def merged(*tables):
+    tables = [t for t in tables if t is not None and len(t["run_id"])]
+    if not tables:
+        return None
+    keys = set.intersection(*(set(t) for t in tables))
+    return {k: np.concatenate([t[k] for t in tables]) for k in keys}
+
+
+def run_series(path):
+    """Strain, l, largest dipole eigenvalue, [eta], last positions, triangles, scene of a run file."""
+    scene = read_scene(path)
+    with h5py.File(path, "r") as f:
+        strain = f["observables/strain"][:]
+        dipole = f["observables/dipole"][:]
+        out = dict(strain=strain, l=f["observables/half_length"][:], dmax=f["observables/dipole_eigenvalues"][:, -1],
+                   x=f["trajectory/positions"][-1], tri=f["mesh/triangles"][:], steps=int(f.attrs.get("steps", 0)),
+                   wall=float(f.attrs.get("wall_time", np.nan)))
+    ok = np.all(np.isfinite(dipole), axis=(1, 2)) & (strain > 0)
+    eta = np.full(len(strain), np.nan)
+    eta[ok] = intrinsic_viscosity(dipole[ok], scene.velocity_gradient, scene.ca)
+    out.update(eta=eta, scene=scene)
+    return out
+
+
+def drift(s, values, window=5.0) -> float:
+    """Relative change per strain over the last `window` strain (how settled a run is)."""
+    if len(s) < 2 or s[-1] - s[0] < window:
+        return np.nan
+    i = np.searchsorted(s, s[-1] - window)
+    return float(abs(values[-1] - values[i]) / (abs(values[-1]) * (s[-1] - s[i])))
+
+
+# -- item 2: flexible sheets at Ca = 0.25 --------------------------------------------------------
+
+
+def flexible_tables(data):
+    return merged(table(data / "flexible_ca025"), table(data / "flexible_ca025_seeds"))
+
+
+def flexible_ca025(data, figs):
+    t = flexible_tables(data)
+    if t is None:
+        return None
+    kbs = sorted(set(t["kb"]), reverse=True)
+    cases = sorted({(int(n), int(s)) for n, s in zip(t["mesh.n"], t["seed"])}, key=lambda c: (-c[0], c[1]))
+    fig = plt.figure(figsize=(12, 4.0 + 2.2 * len(cases)), dpi=150)
+    grid = fig.add_gridspec(1 + len(cases), len(kbs), height_ratios=[1.6] + [1.0] * len(cases))
+    ax_l = fig.add_subplot(grid[0, : len(kbs) // 2])
+    ax_d = fig.add_subplot(grid[0, len(kbs) // 2:])
+    lines = []
+    for col, kb in enumerate(kbs):
+        for row, (n, seed) in enumerate(cases):
+            idx = np.flatnonzero((t["kb"] == kb) & (t["seed"] == seed) & (t["mesh.n"] == n))
+            ax = fig.add_subplot(grid[1 + row, col])
+            if not len(idx):
+                ax.axis("off")
+                continue
+            i = idx[0]
+            r = run_series(t["run_file"][i])
+            stop = t["stop_reason"][i] or "budget"
+            kw = dict(color=KB_COLOURS.get(kb, "k"))
+            if n == 20:
+                kw.update(lw=1.8, ls="-", label=f"KB={kb:g}, n=20")
+            else:
+                kw.update(lw=0.7, ls=SEED_STYLES.get(seed, "-."), alpha=0.8)
+            ax_l.plot(r["strain"], r["l"], **kw)
+            ax_d.plot(r["strain"], r["dmax"], **kw)
+            cross_section(ax, r["x"], r["tri"], colour=SHAPE_COLOURS.get(t["shape"][i], "k"))
+            square_limits(ax, r["x"])
+            ax.set_title(f"n={n}, KB={kb:g}, seed {seed}: {t['shape'][i]}\nl={t['half_length'][i]:.4f} "
+                         f"({stop} at {t['strain'][i]:.3g})", fontsize=7)
+            lines.append(f"n={n} KB={kb:g} seed={seed}: {t['shape'][i]}, l={t['half_length'][i]:.5g}, largest dipole eigenvalue "
+                         f"{t['dipole_eigenvalues'][i, -1]:.5g}, [eta]={t['intrinsic_viscosity'][i]:.4g}, stop "
+                         f"{stop} at strain {t['strain'][i]:.4g}; relative drift over the last 5 strain: l "
+                         f"{drift(r['strain'], r['l']):.2g}/strain, largest dipole eigenvalue "
+                         f"{drift(r['strain'], r['dmax']):.2g}/strain; {r['steps']} steps, {r['wall'] / 60:.1f} min wall")
+    for ax, name in ((ax_l, "half-length l"), (ax_d, "largest dipole eigenvalue")):
+        ax.set_xlabel("strain")
+        ax.set_ylabel(name)
+    ax_l.legend(fontsize=7, title="thick: n=20 seed 1; thin: n=8 seeds 1 solid, 2 dashed, 3 dotted", title_fontsize=6)
+    fig.suptitle(f"flexible neo-Hookean sheets, Ca = 0.25, from rest + 1e-3 random out-of-plane perturbation; rows: final\n"
+                 f"cross-sections (x-y, mid-length) - n = 20 (841 nodes) and n = 8 (145), bs32 rtol 1e-6, {cpu_note()}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.savefig(figs / "reproduction-n20-flexible_ca025.png")
+    plt.close(fig)
+    return lines
+
+
+# -- item 3: above the stiff critical Ca ----------------------------------------------------------
+
+
+def above_critical(data, figs):
+    t = table(data / "above_critical")
+    if t is None:
+        return None
+    fig, (ax_l, ax_d, ax_x) = plt.subplots(1, 3, figsize=(12, 3.6), dpi=150)
+    lines = []
+    for i in np.lexsort((t["perturb"], -t["kb"])):
+        r = run_series(t["run_file"][i])
+        stiff = np.isinf(t["kb"][i])
+        label = f"stiff (perturbation {t['perturb'][i]:g}: removed)" if stiff else f"KB={t['kb'][i]:g}, perturbation {t['perturb'][i]:g}"
+        line, = ax_l.plot(r["strain"], r["l"], "--" if stiff and t["perturb"][i] > 1e-3 else "-", label=label)
+        ax_d.semilogy(r["strain"], r["dmax"], color=line.get_color())
+        if not stiff:
+            cross_section(ax_x, r["x"], r["tri"], colour=line.get_color())
+            square_limits(ax_x, r["x"])
+        thickness = float(np.ptp(r["x"][:, 1]))
+        lines.append(f"{label}: {t['stop_reason'][i]} at strain {t['strain'][i]:.4g}, l={t['half_length'][i]:.4g}, shape "
+                     f"{t['shape'][i]}, out-of-plane extent {thickness:.3g}, largest dipole eigenvalue "
+                     f"{t['dipole_eigenvalues'][i, -1]:.4g}, [eta]={t['intrinsic_viscosity'][i]:.4g}; {r['steps']} steps, "
+                     f"{r['wall'] / 60:.1f} min wall")
+    ax_x.set_title("final cross-sections (x-y, mid-length)", fontsize=8)
+    for ax, name in ((ax_l, "half-length l"), (ax_d, "largest dipole eigenvalue")):
+        ax.set_xlabel("strain")
+        ax.set_ylabel(name)
+    ax_l.legend(fontsize=6)
+    fig.suptitle(f"Ca = 0.4 from rest, neo-Hookean - n = 20, bs32 rtol 1e-6, {cpu_note()}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.savefig(figs / "reproduction-n20-above_critical.png")
+    plt.close(fig)
+    return lines
+
+
+# -- item 7: permeation against mesh size ---------------------------------------------------------
+
+
+def taco_runs(data):
+    """{n: run file} of the KB = 1e-3, seed 1 runs at Ca = 0.25 on every disc."""
+    out = {}
+    for t in (table(data / "taco_mesh"), table(data / "flexible_ca025")):
+        if t is None:
+            continue
+        for i in range(len(t["run_id"])):
+            if t["kb"][i] == 1e-3 and t["seed"][i] == 1 and t["ca"][i] == 0.25:
+                out[int(t["mesh.n"][i])] = (str(t["run_file"][i]), str(t["shape"][i]), str(t["stop_reason"][i]), float(t["strain"][i]))
+    return dict(sorted(out.items()))
+
+
+def permeation_figure(data, figs):
+    runs = taco_runs(data)
+    if 20 not in runs:
+        return None
+    lines = []
+    independent = []
+    for n, (path, shape, stop, strain) in runs.items():
+        state = load_state(path)
+        p = permeation(state.scene, state.mesh, state.positions, state.forces)
+        independent.append(dict(n=n, mean_abs=p.mean_abs, rate=p.rate, max_abs=float(np.abs(p.w).max())))
+        lines.append(f"independent n={n} ({shape}, {stop} at strain {strain:.3g}): mean |w|/rate = {p.mean_abs / p.rate:.4g}, "
+                     f"max {np.abs(p.w).max() / p.rate:.3g}")
+    taco = load_state(runs[20][0])
+    t0 = time.perf_counter()
+    relaxed = trend(taco, sizes=TREND_SIZES, relax_strain=RELAX, progress=False)
+    carried = trend(taco, sizes=TREND_SIZES)
+    for r, c in zip(relaxed, carried):
+        lines.append(f"n=20 taco carried to n={r['n']}: relaxed {RELAX:g} strain mean |w|/rate = {r['mean_abs'] / r['rate']:.4g} "
+                     f"(max {r['max_abs'] / r['rate']:.3g}); carried only {c['mean_abs'] / c['rate']:.4g}")
+    slope_ind = fitted_order(independent) if len(independent) > 1 else np.nan
+    lines.append(f"fitted slope d log|w| / d log n: independent states {slope_ind:.3f} (n={','.join(str(r['n']) for r in independent)}); "
+                 f"carried n=20 taco relaxed {fitted_order(relaxed):.3f}, carried only {fitted_order(carried):.3f}; "
+                 f"trend wall time {time.perf_counter() - t0:.0f} s")
+    fig, ax = plt.subplots(figsize=(5.6, 4.0), dpi=150)
+    for rows, style, label in ((independent, "o-", f"independent taco runs (slope {slope_ind:.2f})"),
+                               (relaxed, "s-", f"n=20 taco carried, relaxed {RELAX:g} strain (slope {fitted_order(relaxed):.2f})"),
+                               (carried, "^--", f"n=20 taco carried only (slope {fitted_order(carried):.2f})")):
+        ax.loglog([r["n"] for r in rows], [r["mean_abs"] / r["rate"] for r in rows], style, ms=4, label=label)
+    ax.set_xticks(TREND_SIZES, [str(k) for k in TREND_SIZES])
+    ax.set_xlabel("mesh n")
+    ax.set_ylabel("mean |n.(v_interp - v_S)| / (rate a)")
+    ax.legend(fontsize=6)
+    ax.set_title(f"permeation error of the Ca=0.25, KB=1e-3 taco - {cpu_note()}", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(figs / "reproduction-n20-permeation.png")
+    plt.close(fig)
+    return lines
+
+
+# -- item 8: velocity slices --------------------------------------------------------------------
+
+
+def n20_states(data):
+    """A run file per shape (flat, taco, S) among the n = 20 flexible runs that did not run away (steady first)."""
+    candidates = {"flat": [], "taco": [], "S": []}
+    for t in (table(data / "flexible_ca025"), table(data / "flexible_ca025_seeds"), table(data / "above_critical")):
+        if t is None:
+            continue
+        for i in range(len(t["run_id"])):
+            if t["shape"][i] in candidates and np.isfinite(t["kb"][i]) and t["stop_reason"][i] in ("steady", "strain"):
+                candidates[t["shape"][i]].append(((t["stop_reason"][i] == "steady", -t["seed"][i]), str(t["run_file"][i])))
+    return {shape: max(c)[1] for shape, c in candidates.items() if c}
+
+
+def fields(data, figs):
+    states = n20_states(data)
+    if not states:
+        return None
+    fig, axes = plt.subplots(2, len(states), figsize=(4.2 * len(states), 7.4), dpi=150, squeeze=False)
+    lines = []
+    for k, (shape, path) in enumerate(states.items()):
+        state = load_state(path)
+        z = state.positions[:, 2]
+        offset = 0.5 * (z.max() + z.min())
+        cut = plane_trace(state.positions, state.mesh.triangles, 2, offset).reshape(-1, 3)
+        extent = max(1.4 * np.abs(cut[:, :2]).max(), 0.6)
+        t0 = time.perf_counter()
+        field = plane_field(state, axis=2, offset=offset, extent=extent, resolution=121)
+        seconds = time.perf_counter() - t0
+        (data / "fields").mkdir(parents=True, exist_ok=True)
+        write_field(field, state, data / "fields" / f"{shape}_z0")
+        ratio = in_plane_strain_rate(field) / in_plane_strain_rate(field, background=True)
+        box = (field.u[0], field.u[-1], field.v[0], field.v[-1])
+        for row, (values, label, cmap, vmax) in enumerate(((field.magnitude / state.scene.ca, "|v| / (rate a)", "viridis", None),
+                                                           (ratio, "in-plane strain rate / background's", "magma", 2.0))):
+            ax = axes[row, k]
+            im = ax.imshow(values, origin="lower", extent=box, cmap=cmap, vmin=0, vmax=vmax)
+            for a, b in field.trace:
+                ax.plot([a[0], b[0]], [a[1], b[1]], "c-", lw=1.2)
+            fig.colorbar(im, ax=ax, shrink=0.8, label=label)
+            ax.set_xlabel("x")
+            ax.set_ylabel("y")
+        axes[0, k].set_title(f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, seed {state.scene.seed}, n=20, "
+                             f"strain {state.strain:.3g}", fontsize=7)
+        lines.append(f"{shape}: {Path(path).parent.parent.name}/{Path(path).name} (Ca={state.scene.ca:g}, KB={state.scene.kb:g}, "
+                     f"seed {state.scene.seed}, strain {state.strain:.3g}); {_inside_fold(field)}; the 121x121 grid took {seconds:.0f} s")
+    fig.suptitle(f"plane across the stretching axis at mid-length (top: |v|; bottom: in-plane strain rate over the "
+                 f"background's)\nn = 20, {cpu_note()}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.savefig(figs / "reproduction-n20-fields.png")
+    plt.close(fig)
+    return lines
+
+
+# -- item 9: intrinsic extensional viscosity ------------------------------------------------------
+
+
+def viscosity(data, figs):
+    stiff = ramps_by(data, "viscosity_stiff", "mesh.n") if (data / "viscosity_stiff").is_dir() else {}
+    fmap = table(data / "map_compact")
+    flex20 = flexible_tables(data)
+    above = table(data / "above_critical")
+    if not stiff and fmap is None and flex20 is None:
+        return None
+    lines = [f"rigid disc in the stretching plane: [eta] = 28/9 = {RIGID_DISC_IN_PLANE:.4f} (tests/test_viscosity.py)"]
+    fig, (ax_s, ax_f) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=150)
+    markers = {8: "o", 12: "s", 20: "D"}
+    for n, results in sorted(stiff.items()):
+        for res in results:
+            steps = sorted((s for s in res.steps if s.role in ("step", "refine") and s.row.get("status") != "failed"),
+                           key=lambda s: s.value)
+            ca = np.array([s.value for s in steps])
+            eta = np.array([summarize_run(s.path)["intrinsic_viscosity"] if Path(s.path).is_file() else np.nan for s in steps])
+            reason = [s.row.get("stop_reason") for s in steps]
+            bounded = np.array([r in ("steady", "strain") for r in reason])
+            colour = "tab:blue" if res.spec.name == "up" else "tab:red"
+            ax_s.semilogy(ca[bounded], eta[bounded], markers.get(n, "x") + "-", color=colour, ms=4, mfc="none" if n != 12 else colour,
+                          label=f"{'from rest (Ca up)' if res.spec.name == 'up' else 'from l = 6 (Ca down)'}, n={n}")
+            for s, e, ok in zip(steps, eta, bounded):
+                lines.append(f"stiff c=1e-5 n={n} {res.spec.name} Ca={s.value:.4g}: {s.describe()}, [eta]={e:.4g}"
+                             + ("" if ok else " (ran away: no steady viscosity)"))
+    ax_s.axhline(RIGID_DISC_IN_PLANE, color="k", lw=0.6, ls=":", label="rigid disc 28/9")
+    ax_s.set_xlabel("Ca")
+    ax_s.set_ylabel("[eta]_E (per n a^3)")
+    ax_s.set_title("stiff sheets, c = 1e-5: both branches", fontsize=8)
+    ax_s.legend(fontsize=6)
+    if fmap is not None:
+        for kb in sorted(set(fmap["kb"]), reverse=True):
+            idx = np.flatnonzero(fmap["kb"] == kb)
+            idx = idx[np.argsort(fmap["ca"][idx])]
+            bounded = np.isin(fmap["stop_reason"][idx], ["steady", "strain"])
+            ax_f.semilogy(fmap["ca"][idx][bounded], fmap["intrinsic_viscosity"][idx][bounded], "o-", ms=3, mfc="none",
+                          color=KB_COLOURS.get(kb, "k"), label=f"KB={kb:g}, n=8")
+            for i in idx:
+                lines.append(f"map n=8 Ca={fmap['ca'][i]:g} KB={kb:g}: {fmap['shape'][i]}, l={fmap['half_length'][i]:.4g}, "
+                             f"{fmap['stop_reason'][i]} at strain {fmap['strain'][i]:.3g}, [eta]={fmap['intrinsic_viscosity'][i]:.4g}")
+    for t in (flex20, above):
+        if t is None:
+            continue
+        for i in range(len(t["run_id"])):
+            if not np.isfinite(t["kb"][i]) or t["stop_reason"][i] not in ("steady", "strain"):
+                continue
+            ax_f.semilogy([t["ca"][i]], [t["intrinsic_viscosity"][i]], "D", ms=5, color=KB_COLOURS.get(t["kb"][i], "k"),
+                          label=f"n=20, KB={t['kb'][i]:g}" if t["seed"][i] == 1 else None)
+            lines.append(f"n=20 Ca={t['ca'][i]:g} KB={t['kb'][i]:g} seed {t['seed'][i]}: {t['shape'][i]}, "
+                         f"[eta]={t['intrinsic_viscosity'][i]:.4g} ({t['stop_reason'][i]} at {t['strain'][i]:.3g})")
+    ax_f.axhline(RIGID_DISC_IN_PLANE, color="k", lw=0.6, ls=":")
+    ax_f.set_xlabel("Ca")
+    ax_f.set_ylabel("[eta]_E (per n a^3)")
+    ax_f.set_title("flexible neo-Hookean sheets from rest: n=8 map (lines), n=20 (diamonds)", fontsize=8)
+    ax_f.legend(fontsize=6)
+    fig.suptitle(f"intrinsic extensional viscosity [eta]_E = S:E / (2 eta a^3 E:E) per sheet, eta_E = 3 eta (1 + [eta]_E n a^3)\n"
+                 f"{cpu_note()}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / "reproduction-n20-viscosity.png")
+    plt.close(fig)
+    return lines
+
+
+# -- item 10: cost -------------------------------------------------------------------------------
+
+
+def run_files(data, sweep):
+    return sorted(glob.glob(str(data / sweep / "runs" / "*.h5")) + glob.glob(str(data / sweep / "ramps" / "*" / "*.h5")))
+
+
+FIGURE_SWEEPS = {
+    "flexible_ca025 (item 2)": ("flexible_ca025", "flexible_ca025_seeds"),
+    "above_critical (item 3)": ("above_critical",),
+    "permeation (item 7)": ("taco_mesh",),
+    "viscosity (item 9)": ("viscosity_stiff", "map_compact"),
+}
+
+
+def cost(data, figs):
+    lines = []
+    per_step = {}
+    for figure, sweeps in FIGURE_SWEEPS.items():
+        runs = steps = 0
+        wall = strain = 0.0
+        for sweep in sweeps:
+            for path in run_files(data, sweep):
+                with h5py.File(path, "r") as f:
+                    a = dict(f.attrs)
+                    if str(a.get("status", "")) not in ("finished", "blew up"):
+                        continue
+                    n_nodes = f["mesh/reference"].shape[0]
+                    s = f["observables/strain"][-1] if f["observables/strain"].shape[0] else 0.0
+                    kb = read_scene(path).kb
+                runs += 1
+                steps += int(a.get("steps", 0))
+                wall += float(a.get("wall_time", 0.0))
+                strain += float(s)
+                if n_nodes == nodes(20) and int(a.get("steps", 0)) > 0:
+                    per_step.setdefault("bending-limited" if kb >= 5e-3 and np.isfinite(kb) else "elastic-limited", []).append(
+                        (float(a["wall_time"]), int(a["steps"]), float(s)))
+        if runs:
+            lines.append(f"{figure}: {runs} runs, {steps} steps, {strain:.0f} strain, {wall / 60:.1f} min summed run wall time")
+    for kind, rows in per_step.items():
+        wall, steps, strain = (sum(r[k] for r in rows) for k in range(3))
+        ms = 1e3 * wall / steps
+        per_strain = steps / strain
+        lines.append(f"n=20 {kind} runs: {ms:.1f} ms/step (wall, shared cores), {per_strain:.0f} steps per strain")
+        power = 3 if kind == "bending-limited" else 1  # steps per strain ~ 1/l_min (elastic) or 1/l_min^3 (bending)
+        for n in (28, 40):
+            scale_step = (nodes(n) / nodes(20)) ** 2  # the Stokeslet sum is N^2
+            scale_count = (n / 20) ** power
+            lines.append(f"  projected n={n} ({nodes(n)} nodes): {ms * scale_step:.0f} ms/step, {per_strain * scale_count:.0f} "
+                         f"steps per strain, {ms * scale_step * per_strain * scale_count / 1e3 / 60:.1f} min per strain "
+                         f"(x{scale_step * scale_count:.1f} of n=20)")
+    return lines or None
+
+
+PARTS = {
+    "flexible_ca025": flexible_ca025,
+    "above_critical": above_critical,
+    "permeation": permeation_figure,
+    "fields": fields,
+    "viscosity": viscosity,
+    "cost": cost,
+}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default="out/n20")
+    p.add_argument("--figures", default="runs/figures", help="where the figures go (docs/figures to refresh the docs)")
+    p.add_argument("--only", nargs="*", choices=list(PARTS), help="make only these parts")
+    args = p.parse_args(argv)
+    data, figs = Path(args.data), Path(args.figures)
+    figs.mkdir(parents=True, exist_ok=True)
+    summary_path = data / "full_resolution_summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}  # --only updates its entries
+    for name, make in PARTS.items():
+        if args.only and name not in args.only:
+            continue
+        print(f"part {name}", file=sys.stderr)
+        t0 = time.perf_counter()
+        lines = make(data, figs)
+        if lines is None:
+            print("  skipped (no data yet)", file=sys.stderr)
+            continue
+        summary[name] = lines + [f"(this part took {time.perf_counter() - t0:.0f} s to make)"]
+        for line in summary[name]:
+            print(f"  {line}")
+    summary_path.write_text(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
