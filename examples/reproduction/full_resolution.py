@@ -44,6 +44,7 @@ KB_COLOURS = {5e-3: "tab:blue", 1e-3: "tab:orange", 3e-4: "tab:green", 1e-4: "ta
 SEED_STYLES = {1: "-", 2: "--", 3: ":"}
 RELAX = 0.1  # strain each carried shape is advanced before its permeation is measured
 TREND_SIZES = (8, 12, 16, 20, 28)
+CONTINUED_FROM = 37.0  # strain of the rtol 1e-6 n = 20 taco frame that taco_continue.toml starts from
 
 
 def nodes(n: int) -> int:
@@ -91,6 +92,8 @@ def run_series(path):
         out = dict(strain=strain, l=f["observables/half_length"][:], dmax=f["observables/dipole_eigenvalues"][:, -1],
                    x=f["trajectory/positions"][-1], tri=f["mesh/triangles"][:], steps=int(f.attrs.get("steps", 0)),
                    wall=float(f.attrs.get("wall_time", np.nan)))
+        if "steps" not in f.attrs and "checkpoint" in f:  # stopped by its budget: counted to its checkpoint
+            out.update(steps=int(f["checkpoint"].attrs["step"]), wall=float(f["checkpoint"].attrs["wall_time"]))
     ok = np.all(np.isfinite(dipole), axis=(1, 2)) & (strain > 0)
     eta = np.full(len(strain), np.nan)
     eta[ok] = intrinsic_viscosity(dipole[ok], scene.velocity_gradient, scene.ca)
@@ -141,25 +144,75 @@ def flexible_ca025(data, figs):
                 kw.update(lw=0.7, ls=SEED_STYLES.get(seed, "-."), alpha=0.8)
             ax_l.plot(r["strain"], r["l"], **kw)
             ax_d.plot(r["strain"], r["dmax"], **kw)
-            cross_section(ax, r["x"], r["tri"], colour=SHAPE_COLOURS.get(t["shape"][i], "k"))
-            square_limits(ax, r["x"])
-            ax.set_title(f"n={n}, KB={kb:g}, seed {seed}: {t['shape'][i]}\nl={t['half_length'][i]:.4f} "
-                         f"({stop} at {t['strain'][i]:.3g})", fontsize=7)
+            shown = dict(x=r["x"], tri=r["tri"], shape=t["shape"][i], l=t["half_length"][i], stop=stop, strain=t["strain"][i])
+            cont = table(data / "taco_continue") if (n, kb, seed) == (20, 1e-3, 1) else None
+            if cont is not None and len(cont["run_id"]):  # the continued taco is the furthest this sheet got
+                rc = run_series(cont["run_file"][0])
+                shown = dict(x=rc["x"], tri=rc["tri"], shape=cont["shape"][0], l=cont["half_length"][0],
+                             stop=cont["stop_reason"][0] or "budget", strain=cont["strain"][0] + CONTINUED_FROM)
+            cross_section(ax, shown["x"], shown["tri"], colour=SHAPE_COLOURS.get(shown["shape"], "k"))
+            square_limits(ax, shown["x"])
+            ax.set_title(f"n={n}, KB={kb:g}, seed {seed}: {shown['shape']}\nl={shown['l']:.4f} "
+                         f"({shown['stop']} at {shown['strain']:.3g})", fontsize=7)
             lines.append(f"n={n} KB={kb:g} seed={seed}: {t['shape'][i]}, l={t['half_length'][i]:.5g}, largest dipole eigenvalue "
                          f"{t['dipole_eigenvalues'][i, -1]:.5g}, [eta]={t['intrinsic_viscosity'][i]:.4g}, stop "
                          f"{stop} at strain {t['strain'][i]:.4g}; relative drift over the last 5 strain: l "
                          f"{drift(r['strain'], r['l']):.2g}/strain, largest dipole eigenvalue "
                          f"{drift(r['strain'], r['dmax']):.2g}/strain; {r['steps']} steps, {r['wall'] / 60:.1f} min wall")
+    reference = data / "tolerance_check" / "kb=0.001_seed=1_rtol1e-6.h5"
+    cont = table(data / "taco_continue")
+    if reference.is_file():
+        r = run_series(reference)
+        ax_l.plot(r["strain"], r["l"], "k-", lw=0.6, label="KB=1e-3, n=20, rtol 1e-6")
+        ax_d.plot(r["strain"], r["dmax"], "k-", lw=0.6)
+    if cont is not None and len(cont["run_id"]):
+        r = run_series(cont["run_file"][0])
+        kw = dict(color=KB_COLOURS[1e-3], lw=1.8, ls="--")
+        ax_l.plot(r["strain"] + CONTINUED_FROM, r["l"], label=f"KB=1e-3, n=20, continued from {CONTINUED_FROM:g}", **kw)
+        ax_d.plot(r["strain"] + CONTINUED_FROM, r["dmax"], **kw)
+        stop = cont["stop_reason"][0] or "budget"
+        lines.append(f"n=20 KB=0.001 seed=1 continued from strain {CONTINUED_FROM:g} (rtol 1e-6 run) with rtol 1e-4: "
+                     f"{cont['shape'][0]}, l={cont['half_length'][0]:.5g}, largest dipole eigenvalue "
+                     f"{cont['dipole_eigenvalues'][0, -1]:.5g}, [eta]={cont['intrinsic_viscosity'][0]:.4g}, stop {stop} at strain "
+                     f"{cont['strain'][0] + CONTINUED_FROM:.4g}; relative drift over the last 5 strain: l "
+                     f"{drift(r['strain'], r['l']):.2g}/strain, largest dipole eigenvalue {drift(r['strain'], r['dmax']):.2g}/strain; "
+                     f"{r['steps']} steps, {r['wall'] / 60:.1f} min wall")
     for ax, name in ((ax_l, "half-length l"), (ax_d, "largest dipole eigenvalue")):
         ax.set_xlabel("strain")
         ax.set_ylabel(name)
     ax_l.legend(fontsize=7, title="thick: n=20 seed 1; thin: n=8 seeds 1 solid, 2 dashed, 3 dotted", title_fontsize=6)
     fig.suptitle(f"flexible neo-Hookean sheets, Ca = 0.25, from rest + 1e-3 random out-of-plane perturbation; rows: final\n"
-                 f"cross-sections (x-y, mid-length) - n = 20 (841 nodes) and n = 8 (145), bs32 rtol 1e-6, {cpu_note()}", fontsize=8)
+                 f"cross-sections (x-y, mid-length) - n = 20 (841 nodes) and n = 8 (145), bs32 rtol 1e-4, {cpu_note()}", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     fig.savefig(figs / "reproduction-n20-flexible_ca025.png")
     plt.close(fig)
     return lines
+
+
+def tolerance(data, figs):
+    """The n = 20 KB = 1e-3 run made first at rtol 1e-6 (stopped at strain 37) against the
+    rtol 1e-4 run of the same scene: l and the largest dipole eigenvalue at common frames."""
+    reference = data / "tolerance_check" / "kb=0.001_seed=1_rtol1e-6.h5"
+    t = table(data / "flexible_ca025")
+    if t is None or not reference.is_file():
+        return None
+    idx = np.flatnonzero((t["kb"] == 1e-3) & (t["seed"] == 1))
+    if not len(idx):
+        return None
+    a, b = run_series(reference), run_series(t["run_file"][idx[0]])
+    common, ia, ib = np.intersect1d(np.round(a["strain"], 6), np.round(b["strain"], 6), return_indices=True)
+    dl = np.abs(a["l"][ia] - b["l"][ib]) / b["l"][ib]
+    dd = np.abs(a["dmax"][ia] - b["dmax"][ib]) / np.abs(b["dmax"][ib])
+    last = common[-1]
+    with h5py.File(reference, "r") as fa, h5py.File(t["run_file"][idx[0]], "r") as fb:
+        xa = fa["trajectory/positions"][ia[-1]]
+        xb = fb["trajectory/positions"][ib[-1]]
+    shape = float(np.sqrt(np.mean(np.sum((xa - xa.mean(0) - (xb - xb.mean(0))) ** 2, axis=1))))
+    return [f"rtol 1e-6 against 1e-4 (bs32, n=20, KB=1e-3, seed 1), {len(common)} common frames to strain {last:.4g}: "
+            f"largest relative difference in l {dl.max():.2g} (at strain {common[np.argmax(dl)]:.3g}), in the largest "
+            f"dipole eigenvalue {dd.max():.2g}; RMS node distance at strain {last:.4g}: {shape:.2g} a; steps to strain "
+            f"{last:.4g}: {a['steps']} (rtol 1e-6, whole run) against {b['steps']} (rtol 1e-4, whole run to strain "
+            f"{b['strain'][-1]:.4g})"]
 
 
 # -- item 3: above the stiff critical Ca ----------------------------------------------------------
@@ -185,12 +238,20 @@ def above_critical(data, figs):
                      f"{t['shape'][i]}, out-of-plane extent {thickness:.3g}, largest dipole eigenvalue "
                      f"{t['dipole_eigenvalues'][i, -1]:.4g}, [eta]={t['intrinsic_viscosity'][i]:.4g}; {r['steps']} steps, "
                      f"{r['wall'] / 60:.1f} min wall")
+    check = table(data / "stiff_ca04_check")
+    if check is not None and len(check["run_id"]):
+        r = run_series(check["run_file"][0])
+        start = float(str(r["scene"].initial).rsplit("@", 1)[1])
+        ax_l.plot(r["strain"] + start, r["l"], "k:", lw=1.5, label=f"stiff, continued from strain {start:g} with rtol 1e-6")
+        ax_d.semilogy(r["strain"] + start, r["dmax"], "k:", lw=1.5)
+        lines.append(f"check: the stiff run continued from strain {start:g} with rtol 1e-6: {check['stop_reason'][0]} at strain "
+                     f"{check['strain'][0] + start:.4g}, l={check['half_length'][0]:.4g}, {r['steps']} steps, {r['wall'] / 60:.1f} min wall")
     ax_x.set_title("final cross-sections (x-y, mid-length)", fontsize=8)
     for ax, name in ((ax_l, "half-length l"), (ax_d, "largest dipole eigenvalue")):
         ax.set_xlabel("strain")
         ax.set_ylabel(name)
     ax_l.legend(fontsize=6)
-    fig.suptitle(f"Ca = 0.4 from rest, neo-Hookean - n = 20, bs32 rtol 1e-6, {cpu_note()}", fontsize=8)
+    fig.suptitle(f"Ca = 0.4 from rest, neo-Hookean - n = 20, bs32 rtol 1e-4, {cpu_note()}", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(figs / "reproduction-n20-above_critical.png")
     plt.close(fig)
@@ -203,12 +264,15 @@ def above_critical(data, figs):
 def taco_runs(data):
     """{n: run file} of the KB = 1e-3, seed 1 runs at Ca = 0.25 on every disc."""
     out = {}
-    for t in (table(data / "taco_mesh"), table(data / "flexible_ca025")):
+    for name in ("taco_mesh", "flexible_ca025", "taco_continue"):  # later tables override: the continued n = 20 taco last
+        t = table(data / name)
         if t is None:
             continue
+        offset = CONTINUED_FROM if name == "taco_continue" else 0.0
         for i in range(len(t["run_id"])):
             if t["kb"][i] == 1e-3 and t["seed"][i] == 1 and t["ca"][i] == 0.25:
-                out[int(t["mesh.n"][i])] = (str(t["run_file"][i]), str(t["shape"][i]), str(t["stop_reason"][i]), float(t["strain"][i]))
+                out[int(t["mesh.n"][i])] = (str(t["run_file"][i]), str(t["shape"][i]), str(t["stop_reason"][i] or "budget"),
+                                            float(t["strain"][i]) + offset)
     return dict(sorted(out.items()))
 
 
@@ -255,15 +319,24 @@ def permeation_figure(data, figs):
 
 
 def n20_states(data):
-    """A run file per shape (flat, taco, S) among the n = 20 flexible runs that did not run away (steady first)."""
-    candidates = {"flat": [], "taco": [], "S": []}
-    for t in (table(data / "flexible_ca025"), table(data / "flexible_ca025_seeds"), table(data / "above_critical")):
+    """Run files of a flat, a taco and one more folded state (S preferred) among the n = 20
+    flexible runs that did not run away: settled ones first, then the latest strain."""
+    candidates = {}
+    for name in ("flexible_ca025", "taco_continue", "above_critical"):
+        t = table(data / name, n=20)
         if t is None:
             continue
         for i in range(len(t["run_id"])):
-            if t["shape"][i] in candidates and np.isfinite(t["kb"][i]) and t["stop_reason"][i] in ("steady", "strain"):
-                candidates[t["shape"][i]].append(((t["stop_reason"][i] == "steady", -t["seed"][i]), str(t["run_file"][i])))
-    return {shape: max(c)[1] for shape, c in candidates.items() if c}
+            if np.isfinite(t["kb"][i]) and t["stop_reason"][i] in ("steady", "strain", "") and t["shape"][i] != "unclassified":
+                rank = (t["stop_reason"][i] == "steady", float(t["strain"][i]) + (CONTINUED_FROM if name == "taco_continue" else 0.0))
+                candidates.setdefault(str(t["shape"][i]), []).append((rank, str(t["run_file"][i])))
+    found = {shape: max(c)[1] for shape, c in candidates.items()}
+    stiff = table(data / "stiff_ca025")
+    if "flat" not in found and stiff is not None and len(stiff["run_id"]):
+        found["flat"] = str(stiff["run_file"][0])  # the state a KB = 5e-3 sheet settles on
+    others = [s for s in found if s not in ("flat", "taco")]
+    third = "S" if "S" in found else (others[0] if others else None)
+    return {s: found[s] for s in ("flat", "taco", third) if s in found}
 
 
 def fields(data, figs):
@@ -375,13 +448,16 @@ def viscosity(data, figs):
 
 
 def run_files(data, sweep):
-    return sorted(glob.glob(str(data / sweep / "runs" / "*.h5")) + glob.glob(str(data / sweep / "ramps" / "*" / "*.h5")))
+    return sorted(glob.glob(str(data / sweep / "runs" / "*.h5")) + glob.glob(str(data / sweep / "ramps" / "*" / "*.h5"))
+                  + glob.glob(str(data / sweep / "*.h5")))
 
 
 FIGURE_SWEEPS = {
-    "flexible_ca025 (item 2)": ("flexible_ca025", "flexible_ca025_seeds"),
-    "above_critical (item 3)": ("above_critical",),
-    "permeation (item 7)": ("taco_mesh",),
+    "flexible_ca025 (item 2)": ("flexible_ca025", "taco_continue", "flexible_ca025_seeds"),
+    "above_critical (item 3)": ("above_critical", "stiff_ca04_check"),
+    "tolerance check (rtol 1e-6 runs, stopped)": ("tolerance_check",),
+    "velocity slices (item 8; the other states are item 2's)": ("stiff_ca025",),
+    "permeation (item 7; the n = 20 taco is item 2's)": ("taco_mesh",),
     "viscosity (item 9)": ("viscosity_stiff", "map_compact"),
 }
 
@@ -396,8 +472,8 @@ def cost(data, figs):
             for path in run_files(data, sweep):
                 with h5py.File(path, "r") as f:
                     a = dict(f.attrs)
-                    if str(a.get("status", "")) not in ("finished", "blew up"):
-                        continue
+                    if "steps" not in a and "checkpoint" in f:  # stopped by its budget: counted to its checkpoint
+                        a.update(steps=int(f["checkpoint"].attrs["step"]), wall_time=float(f["checkpoint"].attrs["wall_time"]))
                     n_nodes = f["mesh/reference"].shape[0]
                     s = f["observables/strain"][-1] if f["observables/strain"].shape[0] else 0.0
                     kb = read_scene(path).kb
@@ -427,6 +503,7 @@ def cost(data, figs):
 
 PARTS = {
     "flexible_ca025": flexible_ca025,
+    "tolerance": tolerance,
     "above_critical": above_critical,
     "permeation": permeation_figure,
     "fields": fields,
