@@ -1,7 +1,7 @@
 """Numbers and figures of the full-resolution (n = 20) section of docs/reproduction.md, from
 the run files and results tables that examples/reproduction/full_resolution.sh writes
 under out/n20. A part whose data is missing is skipped with a message; every number it
-prints is also kept in OUT/full_resolution_summary.json.
+prints is also kept in OUT/full_resolution_summary.json and FIGURES/reproduction-n20-summary.json.
 
     python examples/reproduction/full_resolution.py --data out/n20 --figures docs/figures [--only PART ...]
 """
@@ -332,7 +332,8 @@ def n20_states(data):
                 candidates.setdefault(str(t["shape"][i]), []).append((rank, str(t["run_file"][i])))
     found = {shape: max(c)[1] for shape, c in candidates.items()}
     stiff = table(data / "stiff_ca025")
-    if "flat" not in found and stiff is not None and len(stiff["run_id"]):
+    settled_flat = "flat" in candidates and max(candidates["flat"])[0][0]
+    if not settled_flat and stiff is not None and len(stiff["run_id"]):
         found["flat"] = str(stiff["run_file"][0])  # the state a KB = 5e-3 sheet settles on
     others = [s for s in found if s not in ("flat", "taco")]
     third = "S" if "S" in found else (others[0] if others else None)
@@ -368,9 +369,10 @@ def fields(data, figs):
             ax.set_xlabel("x")
             ax.set_ylabel("y")
         axes[0, k].set_title(f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, seed {state.scene.seed}, n=20, "
-                             f"strain {state.strain:.3g}", fontsize=7)
+                             f"strain {state.strain + (CONTINUED_FROM if 'taco_continue' in str(path) else 0.0):.4g}", fontsize=7)
+        total = state.strain + (CONTINUED_FROM if Path(path).parent.parent.name == "taco_continue" else 0.0)
         lines.append(f"{shape}: {Path(path).parent.parent.name}/{Path(path).name} (Ca={state.scene.ca:g}, KB={state.scene.kb:g}, "
-                     f"seed {state.scene.seed}, strain {state.strain:.3g}); {_inside_fold(field)}; the 121x121 grid took {seconds:.0f} s")
+                     f"seed {state.scene.seed}, strain {total:.4g}); {_inside_fold(field)}; the 121x121 grid took {seconds:.0f} s")
     fig.suptitle(f"plane across the stretching axis at mid-length (top: |v|; bottom: in-plane strain rate over the "
                  f"background's)\nn = 20, {cpu_note()}", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
@@ -385,8 +387,8 @@ def fields(data, figs):
 def viscosity(data, figs):
     stiff = ramps_by(data, "viscosity_stiff", "mesh.n") if (data / "viscosity_stiff").is_dir() else {}
     fmap = table(data / "map_compact")
-    flex20 = flexible_tables(data)
-    above = table(data / "above_critical")
+    flex20 = table(data / "flexible_ca025", n=20)
+    above = merged(table(data / "above_critical"), table(data / "taco_continue"))
     if not stiff and fmap is None and flex20 is None:
         return None
     lines = [f"rigid disc in the stretching plane: [eta] = 28/9 = {RIGID_DISC_IN_PLANE:.4f} (tests/test_viscosity.py)"]
@@ -415,26 +417,28 @@ def viscosity(data, figs):
         for kb in sorted(set(fmap["kb"]), reverse=True):
             idx = np.flatnonzero(fmap["kb"] == kb)
             idx = idx[np.argsort(fmap["ca"][idx])]
-            bounded = np.isin(fmap["stop_reason"][idx], ["steady", "strain"])
+            bounded = np.isin(fmap["stop_reason"][idx], ["steady", "strain", ""])  # "": stopped by its budget
             ax_f.semilogy(fmap["ca"][idx][bounded], fmap["intrinsic_viscosity"][idx][bounded], "o-", ms=3, mfc="none",
-                          color=KB_COLOURS.get(kb, "k"), label=f"KB={kb:g}, n=8")
+                          color=KB_COLOURS.get(kb, "k"), label=f"KB={kb:g}, n={int(fmap['mesh.n'][0])}")
             for i in idx:
-                lines.append(f"map n=8 Ca={fmap['ca'][i]:g} KB={kb:g}: {fmap['shape'][i]}, l={fmap['half_length'][i]:.4g}, "
+                lines.append(f"map n={fmap['mesh.n'][i]} Ca={fmap['ca'][i]:g} KB={kb:g}: {fmap['shape'][i]}, l={fmap['half_length'][i]:.4g}, "
                              f"{fmap['stop_reason'][i]} at strain {fmap['strain'][i]:.3g}, [eta]={fmap['intrinsic_viscosity'][i]:.4g}")
     for t in (flex20, above):
         if t is None:
             continue
         for i in range(len(t["run_id"])):
-            if not np.isfinite(t["kb"][i]) or t["stop_reason"][i] not in ("steady", "strain"):
-                continue
+            if not np.isfinite(t["kb"][i]) or t["stop_reason"][i] not in ("steady", "strain", ""):
+                continue  # runaways have no steady viscosity; "" is a run stopped by its budget
             ax_f.semilogy([t["ca"][i]], [t["intrinsic_viscosity"][i]], "D", ms=5, color=KB_COLOURS.get(t["kb"][i], "k"),
                           label=f"n=20, KB={t['kb'][i]:g}" if t["seed"][i] == 1 else None)
-            lines.append(f"n=20 Ca={t['ca'][i]:g} KB={t['kb'][i]:g} seed {t['seed'][i]}: {t['shape'][i]}, "
-                         f"[eta]={t['intrinsic_viscosity'][i]:.4g} ({t['stop_reason'][i]} at {t['strain'][i]:.3g})")
+            continued = "initial" in t and str(t["initial"][i]).endswith(".h5")
+            lines.append(f"n=20 Ca={t['ca'][i]:g} KB={t['kb'][i]:g} seed {t['seed'][i]}{' (continued taco)' if continued else ''}: "
+                         f"{t['shape'][i]}, [eta]={t['intrinsic_viscosity'][i]:.4g} ({t['stop_reason'][i] or 'budget'} at "
+                         f"{t['strain'][i] + (CONTINUED_FROM if continued else 0.0):.3g})")
     ax_f.axhline(RIGID_DISC_IN_PLANE, color="k", lw=0.6, ls=":")
     ax_f.set_xlabel("Ca")
     ax_f.set_ylabel("[eta]_E (per n a^3)")
-    ax_f.set_title("flexible neo-Hookean sheets from rest: n=8 map (lines), n=20 (diamonds)", fontsize=8)
+    ax_f.set_title("flexible neo-Hookean sheets from rest: n=6 map (lines), n=20 (diamonds)", fontsize=8)
     ax_f.legend(fontsize=6)
     fig.suptitle(f"intrinsic extensional viscosity [eta]_E = S:E / (2 eta a^3 E:E) per sheet, eta_E = 3 eta (1 + [eta]_E n a^3)\n"
                  f"{cpu_note()}", fontsize=8)
@@ -471,6 +475,8 @@ def cost(data, figs):
         for sweep in sweeps:
             for path in run_files(data, sweep):
                 with h5py.File(path, "r") as f:
+                    if "mesh/reference" not in f:  # killed while it was created: nothing ran
+                        continue
                     a = dict(f.attrs)
                     if "steps" not in a and "checkpoint" in f:  # stopped by its budget: counted to its checkpoint
                         a.update(steps=int(f["checkpoint"].attrs["step"]), wall_time=float(f["checkpoint"].attrs["wall_time"]))
@@ -535,6 +541,7 @@ def main(argv=None) -> int:
         for line in summary[name]:
             print(f"  {line}")
     summary_path.write_text(json.dumps(summary, indent=1))
+    (figs / "reproduction-n20-summary.json").write_text(json.dumps(summary, indent=1))  # the copy kept in git
     return 0
 
 

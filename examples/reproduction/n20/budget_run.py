@@ -71,11 +71,16 @@ def main(argv=None) -> int:
     p.add_argument("stages", nargs="+", choices=sorted(BUDGET_MINUTES))
     p.add_argument("--out", default="out/n20")
     p.add_argument("--scale", type=float, default=1.0, help="multiplies every run's budget")
+    p.add_argument("--tables-only", action="store_true", help="run nothing: rebuild the results tables from the run files")
     args = p.parse_args(argv)
     for name in args.stages:
         spec = load_sweep(HERE / f"{name}.toml")
         out = Path(args.out) / name
         jobs = [j for j in plan(spec, out) if not SKIP.get(name, lambda _: False)(j["params"])]
+        if args.tables_only:
+            if not spec.ramps:
+                write_table(out, jobs)
+            continue
         if spec.ramps:  # cheap: the sweep itself, whole
             subprocess.run([sys.executable, "-m", "warpsheet", "sweep", str(HERE / f"{name}.toml"), "--out", str(out),
                             "--workers", "1"], check=False)
