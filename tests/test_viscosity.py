@@ -108,8 +108,8 @@ def test_stiff_sheet_tends_to_the_rigid_disc():
     assert 0.8 < p < 1.6  # first order, like l_s (docs/accuracy.md)
     c = (values[1] - values[2]) / (meshes[1] ** -p - meshes[2] ** -p)
     extrapolated = values[2] - c * meshes[2] ** -p
-    # The same fit through n = 6, 8, 12 gives 3.109 (0.07% from 28/9); this coarser triple is
-    # 0.5% low, so 1% tolerates the triple's own error and nothing more.
+    # This triple extrapolates to 3.0996 (-0.37%), the finer n = 6, 8, 12 to 3.1034 (-0.25%,
+    # docs/viscosity.md): 1% tolerates the fits' own error and nothing more.
     assert extrapolated == pytest.approx(RIGID_DISC_IN_PLANE, rel=1e-2)
 
 
