@@ -72,6 +72,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="out/n20")
     p.add_argument("--scale", type=float, default=1.0, help="multiplies every run's budget")
     p.add_argument("--tables-only", action="store_true", help="run nothing: rebuild the results tables from the run files")
+    p.add_argument("--new-only", action="store_true", help="start the runs that have no file yet; continue none")
     args = p.parse_args(argv)
     for name in args.stages:
         spec = load_sweep(HERE / f"{name}.toml")
@@ -86,7 +87,7 @@ def main(argv=None) -> int:
                             "--workers", "1"], check=False)
             continue
         for job in jobs:
-            if is_finished(job["path"]):
+            if is_finished(job["path"]) or (args.new_only and Path(job["path"]).is_file()):
                 continue
             t0 = time.perf_counter()
             how = run_within(job, 60.0 * BUDGET_MINUTES[name] * args.scale)
