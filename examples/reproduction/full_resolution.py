@@ -448,6 +448,23 @@ def viscosity(data, figs):
     return lines
 
 
+def kappa(data, figs):
+    """No figure: the flat stiff state at Ca = 0.25 (n = 20) under three regularisation rules."""
+    rows = []
+    for name in ("kappa", "stiff_ca025"):
+        t = table(data / name)
+        if t is None:
+            continue
+        for i in range(len(t["run_id"])):
+            scene = read_scene(t["run_file"][i])
+            rows.append((scene.kappa_lmin, t["half_length"][i], t["dipole_eigenvalues"][i, -1], t["intrinsic_viscosity"][i],
+                         t["stop_reason"][i] or "budget", t["strain"][i]))
+    if len(rows) < 2:
+        return None
+    return [f"kappa l_min = {k:.4g}: l_s = {l:.5g}, largest dipole eigenvalue {d:.5g}, [eta]_E = {e:.4g} ({stop} at strain {s:.3g})"
+            for k, l, d, e, stop, s in sorted(rows)]
+
+
 # -- item 10: cost -------------------------------------------------------------------------------
 
 
@@ -463,6 +480,7 @@ FIGURE_SWEEPS = {
     "velocity slices (item 8; the other states are item 2's)": ("stiff_ca025",),
     "permeation (item 7; the n = 20 taco is item 2's)": ("taco_mesh",),
     "viscosity (item 9)": ("viscosity_stiff", "map_compact"),
+    "kappa dependence of the flat state": ("kappa",),
 }
 
 
@@ -514,6 +532,7 @@ PARTS = {
     "permeation": permeation_figure,
     "fields": fields,
     "viscosity": viscosity,
+    "kappa": kappa,
     "cost": cost,
 }
 

@@ -25,7 +25,7 @@ TACO6="$OUT/tolerance_check/kb=0.001_seed=1_rtol1e-6.h5"
 # state, item 7 (coarser tacos), item 9 (stiff branches, flexible map), item 2's seeds (n = 8)
 $PY "$EX/n20/budget_run.py" --out "$OUT" --scale "$SCALE" \
     flexible_ca025 taco_continue above_critical stiff_ca04_check stiff_ca025 taco_mesh viscosity_stiff map_compact \
-    flexible_ca025_seeds
+    flexible_ca025_seeds kappa
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures
 fi

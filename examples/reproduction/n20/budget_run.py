@@ -28,7 +28,7 @@ from warpsheet.study.sweep import TABLE_NAME, load_sweep, plan
 HERE = Path(__file__).resolve().parent
 # Wall minutes per run on the shared 2-core CPU (load 5 to 15 while these were set).
 BUDGET_MINUTES = {"flexible_ca025": 12.0, "above_critical": 10.0, "taco_mesh": 8.0, "flexible_ca025_seeds": 4.0,
-                  "map_compact": 3.0, "viscosity_stiff": 60.0, "stiff_ca025": 10.0, "taco_continue": 30.0, "stiff_ca04_check": 10.0}
+                  "map_compact": 3.0, "viscosity_stiff": 60.0, "stiff_ca025": 10.0, "taco_continue": 30.0, "stiff_ca04_check": 10.0, "kappa": 10.0}
 # Jobs left out: the stiff sheet loses any out-of-plane perturbation, so one perturbation is enough.
 SKIP = {"above_critical": lambda p: p.get("kb") == float("inf") and p.get("perturb") != 1e-3}
 CHILD = ("import json, sys; from warpsheet.study.sweep import run_job; "
@@ -73,6 +73,7 @@ def main(argv=None) -> int:
     p.add_argument("--scale", type=float, default=1.0, help="multiplies every run's budget")
     p.add_argument("--tables-only", action="store_true", help="run nothing: rebuild the results tables from the run files")
     p.add_argument("--new-only", action="store_true", help="start the runs that have no file yet; continue none")
+    p.add_argument("--label", action="append", help="run only the jobs with this label (repeatable), e.g. kb=0.0003_seed=1")
     args = p.parse_args(argv)
     for name in args.stages:
         spec = load_sweep(HERE / f"{name}.toml")
@@ -88,6 +89,8 @@ def main(argv=None) -> int:
             continue
         for job in jobs:
             if is_finished(job["path"]) or (args.new_only and Path(job["path"]).is_file()):
+                continue
+            if args.label and job["label"] not in args.label:
                 continue
             t0 = time.perf_counter()
             how = run_within(job, 60.0 * BUDGET_MINUTES[name] * args.scale)
