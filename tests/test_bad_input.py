@@ -807,13 +807,19 @@ def _in_our_code(pid: int) -> bool:
         return False
 
 
+def _default_sigint():
+    # A shell starts background jobs (`pytest ... &`, some CI runners) with SIGINT ignored, and
+    # Python then installs no KeyboardInterrupt for it: give the child Ctrl-C's usual meaning.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("delay", [0.0, 0.3, 1.0, 2.5])
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path, sig, delay):
     """Imports, input checks, Warp loading, kernels: a stop at any of these moments is exit 130, one line."""
     proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "run", "--quiet", "--set", "mesh.n=2", "--set",
                              "strain=1000", "--set", "integrator=rk4", "--set", "kb=inf", "--out", "out.h5"],
-                            cwd=tmp_path, stderr=subprocess.PIPE, text=True)
+                            cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     t0 = time.monotonic()
     while not _in_our_code(proc.pid) and proc.poll() is None and time.monotonic() - t0 < 60:
         time.sleep(0.001)
@@ -823,5 +829,7 @@ def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path, sig, d
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "Exception ignored" not in err, err
     assert "interrupted" in err.strip().splitlines()[-1]
-    leftovers = [p.name for p in tmp_path.iterdir() if p.name != "out.h5"]
-    assert leftovers == []  # no commit temporary; the run file, if created, is a complete commit
+    # No commit temporary. The run file, if created, is a complete commit; a signal that comes
+    # once the loop runs (on a fast machine 2.5 s is past start-up) also leaves its pictures.
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name not in ("out.h5", "out.usdc", "out.png")]
+    assert leftovers == []

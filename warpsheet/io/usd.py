@@ -26,8 +26,11 @@ colours use one range for the whole movie (symmetric for displacement, up to the
 
 from __future__ import annotations
 
+import importlib
 import math
 import shutil
+import signal
+import threading
 import tempfile
 import time
 from pathlib import Path
@@ -40,6 +43,34 @@ from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_sc
 
 FORMATS = (".usda", ".usdc", ".usd", ".usdz")
 COLOR_FIELDS = ("displacement", "energy", "speed")
+
+
+def _load_pxr() -> None:
+    """Import usd-core's modules with SIGINT and SIGTERM held back until they are loaded.
+
+    usd-core loads in seconds, so it is imported only for USD output. A stop that lands
+    inside USD's C++ module loader is printed by USD as a traceback and leaves pxr half
+    loaded; held back, it is raised again right after the import, where warpsheet handles it.
+    (Python runs signal handlers in the main thread only, so the handlers are swapped there;
+    a signal mask would not do, since a process signal goes to any thread not masking it.)"""
+    if threading.current_thread() is not threading.main_thread():
+        _import_pxr()
+        return
+    held: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        _import_pxr()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if held:
+        signal.raise_signal(held[0])
+
+
+def _import_pxr() -> None:
+    for name in ("Gf", "Sdf", "Usd", "UsdGeom", "UsdUtils", "Vt"):
+        importlib.import_module(f"pxr.{name}")
+
 
 
 class UsdWriter:
@@ -62,7 +93,8 @@ class UsdWriter:
         overwrite: bool = False,
         save_interval_s: float = 10.0,
     ):
-        from pxr import Sdf, Usd, UsdGeom  # usd-core loads in seconds: only for USD output
+        _load_pxr()
+        from pxr import Sdf, Usd, UsdGeom
 
         self.path = Path(path)
         check_usd_path(self.path, overwrite)
@@ -170,7 +202,8 @@ class UsdWriter:
         self._update_range()
         self.stage.GetRootLayer().Save()
         if self._tmpdir is not None:
-            from pxr import UsdUtils  # usd-core loads in seconds: only for USD output
+            _load_pxr()
+            from pxr import UsdUtils
 
             if self.path.exists():
                 self.path.unlink()
@@ -222,7 +255,8 @@ class UsdWriter:
 
     def _write_colors(self) -> None:
         import matplotlib  # optional and slow to load: only for pictures
-        from pxr import Gf  # usd-core loads in seconds: only for USD output
+        _load_pxr()
+        from pxr import Gf
 
         values = np.stack(self._fields)  # (T, B, N)
         if self.color == "displacement":
@@ -348,12 +382,14 @@ def node_energy_density(x: np.ndarray, reference: np.ndarray, triangles: np.ndar
 
 
 def _vec3f_array(a: np.ndarray):
-    from pxr import Vt  # usd-core loads in seconds: only for USD output
+    _load_pxr()
+    from pxr import Vt
 
     return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(a, dtype=np.float32))
 
 
 def _float_array(a: np.ndarray):
-    from pxr import Vt  # usd-core loads in seconds: only for USD output
+    _load_pxr()
+    from pxr import Vt
 
     return Vt.FloatArray.FromNumpy(np.ascontiguousarray(a, dtype=np.float32))
