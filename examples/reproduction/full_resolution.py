@@ -8,9 +8,7 @@ prints is also kept in OUT/full_resolution_summary.json and FIGURES/reproduction
 
 from __future__ import annotations
 
-import argparse
 import glob
-import json
 import platform
 import subprocess
 import sys
@@ -30,6 +28,7 @@ from make_figures import (  # noqa: E402
     _inside_fold,
     cross_section,
     in_plane_strain_rate,
+    make_report,
     ramps_by,
     square_limits,
 )
@@ -538,31 +537,8 @@ PARTS = {
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", default="out/n20")
-    p.add_argument("--figures", default="runs/figures", help="where the figures go (docs/figures to refresh the docs)")
-    p.add_argument("--only", nargs="*", choices=list(PARTS), help="make only these parts")
-    args = p.parse_args(argv)
-    data, figs = Path(args.data), Path(args.figures)
-    figs.mkdir(parents=True, exist_ok=True)
-    summary_path = data / "full_resolution_summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}  # --only updates its entries
-    for name, make in PARTS.items():
-        if args.only and name not in args.only:
-            continue
-        print(f"part {name}", file=sys.stderr)
-        t0 = time.perf_counter()
-        lines = make(data, figs)
-        if lines is None:
-            print("  skipped (no data yet)", file=sys.stderr)
-            continue
-        summary[name] = lines + [f"(this part took {time.perf_counter() - t0:.0f} s to make)"]
-        for line in summary[name]:
-            print(f"  {line}")
-    summary_path.write_text(json.dumps(summary, indent=1))
-    (figs / "reproduction-n20-summary.json").write_text(json.dumps(summary, indent=1))  # the copy kept in git
-    return 0
-
+    return make_report(PARTS, argv, "out/n20", "full_resolution_summary.json", timed=True,
+                       copy_to="reproduction-n20-summary.json")
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -11,6 +11,7 @@ import argparse
 import glob
 import json
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -468,30 +469,40 @@ FIGURES = {
 }
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", default="out/reproduction")
+def make_report(parts: dict, argv, default_data: str, summary_name: str, label: str = "part",
+                timed: bool = False, copy_to: str | None = None) -> int:
+    """Make each of `parts` (name -> make(data, figs), which returns summary lines or None
+    without data) and keep their lines in DATA/summary_name (--only updates its entries);
+    `timed` adds each part's own time, `copy_to` writes the summary beside the figures too."""
+    p = argparse.ArgumentParser(description=sys.modules["__main__"].__doc__.splitlines()[0])
+    p.add_argument("--data", default=default_data)
     p.add_argument("--figures", default="runs/figures", help="where the figures go (docs/figures to refresh the docs)")
-    p.add_argument("--only", nargs="*", choices=list(FIGURES), help="make only these figures")
+    p.add_argument("--only", nargs="*", choices=list(parts), help=f"make only these {label}s")
     args = p.parse_args(argv)
     data, figs = Path(args.data), Path(args.figures)
     figs.mkdir(parents=True, exist_ok=True)
-    summary_path = data / "figures_summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}  # --only updates its entries
-    for name, make in FIGURES.items():
+    summary_path = data / summary_name
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    for name, make in parts.items():
         if args.only and name not in args.only:
             continue
-        print(f"figure {name}", file=sys.stderr)
+        print(f"{label} {name}", file=sys.stderr)
+        t0 = time.perf_counter()
         lines = make(data, figs)
         if lines is None:
             print("  skipped (no data yet)", file=sys.stderr)
             continue
-        summary[name] = lines
-        for line in lines:
+        summary[name] = lines + ([f"(this part took {time.perf_counter() - t0:.0f} s to make)"] if timed else [])
+        for line in summary[name]:
             print(f"  {line}")
     summary_path.write_text(json.dumps(summary, indent=1))
+    if copy_to:
+        (figs / copy_to).write_text(json.dumps(summary, indent=1))  # the copy kept in git
     return 0
 
+
+def main(argv=None) -> int:
+    return make_report(FIGURES, argv, "out/reproduction", "figures_summary.json", label="figure")
 
 if __name__ == "__main__":
     sys.exit(main())
