@@ -813,11 +813,23 @@ def _default_sigint():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-@pytest.mark.parametrize("delay", [0.0, 0.3, 1.0, 2.5])
+def _launcher(kind: str) -> list[str]:
+    if kind == "module":
+        return [sys.executable, "-m", "warpsheet"]
+    script = Path(sys.executable).parent / "warpsheet"  # the installed console script
+    if not script.exists():
+        pytest.skip("no installed `warpsheet` script beside this Python")
+    return [str(script)]
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.3, 0.6, 1.0, 2.5])
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path, sig, delay):
-    """Imports, input checks, Warp loading, kernels: a stop at any of these moments is exit 130, one line."""
-    proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "run", "--quiet", "--set", "mesh.n=2", "--set",
+@pytest.mark.parametrize("launcher", ["module", "script"])
+def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path, launcher, sig, delay):
+    """Imports, input checks, Warp loading, kernels: a stop at any of these moments is exit 130, one line.
+    (Before warpsheet held stops during extension-module loads, one that landed in SciPy's or
+    h5py's initialisation was swallowed there, and the run went on to the end: exit 0.)"""
+    proc = subprocess.Popen(_launcher(launcher) + ["run", "--quiet", "--set", "mesh.n=2", "--set",
                              "strain=1000", "--set", "integrator=rk4", "--set", "kb=inf", "--out", "out.h5"],
                             cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     t0 = time.monotonic()

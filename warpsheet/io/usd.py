@@ -29,8 +29,6 @@ from __future__ import annotations
 import importlib
 import math
 import shutil
-import signal
-import threading
 import tempfile
 import time
 from pathlib import Path
@@ -38,6 +36,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from warpsheet.core.interrupts import interrupts_held
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_scene
 
@@ -50,21 +49,9 @@ def _load_pxr() -> None:
 
     usd-core loads in seconds, so it is imported only for USD output. A stop that lands
     inside USD's C++ module loader is printed by USD as a traceback and leaves pxr half
-    loaded; held back, it is raised again right after the import, where warpsheet handles it.
-    (Python runs signal handlers in the main thread only, so the handlers are swapped there;
-    a signal mask would not do, since a process signal goes to any thread not masking it.)"""
-    if threading.current_thread() is not threading.main_thread():
+    loaded; held back, it is raised again right after the import, where warpsheet handles it."""
+    with interrupts_held():
         _import_pxr()
-        return
-    held: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        _import_pxr()
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    if held:
-        signal.raise_signal(held[0])
 
 
 def _import_pxr() -> None:

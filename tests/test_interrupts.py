@@ -1,0 +1,100 @@
+"""Ctrl-C and SIGTERM held back (warpsheet/core/interrupts.py): a stop that comes while code
+that would swallow it runs is acted on right after, never lost."""
+
+import signal
+from importlib.machinery import ExtensionFileLoader
+
+import pytest
+
+from warpsheet.core import interrupts
+from warpsheet.core.interrupts import hold_interrupts_in_extension_imports, interrupts_held
+
+
+def _swallowing_code(sig=signal.SIGINT):
+    """What a Cython module's ABC registration does with an exception: clears it."""
+    try:
+        signal.raise_signal(sig)
+        sum(range(100))  # the handler has run by the end of this Python code
+    except BaseException:
+        pass
+    return "done"
+
+
+@pytest.fixture(autouse=True)
+def python_handlers():
+    """SIGINT raises KeyboardInterrupt and SIGTERM too, as under the command line."""
+    def term(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler), signal.signal(signal.SIGTERM, term)
+    yield
+    signal.signal(signal.SIGINT, previous[0])
+    signal.signal(signal.SIGTERM, previous[1])
+    assert interrupts._depth == 0 and interrupts._held == []
+
+
+def test_unheld_the_swallowing_code_loses_the_stop():
+    assert _swallowing_code() == "done"  # the reason this module exists
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_held_stop_is_raised_when_the_body_ends(sig):
+    reached = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts_held():
+            reached.append(_swallowing_code(sig))
+            reached.append("after")
+    assert reached == ["done", "after"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers put back
+
+
+def test_nested_holds_raise_once_at_the_outermost_end():
+    order = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts_held():
+            with interrupts_held():
+                signal.raise_signal(signal.SIGINT)
+                signal.raise_signal(signal.SIGTERM)
+            order.append("inner ended, still held")
+    assert order == ["inner ended, still held"]
+
+
+def test_without_a_stop_the_body_runs_and_nothing_is_raised():
+    with interrupts_held():
+        value = sum(range(10))
+    assert value == 45
+
+
+def test_an_ignored_signal_stays_ignored():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with interrupts_held():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+def test_extension_module_initialisation_runs_held(monkeypatch):
+    """The loader's two initialisation steps are wrapped: a stop that the module's own init
+    would swallow comes out after it, once; a second call wraps nothing twice."""
+    calls = []
+
+    def swallowing_create(self, spec):
+        calls.append("create")
+        return _swallowing_code()
+
+    def swallowing_exec(self, module):
+        calls.append("exec")
+        _swallowing_code()
+
+    monkeypatch.setattr(ExtensionFileLoader, "create_module", swallowing_create)
+    monkeypatch.setattr(ExtensionFileLoader, "exec_module", swallowing_exec)
+    hold_interrupts_in_extension_imports()
+    wrapped = ExtensionFileLoader.exec_module
+    hold_interrupts_in_extension_imports()
+    assert ExtensionFileLoader.exec_module is wrapped
+    loader = ExtensionFileLoader("fake", "/nonexistent/fake.so")
+    with pytest.raises(KeyboardInterrupt):
+        loader.create_module(None)
+    with pytest.raises(KeyboardInterrupt):
+        loader.exec_module(None)
+    assert calls == ["create", "exec"]

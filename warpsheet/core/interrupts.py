@@ -1,0 +1,79 @@
+"""Ctrl-C and SIGTERM held back while code that would lose them runs.
+
+Python raises KeyboardInterrupt wherever the main thread happens to be. When that is
+the initialisation of a Cython extension module (NumPy's random, SciPy, h5py), it lands
+in the module's ABC registration, which clears the error: the stop is lost and the run
+goes on to the end. USD's C++ module loader prints such a stop as a traceback and leaves
+pxr half loaded. Held back, the signal is raised again as soon as that code is done, in
+warpsheet's own code, which turns it into exit 130.
+
+    hold_interrupts_in_extension_imports()   # the command line does this first
+    with interrupts_held():
+        import pxr.Usd
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from importlib.machinery import ExtensionFileLoader
+
+HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+_depth = 0  # nesting of interrupts_held() in the main thread
+_held: list[int] = []  # signals that came while held, in order
+
+
+def _hold(signum, frame):
+    _held.append(signum)
+
+
+@contextlib.contextmanager
+def interrupts_held():
+    """Run the body with SIGINT and SIGTERM recorded, not acted on; act on the first after it.
+
+    Only signals with a Python handler are held: one ignored or left at the system default
+    keeps that meaning. Nested uses hold until the outermost ends."""
+    global _depth
+    if threading.current_thread() is not threading.main_thread():
+        yield  # Python runs signal handlers in the main thread only: no stop can land here
+        return
+    outermost = _depth == 0
+    previous = {}
+    if outermost:
+        for signum in HELD_SIGNALS:
+            if callable(signal.getsignal(signum)):
+                previous[signum] = signal.signal(signum, _hold)
+    _depth += 1
+    try:
+        yield
+    finally:
+        _depth -= 1
+        if outermost:
+            first = _held[0] if _held else None
+            _held.clear()
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+            if first is not None:
+                signal.raise_signal(first)
+
+
+def hold_interrupts_in_extension_imports() -> None:
+    """Make every later import of an extension module run its initialisation with interrupts
+    held (for the whole process; calling it again changes nothing)."""
+    if getattr(ExtensionFileLoader.create_module, "holds_interrupts", False):
+        return
+    create_module, exec_module = ExtensionFileLoader.create_module, ExtensionFileLoader.exec_module
+
+    def create_module_held(self, spec):  # single-phase modules initialise here
+        with interrupts_held():
+            return create_module(self, spec)
+
+    def exec_module_held(self, module):  # multi-phase ones (Cython 3) here
+        with interrupts_held():
+            exec_module(self, module)
+
+    create_module_held.holds_interrupts = exec_module_held.holds_interrupts = True
+    ExtensionFileLoader.create_module = create_module_held
+    ExtensionFileLoader.exec_module = exec_module_held
