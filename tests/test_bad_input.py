@@ -499,8 +499,6 @@ def test_mesh_files_that_do_not_hold_a_sheet(tmp_path, monkeypatch, capsys, no_e
 
 
 def test_a_mesh_file_over_the_node_limit_is_refused_before_it_is_parsed(tmp_path, monkeypatch, capsys):
-    import time
-
     import trimesh
 
     monkeypatch.chdir(tmp_path)
@@ -510,10 +508,8 @@ def test_a_mesh_file_over_the_node_limit_is_refused_before_it_is_parsed(tmp_path
     def never(*args, **kwargs):
         raise AssertionError("trimesh parsed a file the vertex count refuses")
 
-    monkeypatch.setattr(trimesh, "load", never)
-    t0 = time.perf_counter()
+    monkeypatch.setattr(trimesh, "load", never)  # the refusal comes from the header count, not a parse
     refused(tmp_path, capsys, ["--quiet", "scene.toml", "--out", "out.h5"], "400000 vertices, more than the 320801")
-    assert time.perf_counter() - t0 < 5.0
 
 
 # -- damaged but openable run files ---------------------------------------------------

@@ -424,3 +424,42 @@ def test_mode_odd_under_two_mirrors_keeps_their_product():
     a, b, d = half.states[1:].T
     assert np.all(np.abs(a) > 0) and np.allclose(d, 0.0)
     assert np.allclose(a**2, (half.params[1:] - P0 - half.params[1:] ** 2) / 2, atol=1e-8)
+
+
+def test_three_point_tangent_is_second_order():
+    """The secant's direction error is O(h), the parabola's at least O(h^2) (on a circle,
+    whose curvature is constant, O(h^3))."""
+    from warpsheet.analysis.continuation import three_point_tangent
+
+    def errors(h):
+        pts = [np.array([np.cos(a), np.sin(a)]) for a in (0.0, h, 2.3 * h)]  # unequal steps
+        exact = np.array([-np.sin(2.3 * h), np.cos(2.3 * h)])
+        secant = (pts[2] - pts[1]) / np.linalg.norm(pts[2] - pts[1])
+        curved = three_point_tangent(*pts, np.linalg.norm)
+        angle = lambda t: float(np.arccos(np.clip(t @ exact, -1, 1)))  # noqa: E731
+        return angle(secant), angle(curved)
+
+    (s1, c1), (s2, c2) = errors(0.02), errors(0.01)
+    assert s1 / s2 == pytest.approx(2.0, rel=0.02)  # first order
+    assert c1 / c2 > 3.8  # second order or better
+    assert c1 < 0.01 * s1
+
+
+def test_a_coarse_step_gets_round_both_folds_with_the_three_point_tangent(monkeypatch):
+    """ds = 0.2 on the S-curve: the secant alone fails to correct near a fold and the step
+    shrinks below ds_min (the trace stops); with the three-point tangent as fallback the
+    same trace passes both folds and locates them."""
+    import warpsheet.analysis.continuation as continuation
+
+    problem = MixedSCurve()
+    y1 = np.roots([1, 0, -A, 1.0])
+    y1 = float(y1[np.abs(y1.imag) < 1e-12].real[0])
+    logs = []
+    branch = trace(problem, "p", -1.0, 1.0, problem.state(y1), ds=0.2, ds_max=0.4, progress=False, log=logs.append)
+    assert sorted(f.param for f in branch.folds) == pytest.approx([-FOLD, FOLD], abs=3e-6)
+    assert branch.stop_reason == "reached_end"
+    assert any("three-point tangent did" in line for line in logs)
+
+    monkeypatch.setattr(continuation, "three_point_tangent", lambda first, prev, last, norm: (last - prev) / norm(last - prev))
+    secant_only = trace(problem, "p", -1.0, 1.0, problem.state(y1), ds=0.2, ds_max=0.4, progress=False)
+    assert secant_only.stop_reason == "step_too_small" and not secant_only.folds

@@ -141,3 +141,13 @@ def test_steady_command_refuses_a_missing_initial_file(tmp_path, cpu, capsys):
     assert main(["steady", str(scene_file), "--out", str(tmp_path / "o.h5")]) == 2
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warpsheet:")]
     assert len(err) == 1 and "scene.initial" in err[0] and "no such file" in err[0]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_guess_that_is_not_finite_is_refused_by_name(cpu, bad):
+    """A blown-up run's last state as the guess: a clear refusal, not a LAPACK error from inside Newton."""
+    scene = ws.Scene(**STIFF)
+    guess = ws.disc(4).vertices.astype(np.float64).copy()
+    guess[3, 1] = bad
+    with pytest.raises(ws.SceneError, match="guess has positions that are not finite"):
+        solve_steady(scene, guess=guess)

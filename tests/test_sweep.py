@@ -154,3 +154,34 @@ def test_interrupted_run_continues_from_its_checkpoint(tmp_path):
         assert f.attrs["status"] == "finished" and f.attrs["resumed"] == 1  # continued, not started again
         np.testing.assert_allclose(f["trajectory/strain"][:], np.arange(11) * 0.05, atol=1e-9)
     assert row["status"] == "finished" and row["strain"] == pytest.approx(0.5)
+
+
+def test_a_sweep_with_a_run_beyond_the_cost_limits_is_refused_before_any_runs(tmp_path, capsys):
+    """Up front, naming the point and how many are over; nothing is created under --out/runs."""
+    toml = tmp_path / "sweep.toml"
+    toml.write_text(SWEEP.replace('"mesh.n" = [3, 4]', 'dt_max = [1e-3, 1e-12, 1e-13]').replace("kb = inf", "kb = inf\nintegrator = \"rk4\""))
+    out = tmp_path / "out"
+    code, err = sweep(toml, out, capsys)
+    assert code == 2, err
+    last = err.strip().splitlines()[-1]
+    assert "sweep run 'ca=0.15_dt_max=1e-12' (4 of the 6 runs are)" in last, last
+    assert "steps is more than 1e+08" in last and "--allow-costly" in last
+    assert not (out / "runs").exists()
+
+
+def test_the_sweep_states_its_total_cost_up_front(tmp_path, capsys):
+    from warpsheet.core import budget
+    from warpsheet.core.scene import MeshSpec, Scene
+
+    toml = tmp_path / "sweep.toml"
+    toml.write_text(SWEEP)
+    code, err = sweep(toml, tmp_path / "out", capsys)
+    assert code == 0, err
+    expected = 0.0
+    for ca in (0.15, 0.3):
+        for n in (3, 4):
+            scene = Scene(ca=ca, kb=float("inf"), strain=0.3, output_every=0.1, steady_tol=0.0, mesh=MeshSpec(n=n))
+            expected += budget.estimate(scene, scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min()).pair_evaluations
+    assert "the 4 runs to do need about" in err and f"{expected:.3g} Stokeslet pair evaluations in all" in err
+    code, err = sweep(toml, tmp_path / "out", capsys)  # all finished: nothing to do, no estimate
+    assert code == 0 and "runs to do" not in err

@@ -110,11 +110,9 @@ def test_warmup_refuses_bad_flags(argv, capsys):
 
 
 def test_warmup_refuses_bad_flags_before_warp_loads(tmp_path):
-    start = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", "import sys; from warpsheet.cli import main; rc = main(['warmup', "
                            "'--set', 'ca=1']); print('warp' in sys.modules); sys.exit(rc)"],
                           capture_output=True, text=True, cwd=tmp_path, env={**os.environ, "PYTHONPATH": os.getcwd()})
     assert done.returncode == 2
     assert "--set: give scene files" in done.stderr
-    assert done.stdout.strip() == "False"  # refused without loading Warp
-    assert time.perf_counter() - start < 30  # generous: the machine is shared
+    assert done.stdout.strip() == "False"  # refused without loading Warp (a speed claim: benchmarks/first_hour.py)

@@ -9,7 +9,10 @@ branch of an S-shaped curve is traced like any other.
 Each step:
 - predictor: along the secant of the last two points, in the weighted norm
   ||(dz, dp)||^2 = |dz|^2 / n + (dp / p_scale)^2 (RMS state change against the
-  parameter change relative to the requested range);
+  parameter change relative to the requested range); where the branch bends
+  enough that the secant's prediction fails to correct, the tangent of the
+  parabola through the last three points (`three_point_tangent`, error O(h^2)
+  instead of O(h)) is tried at the same step before the step is halved;
 - corrector: `scipy.optimize.newton_krylov` on the bordered system
   [F(z, p); <t, (z, p) - (z_k, p_k)> - ds] = 0, which stays regular at folds;
 - step control: the step grows after easy corrections, shrinks after hard or
@@ -169,6 +172,7 @@ class Tracer:
         self.max_turn = max_turn  # largest angle (rad) between successive secants
         self.keep_symmetry = keep_symmetry
         self.rejected = {"corrector": 0, "turn": 0}  # rejected steps, by reason
+        self.three_point_steps = 0  # steps saved by the three-point tangent after the secant failed
         self.ops = dict(getattr(problem, "symmetry_operators", None) or {})
         self.kept: list[str] = []  # symmetries of the current chart
         self.basis = None  # orthonormal basis of their fixed-point subspace in z (None: all of z)
@@ -418,6 +422,15 @@ class Tracer:
                 secant = np.append(last.z - prev.z, last.p - prev.p)
                 tangent = secant / self.norm(secant)
                 new = self._accept(last, tangent, ds)
+                if new is None and len(points) >= 3:
+                    first = points[-3]
+                    curved = three_point_tangent(np.append(first.z, first.p), np.append(prev.z, prev.p),
+                                                 np.append(last.z, last.p), self.norm)
+                    new = self._accept(last, curved, ds)
+                    if new is not None:
+                        self.three_point_steps += 1
+                        log(f"continuation: the secant's prediction did not correct at {self.name} = {last.p:.6g}; "
+                            f"the three-point tangent did (ds {ds:.3g})")
                 if new is None and ds * 0.5 < ds_min and jumped_at is not len(points):
                     # A near-singular stretch (two eigenvalues near zero) can defeat short steps:
                     # try once to step over it with a step of the starting size.
@@ -464,6 +477,7 @@ class Tracer:
         return points, stop_reason, detail
 
     def _accept(self, last: _Point, tangent: np.ndarray, ds: float) -> _Point | None:
+        """The corrected point ds along `tangent` from `last`, or None (corrector failed or turned)."""
         new = self.correct(last, tangent, ds)
         if new is None:
             self.rejected["corrector"] += 1
@@ -759,6 +773,17 @@ class Tracer:
                 into_first = self._unit(pts[-3], pts[-4]) if len(pts) >= 4 else self._unit(pts[-2], pts[-3])
                 return np.array(s[-3:]), pts[-3:], into_first
         return None
+
+
+def three_point_tangent(first: np.ndarray, prev: np.ndarray, last: np.ndarray, norm) -> np.ndarray:
+    """Unit tangent at `last` of the parabola through three successive branch points, with the
+    chord lengths in `norm` as arclength steps: d1 + h1 (d1 - d0) / (h0 + h1) for the chord
+    slopes d0 = (prev - first) / h0, d1 = (last - prev) / h1 (a second-order one-sided
+    derivative; the secant d1 alone is first order)."""
+    h0, h1 = norm(prev - first), norm(last - prev)
+    d0, d1 = (prev - first) / h0, (last - prev) / h1
+    t = d1 + h1 / (h0 + h1) * (d1 - d0)
+    return t / norm(t)
 
 
 def _parabola_vertex(s: np.ndarray, p: np.ndarray) -> tuple[float, float]:

@@ -472,6 +472,10 @@ def solve_steady(scene: Scene, guess: np.ndarray | None = None, tol: float | Non
     RK4 strain reaches `scene.strain`; `warmup` runs RK4 before the first try.
     The result says how much RK4 strain was spent."""
     log = log or (lambda msg: None)
+    if guess is not None and not np.isfinite(np.asarray(guess, dtype=np.float64)).all():
+        # Else ARPACK or LAPACK fails deep inside Newton-Krylov ("Eigenvalues did not converge").
+        raise SceneError("steady: the guess has positions that are not finite (NaN or inf: a run that blew up?); "
+                         "nothing to solve from")
     problem = problem or SteadyProblem(scene, cpu_threads=cpu_threads, guess=guess)
     x = problem.sim.positions() if guess is None else np.asarray(guess, dtype=np.float64)
     sim = problem.sim

@@ -41,8 +41,8 @@ class Estimate:
     memory_bytes: float
 
     def describe(self) -> str:
-        return (f"{_count(self.steps)} steps, {self.pair_evaluations:.3g} Stokeslet pair evaluations, "
-                f"{_count(self.frames)} frames ({_bytes(self.file_bytes)} run file), {_bytes(self.memory_bytes)} memory")
+        return (f"{count_text(self.steps)} steps, {self.pair_evaluations:.3g} Stokeslet pair evaluations, "
+                f"{count_text(self.frames)} frames ({_bytes(self.file_bytes)} run file), {_bytes(self.memory_bytes)} memory")
 
 
 def steps(scene: Scene, l_min: float) -> float:
@@ -84,7 +84,7 @@ def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
     if not math.isfinite(est.steps):
         why = f"the step size underflows (dt = {scene.step_size(l_min):.3g} strain for strain {scene.strain:g})"
     elif not allow_costly and est.steps > MAX_STEPS:
-        why = f"{_count(est.steps)} steps is more than {MAX_STEPS:.0e}"
+        why = f"{count_text(est.steps)} steps is more than {MAX_STEPS:.0e}"
     elif not allow_costly and est.pair_evaluations > MAX_PAIR_EVALUATIONS:
         why = f"{est.pair_evaluations:.3g} Stokeslet pair evaluations is more than {MAX_PAIR_EVALUATIONS:.0e}"
     elif free_memory is not None and est.memory_bytes > 0.8 * free_memory:
@@ -100,7 +100,8 @@ def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
                      f"(docs/faults.md, 'Cost refused up front'){allow}")
 
 
-def _count(value: float) -> str:
+def count_text(value: float) -> str:
+    """A step or frame count as the refusals print it."""
     return "infinitely many" if not math.isfinite(value) else (f"{value:.3g}" if value >= 1e6 else f"{int(value)}")
 
 

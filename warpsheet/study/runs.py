@@ -109,8 +109,9 @@ def failed_row(scene: Scene | None, error: BaseException | str, path, wall_time:
     return row
 
 
-def run_scene(scene: Scene, path, threads: int = 1) -> dict:
+def run_scene(scene: Scene, path, threads: int = 1, allow_costly: bool = False) -> dict:
     """Run one scene into `path` unless that file is already finished; returns its row.
+    `allow_costly` lifts core/budget.py's step and pair limits.
 
     An unfinished file (a run killed mid-way) continues from its last checkpoint, or
     starts again where it cannot; a finished file is never touched."""
@@ -127,14 +128,14 @@ def run_scene(scene: Scene, path, threads: int = 1) -> dict:
         except OSError:
             pass  # not readable HDF5 (a run killed while creating it): run it again below
         try:
-            Simulation(scene, cpu_threads=threads).run(out=path, progress=False, resume=True)
+            Simulation(scene, cpu_threads=threads, allow_costly=allow_costly).run(out=path, progress=False, resume=True)
             return summarize_run(path)
         except BlowUp:
             return summarize_run(path)
         except Exception:  # no usable checkpoint (or another scene): run it again from the start
             pass
     try:
-        Simulation(scene, cpu_threads=threads).run(out=path, progress=False, overwrite=True)
+        Simulation(scene, cpu_threads=threads, allow_costly=allow_costly).run(out=path, progress=False, overwrite=True)
     except BlowUp:
         pass  # the run file records the blow-up and the last good state
     except Exception as exc:

@@ -41,6 +41,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from warpsheet.core import budget
 from warpsheet.core.scene import Scene, SceneError, apply_overrides, read_text, resolve_initial, resolve_paths  # noqa: F401 (resolve_initial: re-exported)
 from warpsheet.study.ramp import RampSpec, check_name, load_manifest, run_ramp
 from warpsheet.study.runs import (  # noqa: F401
@@ -200,6 +201,38 @@ def plan(spec: SweepSpec, out: Path) -> list[dict]:
     return jobs
 
 
+def check_costs(jobs: list[dict], allow_costly: bool = False) -> str:
+    """The runs' cost estimates (core/budget.py) before any worker starts: a SceneError naming
+    the first run beyond the limits, and how many are, unless `allow_costly`; else one line with
+    the total. Disc meshes only (a mesh file is checked by each run once it is loaded); a ramp's
+    steps are checked as each starts."""
+    total_steps = total_pairs = 0.0
+    refused, counted = [], 0
+    for job in jobs:
+        if job["kind"] != "run":
+            continue
+        scene = _scene_from_toml(job["scene_toml"])
+        nodes, l_min = scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min()
+        if nodes is None:
+            continue
+        try:
+            est = budget.check(scene, nodes, l_min, allow_costly)
+        except SceneError as exc:
+            refused.append((job["label"], str(exc).removeprefix("scene: ")))
+            continue
+        counted += 1
+        total_steps += est.steps
+        total_pairs += est.pair_evaluations
+    if refused:
+        label, why = refused[0]
+        more = f" ({len(refused)} of the {counted + len(refused)} runs are)" if len(refused) > 1 else ""
+        raise SceneError(f"sweep run {label!r}{more}: {why}")
+    if not counted:
+        return ""
+    return (f"sweep: the {counted} runs to do need about {budget.count_text(total_steps)} steps and "
+            f"{total_pairs:.3g} Stokeslet pair evaluations in all (estimate, core/budget.py)")
+
+
 def _existing(directory: Path, run_id: str, suffix: str) -> str | None:
     """The output of this exact scene from an earlier invocation, whatever its label was then
     (a grid axis added to the sweep file renames the files, not the runs)."""
@@ -222,7 +255,7 @@ def run_job(job: dict) -> dict:
         return {"runs": [{**failed_row(None, exc, job["path"], 0.0), **common, "kind": job["kind"], "run_id": job["job_id"]}],
                 "brackets": []}
     if job["kind"] == "run":
-        row = run_scene(scene, job["path"], threads=threads)
+        row = run_scene(scene, job["path"], threads=threads, allow_costly=bool(job.get("allow_costly")))
         return {"runs": [{**row, **common, "kind": "run", "ramp": "", "step": -1, "run_id": job["job_id"]}], "brackets": []}
 
     try:
@@ -300,8 +333,10 @@ def default_workers() -> int:
 
 def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None = None, processes: bool = True,
               overrides: list[str] | None = None, device: str | None = None, progress: bool = True,
-              log=None, dashboard: str | None = None) -> SweepSummary:
-    """Plan the sweep, skip finished runs, run the rest as Dask tasks, keep the table current."""
+              log=None, dashboard: str | None = None, allow_costly: bool = False) -> SweepSummary:
+    """Plan the sweep, skip finished runs, run the rest as Dask tasks, keep the table current.
+    Runs whose cost estimate is beyond core/budget.py's limits are refused before any starts,
+    unless `allow_costly`."""
     log = log or (lambda msg: print(msg, file=sys.stderr))
     spec = load_sweep(sweep_path, overrides, device)
     out = Path(out).resolve()
@@ -319,6 +354,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     threads = int(spec.options.get("threads_per_run", 1))
     for job in jobs:
         job["threads"] = threads
+        job["allow_costly"] = allow_costly
     table = ResultsTable(out / TABLE_NAME)
     attrs = {"sweep_file": str(Path(sweep_path).resolve()), "sweep": read_text(Path(sweep_path), "sweep file")}
     todo = []
@@ -330,7 +366,15 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
             table.upsert(done)
     table.save(attrs)
     skipped = len(jobs) - len(todo)
+    try:
+        cost = check_costs(todo, allow_costly)
+    except SceneError:
+        if client is not None:
+            client.close()
+        raise
     log(f"sweep: {len(jobs)} tasks planned, {skipped} already finished (skipped), {len(todo)} to run; table {out / TABLE_NAME}")
+    if cost:
+        log(cost)
     t0 = time.perf_counter()
     failed = 0
     if todo:
