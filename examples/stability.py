@@ -4,14 +4,21 @@ unstable-mode maps over (Ca, KB) and mode-seeded runs (the figures of docs/stabi
     python examples/stability.py                      # everything (about 30 min on 2 CPU cores)
     python examples/stability.py spectra seeded       # some parts only
     python examples/stability.py --device cuda:0      # the same on a GPU
+    python examples/stability.py spectra seeded convergence --mesh 20 --work runs/stability-n20 --out docs/stability/n20
+    python examples/stability.py compact stretched --map-mesh 12 --map-grid 6x6 --no-map-runs --work runs/stability-n12 \
+        --out docs/stability/n12
 
 Parts: spectra (Ca = 0.2, KB = 3e-3 and 1e-3), study (eps and tau), seeded (two
 unstable modes followed into their nonlinear states), maps (number of unstable
 modes over a 3x3 (Ca, KB) grid, compact neo-Hookean and stretched c = 1e-5
 states, with the final shapes of nonlinear runs as markers). Steady states,
 analyses and runs are cached under --work, so a second call only redraws.
-Meshes are coarse (n = 8 for spectra, study and seeded runs, n = 6 for the
-maps) so that it all runs on a CPU.
+By default the meshes are coarse (n = 8 for spectra, study and seeded runs, n = 6
+for the maps) so that it all runs on a CPU in half an hour; --mesh and --map-mesh
+choose others. On meshes other than n = 8 the spectra run RK4 at 2e-3 strain (FINE_STEP:
+the growth rates do not depend on the step, docs/stability.md), the seeded runs use
+the adaptive bs32, and tau is the command's default. Part "convergence" gives the leading
+growth rates at Ca = 0.2 on n = 8, 12, 16 and 20 with one step rule.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -43,6 +51,16 @@ MAP_C = {"compact": 0.0, "stretched": 1e-5}
 # moved the default to 0.0125; the growth rates agree to 1e-6, the application counts do not.
 DOC_TAU = 0.05
 RUN_STRAIN, RUN_PERTURB = 20.0, 2e-2  # nonlinear runs of the maps: random out-of-plane noise, then this strain
+# Finer meshes: RK4 at 2e-3 strain, 4x inside its measured elastic limit 0.81 Ca l_min at Ca = 0.2, n = 20
+# (docs/accuracy.md); the bending limit still applies through the step rule.
+FINE_STEP = {"dt_max": 2e-3, "dt_factor": 0.4}
+FINE_TAU = 0.0125
+CONVERGENCE_MESHES = (8, 12, 16, 20)
+MAP_GRIDS = {
+    "3x3": (MAP_CA, MAP_KB),
+    "6x6": ({"compact": (0.1, 0.15, 0.2, 0.25, 0.3, 0.35), "stretched": (0.4, 0.45, 0.5, 0.55, 0.6, 0.7)},
+            {"compact": (3e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2), "stretched": (1e-4, 3e-4, 1e-3, 2e-3, 3e-3, 1e-2)}),
+}
 MARKERS = {"flat": "o", "taco": "v", "S": "s", "M": "^", "heart": "P", "double S": "D", "roll": "*", "other": "X",
            "unbounded": ">"}
 
@@ -65,11 +83,13 @@ class Cache:
 
     def steady(self, ca: float, c: float, n: int, branch: str = "compact") -> Path:
         """Run file whose last frame is the flat steady state (a stiff sheet run to steady)."""
-        path = self.root / f"steady-{branch}-ca{ca:g}-c{c:g}-n{n}.h5"
+        path = self.root / f"steady-{branch}-ca{ca:g}-c{c:g}-n{n}.h5"  # branch "compact": from rest
         if not path.exists():
             initial = "rest" if branch == "compact" else str(self.stretched_seed(c, n))
+            # n = 6 and 8: fixed RK4 as in the docs; finer meshes: bs32 (fixed 5e-4 steps would take hours)
+            stepping = {} if n in (SPECTRA_MESH, MAP_MESH) else {"integrator": "bs32", "rtol": 1e-6, "atol": 1e-9}
             scene = ws.Scene(ca=ca, c=c, kb=INF, perturb=0.0, strain=60.0, steady_tol=1e-5, max_half_length=30.0,
-                             initial=initial, mesh=ws.MeshSpec(n=n), device=self.device)
+                             initial=initial, mesh=ws.MeshSpec(n=n), device=self.device, **stepping)
             print(f"  steady state: {path.name}", flush=True)
             result = self._timed(path.name, lambda: ws.Simulation(scene).run(out=path, progress=False))
             if result.stop_reason != "steady":
@@ -130,23 +150,33 @@ def flexible(ca, kb, c, n, **fields) -> ws.Scene:
 # -- parts ---------------------------------------------------------------------------------
 
 
-def spectra(cache: Cache, out: Path) -> dict:
+def spectrum(cache: Cache, kb: float, n: int, k: int = 10) -> tuple[st.StabilityResult, str]:
+    """Ca = 0.2 spectrum on mesh n (the n = 8 ones of the docs with their original step and tau)."""
+    steady = cache.steady(0.2, 0.0, n)
+    if n == SPECTRA_MESH:
+        tag = f"ca0.2-kb{kb:g}-n{n}"
+        return cache.stability(tag, flexible(0.2, kb, 0.0, n), steady, k=k, tau=DOC_TAU), tag
+    tag = f"ca0.2-kb{kb:g}-n{n}-fine"
+    return cache.stability(tag, flexible(0.2, kb, 0.0, n, **FINE_STEP), steady, k=k, tau=FINE_TAU), tag
+
+
+def spectra(cache: Cache, out: Path, n: int = SPECTRA_MESH) -> dict:
     """Spectra at Ca = 0.2 for KB = 3e-3 and 1e-3, with top views of the modes."""
-    steady = cache.steady(0.2, 0.0, SPECTRA_MESH)
     results = {}
     fig, ax = plt.subplots(figsize=(6, 4))
     for kb, marker in ((3e-3, "o"), (1e-3, "s")):
-        r = cache.stability(f"ca0.2-kb{kb:g}-n{SPECTRA_MESH}", flexible(0.2, kb, 0.0, SPECTRA_MESH), steady, k=10,
-                            tau=DOC_TAU)
+        r, tag = spectrum(cache, kb, n)
         results[kb] = r
         r.plot(out / f"modes-ca0.2-kb{kb:g}.png")
         ax.scatter(r.growth.real, r.growth.imag, marker=marker, facecolors="none", edgecolors="C0" if kb == 3e-3 else "C3",
                    s=50, label=f"KB = {kb:g}: {r.n_unstable} unstable")
-        print(f"\nCa = 0.2, KB = {kb:g}, n = {SPECTRA_MESH}:\n{r.table()}\n{r.summary()}")
+        (out / f"spectrum-ca0.2-kb{kb:g}.md").write_text(f"Ca = 0.2, KB = {kb:g}, n = {n} ({tag}):\n\n"
+                                                         f"{r.table()}\n\n{r.summary()}\n")
+        print(f"\nCa = 0.2, KB = {kb:g}, n = {n}:\n{r.table()}\n{r.summary()}")
     ax.axvline(0, color="k", lw=0.8)
     ax.set_xlabel(r"Re $\lambda_L$ (per unit strain)")
     ax.set_ylabel(r"Im $\lambda_L$")
-    ax.set_title(f"10 leading eigenvalues, Ca = 0.2, neo-Hookean, n = {SPECTRA_MESH} ({r.state.positions.shape[0]} nodes)",
+    ax.set_title(f"10 leading eigenvalues, Ca = 0.2, neo-Hookean, n = {n} ({r.state.positions.shape[0]} nodes)",
                  fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -177,10 +207,13 @@ def study(cache: Cache, out: Path) -> None:
     print("\n" + table)
 
 
-def seeded(cache: Cache, out: Path, results: dict) -> None:
+def seeded(cache: Cache, out: Path, results: dict, n: int = SPECTRA_MESH) -> None:
     """Follow two unstable modes of Ca = 0.2, KB = 1e-3 from amplitude 1e-2 into their nonlinear states."""
     r = results[1e-3]
-    stab_file = cache.root / f"stability-ca0.2-kb0.001-n{SPECTRA_MESH}.h5"
+    _, tag = spectrum(cache, 1e-3, n)
+    stab_file = cache.root / f"stability-{tag}.h5"
+    # n = 8: fixed RK4 as in the docs; finer meshes: the adaptive integrator of the n = 20 study
+    stepping = {} if n == SPECTRA_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
     # The leading mode, and the leading real (non-oscillating) one with a different name.
     first = 0
     unstable = [i for i in range(1, len(r.names)) if r.growth[i].real > st.UNSTABLE_MIN and r.names[i] != r.names[0]]
@@ -188,9 +221,9 @@ def seeded(cache: Cache, out: Path, results: dict) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.4), gridspec_kw={"width_ratios": [1.4, 1, 1]})
     for j, (i, colour) in enumerate(((first, "C3"), (second, "C0"))):
         amplitude = 1e-2
-        scene = flexible(0.2, 1e-3, 0.0, SPECTRA_MESH, initial=f"mode:{stab_file}#{i}", perturb=amplitude,
-                         strain=12.0, steady_tol=0.0, output_every=0.1)
-        run = cache.run(f"seeded-mode{i}-amp{amplitude:g}", scene)
+        scene = flexible(0.2, 1e-3, 0.0, n, initial=f"mode:{stab_file}#{i}", perturb=amplitude,
+                         strain=12.0, steady_tol=0.0, output_every=0.1, **stepping)
+        run = cache.run(f"seeded-mode{i}-amp{amplitude:g}" + ("" if n == SPECTRA_MESH else f"-n{n}"), scene)
         with h5py.File(run) as f:
             strain, traj = f["trajectory/strain"][:], f["trajectory/positions"][:]
         w = (traj - r.state.positions) @ r.state.normal
@@ -219,41 +252,128 @@ def seeded(cache: Cache, out: Path, results: dict) -> None:
     axes[0].set_ylabel("out-of-plane amplitude (a)")
     axes[0].set_ylim(3e-3, 3)
     axes[0].legend(fontsize=6)
-    axes[0].set_title(f"Ca = 0.2, KB = 1e-3, n = {SPECTRA_MESH}: mode-seeded runs", fontsize=9)
+    axes[0].set_title(f"Ca = 0.2, KB = 1e-3, n = {n}: mode-seeded runs", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "seeded-ca0.2-kb0.001.png", dpi=130)
     plt.close(fig)
 
 
-def maps(cache: Cache, out: Path, branch: str) -> None:
-    """Unstable modes over (Ca, KB) for one branch, and the final shapes of nonlinear runs."""
+def convergence(cache: Cache, out: Path) -> None:
+    """Leading growth rates at Ca = 0.2 (KB = 3e-3 and 1e-3) on n = 8 to 20, one step rule (FINE_STEP)."""
+    rows, leading, names = [], {}, {}
+    for kb in (3e-3, 1e-3):
+        for n in CONVERGENCE_MESHES:
+            steady = cache.steady(0.2, 0.0, n)
+            tag = f"ca0.2-kb{kb:g}-n{n}-fine"
+            r = cache.stability(tag, flexible(0.2, kb, 0.0, n, **FINE_STEP), steady, k=10, tau=FINE_TAU)
+            # the neutral rotation left out, and a conjugate pair counted once
+            growth = [g for g in r.growth if abs(g) >= st.NEUTRAL_MAX and g.imag >= -1e-9]
+            leading[(kb, n)] = growth
+            lead_index = [i for i, g in enumerate(r.growth) if abs(g) >= st.NEUTRAL_MAX and g.imag >= -1e-9]
+            for j, i in enumerate(lead_index[:3]):
+                names[(kb, j)] = r.names[i]
+            lead = ", ".join(f"{g.real:+.4f}" + (f"{g.imag:+.3f}i" if abs(g.imag) > 1e-6 else "") for g in growth[:4])
+            rows.append(f"| {kb:g} | {n} | {r.state.positions.shape[0]} | {r.n_unstable}{'+' if r.all_unstable else ''} "
+                        f"| {lead} | {', '.join(r.names[i] for i in range(min(3, len(r.names))))} | {r.applications} "
+                        f"| {r.wall_time:.0f} |")
+    table = "\n".join(["| KB | n | nodes | unstable | leading non-neutral lambda_L (per strain) | first modes "
+                       "| applications | time (s) |", "|---|---|---|---|---|---|---|---|", *rows])
+    # Richardson in h = l_min = 1/n, the fit of the critical-Ca table (examples/reproduction/mesh_trend.py)
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "reproduction"))
+    from mesh_trend import richardson
+
+    h = np.array([1.0 / n for n in CONVERGENCE_MESHES])
+    fits = ["| KB | eigenvalue (non-neutral) | n = 20 | l_min -> 0 | order p | n = 20 minus the limit |", "|---|---|---|---|---|---|"]
+    for kb in (3e-3, 1e-3):
+        for j in range(3):
+            values = np.array([leading[(kb, n)][j].real for n in CONVERGENCE_MESHES])
+            fit = richardson(h, values)
+            steps = ", ".join(f"{d:+.4f}" for d in np.diff(values))
+            if 0.3 < fit["p"] < 6 and fit["ca0_err"] < 0.25 * abs(values[-1] - values[0]) + 1e-4:
+                fits.append(f"| {kb:g} | {j + 1} | {values[-1]:+.4f} | {fit['ca0']:+.4f} +- {fit['ca0_err']:.4f} "
+                            f"| {fit['p']:.2f} +- {fit['p_err']:.2f} | {values[-1] - fit['ca0']:+.4f} |")
+            else:  # the changes do not shrink geometrically yet: no limit is claimed
+                fits.append(f"| {kb:g} | {j + 1} | {values[-1]:+.4f} | not in the asymptotic range (changes {steps}) "
+                            f"| | |")
+    table += "\n\nFit Re lambda_L(h) = lambda_0 + A h^p over n = 8 to 20; the uncertainty is the larger of the fit's standard " \
+             "error and the change when n = 8 is dropped.\n\n" + "\n".join(fits)
+    (out / "convergence.md").write_text(table + "\n")
+    print("\n" + table)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, kb in zip(axes, (3e-3, 1e-3)):
+        h = np.array([1.0 / n for n in CONVERGENCE_MESHES])
+        for j in range(3):
+            values = [leading[(kb, n)][j].real if len(leading[(kb, n)]) > j else np.nan for n in CONVERGENCE_MESHES]
+            pair = " (complex pair)" if abs(leading[(kb, CONVERGENCE_MESHES[-1])][j].imag) > 1e-6 else ""
+            ax.plot(h, values, "o-", label=f"eigenvalue {j + 1}{pair}: {names[(kb, j)]}")
+        ax.axhline(0, color="k", lw=0.8)
+        ax.set_xlabel("1 / n (mesh spacing, in disc radii)")
+        ax.set_ylabel(r"Re $\lambda_L$ (per unit strain)")
+        ax.set_title(f"Ca = 0.2, KB = {kb:g}: n = " + ", ".join(map(str, CONVERGENCE_MESHES)), fontsize=9)
+        ax.set_xlim(0, None)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "convergence-ca0.2.png", dpi=130)
+    plt.close(fig)
+
+
+def steady_check(cache: Cache, out: Path, n: int) -> None:
+    """The Ca = 0.2, KB = 1e-3 spectrum about a steady state converged 100x tighter
+    (steady_tol 1e-7, rtol 1e-8) than the one the spectra use: how much the residual
+    drift of the state moves the growth rates."""
+    base, _ = spectrum(cache, 1e-3, n)
+    path = cache.root / f"steady-tight-ca0.2-c0-n{n}.h5"
+    if not path.exists():
+        scene = ws.Scene(ca=0.2, c=0.0, kb=INF, perturb=0.0, strain=80.0, steady_tol=1e-7, max_half_length=30.0,
+                         mesh=ws.MeshSpec(n=n), device=cache.device, integrator="bs32", rtol=1e-8, atol=1e-11)
+        cache._timed(path.name, lambda: ws.Simulation(scene).run(out=path, progress=False))
+    fields = FINE_STEP if n != SPECTRA_MESH else {}
+    tight = cache.stability(f"ca0.2-kb0.001-n{n}-tight", flexible(0.2, 1e-3, 0.0, n, **fields), path, k=10,
+                            tau=FINE_TAU if n != SPECTRA_MESH else DOC_TAU)
+    rows = ["| # | lambda_L (steady_tol 1e-5) | lambda_L (steady_tol 1e-7) | difference |", "|---|---|---|---|"]
+    for i, (a, b) in enumerate(zip(base.growth, tight.growth)):
+        rows.append(f"| {i} | {a.real:+.6f}{a.imag:+.4f}i | {b.real:+.6f}{b.imag:+.4f}i | {abs(a - b):.1e} |")
+    text = (f"Ca = 0.2, KB = 1e-3, n = {n}: steady-state residual {base.steady_residual:.2g} against "
+            f"{tight.steady_residual:.2g} a/strain\n\n" + "\n".join(rows))
+    (out / "steady-check.md").write_text(text + "\n")
+    print(text)
+
+
+def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3x3", runs: bool = True) -> None:
+    """Unstable modes over (Ca, KB) for one branch, and (runs) the final shapes of nonlinear runs."""
     c = MAP_C[branch]
-    cas = MAP_CA[branch]
-    kbs = MAP_KB[branch]
+    cas = MAP_GRIDS[grid][0][branch]
+    kbs = MAP_GRIDS[grid][1][branch]
     k = 8
     counts = np.full((len(cas), len(kbs)), np.nan)
     shapes = {}
     lines = [f"| Ca | l_s | " + " | ".join(f"KB = {kb:g}" for kb in kbs) + " |", "|---" * (len(kbs) + 2) + "|"]
     for a, ca in enumerate(cas):
-        steady = cache.steady(ca, c, MAP_MESH, branch)
+        steady = cache.steady(ca, c, n, branch)
         with h5py.File(steady) as f:
             l_s, stop = float(f["observables/half_length"][-1]), f.attrs["stop_reason"]
         cells = []
         for b, kb in enumerate(kbs):
-            tag = f"{branch}-ca{ca:g}-kb{kb:g}-n{MAP_MESH}"
+            tag = f"{branch}-ca{ca:g}-kb{kb:g}-n{n}"
             if stop != "steady":
                 cells.append(f"no steady state ({stop})")
                 continue
-            scene = flexible(ca, kb, c, MAP_MESH, dt_max=2e-3)
-            r = cache.stability(tag, scene, steady, k=k, tau=DOC_TAU)
+            if n == MAP_MESH:
+                scene, tau = flexible(ca, kb, c, n, dt_max=2e-3), DOC_TAU
+            else:
+                scene, tau = flexible(ca, kb, c, n, **FINE_STEP), FINE_TAU
+            r = cache.stability(tag, scene, steady, k=k, tau=tau)
             counts[a, b] = r.n_unstable
-            run = cache.run(f"{tag}-strain{RUN_STRAIN:g}", scene.replace(
-                initial=str(steady), perturb=RUN_PERTURB, seed=1, strain=RUN_STRAIN, steady_tol=0.0, output_every=0.2))
-            shapes[(a, b)] = classify_final(run)
             more = "+" if r.all_unstable else ""
             lead = next(i for i, g in enumerate(r.growth) if abs(g) >= st.NEUTRAL_MAX)  # skip the neutral rotation
-            cells.append(f"{r.n_unstable}{more} unstable (leading non-neutral: {r.growth[lead].real:+.2f}, "
-                         f"{r.names[lead]}); run: {shapes[(a, b)]}")
+            cell = f"{r.n_unstable}{more} unstable (leading non-neutral: {r.growth[lead].real:+.2f}, {r.names[lead]})"
+            if runs:
+                run = cache.run(f"{tag}-strain{RUN_STRAIN:g}", scene.replace(
+                    initial=str(steady), perturb=RUN_PERTURB, seed=1, strain=RUN_STRAIN, steady_tol=0.0,
+                    output_every=0.2))
+                shapes[(a, b)] = classify_final(run)
+                cell += f"; run: {shapes[(a, b)]}"
+            cells.append(cell)
         lines.append(f"| {ca:g} | {l_s:.3g} | " + " | ".join(cells) + " |")
     fig, ax = plt.subplots(figsize=(6.2, 4.4))
     cmap = plt.get_cmap("viridis", k + 1)
@@ -266,18 +386,20 @@ def maps(cache: Cache, out: Path, branch: str) -> None:
         label = name if name not in seen else None
         seen.add(name)
         ax.scatter(b, a + 0.22, marker=MARKERS.get(name, "X"), s=90, c="w", edgecolors="k", label=label, zorder=3)
+    for a, b in zip(*np.nonzero(np.isfinite(counts))):
         n_u = counts[a, b]
-        ax.text(b, a - 0.2, f"{int(n_u)}{'+' if n_u >= k else ''}", ha="center", va="center",
+        ax.text(b, a - (0.2 if shapes else 0.0), f"{int(n_u)}{'+' if n_u >= k else ''}", ha="center", va="center",
                 color="w" if n_u < k / 2 else "k", fontsize=10)
     ax.set_xticks(range(len(kbs)), [f"{kb:g}" for kb in kbs])
     ax.set_yticks(range(len(cas)), [f"{ca:g}" for ca in cas])
     ax.set_xlabel("KB")
     ax.set_ylabel("Ca")
     what = "compact neo-Hookean states (from rest)" if branch == "compact" else "stretched states, Yeoh c = 1e-5"
-    ax.set_title(f"{what}, n = {MAP_MESH} ({ws.disc(MAP_MESH).n_nodes} nodes)\n"
-                 f"markers: final shape of a nonlinear run (strain {RUN_STRAIN:g} from the flat state + {RUN_PERTURB:g} "
-                 "noise)", fontsize=8)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.28, 1.0), title="final shape", title_fontsize=7)
+    markers = (f"markers: final shape of a nonlinear run (strain {RUN_STRAIN:g} from the flat state + "
+               f"{RUN_PERTURB:g} noise)") if shapes else "blank: no steady state of the stiff sheet"
+    ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n{markers}", fontsize=8)
+    if shapes:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.28, 1.0), title="final shape", title_fontsize=7)
     fig.tight_layout()
     fig.savefig(out / f"map-{branch}.png", dpi=130)
     plt.close(fig)
@@ -289,10 +411,14 @@ def maps(cache: Cache, out: Path, branch: str) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("parts", nargs="*", default=["spectra", "seeded", "study", "compact", "stretched"],
-                   help="spectra seeded study compact stretched (default: all)")
+                   help="spectra seeded study convergence compact stretched (default: all but convergence)")
     p.add_argument("--out", default="runs/stability", help="figures and tables (docs/stability to refresh the docs)")
     p.add_argument("--work", default="runs/stability", help="cache of steady states, analyses and runs")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--mesh", type=int, default=SPECTRA_MESH, help="mesh n of the spectra and seeded runs (default 8)")
+    p.add_argument("--map-mesh", type=int, default=MAP_MESH, help="mesh n of the maps (default 6)")
+    p.add_argument("--map-grid", choices=sorted(MAP_GRIDS), default="3x3", help="(Ca, KB) points of the maps")
+    p.add_argument("--no-map-runs", action="store_true", help="maps of unstable modes only, without nonlinear runs")
     args = p.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -302,13 +428,17 @@ def main() -> None:
     for part in args.parts:
         print(f"== {part} ({time.perf_counter() - t0:.0f} s)", flush=True)
         if part == "spectra":
-            results = spectra(cache, out)
+            results = spectra(cache, out, args.mesh)
         elif part == "seeded":
-            seeded(cache, out, results or spectra(cache, out))
+            seeded(cache, out, results or spectra(cache, out, args.mesh), args.mesh)
         elif part == "study":
             study(cache, out)
+        elif part == "convergence":
+            convergence(cache, out)
+        elif part == "steadycheck":
+            steady_check(cache, out, args.mesh)
         elif part in MAP_CA:
-            maps(cache, out, part)
+            maps(cache, out, part, args.map_mesh, args.map_grid, runs=not args.no_map_runs)
         else:
             raise SystemExit(f"unknown part {part!r}")
     print(f"done in {time.perf_counter() - t0:.0f} s on {args.device}")

@@ -20,6 +20,7 @@ Stages:
            state plus a random in-plane perturbation 1e-4) at a few Ca: which state is reached
   table    folds and branch points for every n given, Richardson extrapolation in l_min
   figures  one figure per (n, c) with every branch
+  transients  l(t) and the mirror asymmetry of the rk4 stage's runs, with a table
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ CA_RANGE = (0.30, 0.42)
 MAX_HALF_LENGTH = 12.0
 DS_MAX = 0.08  # largest arclength step (the range has length 1)
 STRIDE = 3  # spectra at every 3rd point, then by bisection wherever the sector signature changed
-RK4_CA = {1e-5: (0.34, 0.36)}  # where a stretched start decides between the branches
+RK4_CA = {1e-5: (0.34, 0.36, 0.39)}  # below, inside and above the bistable range (n = 20: fold 0.3798)
 RK4_DT = 4e-3
 
 
@@ -129,7 +130,7 @@ def _asymmetry(problem, x: np.ndarray) -> dict:
     return {nm: float(np.abs(xc[perm] * sign[problem.free] - xc).max()) for nm, perm, sign in problem._mirror_maps}
 
 
-def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
+def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrator: str = "rk4") -> None:
     """RK4 from a compact and a stretched start at a few Ca; the stretched start is the
     symmetric stretched state nearest that Ca (l largest) plus an in-plane perturbation."""
     from warpsheet.analysis.steady import SteadyProblem
@@ -158,7 +159,12 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
             # A fixed step well inside RK4's stability limit (2.8 / the fastest decay rate, about 0.01 at n = 20);
             # steady states do not depend on it.
             scene = scene0.replace(ca=ca, strain=strain, steady_tol=0.0, dt=RK4_DT, max_half_length=14.0)
+            if integrator != "rk4":  # adaptive (--rk4-integrator): long runs whose elements are squeezed as l grows
+                scene = scene.replace(dt="auto", integrator=integrator, rtol=1e-6, atol=1e-9)
             if start == "stretched-affine":
+                # The affine stretch squeezes the elements across the flow 8.5-fold: far below the fixed
+                # step's stability limit at first (NaN within a strain at n = 20), so adaptive steps.
+                scene = scene.replace(dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9)
                 x0 = problem.sim.positions().copy()
                 stretch = 8.5 / float(half_length(x0, scene.stretching_axis))
                 x0[:, 2] *= stretch
@@ -184,6 +190,9 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
                 sim.advance_to(min(sim.strain + 1.0, strain))
                 x = sim.positions()
                 l_now = float(half_length(x, scene.stretching_axis))
+                if not np.isfinite(x).all():
+                    raise SystemExit(f"rk4 {name(n, c)} ca={ca} {start}: the state is not finite at strain "
+                                     f"{sim.strain:.3g} (dt {sim.dt:.3g}): a smaller step is needed")
                 traj.append([sim.strain, l_now, _asymmetry(problem, x)])
                 log(f"rk4 {name(n, c)} ca={ca} {start}: strain {sim.strain:.1f}, l = {l_now:.4f}, "
                     f"asymmetry {traj[-1][2]}")
@@ -204,7 +213,8 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float) -> None:
                           "asymmetry": _asymmetry(problem, polished.positions), "message": polished.message}
             except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
                 newton = {"converged": False, "message": f"Newton from the RK4 end failed: {exc}"}
-            row = {"ca": ca, "start": start, "final_l": traj[-1][1], "final_asymmetry": traj[-1][2],
+            row = {"ca": ca, "start": start, "integrator": scene.integrator, "final_l": traj[-1][1],
+                   "final_asymmetry": traj[-1][2],
                    "newton_from_end": newton,
                    "strain": sim.strain, "steady": steady, "dt": sim.dt, "steps": sim.steps,
                    "wall_time_s": time.perf_counter() - t0, "load": os.getloadavg(), "trajectory": traj}
@@ -270,6 +280,59 @@ def _log_as_branches(parsed: list[dict]) -> list[dict]:
     return out
 
 
+def stage_transients(out: Path, figures: Path, n: int, c: float) -> None:
+    """l(strain) and the mirror asymmetry of every run of the rk4 stage, with the steady state
+    Newton reached from each run's end: one figure and one Markdown table."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = out / f"{name(n, c)}-rk4.json"
+    if not path.is_file():
+        log(f"transients {name(n, c)}: no rk4 results, skipped")
+        return
+    rows = sorted(json.loads(path.read_text()), key=lambda r: (r["ca"], r["start"]))
+    figures.mkdir(parents=True, exist_ok=True)
+    fig, (ax_l, ax_a) = plt.subplots(1, 2, figsize=(10, 3.8))
+    cas = sorted({r["ca"] for r in rows})
+    lines = ["| Ca | start | time-stepping | strain | l at the end | asymmetry x, z at the end | Newton from the end: l_s, "
+             "asymmetry x, z | wall time |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        traj = r["trajectory"]
+        strain = [t[0] for t in traj]
+        colour = f"C{cas.index(r['ca'])}"
+        style = "-" if r["start"] == "compact" else "--"
+        ax_l.plot(strain, [t[1] for t in traj], style, color=colour, label=f"Ca = {r['ca']:g}, {r['start']} start")
+        asym = [max(t[2]["mirror x"], 1e-16) for t in traj]
+        ax_a.semilogy(strain, asym, style, color=colour)
+        newton = r["newton_from_end"]
+        if newton.get("converged"):
+            polished = (f"{newton['l']:.6f}, {newton['asymmetry']['mirror x']:.2g}, "
+                        f"{newton['asymmetry']['mirror z']:.2g}")
+            ax_l.plot([strain[-1]], [newton["l"]], "o", color=colour, mfc="none")
+        else:
+            polished = f"not converged ({newton.get('message', '')})"
+        fa = r["final_asymmetry"]
+        lines.append(f"| {r['ca']:g} | {r['start']} | {r.get('integrator', 'rk4')} | {r['strain']:.0f} "
+                     f"| {r['final_l']:.5f} | {fa['mirror x']:.2g}, {fa['mirror z']:.2g} | {polished} "
+                     f"| {r['wall_time_s']:.0f} s |")
+    ax_l.set_xlabel("strain")
+    ax_l.set_ylabel("half-length l (a)")
+    ax_l.legend(fontsize=7)
+    ax_l.set_title(f"stiff sheet, c = {c:g}, n = {n}: l(t); circles: Newton from the end", fontsize=9)
+    ax_a.set_xlabel("strain")
+    ax_a.set_ylabel("asymmetry under the fore-aft mirror x -> -x")
+    ax_a.set_title(f"CPU {cpu_name()}, Warp {__import__('warp').__version__}, float64", fontsize=8)
+    fig.tight_layout()
+    target = figures / f"transients-{name(n, c)}.png"
+    fig.savefig(target, dpi=130)
+    plt.close(fig)
+    (out / f"transients-{name(n, c)}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    log(f"transients: wrote {target}")
+
+
 def stage_figures(out: Path, figures: Path, n: int, c: float, from_log: Path | None = None) -> None:
     path = out / f"{name(n, c)}.h5"
     if from_log is not None:
@@ -310,6 +373,8 @@ def main(argv=None) -> int:
     p.add_argument("--differences", default="forward", choices=("forward", "central"),
                    help="finite differences of the dense stability Jacobian (forward: half the cost)")
     p.add_argument("--rk4-strain", type=float, default=15.0)
+    p.add_argument("--rk4-integrator", default="rk4", choices=("rk4", "bs32", "dopri5"),
+                   help="rk4 stage: fixed-step RK4 (RK4_DT) or an adaptive pair for every start")
     p.add_argument("--from-log", default=None, help="figures stage: draw a run that did not finish from its log")
     args = p.parse_args(argv)
     out = Path(args.out)
@@ -320,9 +385,11 @@ def main(argv=None) -> int:
             if "trace" in stages:
                 stage_trace(out, n, c, args.threads, args.differences)
             if "rk4" in stages:
-                stage_rk4(out, n, c, args.threads, args.rk4_strain)
+                stage_rk4(out, n, c, args.threads, args.rk4_strain, args.rk4_integrator)
             if "figures" in stages:
                 stage_figures(out, Path(args.figures or out), n, c, Path(args.from_log) if args.from_log else None)
+            if "transients" in stages:
+                stage_transients(out, Path(args.figures or out), n, c)
     if "table" in stages:
         from mesh_trend import write_table  # noqa: E402  (sibling script)
 
