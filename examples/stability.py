@@ -59,7 +59,8 @@ CONVERGENCE_MESHES = (8, 12, 16, 20)
 MAP_GRIDS = {
     "3x3": (MAP_CA, MAP_KB),
     "6x6": ({"compact": (0.1, 0.15, 0.2, 0.25, 0.3, 0.35), "stretched": (0.4, 0.45, 0.5, 0.55, 0.6, 0.7)},
-            {"compact": (3e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2), "stretched": (1e-4, 3e-4, 1e-3, 2e-3, 3e-3, 1e-2)}),
+            # stretched: the low KB where its modes turn unstable (at KB >= 1e-3 all were stable on n = 6)
+            {"compact": (3e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2), "stretched": (1e-4, 2e-4, 3e-4, 5e-4, 1e-3, 3e-3)}),
 }
 MARKERS = {"flat": "o", "taco": "v", "S": "s", "M": "^", "heart": "P", "double S": "D", "roll": "*", "other": "X",
            "unbounded": ">"}
@@ -339,6 +340,21 @@ def steady_check(cache: Cache, out: Path, n: int) -> None:
     print(text)
 
 
+def step_check(cache: Cache, out: Path, n: int) -> None:
+    """Growth rates of a stretched state (Ca = 0.4, c = 1e-5, KB = 1e-4) with the RK4 step inside
+    Phi_tau at 2e-3, 1e-3 and 5e-4 strain: unchanged where each step is stable."""
+    steady = cache.steady(0.4, 1e-5, n, "stretched")
+    rows = ["| dt_max | dt | leading lambda_L (per strain) | unstable | time (s) |", "|---|---|---|---|---|"]
+    for dt_max in (2e-3, 1e-3, 5e-4):
+        scene = flexible(0.4, 1e-4, 1e-5, n, dt_max=dt_max, dt_factor=0.4)
+        r = cache.stability(f"stepcheck-ca0.4-kb0.0001-n{n}-dtmax{dt_max:g}", scene, steady, k=6, tau=FINE_TAU)
+        lead = ", ".join(f"{g.real:+.6f}{g.imag:+.4f}i" for g in r.growth[:6:2])
+        rows.append(f"| {dt_max:g} | {r.dt:.3g} | {lead} | {r.n_unstable} | {r.wall_time:.0f} |")
+    text = "\n".join(rows)
+    (out / "step-check.md").write_text(f"Stretched state, Ca = 0.4, c = 1e-5, KB = 1e-4, n = {n}:\n\n{text}\n")
+    print(text)
+
+
 def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3x3", runs: bool = True) -> None:
     """Unstable modes over (Ca, KB) for one branch, and (runs) the final shapes of nonlinear runs."""
     c = MAP_C[branch]
@@ -437,6 +453,8 @@ def main() -> None:
             convergence(cache, out)
         elif part == "steadycheck":
             steady_check(cache, out, args.mesh)
+        elif part == "stepcheck":
+            step_check(cache, out, args.map_mesh)
         elif part in MAP_CA:
             maps(cache, out, part, args.map_mesh, args.map_grid, runs=not args.no_map_runs)
         else:

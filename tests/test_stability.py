@@ -271,3 +271,21 @@ def test_float32_gives_the_same_leading_eigenvalues(flat_run, stiffish):
     assert single.eps == st.DEFAULT_EPS["float32"]
     np.testing.assert_allclose(single.growth.real, stiffish.growth.real, atol=1e-3)
     assert single.names[:2] == ["rotation about the stretching axis", "tilt (rotation about the cross axis)"]
+
+
+def test_phi_tau_steps_at_the_steady_states_shortest_edge(cpu):
+    """A stretched state's elements are squeezed across the flow: the step rule is taken at
+    its shortest edge (elastic and bending limits shrink with the element), not the rest mesh's."""
+    scene = ws.Scene(ca=0.4, kb=1e-2, mesh=ws.MeshSpec(n=4), dt_max=1.0)  # no cap: the limits decide
+    rest = ws.disc(4)
+    at_rest = st.TimeStepper(scene, state=rest.vertices.astype(np.float64))
+    assert at_rest.sim.dt == pytest.approx(scene.step_size(rest.l_min))
+    stretched = rest.vertices.astype(np.float64) * np.array([1 / 3, 1.0, 3.0])  # x squeezed, z stretched
+    e = rest.edges
+    shortest = np.linalg.norm(stretched[e[:, 0]] - stretched[e[:, 1]], axis=1).min()
+    squeezed = st.TimeStepper(scene, state=stretched)
+    assert shortest < rest.l_min / 2
+    assert squeezed.sim.dt == pytest.approx(scene.step_size(shortest))
+    assert squeezed.sim.dt < at_rest.sim.dt / 3
+    explicit = st.TimeStepper(scene.replace(dt=1e-3), state=stretched)  # an explicit dt is the user's
+    assert explicit.sim.dt == pytest.approx(1e-3)

@@ -148,12 +148,26 @@ class TimeStepper:
 
     One `Simulation` is reused: positions are assigned on the device, the step
     counter reset, and `tau/dt` RK4 steps taken (on CUDA a captured graph where
-    the scene has no repulsion: Simulation.step decides)."""
+    the scene has no repulsion: Simulation.step decides).
 
-    def __init__(self, scene: Scene, tau: float = DEFAULT_TAU, mesh=None, cpu_threads: int | None = None):
+    With `state` (the steady state) and the scene's automatic step, dt is the step rule
+    at the state's shortest edge when that is shorter than the rest mesh's: a stretched
+    sheet's elements are squeezed across the flow (3x at l = 10), and the elastic and
+    bending limits shrink with them (the rest mesh's rule then gives NaN)."""
+
+    def __init__(self, scene: Scene, tau: float = DEFAULT_TAU, mesh=None, cpu_threads: int | None = None,
+                 state: np.ndarray | None = None):
         if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
             raise SceneError(f"--tau = {tau!r}: must be a strain > 0")
-        self.sim = Simulation(stepper_scene(scene), cpu_threads=cpu_threads, mesh=mesh)
+        run_scene = stepper_scene(scene)
+        if state is not None and scene.dt == "auto":
+            mesh = mesh if mesh is not None else build_mesh(scene.mesh)
+            if np.shape(state) == (mesh.n_nodes, 3):
+                e = mesh.edges
+                shortest = float(np.linalg.norm(state[e[:, 0]] - state[e[:, 1]], axis=1).min())
+                if shortest < mesh.l_min:
+                    run_scene = run_scene.replace(dt=run_scene.step_size(shortest))
+        self.sim = Simulation(run_scene, cpu_threads=cpu_threads, mesh=mesh)
         self.n_steps = max(1, round(tau / self.sim.dt))
         self.tau = self.n_steps * self.sim.dt  # what is actually integrated
         self.calls = 0
@@ -512,7 +526,7 @@ def analyse(scene: Scene, positions: np.ndarray, k: int = DEFAULT_K, tau: float 
     check_flexible(scene)
     eps = DEFAULT_EPS[scene.precision] if eps is None else eps
     t0 = time.perf_counter()
-    stepper = TimeStepper(scene, tau, mesh=mesh, cpu_threads=cpu_threads)
+    stepper = TimeStepper(scene, tau, mesh=mesh, cpu_threads=cpu_threads, state=np.asarray(positions, dtype=np.float64))
     where = source or "the given state"
     if positions.shape != (stepper.sim.mesh.n_nodes, 3):
         raise SceneError(f"{where}: has {len(positions)} nodes but the scene's mesh has {stepper.sim.mesh.n_nodes}")
