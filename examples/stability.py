@@ -58,8 +58,9 @@ FINE_TAU = 0.0125
 CONVERGENCE_MESHES = (8, 12, 16, 20)
 MAP_GRIDS = {
     "3x3": (MAP_CA, MAP_KB),
-    "6x6": ({"compact": (0.1, 0.15, 0.2, 0.25, 0.3, 0.35), "stretched": (0.4, 0.45, 0.5, 0.55, 0.6, 0.7)},
-            # stretched: the low KB where its modes turn unstable (at KB >= 1e-3 all were stable on n = 6)
+    "6x6": ({"compact": (0.1, 0.15, 0.2, 0.25, 0.3, 0.35), "stretched": (0.38, 0.4, 0.42, 0.45, 0.47, 0.5)},
+            # stretched: the low KB where its modes turn unstable (at KB >= 1e-3 all were stable on n = 6);
+            # Ca up to 0.5, since from 0.55 on the stiff stretched run found no steady state in 60 strain (n = 14)
             {"compact": (3e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2), "stretched": (1e-4, 2e-4, 3e-4, 5e-4, 1e-3, 3e-3)}),
 }
 MARKERS = {"flat": "o", "taco": "v", "S": "s", "M": "^", "heart": "P", "double S": "D", "roll": "*", "other": "X",
@@ -340,23 +341,26 @@ def steady_check(cache: Cache, out: Path, n: int) -> None:
     print(text)
 
 
-def step_check(cache: Cache, out: Path, n: int) -> None:
-    """Growth rates of a stretched state (Ca = 0.4, c = 1e-5, KB = 1e-4) with the RK4 step inside
+def step_check(cache: Cache, out: Path, n: int, ca: float = 0.4) -> None:
+    """Growth rates of a stretched state (Ca = ca, c = 1e-5, KB = 1e-4) with the RK4 step inside
     Phi_tau at 2e-3, 1e-3 and 5e-4 strain: unchanged where each step is stable."""
-    steady = cache.steady(0.4, 1e-5, n, "stretched")
+    steady = cache.steady(ca, 1e-5, n, "stretched")
     rows = ["| dt_max | dt | leading lambda_L (per strain) | unstable | time (s) |", "|---|---|---|---|---|"]
     for dt_max in (2e-3, 1e-3, 5e-4):
-        scene = flexible(0.4, 1e-4, 1e-5, n, dt_max=dt_max, dt_factor=0.4)
-        r = cache.stability(f"stepcheck-ca0.4-kb0.0001-n{n}-dtmax{dt_max:g}", scene, steady, k=6, tau=FINE_TAU)
+        scene = flexible(ca, 1e-4, 1e-5, n, dt_max=dt_max, dt_factor=0.4)
+        r = cache.stability(f"stepcheck-ca{ca:g}-kb0.0001-n{n}-dtmax{dt_max:g}", scene, steady, k=6, tau=FINE_TAU)
         lead = ", ".join(f"{g.real:+.6f}{g.imag:+.4f}i" for g in r.growth[:6:2])
         rows.append(f"| {dt_max:g} | {r.dt:.3g} | {lead} | {r.n_unstable} | {r.wall_time:.0f} |")
     text = "\n".join(rows)
-    (out / "step-check.md").write_text(f"Stretched state, Ca = 0.4, c = 1e-5, KB = 1e-4, n = {n}:\n\n{text}\n")
+    name = "step-check.md" if ca == 0.4 else f"step-check-ca{ca:g}.md"
+    (out / name).write_text(f"Stretched state, Ca = {ca:g}, c = 1e-5, KB = 1e-4, n = {n}:\n\n{text}\n")
     print(text)
 
 
-def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3x3", runs: bool = True) -> None:
-    """Unstable modes over (Ca, KB) for one branch, and (runs) the final shapes of nonlinear runs."""
+def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3x3", runs: bool = True,
+         run_kb_max: float = INF) -> None:
+    """Unstable modes over (Ca, KB) for one branch, and (runs) the final shapes of nonlinear runs
+    (at KB <= run_kb_max; on meshes other than n = 6 by bs32, rtol 1e-4, as the n = 20 study)."""
     c = MAP_C[branch]
     cas = MAP_GRIDS[grid][0][branch]
     kbs = MAP_GRIDS[grid][1][branch]
@@ -383,10 +387,11 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
             more = "+" if r.all_unstable else ""
             lead = next(i for i, g in enumerate(r.growth) if abs(g) >= st.NEUTRAL_MAX)  # skip the neutral rotation
             cell = f"{r.n_unstable}{more} unstable (leading non-neutral: {r.growth[lead].real:+.2f}, {r.names[lead]})"
-            if runs:
+            if runs and kb <= run_kb_max:
+                stepping = {} if n == MAP_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
                 run = cache.run(f"{tag}-strain{RUN_STRAIN:g}", scene.replace(
                     initial=str(steady), perturb=RUN_PERTURB, seed=1, strain=RUN_STRAIN, steady_tol=0.0,
-                    output_every=0.2))
+                    output_every=0.2, **stepping))
                 shapes[(a, b)] = classify_final(run)
                 cell += f"; run: {shapes[(a, b)]}"
             cells.append(cell)
@@ -412,7 +417,8 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     ax.set_ylabel("Ca")
     what = "compact neo-Hookean states (from rest)" if branch == "compact" else "stretched states, Yeoh c = 1e-5"
     markers = (f"markers: final shape of a nonlinear run (strain {RUN_STRAIN:g} from the flat state + "
-               f"{RUN_PERTURB:g} noise)") if shapes else "blank: no steady state of the stiff sheet"
+               f"{RUN_PERTURB:g} noise)" + ("" if math.isinf(run_kb_max) else f", KB <= {run_kb_max:g}")
+               ) if shapes else "blank: no steady state of the stiff sheet"
     ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n{markers}", fontsize=8)
     if shapes:
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.28, 1.0), title="final shape", title_fontsize=7)
@@ -435,6 +441,8 @@ def main() -> None:
     p.add_argument("--map-mesh", type=int, default=MAP_MESH, help="mesh n of the maps (default 6)")
     p.add_argument("--map-grid", choices=sorted(MAP_GRIDS), default="3x3", help="(Ca, KB) points of the maps")
     p.add_argument("--no-map-runs", action="store_true", help="maps of unstable modes only, without nonlinear runs")
+    p.add_argument("--check-ca", type=float, default=0.4, help="stepcheck: Ca of the stretched state")
+    p.add_argument("--map-run-kb-max", type=float, default=INF, help="nonlinear runs of the maps only at KB <= this")
     args = p.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -454,9 +462,10 @@ def main() -> None:
         elif part == "steadycheck":
             steady_check(cache, out, args.mesh)
         elif part == "stepcheck":
-            step_check(cache, out, args.map_mesh)
+            step_check(cache, out, args.map_mesh, args.check_ca)
         elif part in MAP_CA:
-            maps(cache, out, part, args.map_mesh, args.map_grid, runs=not args.no_map_runs)
+            maps(cache, out, part, args.map_mesh, args.map_grid, runs=not args.no_map_runs,
+                 run_kb_max=args.map_run_kb_max)
         else:
             raise SystemExit(f"unknown part {part!r}")
     print(f"done in {time.perf_counter() - t0:.0f} s on {args.device}")

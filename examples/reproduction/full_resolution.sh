@@ -22,10 +22,11 @@ TACO6="$OUT/tolerance_check/kb=0.001_seed=1_rtol1e-6.h5"
     --set strain=37 --set integrator=bs32 --set rtol=1e-6 --set atol=1e-8 --set output_every=0.25 --set steady_tol=1e-4 \
     --set steady_window=5 --set max_half_length=20 --quiet --out "$TACO6"
 # item 2 (n = 20, seed 1) and its continued taco, item 3 and its check, the stiff flat
-# state, item 7 (coarser tacos), item 9 (stiff branches, flexible map), item 2's seeds (n = 8)
+# state, item 7 (coarser tacos), item 9 (stiff branches, flexible map), item 2's seeds (n = 8,
+# and seeds 2 and 3 of KB = 1e-3 at n = 20)
 $PY "$EX/n20/budget_run.py" --out "$OUT" --scale "$SCALE" \
     flexible_ca025 taco_continue above_critical stiff_ca04_check stiff_ca025 taco_mesh viscosity_stiff map_compact \
-    flexible_ca025_seeds kappa
+    flexible_ca025_seeds kappa flexible_ca025_seeds_n20
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures
 fi
