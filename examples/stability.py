@@ -416,8 +416,8 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     ax.set_xlabel("KB")
     ax.set_ylabel("Ca")
     what = "compact neo-Hookean states (from rest)" if branch == "compact" else "stretched states, Yeoh c = 1e-5"
-    markers = (f"markers: final shape of a nonlinear run (strain {RUN_STRAIN:g} from the flat state + "
-               f"{RUN_PERTURB:g} noise)" + ("" if math.isinf(run_kb_max) else f", KB <= {run_kb_max:g}")
+    markers = (f"markers: shape after {RUN_STRAIN:g} strain from flat + {RUN_PERTURB:g} noise"
+               + ("" if math.isinf(run_kb_max) else f" (KB <= {run_kb_max:g})")
                ) if shapes else "blank: no steady state of the stiff sheet"
     ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n{markers}", fontsize=8)
     if shapes:
