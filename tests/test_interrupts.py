@@ -2,6 +2,7 @@
 that would swallow it runs is acted on right after, never lost."""
 
 import signal
+import sys
 from importlib.machinery import ExtensionFileLoader
 
 import pytest
@@ -31,6 +32,7 @@ def python_handlers():
     signal.signal(signal.SIGINT, previous[0])
     signal.signal(signal.SIGTERM, previous[1])
     assert interrupts._depth == 0 and interrupts._held == []
+    interrupts.handled()
 
 
 def test_unheld_the_swallowing_code_loses_the_stop():
@@ -98,3 +100,41 @@ def test_extension_module_initialisation_runs_held(monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         loader.exec_module(None)
     assert calls == ["create", "exec"]
+
+
+def test_a_stop_lost_in_a_weakref_callback_is_raised_at_the_next_check(monkeypatch):
+    """The CI failure of 2026-12-16: Ctrl-C landed in a WeakValueDictionary callback, Python
+    printed "Exception ignored" and discarded it, and the run went on to the end. The command's
+    handler remembers the stop, and the run loop's check raises it."""
+    import gc
+    import weakref
+
+    from warpsheet.core.interrupts import check_pending, handled, raise_interrupt
+
+    signal.signal(signal.SIGINT, raise_interrupt)
+    discarded = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: discarded.append(u.exc_type))  # "Exception ignored"
+
+    class Thing:
+        pass
+
+    def callback(ref):
+        signal.raise_signal(signal.SIGINT)
+        sum(range(100))  # the handler runs here, inside the callback
+
+    thing = Thing()
+    ref = weakref.ref(thing, callback)
+    del thing
+    gc.collect()  # the callback ran; its KeyboardInterrupt was discarded
+    assert ref() is None
+    assert discarded == [KeyboardInterrupt]
+    assert interrupts.pending == signal.SIGINT
+    with pytest.raises(KeyboardInterrupt):
+        check_pending()
+    assert interrupts.pending is None
+    check_pending()  # raised once only
+
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)
+    handled()  # the command acted on it: nothing is left to raise
+    check_pending()

@@ -5,10 +5,6 @@ import signal
 import sys
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def _exit_interrupted(say_so: bool) -> None:
     # Everything is committed and the lock released by now. Leave without the interpreter's
     # shutdown, which exits by SIGINT (status -2, not 130) when the interrupt landed inside
@@ -23,12 +19,15 @@ def _exit_interrupted(say_so: bool) -> None:
 def entry() -> int:
     # SIGTERM from the very first line (cli.main installs the same for the command itself), and
     # Ctrl-C or SIGTERM while the command line's modules load: exit 130 without a traceback.
-    signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        from warpsheet.core.interrupts import hold_interrupts_in_extension_imports
+    from warpsheet.core import interrupts  # light: signal, threading, importlib
 
-        hold_interrupts_in_extension_imports()  # else a stop during SciPy's or h5py's load can be lost
+    signal.signal(signal.SIGTERM, interrupts.raise_interrupt)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # an ignored Ctrl-C stays ignored
+        signal.signal(signal.SIGINT, interrupts.raise_interrupt)
+    try:
+        interrupts.hold_interrupts_in_extension_imports()  # else a stop during SciPy's or h5py's load can be lost
         from warpsheet.cli import main
+        interrupts.check_pending()
     except KeyboardInterrupt:
         _exit_interrupted(say_so=True)
     try:
@@ -37,6 +36,8 @@ def entry() -> int:
         _exit_interrupted(say_so=True)
     if code == 130:
         _exit_interrupted(say_so=False)
+    if interrupts.pending is not None:  # a stop lost after the last check: the command was interrupted
+        _exit_interrupted(say_so=True)
     return code
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from warpsheet.core import integrators
+from warpsheet.core import integrators, interrupts
 from warpsheet.core.engine import BlowUp, Engine, perturbed
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.scene import Scene, SceneError
@@ -168,6 +168,7 @@ class Simulation(Engine):
                    bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]")
         try:
             while self._next_frame(total_steps, every, last_good, last_good_strain):
+                interrupts.check_pending()  # a Ctrl-C that landed where Python discards exceptions
                 obs = self.observe()
                 self.check_health(obs["positions"], last_good, last_good_strain)
                 last_good, last_good_strain = obs["positions"], self.strain

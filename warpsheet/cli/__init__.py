@@ -17,6 +17,7 @@ import threading
 from warpsheet import __version__
 from warpsheet.cli import continuation, pictures, run, stability, study, warmup
 from warpsheet.cli.common import BAD_INPUT
+from warpsheet.core import interrupts
 
 COMMAND_GROUPS = (run, stability, pictures, study, continuation, warmup)
 
@@ -30,15 +31,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
     # SIGTERM (a batch scheduler's stop) ends any command like Ctrl-C, from the first line on:
     # during start-up (imports, kernel compiles) too, exit 130 without a traceback.
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
+    previous = signal.signal(signal.SIGTERM, interrupts.raise_interrupt) if main_thread else None
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
@@ -46,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warpsheet: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        interrupts.handled()
         print("warpsheet: interrupted", file=sys.stderr)  # `run` names its file and how to continue
         return 130
     finally:

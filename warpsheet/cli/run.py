@@ -8,6 +8,7 @@ import threading
 from pathlib import Path
 
 from warpsheet.cli.common import COLOR_CHOICES, add_output_args, add_scene_args, count, load_scene, log, path_text
+from warpsheet.core import interrupts
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 
 
@@ -74,6 +75,7 @@ def cmd_run(args) -> int:
         log(f"warpsheet: {exc}. The last good state (strain {exc.last_good_strain:.4g}) is in {out}:/last_good")
         return 3
     except KeyboardInterrupt:
+        interrupts.handled()
         log(f"warpsheet: interrupted; the frames so far are kept in {out} (continue with: warpsheet run --resume {out})")
         return 130
     log(f"done: {STOPPED.get(result.stop_reason, result.stop_reason)} at strain {result.strain:.4g} after "
@@ -177,17 +179,13 @@ def resume_target(args):
     return given, out, ckpt
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 @contextlib.contextmanager
 def _sigterm_as_interrupt():
     """A batch scheduler's stop (SIGTERM) ends the run like Ctrl-C: the frames so far are committed."""
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers can only be set from the main thread
         return
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    previous = signal.signal(signal.SIGTERM, interrupts.raise_interrupt)
     try:
         yield
     finally:

@@ -18,7 +18,7 @@ import numpy as np
 import psutil
 import warp as wp
 
-from warpsheet.core import budget, integrators, kernel_loading
+from warpsheet.core import budget, integrators, interrupts, kernel_loading
 from warpsheet.core import mesh as meshes
 from warpsheet.core.device import check_device, default_cpu_threads
 from warpsheet.core.model import Model
@@ -102,6 +102,7 @@ class Engine:
             self.log(f"compiling {len(to_compile)} of {len(modules)} kernel modules (first run on this machine only, "
                      f"about 20 s of CPU time for the main job; then cached in {kernel_loading.cache_dir()}) ...")
         kernel_loading.load(modules, self.device)
+        interrupts.check_pending()  # a stop lost during the (many-threaded) kernel load
         self.setup_seconds = time.perf_counter() - start  # mostly the compile, on a first run
         self.x = wp.array(x0, dtype=self.model.types.vec3, device=self.model.device)
         self.steps = 0

@@ -7,9 +7,17 @@ goes on to the end. USD's C++ module loader prints such a stop as a traceback an
 pxr half loaded. Held back, the signal is raised again as soon as that code is done, in
 warpsheet's own code, which turns it into exit 130.
 
+A stop can also land in a weakref callback or a finaliser, which Python runs wherever
+garbage is collected and whose exceptions it discards ("Exception ignored in ...").
+The command's handler (`raise_interrupt`) therefore remembers each stop until the
+command has handled it, and the run loop asks (`check_pending`) once per frame: a lost
+stop is raised again there.
+
     hold_interrupts_in_extension_imports()   # the command line does this first
+    signal.signal(signal.SIGTERM, raise_interrupt)
     with interrupts_held():
         import pxr.Usd
+    check_pending()                          # in loops: raise a stop that was lost
 """
 
 from __future__ import annotations
@@ -23,6 +31,29 @@ HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 _depth = 0  # nesting of interrupts_held() in the main thread
 _held: list[int] = []  # signals that came while held, in order
+pending: int | None = None  # the last stop raise_interrupt raised and nobody has handled yet
+
+
+def raise_interrupt(signum, frame):
+    """The command's SIGINT and SIGTERM handler: KeyboardInterrupt, remembered as `pending`
+    until `handled()`, so that one discarded where it landed is raised again by `check_pending`."""
+    global pending
+    pending = signum
+    raise KeyboardInterrupt
+
+
+def check_pending() -> None:
+    """Raise KeyboardInterrupt for a stop that came and was lost (a no-op without one)."""
+    global pending
+    if pending is not None:
+        pending = None
+        raise KeyboardInterrupt
+
+
+def handled() -> None:
+    """The command has acted on the stop (exit 130 follows): nothing is pending any more."""
+    global pending
+    pending = None
 
 
 def _hold(signum, frame):
