@@ -27,13 +27,13 @@ from make_figures import (  # noqa: E402
     SHAPE_COLOURS,
     _inside_fold,
     cross_section,
-    in_plane_strain_rate,
     make_report,
     ramps_by,
     square_limits,
+    velocity_slices,
 )
 
-from warpsheet.analysis.field import load_state, plane_field, plane_trace, write_field  # noqa: E402
+from warpsheet.analysis.field import load_state  # noqa: E402
 from warpsheet.analysis.permeation import fitted_order, permeation, trend  # noqa: E402
 from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE, intrinsic_viscosity  # noqa: E402
 from warpsheet.io.runfile import read_scene  # noqa: E402
@@ -343,41 +343,22 @@ def fields(data, figs):
     states = n20_states(data)
     if not states:
         return None
-    fig, axes = plt.subplots(2, len(states), figsize=(4.2 * len(states), 7.4), dpi=150, squeeze=False)
-    lines = []
-    for k, (shape, path) in enumerate(states.items()):
-        state = load_state(path)
-        z = state.positions[:, 2]
-        offset = 0.5 * (z.max() + z.min())
-        cut = plane_trace(state.positions, state.mesh.triangles, 2, offset).reshape(-1, 3)
-        extent = max(1.4 * np.abs(cut[:, :2]).max(), 0.6)
-        t0 = time.perf_counter()
-        field = plane_field(state, axis=2, offset=offset, extent=extent, resolution=121)
-        seconds = time.perf_counter() - t0
-        (data / "fields").mkdir(parents=True, exist_ok=True)
-        write_field(field, state, data / "fields" / f"{shape}_z0")
-        ratio = in_plane_strain_rate(field) / in_plane_strain_rate(field, background=True)
-        box = (field.u[0], field.u[-1], field.v[0], field.v[-1])
-        for row, (values, label, cmap, vmax) in enumerate(((field.magnitude / state.scene.ca, "|v| / (rate a)", "viridis", None),
-                                                           (ratio, "in-plane strain rate / background's", "magma", 2.0))):
-            ax = axes[row, k]
-            im = ax.imshow(values, origin="lower", extent=box, cmap=cmap, vmin=0, vmax=vmax)
-            for a, b in field.trace:
-                ax.plot([a[0], b[0]], [a[1], b[1]], "c-", lw=1.2)
-            fig.colorbar(im, ax=ax, shrink=0.8, label=label)
-            ax.set_xlabel("x")
-            ax.set_ylabel("y")
-        axes[0, k].set_title(f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, seed {state.scene.seed}, n=20, "
-                             f"strain {state.strain + (CONTINUED_FROM if 'taco_continue' in str(path) else 0.0):.4g}", fontsize=7)
-        total = state.strain + (CONTINUED_FROM if Path(path).parent.parent.name == "taco_continue" else 0.0)
-        lines.append(f"{shape}: {Path(path).parent.parent.name}/{Path(path).name} (Ca={state.scene.ca:g}, KB={state.scene.kb:g}, "
-                     f"seed {state.scene.seed}, strain {total:.4g}); {_inside_fold(field)}; the 121x121 grid took {seconds:.0f} s")
-    fig.suptitle(f"plane across the stretching axis at mid-length (top: |v|; bottom: in-plane strain rate over the "
-                 f"background's)\nn = 20, {cpu_note()}", fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
-    fig.savefig(figs / "reproduction-n20-fields.png")
-    plt.close(fig)
-    return lines
+
+    def total_strain(path, state):
+        return state.strain + (CONTINUED_FROM if Path(path).parent.parent.name == "taco_continue" else 0.0)
+
+    return velocity_slices(
+        data, figs / "reproduction-n20-fields.png", states,
+        panel_title=lambda shape, path, state: (
+            f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, seed {state.scene.seed}, n=20, "
+            f"strain {total_strain(path, state):.4g}"),
+        line=lambda shape, path, state, field, seconds: (
+            f"{shape}: {Path(path).parent.parent.name}/{Path(path).name} (Ca={state.scene.ca:g}, KB={state.scene.kb:g}, "
+            f"seed {state.scene.seed}, strain {total_strain(path, state):.4g}); {_inside_fold(field)}; "
+            f"the 121x121 grid took {seconds:.0f} s"),
+        suptitle=f"plane across the stretching axis at mid-length (top: |v|; bottom: in-plane strain rate over the "
+                 f"background's)\nn = 20, {cpu_note()}",
+        title_size=7)
 
 
 # -- item 9: intrinsic extensional viscosity ------------------------------------------------------

@@ -323,22 +323,40 @@ def fields(data, figs):
     states = pick_states(data)
     if not states:
         return None
+    return velocity_slices(
+        data, figs / "reproduction-fields.png", states,
+        panel_title=lambda shape, path, state: (
+            f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, n={state.scene.mesh.n}, strain "
+            f"{state.strain:.3g}\n{Path(path).parent.parent.name}/{Path(path).name[:34]}"),
+        line=lambda shape, path, state, field, seconds: (
+            f"{shape}: {path} (n={state.scene.mesh.n}, strain {state.strain:.3g}); {_inside_fold(field)}"),
+        suptitle=f"velocity on the plane across the stretching axis at mid-length (top: |v|; bottom: in-plane strain "
+                 f"rate |sym grad v| over the background flow's) - {device_note(states.values())}",
+        title_size=6)
+
+
+def velocity_slices(data, target: Path, states: dict, panel_title, line, suptitle: str, title_size: int) -> list[str]:
+    """|v| and the in-plane strain rate (over the background's) on the plane across the stretching
+    axis at mid-length, one column per state ({shape: run file}); each field is also written under
+    DATA/fields. `panel_title(shape, path, state)` and `line(shape, path, state, field, seconds)`
+    give each column's title and its report line (seconds: the 121 x 121 grid's time)."""
+    from warpsheet.analysis.field import plane_trace
+
     fig, axes = plt.subplots(2, len(states), figsize=(4.2 * len(states), 7.4), dpi=150, squeeze=False)
     lines = []
     for k, (shape, path) in enumerate(states.items()):
         state = load_state(path)
         z = state.positions[:, 2]
         offset = 0.5 * (z.max() + z.min())
-        from warpsheet.analysis.field import plane_trace
-
         cut = plane_trace(state.positions, state.mesh.triangles, 2, offset).reshape(-1, 3)
         extent = max(1.4 * np.abs(cut[:, :2]).max(), 0.6)
+        t0 = time.perf_counter()
         field = plane_field(state, axis=2, offset=offset, extent=extent, resolution=121)
+        seconds = time.perf_counter() - t0
         write_field(field, state, _mkdir(data / "fields") / f"{shape}_z0")  # the data (HDF5) and a plot of each
-        speed = field.magnitude
         ratio = in_plane_strain_rate(field) / in_plane_strain_rate(field, background=True)
         box = (field.u[0], field.u[-1], field.v[0], field.v[-1])
-        for row, (values, label, cmap, vmax) in enumerate(((speed / state.scene.ca, "|v| / (rate a)", "viridis", None),
+        for row, (values, label, cmap, vmax) in enumerate(((field.magnitude / state.scene.ca, "|v| / (rate a)", "viridis", None),
                                                            (ratio, "in-plane strain rate / background's", "magma", 2.0))):
             ax = axes[row, k]
             im = ax.imshow(values, origin="lower", extent=box, cmap=cmap, vmin=0, vmax=vmax)
@@ -347,13 +365,11 @@ def fields(data, figs):
             fig.colorbar(im, ax=ax, shrink=0.8, label=label)
             ax.set_xlabel("x")
             ax.set_ylabel("y")
-        axes[0, k].set_title(f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, n={state.scene.mesh.n}, strain "
-                             f"{state.strain:.3g}\n{Path(path).parent.parent.name}/{Path(path).name[:34]}", fontsize=6)
-        lines.append(f"{shape}: {path} (n={state.scene.mesh.n}, strain {state.strain:.3g}); {_inside_fold(field)}")
-    fig.suptitle(f"velocity on the plane across the stretching axis at mid-length (top: |v|; bottom: in-plane strain "
-                 f"rate |sym grad v| over the background flow's) - {device_note(states.values())}", fontsize=8)
+        axes[0, k].set_title(panel_title(shape, path, state), fontsize=title_size)
+        lines.append(line(shape, path, state, field, seconds))
+    fig.suptitle(suptitle, fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
-    fig.savefig(figs / "reproduction-fields.png")
+    fig.savefig(target)
     plt.close(fig)
     return lines
 
