@@ -154,11 +154,16 @@ def flexible(ca, kb, c, n, **fields) -> ws.Scene:
 
 def spectrum(cache: Cache, kb: float, n: int, k: int = 10) -> tuple[st.StabilityResult, str]:
     """Ca = 0.2 spectrum on mesh n (the n = 8 ones of the docs with their original step and tau)."""
-    steady = cache.steady(0.2, 0.0, n)
     if n == SPECTRA_MESH:
         tag = f"ca0.2-kb{kb:g}-n{n}"
-        return cache.stability(tag, flexible(0.2, kb, 0.0, n), steady, k=k, tau=DOC_TAU), tag
+        return cache.stability(tag, flexible(0.2, kb, 0.0, n), cache.steady(0.2, 0.0, n), k=k, tau=DOC_TAU), tag
+    return fine_spectrum(cache, kb, n, k)
+
+
+def fine_spectrum(cache: Cache, kb: float, n: int, k: int = 10) -> tuple[st.StabilityResult, str]:
+    """Ca = 0.2 spectrum on mesh n with the FINE_STEP rule (the convergence study's, on every mesh)."""
     tag = f"ca0.2-kb{kb:g}-n{n}-fine"
+    steady = cache.steady(0.2, 0.0, n)
     return cache.stability(tag, flexible(0.2, kb, 0.0, n, **FINE_STEP), steady, k=k, tau=FINE_TAU), tag
 
 
@@ -265,13 +270,11 @@ def convergence(cache: Cache, out: Path) -> None:
     rows, leading, names = [], {}, {}
     for kb in (3e-3, 1e-3):
         for n in CONVERGENCE_MESHES:
-            steady = cache.steady(0.2, 0.0, n)
-            tag = f"ca0.2-kb{kb:g}-n{n}-fine"
-            r = cache.stability(tag, flexible(0.2, kb, 0.0, n, **FINE_STEP), steady, k=10, tau=FINE_TAU)
+            r, _ = fine_spectrum(cache, kb, n)
             # the neutral rotation left out, and a conjugate pair counted once
-            growth = [g for g in r.growth if abs(g) >= st.NEUTRAL_MAX and g.imag >= -1e-9]
-            leading[(kb, n)] = growth
             lead_index = [i for i, g in enumerate(r.growth) if abs(g) >= st.NEUTRAL_MAX and g.imag >= -1e-9]
+            growth = [r.growth[i] for i in lead_index]
+            leading[(kb, n)] = growth
             for j, i in enumerate(lead_index[:3]):
                 names[(kb, j)] = r.names[i]
             lead = ", ".join(f"{g.real:+.4f}" + (f"{g.imag:+.3f}i" if abs(g.imag) > 1e-6 else "") for g in growth[:4])

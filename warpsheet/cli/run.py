@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import signal
-import threading
 from pathlib import Path
 
 from warpsheet.cli.common import COLOR_CHOICES, add_output_args, add_scene_args, count, load_scene, log, path_text
@@ -68,9 +65,9 @@ def cmd_run(args) -> int:
                                    color=args.usd_color or ("displacement" if pictures else None),
                                    overwrite=args.overwrite))
     try:
-        with _sigterm_as_interrupt():
-            result = sim.run(out=out, progress=not args.quiet, overwrite=args.overwrite, observers=observers,
-                             resume=ckpt if ckpt is not None else False)
+        # SIGTERM ends the run like Ctrl-C (cli.main's handler): the frames so far are committed
+        result = sim.run(out=out, progress=not args.quiet, overwrite=args.overwrite, observers=observers,
+                         resume=ckpt if ckpt is not None else False)
     except BlowUp as exc:
         log(f"warpsheet: {exc}. The last good state (strain {exc.last_good_strain:.4g}) is in {out}:/last_good")
         return 3
@@ -177,19 +174,6 @@ def resume_target(args):
         return None
     checkpoint.resume_point(out, given, ckpt)  # refuses a changed scene or a blown-up run
     return given, out, ckpt
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """A batch scheduler's stop (SIGTERM) ends the run like Ctrl-C: the frames so far are committed."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers can only be set from the main thread
-        return
-    previous = signal.signal(signal.SIGTERM, interrupts.raise_interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def cmd_info(args) -> int:
