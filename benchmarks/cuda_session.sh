@@ -14,14 +14,17 @@ export PYTHONUNBUFFERED=1 WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp-cache} MP
 pack() { tar -cf "$OUT/results.tar" -C "$WORK" . ; }
 { date -Is; nvidia-smi --query-gpu=name,driver_version,clocks.sm,clocks.max.sm,clocks.mem,power.draw --format=csv
   python3 -c 'import sys, numpy, scipy, warp; print(sys.version); print("numpy", numpy.__version__, "scipy", scipy.__version__, "warp", warp.__version__)'
-  nproc; grep -m1 "model name" /proc/cpuinfo; uptime; } > "$WORK/env.txt" 2>&1
+  nproc; grep -m1 "model name" /proc/cpuinfo; uptime
+  python3 -c 'import time; t = time.perf_counter(); import warp; warp.init(); print("warp.init", round(time.perf_counter() - t, 2), "s", warp.get_cuda_devices())'
+} > "$WORK/env.txt" 2>&1
 cat "$WORK/env.txt"; pack
 if [[ $PARTS == *tests* ]]; then
-  timeout 180 python3 -m pytest -m cuda -q -p no:cacheprovider tests/test_cuda.py > "$WORK/pytest_cuda.log" 2>&1
+  timeout ${TEST_T:-200} python3 -m pytest -m cuda -v --durations=12 -p no:cacheprovider --junitxml="$WORK/junit_cuda.xml" \
+      tests/test_cuda.py > "$WORK/pytest_cuda.log" 2>&1
   echo "pytest rc=$?" >> "$WORK/env.txt"; tail -n 25 "$WORK/pytest_cuda.log"; pack
 fi
 if [[ $PARTS == *full* ]]; then
-  timeout 110 python3 benchmarks/full_run.py --device cuda:0 --out "$WORK/full_cuda" > "$WORK/full_cuda.log" 2>&1
+  timeout ${FULL_T:-110} python3 benchmarks/full_run.py --device cuda:0 --out "$WORK/full_cuda" > "$WORK/full_cuda.log" 2>&1
   echo "full_run rc=$?" >> "$WORK/env.txt"; cat "$WORK/full_cuda.log"; pack
 fi
 if [[ $PARTS == *bench* ]]; then

@@ -21,12 +21,22 @@ Stages:
   table    folds and branch points for every n given, Richardson extrapolation in l_min
   figures  one figure per (n, c) with every branch
   transients  l(t) and the mirror asymmetry of the rk4 stage's runs, with a table
+  asymmetric  continuation of the mirror-asymmetric stretched branch that time-stepping
+           reaches (ASYM_CA: the stretched start settles there), down through its fold
+           and up to l = max_half_length, with spectra; the start is made as in the rk4
+           stage (affine stretch, bs32 to strain 15, Newton) and kept in NAME-asym-start.npz
+  asym-figure  l_s and the fore-aft asymmetry along those legs, with the rk4 stage's ends
+  upper    the upper fold alone (compact branch from rest, no spectra: cheap on fine meshes)
+  trend    both ends of the bistable range against the mesh (the upper stage's fold and the
+           asymmetric stage's fold for every n given), extrapolated to l_min -> 0; table in
+           --table (default OUT/bistable_trend.md)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import time
@@ -44,6 +54,13 @@ DS_MAX = 0.08  # largest arclength step (the range has length 1)
 STRIDE = 3  # spectra at every 3rd point, then by bisection wherever the sector signature changed
 RK4_CA = {1e-5: (0.34, 0.36, 0.39)}  # below, inside and above the bistable range (n = 20: fold 0.3798)
 RK4_DT = 4e-3
+ASYM_CA = {1e-5: 0.36}  # the rk4 stage's stretched start ends on the asymmetric branch there (n = 20)
+UPPER_POINTS = 26  # enough to pass the upper fold from Ca 0.30 on every mesh up to n = 28
+# On the stretched branches Newton takes 10-13 corrector steps whatever the step length (inexact
+# Newton on a stiff Jacobian), so the default budget of 14 (grow the step below 10, shrink at 13)
+# keeps shrinking the step: at n = 20 the up leg crawled 0.003 in Ca over 40 points. 20 lets it grow.
+ASYM_CORRECTOR_ITER = 20
+ASYM_LEGS = (("down", 0.33, 60), ("up", CA_RANGE[1], 40))  # (name, Ca to trace towards, most points)
 
 
 def log(msg):
@@ -280,6 +297,203 @@ def _log_as_branches(parsed: list[dict]) -> list[dict]:
     return out
 
 
+def _asymmetric_start(out: Path, n: int, c: float, ca: float, threads: int, strain: float = 15.0) -> np.ndarray:
+    """The mirror-asymmetric stretched steady state at `ca`: the rest disc stretched affinely
+    to l = 8.5, bs32 to `strain` (15 as the rk4 stage), then Newton; cached in a .npz."""
+    from warpsheet.analysis.steady import SteadyProblem, solve_steady
+
+    cache = out / f"{name(n, c)}-asym-start.npz"
+    if cache.is_file():
+        return np.load(cache)["positions"]
+    scene0 = scene_for(n, c).replace(ca=ca)
+    problem = SteadyProblem(scene0)
+    scene = scene0.replace(strain=strain, steady_tol=0.0, dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9,
+                           max_half_length=14.0)
+    x0 = problem.sim.positions().copy()
+    stretch = 8.5 / float(half_length(x0, scene.stretching_axis))
+    x0[:, 2] *= stretch
+    x0[:, 0] /= stretch
+    x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
+    t0 = time.perf_counter()
+    sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
+    sim.advance_to(strain)
+    x = sim.positions()
+    if not np.isfinite(x).all():
+        raise SystemExit(f"asymmetric {name(n, c)}: the stretched start went non-finite by strain {sim.strain:.3g}")
+    polished = solve_steady(scene0, guess=x, retry_strain=0, cpu_threads=threads)
+    if not polished.converged:
+        raise SystemExit(f"asymmetric {name(n, c)}: Newton from the bs32 end did not converge: {polished.message}")
+    asym = _asymmetry(problem, polished.positions)
+    log(f"asymmetric {name(n, c)}: start at Ca {ca}: l_s = {polished.half_length:.6f}, asymmetry {asym}, "
+        f"{sim.steps} bs32 steps + Newton in {time.perf_counter() - t0:.0f} s")
+    np.savez(cache, positions=polished.positions, half_length=polished.half_length, ca=ca,
+             asymmetry=json.dumps(asym), seconds=time.perf_counter() - t0)
+    return polished.positions
+
+
+def stage_asymmetric(out: Path, n: int, c: float, threads: int, differences: str, legs=("down", "up"),
+                     stability: bool = True, start_strain: float = 15.0) -> None:
+    """Continue the asymmetric stretched branch both ways from ASYM_CA, one leg at a time
+    (each leg's result is written as soon as it ends, so a stopped stage resumes at the next);
+    without `stability`, folds only (no spectra: the fine meshes of the mesh trend)."""
+    if c not in ASYM_CA:
+        log(f"asymmetric {name(n, c)}: no start Ca known for c = {c:g}, skipped")
+        return
+    path = out / f"{name(n, c)}-asym.json"
+    result = json.loads(path.read_text()) if path.is_file() else {"n": n, "c": c, "start_ca": ASYM_CA[c], "legs": {}}
+    x_start = _asymmetric_start(out, n, c, ASYM_CA[c], threads, start_strain)
+    scene = scene_for(n, c)
+    for leg, stop, max_points in ASYM_LEGS:
+        if leg not in legs:
+            continue
+        if leg in result["legs"]:
+            log(f"asymmetric {name(n, c)} {leg}: done before, skipped")
+            continue
+        t0, load0 = time.perf_counter(), os.getloadavg()
+        branch, problem = trace_sheet(scene, "ca", ASYM_CA[c], stop, guess=x_start, ds=0.02, ds_max=DS_MAX,
+                                      max_points=max_points, cpu_threads=threads, stability_stride=STRIDE,
+                                      stability=stability, branch_points=stability,
+                                      corrector_iter=ASYM_CORRECTOR_ITER,
+                                      progress=False, log=lambda m: log(f"[{leg}] {m}"), log_points=True,
+                                      jacobian_differences=differences)
+        save_branch(out / f"{name(n, c)}-asym-{leg}.h5", branch, problem=problem, scene=scene, overwrite=True)
+        result["legs"][leg] = {**summary(branch), "stop": stop, "max_points": max_points,
+                               "wall_time_s": time.perf_counter() - t0, "load_before": load0,
+                               "load_after": os.getloadavg(), "unknowns": problem.n_unknowns,
+                               "spectra": stability, "corrector_iter": ASYM_CORRECTOR_ITER}
+        result.update(cpu=cpu_name(), threads=threads, warp=__import__("warp").__version__,
+                      jacobian_differences=differences, ds_max=DS_MAX, stability_stride=STRIDE)
+        path.write_text(json.dumps(result, indent=1))
+        log(f"asymmetric {name(n, c)} {leg}: {len(branch.params)} points, folds "
+            f"{[(round(f.param, 7), f.error) for f in branch.folds]}, {result['legs'][leg]['wall_time_s']:.0f} s")
+
+
+def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
+    """l_s and the fore-aft asymmetry along the asymmetric stage's legs, with the rk4 stage's
+    end states: figures/branch_points-NAME-asym.png."""
+    import h5py
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from warpsheet.analysis.steady import SteadyProblem
+
+    info_path = out / f"{name(n, c)}-asym.json"
+    if not info_path.is_file():
+        log(f"asym figure {name(n, c)}: no result, skipped")
+        return
+    info = json.loads(info_path.read_text())
+    problem = SteadyProblem(scene_for(n, c))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 4.6))
+    colours = {"down": "tab:blue", "up": "tab:green"}
+    for leg in info["legs"]:
+        with h5py.File(out / f"{name(n, c)}-asym-{leg}.h5") as f:
+            ca, ls = f["branch/param"][:], f["branch/half_length"][:]
+            nu = f["branch/n_unstable"][:]
+            asym = np.array([_asymmetry(problem, x)["mirror x"] for x in f["branch/positions"][:]])
+        for k in range(len(ca) - 1):
+            style = "-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
+            kw = {"label": f"{leg} from Ca {info['start_ca']}"} if k == 0 else {}
+            ax.plot(ca[k:k + 2], ls[k:k + 2], style, color=colours.get(leg, "k"), lw=1.8, **kw)
+            ax2.plot(ca[k:k + 2], asym[k:k + 2], style, color=colours.get(leg, "k"), lw=1.8)
+        for fold in info["legs"][leg]["folds"]:
+            ax.plot([fold["ca"]], [fold["l"]], "kx", ms=9)
+            ax.annotate(f"fold {fold['ca']:.7f}", (fold["ca"], fold["l"]), textcoords="offset points",
+                        xytext=(6, -4), fontsize=7)
+    rk4_path = out / f"{name(n, c)}-rk4.json"
+    ends = [r["newton_from_end"] | {"ca": r["ca"]} for r in (json.loads(rk4_path.read_text()) if rk4_path.is_file() else [])
+            if r.get("newton_from_end", {}).get("converged")]
+    for e in ends:
+        ax.plot([e["ca"]], [e["l"]], "o", mfc="none", ms=7, color="tab:red")
+        ax2.plot([e["ca"]], [e["asymmetry"]["mirror x"]], "o", mfc="none", ms=7, color="tab:red")
+    if ends:
+        ax.plot([], [], "o", mfc="none", color="tab:red", label="time-stepping end states (Newton-polished)")
+    ax.plot([], [], "k-", label="stable")
+    ax.plot([], [], "k--", label="unstable")
+    ax.plot([], [], "k:", label="spectrum not computed")
+    ax.set_xlabel("Ca")
+    ax.set_ylabel("steady half-length $l_s / a$")
+    ax2.set_xlabel("Ca")
+    ax2.set_ylabel("fore-aft asymmetry (a)")
+    ax.legend(fontsize=7)
+    for a_ in (ax, ax2):
+        a_.grid(alpha=0.3)
+    fig.suptitle(f"stiff sheet, c = {c:g}, n = {n}: the mirror-asymmetric stretched branch (keeps z -> -z); "
+                 f"CPU {info.get('cpu', '')}, Warp {info.get('warp', '')}", fontsize=9)
+    fig.tight_layout()
+    figures.mkdir(parents=True, exist_ok=True)
+    target = figures / f"branch_points-{name(n, c)}-asym.png"
+    fig.savefig(target, dpi=130)
+    plt.close(fig)
+    log(f"asym figure: wrote {target}")
+
+
+def stage_upper(out: Path, n: int, c: float, threads: int) -> None:
+    """The upper fold (where the compact branch ends) from rest, without spectra."""
+    path = out / f"{name(n, c)}-upper.json"
+    if path.is_file():
+        log(f"upper {name(n, c)}: done before, skipped")
+        return
+    t0, load0 = time.perf_counter(), os.getloadavg()
+    branch, problem = trace_sheet(scene_for(n, c), "ca", *CA_RANGE, ds=0.02, ds_max=DS_MAX, max_points=UPPER_POINTS,
+                                  cpu_threads=threads, stability=False, branch_points=False, progress=False, log=log)
+    maxes = [f for f in branch.folds if f.kind == "max"]
+    if not maxes:
+        raise SystemExit(f"upper {name(n, c)}: no fold within {UPPER_POINTS} points "
+                         f"(Ca {branch.params.min():.4f} to {branch.params.max():.4f}); raise UPPER_POINTS")
+    fold = min(maxes, key=lambda f: f.measure)
+    result = {"n": n, "c": c, "nodes": problem.n_nodes, "l_min": float(problem.mesh.l_min),
+              "upper_fold": {"ca": fold.param, "error": fold.error, "l": fold.measure},
+              "points": len(branch.params), "evaluations": branch.evaluations,
+              "wall_time_s": time.perf_counter() - t0, "load_before": load0, "load_after": os.getloadavg(),
+              "cpu": cpu_name(), "threads": threads, "warp": __import__("warp").__version__}
+    path.write_text(json.dumps(result, indent=1))
+    log(f"upper {name(n, c)}: fold {fold.param:.7f} +- {fold.error:.1g} (l {fold.measure:.4f}), "
+        f"{result['wall_time_s']:.0f} s")
+
+
+def stage_trend(out: Path, ns: list[int], cs: list[float], table: Path | None) -> None:
+    """Both ends of the bistable range per mesh, and their extrapolation to l_min -> 0."""
+    from warpsheet.core.mesh import disc
+    from mesh_trend import richardson  # noqa: E402  (sibling script)
+
+    rows = []
+    for c in cs:
+        for role, suffix in (("upper fold (the compact branch ends)", "upper"),
+                             ("fold of the asymmetric stretched branch (the stretched state ends)", "asym")):
+            pts = {}
+            for n in ns:
+                path = out / f"{name(n, c)}-{suffix}.json"
+                if not path.is_file():
+                    continue
+                r = json.loads(path.read_text())
+                if suffix == "upper":
+                    pts[n] = r["upper_fold"]
+                elif r["legs"].get("down", {}).get("folds"):
+                    f = r["legs"]["down"]["folds"][0]
+                    pts[n] = {"ca": f["ca"], "error": f["error"], "l": f["l"],
+                              "keeps": r["legs"]["down"]["symmetries"]}
+            if not pts:
+                continue
+            fit_n = [n for n in sorted(pts) if n >= 8]
+            h = np.array([disc(n).l_min for n in fit_n])
+            ex = richardson(h, np.array([pts[n]["ca"] for n in fit_n]))
+            rows.append({"c": c, "role": role, "discrete": {str(n): pts[n] for n in sorted(pts)}, "extrapolated": ex})
+    doc = {"method": "Ca(h) = Ca_0 + A h^p, h = l_min (mesh_trend.richardson), meshes n >= 8", "rows": rows}
+    (out / "bistable_trend.json").write_text(json.dumps(doc, indent=1))
+    lines = ["| c | point | " + " | ".join(f"n = {n}" for n in ns) + " | Ca_0 (l_min -> 0) | order p |",
+             "|---|---|" + "---|" * len(ns) + "---|---|"]
+    for r in rows:
+        cells = [f"{r['discrete'][str(n)]['ca']:.6f}" if str(n) in r["discrete"] else "" for n in ns]
+        ex = r["extrapolated"]
+        ca0 = "" if not math.isfinite(ex["ca0"]) else f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}"
+        pp = "" if not math.isfinite(ex["p"]) else f"{ex['p']:.2f} +- {ex['p_err']:.1g}"
+        lines.append(f"| {r['c']:g} | {r['role']} | " + " | ".join(cells) + f" | {ca0} | {pp} |")
+    text = "\n".join(lines) + "\n"
+    (table or out / "bistable_trend.md").write_text(text)
+    print(text)
+
+
 def stage_transients(out: Path, figures: Path, n: int, c: float) -> None:
     """l(strain) and the mirror asymmetry of every run of the rk4 stage, with the steady state
     Newton reached from each run's end: one figure and one Markdown table."""
@@ -375,6 +589,12 @@ def main(argv=None) -> int:
     p.add_argument("--rk4-strain", type=float, default=15.0)
     p.add_argument("--rk4-integrator", default="rk4", choices=("rk4", "bs32", "dopri5"),
                    help="rk4 stage: fixed-step RK4 (RK4_DT) or an adaptive pair for every start")
+    p.add_argument("--asym-legs", default="down,up", help="asymmetric stage: which legs (down, up)")
+    p.add_argument("--asym-start-strain", type=float, default=15.0,
+                   help="asymmetric stage: bs32 strain from the affine stretch before Newton")
+    p.add_argument("--asym-no-stability", action="store_true",
+                   help="asymmetric stage: folds only, no spectra (fine meshes)")
+    p.add_argument("--table", default=None, help="trend stage: the markdown table to write")
     p.add_argument("--from-log", default=None, help="figures stage: draw a run that did not finish from its log")
     args = p.parse_args(argv)
     out = Path(args.out)
@@ -390,6 +610,15 @@ def main(argv=None) -> int:
                 stage_figures(out, Path(args.figures or out), n, c, Path(args.from_log) if args.from_log else None)
             if "transients" in stages:
                 stage_transients(out, Path(args.figures or out), n, c)
+            if "upper" in stages:
+                stage_upper(out, n, c, args.threads)
+            if "asym-figure" in stages:
+                stage_asym_figure(out, Path(args.figures or out), n, c)
+            if "asymmetric" in stages:
+                stage_asymmetric(out, n, c, args.threads, args.differences, args.asym_legs.split(","),
+                                 not args.asym_no_stability, args.asym_start_strain)
+    if "trend" in stages:
+        stage_trend(out, args.n, args.c, Path(args.table) if args.table else None)
     if "table" in stages:
         from mesh_trend import write_table  # noqa: E402  (sibling script)
 

@@ -1,0 +1,146 @@
+"""The n = 20 flexible sheets at Ca = 0.25 (issue 15, item 2) as one batched ensemble:
+every KB of `flexible_ca025.toml` times several seeds, each run to the steady test or
+the strain limit, on a GPU in minutes instead of CPU-hours.
+
+    python examples/reproduction/n20/gpu_ensemble.py --device cuda:0 --out out/n20/gpu_ensemble
+    python examples/reproduction/n20/gpu_ensemble.py --device cpu --kb 1e-3 --seeds 2 --strain 1   # a check
+
+The scenes are those of `flexible_ca025.toml` (perturbation 1e-3, steady test 1e-4 over
+5 strain), but every sheet takes the ensemble's fixed RK4 step (the scenes' step rule,
+5e-4 at n = 20) instead of bs32. Every `--save-every` strain the script writes
+OUT.json (per sheet: trajectory of strain, l, largest dipole eigenvalue and thickness,
+stop reason, shape) and OUT.npz (the latest positions), so a run stopped by its
+`--time-limit` (or taken away) still leaves every number up to there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[3]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import warp as wp  # noqa: E402
+
+wp.config.quiet = True
+
+import warpsheet as ws  # noqa: E402
+from stokeslet import machine_info  # noqa: E402
+from warpsheet.runner import SteadyState, sheet_thickness  # noqa: E402
+from warpsheet.study.ensemble import Ensemble  # noqa: E402
+from warpsheet.study.runs import classify_state  # noqa: E402
+
+SCENE_FILE = Path(__file__).with_name("flexible_ca025.toml")
+
+
+def base_scene(n: int, device: str, strain: float) -> ws.Scene:
+    """The scene of flexible_ca025.toml without its grid, on `device`, at mesh n."""
+    import tomllib
+
+    fields = tomllib.loads(SCENE_FILE.read_text())
+    fields.pop("grid", None)
+    for k in ("integrator", "rtol", "atol", "checkpoint_seconds"):  # the ensemble steps RK4 at a fixed step
+        fields.pop(k, None)
+    fields["mesh"] = ws.MeshSpec(n=n)
+    return ws.Scene(**{**fields, "device": device, "strain": strain})
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cuda:0")
+    ap.add_argument("--out", default="out/n20/gpu_ensemble", help="stem of OUT.json and OUT.npz")
+    ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--kb", type=float, nargs="+", default=[5e-3, 1e-3, 3e-4, 1e-4])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--strain", type=float, default=150.0, help="strain limit (a safety stop)")
+    ap.add_argument("--save-every", type=float, default=5.0, help="strain between writes of the results")
+    ap.add_argument("--time-limit", type=float, default=math.inf, help="wall seconds; then write and stop")
+    args = ap.parse_args(argv)
+    wp.init()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    base = base_scene(args.n, args.device, args.strain)
+    scenes = [base.replace(kb=kb, seed=seed) for kb in args.kb for seed in args.seeds]
+    labels = [{"kb": sc.kb, "seed": sc.seed} for sc in scenes]
+    t_start = time.perf_counter()
+    ens = Ensemble(scenes)
+    triangles = ens.mesh.triangles
+    every = max(1, round(base.output_every / ens.dt))
+    save_steps = max(every, round(args.save_every / ens.dt))
+    total_steps = math.ceil(args.strain / ens.dt - 1e-9)
+    steadies = [SteadyState(sc.steady_tol, max(1, round(sc.steady_window / (every * ens.dt)))) for sc in scenes]
+    report = {"meta": machine_info([args.device]), "scene": base.to_toml(), "dt": ens.dt, "sheets": labels,
+              "stokeslet_path": ens.model.stokeslet_sum.method, "graph": ens._graph is not None}
+    traj = [[] for _ in scenes]
+    reasons = [""] * len(scenes)
+    final = ens.positions()
+    step_wall = 0.0
+
+    def save(status: str) -> None:
+        rows = []
+        for b, lab in enumerate(labels):
+            x = final[b]
+            shape, feats = classify_state(x, base.stretching_axis, triangles) if np.isfinite(x).all() else ("blowup", {})
+            rows.append({**lab, "stop": reasons[b] or "running", "strain": traj[b][-1][0] if traj[b] else 0.0,
+                         "half_length": traj[b][-1][1] if traj[b] else None, "shape": shape,
+                         "features": {k: float(v) for k, v in feats.items() if isinstance(v, (int, float, np.floating))},
+                         "trajectory": traj[b]})
+        report.update(status=status, steps=ens.steps, strain=ens.strain, wall_seconds=time.perf_counter() - t_start,
+                      step_seconds=step_wall, us_per_step=1e6 * step_wall / max(ens.steps, 1), results=rows)
+        out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
+        np.savez(out.with_suffix(".npz"), positions=final, kb=[lab["kb"] for lab in labels],
+                 seed=[lab["seed"] for lab in labels], triangles=triangles)
+
+    print(f"{len(scenes)} sheets, n = {args.n}, dt {ens.dt:g}, {total_steps} steps to strain {args.strain:g}, "
+          f"device {args.device}, path {report['stokeslet_path']}", flush=True)
+    status = "strain"
+    while ens.steps < total_steps and not all(reasons):
+        t0 = time.perf_counter()
+        ens.step(min(every, total_steps - ens.steps))
+        wp.synchronize_device(ens.model.device)
+        step_wall += time.perf_counter() - t0
+        obs = ens.observe()
+        for b, sc in enumerate(scenes):
+            if reasons[b]:
+                continue
+            x = obs["positions"][b]
+            final[b] = x
+            if not np.isfinite(x).all():
+                reasons[b] = "blowup"
+                continue
+            hl, eig = float(obs["half_length"][b]), obs["dipole_eigenvalues"][b]
+            traj[b].append([ens.strain, hl, float(np.max(eig)), sheet_thickness(x)])
+            if hl > sc.max_half_length:
+                reasons[b] = "unbounded"
+            elif steadies[b].update(hl, eig, x):
+                reasons[b] = "steady"
+        if ens.steps % save_steps < every or all(reasons):
+            save("running")
+            print(f"strain {ens.strain:7.2f}: " + ", ".join(
+                f"kb {lab['kb']:g} s{lab['seed']} l {traj[b][-1][1]:.5f}{'*' if reasons[b] else ''}"
+                for b, lab in enumerate(labels) if traj[b]) +
+                f"  ({1e6 * step_wall / max(ens.steps, 1):.0f} us/step)", flush=True)
+        if time.perf_counter() - t_start > args.time_limit:
+            status = "time-limit"
+            break
+    if all(reasons):
+        status = "all stopped"
+    save(status)
+    for b, lab in enumerate(labels):
+        print(f"kb {lab['kb']:g} seed {lab['seed']}: {reasons[b] or status} at strain "
+              f"{traj[b][-1][0] if traj[b] else 0:.2f}, l = {traj[b][-1][1] if traj[b] else float('nan'):.5f}", flush=True)
+    print(f"{status}: {ens.steps} steps, {time.perf_counter() - t_start:.1f} s wall "
+          f"({1e6 * step_wall / max(ens.steps, 1):.0f} us/step)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
