@@ -5,6 +5,14 @@
 # Results go to $WORK and are packed into $OUT/results.tar after every part, so a lease
 # taken back mid-call still returns what was measured. Needs Warp on PYTHONPATH.
 #   OUT=out bash benchmarks/cuda_session.sh [PARTS]     # PARTS: tests,full,bench (default all)
+# On the lent machine (no Warp there; 64 MiB per call holds the 9.5 MiB tree and half the kit):
+#   here: ../shared/hooks/warp-device-kit .wk 1.20.1; xz -9 warp-clang.so > warp-clang.so.xz and split it so that
+#         call 1 carries .wk/part1 + .whl + .wkc1/clang.a and call 2 .wk/part2 + .wkc2/clang.b (each < 64 MiB)
+#   call 1: mkdir -p /root/wk && cp .wk/part1/* .wkc1/clang.a /root/wk/ &&
+#           python3 -m pip install -q --no-index --no-deps --target /root/site .whl/*.whl
+#   call 2 (within the 30 s the machine stays warm): cat /root/wk/piece.00 .wk/part2/piece.01 | tar -xJ -C /tmp &&
+#           cat /root/wk/clang.a .wkc2/clang.b | xz -dc > /tmp/warp-kit/warp/bin/warp-clang.so &&
+#           export PYTHONPATH=/tmp/warp-kit:/root/site:$PWD && OUT=$OUT bash benchmarks/cuda_session.sh
 set -u
 OUT=${OUT:-out}
 PARTS=${1:-tests,full,bench}

@@ -37,6 +37,7 @@ from warpsheet.analysis.field import load_state  # noqa: E402
 from warpsheet.analysis.permeation import fitted_order, permeation, trend  # noqa: E402
 from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE, intrinsic_viscosity  # noqa: E402
 from warpsheet.io.runfile import read_scene  # noqa: E402
+from warpsheet.runner import sheet_thickness  # noqa: E402
 from warpsheet.study.runs import read_table, summarize_run  # noqa: E402
 
 KB_COLOURS = {5e-3: "tab:blue", 1e-3: "tab:orange", 3e-4: "tab:green", 1e-4: "tab:red", 5e-4: "tab:purple"}
@@ -505,8 +506,66 @@ def cost(data, figs):
     return lines or None
 
 
+def flexible_seeds_n20(data, figs):
+    """Seeds 1 to 3 of every KB at n = 20 (flexible_ca025 for seed 1, flexible_ca025_seeds_n20
+    for 2 and 3): l and the thickness against strain, and each final cross-section."""
+    t = merged(table(data / "flexible_ca025", n=20), table(data / "flexible_ca025_seeds_n20", n=20))
+    if t is None:
+        return None
+    kbs = sorted(set(t["kb"]), reverse=True)
+    seeds = sorted(set(int(s) for s in t["seed"]))
+    fig = plt.figure(figsize=(12, 3.6 + 2.3 * len(seeds)), dpi=150)
+    grid = fig.add_gridspec(1 + len(seeds), len(kbs), height_ratios=[1.6] + [1.0] * len(seeds))
+    ax_l = fig.add_subplot(grid[0, : max(1, len(kbs) // 2)])
+    ax_t = fig.add_subplot(grid[0, max(1, len(kbs) // 2):])
+    lines = []
+    for col, kb in enumerate(kbs):
+        for row, seed in enumerate(seeds):
+            ax = fig.add_subplot(grid[1 + row, col])
+            idx = np.flatnonzero((t["kb"] == kb) & (t["seed"] == seed))
+            if not len(idx):
+                ax.axis("off")
+                continue
+            i = idx[0]
+            with h5py.File(t["run_file"][i], "r") as f:
+                started = f["trajectory/positions"].shape[0] > 0
+            if not started:  # just begun (or being written now): no frame yet
+                ax.axis("off")
+                continue
+            r = run_series(t["run_file"][i])
+            with h5py.File(t["run_file"][i], "r") as f:
+                frames = f["trajectory/positions"]
+                thickness = np.array([sheet_thickness(frames[k]) for k in range(frames.shape[0])])
+                frame_strain = f["trajectory/strain"][:] if "trajectory/strain" in f else r["strain"][: len(thickness)]
+            kw = dict(color=KB_COLOURS.get(kb, "k"), ls=SEED_STYLES.get(seed, "-."), lw=1.3)
+            ax_l.plot(r["strain"], r["l"], label=f"KB={kb:g}, seed {seed}", **kw)
+            ax_t.semilogy(frame_strain, thickness, **kw)
+            stop = t["stop_reason"][i] or "budget"
+            cross_section(ax, r["x"], r["tri"], colour=SHAPE_COLOURS.get(t["shape"][i], "k"))
+            square_limits(ax, r["x"])
+            ax.set_title(f"KB={kb:g}, seed {seed}: {t['shape'][i]}\nl={t['half_length'][i]:.4f} "
+                         f"({stop} at {t['strain'][i]:.3g})", fontsize=7)
+            lines.append(f"n=20 KB={kb:g} seed={seed}: {t['shape'][i]}, l={t['half_length'][i]:.5g}, largest dipole "
+                         f"eigenvalue {t['dipole_eigenvalues'][i, -1]:.5g}, [eta]={t['intrinsic_viscosity'][i]:.4g}, stop "
+                         f"{stop} at strain {t['strain'][i]:.4g}; relative drift over the last 5 strain: l "
+                         f"{drift(r['strain'], r['l']):.2g}/strain, largest dipole eigenvalue "
+                         f"{drift(r['strain'], r['dmax']):.2g}/strain; {r['steps']} steps, {r['wall'] / 60:.1f} min wall")
+    ax_l.set_ylabel("half-length l")
+    ax_t.set_ylabel("thickness (smallest principal extent)")
+    for ax in (ax_l, ax_t):
+        ax.set_xlabel("strain")
+    ax_l.legend(fontsize=6, ncol=2, title="seed 1 solid, 2 dashed, 3 dotted", title_fontsize=6)
+    fig.suptitle("flexible neo-Hookean sheets at n = 20 (841 nodes), Ca = 0.25, three seeds of the 1e-3 out-of-plane "
+                 f"perturbation;\nrows: final cross-sections (x-y, mid-length); bs32 rtol 1e-4, {cpu_note()}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.savefig(figs / "reproduction-n20-flexible_seeds.png")
+    plt.close(fig)
+    return lines
+
+
 PARTS = {
     "flexible_ca025": flexible_ca025,
+    "flexible_seeds_n20": flexible_seeds_n20,
     "tolerance": tolerance,
     "above_critical": above_critical,
     "permeation": permeation_figure,
