@@ -499,6 +499,9 @@ def make_report(parts: dict, argv, default_data: str, summary_name: str, label: 
     figs.mkdir(parents=True, exist_ok=True)
     summary_path = data / summary_name
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    if copy_to and (figs / copy_to).is_file():
+        # The copy kept in git may hold parts whose data are not on this machine: keep them.
+        summary = {**json.loads((figs / copy_to).read_text()), **summary}
     for name, make in parts.items():
         if args.only and name not in args.only:
             continue
