@@ -64,6 +64,24 @@ def test_each_sheet_stops_on_its_own(cpu):
     assert result.half_length.shape == (3,) and result.dipole_eigenvalues.shape == (3, 3)
 
 
+def test_on_frame_sees_every_check_and_can_end_the_run(cpu):
+    """The callback gets each output interval's observables and stop reasons, in order, and a
+    true return ends the run at that frame with the positions of that frame."""
+    base = dict(mesh=MESH, dt=DT, strain=0.1, steady_tol=0.0, output_every=0.02)
+    scenes = [ws.Scene(ca=0.5, **base), ws.Scene(ca=0.5, max_half_length=1.0 + 1e-4, **base)]
+    seen = []
+    full = Ensemble(scenes, cpu_threads=1).run(progress=False, on_frame=lambda obs, r: seen.append((obs, r)) and False)
+    assert len(seen) == math.ceil(0.1 / 0.02 - 1e-9)
+    assert [o["strain"] for o, _ in seen] == pytest.approx([0.02 * (k + 1) for k in range(len(seen))])
+    assert seen[-1][1] == ["", "unbounded"] and seen[0][1][0] == ""
+    np.testing.assert_array_equal(seen[-1][0]["positions"][0], full.positions[0])
+    frames = []
+    cut = Ensemble(scenes, cpu_threads=1).run(progress=False, on_frame=lambda obs, r: frames.append(obs) or len(frames) == 2)
+    assert len(frames) == 2 and cut.steps == round(0.04 / DT)
+    np.testing.assert_array_equal(cut.positions[0], seen[1][0]["positions"][0])
+    assert cut.stop_reasons[0] == "strain"
+
+
 def test_batch_refuses_scenes_that_cannot_share_a_model(cpu):
     with pytest.raises(SceneError, match=r"scenes\[1\]\.mesh"):
         Ensemble([ws.Scene(mesh=MESH), ws.Scene(mesh=ws.MeshSpec(n=5))])

@@ -123,12 +123,16 @@ class Ensemble:
         hl = np.array([half_length(xb, sc.stretching_axis) for xb, sc in zip(x, self.scenes)])
         return {"strain": self.strain, "half_length": hl, "dipole": dipoles, "dipole_eigenvalues": eig, "positions": x}
 
-    def run(self, strain: float | None = None, progress: bool = True) -> EnsembleResult:
+    def run(self, strain: float | None = None, progress: bool = True, on_frame=None) -> EnsembleResult:
         """Run to `strain` (default: the largest scene strain). Every output interval (the
         smallest scene output_every) each sheet is checked: NaN positions stop it as
         `blowup`, a half-length past its max_half_length as `unbounded`, a settled half-length
         and dipole as `steady`. Stopped sheets are left to drift (they cannot disturb the
-        others); the run ends at `strain` or when every sheet has stopped."""
+        others); the run ends at `strain` or when every sheet has stopped.
+
+        `on_frame(obs, reasons)`, if given, is called after every such check with the
+        observables of `observe()` and each sheet's stop reason so far ("" while it runs);
+        a true return ends the run there (the sheets still running end as "strain")."""
         total = max(sc.strain for sc in self.scenes) if strain is None else float(strain)
         total_steps = max(1, math.ceil(total / self.dt - 1e-9))
         every = max(1, round(min(sc.output_every for sc in self.scenes) / self.dt))
@@ -156,6 +160,8 @@ class Ensemble:
                         frozen[b] = {k: obs[k][b] for k in ("half_length", "dipole_eigenvalues", "positions")}
                 bar.set_postfix_str(f"{sum(map(bool, reasons))}/{self.n_sheets} stopped", refresh=False)
                 bar.update(round(min(self.strain, total), 6) - bar.n)
+                if on_frame is not None and on_frame(obs, list(reasons)):
+                    break
         finally:
             bar.close()
         wall = time.perf_counter() - t0

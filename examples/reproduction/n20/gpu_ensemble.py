@@ -7,7 +7,7 @@ the strain limit, on a GPU in minutes instead of CPU-hours.
 
 The scenes are those of `flexible_ca025.toml` (perturbation 1e-3, steady test 1e-4 over
 5 strain), but every sheet takes the ensemble's fixed RK4 step (the scenes' step rule,
-5e-4 at n = 20) instead of bs32. Every `--save-every` strain the script writes
+5e-4 at n = 20) instead of bs32. Every `--save-every` strain (through `Ensemble.run`'s `on_frame`) the script writes
 OUT.json (per sheet: trajectory of strain, l, largest dipole eigenvalue and thickness,
 stop reason, shape) and OUT.npz (the latest positions), so a run stopped by its
 `--time-limit` (or taken away) still leaves every number up to there.
@@ -34,7 +34,7 @@ wp.config.quiet = True
 
 import warpsheet as ws  # noqa: E402
 from stokeslet import machine_info  # noqa: E402
-from warpsheet.runner import SteadyState, sheet_thickness  # noqa: E402
+from warpsheet.runner import sheet_thickness  # noqa: E402
 from warpsheet.study.ensemble import Ensemble  # noqa: E402
 from warpsheet.study.runs import classify_state  # noqa: E402
 
@@ -74,17 +74,16 @@ def main(argv=None) -> int:
     ens = Ensemble(scenes)
     triangles = ens.mesh.triangles
     every = max(1, round(base.output_every / ens.dt))
-    save_steps = max(every, round(args.save_every / ens.dt))
-    total_steps = math.ceil(args.strain / ens.dt - 1e-9)
-    steadies = [SteadyState(sc.steady_tol, max(1, round(sc.steady_window / (every * ens.dt)))) for sc in scenes]
+    save_every = max(1, round(args.save_every / (every * ens.dt)))  # in output intervals
     report = {"meta": machine_info([args.device]), "scene": base.to_toml(), "dt": ens.dt, "sheets": labels,
               "stokeslet_path": ens.model.stokeslet_sum.method, "graph": ens._graph is not None}
     traj = [[] for _ in scenes]
     reasons = [""] * len(scenes)
-    final = ens.positions()
-    step_wall = 0.0
+    final = ens.positions()  # each sheet's latest positions while it runs, then those it stopped with
+    frames = [0]
+    status = ["strain"]
 
-    def save(status: str) -> None:
+    def save(state: str) -> None:
         rows = []
         for b, lab in enumerate(labels):
             x = final[b]
@@ -93,52 +92,47 @@ def main(argv=None) -> int:
                          "half_length": traj[b][-1][1] if traj[b] else None, "shape": shape,
                          "features": {k: float(v) for k, v in feats.items() if isinstance(v, (int, float, np.floating))},
                          "trajectory": traj[b]})
-        report.update(status=status, steps=ens.steps, strain=ens.strain, wall_seconds=time.perf_counter() - t_start,
-                      step_seconds=step_wall, us_per_step=1e6 * step_wall / max(ens.steps, 1), results=rows)
+        wall = time.perf_counter() - t_start
+        report.update(status=state, steps=ens.steps, strain=ens.strain, wall_seconds=wall,
+                      us_per_step_with_observation=1e6 * wall / max(ens.steps, 1), results=rows)
         out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
         np.savez(out.with_suffix(".npz"), positions=final, kb=[lab["kb"] for lab in labels],
                  seed=[lab["seed"] for lab in labels], triangles=triangles)
 
-    print(f"{len(scenes)} sheets, n = {args.n}, dt {ens.dt:g}, {total_steps} steps to strain {args.strain:g}, "
-          f"device {args.device}, path {report['stokeslet_path']}", flush=True)
-    status = "strain"
-    while ens.steps < total_steps and not all(reasons):
-        t0 = time.perf_counter()
-        ens.step(min(every, total_steps - ens.steps))
-        wp.synchronize_device(ens.model.device)
-        step_wall += time.perf_counter() - t0
-        obs = ens.observe()
-        for b, sc in enumerate(scenes):
-            if reasons[b]:
+    def on_frame(obs, now) -> bool:
+        """Record the sheets that ran up to this frame; write every save_every frames."""
+        for b in range(len(scenes)):
+            if reasons[b] or not np.isfinite(obs["positions"][b]).all():
                 continue
             x = obs["positions"][b]
             final[b] = x
-            if not np.isfinite(x).all():
-                reasons[b] = "blowup"
-                continue
-            hl, eig = float(obs["half_length"][b]), obs["dipole_eigenvalues"][b]
-            traj[b].append([ens.strain, hl, float(np.max(eig)), sheet_thickness(x)])
-            if hl > sc.max_half_length:
-                reasons[b] = "unbounded"
-            elif steadies[b].update(hl, eig, x):
-                reasons[b] = "steady"
-        if ens.steps % save_steps < every or all(reasons):
+            traj[b].append([obs["strain"], float(obs["half_length"][b]), float(np.max(obs["dipole_eigenvalues"][b])),
+                            sheet_thickness(x)])
+        reasons[:] = now
+        frames[0] += 1
+        if frames[0] % save_every == 0 or all(now):
             save("running")
-            print(f"strain {ens.strain:7.2f}: " + ", ".join(
+            print(f"strain {obs['strain']:7.2f}: " + ", ".join(
                 f"kb {lab['kb']:g} s{lab['seed']} l {traj[b][-1][1]:.5f}{'*' if reasons[b] else ''}"
                 for b, lab in enumerate(labels) if traj[b]) +
-                f"  ({1e6 * step_wall / max(ens.steps, 1):.0f} us/step)", flush=True)
+                f"  ({1e6 * (time.perf_counter() - t_start) / max(ens.steps, 1):.0f} us/step)", flush=True)
         if time.perf_counter() - t_start > args.time_limit:
-            status = "time-limit"
-            break
+            status[0] = "time-limit"
+            return True
+        return False
+
+    print(f"{len(scenes)} sheets, n = {args.n}, dt {ens.dt:g}, {math.ceil(args.strain / ens.dt - 1e-9)} steps to "
+          f"strain {args.strain:g}, device {args.device}, path {report['stokeslet_path']}", flush=True)
+    result = ens.run(args.strain, progress=False, on_frame=on_frame)
+    final = result.positions
     if all(reasons):
-        status = "all stopped"
-    save(status)
+        status[0] = "all stopped"
+    save(status[0])
     for b, lab in enumerate(labels):
-        print(f"kb {lab['kb']:g} seed {lab['seed']}: {reasons[b] or status} at strain "
+        print(f"kb {lab['kb']:g} seed {lab['seed']}: {reasons[b] or status[0]} at strain "
               f"{traj[b][-1][0] if traj[b] else 0:.2f}, l = {traj[b][-1][1] if traj[b] else float('nan'):.5f}", flush=True)
-    print(f"{status}: {ens.steps} steps, {time.perf_counter() - t_start:.1f} s wall "
-          f"({1e6 * step_wall / max(ens.steps, 1):.0f} us/step)", flush=True)
+    print(f"{status[0]}: {ens.steps} steps, {result.wall_time:.1f} s of stepping and checks, "
+          f"{time.perf_counter() - t_start:.1f} s wall", flush=True)
     return 0
 
 
