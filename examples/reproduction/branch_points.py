@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import time
@@ -147,6 +146,17 @@ def _asymmetry(problem, x: np.ndarray) -> dict:
     return {nm: float(np.abs(xc[perm] * sign[problem.free] - xc).max()) for nm, perm, sign in problem._mirror_maps}
 
 
+def affine_stretched_start(x_rest: np.ndarray, axis, target: float = 8.5) -> np.ndarray:
+    """The rest disc stretched affinely along the flow (z) to half-length `target`, area kept,
+    plus a random in-plane perturbation of 1e-4 (seed 3): the stretched start of every stage."""
+    x0 = np.array(x_rest, dtype=np.float64)
+    stretch = target / float(half_length(x0, axis))
+    x0[:, 2] *= stretch
+    x0[:, 0] /= stretch
+    x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
+    return x0
+
+
 def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrator: str = "rk4") -> None:
     """RK4 from a compact and a stretched start at a few Ca; the stretched start is the
     symmetric stretched state nearest that Ca (l largest) plus an in-plane perturbation."""
@@ -182,11 +192,7 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrat
                 # The affine stretch squeezes the elements across the flow 8.5-fold: far below the fixed
                 # step's stability limit at first (NaN within a strain at n = 20), so adaptive steps.
                 scene = scene.replace(dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9)
-                x0 = problem.sim.positions().copy()
-                stretch = 8.5 / float(half_length(x0, scene.stretching_axis))
-                x0[:, 2] *= stretch
-                x0[:, 0] /= stretch
-                x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
+                x0 = affine_stretched_start(problem.sim.positions(), scene.stretching_axis)
                 sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
             elif start == "stretched":
                 upper = np.where(main["half_length"] > 7.0)[0]
@@ -309,11 +315,7 @@ def _asymmetric_start(out: Path, n: int, c: float, ca: float, threads: int, stra
     problem = SteadyProblem(scene0)
     scene = scene0.replace(strain=strain, steady_tol=0.0, dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9,
                            max_half_length=14.0)
-    x0 = problem.sim.positions().copy()
-    stretch = 8.5 / float(half_length(x0, scene.stretching_axis))
-    x0[:, 2] *= stretch
-    x0[:, 0] /= stretch
-    x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
+    x0 = affine_stretched_start(problem.sim.positions(), scene.stretching_axis)
     t0 = time.perf_counter()
     sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
     sim.advance_to(strain)
@@ -455,7 +457,7 @@ def stage_upper(out: Path, n: int, c: float, threads: int) -> None:
 def stage_trend(out: Path, ns: list[int], cs: list[float], table: Path | None) -> None:
     """Both ends of the bistable range per mesh, and their extrapolation to l_min -> 0."""
     from warpsheet.core.mesh import disc
-    from mesh_trend import richardson  # noqa: E402  (sibling script)
+    from mesh_trend import fit_cells, richardson  # noqa: E402  (sibling script)
 
     rows = []
     for c in cs:
@@ -485,10 +487,7 @@ def stage_trend(out: Path, ns: list[int], cs: list[float], table: Path | None) -
              "|---|---|" + "---|" * len(ns) + "---|---|"]
     for r in rows:
         cells = [f"{r['discrete'][str(n)]['ca']:.6f}" if str(n) in r["discrete"] else "" for n in ns]
-        ex = r["extrapolated"]
-        ca0 = "" if not math.isfinite(ex["ca0"]) else f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}"
-        pp = "" if not math.isfinite(ex["p"]) else f"{ex['p']:.2f} +- {ex['p_err']:.1g}"
-        lines.append(f"| {r['c']:g} | {r['role']} | " + " | ".join(cells) + f" | {ca0} | {pp} |")
+        lines.append(f"| {r['c']:g} | {r['role']} | " + " | ".join(cells + fit_cells(r["extrapolated"])) + " |")
     text = "\n".join(lines) + "\n"
     (table or out / "bistable_trend.md").write_text(text)
     print(text)

@@ -109,6 +109,15 @@ def drift(s, values, window=5.0) -> float:
     return float(abs(values[-1] - values[i]) / (abs(values[-1]) * (s[-1] - s[i])))
 
 
+def run_line(name: str, t, i: int, r: dict, stop: str) -> str:
+    """The summary line of row i of results table t, whose run_series is r."""
+    return (f"{name}: {t['shape'][i]}, l={t['half_length'][i]:.5g}, largest dipole eigenvalue "
+            f"{t['dipole_eigenvalues'][i, -1]:.5g}, [eta]={t['intrinsic_viscosity'][i]:.4g}, stop "
+            f"{stop} at strain {t['strain'][i]:.4g}; relative drift over the last 5 strain: l "
+            f"{drift(r['strain'], r['l']):.2g}/strain, largest dipole eigenvalue "
+            f"{drift(r['strain'], r['dmax']):.2g}/strain; {r['steps']} steps, {r['wall'] / 60:.1f} min wall")
+
+
 # -- item 2: flexible sheets at Ca = 0.25 --------------------------------------------------------
 
 
@@ -154,11 +163,7 @@ def flexible_ca025(data, figs):
             square_limits(ax, shown["x"])
             ax.set_title(f"n={n}, KB={kb:g}, seed {seed}: {shown['shape']}\nl={shown['l']:.4f} "
                          f"({shown['stop']} at {shown['strain']:.3g})", fontsize=7)
-            lines.append(f"n={n} KB={kb:g} seed={seed}: {t['shape'][i]}, l={t['half_length'][i]:.5g}, largest dipole eigenvalue "
-                         f"{t['dipole_eigenvalues'][i, -1]:.5g}, [eta]={t['intrinsic_viscosity'][i]:.4g}, stop "
-                         f"{stop} at strain {t['strain'][i]:.4g}; relative drift over the last 5 strain: l "
-                         f"{drift(r['strain'], r['l']):.2g}/strain, largest dipole eigenvalue "
-                         f"{drift(r['strain'], r['dmax']):.2g}/strain; {r['steps']} steps, {r['wall'] / 60:.1f} min wall")
+            lines.append(run_line(f"n={n} KB={kb:g} seed={seed}", t, i, r, stop))
     reference = data / "tolerance_check" / "kb=0.001_seed=1_rtol1e-6.h5"
     cont = table(data / "taco_continue")
     if reference.is_file():
@@ -528,15 +533,13 @@ def flexible_seeds_n20(data, figs):
                 continue
             i = idx[0]
             with h5py.File(t["run_file"][i], "r") as f:
-                started = f["trajectory/positions"].shape[0] > 0
-            if not started:  # just begun (or being written now): no frame yet
+                frames = f["trajectory/positions"]
+                thickness = np.array([sheet_thickness(frames[k]) for k in range(frames.shape[0])])
+                frame_strain = f["trajectory/strain"][:]
+            if not len(thickness):  # just begun (or being written now): no frame yet
                 ax.axis("off")
                 continue
             r = run_series(t["run_file"][i])
-            with h5py.File(t["run_file"][i], "r") as f:
-                frames = f["trajectory/positions"]
-                thickness = np.array([sheet_thickness(frames[k]) for k in range(frames.shape[0])])
-                frame_strain = f["trajectory/strain"][:] if "trajectory/strain" in f else r["strain"][: len(thickness)]
             kw = dict(color=KB_COLOURS.get(kb, "k"), ls=SEED_STYLES.get(seed, "-."), lw=1.3)
             ax_l.plot(r["strain"], r["l"], label=f"KB={kb:g}, seed {seed}", **kw)
             ax_t.semilogy(frame_strain, thickness, **kw)
@@ -545,11 +548,7 @@ def flexible_seeds_n20(data, figs):
             square_limits(ax, r["x"])
             ax.set_title(f"KB={kb:g}, seed {seed}: {t['shape'][i]}\nl={t['half_length'][i]:.4f} "
                          f"({stop} at {t['strain'][i]:.3g})", fontsize=7)
-            lines.append(f"n=20 KB={kb:g} seed={seed}: {t['shape'][i]}, l={t['half_length'][i]:.5g}, largest dipole "
-                         f"eigenvalue {t['dipole_eigenvalues'][i, -1]:.5g}, [eta]={t['intrinsic_viscosity'][i]:.4g}, stop "
-                         f"{stop} at strain {t['strain'][i]:.4g}; relative drift over the last 5 strain: l "
-                         f"{drift(r['strain'], r['l']):.2g}/strain, largest dipole eigenvalue "
-                         f"{drift(r['strain'], r['dmax']):.2g}/strain; {r['steps']} steps, {r['wall'] / 60:.1f} min wall")
+            lines.append(run_line(f"n=20 KB={kb:g} seed={seed}", t, i, r, stop))
     ax_l.set_ylabel("half-length l")
     ax_t.set_ylabel("thickness (smallest principal extent)")
     for ax in (ax_l, ax_t):

@@ -105,6 +105,13 @@ def richardson(h: np.ndarray, f: np.ndarray) -> dict:
             "ca0_without_coarsest": float(c0_drop), "fit_std_error": float(c0e)}
 
 
+def fit_cells(ex: dict) -> list[str]:
+    """The table's Ca_0 and order cells of a `richardson` result (empty where it has none)."""
+    ca0 = "" if not math.isfinite(ex["ca0"]) else f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}"
+    pp = "" if not math.isfinite(ex["p"]) else f"{ex['p']:.2f} +- {ex['p_err']:.1g}"
+    return [ca0, pp]
+
+
 def from_log(path: Path, n: int) -> dict:
     """A result dict (folds and branch points of the traced branch only) from the parsed log of a
     trace that did not finish (branch_points.py --stages figures --from-log writes it)."""
@@ -158,10 +165,7 @@ def write_table(out: Path, ns: list[int], cs: list[float], table: Path | None = 
             d = r["discrete"].get(str(n))
             mark = "*" if n in r["partial_meshes"] else ""
             cells.append("" if d is None else f"{d['ca']:.6f}{mark}")
-        ex = r["extrapolated"]
-        ca0 = "" if not math.isfinite(ex["ca0"]) else f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}"
-        pp = "" if not math.isfinite(ex["p"]) else f"{ex['p']:.2f} +- {ex['p_err']:.1g}"
-        lines.append(f"| {r['c']:g} | {r['role']} | " + " | ".join(cells) + f" | {ca0} | {pp} |")
+        lines.append(f"| {r['c']:g} | {r['role']} | " + " | ".join(cells + fit_cells(r["extrapolated"])) + " |")
     lines.append("")
     lines.append("\\* from the log of a run that had not finished (folds and branch points of the traced branch only).")
     text = "\n".join(lines) + "\n"

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 import warpsheet as ws
-from branch_points import scene_for  # noqa: E402  (sibling script)
+from branch_points import affine_stretched_start, scene_for  # noqa: E402  (sibling script)
 from warpsheet.core.observables import half_length
 
 CA, STRAIN, RUNAWAY = 0.36, 15, 25.0
@@ -22,11 +20,7 @@ CA, STRAIN, RUNAWAY = 0.36, 15, 25.0
 def main() -> int:
     scene = scene_for(20, 0.0).replace(ca=CA, strain=float(STRAIN), steady_tol=0.0, dt="auto", integrator="bs32",
                                        rtol=1e-6, atol=1e-9, max_half_length=30.0)
-    x0 = ws.Simulation(scene).positions().copy()
-    stretch = 8.5 / float(half_length(x0, scene.stretching_axis))
-    x0[:, 2] *= stretch
-    x0[:, 0] /= stretch
-    x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
+    x0 = affine_stretched_start(ws.Simulation(scene).positions(), scene.stretching_axis)
     sim = ws.Simulation(scene, positions=x0)
     t0 = time.perf_counter()
     for strain in range(1, STRAIN + 1):
