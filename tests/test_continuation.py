@@ -355,6 +355,18 @@ class Bridge:
         return float(z[1])
 
 
+def test_on_branch_sees_each_finished_branch_in_order(pitchfork_branches):
+    """A long switched trace reports every branch as it finishes (what a script saves
+    partial results from); the lists it is given grow by one and end as the returned list."""
+    seen = []
+    branches = trace(Pitchfork(), "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=0.05, ds_max=0.1, switch=True,
+                     progress=False, on_branch=lambda bs: seen.append(list(bs)))
+    assert [len(bs) for bs in seen] == list(range(1, len(branches) + 1)) == [1, 2, 3]
+    for bs in seen:
+        assert all(a is b for a, b in zip(bs, branches))
+    assert np.allclose(branches[0].params, pitchfork_branches[0].params)  # the callback changes nothing
+
+
 def test_switched_branch_stops_where_it_rejoins():
     branches = trace(Bridge(), "p", 0.2, 0.9, np.array([0.0, 0.2]), ds=0.05, switch=True, progress=False)
     main_branch = branches[0]

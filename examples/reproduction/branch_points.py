@@ -26,6 +26,8 @@ Stages:
            and up to l = max_half_length, with spectra; the start is made as in the rk4
            stage (affine stretch, bs32 to strain 15, Newton) and kept in NAME-asym-start.npz
   asym-figure  l_s and the fore-aft asymmetry along those legs, with the rk4 stage's ends
+  viscosity  [eta]_E at every steady state of the trace and asymmetric stages' branches, with
+           its figure: the hysteresis of a suspension's extensional viscosity
   upper    the upper fold alone (compact branch from rest, no spectra: cheap on fine meshes)
   trend    both ends of the bistable range against the mesh (the upper stage's fold and the
            asymmetric stage's fold for every n given), extrapolated to l_min -> 0; table in
@@ -51,7 +53,9 @@ CA_RANGE = (0.30, 0.42)
 MAX_HALF_LENGTH = 12.0
 DS_MAX = 0.08  # largest arclength step (the range has length 1)
 STRIDE = 3  # spectra at every 3rd point, then by bisection wherever the sector signature changed
-RK4_CA = {1e-5: (0.34, 0.36, 0.39)}  # below, inside and above the bistable range (n = 20: fold 0.3798)
+# Below, inside and above the bistable range (n = 20, c = 1e-5: 0.3458 to 0.3798); for c = 0 either side
+# of the fold 0.3787; for c = 5e-5 (no fold) either side of the branch point 0.3955.
+RK4_CA = {1e-5: (0.34, 0.36, 0.39), 0.0: (0.34, 0.36, 0.39), 5e-5: (0.36, 0.41)}
 RK4_DT = 4e-3
 ASYM_CA = {1e-5: 0.36}  # the rk4 stage's stretched start ends on the asymmetric branch there (n = 20)
 UPPER_POINTS = 26  # enough to pass the upper fold from Ca 0.30 on every mesh up to n = 28
@@ -116,27 +120,41 @@ def summary(branch) -> dict:
     }
 
 
-def stage_trace(out: Path, n: int, c: float, threads: int, differences: str) -> None:
+def stage_trace(out: Path, n: int, c: float, threads: int, differences: str, corrector_iter: int = 14) -> None:
     path = out / f"{name(n, c)}.json"
-    if path.is_file():
+    if path.is_file() and json.loads(path.read_text()).get("complete", True):
         log(f"trace {name(n, c)}: done before, skipped")
         return
     scene = scene_for(n, c)
     t0, load0 = time.perf_counter(), os.getloadavg()
+    problem = None
+
+    def write(branches, complete):
+        # After every branch, so that a trace stopped while switching keeps the branches it finished.
+        save_branch(out / f"{name(n, c)}.h5", branches, problem=problem, scene=scene, overwrite=True)
+        result = {"n": n, "c": c, "complete": complete, "nodes": problem.n_nodes, "unknowns": problem.n_unknowns,
+                  "l_min": float(problem.mesh.l_min), "corrector_iter": corrector_iter,
+                  "jacobian_differences": differences, "ds_max": DS_MAX, "stability_stride": STRIDE,
+                  "spectra_computed": [int(np.sum(b.spectrum_computed)) for b in branches],
+                  "wall_time_s": time.perf_counter() - t0,
+                  "load_before": load0, "load_after": os.getloadavg(), "cpu": cpu_name(), "threads": threads,
+                  "warp": __import__("warp").__version__, "ca_range": CA_RANGE, "max_half_length": MAX_HALF_LENGTH,
+                  "other_half": "the mirror image of each switched branch (same l_s and spectrum), not traced",
+                  "branches": [summary(b) for b in branches]}
+        path.write_text(json.dumps(result, indent=1))
+        return result
+
+    def on_branch(branches, traced_problem):
+        nonlocal problem
+        problem = traced_problem
+        write(branches, complete=False)
+        log(f"trace {name(n, c)}: {len(branches)} branch(es) saved so far")
+
     branches, problem = trace_sheet(scene, "ca", *CA_RANGE, ds=0.02, ds_max=DS_MAX, cpu_threads=threads,
-                                    stability_stride=STRIDE,
+                                    stability_stride=STRIDE, corrector_iter=corrector_iter,
                                     progress=False, switch=True, directions=(1,), log=log, log_points=True,
-                                    jacobian_differences=differences)
-    save_branch(out / f"{name(n, c)}.h5", branches, problem=problem, scene=scene, overwrite=True)
-    result = {"n": n, "c": c, "nodes": problem.n_nodes, "unknowns": problem.n_unknowns,
-              "l_min": float(problem.mesh.l_min),
-              "jacobian_differences": differences, "ds_max": DS_MAX, "stability_stride": STRIDE,
-              "spectra_computed": [int(np.sum(b.spectrum_computed)) for b in branches], "wall_time_s": time.perf_counter() - t0,
-              "load_before": load0, "load_after": os.getloadavg(), "cpu": cpu_name(), "threads": threads,
-              "warp": __import__("warp").__version__, "ca_range": CA_RANGE, "max_half_length": MAX_HALF_LENGTH,
-              "other_half": "the mirror image of each switched branch (same l_s and spectrum), not traced",
-              "branches": [summary(b) for b in branches]}
-    path.write_text(json.dumps(result, indent=1))
+                                    jacobian_differences=differences, on_branch=on_branch)
+    result = write(branches, complete=True)
     log(f"trace {name(n, c)}: {result['wall_time_s']:.0f} s, "
         f"{sum(b['points'] for b in result['branches'])} points; wrote {path}")
 
@@ -159,7 +177,8 @@ def affine_stretched_start(x_rest: np.ndarray, axis, target: float = 8.5) -> np.
 
 def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrator: str = "rk4") -> None:
     """RK4 from a compact and a stretched start at a few Ca; the stretched start is the
-    symmetric stretched state nearest that Ca (l largest) plus an in-plane perturbation."""
+    symmetric stretched state (l > 7) within 0.01 of that Ca plus an in-plane perturbation, or,
+    where the traced branch has none there, the affine stretch of the rest disc."""
     from warpsheet.analysis.steady import SteadyProblem
 
     path = out / f"{name(n, c)}-rk4.json"
@@ -175,6 +194,8 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrat
         with h5py.File(branch_file) as f:
             positions = f["branch/positions"][:]
         starts = ("stretched", "compact")
+        if not np.any(main["half_length"] > 7.0):  # no stretched state on the symmetric branch (c = 5e-5)
+            main, starts = None, ("stretched-affine", "compact")
     else:
         # No branch yet: the stretched start is the rest disc stretched affinely (area kept) to l = 8.5.
         main, starts = None, ("stretched-affine", "compact")
@@ -195,13 +216,19 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrat
                 x0 = affine_stretched_start(problem.sim.positions(), scene.stretching_axis)
                 sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
             elif start == "stretched":
-                upper = np.where(main["half_length"] > 7.0)[0]
-                if not len(upper):
-                    continue
-                k = upper[np.argmin(np.abs(main["param"][upper] - ca))]
-                x0 = positions[k].copy()
-                x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
-                sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
+                upper = np.where((main["half_length"] > 7.0) & (np.abs(main["param"] - ca) < 0.01))[0]
+                if not len(upper):  # no stretched state near this Ca (c = 0 runs back below 0.30): stretch the disc
+                    start = "stretched-affine"
+                    if (ca, start) in done:
+                        continue
+                    scene = scene.replace(dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9)
+                    x0 = affine_stretched_start(problem.sim.positions(), scene.stretching_axis)
+                    sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
+                else:
+                    k = upper[np.argmin(np.abs(main["param"][upper] - ca))]
+                    x0 = positions[k].copy()
+                    x0[:, [0, 2]] += 1e-4 * np.random.default_rng(3).standard_normal((len(x0), 2))
+                    sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
             else:
                 sim = ws.Simulation(scene, cpu_threads=threads)
             traj = []
@@ -430,6 +457,96 @@ def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
     log(f"asym figure: wrote {target}")
 
 
+def _fill_stability(n_unstable: np.ndarray) -> np.ndarray:
+    """Unstable counts at every point: a point without a spectrum takes the count of the computed
+    points on both sides where they agree (the step control brackets every change by bisection),
+    and stays -1 (unknown) where they differ or one side has none."""
+    nu = np.asarray(n_unstable, dtype=int).copy()
+    known = np.where(nu >= 0)[0]
+    for k in np.where(nu < 0)[0]:
+        before, after = known[known < k], known[known > k]
+        if len(before) and len(after) and nu[before[-1]] == nu[after[0]]:
+            nu[k] = nu[before[-1]]
+    return nu
+
+
+def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
+    """The intrinsic extensional viscosity [eta]_E (warpsheet.analysis.viscosity) at every steady
+    state of the traced branches (NAME.h5: symmetric and switched) and of the asymmetric stage's
+    legs: NAME-viscosity.json and figures/branch_points-NAME-viscosity.png. The stable
+    segments on both sides of the bistable range show the hysteresis of a suspension's viscosity."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from warpsheet.analysis.steady import SteadyProblem
+    from warpsheet.analysis.viscosity import intrinsic_viscosity
+
+    sources = [(out / f"{name(n, c)}.h5", "traced")] + [(out / f"{name(n, c)}-asym-{leg}.h5", f"asymmetric {leg}")
+                                                         for leg in ("down", "up")]
+    sources = [(path, label) for path, label in sources if path.is_file()]
+    if not sources:
+        log(f"viscosity {name(n, c)}: no branch file, skipped")
+        return
+    import h5py
+
+    scene = scene_for(n, c)
+    problem = SteadyProblem(scene)
+    t0 = time.perf_counter()
+    curves = []
+    for path, label in sources:
+        with h5py.File(path) as f:
+            groups = ["branch"] + [f"switched/{k}" for k in sorted(f.get("switched", {}), key=int)]
+            for g in groups:
+                ca, ls = f[f"{g}/param"][:], f[f"{g}/half_length"][:]
+                nu = _fill_stability(f[f"{g}/n_unstable"][:])
+                eta = [float(intrinsic_viscosity(problem.dipole(x), scene.velocity_gradient, float(p)))
+                       for x, p in zip(f[f"{g}/positions"][:], ca)]
+                origin = str(f[g].attrs.get("origin", ""))
+                curves.append({"source": path.name, "group": g, "label": label if g == "branch" else origin,
+                               "symmetries": str(f[g].attrs.get("symmetries", "")), "ca": ca.tolist(),
+                               "l": ls.tolist(), "viscosity": eta, "n_unstable": nu.tolist()})
+    result = {"n": n, "c": c, "cpu": cpu_name(), "warp": __import__("warp").__version__,
+              "wall_time_s": time.perf_counter() - t0,
+              "definition": "[eta]_E = S:E / (2 eta a^3 E:E), S the stresslet (warpsheet.analysis.viscosity)",
+              "curves": curves}
+    (out / f"{name(n, c)}-viscosity.json").write_text(json.dumps(result, indent=1))
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 4.6))
+    colours = ["tab:blue", "tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan", "tab:orange"]
+    for i, cv in enumerate(curves):
+        ca, eta, ls, nu = (np.asarray(cv[k]) for k in ("ca", "viscosity", "l", "n_unstable"))
+        colour = colours[i % len(colours)]
+        for k in range(len(ca) - 1):
+            style = "-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
+            kw = {"label": f"{cv['label']} (keeps {cv['symmetries'] or 'no mirror'})"} if k == 0 else {}
+            ax.plot(ca[k:k + 2], eta[k:k + 2], style, color=colour, lw=1.8, **kw)
+            ax2.plot(ls[k:k + 2], eta[k:k + 2], style, color=colour, lw=1.8)
+    from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE
+
+    for a_ in (ax, ax2):
+        a_.axhline(RIGID_DISC_IN_PLANE, color="0.5", lw=0.8)
+        a_.set_yscale("log")
+        a_.set_ylabel(r"intrinsic extensional viscosity $[\eta]_E$")
+        a_.grid(alpha=0.3, which="both")
+    ax.text(CA_RANGE[0], RIGID_DISC_IN_PLANE * 1.08, "rigid disc 28/9", fontsize=7, color="0.4")
+    ax.plot([], [], "k-", label="stable")
+    ax.plot([], [], "k--", label="unstable")
+    ax.plot([], [], "k:", label="stability not known")
+    ax.set_xlabel("Ca")
+    ax2.set_xlabel("steady half-length $l_s / a$")
+    ax.legend(fontsize=6.5, loc="lower right")
+    fig.suptitle(f"stiff sheet, c = {c:g}, n = {n}: viscosity along every steady branch; "
+                 f"CPU {result['cpu']}, Warp {result['warp']}", fontsize=9)
+    fig.tight_layout()
+    figures.mkdir(parents=True, exist_ok=True)
+    target = figures / f"branch_points-{name(n, c)}-viscosity.png"
+    fig.savefig(target, dpi=130)
+    plt.close(fig)
+    log(f"viscosity {name(n, c)}: {sum(len(cv['ca']) for cv in curves)} states in {result['wall_time_s']:.0f} s; "
+        f"wrote {target}")
+
+
 def stage_upper(out: Path, n: int, c: float, threads: int) -> None:
     """The upper fold (where the compact branch ends) from rest, without spectra."""
     path = out / f"{name(n, c)}-upper.json"
@@ -585,6 +702,9 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--differences", default="forward", choices=("forward", "central"),
                    help="finite differences of the dense stability Jacobian (forward: half the cost)")
+    p.add_argument("--trace-corrector-iter", type=int, default=14,
+                   help="trace stage: Newton corrector budget per step (14, the library default; the asymmetric "
+                        f"stage uses {ASYM_CORRECTOR_ITER}: see ASYM_CORRECTOR_ITER)")
     p.add_argument("--rk4-strain", type=float, default=15.0)
     p.add_argument("--rk4-integrator", default="rk4", choices=("rk4", "bs32", "dopri5"),
                    help="rk4 stage: fixed-step RK4 (RK4_DT) or an adaptive pair for every start")
@@ -602,7 +722,7 @@ def main(argv=None) -> int:
     for n in args.n:
         for c in args.c:
             if "trace" in stages:
-                stage_trace(out, n, c, args.threads, args.differences)
+                stage_trace(out, n, c, args.threads, args.differences, args.trace_corrector_iter)
             if "rk4" in stages:
                 stage_rk4(out, n, c, args.threads, args.rk4_strain, args.rk4_integrator)
             if "figures" in stages:
@@ -611,6 +731,8 @@ def main(argv=None) -> int:
                 stage_transients(out, Path(args.figures or out), n, c)
             if "upper" in stages:
                 stage_upper(out, n, c, args.threads)
+            if "viscosity" in stages:
+                stage_viscosity(out, Path(args.figures or out), n, c)
             if "asym-figure" in stages:
                 stage_asym_figure(out, Path(args.figures or out), n, c)
             if "asymmetric" in stages:

@@ -813,16 +813,20 @@ def make_tracer(problem, name: str, start: float, stop: float, tol: float, kwarg
 
 
 def trace(problem, name: str, start: float, stop: float, z0: np.ndarray, ds: float = 0.02, tol: float = 1e-9,
-          require_folds: bool = False, switch: bool = False, **kwargs) -> Branch | list[Branch]:
+          require_folds: bool = False, switch: bool = False, on_branch=None, **kwargs) -> Branch | list[Branch]:
     """Trace the branch of `problem` from (z0 near steady at `start`) towards `stop`.
 
     ds, ds_min, ds_max are arclength steps in the weighted norm, where the whole
     requested parameter range has length 1. With `require_folds`, a branch that
-    crosses the range without a fold raises `NoFoldError`."""
+    crosses the range without a fold raises `NoFoldError`. `on_branch(branches)`, if
+    given, is called with the list of branches finished so far after each one (so a long
+    trace with switch=True can save as it goes)."""
     check_range(start, stop)
     tracer = make_tracer(problem, name, start, stop, tol, kwargs)
     directions = kwargs.pop("directions", (1, -1))
     branch = tracer.trace(np.asarray(z0, dtype=np.float64), float(start), float(stop), ds=ds, **kwargs)
+    if on_branch is not None:
+        on_branch([branch])
     if require_folds and not branch.folds:
         raise NoFoldError(
             f"--from {start:g} --to {stop:g}: no fold in this range; {name} moved monotonically along the branch "
@@ -830,12 +834,16 @@ def trace(problem, name: str, start: float, stop: float, z0: np.ndarray, ds: flo
             f"half-length {branch.measures[0]:.4f} to {branch.measures[-1]:.4f}")
     if not switch:
         return branch
-    return [branch] + switch_all(tracer, branch, start, stop, directions=directions, ds=ds, **kwargs)
+    on_switched = None if on_branch is None else (lambda switched: on_branch([branch] + switched))
+    return [branch] + switch_all(tracer, branch, start, stop, directions=directions, ds=ds,
+                                 on_branch=on_switched, **kwargs)
 
 
-def switch_all(tracer: Tracer, branch: Branch, start: float, stop: float, directions=(1, -1), **kwargs) -> list[Branch]:
+def switch_all(tracer: Tracer, branch: Branch, start: float, stop: float, directions=(1, -1), on_branch=None,
+               **kwargs) -> list[Branch]:
     """The branches leaving every branch point of `branch` that breaks a symmetry (or, without
-    declared symmetries, every branch point), both ways, in the range [start, stop]."""
+    declared symmetries, every branch point), both ways, in the range [start, stop];
+    `on_branch(switched so far)` after each."""
     out = []
     for bp in branch.branch_points:
         if not np.isfinite(bp.eigenvalue):
@@ -846,6 +854,9 @@ def switch_all(tracer: Tracer, branch: Branch, start: float, stop: float, direct
             except ContinuationError as exc:
                 log = kwargs.get("log") or (lambda msg: None)
                 log(f"continuation: {exc}")
+                continue
+            if on_branch is not None:
+                on_branch(list(out))
     return out
 
 
@@ -858,11 +869,11 @@ def check_sheet_request(scene, name: str, start: float, stop: float) -> None:
 
 
 def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray | None = None, cpu_threads: int = 1,
-                log=None, jacobian_differences: str = "central", **kwargs):
+                log=None, jacobian_differences: str = "central", on_branch=None, **kwargs):
     """Trace l_s of a sheet scene in `name` (ca, c or kb); returns (branch, problem), or with
     switch=True (list of branches: the traced one, then those switched to, problem).
     `jacobian_differences` ("central" or "forward", half the cost) is the scheme of the dense
-    stability Jacobians."""
+    stability Jacobians; `on_branch(branches so far, problem)` is called after each branch."""
     check_sheet_request(scene, name, start, stop)
     if jacobian_differences not in ("central", "forward"):
         raise ContinuationError(f"jacobian_differences = {jacobian_differences!r}: choose 'central' or 'forward'")
@@ -874,6 +885,8 @@ def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray |
     z0 = problem.pack(x0)
     kwargs.setdefault("tol", DEFAULT_TOL[scene.precision])
     kwargs.setdefault("max_measure", scene.max_half_length)
+    if on_branch is not None:
+        kwargs["on_branch"] = lambda branches: on_branch(branches, problem)
     return trace(problem, name, start, stop, z0, log=log, **kwargs), problem
 
 

@@ -177,6 +177,13 @@ class SteadyProblem:
 
     # -- parameters ------------------------------------------------------------
 
+    def dipole(self, positions: np.ndarray) -> np.ndarray:
+        """The force dipole D = -sum_i F_i X_i^T of the elastic forces at `positions` (N,3)."""
+        x = np.asarray(positions, dtype=np.float64)
+        self._x.assign(x)
+        self.model.forces(self._x, self._f)
+        return force_dipole(x, self._f.numpy().astype(np.float64))
+
     def set_param(self, name: str, value: float) -> None:
         """Change ca, c or kb on the built model (no rebuild, no recompile)."""
         check_parameter(name, value, self.scene)
@@ -455,9 +462,7 @@ class SteadyProblem:
 
     def result(self, z, converged, history, message, wall, evaluations) -> SteadyResult:
         x, u, w = self.unpack(z)
-        self._x.assign(x)
-        self.model.forces(self._x, self._f)
-        d = force_dipole(x, self._f.numpy().astype(np.float64))
+        d = self.dipole(x)
         return SteadyResult(converged, x, half_length(x, self.scene.stretching_axis), dipole_eigenvalues(d),
                             history[-1], history, evaluations, wall, u.copy(), w.copy(), message)
 
@@ -536,9 +541,7 @@ def write_steady(path, scene: Scene, problem: SteadyProblem, result: SteadyResul
                  rk4: dict | None = None) -> None:
     """A run file with the steady state as its one frame (so `initial = "STEADY.h5"`
     and `warpsheet info` work), plus /steady with the Newton history."""
-    problem._x.assign(result.positions)
-    problem.model.forces(problem._x, problem._f)
-    d = force_dipole(result.positions, problem._f.numpy().astype(np.float64))
+    d = problem.dipole(result.positions)
 
     def steady_group(f):  # in the last commit, under the writer's lock (no in-place edit after it)
         g = f.create_group("steady")
