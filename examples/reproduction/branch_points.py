@@ -470,6 +470,35 @@ def _fill_stability(n_unstable: np.ndarray) -> np.ndarray:
     return nu
 
 
+VISCOSITY_CA = (0.30, 0.32, 0.34, 0.35, 0.36, 0.37, 0.38, 0.39, 0.40, 0.42)
+
+
+def _stable_viscosity_rows(curves: list[dict]) -> list[dict]:
+    """l_s and [eta]_E at VISCOSITY_CA and at both ends of every stable stretch (maximal run of
+    points with no unstable mode), interpolated linearly in Ca within the stretch."""
+    rows = []
+    for cv in curves:
+        ca, l, eta, nu = (np.asarray(cv[k], dtype=float) for k in ("ca", "l", "viscosity", "n_unstable"))
+        stable = nu == 0
+        k = 0
+        while k < len(ca):
+            if not stable[k]:
+                k += 1
+                continue
+            j = k
+            while j + 1 < len(ca) and stable[j + 1]:
+                j += 1
+            if j > k:
+                order = np.argsort(ca[k:j + 1])
+                x, yl, ye = ca[k:j + 1][order], l[k:j + 1][order], eta[k:j + 1][order]
+                at = sorted({float(x[0]), float(x[-1])} | {v for v in VISCOSITY_CA if x[0] <= v <= x[-1]})
+                rows += [{"curve": cv["label"], "ca": v, "l": float(np.interp(v, x, yl)),
+                          "viscosity": float(np.interp(v, x, ye)), "end": v in (float(x[0]), float(x[-1]))}
+                         for v in at]
+            k = j + 1
+    return rows
+
+
 def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
     """The intrinsic extensional viscosity [eta]_E (warpsheet.analysis.viscosity) at every steady
     state of the traced branches (NAME.h5: symmetric and switched) and of the asymmetric stage's
@@ -510,6 +539,7 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
               "wall_time_s": time.perf_counter() - t0,
               "definition": "[eta]_E = S:E / (2 eta a^3 E:E), S the stresslet (warpsheet.analysis.viscosity)",
               "curves": curves}
+    result["stable_table"] = _stable_viscosity_rows(curves)
     (out / f"{name(n, c)}-viscosity.json").write_text(json.dumps(result, indent=1))
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 4.6))
@@ -529,13 +559,13 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
         a_.set_yscale("log")
         a_.set_ylabel(r"intrinsic extensional viscosity $[\eta]_E$")
         a_.grid(alpha=0.3, which="both")
-    ax.text(CA_RANGE[0], RIGID_DISC_IN_PLANE * 1.08, "rigid disc 28/9", fontsize=7, color="0.4")
+    ax2.text(ax2.get_xlim()[0], RIGID_DISC_IN_PLANE * 1.08, " rigid disc 28/9", fontsize=7, color="0.4")
     ax.plot([], [], "k-", label="stable")
     ax.plot([], [], "k--", label="unstable")
     ax.plot([], [], "k:", label="stability not known")
     ax.set_xlabel("Ca")
     ax2.set_xlabel("steady half-length $l_s / a$")
-    ax.legend(fontsize=6.5, loc="lower right")
+    ax.legend(fontsize=6.5, loc="best")
     fig.suptitle(f"stiff sheet, c = {c:g}, n = {n}: viscosity along every steady branch; "
                  f"CPU {result['cpu']}, Warp {result['warp']}", fontsize=9)
     fig.tight_layout()

@@ -1090,9 +1090,11 @@ def plot_branches(path, branches, overlays: list[dict] = (), title: str | None =
             ax.plot([fp], [fm], "kx", ms=9)
             ax.annotate(f"{fp:.5f}", (fp, fm), textcoords="offset points", xytext=(5, -11), fontsize=7)
         bp = d.get("branch_points", {})
-        for bpp, bpm, sec in zip(bp.get("param", []), bp.get("half_length", []), bp.get("sector", [])):
+        for j, (bpp, bpm, sec) in enumerate(zip(bp.get("param", []), bp.get("half_length", []), bp.get("sector", []))):
             ax.plot([bpp], [bpm], "s", mfc="none", mec="k", ms=8)
-            ax.annotate(f"BP {bpp:.5f}\n{sec}", (bpp, bpm), textcoords="offset points", xytext=(6, 4), fontsize=7)
+            # Alternate sides: branch points come in close pairs (two sectors crossing near one another).
+            ax.annotate(f"BP {bpp:.5f}\n{sec}", (bpp, bpm), textcoords="offset points",
+                        xytext=(6, 4) if j % 2 == 0 else (-8, -22), ha="left" if j % 2 == 0 else "right", fontsize=7)
             ax2.plot([bpp], [0.0], "s", mfc="none", mec="k", ms=8)
     markers = {"run": "o", "ramp up": "^", "ramp down": "v", "branch": "s"}
     for ov in overlays:
@@ -1106,7 +1108,7 @@ def plot_branches(path, branches, overlays: list[dict] = (), title: str | None =
     ax2.set_title("asymmetry (faint: the mirror-image half)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
-    ax.legend(fontsize=6.5, loc="lower right")
+    ax.legend(fontsize=6.5, loc="best")
     for a_ in (ax, ax2):
         a_.grid(alpha=0.3)
     fig.tight_layout()

@@ -1,0 +1,117 @@
+"""Continue n = 20 runs that stopped at their strain limit until they pass the steady test
+(issue 15, item 2: "each run to a steady state, not the strain limit").
+
+Each run that stopped at `strain` is continued in legs of --leg strain: a new run file whose
+scene is the old one with `initial` = the previous leg's file (its last frame), no
+perturbation, and the same integrator, tolerances and steady test. A chain stops when a leg
+stops for any reason but the strain limit (steady, unbounded, blow-up) or when the total
+strain reaches --until. Resumable: a finished leg is read back, an unfinished one resumes
+from its checkpoint.
+
+    python examples/reproduction/n20/steady_continue.py out/n20/flexible_ca025_seeds_n20/runs/*kb=0.001_*.h5 \\
+        --out out/n20/steady --leg 100 --until 300
+
+Writes OUT/LEG.h5 per leg and OUT/steady_continue.json (every leg: strain, l, shape, stop,
+drift of l and of the largest dipole eigenvalue over the last 5 strain, steps, wall time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from warpsheet.io.runfile import read_scene
+from warpsheet.study.runs import run_scene, summarize_run
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from full_resolution import drift  # noqa: E402  (sibling script: the same drift measure as the report)
+
+
+def cpu_name() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return "unknown"
+
+
+def total_strain(path: Path) -> float:
+    """Strain since rest: a leg's own strain plus that of the chain behind it (attrs of this script)."""
+    with h5py.File(path, "r") as f:
+        own = float(f["observables/strain"][-1])
+    before = json.loads(path.with_suffix(".chain.json").read_text())["strain_before"] if path.with_suffix(
+        ".chain.json").is_file() else 0.0
+    return before + own
+
+
+def leg_row(path: Path) -> dict:
+    row = summarize_run(path)
+    with h5py.File(path, "r") as f:
+        s, l, dmax = f["observables/strain"][:], f["observables/half_length"][:], f["observables/dipole_eigenvalues"][:, -1]
+    return {"file": str(path), "stop_reason": row["stop_reason"], "status": row["status"], "shape": row["shape"],
+            "l": row["half_length"], "largest_dipole_eigenvalue": float(row["dipole_eigenvalues"][-1]),
+            "intrinsic_viscosity": row["intrinsic_viscosity"], "leg_strain": row["strain"],
+            "total_strain": total_strain(path), "drift_l": drift(s, l), "drift_dipole": drift(s, dmax),
+            "steps": row["steps"], "wall_time_s": row["wall_time"]}
+
+
+def continue_chain(source: Path, out: Path, leg: float, until: float, threads: int) -> list[dict]:
+    rows = [leg_row(source)]
+    current = source
+    while rows[-1]["stop_reason"] == "strain" and rows[-1]["total_strain"] < until - 1e-9:
+        before = rows[-1]["total_strain"]
+        length = min(leg, until - before)
+        scene = read_scene(current).replace(initial=str(current.resolve()), perturb=0.0, strain=float(length))
+        stem = source.stem.split("__")[0]
+        target = out / f"{stem}__to{before + length:g}.h5"
+        target.with_suffix(".chain.json").parent.mkdir(parents=True, exist_ok=True)
+        target.with_suffix(".chain.json").write_text(json.dumps({"source": str(source), "previous": str(current),
+                                                                 "strain_before": before}))
+        t0 = time.perf_counter()
+        print(f"[{time.strftime('%H:%M:%S')}] {stem}: strain {before:g} -> {before + length:g} into {target}",
+              flush=True)
+        result = run_scene(scene, target, threads=threads)
+        if result.get("status") == "failed":
+            rows.append({"file": str(target), "status": "failed", "error": result.get("error", ""),
+                         "stop_reason": "failed", "total_strain": before})
+            break
+        rows.append(leg_row(target) | {"this_call_s": time.perf_counter() - t0})
+        r = rows[-1]
+        print(f"[{time.strftime('%H:%M:%S')}] {stem}: stop {r['stop_reason']} at total strain {r['total_strain']:.4g}, "
+              f"{r['shape']}, l = {r['l']:.6g}, drift l {r['drift_l']:.2g}/strain, dipole {r['drift_dipole']:.2g}/strain, "
+              f"[eta] {r['intrinsic_viscosity']:.4g}", flush=True)
+        current = target
+    return rows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", type=Path, help="run files that stopped at their strain limit")
+    p.add_argument("--out", type=Path, default=Path("out/n20/steady"))
+    p.add_argument("--leg", type=float, default=100.0, help="strain per continuation run")
+    p.add_argument("--until", type=float, default=300.0, help="total strain (from rest) at which a chain gives up")
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    if not args.leg > 0 or not args.until > 0:
+        p.error("--leg and --until must be > 0")
+    missing = [str(r) for r in args.runs if not r.is_file()]
+    if missing:
+        p.error(f"runs: no such file: {', '.join(missing)}")
+    summary_path = args.out / "steady_continue.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    for source in args.runs:
+        summary[source.stem] = {"chain": continue_chain(source, args.out, args.leg, args.until, args.threads),
+                                "cpu": cpu_name(), "warp": __import__("warp").__version__, "load": os.getloadavg()}
+        args.out.mkdir(parents=True, exist_ok=True)
+        summary_path.write_text(json.dumps(summary, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
