@@ -25,6 +25,7 @@ Stages:
            reaches (ASYM_CA: the stretched start settles there), down through its fold
            and up to l = max_half_length, with spectra; the start is made as in the rk4
            stage (affine stretch, bs32 to strain 15, Newton) and kept in NAME-asym-start.npz
+  asym-spectra  spectra at the start and either side of the fold of a down leg traced without them
   asym-figure  l_s and the fore-aft asymmetry along those legs, with the rk4 stage's ends
   viscosity  [eta]_E at every steady state of the trace and asymmetric stages' branches, with
            its figure: the hysteresis of a suspension's extensional viscosity
@@ -397,6 +398,59 @@ def stage_asymmetric(out: Path, n: int, c: float, threads: int, differences: str
             f"{[(round(f.param, 7), f.error) for f in branch.folds]}, {result['legs'][leg]['wall_time_s']:.0f} s")
 
 
+ASYM_SPECTRA_OFFSETS = (-2, 0, 1, 3)  # points around the fold (index k: the last point before it), plus the start
+
+
+def stage_asym_spectra(out: Path, n: int, c: float, threads: int, differences: str) -> None:
+    """Spectra at a few points of an asymmetric leg traced without them (the fine meshes): the
+    start and the points either side of each fold, each Newton-polished in the leg's symmetry
+    chart first. Added to NAME-asym.json under legs.down.spectra_at."""
+    import h5py
+    from warpsheet.analysis.continuation import DEFAULT_TOL, make_tracer
+    from warpsheet.analysis.steady import SteadyProblem
+
+    path = out / f"{name(n, c)}-asym.json"
+    leg_file = out / f"{name(n, c)}-asym-down.h5"
+    if not (path.is_file() and leg_file.is_file()):
+        log(f"asym spectra {name(n, c)}: no down leg, skipped")
+        return
+    result = json.loads(path.read_text())
+    leg = result["legs"]["down"]
+    done = {round(r["ca"], 12) for r in leg.get("spectra_at", [])}
+    with h5py.File(leg_file) as f:
+        params, measures, positions = f["branch/param"][:], f["branch/half_length"][:], f["branch/positions"][:]
+        fold_index = f["branch/folds/index"][:]
+        kept = [k for k in str(f["branch"].attrs["symmetries"]).split(",") if k]
+    picks = sorted({0} | {int(k) + d for k in fold_index for d in ASYM_SPECTRA_OFFSETS if 0 <= int(k) + d < len(params)})
+    x_start = np.load(out / f"{name(n, c)}-asym-start.npz")["positions"]
+    scene = scene_for(n, c).replace(ca=float(params[0]))
+    problem = SteadyProblem(scene, cpu_threads=threads)
+    problem.jacobian_differences = differences
+    problem.set_reference(x_start - x_start.mean(axis=0))  # as trace_sheet did for the leg
+    tracer = make_tracer(problem, "ca", float(params[0]), ASYM_LEGS[0][1], DEFAULT_TOL[scene.precision], {})
+    tracer.use_chart(kept)
+    rows = leg.setdefault("spectra_at", [])
+    for k in picks:
+        if round(float(params[k]), 12) in done:
+            continue
+        t0 = time.perf_counter()
+        x = positions[k] - positions[k].mean(axis=0)
+        point = tracer.solve_at(problem.pack(x), float(params[k]))
+        if point is None:
+            log(f"asym spectra {name(n, c)}: Newton failed at point {k} (Ca {params[k]:.7f}), skipped")
+            continue
+        spectrum = tracer.spectrum(point)
+        row = {"index": k, "ca": float(params[k]), "l": float(measures[k]),
+               "side": "start" if k == 0 else ("before the fold" if k <= int(fold_index[0]) else "after the fold"),
+               "leading_by_sector": {lab: [float(v.real) for v in lam[:3]] for lab, lam in spectrum.items()},
+               "unstable_by_sector": {lab: int(np.sum(lam.real > 0)) for lab, lam in spectrum.items()},
+               "seconds": time.perf_counter() - t0, "load": os.getloadavg()}
+        rows.append(row)
+        path.write_text(json.dumps(result, indent=1))
+        log(f"asym spectra {name(n, c)}: point {k}, Ca {row['ca']:.7f}, l {row['l']:.4f}: "
+            f"unstable {row['unstable_by_sector']}, leading {row['leading_by_sector']} ({row['seconds']:.0f} s)")
+
+
 def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
     """l_s and the fore-aft asymmetry along the asymmetric stage's legs, with the rk4 stage's
     end states: figures/branch_points-NAME-asym.png."""
@@ -763,6 +817,8 @@ def main(argv=None) -> int:
                 stage_upper(out, n, c, args.threads)
             if "viscosity" in stages:
                 stage_viscosity(out, Path(args.figures or out), n, c)
+            if "asym-spectra" in stages:
+                stage_asym_spectra(out, n, c, args.threads, args.differences)
             if "asym-figure" in stages:
                 stage_asym_figure(out, Path(args.figures or out), n, c)
             if "asymmetric" in stages:
