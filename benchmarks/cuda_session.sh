@@ -36,7 +36,7 @@ if [[ $PARTS == *full* ]]; then
   echo "full_run rc=$?" >> "$WORK/env.txt"; cat "$WORK/full_cuda.log"; pack
 fi
 if [[ $PARTS == *bench* ]]; then
-  OUT="$WORK/bench" bash benchmarks/cuda_run.sh > "$WORK/cuda_run.log" 2>&1
+  OUT="$WORK/bench" timeout ${BENCH_T:-300} bash benchmarks/cuda_run.sh > "$WORK/cuda_run.log" 2>&1
   tail -n 60 "$WORK/cuda_run.log"; pack
 fi
 tail -n 4 "$WORK/env.txt"

@@ -12,7 +12,7 @@ import pytest
 import warpsheet as ws
 from warpsheet.cli import main
 from warpsheet.study.overlays import load_overlay
-from warpsheet.analysis.continuation import (ContinuationError, NoFoldError, Tracer, load_branch, load_branches,
+from warpsheet.analysis.continuation import (ContinuationError, NoFoldError, Tracer, load_branch, load_branches, make_tracer,
                                              plot_branch, save_branch, trace, trace_sheet)
 from warpsheet.core.observables import half_length
 from warpsheet.core.scene import SceneError
@@ -475,3 +475,27 @@ def test_a_coarse_step_gets_round_both_folds_with_the_three_point_tangent(monkey
     monkeypatch.setattr(continuation, "three_point_tangent", lambda first, prev, last, norm: (last - prev) / norm(last - prev))
     secant_only = trace(problem, "p", -1.0, 1.0, problem.state(y1), ds=0.2, ds_max=0.4, progress=False)
     assert secant_only.stop_reason == "step_too_small" and not secant_only.folds
+
+
+def test_a_product_made_at_one_switch_is_not_paired_again_at_the_next():
+    """At n = 20 (c = 1e-5) the trace switched first at a point odd under both mirrors (keeps
+    their product, declared "mirror x*mirror z") and then at one odd under mirror x only. The
+    second branch keeps mirror z alone; before the fix the product was paired with mirror x and
+    the branch was said to keep "mirror z, mirror x*mirror x*mirror z" (z twice)."""
+    problem = TwoMirrorPitchfork()
+    tracer = make_tracer(problem, "p", 0.1, 0.6, 1e-9, {})
+    symmetric = np.array([0.0, 0.3, 0.0])
+    odd_in_both = np.array([1.0, 0.0, 0.0])  # odd under m1 and m2, even under m1*m2
+    odd_in_m1 = np.array([0.0, 0.0, 1.0])  # odd under m1 only
+    assert tracer._kept_by(symmetric, odd_in_both) == ["m1*m2"]
+    assert "m1*m2" in tracer.symmetries_of(symmetric)
+    assert tracer._kept_by(symmetric, odd_in_m1) == ["m2"]
+    assert sorted(tracer.ops) == sorted(["m1", "m2", "m1*m2"])
+
+
+def test_style_runs_join_equal_segments_into_one_line():
+    from warpsheet.analysis.continuation import style_runs
+
+    assert style_runs(["-", "-", "--", "--", "--", "-"]) == [(0, 2, "-"), (2, 5, "--"), (5, 6, "-")]
+    assert style_runs(["--"]) == [(0, 1, "--")]
+    assert style_runs([]) == []

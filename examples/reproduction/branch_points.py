@@ -26,6 +26,8 @@ Stages:
            and up to l = max_half_length, with spectra; the start is made as in the rk4
            stage (affine stretch, bs32 to strain 15, Newton) and kept in NAME-asym-start.npz
   asym-spectra  spectra at the start and either side of the fold of a down leg traced without them
+  confirm  each stable switched branch's state at CONFIRM_CA, perturbed by 1e-4 in every free coordinate and
+           time-stepped (bs32, no symmetry imposed): does it come back?
   asym-figure  l_s and the fore-aft asymmetry along those legs, with the rk4 stage's ends
   viscosity  [eta]_E at every steady state of the trace and asymmetric stages' branches, with
            its figure: the hysteresis of a suspension's extensional viscosity
@@ -47,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 import warpsheet as ws
-from warpsheet.analysis.continuation import load_branches, plot_branches, save_branch, trace_sheet
+from warpsheet.analysis.continuation import load_branches, plot_branches, save_branch, style_runs, trace_sheet
 from warpsheet.core.observables import half_length
 
 CA_RANGE = (0.30, 0.42)
@@ -58,7 +60,11 @@ STRIDE = 3  # spectra at every 3rd point, then by bisection wherever the sector 
 # of the fold 0.3787; for c = 5e-5 (no fold) either side of the branch point 0.3955.
 RK4_CA = {1e-5: (0.34, 0.36, 0.39), 0.0: (0.34, 0.36, 0.39), 5e-5: (0.36, 0.41)}
 RK4_DT = 4e-3
-ASYM_CA = {1e-5: 0.36}  # the rk4 stage's stretched start ends on the asymmetric branch there (n = 20)
+# The rk4 stage's stretched start ends on an asymmetric branch there (n = 20): for c = 1e-5 one that
+# keeps z -> -z, for c = 5e-5 one that keeps only the half-turn (x, z) -> (-x, -z).
+ASYM_CA = {1e-5: 0.36, 5e-5: 0.41}
+# The figure's zoom panel (Ca0, Ca1, l0, l1): where folds and branch points crowd together.
+ZOOM = {1e-5: (0.343, 0.3565, 5.3, 7.6), 0.0: (0.3270, 0.3345, 5.55, 6.3)}
 UPPER_POINTS = 26  # enough to pass the upper fold from Ca 0.30 on every mesh up to n = 28
 # On the stretched branches Newton takes 10-13 corrector steps whatever the step length (inexact
 # Newton on a stiff Jacobian), so the default budget of 14 (grow the step below 10, shrink at 13)
@@ -398,6 +404,92 @@ def stage_asymmetric(out: Path, n: int, c: float, threads: int, differences: str
             f"{[(round(f.param, 7), f.error) for f in branch.folds]}, {result['legs'][leg]['wall_time_s']:.0f} s")
 
 
+CONFIRM_CA = {1e-5: 0.36, 5e-5: 0.41}  # inside the stable stretch of every stable switched branch (n = 20)
+CONFIRM_STRAIN = 15.0
+
+
+def _asymmetry_all(problem, x: np.ndarray) -> dict:
+    """_asymmetry plus the half-turn about the normal, (x, z) -> (-x, -z): the product of the mirrors."""
+    out = _asymmetry(problem, x)
+    xc = (x - x.mean(axis=0))[:, problem.free]
+    (_, p1, s1), (_, p2, s2) = problem._mirror_maps[:2]
+    turned = (xc[p1] * s1[problem.free])[p2] * s2[problem.free]
+    out["half-turn"] = float(np.abs(turned - xc).max())
+    return out
+
+
+def stage_confirm(out: Path, n: int, c: float, threads: int) -> None:
+    """Time-stepping check of each stable switched branch: its steady state at CONFIRM_CA (Newton
+    from the nearest traced point), perturbed by 1e-4 in every free coordinate (which breaks every
+    symmetry, the kept one too), bs32 for CONFIRM_STRAIN with no symmetry imposed, then Newton
+    from the end. A stable state comes back to itself: NAME-confirm.json."""
+    import h5py
+    from warpsheet.analysis.steady import SteadyProblem, solve_steady
+
+    branch_file = out / f"{name(n, c)}.h5"
+    if c not in CONFIRM_CA or not branch_file.is_file():
+        log(f"confirm {name(n, c)}: no branch file or no Ca for c = {c:g}, skipped")
+        return
+    ca = CONFIRM_CA[c]
+    path = out / f"{name(n, c)}-confirm.json"
+    rows = json.loads(path.read_text()) if path.is_file() else []
+    done = {r["group"] for r in rows}
+    scene0 = scene_for(n, c).replace(ca=ca)
+    problem = SteadyProblem(scene0)
+    with h5py.File(branch_file) as f:
+        groups = [f"switched/{k}" for k in sorted(f.get("switched", {}), key=int)]
+        for g in groups:
+            if g in done:
+                continue
+            params, nu = f[f"{g}/param"][:], _fill_stability(f[f"{g}/n_unstable"][:])
+            near = np.where(nu == 0)[0]
+            if not len(near) or not (params[near].min() <= ca <= params[near].max()):
+                log(f"confirm {name(n, c)} {g}: no stable stretch through Ca {ca}, skipped")
+                continue
+            k = int(near[np.argmin(np.abs(params[near] - ca))])
+            origin, kept = str(f[g].attrs.get("origin", "")), str(f[g].attrs.get("symmetries", ""))
+            t0 = time.perf_counter()
+            state = solve_steady(scene0, guess=f[f"{g}/positions"][k], retry_strain=0, cpu_threads=threads)
+            if not state.converged:
+                log(f"confirm {name(n, c)} {g}: Newton at Ca {ca} from point {k} failed: {state.message}")
+                continue
+            x_branch = state.positions - state.positions.mean(axis=0)
+            x0 = x_branch.copy()
+            x0[:, problem.free] += 1e-4 * np.random.default_rng(5).standard_normal((len(x0), len(problem.free)))
+            scene = scene0.replace(strain=CONFIRM_STRAIN, steady_tol=0.0, dt="auto", integrator="bs32", rtol=1e-6,
+                                   atol=1e-9, max_half_length=14.0)
+            sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
+
+            def away(x):
+                """Largest distance from the branch state over the free components (a stiff sheet
+                stays in its plane: y is not a degree of freedom)."""
+                return float(np.abs((x - x.mean(axis=0) - x_branch)[:, problem.free]).max())
+
+            traj = [[0.0, float(half_length(x0, scene.stretching_axis)), away(x0), _asymmetry_all(problem, x0)]]
+            while sim.strain < CONFIRM_STRAIN - 1e-9:
+                sim.advance_to(min(sim.strain + 1.0, CONFIRM_STRAIN))
+                x = sim.positions()
+                if not np.isfinite(x).all():
+                    raise SystemExit(f"confirm {name(n, c)} {g}: not finite at strain {sim.strain:.3g}")
+                traj.append([sim.strain, float(half_length(x, scene.stretching_axis)), away(x),
+                             _asymmetry_all(problem, x)])
+            end = solve_steady(scene0, guess=x, retry_strain=0, cpu_threads=threads)
+            row = {"group": g, "origin": origin, "kept": kept, "ca": ca, "from_point": k,
+                   "branch_state": {"l": state.half_length, "asymmetry": _asymmetry_all(problem, state.positions)},
+                   "perturbation": 1e-4, "strain": sim.strain, "steps": sim.steps,
+                   "end": {"l": traj[-1][1], "distance_to_branch_state": traj[-1][2], "asymmetry": traj[-1][3]},
+                   "newton_from_end": {"converged": end.converged, "l": end.half_length, "message": end.message,
+                                       "distance_to_branch_state": away(end.positions),
+                                       "asymmetry": _asymmetry_all(problem, end.positions)},
+                   "trajectory": traj, "wall_time_s": time.perf_counter() - t0, "load": os.getloadavg(),
+                   "cpu": cpu_name(), "warp": __import__("warp").__version__}
+            rows.append(row)
+            path.write_text(json.dumps(rows, indent=1))
+            log(f"confirm {name(n, c)} {g} ({origin}, keeps {kept}): branch l_s {state.half_length:.6f}; "
+                f"after {sim.strain:g} strain from 1e-4 off it: {traj[-1][2]:.2e} away, Newton l_s "
+                f"{end.half_length:.6f} ({away(end.positions):.1e} from the branch state), {row['wall_time_s']:.0f} s")
+
+
 ASYM_SPECTRA_OFFSETS = (-2, 0, 1, 3)  # points around the fold (index k: the last point before it), plus the start
 
 
@@ -474,11 +566,12 @@ def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
             ca, ls = f["branch/param"][:], f["branch/half_length"][:]
             nu = f["branch/n_unstable"][:]
             asym = np.array([_asymmetry(problem, x)["mirror x"] for x in f["branch/positions"][:]])
-        for k in range(len(ca) - 1):
-            style = "-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
-            kw = {"label": f"{leg} from Ca {info['start_ca']}"} if k == 0 else {}
-            ax.plot(ca[k:k + 2], ls[k:k + 2], style, color=colours.get(leg, "k"), lw=1.8, **kw)
-            ax2.plot(ca[k:k + 2], asym[k:k + 2], style, color=colours.get(leg, "k"), lw=1.8)
+        styles = ["-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
+                  for k in range(len(ca) - 1)]
+        for j, (k0, k1, style) in enumerate(style_runs(styles)):
+            kw = {"label": f"{leg} from Ca {info['start_ca']}"} if j == 0 else {}
+            ax.plot(ca[k0:k1 + 1], ls[k0:k1 + 1], style, color=colours.get(leg, "k"), lw=1.8, **kw)
+            ax2.plot(ca[k0:k1 + 1], asym[k0:k1 + 1], style, color=colours.get(leg, "k"), lw=1.8)
         for fold in info["legs"][leg]["folds"]:
             ax.plot([fold["ca"]], [fold["l"]], "kx", ms=9)
             ax.annotate(f"fold {fold['ca']:.7f}", (fold["ca"], fold["l"]), textcoords="offset points",
@@ -501,7 +594,10 @@ def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
     ax.legend(fontsize=7)
     for a_ in (ax, ax2):
         a_.grid(alpha=0.3)
-    fig.suptitle(f"stiff sheet, c = {c:g}, n = {n}: the mirror-asymmetric stretched branch (keeps z -> -z); "
+    start = np.load(out / f"{name(n, c)}-asym-start.npz")["positions"]
+    kept = [k for k, v in _asymmetry_all(problem, start).items() if v < 1e-6]
+    fig.suptitle(f"stiff sheet, c = {c:g}, n = {n}: the mirror-asymmetric stretched branch "
+                 f"(keeps {', '.join(kept) or 'no symmetry'}); "
                  f"CPU {info.get('cpu', '')}, Warp {info.get('warp', '')}", fontsize=9)
     fig.tight_layout()
     figures.mkdir(parents=True, exist_ok=True)
@@ -596,16 +692,17 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
     result["stable_table"] = _stable_viscosity_rows(curves)
     (out / f"{name(n, c)}-viscosity.json").write_text(json.dumps(result, indent=1))
 
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 4.6))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 5.8))
     colours = ["tab:blue", "tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan", "tab:orange"]
     for i, cv in enumerate(curves):
         ca, eta, ls, nu = (np.asarray(cv[k]) for k in ("ca", "viscosity", "l", "n_unstable"))
         colour = colours[i % len(colours)]
-        for k in range(len(ca) - 1):
-            style = "-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
-            kw = {"label": f"{cv['label']} (keeps {cv['symmetries'] or 'no mirror'})"} if k == 0 else {}
-            ax.plot(ca[k:k + 2], eta[k:k + 2], style, color=colour, lw=1.8, **kw)
-            ax2.plot(ls[k:k + 2], eta[k:k + 2], style, color=colour, lw=1.8)
+        styles = ["-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
+                  for k in range(len(ca) - 1)]
+        for j, (k0, k1, style) in enumerate(style_runs(styles)):
+            kw = {"label": f"{cv['label']} (keeps {cv['symmetries'] or 'no mirror'})"} if j == 0 else {}
+            ax.plot(ca[k0:k1 + 1], eta[k0:k1 + 1], style, color=colour, lw=1.8, **kw)
+            ax2.plot(ls[k0:k1 + 1], eta[k0:k1 + 1], style, color=colour, lw=1.8)
     from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE
 
     for a_ in (ax, ax2):
@@ -619,10 +716,11 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
     ax.plot([], [], "k:", label="stability not known")
     ax.set_xlabel("Ca")
     ax2.set_xlabel("steady half-length $l_s / a$")
-    ax.legend(fontsize=6.5, loc="best")
+    handles, labels = ax.get_legend_handles_labels()  # below the panels: the S-curve fills every corner
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=2, frameon=False)
     fig.suptitle(f"stiff sheet, c = {c:g}, n = {n}: viscosity along every steady branch; "
                  f"CPU {result['cpu']}, Warp {result['warp']}", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.035 * ((len(labels) + 1) // 2) + 0.02, 1, 1))
     figures.mkdir(parents=True, exist_ok=True)
     target = figures / f"branch_points-{name(n, c)}-viscosity.png"
     fig.savefig(target, dpi=130)
@@ -769,10 +867,18 @@ def stage_figures(out: Path, figures: Path, n: int, c: float, from_log: Path | N
     target = figures / f"branch_points-{name(n, c)}.png"
     title = (f"stiff sheet, c = {c:g}, n = {n} ({info['nodes']} nodes); continuation + branch switching; "
              f"CPU {info['cpu']}, Warp {info['warp']}, {info['wall_time_s'] / 60:.0f} min")
+    top = info["max_half_length"]
     overlays = [{"param": [r["ca"]], "half_length": [r["final_l"]],
-                 "label": f"RK4 from {r['start']} start" + ("" if r["steady"] else " (not steady)"),
-                 "kind": "run"} for r in rk4]
-    plot_branches(target, load_branches(path), overlays=overlays, title=title)
+                 "label": f"time-stepping from the {r['start']} start at Ca {r['ca']:g}" +
+                          ("" if r["steady"] else " (not steady)"), "kind": "run"}
+                for r in rk4 if r["final_l"] <= top]
+    ran_away = [r for r in rk4 if r["final_l"] > top]
+    if ran_away:  # drawn at the top edge, not at their l of 15 to 20
+        overlays.append({"param": [r["ca"] for r in ran_away], "half_length": [top] * len(ran_away),
+                         "label": f"time-stepping that ran away (l > {top:g}): "
+                                  + ", ".join(f"{r['start']} at {r['ca']:g}" for r in ran_away),
+                         "kind": "ramp up"})
+    plot_branches(target, load_branches(path), overlays=overlays, title=title, zoom=ZOOM.get(c))
     log(f"figures: wrote {target}")
 
 
@@ -817,6 +923,8 @@ def main(argv=None) -> int:
                 stage_upper(out, n, c, args.threads)
             if "viscosity" in stages:
                 stage_viscosity(out, Path(args.figures or out), n, c)
+            if "confirm" in stages:
+                stage_confirm(out, n, c, args.threads)
             if "asym-spectra" in stages:
                 stage_asym_spectra(out, n, c, args.threads, args.differences)
             if "asym-figure" in stages:

@@ -390,15 +390,21 @@ class Tracer:
         about the normal), which is then declared as a symmetry "A*B" of its own."""
         have = self.symmetries_of(state)
         keep = [n for n in have if is_invariant(self.ops[n], phi, 1e-6)]
-        odd = [n for n in have if n not in keep]
+        # Products of the declared mirrors only: a product made at an earlier switch is itself
+        # in `have`, and pairing it with a mirror would declare that mirror again under another
+        # name (x * (x*z) = z).
+        odd = [n for n in have if n not in keep and "*" not in n]
         for i, a in enumerate(odd):
             for b in odd[i + 1:]:
                 if any(a in k.split("*") or b in k.split("*") for k in keep):
                     continue  # already generated
-                product = self.ops[a] @ self.ops[b]
+                label = f"{a}*{b}"
+                product = self.ops.get(label)
+                if product is None:
+                    product = self.ops[a] @ self.ops[b]
                 if is_invariant(product, phi, 1e-6):
-                    self.ops[f"{a}*{b}"] = product
-                    keep.append(f"{a}*{b}")
+                    self.ops[label] = product
+                    keep.append(label)
         return keep
 
     @staticmethod
@@ -1057,18 +1063,38 @@ def _as_dict(b) -> dict:
             "param_name": b.param_name}
 
 
-def plot_branches(path, branches, overlays: list[dict] = (), title: str | None = None) -> None:
+def style_runs(styles: list[str]) -> list[tuple[int, int, str]]:
+    """Maximal runs of equal line style over the segments k -> k+1 of a curve, as (first point,
+    last point, style): each drawn as one line, so that short dashed segments do not look solid
+    (a dash pattern restarts with every plotted line)."""
+    runs = []
+    for k, st in enumerate(styles):
+        if runs and runs[-1][2] == st and runs[-1][1] == k:
+            runs[-1] = (runs[-1][0], k + 1, st)
+        else:
+            runs.append((k, k + 1, st))
+    return runs
+
+
+def plot_branches(path, branches, overlays: list[dict] = (), title: str | None = None,
+                  zoom: tuple[float, float, float, float] | None = None) -> None:
     """Every branch: l_s against the parameter (left) and the asymmetry of switched branches
     (right; the traced branch keeps its symmetry, so it lies on 0). Stable solid, unstable
-    dashed, one colour per branch; x folds, squares branch points, with their parameter."""
+    dashed, one colour per branch; x folds, squares branch points, with their parameter.
+    `zoom` = (p0, p1, l0, l1) adds a third panel: the left one within that box, where
+    folds and branch points crowd together."""
     import matplotlib  # optional and slow to load: only for pictures
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # optional and slow to load: only for pictures
 
     data = [_as_dict(b) for b in branches]
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 4.8), gridspec_kw={"width_ratios": [1.5, 1]})
+    ratios = [1.5, 1.1, 1] if zoom else [1.5, 1]
+    fig, axes = plt.subplots(1, len(ratios), figsize=(5.2 * sum(ratios), 5.6), gridspec_kw={"width_ratios": ratios})
+    ax, ax2 = axes[0], axes[-1]
+    panels = [ax] + ([axes[1]] if zoom else [])
     colours = ["tab:blue", "tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan", "tab:pink"]
+    marked = []  # (param, l, text, kind) of every fold and branch point, labelled after the curves
     for i, d in enumerate(data):
         p, m = np.asarray(d["param"]), np.asarray(d["half_length"])
         a = d.get("asymmetry")
@@ -1078,39 +1104,62 @@ def plot_branches(path, branches, overlays: list[dict] = (), title: str | None =
         label = "traced branch" if i == 0 else f"switched: {d.get('origin', '')}".replace("switched at ", "from ")
         keeps = d.get("symmetries") or "no mirror"
         label += f" (keeps {keeps})"
-        for k in range(len(p) - 1):
-            ls = "-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) >= 0 else "-.")
-            kw = {"label": label} if k == 0 else {}
-            ax.plot(p[k:k + 2], m[k:k + 2], ls, color=colour, lw=1.8, **kw)
-            ax2.plot(p[k:k + 2], a[k:k + 2], ls, color=colour, lw=1.8)
+        styles = ["-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) >= 0 else "-.")
+                  for k in range(len(p) - 1)]
+        for j, (k0, k1, ls) in enumerate(style_runs(styles)):
+            part = slice(k0, k1 + 1)
+            for a_ in panels:
+                kw = {"label": label} if j == 0 and a_ is ax else {}
+                a_.plot(p[part], m[part], ls, color=colour, lw=1.8, **kw)
+            ax2.plot(p[part], a[part], ls, color=colour, lw=1.8)
             if i > 0:  # the other half: the mirror image, same l_s and spectrum
-                ax2.plot(p[k:k + 2], -a[k:k + 2], ls, color=colour, lw=1.0, alpha=0.5)
+                ax2.plot(p[part], -a[part], ls, color=colour, lw=1.0, alpha=0.5)
         f = d["folds"]
-        for fp, fm in zip(f["param"], f["half_length"]):
-            ax.plot([fp], [fm], "kx", ms=9)
-            ax.annotate(f"{fp:.5f}", (fp, fm), textcoords="offset points", xytext=(5, -11), fontsize=7)
         bp = d.get("branch_points", {})
-        for j, (bpp, bpm, sec) in enumerate(zip(bp.get("param", []), bp.get("half_length", []), bp.get("sector", []))):
-            ax.plot([bpp], [bpm], "s", mfc="none", mec="k", ms=8)
-            # Alternate sides: branch points come in close pairs (two sectors crossing near one another).
-            ax.annotate(f"BP {bpp:.5f}\n{sec}", (bpp, bpm), textcoords="offset points",
-                        xytext=(6, 4) if j % 2 == 0 else (-8, -22), ha="left" if j % 2 == 0 else "right", fontsize=7)
-            ax2.plot([bpp], [0.0], "s", mfc="none", mec="k", ms=8)
+        points = [(fp, fm, f"{fp:.5f}", "x") for fp, fm in zip(f["param"], f["half_length"])]
+        points += [(bpp, bpm, f"BP {bpp:.5f}\n{sec}", "s") for bpp, bpm, sec in
+                   zip(bp.get("param", []), bp.get("half_length", []), bp.get("sector", []))]
+        marked += points
+    # Labels cycle through three places in order of the parameter: folds and branch points of
+    # different branches come in close groups.
+    places = (((6, 4), "left"), ((-8, -22), "right"), ((6, -24), "left"))
+    for j, (q, mq, text, kind) in enumerate(sorted(marked)):
+        offset, ha = places[j % len(places)]
+        for a_ in panels:
+            if kind == "x":
+                a_.plot([q], [mq], "kx", ms=9)
+            else:
+                a_.plot([q], [mq], "s", mfc="none", mec="k", ms=8)
+            a_.annotate(text, (q, mq), textcoords="offset points", xytext=offset, ha=ha, fontsize=7, clip_on=True)
+        if kind == "s":
+            ax2.plot([q], [0.0], "s", mfc="none", mec="k", ms=8)
     markers = {"run": "o", "ramp up": "^", "ramp down": "v", "branch": "s"}
     for ov in overlays:
-        ax.plot(ov["param"], ov["half_length"], markers.get(ov["kind"], "o"), mfc="none", ms=7, label=ov["label"])
+        for a_ in panels:
+            kw = {"label": ov["label"]} if a_ is ax else {}
+            a_.plot(ov["param"], ov["half_length"], markers.get(ov["kind"], "o"), mfc="none", ms=7, **kw)
     ax.plot([], [], "k-", label="stable")
     ax.plot([], [], "k--", label="unstable")
-    ax.set_xlabel(data[0].get("param_name", "ca"))
-    ax.set_ylabel("steady half-length $l_s / a$")
+    for a_ in panels:
+        a_.set_xlabel(data[0].get("param_name", "ca"))
+        a_.set_ylabel("steady half-length $l_s / a$")
+    if zoom:
+        axes[1].set_xlim(zoom[0], zoom[1])
+        axes[1].set_ylim(zoom[2], zoom[3])
+        axes[1].set_title("zoom", fontsize=8)
+        ax.add_patch(plt.Rectangle((zoom[0], zoom[2]), zoom[1] - zoom[0], zoom[3] - zoom[2], fill=False, ec="0.4",
+                                   lw=0.8, ls=":"))
     ax2.set_xlabel(data[0].get("param_name", "ca"))
     ax2.set_ylabel("component along the branch point's null vector (RMS)")
     ax2.set_title("asymmetry (faint: the mirror-image half)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
-    ax.legend(fontsize=6.5, loc="best")
-    for a_ in (ax, ax2):
+    # Below the panels: inside, no corner is free of data on every diagram.
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=2, frameon=False)
+    for a_ in axes:
         a_.grid(alpha=0.3)
-    fig.tight_layout()
+    rows = (len(labels) + 1) // 2
+    fig.tight_layout(rect=(0, min(0.45, 0.035 * rows + 0.02), 1, 1))
     fig.savefig(path, dpi=130)
     plt.close(fig)
