@@ -26,6 +26,8 @@ Stages:
            and up to l = max_half_length, with spectra; the start is made as in the rk4
            stage (affine stretch, bs32 to strain 15, Newton) and kept in NAME-asym-start.npz
   asym-spectra  spectra at the start and either side of the fold of a down leg traced without them
+  carried  the n = 20 half-turn stretched branch carried to another mesh (Newton there), traced down
+           through its fold, folds only
   confirm  each stable switched branch's state at CONFIRM_CA, perturbed by 1e-4 in every free coordinate and
            time-stepped (bs32, no symmetry imposed): does it come back?
   asym-figure  l_s and the fore-aft asymmetry along those legs, with the rk4 stage's ends
@@ -182,14 +184,28 @@ def affine_stretched_start(x_rest: np.ndarray, axis, target: float = 8.5) -> np.
     return x0
 
 
-def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrator: str = "rk4") -> None:
+def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrator: str = "rk4",
+              redo_unsettled: bool = False) -> None:
     """RK4 from a compact and a stretched start at a few Ca; the stretched start is the
     symmetric stretched state (l > 7) within 0.01 of that Ca plus an in-plane perturbation, or,
-    where the traced branch has none there, the affine stretch of the rest disc."""
+    where the traced branch has none there, the affine stretch of the rest disc. With
+    `redo_unsettled`, the rows whose run neither settled (Newton from its end failed) nor ran
+    away (l <= 14) move to NAME-rk4-unsettled.json and run again with this call's strain and
+    integrator (a longer, adaptive run)."""
     from warpsheet.analysis.steady import SteadyProblem
 
     path = out / f"{name(n, c)}-rk4.json"
     rows = json.loads(path.read_text()) if path.is_file() else []
+    if redo_unsettled:
+        unsettled = [r for r in rows if not r["newton_from_end"]["converged"] and r["final_l"] <= 14.0]
+        if unsettled:
+            kept = out / f"{name(n, c)}-rk4-unsettled.json"
+            earlier = json.loads(kept.read_text()) if kept.is_file() else []
+            kept.write_text(json.dumps(earlier + unsettled, indent=1))
+            rows = [r for r in rows if r not in unsettled]
+            path.write_text(json.dumps(rows, indent=1))
+            log(f"rk4 {name(n, c)}: again with {integrator} to strain {strain:g}: "
+                f"{[(r['ca'], r['start']) for r in unsettled]} (the first runs kept in {kept.name})")
     done = {(r["ca"], r["start"]) for r in rows}
     scene0 = scene_for(n, c)
     problem = SteadyProblem(scene0)
@@ -402,6 +418,75 @@ def stage_asymmetric(out: Path, n: int, c: float, threads: int, differences: str
         path.write_text(json.dumps(result, indent=1))
         log(f"asymmetric {name(n, c)} {leg}: {len(branch.params)} points, folds "
             f"{[(round(f.param, 7), f.error) for f in branch.folds]}, {result['legs'][leg]['wall_time_s']:.0f} s")
+
+
+CARRY_FROM = (20, "switched/1", 0.36)  # (mesh, branch group, Ca): the n = 20 c = 1e-5 half-turn branch
+
+
+def stage_carried(out: Path, n: int, c: float, threads: int, relax_strain: float = 5.0,
+                  corrector_iter: int = ASYM_CORRECTOR_ITER) -> None:
+    """The n = 20 half-turn stretched branch on another mesh, whose own stretched start lands on
+    the z-kept branch instead: the n = 20 state at Ca 0.36 carried to this mesh's disc
+    (permeation.carry_shape: a thin-plate spline of the displacement), relaxed by `relax_strain`
+    of time-stepping (n = 28: 30, as for its asymmetric start), Newton there, and the
+    leg traced down through its fold, folds only (no spectra): NAME-carried.json, -carried-down.h5."""
+    import h5py
+    from warpsheet.analysis.permeation import carry_shape
+    from warpsheet.analysis.steady import SteadyProblem, solve_steady
+    from warpsheet.core.mesh import disc
+
+    source_n, group, ca = CARRY_FROM
+    source = out / f"{name(source_n, c)}.h5"
+    path = out / f"{name(n, c)}-carried.json"
+    if path.is_file() or not source.is_file():
+        log(f"carried {name(n, c)}: {'done before' if path.is_file() else f'no {source.name}'}, skipped")
+        return
+    t0, load0 = time.perf_counter(), os.getloadavg()
+    with h5py.File(source) as f:
+        params, states = f[f"{group}/param"][:], f[f"{group}/positions"][:]
+        origin, kept = str(f[group].attrs.get("origin", "")), str(f[group].attrs.get("symmetries", ""))
+    scene_src = scene_for(source_n, c).replace(ca=ca)
+    k = int(np.argmin(np.abs(params - ca)))
+    at_ca = solve_steady(scene_src, guess=states[k], retry_strain=0, cpu_threads=threads)
+    scene = scene_for(n, c)
+    cache = out / f"{name(n, c)}-carried-start.npz"
+    if cache.is_file():
+        start_x, start_l, message = (np.load(cache)[key] for key in ("positions", "half_length", "message"))
+        start_l, message = float(start_l), str(message)
+    else:
+        x = carry_shape(disc(source_n).vertices, at_ca.positions, disc(n).vertices)
+        x[:, 1] = 0.0  # a stiff sheet stays in its plane
+        # The carried shape has mesh-scale force noise that Newton alone does not get past (n = 14:
+        # stalled at max |r| 0.7): relax it by time-stepping first (the branch is stable).
+        relax = scene.replace(ca=ca, strain=relax_strain, steady_tol=0.0, dt="auto", integrator="bs32",
+                              rtol=1e-6, atol=1e-9, max_half_length=14.0)
+        sim = ws.Simulation(relax, cpu_threads=threads, positions=x - x.mean(axis=0))
+        sim.advance_to(relax_strain)
+        start = solve_steady(scene.replace(ca=ca), guess=sim.positions(), retry_strain=0, cpu_threads=threads)
+        if not start.converged:
+            raise SystemExit(f"carried {name(n, c)}: Newton from the carried state did not converge: {start.message}")
+        start_x, start_l, message = start.positions, start.half_length, start.message
+        np.savez(cache, positions=start_x, half_length=start_l, message=message)
+    problem = SteadyProblem(scene.replace(ca=ca))
+    asym = _asymmetry_all(problem, start_x)
+    log(f"carried {name(n, c)}: {origin} (keeps {kept}) carried from n = {source_n} at Ca {ca}: l_s "
+        f"{start_l:.6f} (n = {source_n}: {at_ca.half_length:.6f}), asymmetry {asym}, "
+        f"{time.perf_counter() - t0:.0f} s")
+    leg, stop, max_points = ASYM_LEGS[0]
+    branch, problem = trace_sheet(scene, "ca", ca, stop, guess=start_x, ds=0.02, ds_max=DS_MAX,
+                                  max_points=max_points, cpu_threads=threads, stability=False, branch_points=False,
+                                  corrector_iter=corrector_iter, progress=False,
+                                  log=lambda m: log(f"[carried {leg}] {m}"), log_points=True)
+    save_branch(out / f"{name(n, c)}-carried-{leg}.h5", branch, problem=problem, scene=scene, overwrite=True)
+    result = {"n": n, "c": c, "from": {"n": source_n, "group": group, "origin": origin, "kept": kept, "ca": ca,
+                                       "l_s": at_ca.half_length}, "relax_strain": relax_strain,
+              "start": {"l_s": start_l, "asymmetry": asym, "newton": message}, "corrector_iter": corrector_iter,
+              "legs": {leg: {**summary(branch), "stop": stop, "max_points": max_points, "spectra": False}},
+              "wall_time_s": time.perf_counter() - t0, "load_before": load0, "load_after": os.getloadavg(),
+              "cpu": cpu_name(), "threads": threads, "warp": __import__("warp").__version__}
+    path.write_text(json.dumps(result, indent=1))
+    log(f"carried {name(n, c)} {leg}: {len(branch.params)} points, folds "
+        f"{[(round(f.param, 7), f.error, round(f.measure, 4)) for f in branch.folds]}, {result['wall_time_s']:.0f} s")
 
 
 CONFIRM_CA = {1e-5: 0.36, 5e-5: 0.41}  # inside the stable stretch of every stable switched branch (n = 20)
@@ -899,6 +984,12 @@ def main(argv=None) -> int:
     p.add_argument("--rk4-integrator", default="rk4", choices=("rk4", "bs32", "dopri5"),
                    help="rk4 stage: fixed-step RK4 (RK4_DT) or an adaptive pair for every start")
     p.add_argument("--asym-legs", default="down,up", help="asymmetric stage: which legs (down, up)")
+    p.add_argument("--rk4-redo-unsettled", action="store_true",
+                   help="rk4 stage: run again (with --rk4-strain, --rk4-integrator) the runs that neither settled nor ran away")
+    p.add_argument("--carry-corrector-iter", type=int, default=ASYM_CORRECTOR_ITER,
+                   help="carried stage: Newton steps per continuation step (n = 28 needs 15 or more: 30)")
+    p.add_argument("--carry-relax-strain", type=float, default=5.0,
+                   help="carried stage: strain of time-stepping before Newton (n = 28: 30)")
     p.add_argument("--asym-start-strain", type=float, default=15.0,
                    help="asymmetric stage: bs32 strain from the affine stretch before Newton")
     p.add_argument("--asym-no-stability", action="store_true",
@@ -914,7 +1005,7 @@ def main(argv=None) -> int:
             if "trace" in stages:
                 stage_trace(out, n, c, args.threads, args.differences, args.trace_corrector_iter)
             if "rk4" in stages:
-                stage_rk4(out, n, c, args.threads, args.rk4_strain, args.rk4_integrator)
+                stage_rk4(out, n, c, args.threads, args.rk4_strain, args.rk4_integrator, args.rk4_redo_unsettled)
             if "figures" in stages:
                 stage_figures(out, Path(args.figures or out), n, c, Path(args.from_log) if args.from_log else None)
             if "transients" in stages:
@@ -923,6 +1014,8 @@ def main(argv=None) -> int:
                 stage_upper(out, n, c, args.threads)
             if "viscosity" in stages:
                 stage_viscosity(out, Path(args.figures or out), n, c)
+            if "carried" in stages:
+                stage_carried(out, n, c, args.threads, args.carry_relax_strain, args.carry_corrector_iter)
             if "confirm" in stages:
                 stage_confirm(out, n, c, args.threads)
             if "asym-spectra" in stages:

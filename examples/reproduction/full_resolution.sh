@@ -27,6 +27,21 @@ TACO6="$OUT/tolerance_check/kb=0.001_seed=1_rtol1e-6.h5"
 $PY "$EX/n20/budget_run.py" --out "$OUT" --scale "$SCALE" \
     flexible_ca025 taco_continue above_critical stiff_ca04_check stiff_ca025 taco_mesh viscosity_stiff map_compact \
     flexible_ca025_seeds kappa flexible_ca025_seeds_n20
+# item 2 to a steady state: every seeds run that stopped at its strain limit, continued in
+# legs of 100 strain to 400 in all (n20/steady_continue.py; resumable)
+$PY "$EX/n20/steady_continue.py" "$OUT"/flexible_ca025_seeds_n20/runs/*.h5 --out "$OUT/steady" --leg 100 --until 400
+# items 1 and 9, stiff sheets by continuation (docs/continuation.md): every branch of c = 0, 1e-5
+# and 5e-5 with its spectra, the time-stepping checks, the half-turn branch carried to n = 14
+# and 28, and the viscosity along every branch (out/branch_points; resumable per stage)
+for c in 0 1e-5 5e-5; do
+    $PY "$EX/branch_points.py" --n 20 --c $c --stages trace,rk4 --trace-corrector-iter 20
+done
+$PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages rk4 --rk4-strain 60 --rk4-integrator bs32 --rk4-redo-unsettled
+$PY "$EX/branch_points.py" --n 20 --c 5e-5 --stages asymmetric
+$PY "$EX/branch_points.py" --n 20 --c 1e-5 5e-5 --stages confirm
+$PY "$EX/branch_points.py" --n 14 --c 1e-5 --stages carried
+$PY "$EX/branch_points.py" --n 28 --c 1e-5 --stages carried --carry-relax-strain 30 --carry-corrector-iter 30
 if [ "${1:-}" != "--runs-only" ]; then
+    $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures
 fi

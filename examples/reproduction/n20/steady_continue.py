@@ -12,7 +12,8 @@ from its checkpoint.
         --out out/n20/steady --leg 100 --until 300
 
 Writes OUT/LEG.h5 per leg and OUT/steady_continue.json (every leg: strain, l, shape, stop,
-drift of l and of the largest dipole eigenvalue over the last 5 strain, steps, wall time).
+drift of l and of the largest dipole eigenvalue over the last 5 strain, steps, wall time);
+--figure PNG draws every chain of that table.
 """
 
 from __future__ import annotations
@@ -90,6 +91,58 @@ def continue_chain(source: Path, out: Path, leg: float, until: float, threads: i
     return rows
 
 
+def plot_chains(summary: dict, target: Path) -> None:
+    """l and the largest dipole eigenvalue against the total strain of every chain (legs
+    joined), the end of each chain marked by how it stopped."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.8))
+    folded_l, folded_d = [], []  # after the first 10 strain: the axes show the folded states, not the rest disc
+    for i, (stem, entry) in enumerate(sorted(summary.items())):
+        colour = plt.cm.tab10(i % 10)
+        offset = 0.0
+        for leg in entry["chain"]:
+            if leg.get("status") == "failed":
+                continue
+            with h5py.File(leg["file"], "r") as f:
+                s, l = f["observables/strain"][:], f["observables/half_length"][:]
+                d = f["observables/dipole_eigenvalues"][:, -1]
+            start = leg["total_strain"] - s[-1]
+            kw = {"label": stem.split("__")[0]} if offset == 0.0 else {}
+            ax.plot(start + s, l, color=colour, lw=1.2, **kw)
+            ax2.plot(start + s, d, color=colour, lw=1.2)
+            folded_l += list(l[start + s > 10]); folded_d += list(d[start + s > 10])
+            offset = leg["total_strain"]
+        last = entry["chain"][-1]
+        mark = "o" if last["stop_reason"] == "steady" else "x"
+        ax.plot([last["total_strain"]], [last["l"]], mark, color=colour, ms=7)
+        ax2.plot([last["total_strain"]], [last["largest_dipole_eigenvalue"]], mark, color=colour, ms=7)
+        ax.annotate(f" {last['shape']}", (last["total_strain"], last["l"]), fontsize=7, color=colour)
+    if folded_l:
+        for a_, v in ((ax, folded_l), (ax2, folded_d)):
+            lo, hi = min(v), max(v)
+            a_.set_ylim(lo - 0.08 * (hi - lo), hi + 0.08 * (hi - lo))
+    ax.set_xlabel("strain since rest")
+    ax.set_ylabel("half-length l / a")
+    ax2.set_xlabel("strain since rest")
+    ax2.set_ylabel("largest dipole eigenvalue")
+    for a_ in (ax, ax2):
+        a_.grid(alpha=0.3)
+    ax.plot([], [], "ko", label="passed the steady test")
+    ax.plot([], [], "kx", label="stopped at the strain limit")
+    ax.legend(fontsize=7, ncol=2)
+    cpu = next(iter(summary.values()))["cpu"]
+    fig.suptitle(f"n = 20 flexible sheets, Ca = 0.25, continued to a steady state (legs of 100 strain); "
+                 f"CPU {cpu}, Warp {next(iter(summary.values()))['warp']}", fontsize=9)
+    fig.tight_layout()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(target, dpi=130)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", type=Path, help="run files that stopped at their strain limit")
@@ -97,6 +150,7 @@ def main(argv=None) -> int:
     p.add_argument("--leg", type=float, default=100.0, help="strain per continuation run")
     p.add_argument("--until", type=float, default=300.0, help="total strain (from rest) at which a chain gives up")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--figure", type=Path, default=None, help="draw every chain in the table into this PNG")
     args = p.parse_args(argv)
     if not args.leg > 0 or not args.until > 0:
         p.error("--leg and --until must be > 0")
@@ -104,12 +158,20 @@ def main(argv=None) -> int:
     if missing:
         p.error(f"runs: no such file: {', '.join(missing)}")
     summary_path = args.out / "steady_continue.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     for source in args.runs:
-        summary[source.stem] = {"chain": continue_chain(source, args.out, args.leg, args.until, args.threads),
-                                "cpu": cpu_name(), "warp": __import__("warp").__version__, "load": os.getloadavg()}
+        entry = {"chain": continue_chain(source, args.out, args.leg, args.until, args.threads),
+                 "cpu": cpu_name(), "warp": __import__("warp").__version__, "load": os.getloadavg()}
         args.out.mkdir(parents=True, exist_ok=True)
-        summary_path.write_text(json.dumps(summary, indent=1, default=float))
+        # Read the table again just before writing (and replace it whole): two of these running
+        # at once on different runs each keep the other's chains.
+        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+        summary[source.stem] = entry
+        partial = summary_path.with_suffix(f".{os.getpid()}.tmp")
+        partial.write_text(json.dumps(summary, indent=1, default=float))
+        os.replace(partial, summary_path)
+    if args.figure is not None:
+        plot_chains(json.loads(summary_path.read_text()), args.figure)
+        print(f"wrote {args.figure}")
     return 0
 
 
