@@ -99,10 +99,17 @@ def plot_chains(summary: dict, target: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.8))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5.4))
     folded_l, folded_d = [], []  # after the first 10 strain: the axes show the folded states, not the rest disc
-    for i, (stem, entry) in enumerate(sorted(summary.items())):
-        colour = plt.cm.tab10(i % 10)
+    def params(stem):
+        return dict(part.split("=", 1) for part in stem.split("__")[0].split("_") if "=" in part)
+
+    kbs = sorted({params(stem).get("kb", "?") for stem in summary}, key=lambda v: -float(v) if v != "?" else 0)
+    colours = {kb: plt.cm.tab10(i % 10) for i, kb in enumerate(kbs)}  # colour: KB; line style: seed
+    styles = {"1": "-", "2": "--", "3": ":"}
+    for stem, entry in sorted(summary.items()):
+        p = params(stem)
+        colour, style = colours[p.get("kb", "?")], styles.get(p.get("seed", ""), "-.")
         offset = 0.0
         for leg in entry["chain"]:
             if leg.get("status") == "failed":
@@ -111,9 +118,8 @@ def plot_chains(summary: dict, target: Path) -> None:
                 s, l = f["observables/strain"][:], f["observables/half_length"][:]
                 d = f["observables/dipole_eigenvalues"][:, -1]
             start = leg["total_strain"] - s[-1]
-            kw = {"label": stem.split("__")[0]} if offset == 0.0 else {}
-            ax.plot(start + s, l, color=colour, lw=1.2, **kw)
-            ax2.plot(start + s, d, color=colour, lw=1.2)
+            ax.plot(start + s, l, style, color=colour, lw=1.2)
+            ax2.plot(start + s, d, style, color=colour, lw=1.2)
             folded_l += list(l[start + s > 10]); folded_d += list(d[start + s > 10])
             offset = leg["total_strain"]
         last = entry["chain"][-1]
@@ -131,13 +137,18 @@ def plot_chains(summary: dict, target: Path) -> None:
     ax2.set_ylabel("largest dipole eigenvalue")
     for a_ in (ax, ax2):
         a_.grid(alpha=0.3)
+    for kb, colour in colours.items():
+        ax.plot([], [], "-", color=colour, label=f"KB = {kb}")
+    for seed, style in styles.items():
+        ax.plot([], [], style, color="k", label=f"seed {seed}")
     ax.plot([], [], "ko", label="passed the steady test")
     ax.plot([], [], "kx", label="stopped at the strain limit")
-    ax.legend(fontsize=7, ncol=2)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, ncol=5, loc="lower center", frameon=False)
     cpu = next(iter(summary.values()))["cpu"]
     fig.suptitle(f"n = 20 flexible sheets, Ca = 0.25, continued to a steady state (legs of 100 strain); "
                  f"CPU {cpu}, Warp {next(iter(summary.values()))['warp']}", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     target.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(target, dpi=130)
     plt.close(fig)
