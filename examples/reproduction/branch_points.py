@@ -173,6 +173,13 @@ def _asymmetry(problem, x: np.ndarray) -> dict:
     return {nm: float(np.abs(xc[perm] * sign[problem.free] - xc).max()) for nm, perm, sign in problem._mirror_maps}
 
 
+def bs32_scene(scene, strain: float):
+    """`scene` for a plain adaptive run to `strain`: bs32 at rtol 1e-6, no steady stop, stopped
+    only past l = 14 (the settings of every stretched start here)."""
+    return scene.replace(strain=strain, steady_tol=0.0, dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9,
+                         max_half_length=14.0)
+
+
 def affine_stretched_start(x_rest: np.ndarray, axis, target: float = 8.5) -> np.ndarray:
     """The rest disc stretched affinely along the flow (z) to half-length `target`, area kept,
     plus a random in-plane perturbation of 1e-4 (seed 3): the stretched start of every stage."""
@@ -363,8 +370,7 @@ def _asymmetric_start(out: Path, n: int, c: float, ca: float, threads: int, stra
         return np.load(cache)["positions"]
     scene0 = scene_for(n, c).replace(ca=ca)
     problem = SteadyProblem(scene0)
-    scene = scene0.replace(strain=strain, steady_tol=0.0, dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9,
-                           max_half_length=14.0)
+    scene = bs32_scene(scene0, strain)
     x0 = affine_stretched_start(problem.sim.positions(), scene.stretching_axis)
     t0 = time.perf_counter()
     sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
@@ -458,9 +464,8 @@ def stage_carried(out: Path, n: int, c: float, threads: int, relax_strain: float
         x[:, 1] = 0.0  # a stiff sheet stays in its plane
         # The carried shape has mesh-scale force noise that Newton alone does not get past (n = 14:
         # stalled at max |r| 0.7): relax it by time-stepping first (the branch is stable).
-        relax = scene.replace(ca=ca, strain=relax_strain, steady_tol=0.0, dt="auto", integrator="bs32",
-                              rtol=1e-6, atol=1e-9, max_half_length=14.0)
-        sim = ws.Simulation(relax, cpu_threads=threads, positions=x - x.mean(axis=0))
+        sim = ws.Simulation(bs32_scene(scene.replace(ca=ca), relax_strain), cpu_threads=threads,
+                            positions=x - x.mean(axis=0))
         sim.advance_to(relax_strain)
         start = solve_steady(scene.replace(ca=ca), guess=sim.positions(), retry_strain=0, cpu_threads=threads)
         if not start.converged:
@@ -541,8 +546,7 @@ def stage_confirm(out: Path, n: int, c: float, threads: int) -> None:
             x_branch = state.positions - state.positions.mean(axis=0)
             x0 = x_branch.copy()
             x0[:, problem.free] += 1e-4 * np.random.default_rng(5).standard_normal((len(x0), len(problem.free)))
-            scene = scene0.replace(strain=CONFIRM_STRAIN, steady_tol=0.0, dt="auto", integrator="bs32", rtol=1e-6,
-                                   atol=1e-9, max_half_length=14.0)
+            scene = bs32_scene(scene0, CONFIRM_STRAIN)
             sim = ws.Simulation(scene, cpu_threads=threads, positions=x0)
 
             def away(x):
@@ -559,12 +563,13 @@ def stage_confirm(out: Path, n: int, c: float, threads: int) -> None:
                 traj.append([sim.strain, float(half_length(x, scene.stretching_axis)), away(x),
                              _asymmetry_all(problem, x)])
             end = solve_steady(scene0, guess=x, retry_strain=0, cpu_threads=threads)
+            end_away = away(end.positions)
             row = {"group": g, "origin": origin, "kept": kept, "ca": ca, "from_point": k,
                    "branch_state": {"l": state.half_length, "asymmetry": _asymmetry_all(problem, state.positions)},
                    "perturbation": 1e-4, "strain": sim.strain, "steps": sim.steps,
                    "end": {"l": traj[-1][1], "distance_to_branch_state": traj[-1][2], "asymmetry": traj[-1][3]},
                    "newton_from_end": {"converged": end.converged, "l": end.half_length, "message": end.message,
-                                       "distance_to_branch_state": away(end.positions),
+                                       "distance_to_branch_state": end_away,
                                        "asymmetry": _asymmetry_all(problem, end.positions)},
                    "trajectory": traj, "wall_time_s": time.perf_counter() - t0, "load": os.getloadavg(),
                    "cpu": cpu_name(), "warp": __import__("warp").__version__}
@@ -572,7 +577,7 @@ def stage_confirm(out: Path, n: int, c: float, threads: int) -> None:
             path.write_text(json.dumps(rows, indent=1))
             log(f"confirm {name(n, c)} {g} ({origin}, keeps {kept}): branch l_s {state.half_length:.6f}; "
                 f"after {sim.strain:g} strain from 1e-4 off it: {traj[-1][2]:.2e} away, Newton l_s "
-                f"{end.half_length:.6f} ({away(end.positions):.1e} from the branch state), {row['wall_time_s']:.0f} s")
+                f"{end.half_length:.6f} ({end_away:.1e} from the branch state), {row['wall_time_s']:.0f} s")
 
 
 ASYM_SPECTRA_OFFSETS = (-2, 0, 1, 3)  # points around the fold (index k: the last point before it), plus the start
@@ -651,8 +656,7 @@ def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
             ca, ls = f["branch/param"][:], f["branch/half_length"][:]
             nu = f["branch/n_unstable"][:]
             asym = np.array([_asymmetry(problem, x)["mirror x"] for x in f["branch/positions"][:]])
-        styles = ["-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
-                  for k in range(len(ca) - 1)]
+        styles = _stability_styles(nu)
         for j, (k0, k1, style) in enumerate(style_runs(styles)):
             kw = {"label": f"{leg} from Ca {info['start_ca']}"} if j == 0 else {}
             ax.plot(ca[k0:k1 + 1], ls[k0:k1 + 1], style, color=colours.get(leg, "k"), lw=1.8, **kw)
@@ -703,6 +707,14 @@ def _fill_stability(n_unstable: np.ndarray) -> np.ndarray:
         if len(before) and len(after) and nu[before[-1]] == nu[after[0]]:
             nu[k] = nu[before[-1]]
     return nu
+
+
+def _stability_styles(n_unstable) -> list[str]:
+    """Line style of each segment k -> k+1: solid if both ends are stable, dashed if both are
+    unstable, dotted otherwise (a change of stability, or a point without a spectrum)."""
+    nu = n_unstable
+    return ["-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
+            for k in range(len(nu) - 1)]
 
 
 VISCOSITY_CA = (0.30, 0.32, 0.34, 0.35, 0.36, 0.37, 0.38, 0.39, 0.40, 0.42)
@@ -782,8 +794,7 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
     for i, cv in enumerate(curves):
         ca, eta, ls, nu = (np.asarray(cv[k]) for k in ("ca", "viscosity", "l", "n_unstable"))
         colour = colours[i % len(colours)]
-        styles = ["-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
-                  for k in range(len(ca) - 1)]
+        styles = _stability_styles(nu)
         for j, (k0, k1, style) in enumerate(style_runs(styles)):
             kw = {"label": f"{cv['label']} (keeps {cv['symmetries'] or 'no mirror'})"} if j == 0 else {}
             ax.plot(ca[k0:k1 + 1], eta[k0:k1 + 1], style, color=colour, lw=1.8, **kw)

@@ -101,16 +101,12 @@ def plot_chains(summary: dict, target: Path) -> None:
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5.4))
     folded_l, folded_d = [], []  # after the first 10 strain: the axes show the folded states, not the rest disc
-    def params(stem):
-        return dict(part.split("=", 1) for part in stem.split("__")[0].split("_") if "=" in part)
-
-    kbs = sorted({params(stem).get("kb", "?") for stem in summary}, key=lambda v: -float(v) if v != "?" else 0)
+    scenes = {stem: read_scene(entry["chain"][0]["file"]) for stem, entry in summary.items()}
+    kbs = sorted({sc.kb for sc in scenes.values()}, reverse=True)
     colours = {kb: plt.cm.tab10(i % 10) for i, kb in enumerate(kbs)}  # colour: KB; line style: seed
-    styles = {"1": "-", "2": "--", "3": ":"}
+    styles = {1: "-", 2: "--", 3: ":"}
     for stem, entry in sorted(summary.items()):
-        p = params(stem)
-        colour, style = colours[p.get("kb", "?")], styles.get(p.get("seed", ""), "-.")
-        offset = 0.0
+        colour, style = colours[scenes[stem].kb], styles.get(scenes[stem].seed, "-.")
         for leg in entry["chain"]:
             if leg.get("status") == "failed":
                 continue
@@ -120,8 +116,8 @@ def plot_chains(summary: dict, target: Path) -> None:
             start = leg["total_strain"] - s[-1]
             ax.plot(start + s, l, style, color=colour, lw=1.2)
             ax2.plot(start + s, d, style, color=colour, lw=1.2)
-            folded_l += list(l[start + s > 10]); folded_d += list(d[start + s > 10])
-            offset = leg["total_strain"]
+            folded_l += list(l[start + s > 10])
+            folded_d += list(d[start + s > 10])
         last = entry["chain"][-1]
         mark = "o" if last["stop_reason"] == "steady" else "x"
         ax.plot([last["total_strain"]], [last["l"]], mark, color=colour, ms=7)
@@ -138,7 +134,7 @@ def plot_chains(summary: dict, target: Path) -> None:
     for a_ in (ax, ax2):
         a_.grid(alpha=0.3)
     for kb, colour in colours.items():
-        ax.plot([], [], "-", color=colour, label=f"KB = {kb}")
+        ax.plot([], [], "-", color=colour, label=f"KB = {kb:g}")
     for seed, style in styles.items():
         ax.plot([], [], style, color="k", label=f"seed {seed}")
     ax.plot([], [], "ko", label="passed the steady test")
