@@ -79,7 +79,9 @@ class Cache:
     def _timed(self, key, fn):
         t0 = time.perf_counter()
         out = fn()
-        self.times[key] = time.perf_counter() - t0
+        # merged with what is on disc: two processes may share one work directory (disjoint parts of a map)
+        self.times = {**(json.loads(self.timings.read_text()) if self.timings.exists() else {}), **self.times,
+                      key: time.perf_counter() - t0}
         self.timings.write_text(json.dumps(self.times, indent=1))
         return out
 
@@ -89,7 +91,10 @@ class Cache:
         if not path.exists():
             initial = "rest" if branch == "compact" else str(self.stretched_seed(c, n))
             # n = 6 and 8: fixed RK4 as in the docs; finer meshes: bs32 (fixed 5e-4 steps would take hours)
-            stepping = {} if n in (SPECTRA_MESH, MAP_MESH) else {"integrator": "bs32", "rtol": 1e-6, "atol": 1e-9}
+            # (a 5-strain window: over 1 strain l settles to 1e-5 while nodes still move 2e-3 a/strain,
+            # above the node-speed limit of st.analyse, at Ca = 0.1, n = 20)
+            stepping = {} if n in (SPECTRA_MESH, MAP_MESH) else {"integrator": "bs32", "rtol": 1e-6, "atol": 1e-9,
+                                                                   "steady_window": 5.0}
             scene = ws.Scene(ca=ca, c=c, kb=INF, perturb=0.0, strain=60.0, steady_tol=1e-5, max_half_length=30.0,
                              initial=initial, mesh=ws.MeshSpec(n=n), device=self.device, **stepping)
             print(f"  steady state: {path.name}", flush=True)
@@ -361,15 +366,19 @@ def step_check(cache: Cache, out: Path, n: int, ca: float = 0.4) -> None:
 
 
 def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3x3", runs: bool = True,
-         run_kb_max: float = INF) -> None:
+         run_kb_max: float = INF, run_kb_min: float = 0.0, run_seeds: tuple[int, ...] = (1,),
+         seeds_kb_max: float = INF, spectra: bool = True) -> None:
     """Unstable modes over (Ca, KB) for one branch, and (runs) the final shapes of nonlinear runs
-    (at KB <= run_kb_max; on meshes other than n = 6 by bs32, rtol 1e-4, as the n = 20 study)."""
+    (at run_kb_min <= KB <= run_kb_max, one per seed of run_seeds, or only the first seed at
+    KB > seeds_kb_max, where the shapes do not compete; on meshes other than n = 6 by
+    bs32, rtol 1e-4, as the n = 20 study). Without `spectra` only the spectra already computed are
+    shown, so that one process can compute the spectra and another the runs of one map."""
     c = MAP_C[branch]
     cas = MAP_GRIDS[grid][0][branch]
     kbs = MAP_GRIDS[grid][1][branch]
     k = 8
     counts = np.full((len(cas), len(kbs)), np.nan)
-    shapes = {}
+    shapes = {}  # (a, b) -> final shape of each seed's run
     lines = [f"| Ca | l_s | " + " | ".join(f"KB = {kb:g}" for kb in kbs) + " |", "|---" * (len(kbs) + 2) + "|"]
     for a, ca in enumerate(cas):
         steady = cache.steady(ca, c, n, branch)
@@ -385,18 +394,25 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                 scene, tau = flexible(ca, kb, c, n, dt_max=2e-3), DOC_TAU
             else:
                 scene, tau = flexible(ca, kb, c, n, **FINE_STEP), FINE_TAU
-            r = cache.stability(tag, scene, steady, k=k, tau=tau)
-            counts[a, b] = r.n_unstable
-            more = "+" if r.all_unstable else ""
-            lead = next(i for i, g in enumerate(r.growth) if abs(g) >= st.NEUTRAL_MAX)  # skip the neutral rotation
-            cell = f"{r.n_unstable}{more} unstable (leading non-neutral: {r.growth[lead].real:+.2f}, {r.names[lead]})"
-            if runs and kb <= run_kb_max:
+            if spectra or (cache.root / f"stability-{tag}.h5").exists():
+                r = cache.stability(tag, scene, steady, k=k, tau=tau)
+                counts[a, b] = r.n_unstable
+                more = "+" if r.all_unstable else ""
+                lead = next(i for i, g in enumerate(r.growth) if abs(g) >= st.NEUTRAL_MAX)  # skip the neutral rotation
+                cell = f"{r.n_unstable}{more} unstable (leading non-neutral: {r.growth[lead].real:+.2f}, {r.names[lead]})"
+            else:
+                cell = "spectrum not computed"
+            if runs and run_kb_min <= kb <= run_kb_max:
                 stepping = {} if n == MAP_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
-                run = cache.run(f"{tag}-strain{RUN_STRAIN:g}", scene.replace(
-                    initial=str(steady), perturb=RUN_PERTURB, seed=1, strain=RUN_STRAIN, steady_tol=0.0,
-                    output_every=0.2, **stepping))
-                shapes[(a, b)] = classify_final(run)
-                cell += f"; run: {shapes[(a, b)]}"
+                finals = []
+                for seed in run_seeds if kb <= seeds_kb_max else run_seeds[:1]:  # seed 1 keeps its earlier name
+                    run = cache.run(f"{tag}-strain{RUN_STRAIN:g}" + ("" if seed == 1 else f"-seed{seed}"), scene.replace(
+                        initial=str(steady), perturb=RUN_PERTURB, seed=seed, strain=RUN_STRAIN, steady_tol=0.0,
+                        output_every=0.2, **stepping))
+                    finals.append(classify_final(run))
+                shapes[(a, b)] = finals
+                cell += (f"; run: {finals[0]}" if len(finals) == 1 else
+                         f"; runs (seeds {', '.join(map(str, run_seeds))}): {', '.join(finals)}")
             cells.append(cell)
         lines.append(f"| {ca:g} | {l_s:.3g} | " + " | ".join(cells) + " |")
     fig, ax = plt.subplots(figsize=(6.2, 4.4))
@@ -406,10 +422,12 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     bar = fig.colorbar(mesh, ax=ax, ticks=range(k + 1))
     bar.set_label(f"unstable modes (of the {k} leading)")
     seen = set()
-    for (a, b), name in shapes.items():
-        label = name if name not in seen else None
-        seen.add(name)
-        ax.scatter(b, a + 0.22, marker=MARKERS.get(name, "X"), s=90, c="w", edgecolors="k", label=label, zorder=3)
+    for (a, b), names in shapes.items():
+        for j, name in enumerate(names):  # one marker per seed, side by side
+            label = name if name not in seen else None
+            seen.add(name)
+            ax.scatter(b + 0.26 * (j - (len(names) - 1) / 2), a + 0.22, marker=MARKERS.get(name, "X"),
+                       s=90 if len(names) == 1 else 40, c="w", edgecolors="k", label=label, zorder=3)
     for a, b in zip(*np.nonzero(np.isfinite(counts))):
         n_u = counts[a, b]
         ax.text(b, a - (0.2 if shapes else 0.0), f"{int(n_u)}{'+' if n_u >= k else ''}", ha="center", va="center",
@@ -419,8 +437,11 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     ax.set_xlabel("KB")
     ax.set_ylabel("Ca")
     what = "compact neo-Hookean states (from rest)" if branch == "compact" else "stretched states, Yeoh c = 1e-5"
+    seeds = sorted({len(v) for v in shapes.values()})
     markers = (f"markers: shape after {RUN_STRAIN:g} strain from flat + {RUN_PERTURB:g} noise"
-               + ("" if math.isinf(run_kb_max) else f" (KB <= {run_kb_max:g})")
+               + ("" if math.isinf(run_kb_max) and run_kb_min == 0 else f" ({run_kb_min:g} <= KB <= {run_kb_max:g})")
+               + ("" if seeds == [1] else f"; left to right: seeds {', '.join(map(str, run_seeds))}"
+                  + ("" if math.isinf(seeds_kb_max) else f" (KB <= {seeds_kb_max:g}; seed {run_seeds[0]} above)"))
                ) if shapes else "blank: no steady state of the stiff sheet"
     ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n{markers}", fontsize=8)
     if shapes:
@@ -446,6 +467,12 @@ def main() -> None:
     p.add_argument("--no-map-runs", action="store_true", help="maps of unstable modes only, without nonlinear runs")
     p.add_argument("--check-ca", type=float, default=0.4, help="stepcheck: Ca of the stretched state")
     p.add_argument("--map-run-kb-max", type=float, default=INF, help="nonlinear runs of the maps only at KB <= this")
+    p.add_argument("--map-run-kb-min", type=float, default=0.0, help="nonlinear runs of the maps only at KB >= this")
+    p.add_argument("--map-run-seeds", default="1", help="comma-separated seeds of the maps' nonlinear runs (default 1)")
+    p.add_argument("--map-run-seeds-kb-max", type=float, default=INF,
+                   help="maps: run every seed only at KB <= this, the first seed alone above")
+    p.add_argument("--map-no-spectra", action="store_true",
+                   help="maps: compute no spectrum, show those already in --work (runs in a second process)")
     args = p.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -468,7 +495,9 @@ def main() -> None:
             step_check(cache, out, args.map_mesh, args.check_ca)
         elif part in MAP_CA:
             maps(cache, out, part, args.map_mesh, args.map_grid, runs=not args.no_map_runs,
-                 run_kb_max=args.map_run_kb_max)
+                 run_kb_max=args.map_run_kb_max, run_kb_min=args.map_run_kb_min,
+                 run_seeds=tuple(int(s) for s in args.map_run_seeds.split(",")),
+                 seeds_kb_max=args.map_run_seeds_kb_max, spectra=not args.map_no_spectra)
         else:
             raise SystemExit(f"unknown part {part!r}")
     print(f"done in {time.perf_counter() - t0:.0f} s on {args.device}")

@@ -208,6 +208,27 @@ def test_mode_names_of_analytic_fields():
         assert st.name_mode(w, u, s, mesh.triangles) == name.strip()
 
 
+def _node_speed(scene, positions):
+    """Largest node speed relative to the centroid, a per strain, of `positions` under the stiff twin."""
+    sim = ws.Simulation(scene.replace(kb=math.inf, perturb=0.0))
+    sim.x.assign(positions)
+    v = sim.velocities() / scene.ca
+    return float(np.abs(v - v.mean(axis=0)).max())
+
+
+def test_flat_state_of_a_scene_is_run_again_while_its_nodes_still_move(cpu, monkeypatch):
+    # steady_tol 1e-3 settles l while the nodes still move at about 9e-5 a/strain (n = 4)
+    scene = ws.Scene(kb=1e-3, **{**BASE, "steady_tol": 1e-3})
+    limit = 3e-5
+    monkeypatch.setattr(st, "TIGHTER_STEADY", 0)
+    assert _node_speed(scene, st.steady_from_scene(scene, steady_limit=limit)) > limit  # what the retry is for
+    monkeypatch.undo()
+    said = []
+    positions = st.steady_from_scene(scene, log=said.append, steady_limit=limit)
+    assert _node_speed(scene, positions) <= limit
+    assert any("running it again to steady_tol 0.0001 over 5 strain" in line for line in said)
+
+
 # -- bad requests ----------------------------------------------------------------------------------
 
 

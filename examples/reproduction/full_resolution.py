@@ -9,6 +9,7 @@ prints is also kept in OUT/full_resolution_summary.json and FIGURES/reproduction
 from __future__ import annotations
 
 import glob
+import json
 import platform
 import subprocess
 import sys
@@ -26,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from make_figures import (  # noqa: E402
     SHAPE_COLOURS,
     _inside_fold,
+    flexible_bifurcation,
     cross_section,
     make_report,
     ramps_by,
@@ -323,48 +325,84 @@ def permeation_figure(data, figs):
 # -- item 8: velocity slices --------------------------------------------------------------------
 
 
+def steady_chain_ends(data) -> dict:
+    """{run file: (shape, total strain)} of the last leg of every `n20/steady_continue.py` chain
+    that passed the steady test."""
+    path = data / "steady" / "steady_continue.json"
+    if not path.is_file():
+        return {}
+    ends = {}
+    for chain in json.loads(path.read_text()).values():
+        last = chain["chain"][-1]
+        if last["stop_reason"] == "steady" and Path(last["file"]).is_file():
+            ends[last["file"]] = (last["shape"], float(last["total_strain"]))
+    return ends
+
+
 def n20_states(data):
-    """Run files of a flat, a taco and one more folded state (S preferred) among the n = 20
-    flexible runs that did not run away: settled ones first, then the latest strain."""
-    candidates = {}
+    """({shape: run file}, {run file: total strain}) of a flat, a taco, an S and a heart among the
+    n = 20 flexible runs that did not run away: steady ones first (the continued chains' ends
+    count), then the taco of the study's KB = 1e-3 case, then the latest strain."""
+    candidates, strains = {}, {}
     for name in ("flexible_ca025", "taco_continue", "above_critical"):
         t = table(data / name, n=20)
         if t is None:
             continue
         for i in range(len(t["run_id"])):
             if np.isfinite(t["kb"][i]) and t["stop_reason"][i] in ("steady", "strain", "") and t["shape"][i] != "unclassified":
-                rank = (t["stop_reason"][i] == "steady", float(t["strain"][i]) + (CONTINUED_FROM if name == "taco_continue" else 0.0))
+                strain = float(t["strain"][i]) + (CONTINUED_FROM if name == "taco_continue" else 0.0)
+                rank = (t["stop_reason"][i] == "steady", bool(np.isclose(t["kb"][i], 1e-3)), strain)
                 candidates.setdefault(str(t["shape"][i]), []).append((rank, str(t["run_file"][i])))
+                strains[str(t["run_file"][i])] = strain
+    for path, (shape, strain) in steady_chain_ends(data).items():
+        candidates.setdefault(shape, []).append(((True, bool(np.isclose(read_scene(path).kb, 1e-3)), strain), path))
+        strains[path] = strain
     found = {shape: max(c)[1] for shape, c in candidates.items()}
     stiff = table(data / "stiff_ca025")
     settled_flat = "flat" in candidates and max(candidates["flat"])[0][0]
     if not settled_flat and stiff is not None and len(stiff["run_id"]):
         found["flat"] = str(stiff["run_file"][0])  # the state a KB = 5e-3 sheet settles on
-    others = [s for s in found if s not in ("flat", "taco")]
-    third = "S" if "S" in found else (others[0] if others else None)
-    return {s: found[s] for s in ("flat", "taco", third) if s in found}
+        strains[found["flat"]] = float(stiff["strain"][0])
+    return {s: found[s] for s in ("flat", "taco", "S", "heart") if s in found}, strains
 
 
 def fields(data, figs):
-    states = n20_states(data)
+    states, strains = n20_states(data)
     if not states:
         return None
 
-    def total_strain(path, state):
-        return state.strain + (CONTINUED_FROM if Path(path).parent.parent.name == "taco_continue" else 0.0)
+    def where(path, state):
+        return f"seed {state.scene.seed}, strain {strains.get(str(path), state.strain):.4g}"
 
     return velocity_slices(
         data, figs / "reproduction-n20-fields.png", states,
         panel_title=lambda shape, path, state: (
-            f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, seed {state.scene.seed}, n=20, "
-            f"strain {total_strain(path, state):.4g}"),
+            f"{shape}: Ca={state.scene.ca:g}, KB={state.scene.kb:g}, {where(path, state)}, n=20"),
         line=lambda shape, path, state, field, seconds: (
             f"{shape}: {Path(path).parent.parent.name}/{Path(path).name} (Ca={state.scene.ca:g}, KB={state.scene.kb:g}, "
-            f"seed {state.scene.seed}, strain {total_strain(path, state):.4g}); {_inside_fold(field)}; "
-            f"the 121x121 grid took {seconds:.0f} s"),
+            f"{where(path, state)}); {_inside_fold(field)}; the 121x121 grid took {seconds:.0f} s"),
         suptitle=f"plane across the stretching axis at mid-length (top: |v|; bottom: in-plane strain rate over the "
                  f"background's)\nn = 20, {cpu_note()}",
         title_size=7)
+
+
+# -- item 6: flexible bifurcation diagrams ----------------------------------------------------------
+
+
+def flexible_ramps(data, figs):
+    """The n = 20 ramps of n20/flexible_ramps.toml, with the stiff c = 1e-5 branch of
+    branch_points.py (DATA/../branch_points/n20-c1e-05.h5) where it is there."""
+    stiff = data.parent / "branch_points" / "n20-c1e-05.h5"
+    fold = branch = None
+    if stiff.is_file():
+        with h5py.File(stiff, "r") as f:
+            ca, l_s = f["branch/param"][:], f["branch/half_length"][:]
+            kinds, params = f["branch/folds/kind"][:].astype(str), f["branch/folds/param"][:]
+        fold = float(params[kinds == "max"][0])  # the end of the compact branch
+        upto = l_s < 4.0  # the compact part and the start of the middle branch
+        branch = (ca[upto], l_s[upto])
+    return flexible_bifurcation(data, figs, target="reproduction-n20-flexible_bifurcation.png", strain_limit=60.0,
+                                stiff_fold=fold, stiff_branch=branch)
 
 
 # -- item 9: intrinsic extensional viscosity ------------------------------------------------------
@@ -569,6 +607,7 @@ PARTS = {
     "above_critical": above_critical,
     "permeation": permeation_figure,
     "fields": fields,
+    "flexible_ramps": flexible_ramps,
     "viscosity": viscosity,
     "kappa": kappa,
     "cost": cost,

@@ -11,6 +11,7 @@ import argparse
 import glob
 import json
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -269,7 +270,11 @@ def shape_map(data, figs, sweep, title, name):
     return lines
 
 
-def flexible_bifurcation(data, figs):
+def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurcation.png", strain_limit: float = 30.0,
+                         stiff_fold: float | None = None, stiff_branch=None):
+    """l_s against Ca of the flexible ramps (sweep DATA/flexible_ramps), one panel per KB; if given,
+    a dashed line at `stiff_fold`, where the stiff sheet's compact branch ends, and the stiff
+    sheet's branch `stiff_branch` = (Ca, l_s) in grey (flat states, their stability not shown)."""
     groups = ramps_by(data, "flexible_ramps", "kb")
     if not groups:
         return None
@@ -292,15 +297,26 @@ def flexible_bifurcation(data, figs):
                     lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.outcome}")
             for b in r.brackets:
                 lines.append(f"KB={kb:g} {r.spec.name}: branch end Ca in [{b.lo:.3g}, {b.hi:.3g}]")
+        if stiff_branch is not None:
+            lo, hi = ax.get_xlim()
+            ax.plot(*stiff_branch, color="0.6", lw=0.8, zorder=1)
+            ax.set_xlim(lo, hi)
+        if stiff_fold is not None:
+            ax.axvline(stiff_fold, color="0.4", ls="--", lw=0.8)
         ax.set_title(f"c=1e-5, KB={kb:g}", fontsize=9)
     handles = [plt.Line2D([], [], marker="*", ms=9, ls="", mfc=v, mec="k", label=k)
                for k, v in SHAPE_COLOURS.items() if k in ("taco", "S", "M", "heart", "double S", "roll", "other")]
+    if stiff_branch is not None:
+        handles.append(plt.Line2D([], [], color="0.6", lw=0.8, label="stiff sheet (flat)"))
+    if stiff_fold is not None:
+        handles.append(plt.Line2D([], [], color="0.4", ls="--", lw=0.8, label=f"stiff fold {stiff_fold:.4f}"))
     np.atleast_1d(axes)[-1].legend(handles=handles, fontsize=6, loc="upper left")
     note = device_note([p for rs in groups.values() for p in all_paths(rs)])
-    fig.suptitle(f"flexible sheets, c=1e-5: l_s against Ca (blue: from rest, Ca up; red: from l=6, Ca down; circles: flat, "
-                 f"open: not settled by strain 30; stars: wrinkled, by shape; shaded: brackets) - {note}", fontsize=7)
+    title = (f"flexible sheets, c=1e-5: l_s against Ca (blue: from rest, Ca up; red: from l=6, Ca down; circles: flat, "
+             f"open: not settled by strain {strain_limit:g}; stars: wrinkled, by shape; shaded: brackets) - {note}")
+    fig.suptitle("\n".join(textwrap.wrap(title, 50 * len(keys))), fontsize=7)
     fig.tight_layout(rect=(0, 0, 1, 0.94))
-    fig.savefig(figs / "reproduction-flexible_bifurcation.png")
+    fig.savefig(figs / target)
     plt.close(fig)
     return lines
 

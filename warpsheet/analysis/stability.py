@@ -52,6 +52,7 @@ DEFAULT_TAU = 0.0125  # strain per application of Phi_tau; the tau study in docs
 DEFAULT_EPS = {"float64": 1e-5, "float32": 1e-3}  # from the eps study in docs/stability.md
 DEFAULT_K = 8
 STEADY_LIMIT = 1e-3  # largest node speed (a per unit strain) of a state accepted as steady
+TIGHTER_STEADY = 3  # times steady_from_scene tightens a steady test that left the nodes moving
 FLAT_LIMIT = 1e-4  # largest distance (a) from the plane of a state accepted as flat
 UNSTABLE_MIN = 1e-3  # Re(lambda_L) above this counts as unstable; keeps the neutral rotation out
 NEUTRAL_MAX = 1e-2  # |lambda_L| below this is called neutral
@@ -117,19 +118,35 @@ def stepper_scene(scene: Scene) -> Scene:
     return scene.replace(initial="rest", perturb=0.0, perturb_inplane=0.0, integrator="rk4")
 
 
-def steady_from_scene(scene: Scene, progress: bool = False, log=None) -> np.ndarray:
-    """Flat steady state of a flexible scene: its stiff twin (same in-plane physics, kept flat) run to steady."""
+def steady_from_scene(scene: Scene, progress: bool = False, log=None, steady_limit: float = STEADY_LIMIT) -> np.ndarray:
+    """Flat steady state of a flexible scene: its stiff twin (same in-plane physics, kept flat) run to steady.
+
+    The run's steady test watches l, the dipole and the thickness. These can settle while a slow
+    in-plane mode still moves the nodes faster than `steady_limit` (Ca = 0.1 on n = 20, over the
+    default 1-strain window). Then the test is tightened tenfold, over at least 5 strain, and the
+    run is made again, up to TIGHTER_STEADY times."""
     tol = scene.steady_tol if scene.steady_tol > 0 else 1e-5
+    window = scene.steady_window
     initial = "rest" if scene.initial_mode() is not None else scene.initial  # a mode needs a flexible sheet
-    stiff = scene.replace(kb=math.inf, perturb=0.0, steady_tol=tol, initial=initial)
-    result = Simulation(stiff, log=log).run(progress=progress)
-    if result.stop_reason != "steady":
-        raise NotSteadyError(
-            f"scene: the flat (stiff) run reached no steady state ({result.stop_reason} at strain "
-            f"{result.strain:.3g}, half-length {result.half_length:.3g}); raise scene.strain, or pick a "
-            "ca with a bounded steady state"
-        )
-    return result.positions
+    for attempt in range(TIGHTER_STEADY + 1):
+        stiff = scene.replace(kb=math.inf, perturb=0.0, steady_tol=tol, steady_window=window, initial=initial)
+        sim = Simulation(stiff, log=log)
+        result = sim.run(progress=progress)
+        if result.stop_reason != "steady":
+            raise NotSteadyError(
+                f"scene: the flat (stiff) run reached no steady state ({result.stop_reason} at strain "
+                f"{result.strain:.3g}, half-length {result.half_length:.3g}, steady_tol {tol:g} over "
+                f"{window:g} strain); raise scene.strain, or pick a ca with a bounded steady state"
+            )
+        v = sim.velocities() / scene.ca
+        speed = float(np.abs(v - v.mean(axis=0)).max())
+        if speed <= steady_limit or attempt == TIGHTER_STEADY:
+            return result.positions  # (analyse refuses a state still too fast, naming its speed)
+        tol, window = tol / 10, max(window, 5.0)
+        if log:
+            log(f"the flat run passed its steady test at strain {result.strain:.3g}, but its nodes still move at "
+                f"{speed:.2g} a per strain (limit {steady_limit:g}); running it again to steady_tol {tol:g} over "
+                f"{window:g} strain")
 
 
 def steady_from_run(path, overrides: list[str] | None = None) -> tuple[Scene, np.ndarray]:
@@ -561,7 +578,8 @@ def analyse_scene(scene: Scene, progress: bool = False, log=None, **options) -> 
     """Stability of the flat steady state of a flexible scene (found by running its stiff twin)."""
     check_flexible(scene)
     check_k(options.get("k", DEFAULT_K), build_mesh(scene.mesh).n_nodes)
-    return analyse(scene, steady_from_scene(scene, progress=progress, log=log), progress=progress,
+    steady = steady_from_scene(scene, progress=progress, log=log, steady_limit=options.get("steady_limit", STEADY_LIMIT))
+    return analyse(scene, steady, progress=progress,
                    source="scene (flat steady state of its stiff twin)", **options)
 
 
