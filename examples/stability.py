@@ -39,7 +39,7 @@ import numpy as np  # noqa: E402
 
 import warpsheet as ws  # noqa: E402
 from warpsheet.analysis import stability as st  # noqa: E402
-from warpsheet.io.runfile import read_frame  # noqa: E402
+from warpsheet.io.runfile import read_frame, read_scene  # noqa: E402
 
 INF = math.inf
 SPECTRA_MESH, MAP_MESH = 8, 6
@@ -92,16 +92,22 @@ class Cache:
             initial = "rest" if branch == "compact" else str(self.stretched_seed(c, n))
             # n = 6 and 8: fixed RK4 as in the docs; finer meshes: bs32 (fixed 5e-4 steps would take hours)
             # (a 5-strain window: over 1 strain l settles to 1e-5 while nodes still move 2e-3 a/strain,
-            # above the node-speed limit of st.analyse, at Ca = 0.1, n = 20)
+            # above the node-speed limit of st.analyse, at Ca = 0.1, n = 20; steady_from_scene tightens further)
             stepping = {} if n in (SPECTRA_MESH, MAP_MESH) else {"integrator": "bs32", "rtol": 1e-6, "atol": 1e-9,
                                                                    "steady_window": 5.0}
             scene = ws.Scene(ca=ca, c=c, kb=INF, perturb=0.0, strain=60.0, steady_tol=1e-5, max_half_length=30.0,
                              initial=initial, mesh=ws.MeshSpec(n=n), device=self.device, **stepping)
             print(f"  steady state: {path.name}", flush=True)
-            result = self._timed(path.name, lambda: ws.Simulation(scene).run(out=path, progress=False))
-            if result.stop_reason != "steady":
-                print(f"    ({result.stop_reason} at strain {result.strain:.3g}, l = {result.half_length:.3g})")
+            try:  # run again with a tighter test while the nodes still move faster than st.analyse accepts
+                self._timed(path.name, lambda: st.steady_from_scene(scene, log=print, out=path))
+            except st.NotSteadyError as exc:  # the map shows the cell as "no steady state"
+                print(f"    {exc}")
         return path
+
+    def settled(self, path: Path) -> bool:
+        """Whether the last frame of run file `path` moves slower than st.analyse accepts."""
+        sim = ws.Simulation(read_scene(path).replace(device=self.device))
+        return st.node_speed(sim, read_frame(path)) <= st.STEADY_LIMIT
 
     def stretched_seed(self, c: float, n: int) -> Path:
         """A strongly stretched state: the stiff sheet at Ca = 0.5, where c = 1e-5 stops at l ~ 12."""
@@ -384,10 +390,12 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
         steady = cache.steady(ca, c, n, branch)
         with h5py.File(steady) as f:
             l_s, stop = float(f["observables/half_length"][-1]), f.attrs["stop_reason"]
+        # a run to its strain limit counts where its nodes have slowed below st.analyse's limit (steady_from_scene)
+        settled = stop == "steady" or (stop == "strain" and cache.settled(steady))
         cells = []
         for b, kb in enumerate(kbs):
             tag = f"{branch}-ca{ca:g}-kb{kb:g}-n{n}"
-            if stop != "steady":
+            if not settled:
                 cells.append(f"no steady state ({stop})")
                 continue
             if n == MAP_MESH:

@@ -229,6 +229,17 @@ def test_flat_state_of_a_scene_is_run_again_while_its_nodes_still_move(cpu, monk
     assert any("running it again to steady_tol 0.0001 over 5 strain" in line for line in said)
 
 
+def test_a_rerun_whose_nodes_have_slowed_is_accepted_without_its_own_steady_test(cpu):
+    # the first run passes steady_tol 1e-3 at strain 4.1 with nodes at 9e-5 a/strain; the rerun (1e-4 over
+    # 5 strain) cannot pass by strain 5.6, but its nodes end at a few 1e-6: steady for the analysis
+    scene = ws.Scene(kb=1e-3, **{**BASE, "steady_tol": 1e-3, "strain": 5.6})
+    limit = 3e-5
+    positions = st.steady_from_scene(scene, steady_limit=limit)
+    assert _node_speed(scene, positions) <= limit
+    with pytest.raises(st.NotSteadyError, match="node speed"):  # a limit no run of 5.6 strain meets
+        st.steady_from_scene(scene, steady_limit=1e-9)
+
+
 # -- bad requests ----------------------------------------------------------------------------------
 
 

@@ -118,35 +118,50 @@ def stepper_scene(scene: Scene) -> Scene:
     return scene.replace(initial="rest", perturb=0.0, perturb_inplane=0.0, integrator="rk4")
 
 
-def steady_from_scene(scene: Scene, progress: bool = False, log=None, steady_limit: float = STEADY_LIMIT) -> np.ndarray:
+def steady_from_scene(scene: Scene, progress: bool = False, log=None, steady_limit: float = STEADY_LIMIT,
+                      out=None) -> np.ndarray:
     """Flat steady state of a flexible scene: its stiff twin (same in-plane physics, kept flat) run to steady.
 
     The run's steady test watches l, the dipole and the thickness. These can settle while a slow
     in-plane mode still moves the nodes faster than `steady_limit` (Ca = 0.1 on n = 20, over the
     default 1-strain window). Then the test is tightened tenfold, over at least 5 strain, and the
-    run is made again, up to TIGHTER_STEADY times."""
+    run is made again, up to TIGHTER_STEADY times. A run whose nodes end slower than `steady_limit`
+    is accepted even if its own test did not pass by its strain limit (at Ca = 0.25 on n = 20 the
+    dipole still flickers at 1e-6 when the nodes have slowed to 1.5e-6 a per strain). `out`: the
+    run file of the last run, if given."""
     tol = scene.steady_tol if scene.steady_tol > 0 else 1e-5
     window = scene.steady_window
     initial = "rest" if scene.initial_mode() is not None else scene.initial  # a mode needs a flexible sheet
     for attempt in range(TIGHTER_STEADY + 1):
         stiff = scene.replace(kb=math.inf, perturb=0.0, steady_tol=tol, steady_window=window, initial=initial)
         sim = Simulation(stiff, log=log)
-        result = sim.run(progress=progress)
+        result = sim.run(out=out, progress=progress, overwrite=True)
+        speed = node_speed(sim, result.positions) if result.stop_reason != "unbounded" else math.inf
+        if speed <= steady_limit:
+            return result.positions
         if result.stop_reason != "steady":
             raise NotSteadyError(
                 f"scene: the flat (stiff) run reached no steady state ({result.stop_reason} at strain "
-                f"{result.strain:.3g}, half-length {result.half_length:.3g}, steady_tol {tol:g} over "
-                f"{window:g} strain); raise scene.strain, or pick a ca with a bounded steady state"
+                f"{result.strain:.3g}, half-length {result.half_length:.3g}, node speed {speed:.2g} a per strain, "
+                f"steady_tol {tol:g} over {window:g} strain); raise scene.strain, or pick a ca with a bounded "
+                "steady state"
             )
-        v = sim.velocities() / scene.ca
-        speed = float(np.abs(v - v.mean(axis=0)).max())
-        if speed <= steady_limit or attempt == TIGHTER_STEADY:
-            return result.positions  # (analyse refuses a state still too fast, naming its speed)
+        if attempt == TIGHTER_STEADY:
+            return result.positions  # (analyse refuses it, naming its speed)
         tol, window = tol / 10, max(window, 5.0)
         if log:
             log(f"the flat run passed its steady test at strain {result.strain:.3g}, but its nodes still move at "
                 f"{speed:.2g} a per strain (limit {steady_limit:g}); running it again to steady_tol {tol:g} over "
                 f"{window:g} strain")
+
+
+def node_speed(sim: Simulation, positions: np.ndarray) -> float:
+    """Largest node speed relative to the sheet's centroid, in a per unit strain, at `positions`
+    (left in `sim`)."""
+    dtype = np.float32 if sim.scene.precision == "float32" else np.float64
+    sim.x.assign(np.ascontiguousarray(positions, dtype=dtype))
+    v = sim.velocities() / sim.scene.ca
+    return float(np.abs(v - v.mean(axis=0)).max())
 
 
 def steady_from_run(path, overrides: list[str] | None = None) -> tuple[Scene, np.ndarray]:
@@ -203,10 +218,7 @@ class TimeStepper:
 
     def residual(self, positions: np.ndarray) -> float:
         """Largest node speed relative to the sheet's centroid, in a per unit strain."""
-        sim = self.sim
-        sim.x.assign(np.ascontiguousarray(positions, dtype=self._dtype))
-        v = sim.velocities() / sim.scene.ca
-        return float(np.abs(v - v.mean(axis=0)).max())
+        return node_speed(self.sim, positions)
 
 
 class OutOfPlaneOperator(LinearOperator):
