@@ -390,7 +390,8 @@ def fields(data, figs):
 
 
 def flexible_ramps(data, figs):
-    """The n = 20 ramps of n20/flexible_ramps.toml, with the stiff c = 1e-5 branch of
+    """The n = 20 ramps of n20/flexible_ramps.toml (and flexible_ramps_high.toml, which goes on
+    from the last KB = 3e-4 step), with the stiff c = 1e-5 branch of
     branch_points.py (DATA/../branch_points/n20-c1e-05.h5) where it is there."""
     stiff = data.parent / "branch_points" / "n20-c1e-05.h5"
     fold = branch = None
@@ -402,7 +403,8 @@ def flexible_ramps(data, figs):
         upto = l_s < 4.0  # the compact part and the start of the middle branch
         branch = (ca[upto], l_s[upto])
     return flexible_bifurcation(data, figs, target="reproduction-n20-flexible_bifurcation.png", strain_limit=60.0,
-                                stiff_fold=fold, stiff_branch=branch)
+                                stiff_fold=fold, stiff_branch=branch, sweeps=("flexible_ramps", "flexible_ramps_high"),
+                                ramps="Ca up from rest, each step from the last one's state")
 
 
 # -- item 9: intrinsic extensional viscosity ------------------------------------------------------

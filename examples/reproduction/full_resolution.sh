@@ -41,6 +41,19 @@ $PY "$EX/branch_points.py" --n 20 --c 5e-5 --stages asymmetric
 $PY "$EX/branch_points.py" --n 20 --c 1e-5 5e-5 --stages confirm
 $PY "$EX/branch_points.py" --n 14 --c 1e-5 --stages carried
 $PY "$EX/branch_points.py" --n 28 --c 1e-5 --stages carried --carry-relax-strain 30 --carry-corrector-iter 30
+# item 6, flexible bifurcation diagrams: ramps up in Ca at KB = 1e-3 and 3e-4 (about 50 min),
+# and the KB = 3e-4 ramp continued from its last state (flexible_ramps_high.toml reads it from
+# out/n20, so OUT must be out/n20 for it)
+$WARPSHEET sweep "$EX/n20/flexible_ramps.toml" --out "$OUT/flexible_ramps" --workers 1
+$WARPSHEET sweep "$EX/n20/flexible_ramps_high.toml" --out "$OUT/flexible_ramps_high" --workers 1
+# items 4 and 5: the compact stability map at n = 20 with its time-stepping markers (seeds 1 to 3
+# at KB <= 1e-3, seed 1 up to KB = 5e-3; about 2.5 h of one core; cached in runs/stability-n20)
+MAP="examples/stability.py compact --map-mesh 20 --map-grid 6x6 --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3"
+if [ "${1:-}" != "--runs-only" ]; then
+    $PY $MAP --map-run-kb-max 5e-3 --work runs/stability-n20 --out docs/stability/n20
+else
+    $PY $MAP --map-run-kb-max 5e-3 --work runs/stability-n20 --out runs/stability-n20
+fi
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures

@@ -271,11 +271,16 @@ def shape_map(data, figs, sweep, title, name):
 
 
 def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurcation.png", strain_limit: float = 30.0,
-                         stiff_fold: float | None = None, stiff_branch=None):
+                         stiff_fold: float | None = None, stiff_branch=None, sweeps=("flexible_ramps",),
+                         ramps: str = "blue: from rest, Ca up; red: from l=6, Ca down"):
     """l_s against Ca of the flexible ramps (sweep DATA/flexible_ramps), one panel per KB; if given,
     a dashed line at `stiff_fold`, where the stiff sheet's compact branch ends, and the stiff
-    sheet's branch `stiff_branch` = (Ca, l_s) in grey (flat states, their stability not shown)."""
-    groups = ramps_by(data, "flexible_ramps", "kb")
+    sheet's branch `stiff_branch` = (Ca, l_s) in grey (flat states, their stability not shown).
+    `sweeps`: the sweeps whose ramps are drawn (a later one may go on from an earlier one's state)."""
+    groups = {}
+    for sweep in sweeps:
+        for kb, results in ramps_by(data, sweep, "kb").items():
+            groups.setdefault(kb, []).extend(results)
     if not groups:
         return None
     keys = sorted(groups, reverse=True)
@@ -297,10 +302,11 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
                     lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.outcome}")
             for b in r.brackets:
                 lines.append(f"KB={kb:g} {r.spec.name}: branch end Ca in [{b.lo:.3g}, {b.hi:.3g}]")
-        if stiff_branch is not None:
-            lo, hi = ax.get_xlim()
-            ax.plot(*stiff_branch, color="0.6", lw=0.8, zorder=1)
-            ax.set_xlim(lo, hi)
+        if stiff_branch is not None:  # over the ramps' range of Ca only
+            values = [s.value for r in results for s in r.steps]
+            ca, l_s = stiff_branch
+            keep = (ca >= min(values) - 0.01) & (ca <= max(values) + 0.01)
+            ax.plot(ca[keep], l_s[keep], color="0.6", lw=0.8, zorder=1)
         if stiff_fold is not None:
             ax.axvline(stiff_fold, color="0.4", ls="--", lw=0.8)
         ax.set_title(f"c=1e-5, KB={kb:g}", fontsize=9)
@@ -312,7 +318,7 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
         handles.append(plt.Line2D([], [], color="0.4", ls="--", lw=0.8, label=f"stiff fold {stiff_fold:.4f}"))
     np.atleast_1d(axes)[-1].legend(handles=handles, fontsize=6, loc="upper left")
     note = device_note([p for rs in groups.values() for p in all_paths(rs)])
-    title = (f"flexible sheets, c=1e-5: l_s against Ca (blue: from rest, Ca up; red: from l=6, Ca down; circles: flat, "
+    title = (f"flexible sheets, c=1e-5: l_s against Ca ({ramps}; circles: flat, "
              f"open: not settled by strain {strain_limit:g}; stars: wrinkled, by shape; shaded: brackets) - {note}")
     fig.suptitle("\n".join(textwrap.wrap(title, 50 * len(keys))), fontsize=7)
     fig.tight_layout(rect=(0, 0, 1, 0.94))

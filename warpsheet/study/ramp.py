@@ -382,8 +382,9 @@ def plot_branches(ax, results: list[RampResult], labels: list[str] | None = None
         ax.plot([s.value for s in steady], [s.row["half_length"] for s in steady], "o", color=color, label=label, ms=5)
         ax.plot([s.value for s in unsettled], [s.row["half_length"] for s in unsettled], "o", mfc="none", color=color, ms=5)
         runaway = [s for s in res.ramp_steps() if s.outcome == "unbounded"]
-        ax.plot([s.value for s in runaway], [0.97] * len(runaway), "^", color=color, ms=6,
-                transform=ax.get_xaxis_transform(), clip_on=False)
+        if runaway:  # (an empty unclipped line counts at the figure's origin in tight_layout)
+            ax.plot([s.value for s in runaway], [0.97] * len(runaway), "^", color=color, ms=6,
+                    transform=ax.get_xaxis_transform(), clip_on=False)
         if show_refine:
             ref = [s for s in res.steps if s.role == "refine" and s.outcome == "bounded"]
             ax.plot([s.value for s in ref], [s.row["half_length"] for s in ref], ".", color=color, ms=4)
