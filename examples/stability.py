@@ -156,6 +156,16 @@ def classify_final(run: Path) -> str:
     return max(cuts, key=lambda c: (c.name != "flat", c.features["deviation"])).name
 
 
+def run_summary(run: Path) -> str:
+    """'thickness first, last | steps | wall |' of a run file (the end of a map table row)."""
+    from warpsheet.runner import sheet_thickness
+
+    with h5py.File(run) as f:
+        x = f["trajectory/positions"]
+        first, last = sheet_thickness(x[0]), sheet_thickness(x[-1])
+        return f"{first:.3g}, {last:.3g} | {int(f.attrs.get('steps', 0))} | {float(f.attrs.get('wall_time', math.nan)):.0f} |"
+
+
 def flexible(ca, kb, c, n, **fields) -> ws.Scene:
     return ws.Scene(ca=ca, kb=kb, c=c, mesh=ws.MeshSpec(n=n), max_half_length=30.0, **fields)
 
@@ -385,6 +395,8 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     k = 8
     counts = np.full((len(cas), len(kbs)), np.nan)
     shapes = {}  # (a, b) -> final shape of each seed's run
+    run_rows = ["| Ca | KB | seed | final shape | thickness at the start, at the end (a) | steps | wall (s) |",
+                "|---|---|---|---|---|---|---|"]
     lines = [f"| Ca | l_s | " + " | ".join(f"KB = {kb:g}" for kb in kbs) + " |", "|---" * (len(kbs) + 2) + "|"]
     for a, ca in enumerate(cas):
         steady = cache.steady(ca, c, n, branch)
@@ -418,6 +430,7 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                         initial=str(steady), perturb=RUN_PERTURB, seed=seed, strain=RUN_STRAIN, steady_tol=0.0,
                         output_every=0.2, **stepping))
                     finals.append(classify_final(run))
+                    run_rows.append(f"| {ca:g} | {kb:g} | {seed} | {finals[-1]} | " + run_summary(run))
                 shapes[(a, b)] = finals
                 cell += (f"; run: {finals[0]}" if len(finals) == 1 else
                          f"; runs (seeds {', '.join(map(str, run_seeds))}): {', '.join(finals)}")
@@ -459,6 +472,11 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     plt.close(fig)
     table = "\n".join(lines)
     (out / f"map-{branch}.md").write_text(table + "\n")
+    if shapes:
+        (out / f"map-{branch}-runs.md").write_text(
+            f"Nonlinear runs of the {branch} map, n = {n}: {RUN_STRAIN:g} strain from the flat steady state plus "
+            f"{RUN_PERTURB:g} random out-of-plane noise (thickness: the smallest principal extent).\n\n"
+            + "\n".join(run_rows) + "\n")
     print("\n" + table)
 
 
