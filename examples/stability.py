@@ -27,6 +27,7 @@ import argparse
 import json
 import math
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -464,7 +465,7 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                + ("" if seeds == [1] else f"; left to right: seeds {', '.join(map(str, run_seeds))}"
                   + ("" if math.isinf(seeds_kb_max) else f" (KB <= {seeds_kb_max:g}; seed {run_seeds[0]} above)"))
                ) if shapes else "blank: no steady state of the stiff sheet"
-    ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n{markers}", fontsize=8)
+    ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n" + "\n".join(textwrap.wrap(markers, 80)), fontsize=8)
     if shapes:
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.28, 1.0), title="final shape", title_fontsize=7)
     fig.tight_layout()
