@@ -11,6 +11,9 @@ from its checkpoint.
     python examples/reproduction/n20/steady_continue.py out/n20/flexible_ca025_seeds_n20/runs/*kb=0.001_*.h5 \\
         --out out/n20/steady --leg 100 --until 300
 
+`--set key=value` changes every leg's scene (a tighter rtol, say); give such chains their own
+--out, since a leg's file is named by its run and total strain only.
+
 Writes OUT/LEG.h5 per leg and OUT/steady_continue.json (every leg: strain, l, shape, stop,
 drift of l and of the largest dipole eigenvalue over the last 5 strain, steps, wall time);
 --figure PNG draws every chain of that table.
@@ -28,6 +31,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from warpsheet.core.scene import Scene, apply_overrides
 from warpsheet.io.runfile import read_scene
 from warpsheet.study.runs import run_scene, summarize_run
 
@@ -62,13 +66,16 @@ def leg_row(path: Path) -> dict:
             "steps": row["steps"], "wall_time_s": row["wall_time"]}
 
 
-def continue_chain(source: Path, out: Path, leg: float, until: float, threads: int) -> list[dict]:
+def continue_chain(source: Path, out: Path, leg: float, until: float, threads: int,
+                   overrides: list[str] = ()) -> list[dict]:
     rows = [leg_row(source)]
     current = source
     while rows[-1]["stop_reason"] == "strain" and rows[-1]["total_strain"] < until - 1e-9:
         before = rows[-1]["total_strain"]
         length = min(leg, until - before)
         scene = read_scene(current).replace(initial=str(current.resolve()), perturb=0.0, strain=float(length))
+        if overrides:
+            scene = Scene.from_dict(apply_overrides(scene.to_dict(), list(overrides)))
         stem = source.stem.split("__")[0]
         target = out / f"{stem}__to{before + length:g}.h5"
         target.with_suffix(".chain.json").parent.mkdir(parents=True, exist_ok=True)
@@ -158,6 +165,8 @@ def main(argv=None) -> int:
     p.add_argument("--until", type=float, default=300.0, help="total strain (from rest) at which a chain gives up")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--figure", type=Path, default=None, help="draw every chain in the table into this PNG")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="change every leg's scene, e.g. --set rtol=1e-5 (repeatable)")
     args = p.parse_args(argv)
     if not args.leg > 0 or not args.until > 0:
         p.error("--leg and --until must be > 0")
@@ -166,7 +175,8 @@ def main(argv=None) -> int:
         p.error(f"runs: no such file: {', '.join(missing)}")
     summary_path = args.out / "steady_continue.json"
     for source in args.runs:
-        entry = {"chain": continue_chain(source, args.out, args.leg, args.until, args.threads),
+        entry = {"chain": continue_chain(source, args.out, args.leg, args.until, args.threads, args.overrides),
+                 "overrides": args.overrides,
                  "cpu": cpu_name(), "warp": __import__("warp").__version__, "load": os.getloadavg()}
         args.out.mkdir(parents=True, exist_ok=True)
         # Read the table again just before writing (and replace it whole): two of these running
