@@ -29,7 +29,14 @@ $PY "$EX/n20/budget_run.py" --out "$OUT" --scale "$SCALE" \
     flexible_ca025_seeds kappa flexible_ca025_seeds_n20
 # item 2 to a steady state: every seeds run that stopped at its strain limit, continued in
 # legs of 100 strain to 400 in all (n20/steady_continue.py; resumable)
-$PY "$EX/n20/steady_continue.py" "$OUT"/flexible_ca025_seeds_n20/runs/*.h5 --out "$OUT/steady" --leg 100 --until 400
+$PY "$EX/n20/steady_continue.py" "$OUT"/flexible_ca025_seeds_n20/runs/*.h5 "$OUT"/flexible_ca025/runs/*.h5 \
+    --out "$OUT/steady" --leg 100 --until 400
+# KB = 1e-4: seed 1 on to 600; seeds 2 and 3 from 400 at rtol 1e-5 (does a tighter rtol pass the test?)
+$PY "$EX/n20/steady_continue.py" "$OUT"/flexible_ca025/runs/kb=0.0001_seed=1__*.h5 --out "$OUT/steady" --leg 100 --until 600
+for s in 2 3; do
+    $PY "$EX/n20/steady_continue.py" "$OUT/steady/seed=${s}_kb=0.0001__to400.h5" --out "$OUT/steady_rtol1e-5" \
+        --leg 40 --until 440 --set rtol=1e-5 --set atol=1e-9
+done
 # items 1 and 9, stiff sheets by continuation (docs/continuation.md): every branch of c = 0, 1e-5
 # and 5e-5 with its spectra, the time-stepping checks, the half-turn branch carried to n = 14
 # and 28, and the viscosity along every branch (out/branch_points; resumable per stage)
