@@ -155,3 +155,23 @@ def test_bisection_drops_a_steep_continuous_change_and_keeps_a_jump(tmp_path):
     assert bracket.lo < 0.263 < bracket.hi and bracket.hi - bracket.lo == pytest.approx(0.1 / 2**4)
     assert bracket.bisections == 4 and bracket.to_outcome == "unbounded"
     assert all(s.initial == "a" for s in made[2:])  # every bisection run starts where the off-branch step did
+
+
+def test_ramp_picture_without_runaways_keeps_its_panel_inside_the_figure(tmp_path):
+    # an empty unclipped runaway line used to count as a box at the figure's origin, so
+    # tight_layout shrank every panel of a ramp figure that had no runaway
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from warpsheet.study.ramp import plot_branches
+
+    result = run_ramp(ws.Scene(ca=0.2, **STIFF), RampSpec(parameter="ca", values=(0.3,), name="up"), tmp_path / "up")
+    assert all(s.outcome == "bounded" for s in result.ramp_steps())
+    fig, ax = plt.subplots()
+    plot_branches(ax, [result])
+    fig.canvas.draw()
+    box = ax.get_tightbbox(fig.canvas.get_renderer())
+    plt.close(fig)
+    assert box.x0 >= 0 and box.y0 >= 0
