@@ -48,7 +48,7 @@ $PY "$EX/branch_points.py" --n 20 --c 5e-5 --stages asymmetric
 $PY "$EX/branch_points.py" --n 20 --c 1e-5 5e-5 --stages confirm
 $PY "$EX/branch_points.py" --n 14 --c 1e-5 --stages carried
 $PY "$EX/branch_points.py" --n 28 --c 1e-5 --stages carried --carry-relax-strain 30 --carry-corrector-iter 30
-# item 6, flexible bifurcation diagrams: ramps up in Ca at KB = 1e-3 and 3e-4 (about 50 min),
+# item 6, flexible bifurcation diagrams: ramps up in Ca at KB = 2e-3, 1e-3 and 3e-4 (about 1.5 h),
 # and the KB = 3e-4 ramp continued from its last state (flexible_ramps_high.toml reads it from
 # out/n20, so OUT must be out/n20 for it)
 $WARPSHEET sweep "$EX/n20/flexible_ramps.toml" --out "$OUT/flexible_ramps" --workers 1
