@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 import warpsheet as ws  # noqa: E402
 from warpsheet.analysis import stability as st  # noqa: E402
 from warpsheet.io.runfile import read_frame, read_scene  # noqa: E402
+from warpsheet.runner import sheet_thickness  # noqa: E402
 
 INF = math.inf
 SPECTRA_MESH, MAP_MESH = 8, 6
@@ -159,8 +160,6 @@ def classify_final(run: Path) -> str:
 
 def run_summary(run: Path) -> str:
     """'thickness first, last | steps | wall |' of a run file (the end of a map table row)."""
-    from warpsheet.runner import sheet_thickness
-
     with h5py.File(run) as f:
         x = f["trajectory/positions"]
         first, last = sheet_thickness(x[0]), sheet_thickness(x[-1])
@@ -403,8 +402,9 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
         steady = cache.steady(ca, c, n, branch)
         with h5py.File(steady) as f:
             l_s, stop = float(f["observables/half_length"][-1]), f.attrs["stop_reason"]
-        # a run to its strain limit counts where its nodes have slowed below st.analyse's limit (steady_from_scene)
-        settled = stop == "steady" or (stop == "strain" and cache.settled(steady))
+        # st.analyse's own criterion, the node speed: a run stopped by its strain limit may have settled
+        # (steady_from_scene accepts it), and one stopped by its steady test may not have
+        settled = cache.settled(steady)
         cells = []
         for b, kb in enumerate(kbs):
             tag = f"{branch}-ca{ca:g}-kb{kb:g}-n{n}"
@@ -459,10 +459,10 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     ax.set_xlabel("KB")
     ax.set_ylabel("Ca")
     what = "compact neo-Hookean states (from rest)" if branch == "compact" else "stretched states, Yeoh c = 1e-5"
-    seeds = sorted({len(v) for v in shapes.values()})
+    runs_per_cell = sorted({len(v) for v in shapes.values()})
     markers = (f"markers: shape after {RUN_STRAIN:g} strain from flat + {RUN_PERTURB:g} noise"
                + ("" if math.isinf(run_kb_max) and run_kb_min == 0 else f" ({run_kb_min:g} <= KB <= {run_kb_max:g})")
-               + ("" if seeds == [1] else f"; left to right: seeds {', '.join(map(str, run_seeds))}"
+               + ("" if runs_per_cell == [1] else f"; left to right: seeds {', '.join(map(str, run_seeds))}"
                   + ("" if math.isinf(seeds_kb_max) else f" (KB <= {seeds_kb_max:g}; seed {run_seeds[0]} above)"))
                ) if shapes else "blank: no steady state of the stiff sheet"
     ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n" + "\n".join(textwrap.wrap(markers, 80)), fontsize=8)

@@ -55,12 +55,10 @@ $WARPSHEET sweep "$EX/n20/flexible_ramps.toml" --out "$OUT/flexible_ramps" --wor
 $WARPSHEET sweep "$EX/n20/flexible_ramps_high.toml" --out "$OUT/flexible_ramps_high" --workers 1
 # items 4 and 5: the compact stability map at n = 20 with its time-stepping markers (seeds 1 to 3
 # at KB <= 1e-3, seed 1 up to KB = 5e-3; about 2.5 h of one core; cached in runs/stability-n20)
-MAP="examples/stability.py compact --map-mesh 20 --map-grid 6x6 --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3"
-if [ "${1:-}" != "--runs-only" ]; then
-    $PY $MAP --map-run-kb-max 5e-3 --work runs/stability-n20 --out docs/stability/n20
-else
-    $PY $MAP --map-run-kb-max 5e-3 --work runs/stability-n20 --out runs/stability-n20
-fi
+MAP_OUT=docs/stability/n20
+[ "${1:-}" != "--runs-only" ] || MAP_OUT=runs/stability-n20
+$PY examples/stability.py compact --map-mesh 20 --map-grid 6x6 --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 \
+    --map-run-kb-max 5e-3 --work runs/stability-n20 --out "$MAP_OUT"
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures
