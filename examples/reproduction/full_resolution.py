@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import glob
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -265,6 +266,66 @@ def above_critical(data, figs):
     return lines
 
 
+def chain_series(chain: list[dict]):
+    """run_series of a steady_continue.py chain's legs joined into one: strain counted from the
+    first leg's start; the last leg's positions."""
+    legs = [run_series(leg["file"]) for leg in chain]
+    offsets = [leg["total_strain"] - leg["leg_strain"] for leg in chain]
+    joined = dict(legs[-1])
+    for key in ("strain", "l", "dmax", "eta"):
+        joined[key] = np.concatenate([r[key] + (o if key == "strain" else 0.0) for r, o in zip(legs, offsets)])
+    joined.update(steps=sum(r["steps"] for r in legs), wall=sum(r["wall"] for r in legs))
+    return joined
+
+
+def above_critical_folded(data, figs):
+    """Item 3 from a folded start (n20/above_critical_folded.toml, each run continued by
+    steady_continue.py): l(t), the largest dipole eigenvalue and the final cross-sections of
+    KB = 5e-4 sheets at Ca = 0.4 started from steady folded Ca = 0.25 states, with those
+    starts' own cross-sections."""
+    t = table(data / "above_critical_folded")
+    if t is None:
+        return None
+    path = data / "above_critical_folded" / "continued" / "steady_continue.json"
+    chains = {Path(c["chain"][0]["file"]).name: c["chain"] for c in json.loads(path.read_text()).values()} \
+        if path.is_file() else {}
+    fig, (ax_l, ax_d, ax_x, ax_0) = plt.subplots(1, 4, figsize=(15, 3.6), dpi=150)
+    lines, ends = [], []
+    for i in np.argsort(t["run_file"]):
+        chain = chains.get(Path(t["run_file"][i]).name)
+        r = chain_series(chain) if chain else run_series(t["run_file"][i])
+        first = run_series(t["run_file"][i])
+        start = run_series(str(first["scene"].initial))
+        last = summarize_run(chain[-1]["file"]) if chain else {k: t[k][i] for k in t}
+        name = (f"from the KB={start['scene'].kb:g} {summarize_run(first['scene'].initial)['shape']} "
+                f"(seed {start['scene'].seed})")
+        line, = ax_l.plot(r["strain"], r["l"], label=name)
+        ax_d.plot(r["strain"], r["dmax"], color=line.get_color())
+        cross_section(ax_x, r["x"], r["tri"], colour=line.get_color())
+        cross_section(ax_0, start["x"], start["tri"], colour=line.get_color())
+        ends += [r["x"], start["x"]]
+        lines.append(f"{name} (l {start['l'][-1]:.5g}, [eta] {start['eta'][-1]:.4g} at Ca 0.25): after 60 strain l="
+                     f"{first['l'][-1]:.5g}, shape {t['shape'][i]}; {last['stop_reason']} at strain {r['strain'][-1]:.4g}, "
+                     f"l={last['half_length']:.5g}, shape {last['shape']}, out-of-plane extent {np.ptp(r['x'][:, 1]):.3g}, "
+                     f"largest dipole eigenvalue {r['dmax'][-1]:.4g}, [eta]={last['intrinsic_viscosity']:.4g}; drift over "
+                     f"the last 5 strain: l {drift(r['strain'], r['l']):.2g}/strain, [eta] {eta_drift(r):.2g}/strain; "
+                     f"{r['steps']} steps, {r['wall'] / 60:.1f} min wall in {len(chain or [1])} leg(s)")
+    for ax in (ax_x, ax_0):
+        square_limits(ax, np.concatenate(ends))
+    ax_x.set_title("cross-sections at the end (x-y, mid-length)", fontsize=8)
+    ax_0.set_title("the starts: steady at Ca = 0.25", fontsize=8)
+    for ax, name in ((ax_l, "half-length l"), (ax_d, "largest dipole eigenvalue")):
+        ax.set_xlabel("strain at Ca = 0.4")
+        ax.set_ylabel(name)
+    ax_l.legend(fontsize=6)
+    fig.suptitle(f"Ca = 0.4, KB = 5e-4, c = 0 from folded starts (from rest the same sheet runs away) - n = 20, "
+                 f"bs32 rtol 1e-4, {cpu_note()}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.savefig(figs / "reproduction-n20-above_critical_folded.png")
+    plt.close(fig)
+    return lines
+
+
 # -- item 7: permeation against mesh size ---------------------------------------------------------
 
 
@@ -388,23 +449,27 @@ def fields(data, figs):
 
 # -- item 6: flexible bifurcation diagrams ----------------------------------------------------------
 
+# the n = 20 ramp sweeps (n20/*.toml), in the order full_resolution.sh runs them
+FLEXIBLE_RAMPS = ("flexible_ramps", "flexible_ramps_high", "flexible_ramps_kb5e-3", "flexible_ramps_down_kb1e-3",
+                  "flexible_ramps_down_kb3e-4")
+
 
 def flexible_ramps(data, figs):
     """The n = 20 ramps of n20/flexible_ramps.toml (and flexible_ramps_high.toml, which goes on
     from the last KB = 3e-4 step), with the stiff c = 1e-5 branch of
     branch_points.py (DATA/../branch_points/n20-c1e-05.h5) where it is there."""
     stiff = data.parent / "branch_points" / "n20-c1e-05.h5"
-    fold = branch = None
+    fold = None
     if stiff.is_file():
         with h5py.File(stiff, "r") as f:
-            ca, l_s = f["branch/param"][:], f["branch/half_length"][:]
             kinds, params = f["branch/folds/kind"][:].astype(str), f["branch/folds/param"][:]
         fold = float(params[kinds == "max"][0])  # the end of the compact branch
-        upto = l_s < 4.0  # the compact part and the start of the middle branch
-        branch = (ca[upto], l_s[upto])
+    curves = [(ca, l_s, stable) for _, ca, l_s, _, stable in
+              stiff_branches(data.parent / "branch_points" / "n20-c1e-05-viscosity.json")]
     return flexible_bifurcation(data, figs, target="reproduction-n20-flexible_bifurcation.png", strain_limit=60.0,
-                                stiff_fold=fold, stiff_branch=branch, sweeps=("flexible_ramps", "flexible_ramps_high"),
-                                ramps="Ca up from rest, each step from the last one's state")
+                                stiff_fold=fold, stiff_branch=curves or None, sweeps=FLEXIBLE_RAMPS,
+                                ramps="each step from the last one's state; KB = 5e-3 up from its steady Ca = 0.25 taco",
+                                ramp_labels={"up": "Ca up", "down": "Ca down from a stretched state"})
 
 
 # -- item 9: intrinsic extensional viscosity ------------------------------------------------------
@@ -470,6 +535,151 @@ def viscosity(data, figs):
                  f"{cpu_note()}", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.94))
     fig.savefig(figs / "reproduction-n20-viscosity.png")
+    plt.close(fig)
+    return lines
+
+
+# -- item 9 across the flexible map: [eta]_E of the n = 20 map runs and ramps ------------------------
+
+MAP_WORK = Path(os.environ.get("MAP_WORK", "runs/stability-n20"))  # examples/stability.py --work of the n = 20 map
+COMPACT_L = 4.0  # l_s below which a ramp step is on the compact branch (the stretched ones have l_s > 10)
+
+
+def eta_drift(r, window=5.0) -> float:
+    """Relative change of [eta]_E per strain over a run's last `window` strain."""
+    ok = np.isfinite(r["eta"])
+    return drift(r["strain"][ok], r["eta"][ok], window)
+
+
+def map_runs(work: Path) -> list[dict]:
+    """One row per time-stepping run of the n = 20 compact map (examples/stability.py): Ca,
+    KB, seed, shape and [eta]_E at its last frame, and how fast [eta]_E still moved there."""
+    rows = []
+    for path in sorted(work.glob("run-compact-*-n20-strain*.h5")):
+        summary, series = summarize_run(path), run_series(path)
+        rows.append(dict(ca=summary["ca"], kb=summary["kb"], seed=int(summary["seed"]), shape=str(summary["shape"]),
+                         eta=float(summary["intrinsic_viscosity"]), strain=float(summary["strain"]),
+                         drift=eta_drift(series), steps=series["steps"], wall=series["wall"], path=path))
+    return rows
+
+
+def stiff_map_states(work: Path) -> dict:
+    """{Ca: [eta]_E} of the stiff compact steady states the map's runs start from."""
+    return {float(summarize_run(p)["ca"]): float(summarize_run(p)["intrinsic_viscosity"])
+            for p in sorted(work.glob("steady-compact-ca*-c0-n20.h5"))}
+
+
+def stiff_branches(path: Path):
+    """[(label, Ca, l_s, [eta]_E, stable)] of every curve that branch_points.py's viscosity stage traced."""
+    if not path.is_file():
+        return []
+    curves = json.loads(path.read_text())["curves"]
+    return [(c["label"], np.array(c["ca"]), np.array(c["l"]), np.array(c["viscosity"]), np.array(c["n_unstable"]) == 0)
+            for c in curves]
+
+
+def viscosity_map(data, figs):
+    """[eta]_E over the n = 20 compact map (20 strain from the flat state, several seeds), the
+    steady n = 20 states at Ca = 0.25, and the c = 1e-5 ramps against the stiff branches."""
+    runs = map_runs(MAP_WORK) if MAP_WORK.is_dir() else []
+    if not runs:
+        return None
+    stiff = stiff_map_states(MAP_WORK)
+    chains = {}
+    path = data / "steady" / "steady_continue.json"
+    if path.is_file():
+        for chain in json.loads(path.read_text()).values():
+            last = chain["chain"][-1]
+            chains[Path(last["file"]).name] = (read_scene(last["file"]).kb, last)
+    lines = [f"map runs: {MAP_WORK} ({len(runs)} runs, {sum(r['steps'] for r in runs)} steps, "
+             f"{sum(r['wall'] for r in runs):.0f} s summed); [eta]_E at each run's last frame"]
+    fig, (ax_c, ax_m, ax_r) = plt.subplots(1, 3, figsize=(15, 4.6), dpi=150)
+
+    # Left: [eta]_E against Ca per KB, every seed, beside the stiff sheet and the steady Ca = 0.25 states.
+    kbs = sorted({r["kb"] for r in runs}, reverse=True)
+    colours = dict(zip(kbs, plt.cm.viridis(np.linspace(0.0, 0.9, len(kbs)))))
+    ca_stiff = np.array(sorted(stiff))
+    ax_c.plot(ca_stiff, [stiff[c] for c in ca_stiff], "k-", lw=1.2, label="stiff (flat) steady state")
+    for kb in kbs:
+        mine = [r for r in runs if r["kb"] == kb]
+        cas = np.array(sorted({r["ca"] for r in mine}))
+        ax_c.plot(cas, [np.mean([r["eta"] for r in mine if r["ca"] == c]) for c in cas], "-", color=colours[kb], lw=0.8,
+                  label=f"KB={kb:g}")
+        for r in mine:
+            ax_c.plot(r["ca"] + 0.004 * (r["seed"] - 2), r["eta"], "o", ms=4, mec="k", mew=0.3,
+                      mfc=SHAPE_COLOURS.get(r["shape"], "k"))
+    for name, (kb, last) in sorted(chains.items()):
+        if last["stop_reason"] == "steady":
+            ax_c.plot(0.25 + 0.012, last["intrinsic_viscosity"], "*", ms=8, mec="k", mew=0.3,
+                      mfc=SHAPE_COLOURS.get(last["shape"], "k"))
+        lines.append(f"Ca=0.25 KB={kb:g} chain {name}: {last['shape']}, [eta]={last['intrinsic_viscosity']:.4g} "
+                     f"({last['stop_reason']} at strain {last['total_strain']:.4g})")
+    ax_c.axhline(RIGID_DISC_IN_PLANE, color="k", lw=0.6, ls=":", label="rigid disc 28/9")
+    ax_c.set_xlabel("Ca")
+    ax_c.set_ylabel("[eta]_E (per n a^3)")
+    ax_c.set_title("compact map, n = 20: circles after 20 strain (colour: shape; seeds side by side);\n"
+                   "stars: steady states at Ca = 0.25 (runs to the steady test)", fontsize=7)
+    handles = [plt.Line2D([], [], marker="o", ls="", mfc=SHAPE_COLOURS[s], mec="k", mew=0.3, label=s)
+               for s in SHAPE_COLOURS if any(r["shape"] == s for r in runs)]
+    handles.append(plt.Line2D([], [], marker="*", ls="", ms=8, mfc="w", mec="k", mew=0.3, label="steady, Ca 0.25"))
+    ax_c.legend(handles=ax_c.get_legend_handles_labels()[0] + handles, fontsize=5.5, ncol=2)
+
+    # Middle: the seed mean over the stiff sheet's, on the (Ca, KB) grid.
+    cas = sorted({r["ca"] for r in runs})
+    kbs = kbs[::-1]  # KB upwards
+    ratio = np.full((len(kbs), len(cas)), np.nan)
+    for i, kb in enumerate(kbs):
+        for j, ca in enumerate(cas):
+            cell = [r for r in runs if r["kb"] == kb and r["ca"] == ca]
+            if cell and ca in stiff:
+                etas = [r["eta"] for r in cell]
+                ratio[i, j] = np.mean(etas) / stiff[ca]
+                shapes = ", ".join(f"{r['shape']} {r['eta']:.3g} (drift {r['drift']:.1g}/strain)" for r in cell)
+                lines.append(f"map Ca={ca:g} KB={kb:g}: stiff {stiff[ca]:.4g}; mean {np.mean(etas):.4g} = {ratio[i, j]:.3f} "
+                             f"of the stiff; seeds: {shapes}")
+                ax_m.text(j, i, f"{ratio[i, j]:.2f}" + (f"\n±{np.ptp(etas) / 2 / stiff[ca]:.2f}" if len(cell) > 1 else ""),
+                          ha="center", va="center", fontsize=6, color="w" if ratio[i, j] < 0.75 else "k")
+    image = ax_m.imshow(ratio, origin="lower", cmap="magma", vmin=0.4, vmax=1.05, aspect="auto")
+    ax_m.set_xticks(range(len(cas)), [f"{c:g}" for c in cas])
+    ax_m.set_yticks(range(len(kbs)), [f"{k:g}" for k in kbs])
+    ax_m.set_xlabel("Ca")
+    ax_m.set_ylabel("KB")
+    ax_m.set_title("[eta]_E after 20 strain over the stiff sheet's (seed mean, ± half the seed range)", fontsize=7)
+    fig.colorbar(image, ax=ax_m, shrink=0.8)
+
+    # Right: the c = 1e-5 ramps (each step's last frame) on the stiff c = 1e-5 branches.
+    for label, ca, _, eta, stable in stiff_branches(data.parent / "branch_points" / "n20-c1e-05-viscosity.json"):
+        ax_r.semilogy(np.where(stable, ca, np.nan), eta, "-", color="0.5", lw=0.8)
+        ax_r.semilogy(np.where(stable, np.nan, ca), eta, "--", color="0.5", lw=0.6)
+    ax_r.plot([], [], "-", color="0.5", lw=0.8, label="stiff c=1e-5 (continuation; dashed unstable)")
+    ramp_colours = {2e-3: "tab:blue", 1e-3: "tab:orange", 3e-4: "tab:green", 5e-3: "tab:purple"}
+    for sweep in FLEXIBLE_RAMPS:
+        for kb, results in (ramps_by(data, sweep, "kb") if (data / sweep).is_dir() else {}).items():
+            for res in results:
+                for s in res.steps:
+                    if s.role == "prestretch" or not Path(s.path).is_file():
+                        continue
+                    row = summarize_run(s.path)
+                    compact = row["half_length"] < COMPACT_L
+                    ax_r.semilogy(s.value, row["intrinsic_viscosity"], "o" if res.spec.name == "up" else "v", ms=4,
+                                  color=ramp_colours.get(kb, "k"),
+                                  mfc=ramp_colours.get(kb, "k") if compact else "none")
+                    lines.append(f"ramp c=1e-5 KB={kb:g} {res.spec.name} {s.role} Ca={s.value:.4g}: {row['shape']}, l={row['half_length']:.4g}, "
+                                 f"[eta]={row['intrinsic_viscosity']:.4g} ({s.outcome}, {row['stop_reason']} at strain "
+                                 f"{row['strain']:.3g}; drift {eta_drift(run_series(s.path)):.1g}/strain)")
+    for kb, colour in ramp_colours.items():
+        if any(f"KB={kb:g} " in ln for ln in lines if ln.startswith("ramp")):
+            ax_r.plot([], [], "o", color=colour, ms=4, label=f"KB={kb:g}")
+    ax_r.plot([], [], "o", color="k", mfc="none", ms=4, label="circles: Ca up, triangles: Ca down; open: stretched")
+    ax_r.axhline(RIGID_DISC_IN_PLANE, color="k", lw=0.6, ls=":")
+    ax_r.set_xlabel("Ca")
+    ax_r.set_ylabel("[eta]_E (per n a^3)")
+    ax_r.set_title("c = 1e-5 ramps (item 6; 60 or 40 strain or steady per step), n = 20", fontsize=7)
+    ax_r.legend(fontsize=5.5)
+    fig.suptitle(f"intrinsic extensional viscosity of flexible neo-Hookean sheets at n = 20 (841 nodes), bs32 rtol 1e-4; "
+                 f"{cpu_note()}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.savefig(figs / "reproduction-n20-viscosity_map.png")
     plt.close(fig)
     return lines
 
@@ -607,10 +817,12 @@ PARTS = {
     "flexible_seeds_n20": flexible_seeds_n20,
     "tolerance": tolerance,
     "above_critical": above_critical,
+    "above_critical_folded": above_critical_folded,
     "permeation": permeation_figure,
     "fields": fields,
     "flexible_ramps": flexible_ramps,
     "viscosity": viscosity,
+    "viscosity_map": viscosity_map,
     "kappa": kappa,
     "cost": cost,
 }

@@ -53,6 +53,16 @@ $PY "$EX/branch_points.py" --n 28 --c 1e-5 --stages carried --carry-relax-strain
 # out/n20, so OUT must be out/n20 for it)
 $WARPSHEET sweep "$EX/n20/flexible_ramps.toml" --out "$OUT/flexible_ramps" --workers 1
 $WARPSHEET sweep "$EX/n20/flexible_ramps_high.toml" --out "$OUT/flexible_ramps_high" --workers 1
+# ... KB = 5e-3 up from its steady Ca = 0.25 taco, and the ramps down from the stretched states
+# the KB = 1e-3 and 3e-4 ramps reached (each about 1 h of one core)
+for name in flexible_ramps_kb5e-3 flexible_ramps_down_kb1e-3 flexible_ramps_down_kb3e-4; do
+    $WARPSHEET sweep "$EX/n20/$name.toml" --out "$OUT/$name" --workers 1
+done
+# item 3 from folded starts: KB = 5e-4 at Ca = 0.4 from three steady Ca = 0.25 folds, each
+# continued to the steady test or 380 strain (about 20 min)
+$WARPSHEET sweep "$EX/n20/above_critical_folded.toml" --out "$OUT/above_critical_folded" --workers 1
+$PY "$EX/n20/steady_continue.py" "$OUT"/above_critical_folded/runs/*.h5 --out "$OUT/above_critical_folded/continued" \
+    --leg 40 --until 380
 # items 4 and 5: the compact stability map at n = 20 with its time-stepping markers (seeds 1 to 3
 # at KB <= 1e-3, seed 1 up to KB = 5e-3; about 2.5 h of one core; cached in runs/stability-n20)
 MAP_OUT=docs/stability/n20

@@ -272,11 +272,17 @@ def shape_map(data, figs, sweep, title, name):
 
 def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurcation.png", strain_limit: float = 30.0,
                          stiff_fold: float | None = None, stiff_branch=None, sweeps=("flexible_ramps",),
-                         ramps: str = "blue: from rest, Ca up; red: from l=6, Ca down"):
+                         ramps: str = "blue: from rest, Ca up; red: from l=6, Ca down",
+                         ramp_labels: dict | None = None):
     """l_s against Ca of the flexible ramps (sweep DATA/flexible_ramps), one panel per KB; if given,
     a dashed line at `stiff_fold`, where the stiff sheet's compact branch ends, and the stiff
-    sheet's branch `stiff_branch` = (Ca, l_s) in grey (flat states, their stability not shown).
-    `sweeps`: the sweeps whose ramps are drawn (a later one may go on from an earlier one's state)."""
+    sheet's branch in grey: `stiff_branch` = (Ca, l_s) (flat states, their stability not shown)
+    or a list of (Ca, l_s, stable) curves (stable solid, unstable dashed).
+    `sweeps`: the sweeps whose ramps are drawn (a later one may go on from an earlier one's state);
+    `ramp_labels`: legend text per ramp name."""
+    ramp_labels = ramp_labels or {"up": "from rest", "down": "from l=6"}
+    curves = stiff_branch if isinstance(stiff_branch, list) else (
+        None if stiff_branch is None else [(*stiff_branch, np.ones(len(stiff_branch[0]), bool))])
     groups = {}
     for sweep in sweeps:
         for kb, results in ramps_by(data, sweep, "kb").items():
@@ -288,7 +294,7 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
     lines = []
     for ax, kb in zip(np.atleast_1d(axes), keys):
         results = sorted(groups[kb], key=lambda r: r.spec.name, reverse=True)
-        plot_branches(ax, results, labels=[{"up": "from rest", "down": "from l=6"}[r.spec.name] for r in results],
+        plot_branches(ax, results, labels=[ramp_labels[r.spec.name] for r in results],
                       colors=[RAMP_COLOURS[r.spec.name] for r in results], show_refine=False)
         for r in results:
             for s in r.steps:
@@ -302,17 +308,23 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
                     lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.outcome}")
             for b in r.brackets:
                 lines.append(f"KB={kb:g} {r.spec.name}: branch end Ca in [{b.lo:.3g}, {b.hi:.3g}]")
-        if stiff_branch is not None:  # over the ramps' range of Ca only
-            values = [s.value for r in results for s in r.steps]
-            ca, l_s = stiff_branch
+        values = [s.value for r in results for s in r.steps]
+        for ca, l_s, stable in curves or []:  # over the ramps' range of Ca only
             keep = (ca >= min(values) - 0.01) & (ca <= max(values) + 0.01)
-            ax.plot(ca[keep], l_s[keep], color="0.6", lw=0.8, zorder=1)
+            if not np.all(stable):  # dashed underneath, solid over the stable stretches
+                ax.plot(ca, np.where(keep, l_s, np.nan), color="0.6", lw=0.6, ls="--", zorder=1)
+            ax.plot(ca, np.where(keep & stable, l_s, np.nan), color="0.6", lw=0.8, zorder=1)
         if stiff_fold is not None:
             ax.axvline(stiff_fold, color="0.4", ls="--", lw=0.8)
         ax.set_title(f"c=1e-5, KB={kb:g}", fontsize=9)
-    handles = [plt.Line2D([], [], marker="*", ms=9, ls="", mfc=v, mec="k", label=k)
-               for k, v in SHAPE_COLOURS.items() if k in ("taco", "S", "M", "heart", "double S", "roll", "other")]
-    if stiff_branch is not None:
+    names = {r.spec.name for rs in groups.values() for r in rs}
+    handles = [plt.Line2D([], [], color=RAMP_COLOURS[k], label=v) for k, v in ramp_labels.items() if k in names]
+    handles += [plt.Line2D([], [], marker="*", ms=9, ls="", mfc=v, mec="k", label=k)
+                for k, v in SHAPE_COLOURS.items() if k in ("taco", "S", "M", "heart", "double S", "roll", "other")]
+    if curves and not all(np.all(c[2]) for c in curves):
+        handles.append(plt.Line2D([], [], color="0.6", lw=0.8, label="stiff sheet: stable"))
+        handles.append(plt.Line2D([], [], color="0.6", lw=0.6, ls="--", label="stiff sheet: unstable"))
+    elif curves:
         handles.append(plt.Line2D([], [], color="0.6", lw=0.8, label="stiff sheet (flat)"))
     if stiff_fold is not None:
         handles.append(plt.Line2D([], [], color="0.4", ls="--", lw=0.8, label=f"stiff fold {stiff_fold:.4f}"))
