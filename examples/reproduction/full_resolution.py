@@ -451,7 +451,7 @@ def fields(data, figs):
 
 # the n = 20 ramp sweeps (n20/*.toml), in the order full_resolution.sh runs them
 FLEXIBLE_RAMPS = ("flexible_ramps", "flexible_ramps_high", "flexible_ramps_kb5e-3", "flexible_ramps_down_kb1e-3",
-                  "flexible_ramps_down_kb3e-4")
+                  "flexible_ramps_down_kb3e-4", "flexible_ramps_down_kb2e-3")
 
 
 def flexible_ramps(data, figs):

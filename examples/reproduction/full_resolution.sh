@@ -53,9 +53,9 @@ $PY "$EX/branch_points.py" --n 28 --c 1e-5 --stages carried --carry-relax-strain
 # out/n20, so OUT must be out/n20 for it)
 $WARPSHEET sweep "$EX/n20/flexible_ramps.toml" --out "$OUT/flexible_ramps" --workers 1
 $WARPSHEET sweep "$EX/n20/flexible_ramps_high.toml" --out "$OUT/flexible_ramps_high" --workers 1
-# ... KB = 5e-3 up from its steady Ca = 0.25 taco, and the ramps down from the stretched states
-# the KB = 1e-3 and 3e-4 ramps reached (each about 1 h of one core)
-for name in flexible_ramps_kb5e-3 flexible_ramps_down_kb1e-3 flexible_ramps_down_kb3e-4; do
+# ... KB = 5e-3 up from its steady Ca = 0.25 taco (about 2 h of one core), and the ramps down
+# from the stretched states the KB = 1e-3, 3e-4 and 2e-3 ramps reached (40 to 60 min each)
+for name in flexible_ramps_kb5e-3 flexible_ramps_down_kb1e-3 flexible_ramps_down_kb3e-4 flexible_ramps_down_kb2e-3; do
     $WARPSHEET sweep "$EX/n20/$name.toml" --out "$OUT/$name" --workers 1
 done
 # item 3 from folded starts: KB = 5e-4 at Ca = 0.4 from three steady Ca = 0.25 folds, each
