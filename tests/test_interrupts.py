@@ -138,3 +138,42 @@ def test_a_stop_lost_in_a_weakref_callback_is_raised_at_the_next_check(monkeypat
         signal.raise_signal(signal.SIGINT)
     handled()  # the command acted on it: nothing is left to raise
     check_pending()
+
+
+# -- a stop that lands where Python would print it and drop it ------------------------------
+
+
+def _raise_signal_in(name: str, filename: str):
+    """A function `name` compiled as if from `filename` that gets a SIGINT mid-way and returns."""
+    namespace = {"signal": signal}
+    source = f"def {name}():\n    signal.raise_signal(signal.SIGINT)\n    sum(range(100))\n    return 'done'\n"
+    exec(compile(source, filename, "exec"), namespace)
+    return namespace[name]
+
+
+def test_importlibs_module_lock_callback_is_the_code_named_as_discarding():
+    """The weakref callback that Python runs when a module lock is collected, mid-import (where a
+    stop at start-up printed "Exception ignored in ... cb"), is the code DISCARDING_CODE names."""
+    import importlib._bootstrap as bootstrap
+
+    callbacks = {(c.co_filename, c.co_name) for c in bootstrap._get_module_lock.__code__.co_consts
+                 if hasattr(c, "co_name") and c.co_name == "cb"}
+    assert callbacks and callbacks <= interrupts.DISCARDING_CODE
+
+
+@pytest.mark.parametrize("name, filename", [("cb", "<frozen importlib._bootstrap>"), ("__del__", __file__)])
+def test_a_stop_in_code_that_discards_exceptions_is_kept_for_the_next_check(name, filename):
+    signal.signal(signal.SIGINT, interrupts.raise_interrupt)
+    assert _raise_signal_in(name, filename)() == "done"  # not raised there (it would be printed and lost)
+    assert interrupts.pending == signal.SIGINT
+    with pytest.raises(KeyboardInterrupt):
+        interrupts.check_pending()
+    assert interrupts.pending is None
+
+
+@pytest.mark.parametrize("name, filename", [("cb", __file__), ("run", "<frozen importlib._bootstrap>")])
+def test_a_stop_anywhere_else_is_raised_where_it_lands(name, filename):
+    signal.signal(signal.SIGINT, interrupts.raise_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        _raise_signal_in(name, filename)()
+    assert interrupts.pending == signal.SIGINT

@@ -34,11 +34,28 @@ _held: list[int] = []  # signals that came while held, in order
 pending: int | None = None  # the last stop raise_interrupt raised and nobody has handled yet
 
 
+# Code whose exceptions Python discards with an "Exception ignored in ..." traceback on stderr:
+# importlib's module-lock weakref callback (it runs when a lock is collected, mid-import).
+DISCARDING_CODE = {("<frozen importlib._bootstrap>", "cb")}
+
+
+def discards_exceptions(frame) -> bool:
+    """True when `frame` runs where a raised exception would be printed and dropped: a
+    finaliser (`__del__`) or one of DISCARDING_CODE."""
+    if frame is None:
+        return False
+    code = frame.f_code
+    return code.co_name == "__del__" or (code.co_filename, code.co_name) in DISCARDING_CODE
+
+
 def raise_interrupt(signum, frame):
     """The command's SIGINT and SIGTERM handler: KeyboardInterrupt, remembered as `pending`
-    until `handled()`, so that one discarded where it landed is raised again by `check_pending`."""
+    until `handled()`, so that one discarded where it landed is raised again by `check_pending`.
+    Where it would be discarded with a traceback on stderr, it is only remembered."""
     global pending
     pending = signum
+    if discards_exceptions(frame):
+        return  # the next check_pending raises it, in warpsheet's own code
     raise KeyboardInterrupt
 
 
