@@ -565,8 +565,8 @@ def map_runs(work: Path) -> list[dict]:
 
 def stiff_map_states(work: Path) -> dict:
     """{Ca: [eta]_E} of the stiff compact steady states the map's runs start from."""
-    return {float(summarize_run(p)["ca"]): float(summarize_run(p)["intrinsic_viscosity"])
-            for p in sorted(work.glob("steady-compact-ca*-c0-n20.h5"))}
+    summaries = [summarize_run(p) for p in sorted(work.glob("steady-compact-ca*-c0-n20.h5"))]
+    return {float(s["ca"]): float(s["intrinsic_viscosity"]) for s in summaries}
 
 
 def stiff_branches(path: Path):
@@ -653,13 +653,15 @@ def viscosity_map(data, figs):
         ax_r.semilogy(np.where(stable, np.nan, ca), eta, "--", color="0.5", lw=0.6)
     ax_r.plot([], [], "-", color="0.5", lw=0.8, label="stiff c=1e-5 (continuation; dashed unstable)")
     ramp_colours = {2e-3: "tab:blue", 1e-3: "tab:orange", 3e-4: "tab:green", 5e-3: "tab:purple"}
+    drawn = set()
     for sweep in FLEXIBLE_RAMPS:
         for kb, results in (ramps_by(data, sweep, "kb") if (data / sweep).is_dir() else {}).items():
             for res in results:
                 for s in res.steps:
                     if s.role == "prestretch" or not Path(s.path).is_file():
                         continue
-                    row = summarize_run(s.path)
+                    row = s.row  # the ramp's summary of the step's run file
+                    drawn.add(kb)
                     compact = row["half_length"] < COMPACT_L
                     ax_r.semilogy(s.value, row["intrinsic_viscosity"], "o" if res.spec.name == "up" else "v", ms=4,
                                   color=ramp_colours.get(kb, "k"),
@@ -668,7 +670,7 @@ def viscosity_map(data, figs):
                                  f"[eta]={row['intrinsic_viscosity']:.4g} ({s.outcome}, {row['stop_reason']} at strain "
                                  f"{row['strain']:.3g}; drift {eta_drift(run_series(s.path)):.1g}/strain)")
     for kb, colour in ramp_colours.items():
-        if any(f"KB={kb:g} " in ln for ln in lines if ln.startswith("ramp")):
+        if kb in drawn:
             ax_r.plot([], [], "o", color=colour, ms=4, label=f"KB={kb:g}")
     ax_r.plot([], [], "o", color="k", mfc="none", ms=4, label="circles: Ca up, triangles: Ca down; open: stretched")
     ax_r.axhline(RIGID_DISC_IN_PLANE, color="k", lw=0.6, ls=":")

@@ -276,13 +276,12 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
                          ramp_labels: dict | None = None):
     """l_s against Ca of the flexible ramps (sweep DATA/flexible_ramps), one panel per KB; if given,
     a dashed line at `stiff_fold`, where the stiff sheet's compact branch ends, and the stiff
-    sheet's branch in grey: `stiff_branch` = (Ca, l_s) (flat states, their stability not shown)
-    or a list of (Ca, l_s, stable) curves (stable solid, unstable dashed).
+    sheet's branches in grey: `stiff_branch`, a list of (Ca, l_s, stable) curves (stable solid,
+    unstable dashed).
     `sweeps`: the sweeps whose ramps are drawn (a later one may go on from an earlier one's state);
     `ramp_labels`: legend text per ramp name."""
     ramp_labels = ramp_labels or {"up": "from rest", "down": "from l=6"}
-    curves = stiff_branch if isinstance(stiff_branch, list) else (
-        None if stiff_branch is None else [(*stiff_branch, np.ones(len(stiff_branch[0]), bool))])
+    curves = stiff_branch or []
     groups = {}
     for sweep in sweeps:
         for kb, results in ramps_by(data, sweep, "kb").items():
@@ -309,7 +308,7 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
             for b in r.brackets:
                 lines.append(f"KB={kb:g} {r.spec.name}: branch end Ca in [{b.lo:.3g}, {b.hi:.3g}]")
         values = [s.value for r in results for s in r.steps]
-        for ca, l_s, stable in curves or []:  # over the ramps' range of Ca only
+        for ca, l_s, stable in curves:  # over the ramps' range of Ca only
             keep = (ca >= min(values) - 0.01) & (ca <= max(values) + 0.01)
             if not np.all(stable):  # dashed underneath, solid over the stable stretches
                 ax.plot(ca, np.where(keep, l_s, np.nan), color="0.6", lw=0.6, ls="--", zorder=1)
@@ -321,11 +320,10 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
     handles = [plt.Line2D([], [], color=RAMP_COLOURS[k], label=v) for k, v in ramp_labels.items() if k in names]
     handles += [plt.Line2D([], [], marker="*", ms=9, ls="", mfc=v, mec="k", label=k)
                 for k, v in SHAPE_COLOURS.items() if k in ("taco", "S", "M", "heart", "double S", "roll", "other")]
-    if curves and not all(np.all(c[2]) for c in curves):
+    if curves:
         handles.append(plt.Line2D([], [], color="0.6", lw=0.8, label="stiff sheet: stable"))
+    if not all(np.all(stable) for _, _, stable in curves):
         handles.append(plt.Line2D([], [], color="0.6", lw=0.6, ls="--", label="stiff sheet: unstable"))
-    elif curves:
-        handles.append(plt.Line2D([], [], color="0.6", lw=0.8, label="stiff sheet (flat)"))
     if stiff_fold is not None:
         handles.append(plt.Line2D([], [], color="0.4", ls="--", lw=0.8, label=f"stiff fold {stiff_fold:.4f}"))
     np.atleast_1d(axes)[-1].legend(handles=handles, fontsize=6, loc="upper left")
