@@ -166,6 +166,17 @@ def run_summary(run: Path) -> str:
         return f"{first:.3g}, {last:.3g} | {int(f.attrs.get('steps', 0))} | {float(f.attrs.get('wall_time', math.nan)):.0f} |"
 
 
+def load_continued(directories) -> dict[str, list[dict]]:
+    """Run stem -> its chain of legs (first: the run itself) from each DIR/steady_continue.json."""
+    chains = {}
+    for directory in directories:
+        path = Path(directory) / "steady_continue.json"
+        if not path.is_file():
+            raise SystemExit(f"--map-continued: no {path}")
+        chains |= {stem: entry["chain"] for stem, entry in json.loads(path.read_text()).items()}
+    return chains
+
+
 def flexible(ca, kb, c, n, **fields) -> ws.Scene:
     return ws.Scene(ca=ca, kb=kb, c=c, mesh=ws.MeshSpec(n=n), max_half_length=30.0, **fields)
 
@@ -383,21 +394,27 @@ def step_check(cache: Cache, out: Path, n: int, ca: float = 0.4) -> None:
 
 def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3x3", runs: bool = True,
          run_kb_max: float = INF, run_kb_min: float = 0.0, run_seeds: tuple[int, ...] = (1,),
-         seeds_kb_max: float = INF, spectra: bool = True) -> None:
+         seeds_kb_max: float = INF, spectra: bool = True, continued: dict | None = None) -> None:
     """Unstable modes over (Ca, KB) for one branch, and (runs) the final shapes of nonlinear runs
     (at run_kb_min <= KB <= run_kb_max, one per seed of run_seeds, or only the first seed at
     KB > seeds_kb_max, where the shapes do not compete; on meshes other than n = 6 by
     bs32, rtol 1e-4, as the n = 20 study). Without `spectra` only the spectra already computed are
-    shown, so that one process can compute the spectra and another the runs of one map."""
+    shown, so that one process can compute the spectra and another the runs of one map.
+    `continued` (run stem -> its chain of steady_continue.py legs, load_continued) replaces a
+    run's shape after RUN_STRAIN by that of its chain's last leg."""
+    continued = continued or {}
     c = MAP_C[branch]
     cas = MAP_GRIDS[grid][0][branch]
     kbs = MAP_GRIDS[grid][1][branch]
     k = 8
     counts = np.full((len(cas), len(kbs)), np.nan)
     shapes = {}  # (a, b) -> final shape of each seed's run
+    extended = set()  # (a, b, seed index) whose shape is that of a continued chain
+    chain_rows = [f"| Ca | KB | seed | shape at strain {RUN_STRAIN:g} | final shape | stop, at total strain | l | legs | steps | wall (s) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
     run_rows = ["| Ca | KB | seed | final shape | thickness at the start, at the end (a) | steps | wall (s) |",
                 "|---|---|---|---|---|---|---|"]
-    lines = [f"| Ca | l_s | " + " | ".join(f"KB = {kb:g}" for kb in kbs) + " |", "|---" * (len(kbs) + 2) + "|"]
+    lines = ["| Ca | l_s | " + " | ".join(f"KB = {kb:g}" for kb in kbs) + " |", "|---" * (len(kbs) + 2) + "|"]
     for a, ca in enumerate(cas):
         steady = cache.steady(ca, c, n, branch)
         with h5py.File(steady) as f:
@@ -425,16 +442,29 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                 cell = "spectrum not computed"
             if runs and run_kb_min <= kb <= run_kb_max:
                 stepping = {} if n == MAP_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
-                finals = []
+                finals, labels = [], []  # each seed's final shape, and that with where its chain stopped
                 for seed in run_seeds if kb <= seeds_kb_max else run_seeds[:1]:  # seed 1 keeps its earlier name
                     run = cache.run(f"{tag}-strain{RUN_STRAIN:g}" + ("" if seed == 1 else f"-seed{seed}"), scene.replace(
                         initial=str(steady), perturb=RUN_PERTURB, seed=seed, strain=RUN_STRAIN, steady_tol=0.0,
                         output_every=0.2, **stepping))
-                    finals.append(classify_final(run))
-                    run_rows.append(f"| {ca:g} | {kb:g} | {seed} | {finals[-1]} | " + run_summary(run))
+                    early = classify_final(run)
+                    run_rows.append(f"| {ca:g} | {kb:g} | {seed} | {early} | " + run_summary(run))
+                    finals.append(early)
+                    labels.append(early)
+                    chain = continued.get(run.stem)
+                    if chain and len(chain) > 1 and chain[-1].get("status") != "failed":
+                        last = chain[-1]
+                        finals[-1] = classify_final(Path(last["file"]))
+                        labels[-1] = f"{finals[-1]} ({last['stop_reason']} at strain {last['total_strain']:.4g})"
+                        extended.add((a, b, len(finals) - 1))
+                        chain_rows.append(
+                            f"| {ca:g} | {kb:g} | {seed} | {early} | {finals[-1]} | {last['stop_reason']}, "
+                            f"{last['total_strain']:.4g} | {last['l']:.5g} | {len(chain) - 1} | "
+                            f"{sum(int(leg['steps']) for leg in chain[1:])} | "
+                            f"{sum(float(leg['wall_time_s']) for leg in chain[1:]):.0f} |")
                 shapes[(a, b)] = finals
-                cell += (f"; run: {finals[0]}" if len(finals) == 1 else
-                         f"; runs (seeds {', '.join(map(str, run_seeds))}): {', '.join(finals)}")
+                cell += (f"; run: {labels[0]}" if len(labels) == 1 else
+                         f"; runs (seeds {', '.join(map(str, run_seeds))}): {', '.join(labels)}")
             cells.append(cell)
         lines.append(f"| {ca:g} | {l_s:.3g} | " + " | ".join(cells) + " |")
     fig, ax = plt.subplots(figsize=(6.2, 4.4))
@@ -449,7 +479,8 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
             label = name if name not in seen else None
             seen.add(name)
             ax.scatter(b + 0.26 * (j - (len(names) - 1) / 2), a + 0.22, marker=MARKERS.get(name, "X"),
-                       s=90 if len(names) == 1 else 40, c="w", edgecolors="k", label=label, zorder=3)
+                       s=90 if len(names) == 1 else 40, c="w", label=label, zorder=3,
+                       edgecolors="r" if (a, b, j) in extended else "k", linewidths=1.6 if (a, b, j) in extended else 1.0)
     for a, b in zip(*np.nonzero(np.isfinite(counts))):
         n_u = counts[a, b]
         ax.text(b, a - (0.2 if shapes else 0.0), f"{int(n_u)}{'+' if n_u >= k else ''}", ha="center", va="center",
@@ -464,6 +495,7 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                + ("" if math.isinf(run_kb_max) and run_kb_min == 0 else f" ({run_kb_min:g} <= KB <= {run_kb_max:g})")
                + ("" if runs_per_cell == [1] else f"; left to right: seeds {', '.join(map(str, run_seeds))}"
                   + ("" if math.isinf(seeds_kb_max) else f" (KB <= {seeds_kb_max:g}; seed {run_seeds[0]} above)"))
+               + ("; red edge: continued to the steady test (or its strain limit)" if extended else "")
                ) if shapes else "blank: no steady state of the stiff sheet"
     ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n" + "\n".join(textwrap.wrap(markers, 80)), fontsize=8)
     if shapes:
@@ -477,7 +509,11 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
         (out / f"map-{branch}-runs.md").write_text(
             f"Nonlinear runs of the {branch} map, n = {n}: {RUN_STRAIN:g} strain from the flat steady state plus "
             f"{RUN_PERTURB:g} random out-of-plane noise (thickness: the smallest principal extent).\n\n"
-            + "\n".join(run_rows) + "\n")
+            + "\n".join(run_rows) + "\n"
+            + ("" if not extended else
+               "\nRuns continued by examples/reproduction/n20/steady_continue.py (legs without perturbation, "
+               "the steady test 1e-4 over 5 strain) until they pass the steady test or reach its --until; "
+               f"their final shape replaces the one at strain {RUN_STRAIN:g} in the map:\n\n" + "\n".join(chain_rows) + "\n"))
     print("\n" + table)
 
 
@@ -498,6 +534,8 @@ def main() -> None:
     p.add_argument("--map-run-seeds", default="1", help="comma-separated seeds of the maps' nonlinear runs (default 1)")
     p.add_argument("--map-run-seeds-kb-max", type=float, default=INF,
                    help="maps: run every seed only at KB <= this, the first seed alone above")
+    p.add_argument("--map-continued", type=Path, action="append", default=[], metavar="DIR",
+                   help="maps: a steady_continue.py --out DIR whose chains continue map runs (repeatable)")
     p.add_argument("--map-no-spectra", action="store_true",
                    help="maps: compute no spectrum, show those already in --work (runs in a second process)")
     args = p.parse_args()
@@ -524,7 +562,8 @@ def main() -> None:
             maps(cache, out, part, args.map_mesh, args.map_grid, runs=not args.no_map_runs,
                  run_kb_max=args.map_run_kb_max, run_kb_min=args.map_run_kb_min,
                  run_seeds=tuple(int(s) for s in args.map_run_seeds.split(",")),
-                 seeds_kb_max=args.map_run_seeds_kb_max, spectra=not args.map_no_spectra)
+                 seeds_kb_max=args.map_run_seeds_kb_max, spectra=not args.map_no_spectra,
+                 continued=load_continued(args.map_continued))
         else:
             raise SystemExit(f"unknown part {part!r}")
     print(f"done in {time.perf_counter() - t0:.0f} s on {args.device}")

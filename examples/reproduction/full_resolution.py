@@ -451,7 +451,7 @@ def fields(data, figs):
 
 # the n = 20 ramp sweeps (n20/*.toml), in the order full_resolution.sh runs them
 FLEXIBLE_RAMPS = ("flexible_ramps", "flexible_ramps_high", "flexible_ramps_kb5e-3", "flexible_ramps_down_kb1e-3",
-                  "flexible_ramps_down_kb3e-4", "flexible_ramps_down_kb2e-3")
+                  "flexible_ramps_down_kb3e-4", "flexible_ramps_down_kb2e-3", "flexible_ramps_down_kb5e-3")
 
 
 def flexible_ramps(data, figs):
@@ -578,6 +578,99 @@ def stiff_branches(path: Path):
             for c in curves]
 
 
+def leading_rate(path: Path) -> float:
+    """The largest non-neutral growth rate (per strain) of a stability file of examples/stability.py."""
+    from warpsheet.analysis import stability as st
+
+    growth = st.StabilityResult.load(path).growth
+    return float(next(g.real for g in growth if abs(g) >= st.NEUTRAL_MAX))
+
+
+def thickness_series(chain: list[dict]):
+    """Strain since rest and sheet thickness (smallest principal extent) of every frame of a chain."""
+    strain, thick = [], []
+    for leg in chain:
+        with h5py.File(leg["file"], "r") as f:
+            s, x = f["trajectory/strain"][:], f["trajectory/positions"]
+            offset = leg["total_strain"] - leg["leg_strain"]
+            keep = slice(None) if not strain else slice(1, None)  # a leg's first frame is the last one's end
+            strain.append(s[keep] + offset)
+            thick.append([sheet_thickness(x[i]) for i in range(len(s))][keep])
+    return np.concatenate(strain), np.concatenate(thick)
+
+
+def growth_fit(strain, thick, factor_low: float = 2.0, factor_high: float = 10.0, cap: float = 0.03):
+    """Slope of log(thickness) against strain after the noise has decayed: from where the thickness,
+    past its minimum, first exceeds factor_low x that minimum to where it first exceeds factor_high x
+    it (or `cap`, well below the fold's 0.15 a). (slope, first strain, last strain), or None."""
+    i0 = int(np.argmin(thick))
+    low, high = factor_low * thick[i0], min(factor_high * thick[i0], cap)
+    after = np.arange(len(thick)) >= i0
+    above_low, above_high = np.nonzero(after & (thick > low))[0], np.nonzero(after & (thick > high))[0]
+    if high <= low or not len(above_low) or not len(above_high) or above_high[0] - above_low[0] < 5:
+        return None
+    i, j = above_low[0], above_high[0]
+    return float(np.polyfit(strain[i:j], np.log(thick[i:j]), 1)[0]), float(strain[i]), float(strain[j])
+
+
+def map_steady(data, figs):
+    """Item 5: the n = 20 map runs still flat at strain 20 (the KB = 5e-3 column, Ca 0.1 at KB =
+    3e-3), continued by steady_continue.py to the steady test: thickness against strain beside the
+    leading growth rate of the map's spectrum, l, and the final cross-sections."""
+    entries = []
+    for path in sorted(data.glob("map_kb*_steady/steady_continue.json")):
+        entries += [e["chain"] for e in json.loads(path.read_text()).values()]
+    if not entries:
+        return None
+    entries.sort(key=lambda c: (-read_scene(c[0]["file"]).kb, read_scene(c[0]["file"]).ca))
+    fig, (ax_t, ax_l, ax_x) = plt.subplots(1, 3, figsize=(15, 4.4), dpi=150)
+    colours = plt.cm.plasma(np.linspace(0.0, 0.85, len(entries)))
+    lines, ends = [], []
+    for chain, colour in zip(entries, colours):
+        scene = read_scene(chain[0]["file"])
+        r = chain_series(chain)
+        strain, thick = thickness_series(chain)
+        spectrum = MAP_WORK / f"stability-compact-ca{scene.ca:g}-kb{scene.kb:g}-n20.h5"
+        rate = leading_rate(spectrum) if spectrum.is_file() else np.nan
+        fit = growth_fit(strain, thick)
+        last = chain[-1]
+        label = f"Ca {scene.ca:g}, KB {scene.kb:g}"
+        ax_t.semilogy(strain, thick, color=colour, label=label)
+        if fit is not None and np.isfinite(rate):  # the linear rate through the fit's first point
+            s0, s1 = fit[1], fit[2]
+            t0 = np.interp(s0, strain, thick)
+            ax_t.semilogy([s0, s1], [t0, t0 * np.exp(rate * (s1 - s0))], ":", color=colour, lw=2)
+        ax_l.plot(r["strain"], r["l"], color=colour, label=label)
+        ax_l.plot([last["total_strain"]], [last["l"]], "o" if last["stop_reason"] == "steady" else "x", color=colour)
+        cross_section(ax_x, r["x"], r["tri"], colour=colour)
+        ends.append(r["x"])
+        legs = chain[1:]
+        fitted = (f"thickness grows at {fit[0]:.3f}/strain between strain {fit[1]:.3g} and {fit[2]:.3g} (2 to 10 x its "
+                  f"minimum {thick.min():.2g} a, at most 0.03 a), {fit[0] / rate:.2f} x the leading linear rate {rate:+.3f}"
+                  if fit is not None else f"no exponential range to fit (leading linear rate {rate:+.3f})")
+        lines.append(f"{label}: after {chain[0]['total_strain']:g} strain {summarize_run(chain[0]['file'])['shape']} "
+                     f"(thickness {thick[np.searchsorted(strain, chain[0]['total_strain'])]:.3g}); {last['stop_reason']} "
+                     f"at strain {last['total_strain']:.4g}: {last['shape']}, l={last['l']:.6g}, [eta]={last['intrinsic_viscosity']:.4g}, "
+                     f"drift l {last['drift_l']:.2g}/strain; {fitted}; {len(legs)} legs, "
+                     f"{sum(int(g['steps']) for g in legs)} steps, {sum(float(g['wall_time_s']) for g in legs):.0f} s")
+    square_limits(ax_x, np.concatenate(ends))
+    ax_t.set_ylabel("thickness (smallest principal extent) / a")
+    ax_t.set_title("dotted: the leading linear growth rate of the map's spectrum", fontsize=8)
+    ax_l.set_ylabel("half-length l / a")
+    ax_l.set_title("o: passed the steady test, x: stopped at the strain limit", fontsize=8)
+    for ax in (ax_t, ax_l):
+        ax.set_xlabel("strain since rest (20 strain of the map run, then legs of 40)")
+        ax.grid(alpha=0.3)
+    ax_l.legend(fontsize=7)
+    ax_x.set_title("cross-sections at the end (x-y, mid-length)", fontsize=8)
+    fig.suptitle(f"n = 20 compact map runs still flat after 20 strain, continued to the steady test (flat steady state "
+                 f"+ 0.02 noise, c = 0; bs32 rtol 1e-4; {cpu_note()})", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(figs / "reproduction-n20-map_steady.png")
+    plt.close(fig)
+    return lines
+
+
 def viscosity_map(data, figs):
     """[eta]_E over the n = 20 compact map (20 strain from the flat state, several seeds), the
     steady n = 20 states at Ca = 0.25, and the c = 1e-5 ramps against the stiff branches."""
@@ -585,12 +678,13 @@ def viscosity_map(data, figs):
     if not runs:
         return None
     stiff = stiff_map_states(MAP_WORK)
-    chains = {}
-    path = data / "steady" / "steady_continue.json"
-    if path.is_file():
-        for chain in json.loads(path.read_text()).values():
-            last = chain["chain"][-1]
-            chains[Path(last["file"]).name] = (read_scene(last["file"]).kb, last)
+    chains = {}  # the Ca = 0.25 runs and the map runs still flat at strain 20, continued to the steady test
+    for path in [data / "steady" / "steady_continue.json"] + sorted(data.glob("map_kb*_steady/steady_continue.json")):
+        if path.is_file():
+            for chain in json.loads(path.read_text()).values():
+                last = chain["chain"][-1]
+                scene = read_scene(last["file"])
+                chains[Path(last["file"]).name] = (scene.ca, scene.kb, last)
     lines = [f"map runs: {MAP_WORK} ({len(runs)} runs, {sum(r['steps'] for r in runs)} steps, "
              f"{sum(r['wall'] for r in runs):.0f} s summed); [eta]_E at each run's last frame"]
     fig, (ax_c, ax_m, ax_r) = plt.subplots(1, 3, figsize=(15, 4.6), dpi=150)
@@ -608,20 +702,20 @@ def viscosity_map(data, figs):
         for r in mine:
             ax_c.plot(r["ca"] + 0.004 * (r["seed"] - 2), r["eta"], "o", ms=4, mec="k", mew=0.3,
                       mfc=SHAPE_COLOURS.get(r["shape"], "k"))
-    for name, (kb, last) in sorted(chains.items()):
+    for name, (ca, kb, last) in sorted(chains.items()):
         if last["stop_reason"] == "steady":
-            ax_c.plot(0.25 + 0.012, last["intrinsic_viscosity"], "*", ms=8, mec="k", mew=0.3,
+            ax_c.plot(ca + 0.012, last["intrinsic_viscosity"], "*", ms=8, mec="k", mew=0.3,
                       mfc=SHAPE_COLOURS.get(last["shape"], "k"))
-        lines.append(f"Ca=0.25 KB={kb:g} chain {name}: {last['shape']}, [eta]={last['intrinsic_viscosity']:.4g} "
+        lines.append(f"Ca={ca:g} KB={kb:g} chain {name}: {last['shape']}, [eta]={last['intrinsic_viscosity']:.4g} "
                      f"({last['stop_reason']} at strain {last['total_strain']:.4g})")
     ax_c.axhline(RIGID_DISC_IN_PLANE, color="k", lw=0.6, ls=":", label="rigid disc 28/9")
     ax_c.set_xlabel("Ca")
     ax_c.set_ylabel("[eta]_E (per n a^3)")
     ax_c.set_title("compact map, n = 20: circles after 20 strain (colour: shape; seeds side by side);\n"
-                   "stars: steady states at Ca = 0.25 (runs to the steady test)", fontsize=7)
+                   "stars: steady states (runs to the steady test: Ca = 0.25, and map runs still flat at strain 20)", fontsize=7)
     handles = [plt.Line2D([], [], marker="o", ls="", mfc=SHAPE_COLOURS[s], mec="k", mew=0.3, label=s)
                for s in SHAPE_COLOURS if any(r["shape"] == s for r in runs)]
-    handles.append(plt.Line2D([], [], marker="*", ls="", ms=8, mfc="w", mec="k", mew=0.3, label="steady, Ca 0.25"))
+    handles.append(plt.Line2D([], [], marker="*", ls="", ms=8, mfc="w", mec="k", mew=0.3, label="steady"))
     ax_c.legend(handles=ax_c.get_legend_handles_labels()[0] + handles, fontsize=5.5, ncol=2)
 
     # Middle: the seed mean over the stiff sheet's, on the (Ca, KB) grid.
@@ -825,6 +919,7 @@ PARTS = {
     "flexible_ramps": flexible_ramps,
     "viscosity": viscosity,
     "viscosity_map": viscosity_map,
+    "map_steady": map_steady,
     "kappa": kappa,
     "cost": cost,
 }

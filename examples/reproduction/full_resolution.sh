@@ -55,20 +55,34 @@ $WARPSHEET sweep "$EX/n20/flexible_ramps.toml" --out "$OUT/flexible_ramps" --wor
 $WARPSHEET sweep "$EX/n20/flexible_ramps_high.toml" --out "$OUT/flexible_ramps_high" --workers 1
 # ... KB = 5e-3 up from its steady Ca = 0.25 taco (about 2 h of one core), and the ramps down
 # from the stretched states the KB = 1e-3, 3e-4 and 2e-3 ramps reached (40 to 60 min each)
-for name in flexible_ramps_kb5e-3 flexible_ramps_down_kb1e-3 flexible_ramps_down_kb3e-4 flexible_ramps_down_kb2e-3; do
+# and the KB = 5e-3 ramp down from the stretched state its up ramp reached at Ca 0.41 (about 1.5 h)
+for name in flexible_ramps_kb5e-3 flexible_ramps_down_kb1e-3 flexible_ramps_down_kb3e-4 flexible_ramps_down_kb2e-3 \
+        flexible_ramps_down_kb5e-3; do
     $WARPSHEET sweep "$EX/n20/$name.toml" --out "$OUT/$name" --workers 1
 done
+# the KB = 5e-3 down ramp's 0.345 step, next to the stiff fold, was still falling at its 40-strain
+# limit: 80 strain more (about 30 min) show whether it collapses
+$PY "$EX/n20/steady_continue.py" "$OUT"/flexible_ramps_down_kb5e-3/ramps/*/refine-006-0_ca=0.345.h5 \
+    --out "$OUT/flexible_ramps_down_kb5e-3/continued" --leg 40 --until 120
 # item 3 from folded starts: KB = 5e-4 at Ca = 0.4 from three steady Ca = 0.25 folds, each
 # continued to the steady test or 380 strain (about 20 min)
 $WARPSHEET sweep "$EX/n20/above_critical_folded.toml" --out "$OUT/above_critical_folded" --workers 1
 $PY "$EX/n20/steady_continue.py" "$OUT"/above_critical_folded/runs/*.h5 --out "$OUT/above_critical_folded/continued" \
     --leg 40 --until 380
 # items 4 and 5: the compact stability map at n = 20 with its time-stepping markers (seeds 1 to 3
-# at KB <= 1e-3, seed 1 up to KB = 5e-3; about 2.5 h of one core; cached in runs/stability-n20)
+# at KB <= 1e-3, seed 1 up to KB = 5e-3; about 2.5 h of one core; cached in runs/stability-n20),
+# then the runs still flat after 20 strain (the KB = 5e-3 column, about 1.5 h, and Ca 0.1 at
+# KB = 3e-3) continued to the steady test, and the map drawn again with those final shapes
 MAP_OUT=docs/stability/n20
 [ "${1:-}" != "--runs-only" ] || MAP_OUT=runs/stability-n20
-$PY examples/stability.py compact --map-mesh 20 --map-grid 6x6 --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 \
-    --map-run-kb-max 5e-3 --work runs/stability-n20 --out "$MAP_OUT"
+MAP_ARGS="compact --map-mesh 20 --map-grid 6x6 --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 --map-run-kb-max 5e-3"
+$PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out runs/stability-n20
+$PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,15}-kb0.005-n20-strain20.h5 \
+    --out "$OUT/map_kb5e-3_steady" --leg 40 --until 200 --set steady_tol=1e-4 --set steady_window=5
+$PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.1-kb0.003-n20-strain20.h5 \
+    --out "$OUT/map_kb3e-3_steady" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5
+$PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out "$MAP_OUT" --map-continued "$OUT/map_kb5e-3_steady" \
+    --map-continued "$OUT/map_kb3e-3_steady"
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures

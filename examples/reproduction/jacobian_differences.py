@@ -11,7 +11,7 @@ import numpy as np
 
 import warpsheet as ws
 from warpsheet.analysis.steady import SteadyProblem
-from warpsheet.analysis.continuation import Tracer, _Point
+from warpsheet.analysis.continuation import Tracer
 with h5py.File("out/branch_points/n20-c5e-05.h5") as f:
     ca = f["branch/param"][:]; hl = f["branch/half_length"][:]; pos = f["branch/positions"][:]
 scene = ws.Scene(ca=0.3, c=5e-5, mesh=ws.MeshSpec(n=20), max_half_length=12)

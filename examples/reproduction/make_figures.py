@@ -301,6 +301,10 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
                     if s.row.get("shape") not in ("flat", "unclassified", ""):  # wrinkled: a star in the shape's colour
                         ax.plot(s.value, s.row["half_length"], "*", ms=10, mfc=SHAPE_COLOURS.get(s.row.get("shape"), "k"),
                                 mec="k", mew=0.4, zorder=5)
+                    elif s.role == "refine":  # plot_branches leaves bisections out: a flat one as a circle, like a step
+                        colour = RAMP_COLOURS[r.spec.name]
+                        ax.plot(s.value, s.row["half_length"], "o", ms=5, color=colour,
+                                mfc=colour if s.row.get("stop_reason") == "steady" else "none", zorder=4)
                     lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.row.get('shape')}, "
                                  f"l={s.row['half_length']:.3g} ({s.row.get('stop_reason')})")
                 elif s.role != "prestretch":

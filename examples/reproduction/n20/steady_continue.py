@@ -29,7 +29,6 @@ import time
 from pathlib import Path
 
 import h5py
-import numpy as np
 
 from warpsheet.core.scene import Scene, apply_overrides
 from warpsheet.io.runfile import read_scene
