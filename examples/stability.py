@@ -436,8 +436,8 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                 r = cache.stability(tag, scene, steady, k=k, tau=tau)
                 counts[a, b] = r.n_unstable
                 more = "+" if r.all_unstable else ""
-                lead = next(i for i, g in enumerate(r.growth) if abs(g) >= st.NEUTRAL_MAX)  # skip the neutral rotation
-                cell = f"{r.n_unstable}{more} unstable (leading non-neutral: {r.growth[lead].real:+.2f}, {r.names[lead]})"
+                cell = (f"{r.n_unstable}{more} unstable (leading non-neutral: {r.growth[r.leading].real:+.2f}, "
+                        f"{r.names[r.leading]})")
             else:
                 cell = "spectrum not computed"
             if runs and run_kb_min <= kb <= run_kb_max:
@@ -447,21 +447,21 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                     run = cache.run(f"{tag}-strain{RUN_STRAIN:g}" + ("" if seed == 1 else f"-seed{seed}"), scene.replace(
                         initial=str(steady), perturb=RUN_PERTURB, seed=seed, strain=RUN_STRAIN, steady_tol=0.0,
                         output_every=0.2, **stepping))
-                    early = classify_final(run)
+                    early = final = label = classify_final(run)
                     run_rows.append(f"| {ca:g} | {kb:g} | {seed} | {early} | " + run_summary(run))
-                    finals.append(early)
-                    labels.append(early)
                     chain = continued.get(run.stem)
                     if chain and len(chain) > 1 and chain[-1].get("status") != "failed":
                         last = chain[-1]
-                        finals[-1] = classify_final(Path(last["file"]))
-                        labels[-1] = f"{finals[-1]} ({last['stop_reason']} at strain {last['total_strain']:.4g})"
-                        extended.add((a, b, len(finals) - 1))
+                        final = classify_final(Path(last["file"]))
+                        label = f"{final} ({last['stop_reason']} at strain {last['total_strain']:.4g})"
+                        extended.add((a, b, len(finals)))
                         chain_rows.append(
-                            f"| {ca:g} | {kb:g} | {seed} | {early} | {finals[-1]} | {last['stop_reason']}, "
+                            f"| {ca:g} | {kb:g} | {seed} | {early} | {final} | {last['stop_reason']}, "
                             f"{last['total_strain']:.4g} | {last['l']:.5g} | {len(chain) - 1} | "
                             f"{sum(int(leg['steps']) for leg in chain[1:])} | "
                             f"{sum(float(leg['wall_time_s']) for leg in chain[1:]):.0f} |")
+                    finals.append(final)
+                    labels.append(label)
                 shapes[(a, b)] = finals
                 cell += (f"; run: {labels[0]}" if len(labels) == 1 else
                          f"; runs (seeds {', '.join(map(str, run_seeds))}): {', '.join(labels)}")

@@ -154,6 +154,18 @@ def test_large_kb_has_no_unstable_mode(stiffish, wrinkling):
     assert wrinkled.n_unstable >= 1 and wrinkled.growth[0].real > 0.1
 
 
+def test_leading_skips_the_neutral_rotation(wrinkling):
+    import dataclasses
+
+    result, _ = wrinkling
+    assert result.growth[result.leading].real > 0.1  # the wrinkle, not the rotation
+    assert np.all(np.abs(result.growth[:result.leading]) < st.NEUTRAL_MAX)
+    # the rotation (|lambda_L| ~ 1e-7) ahead of an unstable and a stable mode; all neutral: -1
+    ordered = dataclasses.replace(result, growth=np.array([1e-7 + 0j, 0.3 + 0.1j, -0.2 + 0j]))
+    assert ordered.leading == 1
+    assert dataclasses.replace(result, growth=np.array([1e-7 + 0j, -2e-3 + 0j])).leading == -1
+
+
 def test_leading_eigenvalues_do_not_depend_on_eps(wrinkling):
     result, _ = wrinkling
     scene = result.scene

@@ -38,6 +38,7 @@ from make_figures import (  # noqa: E402
 
 from warpsheet.analysis.field import load_state  # noqa: E402
 from warpsheet.analysis.permeation import fitted_order, permeation, trend  # noqa: E402
+from warpsheet.analysis.stability import StabilityResult  # noqa: E402
 from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE, intrinsic_viscosity  # noqa: E402
 from warpsheet.io.runfile import read_scene  # noqa: E402
 from warpsheet.runner import sheet_thickness  # noqa: E402
@@ -578,14 +579,6 @@ def stiff_branches(path: Path):
             for c in curves]
 
 
-def leading_rate(path: Path) -> float:
-    """The largest non-neutral growth rate (per strain) of a stability file of examples/stability.py."""
-    from warpsheet.analysis import stability as st
-
-    growth = st.StabilityResult.load(path).growth
-    return float(next(g.real for g in growth if abs(g) >= st.NEUTRAL_MAX))
-
-
 def thickness_series(chain: list[dict]):
     """Strain since rest and sheet thickness (smallest principal extent) of every frame of a chain."""
     strain, thick = [], []
@@ -622,16 +615,21 @@ def map_steady(data, figs):
         entries += [e["chain"] for e in json.loads(path.read_text()).values()]
     if not entries:
         return None
-    entries.sort(key=lambda c: (-read_scene(c[0]["file"]).kb, read_scene(c[0]["file"]).ca))
+    scenes = [read_scene(chain[0]["file"]) for chain in entries]
+    order = sorted(range(len(entries)), key=lambda i: (-scenes[i].kb, scenes[i].ca))
     fig, (ax_t, ax_l, ax_x) = plt.subplots(1, 3, figsize=(15, 4.4), dpi=150)
     colours = plt.cm.plasma(np.linspace(0.0, 0.85, len(entries)))
     lines, ends = [], []
-    for chain, colour in zip(entries, colours):
-        scene = read_scene(chain[0]["file"])
+    for i, colour in zip(order, colours):
+        chain, scene = entries[i], scenes[i]
         r = chain_series(chain)
         strain, thick = thickness_series(chain)
         spectrum = MAP_WORK / f"stability-compact-ca{scene.ca:g}-kb{scene.kb:g}-n20.h5"
-        rate = leading_rate(spectrum) if spectrum.is_file() else np.nan
+        if spectrum.is_file():
+            result = StabilityResult.load(spectrum)
+            rate = float(result.growth[result.leading].real)
+        else:
+            rate = np.nan
         fit = growth_fit(strain, thick)
         last = chain[-1]
         label = f"Ca {scene.ca:g}, KB {scene.kb:g}"
@@ -648,7 +646,7 @@ def map_steady(data, figs):
         fitted = (f"thickness grows at {fit[0]:.3f}/strain between strain {fit[1]:.3g} and {fit[2]:.3g} (2 to 10 x its "
                   f"minimum {thick.min():.2g} a, at most 0.03 a), {fit[0] / rate:.2f} x the leading linear rate {rate:+.3f}"
                   if fit is not None else f"no exponential range to fit (leading linear rate {rate:+.3f})")
-        lines.append(f"{label}: after {chain[0]['total_strain']:g} strain {summarize_run(chain[0]['file'])['shape']} "
+        lines.append(f"{label}: after {chain[0]['total_strain']:g} strain {chain[0]['shape']} "
                      f"(thickness {thick[np.searchsorted(strain, chain[0]['total_strain'])]:.3g}); {last['stop_reason']} "
                      f"at strain {last['total_strain']:.4g}: {last['shape']}, l={last['l']:.6g}, [eta]={last['intrinsic_viscosity']:.4g}, "
                      f"drift l {last['drift_l']:.2g}/strain; {fitted}; {len(legs)} legs, "

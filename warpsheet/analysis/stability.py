@@ -416,6 +416,12 @@ class StabilityResult:
         return int(np.sum(self.growth.real > UNSTABLE_MIN))
 
     @property
+    def leading(self) -> int:
+        """Index of the mode of largest growth that is not neutral (the rigid rotation about the
+        stretching axis has |lambda_L| ~ 1e-7 and can come first); -1 if every mode is neutral."""
+        return next((i for i, g in enumerate(self.growth) if abs(g) >= NEUTRAL_MAX), -1)
+
+    @property
     def all_unstable(self) -> bool:
         """Every computed mode is unstable: there may be more than k."""
         return self.n_unstable == len(self.growth)
