@@ -175,3 +175,86 @@ def test_ramp_picture_without_runaways_keeps_its_panel_inside_the_figure(tmp_pat
     box = ax.get_tightbbox(fig.canvas.get_renderer())
     plt.close(fig)
     assert box.x0 >= 0 and box.y0 >= 0
+
+
+def _moving_runs(l_of_value, moving):
+    """Like _fake_runs, but the values in `moving` stop at the strain limit with l still changing."""
+    from warpsheet.study.ramp import Step
+
+    made = []
+
+    def run(role, index, value, initial, path, **changes):
+        l_s = l_of_value(value)
+        still = any(abs(value - m) < 1e-12 for m in moving)
+        row = {"status": "finished", "stop_reason": "unbounded" if l_s is None else ("strain" if still else "steady"),
+               "half_length": l_s or 99.0, "steady_tol": 1e-4, "l_spread": 3e-3 if still else 2e-5}
+        made.append(Step(role, index, value, str(path), initial, row))
+        return made[-1]
+
+    return run, made
+
+
+def test_a_bracket_whose_on_branch_end_is_still_moving_is_flagged(tmp_path):
+    from warpsheet.study.ramp import _bisect
+
+    spec = RampSpec(parameter="ca", values=(0.36, 0.34), refine=4, jump=0.15)
+    collapse = lambda ca: 8.6 if ca >= 0.345 else 1.96  # noqa: E731  the branch ends at 0.345
+    # The bisection at 0.35 lands on the branch but is still moving (it may be leaving too).
+    run, made = _moving_runs(collapse, moving=(0.35,))
+    a, b = run("step", 0, 0.36, "rest", "a"), run("step", 1, 0.34, "a", "b")
+    bracket = _bisect(a, b, spec, tmp_path, run)
+    assert bracket.bisections == 4 and bracket.lo < 0.345 <= bracket.hi  # bisection goes on as before
+    assert bracket.unsettled == ()  # its on-branch end is a later, settled bisection run
+    # A still-moving on-branch end at the end of the bisection is flagged.
+    spec1 = RampSpec(parameter="ca", values=(0.36, 0.34), refine=1, jump=0.15)
+    run, made = _moving_runs(collapse, moving=(0.35,))
+    a, b = run("step", 0, 0.36, "rest", "a"), run("step", 1, 0.34, "a", "b")
+    bracket = _bisect(a, b, spec1, tmp_path, run)
+    assert not made[2].settled and "still moving" in made[2].describe()
+    assert (bracket.from_value, bracket.to_value) == (pytest.approx(0.35), 0.34)
+    assert bracket.unsettled == (pytest.approx(0.35),)
+    # A still-moving off-branch end is only on its way (it has left already): not flagged.
+    run, made = _moving_runs(collapse, moving=(0.34,))
+    a, b = run("step", 0, 0.36, "rest", "a"), run("step", 1, 0.34, "a", "b")
+    assert _bisect(a, b, spec1, tmp_path, run).unsettled == ()
+
+
+def test_a_real_step_cut_short_while_stretching_is_unsettled_and_its_bracket_flagged(tmp_path):
+    import h5py
+
+    from warpsheet.study.runs import summarize_run
+
+    # Strain 1.5 at Ca = 0.3 stops a stiff disc from rest mid-stretch; 0.6 runs away.
+    base = ws.Scene(ca=0.2, **{**STIFF, "strain": 1.5, "steady_window": 0.5, "max_half_length": 3.0})
+    spec = RampSpec(parameter="ca", values=(0.3, 0.6), refine=0, name="short")
+    lines = []
+    result = run_ramp(base, spec, tmp_path / "short", log=lines.append)
+    low, high = result.ramp_steps()
+    assert low.row["stop_reason"] == "strain" and high.outcome == "unbounded"
+    with h5py.File(low.path, "r") as f:  # the row's spread, from the file directly
+        s, l = f["observables/strain"][:], f["observables/half_length"][:]
+    tail = l[s >= s[-1] - 0.5 - 1e-9]
+    assert low.row["l_spread"] == pytest.approx((tail.max() - tail.min()) / tail[-1], rel=1e-12)
+    assert low.row["l_spread"] > 1e-4 and not low.settled
+    (bracket,) = result.brackets
+    assert bracket.from_value == 0.3 and bracket.unsettled == (0.3,)
+    assert any("still moving" in line and "run that step longer" in line for line in lines)
+    # The flag survives the manifest.
+    assert load_manifest(tmp_path / "short").brackets[0].unsettled == (0.3,)
+    # Run long enough, the same step settles by the steady test, whose spread the row reports.
+    (long,) = run_ramp(ws.Scene(ca=0.2, **STIFF), RampSpec(parameter="ca", values=(0.3,), name="long"),
+                       tmp_path / "long").ramp_steps()
+    assert long.row["stop_reason"] == "steady" and long.settled
+    assert summarize_run(long.path)["l_spread"] <= 1e-4
+
+
+def test_a_manifest_from_before_the_flag_is_judged_from_its_steps(tmp_path):
+    import json
+
+    base = ws.Scene(ca=0.2, **{**STIFF, "strain": 1.5, "steady_window": 0.5, "max_half_length": 3.0})
+    run_ramp(base, RampSpec(parameter="ca", values=(0.3, 0.6), name="old"), tmp_path / "old")
+    manifest = tmp_path / "old" / "ramp.json"
+    data = json.loads(manifest.read_text())
+    del data["brackets"][0]["unsettled"]
+    manifest.write_text(json.dumps(data))
+    assert load_manifest(tmp_path / "old").brackets[0].unsettled == (0.3,)

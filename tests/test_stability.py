@@ -160,10 +160,18 @@ def test_leading_skips_the_neutral_rotation(wrinkling):
     result, _ = wrinkling
     assert result.growth[result.leading].real > 0.1  # the wrinkle, not the rotation
     assert np.all(np.abs(result.growth[:result.leading]) < st.NEUTRAL_MAX)
-    # the rotation (|lambda_L| ~ 1e-7) ahead of an unstable and a stable mode; all neutral: -1
-    ordered = dataclasses.replace(result, growth=np.array([1e-7 + 0j, 0.3 + 0.1j, -0.2 + 0j]))
+    # the rotation (|lambda_L| ~ 1e-7) ahead of an unstable and a stable mode; only the rotation: -1
+    names = [st.ROTATION, "taco", "S"]
+    ordered = dataclasses.replace(result, growth=np.array([1e-7 + 0j, 0.3 + 0.1j, -0.2 + 0j]), names=names)
     assert ordered.leading == 1
-    assert dataclasses.replace(result, growth=np.array([1e-7 + 0j, -2e-3 + 0j])).leading == -1
+    assert dataclasses.replace(result, growth=np.array([1e-7 + 0j, -2e-3 + 0j]), names=[st.ROTATION] * 2).leading == -1
+    # a taco on the neutral curve (the n = 20 map at Ca = 0.3, KB = 1e-2: -4.9e-6) is the leading
+    # mode, not the stable S behind it
+    marginal = dataclasses.replace(result, growth=np.array([-2.4e-8 + 0j, -4.9e-6 + 0j, -0.68 + 0j]), names=names)
+    assert marginal.leading == 1
+    # the rotation's name from the namer itself: a rigid turn of the flat sheet about the stretching axis
+    u, s = result.state.coordinates()
+    assert st.name_mode(u - u.mean(), u, s, result.triangles) == st.ROTATION
 
 
 def test_leading_eigenvalues_do_not_depend_on_eps(wrinkling):

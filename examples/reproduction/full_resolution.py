@@ -470,7 +470,24 @@ def flexible_ramps(data, figs):
     return flexible_bifurcation(data, figs, target="reproduction-n20-flexible_bifurcation.png", strain_limit=60.0,
                                 stiff_fold=fold, stiff_branch=curves or None, sweeps=FLEXIBLE_RAMPS,
                                 ramps="each step from the last one's state; KB = 5e-3 up from its steady Ca = 0.25 taco",
-                                ramp_labels={"up": "Ca up", "down": "Ca down from a stretched state"})
+                                ramp_labels={"up": "Ca up", "down": "Ca down from a stretched state"},
+                                continued=continued_bracket_ends(data))
+
+
+def continued_bracket_ends(data) -> dict:
+    """{ramp step file: its chain's end} for the bracket ends that steady_continue.py ran on
+    (DATA/bracket_checks/*, and the KB = 5e-3 down ramp's 0.345 step)."""
+    tables = sorted((data / "bracket_checks").glob("*/steady_continue.json"))
+    tables.append(data / "flexible_ramps_down_kb5e-3" / "continued" / "steady_continue.json")
+    out = {}
+    for table in (t for t in tables if t.is_file()):
+        for entry in json.loads(table.read_text()).values():
+            last = entry["chain"][-1]
+            if last.get("status") == "failed":
+                continue
+            out[str(Path(entry["chain"][0]["file"]).resolve())] = {
+                "l": last["l"], "stop": last["stop_reason"], "strain": last["total_strain"], "shape": last["shape"]}
+    return out
 
 
 # -- item 9: intrinsic extensional viscosity ------------------------------------------------------
@@ -606,64 +623,111 @@ def growth_fit(strain, thick, factor_low: float = 2.0, factor_high: float = 10.0
     return float(np.polyfit(strain[i:j], np.log(thick[i:j]), 1)[0]), float(strain[i]), float(strain[j])
 
 
+def leading_rate(ca: float, kb: float) -> float:
+    """The leading non-neutral growth rate of the n = 20 map's spectrum at (Ca, KB); NaN without it."""
+    spectrum = MAP_WORK / f"stability-compact-ca{ca:g}-kb{kb:g}-n20.h5"
+    if not spectrum.is_file():
+        return np.nan
+    result = StabilityResult.load(spectrum)
+    return float(result.growth[result.leading].real)
+
+
 def map_steady(data, figs):
-    """Item 5: the n = 20 map runs still flat at strain 20 (the KB = 5e-3 column, Ca 0.1 at KB =
-    3e-3), continued by steady_continue.py to the steady test: thickness against strain beside the
-    leading growth rate of the map's spectrum, l, and the final cross-sections."""
+    """Item 5: the n = 20 map runs continued by steady_continue.py to the steady test, in two rows:
+    those still flat at strain 20 and those folded by then. Thickness against strain beside the
+    leading growth rate of the map's spectrum, l, and the final cross-sections. A third row:
+    the KB = 1e-2 map runs (no unstable mode), whose thickness decays, against the leading
+    decay rate; and every cell's fitted rate against its linear one."""
     entries = []
     for path in sorted(data.glob("map_kb*_steady/steady_continue.json")):
         entries += [e["chain"] for e in json.loads(path.read_text()).values()]
     if not entries:
         return None
     scenes = [read_scene(chain[0]["file"]) for chain in entries]
-    order = sorted(range(len(entries)), key=lambda i: (-scenes[i].kb, scenes[i].ca))
-    fig, (ax_t, ax_l, ax_x) = plt.subplots(1, 3, figsize=(15, 4.4), dpi=150)
-    colours = plt.cm.plasma(np.linspace(0.0, 0.85, len(entries)))
-    lines, ends = [], []
-    for i, colour in zip(order, colours):
-        chain, scene = entries[i], scenes[i]
-        r = chain_series(chain)
-        strain, thick = thickness_series(chain)
-        spectrum = MAP_WORK / f"stability-compact-ca{scene.ca:g}-kb{scene.kb:g}-n20.h5"
-        if spectrum.is_file():
-            result = StabilityResult.load(spectrum)
-            rate = float(result.growth[result.leading].real)
-        else:
-            rate = np.nan
-        fit = growth_fit(strain, thick)
-        last = chain[-1]
-        label = f"Ca {scene.ca:g}, KB {scene.kb:g}"
-        ax_t.semilogy(strain, thick, color=colour, label=label)
-        if fit is not None and np.isfinite(rate):  # the linear rate through the fit's first point
-            s0, s1 = fit[1], fit[2]
-            t0 = np.interp(s0, strain, thick)
-            ax_t.semilogy([s0, s1], [t0, t0 * np.exp(rate * (s1 - s0))], ":", color=colour, lw=2)
-        ax_l.plot(r["strain"], r["l"], color=colour, label=label)
-        ax_l.plot([last["total_strain"]], [last["l"]], "o" if last["stop_reason"] == "steady" else "x", color=colour)
-        cross_section(ax_x, r["x"], r["tri"], colour=colour)
-        ends.append(r["x"])
-        legs = chain[1:]
-        fitted = (f"thickness grows at {fit[0]:.3f}/strain between strain {fit[1]:.3g} and {fit[2]:.3g} (2 to 10 x its "
-                  f"minimum {thick.min():.2g} a, at most 0.03 a), {fit[0] / rate:.2f} x the leading linear rate {rate:+.3f}"
-                  if fit is not None else f"no exponential range to fit (leading linear rate {rate:+.3f})")
-        lines.append(f"{label}: after {chain[0]['total_strain']:g} strain {chain[0]['shape']} "
-                     f"(thickness {thick[np.searchsorted(strain, chain[0]['total_strain'])]:.3g}); {last['stop_reason']} "
-                     f"at strain {last['total_strain']:.4g}: {last['shape']}, l={last['l']:.6g}, [eta]={last['intrinsic_viscosity']:.4g}, "
-                     f"drift l {last['drift_l']:.2g}/strain; {fitted}; {len(legs)} legs, "
-                     f"{sum(int(g['steps']) for g in legs)} steps, {sum(float(g['wall_time_s']) for g in legs):.0f} s")
-    square_limits(ax_x, np.concatenate(ends))
-    ax_t.set_ylabel("thickness (smallest principal extent) / a")
-    ax_t.set_title("dotted: the leading linear growth rate of the map's spectrum", fontsize=8)
-    ax_l.set_ylabel("half-length l / a")
-    ax_l.set_title("o: passed the steady test, x: stopped at the strain limit", fontsize=8)
-    for ax in (ax_t, ax_l):
-        ax.set_xlabel("strain since rest (20 strain of the map run, then legs of 40)")
-        ax.grid(alpha=0.3)
-    ax_l.legend(fontsize=7)
-    ax_x.set_title("cross-sections at the end (x-y, mid-length)", fontsize=8)
-    fig.suptitle(f"n = 20 compact map runs still flat after 20 strain, continued to the steady test (flat steady state "
+    groups = [("still flat at strain 20", [i for i in range(len(entries)) if entries[i][0]["shape"] == "flat"]),
+              ("folded by strain 20", [i for i in range(len(entries)) if entries[i][0]["shape"] != "flat"])]
+    groups = [(title, sorted(idx, key=lambda i: (-scenes[i].kb, scenes[i].ca))) for title, idx in groups if idx]
+    decaying = sorted(MAP_WORK.glob("run-compact-ca*-kb0.01-n20-strain20.h5"))
+    fig, axes = plt.subplots(len(groups) + 1, 3, figsize=(15, 4.2 * (len(groups) + 1)), dpi=150, squeeze=False)
+    lines, compared = [], []  # compared: (linear rate, fitted rate, stepping kind)
+    for (title, order), (ax_t, ax_l, ax_x) in zip(groups, axes):
+        colours = plt.cm.plasma(np.linspace(0.0, 0.85, len(order)))
+        ends = []
+        for i, colour in zip(order, colours):
+            chain, scene = entries[i], scenes[i]
+            r = chain_series(chain)
+            strain, thick = thickness_series(chain)
+            rate = leading_rate(scene.ca, scene.kb)
+            fit = growth_fit(strain, thick)
+            last = chain[-1]
+            label = f"Ca {scene.ca:g}, KB {scene.kb:g}"
+            ax_t.semilogy(strain, thick, color=colour, label=label)
+            if fit is not None and np.isfinite(rate):  # the linear rate through the fit's first point
+                s0, s1 = fit[1], fit[2]
+                t0 = np.interp(s0, strain, thick)
+                ax_t.semilogy([s0, s1], [t0, t0 * np.exp(rate * (s1 - s0))], ":", color=colour, lw=2)
+                compared.append((rate, fit[0], "growth"))
+            ax_l.plot(r["strain"], r["l"], color=colour, label=label)
+            ax_l.plot([last["total_strain"]], [last["l"]], "o" if last["stop_reason"] == "steady" else "x", color=colour)
+            cross_section(ax_x, r["x"], r["tri"], colour=colour)
+            ends.append(r["x"])
+            legs = chain[1:]
+            fitted = (f"thickness grows at {fit[0]:.3f}/strain between strain {fit[1]:.3g} and {fit[2]:.3g} (2 to 10 x its "
+                      f"minimum {thick.min():.2g} a, at most 0.03 a), {fit[0] / rate:.2f} x the leading linear rate {rate:+.3f}"
+                      if fit is not None else f"no exponential range to fit (leading linear rate {rate:+.3f})")
+            lines.append(f"{label}: after {chain[0]['total_strain']:g} strain {chain[0]['shape']} "
+                         f"(thickness {thick[np.searchsorted(strain, chain[0]['total_strain'])]:.3g}); {last['stop_reason']} "
+                         f"at strain {last['total_strain']:.4g}: {last['shape']}, l={last['l']:.6g}, [eta]={last['intrinsic_viscosity']:.4g}, "
+                         f"drift l {last['drift_l']:.2g}/strain; {fitted}; {len(legs)} legs, "
+                         f"{sum(int(g['steps']) for g in legs)} steps, {sum(float(g['wall_time_s']) for g in legs):.0f} s")
+        square_limits(ax_x, np.concatenate(ends))
+        ax_t.set_ylabel("thickness (smallest principal extent) / a")
+        ax_t.set_title(f"{title}; dotted: the leading linear growth rate of the map's spectrum", fontsize=8)
+        ax_l.set_ylabel("half-length l / a")
+        ax_l.set_title(f"{title}; o: passed the steady test, x: stopped at the strain limit", fontsize=8)
+        for ax in (ax_t, ax_l):
+            ax.set_xlabel("strain since rest (20 strain of the map run, then legs of 40)")
+            ax.grid(alpha=0.3)
+        ax_l.legend(fontsize=7)
+        ax_x.set_title(f"{title}: cross-sections at the end (x-y, mid-length)", fontsize=8)
+    ax_t, ax_c, ax_off = axes[-1]
+    colours = plt.cm.viridis(np.linspace(0.0, 0.85, max(len(decaying), 1)))
+    for path, colour in zip(decaying, colours):
+        scene = read_scene(path)
+        strain, thick = thickness_series([{"file": str(path), "total_strain": scene.strain, "leg_strain": scene.strain}])
+        rate = leading_rate(scene.ca, scene.kb)
+        late = strain >= 10.0  # past the fast modes (the next ones decay at 0.6 per strain or faster)
+        slope = float(np.polyfit(strain[late], np.log(thick[late]), 1)[0])
+        ax_t.semilogy(strain, thick, color=colour, label=f"Ca {scene.ca:g}")
+        t0 = np.interp(10.0, strain, thick)
+        ax_t.semilogy([10.0, strain[-1]], [t0, t0 * np.exp(rate * (strain[-1] - 10.0))], ":", color="k", lw=1.2)
+        compared.append((rate, slope, "decay"))
+        with h5py.File(path, "r") as f:
+            steps, wall = int(f.attrs["steps"]), float(f.attrs["wall_time"])
+        lines.append(f"Ca {scene.ca:g}, KB {scene.kb:g} (no unstable mode): thickness {thick[0]:.3g} -> {thick[-1]:.3g} a "
+                     f"in {strain[-1]:g} strain; from strain 10 on it changes at {slope:+.4g}/strain, against the leading "
+                     f"non-neutral rate {rate:+.4g}; {steps} steps, {wall:.0f} s")
+    ax_t.set_xlabel("strain since rest")
+    ax_t.set_ylabel("thickness / a")
+    ax_t.set_title("KB = 1e-2 map runs (no unstable mode); dotted: the leading decay rate from strain 10", fontsize=8)
+    ax_t.grid(alpha=0.3)
+    ax_t.legend(fontsize=7)
+    for kind, marker in (("growth", "o"), ("decay", "s")):
+        pts = np.array([(a, b) for a, b, k in compared if k == kind])
+        if len(pts):
+            ax_c.plot(pts[:, 0], pts[:, 1], marker, ls="", label=f"{kind} (fitted from the runs)")
+    if compared:
+        span = np.array([min(min(a, b) for a, b, _ in compared), max(max(a, b) for a, b, _ in compared)])
+        ax_c.plot(span, span, "k-", lw=0.6, label="equal")
+    ax_c.set_xlabel("leading rate of the spectrum (Arnoldi), per strain")
+    ax_c.set_ylabel("rate fitted to the run's thickness, per strain")
+    ax_c.set_title("time-stepping against linear stability, every continued or KB = 1e-2 cell", fontsize=8)
+    ax_c.grid(alpha=0.3)
+    ax_c.legend(fontsize=7)
+    ax_off.axis("off")
+    fig.suptitle(f"n = 20 compact map runs continued to the steady test, and the KB = 1e-2 runs (flat steady state "
                  f"+ 0.02 noise, c = 0; bs32 rtol 1e-4; {cpu_note()})", fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(figs / "reproduction-n20-map_steady.png")
     plt.close(fig)
     return lines
@@ -676,7 +740,7 @@ def viscosity_map(data, figs):
     if not runs:
         return None
     stiff = stiff_map_states(MAP_WORK)
-    chains = {}  # the Ca = 0.25 runs and the map runs still flat at strain 20, continued to the steady test
+    chains = {}  # the Ca = 0.25 runs and the map runs continued to the steady test (KB >= 2e-3)
     for path in [data / "steady" / "steady_continue.json"] + sorted(data.glob("map_kb*_steady/steady_continue.json")):
         if path.is_file():
             for chain in json.loads(path.read_text()).values():
@@ -710,7 +774,7 @@ def viscosity_map(data, figs):
     ax_c.set_xlabel("Ca")
     ax_c.set_ylabel("[eta]_E (per n a^3)")
     ax_c.set_title("compact map, n = 20: circles after 20 strain (colour: shape; seeds side by side);\n"
-                   "stars: steady states (runs to the steady test: Ca = 0.25, and map runs still flat at strain 20)", fontsize=7)
+                   "stars: steady states (runs to the steady test: Ca = 0.25, and the map runs of KB >= 2e-3)", fontsize=7)
     handles = [plt.Line2D([], [], marker="o", ls="", mfc=SHAPE_COLOURS[s], mec="k", mew=0.3, label=s)
                for s in SHAPE_COLOURS if any(r["shape"] == s for r in runs)]
     handles.append(plt.Line2D([], [], marker="*", ls="", ms=8, mfc="w", mec="k", mew=0.3, label="steady"))

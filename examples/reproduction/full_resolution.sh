@@ -64,6 +64,18 @@ done
 # limit: 80 strain more (about 30 min) show whether it collapses
 $PY "$EX/n20/steady_continue.py" "$OUT"/flexible_ramps_down_kb5e-3/ramps/*/refine-006-0_ca=0.345.h5 \
     --out "$OUT/flexible_ramps_down_kb5e-3/continued" --leg 40 --until 120
+# the other brackets whose on-branch end was still moving at its strain limit (ramp.py's
+# "unsettled"): each such step run on in legs of 40 strain, to the steady test or a total
+# strain (about 1 h in all)
+check() {  # NAME, the step file (a glob under OUT), the total strain at which to give up
+    $PY "$EX/n20/steady_continue.py" "$OUT"/$2 --out "$OUT/bracket_checks/$1" --leg 40 --until $3
+}
+check up_kb5e-3 'flexible_ramps_kb5e-3/ramps/*/refine-004-0_ca=0.395.h5' 140
+check up_kb2e-3 'flexible_ramps/ramps/up_kb=0.002__*/step-007_ca=0.42.h5' 140
+check up_kb1e-3 'flexible_ramps/ramps/up_kb=0.001__*/step-007_ca=0.42.h5' 140
+check up_high 'flexible_ramps_high/ramps/*/step-000_ca=0.44.h5' 220
+check down_kb2e-3 'flexible_ramps_down_kb2e-3/ramps/*/step-004_ca=0.35.h5' 200
+check down_kb3e-4 'flexible_ramps_down_kb3e-4/ramps/*/refine-009-0_ca=0.355.h5' 120
 # item 3 from folded starts: KB = 5e-4 at Ca = 0.4 from three steady Ca = 0.25 folds, each
 # continued to the steady test or 380 strain (about 20 min)
 $WARPSHEET sweep "$EX/n20/above_critical_folded.toml" --out "$OUT/above_critical_folded" --workers 1
@@ -75,14 +87,21 @@ $PY "$EX/n20/steady_continue.py" "$OUT"/above_critical_folded/runs/*.h5 --out "$
 # KB = 3e-3) continued to the steady test, and the map drawn again with those final shapes
 MAP_OUT=docs/stability/n20
 [ "${1:-}" != "--runs-only" ] || MAP_OUT=runs/stability-n20
-MAP_ARGS="compact --map-mesh 20 --map-grid 6x6 --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 --map-run-kb-max 5e-3"
+MAP_ARGS="compact --map-mesh 20 --map-grid 6x6 --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3"
 $PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out runs/stability-n20
 $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,15}-kb0.005-n20-strain20.h5 \
     --out "$OUT/map_kb5e-3_steady" --leg 40 --until 200 --set steady_tol=1e-4 --set steady_window=5
 $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.1-kb0.003-n20-strain20.h5 \
     --out "$OUT/map_kb3e-3_steady" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5
+# ... and the folded runs of the KB = 3e-3 and 2e-3 columns, in legs of 40 strain (about 1.5 h)
+$PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,15}-kb0.003-n20-strain20.h5 \
+    --out "$OUT/map_kb3e-3_steady" --leg 40 --until 200 --set steady_tol=1e-4 --set steady_window=5
+$PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,15,1}-kb0.002-n20-strain20.h5 \
+    --out "$OUT/map_kb2e-3_steady" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5
+# the taco at Ca = 0.3, KB = 1e-2 is on the neutral curve: spectra of two neighbouring cells (about 10 min)
+$PY "$EX/n20/neutral_taco.py" --work runs/stability-n20
 $PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out "$MAP_OUT" --map-continued "$OUT/map_kb5e-3_steady" \
-    --map-continued "$OUT/map_kb3e-3_steady"
+    --map-continued "$OUT/map_kb3e-3_steady" --map-continued "$OUT/map_kb2e-3_steady"
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures

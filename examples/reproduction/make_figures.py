@@ -273,13 +273,16 @@ def shape_map(data, figs, sweep, title, name):
 def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurcation.png", strain_limit: float = 30.0,
                          stiff_fold: float | None = None, stiff_branch=None, sweeps=("flexible_ramps",),
                          ramps: str = "blue: from rest, Ca up; red: from l=6, Ca down",
-                         ramp_labels: dict | None = None):
+                         ramp_labels: dict | None = None, continued: dict | None = None):
     """l_s against Ca of the flexible ramps (sweep DATA/flexible_ramps), one panel per KB; if given,
     a dashed line at `stiff_fold`, where the stiff sheet's compact branch ends, and the stiff
     sheet's branches in grey: `stiff_branch`, a list of (Ca, l_s, stable) curves (stable solid,
     unstable dashed).
     `sweeps`: the sweeps whose ramps are drawn (a later one may go on from an earlier one's state);
-    `ramp_labels`: legend text per ramp name."""
+    `ramp_labels`: legend text per ramp name;
+    `continued`: {resolved step file: {"l", "stop", "strain", "shape"}} of bracket ends run on
+    further, each drawn as a diamond at its final l, joined to the step it continues."""
+    continued = continued or {}
     ramp_labels = ramp_labels or {"up": "from rest", "down": "from l=6"}
     curves = stiff_branch or []
     groups = {}
@@ -309,8 +312,18 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
                                  f"l={s.row['half_length']:.3g} ({s.row.get('stop_reason')})")
                 elif s.role != "prestretch":
                     lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.outcome}")
+                if str(Path(s.path).resolve()) in continued:
+                    c = continued[str(Path(s.path).resolve())]
+                    colour = RAMP_COLOURS[r.spec.name]
+                    ax.plot([s.value, s.value], [s.row["half_length"], c["l"]], "-", color=colour, lw=0.8, zorder=4)
+                    ax.plot(s.value, c["l"], "D", ms=5, color=colour, mec="k", mew=0.5,
+                            mfc=colour if c["stop"] == "steady" else "none", zorder=6)
+                    lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.4g} continued to strain {c['strain']:.4g}: "
+                                 f"{c['shape']}, l={s.row['half_length']:.4g} -> {c['l']:.4g} ({c['stop']})")
             for b in r.brackets:
-                lines.append(f"KB={kb:g} {r.spec.name}: branch end Ca in [{b.lo:.3g}, {b.hi:.3g}]")
+                lines.append(f"KB={kb:g} {r.spec.name}: branch end Ca in [{b.lo:.3g}, {b.hi:.3g}]" +
+                             (f" (not sure: its on-branch end Ca = {b.from_value:.4g} was still moving at its strain limit)"
+                              if b.unsettled else ""))
         values = [s.value for r in results for s in r.steps]
         for ca, l_s, stable in curves:  # over the ramps' range of Ca only
             keep = (ca >= min(values) - 0.01) & (ca <= max(values) + 0.01)
@@ -330,10 +343,14 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
         handles.append(plt.Line2D([], [], color="0.6", lw=0.6, ls="--", label="stiff sheet: unstable"))
     if stiff_fold is not None:
         handles.append(plt.Line2D([], [], color="0.4", ls="--", lw=0.8, label=f"stiff fold {stiff_fold:.4f}"))
+    if continued:
+        handles.append(plt.Line2D([], [], marker="D", ms=5, ls="", color="0.5", mec="k", mew=0.5,
+                                  label="bracket end run on (filled: steady)"))
     np.atleast_1d(axes)[-1].legend(handles=handles, fontsize=6, loc="upper left")
     note = device_note([p for rs in groups.values() for p in all_paths(rs)])
     title = (f"flexible sheets, c=1e-5: l_s against Ca ({ramps}; circles: flat, "
-             f"open: not settled by strain {strain_limit:g}; stars: wrinkled, by shape; shaded: brackets) - {note}")
+             f"open: not settled by strain {strain_limit:g}; stars: wrinkled, by shape; shaded: brackets, hatched where the "
+             f"on-branch end was still moving at its strain limit) - {note}")
     fig.suptitle("\n".join(textwrap.wrap(title, 50 * len(keys))), fontsize=7)
     fig.tight_layout(rect=(0, 0, 1, 0.94))
     fig.savefig(figs / target)

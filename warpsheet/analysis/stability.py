@@ -56,6 +56,7 @@ TIGHTER_STEADY = 3  # times steady_from_scene tightens a steady test that left t
 FLAT_LIMIT = 1e-4  # largest distance (a) from the plane of a state accepted as flat
 UNSTABLE_MIN = 1e-3  # Re(lambda_L) above this counts as unstable; keeps the neutral rotation out
 NEUTRAL_MAX = 1e-2  # |lambda_L| below this is called neutral
+ROTATION = "rotation about the stretching axis"  # name_mode's name of the rigid rotation's shape
 
 
 class NotSteadyError(SceneError):
@@ -376,7 +377,7 @@ def name_mode(w: np.ndarray, u: np.ndarray, s: np.ndarray, triangles: np.ndarray
         name, extra = "bend along the stretching axis", nodal
     elif kind == "linear":
         if along_kind == "uniform":
-            return "rotation about the stretching axis"
+            return ROTATION
         name, extra = "twist", max(nodal - 1, 0)
     else:
         name, extra = _CUT_NAMES.get(changes, f"short-wave ({changes} sign changes across)"), nodal
@@ -417,9 +418,13 @@ class StabilityResult:
 
     @property
     def leading(self) -> int:
-        """Index of the mode of largest growth that is not neutral (the rigid rotation about the
-        stretching axis has |lambda_L| ~ 1e-7 and can come first); -1 if every mode is neutral."""
-        return next((i for i, g in enumerate(self.growth) if abs(g) >= NEUTRAL_MAX), -1)
+        """Index of the mode of largest growth that is not the rigid rotation about the stretching
+        axis (|lambda_L| ~ 1e-7, it can come first): a neutral mode of that name. A mode of
+        another shape is kept however small its rate (a taco on the neutral curve has
+        |lambda_L| ~ 1e-5). -1 if every mode is that rotation."""
+        names = self.names if len(self.names) == len(self.growth) else [ROTATION] * len(self.growth)
+        return next((i for i, (g, name) in enumerate(zip(self.growth, names))
+                     if abs(g) >= NEUTRAL_MAX or name != ROTATION), -1)
 
     @property
     def all_unstable(self) -> bool:

@@ -85,7 +85,8 @@ def ramp_command(args) -> int:
     plt.close(fig)
     for b in result.brackets:
         print(f"branch end: {spec.parameter} in [{b.lo:.6g}, {b.hi:.6g}] ({b.bisections} bisections): "
-              f"{spec.parameter}={b.from_value:.6g} {b.from_outcome} -> {spec.parameter}={b.to_value:.6g} {b.to_outcome}")
+              f"{spec.parameter}={b.from_value:.6g} {b.from_outcome} -> {spec.parameter}={b.to_value:.6g} {b.to_outcome}"
+              + (f"; not sure: {spec.parameter}={b.from_value:.6g} was still moving at its strain limit" if b.unsettled else ""))
     if not result.brackets:
         print("no branch end within the ramp")
     print(f"wrote {out / ramp.MANIFEST}, {out / 'results.h5'}, {out / 'ramp.png'}")

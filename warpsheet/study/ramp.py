@@ -12,6 +12,14 @@ outcome it resembles. A jump in l_s that shrinks below `jump` while the bracket
 narrows was a steep but continuous stretch of one branch, and is dropped (without
 bisection, `refine = 0`, such a stretch counts as a branch end).
 
+A step that stopped at its strain limit while l still changed by more than the steady
+test allows over its last window (`steady_tol` over `steady_window`) is *unsettled*: it
+may itself be leaving its branch, as near a fold, where a sheet slows down before it
+goes. A bracket whose on-branch end is such a step is not sure: it lists that end in
+`unsettled`, and the ramp logs a warning, so it says "run that step longer" instead of
+giving a bracket that may be wrong without a word. (Bisection goes on as before, so a
+ramp run again reuses its files and finds the same brackets.)
+
     spec = RampSpec(parameter="ca", values=(0.2, 0.25, 0.3, 0.35), refine=2)
     result = run_ramp(scene, spec, "ramp-dir")
     for b in result.brackets: print(b.lo, b.hi, b.from_outcome, "->", b.to_outcome)
@@ -43,6 +51,7 @@ MANIFEST = "ramp.json"
 OPTION_KEYS = ("name", "parameter", "values", "refine", "jump", "stretch_to", "stretch_ca", "on_unbounded")
 ON_UNBOUNDED = ("stop", "restart")
 MAX_NAME = 100
+UNSETTLED_TOL = 1e-4  # the steady test's default tol, for steps run with the test off
 
 
 def check_name(name, field: str) -> str:
@@ -181,6 +190,15 @@ class Step:
     row: dict  # warpsheet.study.runs.summarize_run of its run file (or a failed row)
 
     @property
+    def settled(self) -> bool:
+        """False for a bounded step that hit its strain limit with l still moving (see the
+        module docstring); True otherwise, and where a run is too short to tell."""
+        if self.outcome != "bounded" or self.row.get("stop_reason") != "strain":
+            return True
+        tol = self.row.get("steady_tol") or UNSETTLED_TOL
+        return not self.row.get("l_spread", 0.0) > tol  # (NaN: too short to tell)
+
+    @property
     def outcome(self) -> str:
         if self.row.get("status") == "failed":
             return "failed"
@@ -189,7 +207,8 @@ class Step:
     def describe(self) -> str:
         if self.outcome != "bounded":
             return self.outcome
-        return f"l_s={self.row['half_length']:.4g} ({self.row.get('shape') or '?'}, {self.row.get('stop_reason')})"
+        moving = "" if self.settled else f", still moving: l spread {self.row['l_spread']:.2g} over the last window"
+        return f"l_s={self.row['half_length']:.4g} ({self.row.get('shape') or '?'}, {self.row.get('stop_reason')}{moving})"
 
 
 @dataclasses.dataclass
@@ -201,6 +220,10 @@ class Bracket:
     from_outcome: str
     to_outcome: str
     bisections: int
+    unsettled: tuple = ()  # (from_value,) if the on-branch end hit its strain limit still moving, else ()
+
+    def __post_init__(self):
+        self.unsettled = tuple(self.unsettled)  # (a list when read back from ramp.json)
 
     @property
     def lo(self) -> float:
@@ -255,9 +278,19 @@ def load_manifest(directory) -> RampResult | None:
                 return None
             steps.append(Step(row=row, **s))
         brackets = [Bracket(**b) for b in data["brackets"]]
+        for b, raw in zip(brackets, data["brackets"]):
+            if "unsettled" not in raw:  # a manifest from before the flag: judge its end steps now
+                end = _step_at(steps, b.from_value)
+                b.unsettled = () if end is None or end.settled else (b.from_value,)
     except (KeyError, TypeError, ValueError, SceneError):
         return None
     return RampResult(spec, steps, brackets, bool(data.get("complete")), Path(directory))
+
+
+def _step_at(steps: list[Step], value: float) -> Step | None:
+    """The last ramp step or bisection run at `value` (a bracket end); None if there is none."""
+    found = [s for s in steps if s.role != "prestretch" and math.isclose(s.value, value, rel_tol=0, abs_tol=1e-12)]
+    return found[-1] if found else None
 
 
 # -- running -----------------------------------------------------------------------
@@ -321,6 +354,10 @@ def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress:
                 return result
             if previous is not None and _distance(previous, step) > spec.jump:
                 bracket = _bisect(previous, step, spec, directory, run)
+                if bracket is not None and bracket.unsettled:
+                    log(f"ramp {spec.name}: warning: the bracket [{bracket.lo:.6g}, {bracket.hi:.6g}] is not sure: its "
+                        f"on-branch end {spec.parameter} = {bracket.from_value:.6g} was still moving at its strain "
+                        "limit and may be leaving the branch too; run that step longer (a larger strain)")
                 if bracket is None:
                     log(f"ramp {spec.name}: {spec.parameter} {previous.value:.6g} -> {value:.6g} is a steep but continuous change")
                 else:
@@ -344,7 +381,8 @@ def _bisect(on_branch: Step, off_branch: Step, spec: RampSpec, directory: Path, 
     """Narrow [on_branch.value, off_branch.value] by runs started where off_branch started.
 
     A jump that shrinks below `jump` as the bracket narrows was a steep stretch of one
-    continuous branch, not a branch end: then None."""
+    continuous branch, not a branch end: then None. A bracket whose on-branch end is
+    unsettled says so (see the module docstring)."""
     lo, hi = on_branch, off_branch
     done = 0
     for k in range(spec.refine):
@@ -360,7 +398,8 @@ def _bisect(on_branch: Step, off_branch: Step, spec: RampSpec, directory: Path, 
             hi = step
         if _distance(lo, hi) <= spec.jump:
             return None
-    return Bracket(lo.value, hi.value, lo.describe(), hi.describe(), done)
+    # (an off-branch end still moving is only on its way: it has left already)
+    return Bracket(lo.value, hi.value, lo.describe(), hi.describe(), done, () if lo.settled else (lo.value,))
 
 
 # -- plotting ----------------------------------------------------------------------
@@ -388,7 +427,7 @@ def plot_branches(ax, results: list[RampResult], labels: list[str] | None = None
         if show_refine:
             ref = [s for s in res.steps if s.role == "refine" and s.outcome == "bounded"]
             ax.plot([s.value for s in ref], [s.row["half_length"] for s in ref], ".", color=color, ms=4)
-        for b in res.brackets:
-            ax.axvspan(b.lo, b.hi, color=color, alpha=0.15, lw=0)
+        for b in res.brackets:  # hatched: the on-branch end was still moving, so the bracket is not sure
+            ax.axvspan(b.lo, b.hi, color=color, alpha=0.15, lw=0, hatch="//" if b.unsettled else None)
     ax.set_xlabel(results[0].spec.parameter if results else "ca")
     ax.set_ylabel("steady half-length $l_s$")

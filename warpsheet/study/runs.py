@@ -73,11 +73,23 @@ def summarize_run(path) -> dict:
         strain=float(strain[-1]) if len(strain) else math.nan,
         dipole_eigenvalues=np.asarray(eig[-1] if len(eig) else [math.nan] * 3, dtype=np.float64),
         intrinsic_viscosity=final_viscosity(dipole, scene),
+        l_spread=last_window_spread(strain, hl, scene.steady_window),
+        steady_tol=scene.steady_tol,
         run_file=str(Path(path).resolve()),
     )
     shape, features = ("", {}) if positions is None else classify_state(positions, scene.stretching_axis, triangles)
     row.update(shape=shape, shape_features=json.dumps(features, default=_json_default))
     return row
+
+
+def last_window_spread(strain, half_length, window: float) -> float:
+    """Spread of l over the last `window` strain, relative to the final l: the steady test's
+    measure (warpsheet.runner.SteadyState), so a run that stopped at its strain limit can
+    be told settled or still moving. NaN for a run shorter than one window."""
+    if len(strain) < 2 or strain[-1] - strain[0] < window:
+        return math.nan
+    tail = half_length[np.searchsorted(strain, strain[-1] - window * (1 + 1e-9)):]
+    return float((tail.max() - tail.min()) / abs(tail[-1]))
 
 
 def final_viscosity(dipole, scene: Scene) -> float:
@@ -155,7 +167,8 @@ def ramp_rows(result, common: dict) -> dict:
 
 def _bracket_row(b, spec) -> dict:
     return dict(ramp=spec.name, parameter=spec.parameter, below=b.lo, above=b.hi, from_value=b.from_value,
-                to_value=b.to_value, from_outcome=b.from_outcome, to_outcome=b.to_outcome, bisections=b.bisections)
+                to_value=b.to_value, from_outcome=b.from_outcome, to_outcome=b.to_outcome, bisections=b.bisections,
+                unsettled_ends=",".join(f"{v:.9g}" for v in b.unsettled))
 
 
 def param_columns(params: dict) -> dict:
