@@ -267,6 +267,12 @@ def above_critical(data, figs):
     return lines
 
 
+def continued_chains(*tables: Path) -> list[list[dict]]:
+    """Every chain (its legs; the first is the run it continues) of those n20/steady_continue.py
+    tables (OUT/steady_continue.json) that exist, in their order."""
+    return [entry["chain"] for table in tables if table.is_file() for entry in json.loads(table.read_text()).values()]
+
+
 def chain_series(chain: list[dict]):
     """run_series of a steady_continue.py chain's legs joined into one: strain counted from the
     first leg's start; the last leg's positions."""
@@ -287,9 +293,8 @@ def above_critical_folded(data, figs):
     t = table(data / "above_critical_folded")
     if t is None:
         return None
-    path = data / "above_critical_folded" / "continued" / "steady_continue.json"
-    chains = {Path(c["chain"][0]["file"]).name: c["chain"] for c in json.loads(path.read_text()).values()} \
-        if path.is_file() else {}
+    chains = {Path(chain[0]["file"]).name: chain
+              for chain in continued_chains(data / "above_critical_folded" / "continued" / "steady_continue.json")}
     fig, (ax_l, ax_d, ax_x, ax_0) = plt.subplots(1, 4, figsize=(15, 3.6), dpi=150)
     lines, ends = [], []
     for i in np.argsort(t["run_file"]):
@@ -390,12 +395,9 @@ def permeation_figure(data, figs):
 def steady_chain_ends(data) -> dict:
     """{run file: (shape, total strain)} of the last leg of every `n20/steady_continue.py` chain
     that passed the steady test."""
-    path = data / "steady" / "steady_continue.json"
-    if not path.is_file():
-        return {}
     ends = {}
-    for chain in json.loads(path.read_text()).values():
-        last = chain["chain"][-1]
+    for chain in continued_chains(data / "steady" / "steady_continue.json"):
+        last = chain[-1]
         if last["stop_reason"] == "steady" and Path(last["file"]).is_file():
             ends[last["file"]] = (last["shape"], float(last["total_strain"]))
     return ends
@@ -477,16 +479,14 @@ def flexible_ramps(data, figs):
 def continued_bracket_ends(data) -> dict:
     """{ramp step file: its chain's end} for the bracket ends that steady_continue.py ran on
     (DATA/bracket_checks/*, and the KB = 5e-3 down ramp's 0.345 step)."""
-    tables = sorted((data / "bracket_checks").glob("*/steady_continue.json"))
-    tables.append(data / "flexible_ramps_down_kb5e-3" / "continued" / "steady_continue.json")
     out = {}
-    for table in (t for t in tables if t.is_file()):
-        for entry in json.loads(table.read_text()).values():
-            last = entry["chain"][-1]
-            if last.get("status") == "failed":
-                continue
-            out[str(Path(entry["chain"][0]["file"]).resolve())] = {
-                "l": last["l"], "stop": last["stop_reason"], "strain": last["total_strain"], "shape": last["shape"]}
+    for chain in continued_chains(*sorted((data / "bracket_checks").glob("*/steady_continue.json")),
+                                  data / "flexible_ramps_down_kb5e-3" / "continued" / "steady_continue.json"):
+        last = chain[-1]
+        if last.get("status") == "failed":
+            continue
+        out[str(Path(chain[0]["file"]).resolve())] = {
+            "l": last["l"], "stop": last["stop_reason"], "strain": last["total_strain"], "shape": last["shape"]}
     return out
 
 
@@ -638,9 +638,7 @@ def map_steady(data, figs):
     leading growth rate of the map's spectrum, l, and the final cross-sections. A third row:
     the KB = 1e-2 map runs (no unstable mode), whose thickness decays, against the leading
     decay rate; and every cell's fitted rate against its linear one."""
-    entries = []
-    for path in sorted(data.glob("map_kb*_steady/steady_continue.json")):
-        entries += [e["chain"] for e in json.loads(path.read_text()).values()]
+    entries = continued_chains(*sorted(data.glob("map_kb*_steady/steady_continue.json")))
     if not entries:
         return None
     scenes = [read_scene(chain[0]["file"]) for chain in entries]
@@ -741,12 +739,11 @@ def viscosity_map(data, figs):
         return None
     stiff = stiff_map_states(MAP_WORK)
     chains = {}  # the Ca = 0.25 runs and the map runs continued to the steady test (KB >= 2e-3)
-    for path in [data / "steady" / "steady_continue.json"] + sorted(data.glob("map_kb*_steady/steady_continue.json")):
-        if path.is_file():
-            for chain in json.loads(path.read_text()).values():
-                last = chain["chain"][-1]
-                scene = read_scene(last["file"])
-                chains[Path(last["file"]).name] = (scene.ca, scene.kb, last)
+    for chain in continued_chains(data / "steady" / "steady_continue.json",
+                                  *sorted(data.glob("map_kb*_steady/steady_continue.json"))):
+        last = chain[-1]
+        scene = read_scene(last["file"])
+        chains[Path(last["file"]).name] = (scene.ca, scene.kb, last)
     lines = [f"map runs: {MAP_WORK} ({len(runs)} runs, {sum(r['steps'] for r in runs)} steps, "
              f"{sum(r['wall'] for r in runs):.0f} s summed); [eta]_E at each run's last frame"]
     fig, (ax_c, ax_m, ax_r) = plt.subplots(1, 3, figsize=(15, 4.6), dpi=150)

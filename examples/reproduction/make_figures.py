@@ -312,8 +312,8 @@ def flexible_bifurcation(data, figs, target: str = "reproduction-flexible_bifurc
                                  f"l={s.row['half_length']:.3g} ({s.row.get('stop_reason')})")
                 elif s.role != "prestretch":
                     lines.append(f"KB={kb:g} {r.spec.name} {s.role} Ca={s.value:.3g}: {s.outcome}")
-                if str(Path(s.path).resolve()) in continued:
-                    c = continued[str(Path(s.path).resolve())]
+                c = continued.get(str(Path(s.path).resolve()))
+                if c is not None:
                     colour = RAMP_COLOURS[r.spec.name]
                     ax.plot([s.value, s.value], [s.row["half_length"], c["l"]], "-", color=colour, lw=0.8, zorder=4)
                     ax.plot(s.value, c["l"], "D", ms=5, color=colour, mec="k", mew=0.5,
