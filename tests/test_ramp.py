@@ -204,7 +204,7 @@ def test_a_bracket_whose_on_branch_end_is_still_moving_is_flagged(tmp_path):
     a, b = run("step", 0, 0.36, "rest", "a"), run("step", 1, 0.34, "a", "b")
     bracket = _bisect(a, b, spec, tmp_path, run)
     assert bracket.bisections == 4 and bracket.lo < 0.345 <= bracket.hi  # bisection goes on as before
-    assert bracket.unsettled == ()  # its on-branch end is a later, settled bisection run
+    assert bracket.unsettled is False  # its on-branch end is a later, settled bisection run
     # A still-moving on-branch end at the end of the bisection is flagged.
     spec1 = RampSpec(parameter="ca", values=(0.36, 0.34), refine=1, jump=0.15)
     run, made = _moving_runs(collapse, moving=(0.35,))
@@ -212,11 +212,11 @@ def test_a_bracket_whose_on_branch_end_is_still_moving_is_flagged(tmp_path):
     bracket = _bisect(a, b, spec1, tmp_path, run)
     assert not made[2].settled and "still moving" in made[2].describe()
     assert (bracket.from_value, bracket.to_value) == (pytest.approx(0.35), 0.34)
-    assert bracket.unsettled == (pytest.approx(0.35),)
+    assert bracket.unsettled is True
     # A still-moving off-branch end is only on its way (it has left already): not flagged.
     run, made = _moving_runs(collapse, moving=(0.34,))
     a, b = run("step", 0, 0.36, "rest", "a"), run("step", 1, 0.34, "a", "b")
-    assert _bisect(a, b, spec1, tmp_path, run).unsettled == ()
+    assert _bisect(a, b, spec1, tmp_path, run).unsettled is False
 
 
 def test_a_real_step_cut_short_while_stretching_is_unsettled_and_its_bracket_flagged(tmp_path):
@@ -237,10 +237,11 @@ def test_a_real_step_cut_short_while_stretching_is_unsettled_and_its_bracket_fla
     assert low.row["l_spread"] == pytest.approx((tail.max() - tail.min()) / tail[-1], rel=1e-12)
     assert low.row["l_spread"] > 1e-4 and not low.settled
     (bracket,) = result.brackets
-    assert bracket.from_value == 0.3 and bracket.unsettled == (0.3,)
+    assert bracket.from_value == 0.3 and bracket.unsettled is True
     assert any("still moving" in line and "run that step longer" in line for line in lines)
     # The flag survives the manifest.
-    assert load_manifest(tmp_path / "short").brackets[0].unsettled == (0.3,)
+    (again,) = load_manifest(tmp_path / "short").brackets
+    assert again.from_value == 0.3 and again.unsettled is True
     # Run long enough, the same step settles by the steady test, whose spread the row reports.
     (long,) = run_ramp(ws.Scene(ca=0.2, **STIFF), RampSpec(parameter="ca", values=(0.3,), name="long"),
                        tmp_path / "long").ramp_steps()
@@ -257,4 +258,5 @@ def test_a_manifest_from_before_the_flag_is_judged_from_its_steps(tmp_path):
     data = json.loads(manifest.read_text())
     del data["brackets"][0]["unsettled"]
     manifest.write_text(json.dumps(data))
-    assert load_manifest(tmp_path / "old").brackets[0].unsettled == (0.3,)
+    (judged,) = load_manifest(tmp_path / "old").brackets
+    assert judged.from_value == 0.3 and judged.unsettled is True

@@ -15,8 +15,8 @@ bisection, `refine = 0`, such a stretch counts as a branch end).
 A step that stopped at its strain limit while l still changed by more than the steady
 test allows over its last window (`steady_tol` over `steady_window`) is *unsettled*: it
 may itself be leaving its branch, as near a fold, where a sheet slows down before it
-goes. A bracket whose on-branch end is such a step is not sure: it lists that end in
-`unsettled`, and the ramp logs a warning, so it says "run that step longer" instead of
+goes. A bracket whose on-branch end is such a step is not sure: its `unsettled` is
+True, and the ramp logs a warning, so it says "run that step longer" instead of
 giving a bracket that may be wrong without a word. (Bisection goes on as before, so a
 ramp run again reuses its files and finds the same brackets.)
 
@@ -220,10 +220,7 @@ class Bracket:
     from_outcome: str
     to_outcome: str
     bisections: int
-    unsettled: tuple = ()  # (from_value,) if the on-branch end hit its strain limit still moving, else ()
-
-    def __post_init__(self):
-        self.unsettled = tuple(self.unsettled)  # (a list when read back from ramp.json)
+    unsettled: bool = False  # the on-branch end (from_value) hit its strain limit still moving
 
     @property
     def lo(self) -> float:
@@ -281,7 +278,7 @@ def load_manifest(directory) -> RampResult | None:
         for b, raw in zip(brackets, data["brackets"]):
             if "unsettled" not in raw:  # a manifest from before the flag: judge its end steps now
                 end = _step_at(steps, b.from_value)
-                b.unsettled = () if end is None or end.settled else (b.from_value,)
+                b.unsettled = end is not None and not end.settled
     except (KeyError, TypeError, ValueError, SceneError):
         return None
     return RampResult(spec, steps, brackets, bool(data.get("complete")), Path(directory))
@@ -399,7 +396,7 @@ def _bisect(on_branch: Step, off_branch: Step, spec: RampSpec, directory: Path, 
         if _distance(lo, hi) <= spec.jump:
             return None
     # (an off-branch end still moving is only on its way: it has left already)
-    return Bracket(lo.value, hi.value, lo.describe(), hi.describe(), done, () if lo.settled else (lo.value,))
+    return Bracket(lo.value, hi.value, lo.describe(), hi.describe(), done, not lo.settled)
 
 
 # -- plotting ----------------------------------------------------------------------

@@ -168,7 +168,7 @@ def ramp_rows(result, common: dict) -> dict:
 def _bracket_row(b, spec) -> dict:
     return dict(ramp=spec.name, parameter=spec.parameter, below=b.lo, above=b.hi, from_value=b.from_value,
                 to_value=b.to_value, from_outcome=b.from_outcome, to_outcome=b.to_outcome, bisections=b.bisections,
-                unsettled_ends=",".join(f"{v:.9g}" for v in b.unsettled))
+                unsettled=int(b.unsettled))  # 1: the on-branch end was still moving (not sure)
 
 
 def param_columns(params: dict) -> dict:
