@@ -146,16 +146,15 @@ class Cache:
 def classify_final(run: Path) -> str:
     """Name of the final shape of a run (warpsheet.analysis.classify), or 'unbounded'.
 
-    Cuts at the centre and half-way to either end: a long stretched sheet can
+    Cuts at the centre and half-way to either end (classify_cuts): a long stretched sheet can
     wrinkle away from its middle. The most deformed cut names the shape."""
-    from warpsheet.analysis.classify import classify
+    from warpsheet.analysis.classify import classify_cuts
 
     with h5py.File(run) as f:
         if f.attrs.get("stop_reason") == "unbounded":
             return "unbounded"
         x, tri = f["trajectory/positions"][-1], f["mesh/triangles"][:]
-    cuts = [classify(x, triangles=tri, station=station) for station in (0.0, 0.5, -0.5)]
-    return max(cuts, key=lambda c: (c.name != "flat", c.features["deviation"])).name
+    return classify_cuts(x, triangles=tri).name
 
 
 def run_summary(run: Path) -> str:
@@ -394,12 +393,14 @@ def step_check(cache: Cache, out: Path, n: int, ca: float = 0.4) -> None:
 
 def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3x3", runs: bool = True,
          run_kb_max: float = INF, run_kb_min: float = 0.0, run_seeds: tuple[int, ...] = (1,),
-         seeds_kb_max: float = INF, spectra: bool = True, continued: dict | None = None) -> None:
+         seeds_kb_max: float = INF, spectra: bool = True, continued: dict | None = None,
+         spectra_kb: tuple[float, ...] | None = None) -> None:
     """Unstable modes over (Ca, KB) for one branch, and (runs) the final shapes of nonlinear runs
     (at run_kb_min <= KB <= run_kb_max, one per seed of run_seeds, or only the first seed at
     KB > seeds_kb_max, where the shapes do not compete; on meshes other than n = 6 by
     bs32, rtol 1e-4, as the n = 20 study). Without `spectra` only the spectra already computed are
-    shown, so that one process can compute the spectra and another the runs of one map.
+    shown, so that one process can compute the spectra and another the runs of one map;
+    `spectra_kb` limits the computed spectra to those KB, so that two processes share one map.
     `continued` (run stem -> its chain of steady_continue.py legs, load_continued) replaces a
     run's shape after RUN_STRAIN by that of its chain's last leg."""
     continued = continued or {}
@@ -432,7 +433,9 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                 scene, tau = flexible(ca, kb, c, n, dt_max=2e-3), DOC_TAU
             else:
                 scene, tau = flexible(ca, kb, c, n, **FINE_STEP), FINE_TAU
-            if spectra or (cache.root / f"stability-{tag}.h5").exists():
+            compute = spectra and (spectra_kb is None or
+                                   any(np.isclose(kb, x, rtol=1e-9, atol=0.0) for x in spectra_kb))
+            if compute or (cache.root / f"stability-{tag}.h5").exists():
                 r = cache.stability(tag, scene, steady, k=k, tau=tau)
                 counts[a, b] = r.n_unstable
                 more = "+" if r.all_unstable else ""
@@ -538,6 +541,9 @@ def main() -> None:
                    help="maps: a steady_continue.py --out DIR whose chains continue map runs (repeatable)")
     p.add_argument("--map-no-spectra", action="store_true",
                    help="maps: compute no spectrum, show those already in --work (runs in a second process)")
+    p.add_argument("--map-spectra-kb", default=None, metavar="KB,KB",
+                   help="maps: compute spectra only at these KB, show the others already in --work "
+                        "(two processes sharing one map; compute the steady states first with --map-no-spectra)")
     args = p.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -563,7 +569,9 @@ def main() -> None:
                  run_kb_max=args.map_run_kb_max, run_kb_min=args.map_run_kb_min,
                  run_seeds=tuple(int(s) for s in args.map_run_seeds.split(",")),
                  seeds_kb_max=args.map_run_seeds_kb_max, spectra=not args.map_no_spectra,
-                 continued=load_continued(args.map_continued))
+                 continued=load_continued(args.map_continued),
+                 spectra_kb=None if args.map_spectra_kb is None else
+                 tuple(float(kb) for kb in args.map_spectra_kb.split(",")))
         else:
             raise SystemExit(f"unknown part {part!r}")
     print(f"done in {time.perf_counter() - t0:.0f} s on {args.device}")

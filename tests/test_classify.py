@@ -11,6 +11,7 @@ import pytest
 from scipy.integrate import cumulative_trapezoid
 
 from warpsheet import classify, disc
+from warpsheet.analysis.classify import classify_cuts
 
 MESH = disc(12)
 
@@ -113,3 +114,17 @@ def test_bad_input():
         classify(np.zeros((10, 3)))
     with pytest.raises(ValueError, match="axis"):
         classify(MESH.vertices, axis=(0.0, 0.0, 0.0))
+
+
+def test_classify_cuts_names_a_sheet_wrinkled_away_from_its_middle():
+    """Flat through the middle, a taco towards one end: the central cut says flat, the cuts
+    half-way to either end find the taco on its side only."""
+    flat, taco = bent_sheet(SHAPES["flat"]), bent_sheet(SHAPES["taco"])
+    weight = np.clip((MESH.vertices[:, 2] - 0.2) / 0.2, 0.0, 1.0)[:, None]  # 0 up to Z = 0.2, 1 from 0.4
+    pos = flat + weight * (taco - flat)
+    assert classify(pos).name == "flat"
+    name, features = classify_cuts(pos)
+    assert name == "taco" and features["station"] == 0.5, (name, features["station"])
+    mirrored = pos * np.array([1.0, 1.0, -1.0])
+    assert classify_cuts(mirrored).features["station"] == -0.5
+    assert classify_cuts(flat).name == "flat"

@@ -36,6 +36,7 @@ from make_figures import (  # noqa: E402
     velocity_slices,
 )
 
+from warpsheet.analysis.classify import classify_cuts  # noqa: E402
 from warpsheet.analysis.field import load_state  # noqa: E402
 from warpsheet.analysis.permeation import fitted_order, permeation, trend  # noqa: E402
 from warpsheet.analysis.stability import StabilityResult  # noqa: E402
@@ -623,13 +624,15 @@ def growth_fit(strain, thick, factor_low: float = 2.0, factor_high: float = 10.0
     return float(np.polyfit(strain[i:j], np.log(thick[i:j]), 1)[0]), float(strain[i]), float(strain[j])
 
 
-def leading_rate(ca: float, kb: float) -> float:
-    """The leading non-neutral growth rate of the n = 20 map's spectrum at (Ca, KB); NaN without it."""
-    spectrum = MAP_WORK / f"stability-compact-ca{ca:g}-kb{kb:g}-n20.h5"
+def leading_mode(ca: float, kb: float, branch: str = "compact", n: int = 20,
+                 work: Path | None = None) -> tuple[float, str]:
+    """The leading non-neutral growth rate and mode name of a map's spectrum at (Ca, KB) (the
+    n = 20 maps in MAP_WORK unless `work` is given); (NaN, "") without it."""
+    spectrum = (work or MAP_WORK) / f"stability-{branch}-ca{ca:g}-kb{kb:g}-n{n}.h5"
     if not spectrum.is_file():
-        return np.nan
+        return np.nan, ""
     result = StabilityResult.load(spectrum)
-    return float(result.growth[result.leading].real)
+    return float(result.growth[result.leading].real), result.names[result.leading]
 
 
 def map_steady(data, figs):
@@ -655,7 +658,7 @@ def map_steady(data, figs):
             chain, scene = entries[i], scenes[i]
             r = chain_series(chain)
             strain, thick = thickness_series(chain)
-            rate = leading_rate(scene.ca, scene.kb)
+            rate = leading_mode(scene.ca, scene.kb)[0]
             fit = growth_fit(strain, thick)
             last = chain[-1]
             label = f"Ca {scene.ca:g}, KB {scene.kb:g}"
@@ -693,7 +696,7 @@ def map_steady(data, figs):
     for path, colour in zip(decaying, colours):
         scene = read_scene(path)
         strain, thick = thickness_series([{"file": str(path), "total_strain": scene.strain, "leg_strain": scene.strain}])
-        rate = leading_rate(scene.ca, scene.kb)
+        rate = leading_mode(scene.ca, scene.kb)[0]
         late = strain >= 10.0  # past the fast modes (the next ones decay at 0.6 per strain or faster)
         slope = float(np.polyfit(strain[late], np.log(thick[late]), 1)[0])
         ax_t.semilogy(strain, thick, color=colour, label=f"Ca {scene.ca:g}")
@@ -727,6 +730,106 @@ def map_steady(data, figs):
                  f"+ 0.02 noise, c = 0; bs32 rtol 1e-4; {cpu_note()})", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(figs / "reproduction-n20-map_steady.png")
+    plt.close(fig)
+    return lines
+
+
+STRETCHED_MESH_CHECK = (14, 17)  # meshes of the KB = 1e-4 column computed again beside n = 20 (runs/stability-nN)
+
+
+def map_stretched(data, figs):
+    """Items 4 and 5 for the stretched c = 1e-5 states at n = 20 (examples/stability.py stretched
+    --map-mesh 20): each map run's thickness against strain beside the leading growth rate of its
+    cell's spectrum, the rate fitted to every run against that linear rate, and the KB = 1e-4
+    column's leading rate on n = 14, 17 and 20 (the n = 14 map's fast "bend along the stretching
+    axis" checked on finer meshes)."""
+    runs = sorted(p for p in MAP_WORK.glob("run-stretched-ca*-n20-strain20*.h5") if not p.name.endswith(".part.h5"))
+    if not runs:
+        return None
+    fig, (ax_t, ax_c, ax_m) = plt.subplots(1, 3, figsize=(15, 4.6), dpi=150)
+    lines, compared = [], []  # compared: (KB, linear rate, fitted rate)
+    kbs = sorted({read_scene(p).kb for p in runs})
+    colours = dict(zip(kbs, plt.cm.viridis(np.linspace(0.0, 0.9, len(kbs)))))
+    steps = wall = 0
+    for path in runs:
+        scene, summary = read_scene(path), summarize_run(path)
+        strain, thick = thickness_series([{"file": str(path), "total_strain": scene.strain, "leg_strain": scene.strain}])
+        rate, mode = leading_mode(scene.ca, scene.kb, "stretched")
+        fit = growth_fit(strain, thick)
+        with h5py.File(path, "r") as f:
+            steps, wall = steps + int(f.attrs["steps"]), wall + float(f.attrs["wall_time"])
+            shape = classify_cuts(f["trajectory/positions"][-1], triangles=f["mesh/triangles"][:]).name  # as the map
+        if scene.ca == 0.4 and scene.seed == 1:  # one row of the map, every KB
+            ax_t.semilogy(strain, thick, color=colours[scene.kb], label=f"KB {scene.kb:g} ({shape})")
+            if fit is not None and np.isfinite(rate):  # the linear rate from the fit's start, up to the run's top
+                t0 = np.interp(fit[1], strain, thick)
+                s1 = min(fit[2], fit[1] + np.log(thick.max() / t0) / rate)
+                ax_t.semilogy([fit[1], s1], [t0, t0 * np.exp(rate * (s1 - fit[1]))], ":", color=colours[scene.kb], lw=2)
+        if fit is not None and np.isfinite(rate):
+            compared.append((scene.kb, rate, fit[0]))
+        fitted = (f"grows at {fit[0]:.3f}/strain between strain {fit[1]:.3g} and {fit[2]:.3g}, "
+                  f"{fit[0] / rate:.2f} x the leading rate {rate:+.3f} ({mode})" if fit is not None and np.isfinite(rate)
+                  else f"no exponential range to fit (leading rate {rate:+.3f}, {mode})")
+        lines.append(f"Ca {scene.ca:g}, KB {scene.kb:g}, seed {scene.seed}: {shape} at strain {scene.strain:g}, "
+                     f"l {summary['half_length']:.5g}; thickness {thick[0]:.3g} -> min {thick.min():.2g} -> {thick[-1]:.3g} a, "
+                     f"{'still growing' if thick[-1] > 1.05 * np.interp(strain[-1] - 2.0, strain, thick) else 'levelled'} "
+                     f"over the last 2 strain; {fitted}")
+    lines.insert(0, f"map runs: {len(runs)} runs of 20 strain from the stretched steady state + 0.02 noise, "
+                    f"{steps} steps, {wall:.0f} s summed")
+    ax_t.set_xlabel("strain from the stretched steady state")
+    ax_t.set_ylabel("thickness (smallest principal extent) / a")
+    ax_t.set_title("Ca = 0.4, seed 1; dotted: the leading linear rate of the cell's spectrum", fontsize=8)
+    ax_t.grid(alpha=0.3)
+    ax_t.legend(fontsize=7)
+    for kb in kbs:
+        pts = np.array([(a, b) for k, a, b in compared if k == kb])
+        if len(pts):
+            ax_c.plot(pts[:, 0], pts[:, 1], "o", color=colours[kb], label=f"KB {kb:g}")
+    if compared:
+        span = np.array([min(min(a, b) for _, a, b in compared), max(max(a, b) for _, a, b in compared)])
+        ax_c.plot(span, span, "k-", lw=0.6, label="equal")
+        ratios = np.array([b / a for _, a, b in compared])
+        lines.append(f"fitted / leading rate over {len(ratios)} runs: median {np.median(ratios):.2f}, "
+                     f"range {ratios.min():.2f} to {ratios.max():.2f}")
+    check = MAP_WORK / "stretched_rate_check.json"  # n20/stretched_rate_check.py: the same cells from 1e-6
+    if check.is_file():
+        rows = [r for r in json.loads(check.read_text()) if r["height_rate"] is not None]
+        for start, marker in (("mode", "*"), ("noise", "P")):
+            pts = np.array([(r["leading_rate"], r["height_rate"]) for r in rows if r["start"] == start])
+            if len(pts):
+                ax_c.plot(pts[:, 0], pts[:, 1], marker, ms=11, mfc="none", color="C3",
+                          label=f"from amplitude 1e-6 ({'the leading mode' if start == 'mode' else 'noise'})")
+        for r in rows:
+            lines.append(f"from amplitude 1e-6 ({r['start']}), Ca {r['ca']:g}, KB {r['kb']:g}: largest |w| grows at "
+                         f"{r['height_rate']:.4f}/strain against the leading rate {r['leading_rate']:+.4f} "
+                         f"(frequency {r['leading_frequency']:.3f}; {r['steps']} steps, {r['wall_s']:.0f} s)")
+    ax_c.set_xscale("log")
+    ax_c.set_yscale("log")
+    ax_c.set_xlabel("leading rate of the spectrum (Arnoldi), per strain")
+    ax_c.set_ylabel("fitted growth rate, per strain")
+    ax_c.set_title("time-stepping against linear stability: map runs (thickness 2 to 10 x its minimum)\n"
+                   "and runs from amplitude 1e-6 (largest |w| up to 1e-3 a)", fontsize=8)
+    ax_c.grid(alpha=0.3, which="both")
+    ax_c.legend(fontsize=7)
+    cas = sorted({read_scene(p).ca for p in runs})
+    for n, marker in zip(STRETCHED_MESH_CHECK + (20,), ("s", "^", "o")):
+        work = MAP_WORK if n == 20 else MAP_WORK.parent / f"stability-n{n}"
+        modes = [leading_mode(ca, 1e-4, "stretched", n, work) for ca in cas]
+        if not any(np.isfinite(r) for r, _ in modes):
+            continue
+        ax_m.plot(cas, [r for r, _ in modes], marker + "-", label=f"n = {n} ({nodes(n)} nodes)")
+        lines.append(f"KB 1e-4, n = {n}: leading rate " + ", ".join(f"Ca {ca:g} {r:+.2f} ({name})"
+                                                                     for ca, (r, name) in zip(cas, modes)))
+    ax_m.set_yscale("log")
+    ax_m.set_xlabel("Ca")
+    ax_m.set_ylabel("leading non-neutral growth rate, per strain")
+    ax_m.set_title("KB = 1e-4 column on three meshes (stretched c = 1e-5 states)", fontsize=8)
+    ax_m.grid(alpha=0.3, which="both")
+    ax_m.legend(fontsize=7)
+    fig.suptitle(f"n = 20 stretched map (Yeoh c = 1e-5): runs of 20 strain from the stretched steady state + 0.02 noise "
+                 f"(bs32 rtol 1e-4) against the spectra (k = 8, tau = 0.0125); {cpu_note()}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.savefig(figs / "reproduction-n20-map_stretched.png")
     plt.close(fig)
     return lines
 
@@ -979,6 +1082,7 @@ PARTS = {
     "viscosity": viscosity,
     "viscosity_map": viscosity_map,
     "map_steady": map_steady,
+    "map_stretched": map_stretched,
     "kappa": kappa,
     "cost": cost,
 }

@@ -102,6 +102,36 @@ $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,1
 $PY "$EX/n20/neutral_taco.py" --work runs/stability-n20
 $PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out "$MAP_OUT" --map-continued "$OUT/map_kb5e-3_steady" \
     --map-continued "$OUT/map_kb3e-3_steady" --map-continued "$OUT/map_kb2e-3_steady"
+# items 4 and 5 for the stretched c = 1e-5 states: the stiff sheet at Ca = 0.5 from rest, each Ca's
+# stretched steady state from it (157 s), the 36 spectra in two processes (KB <= 5e-4, and 1e-3 and
+# 3e-3: 1048 s and 2362 s), the runs (seeds 1 to 3 at KB <= 1e-3, seed 1 at 3e-3; about 1.5 h
+# of one core), the KB = 1e-4 column again on n = 14 and 17 (the n = 14 map's fast bend checked;
+# 2 and 3 min) and the leading rates checked from amplitude 1e-6 (stretched_rate_check.py, 8 min)
+S_ARGS="stretched --map-mesh 20 --map-grid 6x6 --work runs/stability-n20"
+$PY examples/stability.py $S_ARGS --no-map-runs --map-no-spectra --out runs/stability-n20
+$PY examples/stability.py $S_ARGS --no-map-runs --map-spectra-kb 1e-4,2e-4,3e-4,5e-4 --out runs/stability-n20 &
+$PY examples/stability.py $S_ARGS --no-map-runs --map-spectra-kb 1e-3,3e-3 --out runs/stability-n20
+wait
+$PY examples/stability.py $S_ARGS --map-no-spectra --map-run-kb-max 5e-4 --map-run-seeds 1,2,3 --out runs/stability-n20 &
+$PY examples/stability.py $S_ARGS --map-no-spectra --map-run-kb-min 1e-3 --map-run-seeds 1,2,3 \
+    --map-run-seeds-kb-max 1e-3 --out runs/stability-n20
+wait
+for n in 14 17; do
+    $PY examples/stability.py stretched --map-mesh $n --map-grid 6x6 --no-map-runs --map-spectra-kb 1e-4 \
+        --work runs/stability-n$n --out runs/stability-n$n
+done
+$PY "$EX/n20/stretched_rate_check.py" --work runs/stability-n20
+# the KB = 1e-3 runs, still flat at strain 20 (their modes grow at +0.09 to +0.15), seed 1 to strain 100
+# (2 x 3 chains, about 25 min)
+for half in "a:0.38 0.4 0.42" "b:0.45 0.47 0.5"; do
+    $PY "$EX/n20/steady_continue.py" $(for ca in ${half#*:}; do echo runs/stability-n20/run-stretched-ca$ca-kb0.001-n20-strain20.h5; done) \
+        --out "$OUT/stretched_kb1e-3_${half%%:*}" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5 &
+done
+wait
+STRETCHED_OUT=docs/stability/n20
+[ "${1:-}" != "--runs-only" ] || STRETCHED_OUT=runs/stability-n20
+$PY examples/stability.py $S_ARGS --map-no-spectra --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 --out "$STRETCHED_OUT" \
+    --map-continued "$OUT/stretched_kb1e-3_a" --map-continued "$OUT/stretched_kb1e-3_b"
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures

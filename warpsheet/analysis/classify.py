@@ -24,6 +24,7 @@ the share of the curvature in the even and odd parts.
 
     name, features = classify(positions)              # reference disc mesh
     name, features = classify(positions, triangles=t, axis=(0, 0, 1))
+    name, features = classify_cuts(positions)         # the most deformed of three cuts
 """
 
 from __future__ import annotations
@@ -115,6 +116,14 @@ def classify(
         "station": station,
     }
     return Classification(_name(deviation, lobes, flat_tol, roll_turning), features)
+
+
+def classify_cuts(positions, stations=(0.0, 0.5, -0.5), **options) -> Classification:
+    """The classification of the most deformed of the cuts at `stations` (a non-flat one before
+    a flat one, then the largest deviation): a long stretched sheet can wrinkle away from its
+    middle, where the central cut alone would call it flat. `options` go to classify."""
+    cuts = [classify(positions, station=station, **options) for station in stations]
+    return max(cuts, key=lambda c: (c.name != "flat", c.features["deviation"]))
 
 
 def _name(deviation, lobes, flat_tol, roll_turning) -> str:
