@@ -761,7 +761,7 @@ def map_stretched(data, figs):
             shape = classify_cuts(f["trajectory/positions"][-1], triangles=f["mesh/triangles"][:]).name  # as the map
         if scene.ca == 0.4 and scene.seed == 1:  # one row of the map, every KB
             ax_t.semilogy(strain, thick, color=colours[scene.kb], label=f"KB {scene.kb:g} ({shape})")
-            if fit is not None and np.isfinite(rate):  # the linear rate from the fit's start, up to the run's top
+            if fit is not None and rate > 0:  # the linear rate from the fit's start, up to the run's top
                 t0 = np.interp(fit[1], strain, thick)
                 s1 = min(fit[2], fit[1] + np.log(thick.max() / t0) / rate)
                 ax_t.semilogy([fit[1], s1], [t0, t0 * np.exp(rate * (s1 - fit[1]))], ":", color=colours[scene.kb], lw=2)
