@@ -128,10 +128,18 @@ for half in "a:0.38 0.4 0.42" "b:0.45 0.47 0.5"; do
         --out "$OUT/stretched_kb1e-3_${half%%:*}" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5 &
 done
 wait
+# ... and seed 1 of every KB <= 5e-4 cell to strain 60 (2 x 12 chains, about 15 min)
+for half in "c:0.0001 0.0002" "d:0.0003 0.0005"; do
+    $PY "$EX/n20/steady_continue.py" $(for kb in ${half#*:}; do for ca in 0.38 0.4 0.42 0.45 0.47 0.5; do
+        echo runs/stability-n20/run-stretched-ca$ca-kb$kb-n20-strain20.h5; done; done) \
+        --out "$OUT/stretched_seed1_${half%%:*}" --leg 40 --until 60 --set steady_tol=1e-4 --set steady_window=5 &
+done
+wait
 STRETCHED_OUT=docs/stability/n20
 [ "${1:-}" != "--runs-only" ] || STRETCHED_OUT=runs/stability-n20
 $PY examples/stability.py $S_ARGS --map-no-spectra --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 --out "$STRETCHED_OUT" \
-    --map-continued "$OUT/stretched_kb1e-3_a" --map-continued "$OUT/stretched_kb1e-3_b"
+    --map-continued "$OUT/stretched_kb1e-3_a" --map-continued "$OUT/stretched_kb1e-3_b" \
+    --map-continued "$OUT/stretched_seed1_c" --map-continued "$OUT/stretched_seed1_d"
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures
