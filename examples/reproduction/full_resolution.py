@@ -746,19 +746,20 @@ def map_stretched(data, figs):
     runs = sorted(p for p in MAP_WORK.glob("run-stretched-ca*-n20-strain20*.h5") if not p.name.endswith(".part.h5"))
     if not runs:
         return None
+    scenes = {path: read_scene(path) for path in runs}
     fig, (ax_t, ax_c, ax_m) = plt.subplots(1, 3, figsize=(15, 4.6), dpi=150)
     lines, compared = [], []  # compared: (KB, linear rate, fitted rate)
-    kbs = sorted({read_scene(p).kb for p in runs})
+    kbs = sorted({scene.kb for scene in scenes.values()})
     colours = dict(zip(kbs, plt.cm.viridis(np.linspace(0.0, 0.9, len(kbs)))))
     steps = wall = 0
-    for path in runs:
-        scene, summary = read_scene(path), summarize_run(path)
+    for path, scene in scenes.items():
         strain, thick = thickness_series([{"file": str(path), "total_strain": scene.strain, "leg_strain": scene.strain}])
         rate, mode = leading_mode(scene.ca, scene.kb, "stretched")
         fit = growth_fit(strain, thick)
         with h5py.File(path, "r") as f:
             steps, wall = steps + int(f.attrs["steps"]), wall + float(f.attrs["wall_time"])
             shape = classify_cuts(f["trajectory/positions"][-1], triangles=f["mesh/triangles"][:]).name  # as the map
+            half_length = float(f["observables/half_length"][-1])
         if scene.ca == 0.4 and scene.seed == 1:  # one row of the map, every KB
             ax_t.semilogy(strain, thick, color=colours[scene.kb], label=f"KB {scene.kb:g} ({shape})")
             if fit is not None and rate > 0:  # the linear rate from the fit's start, up to the run's top
@@ -771,7 +772,7 @@ def map_stretched(data, figs):
                   f"{fit[0] / rate:.2f} x the leading rate {rate:+.3f} ({mode})" if fit is not None and np.isfinite(rate)
                   else f"no exponential range to fit (leading rate {rate:+.3f}, {mode})")
         lines.append(f"Ca {scene.ca:g}, KB {scene.kb:g}, seed {scene.seed}: {shape} at strain {scene.strain:g}, "
-                     f"l {summary['half_length']:.5g}; thickness {thick[0]:.3g} -> min {thick.min():.2g} -> {thick[-1]:.3g} a, "
+                     f"l {half_length:.5g}; thickness {thick[0]:.3g} -> min {thick.min():.2g} -> {thick[-1]:.3g} a, "
                      f"{'still growing' if thick[-1] > 1.05 * np.interp(strain[-1] - 2.0, strain, thick) else 'levelled'} "
                      f"over the last 2 strain; {fitted}")
     lines.insert(0, f"map runs: {len(runs)} runs of 20 strain from the stretched steady state + 0.02 noise, "
@@ -811,7 +812,7 @@ def map_stretched(data, figs):
                    "and runs from amplitude 1e-6 (largest |w| up to 1e-3 a)", fontsize=8)
     ax_c.grid(alpha=0.3, which="both")
     ax_c.legend(fontsize=7)
-    cas = sorted({read_scene(p).ca for p in runs})
+    cas = sorted({scene.ca for scene in scenes.values()})
     for n, marker in zip(STRETCHED_MESH_CHECK + (20,), ("s", "^", "o")):
         work = MAP_WORK if n == 20 else MAP_WORK.parent / f"stability-n{n}"
         modes = [leading_mode(ca, 1e-4, "stretched", n, work) for ca in cas]

@@ -28,7 +28,7 @@ import h5py
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from stability import FINE_STEP, Cache, flexible  # noqa: E402  (examples/stability.py)
+from stability import FINE_STEP, FINE_TAU, Cache, flexible  # noqa: E402  (examples/stability.py)
 
 from warpsheet.analysis import stability as st  # noqa: E402
 
@@ -55,12 +55,12 @@ def main(argv=None) -> int:
     rows = []
     for ca, kb, strain_limit in CELLS:
         steady = cache.steady(ca, C, 20, "stretched")
-        r = cache.stability(f"stretched-ca{ca:g}-kb{kb:g}-n20", flexible(ca, kb, C, 20, **FINE_STEP), steady, k=8,
-                            tau=0.0125)
+        tag = f"stretched-ca{ca:g}-kb{kb:g}-n20"  # the map's spectrum of this cell (k = 8, as the map)
+        r = cache.stability(tag, flexible(ca, kb, C, 20, **FINE_STEP), steady, k=8, tau=FINE_TAU)
         lead = r.leading
         rate = float(r.growth[lead].real)
         mode = st.real_shape(r.modes[lead])
-        stab_file = args.work / f"stability-stretched-ca{ca:g}-kb{kb:g}-n20.h5"
+        stab_file = cache.root / f"stability-{tag}.h5"
         for start, initial in (("mode", f"mode:{stab_file}#{lead}"), ("noise", str(steady))):
             scene = flexible(ca, kb, C, 20, initial=initial, perturb=AMPLITUDE, seed=1, strain=strain_limit, steady_tol=0.0,
                              output_every=0.05, integrator="bs32", rtol=1e-6, atol=1e-12)
