@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Everything issue 16 measures on a GPU, in one call of a short lease, in order of worth:
-#   1. pytest -m cuda (every CUDA test), 2. the whole n = 20 runs (benchmarks/full_run.py),
-#   3. benchmarks/cuda_run.sh (Stokeslet pairs/s, RK4 step, ensembles, scaling).
+#   1. pytest -m cuda (every CUDA test), 2. where a step's time goes (benchmarks/profile_cuda.py;
+#   also on a baseline tree packed as .baseline.tar.xz, when present), 3. the whole n = 20 runs
+#   (benchmarks/full_run.py), 4. benchmarks/cuda_run.sh (Stokeslet pairs/s, RK4 step, ensembles, scaling).
 # Results go to $WORK and are packed into $OUT/results.tar after every part, so a lease
 # taken back mid-call still returns what was measured. Needs Warp on PYTHONPATH.
-#   OUT=out bash benchmarks/cuda_session.sh [PARTS]     # PARTS: tests,full,bench (default all)
+#   OUT=out bash benchmarks/cuda_session.sh [PARTS]     # PARTS: tests,profile,full,bench (default all)
 # On the lent machine (no Warp there; 64 MiB per call holds the 9.5 MiB tree and half the kit):
 #   here: ../shared/hooks/warp-device-kit .wk 1.20.1; xz -9 warp-clang.so > warp-clang.so.xz and split it so that
 #         call 1 carries .wk/part1 + .whl + .wkc1/clang.a and call 2 .wk/part2 + .wkc2/clang.b (each < 64 MiB)
@@ -15,7 +16,7 @@
 #           export PYTHONPATH=/tmp/warp-kit:/root/site:$PWD && OUT=$OUT bash benchmarks/cuda_session.sh
 set -u
 OUT=${OUT:-out}
-PARTS=${1:-tests,full,bench}
+PARTS=${1:-tests,profile,full,bench}
 WORK=$(mktemp -d)
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1 WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp-cache} MPLBACKEND=Agg
@@ -30,6 +31,16 @@ if [[ $PARTS == *tests* ]]; then
   timeout ${TEST_T:-200} python3 -m pytest -m cuda -v --durations=12 -p no:cacheprovider --junitxml="$WORK/junit_cuda.xml" \
       tests/test_cuda.py > "$WORK/pytest_cuda.log" 2>&1
   echo "pytest rc=$?" >> "$WORK/env.txt"; tail -n 25 "$WORK/pytest_cuda.log"; pack
+fi
+if [[ $PARTS == *profile* ]]; then
+  timeout ${PROFILE_T:-150} python3 benchmarks/profile_cuda.py --json "$WORK/profile_cuda.json" > "$WORK/profile_cuda.log" 2>&1
+  echo "profile rc=$?" >> "$WORK/env.txt"; grep -v "^    " "$WORK/profile_cuda.log"; pack
+  if [ -f .baseline.tar.xz ]; then  # the same profile of an older tree, in the same call
+    mkdir -p "$WORK/base" && tar -xJf .baseline.tar.xz -C "$WORK/base" && cp benchmarks/profile_cuda.py "$WORK/base/benchmarks/"
+    (cd "$WORK/base" && PYTHONPATH=${PYTHONPATH/$PWD/$WORK/base} timeout ${BASE_T:-80} python3 benchmarks/profile_cuda.py \
+        --precisions float64 --json "$WORK/profile_baseline.json") > "$WORK/profile_baseline.log" 2>&1
+    echo "profile baseline rc=$?" >> "$WORK/env.txt"; grep -v "^    " "$WORK/profile_baseline.log"; pack
+  fi
 fi
 if [[ $PARTS == *full* ]]; then
   timeout ${FULL_T:-110} python3 benchmarks/full_run.py --device cuda:0 --out "$WORK/full_cuda" > "$WORK/full_cuda.log" 2>&1

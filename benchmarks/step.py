@@ -8,8 +8,8 @@ against the node count with a fitted exponent.
 
 Scenes (uniaxial extension, ca = 0.25): `stiff` (kb = inf: elastic + Stokeslets, in plane),
 `flexible-norep` (kb = 1e-3, phi0 = 0: + bending), `flexible` (kb = 1e-3 with the default
-repulsion, whose hash grid is rebuilt every evaluation). On CUDA a step is a captured graph
-replayed (except with repulsion: the hash-grid build is not captured). Times are medians
+repulsion: on the CPU a hash grid rebuilt every evaluation, on CUDA all pairs). On CUDA a
+step is a captured graph replayed, repulsion included. Times are medians
 over chunks of steps, synchronised at the end of each chunk; the first steps (compilation,
 graph capture) are not timed. The full-run projection is steps x step time plus, per saved
 frame, the measured cost of observing and checking the state (observe + check_health).
@@ -159,7 +159,9 @@ def bench_scaling(device, precision, sizes, threads, log, budget) -> list[dict]:
     rows = []
     for nodes in sizes:
         try:
-            sim = ws.Simulation(scene_for("stiff", disc_n_for(nodes), device, precision), cpu_threads=threads)
+            # A few timed steps, not a run: the cost guard's whole-run estimate does not apply.
+            sim = ws.Simulation(scene_for("stiff", disc_n_for(nodes), device, precision), cpu_threads=threads,
+                                allow_costly=True)
             guess = probe(sim, device)
             t = time_steps(sim, device, chunk_for(guess), 5, budget)
         except Exception as exc:

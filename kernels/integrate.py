@@ -65,6 +65,24 @@ def build(scalar) -> types.SimpleNamespace:
         out[sheet] = acc / scalar(n_nodes)
 
     @wp.kernel(enable_backward=False, module="unique")
+    def centroid_parts(x: wp.array(dtype=vec3), n_nodes: int, parts: wp.array2d(dtype=vec3)):
+        """Part p of each sheet's node sum: nodes p, p + P, p + 2P, ... (P parts, in parallel)."""
+        sheet, p = wp.tid()
+        acc = vec3()
+        for i in range(p, n_nodes, parts.shape[1]):
+            acc = acc + x[sheet * n_nodes + i]
+        parts[sheet, p] = acc
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def centroid_from_parts(parts: wp.array2d(dtype=vec3), n_nodes: int, out: wp.array(dtype=vec3)):
+        """Centroid of each sheet from its parts, added in order (deterministic)."""
+        sheet = wp.tid()
+        acc = vec3()
+        for p in range(parts.shape[1]):
+            acc = acc + parts[sheet, p]
+        out[sheet] = acc / scalar(n_nodes)
+
+    @wp.kernel(enable_backward=False, module="unique")
     def subtract_centroid(x: wp.array(dtype=vec3), centre: wp.array(dtype=vec3), n_nodes: int):
         sheet, i = wp.tid()
         gi = sheet * n_nodes + i
@@ -95,6 +113,27 @@ def build(scalar) -> types.SimpleNamespace:
         gi = sheet * n_nodes + i
         x_out[gi] = x[gi] + stage_sum(stages, coeffs, row, n_terms, gi) * (dt[0] / rate[sheet])
 
+    @wp.func
+    def scaled_error(
+        x: wp.array(dtype=vec3),
+        x_new: wp.array(dtype=vec3),
+        stages: wp.array2d(dtype=vec3),
+        coeffs: wp.array2d(dtype=scalar),
+        row: int,
+        n_terms: int,
+        dt: wp.array(dtype=scalar),
+        rate: scalar,
+        atol: scalar,
+        rtol: scalar,
+        gi: int,
+    ) -> scalar:
+        """|e_i| / (atol + rtol max(|x_i|, |x_new_i|)), e_i = dt / rate * sum_j coeffs[row, j] k_j
+        the embedded error estimate of node i. Node vectors (not components) are scaled, so the
+        norm does not depend on the frame's orientation."""
+        e = stage_sum(stages, coeffs, row, n_terms, gi) * (dt[0] / rate)
+        scale = atol + rtol * wp.max(wp.length(x[gi]), wp.length(x_new[gi]))
+        return wp.length(e) / scale
+
     @wp.kernel(enable_backward=False, module="unique")
     def rk_error_norm(
         x: wp.array(dtype=vec3),
@@ -110,16 +149,31 @@ def build(scalar) -> types.SimpleNamespace:
         n_nodes: int,
         sum_sq: wp.array(dtype=scalar),
     ):
-        """Per sheet, sum over nodes of (|e_i| / (atol + rtol max(|x_i|, |x_new_i|)))^2,
-        e_i = dt / rate * sum_j coeffs[row, j] k_j the embedded error estimate of node i.
-        Node vectors (not components) are scaled, so the norm does not depend on the frame's
-        orientation. NaN or Inf anywhere makes the sum non-finite, which rejects the step."""
+        """Per sheet, the sum over nodes of scaled_error^2 (atomic adds: serial, so in a fixed
+        order, on the CPU). NaN or Inf anywhere makes the sum non-finite, which rejects the step."""
         sheet, i = wp.tid()
-        gi = sheet * n_nodes + i
-        e = stage_sum(stages, coeffs, row, n_terms, gi) * (dt[0] / rate[sheet])
-        scale = atol + rtol * wp.max(wp.length(x[gi]), wp.length(x_new[gi]))
-        r = wp.length(e) / scale
+        r = scaled_error(x, x_new, stages, coeffs, row, n_terms, dt, rate[sheet], atol, rtol, sheet * n_nodes + i)
         wp.atomic_add(sum_sq, sheet, r * r)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def rk_error_terms(
+        x: wp.array(dtype=vec3),
+        x_new: wp.array(dtype=vec3),
+        stages: wp.array2d(dtype=vec3),
+        coeffs: wp.array2d(dtype=scalar),
+        row: int,
+        n_terms: int,
+        dt: wp.array(dtype=scalar),
+        rate: wp.array(dtype=scalar),
+        atol: scalar,
+        rtol: scalar,
+        n_nodes: int,
+        node_sq: wp.array2d(dtype=scalar),
+    ):
+        """scaled_error^2 of each node, for a sum in a fixed order on the host (CUDA)."""
+        sheet, i = wp.tid()
+        r = scaled_error(x, x_new, stages, coeffs, row, n_terms, dt, rate[sheet], atol, rtol, sheet * n_nodes + i)
+        node_sq[sheet, i] = r * r
 
     @wp.kernel(enable_backward=False, module="unique")
     def shift_velocity(
@@ -152,9 +206,12 @@ def build(scalar) -> types.SimpleNamespace:
         stage=stage,
         rk4_combine=rk4_combine,
         centroid=centroid,
+        centroid_parts=centroid_parts,
+        centroid_from_parts=centroid_from_parts,
         subtract_centroid=subtract_centroid,
         rk_combine_stages=rk_combine_stages,
         rk_error_norm=rk_error_norm,
+        rk_error_terms=rk_error_terms,
         shift_velocity=shift_velocity,
         count_changed=count_changed,
     )

@@ -3,8 +3,9 @@
 E = 4 phi0 ((s/r)^12 - (s/r)^6) for r < s, else 0, summed over node pairs more
 than `rings` edges apart in the reference mesh (the exclusion lists are built
 once, by the driver). Candidate pairs come from a Warp hash grid (grouped by
-sheet), so the cost is O(N). Each thread gathers the force on its own node:
-no atomics, deterministic on every device. Needed by flexible sheets with phi0 > 0.
+sheet), so the cost is O(N); `forces_all_pairs` tries every node of the sheet instead, in
+parts that kernels/gather.py adds up: on a GPU, for small sheets, far cheaper than the grid. Each thread
+gathers the force on its own node: no atomics, deterministic on every device. Needed by flexible sheets with phi0 > 0.
 """
 
 import functools
@@ -66,6 +67,36 @@ def build(scalar) -> types.SimpleNamespace:
         f[gi] = f[gi] + acc
 
     @wp.kernel(enable_backward=False, module="unique")
+    def forces_all_pairs(
+        x: wp.array(dtype=vec3),
+        offsets: wp.array(dtype=wp.int32),
+        excluded: wp.array(dtype=wp.int32),
+        sigma: scalar,
+        phi0: wp.array(dtype=scalar),
+        n_nodes: int,
+        n_parts: int,
+        parts: wp.array(dtype=vec3),
+        slot_base: int,
+        stride: int,
+    ):
+        """Part p of the force on node i from nodes j = p, p + P, ... of its sheet (P = n_parts:
+        enough threads to hide a GPU's memory latency), at slot sheet * stride + slot_base + P i + p,
+        for the fixed-order sum of kernels/gather.py."""
+        sheet, i, p = wp.tid()
+        base = sheet * n_nodes
+        xi = x[base + i]
+        acc = vec3()
+        for j in range(p, n_nodes, n_parts):
+            d = xi - x[base + j]
+            r2 = wp.dot(d, d)
+            if j == i or r2 >= sigma * sigma:
+                continue
+            if is_excluded(j, offsets, excluded, i):
+                continue
+            acc = acc + d * lj_pair_force_over_r(r2, sigma, phi0[sheet])
+        parts[sheet * stride + slot_base + i * n_parts + p] = acc
+
+    @wp.kernel(enable_backward=False, module="unique")
     def pair_stats(
         grid: wp.uint64,
         x: wp.array(dtype=vec3),
@@ -99,4 +130,4 @@ def build(scalar) -> types.SimpleNamespace:
         node_energy[gi] = e
         node_min_distance[gi] = nearest
 
-    return types.SimpleNamespace(forces=forces, pair_stats=pair_stats)
+    return types.SimpleNamespace(forces=forces, forces_all_pairs=forces_all_pairs, pair_stats=pair_stats)

@@ -22,6 +22,7 @@ import warpsheet as ws
 from kernels import flow
 from kernels._types import types_for
 from warpsheet.study.ensemble import Ensemble
+from warpsheet.core.model import REPULSION_PARTS, Model
 from warpsheet.core.stokeslet_sum import StokesletSum
 
 
@@ -126,9 +127,11 @@ def test_captured_graph_step_equals_launched_step(phi0):
     assert graph_sim._graph is not None and plain_sim._graph is None
 
 
-@pytest.mark.parametrize("phi0", [0.0, 4e-6], ids=["no-repulsion", "repulsion"])
-def test_deterministic_cuda_runs_repeat_exactly(phi0):
-    scene = ws.Scene(**FLEXIBLE, phi0=phi0, device="cuda", strain=0.5, output_every=0.1, deterministic=True)
+@pytest.mark.parametrize("phi0, integrator", [(0.0, "rk4"), (4e-6, "rk4"), (4e-6, "dopri5")],
+                         ids=["no-repulsion", "repulsion", "repulsion-dopri5"])
+def test_deterministic_cuda_runs_repeat_exactly(phi0, integrator):
+    scene = ws.Scene(**FLEXIBLE, phi0=phi0, device="cuda", strain=0.5, output_every=0.1, deterministic=True,
+                     integrator=integrator)
     a = ws.Simulation(scene).run(progress=False)
     b = ws.Simulation(scene).run(progress=False)
     assert a.steps == b.steps > 0
@@ -172,3 +175,44 @@ def test_cuda_ensemble_equals_its_sheets_run_alone():
         alone.run(progress=False)
         x = alone.positions()
         np.testing.assert_allclose(result.positions[b], x, rtol=0, atol=1e-12 * np.abs(x).max())
+
+
+def test_cuda_fixed_order_force_sums_equal_the_atomic_scatter():
+    """deterministic = true sums element and hinge forces per node in a fixed order; false
+    scatters them with atomic adds. Same forces to round-off, on a wrinkled 2-sheet batch."""
+    rng = np.random.default_rng(4)
+    scene = ws.Scene(**FLEXIBLE, device="cuda", c=1e-2)
+    mesh = ws.disc(8)
+    x_np = np.concatenate([mesh.vertices + 0.05 * rng.standard_normal(mesh.vertices.shape) for _ in range(2)])
+    forces = []
+    for deterministic in (True, False):
+        model = Model([scene.replace(deterministic=deterministic, phi0=0.0)] * 2, mesh)
+        assert (model.force_sum is not None) == deterministic
+        x = wp.array(x_np, dtype=model.types.vec3, device="cuda")
+        f = wp.zeros_like(x)
+        model.forces(x, f)
+        forces.append(f.numpy())
+    assert np.abs(forces[0]).max() > 0
+    np.testing.assert_allclose(forces[0], forces[1], rtol=0, atol=1e-13 * np.abs(forces[1]).max())
+
+
+def test_cuda_all_pairs_repulsion_equals_the_hash_grid_search():
+    """Small sheets on CUDA try all node pairs instead of rebuilding the hash grid: the same
+    forces, on the disc folded onto itself (many non-neighbour pairs within sigma)."""
+    from test_repulsion import PHI0, SIGMA, folded
+
+    mesh = ws.disc(6)
+    model = Model([ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, device="cuda", mesh=ws.MeshSpec(n=6))], mesh)
+    assert model.repulsion_all_pairs and model.grid is None
+    x = wp.array(folded(mesh, np.random.default_rng(2)), dtype=model.types.vec3, device="cuda")
+    args = [x, model.exclusion_offsets, model.exclusion_list, model.sigma, model.phi0, model.n_nodes]
+    f_all, f_grid = wp.zeros_like(x), wp.zeros_like(x)
+    model.force_sum.values.zero_()
+    wp.launch(model.repulsion.forces_all_pairs, dim=(1, model.n_nodes, REPULSION_PARTS),
+              inputs=[*args, REPULSION_PARTS, *model.force_sum.slots_of("repulsion")], device="cuda")
+    model.force_sum.sum_into(f_all)  # the other terms' slots hold zeros
+    grid = wp.HashGrid(32, 32, 32, device="cuda", dtype=model.scalar)
+    grid.build(x, SIGMA, groups=model.groups)
+    wp.launch(model.repulsion.forces, dim=(1, model.n_nodes), inputs=[grid.id, *args, f_grid], device="cuda")
+    assert np.count_nonzero(np.abs(f_grid.numpy()).sum(axis=1)) >= 20
+    np.testing.assert_allclose(f_all.numpy(), f_grid.numpy(), rtol=0, atol=1e-13 * np.abs(f_grid.numpy()).max())

@@ -1,15 +1,18 @@
 """Determinism on the CPU: the same scene and seed give identical output arrays,
 whatever the number of CPU threads of the Stokeslet sum, in both precisions.
 
-(On CUDA, floating-point atomic adds in the element and hinge force kernels land
-in a varying order; that needs Warp's deterministic mode or a gather, see
-docs/faults.md. These tests run on the CPU, where the launches are serial.)"""
+(On CUDA, float atomic adds land in a varying order, so there the forces are summed
+in a fixed order instead, `kernels/gather.py`; tests/test_cuda.py checks those runs, and
+the CPU test below that the fixed-order sum gives the atomic scatter's forces.)"""
 
 from __future__ import annotations
+
+import math
 
 import h5py
 import numpy as np
 import pytest
+import warp as wp
 
 import warpsheet as ws
 import warpsheet.core.model
@@ -64,31 +67,32 @@ def test_the_seed_is_what_decides_the_perturbation(tmp_path):
     assert not np.array_equal(a["trajectory/positions"][-1], b["trajectory/positions"][-1])
 
 
-def test_deterministic_scatter_kernels_give_the_same_forces_on_the_cpu():
-    """The fixed-order (deterministic-mode) force kernels used on CUDA compute the same
-    forces as the plain atomic scatter; on the CPU both are serial, so bit for bit."""
-    import warp as wp
-
-    from kernels import bending, elastic
-    from warpsheet.core.model import BENDING_PREFACTOR
+def test_fixed_order_force_sum_gives_the_atomic_scatters_forces_on_the_cpu():
+    """The model's fixed-order force sum (used on CUDA with scene.deterministic) gives the
+    forces of the atomic scatter: the elastic term bit for bit (each node adds its triangles
+    in the same order either way), elastic plus bending to round-off."""
+    from warpsheet.core.model import ForceSum
 
     mesh = ws.disc(6)
     rng = np.random.default_rng(3)
     x_np = mesh.vertices + 0.05 * rng.standard_normal(mesh.vertices.shape)
-    dm_inv, area0 = mesh.reference_frames
-    vec3, mat22 = wp.types.vector(3, wp.float64), wp.types.matrix((2, 2), wp.float64)
-    x = wp.array(x_np, dtype=vec3, device="cpu")
-    tris = wp.array(mesh.triangles, dtype=wp.int32, device="cpu")
-    hinges = wp.array(mesh.hinges, dtype=wp.int32, device="cpu")
-    results = []
-    for deterministic in (False, True):
-        f = wp.zeros(mesh.n_nodes, dtype=vec3, device="cpu")
-        wp.launch(elastic.build(wp.float64, deterministic).forces, dim=(1, mesh.n_triangles),
-                  inputs=[x, tris, wp.array(dm_inv, dtype=mat22), wp.array(area0, dtype=wp.float64),
-                          wp.array([1e-2], dtype=wp.float64), mesh.n_nodes, f], device="cpu")
-        wp.launch(bending.build(wp.float64, deterministic).forces, dim=(1, len(mesh.hinges)),
-                  inputs=[x, hinges, wp.array([BENDING_PREFACTOR * 1e-3], dtype=wp.float64), mesh.n_nodes, f],
-                  device="cpu")
-        results.append(f.numpy())
-    assert np.abs(results[0]).max() > 0
-    np.testing.assert_array_equal(results[0], results[1])
+    for stiff in (True, False):
+        scenes = [ws.Scene(mesh=ws.MeshSpec(n=6), kb=math.inf if stiff else 1e-3, c=1e-2, phi0=0.0, device="cpu")] * 2
+        model = warpsheet.core.model.Model(scenes, mesh)
+        assert model.force_sum is None
+        x = wp.array(np.concatenate([x_np, 1.1 * x_np]), dtype=model.types.vec3, device="cpu")
+        f = wp.zeros_like(x)
+        model.forces(x, f)
+        atomic = f.numpy()
+        regions = {"elastic": mesh.triangles.ravel()}
+        if not stiff:
+            regions["bending"] = mesh.hinges.ravel()
+        model.force_sum = ForceSum(regions, model)
+        f = wp.array(np.full(atomic.shape, np.nan), dtype=model.types.vec3, device="cpu")  # overwritten whole
+        model.forces(x, f)
+        gathered = f.numpy()
+        assert np.abs(atomic).max() > 0 and not np.allclose(atomic[: mesh.n_nodes], atomic[mesh.n_nodes:])
+        if stiff:
+            np.testing.assert_array_equal(gathered, atomic)
+        else:
+            np.testing.assert_allclose(gathered, atomic, rtol=0, atol=1e-13 * np.abs(atomic).max())

@@ -248,3 +248,40 @@ def test_simulation_with_adaptive_steps_lands_on_frames(name, fine_rk4):
     assert result.step_max > 10 * sim.dt  # it did not crawl at the starting step
 
     np.testing.assert_allclose(result.positions, fine_rk4.positions, atol=1e-6)
+
+
+@pytest.mark.parametrize("precision", [wp.float64, wp.float32])
+def test_centroid_in_parts_equals_the_serial_centroid(precision):
+    """The CUDA recentring's strided parts give the serial sum's centroid (to round-off),
+    for each sheet of a batch; its node count is not a multiple of the parts."""
+    from kernels import integrate
+
+    rng = np.random.default_rng(5)
+    n_sheets, n_nodes, n_parts = 3, 145, 32
+    x_np = rng.standard_normal((n_sheets * n_nodes, 3)) + np.repeat([[1.0, -2.0, 0.5], [0, 0, 3], [4, 1, 1]], n_nodes, 0)
+    vec3 = types_for(precision).vec3
+    kern = integrate.build(precision)
+    x = wp.array(x_np, dtype=vec3, device="cpu")
+    serial, in_parts = wp.zeros(n_sheets, dtype=vec3), wp.zeros(n_sheets, dtype=vec3)
+    parts = wp.zeros((n_sheets, n_parts), dtype=vec3)
+    wp.launch(kern.centroid, n_sheets, [x, n_nodes, serial], device="cpu")
+    wp.launch(kern.centroid_parts, (n_sheets, n_parts), [x, n_nodes, parts], device="cpu")
+    wp.launch(kern.centroid_from_parts, n_sheets, [parts, n_nodes, in_parts], device="cpu")
+    expected = x_np.reshape(n_sheets, n_nodes, 3).mean(axis=1)
+    tol = 1e-14 if precision == wp.float64 else 1e-6
+    np.testing.assert_allclose(in_parts.numpy(), expected, rtol=0, atol=tol * 5)
+    np.testing.assert_allclose(serial.numpy(), expected, rtol=0, atol=tol * 5)
+
+
+@pytest.mark.parametrize("name", ADAPTIVE)
+def test_error_norm_from_node_terms_equals_the_atomic_sum(name, start):
+    """CUDA's error norm (per-node terms summed on the host in a fixed order) equals the CPU's
+    atomic per-sheet sum, on a step whose error is far from zero."""
+    model = LinearFlowModel([0.7, 1.3], 12)
+    x = wp.array(start, dtype=model.types.vec3)
+    integ = integrators.make(name, model, 0.3, rtol=1e-8, atol=1e-8)
+    integ.step(x)
+    atomic = integ._error_norm(x)
+    integ.node_sq = wp.zeros((model.n_sheets, model.n_nodes), dtype=model.scalar)
+    assert integ._error_norm(x) == pytest.approx(atomic, rel=1e-13)
+    assert atomic > 1e-3

@@ -62,14 +62,16 @@ def hops(disc6):
     return graph_distance(disc6)
 
 
+@pytest.mark.parametrize("search", ["repulsion", "repulsion-all-pairs"])
 @pytest.mark.parametrize("rings", [0, 1, 3])
-def test_energy_and_forces_match_brute_force_numpy(kit, disc6, rng, hops, rings):
+def test_energy_and_forces_match_brute_force_numpy(kit, disc6, rng, hops, rings, search):
+    """Both candidate searches (hash grid; every pair, as on CUDA for small sheets)."""
     model = repelling(kit, disc6, rings=rings)
     x = folded(disc6, rng)
     energy, forces, pairs = numpy_lj(x, hops, rings, SIGMA, PHI0)
     assert pairs >= 20  # the fold really brings non-excluded nodes within range
     assert kit.energy(model, "repulsion", x)[0] == pytest.approx(energy, rel=1e-12)
-    np.testing.assert_allclose(kit.forces(model, "repulsion", x), forces, rtol=0, atol=1e-12 * np.abs(forces).max())
+    np.testing.assert_allclose(kit.forces(model, search, x), forces, rtol=0, atol=1e-12 * np.abs(forces).max())
 
 
 def test_exclusion_removes_pairs_across_the_hinge(kit, disc6, rng, hops):
@@ -112,17 +114,18 @@ def test_energy_invariant_and_forces_covariant_under_rigid_motion(kit, disc6, rn
     np.testing.assert_allclose(kit.forces(model, "repulsion", moved), rot.apply(f0), atol=1e-10 * np.abs(f0).max())
 
 
-def test_sheets_of_a_batch_do_not_repel_each_other(kit, disc6, rng):
+@pytest.mark.parametrize("search", ["repulsion", "repulsion-all-pairs"])
+def test_sheets_of_a_batch_do_not_repel_each_other(kit, disc6, rng, search):
     """Two sheets of a batch at the very same place: each feels only itself."""
     scenes = [Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA), Scene(kb=1e-3, phi0=PHI0 / 4, sigma=SIGMA)]
     batch = Model(scenes, disc6, "cpu")
     x = folded(disc6, rng)
-    f_batch = kit.forces(batch, "repulsion", np.concatenate([x, x]))
+    f_batch = kit.forces(batch, search, np.concatenate([x, x]))
     e_batch = kit.energy(batch, "repulsion", np.concatenate([x, x]))
     n = disc6.n_nodes
     for b, scene in enumerate(scenes):
         single = Model([scene], disc6, "cpu")
-        np.testing.assert_array_equal(f_batch[b * n:(b + 1) * n], kit.forces(single, "repulsion", x))
+        np.testing.assert_array_equal(f_batch[b * n:(b + 1) * n], kit.forces(single, search, x))
         assert e_batch[b] == pytest.approx(kit.energy(single, "repulsion", x)[0], rel=1e-14)
     np.testing.assert_allclose(f_batch[n:], f_batch[:n] / 4, rtol=1e-14, atol=0)
 

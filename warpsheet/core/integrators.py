@@ -39,14 +39,14 @@ class RK4:
         self.x_stage = wp.zeros(n, dtype=vec3, device=dev)
         self.f = wp.zeros(n, dtype=vec3, device=dev)
         self.k = [wp.zeros(n, dtype=vec3, device=dev) for _ in range(4)]
-        self.centre = wp.zeros(model.n_sheets, dtype=vec3, device=dev)
+        self.recentre = Recentre(model, self.kernels, self.launch)
         self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
         self.dt = dt
 
     def kernels_used(self) -> list:
         """The kernels a step launches besides the model's."""
         k = self.kernels
-        return [k.stage, k.rk4_combine, k.centroid, k.subtract_centroid]
+        return [k.stage, k.rk4_combine, *self.recentre.kernels]
 
     def step(self, x: wp.array) -> float:
         """Advance x in place by one step; returns the strain advanced."""
@@ -62,7 +62,7 @@ class RK4:
         self.launch(kern.stage, dims, [x, k3, s(1.0), self.dt_device, m.rate, m.n_nodes, xs])
         m.velocity(xs, f, k4)
         self.launch(kern.rk4_combine, dims, [k1, k2, k3, k4, self.dt_device, m.rate, m.n_nodes, x])
-        recentre(m, kern, x, self.centre, self.launch)
+        self.recentre(x)
         return self.dt
 
     def state(self) -> dict:
@@ -101,10 +101,30 @@ class GraphStep:
         return self.integrator.dt
 
 
-def recentre(model, kern, x: wp.array, centre: wp.array, launch) -> None:
-    """Move each sheet's centroid to the origin (the frame follows the sheet); `launch` a `Launcher`."""
-    launch(kern.centroid, model.n_sheets, [x, model.n_nodes, centre])
-    launch(kern.subtract_centroid, (model.n_sheets, model.n_nodes), [x, centre, model.n_nodes])
+class Recentre:
+    """Moves each sheet's centroid to the origin (the frame follows the sheet); `centre` holds
+    the centroids moved. On CUDA the node sum is split into CENTROID_PARTS strided parts added
+    in order (one GPU thread summing 841 nodes costs more than the rest of a stiff step);
+    on the CPU it stays one serial sum."""
+
+    CENTROID_PARTS = 32
+
+    def __init__(self, model, kern, launch):
+        self.model, self.kern, self.launch = model, kern, launch
+        dev, vec3 = model.device, model.types.vec3
+        self.centre = wp.zeros(model.n_sheets, dtype=vec3, device=dev)
+        self.parts = wp.zeros((model.n_sheets, self.CENTROID_PARTS), dtype=vec3, device=dev) if dev.is_cuda else None
+        sum_kernels = [kern.centroid] if self.parts is None else [kern.centroid_parts, kern.centroid_from_parts]
+        self.kernels = [*sum_kernels, kern.subtract_centroid]
+
+    def __call__(self, x: wp.array) -> None:
+        m, kern = self.model, self.kern
+        if self.parts is None:
+            self.launch(kern.centroid, m.n_sheets, [x, m.n_nodes, self.centre])
+        else:
+            self.launch(kern.centroid_parts, self.parts.shape, [x, m.n_nodes, self.parts])
+            self.launch(kern.centroid_from_parts, m.n_sheets, [self.parts, m.n_nodes, self.centre])
+        self.launch(kern.subtract_centroid, (m.n_sheets, m.n_nodes), [x, self.centre, m.n_nodes])
 
 
 class StepSizeError(RuntimeError):
@@ -146,8 +166,11 @@ class EmbeddedRK:
         self.x_stage = wp.zeros(n, dtype=vec3, device=dev)
         self.x_new = wp.zeros(n, dtype=vec3, device=dev)
         self.f = wp.zeros(n, dtype=vec3, device=dev)
-        self.centre = wp.zeros(model.n_sheets, dtype=vec3, device=dev)
+        self.recentre = Recentre(model, self.kernels, self.launch)
         self.sum_sq = wp.zeros(model.n_sheets, dtype=model.scalar, device=dev)
+        # CUDA: per-node terms summed on the host in a fixed order (atomic adds there land in a
+        # varying order, and the step size would differ in its last bits between runs).
+        self.node_sq = wp.zeros((model.n_sheets, model.n_nodes), dtype=model.scalar, device=dev) if dev.is_cuda else None
         self.changed = wp.zeros(1, dtype=wp.int32, device=dev)
         self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
         # On the CPU the step size is written through a NumPy view (assign() costs ~50 us a call).
@@ -165,10 +188,24 @@ class EmbeddedRK:
         self.rejected = 0
         self._fsal = False  # stages[0] holds v(x) for the state in x_new
 
+    def _error_norm(self, x: wp.array) -> float:
+        """RMS over nodes of the scaled error estimate, of the sheet where it is largest."""
+        m, ns = self.model, self.n_stages
+        args = [x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device, m.rate,
+                m.scalar(self.atol), m.scalar(self.rtol), m.n_nodes]
+        if self.node_sq is None:
+            self.sum_sq.zero_()
+            self.launch(self.kernels.rk_error_norm, (m.n_sheets, m.n_nodes), [*args, self.sum_sq])
+            sum_sq = self.sum_sq.numpy()
+        else:
+            self.launch(self.kernels.rk_error_terms, (m.n_sheets, m.n_nodes), [*args, self.node_sq])
+            sum_sq = self.node_sq.numpy().sum(axis=1)
+        return math.sqrt(float(sum_sq.max()) / m.n_nodes)
+
     def kernels_used(self) -> list:
         """The kernels a step launches besides the model's."""
         k = self.kernels
-        return [k.rk_combine_stages, k.rk_error_norm, k.centroid, k.subtract_centroid, k.shift_velocity, k.count_changed]
+        return [k.rk_combine_stages, k.rk_error_norm if self.node_sq is None else k.rk_error_terms, *self.recentre.kernels, k.shift_velocity, k.count_changed]
 
     def step(self, x: wp.array, max_step: float | None = None) -> float:
         """Advance x in place by one accepted step of at most `max_step`; returns the strain advanced."""
@@ -196,11 +233,7 @@ class EmbeddedRK:
             self.launch(kern.rk_combine_stages, dims,
                         [x, self.stages, self.coeffs, ns - 1, ns, self.dt_device, m.rate, m.n_nodes, self.x_new])
             m.velocity(self.x_new, self.f, k[ns])
-            self.sum_sq.zero_()
-            self.launch(kern.rk_error_norm, dims,
-                        [x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device, m.rate,
-                         m.scalar(self.atol), m.scalar(self.rtol), m.n_nodes, self.sum_sq])
-            err = math.sqrt(float(self.sum_sq.numpy().max()) / m.n_nodes)
+            err = self._error_norm(x)
             if math.isfinite(err) and err <= 1.0:
                 break
             self.rejected += 1
@@ -213,9 +246,9 @@ class EmbeddedRK:
             raise StepSizeError(f"{self.MAX_REJECTIONS} rejected steps in a row (error norm {err:.3g})")
 
         # Accept: recentre the new state, carry its velocity over as the next first stage.
-        recentre(m, kern, self.x_new, self.centre, self.launch)
+        self.recentre(self.x_new)
         self.launch(kern.shift_velocity, dims,
-                    [k[ns], self.centre, m.gradient, m.rate, 1 if getattr(m, "stiff", False) else 0, m.n_nodes])
+                    [k[ns], self.recentre.centre, m.gradient, m.rate, 1 if getattr(m, "stiff", False) else 0, m.n_nodes])
         wp.copy(k[0], k[ns])
         wp.copy(x, self.x_new)
         self._fsal = True

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import warp as wp
 
-from kernels import bending, elastic, flow, repulsion
+from kernels import bending, elastic, flow, gather, repulsion
 from kernels._types import types_for
 from warpsheet.core import kernel_loading
 from warpsheet.core.launches import Launcher
@@ -26,6 +26,11 @@ BENDING_PREFACTOR = 1.5 * math.sqrt(3.0)  # k_b = (3 sqrt 3 / 2) KB
 # small enough that rebuilding every evaluation stays cheap on the CPU.
 GRID_DIMS = (32, 32, 32)
 MIN_NODES_PER_THREAD = 250
+# On CUDA a sheet this small tries all its node pairs for repulsion, in REPULSION_PARTS parts
+# per node: at 841 nodes the hash-grid query leaves the GPU waiting on memory with one
+# thread per node (benchmarks/profile_cuda.py).
+REPULSION_ALL_PAIRS_MAX_NODES = 4096
+REPULSION_PARTS = 32
 
 _WARP_SCALAR = {"float64": wp.float64, "float32": wp.float32}
 
@@ -75,9 +80,7 @@ class Model:
         self.rate = wp.array([sc.ca for sc in scenes], dtype=s, device=dev)
         self.yeoh_c = wp.array([sc.c for sc in scenes], dtype=s, device=dev)
         self.gradient = self.types.mat33(*first.velocity_gradient.flatten())
-        # Fixed-order force scatter on CUDA, so that runs repeat exactly (scene.deterministic).
-        deterministic = self.device.is_cuda and first.deterministic
-        self.elastic = elastic.build(s, deterministic)
+        self.elastic = elastic.build(s)
         self.flow = flow.build(s)
 
         self.active: list[str] = ["elastic (Yeoh, c per sheet)", "hydrodynamics (regularized Stokeslets + background flow)"]
@@ -90,10 +93,10 @@ class Model:
         else:
             self.hinges = wp.array(mesh.hinges, dtype=wp.int32, device=dev)
             self.k_b = wp.array([BENDING_PREFACTOR * sc.kb for sc in scenes], dtype=s, device=dev)
-            self.bending = bending.build(s, deterministic)
+            self.bending = bending.build(s)
             self.active.append(f"bending ({len(mesh.hinges)} hinges)")
 
-        self.repulsion = None
+        self.repulsion, self.repulsion_all_pairs = None, False
         if self.stiff:
             self.left_out.append(("repulsion", "stiff sheet (kb = inf) cannot fold onto itself"))
         elif all(sc.phi0 == 0 for sc in scenes):
@@ -107,9 +110,22 @@ class Model:
             self.sigma = s(first.sigma)
             groups = np.repeat(np.arange(self.n_sheets, dtype=np.int32), self.n_nodes)
             self.groups = wp.array(groups, dtype=wp.int32, device=dev)
-            self.grid = wp.HashGrid(*GRID_DIMS, device=dev, dtype=s)
             self.repulsion = repulsion.build(s)
-            self.active.append(f"repulsion (truncated LJ, {first.exclusion_rings}-ring exclusion, hash grid)")
+            self.repulsion_all_pairs = dev.is_cuda and self.n_nodes <= REPULSION_ALL_PAIRS_MAX_NODES
+            self.grid = None if self.repulsion_all_pairs else wp.HashGrid(*GRID_DIMS, device=dev, dtype=s)
+            search = f"all pairs in {REPULSION_PARTS} parts" if self.repulsion_all_pairs else "hash grid"
+            self.active.append(f"repulsion (truncated LJ, {first.exclusion_rings}-ring exclusion, {search})")
+        # Terms that write their contributions to slots, for one fixed-order sum per node: all of
+        # them on CUDA with scene.deterministic (CPU launches are serial, so the atomic scatter
+        # repeats there anyway), and the all-pairs repulsion's parts.
+        regions = {}
+        if self.device.is_cuda and first.deterministic:
+            regions["elastic"] = mesh.triangles.ravel()
+            if self.bending is not None:
+                regions["bending"] = np.asarray(mesh.hinges).ravel()
+        if self.repulsion is not None and self.repulsion_all_pairs:
+            regions["repulsion"] = np.repeat(np.arange(self.n_nodes), REPULSION_PARTS)
+        self.force_sum = ForceSum(regions, self) if regions else None
         if load:
             kernel_loading.load(self.kernels(), dev)  # now, not inside a step or a graph capture
 
@@ -117,11 +133,15 @@ class Model:
         """The kernels a velocity evaluation launches (only the active terms'; no energy kernels),
         the slowest to compile first."""
         out = list(self.stokeslet_sum.kernels()) if self.device.is_cpu else []
-        out += [self.flow.add_background_flow, self.elastic.forces]
+        out += [self.flow.add_background_flow]
+        slotted = self.force_sum.base if self.force_sum is not None else {}
+        out.append(self.elastic.corner_forces if "elastic" in slotted else self.elastic.forces)
         if self.bending is not None:
-            out.append(self.bending.forces)
+            out.append(self.bending.corner_forces if "bending" in slotted else self.bending.forces)
         if self.repulsion is not None:
-            out.append(self.repulsion.forces)
+            out.append(self.repulsion.forces_all_pairs if "repulsion" in slotted else self.repulsion.forces)
+        if slotted:
+            out.append(self.force_sum.kernel)
         return out
 
     def set_parameters(self, ca: float | None = None, c: float | None = None, kb: float | None = None) -> None:
@@ -139,16 +159,30 @@ class Model:
 
     def forces(self, x: wp.array, f: wp.array) -> None:
         """Elastic force on each node (the force it passes to the fluid)."""
-        f.zero_()
-        self.launch(self.elastic.forces, (self.n_sheets, self.mesh.n_triangles),
-                    [x, self.triangles, self.dm_inv, self.area0, self.yeoh_c, self.n_nodes, f])
+        fs = self.force_sum
+        slotted = fs.base if fs is not None else {}
+        if "elastic" not in slotted:
+            f.zero_()  # else the slot sum writes f whole
+        elastic_args = [x, self.triangles, self.dm_inv, self.area0, self.yeoh_c, self.n_nodes]
+        if "elastic" in slotted:
+            self.launch(self.elastic.corner_forces, (self.n_sheets, self.mesh.n_triangles), [*elastic_args, *fs.slots_of("elastic")])
+        else:
+            self.launch(self.elastic.forces, (self.n_sheets, self.mesh.n_triangles), [*elastic_args, f])
         if self.bending is not None:
-            self.launch(self.bending.forces, (self.n_sheets, len(self.mesh.hinges)),
-                        [x, self.hinges, self.k_b, self.n_nodes, f])
-        if self.repulsion is not None:
+            bending_args = [x, self.hinges, self.k_b, self.n_nodes]
+            if "bending" in slotted:
+                self.launch(self.bending.corner_forces, (self.n_sheets, len(self.mesh.hinges)), [*bending_args, *fs.slots_of("bending")])
+            else:
+                self.launch(self.bending.forces, (self.n_sheets, len(self.mesh.hinges)), [*bending_args, f])
+        pair_args = [x, self.exclusion_offsets, self.exclusion_list, self.sigma, self.phi0, self.n_nodes] if self.repulsion is not None else []
+        if "repulsion" in slotted:
+            self.launch(self.repulsion.forces_all_pairs, (self.n_sheets, self.n_nodes, REPULSION_PARTS),
+                        [*pair_args, REPULSION_PARTS, *fs.slots_of("repulsion")])
+        if fs is not None:
+            fs.sum_into(f, overwrite="elastic" in slotted)
+        if self.repulsion is not None and "repulsion" not in slotted:  # after the sum: it adds to f
             self.grid.build(x, float(self.scenes[0].sigma), groups=self.groups)
-            self.launch(self.repulsion.forces, (self.n_sheets, self.n_nodes),
-                        [self.grid.id, x, self.exclusion_offsets, self.exclusion_list, self.sigma, self.phi0, self.n_nodes, f])
+            self.launch(self.repulsion.forces, (self.n_sheets, self.n_nodes), [self.grid.id, *pair_args, f])
 
     def velocity(self, x: wp.array, f: wp.array, v: wp.array) -> None:
         """Nodal velocities v(x): forces into f, then the Stokeslet sum plus background flow."""
@@ -208,3 +242,37 @@ class Model:
         for name, why in self.left_out:
             lines.append(f"left out: {name} ({why})")
         return "\n".join(lines)
+
+
+class ForceSum:
+    """Fixed-order per-node sums of the force contributions that terms write to slots (kernels/gather.py).
+
+    `regions` maps each term to the node of each of its slots in one sheet, in the order the
+    term's kernel writes them (triangle corners: triangles.ravel()). Each sheet owns `stride`
+    consecutive slots, the regions one after another from `base[term]`; node i adds its slots
+    region by region, in slot order."""
+
+    def __init__(self, regions: dict[str, np.ndarray], model: Model):
+        self.model = model
+        self.base, start = {}, 0
+        for term, nodes in regions.items():
+            self.base[term], start = start, start + len(nodes)
+        self.stride = start
+        nodes = np.concatenate(list(regions.values()))
+        order = np.argsort(nodes, kind="stable").astype(np.int32)
+        offsets = np.concatenate([[0], np.cumsum(np.bincount(nodes, minlength=model.n_nodes))]).astype(np.int32)
+        dev = model.device
+        self.offsets = wp.array(offsets, dtype=wp.int32, device=dev)
+        self.slots = wp.array(order, dtype=wp.int32, device=dev)
+        self.values = wp.zeros(model.n_sheets * self.stride, dtype=model.types.vec3, device=dev)
+        self.kernel = gather.build(model.scalar).add_corner_sums
+
+    def slots_of(self, term: str) -> list:
+        """The slot arguments of a term's kernel: the values array, the term's base, the stride."""
+        return [self.values, self.base[term], self.stride]
+
+    def sum_into(self, f: wp.array, overwrite: bool = False) -> None:
+        """f += each node's sum (f = it with `overwrite`, which spares zeroing f first)."""
+        m = self.model
+        m.launch(self.kernel, (m.n_sheets, m.n_nodes),
+                 [self.values, self.offsets, self.slots, m.n_nodes, self.stride, int(overwrite), f])
