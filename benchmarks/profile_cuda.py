@@ -38,8 +38,16 @@ def seconds_per_step(sim, device: str, steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
+def kernel_sources(sim) -> dict[str, str]:
+    """The Python kernel behind each module name the activity timing reports (a kernel's
+    module name carries a hash, the same for the elastic and the bending `corner_forces`)."""
+    kernels = sim.model.kernels() + sim.integrator.kernels_used()
+    return {f"forward kernel {k.module.name}": f"{k.func.__module__}.{k.func.__name__}" for k in kernels}
+
+
 def kernel_breakdown(sim, device: str, steps: int) -> list[dict]:
-    """GPU time per step of each kernel (and copy) name, largest first."""
+    """GPU time per step of each kernel (and copy) name, largest first, with its source kernel
+    where the model or integrator names it."""
     sim.step(1)
     sync(device)
     wp.timing_begin(cuda_filter=wp.TIMING_ALL)
@@ -49,8 +57,9 @@ def kernel_breakdown(sim, device: str, steps: int) -> list[dict]:
     for r in results:
         total[r.name] += r.elapsed
         count[r.name] += 1
-    return sorted(({"name": name, "us_per_step": 1e3 * total[name] / steps, "calls_per_step": count[name] / steps}
-                   for name in total), key=lambda row: -row["us_per_step"])
+    sources = kernel_sources(sim)
+    return sorted(({"name": name, "source": sources.get(name), "us_per_step": 1e3 * total[name] / steps,
+                    "calls_per_step": count[name] / steps} for name in total), key=lambda row: -row["us_per_step"])
 
 
 def main() -> int:
@@ -88,7 +97,7 @@ def main() -> int:
             print(f"{precision} {label:20s} deterministic={deterministic!s:5s} graph {1e6 * graph:8.1f} us/step, "
                   f"launched {1e6 * launched:8.1f}, timed GPU activity {row['gpu_us_per_step']:8.1f}", flush=True)
             for k in kernels[:10]:
-                print(f"    {k['us_per_step']:8.1f} us  x{k['calls_per_step']:5.1f}  {k['name'][:90]}", flush=True)
+                print(f"    {k['us_per_step']:8.1f} us  x{k['calls_per_step']:5.1f}  {(k['source'] or k['name'])[:90]}", flush=True)
     warpsheet.core.model.REPULSION_ALL_PAIRS_MAX_NODES = all_pairs_max
     return 0
 

@@ -210,7 +210,7 @@ def plot(out: str, files: list[str]) -> None:
         for r in data["results"]:
             r["_source"] = fname
             rows.append(r)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12.5, 5.2))
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12.5, 6.6))
     sums = [r for r in rows if "pairs_per_s" in r]
     keys = sorted({(r["device_name"], r["path"], r["precision"]) for r in sums})
     paths = sorted({(name, path) for name, path, _ in keys})
@@ -222,7 +222,7 @@ def plot(out: str, files: list[str]) -> None:
                  label=f"{label} {'f64' if prec == 'float64' else 'f32'}")
     ax1.set(xscale="log", yscale="log", xlabel="nodes N", ylabel="pairs / s (N^2 per evaluation / time)",
             title="Stokeslet sum at the nodes (solid f64, dashed f32)")
-    ax1.legend(fontsize=6, ncol=3, loc="lower right")
+    ax1.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.13))  # below: no line hidden
     scaling = [r for r in rows if r.get("kind") == "scaling"]
     for name, prec in sorted({(r["device_name"], r["precision"]) for r in scaling}):
         pts = sorted((r["n_nodes"], r["seconds_per_step"]) for r in scaling if (r["device_name"], r["precision"]) == (name, prec))

@@ -128,11 +128,11 @@ for half in "a:0.38 0.4 0.42" "b:0.45 0.47 0.5"; do
         --out "$OUT/stretched_kb1e-3_${half%%:*}" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5 &
 done
 wait
-# ... and seed 1 of every KB <= 5e-4 cell to strain 60 (2 x 12 chains, about 15 min)
+# ... and seed 1 of every KB <= 5e-4 cell to strain 140 (2 x 12 chains; 60 in about 15 min, 140 in 40 more)
 for half in "c:0.0001 0.0002" "d:0.0003 0.0005"; do
     $PY "$EX/n20/steady_continue.py" $(for kb in ${half#*:}; do for ca in 0.38 0.4 0.42 0.45 0.47 0.5; do
         echo runs/stability-n20/run-stretched-ca$ca-kb$kb-n20-strain20.h5; done; done) \
-        --out "$OUT/stretched_seed1_${half%%:*}" --leg 40 --until 60 --set steady_tol=1e-4 --set steady_window=5 &
+        --out "$OUT/stretched_seed1_${half%%:*}" --leg 40 --until 140 --set steady_tol=1e-4 --set steady_window=5 &
 done
 wait
 STRETCHED_OUT=docs/stability/n20
