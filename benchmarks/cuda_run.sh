@@ -16,10 +16,10 @@ fi
   python3 -c 'import sys, numpy, scipy, warp; print(sys.version); print("numpy", numpy.__version__, "scipy", scipy.__version__, "warp", warp.__version__)';
   nproc; uptime; } > "$OUT/env.txt" 2>&1
 if [ "$MODE" = full ]; then
-  S_ARGS="--sizes 841,4141,16381,65161 --split-threads 16,32,64 --tiles 64,128,256"; S_T=170
+  S_ARGS="--sizes 841,4141,16381,65161 --split-threads 16,32,64,128 --tiles 64,128,256 --split-max-n 70000"; S_T=170
   P_ARGS="--budget 3"; P_T=235
 else
-  S_ARGS="--sizes 841,16381,65161 --split-threads 32 --tiles 64,128 --no-keops --repeats 9"; S_T=80
+  S_ARGS="--sizes 841,16381,65161 --split-threads 32,128 --tiles 64,128,256 --split-max-n 70000 --no-keops --repeats 9"; S_T=150
   P_ARGS="--budget 1.5 --batches 1,16,64,256 --ensemble-kinds flexible-norep:256 --sizes 841,4141,16381,40000,99905"; P_T=115
 fi
 timeout $S_T python3 benchmarks/stokeslet.py --device cuda:0 $S_ARGS --json "$OUT/stokeslet_cuda.json" > "$OUT/stokeslet_cuda.log" 2>&1

@@ -33,7 +33,8 @@ if [[ $PARTS == *tests* ]]; then
   echo "pytest rc=$?" >> "$WORK/env.txt"; tail -n 25 "$WORK/pytest_cuda.log"; pack
 fi
 if [[ $PARTS == *profile* ]]; then
-  timeout ${PROFILE_T:-150} python3 benchmarks/profile_cuda.py --json "$WORK/profile_cuda.json" > "$WORK/profile_cuda.log" 2>&1
+  timeout ${PROFILE_T:-150} python3 benchmarks/profile_cuda.py ${PROFILE_ARGS:---no-nondeterministic} --json "$WORK/profile_cuda.json" \
+      > "$WORK/profile_cuda.log" 2>&1
   echo "profile rc=$?" >> "$WORK/env.txt"; grep -v "^    " "$WORK/profile_cuda.log"; pack
   if [ -f .baseline.tar.xz ]; then  # the same profile of an older tree, in the same call
     mkdir -p "$WORK/base" && tar -xJf .baseline.tar.xz -C "$WORK/base" && cp benchmarks/profile_cuda.py "$WORK/base/benchmarks/"

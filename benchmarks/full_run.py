@@ -5,6 +5,7 @@ launch, with their final shapes. Run it on each device and compare the two .npz 
     python benchmarks/full_run.py --device cuda:0 --out cuda_full    # writes cuda_full.json, .npz
     python benchmarks/full_run.py --device cpu --out cpu_full --skip single
     python benchmarks/full_run.py --compare cuda_full.npz cpu_full.npz
+    python benchmarks/full_run.py --n 40 --strain 100 --steady-only --skip ensemble   # finer mesh, to steady
 
 The timed single run excludes compilation (a short warm-up run of the same scene comes
 first) and runs the whole 20 strain (steady test off); the default run with the steady
@@ -35,8 +36,8 @@ from warpsheet.study.ensemble import Ensemble  # noqa: E402
 KBS = (5e-3, 1e-3, 3e-4, 1e-4)
 
 
-def scene(device: str, **fields) -> ws.Scene:
-    base = dict(ca=0.25, kb=1e-3, strain=20.0, seed=1, mesh=ws.MeshSpec(n=20), device=device)
+def scene(device: str, n: int = 20, **fields) -> ws.Scene:
+    base = dict(ca=0.25, kb=1e-3, strain=20.0, seed=1, mesh=ws.MeshSpec(n=n), device=device)
     return ws.Scene(**{**base, **fields})
 
 
@@ -52,6 +53,9 @@ def main() -> int:
     ap.add_argument("--out", default="full_run", help="stem of the .json and .npz written")
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: single, ensemble")
     ap.add_argument("--ensemble-strain", type=float, default=20.0)
+    ap.add_argument("--n", type=int, default=20, help="mesh resolution (841 nodes at 20)")
+    ap.add_argument("--strain", type=float, default=20.0, help="strain limit of the single runs")
+    ap.add_argument("--steady-only", action="store_true", help="only the single run with the steady test on")
     ap.add_argument("--compare", nargs=2, metavar="NPZ", help="compare the ensembles of two runs of this script and exit")
     args = ap.parse_args()
     if args.compare:
@@ -70,10 +74,11 @@ def main() -> int:
     log(f"{info['date']} {info['cpu']} warp {info['warp']} device {info['devices']}")
     if "single" not in skip:
         t0 = time.perf_counter()
-        ws.Simulation(scene(args.device, strain=0.01)).run(progress=False)  # compile and load every module
+        ws.Simulation(scene(args.device, args.n, strain=0.01)).run(progress=False)  # compile and load every module
         report["warmup_seconds"] = time.perf_counter() - t0
-        for label, fields in (("full_strain_20", dict(steady_tol=0.0)), ("default_steady_test", {})):
-            sim = ws.Simulation(scene(args.device, **fields))
+        runs = [(f"full_strain_{args.strain:g}", dict(steady_tol=0.0)), ("default_steady_test", {})]
+        for label, fields in runs[1:] if args.steady_only else runs:
+            sim = ws.Simulation(scene(args.device, args.n, strain=args.strain, **fields))
             t0 = time.perf_counter()
             result = sim.run(progress=False)
             wall = time.perf_counter() - t0
@@ -87,7 +92,7 @@ def main() -> int:
                 f"stop {result.stop_reason} at strain {result.strain:.3g}, l = {result.half_length:.5f}, {row['shape']}")
             save()
     if "ensemble" not in skip:
-        scenes = [scene(args.device, kb=kb, strain=args.ensemble_strain) for kb in KBS]
+        scenes = [scene(args.device, args.n, kb=kb, strain=args.ensemble_strain) for kb in KBS]
         ens = Ensemble(scenes)
         ens.step(1)  # compile, capture
         ens = Ensemble(scenes)

@@ -35,10 +35,15 @@ import warp as wp  # noqa: E402
 wp.config.quiet = True
 
 import warpsheet as ws  # noqa: E402
+import warpsheet.core.integrators  # noqa: E402
+import warpsheet.core.model  # noqa: E402
 from stokeslet import disc_n_for, machine_info, save  # noqa: E402
 from warpsheet.study.ensemble import Ensemble  # noqa: E402
 
 FULL_RUN_STRAIN = 20.0
+# --ensemble-variants: (Stokeslet method, pulled node forces and fused RK4 stages where they apply)
+ENSEMBLE_VARIANTS = {"auto": ("auto", True), "split": ("split", True), "split-terms": ("split", False),
+                     "tiled-terms": ("tiled", False), "tiled": ("tiled", True)}
 SCENES = {
     "stiff": dict(ca=0.25, kb=math.inf),
     "flexible-norep": dict(ca=0.25, kb=1e-3, phi0=0.0),
@@ -126,32 +131,39 @@ def bench_steps(device, precision, threads_list, log, budget) -> list[dict]:
     return rows
 
 
-def bench_ensembles(device, precision, batches, threads, log, budget, kinds) -> list[dict]:
+def bench_ensembles(device, precision, batches, threads, log, budget, kinds, variants=("auto",)) -> list[dict]:
     rows = []
     rng = np.random.default_rng(3)
-    for kind, kind_batches in kinds:
+    for kind, kind_batches, variant in ((k, kb, v) for k, kb in kinds for v in variants):
         for b in batches:
             if b > kind_batches:
                 continue
             scenes = [scene_for(kind, 20, device, precision, ca=float(ca), kb=float(kb), seed=int(s))
                       for ca, kb, s in zip(rng.uniform(0.15, 0.35, b), 10 ** rng.uniform(-3.2, -2.8, b), range(b))]
+            method, fused = ENSEMBLE_VARIANTS[variant]
+            warpsheet.core.model.PULL_ON_CUDA = warpsheet.core.integrators.FUSE_ON_CUDA = fused
             try:
-                ens = Ensemble(scenes, cpu_threads=threads)
+                ens = Ensemble(scenes, cpu_threads=threads, stokeslet_method=method)
                 guess = probe(ens, device)
                 t = time_steps(ens, device, chunk_for(guess), 5, budget)
             except Exception as exc:
                 log(f"  {device} {precision} ensemble {kind} B={b}: FAILED {type(exc).__name__}: {str(exc)[:300]}")
                 continue
+            finally:
+                warpsheet.core.model.PULL_ON_CUDA = warpsheet.core.integrators.FUSE_ON_CUDA = True
             steps_per_run = math.ceil(FULL_RUN_STRAIN / ens.dt - 1e-9)
             row = dict(kind="ensemble", device=device, device_name=wp.get_device(device).name, precision=precision,
                        scene=kind, batch=b, n_nodes=ens.mesh.n_nodes, threads=ens.model.cpu_threads,
                        seconds_per_step=t, cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
                        sheet_steps_per_s=b / t, steps_per_run=steps_per_run,
                        runs_per_s=b / (steps_per_run * t), graph=ens._graph is not None,
-                       stokeslet_path=ens.model.stokeslet_sum.method)
+                       stokeslet_path=ens.model.stokeslet_sum.method, variant=variant,
+                       force_path=getattr(ens.model, "force_path", "terms"),
+                       fused_stages=getattr(ens.integrator, "fused", None) is not None)
             rows.append(row)
             log(f"  {device} {precision} ensemble {kind:15s} B={b:4d} {t * 1e3:9.3f} ms/step  {b / t:9.1f} sheet-steps/s  "
-                f"{row['runs_per_s'] * 3600:8.2f} full runs/hour ({row['stokeslet_path']})")
+                f"{row['runs_per_s'] * 3600:8.2f} full runs/hour ({row['stokeslet_path']}, {row['force_path']} forces"
+                f"{', fused stages' if row['fused_stages'] else ''}; variant {variant})")
     return rows
 
 
@@ -251,6 +263,8 @@ def main(argv=None) -> int:
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: steps, ensembles, scaling")
     ap.add_argument("--ensemble-kinds", default="flexible-norep:100000,flexible:16",
                     help="scene kinds of the ensemble series, each with the largest batch to time")
+    ap.add_argument("--ensemble-variants", default="auto",
+                    help=f"CUDA ensemble paths to time, comma-separated: {', '.join(ENSEMBLE_VARIANTS)}")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="write the scaling plot from JSON files and exit")
     args = ap.parse_args(argv)
@@ -276,7 +290,8 @@ def main(argv=None) -> int:
             save(args.json, info, rows)  # after each part, so that a run cut short keeps what it measured
         if "ensembles" not in skip:
             kinds = [(k, int(b)) for k, b in (item.split(":") for item in args.ensemble_kinds.split(","))]
-            rows += bench_ensembles(device, precision, batches, max(threads_list), log, args.budget, kinds)
+            rows += bench_ensembles(device, precision, batches, max(threads_list), log, args.budget, kinds,
+                                    args.ensemble_variants.split(","))
             save(args.json, info, rows)
         if "scaling" not in skip:
             rows += bench_scaling(device, precision, sizes, max(threads_list), log, args.budget)

@@ -47,7 +47,7 @@ KAPPA_LMIN = 2.1842
 SCALARS = {"float64": wp.float64, "float32": wp.float32}
 NUMPY_MAX_N = 2200  # the dense reference costs ~0.4 us a pair: stop before it dominates the run
 KEOPS_MAX_N = {"cpu": 2200, "cuda": 20_000}
-SPLIT_MAX_N = 20_000  # past this the tiles fill the GPU and the split path only costs time
+SPLIT_MAX_N = 20_000  # default --split-max-n: the split path is timed up to this N
 
 
 def disc_n_for(nodes: int) -> int:
@@ -198,7 +198,7 @@ def machine_info(devices: list[str]) -> dict:
 
 def bench_device(device: str, precision: str, sizes: list[int], threads: int, repeats: int, budget: float,
                  split_threads: list[int], keops, log, warp_paths: bool = True, outside: bool = True,
-                 tiles: tuple[int, ...] = (64,)) -> list[dict]:
+                 tiles: tuple[int, ...] = (64,), split_max_n: int = SPLIT_MAX_N) -> list[dict]:
     """Time every Warp path (warp_paths) and/or the outside references (outside: NumPy, pykeops)
     at each size; errors are against the shortcut-free plain kernel on the same device."""
     scalar = SCALARS[precision]
@@ -219,7 +219,7 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
             for size in tiles:
                 summer = StokesletSum(scalar, 1, mesh.vertices, k, device, method="tiled", tile=size)
                 variants.append((f"tiled{size}", summer, "tiled", None, None))
-            if n <= SPLIT_MAX_N:
+            if n <= split_max_n:
                 variants += [(f"split{p}", one, "split", None, p) for p in split_threads]
         else:
             if threads > 1:
@@ -331,6 +331,7 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=float, default=20.0, help="seconds per CPU measurement at most")
     ap.add_argument("--split-threads", default="32,64", help="threads per target tried on the CUDA split path")
     ap.add_argument("--tiles", default="64,128", help="sources per shared-memory tile tried on the CUDA tiled path")
+    ap.add_argument("--split-max-n", type=int, default=SPLIT_MAX_N, help="largest N the CUDA split path is timed at")
     ap.add_argument("--no-keops", action="store_true")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
@@ -353,7 +354,7 @@ def main(argv=None) -> int:
             for precision in args.precision.split(","):
                 rows += bench_device(device, precision, sizes, args.threads, args.repeats, args.budget, split,
                                      keops, log, warp_paths=warp_paths, outside=outside,
-                                     tiles=tuple(int(t) for t in args.tiles.split(",")))
+                                     tiles=tuple(int(t) for t in args.tiles.split(",")), split_max_n=args.split_max_n)
                 add_ratios(rows)
                 save(args.json, info, rows)  # after each series, so that a run cut short keeps what it measured
     print_table(rows)

@@ -106,4 +106,4 @@ def build(scalar) -> types.SimpleNamespace:
         )
         hinge_energy[sheet, h] = k_b[sheet] * (scalar(1.0) - wp.dot(wp.normalize(m1), wp.normalize(m2)))
 
-    return types.SimpleNamespace(forces=forces, corner_forces=corner_forces, energy=energy)
+    return types.SimpleNamespace(hinge_gradients=hinge_gradients, forces=forces, corner_forces=corner_forces, energy=energy)

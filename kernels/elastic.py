@@ -118,4 +118,4 @@ def build(scalar) -> types.SimpleNamespace:
         i1 = caa + cbb + scalar(1.0) / det_c
         element_energy[sheet, tri] = area0[tri] * yeoh_energy_density(i1, yeoh_c[sheet])
 
-    return types.SimpleNamespace(forces=forces, corner_forces=corner_forces, energy=energy)
+    return types.SimpleNamespace(corner_gradients=corner_gradients, forces=forces, corner_forces=corner_forces, energy=energy)

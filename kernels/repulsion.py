@@ -36,6 +36,33 @@ def build(scalar) -> types.SimpleNamespace:
         s6 = s2 * s2 * s2
         return scalar(24.0) * phi0 * (scalar(2.0) * s6 * s6 - s6) / r2
 
+    @wp.func
+    def strided_pair_forces(
+        x: wp.array(dtype=vec3),
+        offsets: wp.array(dtype=wp.int32),
+        excluded: wp.array(dtype=wp.int32),
+        sigma: scalar,
+        phi0: scalar,
+        n_nodes: int,
+        base: int,
+        i: int,
+        first: int,
+        stride: int,
+    ) -> vec3:
+        """Force on node i from nodes j = first, first + stride, ... of its sheet (nodes base
+        to base + n_nodes - 1), skipping i and its exclusion list."""
+        xi = x[base + i]
+        acc = vec3()
+        for j in range(first, n_nodes, stride):
+            d = xi - x[base + j]
+            r2 = wp.dot(d, d)
+            if j == i or r2 >= sigma * sigma:
+                continue
+            if is_excluded(j, offsets, excluded, i):
+                continue
+            acc = acc + d * lj_pair_force_over_r(r2, sigma, phi0)
+        return acc
+
     @wp.kernel(enable_backward=False, module="unique")
     def forces(
         grid: wp.uint64,
@@ -83,17 +110,7 @@ def build(scalar) -> types.SimpleNamespace:
         enough threads to hide a GPU's memory latency), at slot sheet * stride + slot_base + P i + p,
         for the fixed-order sum of kernels/gather.py."""
         sheet, i, p = wp.tid()
-        base = sheet * n_nodes
-        xi = x[base + i]
-        acc = vec3()
-        for j in range(p, n_nodes, n_parts):
-            d = xi - x[base + j]
-            r2 = wp.dot(d, d)
-            if j == i or r2 >= sigma * sigma:
-                continue
-            if is_excluded(j, offsets, excluded, i):
-                continue
-            acc = acc + d * lj_pair_force_over_r(r2, sigma, phi0[sheet])
+        acc = strided_pair_forces(x, offsets, excluded, sigma, phi0[sheet], n_nodes, sheet * n_nodes, i, p, n_parts)
         parts[sheet * stride + slot_base + i * n_parts + p] = acc
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -130,4 +147,5 @@ def build(scalar) -> types.SimpleNamespace:
         node_energy[gi] = e
         node_min_distance[gi] = nearest
 
-    return types.SimpleNamespace(forces=forces, forces_all_pairs=forces_all_pairs, pair_stats=pair_stats)
+    return types.SimpleNamespace(strided_pair_forces=strided_pair_forces, forces=forces,
+                                 forces_all_pairs=forces_all_pairs, pair_stats=pair_stats)

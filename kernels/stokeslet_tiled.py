@@ -35,6 +35,16 @@ def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
     tile = TILE[scalar] if tile is None else int(tile)
     pair_velocity = stokeslet_pair.build(scalar).fast_pair_velocity
 
+    @wp.func
+    def strided_velocity(xi: vec3, x: wp.array(dtype=vec3), f: wp.array(dtype=vec3), base: int, n_nodes: int,
+                         first: int, stride: int, kappa: scalar, near_r2: scalar) -> vec3:
+        """Velocity at xi from the sources j = first, first + stride, ... of one sheet (nodes
+        base to base + n_nodes - 1): one lane's share of the split path's source loop."""
+        acc = vec3()
+        for j in range(first, n_nodes, stride):
+            acc = acc + pair_velocity(xi - x[base + j], f[base + j], kappa, near_r2)
+        return acc
+
     @wp.kernel(enable_backward=False, module="unique")
     def pack(
         x: wp.array(dtype=vec3),
@@ -96,10 +106,7 @@ def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
             """v = sum over sources; lane l of target i's block sums sources l, l + threads, ..."""
             sheet, i, lane = wp.tid()
             base = sheet * n_nodes
-            xi = x[base + i]
-            acc = vec3()
-            for j in range(lane, n_nodes, wp.block_dim()):
-                acc = acc + pair_velocity(xi - x[base + j], f[base + j], kappa, near_r2)
+            acc = strided_velocity(x[base + i], x, f, base, n_nodes, lane, wp.block_dim(), kappa, near_r2)
             total = wp.tile_sum(wp.tile(acc, preserve_type=True))
             if lane == 0:
                 v[base + i] = wp.tile_extract(total, 0)
@@ -109,6 +116,7 @@ def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
     return types.SimpleNamespace(
         tile=tile,
         pair_velocity=pair_velocity,
+        strided_velocity=strided_velocity,
         pack=pack,
         tiled_velocity=tiled_velocity,
         split_velocity=split_velocity,

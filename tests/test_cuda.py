@@ -9,7 +9,9 @@ without a GPU they skip (the CPU suite never needs one).
 - with `deterministic = true` a whole run repeats bit for bit;
 - one scene in float64 on CUDA and on the CPU agrees to 1e-10 relative in l and in
   the force dipole D after strain 1 (stiff and flexible, RK4 and dopri5);
-- a batched ensemble equals its sheets run one at a time.
+- a batched ensemble equals its sheets run one at a time;
+- the pulled node forces (one launch for every term) equal the per-term kernels, and the
+  fused RK4 step equals the unfused one; each batch size gets the paths measured fastest.
 """
 
 from __future__ import annotations
@@ -83,8 +85,7 @@ def test_plain_cuda_kernel_equals_its_cpu_build(batch, precision):
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-@pytest.mark.parametrize("path", ["plain", "tiled-64", "tiled-128", "tiled-256", "split-16", "split-32", "split-64",
-                                  "auto"])
+@pytest.mark.parametrize("path", ["plain", "tiled-64", "tiled-128", "tiled-256", "split-16", "split-32", "split-64", "split-128", "split-256", "auto"])
 def test_cuda_paths_equal_the_plain_kernel_without_shortcut(batch, precision, path):
     mesh, x, f = batch
     reference = velocities(summer(mesh, precision, "cuda:0", "plain"), x, f, [0.3, 0.7], "cuda:0", far_cut=1e30)
@@ -100,7 +101,7 @@ def test_cuda_paths_equal_the_plain_kernel_without_shortcut(batch, precision, pa
 def test_auto_picks_split_for_small_batches_and_tiles_for_large(batch):
     mesh = batch[0]
     assert summer(mesh, "float64", "cuda:0", "auto").method == "split"
-    big = StokesletSum(wp.float64, 32, mesh.vertices, 2.1842 / mesh.l_min, "cuda:0")
+    big = StokesletSum(wp.float64, 128, mesh.vertices, 2.1842 / mesh.l_min, "cuda:0")
     assert big.method == "tiled"
 
 
@@ -186,7 +187,7 @@ def test_cuda_fixed_order_force_sums_equal_the_atomic_scatter():
     x_np = np.concatenate([mesh.vertices + 0.05 * rng.standard_normal(mesh.vertices.shape) for _ in range(2)])
     forces = []
     for deterministic in (True, False):
-        model = Model([scene.replace(deterministic=deterministic, phi0=0.0)] * 2, mesh)
+        model = Model([scene.replace(deterministic=deterministic, phi0=0.0)] * 2, mesh, force_path="terms")
         assert (model.force_sum is not None) == deterministic
         x = wp.array(x_np, dtype=model.types.vec3, device="cuda")
         f = wp.zeros_like(x)
@@ -202,7 +203,8 @@ def test_cuda_all_pairs_repulsion_equals_the_hash_grid_search():
     from test_repulsion import PHI0, SIGMA, folded
 
     mesh = ws.disc(6)
-    model = Model([ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, device="cuda", mesh=ws.MeshSpec(n=6))], mesh)
+    model = Model([ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, device="cuda", mesh=ws.MeshSpec(n=6))], mesh,
+                  force_path="terms")
     assert model.repulsion_all_pairs and model.grid is None
     x = wp.array(folded(mesh, np.random.default_rng(2)), dtype=model.types.vec3, device="cuda")
     args = [x, model.exclusion_offsets, model.exclusion_list, model.sigma, model.phi0, model.n_nodes]
@@ -216,3 +218,62 @@ def test_cuda_all_pairs_repulsion_equals_the_hash_grid_search():
     wp.launch(model.repulsion.forces, dim=(1, model.n_nodes), inputs=[grid.id, *args, f_grid], device="cuda")
     assert np.count_nonzero(np.abs(f_grid.numpy()).sum(axis=1)) >= 20
     np.testing.assert_allclose(f_all.numpy(), f_grid.numpy(), rtol=0, atol=1e-13 * np.abs(f_grid.numpy()).max())
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_cuda_pulled_node_forces_equal_the_term_kernels(precision):
+    """The CUDA default (one launch, a block of lanes per node) against one kernel per term with
+    atomic adds, on two sheets of the folded disc with bending and repulsion."""
+    from test_repulsion import PHI0, SIGMA, folded
+
+    mesh = ws.disc(6)
+    scene = ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, c=1e-2, device="cuda", precision=precision,
+                     mesh=ws.MeshSpec(n=6), deterministic=False)
+    pulled = Model([scene, scene.replace(kb=3e-4)], mesh)
+    terms = Model([scene, scene.replace(kb=3e-4)], mesh, force_path="terms")
+    assert pulled.force_path == "pull" and terms.force_sum is not None  # the repulsion's parts only
+    rng = np.random.default_rng(3)
+    x_np = np.concatenate([folded(mesh, rng) for _ in range(2)])
+    out = []
+    for model in (pulled, terms):
+        x = wp.array(x_np, dtype=model.types.vec3, device="cuda")
+        f = wp.array(np.full(x_np.shape, np.nan), dtype=model.types.vec3, device="cuda")
+        model.forces(x, f)
+        out.append(f.numpy().astype(np.float64))
+    np.testing.assert_allclose(out[0], out[1], rtol=0, atol=TOL[precision] * np.abs(out[1]).max())
+
+
+@pytest.mark.parametrize("phi0", [0.0, 4e-6], ids=["no-repulsion", "repulsion"])
+def test_cuda_fused_rk4_equals_the_unfused_step(phi0):
+    """The CUDA default RK4 (fused stages, pulled forces) against one kernel per term and per
+    stage update, over 30 steps from the same perturbed start."""
+    from warpsheet.core.integrators import RK4
+
+    scene = ws.Scene(**FLEXIBLE, phi0=phi0, device="cuda")
+    mesh = ws.disc(8)
+    x0 = ws.Simulation(scene).positions()
+    out = []
+    for fused_stages, force_path in ((None, "auto"), (False, "terms")):
+        model = Model([scene], mesh, force_path=force_path)
+        rk4 = RK4(model, 1e-3, fused_stages=fused_stages)
+        assert (rk4.fused is not None) == (fused_stages is None)
+        x = wp.array(x0, dtype=model.types.vec3, device="cuda")
+        for _ in range(30):
+            rk4.step(x)
+        out.append(x.numpy())
+    assert np.abs(out[1] - x0).max() > 1e-4
+    np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-13 * np.abs(out[1]).max())
+
+
+def test_cuda_batches_take_the_paths_measured_fastest():
+    """One sheet and 4 x 841 pull their forces and fuse the stages (split Stokeslet); 16 x 841
+    keep per-term force kernels but fuse the stages; 128 x 841 take the tiles, unfused."""
+    from warpsheet.core.integrators import RK4
+
+    mesh = ws.disc(20)
+    scene = ws.Scene(**{**FLEXIBLE, "mesh": ws.MeshSpec(n=20)}, device="cuda")
+    for sheets, force_path, method in ((1, "pull", "split"), (4, "pull", "split"), (16, "terms", "split"),
+                                       (128, "terms", "tiled")):
+        model = Model([scene] * sheets, mesh)
+        assert (model.force_path, model.stokeslet_sum.method) == (force_path, method), sheets
+        assert (RK4(model, 1e-3).fused is not None) == (method == "split")

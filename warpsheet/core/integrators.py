@@ -20,17 +20,23 @@ import numpy as np
 import scipy.integrate
 import warp as wp
 
-from kernels import integrate
+from kernels import fused, integrate
 from warpsheet.core.launches import Launcher
+
+FUSE_ON_CUDA = True  # RK4's fused_stages default on CUDA (benchmarks switch it off for a same-run baseline)
 
 
 class RK4:
-    """Classical fourth-order Runge-Kutta at a fixed strain step."""
+    """Classical fourth-order Runge-Kutta at a fixed strain step.
+
+    fused_stages (default: on CUDA with the split Stokeslet path) takes each stage in two
+    launches, the forces and the Stokeslet sum with the background flow and the stage update
+    in its epilogue, and recentres in one (`FusedStages`): 9 launches a step instead of 23."""
 
     name = "rk4"
     adaptive = False
 
-    def __init__(self, model, dt: float):
+    def __init__(self, model, dt: float, fused_stages: bool | None = None):
         self.model = model
         self.kernels = integrate.build(model.scalar)
         self.launch = Launcher(model.device)  # the step's launches repeat: packed once, replayed after
@@ -42,14 +48,22 @@ class RK4:
         self.recentre = Recentre(model, self.kernels, self.launch)
         self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
         self.dt = dt
+        if fused_stages is None:
+            fused_stages = dev.is_cuda and FUSE_ON_CUDA and model.stokeslet_sum.method == "split"
+        self.fused = FusedStages(model, self.dt_device) if fused_stages else None
 
     def kernels_used(self) -> list:
         """The kernels a step launches besides the model's."""
+        if self.fused is not None:
+            return self.fused.kernels
         k = self.kernels
         return [k.stage, k.rk4_combine, *self.recentre.kernels]
 
     def step(self, x: wp.array) -> float:
         """Advance x in place by one step; returns the strain advanced."""
+        if self.fused is not None:
+            self.fused.step(x, self.f)
+            return self.dt
         m, kern = self.model, self.kernels
         dims = (m.n_sheets, m.n_nodes)
         xs, f, (k1, k2, k3, k4) = self.x_stage, self.f, self.k
@@ -99,6 +113,46 @@ class GraphStep:
             self.graph = capture.graph
         wp.capture_launch(self.graph)
         return self.integrator.dt
+
+
+class FusedStages:
+    """The RK4 step of `kernels/fused.py`: per stage `model.forces` and one `stokeslet_stage`
+    launch, whose stage inputs alternate between two buffers (a stage reads every node of
+    its input while it writes the next); then `recentre`. The same sums in the same order as
+    the unfused step with the split path (bit-identical on the CPU, tests/test_fused.py)."""
+
+    RECENTRE_THREADS = 256
+
+    def __init__(self, model, dt_device: wp.array):
+        self.model, self.dt_device = model, dt_device
+        dev, vec3 = model.device, model.types.vec3
+        n = model.n_sheets * model.n_nodes
+        summer = model.stokeslet_sum
+        self.threads = summer.split_threads
+        kern = fused.build(model.scalar)
+        self.stage_kernel = kern.stokeslet_stage(self.threads)
+        self.recentre_kernel = kern.recentre(self.RECENTRE_THREADS)
+        self.kernels = [self.stage_kernel, self.recentre_kernel]
+        self.stage_x = [wp.zeros(n, dtype=vec3, device=dev) for _ in range(2)]
+        self.k = wp.zeros((4, n), dtype=vec3, device=dev)
+        self.centre = wp.zeros(model.n_sheets, dtype=vec3, device=dev)
+        near_r2, _ = summer.near_r2()
+        self.sum_args = [model.n_nodes, model.scalar(summer.kappa), near_r2, model.gradient, model.rate,
+                         1 if model.stiff else 0]
+        wp.load_module(self.stage_kernel.module, device=dev, block_dim=self.threads)
+        wp.load_module(self.recentre_kernel.module, device=dev, block_dim=self.RECENTRE_THREADS)
+
+    def step(self, x: wp.array, f: wp.array) -> None:
+        """Advance x in place by one RK4 step of dt_device; f is scratch for the forces."""
+        m = self.model
+        a, b = self.stage_x
+        for stage, (source, target) in enumerate([(x, a), (a, b), (b, a), (a, x)]):
+            m.forces(source, f)
+            wp.launch_tiled(self.stage_kernel, dim=(m.n_sheets, m.n_nodes),
+                            inputs=[source, f, *self.sum_args, x, self.k, stage, self.dt_device, target],
+                            device=m.device, block_dim=self.threads)
+        wp.launch_tiled(self.recentre_kernel, dim=(m.n_sheets,), inputs=[x, m.n_nodes, self.centre],
+                        device=m.device, block_dim=self.RECENTRE_THREADS)
 
 
 class Recentre:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import warp as wp
 
-from kernels import bending, elastic, flow, gather, repulsion
+from kernels import bending, elastic, flow, fused, gather, repulsion
 from kernels._types import types_for
 from warpsheet.core import kernel_loading
 from warpsheet.core.launches import Launcher
@@ -31,6 +31,16 @@ MIN_NODES_PER_THREAD = 250
 # thread per node (benchmarks/profile_cuda.py).
 REPULSION_ALL_PAIRS_MAX_NODES = 4096
 REPULSION_PARTS = 32
+# CUDA: the whole force on a node in one launch, by a block of this many lanes (kernels/fused.py);
+# more with repulsion, whose lanes walk every node of the sheet.
+NODE_FORCE_THREADS = 32
+NODE_FORCE_THREADS_REPULSION = 128
+PULL_ON_CUDA = True  # force_path "auto" on CUDA (benchmarks switch it off for a same-run baseline)
+# ... for batches of at most this many nodes: past it the per-term kernels win (each triangle once,
+# not once per corner); on an H200 pulling was 1.4 times faster at 4 x 841, 0.7 times at 16 x 841
+# with repulsion (benchmarks/step.py --ensemble-variants).
+PULL_MAX_TARGETS = 4096
+FORCE_PATHS = ("auto", "terms", "pull")
 
 _WARP_SCALAR = {"float64": wp.float64, "float32": wp.float32}
 
@@ -43,9 +53,14 @@ class Model:
     """Static data and force terms for a batch of sheets on one mesh."""
 
     def __init__(self, scenes: list[Scene], mesh: SheetMesh, device: str | None = None, cpu_threads: int = 1,
-                 stokeslet_method: str = "auto", load: bool = True):
+                 stokeslet_method: str = "auto", load: bool = True, force_path: str = "auto"):
         """load: compile (where not cached) and load the kernels of `kernels()` now, in parallel;
-        False leaves that to the caller (the engine adds the integrator's and loads them together)."""
+        False leaves that to the caller (the engine adds the integrator's and loads them together).
+        force_path: "terms" launches one kernel per term (and, where sums must be fixed-order, a
+        slot sum); "pull" one kernel for every term (`fused.node_forces`: a block of lanes per
+        node); "auto" pulls on CUDA wherever repulsion, if any, tries all pairs."""
+        if force_path not in FORCE_PATHS:
+            raise ValueError(f"force_path = {force_path!r}: must be one of {', '.join(FORCE_PATHS)}")
         if not scenes:
             raise ValueError("a model needs at least one scene")
         first = scenes[0]
@@ -115,17 +130,24 @@ class Model:
             self.grid = None if self.repulsion_all_pairs else wp.HashGrid(*GRID_DIMS, device=dev, dtype=s)
             search = f"all pairs in {REPULSION_PARTS} parts" if self.repulsion_all_pairs else "hash grid"
             self.active.append(f"repulsion (truncated LJ, {first.exclusion_rings}-ring exclusion, {search})")
-        # Terms that write their contributions to slots, for one fixed-order sum per node: all of
-        # them on CUDA with scene.deterministic (CPU launches are serial, so the atomic scatter
-        # repeats there anyway), and the all-pairs repulsion's parts.
-        regions = {}
-        if self.device.is_cuda and first.deterministic:
-            regions["elastic"] = mesh.triangles.ravel()
-            if self.bending is not None:
-                regions["bending"] = np.asarray(mesh.hinges).ravel()
-        if self.repulsion is not None and self.repulsion_all_pairs:
-            regions["repulsion"] = np.repeat(np.arange(self.n_nodes), REPULSION_PARTS)
-        self.force_sum = ForceSum(regions, self) if regions else None
+        corner_regions = {"elastic": mesh.triangles.ravel()}
+        if self.bending is not None:
+            corner_regions["bending"] = np.asarray(mesh.hinges).ravel()
+        pull_ok = ((self.repulsion is None or self.repulsion_all_pairs or force_path == "pull")
+                   and self.n_sheets * self.n_nodes <= PULL_MAX_TARGETS)
+        self.force_path = force_path if force_path != "auto" else ("pull" if dev.is_cuda and PULL_ON_CUDA and pull_ok else "terms")
+        self.force_sum, self.node_forces = None, None
+        if self.force_path == "pull":
+            self.node_forces = NodeForces(corner_regions, self)
+            self.active.append(f"forces: one launch, {self.node_forces.threads} lanes per node")
+        else:
+            # Terms that write their contributions to slots, for one fixed-order sum per node: all
+            # of them on CUDA with scene.deterministic (CPU launches are serial, so the atomic
+            # scatter repeats there anyway), and the all-pairs repulsion's parts.
+            regions = dict(corner_regions) if self.device.is_cuda and first.deterministic else {}
+            if self.repulsion is not None and self.repulsion_all_pairs:
+                regions["repulsion"] = np.repeat(np.arange(self.n_nodes), REPULSION_PARTS)
+            self.force_sum = ForceSum(regions, self) if regions else None
         if load:
             kernel_loading.load(self.kernels(), dev)  # now, not inside a step or a graph capture
 
@@ -134,6 +156,8 @@ class Model:
         the slowest to compile first."""
         out = list(self.stokeslet_sum.kernels()) if self.device.is_cpu else []
         out += [self.flow.add_background_flow]
+        if self.node_forces is not None:
+            return out  # the pulled forces' kernel loads itself (its block size)
         slotted = self.force_sum.base if self.force_sum is not None else {}
         out.append(self.elastic.corner_forces if "elastic" in slotted else self.elastic.forces)
         if self.bending is not None:
@@ -159,6 +183,9 @@ class Model:
 
     def forces(self, x: wp.array, f: wp.array) -> None:
         """Elastic force on each node (the force it passes to the fluid)."""
+        if self.node_forces is not None:
+            self.node_forces(x, f)
+            return
         fs = self.force_sum
         slotted = fs.base if fs is not None else {}
         if "elastic" not in slotted:
@@ -244,6 +271,47 @@ class Model:
         return "\n".join(lines)
 
 
+def corner_incidence(regions: dict[str, np.ndarray], n_nodes: int) -> tuple[dict[str, int], int, np.ndarray, np.ndarray]:
+    """Each term's base slot, the slots per sheet, and node i's slots in a fixed order:
+    `slots[offsets[i]:offsets[i + 1]]`. `regions` maps each term to the node of each of its
+    slots in one sheet (triangle corners: triangles.ravel()), the regions one after another."""
+    base, start = {}, 0
+    for term, nodes in regions.items():
+        base[term], start = start, start + len(nodes)
+    nodes = np.concatenate(list(regions.values()))
+    slots = np.argsort(nodes, kind="stable").astype(np.int32)
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(nodes, minlength=n_nodes))]).astype(np.int32)
+    return base, start, offsets, slots
+
+
+class NodeForces:
+    """The whole force on every node in one launch (`fused.node_forces`): node i's lanes take
+    its triangle and hinge corners (slots numbered as `ForceSum`'s) and, with repulsion, every
+    node of its sheet. Arguments of absent terms are one-element placeholders."""
+
+    def __init__(self, corner_regions: dict[str, np.ndarray], model: Model):
+        self.model = model
+        dev, s = model.device, model.scalar
+        _, _, offsets, slots = corner_incidence(corner_regions, model.n_nodes)
+        self.offsets = wp.array(offsets, dtype=wp.int32, device=dev)
+        self.slots = wp.array(slots, dtype=wp.int32, device=dev)
+        self.threads = NODE_FORCE_THREADS_REPULSION if model.repulsion is not None else NODE_FORCE_THREADS
+        self.kernel = fused.build(s).node_forces(model.bending is not None, model.repulsion is not None, self.threads)
+        no_index = wp.zeros(1, dtype=wp.int32, device=dev)
+        no_value = wp.zeros(model.n_sheets, dtype=s, device=dev)
+        m = model
+        hinges = (m.hinges, m.k_b) if m.bending is not None else (wp.zeros((1, 4), dtype=wp.int32, device=dev), no_value)
+        pairs = ((m.exclusion_offsets, m.exclusion_list, m.sigma, m.phi0) if m.repulsion is not None
+                 else (no_index, no_index, s(0.0), no_value))
+        self.inputs = [m.triangles, m.dm_inv, m.area0, m.yeoh_c, *hinges, *pairs, self.offsets, self.slots, m.n_nodes]
+        wp.load_module(self.kernel.module, device=dev, block_dim=self.threads)
+
+    def __call__(self, x: wp.array, f: wp.array) -> None:
+        m = self.model
+        wp.launch_tiled(self.kernel, dim=(m.n_sheets, m.n_nodes), inputs=[x, *self.inputs, f],
+                        device=m.device, block_dim=self.threads)
+
+
 class ForceSum:
     """Fixed-order per-node sums of the force contributions that terms write to slots (kernels/gather.py).
 
@@ -254,13 +322,7 @@ class ForceSum:
 
     def __init__(self, regions: dict[str, np.ndarray], model: Model):
         self.model = model
-        self.base, start = {}, 0
-        for term, nodes in regions.items():
-            self.base[term], start = start, start + len(nodes)
-        self.stride = start
-        nodes = np.concatenate(list(regions.values()))
-        order = np.argsort(nodes, kind="stable").astype(np.int32)
-        offsets = np.concatenate([[0], np.cumsum(np.bincount(nodes, minlength=model.n_nodes))]).astype(np.int32)
+        self.base, self.stride, offsets, order = corner_incidence(regions, model.n_nodes)
         dev = model.device
         self.offsets = wp.array(offsets, dtype=wp.int32, device=dev)
         self.slots = wp.array(order, dtype=wp.int32, device=dev)

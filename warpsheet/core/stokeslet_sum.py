@@ -35,9 +35,15 @@ from warpsheet.core.launches import Launcher
 
 METHODS = ("auto", "plain", "blocked", "pairs", "tiled", "split")
 PARTS = 2  # symmetric CPU path: pair-triangle parts, each summed into its own buffer
-# CUDA: below this many targets in the batch the shared-memory tiles leave most SMs idle.
-SPLIT_BELOW_TARGETS = 12_000
+# CUDA: below this many targets in the batch the shared-memory tiles leave most SMs idle. On an H200
+# (benchmarks/stokeslet.py, step.py --ensemble-variants) split beat tiled 2.2 times at one sheet of
+# 16,381 nodes and by 10% at 64 sheets of 841; tiled won by 20% at 65,161 nodes and 256 x 841.
+SPLIT_BELOW_TARGETS = 60_000
 SPLIT_THREADS = 32  # threads per target on the split path
+# ... and for batches of at most SPLIT_WIDE_MAX_TARGETS targets, where 32 leave the GPU waiting on
+# latency: 128 took 841 nodes' RK4 step from 72 to 53 us on an H200 (benchmarks/profile_cuda.py).
+SPLIT_THREADS_WIDE = 128
+SPLIT_WIDE_MAX_TARGETS = 2048
 
 
 def block_order(points: np.ndarray, size: int) -> np.ndarray:
@@ -95,7 +101,7 @@ class StokesletSum:
         self.reference = np.asarray(reference, dtype=np.float64)
         self.plain = stokeslet.build(scalar)
         self.vec3 = wp.types.vector(3, scalar)
-        self.split_threads = SPLIT_THREADS
+        self.split_threads = SPLIT_THREADS_WIDE if self.n_sheets * self.n_nodes <= SPLIT_WIDE_MAX_TARGETS else SPLIT_THREADS
         self._pool = ThreadPoolExecutor(self.cpu_threads - 1) if self.cpu_threads > 1 else None
         self._buffers: dict[str, dict] = {}
         self.launch = Launcher(self.device)  # CPU paths: packed once, replayed after
@@ -202,6 +208,10 @@ class StokesletSum:
         tasks[0]()
         for job in jobs:
             job.result()
+
+    def near_r2(self, far_cut: float | None = None):
+        """(r_cut^2, r_cut) in the sum's precision, for far_cut (default: exact for the precision)."""
+        return self._near_r2(self.plain.far_cut if far_cut is None else float(far_cut))
 
     def _near_r2(self, cut: float):
         """(r_cut^2, r_cut) in the sum's precision."""

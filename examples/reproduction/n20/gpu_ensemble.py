@@ -4,6 +4,8 @@ the strain limit, on a GPU in minutes instead of CPU-hours.
 
     python examples/reproduction/n20/gpu_ensemble.py --device cuda:0 --out out/n20/gpu_ensemble
     python examples/reproduction/n20/gpu_ensemble.py --device cpu --kb 1e-3 --seeds 2 --strain 1   # a check
+    python examples/reproduction/n20/gpu_ensemble.py --n 28 --permeation OUT.npz   # item 7 of its sheets, CPU
+    python examples/reproduction/n20/gpu_ensemble.py --plot l.png OUT.json [OUT2.json ...] --reference 1.391522 --reference-label "n = 20 steady taco"
 
 The scenes are those of `flexible_ca025.toml` (perturbation 1e-3, steady test 1e-4 over
 5 strain), but every sheet takes the ensemble's fixed RK4 step (the scenes' step rule,
@@ -63,8 +65,18 @@ def main(argv=None) -> int:
     ap.add_argument("--strain", type=float, default=150.0, help="strain limit (a safety stop)")
     ap.add_argument("--save-every", type=float, default=5.0, help="strain between writes of the results")
     ap.add_argument("--time-limit", type=float, default=math.inf, help="wall seconds; then write and stop")
+    ap.add_argument("--permeation", metavar="NPZ", help="print the permeation error (item 7) of each sheet in an "
+                    "OUT.npz of this script (mesh --n) on the CPU, and exit")
+    ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="draw l and the largest dipole eigenvalue "
+                    "against strain of every sheet in OUT.json files of this script, and exit")
+    ap.add_argument("--reference", type=float, default=None, help="--plot: a horizontal line at this l")
+    ap.add_argument("--reference-label", default="reference", help="--plot: what the --reference line is")
     args = ap.parse_args(argv)
+    if args.plot:
+        return plot(args.plot[0], [Path(p) for p in args.plot[1:]], args.reference, args.reference_label)
     wp.init()
+    if args.permeation:
+        return print_permeation(Path(args.permeation), args.n)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     base = base_scene(args.n, args.device, args.strain)
@@ -76,7 +88,7 @@ def main(argv=None) -> int:
     every = max(1, round(base.output_every / ens.dt))
     save_every = max(1, round(args.save_every / (every * ens.dt)))  # in output intervals
     report = {"meta": machine_info([args.device]), "scene": base.to_toml(), "dt": ens.dt, "sheets": labels,
-              "stokeslet_path": ens.model.stokeslet_sum.method, "graph": ens._graph is not None}
+              "stokeslet_path": ens.model.stokeslet_sum.method}
     traj = [[] for _ in scenes]
     reasons = [""] * len(scenes)
     final = ens.positions()  # each sheet's latest positions while it runs, then those it stopped with
@@ -93,7 +105,7 @@ def main(argv=None) -> int:
                          "features": {k: float(v) for k, v in feats.items() if isinstance(v, (int, float, np.floating))},
                          "trajectory": traj[b]})
         wall = time.perf_counter() - t_start
-        report.update(status=state, steps=ens.steps, strain=ens.strain, wall_seconds=wall,
+        report.update(status=state, steps=ens.steps, strain=ens.strain, wall_seconds=wall, graph=ens._graph is not None,
                       us_per_step_with_observation=1e6 * wall / max(ens.steps, 1), results=rows)
         out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
         np.savez(out.with_suffix(".npz"), positions=final, kb=[lab["kb"] for lab in labels],
@@ -133,6 +145,54 @@ def main(argv=None) -> int:
               f"{traj[b][-1][0] if traj[b] else 0:.2f}, l = {traj[b][-1][1] if traj[b] else float('nan'):.5f}", flush=True)
     print(f"{status[0]}: {ens.steps} steps, {result.wall_time:.1f} s of stepping and checks, "
           f"{time.perf_counter() - t_start:.1f} s wall", flush=True)
+    return 0
+
+
+def plot(png: str, files: list[Path], reference: float | None, reference_label: str) -> int:
+    """l(strain) and the largest dipole eigenvalue of every sheet of the given OUT.json files
+    (one line style per file)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_l, ax_d) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=150)
+    for path, style in zip(files, ["-", "--", "-.", ":"] * len(files)):
+        report = json.loads(path.read_text())
+        n = ws.MeshSpec(**__import__("tomllib").loads(report["scene"])["mesh"]).n
+        device = next(iter(report["meta"]["devices"].values()))
+        for r in report["results"]:
+            t = np.array(r["trajectory"])
+            label = (f"n = {n}, KB {r['kb']:g}, seed {r['seed']}: {r['shape']}, {r['stop']} at {r['strain']:.1f}")
+            line, = ax_l.plot(t[:, 0], t[:, 1], lw=1, label=label, ls=style)
+            ax_d.plot(t[:, 0], t[:, 2], lw=1, color=line.get_color(), ls=line.get_linestyle())
+    if reference is not None:
+        ax_l.axhline(reference, color="k", lw=0.8, ls=":", label=f"l = {reference:g}: {reference_label}")
+    ax_l.set(xlabel="strain", ylabel="half-length l")
+    ax_d.set(xlabel="strain", ylabel="largest dipole eigenvalue")
+    ax_l.legend(fontsize=6, loc="lower right")
+    fig.suptitle(f"{', '.join(p.name for p in files)} ({device}; examples/reproduction/n20/gpu_ensemble.py)", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    print(f"wrote {png}")
+    return 0
+
+
+def print_permeation(npz: Path, n: int) -> int:
+    """mean |n . (v_interp - v_stokeslet)| / rate at triangle centres (warpsheet.analysis.permeation)
+    of each sheet's saved positions, on the CPU; forces from the positions."""
+    from warpsheet.analysis.permeation import permeation
+
+    data = np.load(npz)
+    base = base_scene(n, "cpu", 1.0)
+    mesh = ws.disc(n)
+    if data["positions"].shape[1] != mesh.n_nodes:
+        raise SystemExit(f"{npz}: {data['positions'].shape[1]} nodes, but the n = {n} disc has {mesh.n_nodes}")
+    for x, kb, seed in zip(data["positions"], data["kb"], data["seed"]):
+        p = permeation(base.replace(kb=float(kb), seed=int(seed)), mesh, x)
+        print(f"n = {n}, kb {float(kb):g}, seed {int(seed)}: mean |w|/rate = {p.mean_abs / p.rate:.4g}, "
+              f"max {np.abs(p.w).max() / p.rate:.3g}, area-weighted {p.area_weighted / p.rate:.4g}", flush=True)
     return 0
 
 
