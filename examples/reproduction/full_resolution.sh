@@ -135,11 +135,11 @@ for half in "c:0.0001 0.0002" "d:0.0003 0.0005"; do
         --out "$OUT/stretched_seed1_${half%%:*}" --leg 40 --until 140 --set steady_tol=1e-4 --set steady_window=5 &
 done
 wait
-# ... and seeds 2 and 3 of the same cells to strain 60 (2 x 24 chains, about 40 min)
+# ... and seeds 2 and 3 of the same cells to strain 100 (2 x 24 chains, about 70 min)
 for s in 2 3; do
     $PY "$EX/n20/steady_continue.py" $(for kb in 0.0001 0.0002 0.0003 0.0005; do for ca in 0.38 0.4 0.42 0.45 0.47 0.5; do
         echo runs/stability-n20/run-stretched-ca$ca-kb$kb-n20-strain20-seed$s.h5; done; done) \
-        --out "$OUT/stretched_seed$s" --leg 40 --until 60 --set steady_tol=1e-4 --set steady_window=5 &
+        --out "$OUT/stretched_seed$s" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5 &
 done
 wait
 STRETCHED_OUT=docs/stability/n20

@@ -58,7 +58,8 @@ class Model:
         False leaves that to the caller (the engine adds the integrator's and loads them together).
         force_path: "terms" launches one kernel per term (and, where sums must be fixed-order, a
         slot sum); "pull" one kernel for every term (`fused.node_forces`: a block of lanes per
-        node); "auto" pulls on CUDA wherever repulsion, if any, tries all pairs."""
+        node); "auto" pulls on CUDA for batches of at most PULL_MAX_TARGETS nodes whose repulsion,
+        if any, tries all pairs."""
         if force_path not in FORCE_PATHS:
             raise ValueError(f"force_path = {force_path!r}: must be one of {', '.join(FORCE_PATHS)}")
         if not scenes:
