@@ -5,6 +5,7 @@ the strain limit, on a GPU in minutes instead of CPU-hours.
     python examples/reproduction/n20/gpu_ensemble.py --device cuda:0 --out out/n20/gpu_ensemble
     python examples/reproduction/n20/gpu_ensemble.py --device cpu --kb 1e-3 --seeds 2 --strain 1   # a check
     python examples/reproduction/n20/gpu_ensemble.py --n 28 --permeation OUT.npz   # item 7 of its sheets, CPU
+    python examples/reproduction/n20/gpu_ensemble.py --n 40 --kb 1e-3 --initial OUT.npz --out OUT2   # carry on
     python examples/reproduction/n20/gpu_ensemble.py --plot l.png OUT.json [OUT2.json ...] --reference 1.391522 --reference-label "n = 20 steady taco"
 
 The scenes are those of `flexible_ca025.toml` (perturbation 1e-3, steady test 1e-4 over
@@ -65,6 +66,8 @@ def main(argv=None) -> int:
     ap.add_argument("--strain", type=float, default=150.0, help="strain limit (a safety stop)")
     ap.add_argument("--save-every", type=float, default=5.0, help="strain between writes of the results")
     ap.add_argument("--time-limit", type=float, default=math.inf, help="wall seconds; then write and stop")
+    ap.add_argument("--initial", metavar="NPZ", help="start every sheet from its positions in an OUT.npz of this "
+                    "script (same --n, --kb, --seeds) instead of rest; strains then count from that file's")
     ap.add_argument("--permeation", metavar="NPZ", help="print the permeation error (item 7) of each sheet in an "
                     "OUT.npz of this script (mesh --n) on the CPU, and exit")
     ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="draw l and the largest dipole eigenvalue "
@@ -85,6 +88,9 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     ens = Ensemble(scenes)
     triangles = ens.mesh.triangles
+    start_strain = 0.0
+    if args.initial:
+        start_strain = continue_from(ens, Path(args.initial), labels)
     every = max(1, round(base.output_every / ens.dt))
     save_every = max(1, round(args.save_every / (every * ens.dt)))  # in output intervals
     report = {"meta": machine_info([args.device]), "scene": base.to_toml(), "dt": ens.dt, "sheets": labels,
@@ -105,7 +111,8 @@ def main(argv=None) -> int:
                          "features": {k: float(v) for k, v in feats.items() if isinstance(v, (int, float, np.floating))},
                          "trajectory": traj[b]})
         wall = time.perf_counter() - t_start
-        report.update(status=state, steps=ens.steps, strain=ens.strain, wall_seconds=wall, graph=ens._graph is not None,
+        report.update(status=state, steps=ens.steps, strain=ens.strain, start_strain=start_strain,
+                      wall_seconds=wall, graph=ens._graph is not None,
                       us_per_step_with_observation=1e6 * wall / max(ens.steps, 1), results=rows)
         out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
         np.savez(out.with_suffix(".npz"), positions=final, kb=[lab["kb"] for lab in labels],
@@ -118,13 +125,13 @@ def main(argv=None) -> int:
                 continue
             x = obs["positions"][b]
             final[b] = x
-            traj[b].append([obs["strain"], float(obs["half_length"][b]), float(np.max(obs["dipole_eigenvalues"][b])),
+            traj[b].append([start_strain + obs["strain"], float(obs["half_length"][b]), float(np.max(obs["dipole_eigenvalues"][b])),
                             sheet_thickness(x)])
         reasons[:] = now
         frames[0] += 1
         if frames[0] % save_every == 0 or all(now):
             save("running")
-            print(f"strain {obs['strain']:7.2f}: " + ", ".join(
+            print(f"strain {start_strain + obs['strain']:7.2f}: " + ", ".join(
                 f"kb {lab['kb']:g} s{lab['seed']} l {traj[b][-1][1]:.5f}{'*' if reasons[b] else ''}"
                 for b, lab in enumerate(labels) if traj[b]) +
                 f"  ({1e6 * (time.perf_counter() - t_start) / max(ens.steps, 1):.0f} us/step)", flush=True)
@@ -135,7 +142,7 @@ def main(argv=None) -> int:
 
     print(f"{len(scenes)} sheets, n = {args.n}, dt {ens.dt:g}, {math.ceil(args.strain / ens.dt - 1e-9)} steps to "
           f"strain {args.strain:g}, device {args.device}, path {report['stokeslet_path']}", flush=True)
-    result = ens.run(args.strain, progress=False, on_frame=on_frame)
+    result = ens.run(args.strain - start_strain, progress=False, on_frame=on_frame)
     final = result.positions
     if all(reasons):
         status[0] = "all stopped"
@@ -148,30 +155,50 @@ def main(argv=None) -> int:
     return 0
 
 
+def continue_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
+    """Load each sheet's positions from an OUT.npz of this script (its OUT.json beside it gives
+    the strain reached); returns that strain."""
+    data = np.load(npz)
+    saved = [{"kb": float(kb), "seed": int(seed)} for kb, seed in zip(data["kb"], data["seed"])]
+    if saved != labels or data["positions"].shape[1] != ens.mesh.n_nodes:
+        raise SystemExit(f"{npz}: sheets {saved} of {data['positions'].shape[1]} nodes; this run has {labels} "
+                         f"of {ens.mesh.n_nodes}")
+    report = json.loads(npz.with_suffix(".json").read_text())
+    ens.x.assign(data["positions"].reshape(-1, 3))
+    return float(report["strain"]) + float(report.get("start_strain", 0.0))
+
+
 def plot(png: str, files: list[Path], reference: float | None, reference_label: str) -> int:
     """l(strain) and the largest dipole eigenvalue of every sheet of the given OUT.json files
     (one line style per file)."""
+    import textwrap
+    import tomllib
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_l, ax_d) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=150)
+    fig, (ax_l, ax_d) = plt.subplots(1, 2, figsize=(10, 4.2), dpi=150)
+    colours: dict[tuple, str] = {}  # one colour per (mesh, KB, seed), one line style per file
+    sources = []
     for path, style in zip(files, ["-", "--", "-.", ":"] * len(files)):
         report = json.loads(path.read_text())
-        n = ws.MeshSpec(**__import__("tomllib").loads(report["scene"])["mesh"]).n
-        device = next(iter(report["meta"]["devices"].values()))
+        n = ws.MeshSpec(**tomllib.loads(report["scene"])["mesh"]).n
+        sources.append(f"{path.stem} ({next(iter(report['meta']['devices'].values()))})")
         for r in report["results"]:
             t = np.array(r["trajectory"])
-            label = (f"n = {n}, KB {r['kb']:g}, seed {r['seed']}: {r['shape']}, {r['stop']} at {r['strain']:.1f}")
-            line, = ax_l.plot(t[:, 0], t[:, 1], lw=1, label=label, ls=style)
-            ax_d.plot(t[:, 0], t[:, 2], lw=1, color=line.get_color(), ls=line.get_linestyle())
+            key = (n, r["kb"], r["seed"])
+            colour = colours.setdefault(key, f"C{len(colours) % 10}")
+            label = f"n = {n}, KB {r['kb']:g}, seed {r['seed']}: {r['shape']}, {r['stop']} at {r['strain']:.1f}"
+            ax_l.plot(t[:, 0], t[:, 1], lw=1, label=label, ls=style, color=colour)
+            ax_d.plot(t[:, 0], t[:, 2], lw=1, ls=style, color=colour)
     if reference is not None:
         ax_l.axhline(reference, color="k", lw=0.8, ls=":", label=f"l = {reference:g}: {reference_label}")
     ax_l.set(xlabel="strain", ylabel="half-length l")
     ax_d.set(xlabel="strain", ylabel="largest dipole eigenvalue")
     ax_l.legend(fontsize=6, loc="lower right")
-    fig.suptitle(f"{', '.join(p.name for p in files)} ({device}; examples/reproduction/n20/gpu_ensemble.py)", fontsize=7)
+    fig.suptitle(textwrap.fill("; ".join(sources) + " - examples/reproduction/n20/gpu_ensemble.py --plot", 160), fontsize=7)
     fig.tight_layout()
     fig.savefig(png)
     plt.close(fig)
