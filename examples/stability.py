@@ -494,11 +494,12 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     ax.set_ylabel("Ca")
     what = "compact neo-Hookean states (from rest)" if branch == "compact" else "stretched states, Yeoh c = 1e-5"
     runs_per_cell = sorted({len(v) for v in shapes.values()})
-    markers = (f"markers: shape after {RUN_STRAIN:g} strain from flat + {RUN_PERTURB:g} noise"
+    start = "flat" if branch == "compact" else "the stretched steady state"
+    markers = (f"markers: shape after {RUN_STRAIN:g} strain from {start} + {RUN_PERTURB:g} noise"
                + ("" if math.isinf(run_kb_max) and run_kb_min == 0 else f" ({run_kb_min:g} <= KB <= {run_kb_max:g})")
                + ("" if runs_per_cell == [1] else f"; left to right: seeds {', '.join(map(str, run_seeds))}"
                   + ("" if math.isinf(seeds_kb_max) else f" (KB <= {seeds_kb_max:g}; seed {run_seeds[0]} above)"))
-               + ("; red edge: continued to the steady test (or its strain limit)" if extended else "")
+               + ("; red edge: continued to the steady test (or its strain limit), its final shape" if extended else "")
                ) if shapes else "blank: no steady state of the stiff sheet"
     ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n" + "\n".join(textwrap.wrap(markers, 80)), fontsize=8)
     if shapes:

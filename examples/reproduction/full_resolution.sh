@@ -135,7 +135,11 @@ for half in "c:0.0001 0.0002" "d:0.0003 0.0005"; do
         --out "$OUT/stretched_seed1_${half%%:*}" --leg 40 --until 140 --set steady_tol=1e-4 --set steady_window=5 &
 done
 wait
-# ... and seeds 2 and 3 of the same cells to strain 100 (2 x 24 chains, about 70 min)
+# ... seeds 2 and 3 of the KB = 1e-3 cells to strain 100 (12 chains, about 90 min of one core), and
+# (below) of the KB <= 5e-4 cells (2 x 24 chains, about 70 min)
+$PY "$EX/n20/steady_continue.py" $(for s in 2 3; do for ca in 0.38 0.4 0.42 0.45 0.47 0.5; do
+    echo runs/stability-n20/run-stretched-ca$ca-kb0.001-n20-strain20-seed$s.h5; done; done) \
+    --out "$OUT/stretched_kb1e-3_seeds23" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5
 for s in 2 3; do
     $PY "$EX/n20/steady_continue.py" $(for kb in 0.0001 0.0002 0.0003 0.0005; do for ca in 0.38 0.4 0.42 0.45 0.47 0.5; do
         echo runs/stability-n20/run-stretched-ca$ca-kb$kb-n20-strain20-seed$s.h5; done; done) \
@@ -147,7 +151,8 @@ STRETCHED_OUT=docs/stability/n20
 $PY examples/stability.py $S_ARGS --map-no-spectra --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 --out "$STRETCHED_OUT" \
     --map-continued "$OUT/stretched_kb1e-3_a" --map-continued "$OUT/stretched_kb1e-3_b" \
     --map-continued "$OUT/stretched_seed1_c" --map-continued "$OUT/stretched_seed1_d" \
-    --map-continued "$OUT/stretched_seed2" --map-continued "$OUT/stretched_seed3"
+    --map-continued "$OUT/stretched_seed2" --map-continued "$OUT/stretched_seed3" \
+    --map-continued "$OUT/stretched_kb1e-3_seeds23"
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures
     $PY "$EX/full_resolution.py" --data "$OUT" --figures docs/figures
