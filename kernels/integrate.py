@@ -135,27 +135,6 @@ def build(scalar) -> types.SimpleNamespace:
         return wp.length(e) / scale
 
     @wp.kernel(enable_backward=False, module="unique")
-    def rk_error_norm(
-        x: wp.array(dtype=vec3),
-        x_new: wp.array(dtype=vec3),
-        stages: wp.array2d(dtype=vec3),
-        coeffs: wp.array2d(dtype=scalar),
-        row: int,
-        n_terms: int,
-        dt: wp.array(dtype=scalar),
-        rate: wp.array(dtype=scalar),
-        atol: scalar,
-        rtol: scalar,
-        n_nodes: int,
-        sum_sq: wp.array(dtype=scalar),
-    ):
-        """Per sheet, the sum over nodes of scaled_error^2 (atomic adds: serial, so in a fixed
-        order, on the CPU). NaN or Inf anywhere makes the sum non-finite, which rejects the step."""
-        sheet, i = wp.tid()
-        r = scaled_error(x, x_new, stages, coeffs, row, n_terms, dt, rate[sheet], atol, rtol, sheet * n_nodes + i)
-        wp.atomic_add(sum_sq, sheet, r * r)
-
-    @wp.kernel(enable_backward=False, module="unique")
     def rk_error_terms(
         x: wp.array(dtype=vec3),
         x_new: wp.array(dtype=vec3),
@@ -170,7 +149,9 @@ def build(scalar) -> types.SimpleNamespace:
         n_nodes: int,
         node_sq: wp.array2d(dtype=scalar),
     ):
-        """scaled_error^2 of each node, for a sum in a fixed order on the host (CUDA)."""
+        """scaled_error^2 of each node, summed per sheet on the host in node order (atomic adds
+        would land in a varying order on CUDA). NaN or Inf anywhere makes the sum non-finite,
+        which rejects the step."""
         sheet, i = wp.tid()
         r = scaled_error(x, x_new, stages, coeffs, row, n_terms, dt, rate[sheet], atol, rtol, sheet * n_nodes + i)
         node_sq[sheet, i] = r * r
@@ -210,7 +191,6 @@ def build(scalar) -> types.SimpleNamespace:
         centroid_from_parts=centroid_from_parts,
         subtract_centroid=subtract_centroid,
         rk_combine_stages=rk_combine_stages,
-        rk_error_norm=rk_error_norm,
         rk_error_terms=rk_error_terms,
         shift_velocity=shift_velocity,
         count_changed=count_changed,

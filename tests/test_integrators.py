@@ -274,14 +274,25 @@ def test_centroid_in_parts_equals_the_serial_centroid(precision):
 
 
 @pytest.mark.parametrize("name", ADAPTIVE)
-def test_error_norm_from_node_terms_equals_the_atomic_sum(name, start):
-    """CUDA's error norm (per-node terms summed on the host in a fixed order) equals the CPU's
-    atomic per-sheet sum, on a step whose error is far from zero."""
+def test_error_norm_equals_a_numpy_evaluation(name, start):
+    """The error norm (per-node terms on the device, summed per sheet on the host) equals the
+    RMS over nodes, of the worse sheet, of |dt / rate sum_j E_j k_j| / (atol + rtol max(|x|,
+    |x_new|)) evaluated in NumPy from the same stages, on a step whose error is far from zero."""
     model = LinearFlowModel([0.7, 1.3], 12)
     x = wp.array(start, dtype=model.types.vec3)
     integ = integrators.make(name, model, 0.3, rtol=1e-8, atol=1e-8)
-    integ.step(x)
-    atomic = integ._error_norm(x)
-    integ.node_sq = wp.zeros((model.n_sheets, model.n_nodes), dtype=model.scalar)
-    assert integ._error_norm(x) == pytest.approx(atomic, rel=1e-13)
-    assert atomic > 1e-3
+    x0 = wp.clone(x)
+    integ.step(x)  # stages and x_new now hold the last attempt from x0
+    norm = integ._error_norm(x0)
+    ns = integ.n_stages
+    stages = integ.stages.numpy()[: ns + 1].reshape(ns + 1, model.n_sheets, model.n_nodes, 3)
+    weights = integ.coeffs.numpy()[ns, : ns + 1]
+    dt_over_rate = float(integ.dt_device.numpy()[0]) / model.rate.numpy()
+    e = np.einsum("j,jbnc->bnc", weights, stages) * dt_over_rate[:, None, None]
+    x_np = x0.numpy().reshape(model.n_sheets, model.n_nodes, 3)
+    x_new = integ.x_new.numpy().reshape(x_np.shape)
+    scale = integ.atol + integ.rtol * np.maximum(np.linalg.norm(x_np, axis=2), np.linalg.norm(x_new, axis=2))
+    r = np.linalg.norm(e, axis=2) / scale
+    expected = math.sqrt((r ** 2).sum(axis=1).max() / model.n_nodes)
+    assert norm == pytest.approx(expected, rel=1e-12)
+    assert norm > 1e-3

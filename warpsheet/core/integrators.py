@@ -8,8 +8,8 @@ it needs beyond positions (an adaptive step size, say) across a checkpoint.
 ("bs32") are embedded pairs with error control: each step is accepted only when
 the error estimate, measured per node against `atol + rtol |x|`, has an RMS norm
 of at most 1; the next step grows or shrinks with that norm. Their stages, the
-solution and the error norm are formed on the device; only one scalar per step
-(the norm) comes back to the host to decide acceptance.
+solution and each node's error term are formed on the device; the host adds the
+terms in node order (a view of them on the CPU, a copy from a GPU) to decide acceptance.
 """
 
 from __future__ import annotations
@@ -221,10 +221,8 @@ class EmbeddedRK:
         self.x_new = wp.zeros(n, dtype=vec3, device=dev)
         self.f = wp.zeros(n, dtype=vec3, device=dev)
         self.recentre = Recentre(model, self.kernels, self.launch)
-        self.sum_sq = wp.zeros(model.n_sheets, dtype=model.scalar, device=dev)
-        # CUDA: per-node terms summed on the host in a fixed order (atomic adds there land in a
-        # varying order, and the step size would differ in its last bits between runs).
-        self.node_sq = wp.zeros((model.n_sheets, model.n_nodes), dtype=model.scalar, device=dev) if dev.is_cuda else None
+        # Per-node error terms, summed on the host in node order (on the CPU a view, no copy).
+        self.node_sq = wp.zeros((model.n_sheets, model.n_nodes), dtype=model.scalar, device=dev)
         self.changed = wp.zeros(1, dtype=wp.int32, device=dev)
         self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
         # On the CPU the step size is written through a NumPy view (assign() costs ~50 us a call).
@@ -247,19 +245,15 @@ class EmbeddedRK:
         m, ns = self.model, self.n_stages
         args = [x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device, m.rate,
                 m.scalar(self.atol), m.scalar(self.rtol), m.n_nodes]
-        if self.node_sq is None:
-            self.sum_sq.zero_()
-            self.launch(self.kernels.rk_error_norm, (m.n_sheets, m.n_nodes), [*args, self.sum_sq])
-            sum_sq = self.sum_sq.numpy()
-        else:
-            self.launch(self.kernels.rk_error_terms, (m.n_sheets, m.n_nodes), [*args, self.node_sq])
-            sum_sq = self.node_sq.numpy().sum(axis=1)
+        self.launch(self.kernels.rk_error_terms, (m.n_sheets, m.n_nodes), [*args, self.node_sq])
+        # A running sum in the array's precision: the order and rounding of a serial sum.
+        sum_sq = np.cumsum(self.node_sq.numpy(), axis=1)[:, -1]
         return math.sqrt(float(sum_sq.max()) / m.n_nodes)
 
     def kernels_used(self) -> list:
         """The kernels a step launches besides the model's."""
         k = self.kernels
-        return [k.rk_combine_stages, k.rk_error_norm if self.node_sq is None else k.rk_error_terms, *self.recentre.kernels, k.shift_velocity, k.count_changed]
+        return [k.rk_combine_stages, k.rk_error_terms, *self.recentre.kernels, k.shift_velocity, k.count_changed]
 
     def step(self, x: wp.array, max_step: float | None = None) -> float:
         """Advance x in place by one accepted step of at most `max_step`; returns the strain advanced."""
