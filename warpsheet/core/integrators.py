@@ -42,15 +42,16 @@ class RK4:
         self.launch = Launcher(model.device)  # the step's launches repeat: packed once, replayed after
         n = model.n_sheets * model.n_nodes
         vec3, dev = model.types.vec3, model.device
-        self.x_stage = wp.zeros(n, dtype=vec3, device=dev)
         self.f = wp.zeros(n, dtype=vec3, device=dev)
-        self.k = [wp.zeros(n, dtype=vec3, device=dev) for _ in range(4)]
-        self.recentre = Recentre(model, self.kernels, self.launch)
         self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
         self.dt = dt
         if fused_stages is None:
             fused_stages = dev.is_cuda and FUSE_ON_CUDA and model.stokeslet_sum.method == "split"
         self.fused = FusedStages(model, self.dt_device) if fused_stages else None
+        if self.fused is None:  # the unfused step's stage buffers (the fused one keeps its own)
+            self.x_stage = wp.zeros(n, dtype=vec3, device=dev)
+            self.k = [wp.zeros(n, dtype=vec3, device=dev) for _ in range(4)]
+            self.recentre = Recentre(model, self.kernels, self.launch)
 
     def kernels_used(self) -> list:
         """The kernels a step launches besides the model's."""
