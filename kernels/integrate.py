@@ -65,24 +65,6 @@ def build(scalar) -> types.SimpleNamespace:
         out[sheet] = acc / scalar(n_nodes)
 
     @wp.kernel(enable_backward=False, module="unique")
-    def centroid_parts(x: wp.array(dtype=vec3), n_nodes: int, parts: wp.array2d(dtype=vec3)):
-        """Part p of each sheet's node sum: nodes p, p + P, p + 2P, ... (P parts, in parallel)."""
-        sheet, p = wp.tid()
-        acc = vec3()
-        for i in range(p, n_nodes, parts.shape[1]):
-            acc = acc + x[sheet * n_nodes + i]
-        parts[sheet, p] = acc
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def centroid_from_parts(parts: wp.array2d(dtype=vec3), n_nodes: int, out: wp.array(dtype=vec3)):
-        """Centroid of each sheet from its parts, added in order (deterministic)."""
-        sheet = wp.tid()
-        acc = vec3()
-        for p in range(parts.shape[1]):
-            acc = acc + parts[sheet, p]
-        out[sheet] = acc / scalar(n_nodes)
-
-    @wp.kernel(enable_backward=False, module="unique")
     def subtract_centroid(x: wp.array(dtype=vec3), centre: wp.array(dtype=vec3), n_nodes: int):
         sheet, i = wp.tid()
         gi = sheet * n_nodes + i
@@ -187,8 +169,6 @@ def build(scalar) -> types.SimpleNamespace:
         stage=stage,
         rk4_combine=rk4_combine,
         centroid=centroid,
-        centroid_parts=centroid_parts,
-        centroid_from_parts=centroid_from_parts,
         subtract_centroid=subtract_centroid,
         rk_combine_stages=rk_combine_stages,
         rk_error_terms=rk_error_terms,

@@ -9,6 +9,7 @@ in strain s (the recentring keeps it exact: the centroid follows the same map).
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 import pytest
@@ -17,8 +18,10 @@ import warp as wp
 
 import warpsheet as ws
 from kernels import flow
+from kernels import integrate as integrate_kernels
 from kernels._types import types_for
 from warpsheet.core import integrators
+from warpsheet.core.launches import Launcher
 
 # Non-normal, with rotation, stretching and compression: a fair test of error control.
 GRADIENT = np.array([[-0.3, 1.0, 0.2], [-1.0, -0.1, 0.0], [0.5, 0.0, 0.4]])
@@ -251,26 +254,22 @@ def test_simulation_with_adaptive_steps_lands_on_frames(name, fine_rk4):
 
 
 @pytest.mark.parametrize("precision", [wp.float64, wp.float32])
-def test_centroid_in_parts_equals_the_serial_centroid(precision):
-    """The CUDA recentring's strided parts give the serial sum's centroid (to round-off),
-    for each sheet of a batch; its node count is not a multiple of the parts."""
-    from kernels import integrate
-
+def test_recentre_moves_each_centroid_to_the_origin(precision):
+    """`Recentre` (the CPU's serial sum) moves each sheet of a batch to its NumPy centroid
+    and reports the centroid it moved (the CUDA one-launch kernel: tests/test_fused.py)."""
     rng = np.random.default_rng(5)
-    n_sheets, n_nodes, n_parts = 3, 145, 32
+    n_sheets, n_nodes = 3, 145
     x_np = rng.standard_normal((n_sheets * n_nodes, 3)) + np.repeat([[1.0, -2.0, 0.5], [0, 0, 3], [4, 1, 1]], n_nodes, 0)
-    vec3 = types_for(precision).vec3
-    kern = integrate.build(precision)
-    x = wp.array(x_np, dtype=vec3, device="cpu")
-    serial, in_parts = wp.zeros(n_sheets, dtype=vec3), wp.zeros(n_sheets, dtype=vec3)
-    parts = wp.zeros((n_sheets, n_parts), dtype=vec3)
-    wp.launch(kern.centroid, n_sheets, [x, n_nodes, serial], device="cpu")
-    wp.launch(kern.centroid_parts, (n_sheets, n_parts), [x, n_nodes, parts], device="cpu")
-    wp.launch(kern.centroid_from_parts, n_sheets, [parts, n_nodes, in_parts], device="cpu")
+    model = types.SimpleNamespace(device=wp.get_device("cpu"), types=types_for(precision), n_sheets=n_sheets,
+                                  n_nodes=n_nodes, scalar=precision)
+    recentre = integrators.Recentre(model, integrate_kernels.build(precision), Launcher(model.device))
+    x = wp.array(x_np, dtype=model.types.vec3, device="cpu")
+    recentre(x)
     expected = x_np.reshape(n_sheets, n_nodes, 3).mean(axis=1)
     tol = 1e-14 if precision == wp.float64 else 1e-6
-    np.testing.assert_allclose(in_parts.numpy(), expected, rtol=0, atol=tol * 5)
-    np.testing.assert_allclose(serial.numpy(), expected, rtol=0, atol=tol * 5)
+    np.testing.assert_allclose(recentre.centre.numpy(), expected, rtol=0, atol=tol * 5)
+    np.testing.assert_allclose(x.numpy().reshape(n_sheets, n_nodes, 3), x_np.reshape(n_sheets, n_nodes, 3) - expected[:, None],
+                               rtol=0, atol=tol * 20)
 
 
 @pytest.mark.parametrize("name", ADAPTIVE)

@@ -122,8 +122,6 @@ class FusedStages:
     its input while it writes the next); then `recentre`. The same sums in the same order as
     the unfused step with the split path (bit-identical on the CPU, tests/test_fused.py)."""
 
-    RECENTRE_THREADS = 256
-
     def __init__(self, model, dt_device: wp.array):
         self.model, self.dt_device = model, dt_device
         dev, vec3 = model.device, model.types.vec3
@@ -132,16 +130,14 @@ class FusedStages:
         self.threads = summer.split_threads
         kern = fused.build(model.scalar)
         self.stage_kernel = kern.stokeslet_stage(self.threads)
-        self.recentre_kernel = kern.recentre(self.RECENTRE_THREADS)
-        self.kernels = [self.stage_kernel, self.recentre_kernel]
+        self.recentre = Recentre(model, integrate.build(model.scalar), Launcher(dev))
+        self.kernels = [self.stage_kernel, *self.recentre.kernels]
         self.stage_x = [wp.zeros(n, dtype=vec3, device=dev) for _ in range(2)]
         self.k = wp.zeros((4, n), dtype=vec3, device=dev)
-        self.centre = wp.zeros(model.n_sheets, dtype=vec3, device=dev)
         near_r2, _ = summer.near_r2()
         self.sum_args = [model.n_nodes, model.scalar(summer.kappa), near_r2, model.gradient, model.rate,
                          1 if model.stiff else 0]
         wp.load_module(self.stage_kernel.module, device=dev, block_dim=self.threads)
-        wp.load_module(self.recentre_kernel.module, device=dev, block_dim=self.RECENTRE_THREADS)
 
     def step(self, x: wp.array, f: wp.array) -> None:
         """Advance x in place by one RK4 step of dt_device; f is scratch for the forces."""
@@ -152,33 +148,36 @@ class FusedStages:
             wp.launch_tiled(self.stage_kernel, dim=(m.n_sheets, m.n_nodes),
                             inputs=[source, f, *self.sum_args, x, self.k, stage, self.dt_device, target],
                             device=m.device, block_dim=self.threads)
-        wp.launch_tiled(self.recentre_kernel, dim=(m.n_sheets,), inputs=[x, m.n_nodes, self.centre],
-                        device=m.device, block_dim=self.RECENTRE_THREADS)
+        self.recentre(x)
 
 
 class Recentre:
     """Moves each sheet's centroid to the origin (the frame follows the sheet); `centre` holds
-    the centroids moved. On CUDA the node sum is split into CENTROID_PARTS strided parts added
-    in order (one GPU thread summing 841 nodes costs more than the rest of a stiff step);
-    on the CPU it stays one serial sum."""
+    the centroids moved. On CUDA one launch: a block per sheet sums its nodes with a fixed
+    tree (`fused.recentre`; one GPU thread summing 841 nodes costs more than the rest of a
+    stiff step) and subtracts the centroid; on the CPU a serial sum, then the subtraction."""
 
-    CENTROID_PARTS = 32
+    CUDA_THREADS = 256
 
     def __init__(self, model, kern, launch):
         self.model, self.kern, self.launch = model, kern, launch
         dev, vec3 = model.device, model.types.vec3
         self.centre = wp.zeros(model.n_sheets, dtype=vec3, device=dev)
-        self.parts = wp.zeros((model.n_sheets, self.CENTROID_PARTS), dtype=vec3, device=dev) if dev.is_cuda else None
-        sum_kernels = [kern.centroid] if self.parts is None else [kern.centroid_parts, kern.centroid_from_parts]
-        self.kernels = [*sum_kernels, kern.subtract_centroid]
+        if dev.is_cuda:
+            self.tiled = fused.build(model.scalar).recentre(self.CUDA_THREADS)
+            wp.load_module(self.tiled.module, device=dev, block_dim=self.CUDA_THREADS)
+            self.kernels = [self.tiled]
+        else:
+            self.tiled = None
+            self.kernels = [kern.centroid, kern.subtract_centroid]
 
     def __call__(self, x: wp.array) -> None:
         m, kern = self.model, self.kern
-        if self.parts is None:
-            self.launch(kern.centroid, m.n_sheets, [x, m.n_nodes, self.centre])
-        else:
-            self.launch(kern.centroid_parts, self.parts.shape, [x, m.n_nodes, self.parts])
-            self.launch(kern.centroid_from_parts, m.n_sheets, [self.parts, m.n_nodes, self.centre])
+        if self.tiled is not None:
+            wp.launch_tiled(self.tiled, dim=(m.n_sheets,), inputs=[x, m.n_nodes, self.centre], device=m.device,
+                            block_dim=self.CUDA_THREADS)
+            return
+        self.launch(kern.centroid, m.n_sheets, [x, m.n_nodes, self.centre])
         self.launch(kern.subtract_centroid, (m.n_sheets, m.n_nodes), [x, self.centre, m.n_nodes])
 
 

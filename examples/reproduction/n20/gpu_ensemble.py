@@ -7,6 +7,16 @@ the strain limit, on a GPU in minutes instead of CPU-hours.
     python examples/reproduction/n20/gpu_ensemble.py --n 28 --permeation OUT.npz   # item 7 of its sheets, CPU
     python examples/reproduction/n20/gpu_ensemble.py --n 40 --kb 1e-3 --initial OUT.npz --out OUT2   # carry on
     python examples/reproduction/n20/gpu_ensemble.py --plot l.png OUT.json [OUT2.json ...] --reference 1.391522 --reference-label "n = 20 steady taco"
+    python examples/reproduction/n20/gpu_ensemble.py --n 40 --kb 1e-3 --carry N28.npz --strain 40 --out OUT3   # n = 28 shapes on n = 40
+    python examples/reproduction/n20/gpu_ensemble.py --map compact --ca 0.1 0.15 0.2 0.25 0.3 0.35 --kb 3e-4 1e-3 \
+        --steady-dir runs/stability-n20 --out out/n20/gpu_map_compact   # the compact map's runs to steady
+
+`--map compact` runs the nonlinear runs of the compact stability map instead (the scenes of
+`examples/stability.py compact --map-mesh N --map-grid 6x6`: each Ca's flat steady state from
+`--steady-dir`, plus 2e-2 random out-of-plane noise, the FINE_STEP rule), but to the steady
+test (1e-4 over 5 strain) or `--strain` instead of 20 strain, and with the ensemble's RK4 in
+place of bs32. `--carry` starts each sheet from the same (Ca, KB, seed) sheet of an OUT.npz
+made on another mesh, interpolated onto this one (`carried_positions`).
 
 The scenes are those of `flexible_ca025.toml` (perturbation 1e-3, steady test 1e-4 over
 5 strain), but every sheet takes the ensemble's fixed RK4 step (the scenes' step rule,
@@ -42,6 +52,7 @@ from warpsheet.study.ensemble import Ensemble  # noqa: E402
 from warpsheet.study.runs import classify_state  # noqa: E402
 
 SCENE_FILE = Path(__file__).with_name("flexible_ca025.toml")
+SHAPE_AT = 20.0  # the strain of the stability maps' runs: each sheet's shape there is recorded too
 
 
 def base_scene(n: int, device: str, strain: float) -> ws.Scene:
@@ -56,18 +67,42 @@ def base_scene(n: int, device: str, strain: float) -> ws.Scene:
     return ws.Scene(**{**fields, "device": device, "strain": strain})
 
 
+def map_scene(ca: float, kb: float, seed: int, n: int, device: str, strain: float, steady_dir: Path) -> ws.Scene:
+    """The compact map's nonlinear run at (ca, kb, seed) as examples/stability.py builds it, but
+    run to the steady test (1e-4 over 5 strain) or `strain` instead of its 20 strain."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("stability_example", ROOT / "examples" / "stability.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    steady = steady_dir / f"steady-compact-ca{ca:g}-c0-n{n}.h5"  # example.Cache.steady's name
+    if not steady.is_file():
+        raise SystemExit(f"--steady-dir: no {steady} (examples/stability.py compact --map-mesh {n} makes it)")
+    return example.flexible(ca, kb, 0.0, n, **example.FINE_STEP).replace(
+        initial=str(steady), perturb=example.RUN_PERTURB, seed=seed, strain=strain, steady_tol=1e-4,
+        steady_window=5.0, output_every=0.2, device=device)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cuda:0")
     ap.add_argument("--out", default="out/n20/gpu_ensemble", help="stem of OUT.json and OUT.npz")
     ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--map", choices=["compact"], help="the compact stability map's runs (above) instead of item 2's")
+    ap.add_argument("--ca", type=float, nargs="+", default=[0.25], help="--map: the capillary numbers")
+    ap.add_argument("--steady-dir", type=Path, default=Path("runs/stability-n20"),
+                    help="--map: examples/stability.py's --work with the flat steady states")
     ap.add_argument("--kb", type=float, nargs="+", default=[5e-3, 1e-3, 3e-4, 1e-4])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--strain", type=float, default=150.0, help="strain limit (a safety stop)")
+    ap.add_argument("--steady-tol", type=float, default=None,
+                    help="the steady test's tolerance of every scene (0: none, run to --strain); default the scene's")
     ap.add_argument("--save-every", type=float, default=5.0, help="strain between writes of the results")
     ap.add_argument("--time-limit", type=float, default=math.inf, help="wall seconds; then write and stop")
     ap.add_argument("--initial", metavar="NPZ", help="start every sheet from its positions in an OUT.npz of this "
                     "script (same --n, --kb, --seeds) instead of rest; strains then count from that file's")
+    ap.add_argument("--carry", metavar="NPZ", help="start every sheet from the same sheet of an OUT.npz of this "
+                    "script on another mesh, interpolated onto mesh --n; strains count from that file's")
     ap.add_argument("--permeation", metavar="NPZ", help="print the permeation error (item 7) of each sheet in an "
                     "OUT.npz of this script (mesh --n) on the CPU, and exit")
     ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="draw l and the largest dipole eigenvalue "
@@ -82,20 +117,30 @@ def main(argv=None) -> int:
         return print_permeation(Path(args.permeation), args.n)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    base = base_scene(args.n, args.device, args.strain)
-    scenes = [base.replace(kb=kb, seed=seed) for kb in args.kb for seed in args.seeds]
-    labels = [{"kb": sc.kb, "seed": sc.seed} for sc in scenes]
+    if args.map:
+        scenes = [map_scene(ca, kb, seed, args.n, args.device, args.strain, args.steady_dir)
+                  for ca in args.ca for kb in args.kb for seed in args.seeds]
+    else:
+        base = base_scene(args.n, args.device, args.strain)
+        scenes = [base.replace(ca=ca, kb=kb, seed=seed) for ca in args.ca for kb in args.kb for seed in args.seeds]
+    if args.steady_tol is not None:
+        scenes = [sc.replace(steady_tol=args.steady_tol) for sc in scenes]
+    base = scenes[0]
+    labels = [{"ca": sc.ca, "kb": sc.kb, "seed": sc.seed} for sc in scenes]
     t_start = time.perf_counter()
     ens = Ensemble(scenes)
     triangles = ens.mesh.triangles
     start_strain = 0.0
     if args.initial:
         start_strain = continue_from(ens, Path(args.initial), labels)
+    elif args.carry:
+        start_strain = carry_from(ens, Path(args.carry), labels)
     every = max(1, round(base.output_every / ens.dt))
     save_every = max(1, round(args.save_every / (every * ens.dt)))  # in output intervals
     report = {"meta": machine_info([args.device]), "scene": base.to_toml(), "dt": ens.dt, "sheets": labels,
-              "stokeslet_path": ens.model.stokeslet_sum.method}
+              "stokeslet_path": ens.model.stokeslet_sum.method, "map": args.map, "carried_from": args.carry}
     traj = [[] for _ in scenes]
+    shape_at = [None] * len(scenes)  # each sheet's shape at strain SHAPE_AT
     reasons = [""] * len(scenes)
     final = ens.positions()  # each sheet's latest positions while it runs, then those it stopped with
     frames = [0]
@@ -108,6 +153,7 @@ def main(argv=None) -> int:
             shape, feats = classify_state(x, base.stretching_axis, triangles) if np.isfinite(x).all() else ("blowup", {})
             rows.append({**lab, "stop": reasons[b] or "running", "strain": traj[b][-1][0] if traj[b] else 0.0,
                          "half_length": traj[b][-1][1] if traj[b] else None, "shape": shape,
+                         f"shape_at_strain_{SHAPE_AT:g}": shape_at[b],
                          "features": {k: float(v) for k, v in feats.items() if isinstance(v, (int, float, np.floating))},
                          "trajectory": traj[b]})
         wall = time.perf_counter() - t_start
@@ -115,8 +161,8 @@ def main(argv=None) -> int:
                       wall_seconds=wall, graph=ens._graph is not None,
                       us_per_step_with_observation=1e6 * wall / max(ens.steps, 1), results=rows)
         out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
-        np.savez(out.with_suffix(".npz"), positions=final, kb=[lab["kb"] for lab in labels],
-                 seed=[lab["seed"] for lab in labels], triangles=triangles)
+        np.savez(out.with_suffix(".npz"), positions=final, ca=[lab["ca"] for lab in labels],
+                 kb=[lab["kb"] for lab in labels], seed=[lab["seed"] for lab in labels], triangles=triangles)
 
     def on_frame(obs, now) -> bool:
         """Record the sheets that ran up to this frame; write every save_every frames."""
@@ -127,12 +173,14 @@ def main(argv=None) -> int:
             final[b] = x
             traj[b].append([start_strain + obs["strain"], float(obs["half_length"][b]), float(np.max(obs["dipole_eigenvalues"][b])),
                             sheet_thickness(x)])
+            if shape_at[b] is None and start_strain + obs["strain"] >= SHAPE_AT - 1e-9:
+                shape_at[b] = classify_state(x, base.stretching_axis, triangles)[0]
         reasons[:] = now
         frames[0] += 1
         if frames[0] % save_every == 0 or all(now):
             save("running")
             print(f"strain {start_strain + obs['strain']:7.2f}: " + ", ".join(
-                f"kb {lab['kb']:g} s{lab['seed']} l {traj[b][-1][1]:.5f}{'*' if reasons[b] else ''}"
+                f"{label(lab)} l {traj[b][-1][1]:.5f}{'*' if reasons[b] else ''}"
                 for b, lab in enumerate(labels) if traj[b]) +
                 f"  ({1e6 * (time.perf_counter() - t_start) / max(ens.steps, 1):.0f} us/step)", flush=True)
         if time.perf_counter() - t_start > args.time_limit:
@@ -140,7 +188,7 @@ def main(argv=None) -> int:
             return True
         return False
 
-    print(f"{len(scenes)} sheets, n = {args.n}, dt {ens.dt:g}, {math.ceil(args.strain / ens.dt - 1e-9)} steps to "
+    print(f"{len(scenes)} sheets, n = {args.n}, dt {ens.dt:g}, {math.ceil((args.strain - start_strain) / ens.dt - 1e-9)} steps from strain {start_strain:g} to "
           f"strain {args.strain:g}, device {args.device}, path {report['stokeslet_path']}", flush=True)
     result = ens.run(args.strain - start_strain, progress=False, on_frame=on_frame)
     final = result.positions
@@ -148,24 +196,74 @@ def main(argv=None) -> int:
         status[0] = "all stopped"
     save(status[0])
     for b, lab in enumerate(labels):
-        print(f"kb {lab['kb']:g} seed {lab['seed']}: {reasons[b] or status[0]} at strain "
+        print(f"{label(lab)}: {reasons[b] or status[0]} at strain "
               f"{traj[b][-1][0] if traj[b] else 0:.2f}, l = {traj[b][-1][1] if traj[b] else float('nan'):.5f}", flush=True)
     print(f"{status[0]}: {ens.steps} steps, {result.wall_time:.1f} s of stepping and checks, "
           f"{time.perf_counter() - t_start:.1f} s wall", flush=True)
     return 0
 
 
+def label(lab: dict) -> str:
+    return f"Ca {lab['ca']:g} kb {lab['kb']:g} s{lab['seed']}"
+
+
+def saved_labels(data) -> list[dict]:
+    """The sheets of an OUT.npz (files from before --ca have Ca = 0.25, flexible_ca025.toml's)."""
+    cas = data["ca"] if "ca" in data.files else [0.25] * len(data["kb"])
+    return [{"ca": float(ca), "kb": float(kb), "seed": int(seed)} for ca, kb, seed in zip(cas, data["kb"], data["seed"])]
+
+
 def continue_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
     """Load each sheet's positions from an OUT.npz of this script (its OUT.json beside it gives
     the strain reached); returns that strain."""
     data = np.load(npz)
-    saved = [{"kb": float(kb), "seed": int(seed)} for kb, seed in zip(data["kb"], data["seed"])]
+    saved = saved_labels(data)
     if saved != labels or data["positions"].shape[1] != ens.mesh.n_nodes:
         raise SystemExit(f"{npz}: sheets {saved} of {data['positions'].shape[1]} nodes; this run has {labels} "
                          f"of {ens.mesh.n_nodes}")
     report = json.loads(npz.with_suffix(".json").read_text())
     ens.x.assign(data["positions"].reshape(-1, 3))
     return float(report["strain"]) + float(report.get("start_strain", 0.0))
+
+
+def carry_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
+    """Start each sheet from the same (Ca, KB, seed) sheet of an OUT.npz of this script on
+    another mesh (carried_positions); returns the strain that file had reached."""
+    data = np.load(npz)
+    saved = saved_labels(data)
+    missing = [lab for lab in labels if lab not in saved]
+    if missing:
+        raise SystemExit(f"--carry {npz}: no sheets {missing} (it has {saved})")
+    source_mesh = ws.disc(mesh_n(data["positions"].shape[1]))
+    x = [carried_positions(source_mesh, data["positions"][saved.index(lab)], ens.mesh) for lab in labels]
+    ens.x.assign(np.concatenate(x))
+    report = json.loads(npz.with_suffix(".json").read_text())
+    return float(report["strain"]) + float(report.get("start_strain", 0.0))
+
+
+def mesh_n(n_nodes: int) -> int:
+    """The n of the disc with n_nodes nodes (2 n^2 + 2 n + 1)."""
+    n = round((math.sqrt(2 * n_nodes - 1) - 1) / 2)
+    if 2 * n * n + 2 * n + 1 != n_nodes:
+        raise SystemExit(f"{n_nodes} nodes is no disc mesh of this project")
+    return n
+
+
+def carried_positions(source, x_source: np.ndarray, target) -> np.ndarray:
+    """Positions of `target`'s nodes on the deformed `source` sheet: each node's place in the
+    flat reference (x, z) is written in barycentric coordinates of the source triangle that
+    holds it (or, for a rim node just outside the coarser polygon, the nearest one, slightly
+    extrapolated), and those weights applied to the triangle's deformed corners."""
+    corners = source.vertices[source.triangles][:, :, [0, 2]]  # (T, 3, 2) flat reference
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    p = target.vertices[:, None, [0, 2]]  # (N, 1, 2)
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    w1 = ((p[..., 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1])) / det
+    w2 = ((b[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1]) - (p[..., 0] - a[:, 0]) * (b[:, 1] - a[:, 1])) / det
+    w = np.stack([1.0 - w1 - w2, w1, w2], axis=-1)  # (N, T, 3)
+    best = np.argmax(w.min(axis=-1), axis=1)  # inside: all weights >= 0
+    weights = w[np.arange(len(best)), best]
+    return np.einsum("nk,nkd->nd", weights, x_source[source.triangles[best]])
 
 
 def plot(png: str, files: list[Path], reference: float | None, reference_label: str) -> int:
