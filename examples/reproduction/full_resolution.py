@@ -734,6 +734,76 @@ def map_steady(data, figs):
     return lines
 
 
+def stability_example():
+    """examples/stability.py as a module (its map markers)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("stability_example", Path(__file__).resolve().parents[1] / "stability.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def map_low_kb(data, figs):
+    """Item 5 at KB <= 1e-3: the compact map's strain-20 runs (seeds 1 to 3) continued by
+    steady_continue.py (OUT/map_low_kb*/). Per KB a row: l against strain (colour: Ca, line:
+    seed) and each (Ca, seed)'s shape at strain 20 (grey) beside its final shape (black:
+    steady; white: still moving at the chain's strain limit)."""
+    entries = continued_chains(*sorted(data.glob("map_low_kb*/steady_continue.json")))
+    if not entries:
+        return None
+    example = stability_example()
+    scenes = [read_scene(chain[0]["file"]) for chain in entries]
+    kbs = sorted({sc.kb for sc in scenes})
+    cas = sorted({sc.ca for sc in scenes})
+    fig, axes = plt.subplots(len(kbs), 2, figsize=(13, 4.4 * len(kbs)), dpi=150, squeeze=False,
+                             gridspec_kw={"width_ratios": [1.6, 1]})
+    colours = dict(zip(cas, plt.cm.plasma(np.linspace(0.0, 0.85, len(cas)))))
+    lines, seen = [], set()
+    for (ax_l, ax_s), kb in zip(axes, kbs):
+        for i in sorted((i for i in range(len(entries)) if scenes[i].kb == kb), key=lambda i: (scenes[i].ca, scenes[i].seed)):
+            chain, scene = entries[i], scenes[i]
+            r, last = chain_series(chain), chain[-1]
+            # named as the map names them (classify_cuts: the most deformed of three cuts)
+            early, final = (example.classify_final(Path(leg["file"])) for leg in (chain[0], last))
+            ax_l.plot(r["strain"], r["l"], SEED_STYLES.get(scene.seed, "-"), color=colours[scene.ca], lw=0.9,
+                      label=f"Ca {scene.ca:g}" if scene.seed == 1 else None)
+            ax_l.plot([last["total_strain"]], [last["l"]], "o" if last["stop_reason"] == "steady" else "x",
+                      color=colours[scene.ca], ms=4)
+            y = cas.index(scene.ca)
+            for dx, shape, face in ((-0.16, early, "0.75"), (0.16, final, "k" if last["stop_reason"] == "steady" else "w")):
+                ax_s.scatter(scene.seed + dx, y, marker=example.MARKERS.get(shape, "X"), s=60, c=face, edgecolors="k",
+                             zorder=3, label=shape if shape not in seen else None)
+                seen.add(shape)
+            legs = chain[1:]
+            lines.append(f"Ca {scene.ca:g}, KB {kb:g}, seed {scene.seed}: {early} at strain "
+                         f"{chain[0]['total_strain']:g}; {last['stop_reason']} at strain {last['total_strain']:.4g}: "
+                         f"{final}, l={last['l']:.6g}, [eta]={last['intrinsic_viscosity']:.4g}, drift l "
+                         f"{last['drift_l']:.2g}/strain, largest dipole eigenvalue {last['drift_dipole']:.2g}/strain; "
+                         f"{len(legs)} legs, {sum(int(g['steps']) for g in legs)} steps, "
+                         f"{sum(float(g['wall_time_s']) for g in legs):.0f} s")
+        ax_l.set(xlabel="strain since rest (20 strain of the map run, then legs of 40)", ylabel="half-length l / a",
+                 title=f"KB = {kb:g}: seed 1 solid, 2 dashed, 3 dotted; o: passed the steady test, x: strain limit")
+        ax_l.title.set_fontsize(8)
+        ax_l.grid(alpha=0.3)
+        ax_l.legend(fontsize=7)
+        ax_s.set_xticks([1, 2, 3], ["seed 1", "seed 2", "seed 3"])
+        ax_s.set_yticks(range(len(cas)), [f"Ca {ca:g}" for ca in cas])
+        ax_s.set_xlim(0.5, 3.5)
+        ax_s.set_ylim(-0.6, len(cas) - 0.4)
+        ax_s.grid(alpha=0.2)
+        ax_s.set_title(f"KB = {kb:g}: shape at strain 20 (grey), at the end (black: steady, white: moving)",
+                       fontsize=8)
+    handles = [h for ax in axes[:, 1] for h in ax.get_legend_handles_labels()[0]]
+    fig.legend(handles=handles, loc="lower center", ncol=8, fontsize=7, frameon=False)
+    fig.suptitle(f"n = 20 compact map runs at KB <= 1e-3 continued to the steady test (flat steady state + 0.02 noise, "
+                 f"c = 0; bs32 rtol 1e-4; {cpu_note()})", fontsize=8)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
+    fig.savefig(figs / "reproduction-n20-map_low_kb.png")
+    plt.close(fig)
+    return lines
+
+
 STRETCHED_MESH_CHECK = (14, 17)  # meshes of the KB = 1e-4 column computed again beside n = 20 (runs/stability-nN)
 
 
@@ -1083,6 +1153,7 @@ PARTS = {
     "viscosity": viscosity,
     "viscosity_map": viscosity_map,
     "map_steady": map_steady,
+    "map_low_kb": map_low_kb,
     "map_stretched": map_stretched,
     "kappa": kappa,
     "cost": cost,

@@ -98,6 +98,14 @@ $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,1
     --out "$OUT/map_kb3e-3_steady" --leg 40 --until 200 --set steady_tol=1e-4 --set steady_window=5
 $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,15,1}-kb0.002-n20-strain20.h5 \
     --out "$OUT/map_kb2e-3_steady" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5
+# ... and the KB <= 1e-3 runs (seeds 1 to 3, folded by strain 20) to strain 140 (fourth session: about 2 h
+# of one core per seed set; `full_resolution.py --only map_low_kb` draws them)
+for kb in 0.0003 0.001; do
+  $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{1,15,2,25,3,35}-kb$kb-n20-strain20.h5 \
+      --out "$OUT/map_low_kb${kb}_seed1" --leg 40 --until 140 --set steady_tol=1e-4 --set steady_window=5
+  $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{1,15,2,25,3,35}-kb$kb-n20-strain20-seed{2,3}.h5 \
+      --out "$OUT/map_low_kb${kb}_seeds23" --leg 40 --until 140 --set steady_tol=1e-4 --set steady_window=5
+done
 # the taco at Ca = 0.3, KB = 1e-2 is on the neutral curve: spectra of two neighbouring cells (about 10 min)
 $PY "$EX/n20/neutral_taco.py" --work runs/stability-n20
 $PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out "$MAP_OUT" --map-continued "$OUT/map_kb5e-3_steady" \

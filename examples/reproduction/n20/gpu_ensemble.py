@@ -107,9 +107,13 @@ def main(argv=None) -> int:
                     "OUT.npz of this script (mesh --n) on the CPU, and exit")
     ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="draw l and the largest dipole eigenvalue "
                     "against strain of every sheet in OUT.json files of this script, and exit")
+    ap.add_argument("--plot-map", nargs=2, metavar=("PNG", "JSON"), help="draw the (Ca, KB) grid of a --map OUT.json: "
+                    f"each seed's shape at strain {SHAPE_AT:g} and at its end, and exit")
     ap.add_argument("--reference", type=float, default=None, help="--plot: a horizontal line at this l")
     ap.add_argument("--reference-label", default="reference", help="--plot: what the --reference line is")
     args = ap.parse_args(argv)
+    if args.plot_map:
+        return plot_map(args.plot_map[0], Path(args.plot_map[1]))
     if args.plot:
         return plot(args.plot[0], [Path(p) for p in args.plot[1:]], args.reference, args.reference_label)
     wp.init()
@@ -298,6 +302,62 @@ def plot(png: str, files: list[Path], reference: float | None, reference_label: 
     ax_l.legend(fontsize=6, loc="lower right")
     fig.suptitle(textwrap.fill("; ".join(sources) + " - examples/reproduction/n20/gpu_ensemble.py --plot", 160), fontsize=7)
     fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    print(f"wrote {png}")
+    return 0
+
+
+def plot_map(png: str, path: Path) -> int:
+    """Two panels over the (Ca, KB) grid of a --map OUT.json: each seed's shape at strain
+    SHAPE_AT (the stability map's markers) and at its end; filled where the sheet passed the
+    steady test, open where it was still moving at its strain or time limit."""
+    import importlib.util
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = importlib.util.spec_from_file_location("stability_example", ROOT / "examples" / "stability.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    report = json.loads(path.read_text())
+    rows = report["results"]
+    cas, kbs = sorted({r["ca"] for r in rows}), sorted({r["kb"] for r in rows})
+    seeds = sorted({r["seed"] for r in rows})
+    fig, axes = plt.subplots(1, 2, figsize=(9.5, 4.6), dpi=150, sharey=True)
+    seen = set()
+    for ax, title, key in zip(axes, [f"at strain {SHAPE_AT:g}", "at the end (strain in the cell)"],
+                              [f"shape_at_strain_{SHAPE_AT:g}", "shape"]):
+        for r in rows:
+            a, b, j = cas.index(r["ca"]), kbs.index(r["kb"]), seeds.index(r["seed"])
+            name = r[key] or "not reached"
+            steady = key == "shape" and r["stop"] == "steady"
+            label = name if name not in seen else None
+            seen.add(name)
+            x = b + 0.28 * (j - (len(seeds) - 1) / 2)
+            ax.scatter(x, a, marker=example.MARKERS.get(name, "X"), s=70, c="k" if steady else "w", edgecolors="k",
+                       label=label, zorder=3)
+            if key == "shape":
+                ax.text(x, a - 0.3, f"{r['strain']:.0f}", ha="center", va="center", fontsize=6)
+        ax.set_xticks(range(len(kbs)), [f"{kb:g}" for kb in kbs])
+        ax.set_yticks(range(len(cas)), [f"{ca:g}" for ca in cas])
+        ax.set_xlim(-0.6, len(kbs) - 0.4)
+        ax.set_ylim(-0.6, len(cas) - 0.4)
+        ax.set(xlabel="KB", title=title)
+        ax.grid(alpha=0.2)
+    axes[0].set_ylabel("Ca")
+    fig.legend(loc="lower center", ncol=8, fontsize=7, frameon=False)
+    n = ws.MeshSpec(**__import__("tomllib").loads(report["scene"])["mesh"]).n
+    device = next(iter(report["meta"]["devices"].values()))
+    fig.suptitle(textwrap.fill(
+        f"{path.stem}: n = {n}, seeds {', '.join(map(str, seeds))} left to right; filled: passed the steady test "
+        f"(1e-4 over 5 strain), open: still moving; number: strain at the end; RK4 dt {report['dt']:g}, "
+        f"{report['steps']} steps, {report['wall_seconds']:.0f} s on {device} - "
+        f"examples/reproduction/n20/gpu_ensemble.py --plot-map", 140), fontsize=7)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(png)
     plt.close(fig)
     print(f"wrote {png}")
