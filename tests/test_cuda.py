@@ -279,28 +279,12 @@ def test_cuda_batches_take_the_paths_measured_fastest():
         assert (RK4(model, 1e-3).fused is not None) == (method == "split")
 
 
+
 @pytest.mark.parametrize("precision", [wp.float64, wp.float32])
 def test_cuda_recentre_equals_the_numpy_centroid(precision):
     """`Recentre` on CUDA (one block per sheet, `fused.recentre`) moves each sheet of a batch
     to its NumPy centroid, for a node count that is no multiple of the block."""
-    import types
+    from test_integrators import recentre_matches_numpy
 
-    from kernels import integrate
-    from warpsheet.core import integrators
-    from warpsheet.core.launches import Launcher
-
-    rng = np.random.default_rng(5)
-    n_sheets, n_nodes = 3, 845
-    x_np = rng.standard_normal((n_sheets * n_nodes, 3)) + np.repeat([[1.0, -2.0, 0.5], [0, 0, 3], [4, 1, 1]], n_nodes, 0)
-    device = wp.get_device("cuda:0")
-    model = types.SimpleNamespace(device=device, types=types_for(precision), n_sheets=n_sheets, n_nodes=n_nodes,
-                                  scalar=precision)
-    recentre = integrators.Recentre(model, integrate.build(precision), Launcher(device))
+    recentre = recentre_matches_numpy("cuda:0", precision, n_nodes=845)
     assert len(recentre.kernels) == 1  # one launch on CUDA
-    x = wp.array(x_np, dtype=model.types.vec3, device=device)
-    recentre(x)
-    expected = x_np.reshape(n_sheets, n_nodes, 3).mean(axis=1)
-    tol = 1e-14 if precision == wp.float64 else 1e-6
-    np.testing.assert_allclose(recentre.centre.numpy(), expected, rtol=0, atol=tol * 5)
-    np.testing.assert_allclose(x.numpy().reshape(n_sheets, n_nodes, 3), x_np.reshape(n_sheets, n_nodes, 3) - expected[:, None],
-                               rtol=0, atol=tol * 20)

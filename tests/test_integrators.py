@@ -253,23 +253,32 @@ def test_simulation_with_adaptive_steps_lands_on_frames(name, fine_rk4):
     np.testing.assert_allclose(result.positions, fine_rk4.positions, atol=1e-6)
 
 
-@pytest.mark.parametrize("precision", [wp.float64, wp.float32])
-def test_recentre_moves_each_centroid_to_the_origin(precision):
-    """`Recentre` (the CPU's serial sum) moves each sheet of a batch to its NumPy centroid
-    and reports the centroid it moved (the CUDA one-launch kernel: tests/test_fused.py)."""
+def recentre_matches_numpy(device: str, precision, n_nodes: int = 145) -> integrators.Recentre:
+    """Recentres a batch of 3 random sheets on `device` and checks positions and reported
+    centroids against NumPy; returns the Recentre (tests/test_cuda.py uses it too)."""
     rng = np.random.default_rng(5)
-    n_sheets, n_nodes = 3, 145
+    n_sheets = 3
     x_np = rng.standard_normal((n_sheets * n_nodes, 3)) + np.repeat([[1.0, -2.0, 0.5], [0, 0, 3], [4, 1, 1]], n_nodes, 0)
-    model = types.SimpleNamespace(device=wp.get_device("cpu"), types=types_for(precision), n_sheets=n_sheets,
-                                  n_nodes=n_nodes, scalar=precision)
-    recentre = integrators.Recentre(model, integrate_kernels.build(precision), Launcher(model.device))
-    x = wp.array(x_np, dtype=model.types.vec3, device="cpu")
+    dev = wp.get_device(device)
+    model = types.SimpleNamespace(device=dev, types=types_for(precision), n_sheets=n_sheets, n_nodes=n_nodes,
+                                  scalar=precision)
+    recentre = integrators.Recentre(model, integrate_kernels.build(precision), Launcher(dev))
+    x = wp.array(x_np, dtype=model.types.vec3, device=dev)
     recentre(x)
     expected = x_np.reshape(n_sheets, n_nodes, 3).mean(axis=1)
     tol = 1e-14 if precision == wp.float64 else 1e-6
     np.testing.assert_allclose(recentre.centre.numpy(), expected, rtol=0, atol=tol * 5)
     np.testing.assert_allclose(x.numpy().reshape(n_sheets, n_nodes, 3), x_np.reshape(n_sheets, n_nodes, 3) - expected[:, None],
                                rtol=0, atol=tol * 20)
+    return recentre
+
+
+@pytest.mark.parametrize("precision", [wp.float64, wp.float32])
+def test_recentre_moves_each_centroid_to_the_origin(precision):
+    """`Recentre` (the CPU's serial sum) moves each sheet of a batch to its NumPy centroid
+    and reports the centroid it moved (the CUDA one-launch kernel: tests/test_fused.py, test_cuda.py)."""
+    recentre = recentre_matches_numpy("cpu", precision)
+    assert len(recentre.kernels) == 2  # the serial sum, then the subtraction
 
 
 @pytest.mark.parametrize("name", ADAPTIVE)
