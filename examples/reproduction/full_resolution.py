@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))  # examples/stability.py (map_low_kb)
 from make_figures import (  # noqa: E402
     SHAPE_COLOURS,
     _inside_fold,
@@ -734,16 +735,6 @@ def map_steady(data, figs):
     return lines
 
 
-def stability_example():
-    """examples/stability.py as a module (its map markers)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("stability_example", Path(__file__).resolve().parents[1] / "stability.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def map_low_kb(data, figs):
     """Item 5 at KB <= 1e-3: the compact map's strain-20 runs (seeds 1 to 3) continued by
     steady_continue.py (OUT/map_low_kb*/). Per KB a row: l against strain (colour: Ca, line:
@@ -752,7 +743,8 @@ def map_low_kb(data, figs):
     entries = continued_chains(*sorted(data.glob("map_low_kb*/steady_continue.json")))
     if not entries:
         return None
-    example = stability_example()
+    import stability as example  # examples/stability.py: the map's classify_final and MARKERS
+
     scenes = [read_scene(chain[0]["file"]) for chain in entries]
     kbs = sorted({sc.kb for sc in scenes})
     cas = sorted({sc.ca for sc in scenes})

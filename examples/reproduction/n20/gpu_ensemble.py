@@ -40,6 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT / "examples"))  # examples/stability.py: the map's scenes and markers
 
 import warp as wp  # noqa: E402
 
@@ -70,11 +71,8 @@ def base_scene(n: int, device: str, strain: float) -> ws.Scene:
 def map_scene(ca: float, kb: float, seed: int, n: int, device: str, strain: float, steady_dir: Path) -> ws.Scene:
     """The compact map's nonlinear run at (ca, kb, seed) as examples/stability.py builds it, but
     run to the steady test (1e-4 over 5 strain) or `strain` instead of its 20 strain."""
-    import importlib.util
+    import stability as example
 
-    spec = importlib.util.spec_from_file_location("stability_example", ROOT / "examples" / "stability.py")
-    example = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(example)
     steady = steady_dir / f"steady-compact-ca{ca:g}-c0-n{n}.h5"  # example.Cache.steady's name
     if not steady.is_file():
         raise SystemExit(f"--steady-dir: no {steady} (examples/stability.py compact --map-mesh {n} makes it)")
@@ -225,9 +223,8 @@ def continue_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
     if saved != labels or data["positions"].shape[1] != ens.mesh.n_nodes:
         raise SystemExit(f"{npz}: sheets {saved} of {data['positions'].shape[1]} nodes; this run has {labels} "
                          f"of {ens.mesh.n_nodes}")
-    report = json.loads(npz.with_suffix(".json").read_text())
     ens.x.assign(data["positions"].reshape(-1, 3))
-    return float(report["strain"]) + float(report.get("start_strain", 0.0))
+    return reached_strain(npz)
 
 
 def carry_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
@@ -241,6 +238,11 @@ def carry_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
     source_mesh = ws.disc(mesh_n(data["positions"].shape[1]))
     x = [carried_positions(source_mesh, data["positions"][saved.index(lab)], ens.mesh) for lab in labels]
     ens.x.assign(np.concatenate(x))
+    return reached_strain(npz)
+
+
+def reached_strain(npz: Path) -> float:
+    """The strain since rest that an OUT.npz of this script holds (from its OUT.json beside it)."""
     report = json.loads(npz.with_suffix(".json").read_text())
     return float(report["strain"]) + float(report.get("start_strain", 0.0))
 
@@ -312,17 +314,14 @@ def plot_map(png: str, path: Path) -> int:
     """Two panels over the (Ca, KB) grid of a --map OUT.json: each seed's shape at strain
     SHAPE_AT (the stability map's markers) and at its end; filled where the sheet passed the
     steady test, open where it was still moving at its strain or time limit."""
-    import importlib.util
     import textwrap
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import stability as example
 
-    spec = importlib.util.spec_from_file_location("stability_example", ROOT / "examples" / "stability.py")
-    example = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(example)
     report = json.loads(path.read_text())
     rows = report["results"]
     cas, kbs = sorted({r["ca"] for r in rows}), sorted({r["kb"] for r in rows})
@@ -335,11 +334,11 @@ def plot_map(png: str, path: Path) -> int:
             a, b, j = cas.index(r["ca"]), kbs.index(r["kb"]), seeds.index(r["seed"])
             name = r[key] or "not reached"
             steady = key == "shape" and r["stop"] == "steady"
-            label = name if name not in seen else None
+            legend_label = name if name not in seen else None
             seen.add(name)
             x = b + 0.28 * (j - (len(seeds) - 1) / 2)
             ax.scatter(x, a, marker=example.MARKERS.get(name, "X"), s=70, c="k" if steady else "w", edgecolors="k",
-                       label=label, zorder=3)
+                       label=legend_label, zorder=3)
             if key == "shape":
                 ax.text(x, a - 0.3, f"{r['strain']:.0f}", ha="center", va="center", fontsize=6)
         ax.set_xticks(range(len(kbs)), [f"{kb:g}" for kb in kbs])
