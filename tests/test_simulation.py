@@ -170,3 +170,36 @@ def test_steady_test_waits_for_a_growing_wrinkle():
     # ... but not while l still moves.
     moving = SteadyState(tol=1e-4, window=3)
     assert not any(moving.update(1.0 + 0.01 * k, eig, x) for k, x in enumerate(reversed(growing)))
+
+
+def test_steady_test_accepts_a_chattering_dipole_without_trend():
+    """A fold whose rims touch holds node pairs at the repulsion's range, where its force
+    jumps: the dipole then scatters from frame to frame while l stays put. Scatter below
+    the tolerance with no trend is steady; a trend or a larger scatter is not."""
+    from warpsheet.runner import SteadyState, settled_with_noise
+
+    tol, frames, largest = 1e-4, 26, 0.78
+    rng = np.random.default_rng(3)
+    noise = rng.standard_normal(frames)
+    noise *= 0.4 * tol * largest / np.sqrt(np.mean(noise**2))  # scatter 0.4 tol, as the n = 20 tacos'
+
+    def verdicts(series):
+        detector = SteadyState(tol=tol, window=frames - 1)
+        return [detector.update(1.134, [-0.07, -0.045, d]) for d in series]
+
+    chatter = largest + noise
+    assert np.ptp(chatter) > tol * largest  # the spread alone would never call this steady
+    assert verdicts(chatter)[-1] and not any(verdicts(chatter)[:-1])
+    drifting = chatter + np.linspace(0.0, 3 * tol * largest, frames)  # the same noise on a trend of 3 tol
+    assert not any(verdicts(drifting))
+    loud = largest + 5 * noise  # scatter 2 tol, no trend
+    assert not any(verdicts(loud))
+    # The line and scatter against NumPy's least-squares fit.
+    series = np.column_stack([chatter, drifting, loud])
+    t = np.arange(frames)
+    fits = [np.polyfit(t, series[:, k], 1) for k in range(3)]
+    change = np.array([abs(f[0]) * (frames - 1) for f in fits])
+    scatter = np.array([np.sqrt(np.mean((series[:, k] - np.polyval(f, t)) ** 2)) for k, f in enumerate(fits)])
+    bound = tol * largest
+    np.testing.assert_array_equal(settled_with_noise(series, bound), (change <= bound) & (scatter <= bound))
+    assert list(settled_with_noise(series, bound)) == [True, False, False]

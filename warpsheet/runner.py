@@ -225,7 +225,15 @@ class SteadyState:
     rotation-invariant, first order in the amplitude) must settle too: its spread at
     most `tol * max(thickness, THICKNESS_FLOOR)`, or, for a nearly flat sheet
     (thickness below FLAT_THICKNESS), shrinking over the window: a decaying wrinkle
-    on a stable flat state, which would take long to settle in relative terms."""
+    on a stable flat state, which would take long to settle in relative terms.
+
+    The dipole sums node forces, and those jump wherever the truncated repulsion
+    switches on (its force is 24 phi0 / s at r = s, zero beyond). A fold whose rims
+    touch keeps node pairs at r = s, and its dipole chatters from frame to frame
+    while l and the positions stay put. So a dipole eigenvalue also counts as
+    settled when, over the window, its least-squares line moves by at most the
+    same bound and its scatter about that line (root mean square) is within it: no
+    trend, and noise below the tolerance."""
 
     THICKNESS_FLOOR = 1e-5  # lengths in a; below this a wrinkle counts as absent
     FLAT_THICKNESS = 1e-3  # lengths in a: the size of the default out-of-plane noise
@@ -248,8 +256,18 @@ class SteadyState:
             spread[0] <= self.tol * abs(h[-1, 0])
             and (spread[1] <= self.tol * max(h[-1, 1], self.THICKNESS_FLOOR)
                  or (h[-1, 1] <= self.FLAT_THICKNESS and h[-1, 1] < h[0, 1]))
-            and np.all(spread[2:] <= self.tol * eig_scale)
+            and np.all((spread[2:] <= self.tol * eig_scale) | settled_with_noise(h[:, 2:], self.tol * eig_scale))
         )
+
+
+def settled_with_noise(series: np.ndarray, bound: float) -> np.ndarray:
+    """Per column of `series` (frames x quantities): True where its least-squares line
+    over the frames changes by at most `bound` and the scatter about it is at most `bound`."""
+    t = np.arange(len(series)) - (len(series) - 1) / 2.0
+    centred = series - series.mean(axis=0)
+    slope = (t @ centred) / max(float(t @ t), 1e-300)
+    scatter = np.sqrt(np.mean((centred - np.outer(t, slope)) ** 2, axis=0))
+    return (np.abs(slope) * (len(series) - 1) <= bound) & (scatter <= bound)
 
 
 def sheet_thickness(positions) -> float:
