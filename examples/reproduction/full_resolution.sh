@@ -106,6 +106,32 @@ for kb in 0.0003 0.001; do
   $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{1,15,2,25,3,35}-kb$kb-n20-strain20-seed{2,3}.h5 \
       --out "$OUT/map_low_kb${kb}_seeds23" --leg 40 --until 140 --set steady_tol=1e-4 --set steady_window=5
 done
+# ... (fifth session) KB = 3e-4 on to strain 260, and the KB = 1e-3 roll still moving at 140
+# (about 50 min on the 2 cores; seeds 1 and 3 ran with the spread-only steady test, seed 2 and
+# the roll with the one that allows a chattering dipole, warpsheet.runner.settled_with_noise)
+A="--leg 40 --until 260 --set steady_tol=1e-4 --set steady_window=5"
+$PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{1,15,2,25,3,35}-kb0.0003-n20-strain20.h5 \
+    --out "$OUT/map_low_kb0.0003_seed1" $A
+$PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{1,15,2,25,3,35}-kb0.0003-n20-strain20-seed{2,3}.h5 \
+    --out "$OUT/map_low_kb0.0003_seeds23" $A
+$PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.3-kb0.001-n20-strain20-seed3.h5 \
+    --out "$OUT/map_low_kb0.001_seeds23" $A
+# why settled tacos missed the steady test: rim contact, and the test replayed on every chain
+$PY "$EX/n20/settled_chains.py" "$OUT"/map_low_kb* --table docs/stability/n20/settled-chains.md
+# ... and that the dipole's scatter is not the integrator's: 4 strain more at rtol 1e-4 and 1e-5
+for r in 1e-4 1e-5; do
+  $PY "$EX/n20/steady_continue.py" "$OUT/map_low_kb0.001_seed1/run-compact-ca0.1-kb0.001-n20-strain20__to140.h5" \
+      --out "$OUT/rtol_check_$r" --leg 4 --until 144 --set rtol=$r --set atol=$($PY -c "print($r * 1e-4)")
+done
+$PY "$EX/n20/settled_chains.py" "$OUT"/rtol_check_1e-4 "$OUT"/rtol_check_1e-5
+# The same 36 runs as one ensemble on a GPU, fixed-step RK4 at 1.25e-3, to the steady test (2026-12-22,
+# NVIDIA H100, 388,161 steps, 482 s; not run by this script, which is CPU-only; .steady/ holds the
+# six flat states, runs/stability-n20/steady-compact-ca*-c0-n20.h5):
+#   python examples/reproduction/n20/gpu_ensemble.py --device cuda:0 --map compact --ca 0.1 0.15 0.2 0.25 0.3 0.35 \
+#       --kb 3e-4 1e-3 --seeds 1 2 3 --steady-dir .steady --strain 150 --out gpu_map_compact_n20
+#   ... --strain 350 --initial gpu_map_compact_n20.npz --out gpu_map_compact_n20_more, then --strain 550 (_more2)
+#   python examples/reproduction/n20/gpu_ensemble.py --plot-map docs/figures/reproduction-gpu-map-compact-n20.png \
+#       benchmarks/results/gpu_ensemble_h100_map_compact_n20{,_more,_more2}.json
 # the taco at Ca = 0.3, KB = 1e-2 is on the neutral curve: spectra of two neighbouring cells (about 10 min)
 $PY "$EX/n20/neutral_taco.py" --work runs/stability-n20
 $PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out "$MAP_OUT" --map-continued "$OUT/map_kb5e-3_steady" \

@@ -105,15 +105,21 @@ def main(argv=None) -> int:
                     "OUT.npz of this script (mesh --n) on the CPU, and exit")
     ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="draw l and the largest dipole eigenvalue "
                     "against strain of every sheet in OUT.json files of this script, and exit")
-    ap.add_argument("--plot-map", nargs=2, metavar=("PNG", "JSON"), help="draw the (Ca, KB) grid of a --map OUT.json: "
-                    f"each seed's shape at strain {SHAPE_AT:g} and at its end, and exit")
+    ap.add_argument("--plot-map", nargs="+", metavar=("PNG", "JSON"), help="draw the (Ca, KB) grid of a --map OUT.json "
+                    f"(or of its legs, first to last, joined by --initial): each seed's shape at strain {SHAPE_AT:g} "
+                    "(from the first) and at its end (from the last), and exit")
+    ap.add_argument("--plot-from", type=float, default=0.0, metavar="STRAIN",
+                    help="--plot: draw from this strain on (the axes fit what is drawn)")
     ap.add_argument("--reference", type=float, default=None, help="--plot: a horizontal line at this l")
     ap.add_argument("--reference-label", default="reference", help="--plot: what the --reference line is")
     args = ap.parse_args(argv)
     if args.plot_map:
-        return plot_map(args.plot_map[0], Path(args.plot_map[1]))
+        if len(args.plot_map) < 2:
+            ap.error("--plot-map: give PNG and at least one JSON")
+        return plot_map(args.plot_map[0], [Path(p) for p in args.plot_map[1:]])
     if args.plot:
-        return plot(args.plot[0], [Path(p) for p in args.plot[1:]], args.reference, args.reference_label)
+        return plot(args.plot[0], [Path(p) for p in args.plot[1:]], args.reference, args.reference_label,
+                    args.plot_from)
     wp.init()
     if args.permeation:
         return print_permeation(Path(args.permeation), args.n)
@@ -272,9 +278,9 @@ def carried_positions(source, x_source: np.ndarray, target) -> np.ndarray:
     return np.einsum("nk,nkd->nd", weights, x_source[source.triangles[best]])
 
 
-def plot(png: str, files: list[Path], reference: float | None, reference_label: str) -> int:
+def plot(png: str, files: list[Path], reference: float | None, reference_label: str, start: float = 0.0) -> int:
     """l(strain) and the largest dipole eigenvalue of every sheet of the given OUT.json files
-    (one line style per file)."""
+    (one line style per file), from strain `start` on."""
     import textwrap
     import tomllib
 
@@ -286,12 +292,16 @@ def plot(png: str, files: list[Path], reference: float | None, reference_label: 
     fig, (ax_l, ax_d) = plt.subplots(1, 2, figsize=(10, 4.2), dpi=150)
     colours: dict[tuple, str] = {}  # one colour per (mesh, KB, seed), one line style per file
     sources = []
-    for path, style in zip(files, ["-", "--", "-.", ":"] * len(files)):
+    styles = ["-", "--", "-.", ":", (0, (5, 1)), (0, (1, 1)), (0, (3, 1, 1, 1, 1, 1))]
+    for path, style in zip(files, styles * len(files)):
         report = json.loads(path.read_text())
         n = ws.MeshSpec(**tomllib.loads(report["scene"])["mesh"]).n
         sources.append(f"{path.stem} ({next(iter(report['meta']['devices'].values()))})")
         for r in report["results"]:
             t = np.array(r["trajectory"])
+            t = t[t[:, 0] >= start]
+            if len(t) == 0:
+                continue
             key = (n, r["kb"], r["seed"])
             colour = colours.setdefault(key, f"C{len(colours) % 10}")
             label = f"n = {n}, KB {r['kb']:g}, seed {r['seed']}: {r['shape']}, {r['stop']} at {r['strain']:.1f}"
@@ -301,19 +311,28 @@ def plot(png: str, files: list[Path], reference: float | None, reference_label: 
         ax_l.axhline(reference, color="k", lw=0.8, ls=":", label=f"l = {reference:g}: {reference_label}")
     ax_l.set(xlabel="strain", ylabel="half-length l")
     ax_d.set(xlabel="strain", ylabel="largest dipole eigenvalue")
-    ax_l.legend(fontsize=6, loc="lower right")
+    if start > 0:
+        ax_l.set_xlim(left=start)
+        ax_d.set_xlim(left=start)
+    entries = len(ax_l.get_legend_handles_labels()[1])
+    if entries <= 8:
+        ax_l.legend(fontsize=6, loc="lower right" if start == 0 else "best")
+    else:  # below the panels, where it hides no line
+        fig.set_size_inches(10, 4.2 + 0.11 * entries / 2)
+        fig.legend(*ax_l.get_legend_handles_labels(), fontsize=6, loc="lower center", ncol=2, frameon=False)
     fig.suptitle(textwrap.fill("; ".join(sources) + " - examples/reproduction/n20/gpu_ensemble.py --plot", 160), fontsize=7)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0 if entries <= 8 else 0.11 * entries / 2 / fig.get_size_inches()[1] + 0.05, 1, 1))
     fig.savefig(png)
     plt.close(fig)
     print(f"wrote {png}")
     return 0
 
 
-def plot_map(png: str, path: Path) -> int:
-    """Two panels over the (Ca, KB) grid of a --map OUT.json: each seed's shape at strain
-    SHAPE_AT (the stability map's markers) and at its end; filled where the sheet passed the
-    steady test, open where it was still moving at its strain or time limit."""
+def plot_map(png: str, paths: list[Path]) -> int:
+    """Two panels over the (Ca, KB) grid of a --map OUT.json, or of its legs (first to last):
+    each seed's shape at strain SHAPE_AT (the stability map's markers, from the first leg) and
+    at its end (from the last); filled where the sheet passed the steady test, open where it
+    was still moving at its strain or time limit."""
     import textwrap
 
     import matplotlib
@@ -322,8 +341,10 @@ def plot_map(png: str, path: Path) -> int:
     import matplotlib.pyplot as plt
     import stability as example
 
-    report = json.loads(path.read_text())
-    rows = report["results"]
+    legs = [json.loads(path.read_text()) for path in paths]
+    report, early = legs[-1], {(r["ca"], r["kb"], r["seed"]): r for r in legs[0]["results"]}
+    rows = [{**r, f"shape_at_strain_{SHAPE_AT:g}": early[(r["ca"], r["kb"], r["seed"])][f"shape_at_strain_{SHAPE_AT:g}"]}
+            for r in report["results"]]
     cas, kbs = sorted({r["ca"] for r in rows}), sorted({r["kb"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 4.6), dpi=150, sharey=True)
@@ -352,9 +373,10 @@ def plot_map(png: str, path: Path) -> int:
     n = ws.MeshSpec(**__import__("tomllib").loads(report["scene"])["mesh"]).n
     device = next(iter(report["meta"]["devices"].values()))
     fig.suptitle(textwrap.fill(
-        f"{path.stem}: n = {n}, seeds {', '.join(map(str, seeds))} left to right; filled: passed the steady test "
-        f"(1e-4 over 5 strain), open: still moving; number: strain at the end; RK4 dt {report['dt']:g}, "
-        f"{report['steps']} steps, {report['wall_seconds']:.0f} s on {device} - "
+        f"{' + '.join(path.stem for path in paths)}: n = {n}, seeds {', '.join(map(str, seeds))} left to right; "
+        f"filled: passed the steady test (1e-4 over 5 strain), open: still moving; number: strain at the end; "
+        f"RK4 dt {report['dt']:g}, {sum(leg['steps'] for leg in legs)} steps, "
+        f"{sum(leg['wall_seconds'] for leg in legs):.0f} s on {device} - "
         f"examples/reproduction/n20/gpu_ensemble.py --plot-map", 140), fontsize=7)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(png)
