@@ -112,7 +112,10 @@ def main(argv=None) -> int:
     for folder in args.dirs:
         for stem, entry in json.loads((folder / "steady_continue.json").read_text()).items():
             rows.append(chain_row(stem, entry))
-    text = table(rows)
+    text = (f"Written by `python examples/reproduction/n20/settled_chains.py {' '.join(str(d) for d in args.dirs)}`: "
+            "each steady_continue.py chain's recorded stop, the steady test of `warpsheet.runner.SteadyState` as it "
+            "is now replayed over its saved frames (legs joined), the node pairs in rim contact in its last frame, "
+            "and the scatter of its largest dipole eigenvalue over the last window.\n\n" + table(rows))
     recorded = sum(r["recorded"][0] == "steady" for r in rows)
     replayed = sum(r["replayed"] is not None for r in rows)
     text += (f"\n{len(rows)} chains: {recorded} passed the steady test they ran with; replayed with the current "
