@@ -14,6 +14,10 @@
 #   call 2 (within the 30 s the machine stays warm): cat /root/wk/piece.00 .wk/part2/piece.01 | tar -xJ -C /tmp &&
 #           cat /root/wk/clang.a .wkc2/clang.b | xz -dc > /tmp/warp-kit/warp/bin/warp-clang.so &&
 #           export PYTHONPATH=/tmp/warp-kit:/root/site:$PWD && OUT=$OUT bash benchmarks/cuda_session.sh
+# (2026-12-22: pytest, psutil, tqdm and h5py are in the device image, so .whl is not needed; tomli_w is not,
+# and examples/reproduction/n20/gpu_ensemble.py needs it to write its JSON: carry a copy of the tomli_w
+# package as a folder, e.g. .tw/, and link it in: mkdir -p /tmp/tw && ln -sfn $PWD/.tw /tmp/tw/tomli_w, with
+# /tmp/tw on PYTHONPATH. Call 1 then carries about 63.2 MiB of the 64 MiB on a 16.8 MB tree: little room is left.)
 set -u
 OUT=${OUT:-out}
 PARTS=${1:-tests,profile,full,bench}
