@@ -260,14 +260,21 @@ class SteadyState:
         )
 
 
-def settled_with_noise(series: np.ndarray, bound: float) -> np.ndarray:
-    """Per column of `series` (frames x quantities): True where its least-squares line
-    over the frames changes by at most `bound` and the scatter about it is at most `bound`."""
+def trend_and_scatter(series: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per column of `series` (frames x quantities): how far its least-squares line over the
+    frames moves from the first frame to the last, and the scatter (root mean square) about it."""
     t = np.arange(len(series)) - (len(series) - 1) / 2.0
     centred = series - series.mean(axis=0)
     slope = (t @ centred) / max(float(t @ t), 1e-300)
     scatter = np.sqrt(np.mean((centred - np.outer(t, slope)) ** 2, axis=0))
-    return (np.abs(slope) * (len(series) - 1) <= bound) & (scatter <= bound)
+    return np.abs(slope) * (len(series) - 1), scatter
+
+
+def settled_with_noise(series: np.ndarray, bound: float) -> np.ndarray:
+    """Per column of `series` (frames x quantities): True where its least-squares line
+    over the frames changes by at most `bound` and the scatter about it is at most `bound`."""
+    change, scatter = trend_and_scatter(series)
+    return (change <= bound) & (scatter <= bound)
 
 
 def sheet_thickness(positions) -> float:

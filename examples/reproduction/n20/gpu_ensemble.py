@@ -54,6 +54,7 @@ from warpsheet.study.runs import classify_state  # noqa: E402
 
 SCENE_FILE = Path(__file__).with_name("flexible_ca025.toml")
 SHAPE_AT = 20.0  # the strain of the stability maps' runs: each sheet's shape there is recorded too
+SHAPE_AT_KEY = f"shape_at_strain_{SHAPE_AT:g}"  # its field in OUT.json
 
 
 def base_scene(n: int, device: str, strain: float) -> ws.Scene:
@@ -161,7 +162,7 @@ def main(argv=None) -> int:
             shape, feats = classify_state(x, base.stretching_axis, triangles) if np.isfinite(x).all() else ("blowup", {})
             rows.append({**lab, "stop": reasons[b] or "running", "strain": traj[b][-1][0] if traj[b] else 0.0,
                          "half_length": traj[b][-1][1] if traj[b] else None, "shape": shape,
-                         f"shape_at_strain_{SHAPE_AT:g}": shape_at[b],
+                         SHAPE_AT_KEY: shape_at[b],
                          "features": {k: float(v) for k, v in feats.items() if isinstance(v, (int, float, np.floating))},
                          "trajectory": traj[b]})
         wall = time.perf_counter() - t_start
@@ -315,13 +316,14 @@ def plot(png: str, files: list[Path], reference: float | None, reference_label: 
         ax_l.set_xlim(left=start)
         ax_d.set_xlim(left=start)
     entries = len(ax_l.get_legend_handles_labels()[1])
-    if entries <= 8:
+    below = 0.0 if entries <= 8 else 0.11 * entries / 2  # inches of legend under the panels
+    if below == 0.0:
         ax_l.legend(fontsize=6, loc="lower right" if start == 0 else "best")
     else:  # below the panels, where it hides no line
-        fig.set_size_inches(10, 4.2 + 0.11 * entries / 2)
+        fig.set_size_inches(10, 4.2 + below)
         fig.legend(*ax_l.get_legend_handles_labels(), fontsize=6, loc="lower center", ncol=2, frameon=False)
     fig.suptitle(textwrap.fill("; ".join(sources) + " - examples/reproduction/n20/gpu_ensemble.py --plot", 160), fontsize=7)
-    fig.tight_layout(rect=(0, 0 if entries <= 8 else 0.11 * entries / 2 / fig.get_size_inches()[1] + 0.05, 1, 1))
+    fig.tight_layout(rect=(0, 0 if below == 0.0 else below / fig.get_size_inches()[1] + 0.05, 1, 1))
     fig.savefig(png)
     plt.close(fig)
     print(f"wrote {png}")
@@ -343,14 +345,13 @@ def plot_map(png: str, paths: list[Path]) -> int:
 
     legs = [json.loads(path.read_text()) for path in paths]
     report, early = legs[-1], {(r["ca"], r["kb"], r["seed"]): r for r in legs[0]["results"]}
-    rows = [{**r, f"shape_at_strain_{SHAPE_AT:g}": early[(r["ca"], r["kb"], r["seed"])][f"shape_at_strain_{SHAPE_AT:g}"]}
-            for r in report["results"]]
+    rows = [{**r, SHAPE_AT_KEY: early[(r["ca"], r["kb"], r["seed"])][SHAPE_AT_KEY]} for r in report["results"]]
     cas, kbs = sorted({r["ca"] for r in rows}), sorted({r["kb"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 4.6), dpi=150, sharey=True)
     seen = set()
     for ax, title, key in zip(axes, [f"at strain {SHAPE_AT:g}", "at the end (strain in the cell)"],
-                              [f"shape_at_strain_{SHAPE_AT:g}", "shape"]):
+                              [SHAPE_AT_KEY, "shape"]):
         for r in rows:
             a, b, j = cas.index(r["ca"]), kbs.index(r["kb"]), seeds.index(r["seed"])
             name = r[key] or "not reached"

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.io.runfile import read_scene
-from warpsheet.runner import SteadyState
+from warpsheet.runner import SteadyState, trend_and_scatter
 
 
 def chain_frames(chain: list[dict]):
@@ -55,16 +55,13 @@ def touching_pairs(positions: np.ndarray, mesh: SheetMesh, sigma: float, rings: 
     pairs = cKDTree(positions).query_pairs(CONTACT * sigma, output_type="ndarray")
     if len(pairs) == 0:
         return 0
-    near = mesh.neighbours_within(rings)
-    return int(sum(1 for i, j in pairs if j not in set(near[i])))
+    near = [set(ring) for ring in mesh.neighbours_within(rings)]
+    return int(sum(1 for i, j in pairs if j not in near[i]))
 
 
 def scatter(values: np.ndarray) -> float:
-    """Root mean square about the least-squares line."""
-    t = np.arange(len(values)) - (len(values) - 1) / 2.0
-    centred = values - values.mean()
-    slope = (t @ centred) / (t @ t)
-    return float(np.sqrt(np.mean((centred - slope * t) ** 2)))
+    """Root mean square about the least-squares line (the steady test's measure)."""
+    return float(trend_and_scatter(np.asarray(values, dtype=np.float64)[:, None])[1][0])
 
 
 def chain_row(stem: str, entry: dict) -> dict:
@@ -72,20 +69,19 @@ def chain_row(stem: str, entry: dict) -> dict:
     scene = read_scene(Path(chain[-1]["file"]))  # a leg's steady test (the first run may have none)
     window = max(1, round(scene.steady_window / scene.output_every))
     detector = SteadyState(scene.steady_tol, window)
-    replayed = None
-    recent = []
+    replayed = last = None
     for strain, half_length, eigenvalues, positions in chain_frames(chain):
-        recent = (recent + [eigenvalues[-1]])[-(window + 1):]
         if detector.update(half_length, eigenvalues, positions) and replayed is None:
             replayed = (strain, half_length)
+        last = positions
+    recent = np.array(detector.history)[:, -1]  # the largest dipole eigenvalue over the last window
     with h5py.File(chain[-1]["file"], "r") as f:
         mesh = SheetMesh(f["mesh/reference"][:], f["mesh/triangles"][:])
-        last = f["trajectory/positions"][-1]
     end = chain[-1]
     return {"stem": stem, "ca": scene.ca, "kb": scene.kb, "seed": scene.seed, "shape": end["shape"],
             "recorded": (end["stop_reason"], end["total_strain"]), "l_end": end["l"], "replayed": replayed,
             "touching": touching_pairs(last, mesh, scene.sigma, scene.exclusion_rings),
-            "scatter": scatter(np.array(recent)) / abs(recent[-1]), "tol": scene.steady_tol}
+            "scatter": scatter(recent) / abs(recent[-1]), "tol": scene.steady_tol}
 
 
 def table(rows: list[dict]) -> str:
