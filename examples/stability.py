@@ -176,6 +176,35 @@ def load_continued(directories) -> dict[str, list[dict]]:
     return chains
 
 
+def map_finals(paths) -> tuple[dict[tuple[float, float, int], dict], list[dict]]:
+    """Sheets of examples/reproduction/n20/gpu_ensemble.py --map OUT.json files, given first to
+    last (several ensembles, and the legs of each): (Ca, KB, seed) -> its row of the last file
+    that has it (final shape, stop, strain, l), with its shape at strain RUN_STRAIN from the first
+    file that has it, and `first_steady`, the strain where it first passed the steady test (a
+    later leg starts it again and passes a window later), or None; and the files' reports, for
+    their steps, wall time and device."""
+    at = f"shape_at_strain_{RUN_STRAIN:g}"
+    reports = [json.loads(Path(path).read_text()) for path in paths]
+    finals: dict[tuple[float, float, int], dict] = {}
+    for path, report in zip(paths, reports):
+        if not report.get("map"):
+            raise SystemExit(f"{path}: not a --map run of gpu_ensemble.py")
+        for row in report["results"]:
+            key = (float(row["ca"]), float(row["kb"]), int(row["seed"]))
+            early = finals.get(key, {**row, "first_steady": None})
+            first = early["first_steady"]
+            if first is None and row["stop"] == "steady":
+                first = float(row["strain"])
+            finals[key] = {**row, "file": Path(path).name, at: early.get(at), "first_steady": first}
+    return finals, reports
+
+
+def step_text(reports) -> str:
+    """The RK4 step of gpu_ensemble.py OUT.json reports: one value, or their range."""
+    low, high = min(r["dt"] for r in reports), max(r["dt"] for r in reports)
+    return f"{low:.3g}" if math.isclose(low, high, rel_tol=1e-9) else f"{low:.3g} to {high:.3g}"
+
+
 def flexible(ca, kb, c, n, **fields) -> ws.Scene:
     return ws.Scene(ca=ca, kb=kb, c=c, mesh=ws.MeshSpec(n=n), max_half_length=30.0, **fields)
 
@@ -394,7 +423,7 @@ def step_check(cache: Cache, out: Path, n: int, ca: float = 0.4) -> None:
 def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3x3", runs: bool = True,
          run_kb_max: float = INF, run_kb_min: float = 0.0, run_seeds: tuple[int, ...] = (1,),
          seeds_kb_max: float = INF, spectra: bool = True, continued: dict | None = None,
-         spectra_kb: tuple[float, ...] | None = None) -> None:
+         spectra_kb: tuple[float, ...] | None = None, finals: tuple[dict, list[dict]] | None = None) -> None:
     """Unstable modes over (Ca, KB) for one branch, and (runs) the final shapes of nonlinear runs
     (at run_kb_min <= KB <= run_kb_max, one per seed of run_seeds, or only the first seed at
     KB > seeds_kb_max, where the shapes do not compete; on meshes other than n = 6 by
@@ -402,8 +431,10 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     shown, so that one process can compute the spectra and another the runs of one map;
     `spectra_kb` limits the computed spectra to those KB, so that two processes share one map.
     `continued` (run stem -> its chain of steady_continue.py legs, load_continued) replaces a
-    run's shape after RUN_STRAIN by that of its chain's last leg."""
+    run's shape after RUN_STRAIN by that of its chain's last leg. `finals` (map_finals) draws
+    instead each sheet of GPU ensembles run to the steady test, with no run of this script."""
     continued = continued or {}
+    ensemble_finals, final_reports = finals or ({}, [])
     c = MAP_C[branch]
     cas = MAP_GRIDS[grid][0][branch]
     kbs = MAP_GRIDS[grid][1][branch]
@@ -413,6 +444,8 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     extended = set()  # (a, b, seed index) whose shape is that of a continued chain
     chain_rows = [f"| Ca | KB | seed | shape at strain {RUN_STRAIN:g} | final shape | stop, at total strain | l | legs | steps | wall (s) |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
+    final_rows = [f"| Ca | KB | seed | shape at strain {RUN_STRAIN:g} | final shape | first steady at strain | "
+                  "last leg's stop, at strain | l there | last leg |", "|---|---|---|---|---|---|---|---|---|"]
     run_rows = ["| Ca | KB | seed | final shape | thickness at the start, at the end (a) | steps | wall (s) |",
                 "|---|---|---|---|---|---|---|"]
     lines = ["| Ca | l_s | " + " | ".join(f"KB = {kb:g}" for kb in kbs) + " |", "|---" * (len(kbs) + 2) + "|"]
@@ -443,7 +476,22 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                         f"{r.names[r.leading]})")
             else:
                 cell = "spectrum not computed"
-            if runs and run_kb_min <= kb <= run_kb_max:
+            mine = sorted(((key, row) for key, row in ensemble_finals.items()
+                           if np.isclose(key[0], ca, rtol=1e-9, atol=0) and np.isclose(key[1], kb, rtol=1e-9, atol=0)),
+                          key=lambda item: item[0])
+            if mine:
+                shapes[(a, b)] = [row["shape"] for _, row in mine]
+                extended.update((a, b, j) for j, (_, row) in enumerate(mine) if row["first_steady"] is not None)
+                for (_, _, seed), row in mine:
+                    first = "-" if row["first_steady"] is None else f"{row['first_steady']:.4g}"
+                    final_rows.append(f"| {ca:g} | {kb:g} | {seed} | {row[f'shape_at_strain_{RUN_STRAIN:g}'] or '-'} | "
+                                      f"{row['shape']} | {first} | {row['stop']}, {row['strain']:.4g} | "
+                                      f"{row['half_length']:.6f} | {row['file']} |")
+                labels = [f"{row['shape']} (steady at strain {row['first_steady']:.4g})" if row["first_steady"]
+                          else f"{row['shape']} ({row['stop']} at strain {row['strain']:.4g})" for _, row in mine]
+                cell += (f"; final: {labels[0]}" if len(labels) == 1 else
+                         f"; final (seeds {', '.join(str(key[2]) for key, _ in mine)}): {', '.join(labels)}")
+            elif runs and run_kb_min <= kb <= run_kb_max:
                 stepping = {} if n == MAP_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
                 finals, labels = [], []  # each seed's final shape, and that with where its chain stopped
                 for seed in run_seeds if kb <= seeds_kb_max else run_seeds[:1]:  # seed 1 keeps its earlier name
@@ -495,13 +543,24 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     what = "compact neo-Hookean states (from rest)" if branch == "compact" else "stretched states, Yeoh c = 1e-5"
     runs_per_cell = sorted({len(v) for v in shapes.values()})
     start = "flat" if branch == "compact" else "the stretched steady state"
-    markers = (f"markers: shape after {RUN_STRAIN:g} strain from {start} + {RUN_PERTURB:g} noise"
-               + ("" if math.isinf(run_kb_max) and run_kb_min == 0 else f" ({run_kb_min:g} <= KB <= {run_kb_max:g})")
-               + ("" if runs_per_cell == [1] else f"; left to right: seeds {', '.join(map(str, run_seeds))}"
-                  + ("" if math.isinf(seeds_kb_max) else f" (KB <= {seeds_kb_max:g}; seed {run_seeds[0]} above)"))
-               + ("; red edge: continued to the steady test (or its strain limit), its final shape" if extended else "")
-               ) if shapes else "blank: no steady state of the stiff sheet"
-    ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n" + "\n".join(textwrap.wrap(markers, 80)), fontsize=8)
+    if ensemble_finals:
+        device = next(iter(final_reports[-1]["meta"]["devices"].values()))
+        markers = (f"markers: final shape from {start} + {RUN_PERTURB:g} noise, run by RK4 (step "
+                   f"{step_text(final_reports)}) to the steady test (1e-4 over 5 strain), red edge, or to its strain limit, black "
+                   f"edge; seeds left to right; {sum(r['steps'] for r in final_reports)} steps in "
+                   f"{len(final_reports)} ensemble legs, {sum(r['wall_seconds'] for r in final_reports):.0f} s on "
+                   f"{device} (examples/reproduction/n20/gpu_ensemble.py --map)")
+    elif shapes:
+        markers = (f"markers: shape after {RUN_STRAIN:g} strain from {start} + {RUN_PERTURB:g} noise"
+                   + ("" if math.isinf(run_kb_max) and run_kb_min == 0 else f" ({run_kb_min:g} <= KB <= {run_kb_max:g})")
+                   + ("" if runs_per_cell == [1] else f"; left to right: seeds {', '.join(map(str, run_seeds))}"
+                      + ("" if math.isinf(seeds_kb_max) else f" (KB <= {seeds_kb_max:g}; seed {run_seeds[0]} above)"))
+                   + ("; red edge: continued to the steady test (or its strain limit), its final shape" if extended else ""))
+    else:
+        markers = "blank: no steady state of the stiff sheet"
+    width, size = (95, 7) if ensemble_finals else (80, 8)
+    ax.set_title(f"{what}, n = {n} ({ws.disc(n).n_nodes} nodes)\n" + "\n".join(textwrap.wrap(markers, width)),
+                 fontsize=size)
     if shapes:
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.28, 1.0), title="final shape", title_fontsize=7)
     fig.tight_layout()
@@ -509,7 +568,15 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
     plt.close(fig)
     table = "\n".join(lines)
     (out / f"map-{branch}.md").write_text(table + "\n")
-    if shapes:
+    if ensemble_finals:
+        (out / f"map-{branch}-final.md").write_text(
+            f"Final shapes of the {branch} map, n = {n}: each sheet from "
+            f"{'the flat' if branch == 'compact' else 'the stretched'} steady state plus {RUN_PERTURB:g} "
+            "random out-of-plane noise, run by RK4 in GPU ensembles (examples/reproduction/n20/gpu_ensemble.py "
+            "--map) to the steady test (1e-4 over 5 strain) or its strain limit. A later leg starts every sheet "
+            "again, and a steady one passes the test again a window later.\n\n"
+            + "\n".join(final_rows) + "\n")
+    elif shapes:
         (out / f"map-{branch}-runs.md").write_text(
             f"Nonlinear runs of the {branch} map, n = {n}: {RUN_STRAIN:g} strain from the flat steady state plus "
             f"{RUN_PERTURB:g} random out-of-plane noise (thickness: the smallest principal extent).\n\n"
@@ -540,6 +607,9 @@ def main() -> None:
                    help="maps: run every seed only at KB <= this, the first seed alone above")
     p.add_argument("--map-continued", type=Path, action="append", default=[], metavar="DIR",
                    help="maps: a steady_continue.py --out DIR whose chains continue map runs (repeatable)")
+    p.add_argument("--map-final", type=Path, action="append", default=[], metavar="JSON",
+                   help="maps: markers from gpu_ensemble.py --map OUT.json files (first to last; repeatable), "
+                        "each sheet's final shape, instead of this script's runs (implies --no-map-runs)")
     p.add_argument("--map-no-spectra", action="store_true",
                    help="maps: compute no spectrum, show those already in --work (runs in a second process)")
     p.add_argument("--map-spectra-kb", default=None, metavar="KB,KB",
@@ -566,13 +636,14 @@ def main() -> None:
         elif part == "stepcheck":
             step_check(cache, out, args.map_mesh, args.check_ca)
         elif part in MAP_CA:
-            maps(cache, out, part, args.map_mesh, args.map_grid, runs=not args.no_map_runs,
+            maps(cache, out, part, args.map_mesh, args.map_grid, runs=not (args.no_map_runs or args.map_final),
                  run_kb_max=args.map_run_kb_max, run_kb_min=args.map_run_kb_min,
                  run_seeds=tuple(int(s) for s in args.map_run_seeds.split(",")),
                  seeds_kb_max=args.map_run_seeds_kb_max, spectra=not args.map_no_spectra,
                  continued=load_continued(args.map_continued),
                  spectra_kb=None if args.map_spectra_kb is None else
-                 tuple(float(kb) for kb in args.map_spectra_kb.split(",")))
+                 tuple(float(kb) for kb in args.map_spectra_kb.split(",")),
+                 finals=map_finals(args.map_final) if args.map_final else None)
         else:
             raise SystemExit(f"unknown part {part!r}")
     print(f"done in {time.perf_counter() - t0:.0f} s on {args.device}")

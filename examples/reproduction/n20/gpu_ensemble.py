@@ -10,13 +10,21 @@ the strain limit, on a GPU in minutes instead of CPU-hours.
     python examples/reproduction/n20/gpu_ensemble.py --n 40 --kb 1e-3 --carry N28.npz --strain 40 --out OUT3   # n = 28 shapes on n = 40
     python examples/reproduction/n20/gpu_ensemble.py --map compact --ca 0.1 0.15 0.2 0.25 0.3 0.35 --kb 3e-4 1e-3 \
         --steady-dir runs/stability-n20 --out out/n20/gpu_map_compact   # the compact map's runs to steady
+    python examples/reproduction/n20/gpu_ensemble.py --map compact --seeds 1 --cells 0.1,1e-2 0.1,5e-3 --out OUT4
+    python examples/reproduction/n20/gpu_ensemble.py --map stretched --ca 0.38 0.4 0.42 0.45 0.47 0.5 \
+        --kb 1e-4 2e-4 3e-4 5e-4 --dt 2e-3 --out out/n20/gpu_map_stretched   # the stretched map's
 
 `--map compact` runs the nonlinear runs of the compact stability map instead (the scenes of
 `examples/stability.py compact --map-mesh N --map-grid 6x6`: each Ca's flat steady state from
 `--steady-dir`, plus 2e-2 random out-of-plane noise, the FINE_STEP rule), but to the steady
 test (1e-4 over 5 strain) or `--strain` instead of 20 strain, and with the ensemble's RK4 in
 place of bs32. `--carry` starts each sheet from the same (Ca, KB, seed) sheet of an OUT.npz
-made on another mesh, interpolated onto this one (`carried_positions`).
+made on another mesh, interpolated onto this one (`carried_positions`). `--cells` names
+(Ca, KB) cells instead of the grid `--ca` x `--kb`, so that cells with similar steps share one
+ensemble. `--map stretched` does the same for the stretched map (c = 1e-5, from each Ca's
+stretched steady state, `examples/stability.py stretched --map-mesh N`). `--dt` fixes every
+sheet's step: the step rule takes the reference mesh's shortest edge, and a stretched sheet's
+squeezed elements need a smaller step (about half of bs32's mean step there, from the CPU runs).
 
 The scenes are those of `flexible_ca025.toml` (perturbation 1e-3, steady test 1e-4 over
 5 strain), but every sheet takes the ensemble's fixed RK4 step (the scenes' step rule,
@@ -31,6 +39,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -69,15 +78,18 @@ def base_scene(n: int, device: str, strain: float) -> ws.Scene:
     return ws.Scene(**{**fields, "device": device, "strain": strain})
 
 
-def map_scene(ca: float, kb: float, seed: int, n: int, device: str, strain: float, steady_dir: Path) -> ws.Scene:
-    """The compact map's nonlinear run at (ca, kb, seed) as examples/stability.py builds it, but
-    run to the steady test (1e-4 over 5 strain) or `strain` instead of its 20 strain."""
+def map_scene(ca: float, kb: float, seed: int, n: int, device: str, strain: float, steady_dir: Path,
+              branch: str = "compact") -> ws.Scene:
+    """The nonlinear run at (ca, kb, seed) of a stability map (`branch` compact or stretched) as
+    examples/stability.py builds it, but run to the steady test (1e-4 over 5 strain) or `strain`
+    instead of its 20 strain."""
     import stability as example
 
-    steady = steady_dir / f"steady-compact-ca{ca:g}-c0-n{n}.h5"  # example.Cache.steady's name
+    c = example.MAP_C[branch]
+    steady = steady_dir / f"steady-{branch}-ca{ca:g}-c{c:g}-n{n}.h5"  # example.Cache.steady's name
     if not steady.is_file():
-        raise SystemExit(f"--steady-dir: no {steady} (examples/stability.py compact --map-mesh {n} makes it)")
-    return example.flexible(ca, kb, 0.0, n, **example.FINE_STEP).replace(
+        raise SystemExit(f"--steady-dir: no {steady} (examples/stability.py {branch} --map-mesh {n} makes it)")
+    return example.flexible(ca, kb, c, n, **example.FINE_STEP).replace(
         initial=str(steady), perturb=example.RUN_PERTURB, seed=seed, strain=strain, steady_tol=1e-4,
         steady_window=5.0, output_every=0.2, device=device)
 
@@ -87,13 +99,20 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cuda:0")
     ap.add_argument("--out", default="out/n20/gpu_ensemble", help="stem of OUT.json and OUT.npz")
     ap.add_argument("--n", type=int, default=20)
-    ap.add_argument("--map", choices=["compact"], help="the compact stability map's runs (above) instead of item 2's")
+    ap.add_argument("--map", choices=["compact", "stretched"],
+                    help="a stability map's runs (above; stretched: from the c = 1e-5 stretched states) instead of item 2's")
     ap.add_argument("--ca", type=float, nargs="+", default=[0.25], help="--map: the capillary numbers")
+    ap.add_argument("--cells", type=map_cell, nargs="+", metavar="CA,KB",
+                    help="--map: these (Ca, KB) cells instead of the grid --ca x --kb, so that cells of "
+                         "similar step share one ensemble (its step is the smallest of its sheets')")
     ap.add_argument("--steady-dir", type=Path, default=Path("runs/stability-n20"),
                     help="--map: examples/stability.py's --work with the flat steady states")
     ap.add_argument("--kb", type=float, nargs="+", default=[5e-3, 1e-3, 3e-4, 1e-4])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--strain", type=float, default=150.0, help="strain limit (a safety stop)")
+    ap.add_argument("--dt", type=positive, default=None,
+                    help="every sheet's fixed RK4 step (strain), in place of the scenes' step rule, which takes the "
+                         "reference mesh's shortest edge and so misses the squeezed elements of a stretched sheet")
     ap.add_argument("--steady-tol", type=float, default=None,
                     help="the steady test's tolerance of every scene (0: none, run to --strain); default the scene's")
     ap.add_argument("--save-every", type=float, default=5.0, help="strain between writes of the results")
@@ -111,9 +130,19 @@ def main(argv=None) -> int:
                     "(from the first) and at its end (from the last), and exit")
     ap.add_argument("--plot-from", type=float, default=0.0, metavar="STRAIN",
                     help="--plot: draw from this strain on (the axes fit what is drawn)")
+    ap.add_argument("--thin", nargs=3, metavar=("STRAIN", "JSON", "OUT_JSON"),
+                    help="write a copy of an OUT.json with each trajectory thinned to about one point per STRAIN "
+                         "(and its last), for keeping in the repository, and exit")
+    ap.add_argument("--trim-steady", nargs=2, metavar=("DIR", "OUT_DIR"),
+                    help="copy the steady-*.h5 files of examples/stability.py's --work DIR with their last frame "
+                         "only (what --steady-dir reads), small enough to carry to a GPU machine, and exit")
     ap.add_argument("--reference", type=float, default=None, help="--plot: a horizontal line at this l")
     ap.add_argument("--reference-label", default="reference", help="--plot: what the --reference line is")
     args = ap.parse_args(argv)
+    if args.trim_steady:
+        return trim_steady(Path(args.trim_steady[0]), Path(args.trim_steady[1]))
+    if args.thin:
+        return thin(float(args.thin[0]), Path(args.thin[1]), Path(args.thin[2]))
     if args.plot_map:
         if len(args.plot_map) < 2:
             ap.error("--plot-map: give PNG and at least one JSON")
@@ -126,14 +155,19 @@ def main(argv=None) -> int:
         return print_permeation(Path(args.permeation), args.n)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if args.cells and not args.map:
+        ap.error("--cells needs --map")
     if args.map:
-        scenes = [map_scene(ca, kb, seed, args.n, args.device, args.strain, args.steady_dir)
-                  for ca in args.ca for kb in args.kb for seed in args.seeds]
+        cells = args.cells or [(ca, kb) for ca in args.ca for kb in args.kb]
+        scenes = [map_scene(ca, kb, seed, args.n, args.device, args.strain, args.steady_dir, args.map)
+                  for ca, kb in cells for seed in args.seeds]
     else:
         base = base_scene(args.n, args.device, args.strain)
         scenes = [base.replace(ca=ca, kb=kb, seed=seed) for ca in args.ca for kb in args.kb for seed in args.seeds]
     if args.steady_tol is not None:
         scenes = [sc.replace(steady_tol=args.steady_tol) for sc in scenes]
+    if args.dt is not None:
+        scenes = [sc.replace(dt=args.dt) for sc in scenes]
     base = scenes[0]
     labels = [{"ca": sc.ca, "kb": sc.kb, "seed": sc.seed} for sc in scenes]
     t_start = time.perf_counter()
@@ -210,6 +244,28 @@ def main(argv=None) -> int:
     print(f"{status[0]}: {ens.steps} steps, {result.wall_time:.1f} s of stepping and checks, "
           f"{time.perf_counter() - t_start:.1f} s wall", flush=True)
     return 0
+
+
+def positive(text: str) -> float:
+    """A positive number of the command line."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
+def map_cell(text: str) -> tuple[float, float]:
+    """'CA,KB' of --cells."""
+    try:
+        ca, kb = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--cells: {text!r} is not CA,KB (two numbers)") from None
+    if not (ca > 0 and kb > 0):
+        raise argparse.ArgumentTypeError(f"--cells: {text!r}: Ca and KB must be positive")
+    return ca, kb
 
 
 def label(lab: dict) -> str:
@@ -331,10 +387,11 @@ def plot(png: str, files: list[Path], reference: float | None, reference_label: 
 
 
 def plot_map(png: str, paths: list[Path]) -> int:
-    """Two panels over the (Ca, KB) grid of a --map OUT.json, or of its legs (first to last):
-    each seed's shape at strain SHAPE_AT (the stability map's markers, from the first leg) and
-    at its end (from the last); filled where the sheet passed the steady test, open where it
-    was still moving at its strain or time limit."""
+    """Two panels over the (Ca, KB) grid of --map OUT.json files (legs first to last, of one
+    ensemble or of several: examples/stability.py's map_finals): each seed's shape at strain
+    SHAPE_AT (the stability map's markers, from the first file with that sheet) and at its end
+    (from the last); filled where the sheet passed the steady test, open where it was still
+    moving at its strain or time limit."""
     import textwrap
 
     import matplotlib
@@ -343,26 +400,33 @@ def plot_map(png: str, paths: list[Path]) -> int:
     import matplotlib.pyplot as plt
     import stability as example
 
-    legs = [json.loads(path.read_text()) for path in paths]
-    report, early = legs[-1], {(r["ca"], r["kb"], r["seed"]): r for r in legs[0]["results"]}
-    rows = [{**r, SHAPE_AT_KEY: early[(r["ca"], r["kb"], r["seed"])][SHAPE_AT_KEY]} for r in report["results"]]
+    finals, legs = example.map_finals(paths)
+    report, rows = legs[-1], list(finals.values())
     cas, kbs = sorted({r["ca"] for r in rows}), sorted({r["kb"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
+    cell_seeds = {}  # (Ca, KB) -> its seeds, so that a cell's markers centre on it
+    for r in rows:
+        cell_seeds.setdefault((r["ca"], r["kb"]), []).append(r["seed"])
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 4.6), dpi=150, sharey=True)
     seen = set()
     for ax, title, key in zip(axes, [f"at strain {SHAPE_AT:g}", "at the end (strain in the cell)"],
                               [SHAPE_AT_KEY, "shape"]):
         for r in rows:
-            a, b, j = cas.index(r["ca"]), kbs.index(r["kb"]), seeds.index(r["seed"])
-            name = r[key] or "not reached"
-            steady = key == "shape" and r["stop"] == "steady"
+            mine = sorted(cell_seeds[(r["ca"], r["kb"])])
+            a, b, j = cas.index(r["ca"]), kbs.index(r["kb"]), mine.index(r["seed"])
+            # a sheet steady before strain SHAPE_AT stopped there with its final shape
+            before = r["first_steady"] is not None and r["first_steady"] < SHAPE_AT
+            name = r[key] or (r["shape"] if before else "not reached")
+            steady = r["stop"] == "steady"
+            end = r["first_steady"] if steady and r["first_steady"] is not None else r["strain"]
+            steady = steady and key == "shape"
             legend_label = name if name not in seen else None
             seen.add(name)
-            x = b + 0.28 * (j - (len(seeds) - 1) / 2)
+            x = b + 0.28 * (j - (len(mine) - 1) / 2)
             ax.scatter(x, a, marker=example.MARKERS.get(name, "X"), s=70, c="k" if steady else "w", edgecolors="k",
                        label=legend_label, zorder=3)
             if key == "shape":
-                ax.text(x, a - 0.3, f"{r['strain']:.0f}", ha="center", va="center", fontsize=6)
+                ax.text(x, a - 0.3, f"{end:.0f}", ha="center", va="center", fontsize=6)
         ax.set_xticks(range(len(kbs)), [f"{kb:g}" for kb in kbs])
         ax.set_yticks(range(len(cas)), [f"{ca:g}" for ca in cas])
         ax.set_xlim(-0.6, len(kbs) - 0.4)
@@ -374,15 +438,60 @@ def plot_map(png: str, paths: list[Path]) -> int:
     n = ws.MeshSpec(**__import__("tomllib").loads(report["scene"])["mesh"]).n
     device = next(iter(report["meta"]["devices"].values()))
     fig.suptitle(textwrap.fill(
-        f"{' + '.join(path.stem for path in paths)}: n = {n}, seeds {', '.join(map(str, seeds))} left to right; "
-        f"filled: passed the steady test (1e-4 over 5 strain), open: still moving; number: strain at the end; "
-        f"RK4 dt {report['dt']:g}, {sum(leg['steps'] for leg in legs)} steps, "
+        f"{stems(paths)}: n = {n}, seeds {', '.join(map(str, seeds))} left to right; "
+        f"filled: passed the steady test (1e-4 over 5 strain), open: still moving; number: the strain where it "
+        f"first passed, or (open) where its last leg ended; "
+        f"RK4 dt {example.step_text(legs)}, {sum(leg['steps'] for leg in legs)} steps, "
         f"{sum(leg['wall_seconds'] for leg in legs):.0f} s on {device} - "
         f"examples/reproduction/n20/gpu_ensemble.py --plot-map", 140), fontsize=7)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(png)
     plt.close(fig)
     print(f"wrote {png}")
+    return 0
+
+
+def stems(paths: list[Path]) -> str:
+    """The files' stems, their common start written once: 'run{, _more, _more2}'."""
+    names = [path.stem for path in paths]
+    common = os.path.commonprefix(names) if len(names) > 1 else ""
+    return f"{common}{{{', '.join(name[len(common):] for name in names)}}}" if common else " + ".join(names)
+
+
+def trim_steady(src: Path, dst: Path) -> int:
+    """Copy every steady-*.h5 run file of `src` into `dst` with its mesh, attributes and last
+    frame only: a map run starts from that frame (warpsheet's read_frame), and the copy is a
+    fiftieth of the size."""
+    import h5py
+
+    dst.mkdir(parents=True, exist_ok=True)
+    paths = sorted(src.glob("steady-*.h5"))
+    if not paths:
+        raise SystemExit(f"--trim-steady: no steady-*.h5 in {src}")
+    for path in paths:
+        with h5py.File(path) as f, h5py.File(dst / path.name, "w") as g:
+            g.attrs.update(dict(f.attrs))
+            f.copy("mesh", g)
+            for group in ("observables", "trajectory"):
+                for name, data in f[group].items():
+                    g.create_dataset(f"{group}/{name}", data=data[-1:])
+        print(f"{dst / path.name}: {path.stat().st_size} -> {(dst / path.name).stat().st_size} bytes")
+    return 0
+
+
+def thin(every: float, src: Path, dst: Path) -> int:
+    """Copy OUT.json `src` to `dst` keeping about one trajectory point per `every` strain, and
+    each sheet's last point (where it stopped): the numbers of its results are unchanged."""
+    report = json.loads(src.read_text())
+    for row in report["results"]:
+        points = row["trajectory"]
+        if len(points) > 1:
+            spacing = (points[-1][0] - points[0][0]) / (len(points) - 1)
+            stride = max(1, round(every / spacing)) if spacing > 0 else 1
+            row["trajectory"] = points[:-1:stride] + points[-1:]
+    report["trajectory_thinned_to_strain"] = every
+    dst.write_text(json.dumps(report, indent=1, default=float))
+    print(f"wrote {dst} ({src.stat().st_size} -> {dst.stat().st_size} bytes)")
     return 0
 
 
