@@ -1,7 +1,8 @@
 """Helpers of the reproduction scripts that are not simulation: carrying a deformed sheet
 from one mesh onto another (examples/reproduction/n20/gpu_ensemble.py), the rim contacts of
-settled_chains.py, and reading and thinning the GPU map ensembles' OUT.json files
-(gpu_ensemble.py and examples/stability.py's map_finals)."""
+settled_chains.py, reading and thinning the GPU map ensembles' OUT.json files
+(gpu_ensemble.py and examples/stability.py's map_finals), and the mirror image of a steady
+state (stretched_selection_check.py)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 
@@ -200,3 +202,43 @@ def test_a_trimmed_steady_file_holds_the_last_frame_of_the_run(script, tmp_path)
         assert g["observables/half_length"][0] == f["observables/half_length"][-1]
     with pytest.raises(SystemExit, match="no steady"):
         script.trim_steady(tmp_path / "trim" / "none", tmp_path / "x")
+
+
+@pytest.fixture(scope="module")
+def selection():
+    path = SCRIPT.parent / "stretched_selection_check.py"
+    spec = importlib.util.spec_from_file_location("stretched_selection_check", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _run_file(path, reference, triangles, positions):
+    with h5py.File(path, "w") as f:
+        f["mesh/reference"], f["mesh/triangles"] = reference, triangles
+        f["trajectory/positions"], f["checkpoint/positions"] = np.stack([reference, positions]), positions
+
+
+def test_the_mirror_image_relabels_nodes_so_a_shear_changes_sign(selection, tmp_path):
+    mesh = ws.disc(4)
+    reference, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+
+    def sheared(gamma):  # in the sheet's plane (x across, z along the stretching axis): <x z> != 0
+        return reference + gamma * np.outer(reference[:, 2], [1.0, 0.0, 0.0]) + [0.0, 0.3, 0.0]
+
+    _run_file(tmp_path / "steady.h5", reference, triangles, sheared(0.2))
+    out = selection.mirror_image(tmp_path / "steady.h5", tmp_path / "mirrored.h5")
+    with h5py.File(out) as f:
+        # node i holds the mirror of its mirror node's position: the opposite shear at node i itself
+        np.testing.assert_allclose(f["checkpoint/positions"][...], sheared(-0.2), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f["trajectory/positions"][-1], sheared(-0.2), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f["trajectory/positions"][0], reference, rtol=0, atol=1e-12)
+
+
+def test_a_mesh_without_the_mirror_symmetry_is_refused(selection, tmp_path):
+    mesh = ws.disc(4)
+    reference = np.asarray(mesh.vertices).copy()
+    reference[5, 0] += 1e-3
+    _run_file(tmp_path / "steady.h5", reference, np.asarray(mesh.triangles), reference)
+    with pytest.raises(SystemExit, match="not mirror-symmetric"):
+        selection.mirror_image(tmp_path / "steady.h5", tmp_path / "mirrored.h5")

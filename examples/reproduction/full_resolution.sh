@@ -224,7 +224,8 @@ $PY examples/stability.py $S_ARGS --map-no-spectra --map-run-seeds 1,2,3 --map-r
 $PY examples/stability.py $S_ARGS --map-no-spectra --out "$STRETCHED_OUT" \
     $(for s in kb1e-4_2e-4 kb3e-4_5e-4 kb1e-3 kb3e-3 kb1e-4_2e-4_more kb3e-4_5e-4_more kb1e-3_more; do
       echo --map-final benchmarks/results/gpu_ensemble_h100_map_stretched_n20_$s.json; done)
-# does the integrator pick the shape where the GPU's strain-20 shape differs from the CPU's? (about 15 min)
+# what picks the shape where the GPU's strain-20 shape differs from the CPU's: four integrator settings, and
+# the other mirror image of the stiff start (10 runs of 20 strain, about 30 min; stretched-selection-check.md)
 $PY "$EX/n20/stretched_selection_check.py" --work runs/stability-n20
 if [ "${1:-}" != "--runs-only" ]; then
     $PY "$EX/branch_points.py" --n 20 --c 0 1e-5 5e-5 --stages figures,viscosity,asym-figure --figures docs/figures

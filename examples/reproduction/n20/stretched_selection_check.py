@@ -6,8 +6,14 @@ state + 0.02 random noise) end at strain 20 as a different shape on the GPU (fix
 runs, with the same seed, so the same noise. This runs such cells on the CPU with each
 integrator setting and prints the shape at strain 20 (`classify_final`, the map's namer) and
 the thickness: if fixed RK4 on the CPU gives the GPU's shape and bs32 the CPU map's, the
-integrator's error, not the device, picks the shape; a tighter rtol shows which one the
-accurate solution takes.
+integrator's error picks the shape; a tighter rtol shows which one the accurate solution takes.
+
+The last setting starts from the mirror image of the steady state instead. The stiff stretched
+state breaks its mirror symmetry (the half-turn branch) from rounding error at Ca = 0.5, where
+every map state descends from, so which of the two mirror images a machine reaches is chance.
+The mirror image is taken with the mesh's labels mirrored too (node i gets the mirrored position
+of its mirror node), so that the same noise meets the other image; a plain reflection of the
+positions would mirror the noise with them and change nothing.
 
     python examples/reproduction/n20/stretched_selection_check.py --work runs/stability-n20
 
@@ -22,7 +28,10 @@ import sys
 import time
 from pathlib import Path
 
+import shutil
+
 import h5py
+from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from stability import FINE_STEP, RUN_PERTURB, RUN_STRAIN, classify_final, flexible  # noqa: E402
@@ -38,8 +47,26 @@ SETTINGS = {  # name -> the scene's stepping fields
     "rk4 dt 2e-3 (the GPU map's)": {"integrator": "rk4", "dt": 2e-3},
     "rk4 dt 1e-3": {"integrator": "rk4", "dt": 1e-3},
     "bs32 rtol 1e-6": {"integrator": "bs32", "rtol": 1e-6, "atol": 1e-10},
+    "bs32 rtol 1e-4, from the mirror image": {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8},
 }
+MIRRORED = "bs32 rtol 1e-4, from the mirror image"
 C = 1e-5
+
+
+def mirror_image(steady: Path, out: Path) -> Path:
+    """A copy of the run file `steady` whose positions are mirrored across the sheet's stretching
+    axis (x -> -x) with node labels mirrored too: node i takes the mirrored position of the node
+    at its mirror point in the reference disc (which the mesh maps onto itself)."""
+    shutil.copy(steady, out)
+    with h5py.File(out, "r+") as f:
+        reference, triangles = f["mesh/reference"][...], f["mesh/triangles"][...]
+        distance, mirror = cKDTree(reference).query(reference * [-1.0, 1.0, 1.0])
+        if distance.max() > 1e-12 or len(set(mirror)) != len(mirror) or \
+                {tuple(sorted(t)) for t in triangles} != {tuple(sorted(t)) for t in mirror[triangles]}:
+            raise SystemExit(f"{steady}: the mesh is not mirror-symmetric across x = 0")
+        for name in ("trajectory/positions", "checkpoint/positions"):
+            f[name][...] = f[name][...][..., mirror, :] * [-1.0, 1.0, 1.0]
+    return out
 
 
 def main() -> int:
@@ -55,8 +82,10 @@ def main() -> int:
             raise SystemExit(f"--work: no {steady} (examples/stability.py stretched --map-mesh {args.n} makes it)")
         for i, (name, stepping) in enumerate(SETTINGS.items()):
             path = args.work / f"selection-ca{ca:g}-kb{kb:g}-seed{seed}-{i}.h5"
+            start = steady if name != MIRRORED else mirror_image(
+                steady, args.work / f"selection-mirrored-{steady.name}")
             scene = flexible(ca, kb, C, args.n, **{**FINE_STEP, **stepping}).replace(
-                initial=str(steady), perturb=RUN_PERTURB, seed=seed, strain=RUN_STRAIN, steady_tol=0.0,
+                initial=str(start), perturb=RUN_PERTURB, seed=seed, strain=RUN_STRAIN, steady_tol=0.0,
                 output_every=0.2)
             if not path.exists():
                 t0 = time.perf_counter()
