@@ -209,6 +209,14 @@ def flexible(ca, kb, c, n, **fields) -> ws.Scene:
     return ws.Scene(ca=ca, kb=kb, c=c, mesh=ws.MeshSpec(n=n), max_half_length=30.0, **fields)
 
 
+def map_run(scene: ws.Scene, steady, seed: int, **fields) -> ws.Scene:
+    """A map's nonlinear run: `scene` from the steady state `steady` plus RUN_PERTURB random
+    out-of-plane noise of `seed`, RUN_STRAIN strain with no steady test, a frame every 0.2
+    strain; `fields` replace any of these (gpu_ensemble.py runs it to the steady test)."""
+    return scene.replace(**{"initial": str(steady), "perturb": RUN_PERTURB, "seed": seed, "strain": RUN_STRAIN,
+                            "steady_tol": 0.0, "output_every": 0.2, **fields})
+
+
 # -- parts ---------------------------------------------------------------------------------
 
 
@@ -495,9 +503,8 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                 stepping = {} if n == MAP_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
                 finals, labels = [], []  # each seed's final shape, and that with where its chain stopped
                 for seed in run_seeds if kb <= seeds_kb_max else run_seeds[:1]:  # seed 1 keeps its earlier name
-                    run = cache.run(f"{tag}-strain{RUN_STRAIN:g}" + ("" if seed == 1 else f"-seed{seed}"), scene.replace(
-                        initial=str(steady), perturb=RUN_PERTURB, seed=seed, strain=RUN_STRAIN, steady_tol=0.0,
-                        output_every=0.2, **stepping))
+                    run = cache.run(f"{tag}-strain{RUN_STRAIN:g}" + ("" if seed == 1 else f"-seed{seed}"),
+                                    map_run(scene, steady, seed, **stepping))
                     early = final = label = classify_final(run)
                     run_rows.append(f"| {ca:g} | {kb:g} | {seed} | {early} | " + run_summary(run))
                     chain = continued.get(run.stem)

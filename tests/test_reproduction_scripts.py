@@ -19,12 +19,17 @@ import warpsheet as ws
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "reproduction" / "n20" / "gpu_ensemble.py"
 
 
-@pytest.fixture(scope="module")
-def script():
-    spec = importlib.util.spec_from_file_location("gpu_ensemble", SCRIPT)
+def load_script(name: str):
+    """The module of examples/reproduction/n20/NAME.py."""
+    spec = importlib.util.spec_from_file_location(name, SCRIPT.with_name(f"{name}.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+@pytest.fixture(scope="module")
+def script():
+    return load_script("gpu_ensemble")
 
 
 def test_mesh_n_inverts_the_node_count(script):
@@ -66,11 +71,7 @@ def test_carrying_a_curved_sheet_converges_under_refinement(script):
 
 @pytest.fixture(scope="module")
 def settled():
-    path = SCRIPT.parent / "settled_chains.py"
-    spec = importlib.util.spec_from_file_location("settled_chains", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("settled_chains")
 
 
 def test_contact_count_skips_the_excluded_neighbours(settled):
@@ -206,11 +207,7 @@ def test_a_trimmed_steady_file_holds_the_last_frame_of_the_run(script, tmp_path)
 
 @pytest.fixture(scope="module")
 def selection():
-    path = SCRIPT.parent / "stretched_selection_check.py"
-    spec = importlib.util.spec_from_file_location("stretched_selection_check", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("stretched_selection_check")
 
 
 def _run_file(path, reference, triangles, positions):

@@ -89,9 +89,8 @@ def map_scene(ca: float, kb: float, seed: int, n: int, device: str, strain: floa
     steady = steady_dir / f"steady-{branch}-ca{ca:g}-c{c:g}-n{n}.h5"  # example.Cache.steady's name
     if not steady.is_file():
         raise SystemExit(f"--steady-dir: no {steady} (examples/stability.py {branch} --map-mesh {n} makes it)")
-    return example.flexible(ca, kb, c, n, **example.FINE_STEP).replace(
-        initial=str(steady), perturb=example.RUN_PERTURB, seed=seed, strain=strain, steady_tol=1e-4,
-        steady_window=5.0, output_every=0.2, device=device)
+    return example.map_run(example.flexible(ca, kb, c, n, **example.FINE_STEP), steady, seed, strain=strain,
+                           steady_tol=1e-4, steady_window=5.0, device=device)
 
 
 def main(argv=None) -> int:
@@ -417,9 +416,9 @@ def plot_map(png: str, paths: list[Path]) -> int:
             # a sheet steady before strain SHAPE_AT stopped there with its final shape
             before = r["first_steady"] is not None and r["first_steady"] < SHAPE_AT
             name = r[key] or (r["shape"] if before else "not reached")
-            steady = r["stop"] == "steady"
-            end = r["first_steady"] if steady and r["first_steady"] is not None else r["strain"]
-            steady = steady and key == "shape"
+            stopped_steady = r["stop"] == "steady"
+            end = r["first_steady"] if stopped_steady and r["first_steady"] is not None else r["strain"]
+            steady = stopped_steady and key == "shape"  # filled marker
             legend_label = name if name not in seen else None
             seen.add(name)
             x = b + 0.28 * (j - (len(mine) - 1) / 2)

@@ -24,17 +24,16 @@ Needs the stretched steady states in WORK (examples/stability.py stretched --map
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 from pathlib import Path
-
-import shutil
 
 import h5py
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from stability import FINE_STEP, RUN_PERTURB, RUN_STRAIN, classify_final, flexible  # noqa: E402
+from stability import FINE_STEP, MAP_C, classify_final, flexible, map_run  # noqa: E402
 
 import warpsheet as ws  # noqa: E402
 from warpsheet.io.runfile import read_frame  # noqa: E402
@@ -42,15 +41,16 @@ from warpsheet.runner import sheet_thickness  # noqa: E402
 
 # (Ca, KB, seed): at strain 20 the CPU map has an M and a taco, the GPU map a double S and an S
 CELLS = ((0.47, 1e-4, 1), (0.45, 2e-4, 1))
+CPU_MAP = {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
+MIRRORED = "bs32 rtol 1e-4, from the mirror image"
 SETTINGS = {  # name -> the scene's stepping fields
-    "bs32 rtol 1e-4 (the CPU map's)": {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8},
+    "bs32 rtol 1e-4 (the CPU map's)": CPU_MAP,
     "rk4 dt 2e-3 (the GPU map's)": {"integrator": "rk4", "dt": 2e-3},
     "rk4 dt 1e-3": {"integrator": "rk4", "dt": 1e-3},
     "bs32 rtol 1e-6": {"integrator": "bs32", "rtol": 1e-6, "atol": 1e-10},
-    "bs32 rtol 1e-4, from the mirror image": {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8},
+    MIRRORED: CPU_MAP,
 }
-MIRRORED = "bs32 rtol 1e-4, from the mirror image"
-C = 1e-5
+C = MAP_C["stretched"]
 
 
 def mirror_image(steady: Path, out: Path) -> Path:
@@ -82,12 +82,10 @@ def main() -> int:
             raise SystemExit(f"--work: no {steady} (examples/stability.py stretched --map-mesh {args.n} makes it)")
         for i, (name, stepping) in enumerate(SETTINGS.items()):
             path = args.work / f"selection-ca{ca:g}-kb{kb:g}-seed{seed}-{i}.h5"
-            start = steady if name != MIRRORED else mirror_image(
-                steady, args.work / f"selection-mirrored-{steady.name}")
-            scene = flexible(ca, kb, C, args.n, **{**FINE_STEP, **stepping}).replace(
-                initial=str(start), perturb=RUN_PERTURB, seed=seed, strain=RUN_STRAIN, steady_tol=0.0,
-                output_every=0.2)
             if not path.exists():
+                start = steady if name != MIRRORED else mirror_image(
+                    steady, args.work / f"selection-mirrored-{steady.name}")
+                scene = map_run(flexible(ca, kb, C, args.n, **{**FINE_STEP, **stepping}), start, seed)
                 t0 = time.perf_counter()
                 part = path.with_suffix(".part.h5")
                 ws.Simulation(scene).run(out=part, progress=False, overwrite=True)
