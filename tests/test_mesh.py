@@ -60,39 +60,57 @@ def test_disc_refuses_bad_n(bad):
         ws.disc(bad)
 
 
-@pytest.mark.parametrize("ext, precision", [("obj", 1e-7), ("ply", 1e-6)])
-def test_trimesh_round_trip(tmp_path, ext, precision):
-    """Export through trimesh and load back: the same sheet, up to the rigid motion
-    that the loader applies (centroid to 0, principal axes to x and z)."""
-    mesh = ws.disc(6)
+@pytest.mark.parametrize("ext, precision", [("obj", 0.0), ("off", 0.0), ("ply", 1e-7)])
+def test_trimesh_round_trip_keeps_the_nodes(tmp_path, ext, precision):
+    """Export through trimesh and load back: the same nodes and triangles. OBJ and OFF are
+    written with 17 digits (exact); binary PLY stores float32."""
+    mesh = ws.disc(20)
     path = tmp_path / f"disc.{ext}"
     mesh.export(path)
     loaded = ws.load(path)
-    assert loaded.n_nodes == mesh.n_nodes and loaded.n_triangles == mesh.n_triangles
-    assert np.all(loaded.vertices[:, 1] == 0.0)
-    same_order = np.all(loaded.triangles == mesh.triangles, axis=1)
-    flipped = np.all(loaded.triangles == mesh.triangles[:, [0, 2, 1]], axis=1)
-    assert np.all(same_order) or np.all(flipped)  # one orientation flip at most, for a mirror image
-    # The in-plane map between the two is orthogonal (a rotation or a reflection).
-    a, b = mesh.vertices[:, [0, 2]], loaded.vertices[:, [0, 2]]
-    q, *_ = np.linalg.lstsq(a, b, rcond=None)
-    np.testing.assert_allclose(q.T @ q, np.eye(2), atol=10 * precision)
-    np.testing.assert_allclose(a @ q, b, atol=precision)
-    assert loaded.l_min == pytest.approx(mesh.l_min, rel=10 * precision)
-    assert np.all(loaded.signed_areas(loaded.vertices) > 0)
+    assert np.array_equal(loaded.triangles, mesh.triangles)
+    np.testing.assert_allclose(loaded.vertices, mesh.vertices, rtol=0, atol=precision + 1e-16)
+    np.testing.assert_array_equal(loaded.rotation, np.eye(3))  # already in the x-z plane: translated only
+    assert loaded.l_min == pytest.approx(mesh.l_min, rel=10 * precision + 1e-14)
 
 
-def test_tilted_sheet_is_moved_into_the_xz_plane(rng):
+def test_a_turned_disc_keeps_its_angle(tmp_path):
+    turned = ws.build_disc("diamond", 10, angle=30.0)
+    path = tmp_path / "turned.obj"
+    turned.export(path)
+    loaded = ws.load(path)
+    np.testing.assert_allclose(loaded.vertices, turned.vertices, rtol=0, atol=1e-15)
+    from warpsheet.core.observables import material_rotation
+
+    assert material_rotation(ws.disc(10).vertices, loaded.vertices) == pytest.approx(30.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("plane", ["xy", "yz"])
+def test_a_sheet_in_a_coordinate_plane_keeps_its_axes(plane):
+    """(x, y) and (y, z) sheets come into x-z by a signed permutation: no round-off at all."""
+    mesh = ws.disc(6)
+    x, z = mesh.vertices[:, 0], mesh.vertices[:, 2]
+    zero = np.zeros_like(x)
+    given = np.stack([x, z, zero] if plane == "xy" else [zero, x, z], axis=1)
+    loaded = from_arrays(given + [0.0, 0.0, 0.0], mesh.triangles)
+    np.testing.assert_array_equal(loaded.vertices, mesh.vertices - mesh.vertices.mean(axis=0))
+
+
+def test_tilted_sheet_is_moved_into_the_xz_plane_by_the_smallest_rotation():
     mesh = ws.disc(5)
-    x = mesh.vertices * [1.7, 0.0, 1.0]  # an ellipse, so that the principal axes are unique
-    tilted = Rotation.random(random_state=3).apply(x) + [1.0, 2.0, -3.0]
+    tilt = Rotation.from_rotvec([0.3, 0.0, -0.2])  # about an in-plane axis: no turn within the plane
+    tilted = tilt.apply(mesh.vertices) + [1.0, 2.0, -3.0]
     loaded = from_arrays(tilted, mesh.triangles)
     assert np.all(loaded.vertices[:, 1] == 0.0)
-    np.testing.assert_allclose(loaded.vertices.mean(axis=0), 0.0, atol=1e-14)
-    np.testing.assert_allclose(np.sort(loaded.edge_lengths), np.sort(SheetMesh(x, mesh.triangles).edge_lengths), rtol=1e-12)
+    np.testing.assert_allclose(loaded.vertices, mesh.vertices, atol=1e-14)  # the tilt undone, nothing else
+    np.testing.assert_allclose(loaded.rotation @ tilt.as_matrix(), np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(loaded.translation, tilted.mean(axis=0), atol=1e-14)
+    # The rule does not depend on the order of the nodes (round-off in an SVD would).
+    order = np.random.default_rng(1).permutation(mesh.n_nodes)
+    inverse = np.argsort(order)
+    reordered = from_arrays(tilted[order], inverse[mesh.triangles])
+    np.testing.assert_allclose(reordered.vertices[inverse], loaded.vertices, atol=1e-14)
     assert np.all(loaded.signed_areas(loaded.vertices) > 0)
-    extent = np.ptp(loaded.vertices, axis=0)
-    assert extent[0] == pytest.approx(2 * 1.7, rel=1e-12)  # longest principal axis along x
 
 
 def square_strip():

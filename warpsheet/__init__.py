@@ -5,6 +5,7 @@
     result = ws.Simulation(scene).run(out="run.h5")
     run = ws.load_run("run.h5")                      # frames, observables, scene
     v = ws.stokeslet_velocity(points, forces, kappa)  # the engine's fast Stokeslet sum
+    mesh = ws.build_disc("hex", n=20, angle=15)      # a disc family, turned in its plane
 
 Names are loaded on first use, so `import warpsheet` (and the command line's
 --help) does not wait for Warp or SciPy.
@@ -26,6 +27,7 @@ _PUBLIC = {
     "SceneError": "warpsheet.core.scene",
     "SheetMesh": "warpsheet.core.mesh",
     "disc": "warpsheet.core.mesh",
+    "build_disc": "warpsheet.core.mesh",
     "load": "warpsheet.core.mesh",
     "Engine": "warpsheet.core.engine",
     "BlowUp": "warpsheet.core.engine",

@@ -67,7 +67,7 @@ from scipy.optimize import NoConvergence, newton_krylov
 from tqdm import tqdm
 
 from warpsheet import __version__
-from warpsheet.analysis.steady import DEFAULT_TOL, SteadyProblem, check_parameter
+from warpsheet.analysis.steady import DEFAULT_TOL, SteadyProblem, check_parameter, solve_steady
 from warpsheet.analysis.symmetry import broken_by, fixed_subspace, is_invariant, isotypic_bases
 from warpsheet.core.scene import SceneError
 from warpsheet.io.runfile import check_writable
@@ -875,20 +875,38 @@ def check_sheet_request(scene, name: str, start: float, stop: float) -> None:
 
 
 def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray | None = None, cpu_threads: int = 1,
-                log=None, jacobian_differences: str = "central", on_branch=None, **kwargs):
+                log=None, jacobian_differences: str = "central", on_branch=None, frame_rotation: bool = False,
+                **kwargs):
     """Trace l_s of a sheet scene in `name` (ca, c or kb); returns (branch, problem), or with
     switch=True (list of branches: the traced one, then those switched to, problem).
     `jacobian_differences` ("central" or "forward", half the cost) is the scheme of the dense
-    stability Jacobians; `on_branch(branches so far, problem)` is called after each branch."""
+    stability Jacobians; `on_branch(branches so far, problem)` is called after each branch;
+    `frame_rotation` adds the in-plane rotation rate as an unknown (`SteadyProblem`)."""
     check_sheet_request(scene, name, start, stop)
     if jacobian_differences not in ("central", "forward"):
         raise ContinuationError(f"jacobian_differences = {jacobian_differences!r}: choose 'central' or 'forward'")
-    problem = SteadyProblem(scene.replace(**{name: float(start)}), cpu_threads=cpu_threads, log=log, guess=guess)
+    problem = SteadyProblem(scene.replace(**{name: float(start)}), cpu_threads=cpu_threads, log=log, guess=guess,
+                            frame_rotation=frame_rotation)
     problem.jacobian_differences = jacobian_differences
     x0 = problem.sim.positions() if guess is None else np.asarray(guess, dtype=np.float64)
     x0 = x0 - x0.mean(axis=0)  # centroid at the origin, so that the mesh mirrors map z to z
     problem.set_reference(x0)
     z0 = problem.pack(x0)
+    z_start, converged, _, _ = problem.solve(z0, tol=kwargs.get("tol", DEFAULT_TOL[scene.precision]), max_iter=40)
+    if converged:
+        z0 = z_start
+    else:
+        # Newton from the guess failed: time-step it closer (up to the scene's strain), then trace from there.
+        start_state = solve_steady(problem.scene, guess=x0, problem=problem, log=log)
+        if not start_state.converged:
+            raise ContinuationError(f"--from {start:g}: no steady state found at {name} = {start:g}, not even after "
+                                    f"{start_state.rk4_strain:.3g} strain of time-stepping ({start_state.message})")
+        x0 = start_state.positions - start_state.positions.mean(axis=0)
+        problem.set_reference(x0)
+        z0 = problem.pack(x0, start_state.frame_velocity, start_state.rotation_rate)
+        if log:
+            log(f"continuation: Newton from the guess failed; started from the state {start_state.rk4_strain:.3g} "
+                f"strain of time-stepping later")
     kwargs.setdefault("tol", DEFAULT_TOL[scene.precision])
     kwargs.setdefault("max_measure", scene.max_half_length)
     if on_branch is not None:
@@ -944,6 +962,8 @@ def _write_branch(g, branch: Branch, problem) -> None:
         g["asymmetry"] = branch.asymmetry
     if branch.spectrum_computed is not None:
         g["spectrum_computed"] = branch.spectrum_computed
+    if getattr(problem, "frame_axis", None) is not None:
+        g["frame_rotation_rate"] = np.array([problem.frame_rotation_rate(z) for z in branch.states])
     if problem is not None and hasattr(problem, "positions"):
         g["positions"] = np.array([problem.positions(z) for z in branch.states])
     else:

@@ -42,7 +42,7 @@ class SavedState:
 
     @property
     def kappa(self) -> float:
-        return self.scene.kappa(self.mesh.l_min)
+        return self.scene.kappa_for(self.mesh)
 
     def background(self, points: np.ndarray) -> np.ndarray:
         """v_inf = ca * L x (time units)."""

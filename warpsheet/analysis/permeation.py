@@ -79,7 +79,7 @@ def permeation(scene: Scene, mesh, positions: np.ndarray, forces: np.ndarray | N
     t = mesh.triangles
     centres = x[t].mean(axis=1)
     v_interp = v_nodes[t].mean(axis=1)
-    v_fluid = stokeslet_velocity(x, f, scene.kappa(mesh.l_min), targets=centres, device=device)
+    v_fluid = stokeslet_velocity(x, f, scene.kappa_for(mesh), targets=centres, device=device)
     v_fluid += scene.ca * centres @ scene.velocity_gradient.T
     normal = np.cross(x[t[:, 1]] - x[t[:, 0]], x[t[:, 2]] - x[t[:, 0]])
     double_area = np.linalg.norm(normal, axis=1)
@@ -107,14 +107,15 @@ def relax(scene: Scene, mesh, positions: np.ndarray, strain: float, device: str 
 
 
 def trend(state, sizes=TREND_SIZES, device: str = "cpu", relax_strain: float = 0.0, progress: bool = False) -> list[dict]:
-    """Mean |w| of the saved state carried to reference discs with n in `sizes`
+    """Mean |w| of the saved state carried to discs of its mesh family with n in `sizes`
     (then advanced by `relax_strain` on each disc, if > 0)."""
     if state.scene.mesh.n is None:
         raise SceneError("--trend: needs a run on the reference disc (mesh.n), not a mesh file")
     rows = []
     for n in tqdm(sizes, unit="mesh", disable=not progress, desc="permeation trend"):
-        mesh = meshes.disc(int(n))
-        scene = state.scene.replace(mesh=MeshSpec(n=int(n)))
+        spec = state.scene.mesh
+        scene = state.scene.replace(mesh=MeshSpec(n=int(n), family=spec.family, angle=spec.angle, seed=spec.seed))
+        mesh = meshes.from_spec(scene.mesh)
         x = carry_shape(state.mesh.vertices, state.positions, mesh.vertices)
         if state.scene.stiff:
             x[:, 1] = 0.0

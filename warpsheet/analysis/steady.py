@@ -19,6 +19,11 @@ mode it stands for:
   A stiff sheet in uniaxial or planar extension has no such rotation: the
   extension turns a tilted sheet back, so tilt is a real (stable) mode, not a
   gauge, and pinning it would admit spurious rigidly-turning "solutions".
+- `frame_rotation=True` adds a rotation about the normal y anyway. A continuum
+  disc has no in-plane torque, but a mesh without the mirrors x -> -x and
+  z -> -z turns slowly in its plane (the lattice torque), so it has no steady
+  state, only one steady up to that slow rotation; its rate `omega` (per unit
+  strain) is then part of the answer and measures the lattice torque.
 
 The unknowns are the free position components (x and z for a stiff sheet, which
 stays in its plane; x, y, z otherwise), then `u`, then `omega`. The square system
@@ -123,7 +128,8 @@ class SteadyProblem:
     Holds a `Simulation` (model, mesh, initial guess, RK4 for comparisons) and
     maps between node positions (N,3) and the unknown vector z."""
 
-    def __init__(self, scene: Scene, cpu_threads: int | None = 1, log=None, guess: np.ndarray | None = None):
+    def __init__(self, scene: Scene, cpu_threads: int | None = 1, log=None, guess: np.ndarray | None = None,
+                 frame_rotation: bool = False):
         self.scene = scene
         self.sim = Simulation(scene, cpu_threads=cpu_threads, log=log)
         self.model = self.sim.model
@@ -131,6 +137,12 @@ class SteadyProblem:
         self.n_nodes = self.mesh.n_nodes
         self.free = [0, 2] if scene.stiff else [0, 1, 2]
         self.axes = gauge_rotation_axes(scene)
+        normal = np.array([0.0, 1.0, 0.0])
+        # The in-plane rotation as an unknown (module docstring): a frame that turns with the lattice.
+        self.frame_axis = None
+        if frame_rotation and not any(np.allclose(a, normal) for a in self.axes):
+            self.axes.append(normal)
+            self.frame_axis = len(self.axes) - 1
         self.params = {"ca": float(scene.ca), "c": float(scene.c), "kb": float(scene.kb)}
         self.fd_step = FD_STEP[scene.precision]
         self.jacobian_differences = "central"  # or "forward", for the dense stability Jacobian
@@ -220,6 +232,10 @@ class SteadyProblem:
         r_trans = x.mean(axis=0)[self.free] - self.centre0[self.free]
         r_rot = [float(np.sum(np.cross(self.x0_centred, xc) @ a)) for a in self.axes]
         return np.concatenate([r_nodes, r_trans, r_rot])
+
+    def frame_rotation_rate(self, z: np.ndarray) -> float:
+        """The in-plane rotation rate (per unit strain) of a frame-rotation solve; nan without one."""
+        return float(self.unpack(z)[2][self.frame_axis]) if self.frame_axis is not None else math.nan
 
     def measure(self, z: np.ndarray) -> float:
         """Half-length along the stretching axis, the quantity branches are drawn in."""

@@ -128,10 +128,8 @@ def preflight(scene: Scene, out: Path, allow_costly: bool):
     from warpsheet.core import mesh as meshes
 
     check_cost(scene, out, allow_costly, memory=True)  # the disc: refused before it is built
-    if scene.mesh.n is not None:
-        mesh = meshes.disc(scene.mesh.n)
-    else:
-        mesh = meshes.load(scene.mesh.file, max_nodes=None if allow_costly else meshes.MAX_NODES)
+    mesh = meshes.from_spec(scene.mesh, max_nodes=None if allow_costly else meshes.MAX_NODES)
+    if scene.mesh.n is None or scene.mesh.family != "diamond":
         check_cost(scene, out, allow_costly, mesh.n_nodes, mesh.l_min, memory=True)
     check_initial(scene, mesh.n_nodes)
     return mesh

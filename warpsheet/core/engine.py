@@ -46,9 +46,7 @@ class BlowUp(RuntimeError):
 
 
 def build_mesh(spec: MeshSpec, allow_costly: bool = False) -> meshes.SheetMesh:
-    if spec.file is None:
-        return meshes.disc(spec.n)
-    return meshes.load(spec.file, max_nodes=None if allow_costly else meshes.MAX_NODES)
+    return meshes.from_spec(spec, max_nodes=None if allow_costly else meshes.MAX_NODES)
 
 
 def perturbed(scene: Scene, x: np.ndarray) -> np.ndarray:

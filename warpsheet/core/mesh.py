@@ -1,8 +1,22 @@
-"""Triangulated flat sheets: the reference disc, loading through trimesh, and
-the connectivity the force terms need (hinges, rings of neighbours).
+"""Triangulated flat sheets: the built-in disc families, loading through trimesh,
+mesh quality, and the connectivity the force terms need (hinges, rings of neighbours).
 
 Every sheet lives in the x-z plane (normal along y) with its centroid at the
-origin; loaded meshes are rotated there.
+origin. A loaded mesh that already lies in a coordinate plane keeps its axes (it
+is only translated, and permuted into x-z); any other flat mesh is turned by the
+smallest rotation that takes its normal to y. Neither rule depends on round-off,
+and the placement applied is kept on the mesh (`SheetMesh.rotation`,
+`SheetMesh.translation`) and stored in run files.
+
+Disc families (`build_disc`), all of radius 1 with 4n nodes on the rim:
+- "diamond": the study's disc, a diamond of 4 fans split into n^2 triangles each
+  and pushed radially onto the circle; its lattice has preferred directions.
+- "hex": an equilateral (hexagonal-lattice) disc; the lattice is isotropic at
+  leading order. Node count the nearest the lattice allows to the diamond disc's
+  (within 3% at n = 10, 0.5% from n = 14 on).
+- "delaunay": an unstructured quality mesh: seeded random interior nodes,
+  Delaunay triangulation (SciPy's Qhull) and area-weighted centroid smoothing.
+  The same node count as the diamond disc of the same n.
 """
 
 from __future__ import annotations
@@ -20,10 +34,17 @@ class MeshError(ValueError):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class SheetMesh:
-    """A flat triangulated sheet: vertices (N,3) in the x-z plane, triangles (M,3)."""
+    """A flat triangulated sheet: vertices (N,3) in the x-z plane, triangles (M,3).
+
+    `rotation` (3,3) and `translation` (3,) record how the vertices were placed:
+    vertices = (source vertices - translation) @ rotation.T, where the source is the
+    file (for a loaded mesh) or the unrotated built-in disc. `label` names the mesh."""
 
     vertices: np.ndarray
     triangles: np.ndarray
+    rotation: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))
+    translation: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    label: str = ""
 
     @property
     def n_nodes(self) -> int:
@@ -49,6 +70,52 @@ class SheetMesh:
     def l_min(self) -> float:
         """Shortest edge of the reference mesh."""
         return float(self.edge_lengths.min())
+
+    @property
+    def spacing(self) -> float:
+        """Node spacing from the node count: R / n_eq, where R is the mean distance of the rim
+        nodes from their centroid and n_eq solves 2 n^2 + 2 n + 1 = N (the diamond disc's count).
+        For a diamond disc it is its l_min = 1/n (to round-off); unlike l_min it does not follow one short
+        edge of a noisy mesh."""
+        rim = self.vertices[self.boundary_nodes]
+        radius = float(np.linalg.norm(rim - rim.mean(axis=0), axis=1).mean())
+        n_eq = (np.sqrt(2.0 * self.n_nodes - 1.0) - 1.0) / 2.0
+        return radius / max(n_eq, 1e-300)
+
+    def regularisation_length(self, rule: str) -> float:
+        """The length that kappa is set against: "l_min" (the study's rule) or "spacing"."""
+        if rule == "l_min":
+            return self.l_min
+        if rule == "spacing":
+            return self.spacing
+        raise MeshError(f"kappa_rule = {rule!r}: must be l_min or spacing")
+
+    @cached_property
+    def quality(self) -> dict[str, float]:
+        """Smallest and largest triangle angle (degrees), edge-length spread (largest over
+        shortest; standard deviation over mean), l_min, spacing and node counts."""
+        xz = self.vertices[:, [0, 2]]
+        corners = xz[self.triangles]
+        angles = []
+        for k in range(3):
+            a = corners[:, (k + 1) % 3] - corners[:, k]
+            b = corners[:, (k + 2) % 3] - corners[:, k]
+            cos = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+            angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        angles = np.concatenate(angles)
+        lengths = self.edge_lengths
+        return {"min_angle": float(angles.min()), "max_angle": float(angles.max()),
+                "edge_ratio": float(lengths.max() / lengths.min()),
+                "edge_cv": float(lengths.std() / lengths.mean()), "l_min": self.l_min, "spacing": self.spacing,
+                "nodes": self.n_nodes, "boundary_nodes": len(self.boundary_nodes)}
+
+    def describe(self) -> str:
+        """One line for logs: what the mesh is and its quality."""
+        q = self.quality
+        name = f"{self.label}: " if self.label else ""
+        return (f"mesh {name}{self.n_nodes} nodes ({q['boundary_nodes']} on the rim), {self.n_triangles} triangles; "
+                f"angles {q['min_angle']:.1f} to {q['max_angle']:.1f} deg, edges {q['edge_ratio']:.2f}:1 "
+                f"(cv {q['edge_cv']:.3f}), l_min {q['l_min']:.4g}, spacing {q['spacing']:.4g}")
 
     @cached_property
     def hinges(self) -> np.ndarray:
@@ -103,19 +170,39 @@ class SheetMesh:
         return 0.5 * (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
 
     def export(self, path: str | Path, positions: np.ndarray | None = None) -> None:
-        """Write the sheet (or a deformed state of it) through trimesh, format by extension."""
+        """Write the sheet (or a deformed state of it) through trimesh, format by extension;
+        text formats with 17 digits, so that a float64 mesh reads back exactly."""
         import trimesh  # only for mesh files
 
         verts = self.vertices if positions is None else positions
-        trimesh.Trimesh(verts, self.triangles, process=False).export(str(path))
+        digits = {"digits": 17} if Path(path).suffix.lower() in TEXT_FORMATS else {}
+        trimesh.Trimesh(verts, self.triangles, process=False).export(str(path), **digits)
+
+    def rotated(self, angle: float) -> "SheetMesh":
+        """The sheet turned in its plane by `angle` degrees (from x towards z) about its centroid."""
+        if angle == 0:
+            return self
+        rot = in_plane_rotation(angle)
+        centre = self.vertices.mean(axis=0)
+        vertices = (self.vertices - centre) @ rot.T
+        vertices[:, 1] = 0.0
+        label = f"{self.label}, turned {angle:g} deg" if self.label else f"turned {angle:g} deg"
+        return SheetMesh(vertices, self.triangles, rotation=rot @ self.rotation,
+                         translation=self.translation + np.linalg.solve(self.rotation, centre), label=label)
+
+
+def in_plane_rotation(angle: float) -> np.ndarray:
+    """Rotation by `angle` degrees about y, taking x towards z (the sheet's plane is x-z)."""
+    t = np.radians(angle)
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
 
 
 def disc(n: int = 20) -> SheetMesh:
     """The reference disc of radius 1: a diamond of 4 fan triangles, each split
     into n^2, with every node pushed radially so its L1 norm becomes its radius.
     n = 20 gives 841 nodes, 1600 triangles, 80 boundary nodes, shortest edge 0.05."""
-    if not isinstance(n, (int, np.integer)) or n < 1:
-        raise MeshError(f"mesh.n = {n!r}: must be an integer >= 1")
+    _check_n(n)
     index = {}
     points = []
     for i in range(-n, n + 1):
@@ -139,7 +226,130 @@ def disc(n: int = 20) -> SheetMesh:
     vertices = np.zeros((len(xz), 3))
     vertices[:, 0], vertices[:, 2] = xz[:, 0], xz[:, 1]
     tris = _orient_positive(vertices, np.array(triangles, dtype=np.int32))
-    return SheetMesh(vertices, tris)
+    return SheetMesh(vertices, tris, label=f"diamond disc n = {n}")
+
+
+FAMILIES = ("diamond", "hex", "delaunay")
+
+
+def build_disc(family: str = "diamond", n: int = 20, angle: float = 0.0, seed: int = 0) -> SheetMesh:
+    """A built-in disc of radius 1 at resolution n (4n rim nodes), turned by `angle` degrees."""
+    if family == "diamond":
+        mesh = disc(n)
+    elif family == "hex":
+        mesh = hex_disc(n)
+    elif family == "delaunay":
+        mesh = delaunay_disc(n, seed)
+    else:
+        raise MeshError(f"mesh.family = {family!r}: must be one of {', '.join(FAMILIES)}")
+    return mesh.rotated(angle)
+
+
+def from_spec(spec, max_nodes: int | None = None) -> SheetMesh:
+    """The mesh of a scene's `[mesh]` table (a `MeshSpec`): a built-in disc or a loaded file."""
+    if spec.file is None:
+        return build_disc(spec.family, spec.n, spec.angle, spec.seed)
+    return load(spec.file, max_nodes=max_nodes).rotated(spec.angle)
+
+
+def _rim(n: int) -> np.ndarray:
+    """4n points on the unit circle, one on each axis (so the rim keeps both mirrors)."""
+    t = 2.0 * np.pi * np.arange(4 * n) / (4 * n)
+    return np.stack([np.cos(t), np.sin(t)], axis=1)
+
+
+def _hex_points(h: float, margin: float) -> np.ndarray:
+    """Nodes of the triangular lattice of spacing h (one at 0, rows along x) with r <= 1 - margin."""
+    k = int(np.ceil(1.5 / h)) + 2
+    i, j = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij")
+    x = h * (i + 0.5 * j)
+    z = h * (np.sqrt(3.0) / 2.0) * j
+    p = np.stack([x.ravel(), z.ravel()], axis=1)
+    return p[np.hypot(p[:, 0], p[:, 1]) <= 1.0 - margin]
+
+
+def hex_disc(n: int = 20) -> SheetMesh:
+    """An equilateral-lattice disc: the triangular lattice clipped inside the 4n-node rim,
+    its spacing chosen so the node count is nearest the diamond disc's 2n^2 + 2n + 1, the
+    two outermost lattice rings relaxed towards the rim. It keeps the mirrors x -> -x and z -> -z."""
+    _check_n(n)
+    target = 2 * n * n + 2 * n + 1 - 4 * n
+    rim = _rim(n)
+    if target <= 1:
+        inner = np.zeros((1, 2))
+        h = 1.0
+    else:
+        counts = {}
+        lo, hi = 0.5 / n, 3.0 / n  # lattice spacing brackets
+        for _ in range(60):
+            h = 0.5 * (lo + hi)
+            counts[h] = len(_hex_points(h, 0.5 * h))
+            lo, hi = (h, hi) if counts[h] > target else (lo, h)
+        h = min(counts, key=lambda v: (abs(counts[v] - target), v))
+        inner = _hex_points(h, 0.5 * h)
+    near_rim = np.hypot(inner[:, 0], inner[:, 1]) > 1.0 - 2.5 * h
+    points = _smooth(np.concatenate([rim, inner]), np.concatenate([np.zeros(len(rim), bool), near_rim]),
+                     iterations=8, margin=0.35 * h)
+    return _from_points(points, f"hex disc n = {n}")
+
+
+def delaunay_disc(n: int = 20, seed: int = 0) -> SheetMesh:
+    """An unstructured disc: 2n^2 - 2n + 1 interior nodes drawn uniformly (NumPy's default
+    generator, `seed`) inside the 4n-node rim, then 40 rounds of Delaunay triangulation and
+    moving each interior node to the area-weighted centroid of its triangles."""
+    _check_n(n)
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+        raise MeshError(f"mesh.seed = {seed!r}: must be an integer >= 0")
+    count = 2 * n * n + 2 * n + 1 - 4 * n
+    h = np.sqrt(np.pi / (2.0 * n * n + 2 * n + 1))
+    rng = np.random.default_rng(seed)
+    r = (1.0 - 0.5 * h) * np.sqrt(rng.random(count))
+    t = 2.0 * np.pi * rng.random(count)
+    inner = np.stack([r * np.cos(t), r * np.sin(t)], axis=1)
+    rim = _rim(n)
+    points = _smooth(np.concatenate([rim, inner]), np.arange(len(rim) + count) >= len(rim),
+                     iterations=40, margin=0.35 * h)
+    return _from_points(points, f"delaunay disc n = {n}, seed {seed}")
+
+
+def _delaunay(points: np.ndarray) -> np.ndarray:
+    from scipy.spatial import Delaunay  # only for the generated families
+
+    return Delaunay(points).simplices.astype(np.int64)
+
+
+def _smooth(points: np.ndarray, movable: np.ndarray, iterations: int, margin: float) -> np.ndarray:
+    """Move the `movable` nodes to the area-weighted centroid of their triangles, re-triangulating
+    each round (a node stays at least `margin` inside the unit circle)."""
+    p = points.copy()
+    for _ in range(iterations):
+        tri = _delaunay(p)
+        corners = p[tri]
+        centroid = corners.mean(axis=1)
+        a, b = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+        area = 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+        weighted = np.zeros_like(p)
+        weight = np.zeros(len(p))
+        for k in range(3):
+            np.add.at(weighted, tri[:, k], area[:, None] * centroid)
+            np.add.at(weight, tri[:, k], area)
+        target = weighted / np.maximum(weight, 1e-300)[:, None]
+        radius = np.hypot(target[:, 0], target[:, 1])
+        target *= np.minimum(1.0, (1.0 - margin) / np.maximum(radius, 1e-300))[:, None]
+        p[movable] = target[movable]
+    return p
+
+
+def _from_points(points: np.ndarray, label: str) -> SheetMesh:
+    vertices = np.zeros((len(points), 3))
+    vertices[:, 0], vertices[:, 2] = points[:, 0], points[:, 1]
+    tris = _orient_positive(vertices, _delaunay(points).astype(np.int32))
+    return SheetMesh(vertices, tris, label=label)
+
+
+def _check_n(n) -> None:
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+        raise MeshError(f"mesh.n = {n!r}: must be an integer >= 1")
 
 
 def _orient_positive(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -268,9 +478,9 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     _, sing, vt = np.linalg.svd(centred, full_matrices=False)
     if sing[2] > flat_tolerance * max(sing[0], 1e-300):
         raise MeshError(f"{source}: not flat (out-of-plane extent {sing[2]:.3g} vs in-plane {sing[0]:.3g})")
-    # Map principal axes (u, v, normal) to (x, z, y).
-    u, v, normal = vt
-    planar = np.stack([centred @ u, np.zeros(len(centred)), centred @ v], axis=1)
+    rotation = placement(centred, vt[2], flat_tolerance)
+    planar = centred @ rotation.T
+    planar[:, 1] = 0.0
 
     a = planar[triangles[:, 1]] - planar[triangles[:, 0]]
     b = planar[triangles[:, 2]] - planar[triangles[:, 0]]
@@ -306,4 +516,36 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
         raise MeshError(f"{source}: the mesh has {pieces} separate pieces (triangles joined through shared edges); "
                         "one connected sheet is needed")
 
-    return SheetMesh(planar, _orient_positive(planar, triangles.astype(np.int32)))
+    return SheetMesh(planar, _orient_positive(planar, triangles.astype(np.int32)), rotation=rotation,
+                     translation=vertices.mean(axis=0), label=source)
+
+
+# A flat mesh in a coordinate plane keeps its axes: the rotation (a signed permutation) that
+# takes the plane's normal to y and keeps the other two axes, in order, as x and z.
+COORDINATE_PLANES = {
+    0: np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),  # y-z plane: y -> x, z -> z, x -> -y
+    1: np.eye(3),  # x-z plane: translation only
+    2: np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),  # x-y plane: x -> x, y -> z, z -> -y
+}
+
+
+def placement(centred: np.ndarray, normal: np.ndarray, flat_tolerance: float) -> np.ndarray:
+    """The rotation that puts a flat, centred sheet into the x-z plane, by a rule that does not
+    depend on round-off: a sheet in a coordinate plane keeps its axes (`COORDINATE_PLANES`);
+    any other is turned by the smallest rotation taking its normal to +y, the normal's sign
+    chosen so that its largest component is positive. (The in-plane axes of an SVD are
+    degenerate for a disc, so round-off would pick its angle.)"""
+    extent = np.ptp(centred, axis=0)
+    flat = np.flatnonzero(extent <= flat_tolerance * max(float(extent.max()), 1e-300))
+    if len(flat) == 1:
+        return COORDINATE_PLANES[int(flat[0])].copy()
+    n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    n = n * np.sign(n[np.argmax(np.abs(n))])
+    y = np.array([0.0, 1.0, 0.0])
+    axis = np.cross(n, y)
+    s, c = np.linalg.norm(axis), float(n @ y)
+    if s < 1e-15:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / s
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)  # Rodrigues: rotates n onto y

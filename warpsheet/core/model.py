@@ -66,7 +66,7 @@ class Model:
             raise ValueError("a model needs at least one scene")
         first = scenes[0]
         for s in scenes[1:]:
-            for field in ("stiff", "precision", "flow", "kappa_lmin", "sigma", "exclusion_rings", "mesh", "deterministic"):
+            for field in ("stiff", "precision", "flow", "kappa_lmin", "kappa_rule", "sigma", "exclusion_rings", "mesh", "deterministic"):
                 if getattr(s, field) != getattr(first, field):
                     raise ValueError(f"scenes of one batch must share {field}")
         self.scenes = scenes
@@ -77,7 +77,7 @@ class Model:
         self.n_sheets = len(scenes)
         self.n_nodes = mesh.n_nodes
         self.stiff = first.stiff
-        self.kappa = first.kappa(mesh.l_min)
+        self.kappa = first.kappa_for(mesh)
         # Threads pay only when each has enough targets to amortise the launch.
         big_enough = self.n_sheets * self.n_nodes >= MIN_NODES_PER_THREAD * cpu_threads
         self.cpu_threads = max(1, int(cpu_threads)) if self.device.is_cpu and big_enough else 1

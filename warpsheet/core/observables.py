@@ -1,5 +1,6 @@
-"""What users measure on a state: half-length along the stretching axis and the
-force dipole D = -sum_i F_i X_i^T (F_i the force on the fluid) with its eigenvalues."""
+"""What users measure on a state: half-length along the stretching axis, the
+force dipole D = -sum_i F_i X_i^T (F_i the force on the fluid) with its eigenvalues,
+and the in-plane material rotation of a sheet against its reference mesh."""
 
 from __future__ import annotations
 
@@ -27,3 +28,16 @@ def net_force_and_torque(positions: np.ndarray, forces: np.ndarray) -> tuple[np.
     """Sum of forces and of torques about the centroid (both vanish for internal forces)."""
     centred = positions - positions.mean(axis=0)
     return forces.sum(axis=0), np.cross(centred, forces).sum(axis=0)
+
+
+def material_rotation(reference: np.ndarray, positions: np.ndarray) -> float:
+    """In-plane rotation (degrees, from x towards z) of the material against the reference:
+    the rotation factor of the polar decomposition of the least-squares linear map taking
+    the centred reference (x, z) to the centred state. A stretch along any axis does not
+    enter it (S R = R (R^T S R)), so it follows the lattice, not the shape."""
+    a = reference[:, [0, 2]] - reference[:, [0, 2]].mean(axis=0)
+    b = positions[:, [0, 2]] - positions[:, [0, 2]].mean(axis=0)
+    linear = (b.T @ a) @ np.linalg.inv(a.T @ a)
+    u, _, vt = np.linalg.svd(linear)
+    rot = u @ vt
+    return float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0])))

@@ -38,12 +38,28 @@ class SceneError(ValueError):
     """A scene field with a value that is not allowed; the message names it."""
 
 
+MESH_FAMILIES = ("diamond", "hex", "delaunay")
+KAPPA_RULES = ("l_min", "spacing")
+
+
 @dataclasses.dataclass(frozen=True)
 class MeshSpec:
-    """The `[mesh]` table: either the reference disc with `n` subdivisions, or a `file`."""
+    """The `[mesh]` table: a built-in disc of radius 1 (`family`, `n`, `seed`) or a `file`,
+    turned in its plane by `angle` degrees (from x towards z) about its centroid.
+
+    - family: "diamond" (the study's disc), "hex" (equilateral lattice, isotropic at
+      leading order) or "delaunay" (unstructured, seeded); docs/meshes.md compares them.
+    - n: resolution, 4n nodes on the rim; the diamond disc has 2n^2 + 2n + 1 nodes
+      (n = 20: 841), the others as many (hex: the nearest count its lattice allows).
+    - seed: the random interior nodes of the delaunay family (ignored by the others).
+    - angle: in-plane rotation in degrees, any family or file (default 0).
+    """
 
     n: int | None = 20
     file: str | None = None
+    family: str = "diamond"
+    angle: float = 0.0
+    seed: int = 0
 
     def __post_init__(self):
         if self.file is not None:
@@ -52,13 +68,31 @@ class MeshSpec:
             object.__setattr__(self, "n", None)
         elif not _is_int(self.n) or not 1 <= self.n <= 400:
             _fail("mesh.n", self.n, "an integer from 1 to 400 (n = 20 gives 841 nodes)")
+        if self.family not in MESH_FAMILIES:
+            _fail("mesh.family", self.family, " or ".join(MESH_FAMILIES))
+        _check_number("mesh.angle", self.angle, lo=-360.0, hi=360.0, allowed="an angle in degrees from -360 to 360")
+        if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
+            _fail("mesh.seed", self.seed, "an integer >= 0")
+        if self.file is not None and (self.family != "diamond" or self.seed != 0):
+            raise SceneError("mesh: family and seed describe a built-in disc; a mesh file takes only angle")
 
     def estimated_nodes(self) -> int | None:
         return None if self.n is None else 2 * self.n * self.n + 2 * self.n + 1
 
     def estimated_l_min(self) -> float | None:
-        """Shortest edge of the reference disc: 1/n (its edges along the axes; tests/test_bad_input.py checks)."""
-        return None if self.n is None else 1.0 / self.n
+        """Shortest edge of a built-in disc, from below: 1/n for the diamond disc (its edges
+        along the axes; tests/test_bad_input.py checks), 0.25/n for the other families."""
+        if self.n is None:
+            return None
+        return 1.0 / self.n if self.family == "diamond" else 0.25 / self.n
+
+    def to_dict(self) -> dict:
+        """The table as written to TOML: defaults left out, so that old scenes read the same."""
+        d = {"n": self.n} if self.file is None else {"file": self.file}
+        for key, default in (("family", "diamond"), ("angle", 0.0), ("seed", 0)):
+            if getattr(self, key) != default:
+                d[key] = getattr(self, key)
+        return d
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +109,8 @@ class Scene:
     phi0: float = 4e-6  # Lennard-Jones strength; 0 turns repulsion off
     sigma: float = 0.06  # Lennard-Jones range (cut-off)
     exclusion_rings: int = 3  # node pairs this close in the mesh graph do not repel
-    kappa_lmin: float = 2.1842  # regularisation: kappa * l_min
+    kappa_lmin: float = 2.1842  # regularisation: kappa times the length of kappa_rule
+    kappa_rule: str = "l_min"  # l_min (the shortest edge, the study's rule) | spacing (from the node count)
     dt: Any = "auto"  # strain per step, or "auto" (see step_size); the first step of adaptive integrators
     dt_factor: float = 0.1
     dt_max: float = 5e-4
@@ -113,6 +148,8 @@ class Scene:
         if not _is_int(self.exclusion_rings) or not 0 <= self.exclusion_rings <= 10:
             _fail("exclusion_rings", self.exclusion_rings, "an integer from 0 to 10")
         _check_number("kappa_lmin", self.kappa_lmin, lo=0.0, hi=100.0, lo_open=True, allowed="a number in (0, 100]")
+        if self.kappa_rule not in KAPPA_RULES:
+            _fail("kappa_rule", self.kappa_rule, " or ".join(KAPPA_RULES))
         if self.dt != "auto":
             _check_number("dt", self.dt, lo=0.0, hi=1.0, lo_open=True, allowed='"auto" or a strain step in (0, 1]')
         _check_number("dt_factor", self.dt_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]")
@@ -182,8 +219,13 @@ class Scene:
             dt = min(dt, self.dt_bending_factor * self.ca * l_min**3 / self.kb)
         return dt
 
-    def kappa(self, l_min: float) -> float:
-        return self.kappa_lmin / l_min
+    def kappa(self, length: float) -> float:
+        """The Stokeslet regularisation kappa for the length of `kappa_rule`."""
+        return self.kappa_lmin / length
+
+    def kappa_for(self, mesh) -> float:
+        """kappa on `mesh` (a SheetMesh), by `kappa_rule`."""
+        return self.kappa(mesh.regularisation_length(self.kappa_rule))
 
     def initial_source(self) -> tuple[Path, float | None] | None:
         """(run file, strain or None for the last frame) of a file initial state; None for rest."""
@@ -197,7 +239,7 @@ class Scene:
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        d["mesh"] = {k: v for k, v in d["mesh"].items() if v is not None}
+        d["mesh"] = self.mesh.to_dict()
         if isinstance(d["flow"], np.ndarray):
             d["flow"] = d["flow"].tolist()
         return d
@@ -320,7 +362,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         if "." in key:
             table, sub = key.split(".", 1)
             if table != "mesh":
-                raise SceneError(f"--set {key}: only the mesh table has sub-keys (mesh.n, mesh.file)")
+                raise SceneError(f"--set {key}: only the mesh table has sub-keys (mesh.n, mesh.file, mesh.family, ...)")
             mesh = dict(data.get("mesh", {}))
             if sub in ("n", "file"):
                 mesh.pop("n", None)
@@ -333,14 +375,16 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
 
 
 def _mesh_from_dict(d: dict) -> MeshSpec:
-    unknown = sorted(set(d) - {"n", "file"})
+    allowed = ("angle", "family", "file", "n", "seed")
+    unknown = sorted(set(d) - set(allowed))
     if unknown:
-        raise SceneError(f"mesh: unknown key {unknown[0]!r}; allowed keys are file, n")
+        raise SceneError(f"mesh: unknown key {unknown[0]!r}; allowed keys are {', '.join(allowed)}")
     if "n" in d and "file" in d:
-        raise SceneError("mesh: give either n (the reference disc) or file, not both")
+        raise SceneError("mesh: give either n (a built-in disc) or file, not both")
+    extra = {k: d[k] for k in ("family", "angle", "seed") if k in d}
     if "file" in d:
-        return MeshSpec(n=None, file=d["file"])
-    return MeshSpec(n=d.get("n", 20))
+        return MeshSpec(n=None, file=d["file"], **extra)
+    return MeshSpec(n=d.get("n", 20), **extra)
 
 
 def _check_flow(flow):

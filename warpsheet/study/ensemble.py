@@ -32,7 +32,7 @@ from warpsheet.core.scene import Scene, SceneError
 from warpsheet.runner import SteadyState, initial_positions
 
 # Fields every sheet of one batch must share (one mesh, one kernel build, one flow).
-SHARED_FIELDS = ("mesh", "precision", "device", "flow", "kappa_lmin", "sigma", "exclusion_rings", "integrator")
+SHARED_FIELDS = ("mesh", "precision", "device", "flow", "kappa_lmin", "kappa_rule", "sigma", "exclusion_rings", "integrator")
 
 
 @dataclasses.dataclass

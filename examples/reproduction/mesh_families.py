@@ -1,0 +1,264 @@
+"""The stiff sheet's critical capillary numbers on every mesh family, orientation and
+resolution, extrapolated to the continuum (docs/meshes.md).
+
+    python examples/reproduction/mesh_families.py trace --out out/meshes/folds.jsonl \
+        --meshes diamond:0 diamond:45 hex:0 --n 10 14 20 --c 0 1e-5 [--device cuda:0]
+    python examples/reproduction/mesh_families.py torque --out out/meshes/torque.jsonl \
+        --meshes diamond:22.5 delaunay:0@1 --n 10 14 20
+    python examples/reproduction/mesh_families.py report --folds out/meshes/folds.jsonl \
+        --torque out/meshes/torque.jsonl --table docs/meshes/critical_ca.md --plot docs/meshes/critical_ca.png
+
+A mesh is FAMILY:ANGLE[@SEED]. `trace` follows the stiff sheet's branch from rest at
+Ca = 0.3 up (`warpsheet continue`, frame rotation on, no stability) and records its
+folds: for c = 0 the compact branch's end Ca_c; for c = 1e-5 also the stretched
+branch's end Ca_s (the lower fold of largest l). `torque` time-steps Ca = 0.3, c = 0
+and records the material rotation against strain (the lattice torque). Each case is
+one JSON line, appended as it finishes; a case already in the file is skipped, so an
+interrupted call resumes. `report` fits Ca(h) = Ca_0 + A h^p per mesh (h = 1/n) and
+writes the table and figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+CA_START, CA_STOP = 0.3, 0.45
+# Where a trace stops along l: past the c = 0 fold (l about 3) and past the c = 1e-5
+# stretched branch's end (l about 9 to 10 at n = 20).
+MAX_L = {0.0: 4.0, 1e-5: 13.0}
+MAX_POINTS = 160
+TORQUE_STRAINS = (5.0, 10.0, 15.0, 20.0)
+
+
+def parse_mesh(text: str) -> dict:
+    """FAMILY:ANGLE[@SEED][/spacing]: /spacing sets kappa on the node spacing (kappa_rule)."""
+    text, _, rule = text.partition("/")
+    family, _, rest = text.partition(":")
+    angle, _, seed = rest.partition("@")
+    return {"family": family, "angle": float(angle or 0), "seed": int(seed or 0), "kappa_rule": rule or "l_min"}
+
+
+def mesh_key(m: dict) -> str:
+    return (f"{m['family']}:{m['angle']:g}" + (f"@{m['seed']}" if m["family"] == "delaunay" else "")
+            + ("/spacing" if m.get("kappa_rule", "l_min") == "spacing" else ""))
+
+
+def scene_for(mesh: dict, n: int, c: float, device: str, **extra):
+    from warpsheet.core.scene import MeshSpec, Scene
+
+    return Scene(ca=CA_START, kb=math.inf, c=c, device=device, strain=20.0, kappa_rule=mesh.get("kappa_rule", "l_min"),
+                 mesh=MeshSpec(n=n, family=mesh["family"], angle=mesh["angle"], seed=mesh["seed"]), **extra)
+
+
+def done_keys(path: Path) -> set[str]:
+    if not path.exists():
+        return set()
+    return {json.loads(line)["key"] for line in path.read_text().splitlines() if line.strip()}
+
+
+def append(path: Path, row: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def machine(device: str) -> str:
+    if device.startswith("cuda"):
+        import warp as wp
+
+        return wp.get_device(device).name
+    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("model name")), platform.processor())
+    return model
+
+
+def trace_case(mesh: dict, n: int, c: float, device: str) -> dict:
+    import warp as wp
+
+    from warpsheet.analysis.continuation import trace_sheet
+
+    scene = scene_for(mesh, n, c, device, max_half_length=MAX_L[c])
+    t0 = time.perf_counter()
+    branch, problem = trace_sheet(scene, "ca", CA_START, CA_STOP, frame_rotation=True, stability=False,
+                                  branch_points=False, progress=False, max_points=MAX_POINTS)
+    wall = time.perf_counter() - t0
+    folds = []
+    for fold in branch.folds:
+        z = branch.states[fold.index]
+        folds.append({"kind": fold.kind, "ca": fold.param, "error": fold.error, "l": fold.measure,
+                      "frame_rotation_rate": problem.frame_rotation_rate(z)})
+    maxes = [f for f in folds if f["kind"] == "max"]
+    mins = [f for f in folds if f["kind"] == "min"]
+    return {"mesh": mesh, "n": n, "c": c, "nodes": problem.n_nodes, "quality": problem.mesh.quality,
+            "symmetries": branch.symmetries, "folds": folds,
+            "ca_c": min(maxes, key=lambda f: f["l"])["ca"] if maxes else None,
+            "ca_s": max(mins, key=lambda f: f["l"])["ca"] if mins else None,
+            "l_start": float(branch.measures[0]), "omega_start": problem.frame_rotation_rate(branch.states[0]),
+            "stop_reason": branch.stop_reason, "points": len(branch.params), "evaluations": branch.evaluations,
+            "wall_s": wall, "device": machine(device), "warp": wp.__version__}
+
+
+def torque_case(mesh: dict, n: int, device: str) -> dict:
+    import warp as wp
+
+    from warpsheet.core.observables import half_length, material_rotation
+    from warpsheet.runner import Simulation
+
+    scene = scene_for(mesh, n, 0.0, device, integrator="bs32", rtol=1e-6, steady_tol=0.0, strain=max(TORQUE_STRAINS))
+    sim = Simulation(scene)
+    t0 = time.perf_counter()
+    rows = []
+    for strain in TORQUE_STRAINS:
+        sim.advance_to(strain)
+        x = sim.positions()
+        rows.append({"strain": strain, "rotation_deg": material_rotation(sim.mesh.vertices, x),
+                     "l": half_length(x, scene.stretching_axis)})
+    s = np.array([r["strain"] for r in rows])
+    a = np.array([r["rotation_deg"] for r in rows])
+    rate = float(np.polyfit(s[1:], a[1:], 1)[0])  # after the first 5 strain of start-up
+    return {"mesh": mesh, "n": n, "rows": rows, "rate_deg_per_strain": rate, "wall_s": time.perf_counter() - t0,
+            "device": machine(device), "warp": wp.__version__}
+
+
+def run_cases(args, kind: str) -> None:
+    out = Path(args.out)
+    done = done_keys(out)
+    cs = args.c if kind == "trace" else [0.0]
+    for n in args.n:
+        for mesh in map(parse_mesh, args.meshes):
+            for c in cs:
+                key = f"{kind} {mesh_key(mesh)} n={n}" + (f" c={c:g}" if kind == "trace" else "")
+                if key in done or not claimed(args.claims, key):
+                    continue
+                try:
+                    row = trace_case(mesh, n, c, args.device) if kind == "trace" else torque_case(mesh, n, args.device)
+                except Exception as exc:  # one failed case is recorded, the others go on
+                    row = {"mesh": mesh, "n": n, "c": c, "error": f"{type(exc).__name__}: {exc}"[:500]}
+                row["key"] = key
+                append(out, row)
+                brief = {k: row.get(k) for k in ("ca_c", "ca_s", "omega_start", "rate_deg_per_strain", "wall_s", "error")
+                         if row.get(k) is not None}
+                print(key, json.dumps(brief), flush=True)
+
+
+def claimed(claims: str | None, key: str) -> bool:
+    """Take a case for this process (several processes share one list through --claims DIR)."""
+    if not claims:
+        return True
+    Path(claims).mkdir(parents=True, exist_ok=True)
+    try:
+        os.close(os.open(Path(claims) / key.replace(" ", "_").replace("/", "%"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        return True
+    except FileExistsError:
+        return False
+
+
+def load(path) -> list[dict]:
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()] if path else []
+
+
+def report(args) -> int:
+    from warpsheet.analysis.convergence import richardson
+
+    folds = [r for r in load(args.folds) if "error" not in r]
+    torque = [r for r in load(args.torque) if "error" not in r]
+    lines = ["| mesh | quantity | " + " | ".join(f"n = {n}" for n in args.n) + " | continuum (fit) | order p |",
+             "|---|---|" + "---|" * len(args.n) + "---|---|"]
+    fits = {}
+    meshes = sorted({mesh_key(r["mesh"]) for r in folds}, key=lambda k: (k.split(":")[0], k))
+    for quantity, c in (("Ca_c", 0.0), ("Ca_c", 1e-5), ("Ca_s", 1e-5)):
+        for key in meshes:
+            rows = {r["n"]: r for r in folds if mesh_key(r["mesh"]) == key and r["c"] == c}
+            values = {n: rows[n]["ca_c" if quantity == "Ca_c" else "ca_s"] for n in rows}
+            values = {n: v for n, v in values.items() if v is not None}
+            if not values:
+                continue
+            ns = np.array(sorted(values))
+            ex = richardson(1.0 / ns, np.array([values[n] for n in ns])) if len(ns) >= 3 else None
+            fits[(quantity, c, key)] = (ex, values)
+            cells = [f"{values[n]:.4f}" if n in values else "" for n in args.n]
+            fit = (f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}" if ex and math.isfinite(ex["ca0"]) else "")
+            order = (f"{ex['p']:.2f} +- {ex['p_err']:.1g}" if ex and math.isfinite(ex["p"]) else "")
+            lines.append(f"| {key} | {quantity} (c = {c:g}) | " + " | ".join(cells) + f" | {fit} | {order} |")
+    if torque:
+        lines += ["", "| mesh | material rotation rate at Ca = 0.3, c = 0 (deg per strain) | "
+                  + " | ".join(f"n = {n}" for n in args.n) + " |", "|---|---|" + "---|" * len(args.n)]
+        for key in sorted({mesh_key(r["mesh"]) for r in torque}):
+            rows = {r["n"]: r for r in torque if mesh_key(r["mesh"]) == key}
+            lines.append(f"| {key} | | " + " | ".join(f"{rows[n]['rate_deg_per_strain']:+.4f}" if n in rows else ""
+                                                      for n in args.n) + " |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.table:
+        Path(args.table).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.table).write_text(text)
+    if args.json:
+        Path(args.json).write_text(json.dumps({f"{q} c={c:g} {k}": {"fit": ex, "values": v}
+                                               for (q, c, k), (ex, v) in fits.items()}, indent=1))
+    if args.plot:
+        plot(args.plot, fits)
+    return 0
+
+
+def plot(path, fits) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("Ca_c", 0.0), ("Ca_c", 1e-5), ("Ca_s", 1e-5)]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    for ax, (q, c) in zip(axes, panels):
+        for (qq, cc, key), (ex, values) in sorted(fits.items()):
+            if (qq, cc) != (q, c):
+                continue
+            ns = np.array(sorted(values))
+            line, = ax.plot(1.0 / ns, [values[n] for n in ns], "o-", ms=4, label=key)
+            if ex and math.isfinite(ex["ca0"]):
+                ax.errorbar([0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=line.get_color(), ms=4, capsize=3)
+        ax.set_xlabel("1/n (mesh spacing)")
+        ax.set_ylabel(q)
+        ax.set_title(f"{q}, c = {c:g}: per mesh, and its fit at 1/n = 0")
+        ax.set_xlim(left=-0.005)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    for name in ("trace", "torque"):
+        s = sub.add_parser(name)
+        s.add_argument("--out", required=True)
+        s.add_argument("--meshes", nargs="+", required=True, metavar="FAMILY:ANGLE[@SEED]")
+        s.add_argument("--n", nargs="+", type=int, required=True)
+        s.add_argument("--device", default="cpu")
+        s.add_argument("--claims", metavar="DIR", help="share the cases with other processes (one claim file each)")
+        if name == "trace":
+            s.add_argument("--c", nargs="+", type=float, default=[0.0, 1e-5])
+    r = sub.add_parser("report")
+    r.add_argument("--folds")
+    r.add_argument("--torque")
+    r.add_argument("--n", nargs="+", type=int, default=[10, 14, 20, 28, 40, 56, 80])
+    r.add_argument("--table")
+    r.add_argument("--json")
+    r.add_argument("--plot")
+    args = p.parse_args(argv)
+    if args.command == "report":
+        return report(args)
+    run_cases(args, args.command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
