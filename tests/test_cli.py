@@ -3,6 +3,7 @@ no output file), and `warpsheet run` writes a run file with the layout documente
 in the README, which `warpsheet info` describes."""
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -218,3 +219,47 @@ def test_blow_up_exits_3_and_keeps_the_last_good_state(tmp_path, capsys):
         assert f.attrs["status"] == "blew up" and f.attrs["stop_reason"] == "blowup"
         np.testing.assert_array_equal(f["last_good/positions"][:], f["trajectory/positions"][-1])
         assert f["last_good"].attrs["strain"] == 0.0
+
+
+# -- output into a pipe whose reader goes away ----------------------------------------------
+
+
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a background shell job starts with Ctrl-C ignored
+
+
+def test_info_into_a_reader_that_closes_early_exits_141_quietly(tmp_path):
+    """`warpsheet info RUN.h5 | head`: the reader is gone before the summary is written."""
+    out = tmp_path / "tiny.h5"
+    (tmp_path / "tiny.toml").write_text(TINY)
+    assert main(["run", str(tmp_path / "tiny.toml"), "--out", str(out), "--quiet"]) == 0
+    proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "info", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=subprocess_env())
+    proc.stdout.close()  # before the child has written anything: its write meets a closed pipe
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == ""
+
+
+def test_ctrl_c_under_tee_exits_130(tmp_path):
+    """`warpsheet run 2>&1 | tee log` and Ctrl-C: tee gets the stop too and is gone when the
+    command says where the frames are kept. Still exit 130, and the run file says interrupted."""
+    out = tmp_path / "long.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "run", "--set", "mesh.n=4", "--set", "strain=1000",
+                             "--set", "integrator=rk4", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=subprocess_env(), cwd=tmp_path,
+                            preexec_fn=_default_sigint)
+    seen = b""
+    while b"kernels ready" not in seen:
+        chunk = os.read(proc.stdout.fileno(), 4096)
+        assert chunk, seen.decode(errors="replace")
+        seen += chunk
+    while b"steps/s" not in seen:  # the progress bar after a saved frame: the loop runs
+        chunk = os.read(proc.stdout.fileno(), 4096)
+        assert chunk, seen.decode(errors="replace")
+        seen += chunk
+    proc.stdout.close()
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=120) == 130
+    with h5py.File(out) as f:
+        assert f.attrs["status"] == "interrupted"

@@ -5,15 +5,44 @@ import signal
 import sys
 
 
+BROKEN_PIPE = 141  # 128 + SIGPIPE, as 130 is 128 + SIGINT
+
+
 def _exit_interrupted(say_so: bool) -> None:
     # Everything is committed and the lock released by now. Leave without the interpreter's
     # shutdown, which exits by SIGINT (status -2, not 130) when the interrupt landed inside
     # code that Python ran through its own evaluation during imports.
-    if say_so:  # a command that returns 130 has said so, naming its file
-        print("warpsheet: interrupted", file=sys.stderr)
-    sys.stdout.flush()
-    sys.stderr.flush()
+    try:
+        if say_so:  # a command that returns 130 has said so, naming its file
+            print("warpsheet: interrupted", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:  # `| tee` got the same Ctrl-C and is gone: the stop still exits 130
+        pass
     os._exit(130)
+
+
+def _silence_output() -> None:
+    """Point stdout and stderr at /dev/null: their reader has gone (`| head`), and the
+    interpreter's own flush at exit must not fail again with a traceback."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            os.dup2(devnull, stream.fileno())
+        except (OSError, ValueError):
+            pass
+    os.close(devnull)
+
+
+def _during_a_stop(exc: BaseException) -> bool:
+    """True when `exc` was raised while a Ctrl-C or SIGTERM was being handled."""
+    from warpsheet.core import interrupts
+
+    while exc is not None:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        exc = exc.__context__
+    return interrupts.pending is not None
 
 
 def entry() -> int:
@@ -32,8 +61,14 @@ def entry() -> int:
         _exit_interrupted(say_so=True)
     try:
         code = main()
+        sys.stdout.flush()  # here, where a reader that has gone (`| head`) can be answered quietly
     except KeyboardInterrupt:  # a second stop while the first was being handled
         _exit_interrupted(say_so=True)
+    except BrokenPipeError as exc:
+        _silence_output()
+        if _during_a_stop(exc):
+            _exit_interrupted(say_so=False)
+        return BROKEN_PIPE
     if code == 130:
         _exit_interrupted(say_so=False)
     if interrupts.pending is not None:  # a stop lost after the last check: the command was interrupted

@@ -1,7 +1,8 @@
 """The `warpsheet` command line: one module per command group, flags they share in common.py.
 
 Exit codes: 0 success, 2 bad input (one line, no traceback), 3 the run blew up,
-130 interrupted (the run file keeps every frame written so far).
+130 interrupted (the run file keeps every frame written so far), 141 the reader of
+stdout went away (`warpsheet info RUN.h5 | head`: no traceback).
 
 Each handler imports the engine when it runs: the parser and the input checks
 answer before Warp, SciPy, h5py's users or matplotlib load.
@@ -11,12 +12,11 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 import threading
 
 from warpsheet import __version__
 from warpsheet.cli import continuation, pictures, run, stability, study, warmup
-from warpsheet.cli.common import BAD_INPUT
+from warpsheet.cli.common import BAD_INPUT, log
 from warpsheet.core import interrupts
 
 COMMAND_GROUPS = (run, stability, pictures, study, continuation, warmup)
@@ -40,11 +40,11 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         return args.func(args)
     except BAD_INPUT as exc:
-        print(f"warpsheet: error: {exc}", file=sys.stderr)
+        log(f"warpsheet: error: {exc}")
         return 2
     except KeyboardInterrupt:
         interrupts.handled()
-        print("warpsheet: interrupted", file=sys.stderr)  # `run` names its file and how to continue
+        log("warpsheet: interrupted")  # `run` names its file and how to continue
         return 130
     finally:
         if main_thread:

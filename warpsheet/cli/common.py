@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 
 from warpsheet.core.mesh import MeshError
@@ -99,7 +100,13 @@ path_text.__name__ = "path"
 
 
 def log(msg: str) -> None:
-    print(msg, file=sys.stderr)
+    """A line on stderr. Once its reader has gone (`2>&1 | tee` closed) the log goes to
+    /dev/null and the command carries on: its files matter more than its messages."""
+    try:
+        print(msg, file=sys.stderr)
+        sys.stderr.flush()
+    except BrokenPipeError:
+        sys.stderr = open(os.devnull, "w")
 
 
 def add_scene_args(p, scene_help: str = "scene TOML file (the embedded default when omitted)", optional: bool = True) -> None:
