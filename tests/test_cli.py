@@ -193,6 +193,9 @@ def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "41 nodes, 64 triangles" in text and "stop reason: strain" in text and "frames: 3" in text
     assert "left out: bending" in text and "kb = inf" in text
+    # Finished: its checkpoint (still the one at step 0) is nothing to resume; c = 0 is neo-Hookean.
+    assert "checkpoint: none to resume (the run has finished)" in text and "step 0" not in text
+    assert "elastic (neo-Hookean)" in text and "Yeoh" not in text
 
     proc = subprocess.run([sys.executable, "-m", "warpsheet", "info", str(flexible)],
                           capture_output=True, text=True, env=subprocess_env(), timeout=120)

@@ -61,6 +61,14 @@ def test_model_leaves_out_the_terms_a_scene_does_not_need(disc4):
     assert "repulsion" in full.describe() and "bending" in full.describe()
 
 
+def test_the_elastic_term_is_named_by_c():
+    from warpsheet.core.model import elastic_law
+
+    assert elastic_law([Scene()]) == "elastic (neo-Hookean)"
+    assert elastic_law([Scene(c=0.1), Scene(c=0.1)]) == "elastic (Yeoh, c = 0.1)"
+    assert elastic_law([Scene(c=0.1), Scene()]) == "elastic (Yeoh, c per sheet: 0, 0.1)"
+
+
 def flexible_scene(**fields):
     base = dict(ca=0.2, kb=1e-3, c=0.1, perturb=1e-2, perturb_inplane=1e-3, seed=3, strain=0.01,
                 output_every=0.0025, mesh=MeshSpec(n=6))

@@ -40,7 +40,9 @@ def summary(path) -> str:
             lines.append(shape_line(last, f["mesh/triangles"][:], str(a["scene"])))
         if "blowup_cause" in a:
             lines.append(f"blew up at strain {_number(a, 'blowup_strain', '.4g')}: {_text(a, 'blowup_cause')}")
-        if isinstance(f.get("checkpoint"), h5py.Group):
+        if _text(a, "status") == "finished":  # its checkpoint is an older state, never resumed
+            lines.append("checkpoint: none to resume (the run has finished)")
+        elif isinstance(f.get("checkpoint"), h5py.Group):
             c = dict(f["checkpoint"].attrs)
             resume = "; continue with: warpsheet run --resume " + str(path) if _text(a, "status") in ("running", "interrupted") else ""
             lines.append(f"checkpoint: step {_text(c, 'step')}, strain {_number(c, 'strain', '.4g')}, "

@@ -99,7 +99,7 @@ class Model:
         self.elastic = elastic.build(s)
         self.flow = flow.build(s)
 
-        self.active: list[str] = ["elastic (Yeoh, c per sheet)", "hydrodynamics (regularized Stokeslets + background flow)"]
+        self.active: list[str] = [elastic_law(scenes), "hydrodynamics (regularized Stokeslets + background flow)"]
         self.left_out: list[tuple[str, str]] = []
 
         self.bending = None
@@ -270,6 +270,16 @@ class Model:
         for name, why in self.left_out:
             lines.append(f"left out: {name} ({why})")
         return "\n".join(lines)
+
+
+def elastic_law(scenes: list[Scene]) -> str:
+    """The elastic term's name for these sheets: Yeoh with c = 0 is neo-Hookean."""
+    cs = sorted({sc.c for sc in scenes})
+    if cs == [0.0]:
+        return "elastic (neo-Hookean)"
+    if len(cs) == 1:
+        return f"elastic (Yeoh, c = {cs[0]:g})"
+    return "elastic (Yeoh, c per sheet: " + ", ".join(f"{c:g}" for c in cs) + ")"
 
 
 def corner_incidence(regions: dict[str, np.ndarray], n_nodes: int) -> tuple[dict[str, int], int, np.ndarray, np.ndarray]:
