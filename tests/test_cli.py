@@ -266,3 +266,14 @@ def test_ctrl_c_under_tee_exits_130(tmp_path):
     assert proc.wait(timeout=120) == 130
     with h5py.File(out) as f:
         assert f.attrs["status"] == "interrupted"
+
+
+def test_the_progress_bar_stays_when_the_steady_test_stops_the_run(tmp_path, capsys):
+    (tmp_path / "st.toml").write_text('ca = 0.2\ndt = 4e-3\nstrain = 20\nintegrator = "rk4"\n[mesh]\nn = 4\n')
+    assert main(["run", str(tmp_path / "st.toml"), "--out", str(tmp_path / "st.h5")]) == 0
+    err = capsys.readouterr().err
+    assert "done: reached a steady state at strain 5.1" in err
+    before_done = err.split("done:")[0]
+    final_bar = before_done.rstrip("\n").split("\r")[-1]  # what the terminal shows once the bar has closed
+    assert before_done.endswith("\n")
+    assert "5.1/20 strain" in final_bar and "steady" in final_bar

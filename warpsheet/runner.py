@@ -61,6 +61,8 @@ def initial_positions(scene: Scene, mesh: SheetMesh) -> np.ndarray:
     return perturbed(scene, x)
 
 
+BAR_STOP = {"steady": "steady", "strain": "end strain", "unbounded": "unbounded"}  # the final bar's last word
+
 # Where the cache cannot be inspected (CUDA): loading cached kernels takes well under a second.
 COMPILED_AFTER = 1.0
 
@@ -164,7 +166,8 @@ class Simulation(Engine):
         interrupt_point = None  # the state at the last frame that passed the stop tests, for Ctrl-C
         if writer is not None:
             self._before_step = checkpoint_if_due
-        bar = tqdm(total=round(scene.strain, 6), unit="strain", disable=not progress, leave=False,
+        # leave=True: the final bar stays on screen, with where and why the run stopped
+        bar = tqdm(total=round(scene.strain, 6), unit="strain", disable=not progress, leave=True,
                    bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]")
         try:
             while self._next_frame(total_steps, every, last_good, last_good_strain):
@@ -187,6 +190,7 @@ class Simulation(Engine):
                 if writer is not None:
                     checkpoint_if_due()  # after the stop tests, so a resume never skips one
                     interrupt_point = self.checkpoint(writer.frames, time.perf_counter() - t0)
+            bar.set_postfix_str(f"l={obs['half_length']:.4f}, {BAR_STOP.get(stop, stop)}", refresh=False)
         except BlowUp as exc:
             for sink in sinks:
                 sink.finish("blowup", self.steps, time.perf_counter() - t0, blowup=exc)
