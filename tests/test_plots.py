@@ -88,13 +88,12 @@ def test_command_line(run_file, tmp_path):
 
 
 def test_colour_scale_is_fixed_across_frames_and_flat_sheets_say_so(run_file):
-    """Every frame of a run is coloured on one scale: the run's largest out-of-plane displacement,
-    never below the floor; a frame flatter than FLAT_WITHIN is called flat in its title."""
+    """Every frame of a run is coloured on one scale: the run's largest displacement from the
+    rest plane, never below the floor; a frame flatter than FLAT_WITHIN is called flat in its title."""
     from warpsheet.io.runfile import load_run, read_scene
-    from warpsheet.io.usd import out_of_plane_displacement
 
     run = load_run(run_file)
-    largest = max(np.abs(out_of_plane_displacement(x)).max() for x in run.positions)
+    largest = max(np.abs(run_y - run_y.mean()).max() for run_y in run.positions[:, :, 1])
     assert plots.displacement_scale(run_file) == max(largest, plots.DISPLACEMENT_FLOOR)
     scene = read_scene(run_file)
     flat = run.reference.copy()
@@ -103,3 +102,55 @@ def test_colour_scale_is_fixed_across_frames_and_flat_sheets_say_so(run_file):
     bent = run.reference.copy()
     bent[:, 1] = 0.3 * bent[:, 0] ** 2
     assert "flat to within" not in plots._frame_title(scene, 0.0, 1.0, bent, run.triangles)
+
+
+def taco(n=6):
+    """A disc folded about the stretching axis z into a deep U (bottom at y = 0, rims up)."""
+    mesh = ws.disc(n)
+    x = mesh.vertices.copy()
+    theta = 3.0 * x[:, 0]
+    x[:, 0], x[:, 1] = np.sin(theta) / 3.0, (1.0 - np.cos(theta)) / 3.0
+    return mesh, x
+
+
+def test_a_taco_is_coloured_by_its_depth_not_split_in_two_halves():
+    """The colour is y less the mean y (the rest plane is x-z): both halves of a taco alike,
+    its rims at one end of the scale and its bottom at the other. The distance from the
+    folded sheet's own best-fit plane (a vertical plane here) split it into two halves."""
+    from warpsheet.io.usd import out_of_plane_displacement
+
+    mesh, x = taco()
+    left, right = mesh.vertices[:, 0] < -0.3, mesh.vertices[:, 0] > 0.3
+    old = out_of_plane_displacement(x)
+    assert np.all(old[left] < 0) and np.all(old[right] > 0)  # the picture this replaces
+    d = plots.rest_plane_displacement(x)
+    np.testing.assert_allclose(d, x[:, 1] - x[:, 1].mean())
+    mirror = np.array([np.argmin(np.linalg.norm(mesh.vertices - v * [-1, 1, 1], axis=1)) for v in mesh.vertices])
+    np.testing.assert_allclose(d, d[mirror], atol=1e-12)  # the two halves have the same colours
+    assert d[np.abs(mesh.vertices[:, 0]) < 1e-9].max() < 0 < d[np.abs(mesh.vertices[:, 0]) > 0.9].min()
+
+
+def test_the_top_view_of_a_taco_is_light_enough_to_read():
+    """Down the stretching axis most of a taco is seen edge-on; lit from the line of sight it
+    was near black (median brightest channel 81 of 255). The oblique light keeps it above 130."""
+    mesh, x = taco()
+    fig = plots._figure((800, 400), 100)
+    axes = fig.subplots(1, 2)
+    d = plots.rest_plane_displacement(x)
+    plots.draw_views(axes, x, mesh.triangles, plots._limits(x[None]), scale=float(np.abs(d).max()))
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(np.float64)
+    box = axes[0].get_window_extent()
+    height = rgb.shape[0]
+    panel = rgb[int(height - box.y1) + 3 : int(height - box.y0) - 3, int(box.x0) + 3 : int(box.x1) - 3]
+    sheet = panel.max(axis=2) < 250
+    assert sheet.sum() > 1000
+    assert np.median(panel[sheet].max(axis=1)) > 130
+
+
+def test_the_colour_bar_says_what_the_colour_is(run_file, tmp_path):
+    fig = plots._figure((800, 400), 100)
+    axes = fig.subplots(1, 2)
+    plots.colour_bar(fig, axes, 0.3)
+    label = fig.axes[-1].get_ylabel()
+    assert label == plots.COLOUR_LABEL and "rest plane x-z" in label and "y - mean(y)" in label

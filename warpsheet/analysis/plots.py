@@ -7,8 +7,9 @@
                                 .mp4 with ffmpeg when it is installed), with a progress bar
 
 The sheet is drawn as its triangles, projected on the view plane and painted
-back to front, coloured by out-of-plane displacement and shaded by how much each
-triangle faces the viewer. The top view also traces the central cross-section
+back to front, coloured by their displacement normal to the rest plane (y minus
+the sheet's mean y: the reference sheet lies in the x-z plane) and shaded by an
+oblique light, so that a triangle seen edge-on stays readable. The top view also traces the central cross-section
 that the shape classifier reads, and the title names the shape it found.
 """
 
@@ -24,11 +25,11 @@ from warpsheet.core.scene import SceneError
 from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_scene
 from warpsheet.io.usd import out_of_plane_displacement
 
-# Colour scale of the out-of-plane displacement (units of a): the run's largest displacement,
+# Colour scale of the displacement from the rest plane (units of a): the run's largest,
 # the same for every frame of a movie and for a snapshot, never below DISPLACEMENT_FLOOR, so
 # that round-off on a flat sheet is not painted as a wrinkle.
 DISPLACEMENT_FLOOR = 0.05
-# A frame whose largest out-of-plane displacement is below this (a) is called flat in its title.
+# A frame whose largest distance from its own best-fit plane is below this (a) is called flat in its title.
 FLAT_WITHIN = 0.01
 # Image sizes in pixels (width, height).
 PLOT_SIZE = (1600, 700)
@@ -164,12 +165,23 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
 # -- drawing ---------------------------------------------------------------------
 
 
+COLOURMAP = "RdYlBu_r"  # diverging, light in the middle: a flat sheet is pale, not grey
+COLOUR_LABEL = "displacement from the rest plane x-z: y - mean(y), in a"
+
+
+def rest_plane_displacement(x: np.ndarray) -> np.ndarray:
+    """Each node's displacement normal to the rest plane (x-z): y less the sheet's mean y.
+    A fold shows its depth (a taco: rim and bottom), not two halves about its own mid-plane."""
+    y = np.asarray(x, dtype=np.float64)[:, 1]
+    return y - y.mean()
+
+
 def displacement_scale(run) -> float:
-    """The colour scale of a run's pictures: its largest out-of-plane displacement over every
-    saved frame (units of a), at least DISPLACEMENT_FLOOR."""
+    """The colour scale of a run's pictures: its largest displacement from the rest plane over
+    every saved frame (units of a), at least DISPLACEMENT_FLOOR."""
     with open_run(run) as f:
         positions = f["trajectory/positions"]
-        largest = max((float(np.abs(out_of_plane_displacement(positions[k].astype(np.float64))).max())
+        largest = max((float(np.abs(rest_plane_displacement(positions[k])).max())
                        for k in range(positions.shape[0])), default=0.0)
     return max(largest, DISPLACEMENT_FLOOR)
 
@@ -179,17 +191,18 @@ def colour_bar(fig, axes, scale: float) -> None:
     import matplotlib  # optional and slow to load: only for pictures
     from matplotlib.cm import ScalarMappable  # optional and slow to load: only for pictures
 
-    mappable = ScalarMappable(norm=matplotlib.colors.Normalize(-scale, scale), cmap="coolwarm")
+    mappable = ScalarMappable(norm=matplotlib.colors.Normalize(-scale, scale), cmap=COLOURMAP)
     bar = fig.colorbar(mappable, ax=list(axes), shrink=0.8, pad=0.02)
-    bar.set_label("out-of-plane displacement / a", fontsize="small")
+    bar.set_label(COLOUR_LABEL, fontsize="small")
     bar.ax.tick_params(labelsize="small")
 
 
 def draw_views(axes, x: np.ndarray, triangles: np.ndarray, limits: dict, axis=(0.0, 0.0, 1.0),
                scale: float = DISPLACEMENT_FLOOR) -> None:
     """Top view (x-y, seen from +z) into axes[0], front view (x-z, seen from -y) into axes[1],
-    triangles coloured by out-of-plane displacement on a fixed scale of +-`scale` (units of a)."""
-    displacement = out_of_plane_displacement(x)
+    triangles coloured by their displacement from the rest plane (`rest_plane_displacement`)
+    on a fixed scale of +-`scale` (units of a)."""
+    displacement = rest_plane_displacement(x)
     face_value = displacement[triangles].mean(axis=1) / scale
     top, front = axes
     _draw_projected(top, x, triangles, face_value, dims=(0, 1), depth=2, toward_viewer=+1)
@@ -209,11 +222,15 @@ def _draw_projected(ax, x, triangles, face_value, dims, depth, toward_viewer) ->
     corners = x[triangles]  # (M,3,3)
     normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
-    facing = np.abs(normal[:, depth])  # double-sided Lambert shading
+    # Double-sided Lambert shading from a light off the line of sight (up and to the right of the
+    # viewer): triangles seen edge-on, most of a folded sheet down its stretching axis, stay lit.
+    light = np.zeros(3)
+    light[depth], light[dims[0]], light[dims[1]] = 0.7, 0.4, 0.6
+    facing = np.abs(normal @ (light / np.linalg.norm(light)))
     # Painter's algorithm: the farthest triangles first.
     order = np.argsort(toward_viewer * corners[:, :, depth].mean(axis=1))
-    rgba = matplotlib.colormaps["coolwarm"](0.5 + 0.5 * np.clip(face_value, -1, 1))
-    rgba[:, :3] *= (0.35 + 0.65 * facing)[:, None]
+    rgba = matplotlib.colormaps[COLOURMAP](0.5 + 0.5 * np.clip(face_value, -1, 1))
+    rgba[:, :3] *= (0.6 + 0.4 * facing)[:, None]
     polys = PolyCollection(corners[order][:, :, list(dims)], facecolors=rgba[order], edgecolors=(0, 0, 0, 0.15),
                            linewidths=0.2)
     ax.add_collection(polys)
@@ -257,5 +274,5 @@ def _frame_title(scene, strain, half_length, x, triangles) -> str:
         shape = "?"
     largest = float(np.abs(out_of_plane_displacement(x)).max())
     if largest < FLAT_WITHIN:
-        shape = f"flat to within {FLAT_WITHIN:g} a (largest out-of-plane displacement {largest:.2g} a)"
+        shape = f"flat to within {FLAT_WITHIN:g} a (largest distance from its best-fit plane {largest:.2g} a)"
     return f"{_scene_title(scene)}\nstrain {strain:.3g}, l = {half_length:.4g}, shape: {shape}"
