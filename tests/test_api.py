@@ -15,7 +15,7 @@ def test_import_is_light_and_names_load_on_use():
     code = ("import sys, warpsheet as ws; assert 'warp' not in sys.modules and 'scipy' not in sys.modules; "
             "ws.Scene(); assert 'warp' not in sys.modules; ws.Simulation; assert 'warp' in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
-    assert set(ws.__all__) >= {"Scene", "Simulation", "load_run", "stokeslet_velocity", "stability", "continue_branch"}
+    assert set(ws.__all__) >= {"Scene", "Simulation", "load_run", "stokeslet_velocity", "StokesletOperator", "stability", "continue_branch"}
     with pytest.raises(AttributeError):
         ws.no_such_name
 

@@ -136,3 +136,59 @@ def test_stokeslet_velocity_refuses_bad_input(cpu):
         ws.stokeslet_velocity(np.zeros((2, 3)), np.zeros((2, 3)), kappa=0.0, device=cpu)
     with pytest.raises(ValueError, match="points and forces"):
         ws.stokeslet_velocity(np.zeros((2, 3)), np.zeros((3, 3)), kappa=1.0, device=cpu)
+
+
+# -- the reusable operator -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("precision, tol", [("float64", 1e-13), ("float32", 3e-5)])
+def test_the_operator_gives_stokeslet_velocity_and_numpy(cpu, cloud, rng, precision, tol):
+    """Built once, called many times: at its reference the numbers of `stokeslet_velocity`
+    exactly, at other points those to round-off, and the NumPy sum either way."""
+    points, forces = cloud
+    op = ws.StokesletOperator(len(points), KAPPA, device=cpu, precision=precision)
+    first = op(points, forces)  # the first call's points order the blocks
+    np.testing.assert_array_equal(first, ws.stokeslet_velocity(points, forces, KAPPA, device=cpu, precision=precision))
+    expected = numpy_velocity(points, forces, KAPPA, points)
+    np.testing.assert_allclose(first, expected, rtol=0, atol=tol * np.abs(expected).max())
+    moved, pushed = points + 0.05 * rng.normal(size=points.shape), rng.normal(size=forces.shape)
+    second = op(moved, pushed)
+    expected = numpy_velocity(moved, pushed, KAPPA, moved)
+    np.testing.assert_allclose(second, expected, rtol=0, atol=tol * np.abs(expected).max())
+    np.testing.assert_allclose(second, ws.stokeslet_velocity(moved, pushed, KAPPA, device=cpu, precision=precision),
+                               rtol=0, atol=tol * np.abs(expected).max())
+    # Each call's result is its own array; the kept buffers carry nothing over.
+    np.testing.assert_array_equal(op(points, forces), first)
+    assert first.dtype == np.float64 and not np.shares_memory(first, second)
+
+
+def test_the_operator_builds_the_fast_path_once(cpu, monkeypatch):
+    """A disc of 545 nodes: every CPU core on the pair-symmetric path, as the engine runs."""
+    from warpsheet.core import velocity
+
+    built = []
+    real = velocity.StokesletSum
+    monkeypatch.setattr(velocity, "StokesletSum", lambda *a, **k: built.append(1) or real(*a, **k))
+    mesh = ws.disc(16)
+    kappa = 2.1842 / mesh.l_min
+    op = ws.StokesletOperator(mesh.n_nodes, kappa, device=cpu, reference=mesh.vertices)
+    assert len(built) == 1 and op.cpu_threads == velocity.default_cpu_threads()
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        x = mesh.vertices + 0.1 * mesh.l_min * rng.normal(size=mesh.vertices.shape)
+        f = rng.normal(size=x.shape)
+        expected = numpy_velocity(x, f, kappa, x)
+        np.testing.assert_allclose(op(x, f), expected, rtol=0, atol=1e-13 * np.abs(expected).max())
+    assert len(built) == 1
+    np.testing.assert_array_equal(op(mesh.vertices, f), ws.stokeslet_velocity(mesh.vertices, f, kappa, device=cpu))
+
+
+def test_the_operator_refuses_bad_input(cpu):
+    with pytest.raises(ValueError, match="kappa"):
+        ws.StokesletOperator(4, 0.0, device=cpu)
+    with pytest.raises(ValueError, match="n_nodes"):
+        ws.StokesletOperator(0, 1.0, device=cpu)
+    op = ws.StokesletOperator(2, 1.0, device=cpu)
+    with pytest.raises(ValueError, match=r"forces must be an \(2, 3\) array"):
+        op(np.zeros((2, 3)), np.zeros((3, 3)))
+    assert "stokeslet_velocity" in ws.StokesletOperator.__doc__

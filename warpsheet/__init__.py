@@ -5,6 +5,7 @@
     result = ws.Simulation(scene).run(out="run.h5")
     run = ws.load_run("run.h5")                      # frames, observables, scene
     v = ws.stokeslet_velocity(points, forces, kappa)  # the engine's fast Stokeslet sum
+    op = ws.StokesletOperator(len(points), kappa)     # ... built once for many calls: op(points, forces)
 
 Names are loaded on first use, so `import warpsheet` (and the command line's
 --help) does not wait for Warp or SciPy.
@@ -33,6 +34,7 @@ _PUBLIC = {
     "RunResult": "warpsheet.runner",
     "load_run": "warpsheet.io.runfile",
     "stokeslet_velocity": "warpsheet.core.velocity",
+    "StokesletOperator": "warpsheet.core.velocity",
     "classify": "warpsheet.analysis.classify",
     "stability": "warpsheet.api",
     "continue_branch": "warpsheet.api",
