@@ -26,7 +26,7 @@ from run_observers import StopAfter
 SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.3, output_every=0.05, steady_tol=0.0, seed=3,
                  perturb_inplane=1e-3, checkpoint_every=25, checkpoint_seconds=0.0, mesh=ws.MeshSpec(n=4))
 DATASETS = ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
-            "observables/dipole", "observables/dipole_eigenvalues")
+            "observables/dipole", "observables/dipole_eigenvalues", "observables/steps")
 
 
 class Killed(BaseException):

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import json
+
 import h5py
 import numpy as np
 
 from warpsheet.analysis.classify import classify
 from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE, intrinsic_viscosity
 from warpsheet.core.scene import Scene, SceneError
-from warpsheet.io.runfile import open_run, reading
+from warpsheet.io.runfile import STEPS, open_run, reading
 
 
 def summary(path) -> str:
@@ -28,8 +30,8 @@ def summary(path) -> str:
             f"run file: {path}",
             f"status: {_text(a, 'status')}, stop reason: {_text(a, 'stop_reason')}, steps: {_text(a, 'steps')}, "
             f"wall time: {_number(a, 'wall_time', '.2f')} s",
-            f"mesh: {n} nodes, {m} triangles; device {_text(a, 'device')}, {_text(a, 'precision')}; "
-            f"warpsheet {_text(a, 'warpsheet_version')}, warp {_text(a, 'warp_version')}",
+            f"mesh: {n} nodes, {m} triangles; {_text(a, 'precision')}",
+            *provenance_lines(a),
             f"frames: {frames}, strain {strain[0] if len(strain) else 0:.4g} to {strain[-1] if len(strain) else 0:.4g}",
         ]
         if len(hl):
@@ -52,6 +54,59 @@ def summary(path) -> str:
         lines.append("scene:")
         lines.extend("  " + s for s in str(a["scene"]).strip().splitlines())
     return "\n".join(lines)
+
+
+def provenance_lines(a: dict) -> list[str]:
+    """Where the run came from (warpsheet/io/provenance.py); fields a file lacks are left out
+    or shown as `?` (files from before provenance have only the versions and the device)."""
+    git = f" (git {_text(a, 'git_commit')})" if "git_commit" in a else ""
+    python = f", Python {_text(a, 'python_version')}" if "python_version" in a else ""
+    model = f" ({_text(a, 'device_name')})" if "device_name" in a else ""
+    lines = [f"software: warpsheet {_text(a, 'warpsheet_version')}{git}, warp {_text(a, 'warp_version')}{python}; "
+             f"device {_text(a, 'device')}{model}"]
+    if "started_utc" in a or "command_line" in a:
+        lines.append(f"started: {_text(a, 'started_utc')} (UTC) by: {_text(a, 'command_line')}")
+    for k, r in enumerate(_resumes(a), 1):
+        git = f" (git {r['git_commit']})" if r.get("git_commit") else ""
+        lines.append(f"resume {k}: {r.get('started_utc', '?')} (UTC) by: {r.get('command_line', '?')}; warpsheet "
+                     f"{r.get('warpsheet_version', '?')}{git}, warp {r.get('warp_version', '?')}; device {r.get('device_name', '?')}")
+    return lines
+
+
+def _resumes(a: dict) -> list[dict]:
+    try:
+        value = json.loads(str(_plain(a["resumes"]))) if "resumes" in a else []
+    except ValueError:
+        return []
+    return [r for r in value if isinstance(r, dict)] if isinstance(value, list) else []
+
+
+CSV_COLUMNS = ("frame", "strain", "half_length", "dipole_eigenvalue_1", "dipole_eigenvalue_2", "dipole_eigenvalue_3")
+CSV_STEP_COLUMNS = ("steps", "mean_step")
+
+
+def observables_csv(path, stream) -> None:
+    """The run's observables per saved frame as CSV on `stream` (`warpsheet info RUN.h5 --csv`):
+    frame, strain, half_length (l / a), the three dipole eigenvalues (ascending, G a^3) and,
+    in files that count steps, the step count and the mean strain step since the frame before
+    (empty for the first frame). Numbers are written in full (they read back exactly)."""
+    import csv
+
+    with open_run(path) as f, reading(path):
+        strain = f["observables/strain"][:]
+        hl = f["observables/half_length"][:]
+        eig = f["observables/dipole_eigenvalues"][:]
+        steps = f[STEPS][:] if STEPS in f else None
+    writer = csv.writer(stream, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS + (CSV_STEP_COLUMNS if steps is not None else ()))
+    for k in range(len(strain)):
+        row = [k, repr(float(strain[k])), repr(float(hl[k])), *(repr(float(e)) for e in eig[k])]
+        if steps is not None:
+            counted = steps[k] >= 0
+            taken = int(steps[k] - steps[k - 1]) if k > 0 and counted and steps[k - 1] >= 0 else 0
+            mean = repr(float((strain[k] - strain[k - 1]) / taken)) if taken > 0 else ""
+            row += [int(steps[k]) if counted else "", mean]
+        writer.writerow(row)
 
 
 def _plain(value):

@@ -177,6 +177,13 @@ def resume_target(args):
 
 
 def cmd_info(args) -> int:
+    if args.csv:
+        import sys
+
+        from warpsheet.analysis.summary import observables_csv
+
+        observables_csv(args.run, sys.stdout)
+        return 0
     from warpsheet.analysis.summary import summary  # loads the classifier's SciPy
 
     print(summary(args.run))
@@ -199,7 +206,9 @@ def register(subparsers) -> None:
                      help="per-vertex displayColor of the USD movie")
     run.set_defaults(func=cmd_run)
 
-    info = subparsers.add_parser("info", help="describe a run file")
+    info = subparsers.add_parser("info", help="describe a run file (where it came from, what it holds)")
     info.add_argument("run")
+    info.add_argument("--csv", action="store_true",
+                      help="print the observables of every saved frame as CSV instead (strain, l, dipole eigenvalues, steps)")
     info.set_defaults(func=cmd_info)
 

@@ -222,6 +222,7 @@ class Engine:
             # NaN positions must reach check_health, not crash the eigenvalue solver first.
             "dipole_eigenvalues": dipole_eigenvalues(d) if np.all(np.isfinite(d)) else np.full(3, np.nan),
             "positions": x,
+            "steps": self.steps,
         }
 
     def step_hint(self) -> str:

@@ -9,11 +9,14 @@ Layout of RUN.h5:
     /observables/half_length   (T,)
     /observables/dipole        (T,3,3)
     /observables/dipole_eigenvalues (T,3), ascending
+    /observables/steps         (T,) int64, the step count at each frame (files from before it lack it)
     /last_good/positions       (N,3), only after a blow-up
     /checkpoint                the state to resume from (see warpsheet/io/checkpoint.py)
     attrs: scene (TOML text), mesh_sha256 (see mesh_digest), warpsheet_version, warp_version, device, precision,
            active_terms, left_out, stop_reason, steps, wall_time, dt,
-           status (running | interrupted | finished | blew up), resumed (count)
+           status (running | interrupted | finished | blew up), resumed (count),
+           provenance (warpsheet/io/provenance.py): started_utc, command_line, git_commit, python_version,
+           device_name; resumes (JSON list of the same for each resume)
 
 The file on disk is replaced whole at each commit, never edited in place, so a
 killed run leaves a readable file (see warpsheet/io/atomic.py). One process writes a
@@ -38,6 +41,7 @@ import numpy as np
 
 from warpsheet import __version__
 from warpsheet.core.scene import Scene, SceneError
+from warpsheet.io import provenance
 from warpsheet.io.atomic import atomic_update, stale_temporaries
 from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401  (re-exported: callers catch them with the other run-file errors)
 from warpsheet.io.safety import RunFileError, open_plain, unwritten_part
@@ -109,7 +113,13 @@ class RunWriter:
                                        f"(attribute mesh_sha256); a resume needs the same mesh")
                 for key in FRAME_DATASETS:
                     f[key].resize(self.frames, axis=0)
-                f.attrs.update(status="running", resumed=int(f.attrs.get("resumed", 0)) + 1)
+                self.counts_steps = isinstance(f.get(STEPS), h5py.Dataset)  # files from before it go on without
+                if self.counts_steps:
+                    f[STEPS].resize(self.frames, axis=0)
+                resumes = _json_list(f.attrs.get("resumes"))
+                resumes.append({**provenance.record(model.device), "warpsheet_version": __version__,
+                                "warp_version": _warp_version()})
+                f.attrs.update(status="running", resumed=int(f.attrs.get("resumed", 0)) + 1, resumes=json.dumps(resumes))
                 # What the run loop needs to carry on as if never stopped (steady-state history, last good frame).
                 self.saved = {key: f[key][: self.frames] for key in FRAME_DATASETS}
             return
@@ -127,6 +137,7 @@ class RunWriter:
                 left_out=[f"{name}: {why}" for name, why in model.left_out] or [""],
                 status="running",
                 mesh_sha256=mesh_digest(mesh.vertices, mesh.triangles),
+                **provenance.record(model.device),
             )
             # Fletcher-32 on every dataset: a flipped bit in stored data is an error on read, not a
             # silently different number (benchmarks/faults.py --bitflips measured 2 in 40 before).
@@ -136,6 +147,8 @@ class RunWriter:
                 dims = tuple(n if d == "N" else d for d in shape)
                 chunks = (1, *dims) if key == "trajectory/positions" else True
                 f.create_dataset(key, (0, *dims), maxshape=(None, *dims), dtype="f8", chunks=chunks, fletcher32=True)
+            f.create_dataset(STEPS, (0,), maxshape=(None,), dtype="i8", chunks=True, fletcher32=True)
+            self.counts_steps = True
             if checkpoint is not None:
                 checkpoint.write(f)
 
@@ -158,6 +171,9 @@ class RunWriter:
                     ds = f[key]
                     ds.resize(on_disk + len(new), axis=0)
                     ds[on_disk:] = np.stack([np.asarray(obs[key.split("/")[1]], dtype=np.float64) for obs in new])
+                if self.counts_steps:
+                    f[STEPS].resize(on_disk + len(new), axis=0)
+                    f[STEPS][on_disk:] = [int(obs.get("steps", -1)) for obs in new]  # -1: not counted
             if checkpoint is not None:
                 checkpoint.write(f)
             f.attrs.update(attrs)
@@ -200,6 +216,16 @@ FRAME_DATASETS = {
     "observables/dipole": (3, 3),
     "observables/dipole_eigenvalues": (3,),
 }
+STEPS = "observables/steps"  # per frame too, int64; written from obs["steps"]
+
+
+def _json_list(value) -> list:
+    """A JSON list attribute (absent, or not a list: an empty one)."""
+    try:
+        parsed = json.loads(_plain_attr(value)) if value is not None else []
+    except (TypeError, ValueError):
+        return []
+    return parsed if isinstance(parsed, list) else []
 
 
 def check_writable(path: Path, overwrite: bool) -> None:
@@ -276,6 +302,10 @@ def check_layout(f: h5py.File, source: str) -> None:
         if sets[name].shape != want:
             raise RunFileError(f"{where}: dataset /{name} has shape {sets[name].shape}; "
                                f"the run's {max(frames, 0)} frames of {n} nodes need {want}")
+    steps = f.get(STEPS)
+    if steps is not None and not (isinstance(steps, h5py.Dataset) and steps.dtype.kind in "iu" and steps.shape == (max(frames, 0),)
+                                  and not unwritten_part(steps)):
+        raise RunFileError(f"{where}: dataset /{STEPS} must hold one integer per frame (the file is damaged)")
     triangles = tri[()]
     if triangles.min() < 0 or triangles.max() >= n:
         raise RunFileError(f"{where}: dataset /mesh/triangles indexes node {int(triangles.max() if triangles.max() >= n else triangles.min())}, "
@@ -343,7 +373,8 @@ class Run:
     dipole_eigenvalues: np.ndarray  # (T, 3), ascending
     triangles: np.ndarray  # (M, 3)
     reference: np.ndarray  # (N, 3) rest shape
-    attrs: dict  # every root attribute (versions, device, active and left-out terms, ...)
+    attrs: dict  # every root attribute (versions, device, active and left-out terms, provenance, ...)
+    steps: np.ndarray | None = None  # (T,) step count at each frame; None in files from before it
 
 
 def load_run(path) -> Run:
@@ -359,6 +390,7 @@ def load_run(path) -> Run:
                        strain=f["trajectory/strain"][:], positions=positions,
                        half_length=f["observables/half_length"][:], dipole=f["observables/dipole"][:],
                        dipole_eigenvalues=f["observables/dipole_eigenvalues"][:],
-                       triangles=f["mesh/triangles"][:], reference=f["mesh/reference"][:], attrs=attrs)
+                       triangles=f["mesh/triangles"][:], reference=f["mesh/reference"][:], attrs=attrs,
+                       steps=f[STEPS][:] if STEPS in f else None)
         except KeyError as exc:
             raise RunFileError(f"run file '{path}': missing dataset ({exc})") from None
