@@ -61,7 +61,6 @@ def entry() -> int:
         _exit_interrupted(say_so=True)
     try:
         code = main()
-        sys.stdout.flush()  # here, where a reader that has gone (`| head`) can be answered quietly
     except KeyboardInterrupt:  # a second stop while the first was being handled
         _exit_interrupted(say_so=True)
     except BrokenPipeError as exc:
@@ -73,6 +72,11 @@ def entry() -> int:
         _exit_interrupted(say_so=False)
     if interrupts.pending is not None:  # a stop lost after the last check: the command was interrupted
         _exit_interrupted(say_so=True)
+    try:
+        sys.stdout.flush()  # here, not at the interpreter's exit, where a failure prints a traceback
+    except BrokenPipeError:
+        _silence_output()
+        return BROKEN_PIPE
     return code
 
 
