@@ -3,6 +3,7 @@ no output file), and `warpsheet run` writes a run file with the layout documente
 in the README, which `warpsheet info` describes."""
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -192,6 +193,9 @@ def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "41 nodes, 64 triangles" in text and "stop reason: strain" in text and "frames: 3" in text
     assert "left out: bending" in text and "kb = inf" in text
+    # Finished: its checkpoint (still the one at step 0) is nothing to resume; c = 0 is neo-Hookean.
+    assert "checkpoint: none to resume (the run has finished)" in text and "step 0" not in text
+    assert "elastic (neo-Hookean)" in text and "Yeoh" not in text
 
     proc = subprocess.run([sys.executable, "-m", "warpsheet", "info", str(flexible)],
                           capture_output=True, text=True, env=subprocess_env(), timeout=120)
@@ -218,3 +222,58 @@ def test_blow_up_exits_3_and_keeps_the_last_good_state(tmp_path, capsys):
         assert f.attrs["status"] == "blew up" and f.attrs["stop_reason"] == "blowup"
         np.testing.assert_array_equal(f["last_good/positions"][:], f["trajectory/positions"][-1])
         assert f["last_good"].attrs["strain"] == 0.0
+
+
+# -- output into a pipe whose reader goes away ----------------------------------------------
+
+
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a background shell job starts with Ctrl-C ignored
+
+
+def test_info_into_a_reader_that_closes_early_exits_141_quietly(tmp_path):
+    """`warpsheet info RUN.h5 | head`: the reader is gone before the summary is written."""
+    out = tmp_path / "tiny.h5"
+    (tmp_path / "tiny.toml").write_text(TINY)
+    assert main(["run", str(tmp_path / "tiny.toml"), "--out", str(out), "--quiet"]) == 0
+    proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "info", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=subprocess_env())
+    proc.stdout.close()  # before the child has written anything: its write meets a closed pipe
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == ""
+
+
+def test_ctrl_c_under_tee_exits_130(tmp_path):
+    """`warpsheet run 2>&1 | tee log` and Ctrl-C: tee gets the stop too and is gone when the
+    command says where the frames are kept. Still exit 130, and the run file says interrupted."""
+    out = tmp_path / "long.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "run", "--set", "mesh.n=4", "--set", "strain=1000",
+                             "--set", "integrator=rk4", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=subprocess_env(), cwd=tmp_path,
+                            preexec_fn=_default_sigint)
+    seen = b""
+    while b"kernels ready" not in seen:
+        chunk = os.read(proc.stdout.fileno(), 4096)
+        assert chunk, seen.decode(errors="replace")
+        seen += chunk
+    while b"steps/s" not in seen:  # the progress bar after a saved frame: the loop runs
+        chunk = os.read(proc.stdout.fileno(), 4096)
+        assert chunk, seen.decode(errors="replace")
+        seen += chunk
+    proc.stdout.close()
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=120) == 130
+    with h5py.File(out) as f:
+        assert f.attrs["status"] == "interrupted"
+
+
+def test_the_progress_bar_stays_when_the_steady_test_stops_the_run(tmp_path, capsys):
+    (tmp_path / "st.toml").write_text('ca = 0.2\ndt = 4e-3\nstrain = 20\nintegrator = "rk4"\n[mesh]\nn = 4\n')
+    assert main(["run", str(tmp_path / "st.toml"), "--out", str(tmp_path / "st.h5")]) == 0
+    err = capsys.readouterr().err
+    assert "done: reached a steady state at strain 5.1" in err
+    before_done = err.split("done:")[0]
+    final_bar = before_done.rstrip("\n").split("\r")[-1]  # what the terminal shows once the bar has closed
+    assert before_done.endswith("\n")
+    assert "5.1/20 strain" in final_bar and "steady" in final_bar

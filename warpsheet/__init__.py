@@ -5,6 +5,7 @@
     result = ws.Simulation(scene).run(out="run.h5")
     run = ws.load_run("run.h5")                      # frames, observables, scene
     v = ws.stokeslet_velocity(points, forces, kappa)  # the engine's fast Stokeslet sum
+    op = ws.StokesletOperator(len(points), kappa)     # ... built once for many calls: op(points, forces)
     mesh = ws.build_disc("hex", n=20, angle=15)      # a disc family, turned in its plane
 
 Names are loaded on first use, so `import warpsheet` (and the command line's
@@ -35,6 +36,7 @@ _PUBLIC = {
     "RunResult": "warpsheet.runner",
     "load_run": "warpsheet.io.runfile",
     "stokeslet_velocity": "warpsheet.core.velocity",
+    "StokesletOperator": "warpsheet.core.velocity",
     "classify": "warpsheet.analysis.classify",
     "stability": "warpsheet.api",
     "continue_branch": "warpsheet.api",
