@@ -110,8 +110,8 @@ class Simulation(Engine):
         self.log(self.model.describe())
         stepping = (f"{scene.integrator}, first dt = {self.dt:.4g} strain, rtol = {self.integrator.rtol:g}, "
                     f"atol = {self.integrator.atol:g}" if self.integrator.adaptive else f"dt = {self.dt:.4g} strain")
-        self.log(f"mesh: {self.mesh.n_nodes} nodes, {self.mesh.n_triangles} triangles, l_min = {self.mesh.l_min:.4g}; "
-                 f"{stepping}; device {self.device}, {scene.precision}")
+        self.log(self.mesh.describe())
+        self.log(f"{stepping}; device {self.device}, {scene.precision}")
         sinks = list(observers)
         writer, ckpt = None, None
         if resume:

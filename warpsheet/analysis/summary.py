@@ -31,6 +31,7 @@ def summary(path) -> str:
             f"status: {_text(a, 'status')}, stop reason: {_text(a, 'stop_reason')}, steps: {_text(a, 'steps')}, "
             f"wall time: {_number(a, 'wall_time', '.2f')} s",
             f"mesh: {n} nodes, {m} triangles; {_text(a, 'precision')}",
+            *mesh_lines(a),
             *provenance_lines(a),
             f"frames: {frames}, strain {strain[0] if len(strain) else 0:.4g} to {strain[-1] if len(strain) else 0:.4g}",
         ]
@@ -54,6 +55,35 @@ def summary(path) -> str:
         lines.append("scene:")
         lines.extend("  " + s for s in str(a["scene"]).strip().splitlines())
     return "\n".join(lines)
+
+
+def mesh_lines(a: dict) -> list[str]:
+    """The mesh's name, quality and placement (files from before these attributes show none)."""
+    lines = []
+    try:
+        q = json.loads(str(_plain(a["mesh_quality"]))) if "mesh_quality" in a else {}
+    except ValueError:
+        q = {}
+    label = _text(a, "mesh_label") if "mesh_label" in a else ""
+    if isinstance(q, dict) and q:
+        def num(key, fmt):
+            value = q.get(key)
+            return format(value, fmt) if isinstance(value, (int, float)) else "?"
+
+        lines.append(f"  {label + ': ' if label else ''}angles {num('min_angle', '.1f')} to {num('max_angle', '.1f')} deg, "
+                     f"edges {num('edge_ratio', '.2f')}:1, l_min {num('l_min', '.4g')}, spacing {num('spacing', '.4g')}")
+    if "mesh_rotation" in a:
+        rot = np.asarray(a["mesh_rotation"], dtype=np.float64)
+        shift = np.asarray(a.get("mesh_translation", np.zeros(3)), dtype=np.float64)
+        if rot.shape == (3, 3) and np.all(np.isfinite(rot)):
+            if np.allclose(rot, np.eye(3), atol=0):
+                how = "translation only"
+            else:
+                turn = np.degrees(np.arctan2(rot[2, 0], rot[0, 0])) if np.allclose(rot[1], [0, 1, 0]) else None
+                how = (f"turned {turn:.6g} deg in its plane" if turn is not None
+                       else "rotation " + np.array2string(rot, precision=6, separator=", ").replace("\n", ""))
+            lines.append(f"  placed: {how}; translation {np.array2string(shift, precision=6, separator=', ')}")
+    return lines
 
 
 def provenance_lines(a: dict) -> list[str]:

@@ -12,7 +12,9 @@ Layout of RUN.h5:
     /observables/steps         (T,) int64, the step count at each frame (files from before it lack it)
     /last_good/positions       (N,3), only after a blow-up
     /checkpoint                the state to resume from (see warpsheet/io/checkpoint.py)
-    attrs: scene (TOML text), mesh_sha256 (see mesh_digest), warpsheet_version, warp_version, device, precision,
+    attrs: scene (TOML text), mesh_sha256 (see mesh_digest), mesh_label, mesh_rotation (3,3) and
+           mesh_translation (3,) (the placement applied), mesh_quality (JSON: angles, edge spread, l_min,
+           spacing), warpsheet_version, warp_version, device, precision,
            active_terms, left_out, stop_reason, steps, wall_time, dt,
            status (running | interrupted | finished | blew up), resumed (count),
            provenance (warpsheet/io/provenance.py): started_utc, command_line, git_commit, python_version,
@@ -45,6 +47,17 @@ from warpsheet.io import provenance
 from warpsheet.io.atomic import atomic_update, stale_temporaries
 from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401  (re-exported: callers catch them with the other run-file errors)
 from warpsheet.io.safety import RunFileError, open_plain, unwritten_part
+
+
+def mesh_attributes(mesh) -> dict:
+    """What the run file says of its mesh: its name, how the loader placed it (the rotation
+    and translation applied: vertices = (source - translation) @ rotation.T) and its quality."""
+    out = {"mesh_label": str(getattr(mesh, "label", "") or ""),
+           "mesh_quality": json.dumps(getattr(mesh, "quality", {}))}
+    if getattr(mesh, "rotation", None) is not None:
+        out["mesh_rotation"] = np.asarray(mesh.rotation, dtype=np.float64)
+        out["mesh_translation"] = np.asarray(mesh.translation, dtype=np.float64)
+    return out
 
 
 def mesh_digest(vertices, triangles) -> str:
@@ -138,6 +151,7 @@ class RunWriter:
                 status="running",
                 mesh_sha256=mesh_digest(mesh.vertices, mesh.triangles),
                 **provenance.record(model.device),
+                **mesh_attributes(mesh),
             )
             # Fletcher-32 on every dataset: a flipped bit in stored data is an error on read, not a
             # silently different number (benchmarks/faults.py --bitflips measured 2 in 40 before).
