@@ -658,8 +658,8 @@ def test_a_refused_commit_leaves_the_file_at_its_last_commit(tmp_path, monkeypat
     before = run.read_bytes()
     code = getattr(errno, errno_name)
 
-    def full(tmp, data):
-        tmp.write_bytes(bytes(data)[:100])  # a part was written, then the file system said no
+    def full(fd, data, mode):
+        _os.write(fd, bytes(data)[:100])  # a part was written, then the file system said no
         raise OSError(code, _os.strerror(code))
 
     monkeypatch.setattr(atomic, "_write_file", full)

@@ -327,3 +327,130 @@ def test_resume_refuses_an_edited_mesh_file_with_the_same_node_count(tmp_path, c
         ws.Simulation(scene).run(out=path, progress=False, resume=True)
     assert main(["run", "--resume", str(path), "--quiet"]) == 2
     assert "differs from the mesh the run started with" in capsys.readouterr().err
+
+
+# -- 8. outputs on a shared machine: never through a planted link, only over regular files -----
+
+
+VICTIM = b"someone's precious file\n"
+
+
+@pytest.fixture
+def victim(tmp_path):
+    path = tmp_path / "victim"
+    path.write_bytes(VICTIM)
+    return path
+
+
+def known_token(monkeypatch):
+    """Make the random part of temporary names known: what an attacker planting links would need."""
+    from warpsheet.io import safeopen
+
+    monkeypatch.setattr(safeopen.secrets, "token_hex", lambda n: "0" * (2 * n))
+
+
+@pytest.mark.parametrize("in_memory", [True, False], ids=["in-memory", "on-disk"])
+def test_a_link_planted_at_a_commit_temporary_is_never_written(run_file, tmp_path, monkeypatch, victim, in_memory):
+    from warpsheet.io.errors import StorageError
+
+    if not in_memory:
+        monkeypatch.setattr(atomic, "IN_MEMORY_BYTES", 0)
+    (tmp_path / f".run.h5.commit-{os.getpid()}.h5").symlink_to(victim)  # the name a pid would give
+    names = {atomic._temporary(run_file).name for _ in range(3)}
+    assert len(names) == 3 and f".run.h5.commit-{os.getpid()}.h5" not in names
+    with atomic.atomic_update(run_file) as f:
+        f.attrs["x"] = 1
+    assert victim.read_bytes() == VICTIM
+    known_token(monkeypatch)  # even a name that was guessed is not followed (O_EXCL | O_NOFOLLOW)
+    planted = atomic._temporary(run_file)
+    planted.symlink_to(victim)
+    with pytest.raises(StorageError, match="a commit failed"):
+        with atomic.atomic_update(run_file) as f:
+            f.attrs["y"] = 2
+    assert victim.read_bytes() == VICTIM
+    assert planted.is_symlink()  # not ours: left alone
+    with h5py.File(run_file, "r") as f:
+        assert f.attrs["x"] == 1 and "y" not in f.attrs
+
+
+def test_the_results_table_is_never_written_through_a_link(tmp_path, monkeypatch, victim):
+    from warpsheet.io.errors import StorageError
+    from warpsheet.io.safeopen import temporary_name
+    from warpsheet.study.runs import ResultsTable, read_table
+
+    path = tmp_path / "results.h5"
+    (tmp_path / "results.h5.tmp").symlink_to(victim)  # the fixed name a sweep used
+    table = ResultsTable(path)
+    table.upsert({"runs": [{"run_id": "a", "job_id": "a", "half_length": 1.5}]})
+    table.save()
+    assert victim.read_bytes() == VICTIM
+    assert list(read_table(path, "runs")["half_length"]) == [1.5]
+    known_token(monkeypatch)
+    temporary_name(path).symlink_to(victim)
+    with pytest.raises(StorageError, match="results table"):
+        table.save()
+    assert victim.read_bytes() == VICTIM
+
+
+@pytest.mark.parametrize("command", ["plot", "snapshot"])
+def test_pictures_are_never_written_through_a_link(run_file, tmp_path, capsys, victim, command):
+    out = tmp_path / "out.png"
+    out.symlink_to(tmp_path / "missing.png")  # dangling: following it would create its target
+    for extra in ([], ["--overwrite"]):
+        assert main([command, str(run_file), "--out", str(out), *extra]) == 2
+        err = capsys.readouterr().err
+        assert "is a symbolic link to nothing" in err and str(out) in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "missing.png").exists()
+    out.unlink()
+    out.symlink_to(victim)
+    assert main([command, str(run_file), "--out", str(out)]) == 2
+    assert "exists (a symbolic link)" in capsys.readouterr().err
+    assert main([command, str(run_file), "--out", str(out), "--overwrite"]) == 0
+    assert victim.read_bytes() == VICTIM
+    assert not out.is_symlink() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the link itself was replaced
+
+
+def test_usd_is_never_written_through_a_link(run_file, tmp_path, capsys, victim):
+    from warpsheet.io.usd import UsdWriter
+
+    out = tmp_path / "movie.usda"
+    out.symlink_to(victim)
+    assert main(["export", str(run_file), "--usd", str(out), "--quiet", "--overwrite"]) == 0
+    assert victim.read_bytes() == VICTIM
+    assert not out.is_symlink() and out.read_text().startswith("#usda")
+    # A link planted while a run writes its movie (USD itself saves through links).
+    run = load_run(run_file)
+    writer = UsdWriter(out, run.triangles, overwrite=True, save_interval_s=0.0)
+    writer.append({"strain": 0.0, "positions": run.positions[0]})
+    out.unlink()
+    out.symlink_to(victim)
+    writer.append({"strain": 0.1, "positions": run.positions[1]})
+    writer.finish()
+    assert victim.read_bytes() == VICTIM
+    assert not out.is_symlink() and "sheet_0" in out.read_text()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory", "link to a device", "link to a directory"])
+def test_only_a_regular_file_or_nothing_may_be_replaced(tmp_path, capsys, kind):
+    from warpsheet.io.runfile import check_writable
+
+    out = tmp_path / "out.h5"
+    if kind == "fifo":
+        os.mkfifo(out)
+    elif kind == "directory":
+        out.mkdir()
+    elif kind == "link to a device":
+        out.symlink_to("/dev/null")
+    else:
+        out.symlink_to(tmp_path)
+    before = os.lstat(out).st_mode
+    expected = {"fifo": "is a FIFO", "directory": "is a directory", "link to a device": "link to a character device",
+                "link to a directory": "link to a directory"}[kind]
+    scene = scene_file(tmp_path)
+    assert main(["run", str(scene), "--out", str(out), "--overwrite", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and f"'{out}'" in err and "only a regular file" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SceneError, match=expected):
+        check_writable(out, overwrite=True)
+    assert os.lstat(out).st_mode == before  # still what it was

@@ -71,6 +71,7 @@ from warpsheet.analysis.steady import DEFAULT_TOL, SteadyProblem, check_paramete
 from warpsheet.analysis.symmetry import broken_by, fixed_subspace, is_invariant, isotypic_bases
 from warpsheet.core.scene import SceneError
 from warpsheet.io.runfile import check_writable
+from warpsheet.io.safeopen import hdf5_output, save_figure
 from warpsheet.io.safety import open_checked
 
 SYMMETRY_TOL = 1e-7  # relative max-norm asymmetry below which a state counts as invariant
@@ -905,7 +906,7 @@ def save_branch(path, branch: Branch | list[Branch], problem=None, scene=None, o
     path = Path(path)
     check_writable(path, overwrite)
     branches = branch if isinstance(branch, list) else [branch]
-    with h5py.File(path, "w") as f:
+    with hdf5_output(path, "branch file") as f:
         f.attrs.update(param=branches[0].param_name, stop_reason=branches[0].stop_reason,
                        wall_time=sum(b.wall_time for b in branches), evaluations=sum(b.evaluations for b in branches),
                        warpsheet_version=__version__,
@@ -1043,7 +1044,7 @@ def plot_branch(path, branch: Branch, overlays: list[dict] = (), title: str | No
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -1161,5 +1162,5 @@ def plot_branches(path, branches, overlays: list[dict] = (), title: str | None =
         a_.grid(alpha=0.3)
     rows = (len(labels) + 1) // 2
     fig.tight_layout(rect=(0, min(0.45, 0.035 * rows + 0.02), 1, 1))
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)

@@ -25,6 +25,7 @@ from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.core.velocity import stokeslet_velocity
 from warpsheet.io.runfile import frame_index, frame_positions, open_run, read_scene, reading
+from warpsheet.io.safeopen import hdf5_output, save_figure
 
 AXES = "xyz"
 
@@ -171,7 +172,7 @@ def write_field(field: PlaneField, state: SavedState, prefix, what: str = "veloc
     u_axis, v_axis = [a for a in range(3) if a != field.axis]
     names = AXES[u_axis], AXES[v_axis]
     n = state.scene.mesh.n if state.scene.mesh.n is not None else Path(state.scene.mesh.file).name
-    with h5py.File(h5_path, "w") as f:
+    with hdf5_output(h5_path, "field file") as f:
         f["u"], f["v"] = field.u, field.v
         f["points"] = field.points
         f["velocity"] = field.velocity
@@ -195,6 +196,6 @@ def write_field(field: PlaneField, state: SavedState, prefix, what: str = "veloc
     ax.set_title(f"{state.path.name} at strain {state.strain:.3g}: plane {AXES[field.axis]}={field.offset:g}\n"
                  f"ca={state.scene.ca:g}, kb={state.scene.kb:g}, c={state.scene.c:g}, mesh n={n}, {device}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(png_path)
+    save_figure(fig, png_path)
     plt.close(fig)
     return h5_path, png_path

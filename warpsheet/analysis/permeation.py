@@ -37,6 +37,7 @@ from warpsheet.core import mesh as meshes
 from warpsheet.core.model import Model
 from warpsheet.core.scene import MeshSpec, Scene, SceneError
 from warpsheet.core.velocity import stokeslet_velocity
+from warpsheet.io.safeopen import hdf5_output, save_figure
 from warpsheet.runner import Simulation
 
 TREND_SIZES = (8, 12, 16, 20, 28)
@@ -144,7 +145,7 @@ def write_trend(rows: list[dict], state, prefix, device: str = "cpu") -> tuple[P
 
     prefix = Path(prefix)
     h5_path, png_path = prefix.with_suffix(".h5"), prefix.with_suffix(".png")
-    with h5py.File(h5_path, "w") as f:
+    with hdf5_output(h5_path, "permeation file") as f:
         for key in rows[0]:
             f[key] = np.array([r[key] for r in rows])
         f.attrs.update(run_file=str(state.path.resolve()), strain=state.strain, scene=state.scene.to_toml(), device=device,
@@ -162,6 +163,6 @@ def write_trend(rows: list[dict], state, prefix, device: str = "cpu") -> tuple[P
                  f"{f', relaxed {relaxed:g} strain' if relaxed else ''}; slope "
                  f"{fitted_order(rows):.2f}; {device}", fontsize=7)
     fig.tight_layout()
-    fig.savefig(png_path)
+    save_figure(fig, png_path)
     plt.close(fig)
     return h5_path, png_path

@@ -14,6 +14,7 @@ that the shape classifier reads, and the title names the shape it found.
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from tqdm import tqdm
 from warpsheet.analysis.classify import classify
 from warpsheet.core.scene import SceneError
 from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_scene
+from warpsheet.io.safeopen import publish, save_figure
 from warpsheet.io.usd import out_of_plane_displacement
 
 # Colour scale of the out-of-plane displacement (units of a): the run's largest displacement,
@@ -93,8 +95,7 @@ def plot(run, out, size=PLOT_SIZE, dpi: int = 200, overwrite: bool = False) -> P
         ax.grid(alpha=0.3)
     fig.suptitle(_scene_title(scene), fontsize="medium")
     fig.tight_layout()
-    fig.savefig(out, dpi=dpi)
-    return out
+    return save_figure(fig, out, dpi=dpi)
 
 
 def snapshot(run, out, strain: float | None = None, size=SNAPSHOT_SIZE, dpi: int = 200,
@@ -110,8 +111,7 @@ def snapshot(run, out, strain: float | None = None, size=SNAPSHOT_SIZE, dpi: int
     fig.suptitle(_frame_title(scene, strains[k], half[k], x, triangles), fontsize="medium")
     fig.tight_layout()
     colour_bar(fig, axes, scale)
-    fig.savefig(out, dpi=dpi)
-    return out
+    return save_figure(fig, out, dpi=dpi)
 
 
 def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int = 100,
@@ -156,8 +156,12 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
     fig.tight_layout()
     colour_bar(fig, axes, scale)
     anim = animation.FuncAnimation(fig, draw, frames=len(picks), blit=False, repeat=False)
-    with tqdm(total=len(picks), desc="movie frames", disable=not progress, leave=False) as bar:
-        anim.save(str(out), writer=writer, dpi=dpi, progress_callback=lambda i, n: bar.update(1))
+    # The writers save by name (ffmpeg too): into a private directory, then published like every output.
+    with tempfile.TemporaryDirectory(prefix="warpsheet-movie-") as private, \
+            tqdm(total=len(picks), desc="movie frames", disable=not progress, leave=False) as bar:
+        movie_file = Path(private) / f"movie{out.suffix.lower()}"
+        anim.save(str(movie_file), writer=writer, dpi=dpi, progress_callback=lambda i, n: bar.update(1))
+        publish(movie_file, out, "movie")
     return out
 
 

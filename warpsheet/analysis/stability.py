@@ -44,6 +44,7 @@ from warpsheet.core.engine import build_mesh
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io.modes import MODE_FILE_KIND, real_shape
 from warpsheet.io.runfile import check_writable, read_frame, read_scene
+from warpsheet.io.safeopen import hdf5_output, save_figure
 from warpsheet.io.safety import open_plain
 from warpsheet.io.usd import UsdWriter
 from warpsheet.runner import Simulation
@@ -460,7 +461,7 @@ class StabilityResult:
 
         path = Path(path)
         check_writable(path, overwrite)
-        with h5py.File(path, "w") as f:
+        with hdf5_output(path, "stability file") as f:
             f.attrs.update(
                 kind=MODE_FILE_KIND, scene=self.scene.to_toml(), source=self.source, tau=self.tau, eps=self.eps,
                 n_steps=self.n_steps, dt=self.dt, applications=self.applications,
@@ -534,8 +535,7 @@ class StabilityResult:
         fig.suptitle(title or f"Ca = {sc.ca:g}, KB = {sc.kb:g}, c = {sc.c:g}, {self.state.positions.shape[0]} nodes; "
                      f"{self.n_unstable} unstable (stretching axis vertical)", fontsize=9)
         fig.tight_layout()
-        path = Path(path)
-        fig.savefig(path, dpi=130)
+        path = save_figure(fig, path, dpi=130)
         plt.close(fig)
         return path
 

@@ -58,6 +58,7 @@ def sweep_command(args) -> int:
 
 
 def ramp_command(args) -> int:
+    from warpsheet.io.safeopen import save_figure
     from warpsheet.study import ramp  # loads Warp: only when the command runs
     from warpsheet.study.runs import ResultsTable, ramp_rows
 
@@ -81,7 +82,7 @@ def ramp_command(args) -> int:
     n = scene.mesh.n if scene.mesh.n is not None else Path(scene.mesh.file).name
     ax.set_title(f"ramp {spec.name}: kb={scene.kb:g}, c={scene.c:g}, mesh n={n}, {scene.device}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "ramp.png")
+    save_figure(fig, out / "ramp.png")
     plt.close(fig)
     for b in result.brackets:
         print(f"branch end: {spec.parameter} in [{b.lo:.6g}, {b.hi:.6g}] ({b.bisections} bisections): "

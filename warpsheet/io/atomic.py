@@ -8,7 +8,9 @@ hidden temporary beside it, makes the changes there, closes and fsyncs it, and
 moment leaves either the previous commit or the new one; a stale temporary is
 removed by the next resume (`stale_temporaries`). The copy is checked to hold plain
 data (`safety.check_plain_hdf5`) before anything is written to it: a dataset with
-external storage would otherwise write into whatever file it names.
+external storage would otherwise write into whatever file it names. The temporary has a
+random name and is created as `safeopen` creates every output (never through a link); the
+committed file keeps the mode of the file it replaces.
 """
 
 from __future__ import annotations
@@ -24,16 +26,19 @@ from pathlib import Path
 import h5py
 
 from warpsheet.io.errors import RunFileError, StorageError
+from warpsheet.io import safeopen
 from warpsheet.io.safety import check_plain_hdf5
 
 
 def _temporary(path: Path) -> Path:
-    return path.with_name(f".{path.name}.commit-{os.getpid()}.h5")
+    # The pid tells a resume whose temporary it is; the random part makes the name unguessable.
+    tmp = safeopen.temporary_name(path, "commit")
+    return tmp.with_name(tmp.name + ".h5")
 
 
 def stale_temporaries(path: Path) -> list[Path]:
     """Temporaries of `path` left by commits that were killed (their process is gone)."""
-    pattern = re.compile(rf"\.{re.escape(path.name)}\.commit-(\d+)\.h5")
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.commit-(\d+)(?:\.[0-9a-f]+)?\.h5")
     stale = []
     for entry in path.parent.iterdir() if path.parent.is_dir() else []:
         m = pattern.fullmatch(entry.name)
@@ -52,14 +57,6 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 # Run files up to this size are committed through memory: HDF5 edits an in-memory copy and
@@ -82,15 +79,23 @@ def atomic_update(path, create: bool = False, new_bytes: int = 0):
     path = Path(path)
     tmp = _temporary(path)
     size = 0 if create else path.stat().st_size
+    mode = safeopen.target_mode(path)  # a private (0600) run file stays private
+    handle = fd = None
     try:
         _check_room(path, size + new_bytes + COMMIT_SLACK_BYTES)
         if size + new_bytes <= IN_MEMORY_BYTES:
             buffer = io.BytesIO() if create else io.BytesIO(path.read_bytes())
             f = h5py.File(buffer, "w" if create else "r+")
         else:
+            # HDF5 edits the temporary through the descriptor we created, never by its name: a name
+            # can be swapped for a link between two opens, a descriptor cannot.
             buffer = None
-            shutil.copyfile(path, tmp)
-            f = h5py.File(tmp, "r+")
+            fd = safeopen.create_exclusive(tmp)
+            handle = os.fdopen(fd, "r+b")
+            with open(path, "rb") as source:
+                shutil.copyfileobj(source, handle, 2**22)
+            handle.flush()
+            f = h5py.File(handle, "r+")
         if not create:
             try:
                 check_plain_hdf5(f, str(path))
@@ -100,18 +105,24 @@ def atomic_update(path, create: bool = False, new_bytes: int = 0):
         with f:
             yield f
         if buffer is not None:
-            _write_file(tmp, buffer.getbuffer())  # fsyncs: the data must be on disk before the name points at it
+            # Created by this process alone (O_EXCL | O_NOFOLLOW): nothing planted at its name is written.
+            fd = safeopen.create_exclusive(tmp)
+            try:
+                _write_file(fd, buffer.getbuffer(), mode)  # fsyncs: the data must be on disk before the name points at it
+            finally:
+                os.close(fd)
         else:
-            _fsync(tmp)
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent if str(path.parent) else ".", os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)  # ... and the new name too
-        finally:
-            os.close(dir_fd)
+            handle.flush()
+            safeopen.seal(handle.fileno(), mode)
+            handle.close()
+        safeopen.replace(tmp, path)  # ... and the new name too
     except BaseException as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+        if handle is not None:
+            with contextlib.suppress(OSError):
+                handle.close()
+        if fd is not None:  # ours to remove; a name we could not create is someone else's
+            with contextlib.suppress(OSError):
+                tmp.unlink()
         if isinstance(exc, OSError):
             raise storage_error(path, exc, create) from None
         raise
@@ -124,16 +135,13 @@ def _check_room(path: Path, need: int) -> None:
                                     f"{free / 2**20:.1f} MiB are free)")
 
 
-def _write_file(tmp: Path, data) -> None:
-    """Write `data` to a new file `tmp` and fsync it; any failure is the file system's OSError."""
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+def _write_file(fd: int, data, mode: int) -> None:
+    """Write `data` to the new file open as `fd`, give it `mode` and fsync it; any failure is
+    the file system's OSError."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+    safeopen.seal(fd, mode)
 
 
 def storage_error(path: Path, exc: OSError, create: bool = False) -> RunFileError:

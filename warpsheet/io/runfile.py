@@ -40,6 +40,7 @@ from warpsheet import __version__
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.atomic import atomic_update, stale_temporaries
 from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401  (re-exported: callers catch them with the other run-file errors)
+from warpsheet.io.safeopen import check_output, shown
 from warpsheet.io.safety import RunFileError, open_plain, unwritten_part
 
 
@@ -203,22 +204,22 @@ FRAME_DATASETS = {
 
 
 def check_writable(path: Path, overwrite: bool) -> None:
-    """Refuse an existing output (unless overwrite) or a directory we cannot write to."""
-    if path.exists() and not overwrite:
-        raise SceneError(f"output '{path}' exists; pass --overwrite to replace it")
+    """Refuse an output that may not be written (`safeopen.check_output`: an existing file
+    without overwrite, a link to nothing, a directory, FIFO or device, a name that is not
+    UTF-8 or too long) or a directory we cannot write to."""
+    path = Path(path)
+    check_output(path, overwrite)
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
-        raise SceneError(f"output '{path}': directory '{parent}' does not exist")
+        raise SceneError(f"output '{shown(path)}': directory '{shown(parent)}' does not exist")
     if not os.access(parent, os.W_OK):
-        raise SceneError(f"output '{path}': directory '{parent}' is not writable")
+        raise SceneError(f"output '{shown(path)}': directory '{shown(parent)}' is not writable")
     # os.access says yes to root everywhere; creating a file is the real test.
     try:
         with tempfile.TemporaryFile(dir=parent, prefix=".warpsheet-probe-"):
             pass
     except OSError as exc:
-        raise SceneError(f"output '{path}': directory '{parent}' is not writable ({exc.strerror})") from None
-    if path.is_dir():
-        raise SceneError(f"output '{path}': is a directory, not a run file")
+        raise SceneError(f"output '{shown(path)}': directory '{shown(parent)}' is not writable ({exc.strerror})") from None
 
 
 @contextlib.contextmanager

@@ -31,6 +31,7 @@ import math
 import shutil
 import tempfile
 import time
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,7 @@ from tqdm import tqdm
 from warpsheet.core.interrupts import interrupts_held
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_scene
+from warpsheet.io.safeopen import publish
 
 FORMATS = (".usda", ".usdc", ".usd", ".usdz")
 COLOR_FIELDS = ("displacement", "energy", "speed")
@@ -103,15 +105,12 @@ class UsdWriter:
         self.n_nodes = int(self.triangles.max()) + 1 if self.reference is None else len(self.reference)
         self.save_interval_s = save_interval_s
 
-        # A .usdz is a package: write a crate file beside it and package it at the end.
-        if self.path.suffix == ".usdz":
-            self._tmpdir = tempfile.mkdtemp(prefix="warpsheet-usd-")
-            self.layer_path = Path(self._tmpdir) / (self.path.stem + ".usdc")
-        else:
-            self._tmpdir = None
-            self.layer_path = self.path
-        if self.layer_path.exists():
-            self.layer_path.unlink()
+        # USD saves by name and follows a link there, so the layer lives in a private directory
+        # (0700, random name) and each save is published to `path` as every output is (io/safeopen.py).
+        # A .usdz is a package of that layer, made at the end.
+        self._tmpdir = tempfile.mkdtemp(prefix="warpsheet-usd-")
+        self._cleanup = weakref.finalize(self, shutil.rmtree, self._tmpdir, True)
+        self.layer_path = Path(self._tmpdir) / (self.path.stem + (".usdc" if self.path.suffix == ".usdz" else self.path.suffix))
         self.stage = Usd.Stage.CreateNew(str(self.layer_path))
         stage = self.stage
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -167,7 +166,7 @@ class UsdWriter:
         self._previous = (strain, sheets)
         self._update_range()
         if time.perf_counter() - self._last_save > self.save_interval_s:
-            self.stage.GetRootLayer().Save()
+            self._save()
             self._last_save = time.perf_counter()
 
     def finish(self, stop_reason: str = "strain", steps: int = 0, wall_time: float = 0.0, blowup=None) -> None:
@@ -187,17 +186,28 @@ class UsdWriter:
             if blowup is not None:
                 prim.SetCustomDataByKey("warpsheet:blowup", str(blowup))
         self._update_range()
-        self.stage.GetRootLayer().Save()
-        if self._tmpdir is not None:
+        if self.path.suffix == ".usdz":
+            self.stage.GetRootLayer().Save()
             _load_pxr()
             from pxr import UsdUtils
 
-            if self.path.exists():
-                self.path.unlink()
-            if not UsdUtils.CreateNewUsdzPackage(str(self.layer_path), str(self.path)):
+            package = Path(self._tmpdir) / self.path.name
+            if not UsdUtils.CreateNewUsdzPackage(str(self.layer_path), str(package)):
                 raise RuntimeError(f"UsdUtils could not package {self.path}")
-            self.stage = None
-            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._publish(package)
+        else:
+            self._save()
+        self.stage = None
+        self._cleanup()
+
+    def _save(self) -> None:
+        """Save the layer and publish it (a .usdz only at the end: a package is made once)."""
+        self.stage.GetRootLayer().Save()
+        if self.path.suffix != ".usdz":
+            self._publish(self.layer_path)
+
+    def _publish(self, source: Path) -> None:
+        publish(source, self.path, "USD output")
 
     # -- internals ------------------------------------------------------------
 

@@ -45,6 +45,7 @@ import numpy as np
 from tqdm import tqdm
 
 from warpsheet.core.scene import Scene, SceneError
+from warpsheet.io.safeopen import write_bytes
 from warpsheet.study.runs import is_finished, run_scene, summarize_run
 
 MANIFEST = "ramp.json"
@@ -317,7 +318,7 @@ def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress:
     result = RampResult(spec, [], [], False, directory)
 
     def save():
-        (directory / MANIFEST).write_text(result.to_json())
+        write_bytes(directory / MANIFEST, result.to_json().encode())
 
     def run(role, index, value, initial, path, **changes) -> Step:
         scene = base.replace(**{spec.parameter: value, "initial": initial, **changes})

@@ -4,9 +4,9 @@ Sweeps and ramps both build on it."""
 
 from __future__ import annotations
 
+import io
 import json
 import math
-import os
 import time
 import traceback
 from pathlib import Path
@@ -18,8 +18,8 @@ from warpsheet.analysis.classify import classify
 from warpsheet.analysis.viscosity import intrinsic_viscosity
 from warpsheet.core.scene import Scene
 from warpsheet.io.runfile import open_run, read_scene
+from warpsheet.io.safeopen import write_bytes
 from warpsheet.io.safety import RunFileError, open_checked
-from warpsheet.io.errors import StorageError
 from warpsheet.runner import BlowUp, Simulation
 
 FINISHED = ("finished", "blew up")  # run-file statuses that are final (a blow-up repeats if rerun)
@@ -223,20 +223,16 @@ class ResultsTable:
         return list(self.groups["runs"].values())
 
     def save(self, attrs: dict | None = None) -> None:
-        """Write atomically (a temporary file renamed over the table)."""
-        tmp = self.path.with_suffix(".h5.tmp")
-        try:
-            with h5py.File(tmp, "w") as f:
-                for group, rows in self.groups.items():
-                    g = f.create_group(group)
-                    _write_columns(g, list(rows.values()))
-                for key, value in (attrs or {}).items():
-                    f.attrs[key] = value
-            os.replace(tmp, self.path)
-        except OSError as exc:  # disk full: the table keeps its last version
-            tmp.unlink(missing_ok=True)
-            raise StorageError(f"results table '{self.path}': could not be saved ({exc.strerror or exc}); "
-                               "it keeps its last version") from None
+        """Write atomically (built in memory, then committed as every output is: io/safeopen.py);
+        a full disk is a StorageError and the table keeps its last version."""
+        buffer = io.BytesIO()
+        with h5py.File(buffer, "w") as f:
+            for group, rows in self.groups.items():
+                g = f.create_group(group)
+                _write_columns(g, list(rows.values()))
+            for key, value in (attrs or {}).items():
+                f.attrs[key] = value
+        write_bytes(self.path, buffer.getbuffer(), what="results table")
 
 
 def _py(value):
