@@ -141,6 +141,47 @@ def test_initial_run_file_with_an_external_link_is_a_scene_error(run_file, tmp_p
     assert "scene.initial" in capsys.readouterr().err
 
 
+def test_deeply_nested_groups_are_refused_fast(tmp_path):
+    """HDF5's recursive visitors crashed (SIGSEGV) on 20000 levels and took minutes on thousands."""
+    import time
+
+    from warpsheet.io.safety import MAX_DEPTH, check_plain_hdf5
+
+    path = tmp_path / "deep.h5"
+    with h5py.File(path, "w") as f:
+        g = f
+        for _ in range(200):
+            g = g.create_group("g")
+    t0 = time.perf_counter()
+    with h5py.File(path, "r") as f, pytest.raises(RunFileError, match=f"nested more than {MAX_DEPTH} groups deep"):
+        check_plain_hdf5(f, str(path))
+    assert time.perf_counter() - t0 < 1.0
+    with pytest.raises(RunFileError, match="nested more than"):
+        load_run(path)
+    with h5py.File(path, "w") as f:  # within the bound, with a hard-link cycle: walked once, accepted
+        g = f.create_group("a/b/c")
+        g["up"] = f["a"]
+    with h5py.File(path, "r") as f:
+        check_plain_hdf5(f, str(path))
+
+
+def test_a_file_of_too_many_objects_is_refused(tmp_path, monkeypatch):
+    from warpsheet.io import safety
+
+    monkeypatch.setattr(safety, "MAX_OBJECTS", 50)
+    path = tmp_path / "wide.h5"
+    with h5py.File(path, "w") as f:
+        for i in range(40):
+            f.create_group(f"g{i}")
+    with h5py.File(path, "r") as f:
+        safety.check_plain_hdf5(f, str(path))
+    with h5py.File(path, "a") as f:
+        for i in range(20):
+            f["g0"].attrs[f"a{i}"] = i
+    with h5py.File(path, "r") as f, pytest.raises(RunFileError, match="more than 50 objects and attributes"):
+        safety.check_plain_hdf5(f, str(path))
+
+
 # -- 2. checkpoints are read by a fixed schema ----------------------------------------
 
 

@@ -12,10 +12,11 @@ chunked) datasets, and the filters in ALLOWED_FILTERS. See docs/security.md.
 
 from __future__ import annotations
 
+import collections
 from pathlib import Path
 
 import h5py
-from h5py import h5d, h5l, h5z
+from h5py import h5d, h5g, h5l, h5o, h5z
 
 from warpsheet.io.errors import RunFileError
 
@@ -40,29 +41,69 @@ def check_plain_hdf5(f: h5py.File, source: str, error: type[Exception] = RunFile
                     f"{str(exc).splitlines()[0][:160] if str(exc) else ''})") from None
 
 
+# Bounds on a file's structure. warpsheet's files are a few levels deep and hold at most some
+# hundreds of objects; a crafted file nested thousands of levels deep crashed HDF5's recursive
+# visitors (H5Lvisit, H5Ovisit) and took minutes below that, so the walk is iterative and bounded.
+MAX_DEPTH = 32
+MAX_OBJECTS = 20000  # objects and attributes together
+
+
 def _check_plain(f: h5py.File, source: str, error: type[Exception]) -> None:
+    link_problems: list[str] = []
     problems: list[str] = []
+    budget = [MAX_OBJECTS]
 
-    def link(name, info):
-        # H5Lvisit walks hard links only, so nothing here is followed; it only reports.
-        if info.type != h5l.TYPE_HARD:
-            problems.append(f"/{name.decode(errors='replace')} is {LINK_KINDS.get(info.type, 'a user-defined link')}")
+    def spend(n: int) -> None:
+        budget[0] -= n
+        if budget[0] < 0:
+            raise error(f"run file '{source}': refused, more than {MAX_OBJECTS} objects and attributes "
+                        "(warpsheet files hold far fewer)")
 
-    f.id.links.visit(link, info=True)
-    if problems:
-        raise error(f"run file '{source}': refused, {problems[0]} (warpsheet files hold only data, "
-                    "never links to other objects or files)")
-
-    def item(name, obj):
-        _check_attrs(obj, f"/{name}", problems)
-        if isinstance(obj, h5py.Dataset):
-            problems.extend(_dataset_problems(obj, f"/{name}"))
-
+    spend(_attribute_count(f.id))
     _check_attrs(f, "/", problems)
-    if not problems:
-        f.visititems(item)  # hard links only (no external link is opened)
+    seen = {hash(f.id)}
+    queue = collections.deque([("", f.id, 0)])
+    while queue:  # breadth first, by hard links only, never by recursion
+        prefix, gid, depth = queue.popleft()
+        links: list[tuple[bytes, int]] = []
+
+        def collect(name, info):
+            links.append((name, info.type))
+            return 1 if len(links) > budget[0] else None  # stop early: over the bound anyway
+
+        gid.links.iterate(collect, info=True)
+        spend(len(links))
+        for name, kind in links:
+            where = f"{prefix}/{name.decode(errors='replace')}"
+            if kind != h5l.TYPE_HARD:  # reported, never followed
+                link_problems.append(f"{where} is {LINK_KINDS.get(kind, 'a user-defined link')}")
+                continue
+            oid = h5o.open(gid, name)
+            if hash(oid) in seen:  # a second hard link to an object already checked (or a cycle)
+                continue
+            seen.add(hash(oid))
+            spend(_attribute_count(oid))
+            if isinstance(oid, h5g.GroupID):
+                if depth + 1 > MAX_DEPTH:
+                    raise error(f"run file '{source}': refused, {where[:200]} is nested more than {MAX_DEPTH} "
+                                "groups deep (warpsheet files are a few levels deep)")
+                obj = h5py.Group(oid)
+                queue.append((where, oid, depth + 1))
+            elif isinstance(oid, h5d.DatasetID):
+                obj = h5py.Dataset(oid)
+                problems.extend(_dataset_problems(obj, where))
+            else:
+                obj = h5py.Datatype(oid)
+            _check_attrs(obj, where, problems)
+    if link_problems:
+        raise error(f"run file '{source}': refused, {link_problems[0]} (warpsheet files hold only data, "
+                    "never links to other objects or files)")
     if problems:
         raise error(f"run file '{source}': refused, {problems[0]} (warpsheet files hold only their own data)")
+
+
+def _attribute_count(oid) -> int:
+    return int(h5o.get_info(oid).num_attrs)
 
 
 def _dataset_problems(ds: h5py.Dataset, where: str) -> list[str]:
