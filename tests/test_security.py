@@ -495,3 +495,59 @@ def test_only_a_regular_file_or_nothing_may_be_replaced(tmp_path, capsys, kind):
     with pytest.raises(SceneError, match=expected):
         check_writable(out, overwrite=True)
     assert os.lstat(out).st_mode == before  # still what it was
+
+
+# -- 9. inputs that would never end: FIFOs, devices, archives, huge files ------------------
+
+
+def warpsheet_cli(args, timeout=60):
+    """The real command in a subprocess, so that a hang fails the test instead of stalling it."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p)}
+    return subprocess.run([sys.executable, "-m", "warpsheet", *args], capture_output=True, text=True, env=env,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("case", ["scene fifo", "scene /dev/zero", "sweep fifo", "mesh fifo", "mesh /dev/zero"])
+def test_a_fifo_or_device_input_is_refused_without_reading(tmp_path, case):
+    what, source = case.split()
+    path = tmp_path / ("in.toml" if what != "mesh" else "sheet.obj")
+    if source == "fifo":
+        os.mkfifo(path)  # no writer: a blocking open or read would wait forever
+    else:
+        path.symlink_to("/dev/zero")  # a read would never end
+    if what == "mesh":
+        scene = tmp_path / "scene.toml"
+        scene.write_text(f'ca = 0.2\n[mesh]\nfile = "{path.name}"\n')
+        args = ["run", str(scene), "--out", str(tmp_path / "out.h5"), "--quiet"]
+    elif what == "sweep":
+        args = ["sweep", str(path), "--out", str(tmp_path / "out"), "--quiet"]
+    else:
+        args = ["run", str(path), "--out", str(tmp_path / "out.h5"), "--quiet"]
+    proc = warpsheet_cli(args)
+    assert proc.returncode == 2, proc.stderr
+    kind = "a FIFO (named pipe)" if source == "fifo" else "a character device"
+    # A scene's mesh.file is resolved: the link is /dev/zero by name, refused by its extension.
+    expected = "'/dev/zero': the extension must be" if case == "mesh /dev/zero" else f"is {kind}, not a regular file"
+    assert expected in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out.h5").exists() and not (tmp_path / "out").exists()
+
+
+def test_archives_and_oversized_mesh_files_are_refused_unread(tmp_path, monkeypatch):
+    import zipfile
+
+    from warpsheet.core import mesh as meshes
+
+    obj = tmp_path / "sheet.obj"
+    ws.disc(4).export(obj)
+    archive = tmp_path / "sheet.zip"
+    with zipfile.ZipFile(archive, "w") as z:
+        z.write(obj, "sheet.obj")
+    with pytest.raises(meshes.MeshError, match=r"the extension must be one of \.obj, \.off, \.ply, \.stl"):
+        meshes.load(archive)
+    assert meshes.load(obj).n_nodes == 41
+    (tmp_path / "zero.obj").symlink_to("/dev/zero")
+    with pytest.raises(meshes.MeshError, match="is a character device, not a regular file"):
+        meshes.load(tmp_path / "zero.obj")
+    monkeypatch.setattr(meshes, "MAX_MESH_BYTES", obj.stat().st_size - 1)
+    with pytest.raises(meshes.MeshError, match="more than the .* allowed"):
+        meshes.load(obj)

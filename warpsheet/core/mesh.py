@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from warpsheet.core.inputs import NotReadable, read_regular
+
 
 class MeshError(ValueError):
     """A mesh that cannot be simulated; the message says what is wrong."""
@@ -155,6 +157,9 @@ def _orient_positive(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 # (the all-pairs Stokeslet sum costs N^2 per stage; docs/faults.md, "Cost refused up front").
 MAX_NODES = 2 * 400 * 400 + 2 * 400 + 1
 TEXT_FORMATS = (".obj", ".off")  # read as text by trimesh (decoded here, see `load`)
+MESH_FORMATS = (".obj", ".off", ".ply", ".stl")  # those whose vertex count `count_vertices` reads
+# The finest disc's node count as an ASCII STL (the most verbose format) is about 160 MB.
+MAX_MESH_BYTES = 256 * 2**20
 # Shape quality 4 sqrt(3) A / (a^2 + b^2 + c^2): 1 for an equilateral triangle, ~ sqrt(3) x the
 # smallest angle (radians) for a thin one. Below 0.01 (an angle of about 0.3 degrees) the
 # triangle's inverse reference matrix, and so its elastic stiffness, is ~100x that of a good one.
@@ -195,11 +200,15 @@ def load(path: str | Path, flat_tolerance: float = 1e-8, max_nodes: int | None =
 
     path = Path(path)
     source = f"mesh.file = '{path}'"
-    if not path.is_file():
-        raise MeshError(f"{source}: no such file")
     suffix = path.suffix.lower()
+    if suffix not in MESH_FORMATS:  # trimesh would open archives (.zip) and scenes of any size
+        raise MeshError(f"{source}: the extension must be one of {', '.join(MESH_FORMATS)}")
     try:
-        data = path.read_bytes()
+        data = read_regular(path, MAX_MESH_BYTES)  # a FIFO or a device is refused before any read
+    except NotReadable as exc:
+        raise MeshError(f"{source}: {exc} (a mesh file is a regular file of at most {MAX_MESH_BYTES // 2**20} MiB)") from None
+    except FileNotFoundError:
+        raise MeshError(f"{source}: no such file") from None
     except OSError as exc:
         raise MeshError(f"{source}: cannot be read ({exc.strerror})") from None
     declared = count_vertices(data, suffix)

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from warpsheet.core.inputs import NotReadable, read_regular
+
 FLOWS = {
     "uniaxial": np.diag([-0.5, -0.5, 1.0]),
     "planar": np.diag([0.0, -1.0, 1.0]),
@@ -256,11 +258,10 @@ def read_text(path: Path, what: str) -> str:
     """The UTF-8 text of a scene or sweep file (TOML is UTF-8 by definition); a missing,
     unreadable, oversized or non-UTF-8 file is a SceneError naming the file and the byte."""
     try:
-        size = path.stat().st_size
-        if size > MAX_TEXT_BYTES:
-            raise SceneError(f"{what} '{path}': {size} bytes, more than the {MAX_TEXT_BYTES // 2**20} MiB "
-                             "a scene or sweep file may have")
-        data = path.read_bytes()
+        data = read_regular(path, MAX_TEXT_BYTES)  # a FIFO or /dev/zero is refused before any read
+    except NotReadable as exc:
+        raise SceneError(f"{what} '{path}': {exc} (a scene or sweep file is a regular file of at most "
+                         f"{MAX_TEXT_BYTES // 2**20} MiB)") from None
     except FileNotFoundError:
         raise SceneError(f"{what} '{path}': no such file") from None
     except IsADirectoryError:
