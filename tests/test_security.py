@@ -551,3 +551,34 @@ def test_archives_and_oversized_mesh_files_are_refused_unread(tmp_path, monkeypa
     monkeypatch.setattr(meshes, "MAX_MESH_BYTES", obj.stat().st_size - 1)
     with pytest.raises(meshes.MeshError, match="more than the .* allowed"):
         meshes.load(obj)
+
+
+# -- 10. a commit keeps the run file's mode -------------------------------------------------
+
+
+@pytest.mark.parametrize("in_memory", [True, False], ids=["in-memory", "on-disk"])
+def test_a_resume_keeps_the_run_files_mode(run_file, monkeypatch, in_memory):
+    import stat
+
+    if not in_memory:
+        monkeypatch.setattr(atomic, "IN_MEMORY_BYTES", 0)
+    os.chmod(run_file, 0o600)
+    assert main(["run", "--resume", str(run_file), "--quiet"]) == 0
+    assert stat.S_IMODE(os.stat(run_file).st_mode) == 0o600
+    os.chmod(run_file, 0o640)
+    with atomic.atomic_update(run_file) as f:
+        f.attrs["x"] = 1
+    assert stat.S_IMODE(os.stat(run_file).st_mode) == 0o640
+
+
+def test_a_new_output_gets_the_umasks_mode(tmp_path):
+    import stat
+
+    from warpsheet.io.safeopen import write_bytes
+
+    old = os.umask(0o027)
+    try:
+        write_bytes(tmp_path / "new.txt", b"x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "new.txt").st_mode) == 0o640
