@@ -582,3 +582,50 @@ def test_a_new_output_gets_the_umasks_mode(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE(os.stat(tmp_path / "new.txt").st_mode) == 0o640
+
+
+# -- 11. one line, never a traceback: ramp values, odd names ----------------------------------
+
+
+def one_line(capsys) -> str:
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("warpsheet: error: "), lines
+    return lines[0]
+
+
+RAMP_VALUES = [("nan:1:0.1", "start = nan: must be a finite number"), ("0:inf:0.1", "stop = inf: must be a finite number"),
+               ("0:1:nan", "step = nan: must be a finite number"), ("0.1:0.2:1e-300", "gives 1e+299 values"),
+               ("0:1:1e-9", "gives 1e+09 values; a ramp has at most 10000"), ("0.1,nan", "list of finite numbers"),
+               ("0.1,inf", "list of finite numbers")]
+
+
+@pytest.mark.parametrize("values,expected", RAMP_VALUES, ids=[v for v, _ in RAMP_VALUES])
+def test_ramp_values_that_cannot_run_are_one_line(tmp_path, capsys, values, expected):
+    out = tmp_path / "ramp"
+    assert main(["ramp", "--values", values, "--out", str(out), "--quiet"]) == 2
+    assert expected in one_line(capsys)
+    assert not out.exists()
+    with pytest.raises(SceneError, match="finite|values"):
+        RampSpec.from_dict({"ca": dict(zip(("start", "stop", "step"), map(float, values.split(":"))))
+                            if ":" in values else [float(v) for v in values.split(",")]})
+
+
+@pytest.mark.parametrize("name", ["bytes", "long"])
+@pytest.mark.parametrize("command", ["run", "sweep", "ramp", "snapshot", "resume"])
+def test_output_names_that_are_not_utf8_or_too_long_are_one_line(run_file, tmp_path, monkeypatch, capsys, name, command):
+    monkeypatch.chdir(tmp_path)
+    out = os.fsdecode(b"out\xff.h5") if name == "bytes" else "a" * 300 + ".h5"
+    scene = scene_file(tmp_path)
+    argv = {"run": ["run", str(scene), "--out", out, "--quiet"], "sweep": ["sweep", str(scene), "--out", out, "--quiet"],
+            "ramp": ["ramp", str(scene), "--values", "0.1,0.2", "--out", out, "--quiet"],
+            "snapshot": ["snapshot", str(run_file), "--out", out[:-3] + ".png"],
+            "resume": ["run", "--resume", out, "--quiet"]}[command]
+    before = sorted(os.listdir(tmp_path))
+    assert main(argv) == 2
+    line = one_line(capsys)
+    if command == "resume":  # an input: it cannot exist
+        expected = "no such file" if name == "bytes" else re.escape("cannot be read (File name too long)")
+    else:
+        expected = "is not valid UTF-8" if name == "bytes" else r"has a name of 30\d bytes; at most 255"
+    assert re.search(expected, line), line
+    assert sorted(os.listdir(tmp_path)) == before

@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         return args.func(args)
     except BAD_INPUT as exc:
-        print(f"warpsheet: error: {exc}", file=sys.stderr)
+        # A path given in bytes that are not UTF-8 must still print (escaped), not raise.
+        print(f"warpsheet: error: {exc}".encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         interrupts.handled()

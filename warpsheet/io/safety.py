@@ -158,8 +158,11 @@ def unwritten_part(ds: h5py.Dataset) -> str | None:
 def open_plain(path, where: str, error: type[Exception] = RunFileError) -> h5py.File:
     """An existing HDF5 file opened for reading and checked as plain data; `where` ("run file
     'x'", "scene.initial = ...") starts the messages for a missing or unreadable file."""
-    if not Path(path).is_file():
-        raise error(f"{where}: no such file")
+    try:
+        if not Path(path).is_file():
+            raise error(f"{where}: no such file")
+    except OSError as exc:  # a name too long, a directory we may not enter
+        raise error(f"{where}: cannot be read ({exc.strerror})") from None
     try:
         return open_checked(path, "r", error=error)
     except OSError as exc:

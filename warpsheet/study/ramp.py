@@ -45,13 +45,14 @@ import numpy as np
 from tqdm import tqdm
 
 from warpsheet.core.scene import Scene, SceneError
-from warpsheet.io.safeopen import write_bytes
+from warpsheet.io.safeopen import path_problem, shown, write_bytes
 from warpsheet.study.runs import is_finished, run_scene, summarize_run
 
 MANIFEST = "ramp.json"
 OPTION_KEYS = ("name", "parameter", "values", "refine", "jump", "stretch_to", "stretch_ca", "on_unbounded")
 ON_UNBOUNDED = ("stop", "restart")
 MAX_NAME = 100
+MAX_VALUES = 10000  # each value is at least one run
 UNSETTLED_TOL = 1e-4  # the steady test's default tol, for steps run with the test off
 
 
@@ -155,13 +156,21 @@ def expand_values(values, field: str) -> list[float]:
     if isinstance(values, dict):
         if set(values) != {"start", "stop", "step"}:
             raise SceneError(f"{field}: a range table needs exactly start, stop and step")
+        for key in ("start", "stop", "step"):
+            if not _is_number(values[key]):
+                raise SceneError(f"{field}: {key} = {values[key]!r}: must be a finite number")
         start, stop, step = (float(values[k]) for k in ("start", "stop", "step"))
         if not step > 0:
             raise SceneError(f"{field}: step = {step!r}: must be > 0 (the direction comes from start and stop)")
-        count = int(round(abs(stop - start) / step)) + 1
-        return [float(v) for v in np.round(np.linspace(start, stop, count), 12)]
+        count = abs(stop - start) / step + 1  # a float: a tiny step must not become a huge integer first
+        if not count <= MAX_VALUES:
+            raise SceneError(f"{field}: {start:g} to {stop:g} in steps of {step:g} gives {count:.3g} values; "
+                             f"a ramp has at most {MAX_VALUES}")
+        return [float(v) for v in np.round(np.linspace(start, stop, int(round(count - 1)) + 1), 12)]
     if not isinstance(values, list) or not values or not all(_is_number(v) for v in values):
-        raise SceneError(f"{field} = {values!r}: must be a non-empty list of numbers")
+        raise SceneError(f"{field} = {values!r}: must be a non-empty list of finite numbers"[:300])
+    if len(values) > MAX_VALUES:
+        raise SceneError(f"{field}: {len(values)} values; a ramp has at most {MAX_VALUES}")
     return [float(v) for v in values]
 
 
@@ -308,13 +317,19 @@ def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress:
     """Run the ramp into `directory` (reusing finished step files); see the module docstring."""
     log = log or (lambda msg: None)
     directory = Path(directory).resolve()
-    directory.mkdir(parents=True, exist_ok=True)
+    problem = path_problem(directory)
+    if problem:
+        raise SceneError(f"ramp directory '{shown(directory)}': {problem}")
     try:
         base = Scene.from_dict({**base.to_dict(), **spec.overrides})
         for v in spec.values:
             base.replace(**{spec.parameter: v})
     except SceneError as exc:
         raise SceneError(f"ramp {spec.name!r}: {exc}") from None
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SceneError(f"ramp directory '{shown(directory)}': cannot create it ({exc.strerror})") from None
     result = RampResult(spec, [], [], False, directory)
 
     def save():

@@ -43,6 +43,7 @@ from tqdm import tqdm
 
 from warpsheet.core import budget
 from warpsheet.core.scene import Scene, SceneError, apply_overrides, read_text, resolve_initial, resolve_paths  # noqa: F401 (resolve_initial: re-exported)
+from warpsheet.io.safeopen import path_problem, shown
 from warpsheet.study.ramp import RampSpec, check_name, load_manifest, run_ramp
 from warpsheet.study.runs import (  # noqa: F401
     ResultsTable,
@@ -420,6 +421,9 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
 
 def check_out_dir(out: Path) -> None:
     """--out is a directory or will be one: not a file, and under a directory that exists."""
+    problem = path_problem(out)
+    if problem:
+        raise SceneError(f"sweep --out {shown(out)}: {problem}")
     if out.exists() and not out.is_dir():
         raise SceneError(f"sweep --out {out}: is a file, not a directory")
     parent = next((p for p in out.parents if p.exists()), None)
