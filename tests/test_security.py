@@ -266,6 +266,23 @@ def test_sweep_local_cluster_binds_loopback_and_has_no_dashboard_by_default():
     assert build_parser().parse_args(["sweep", "s.toml", "--out", "o", "--dashboard"]).dashboard == "127.0.0.1:8787"
 
 
+def test_the_log_names_the_address_the_dashboard_really_listens_on():
+    from warpsheet.study.sweep import _connect
+
+    from distributed.comm.utils import get_tcp_server_addresses
+
+    for asked, says in (("127.0.0.1:0", "(this machine only)"), ("0.0.0.0:0", "every host that can reach this machine")):
+        lines = []
+        client, cluster = _connect(None, 1, False, lines.append, dashboard=asked)
+        try:
+            (host, port), = get_tcp_server_addresses(cluster.scheduler.http_server)
+            assert f"dashboard listening on {host}:{port}" in lines[-1] and says in lines[-1], lines
+            assert host == asked.split(":")[0]
+        finally:
+            client.close()
+            cluster.close()
+
+
 # -- 4. no path escapes --out ---------------------------------------------------------------
 
 

@@ -157,7 +157,7 @@ def test_interrupted_run_continues_from_its_checkpoint(tmp_path):
 
 
 def test_a_sweep_with_a_run_beyond_the_cost_limits_is_refused_before_any_runs(tmp_path, capsys):
-    """Up front, naming the point and how many are over; nothing is created under --out/runs."""
+    """Up front, naming the point and how many are over; nothing is created: no --out, no table."""
     toml = tmp_path / "sweep.toml"
     toml.write_text(SWEEP.replace('"mesh.n" = [3, 4]', 'dt_max = [1e-3, 1e-12, 1e-13]').replace("kb = inf", "kb = inf\nintegrator = \"rk4\""))
     out = tmp_path / "out"
@@ -166,7 +166,7 @@ def test_a_sweep_with_a_run_beyond_the_cost_limits_is_refused_before_any_runs(tm
     last = err.strip().splitlines()[-1]
     assert "sweep run 'ca=0.15_dt_max=1e-12' (4 of the 6 runs are)" in last, last
     assert "steps is more than 1e+08" in last and "--allow-costly" in last
-    assert not (out / "runs").exists()
+    assert not out.exists()
 
 
 def test_the_sweep_states_its_total_cost_up_front(tmp_path, capsys):

@@ -343,6 +343,22 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     out = Path(out).resolve()
     check_out_dir(out)
     jobs = plan(spec, out)
+    threads = int(spec.options.get("threads_per_run", 1))
+    for job in jobs:
+        job["threads"] = threads
+        job["allow_costly"] = allow_costly
+    # Read what earlier invocations finished and check the cost of the rest before anything is
+    # created: a refused sweep leaves no --out and no table behind.
+    table = ResultsTable(out / TABLE_NAME)
+    todo = []
+    for job in jobs:
+        done = finished_result(job)
+        if done is None:
+            todo.append(job)
+        else:
+            table.upsert(done)
+    skipped = len(jobs) - len(todo)
+    cost = check_costs(todo, allow_costly)
     client = cluster = None
     if scheduler:  # an unreachable scheduler is refused before anything is created
         client, cluster = _connect(scheduler, 0, processes, log)
@@ -352,27 +368,8 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
         if client is not None:
             client.close()
         raise SceneError(f"sweep --out {out}: cannot create it ({exc.strerror})") from None
-    threads = int(spec.options.get("threads_per_run", 1))
-    for job in jobs:
-        job["threads"] = threads
-        job["allow_costly"] = allow_costly
-    table = ResultsTable(out / TABLE_NAME)
     attrs = {"sweep_file": str(Path(sweep_path).resolve()), "sweep": read_text(Path(sweep_path), "sweep file")}
-    todo = []
-    for job in jobs:
-        done = finished_result(job)
-        if done is None:
-            todo.append(job)
-        else:
-            table.upsert(done)
     table.save(attrs)
-    skipped = len(jobs) - len(todo)
-    try:
-        cost = check_costs(todo, allow_costly)
-    except SceneError:
-        if client is not None:
-            client.close()
-        raise
     log(f"sweep: {len(jobs)} tasks planned, {skipped} already finished (skipped), {len(todo)} to run; table {out / TABLE_NAME}")
     if cost:
         log(cost)
@@ -459,8 +456,30 @@ def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboar
     if processes:
         client.register_plugin(_private_warp_cache_plugin())
     log(f"sweep: LocalCluster with {workers} worker{'s' if workers > 1 else ''} ({'processes' if processes else 'threads'}) "
-        f"on {LOOPBACK}" + (f", dashboard {cluster.dashboard_link}" if dashboard else ""))
+        f"on {LOOPBACK if processes else 'inproc:// (no socket)'}" + (f", {dashboard_line(cluster)}" if dashboard else ""))
     return client, cluster
+
+
+def dashboard_line(cluster) -> str:
+    """Where the dashboard really listens (the address Dask bound, not the one asked for), and
+    a warning when that is more than loopback."""
+    import ipaddress
+
+    from distributed.comm.utils import get_tcp_server_addresses
+
+    bound = sorted(set(get_tcp_server_addresses(cluster.scheduler.http_server)))
+    text = ", ".join(f"[{host}]:{port}" if ":" in host else f"{host}:{port}" for host, port in bound)
+
+    def loopback(host: str) -> bool:
+        try:
+            return ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            return host == "localhost"
+
+    if all(loopback(host) for host, _ in bound):
+        return f"dashboard listening on {text} (this machine only): http://{text.split(', ')[0]}/status"
+    return (f"dashboard listening on {text}: every host that can reach this machine can open it "
+            "(give 127.0.0.1:PORT to keep it on this machine)")
 
 __all__ = ["ResultsTable", "SweepSpec", "SweepSummary", "load_sweep", "plan", "read_table", "run_scene", "run_sweep",
            "summarize_run"]
