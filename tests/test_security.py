@@ -450,6 +450,18 @@ def test_the_results_table_is_never_written_through_a_link(tmp_path, monkeypatch
     assert victim.read_bytes() == VICTIM
 
 
+def test_an_output_is_on_disk_before_its_name_points_at_it(tmp_path, monkeypatch):
+    from warpsheet.io import safeopen
+    from warpsheet.study.runs import ResultsTable
+
+    calls = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(safeopen.os, "fsync", lambda fd: (calls.append("fsync"), real_fsync(fd))[1])
+    monkeypatch.setattr(safeopen.os, "replace", lambda a, b: (calls.append("rename"), real_replace(a, b))[1])
+    ResultsTable(tmp_path / "results.h5").save()
+    assert calls == ["fsync", "rename", "fsync"]  # the file, its new name, the directory
+
+
 @pytest.mark.parametrize("command", ["plot", "snapshot"])
 def test_pictures_are_never_written_through_a_link(run_file, tmp_path, capsys, victim, command):
     out = tmp_path / "out.png"

@@ -185,3 +185,36 @@ def test_the_sweep_states_its_total_cost_up_front(tmp_path, capsys):
     assert "the 4 runs to do need about" in err and f"{expected:.3g} Stokeslet pair evaluations in all" in err
     code, err = sweep(toml, tmp_path / "out", capsys)  # all finished: nothing to do, no estimate
     assert code == 0 and "runs to do" not in err
+
+
+def _unequal_columns(path: Path) -> None:
+    with h5py.File(path, "a") as f:
+        column = f["runs/half_length"][()]
+        del f["runs/half_length"]
+        f["runs/half_length"] = column[:2]
+
+
+TABLE_DAMAGES = {
+    "empty": lambda p: p.write_bytes(b""),
+    "garbage": lambda p: p.write_bytes(bytes(range(256)) * 64),
+    "truncated": lambda p: p.write_bytes(p.read_bytes()[: p.stat().st_size // 2]),
+    "unequal columns": _unequal_columns,
+}
+
+
+def test_a_damaged_table_is_rebuilt_from_the_run_files(tmp_path, capsys):
+    toml = tmp_path / "sweep.toml"
+    toml.write_text(SWEEP)
+    out = tmp_path / "out"
+    code, err = sweep(toml, out, capsys)
+    assert code == 0, err
+    before, runs = mtimes(out), read_table(out / "results.h5")
+    for name, damage in TABLE_DAMAGES.items():
+        damage(out / "results.h5")
+        code, err = sweep(toml, out, capsys)
+        assert code == 0, (name, err)
+        assert "rebuilt it from the run files" in err and "4 already finished" in err, (name, err)
+        assert mtimes(out) == before  # nothing ran again
+        table = read_table(out / "results.h5")
+        assert sorted(table["run_id"]) == sorted(runs["run_id"]) and len(table["half_length"]) == 4, name
+        assert sorted(p.name for p in out.iterdir()) == ["results.h5", "runs"]  # no temporary left

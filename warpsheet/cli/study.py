@@ -69,7 +69,7 @@ def ramp_command(args) -> int:
     out = Path(args.out)
     result = ramp.run_ramp(scene, spec, out, threads=args.threads or 1, progress=not args.quiet,
                       log=lambda msg: print(msg, file=sys.stderr))
-    table = ResultsTable(out / "results.h5")
+    table = ResultsTable(out / "results.h5", rebuild=True)  # this ramp's rows are all written again
     table.upsert(ramp_rows(result, {"job_id": "ramp", "label": spec.name}))
     table.save({"ramp": result.to_json()})
     import matplotlib  # optional and slow to load: only for the picture

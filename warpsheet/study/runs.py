@@ -19,7 +19,7 @@ from warpsheet.analysis.viscosity import intrinsic_viscosity
 from warpsheet.core.scene import Scene
 from warpsheet.io.runfile import open_run, read_scene
 from warpsheet.io.safeopen import write_bytes
-from warpsheet.io.safety import RunFileError, open_checked
+from warpsheet.io.safety import RunFileError, open_checked, unwritten_part
 from warpsheet.runner import BlowUp, Simulation
 
 FINISHED = ("finished", "blew up")  # run-file statuses that are final (a blow-up repeats if rerun)
@@ -190,17 +190,28 @@ class ResultsTable:
     Each column is one dataset (numbers as float64/int64, text as UTF-8,
     dipole eigenvalues as an (R,3) array); read it back with `read_table`."""
 
-    def __init__(self, path):
+    def __init__(self, path, rebuild: bool = False):
+        """The table at `path` (empty if there is none). With `rebuild`, a damaged table is
+        started again empty instead of refused (`damaged` says why): its rows are read back
+        from the run files, which a sweep or ramp does for every finished run anyway."""
         self.path = Path(path)
         self.groups: dict[str, dict[str, dict]] = {"runs": {}, "brackets": {}}
+        self.damaged: str | None = None
         if self.path.is_file():
-            for group in self.groups:
-                columns = read_table(self.path, group)
-                if columns:
-                    keys = list(columns)
-                    for i in range(len(columns[keys[0]])):
-                        row = {k: _py(columns[k][i]) for k in keys}
-                        self.groups[group][self._key(group, row)] = row
+            try:
+                for group in self.groups:
+                    columns = read_table(self.path, group)
+                    if columns:
+                        keys = list(columns)
+                        for i in range(len(columns[keys[0]])):
+                            row = {k: _py(columns[k][i]) for k in keys}
+                            self.groups[group][self._key(group, row)] = row
+            except (RunFileError, KeyError, TypeError, ValueError) as exc:  # KeyError: a row without its key columns
+                if not rebuild:
+                    raise RunFileError(str(exc) if isinstance(exc, RunFileError) else
+                                       f"results table '{self.path}': damaged ({type(exc).__name__}: {exc})") from None
+                self.damaged = str(exc)
+                self.groups = {"runs": {}, "brackets": {}}
 
     @staticmethod
     def _key(group: str, row: dict) -> str:
@@ -267,16 +278,33 @@ def _write_columns(group, rows: list[dict]) -> None:
 
 
 def read_table(path, group: str = "runs") -> dict[str, np.ndarray]:
-    """Columns of a results table as NumPy arrays (text as str); {} if the group is empty."""
-    with open_checked(path, "r") as f:  # refuses links and external storage (RunFileError)
-        if group not in f:
-            return {}
-        g = f[group]
-        out = {}
-        for key, ds in g.items():
-            data = ds[()]
-            if ds.dtype.kind in "OS":
-                data = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in data], dtype=object)
-            out[key] = data
-        return out
+    """Columns of a results table as NumPy arrays (text as str); {} if the group is empty.
+    A table that is not readable HDF5, or whose columns are not datasets of one length, is a
+    RunFileError naming it."""
+    where = f"results table '{path}'"
+    try:
+        with open_checked(path, "r") as f:  # refuses links and external storage (RunFileError)
+            if group not in f:
+                return {}
+            g = f[group]
+            if not isinstance(g, h5py.Group):
+                raise RunFileError(f"{where}: /{group} is not a group (the file is damaged)")
+            out = {}
+            for key, ds in g.items():
+                if not isinstance(ds, h5py.Dataset) or ds.ndim == 0:
+                    raise RunFileError(f"{where}: /{group}/{key} is not a column (the file is damaged)")
+                problem = unwritten_part(ds)
+                if problem:
+                    raise RunFileError(f"{where}: /{group}/{key} {problem} (the file is damaged)")
+                data = ds[()]
+                if ds.dtype.kind in "OS":
+                    data = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in data], dtype=object)
+                out[key] = data
+    except OSError as exc:  # not HDF5, truncated, a damaged chunk
+        raise RunFileError(f"{where}: not a readable HDF5 file ({str(exc).splitlines()[0][:160]})") from None
+    lengths = {len(column) for column in out.values()}
+    if len(lengths) > 1:
+        raise RunFileError(f"{where}: the columns of /{group} have different lengths {sorted(lengths)} (the file is damaged)")
+    return out
+
 

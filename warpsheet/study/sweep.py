@@ -349,7 +349,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
         job["allow_costly"] = allow_costly
     # Read what earlier invocations finished and check the cost of the rest before anything is
     # created: a refused sweep leaves no --out and no table behind.
-    table = ResultsTable(out / TABLE_NAME)
+    table = ResultsTable(out / TABLE_NAME, rebuild=True)
     todo = []
     for job in jobs:
         done = finished_result(job)
@@ -370,6 +370,8 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
         raise SceneError(f"sweep --out {out}: cannot create it ({exc.strerror})") from None
     attrs = {"sweep_file": str(Path(sweep_path).resolve()), "sweep": read_text(Path(sweep_path), "sweep file")}
     table.save(attrs)
+    if table.damaged:
+        log(f"sweep: {table.damaged}; rebuilt it from the run files")
     log(f"sweep: {len(jobs)} tasks planned, {skipped} already finished (skipped), {len(todo)} to run; table {out / TABLE_NAME}")
     if cost:
         log(cost)
