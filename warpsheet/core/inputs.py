@@ -11,6 +11,11 @@ KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"), 
          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
 
 
+def file_kind(mode: int) -> str:
+    """What a file that is not a regular file is, from its st_mode ("a FIFO (named pipe)", ...)."""
+    return next((name for test, name in KINDS if test(mode)), "not a regular file")
+
+
 class NotReadable(ValueError):
     """An input that is not a regular file, or is larger than allowed (the message says which)."""
 
@@ -24,8 +29,7 @@ def read_regular(path, limit: int) -> bytes:
     try:
         info = os.fstat(fd)  # of what was opened, not of a name that may have changed since
         if not stat.S_ISREG(info.st_mode):
-            kind = next((name for test, name in KINDS if test(info.st_mode)), "not a regular file")
-            raise NotReadable(f"is {kind}, not a regular file")
+            raise NotReadable(f"is {file_kind(info.st_mode)}, not a regular file")
         if info.st_size > limit:
             raise NotReadable(f"{info.st_size} bytes, more than the {_size(limit)} allowed")
         chunks, left = [], limit + 1
