@@ -141,6 +141,47 @@ def test_initial_run_file_with_an_external_link_is_a_scene_error(run_file, tmp_p
     assert "scene.initial" in capsys.readouterr().err
 
 
+def test_deeply_nested_groups_are_refused_fast(tmp_path):
+    """HDF5's recursive visitors crashed (SIGSEGV) on 20000 levels and took minutes on thousands."""
+    import time
+
+    from warpsheet.io.safety import MAX_DEPTH, check_plain_hdf5
+
+    path = tmp_path / "deep.h5"
+    with h5py.File(path, "w") as f:
+        g = f
+        for _ in range(200):
+            g = g.create_group("g")
+    t0 = time.perf_counter()
+    with h5py.File(path, "r") as f, pytest.raises(RunFileError, match=f"nested more than {MAX_DEPTH} groups deep"):
+        check_plain_hdf5(f, str(path))
+    assert time.perf_counter() - t0 < 1.0
+    with pytest.raises(RunFileError, match="nested more than"):
+        load_run(path)
+    with h5py.File(path, "w") as f:  # within the bound, with a hard-link cycle: walked once, accepted
+        g = f.create_group("a/b/c")
+        g["up"] = f["a"]
+    with h5py.File(path, "r") as f:
+        check_plain_hdf5(f, str(path))
+
+
+def test_a_file_of_too_many_objects_is_refused(tmp_path, monkeypatch):
+    from warpsheet.io import safety
+
+    monkeypatch.setattr(safety, "MAX_OBJECTS", 50)
+    path = tmp_path / "wide.h5"
+    with h5py.File(path, "w") as f:
+        for i in range(40):
+            f.create_group(f"g{i}")
+    with h5py.File(path, "r") as f:
+        safety.check_plain_hdf5(f, str(path))
+    with h5py.File(path, "a") as f:
+        for i in range(20):
+            f["g0"].attrs[f"a{i}"] = i
+    with h5py.File(path, "r") as f, pytest.raises(RunFileError, match="more than 50 objects and attributes"):
+        safety.check_plain_hdf5(f, str(path))
+
+
 # -- 2. checkpoints are read by a fixed schema ----------------------------------------
 
 
@@ -223,6 +264,23 @@ def test_sweep_local_cluster_binds_loopback_and_has_no_dashboard_by_default():
             cluster.close()
     assert build_parser().parse_args(["sweep", "s.toml", "--out", "o"]).dashboard is None
     assert build_parser().parse_args(["sweep", "s.toml", "--out", "o", "--dashboard"]).dashboard == "127.0.0.1:8787"
+
+
+def test_the_log_names_the_address_the_dashboard_really_listens_on():
+    from warpsheet.study.sweep import _connect
+
+    from distributed.comm.utils import get_tcp_server_addresses
+
+    for asked, says in (("127.0.0.1:0", "(this machine only)"), ("0.0.0.0:0", "every host that can reach this machine")):
+        lines = []
+        client, cluster = _connect(None, 1, False, lines.append, dashboard=asked)
+        try:
+            (host, port), = get_tcp_server_addresses(cluster.scheduler.http_server)
+            assert f"dashboard listening on {host}:{port}" in lines[-1] and says in lines[-1], lines
+            assert host == asked.split(":")[0]
+        finally:
+            client.close()
+            cluster.close()
 
 
 # -- 4. no path escapes --out ---------------------------------------------------------------
@@ -327,3 +385,276 @@ def test_resume_refuses_an_edited_mesh_file_with_the_same_node_count(tmp_path, c
         ws.Simulation(scene).run(out=path, progress=False, resume=True)
     assert main(["run", "--resume", str(path), "--quiet"]) == 2
     assert "differs from the mesh the run started with" in capsys.readouterr().err
+
+
+# -- 8. outputs on a shared machine: never through a planted link, only over regular files -----
+
+
+VICTIM = b"someone's precious file\n"
+
+
+@pytest.fixture
+def victim(tmp_path):
+    path = tmp_path / "victim"
+    path.write_bytes(VICTIM)
+    return path
+
+
+def known_token(monkeypatch):
+    """Make the random part of temporary names known: what an attacker planting links would need."""
+    from warpsheet.io import safeopen
+
+    monkeypatch.setattr(safeopen.secrets, "token_hex", lambda n: "0" * (2 * n))
+
+
+@pytest.mark.parametrize("in_memory", [True, False], ids=["in-memory", "on-disk"])
+def test_a_link_planted_at_a_commit_temporary_is_never_written(run_file, tmp_path, monkeypatch, victim, in_memory):
+    from warpsheet.io.errors import StorageError
+
+    if not in_memory:
+        monkeypatch.setattr(atomic, "IN_MEMORY_BYTES", 0)
+    (tmp_path / f".run.h5.commit-{os.getpid()}.h5").symlink_to(victim)  # the name a pid would give
+    names = {atomic._temporary(run_file).name for _ in range(3)}
+    assert len(names) == 3 and f".run.h5.commit-{os.getpid()}.h5" not in names
+    with atomic.atomic_update(run_file) as f:
+        f.attrs["x"] = 1
+    assert victim.read_bytes() == VICTIM
+    known_token(monkeypatch)  # even a name that was guessed is not followed (O_EXCL | O_NOFOLLOW)
+    planted = atomic._temporary(run_file)
+    planted.symlink_to(victim)
+    with pytest.raises(StorageError, match="a commit failed"):
+        with atomic.atomic_update(run_file) as f:
+            f.attrs["y"] = 2
+    assert victim.read_bytes() == VICTIM
+    assert planted.is_symlink()  # not ours: left alone
+    with h5py.File(run_file, "r") as f:
+        assert f.attrs["x"] == 1 and "y" not in f.attrs
+
+
+def test_the_results_table_is_never_written_through_a_link(tmp_path, monkeypatch, victim):
+    from warpsheet.io.errors import StorageError
+    from warpsheet.io.safeopen import temporary_name
+    from warpsheet.study.runs import ResultsTable, read_table
+
+    path = tmp_path / "results.h5"
+    (tmp_path / "results.h5.tmp").symlink_to(victim)  # the fixed name a sweep used
+    table = ResultsTable(path)
+    table.upsert({"runs": [{"run_id": "a", "job_id": "a", "half_length": 1.5}]})
+    table.save()
+    assert victim.read_bytes() == VICTIM
+    assert list(read_table(path, "runs")["half_length"]) == [1.5]
+    known_token(monkeypatch)
+    temporary_name(path).symlink_to(victim)
+    with pytest.raises(StorageError, match="results table"):
+        table.save()
+    assert victim.read_bytes() == VICTIM
+
+
+def test_an_output_is_on_disk_before_its_name_points_at_it(tmp_path, monkeypatch):
+    from warpsheet.io import safeopen
+    from warpsheet.study.runs import ResultsTable
+
+    calls = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(safeopen.os, "fsync", lambda fd: (calls.append("fsync"), real_fsync(fd))[1])
+    monkeypatch.setattr(safeopen.os, "replace", lambda a, b: (calls.append("rename"), real_replace(a, b))[1])
+    ResultsTable(tmp_path / "results.h5").save()
+    assert calls == ["fsync", "rename", "fsync"]  # the file, its new name, the directory
+
+
+@pytest.mark.parametrize("command", ["plot", "snapshot"])
+def test_pictures_are_never_written_through_a_link(run_file, tmp_path, capsys, victim, command):
+    out = tmp_path / "out.png"
+    out.symlink_to(tmp_path / "missing.png")  # dangling: following it would create its target
+    for extra in ([], ["--overwrite"]):
+        assert main([command, str(run_file), "--out", str(out), *extra]) == 2
+        err = capsys.readouterr().err
+        assert "is a symbolic link to nothing" in err and str(out) in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "missing.png").exists()
+    out.unlink()
+    out.symlink_to(victim)
+    assert main([command, str(run_file), "--out", str(out)]) == 2
+    assert "exists (a symbolic link)" in capsys.readouterr().err
+    assert main([command, str(run_file), "--out", str(out), "--overwrite"]) == 0
+    assert victim.read_bytes() == VICTIM
+    assert not out.is_symlink() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the link itself was replaced
+
+
+def test_usd_is_never_written_through_a_link(run_file, tmp_path, capsys, victim):
+    from warpsheet.io.usd import UsdWriter
+
+    out = tmp_path / "movie.usda"
+    out.symlink_to(victim)
+    assert main(["export", str(run_file), "--usd", str(out), "--quiet", "--overwrite"]) == 0
+    assert victim.read_bytes() == VICTIM
+    assert not out.is_symlink() and out.read_text().startswith("#usda")
+    # A link planted while a run writes its movie (USD itself saves through links).
+    run = load_run(run_file)
+    writer = UsdWriter(out, run.triangles, overwrite=True, save_interval_s=0.0)
+    writer.append({"strain": 0.0, "positions": run.positions[0]})
+    out.unlink()
+    out.symlink_to(victim)
+    writer.append({"strain": 0.1, "positions": run.positions[1]})
+    writer.finish()
+    assert victim.read_bytes() == VICTIM
+    assert not out.is_symlink() and "sheet_0" in out.read_text()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory", "link to a device", "link to a directory"])
+def test_only_a_regular_file_or_nothing_may_be_replaced(tmp_path, capsys, kind):
+    from warpsheet.io.runfile import check_writable
+
+    out = tmp_path / "out.h5"
+    if kind == "fifo":
+        os.mkfifo(out)
+    elif kind == "directory":
+        out.mkdir()
+    elif kind == "link to a device":
+        out.symlink_to("/dev/null")
+    else:
+        out.symlink_to(tmp_path)
+    before = os.lstat(out).st_mode
+    expected = {"fifo": "is a FIFO", "directory": "is a directory", "link to a device": "link to a character device",
+                "link to a directory": "link to a directory"}[kind]
+    scene = scene_file(tmp_path)
+    assert main(["run", str(scene), "--out", str(out), "--overwrite", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and f"'{out}'" in err and "only a regular file" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SceneError, match=expected):
+        check_writable(out, overwrite=True)
+    assert os.lstat(out).st_mode == before  # still what it was
+
+
+# -- 9. inputs that would never end: FIFOs, devices, archives, huge files ------------------
+
+
+def warpsheet_cli(args, timeout=60):
+    """The real command in a subprocess, so that a hang fails the test instead of stalling it."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p)}
+    return subprocess.run([sys.executable, "-m", "warpsheet", *args], capture_output=True, text=True, env=env,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("case", ["scene fifo", "scene /dev/zero", "sweep fifo", "mesh fifo", "mesh /dev/zero"])
+def test_a_fifo_or_device_input_is_refused_without_reading(tmp_path, case):
+    what, source = case.split()
+    path = tmp_path / ("in.toml" if what != "mesh" else "sheet.obj")
+    if source == "fifo":
+        os.mkfifo(path)  # no writer: a blocking open or read would wait forever
+    else:
+        path.symlink_to("/dev/zero")  # a read would never end
+    if what == "mesh":
+        scene = tmp_path / "scene.toml"
+        scene.write_text(f'ca = 0.2\n[mesh]\nfile = "{path.name}"\n')
+        args = ["run", str(scene), "--out", str(tmp_path / "out.h5"), "--quiet"]
+    elif what == "sweep":
+        args = ["sweep", str(path), "--out", str(tmp_path / "out"), "--quiet"]
+    else:
+        args = ["run", str(path), "--out", str(tmp_path / "out.h5"), "--quiet"]
+    proc = warpsheet_cli(args)
+    assert proc.returncode == 2, proc.stderr
+    kind = "a FIFO (named pipe)" if source == "fifo" else "a character device"
+    # A scene's mesh.file is resolved: the link is /dev/zero by name, refused by its extension.
+    expected = "'/dev/zero': the extension must be" if case == "mesh /dev/zero" else f"is {kind}, not a regular file"
+    assert expected in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out.h5").exists() and not (tmp_path / "out").exists()
+
+
+def test_archives_and_oversized_mesh_files_are_refused_unread(tmp_path, monkeypatch):
+    import zipfile
+
+    from warpsheet.core import mesh as meshes
+
+    obj = tmp_path / "sheet.obj"
+    ws.disc(4).export(obj)
+    archive = tmp_path / "sheet.zip"
+    with zipfile.ZipFile(archive, "w") as z:
+        z.write(obj, "sheet.obj")
+    with pytest.raises(meshes.MeshError, match=r"the extension must be one of \.obj, \.off, \.ply, \.stl"):
+        meshes.load(archive)
+    assert meshes.load(obj).n_nodes == 41
+    (tmp_path / "zero.obj").symlink_to("/dev/zero")
+    with pytest.raises(meshes.MeshError, match="is a character device, not a regular file"):
+        meshes.load(tmp_path / "zero.obj")
+    monkeypatch.setattr(meshes, "MAX_MESH_BYTES", obj.stat().st_size - 1)
+    with pytest.raises(meshes.MeshError, match="more than the .* allowed"):
+        meshes.load(obj)
+
+
+# -- 10. a commit keeps the run file's mode -------------------------------------------------
+
+
+@pytest.mark.parametrize("in_memory", [True, False], ids=["in-memory", "on-disk"])
+def test_a_resume_keeps_the_run_files_mode(run_file, monkeypatch, in_memory):
+    import stat
+
+    if not in_memory:
+        monkeypatch.setattr(atomic, "IN_MEMORY_BYTES", 0)
+    os.chmod(run_file, 0o600)
+    assert main(["run", "--resume", str(run_file), "--quiet"]) == 0
+    assert stat.S_IMODE(os.stat(run_file).st_mode) == 0o600
+    os.chmod(run_file, 0o640)
+    with atomic.atomic_update(run_file) as f:
+        f.attrs["x"] = 1
+    assert stat.S_IMODE(os.stat(run_file).st_mode) == 0o640
+
+
+def test_a_new_output_gets_the_umasks_mode(tmp_path):
+    import stat
+
+    from warpsheet.io.safeopen import write_bytes
+
+    old = os.umask(0o027)
+    try:
+        write_bytes(tmp_path / "new.txt", b"x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "new.txt").st_mode) == 0o640
+
+
+# -- 11. one line, never a traceback: ramp values, odd names ----------------------------------
+
+
+def one_line(capsys) -> str:
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("warpsheet: error: "), lines
+    return lines[0]
+
+
+RAMP_VALUES = [("nan:1:0.1", "start = nan: must be a finite number"), ("0:inf:0.1", "stop = inf: must be a finite number"),
+               ("0:1:nan", "step = nan: must be a finite number"), ("0.1:0.2:1e-300", "gives 1e+299 values"),
+               ("0:1:1e-9", "gives 1e+09 values; a ramp has at most 10000"), ("0.1,nan", "list of finite numbers"),
+               ("0.1,inf", "list of finite numbers")]
+
+
+@pytest.mark.parametrize("values,expected", RAMP_VALUES, ids=[v for v, _ in RAMP_VALUES])
+def test_ramp_values_that_cannot_run_are_one_line(tmp_path, capsys, values, expected):
+    out = tmp_path / "ramp"
+    assert main(["ramp", "--values", values, "--out", str(out), "--quiet"]) == 2
+    assert expected in one_line(capsys)
+    assert not out.exists()
+    with pytest.raises(SceneError, match="finite|values"):
+        RampSpec.from_dict({"ca": dict(zip(("start", "stop", "step"), map(float, values.split(":"))))
+                            if ":" in values else [float(v) for v in values.split(",")]})
+
+
+@pytest.mark.parametrize("name", ["bytes", "long"])
+@pytest.mark.parametrize("command", ["run", "sweep", "ramp", "snapshot", "resume"])
+def test_output_names_that_are_not_utf8_or_too_long_are_one_line(run_file, tmp_path, monkeypatch, capsys, name, command):
+    monkeypatch.chdir(tmp_path)
+    out = os.fsdecode(b"out\xff.h5") if name == "bytes" else "a" * 300 + ".h5"
+    scene = scene_file(tmp_path)
+    argv = {"run": ["run", str(scene), "--out", out, "--quiet"], "sweep": ["sweep", str(scene), "--out", out, "--quiet"],
+            "ramp": ["ramp", str(scene), "--values", "0.1,0.2", "--out", out, "--quiet"],
+            "snapshot": ["snapshot", str(run_file), "--out", out[:-3] + ".png"],
+            "resume": ["run", "--resume", out, "--quiet"]}[command]
+    before = sorted(os.listdir(tmp_path))
+    assert main(argv) == 2
+    line = one_line(capsys)
+    if command == "resume":  # an input: it cannot exist
+        expected = "no such file" if name == "bytes" else re.escape("cannot be read (File name too long)")
+    else:
+        expected = "is not valid UTF-8" if name == "bytes" else r"has a name of 30\d bytes; at most 255"
+    assert re.search(expected, line), line
+    assert sorted(os.listdir(tmp_path)) == before

@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         return args.func(args)
     except BAD_INPUT as exc:
-        log(f"warpsheet: error: {exc}")
+        # A path given in bytes that are not UTF-8 must still print (escaped), not raise.
+        log(f"warpsheet: error: {exc}".encode("utf-8", "backslashreplace").decode("utf-8"))
         return 2
     except KeyboardInterrupt:
         interrupts.handled()

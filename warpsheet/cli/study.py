@@ -58,6 +58,7 @@ def sweep_command(args) -> int:
 
 
 def ramp_command(args) -> int:
+    from warpsheet.io.safeopen import save_figure
     from warpsheet.study import ramp  # loads Warp: only when the command runs
     from warpsheet.study.runs import ResultsTable, ramp_rows
 
@@ -68,7 +69,7 @@ def ramp_command(args) -> int:
     out = Path(args.out)
     result = ramp.run_ramp(scene, spec, out, threads=args.threads or 1, progress=not args.quiet,
                       log=lambda msg: print(msg, file=sys.stderr))
-    table = ResultsTable(out / "results.h5")
+    table = ResultsTable(out / "results.h5", rebuild=True)  # this ramp's rows are all written again
     table.upsert(ramp_rows(result, {"job_id": "ramp", "label": spec.name}))
     table.save({"ramp": result.to_json()})
     import matplotlib  # optional and slow to load: only for the picture
@@ -81,7 +82,7 @@ def ramp_command(args) -> int:
     n = scene.mesh.n if scene.mesh.n is not None else Path(scene.mesh.file).name
     ax.set_title(f"ramp {spec.name}: kb={scene.kb:g}, c={scene.c:g}, mesh n={n}, {scene.device}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "ramp.png")
+    save_figure(fig, out / "ramp.png")
     plt.close(fig)
     for b in result.brackets:
         print(f"branch end: {spec.parameter} in [{b.lo:.6g}, {b.hi:.6g}] ({b.bisections} bisections): "
