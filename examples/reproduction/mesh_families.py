@@ -5,6 +5,7 @@ resolution, extrapolated to the continuum (docs/meshes.md).
         --meshes diamond:0 diamond:45 hex:0 --n 10 14 20 --c 0 1e-5 [--device cuda:0]
     python examples/reproduction/mesh_families.py torque --out out/meshes/torque.jsonl \
         --meshes diamond:22.5 delaunay:0@1 --n 10 14 20
+    python examples/reproduction/mesh_families.py quality --n 10 14 20 28 40
     python examples/reproduction/mesh_families.py report --folds out/meshes/folds.jsonl \
         --torque out/meshes/torque.jsonl --table docs/meshes/critical_ca.md --plot docs/meshes/critical_ca.png
 
@@ -35,6 +36,9 @@ CA_START, CA_STOP = 0.3, 0.45
 # stretched branch's end (l about 9 to 10 at n = 20).
 MAX_L = {0.0: 4.0, 1e-5: 13.0}
 MAX_POINTS = 160
+# Newton steps per corrector: a mesh off its mirrors is solved in all unknowns, with a slow
+# in-plane mode, and needs more than the default 14 to hold its step length.
+CORRECTOR_ITER = 30
 TORQUE_STRAINS = (5.0, 10.0, 15.0, 20.0)
 
 
@@ -80,7 +84,7 @@ def machine(device: str) -> str:
     return model
 
 
-def trace_case(mesh: dict, n: int, c: float, device: str) -> dict:
+def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> dict:
     import warp as wp
 
     from warpsheet.analysis.continuation import trace_sheet
@@ -88,7 +92,8 @@ def trace_case(mesh: dict, n: int, c: float, device: str) -> dict:
     scene = scene_for(mesh, n, c, device, max_half_length=MAX_L[c])
     t0 = time.perf_counter()
     branch, problem = trace_sheet(scene, "ca", CA_START, CA_STOP, frame_rotation=True, stability=False,
-                                  branch_points=False, progress=False, max_points=MAX_POINTS)
+                                  branch_points=False, progress=False, max_points=MAX_POINTS, tol=tol,
+                                  corrector_iter=CORRECTOR_ITER)
     wall = time.perf_counter() - t0
     folds = []
     for fold in branch.folds:
@@ -103,7 +108,7 @@ def trace_case(mesh: dict, n: int, c: float, device: str) -> dict:
             "ca_s": max(mins, key=lambda f: f["l"])["ca"] if mins else None,
             "l_start": float(branch.measures[0]), "omega_start": problem.frame_rotation_rate(branch.states[0]),
             "stop_reason": branch.stop_reason, "points": len(branch.params), "evaluations": branch.evaluations,
-            "wall_s": wall, "device": machine(device), "warp": wp.__version__}
+            "tol": tol, "wall_s": wall, "device": machine(device), "warp": wp.__version__}
 
 
 def torque_case(mesh: dict, n: int, device: str) -> dict:
@@ -139,7 +144,7 @@ def run_cases(args, kind: str) -> None:
                 if key in done or not claimed(args.claims, key):
                     continue
                 try:
-                    row = trace_case(mesh, n, c, args.device) if kind == "trace" else torque_case(mesh, n, args.device)
+                    row = trace_case(mesh, n, c, args.device, args.tol) if kind == "trace" else torque_case(mesh, n, args.device)
                 except Exception as exc:  # one failed case is recorded, the others go on
                     row = {"mesh": mesh, "n": n, "c": c, "error": f"{type(exc).__name__}: {exc}"[:500]}
                 row["key"] = key
@@ -165,37 +170,80 @@ def load(path) -> list[dict]:
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()] if path else []
 
 
-def report(args) -> int:
+def fit_or_none(values: dict[int, float], min_n: int) -> dict | None:
+    """Ca(h) = Ca_0 + A h^p over the meshes from `min_n` up (h = 1/n), or None where the
+    sequence is too short or not monotone there (no power law describes it)."""
     from warpsheet.analysis.convergence import richardson
 
+    ns = np.array(sorted(n for n in values if n >= min_n))
+    if len(ns) < 3:
+        return None
+    f = np.array([values[n] for n in ns])
+    steps = np.diff(f)
+    if not (np.all(steps > 0) or np.all(steps < 0)):
+        return None
+    ex = richardson(1.0 / ns, f)
+    return ex if math.isfinite(ex["ca0"]) and 0.2 < ex["p"] < 6 else None
+
+
+def series(folds: list[dict], key: str, quantity: str, c: float) -> dict[int, float]:
+    rows = [r for r in folds if mesh_key(r["mesh"]) == key and r["c"] == c]
+    out = {r["n"]: r["ca_c" if quantity == "Ca_c" else "ca_s"] for r in rows}
+    return {n: v for n, v in out.items() if v is not None}
+
+
+def derived(folds: list[dict], quantity: str, c: float) -> dict[str, dict[int, float]]:
+    """Orientation average of the diamond disc (0 and 45 deg: cancels the lattice's cos 4 theta
+    term) and the mean over the unstructured seeds (spacing rule)."""
+    out = {}
+    d0, d45 = series(folds, "diamond:0", quantity, c), series(folds, "diamond:45", quantity, c)
+    out["diamond, mean of 0 and 45 deg"] = {n: 0.5 * (d0[n] + d45[n]) for n in d0 if n in d45}
+    seeds = [series(folds, f"delaunay:0@{s}/spacing", quantity, c) for s in (1, 2, 3)]
+    common = {n for n in seeds[0] if all(n in s for s in seeds)}
+    out["delaunay (spacing), mean of 3 seeds"] = {n: float(np.mean([s[n] for s in seeds])) for n in common}
+    out["delaunay (spacing), seed spread (std)"] = {n: float(np.std([s[n] for s in seeds], ddof=1)) for n in common}
+    return out
+
+
+def report(args) -> int:
     folds = [r for r in load(args.folds) if "error" not in r]
     torque = [r for r in load(args.torque) if "error" not in r]
-    lines = ["| mesh | quantity | " + " | ".join(f"n = {n}" for n in args.n) + " | continuum (fit) | order p |",
-             "|---|---|" + "---|" * len(args.n) + "---|---|"]
+    head = "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + " | fit Ca_0 (n >= %d) | order p |" % args.fit_from
+    rule = "|---|" + "---|" * len(args.n) + "---|---|"
+    lines = []
     fits = {}
     meshes = sorted({mesh_key(r["mesh"]) for r in folds}, key=lambda k: (k.split(":")[0], k))
     for quantity, c in (("Ca_c", 0.0), ("Ca_c", 1e-5), ("Ca_s", 1e-5)):
-        for key in meshes:
-            rows = {r["n"]: r for r in folds if mesh_key(r["mesh"]) == key and r["c"] == c}
-            values = {n: rows[n]["ca_c" if quantity == "Ca_c" else "ca_s"] for n in rows}
-            values = {n: v for n, v in values.items() if v is not None}
+        lines += ["", f"**{quantity}, c = {c:g}**", "", head, rule]
+        rows = [(key, series(folds, key, quantity, c)) for key in meshes]
+        rows += [(name, v) for name, v in derived(folds, quantity, c).items()]
+        for key, values in rows:
             if not values:
                 continue
-            ns = np.array(sorted(values))
-            ex = richardson(1.0 / ns, np.array([values[n] for n in ns])) if len(ns) >= 3 else None
+            spread = "spread" in key
+            ex = None if spread else fit_or_none(values, args.fit_from)
             fits[(quantity, c, key)] = (ex, values)
-            cells = [f"{values[n]:.4f}" if n in values else "" for n in args.n]
-            fit = (f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}" if ex and math.isfinite(ex["ca0"]) else "")
-            order = (f"{ex['p']:.2f} +- {ex['p_err']:.1g}" if ex and math.isfinite(ex["p"]) else "")
-            lines.append(f"| {key} | {quantity} (c = {c:g}) | " + " | ".join(cells) + f" | {fit} | {order} |")
+            cells = [(f"{values[n]:.1g}" if spread else f"{values[n]:.4f}") if n in values else "" for n in args.n]
+            fit = f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}" if ex else ""
+            order = f"{ex['p']:.2f} +- {ex['p_err']:.1g}" if ex else ""
+            lines.append(f"| {key} | " + " | ".join(cells) + f" | {fit} | {order} |")
+    omega = {}
+    for r in folds:
+        if r["c"] == 0.0 and r.get("omega_start") is not None and r["mesh"]["family"] + str(r["mesh"]["angle"]) not in ("diamond0.0", "diamond45.0", "hex0.0"):
+            omega.setdefault(mesh_key(r["mesh"]), {})[r["n"]] = r["omega_start"]
+    if omega:
+        lines += ["", "**In-plane rotation rate of the frame, Ca = 0.3, c = 0 (rad per strain)**", "",
+                  "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + " |", "|---|" + "---|" * len(args.n)]
+        for key in sorted(omega):
+            lines.append(f"| {key} | " + " | ".join(f"{omega[key][n]:+.2e}" if n in omega[key] else "" for n in args.n) + " |")
     if torque:
-        lines += ["", "| mesh | material rotation rate at Ca = 0.3, c = 0 (deg per strain) | "
-                  + " | ".join(f"n = {n}" for n in args.n) + " |", "|---|---|" + "---|" * len(args.n)]
+        lines += ["", "**Material rotation by time-stepping, Ca = 0.3, c = 0 (deg per strain, strain 5 to 20)**", "",
+                  "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + " |", "|---|" + "---|" * len(args.n)]
         for key in sorted({mesh_key(r["mesh"]) for r in torque}):
             rows = {r["n"]: r for r in torque if mesh_key(r["mesh"]) == key}
-            lines.append(f"| {key} | | " + " | ".join(f"{rows[n]['rate_deg_per_strain']:+.4f}" if n in rows else ""
-                                                      for n in args.n) + " |")
-    text = "\n".join(lines) + "\n"
+            lines.append(f"| {key} | " + " | ".join(f"{rows[n]['rate_deg_per_strain']:+.4f}" if n in rows else ""
+                                                   for n in args.n) + " |")
+    text = "\n".join(lines).strip() + "\n"
     print(text)
     if args.table:
         Path(args.table).parent.mkdir(parents=True, exist_ok=True)
@@ -204,34 +252,62 @@ def report(args) -> int:
         Path(args.json).write_text(json.dumps({f"{q} c={c:g} {k}": {"fit": ex, "values": v}
                                                for (q, c, k), (ex, v) in fits.items()}, indent=1))
     if args.plot:
-        plot(args.plot, fits)
+        plot(args.plot, fits, omega)
     return 0
 
 
-def plot(path, fits) -> None:
+def plot(path, fits, omega) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     panels = [("Ca_c", 0.0), ("Ca_c", 1e-5), ("Ca_s", 1e-5)]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    fig, axes = plt.subplots(1, 4, figsize=(20, 5))
     for ax, (q, c) in zip(axes, panels):
         for (qq, cc, key), (ex, values) in sorted(fits.items()):
-            if (qq, cc) != (q, c):
+            if (qq, cc) != (q, c) or "spread" in key or (key.startswith("delaunay:") and "spacing" not in key):
                 continue
             ns = np.array(sorted(values))
-            line, = ax.plot(1.0 / ns, [values[n] for n in ns], "o-", ms=4, label=key)
-            if ex and math.isfinite(ex["ca0"]):
+            style = "s--" if "mean" in key else "o-"
+            line, = ax.plot(1.0 / ns, [values[n] for n in ns], style, ms=4, lw=1.2 if "mean" in key else 0.8,
+                            label=key)
+            if ex:
                 ax.errorbar([0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=line.get_color(), ms=4, capsize=3)
         ax.set_xlabel("1/n (mesh spacing)")
         ax.set_ylabel(q)
-        ax.set_title(f"{q}, c = {c:g}: per mesh, and its fit at 1/n = 0")
-        ax.set_xlim(left=-0.005)
+        ax.set_title(f"{q}, c = {c:g}")
+        ax.set_xlim(left=-0.004)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=2)
+    axes[0].legend(fontsize=7)
+    ax = axes[3]
+    for key in sorted(omega):
+        ns = np.array(sorted(omega[key]))
+        ax.loglog(ns, [abs(omega[key][n]) for n in ns], "o-", ms=4, lw=0.8, label=key)
+    ax.set_xlabel("n")
+    ax.set_ylabel("|rotation rate| (rad per strain)")
+    ax.set_title("frame rotation at Ca = 0.3, c = 0 (lattice torque)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
+
+
+def quality(args) -> int:
+    """Mesh quality of every family at the given resolutions, as a markdown table."""
+    from warpsheet.core.mesh import build_disc
+
+    lines = ["| mesh | n | nodes | rim nodes | smallest angle (deg) | largest angle (deg) | longest / shortest edge "
+             "| edge cv | l_min | spacing |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for text in args.meshes:
+        m = parse_mesh(text)
+        for n in args.n:
+            q = build_disc(m["family"], n, m["angle"], m["seed"]).quality
+            lines.append(f"| {mesh_key(m)} | {n} | {q['nodes']} | {q['boundary_nodes']} | {q['min_angle']:.1f} | "
+                         f"{q['max_angle']:.1f} | {q['edge_ratio']:.2f} | {q['edge_cv']:.3f} | {q['l_min']:.4f} | "
+                         f"{q['spacing']:.4f} |")
+    print("\n".join(lines))
+    return 0
 
 
 def main(argv=None) -> int:
@@ -246,14 +322,21 @@ def main(argv=None) -> int:
         s.add_argument("--claims", metavar="DIR", help="share the cases with other processes (one claim file each)")
         if name == "trace":
             s.add_argument("--c", nargs="+", type=float, default=[0.0, 1e-5])
+            s.add_argument("--tol", type=float, default=1e-9, help="max |residual| of each point (default 1e-9)")
     r = sub.add_parser("report")
     r.add_argument("--folds")
     r.add_argument("--torque")
-    r.add_argument("--n", nargs="+", type=int, default=[10, 14, 20, 28, 40, 56, 80])
+    r.add_argument("--n", nargs="+", type=int, default=[10, 14, 20, 28, 40, 56])
+    r.add_argument("--fit-from", type=int, default=14, help="smallest n of the fits (default 14)")
     r.add_argument("--table")
     r.add_argument("--json")
     r.add_argument("--plot")
+    qp = sub.add_parser("quality")
+    qp.add_argument("--meshes", nargs="+", default=["diamond:0", "hex:0", "delaunay:0@1", "delaunay:0@2", "delaunay:0@3"])
+    qp.add_argument("--n", nargs="+", type=int, default=[10, 14, 20, 28, 40])
     args = p.parse_args(argv)
+    if args.command == "quality":
+        return quality(args)
     if args.command == "report":
         return report(args)
     run_cases(args, args.command)
