@@ -64,3 +64,15 @@ def test_time_stepping_turns_the_disc_back_towards_its_mirror_orientation():
     mirror = ws.Simulation(scene.replace(mesh=MeshSpec(n=6, angle=45.0)))
     mirror.advance_to(6.0)
     assert abs(material_rotation(mirror.mesh.vertices, mirror.positions())) < 1e-9
+
+
+def test_continue_from_rest_on_a_mesh_without_mirrors():
+    """By default a stiff sheet on a mesh off its mirrors is traced in the turning frame; forced
+    off, no steady state exists and the error says so instead of a traceback."""
+    from warpsheet.analysis.continuation import ContinuationError
+
+    turned = MeshSpec(n=6, angle=15.0)
+    auto, branch, problem = fold(stiff(turned))
+    assert problem.frame_axis is not None and problem.frame_rotation_rate(branch.states[0]) > 0
+    with pytest.raises(ContinuationError, match="no steady state found"):
+        fold(stiff(turned, strain=2.0), frame_rotation=False)

@@ -876,13 +876,13 @@ def check_sheet_request(scene, name: str, start: float, stop: float) -> None:
 
 
 def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray | None = None, cpu_threads: int = 1,
-                log=None, jacobian_differences: str = "central", on_branch=None, frame_rotation: bool = False,
+                log=None, jacobian_differences: str = "central", on_branch=None, frame_rotation: bool | str = "auto",
                 **kwargs):
     """Trace l_s of a sheet scene in `name` (ca, c or kb); returns (branch, problem), or with
     switch=True (list of branches: the traced one, then those switched to, problem).
     `jacobian_differences` ("central" or "forward", half the cost) is the scheme of the dense
     stability Jacobians; `on_branch(branches so far, problem)` is called after each branch;
-    `frame_rotation` adds the in-plane rotation rate as an unknown (`SteadyProblem`)."""
+    `frame_rotation` (True, False, "auto") adds the in-plane rotation rate as an unknown (`SteadyProblem`)."""
     check_sheet_request(scene, name, start, stop)
     if jacobian_differences not in ("central", "forward"):
         raise ContinuationError(f"jacobian_differences = {jacobian_differences!r}: choose 'central' or 'forward'")

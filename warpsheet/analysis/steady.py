@@ -129,7 +129,9 @@ class SteadyProblem:
     maps between node positions (N,3) and the unknown vector z."""
 
     def __init__(self, scene: Scene, cpu_threads: int | None = 1, log=None, guess: np.ndarray | None = None,
-                 frame_rotation: bool = False):
+                 frame_rotation: bool | str = "auto"):
+        """`frame_rotation`: True, False or "auto" (on for a stiff sheet whose mesh lacks a
+        mirror x -> -x or z -> -z, which turns slowly in its plane: see the module docstring)."""
         self.scene = scene
         self.sim = Simulation(scene, cpu_threads=cpu_threads, log=log)
         self.model = self.sim.model
@@ -140,6 +142,11 @@ class SteadyProblem:
         normal = np.array([0.0, 1.0, 0.0])
         # The in-plane rotation as an unknown (module docstring): a frame that turns with the lattice.
         self.frame_axis = None
+        if frame_rotation == "auto":
+            frame_rotation = scene.stiff and len(self._mirror_maps) < 2 and self._flow_has_mirrors()
+            if frame_rotation and log:
+                log("steady: the mesh lacks a mirror x -> -x or z -> -z, so it turns slowly in its plane (lattice "
+                    "torque); solving in a frame that turns with it (its rate is reported)")
         if frame_rotation and not any(np.allclose(a, normal) for a in self.axes):
             self.axes.append(normal)
             self.frame_axis = len(self.axes) - 1
@@ -291,6 +298,16 @@ class SteadyProblem:
                 continue
             out.append((f"mirror {'xyz'[axis]}", perm, sign))
         return out
+
+    def _flow_has_mirrors(self) -> bool:
+        """Both mirrors x -> -x and z -> -z map the flow onto itself (uniaxial, planar, biaxial)."""
+        grad = self.scene.velocity_gradient
+        for axis in (0, 2):
+            sign = np.ones(3)
+            sign[axis] = -1.0
+            if np.abs(sign[:, None] * grad * sign[None, :] - grad).max() > 1e-12 * np.abs(grad).max():
+                return False
+        return True
 
     def _signed_permutation(self, perm: np.ndarray, sign: np.ndarray, with_frame: bool):
         """The mirror as a sparse matrix on the free node components (and, with_frame, on u and omega too)."""

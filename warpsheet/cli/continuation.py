@@ -17,9 +17,10 @@ def _common(p) -> None:
     p.add_argument("--tol", type=positive, default=None,
                    help="max |residual| (node velocity per unit strain); default 1e-9 (float64), 1e-4 (float32)")
     p.add_argument("--threads", type=count, default=1, help="CPU threads for the Stokeslet sum (default 1)")
-    p.add_argument("--frame-rotation", action="store_true",
-                   help="solve in a frame turning in the sheet's plane (its rate is an unknown): a mesh without "
-                        "both mirrors turns slowly and has no steady state otherwise (docs/meshes.md)")
+    p.add_argument("--frame-rotation", choices=("auto", "on", "off"), default="auto",
+                   help="solve in a frame turning in the sheet's plane (its rate is an unknown): a stiff sheet on a "
+                        "mesh without both mirrors turns slowly and has no steady state otherwise (docs/meshes.md); "
+                        "auto (default): on for exactly those")
     add_output_args(p)
 
 
@@ -63,6 +64,10 @@ def register(subparsers) -> None:
     co.set_defaults(func=cmd_continue)
 
 
+def _frame(args):
+    return {"auto": "auto", "on": True, "off": False}[args.frame_rotation]
+
+
 def _scene(args):
     return load_scene(args.scene, args.set, args.device)
 
@@ -74,7 +79,7 @@ def cmd_steady(args) -> int:
     scene = _scene(args)
     out = Path(args.out) if args.out else Path(Path(args.scene).stem + "-steady.h5")
     check_writable(out, args.overwrite)
-    problem = SteadyProblem(scene, cpu_threads=args.threads, log=log, frame_rotation=args.frame_rotation)
+    problem = SteadyProblem(scene, cpu_threads=args.threads, log=log, frame_rotation=_frame(args))
     log(problem.model.describe())
     log(f"mesh: {problem.n_nodes} nodes, {problem.n_unknowns} unknowns; gauge: translation"
          + "".join(f", rotation about {a.tolist()}" for a in problem.axes))
@@ -119,7 +124,7 @@ def cmd_continue(args) -> int:
                                   branch_points=not args.no_branch_points, switch=args.switch,
                                   keep_symmetry=not args.no_symmetry, stability_stride=args.stability_stride,
                                   jacobian_differences=args.jacobian, progress=not args.quiet,
-                                  frame_rotation=args.frame_rotation,
+                                  frame_rotation=_frame(args),
                                   **({} if args.tol is None else {"tol": args.tol}))
     branches = result if isinstance(result, list) else [result]
     save_branch(out, branches, problem=problem, scene=scene, overwrite=args.overwrite)
