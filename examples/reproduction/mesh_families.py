@@ -58,8 +58,9 @@ def mesh_key(m: dict) -> str:
 def scene_for(mesh: dict, n: int, c: float, device: str, **extra):
     from warpsheet.core.scene import MeshSpec, Scene
 
-    return Scene(ca=CA_START, kb=math.inf, c=c, device=device, strain=20.0, kappa_rule=mesh.get("kappa_rule", "l_min"),
-                 mesh=MeshSpec(n=n, family=mesh["family"], angle=mesh["angle"], seed=mesh["seed"]), **extra)
+    fields = {"ca": CA_START, "kb": math.inf, "c": c, "device": device, "strain": 20.0,
+              "kappa_rule": mesh.get("kappa_rule", "l_min"), **extra}
+    return Scene(mesh=MeshSpec(n=n, family=mesh["family"], angle=mesh["angle"], seed=mesh["seed"]), **fields)
 
 
 def done_keys(path: Path) -> set[str]:
