@@ -1,0 +1,80 @@
+"""The README works as written: its Python example runs and prints what its comments say,
+its two commands are the ones CI runs, and its links (and the docs' links into it) resolve."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.quick
+
+REPO = Path(__file__).resolve().parents[1]
+README = REPO / "README.md"
+# Linked from the README while it is being written on its own branch.
+BEING_WRITTEN = {"docs/study-vs-engine.md"}
+
+
+def code_blocks(text: str, language: str) -> list[str]:
+    return re.findall(rf"^```{language}\n(.*?)^```", text, flags=re.S | re.M)
+
+
+def anchors(markdown: str) -> set[str]:
+    """GitHub's anchors of a page's headings: lower case, punctuation dropped, spaces to hyphens."""
+    out = set()
+    for heading in re.findall(r"^#{1,6} (.+)$", markdown, flags=re.M):
+        out.add(re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-"))
+    return out
+
+
+def test_readme_python_example_runs_and_prints_what_its_comments_say(tmp_path, monkeypatch, capsys):
+    block = code_blocks(README.read_text(), "python")[0]
+    assert len(block.splitlines()) <= 15, "the front page's example stays about 10 lines"
+    expected = [line.split("#", 1)[1].strip() for line in block.splitlines()
+                if line.startswith("print(") and "#" in line]
+    assert expected, "the example's print lines say what they print"
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block, str(README), "exec"), {"__name__": "__readme__"})
+    printed = [line.strip() for line in capsys.readouterr().out.splitlines()]
+    assert printed[-len(expected):] == expected
+    assert (tmp_path / "run.h5").exists()
+
+
+def test_readme_commands_are_the_ones_ci_runs():
+    first = code_blocks(README.read_text(), "bash")[0].splitlines()
+    assert first == [
+        "python3 -m pip install . && warpsheet run --out run.h5",
+        'python3 -m pip install ".[test]" && python3 -m pytest -q',
+    ]
+    ci = (REPO / ".ci" / "run").read_text().splitlines()
+    assert 'python3 -m pip install ".[test]"' in ci and "python3 -m pytest -q" in ci
+
+
+def links(path: Path) -> list[tuple[str, str]]:
+    """(file, anchor) of each relative Markdown link or image of a page, outside code blocks."""
+    text = re.sub(r"^```.*?^```", "", path.read_text(), flags=re.S | re.M)
+    found = re.findall(r"\]\(([^)\s]+)\)", text) + re.findall(r'<img src="([^"]+)"', text)
+    out = []
+    for target in found:
+        if re.match(r"[a-z]+:", target):
+            continue  # http:, https:, mailto:
+        file, _, anchor = target.partition("#")
+        out.append((file, anchor))
+    return out
+
+
+def test_readme_links_resolve():
+    for file, anchor in links(README):
+        if file in BEING_WRITTEN:
+            continue
+        target = (REPO / file) if file else README
+        assert target.exists(), f"README links to {file}, which does not exist"
+        if anchor:
+            assert anchor in anchors(target.read_text()), f"README links to {file}#{anchor}: no such heading"
+
+
+def test_links_from_the_docs_into_the_readme_resolve():
+    headings = anchors(README.read_text())
+    for page in sorted((REPO / "docs").rglob("*.md")):
+        for file, anchor in links(page):
+            if (page.parent / file).resolve() == README.resolve() and anchor:
+                assert anchor in headings, f"{page.relative_to(REPO)} links to README.md#{anchor}: no such heading"
