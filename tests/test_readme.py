@@ -10,8 +10,6 @@ pytestmark = pytest.mark.quick
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
-# Linked from the README while it is being written on its own branch.
-BEING_WRITTEN = {"docs/study-vs-engine.md"}
 
 
 def code_blocks(text: str, language: str) -> list[str]:
@@ -64,8 +62,6 @@ def links(path: Path) -> list[tuple[str, str]]:
 
 def test_readme_links_resolve():
     for file, anchor in links(README):
-        if file in BEING_WRITTEN:
-            continue
         target = (REPO / file) if file else README
         assert target.exists(), f"README links to {file}, which does not exist"
         if anchor:
