@@ -263,34 +263,39 @@ def plot(path, fits, omega) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    keys = sorted({k for (_, _, k) in fits if "spread" not in k} | set(omega))
+    colours = {k: plt.get_cmap("tab20")(i % 20) for i, k in enumerate(keys)}
     panels = [("Ca_c", 0.0), ("Ca_c", 1e-5), ("Ca_s", 1e-5)]
-    fig, axes = plt.subplots(1, 4, figsize=(20, 5))
+    fig, axes = plt.subplots(1, 4, figsize=(21, 5.2))
     for ax, (q, c) in zip(axes, panels):
         for (qq, cc, key), (ex, values) in sorted(fits.items()):
-            if (qq, cc) != (q, c) or "spread" in key or (key.startswith("delaunay:") and "spacing" not in key):
+            if (qq, cc) != (q, c) or "spread" in key or (key.split(":")[0] in ("delaunay", "hex") and "spacing" not in key):
                 continue
             ns = np.array(sorted(values))
-            style = "s--" if "mean" in key else "o-"
-            line, = ax.plot(1.0 / ns, [values[n] for n in ns], style, ms=4, lw=1.2 if "mean" in key else 0.8,
-                            label=key)
+            mean = "mean" in key
+            ax.plot(1.0 / ns, [values[n] for n in ns], "s--" if mean else "o-", ms=4, lw=1.6 if mean else 0.8,
+                    color=colours[key], label=key)
             if ex:
-                ax.errorbar([0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=line.get_color(), ms=4, capsize=3)
+                ax.errorbar([0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=colours[key], ms=4, capsize=3)
         ax.set_xlabel("1/n (mesh spacing)")
         ax.set_ylabel(q)
         ax.set_title(f"{q}, c = {c:g}")
         ax.set_xlim(left=-0.004)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
     ax = axes[3]
     for key in sorted(omega):
         ns = np.array(sorted(omega[key]))
-        ax.loglog(ns, [abs(omega[key][n]) for n in ns], "o-", ms=4, lw=0.8, label=key)
+        ax.loglog(ns, [abs(omega[key][n]) for n in ns], "o-", ms=4, lw=0.8, color=colours[key], label=key)
     ax.set_xlabel("n")
-    ax.set_ylabel("|rotation rate| (rad per strain)")
-    ax.set_title("frame rotation at Ca = 0.3, c = 0 (lattice torque)")
+    ax.set_ylabel("|frame rotation rate| (rad per strain)")
+    ax.set_title("lattice torque: Ca = 0.3, c = 0")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+    handles = {}
+    for a in axes:
+        for h, label in zip(*a.get_legend_handles_labels()):
+            handles.setdefault(label, h)
+    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=6, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.13, 1, 1))
     fig.savefig(path, dpi=100)
 
 
