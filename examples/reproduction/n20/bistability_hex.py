@@ -1,0 +1,52 @@
+"""Is the stiff c = 1e-5 sheet bistable at Ca = 0.36 and 0.37 on the hexagonal-lattice disc
+(n = 20, kappa on the node spacing)? Each Ca is time-stepped from rest and from a stretched
+start (the rest disc stretched affinely to l = 8.5 along z, 1e-4 in-plane noise), with no
+symmetry imposed; the final half-length says which state each start reached.
+
+    python examples/reproduction/n20/bistability_hex.py --out runs/n20-bistability-hex.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+import warpsheet as ws
+from warpsheet.core.observables import half_length
+from warpsheet.core.scene import MeshSpec, Scene
+
+
+def run(ca: float, start: str, strain: float) -> dict:
+    scene = Scene(ca=ca, kb=math.inf, c=1e-5, integrator="bs32", rtol=1e-6, strain=strain, steady_tol=1e-5,
+                  steady_window=2.0, max_half_length=20.0, kappa_rule="spacing",
+                  mesh=MeshSpec(n=20, family="hex"))
+    mesh = ws.build_disc("hex", 20)
+    x = mesh.vertices.copy()
+    if start == "stretched":
+        x[:, 2] *= 8.5
+        x[:, 0] /= math.sqrt(8.5)
+    x[:, [0, 2]] += 1e-4 * np.random.default_rng(1).standard_normal((len(x), 2))
+    result = ws.Simulation(scene, mesh=mesh, positions=x).run(progress=False)
+    return {"ca": ca, "start": start, "stop_reason": result.stop_reason, "strain": result.strain,
+            "l": half_length(result.positions, scene.stretching_axis)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--ca", nargs="+", type=float, default=[0.36, 0.37])
+    p.add_argument("--strain", type=float, default=40.0)
+    args = p.parse_args(argv)
+    rows = [run(ca, start, args.strain) for ca in args.ca for start in ("rest", "stretched")]
+    for r in rows:
+        print(f"Ca = {r['ca']:g}, from {r['start']}: l = {r['l']:.4f} at strain {r['strain']:.4g} ({r['stop_reason']})")
+    Path(args.out).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
