@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -30,20 +31,27 @@ def run(ca: float, start: str, strain: float) -> dict:
         x[:, 2] *= 8.5
         x[:, 0] /= math.sqrt(8.5)
     x[:, [0, 2]] += 1e-4 * np.random.default_rng(1).standard_normal((len(x), 2))
-    result = ws.Simulation(scene, mesh=mesh, positions=x).run(progress=False)
+    path = Path(tempfile.mkdtemp()) / "run.h5"
+    result = ws.Simulation(scene, mesh=mesh, positions=x).run(out=path, progress=False)
+    saved = ws.load_run(path)
+    strains, lengths = saved.strain, saved.half_length
+    tail = strains >= strains[-1] - 10.0
+    drift = float(np.polyfit(strains[tail], lengths[tail], 1)[0]) if tail.sum() > 2 else float("nan")
     return {"ca": ca, "start": start, "stop_reason": result.stop_reason, "strain": result.strain,
-            "l": half_length(result.positions, scene.stretching_axis)}
+            "l": half_length(result.positions, scene.stretching_axis), "dl_per_strain_last_10": drift}
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True)
     p.add_argument("--ca", nargs="+", type=float, default=[0.36, 0.37])
-    p.add_argument("--strain", type=float, default=40.0)
+    p.add_argument("--strain", type=float, default=150.0)
+    p.add_argument("--starts", nargs="+", choices=("rest", "stretched"), default=["rest", "stretched"])
     args = p.parse_args(argv)
-    rows = [run(ca, start, args.strain) for ca in args.ca for start in ("rest", "stretched")]
+    rows = [run(ca, start, args.strain) for ca in args.ca for start in args.starts]
     for r in rows:
-        print(f"Ca = {r['ca']:g}, from {r['start']}: l = {r['l']:.4f} at strain {r['strain']:.4g} ({r['stop_reason']})")
+        print(f"Ca = {r['ca']:g}, from {r['start']}: l = {r['l']:.4f} at strain {r['strain']:.4g} ({r['stop_reason']}), "
+              f"dl/dstrain over the last 10 strain {r['dl_per_strain_last_10']:+.2e}")
     Path(args.out).write_text(json.dumps(rows, indent=1))
     return 0
 
