@@ -1,6 +1,7 @@
 """Sub-commands for pictures and movies of run files: export (USD), plot, snapshot, movie.
 
     warpsheet export RUN.h5 --usd OUT.usdc [--every K] [--color FIELD]
+    warpsheet export RUN.h5 --vtk DIR [--every K]     (ParaView: DIR/RUN.pvd)
     warpsheet plot RUN.h5 [--out PNG]
     warpsheet snapshot RUN.h5 [--strain S] [--out PNG]
     warpsheet movie RUN.h5 OUT.gif|OUT.mp4 [--every K] [--fps F]
@@ -15,6 +16,7 @@ import sys
 from pathlib import Path
 
 from warpsheet.cli.common import COLOR_CHOICES, add_output_args, count, finite, path_text, positive
+from warpsheet.core.scene import SceneError
 
 
 def _default_out(run: str, tag: str, suffix: str) -> Path:
@@ -23,10 +25,23 @@ def _default_out(run: str, tag: str, suffix: str) -> Path:
 
 
 def cmd_export(args) -> int:
+    if args.vtk:
+        from warpsheet.io.vtk import export_vtk
+
+        usd_only = [flag for flag, value in (("--color", args.color), ("--fps", args.fps),
+                                             ("--meters-per-unit", args.meters_per_unit)) if value is not None]
+        if usd_only:
+            raise SceneError(f"{usd_only[0]}: a USD setting; --vtk writes displacement and velocity, time = strain")
+
+        out = export_vtk(args.run, args.vtk, every=args.every, overwrite=args.overwrite, progress=not args.quiet)
+        print(f"wrote {out} (open it in ParaView) and its frames", file=sys.stderr)
+        return 0
     from warpsheet.io.usd import export_usd
 
-    out = export_usd(args.run, args.usd, every=args.every, color=args.color, codes_per_second=args.fps,
-                     meters_per_unit=args.meters_per_unit, overwrite=args.overwrite, progress=not args.quiet)
+    out = export_usd(args.run, args.usd, every=args.every, color=args.color,
+                     codes_per_second=24.0 if args.fps is None else args.fps,
+                     meters_per_unit=1.0 if args.meters_per_unit is None else args.meters_per_unit,
+                     overwrite=args.overwrite, progress=not args.quiet)
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
@@ -59,13 +74,17 @@ def cmd_movie(args) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("export", help="write a run file's trajectory as a USD movie")
+    p = subparsers.add_parser("export", help="write a run file's trajectory as a USD movie or for ParaView (VTK)")
     p.add_argument("run", help="run file (HDF5)")
-    p.add_argument("--usd", type=path_text, required=True, metavar="OUT.usd[a|c|z]", help="USD file to write (format by extension)")
+    to = p.add_mutually_exclusive_group(required=True)
+    to.add_argument("--usd", type=path_text, metavar="OUT.usd[a|c|z]", help="USD file to write (format by extension)")
+    to.add_argument("--vtk", type=path_text, metavar="DIR",
+                    help="directory for ParaView: DIR/RUN.pvd (time = strain) and one .vtu per frame with "
+                         "displacement and velocity (--color, --fps, --meters-per-unit are USD only)")
     p.add_argument("--every", type=count, default=1, metavar="K", help="keep every K-th saved frame (default 1)")
     p.add_argument("--color", choices=COLOR_CHOICES, default=None, help="per-vertex displayColor from this field")
-    p.add_argument("--fps", type=positive, default=24.0, help="time codes per second (default 24)")
-    p.add_argument("--meters-per-unit", type=positive, default=1.0, help="stage metersPerUnit (1 unit = disc radius)")
+    p.add_argument("--fps", type=positive, default=None, help="time codes per second (default 24)")
+    p.add_argument("--meters-per-unit", type=positive, default=None, help="stage metersPerUnit (default 1: 1 unit = disc radius)")
     add_output_args(p)
     p.set_defaults(func=cmd_export)
 
