@@ -57,6 +57,12 @@ def test_grid_sweep_writes_table_and_resumes(tmp_path, capsys):
         with h5py.File(path) as f:
             assert f.attrs["status"] == "finished" and f["observables/half_length"][-1] == l_s
     assert set(t["shape"]) <= {"flat", "unclassified"}
+    # `warpsheet info` prints the table: one row per point, sorted by the parameters that vary.
+    assert main(["info", str(out / "results.h5")]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[1] == "runs: 4 (4 finished)" and printed[3].split()[:3] == ["ca", "mesh.n", "status"]
+    assert [r.split()[:3] for r in printed[4:8]] == [["0.15", "3", "finished"], ["0.15", "4", "finished"],
+                                                     ["0.3", "3", "finished"], ["0.3", "4", "finished"]]
 
     # Second invocation: nothing runs and no run file is touched.
     before = mtimes(out)

@@ -175,9 +175,19 @@ def resume_target(args):
 
 
 def cmd_info(args) -> int:
-    if args.csv:
-        import sys
+    import sys
 
+    from warpsheet.io.table import is_results_table  # h5py: only once the command runs
+
+    if is_results_table(args.run):  # a sweep's or ramp's results.h5
+        from warpsheet.analysis.table import table_csv, table_text
+
+        if args.csv:
+            table_csv(args.run, sys.stdout)
+        else:
+            print(table_text(args.run))
+        return 0
+    if args.csv:
         from warpsheet.analysis.summary import observables_csv
 
         observables_csv(args.run, sys.stdout)
@@ -204,9 +214,10 @@ def register(subparsers) -> None:
                      help="per-vertex displayColor of the USD movie")
     run.set_defaults(func=cmd_run)
 
-    info = subparsers.add_parser("info", help="describe a run file (where it came from, what it holds)")
-    info.add_argument("run")
+    info = subparsers.add_parser("info", help="describe a run file (where it came from, what it holds) or print a results table")
+    info.add_argument("run", metavar="RUN.h5|results.h5")
     info.add_argument("--csv", action="store_true",
-                      help="print the observables of every saved frame as CSV instead (strain, l, dipole eigenvalues, steps)")
+                      help="print CSV instead: a run's observables per saved frame (strain, l, dipole eigenvalues, steps), "
+                           "or a results table's every column, one row per run")
     info.set_defaults(func=cmd_info)
 

@@ -19,7 +19,8 @@ from warpsheet.analysis.viscosity import intrinsic_viscosity
 from warpsheet.core.scene import Scene
 from warpsheet.io.runfile import open_run, read_scene
 from warpsheet.io.safeopen import write_bytes
-from warpsheet.io.safety import RunFileError, open_checked, unwritten_part
+from warpsheet.io.safety import RunFileError, open_checked
+from warpsheet.io.table import read_table  # noqa: F401  (the table's reader, kept importable from here)
 from warpsheet.runner import BlowUp, Simulation
 
 FINISHED = ("finished", "blew up")  # run-file statuses that are final (a blow-up repeats if rerun)
@@ -275,36 +276,3 @@ def _write_columns(group, rows: list[dict]) -> None:
             group.create_dataset(key, data=np.array([np.nan if v is None else v for v in values], dtype=np.float64))
         else:
             group.create_dataset(key, data=["" if v is None else str(v) for v in values], dtype=h5py.string_dtype())
-
-
-def read_table(path, group: str = "runs") -> dict[str, np.ndarray]:
-    """Columns of a results table as NumPy arrays (text as str); {} if the group is empty.
-    A table that is not readable HDF5, or whose columns are not datasets of one length, is a
-    RunFileError naming it."""
-    where = f"results table '{path}'"
-    try:
-        with open_checked(path, "r") as f:  # refuses links and external storage (RunFileError)
-            if group not in f:
-                return {}
-            g = f[group]
-            if not isinstance(g, h5py.Group):
-                raise RunFileError(f"{where}: /{group} is not a group (the file is damaged)")
-            out = {}
-            for key, ds in g.items():
-                if not isinstance(ds, h5py.Dataset) or ds.ndim == 0:
-                    raise RunFileError(f"{where}: /{group}/{key} is not a column (the file is damaged)")
-                problem = unwritten_part(ds)
-                if problem:
-                    raise RunFileError(f"{where}: /{group}/{key} {problem} (the file is damaged)")
-                data = ds[()]
-                if ds.dtype.kind in "OS":
-                    data = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in data], dtype=object)
-                out[key] = data
-    except OSError as exc:  # not HDF5, truncated, a damaged chunk
-        raise RunFileError(f"{where}: not a readable HDF5 file ({str(exc).splitlines()[0][:160]})") from None
-    lengths = {len(column) for column in out.values()}
-    if len(lengths) > 1:
-        raise RunFileError(f"{where}: the columns of /{group} have different lengths {sorted(lengths)} (the file is damaged)")
-    return out
-
-
