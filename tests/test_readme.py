@@ -74,3 +74,14 @@ def test_links_from_the_docs_into_the_readme_resolve():
         for file, anchor in links(page):
             if (page.parent / file).resolve() == README.resolve() and anchor:
                 assert anchor in headings, f"{page.relative_to(REPO)} links to README.md#{anchor}: no such heading"
+
+
+def test_the_docs_site_lists_every_page():
+    """mkdocs.yml's nav names every top-level page of docs/ (`mkdocs build --strict` builds it)."""
+    config = (REPO / "mkdocs.yml").read_text()
+    listed = set(re.findall(r"^\s+- (?:[^:\n]+: )?([\w./-]+\.md)$", config, flags=re.M))
+    assert listed == {p.name for p in (REPO / "docs").glob("*.md")}
+    for name in re.findall(r"^::: ([\w.]+)$", (REPO / "docs" / "api.md").read_text(), flags=re.M):
+        module, _, attr = name.rpartition(".")
+        source = (REPO / (module.replace(".", "/") + ".py")).read_text()
+        assert re.search(rf"^(class|def) {attr}\b", source, flags=re.M), f"docs/api.md: {name} is not defined there"
