@@ -64,6 +64,27 @@ def test_every_k_keeps_the_last_frame(run, tmp_path):
     assert [t for t, _ in series(tmp_path / "pv" / "run.pvd")] == data["strain"][[0, 2, 3]].tolist()
 
 
+def test_a_run_of_one_frame_has_no_velocity_and_a_damaged_strain_is_refused(run, tmp_path, capsys):
+    h5, _ = run
+    one = tmp_path / "one.h5"
+    one.write_bytes(h5.read_bytes())
+    with h5py.File(one, "r+") as f:
+        for key in ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
+                    "observables/dipole", "observables/dipole_eigenvalues", "observables/steps"):
+            f[key].resize(1, axis=0)
+    assert cli.main(["export", str(one), "--vtk", str(tmp_path / "pv"), "--quiet"]) == 0
+    (_, name), = series(tmp_path / "pv" / "one.pvd")
+    assert set(meshio.read(tmp_path / "pv" / name).point_data) == {"displacement"}
+    with h5py.File(one, "r+") as f:
+        for key in ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
+                    "observables/dipole", "observables/dipole_eigenvalues", "observables/steps"):
+            f[key].resize(2, axis=0)
+        f["trajectory/strain"][1] = f["trajectory/strain"][0]
+        f["trajectory/positions"][1] = f["trajectory/positions"][0]
+    assert cli.main(["export", str(one), "--vtk", str(tmp_path / "pv2"), "--quiet"]) == 2
+    assert "does not increase" in capsys.readouterr().err and not (tmp_path / "pv2").exists()
+
+
 def test_outputs_are_refused_or_replaced_as_every_output_is(run, tmp_path, capsys):
     h5, _ = run
     out = tmp_path / "pv"

@@ -97,7 +97,8 @@ def table_csv(path, stream) -> None:
     keys = params + [k for k in runs if k not in params]
     headings = []
     for k in keys:
-        headings += [f"dipole_eigenvalue_{j + 1}" for j in range(runs[k].shape[1])] if runs[k].ndim == 2 else [k]
+        stem = "dipole_eigenvalue" if k == "dipole_eigenvalues" else k  # as in a run's observables CSV
+        headings += [f"{stem}_{j + 1}" for j in range(runs[k].shape[1])] if runs[k].ndim == 2 else [k]
     writer.writerow(headings)
     shown = [k for k in params if _varies(runs[k])] or params[:1]
     for i in _order(runs, shown + [k for k, _ in RAMP if k in runs and _varies(runs[k])]):
