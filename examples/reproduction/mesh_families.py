@@ -40,6 +40,8 @@ MAX_POINTS = 160
 # in-plane mode, and needs more than the default 14 to hold its step length.
 CORRECTOR_ITER = 30
 TORQUE_STRAINS = (5.0, 10.0, 15.0, 20.0)
+# The continuum values that docs/meshes.md concludes from these tables, drawn as bands.
+CONTINUUM = {("Ca_c", 0.0): (0.390, 0.002), ("Ca_c", 1e-5): (0.392, 0.002), ("Ca_s", 1e-5): (0.36, 0.03)}
 
 
 def parse_mesh(text: str) -> dict:
@@ -244,7 +246,12 @@ def report(args) -> int:
             rows = {r["n"]: r for r in torque if mesh_key(r["mesh"]) == key}
             lines.append(f"| {key} | " + " | ".join(f"{rows[n]['rate_deg_per_strain']:+.4f}" if n in rows else ""
                                                    for n in args.n) + " |")
-    text = "\n".join(lines).strip() + "\n"
+    devices = sorted({f"{r.get('device')} (Warp {r.get('warp')})" for r in folds + torque if r.get("device")})
+    title = ["# The stiff sheet's folds on every mesh family, orientation and resolution", "",
+             "Written by `python examples/reproduction/mesh_families.py report`; explained in",
+             "[../meshes.md](../meshes.md). A mesh is `FAMILY:ANGLE[@SEED][/spacing]` (`/spacing`: kappa on",
+             "the node spacing). Devices: " + "; ".join(devices) + "."]
+    text = "\n".join(title + lines).strip() + "\n"
     print(text)
     if args.table:
         Path(args.table).parent.mkdir(parents=True, exist_ok=True)
@@ -277,6 +284,9 @@ def plot(path, fits, omega) -> None:
                     color=colours[key], label=key)
             if ex:
                 ax.errorbar([0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=colours[key], ms=4, capsize=3)
+        if (q, c) in CONTINUUM:
+            value, error = CONTINUUM[(q, c)]
+            ax.axhspan(value - error, value + error, color="0.85", zorder=0, label="continuum value (docs/meshes.md)")
         ax.set_xlabel("1/n (mesh spacing)")
         ax.set_ylabel(q)
         ax.set_title(f"{q}, c = {c:g}")
