@@ -5,6 +5,7 @@ mesh file must be the same mesh. See docs/security.md."""
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -658,3 +659,81 @@ def test_output_names_that_are_not_utf8_or_too_long_are_one_line(run_file, tmp_p
         expected = "is not valid UTF-8" if name == "bytes" else r"has a name of 30\d bytes; at most 255"
     assert re.search(expected, line), line
     assert sorted(os.listdir(tmp_path)) == before
+
+
+# -- 6. the cost guard: tolerances, ramps, checkpoints, workers, and a bound while it runs ------
+
+
+def test_an_adaptive_estimate_follows_the_tolerances():
+    from warpsheet.core import budget
+
+    scene = SCENE.replace(integrator="bs32", rtol=1e-14, atol=1e-14, strain=0.05, output_every=0.05, checkpoint_every=0)
+    sim = ws.Simulation(scene)
+    sim.advance_to(scene.strain)
+    est = budget.estimate(scene, sim.mesh.n_nodes, sim.mesh.l_min).steps
+    loose = budget.estimate(scene.replace(rtol=1e-6, atol=1e-8), sim.mesh.n_nodes, sim.mesh.l_min).steps
+    assert sim.steps <= est <= 10 * sim.steps, (sim.steps, est)
+    assert est > 20 * loose  # tighter tolerances, more steps: the estimate sees it
+
+
+def test_a_run_far_past_its_estimate_stops_with_one_line_and_resumes(tmp_path, monkeypatch, capsys):
+    from warpsheet.core import budget
+
+    monkeypatch.setattr(budget, "step_limit", lambda scene, nodes, l_min, allow_costly=False:
+                        math.inf if allow_costly else 30.0)
+    scene = scene_file(tmp_path, SCENE.replace(integrator="bs32", rtol=1e-12, atol=1e-12))
+    out = tmp_path / "run.h5"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err  # the run's log, then one line: no traceback
+    line = err.strip().splitlines()[-1]
+    assert "Traceback" not in err and line.startswith("warpsheet: error: ")
+    assert "stopped at step 30" in line and "--allow-costly" in line, line
+    assert checkpoint.read(out).status == "interrupted"  # the frames so far are kept
+    assert main(["run", "--resume", str(out), "--quiet", "--allow-costly"]) == 0
+    assert checkpoint.read(out).status == "finished"
+
+
+def test_a_ramp_is_estimated_as_a_whole_before_its_first_step(tmp_path, monkeypatch, capsys):
+    from warpsheet.study import ramp
+
+    def ran(*args, **kwargs):
+        raise AssertionError("a step ran")
+
+    monkeypatch.setattr(ramp, "run_scene", ran)
+    # 2e5 steps each (allowed alone), 1001 values: 2e8 steps in all.
+    scene = scene_file(tmp_path, SCENE.replace(strain=100.0, output_every=1.0, checkpoint_every=10000))
+    out = tmp_path / "ramp"
+    assert main(["ramp", str(scene), "--values", "0.2:0.3:0.0001", "--out", str(out), "--quiet"]) == 2
+    line = one_line(capsys)
+    assert "ramp 'ramp': refused before start" in line and "steps in all" in line, line
+    assert not out.exists()
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(SCENE.replace(strain=100.0, output_every=1.0, checkpoint_every=10000).to_toml()
+                          + '\n[[ramp]]\nname = "up"\nca = {start = 0.2, stop = 0.3, step = 0.0001}\n')
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet", "--in-process"]) == 2
+    assert "steps in all" in one_line(capsys)
+    assert not out.exists()
+
+
+def test_checkpoints_every_few_steps_are_refused_unless_allowed():
+    from warpsheet.core import budget
+
+    long = SCENE.replace(strain=5.0, output_every=0.5, checkpoint_every=1)
+    with pytest.raises(SceneError, match=r"checkpoint_every = 1 would write 10000 checkpoints"):
+        budget.check(long, 41, 0.25)
+    budget.check(long, 41, 0.25, allow_costly=True)
+    budget.check(long.replace(checkpoint_every=100), 41, 0.25)  # every 100 steps: any number
+    budget.check(SCENE, 41, 0.25)  # every 10 steps of a 200-step run: a few checkpoints
+
+
+@pytest.mark.parametrize("where", ["file", "option", "threads"])
+def test_more_workers_than_cores_can_carry_are_refused_naming_the_field(tmp_path, capsys, where):
+    sweep_file = tmp_path / "sweep.toml"
+    options = {"file": "workers = 1024", "option": "workers = 2", "threads": "threads_per_run = 1024"}[where]
+    sweep_file.write_text(SCENE.to_toml() + f"\n[sweep]\n{options}\n")
+    out = tmp_path / "out"
+    extra = ["--workers", "1000"] if where == "option" else []
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet", "--in-process", *extra]) == 2
+    field = {"file": "sweep.workers = 1024", "option": "--workers = 1000", "threads": "sweep.threads_per_run = 1024"}[where]
+    assert f"{field}: more than 4 per core" in one_line(capsys)
+    assert not out.exists()

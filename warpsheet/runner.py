@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from warpsheet.core import integrators, interrupts
-from warpsheet.core.engine import BlowUp, Engine, perturbed
+from warpsheet.core.engine import BlowUp, Engine, StepLimit, perturbed
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.checkpoint import Cadence, Checkpoint, resume_point
@@ -195,7 +195,7 @@ class Simulation(Engine):
             for sink in sinks:
                 sink.finish("blowup", self.steps, time.perf_counter() - t0, blowup=exc)
             raise
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, StepLimit):
             if writer is not None:  # keep the frames, and resume from the last frame (a step may be half done)
                 writer.commit(checkpoint=interrupt_point, status="interrupted", stop_reason="interrupted",
                               steps=self.steps, wall_time=time.perf_counter() - t0)

@@ -68,7 +68,7 @@ def ramp_command(args) -> int:
                     on_unbounded=args.on_unbounded)
     out = Path(args.out)
     result = ramp.run_ramp(scene, spec, out, threads=args.threads or 1, progress=not args.quiet,
-                      log=lambda msg: print(msg, file=sys.stderr))
+                      log=lambda msg: print(msg, file=sys.stderr), allow_costly=args.allow_costly)
     table = ResultsTable(out / "results.h5", rebuild=True)  # this ramp's rows are all written again
     table.upsert(ramp_rows(result, {"job_id": "ramp", "label": spec.name}))
     table.save({"ramp": result.to_json()})
@@ -144,5 +144,7 @@ def register(subparsers) -> None:
     p.add_argument("--on-unbounded", default="stop")
     p.add_argument("--out", type=path_text, required=True, help="directory for the step run files, ramp.json, results.h5, ramp.png")
     p.add_argument("--threads", type=count, help="CPU threads per run")
+    p.add_argument("--allow-costly", action="store_true",
+                   help="run even if the ramp's estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations in all")
     add_output_args(p, overwrite=False)
     p.set_defaults(func=ramp_command)

@@ -2,7 +2,9 @@
 all-pairs Stokeslet sum, memory, and the size of the run file. A run that cannot end in
 any sensible time or space (`dt_max = 1e-300`, a 2-million-node mesh, a frame per step for
 a million steps) is refused with the estimate (`check`), unless the caller allows it
-(`warpsheet run --allow-costly`, `Simulation(..., allow_costly=True)`).
+(`warpsheet run --allow-costly`, `Simulation(..., allow_costly=True)`). The estimate
+holds for adaptive steps (their tolerances) too, and a run that still takes far more steps
+than estimated is stopped while it runs (`step_limit`).
 
 Light on purpose (math only): the command line calls it before Warp loads.
 """
@@ -24,9 +26,31 @@ MAX_STEPS = 10**8
 MAX_PAIR_EVALUATIONS = 1e15
 # Velocity evaluations per step (dopri5: 6 new stages per accepted step, first-same-as-last).
 STAGES = {"rk4": 4, "dopri5": 6, "bs32": 3}
-# Adaptive steps are limited by stability, not by rtol: about the elastic time ca * l_min and
-# 0.22 ca l_min^3 / kb for bending (docs/accuracy.md); the main job's 1894 steps vs 2667 estimated.
+# Adaptive steps are limited by stability (about the elastic time ca * l_min and 0.22 ca l_min^3 / kb
+# for bending, docs/accuracy.md) or by rtol and atol (ACCURACY_STEP), whichever is smaller: the
+# main job takes 1894 steps, estimated 6327.
 ADAPTIVE_BENDING_LIMIT = 0.22
+# Error-controlled steps: a pair of order p keeps its local error (order p+1) at the tolerance
+# with steps of about ACCURACY_STEP * tol^(1/(p+1)) strain, tol that of a node near the centre
+# (|x| about 0.1): atol + 0.1 rtol. Calibrated on real runs of the 41- and 85-node discs
+# (flexible and stiff, rtol 1e-6 to 1e-14, atol 1e-8 to 0): the constant came out 0.6 to 2.7
+# (bs32) and 0.27 to 1.0 (dopri5); the smallest, rounded down, keeps the estimate above the
+# steps taken (bs32 at rtol = atol = 1e-14: 16400 steps per strain, estimated 90000). Not
+# covered: a stiff sheet with atol = 0, whose centre node stays at the origin with no
+# tolerance at all (100x more steps); the step limit below stops it.
+ORDER = {"bs32": 2, "dopri5": 4}
+ACCURACY_STEP = {"bs32": 0.5, "dopri5": 0.25}
+CENTRE_RADIUS = 0.1
+# Machine epsilon of each precision: the integrators floor rtol at 100 eps.
+EPSILON = {"float64": 2.220446049250313e-16, "float32": 1.1920929e-07}
+# A run stops once it has taken this many times its estimated steps (`step_limit`): the
+# estimate is rough, a run far past it is not doing what the estimate assumed.
+STEP_LIMIT_FACTOR = 20
+# Checkpoints more often than every MIN_CHECKPOINT_EVERY steps cost a commit each (a copy of the
+# file's changed blocks, several KiB of space): refused once a run would write more than
+# MAX_CHECKPOINTS of them.
+MIN_CHECKPOINT_EVERY = 100
+MAX_CHECKPOINTS = 1000
 # Saved per frame besides the positions: strains (2), half-length, dipole (9), eigenvalues (3).
 FRAME_SCALARS = 15
 
@@ -47,16 +71,30 @@ class Estimate:
 
 def steps(scene: Scene, l_min: float) -> float:
     """Steps to run the scene's strain: strain/dt for fixed steps; for the adaptive pairs,
-    strain over their stability-limited step (module docstring)."""
+    strain over the smaller of their stability-limited and tolerance-limited steps."""
     if scene.integrator == "rk4":
         dt = scene.step_size(l_min)
     else:
-        dt = scene.ca * l_min
+        dt = min(scene.ca * l_min, accuracy_step(scene))
         if not scene.stiff:
             dt = min(dt, ADAPTIVE_BENDING_LIMIT * scene.ca * l_min**3 / scene.kb)
     if not dt > 0 or not math.isfinite(scene.strain / dt):
         return math.inf
     return float(math.ceil(scene.strain / dt - 1e-9))
+
+
+def accuracy_step(scene: Scene) -> float:
+    """The adaptive step (strain) its tolerances allow (ACCURACY_STEP)."""
+    rtol = max(scene.rtol, 100 * EPSILON.get(scene.precision, EPSILON["float32"]))
+    return ACCURACY_STEP[scene.integrator] * (scene.atol + CENTRE_RADIUS * rtol) ** (1.0 / (ORDER[scene.integrator] + 1))
+
+
+def step_limit(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False) -> float:
+    """Steps after which a run is stopped: STEP_LIMIT_FACTOR times the estimate (never fewer
+    than 1000); infinite when `allow_costly`."""
+    if allow_costly:
+        return math.inf
+    return max(1000.0, STEP_LIMIT_FACTOR * estimate(scene, nodes, l_min).steps)
 
 
 def estimate(scene: Scene, nodes: int, l_min: float) -> Estimate:
@@ -87,6 +125,10 @@ def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
         why = f"{count_text(est.steps)} steps is more than {MAX_STEPS:.0e}"
     elif not allow_costly and est.pair_evaluations > MAX_PAIR_EVALUATIONS:
         why = f"{est.pair_evaluations:.3g} Stokeslet pair evaluations is more than {MAX_PAIR_EVALUATIONS:.0e}"
+    elif not allow_costly and checkpoints(scene, est) > MAX_CHECKPOINTS:
+        why = (f"checkpoint_every = {scene.checkpoint_every} would write {count_text(checkpoints(scene, est))} "
+               f"checkpoints (at most {MAX_CHECKPOINTS} more often than every {MIN_CHECKPOINT_EVERY} steps; "
+               f"raise checkpoint_every, or 0 for none)")
     elif free_memory is not None and est.memory_bytes > 0.8 * free_memory:
         why = f"{_bytes(est.memory_bytes)} of memory is more than 80% of the {_bytes(free_memory)} free"
     elif free_disk is not None and 2 * est.file_bytes > free_disk:
@@ -98,6 +140,15 @@ def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
     raise SceneError(f"scene: refused before start, {why}: {nodes} nodes, l_min = {l_min:.3g}, "
                      f"{scene.integrator}, strain {scene.strain:g} -> {est.describe()} "
                      f"(docs/faults.md, 'Cost refused up front'){allow}")
+
+
+def checkpoints(scene: Scene, est: Estimate) -> float:
+    """Checkpoints the run writes by step count, when that is more often than every
+    MIN_CHECKPOINT_EVERY steps (else 0: a checkpoint that rare costs nothing worth refusing)."""
+    every = scene.checkpoint_every
+    if not 0 < every < MIN_CHECKPOINT_EVERY or not math.isfinite(est.steps):
+        return 0.0
+    return est.steps // every
 
 
 def count_text(value: float) -> str:

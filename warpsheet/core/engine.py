@@ -64,6 +64,10 @@ def perturbed(scene: Scene, x: np.ndarray) -> np.ndarray:
     return x - x.mean(axis=0)
 
 
+class StepLimit(SceneError):
+    """A run that passed budget.step_limit: stopped between two steps, its state intact."""
+
+
 class Engine:
     """One sheet advanced by its integrator with every stage on the device; no files.
 
@@ -82,6 +86,8 @@ class Engine:
         self.mesh = mesh if mesh is not None else build_mesh(scene.mesh, allow_costly)
         self._check_memory()
         budget.check(scene, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
+        # The estimate is checked again while the run goes: one far past it is stopped.
+        self.step_limit = budget.step_limit(scene, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
         threads = default_cpu_threads() if cpu_threads is None else cpu_threads
         # The starting state before the kernels: a bad initial file is refused without compiling anything.
         x0 = self.initial_positions() if positions is None else np.asarray(positions, dtype=np.float64)
@@ -156,6 +162,13 @@ class Engine:
             self._count_step(self.integrator.step(self.x, max_step=target - self.strain))
 
     def _count_step(self, h: float) -> None:
+        if self.steps >= self.step_limit:
+            raise StepLimit(
+                f"scene: stopped at step {self.steps} (strain {self.strain:.4g} of {self.scene.strain:g}): "
+                f"{budget.count_text(self.step_limit)} steps is {budget.STEP_LIMIT_FACTOR}x the estimate "
+                f"({self.scene.integrator}, rtol = {self.scene.rtol:g}, atol = {self.scene.atol:g}); "
+                "loosen the tolerances, or pass --allow-costly (allow_costly=True) to let it go on "
+                "(docs/faults.md, 'Cost refused up front')")
         self.steps += 1
         self.strain += h
         self.last_step = h

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from warpsheet.core import budget
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.safeopen import path_problem, shown, write_bytes
 from warpsheet.study.runs import is_finished, run_scene, summarize_run
@@ -313,8 +314,51 @@ def _distance(a: Step, b: Step) -> float:
     return abs(la - lb) / min(la, lb)
 
 
-def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress: bool = False, log=None) -> RampResult:
-    """Run the ramp into `directory` (reusing finished step files); see the module docstring."""
+def ramp_scenes(base: Scene, spec: RampSpec) -> list[Scene]:
+    """The scenes a ramp runs at least: the prestretch, every value, and one bracket's bisections
+    (more brackets add `refine` runs each; a ramp stopped at a runaway runs fewer values)."""
+    base = Scene.from_dict({**base.to_dict(), **spec.overrides})
+    scenes = [base.replace(**{spec.parameter: v}) for v in spec.values]
+    if spec.stretch_to is not None:
+        scenes.append(base.replace(max_half_length=spec.stretch_to, ca=spec.stretch_ca or (
+            max(spec.values) if spec.parameter == "ca" else base.ca)))
+    if len(spec.values) > 1:
+        scenes += [scenes[-1]] * spec.refine
+    return scenes
+
+
+def check_ramp_cost(base: Scene, spec: RampSpec, allow_costly: bool = False) -> budget.Estimate | None:
+    """The whole ramp against core/budget.py's limits before its first step: every step may
+    pass them alone and the ramp still run for weeks. A SceneError naming the ramp and the
+    total, unless `allow_costly`; None for a mesh file (each step is checked once it is loaded)."""
+    total_steps = total_pairs = 0.0
+    for scene in ramp_scenes(base, spec):
+        nodes, l_min = scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min()
+        if nodes is None:
+            return None
+        try:
+            est = budget.check(scene, nodes, l_min, allow_costly)
+        except SceneError as exc:
+            raise SceneError(f"ramp {spec.name!r} at {spec.parameter} = {getattr(scene, spec.parameter)!r}: "
+                             f"{str(exc).removeprefix('scene: ')}") from None
+        total_steps += est.steps
+        total_pairs += est.pair_evaluations
+    why = (f"{budget.count_text(total_steps)} steps in all is more than {budget.MAX_STEPS:.0e}"
+           if total_steps > budget.MAX_STEPS else
+           f"{total_pairs:.3g} Stokeslet pair evaluations in all is more than {budget.MAX_PAIR_EVALUATIONS:.0e}"
+           if total_pairs > budget.MAX_PAIR_EVALUATIONS else None)
+    if why and not allow_costly:
+        raise SceneError(f"ramp {spec.name!r}: refused before start, {why} ({len(spec.values)} values, "
+                         f"refine {spec.refine}) (docs/faults.md, 'Cost refused up front'); "
+                         "pass --allow-costly to run it anyway")
+    return budget.Estimate(nodes=nodes, steps=total_steps, pair_evaluations=total_pairs, frames=0.0,
+                           file_bytes=0.0, memory_bytes=0.0)
+
+
+def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress: bool = False, log=None,
+             allow_costly: bool = False) -> RampResult:
+    """Run the ramp into `directory` (reusing finished step files); see the module docstring.
+    Its total cost is checked first (`check_ramp_cost`), unless `allow_costly`."""
     log = log or (lambda msg: None)
     directory = Path(directory).resolve()
     problem = path_problem(directory)
@@ -326,6 +370,7 @@ def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress:
             base.replace(**{spec.parameter: v})
     except SceneError as exc:
         raise SceneError(f"ramp {spec.name!r}: {exc}") from None
+    check_ramp_cost(base, spec, allow_costly)  # before the directory exists
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -337,7 +382,7 @@ def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress:
 
     def run(role, index, value, initial, path, **changes) -> Step:
         scene = base.replace(**{spec.parameter: value, "initial": initial, **changes})
-        step = Step(role, index, value, str(path), initial, run_scene(scene, path, threads=threads))
+        step = Step(role, index, value, str(path), initial, run_scene(scene, path, threads=threads, allow_costly=allow_costly))
         result.steps.append(step)
         save()
         log(f"ramp {spec.name}: {role} {spec.parameter}={value:.6g} -> {step.describe()}")

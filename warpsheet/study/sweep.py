@@ -44,7 +44,7 @@ from tqdm import tqdm
 from warpsheet.core import budget
 from warpsheet.core.scene import Scene, SceneError, apply_overrides, read_text, resolve_initial, resolve_paths  # noqa: F401 (resolve_initial: re-exported)
 from warpsheet.io.safeopen import path_problem, shown
-from warpsheet.study.ramp import RampSpec, check_name, load_manifest, run_ramp
+from warpsheet.study.ramp import RampSpec, check_name, check_ramp_cost, load_manifest, run_ramp
 from warpsheet.study.runs import (  # noqa: F401
     ResultsTable,
     failed_row,
@@ -205,21 +205,24 @@ def plan(spec: SweepSpec, out: Path) -> list[dict]:
 def check_costs(jobs: list[dict], allow_costly: bool = False) -> str:
     """The runs' cost estimates (core/budget.py) before any worker starts: a SceneError naming
     the first run beyond the limits, and how many are, unless `allow_costly`; else one line with
-    the total. Disc meshes only (a mesh file is checked by each run once it is loaded); a ramp's
-    steps are checked as each starts."""
+    the total. Disc meshes only (a mesh file is checked by each run once it is loaded); a ramp
+    counts as all the runs it makes (study/ramp.py check_ramp_cost)."""
     total_steps = total_pairs = 0.0
     refused, counted = [], 0
     for job in jobs:
-        if job["kind"] != "run":
-            continue
         scene = _scene_from_toml(job["scene_toml"])
         nodes, l_min = scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min()
         if nodes is None:
             continue
         try:
-            est = budget.check(scene, nodes, l_min, allow_costly)
+            if job["kind"] == "run":
+                est = budget.check(scene, nodes, l_min, allow_costly)
+            else:
+                est = check_ramp_cost(scene, RampSpec.from_dict(job["ramp"]), allow_costly)
         except SceneError as exc:
             refused.append((job["label"], str(exc).removeprefix("scene: ")))
+            continue
+        if est is None:
             continue
         counted += 1
         total_steps += est.steps
@@ -261,7 +264,7 @@ def run_job(job: dict) -> dict:
 
     try:
         spec = RampSpec.from_dict(job["ramp"])
-        result = run_ramp(scene, spec, job["path"], threads=threads)
+        result = run_ramp(scene, spec, job["path"], threads=threads, allow_costly=bool(job.get("allow_costly")))
     except Exception as exc:
         return {"runs": [{**failed_row(scene, exc, job["path"], time.perf_counter() - t0), **common,
                           "kind": "ramp", "ramp": job["params"].get("ramp", ""), "step": -1, "run_id": job["job_id"]}],
@@ -359,6 +362,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
             table.upsert(done)
     skipped = len(jobs) - len(todo)
     cost = check_costs(todo, allow_costly)
+    check_parallelism(spec, workers, scheduler)
     client = cluster = None
     if scheduler:  # an unreachable scheduler is refused before anything is created
         client, cluster = _connect(scheduler, 0, processes, log)
@@ -416,6 +420,25 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     wall = time.perf_counter() - t0
     log(f"sweep: ran {len(todo)} tasks ({failed} failed) in {wall:.1f} s; table {out / TABLE_NAME}")
     return SweepSummary(out / TABLE_NAME, len(jobs), skipped, len(todo), failed, wall)
+
+
+# More processes (or threads) than this many per core only wait for each other and share
+# the memory: 1024 workers on 2 cores start 1024 Python processes before the first run ends.
+PER_CORE = 4
+
+
+def check_parallelism(spec: SweepSpec, workers: int | None, scheduler: str | None) -> None:
+    """LocalCluster workers and threads per run: at most PER_CORE per core of this machine
+    (a SceneError naming the field). A --scheduler's workers run on its machines."""
+    if scheduler:
+        return
+    limit = PER_CORE * (os.cpu_count() or 1)
+    given = [("--workers", workers), ("sweep.workers", None if workers else spec.options.get("workers")),
+             ("sweep.threads_per_run", spec.options.get("threads_per_run"))]
+    for field, value in given:
+        if value is not None and value > limit:
+            raise SceneError(f"{field} = {value}: more than {PER_CORE} per core of this machine's "
+                             f"{os.cpu_count() or 1} (at most {limit})")
 
 
 def check_out_dir(out: Path) -> None:
