@@ -737,3 +737,117 @@ def test_more_workers_than_cores_can_carry_are_refused_naming_the_field(tmp_path
     field = {"file": "sweep.workers = 1024", "option": "--workers = 1000", "threads": "sweep.threads_per_run = 1024"}[where]
     assert f"{field}: more than 4 per core" in one_line(capsys)
     assert not out.exists()
+
+
+# -- 7. a lock directory shared by several users -------------------------------------------------
+
+
+def other_user():
+    """A second user to run a child as: `nobody`, when these tests run as root."""
+    import pwd
+
+    if os.getuid() != 0:
+        pytest.skip("needs root, to run a child as a second user")
+    try:
+        return pwd.getpwnam("nobody")
+    except KeyError:
+        pytest.skip("no user 'nobody'")
+
+
+LOCKER = """
+import os, sys, time
+from warpsheet.io.lock import RunLock
+if sys.argv[3] != "-":  # the interpreter may be private to us: become the user after it started
+    os.setegid(int(sys.argv[4]))
+    os.seteuid(int(sys.argv[3]))
+lock = RunLock(sys.argv[1]).acquire()
+print("held", flush=True)
+if sys.argv[2] == "die":
+    os.kill(os.getpid(), 9)  # killed while it holds the lock: its file stays behind
+time.sleep(60)
+"""
+
+
+def lock_as(user, run_file, lock_dir, then="sleep", **kwargs):
+    """A child that takes `run_file`'s lock as `user` (None: as us)."""
+    env = {**os.environ, "WARPSHEET_LOCK_DIR": str(lock_dir),
+           "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p)}
+    ids = ["-", "-"] if user is None else [str(user.pw_uid), str(user.pw_gid)]
+    return subprocess.Popen([sys.executable, "-c", LOCKER, str(run_file), then, *ids], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+@pytest.fixture
+def shared(monkeypatch):
+    """A world-writable lock directory (the documented multi-user set-up) and a run file name,
+    where the second user can reach them (pytest's own temporary directory is private)."""
+    import pathlib
+    import tempfile
+
+    root = pathlib.Path(tempfile.mkdtemp(prefix="warpsheet-shared-"))
+    os.chmod(root, 0o755)
+    lock_dir = root / "locks"
+    lock_dir.mkdir()
+    os.chmod(lock_dir, 0o777)
+    monkeypatch.setenv("WARPSHEET_LOCK_DIR", str(lock_dir))
+    yield lock_dir, root / "run.h5"
+    shutil.rmtree(root)
+
+
+@pytest.mark.parametrize("mode", [0o666, 0o644], ids=["0666", "0644"])
+@pytest.mark.parametrize("sticky", [False, True], ids=["plain", "sticky"])
+def test_a_killed_writers_lock_is_taken_over_by_another_user(shared, sticky, mode):
+    user = other_user()
+    lock_dir, run_file = shared
+    if sticky:
+        os.chmod(lock_dir, 0o1777)
+    proc = lock_as(None, run_file, lock_dir, then="die")
+    assert proc.wait(timeout=60) == -9
+    assert RunLock(run_file).path.exists()  # the dead writer's lock file, ours (root's)
+    os.chmod(RunLock(run_file).path, mode)  # 0644: one the other user cannot write
+    child = lock_as(user, run_file, lock_dir)
+    try:
+        assert child.stdout.readline().strip() == "held", child.stderr.read()
+        who = (rf"another process \(the lock names pid {proc.pid}, which has ended\)" if sticky and mode == 0o644
+               else rf"pid {child.pid} of user nobody")  # kept their name, could not record itself
+        with pytest.raises(RunFileLocked, match=rf"{who} is writing it"):
+            RunLock(run_file).acquire()
+    finally:
+        child.kill()
+        child.wait()
+    with RunLock(run_file):  # and back: nobody's writer died too
+        pass
+
+
+def test_another_users_lock_is_one_line_naming_its_owner(shared, tmp_path):
+    user = other_user()
+    lock_dir, run_file = shared
+    holder = lock_as(None, run_file, lock_dir)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        child = lock_as(user, run_file, lock_dir)
+        _, err = child.communicate(timeout=60)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert child.returncode == 1 and "Traceback" in err  # the child does not catch: see what it raised
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("warpsheet.io.errors.RunFileLocked:") and f"pid {holder.pid} of user root is writing it" in last
+
+
+@pytest.mark.parametrize("case", ["read-only directory", "unreadable lock"])
+def test_a_lock_another_user_cannot_use_is_one_line(shared, case):
+    user = other_user()
+    lock_dir, run_file = shared
+    if case == "read-only directory":
+        os.chmod(lock_dir, 0o755)
+        expected = "lock directory '.*': this user may not write it; set WARPSHEET_LOCK_DIR"
+    else:
+        lock = RunLock(run_file).path
+        lock.write_text("1\n")
+        os.chmod(lock, 0o600)  # an older version's lock
+        expected = r"its lock .* belongs to user root and cannot be read \(Permission denied\)"
+    child = lock_as(user, run_file, lock_dir)
+    _, err = child.communicate(timeout=60)
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("warpsheet.io.errors.RunFileError:") and re.search(expected, last), err
