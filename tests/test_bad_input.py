@@ -702,7 +702,7 @@ def test_an_unreachable_scheduler_creates_nothing(tmp_path, monkeypatch, capsys)
     from warpsheet.study import sweep
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sweep, "CONNECT_TIMEOUT", "1s")
+    monkeypatch.setattr(sweep, "CONNECT_SECONDS", 1.0)
     write(tmp_path / "sweep.toml", "ca = 0.2\nstrain = 0.01\n[mesh]\nn = 2\n")
     refused(tmp_path, capsys, ["sweep.toml", "--out", "out", "--scheduler", "tcp://127.0.0.1:9"],
             "--scheduler tcp://127.0.0.1:9: cannot connect", command="sweep")

@@ -851,3 +851,92 @@ def test_a_lock_another_user_cannot_use_is_one_line(shared, case):
     _, err = child.communicate(timeout=60)
     last = err.strip().splitlines()[-1]
     assert last.startswith("warpsheet.io.errors.RunFileError:") and re.search(expected, last), err
+
+
+# -- 11. --scheduler addresses, and a listener that never answers --------------------------------
+
+
+SCHEDULERS = [("foo://", "unknown scheme 'foo'"), ("tcp://[::1", "'[::1' is not HOST:PORT"),
+              ("tcp://host:70000", "is not HOST:PORT"), ("tls://127.0.0.1:8786", "tls:// needs Dask's TLS settings"),
+              ("inproc://", "reaches only a scheduler in this same process"),
+              ("inproc://10.0.0.1/1/1", "reaches only a scheduler in this same process"),
+              ("ucx://127.0.0.1:8786", "ucx:// is not supported"), ("", "unknown scheme")]
+
+
+@pytest.mark.parametrize("address,expected", SCHEDULERS, ids=[a or "empty" for a, _ in SCHEDULERS])
+def test_a_malformed_scheduler_address_is_one_line(tmp_path, capsys, address, expected):
+    sweep_file = scene_file(tmp_path)
+    out = tmp_path / "out"
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--scheduler", address or "://", "--quiet"]) == 2
+    assert expected in one_line(capsys)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("service", ["silent", "http"])
+def test_a_scheduler_that_never_answers_times_out_in_time(tmp_path, capsys, monkeypatch, service):
+    import http.server
+    import socket
+    import threading
+    import time
+
+    from warpsheet.study import sweep
+
+    monkeypatch.setattr(sweep, "CONNECT_SECONDS", 2.0)
+    if service == "silent":  # accepts the connection (the kernel does), never says a word
+        listener = socket.socket()
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(4)
+        port, stop = listener.getsockname()[1], listener.close
+    else:  # another service: answers Dask's handshake with an HTTP error
+        class Quiet(http.server.BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+        server = http.server.HTTPServer(("127.0.0.1", 0), Quiet)
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        port, stop = server.server_address[1], server.shutdown
+    out = tmp_path / "out"
+    start = time.monotonic()
+    try:
+        assert main(["sweep", str(scene_file(tmp_path)), "--out", str(out), "--scheduler",
+                     f"tcp://127.0.0.1:{port}", "--quiet"]) == 2
+    finally:
+        stop()
+    assert time.monotonic() - start < 2.0 + 3.0
+    assert re.search(r"cannot connect \(no answer within 2 s|cannot connect|not as a Dask scheduler", one_line(capsys))
+    assert not out.exists()
+
+
+# -- 11. crafted run-file attributes: one line, never a traceback --------------------------------
+
+DEEP = "[" * 100000 + "]" * 100000
+ATTRIBUTES = [  # (group, attribute, value, what a resume says, what info says: None = describes the file)
+    ("/", "scene", b"ca = \xff\xfe\n", "attribute scene is not UTF-8 text (byte 0xff at character 5)",
+     "attribute scene is not UTF-8 text"),
+    ("checkpoint", "scene", b"ca = \xff\n", "attribute scene is not UTF-8 text", None),
+    ("checkpoint", "checksums", DEEP, "checksums is unreadable (nested more than 32 levels deep)", None),
+    ("/", "resumes", DEEP, None, None),  # rebuilt by the resume; info shows none
+    ("/", "mesh_quality", DEEP, None, None),
+    ("/", "resumed", "ten", "attribute resumed = 'ten': must be an integer >= 0", "attribute resumed = 'ten'"),
+    ("/", "steps", "80", "attribute steps = '80': must be an integer >= 0", "attribute steps = '80'"),
+    ("checkpoint", "step", "ten", "attribute step = 'ten': must be an integer >= 0", None),
+    ("/", "wall_time", "ten", "attribute wall_time = 'ten': must be a number", "attribute wall_time = 'ten'"),
+    ("/", "device_name", "x" * 100, None, None),  # any text: info prints it
+]
+
+
+@pytest.mark.parametrize("command", ["info", "resume"])
+@pytest.mark.parametrize("group,key,value,on_resume,on_info", ATTRIBUTES,
+                         ids=[f"{g.strip('/') or 'root'}.{k}={'deep' if v is DEEP else 'text'}" for g, k, v, *_ in ATTRIBUTES])
+def test_crafted_attributes_are_one_line_never_a_traceback(run_file, capsys, command, group, key, value, on_resume, on_info):
+    with h5py.File(run_file, "a") as f:
+        f[group].attrs[key] = value
+    expected = on_info if command == "info" else on_resume
+    argv = ["info", str(run_file)] if command == "info" else ["run", "--resume", str(run_file), "--quiet"]
+    code = main(argv)
+    if expected is None:
+        assert code == 0
+        assert "Traceback" not in capsys.readouterr().err
+    else:
+        assert code == 2
+        assert expected in one_line(capsys)

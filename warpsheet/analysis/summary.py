@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 
 import h5py
 import numpy as np
@@ -11,6 +10,7 @@ from warpsheet.analysis.classify import classify
 from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE, intrinsic_viscosity
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.runfile import STEPS, open_run, reading
+from warpsheet.io.safety import load_json
 
 
 def summary(path) -> str:
@@ -61,7 +61,7 @@ def mesh_lines(a: dict) -> list[str]:
     """The mesh's name, quality and placement (files from before these attributes show none)."""
     lines = []
     try:
-        q = json.loads(str(_plain(a["mesh_quality"]))) if "mesh_quality" in a else {}
+        q = load_json(str(_plain(a["mesh_quality"]))) if "mesh_quality" in a else {}
     except ValueError:
         q = {}
     label = _text(a, "mesh_label") if "mesh_label" in a else ""
@@ -105,7 +105,7 @@ def provenance_lines(a: dict) -> list[str]:
 
 def _resumes(a: dict) -> list[dict]:
     try:
-        value = json.loads(str(_plain(a["resumes"]))) if "resumes" in a else []
+        value = load_json(str(_plain(a["resumes"]))) if "resumes" in a else []
     except ValueError:
         return []
     return [r for r in value if isinstance(r, dict)] if isinstance(value, list) else []

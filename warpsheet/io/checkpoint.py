@@ -48,6 +48,7 @@ from warpsheet.core.scene import INTEGRATORS, Scene, SceneError
 from warpsheet.core.snapshot import DRIVER_COUNTERS
 from warpsheet.io.errors import CheckpointError  # noqa: F401  (raised here; importable from here)
 from warpsheet.io.runfile import open_run
+from warpsheet.io.safety import load_json, utf8_problem
 
 GROUP = "checkpoint"
 RNG_NOTE = "none used after the start (initial perturbations come from scene.seed)"
@@ -181,7 +182,7 @@ class Checkpoint:
                           "verified", UnverifiedCheckpointWarning, stacklevel=3)
             return
         try:
-            stored = json.loads(_text(attrs, "checksums", where))
+            stored = load_json(_text(attrs, "checksums", where))
             if not isinstance(stored, dict):
                 raise ValueError("not a table")
         except ValueError as exc:
@@ -277,7 +278,10 @@ def _text(attrs, key: str, where: str) -> str:
         raise CheckpointError(f"{where}: attribute {key!r} is missing")
     value = _plain(attrs[key])
     if not isinstance(value, str):
-        raise CheckpointError(f"{where}: attribute {key} = {value!r}: must be text")
+        raise CheckpointError(f"{where}: attribute {key} = {value!r}: must be text"[:300])
+    problem = utf8_problem(value)
+    if problem:
+        raise CheckpointError(f"{where}: attribute {key} {problem}")
     return value
 
 

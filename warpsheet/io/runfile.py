@@ -47,7 +47,7 @@ from warpsheet.io import provenance
 from warpsheet.io.atomic import atomic_update, stale_temporaries
 from warpsheet.io.lock import RunFileLocked, RunLock  # noqa: F401  (re-exported: callers catch them with the other run-file errors)
 from warpsheet.io.safeopen import check_output, shown
-from warpsheet.io.safety import RunFileError, open_plain, unwritten_part
+from warpsheet.io.safety import RunFileError, load_json, open_plain, unwritten_part, utf8_problem
 
 
 def mesh_attributes(mesh) -> dict:
@@ -110,7 +110,7 @@ class RunWriter:
                 # The checkpoint was read before we held the lock: another writer may have moved on since.
                 on_file = f["checkpoint"].attrs.get("checksums") if "checkpoint" in f else None
                 if on_file is not None and hasattr(resume, "checksums") and \
-                        json.loads(on_file) != resume.checksums():
+                        _json(on_file, "checkpoint attribute checksums", self.path) != resume.checksums():
                     raise RunFileError(f"run file '{self.path}': its checkpoint changed since it was read "
                                        "(another writer?); run the resume again")
                 if f["mesh/reference"].shape != mesh.vertices.shape:
@@ -133,7 +133,11 @@ class RunWriter:
                 resumes = _json_list(f.attrs.get("resumes"))
                 resumes.append({**provenance.record(model.device), "warpsheet_version": __version__,
                                 "warp_version": _warp_version()})
-                f.attrs.update(status="running", resumed=int(f.attrs.get("resumed", 0)) + 1, resumes=json.dumps(resumes))
+                resumed = _plain_attr(f.attrs.get("resumed", 0))
+                if isinstance(resumed, (bool, np.bool_)) or not isinstance(resumed, (int, np.integer)) or resumed < 0:
+                    raise RunFileError(f"run file '{self.path}': attribute resumed = {resumed!r}: must be a count "
+                                       "of resumes (an integer >= 0; the file is damaged)"[:300])
+                f.attrs.update(status="running", resumed=int(resumed) + 1, resumes=json.dumps(resumes))
                 # What the run loop needs to carry on as if never stopped (steady-state history, last good frame).
                 self.saved = {key: f[key][: self.frames] for key in FRAME_DATASETS}
             return
@@ -237,7 +241,7 @@ STEPS = "observables/steps"  # per frame too, int64; written from obs["steps"]
 def _json_list(value) -> list:
     """A JSON list attribute (absent, or not a list: an empty one)."""
     try:
-        parsed = json.loads(_plain_attr(value)) if value is not None else []
+        parsed = load_json(_plain_attr(value)) if value is not None else []
     except (TypeError, ValueError):
         return []
     return parsed if isinstance(parsed, list) else []
@@ -286,6 +290,10 @@ def open_run(path) -> h5py.File:
     return f
 
 
+# Root attributes that are numbers (True: counts), checked by every reader.
+NUMBER_ATTRIBUTES = {"steps": True, "resumed": True, "wall_time": False}
+
+
 def check_layout(f: h5py.File, source: str) -> None:
     """The run file's datasets as RunWriter writes them, or a RunFileError naming the first
     one that is missing, of the wrong kind or shape, claims rows it does not store (a resize
@@ -293,6 +301,16 @@ def check_layout(f: h5py.File, source: str) -> None:
     where = f"run file '{source}'"
     if not isinstance(_plain_attr(f.attrs["scene"]), str):
         raise RunFileError(f"{where}: attribute scene must be TOML text (the file is damaged)")
+    for key, value in f.attrs.items():  # every text attribute: `info` prints them all
+        problem = utf8_problem(value) if isinstance(value, str) else None
+        if problem:
+            raise RunFileError(f"{where}: attribute {key} {problem} (the file is damaged)")
+    for key, count in NUMBER_ATTRIBUTES.items():
+        value = _plain_attr(f.attrs.get(key, 0))
+        number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+        if not number or (count and (int(value) != value or value < 0)):
+            raise RunFileError(f"{where}: attribute {key} = {value!r}: must be "
+                               f"{'an integer >= 0' if count else 'a number'} (the file is damaged)"[:300])
     sets = {}
     for name in ("mesh/reference", "mesh/triangles", *FRAME_DATASETS):
         ds = f.get(name)
@@ -329,6 +347,13 @@ def check_layout(f: h5py.File, source: str) -> None:
         raise RunFileError(f"{where}: dataset /mesh/reference holds NaN or infinity")
     if not np.all(np.isfinite(sets["trajectory/strain"][()])):
         raise RunFileError(f"{where}: dataset /trajectory/strain holds NaN or infinity")
+
+
+def _json(value, name: str, path) -> object:
+    try:
+        return load_json(_plain_attr(value))
+    except (TypeError, ValueError) as exc:
+        raise RunFileError(f"run file '{path}': {name} is unreadable ({exc})") from None
 
 
 def _plain_attr(value):

@@ -44,6 +44,51 @@ def check_plain_hdf5(f: h5py.File, source: str, error: type[Exception] = RunFile
 # Bounds on a file's structure. warpsheet's files are a few levels deep and hold at most some
 # hundreds of objects; a crafted file nested thousands of levels deep crashed HDF5's recursive
 # visitors (H5Lvisit, H5Ovisit) and took minutes below that, so the walk is iterative and bounded.
+def utf8_problem(text: str) -> str | None:
+    """Why an attribute's text is not UTF-8 (h5py hands undecodable bytes over as lone
+    surrogates), or None."""
+    try:
+        text.encode()
+    except UnicodeEncodeError as exc:
+        return f"is not UTF-8 text (byte 0x{ord(text[exc.start]) & 0xFF:02x} at character {exc.start})"
+    return None
+
+
+MAX_JSON_CHARS = 4 * 2**20
+MAX_JSON_DEPTH = 32
+
+
+def load_json(text):
+    """JSON from an attribute or a manifest, bounded: at most MAX_JSON_CHARS characters and
+    MAX_JSON_DEPTH levels of nesting (a 100000-deep list was a RecursionError traceback).
+    Raises ValueError for anything else, as json.loads does for bad syntax."""
+    import json
+
+    if not isinstance(text, str):
+        raise ValueError(f"not text but {type(text).__name__}")
+    if len(text) > MAX_JSON_CHARS:
+        raise ValueError(f"{len(text)} characters, more than {MAX_JSON_CHARS}")
+    depth = 0
+    quoted = escaped = False
+    for ch in text:
+        if quoted:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                quoted = False
+        elif ch == '"':
+            quoted = True
+        elif ch in "[{":
+            depth += 1
+            if depth > MAX_JSON_DEPTH:
+                raise ValueError(f"nested more than {MAX_JSON_DEPTH} levels deep")
+        elif ch in "]}":
+            depth -= 1
+    return json.loads(text)
+
+
 MAX_DEPTH = 32
 MAX_OBJECTS = 20000  # objects and attributes together
 

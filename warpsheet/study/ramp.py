@@ -47,6 +47,7 @@ from tqdm import tqdm
 from warpsheet.core import budget
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.safeopen import path_problem, shown, write_bytes
+from warpsheet.io.safety import load_json
 from warpsheet.study.runs import is_finished, run_scene, summarize_run
 
 MANIFEST = "ramp.json"
@@ -273,7 +274,7 @@ def load_manifest(directory) -> RampResult | None:
     if not path.is_file():
         return None
     try:
-        data = json.loads(path.read_text())
+        data = load_json(path.read_text())
         spec = RampSpec(**{**data["spec"], "values": tuple(data["spec"]["values"])})
         steps = []
         for s in data["steps"]:

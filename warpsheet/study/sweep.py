@@ -454,7 +454,79 @@ def check_out_dir(out: Path) -> None:
 
 
 LOOPBACK = "127.0.0.1"
-CONNECT_TIMEOUT = "20s"  # for --scheduler
+CONNECT_SECONDS = 20.0  # for --scheduler: the connection, Dask's handshake and the first reply, in all
+SCHEMES = ("tcp", "tls", "ws", "wss")  # inproc:// is one process's own; ucx:// needs UCX-Py
+_HOST_PORT = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9._-]*)(?::([0-9]{1,5}))?")
+
+
+def check_scheduler_address(address: str) -> str:
+    """`--scheduler` as Dask will take it (SCHEME://HOST:PORT, tcp:// when no scheme is given),
+    or a SceneError saying what is allowed: malformed addresses made Dask raise ValueError
+    or TypeError from deep inside. tls:// and wss:// need TLS in Dask's configuration."""
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    allowed = "give SCHEME://HOST:PORT with SCHEME tcp, tls, ws or wss (e.g. tls://node1:8786)"
+    if scheme == "inproc" and _in_this_process(rest):
+        return address  # a scheduler of this very process (the Python API, tests)
+    if scheme not in SCHEMES:
+        why = {"inproc": "inproc:// reaches only a scheduler in this same process",
+               "ucx": "ucx:// is not supported"}.get(scheme, f"unknown scheme {scheme!r}")
+        raise SceneError(f"--scheduler {address!r}: {why}; {allowed}")
+    match = _HOST_PORT.fullmatch(rest)
+    if not match or (match.group(2) is not None and not 0 < int(match.group(2)) < 65536):
+        raise SceneError(f"--scheduler {address!r}: {rest!r} is not HOST:PORT (a name, an IPv4 address or "
+                         f"[IPv6], and a port from 1 to 65535); {allowed}")
+    if scheme in ("tls", "wss") and _tls_args().get("ssl_context") is None:
+        raise SceneError(f"--scheduler {address!r}: {scheme}:// needs Dask's TLS settings (distributed.comm.tls."
+                         "ca-file, client.cert, client.key; docs/commands.md, sweeps), and there are none")
+    return address
+
+
+def _in_this_process(location: str) -> bool:
+    from distributed.comm.inproc import global_manager
+
+    try:
+        return bool(location) and global_manager.get_listener_for(location) is not None
+    except ValueError:  # another process's or host's inproc address
+        return False
+
+
+def _tls_args() -> dict:
+    from distributed.security import Security
+
+    try:
+        return Security().get_connection_args("client")
+    except (OSError, ValueError, TypeError) as exc:  # a certificate file that is missing or not one
+        raise SceneError(f"--scheduler: Dask's TLS settings cannot be used ({exc})") from None
+
+
+def _probe_scheduler(address: str, seconds: float) -> None:
+    """Connect, handshake and ask the scheduler who it is, all within `seconds`: Dask's own
+    timeout covers the connection only, and a listener that never answers its handshake
+    (or a service that is not Dask) held the client past it."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def ask():
+        comm = await connect(address, timeout=seconds, **_tls_args())
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        reply = asyncio.run(asyncio.wait_for(ask(), seconds))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise SceneError(f"--scheduler {address}: cannot connect (no answer within {seconds:g} s: not a Dask "
+                         "scheduler, or not reachable)") from None
+    except Exception as exc:  # refused, reset, garbage from another service: whatever Dask raises
+        raise SceneError(f"--scheduler {address}: cannot connect ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else 'no detail'})"[:400]) from None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        raise SceneError(f"--scheduler {address}: answered, but not as a Dask scheduler")
 
 
 def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboard: str | None = None):
@@ -464,9 +536,12 @@ def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboar
     from dask.distributed import Client, LocalCluster  # Dask loads in seconds: only for sweeps
 
     if scheduler:
+        deadline = time.monotonic() + CONNECT_SECONDS
+        if not check_scheduler_address(scheduler).startswith("inproc://"):
+            _probe_scheduler(scheduler, CONNECT_SECONDS)
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except OSError as exc:
+            client = Client(scheduler, timeout=f"{max(1.0, deadline - time.monotonic()):.3f}s")
+        except (OSError, ValueError, TypeError) as exc:
             raise SceneError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         client.register_plugin(_private_warp_cache_plugin())
         log(f"sweep: connected to {scheduler} ({len(client.scheduler_info()['workers'])} workers)")
