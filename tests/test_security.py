@@ -940,3 +940,35 @@ def test_crafted_attributes_are_one_line_never_a_traceback(run_file, capsys, com
     else:
         assert code == 2
         assert expected in one_line(capsys)
+
+
+# -- 12. two sweeps on one --out; the disk a resume still needs ----------------------------------
+
+
+def test_a_run_another_sweep_is_writing_is_left_to_it_not_failed(tmp_path, capsys):
+    from warpsheet.study import sweep
+    from warpsheet.study.runs import read_table
+
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(SCENE.to_toml() + "\n[grid]\nca = [0.3, 0.35]\n")
+    out = tmp_path / "out"
+    jobs = sweep.plan(sweep.load_sweep(sweep_file), out.resolve())
+    (out / "runs").mkdir(parents=True)
+    with RunLock(jobs[0]["path"]):  # the other sweep, writing the first run
+        assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet", "--in-process", "--workers", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "failed" not in err.replace("(0 failed)", "") and "left to that process" in err, err
+    table = read_table(out / "results.h5")
+    assert list(table["status"]) == ["finished"] and list(table["ca"]) == [0.35]
+
+
+def test_the_disk_check_of_a_resume_counts_the_file_it_continues(run_file, monkeypatch, capsys):
+    import collections
+
+    size = run_file.stat().st_size
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10 * size, 9 * size, size))
+    assert main(["run", "--resume", str(run_file), "--quiet"]) == 2
+    line = one_line(capsys)
+    assert "refused before start" in line and "free where it goes" in line and "resume" in line, line
+    assert checkpoint.read(run_file).status == "interrupted"

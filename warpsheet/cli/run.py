@@ -53,7 +53,7 @@ def cmd_run(args) -> int:
         check_usd_path(Path(usd), args.overwrite)
     if snapshot_path is not None:
         check_writable(snapshot_path, args.overwrite)
-    mesh = preflight(scene, out, args.allow_costly)
+    mesh = preflight(scene, out, args.allow_costly, resume=ckpt)
     from warpsheet.analysis.summary import shape_line  # SciPy and Warp: only once the input has been checked
     from warpsheet.runner import BlowUp, Simulation
 
@@ -101,10 +101,11 @@ def check_distinct(outputs: dict[str, Path]) -> None:
 
 
 def check_cost(scene: Scene, out: Path, allow_costly: bool, nodes: int | None = None, l_min: float | None = None,
-               memory: bool = False) -> None:
+               memory: bool = False, resume=None) -> None:
     """The run's cost estimate against the limits of core/budget.py and (`memory`: once the
     output has been checked) the free memory and the free disk where `out` goes; the disc's size
-    is known from the scene, so it needs no mesh."""
+    is known from the scene, so it needs no mesh. `resume`: the checkpoint `out` continues from
+    (the disk a resume needs counts the file as it is)."""
     import shutil
 
     from warpsheet.core import budget
@@ -120,17 +121,20 @@ def check_cost(scene: Scene, out: Path, allow_costly: bool, nodes: int | None = 
         import psutil  # 60 ms to load: not for the first, scene-only check
 
         free_memory = psutil.virtual_memory().available
-    budget.check(scene, nodes, l_min, allow_costly, free_disk=free_disk, free_memory=free_memory)
+    written = None
+    if resume is not None and free_disk is not None:
+        written = (float(out.stat().st_size), float(resume.strain))
+    budget.check(scene, nodes, l_min, allow_costly, free_disk=free_disk, free_memory=free_memory, resume=written)
 
 
-def preflight(scene: Scene, out: Path, allow_costly: bool):
+def preflight(scene: Scene, out: Path, allow_costly: bool, resume=None):
     """The scene's mesh, built and checked, with the run's cost (`check_cost`): before Warp loads."""
     from warpsheet.core import mesh as meshes
 
-    check_cost(scene, out, allow_costly, memory=True)  # the disc: refused before it is built
+    check_cost(scene, out, allow_costly, memory=True, resume=resume)  # the disc: refused before it is built
     mesh = meshes.from_spec(scene.mesh, max_nodes=None if allow_costly else meshes.MAX_NODES)
     if scene.mesh.n is None or scene.mesh.family != "diamond":
-        check_cost(scene, out, allow_costly, mesh.n_nodes, mesh.l_min, memory=True)
+        check_cost(scene, out, allow_costly, mesh.n_nodes, mesh.l_min, memory=True, resume=resume)
     check_initial(scene, mesh.n_nodes)
     return mesh
 

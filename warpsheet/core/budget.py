@@ -108,16 +108,27 @@ def estimate(scene: Scene, nodes: int, l_min: float) -> Estimate:
     else:
         frames = scene.strain / scene.output_every + 1
     per_frame = (3 * nodes + FRAME_SCALARS) * 8
+    # Besides the frames: the mesh (reference and triangles), and the checkpoint (positions,
+    # integrator stages, the last good state).
+    fixed = nodes * 3 * 8 * 2 + nodes * 3 * 8 * (STAGES[scene.integrator] + 3)
     return Estimate(nodes=nodes, steps=n_steps, pair_evaluations=pairs, frames=float(frames),
-                    file_bytes=frames * per_frame + nodes * 3 * 8 * 2, memory_bytes=float(nodes) * BYTES_PER_NODE)
+                    file_bytes=frames * per_frame + fixed, memory_bytes=float(nodes) * BYTES_PER_NODE)
 
 
 def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
-          free_disk: float | None = None, free_memory: float | None = None) -> Estimate:
+          free_disk: float | None = None, free_memory: float | None = None,
+          resume: tuple[float, float] | None = None) -> Estimate:
     """The estimate, or a SceneError naming it when the run is beyond MAX_STEPS,
     MAX_PAIR_EVALUATIONS, 80% of `free_memory` or (twice the file: a commit copies it)
-    `free_disk` bytes. `allow_costly` lifts the step and pair limits, never the memory or disk."""
+    `free_disk` bytes. `resume` = (bytes of the run file now, strain it has run): a commit
+    writes the whole file again, so a resume needs the file as it is plus twice what it
+    still adds. `allow_costly` lifts the step and pair limits, never the memory or disk."""
     est = estimate(scene, nodes, l_min)
+    need_disk = 2 * est.file_bytes
+    if resume is not None:
+        on_disk, done = resume
+        rest = est.file_bytes * max(0.0, 1.0 - done / scene.strain)
+        need_disk = on_disk + 2 * rest
     why = None
     if not math.isfinite(est.steps):
         why = f"the step size underflows (dt = {scene.step_size(l_min):.3g} strain for strain {scene.strain:g})"
@@ -131,7 +142,11 @@ def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
                f"raise checkpoint_every, or 0 for none)")
     elif free_memory is not None and est.memory_bytes > 0.8 * free_memory:
         why = f"{_bytes(est.memory_bytes)} of memory is more than 80% of the {_bytes(free_memory)} free"
-    elif free_disk is not None and 2 * est.file_bytes > free_disk:
+    elif free_disk is not None and need_disk > free_disk and resume is not None:
+        why = (f"a resume of this run file ({_bytes(resume[0])} now) needs {_bytes(need_disk)} of disk (a commit "
+               f"writes the whole file again, with {_bytes(need_disk - resume[0])} still to add, twice), more than "
+               f"the {_bytes(free_disk)} free where it goes")
+    elif free_disk is not None and need_disk > free_disk:
         why = (f"the run file would reach {_bytes(est.file_bytes)} (twice that while a commit copies it), "
                f"more than the {_bytes(free_disk)} free where it goes (raise output_every)")
     if why is None:

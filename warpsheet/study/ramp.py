@@ -212,7 +212,7 @@ class Step:
 
     @property
     def outcome(self) -> str:
-        if self.row.get("status") == "failed":
+        if self.row.get("status") in ("failed", "elsewhere"):  # elsewhere: another process writes it
             return "failed"
         return {"unbounded": "unbounded", "blowup": "blowup"}.get(self.row.get("stop_reason"), "bounded")
 

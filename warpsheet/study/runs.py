@@ -17,7 +17,7 @@ import numpy as np
 from warpsheet.analysis.classify import classify
 from warpsheet.analysis.viscosity import intrinsic_viscosity
 from warpsheet.core.scene import Scene
-from warpsheet.io.runfile import open_run, read_scene
+from warpsheet.io.runfile import RunFileLocked, open_run, read_scene
 from warpsheet.io.safeopen import write_bytes
 from warpsheet.io.safety import RunFileError, open_checked, unwritten_part
 from warpsheet.runner import BlowUp, Simulation
@@ -121,12 +121,21 @@ def failed_row(scene: Scene | None, error: BaseException | str, path, wall_time:
     return row
 
 
+ELSEWHERE = "elsewhere"  # the status of a run whose file another process is writing (another sweep)
+
+
+def elsewhere_row(scene: Scene, error: RunFileLocked, path) -> dict:
+    """The row of a run another process is writing: not a failure of this one."""
+    return {**failed_row(scene, error, path, 0.0), "status": ELSEWHERE, "stop_reason": ELSEWHERE}
+
+
 def run_scene(scene: Scene, path, threads: int = 1, allow_costly: bool = False) -> dict:
     """Run one scene into `path` unless that file is already finished; returns its row.
     `allow_costly` lifts core/budget.py's step and pair limits.
 
     An unfinished file (a run killed mid-way) continues from its last checkpoint, or
-    starts again where it cannot; a finished file is never touched."""
+    starts again where it cannot; a finished file is never touched. A file another process
+    is writing (another sweep on the same output) is left to it: status ELSEWHERE."""
     path = Path(path)
     if is_finished(path):
         return summarize_run(path)
@@ -144,12 +153,16 @@ def run_scene(scene: Scene, path, threads: int = 1, allow_costly: bool = False) 
             return summarize_run(path)
         except BlowUp:
             return summarize_run(path)
+        except RunFileLocked as exc:
+            return elsewhere_row(scene, exc, path)
         except Exception:  # no usable checkpoint (or another scene): run it again from the start
             pass
     try:
         Simulation(scene, cpu_threads=threads, allow_costly=allow_costly).run(out=path, progress=False, overwrite=True)
     except BlowUp:
         pass  # the run file records the blow-up and the last good state
+    except RunFileLocked as exc:
+        return elsewhere_row(scene, exc, path)
     except Exception as exc:
         return failed_row(scene, exc, path, time.perf_counter() - t0)
     return summarize_run(path)

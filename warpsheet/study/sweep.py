@@ -46,6 +46,7 @@ from warpsheet.core.scene import Scene, SceneError, apply_overrides, read_text, 
 from warpsheet.io.safeopen import path_problem, shown
 from warpsheet.study.ramp import RampSpec, check_name, check_ramp_cost, load_manifest, run_ramp
 from warpsheet.study.runs import (  # noqa: F401
+    ELSEWHERE,
     ResultsTable,
     failed_row,
     is_finished,
@@ -400,6 +401,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
                     row = failed_row(None, exc, job["path"], 0.0)
                     result = {"runs": [{**row, "job_id": job["job_id"], "label": job["label"], "run_id": job["job_id"],
                                         "kind": job["kind"], **param_columns(job["params"])}]}
+                result = _left_to_others(result, job_of[future.key], log)
                 bad = [r for r in result.get("runs", []) if r.get("status") == "failed"]
                 failed += bool(bad)
                 for r in bad:
@@ -439,6 +441,22 @@ def check_parallelism(spec: SweepSpec, workers: int | None, scheduler: str | Non
         if value is not None and value > limit:
             raise SceneError(f"{field} = {value}: more than {PER_CORE} per core of this machine's "
                              f"{os.cpu_count() or 1} (at most {limit})")
+
+
+def _left_to_others(result: dict, job: dict, log) -> dict:
+    """A job's rows without those of runs another process was writing (another sweep on this
+    --out): that process reports them. If it has finished the job meanwhile, its rows."""
+    runs = result.get("runs", [])
+    if not any(r.get("status") == ELSEWHERE for r in runs):
+        return result
+    done = finished_result(job)
+    if done is not None:
+        return done
+    for r in runs:
+        if r.get("status") == ELSEWHERE:
+            log(f"sweep: {r.get('label')}: {str(r.get('error')).removeprefix('warpsheet.io.errors.RunFileLocked: ')}; "
+                "left to that process")
+    return {**result, "runs": [r for r in runs if r.get("status") != ELSEWHERE]}
 
 
 def check_out_dir(out: Path) -> None:
