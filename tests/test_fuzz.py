@@ -1,11 +1,13 @@
-"""Property-based fuzzing of the command line's input checks (issue 14, robustness).
+"""Property-based fuzzing of the command line's input checks (robustness, docs/security.md).
 
-Random mutations of a valid scene file, of `--set` items, of a valid OBJ mesh and of a
-valid run file go through `warpsheet` in-process. For every example: the exit code is
-0, 2 or 3; no exception escapes (a traceback would be a bug); a refusal (2) is one
-`warpsheet: error:` line and creates or changes nothing; no file outside the working
-directory is touched. Accepted input stops where the engine would be built (`Reached`),
-so no example computes.
+Random mutations of a valid scene file, of `--set` items, of a valid sweep file, of a
+valid OBJ mesh and of a valid run file (its datasets, and its attributes set to crafted
+values: bytes that are not UTF-8, deeply nested JSON, text where a number belongs) go
+through `warpsheet` in-process. For every example: the exit code is 0 or 2; no exception
+escapes (a traceback would be a bug); a refusal (2) is one `warpsheet: error:` line and
+creates or changes nothing; no file outside the working directory is touched; and it
+ends within the deadline (DEADLINE). Accepted input stops where the engine or the Dask
+cluster would be started (`Reached`), so no example computes.
 
 Profiles: `ci` (the default: a few hundred examples in all, derandomised, so CI is
 repeatable) and `long` (WARPSHEET_FUZZ=long, thousands, random; benchmarks/fuzz.py runs it).
@@ -21,12 +23,13 @@ import os
 import re
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, Phase, event, given, settings
 from hypothesis.errors import InvalidArgument
 from hypothesis import strategies as st
 
@@ -34,12 +37,18 @@ import warpsheet as ws
 from warpsheet import cli
 from run_observers import StopAfter
 
+# One command may take this long (an input that makes a check hang or crawl fails the test);
+# generous, for 2 shared cores. Timed around the command only: building an example (an HDF5
+# resize to 10^13 rows) may take longer, and is not what is tested.
+DEADLINE = 10.0
+# ci does not shrink a failure (its time has no bound: every try rebuilds an example); the
+# failing example is reported as found, and `long` shrinks.
 settings.register_profile("ci", max_examples=80, deadline=None, derandomize=True, print_blob=True,
-                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+                          phases=(Phase.explicit, Phase.reuse, Phase.generate), suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 settings.register_profile("long", max_examples=2000, deadline=None, print_blob=True,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 PROFILE = settings.get_profile(os.environ.get("WARPSHEET_FUZZ", "ci"))
-EXPECTED_CODES = (0, 2, 3)
+EXPECTED_CODES = (0, 2)
 
 
 class Reached(BaseException):
@@ -49,12 +58,17 @@ class Reached(BaseException):
 @pytest.fixture(scope="module", autouse=True)
 def no_engine():
     import warpsheet.runner
+    import warpsheet.study.sweep
 
     def stop(self, *args, **kwargs):
         raise Reached
 
+    def no_cluster(*args, **kwargs):
+        raise Reached
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(warpsheet.runner.Simulation, "__init__", stop)
+        mp.setattr(warpsheet.study.sweep, "_connect", no_cluster)
         yield
 
 
@@ -85,6 +99,7 @@ def check(argv: list[str], work: Path, outside: Path) -> int:
     """Run `warpsheet ARGV` and assert the properties of the module docstring; the exit code."""
     before, beside = snapshot(work), snapshot(outside)
     err = io.StringIO()
+    start = time.monotonic()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         try:
             code = cli.main(argv)
@@ -97,6 +112,8 @@ def check(argv: list[str], work: Path, outside: Path) -> int:
             assert snapshot(work) == before
             return code
     text = err.getvalue()
+    took = time.monotonic() - start
+    assert took < DEADLINE, f"{argv} took {took:.1f} s"
     _event(f"exit {code}")
     if code == 2:  # which check refused it: the message's start, paths and values left out
         last = text.strip().splitlines()[-1].removeprefix("warpsheet: error: ")
@@ -105,7 +122,7 @@ def check(argv: list[str], work: Path, outside: Path) -> int:
     assert "Traceback" not in text
     if code == 2:
         lines = [line for line in text.splitlines() if line.strip()]
-        assert lines and lines[-1].startswith("warpsheet: error: "), text
+        assert len(lines) == 1 and lines[0].startswith("warpsheet: error: "), text
         assert snapshot(work) == before, text
     assert snapshot(outside) == beside
     return code
@@ -212,6 +229,39 @@ def test_fuzz_set_items(items):
         check(["run", "--quiet", "scene.toml", *argv, "--out", "out.h5"], work, outside)
 
 
+# -- sweep files ------------------------------------------------------------------------
+
+VALID_SWEEP = VALID_SCENE.replace("[mesh]\nn = 3\n", "") + """
+[mesh]
+n = 3
+
+[grid]
+ca = [0.2, 0.3]
+seed = [1, 2]
+
+[[ramp]]
+name = "up"
+kb = [0.001, 0.002]
+refine = 1
+
+[sweep]
+workers = 2
+threads_per_run = 1
+"""
+SWEEP_KEYS = st.one_of(KEYS, st.sampled_from(["workers", "threads_per_run", "name", "values", "refine", "jump",
+                                              "stretch_to", "on_unbounded", "ca", "kb", "parameter"]))
+SWEEP_VALUES = st.one_of(VALUES, st.integers(0, 5000), st.lists(st.integers(0, 4), max_size=3),
+                         st.sampled_from(["up", "../x", ".hidden", "a/b", "0:1:1e-9"]))
+
+
+@PROFILE
+@given(data=mutated_text(VALID_SWEEP, keys=SWEEP_KEYS, values=SWEEP_VALUES))
+def test_fuzz_sweep_files(data):
+    with workspace() as (work, outside):
+        (work / "sweep.toml").write_bytes(data)
+        check(["sweep", "sweep.toml", "--out", "out", "--quiet", "--in-process"], work, outside)
+
+
 # -- meshes ---------------------------------------------------------------------------
 
 
@@ -316,7 +366,7 @@ def apply_edit(f: h5py.File, op: str, pick: int, value) -> None:
         elif op == "resize" and ds.chunks is not None and ds.ndim:
             rows = int(abs(value)) % (10**13) if isinstance(value, (int, float)) and math.isfinite(value) else 10**13
             ds.resize(min(rows, ds.maxshape[0] or rows), axis=0)
-        elif op == "element" and ds.size and ds.dtype.kind in "fiu":
+        elif op == "element" and 0 < ds.size <= 10**6 and ds.dtype.kind in "fiu":  # not one resized above
             data = ds[()]
             flat = data.reshape(-1)
             try:
@@ -324,7 +374,7 @@ def apply_edit(f: h5py.File, op: str, pick: int, value) -> None:
             except (OverflowError, ValueError):
                 flat[pick % flat.size] = -1
             ds[...] = data
-        elif op == "retype" and ds.dtype.kind in "fiu":
+        elif op == "retype" and ds.size <= 10**6 and ds.dtype.kind in "fiu":
             data = ds[()]
             del f[name]
             f[name] = data.astype("f4" if data.dtype.kind != "f" else "i8")
@@ -356,14 +406,39 @@ def test_fuzz_run_files(valid_run, edits, command):
         check(COMMANDS[command]("run.h5"), work, outside)
 
 
+CRAFTED = st.one_of(
+    st.binary(max_size=16).map(lambda b: b"\xff" + b.replace(b"\0", b"")),  # not UTF-8 (HDF5 stores no NUL)
+    st.integers(1, 100000).map(lambda n: "[" * n + "]" * n),  # nested JSON, up to far past any parser's stack
+    st.integers(1, 2000).map(lambda n: '{"a": ' * n + "1" + "}" * n),
+    st.sampled_from(["ten", "1e5", "nan", "-1", "", "{}", "[]", "null", '{"/checkpoint attributes": 1}',
+                     "ca = 0.3\n[mesh]\nn = 3\n"]),
+    st.one_of(st.integers(-(2**62), 2**62), WEIRD_FLOATS, st.booleans()),
+)
+
+
+@PROFILE
+@given(pick=st.integers(0, 10**6), value=CRAFTED, command=st.sampled_from(["resume", "info"]))
+def test_fuzz_run_file_attributes(valid_run, pick, value, command):
+    with workspace() as (work, outside):
+        path = work / "run.h5"
+        shutil.copyfile(valid_run, path)
+        with h5py.File(path, "r+") as f:
+            where, key = _attributes(f)[pick % len(_attributes(f))]
+            f[where].attrs[key] = value
+        _event(f"attribute {where.strip('/') or 'root'}.{key}")
+        check(COMMANDS[command]("run.h5"), work, outside)
+
+
 def test_the_valid_inputs_are_accepted(valid_run):
     """The fuzzer's starting points pass every check (else it would only test one refusal)."""
     with workspace() as (work, outside):
         (work / "scene.toml").write_text(VALID_SCENE)
         (work / "sheet.obj").write_text(VALID_OBJ)
         (work / "mesh.toml").write_text('ca = 0.3\nstrain = 0.1\nintegrator = "rk4"\n[mesh]\nfile = "sheet.obj"\n')
+        (work / "sweep.toml").write_text(VALID_SWEEP)
         shutil.copyfile(valid_run, work / "run.h5")
         assert check(["run", "--quiet", "scene.toml", "--out", "out.h5"], work, outside) == 0
+        assert check(["sweep", "sweep.toml", "--out", "out", "--quiet", "--in-process"], work, outside) == 0
         assert check(["run", "--quiet", "mesh.toml", "--out", "out.h5"], work, outside) == 0
         for command in COMMANDS.values():
             assert check(command("run.h5"), work, outside) == 0

@@ -32,6 +32,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import tempfile
 from importlib.metadata import PackageNotFoundError
@@ -308,7 +309,7 @@ def check_layout(f: h5py.File, source: str) -> None:
     for key, count in NUMBER_ATTRIBUTES.items():
         value = _plain_attr(f.attrs.get(key, 0))
         number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-        if not number or (count and (int(value) != value or value < 0)):
+        if not number or (count and not (math.isfinite(value) and int(value) == value and value >= 0)):
             raise RunFileError(f"{where}: attribute {key} = {value!r}: must be "
                                f"{'an integer >= 0' if count else 'a number'} (the file is damaged)"[:300])
     sets = {}
