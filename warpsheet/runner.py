@@ -166,6 +166,7 @@ class Simulation(Engine):
         interrupt_point = None  # the state at the last frame that passed the stop tests, for Ctrl-C
         if writer is not None:
             self._before_step = checkpoint_if_due
+        self._step_bound = self.step_limit  # a run far past its cost estimate stops (core/budget.py)
         # leave=True: the final bar stays on screen, with where and why the run stopped
         bar = tqdm(total=round(scene.strain, 6), unit="strain", disable=not progress, leave=True,
                    bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]")
@@ -202,6 +203,7 @@ class Simulation(Engine):
             raise
         finally:
             self._before_step = None
+            self._step_bound = math.inf
             bar.close()
         wall = time.perf_counter() - t0
         for sink in sinks:

@@ -86,8 +86,10 @@ class Engine:
         self.mesh = mesh if mesh is not None else build_mesh(scene.mesh, allow_costly)
         self._check_memory()
         budget.check(scene, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
-        # The estimate is checked again while the run goes: one far past it is stopped.
+        # The estimate is checked again while a run goes (the runner sets `_step_bound` to this):
+        # one far past it is stopped. Stepping by hand (`step`, `advance_to`) is not bounded.
         self.step_limit = budget.step_limit(scene, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
+        self._step_bound = math.inf
         threads = default_cpu_threads() if cpu_threads is None else cpu_threads
         # The starting state before the kernels: a bad initial file is refused without compiling anything.
         x0 = self.initial_positions() if positions is None else np.asarray(positions, dtype=np.float64)
@@ -162,7 +164,7 @@ class Engine:
             self._count_step(self.integrator.step(self.x, max_step=target - self.strain))
 
     def _count_step(self, h: float) -> None:
-        if self.steps >= self.step_limit:
+        if self.steps >= self._step_bound:
             raise StepLimit(
                 f"scene: stopped at step {self.steps} (strain {self.strain:.4g} of {self.scene.strain:g}): "
                 f"{budget.count_text(self.step_limit)} steps is {budget.STEP_LIMIT_FACTOR}x the estimate "
