@@ -5,6 +5,7 @@ mesh file must be the same mesh. See docs/security.md."""
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -658,3 +659,316 @@ def test_output_names_that_are_not_utf8_or_too_long_are_one_line(run_file, tmp_p
         expected = "is not valid UTF-8" if name == "bytes" else r"has a name of 30\d bytes; at most 255"
     assert re.search(expected, line), line
     assert sorted(os.listdir(tmp_path)) == before
+
+
+# -- 6. the cost guard: tolerances, ramps, checkpoints, workers, and a bound while it runs ------
+
+
+def test_an_adaptive_estimate_follows_the_tolerances():
+    from warpsheet.core import budget
+
+    scene = SCENE.replace(integrator="bs32", rtol=1e-14, atol=1e-14, strain=0.05, output_every=0.05, checkpoint_every=0)
+    sim = ws.Simulation(scene)
+    sim.advance_to(scene.strain)
+    est = budget.estimate(scene, sim.mesh.n_nodes, sim.mesh.l_min).steps
+    loose = budget.estimate(scene.replace(rtol=1e-6, atol=1e-8), sim.mesh.n_nodes, sim.mesh.l_min).steps
+    assert sim.steps <= est <= 10 * sim.steps, (sim.steps, est)
+    assert est > 20 * loose  # tighter tolerances, more steps: the estimate sees it
+
+
+def test_a_run_far_past_its_estimate_stops_with_one_line_and_resumes(tmp_path, monkeypatch, capsys):
+    from warpsheet.core import budget
+
+    monkeypatch.setattr(budget, "step_limit", lambda scene, nodes, l_min, allow_costly=False:
+                        math.inf if allow_costly else 30.0)
+    scene = scene_file(tmp_path, SCENE.replace(integrator="bs32", rtol=1e-12, atol=1e-12))
+    out = tmp_path / "run.h5"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err  # the run's log, then one line: no traceback
+    line = err.strip().splitlines()[-1]
+    assert "Traceback" not in err and line.startswith("warpsheet: error: ")
+    assert "stopped at step 30" in line and "--allow-costly" in line, line
+    assert checkpoint.read(out).status == "interrupted"  # the frames so far are kept
+    assert main(["run", "--resume", str(out), "--quiet", "--allow-costly"]) == 0
+    assert checkpoint.read(out).status == "finished"
+
+
+def test_a_ramp_is_estimated_as_a_whole_before_its_first_step(tmp_path, monkeypatch, capsys):
+    from warpsheet.study import ramp
+
+    def ran(*args, **kwargs):
+        raise AssertionError("a step ran")
+
+    monkeypatch.setattr(ramp, "run_scene", ran)
+    # 2e5 steps each (allowed alone), 1001 values: 2e8 steps in all.
+    scene = scene_file(tmp_path, SCENE.replace(strain=100.0, output_every=1.0, checkpoint_every=10000))
+    out = tmp_path / "ramp"
+    assert main(["ramp", str(scene), "--values", "0.2:0.3:0.0001", "--out", str(out), "--quiet"]) == 2
+    line = one_line(capsys)
+    assert "ramp 'ramp': refused before start" in line and "steps in all" in line, line
+    assert not out.exists()
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(SCENE.replace(strain=100.0, output_every=1.0, checkpoint_every=10000).to_toml()
+                          + '\n[[ramp]]\nname = "up"\nca = {start = 0.2, stop = 0.3, step = 0.0001}\n')
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet", "--in-process"]) == 2
+    assert "steps in all" in one_line(capsys)
+    assert not out.exists()
+
+
+def test_checkpoints_every_few_steps_are_refused_unless_allowed():
+    from warpsheet.core import budget
+
+    long = SCENE.replace(strain=5.0, output_every=0.5, checkpoint_every=1)
+    with pytest.raises(SceneError, match=r"checkpoint_every = 1 would write 10000 checkpoints"):
+        budget.check(long, 41, 0.25)
+    budget.check(long, 41, 0.25, allow_costly=True)
+    budget.check(long.replace(checkpoint_every=100), 41, 0.25)  # every 100 steps: any number
+    budget.check(SCENE, 41, 0.25)  # every 10 steps of a 200-step run: a few checkpoints
+
+
+@pytest.mark.parametrize("where", ["file", "option", "threads"])
+def test_more_workers_than_cores_can_carry_are_refused_naming_the_field(tmp_path, capsys, where):
+    sweep_file = tmp_path / "sweep.toml"
+    options = {"file": "workers = 1024", "option": "workers = 2", "threads": "threads_per_run = 1024"}[where]
+    sweep_file.write_text(SCENE.to_toml() + f"\n[sweep]\n{options}\n")
+    out = tmp_path / "out"
+    extra = ["--workers", "1000"] if where == "option" else []
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet", "--in-process", *extra]) == 2
+    field = {"file": "sweep.workers = 1024", "option": "--workers = 1000", "threads": "sweep.threads_per_run = 1024"}[where]
+    assert f"{field}: more than 4 per core" in one_line(capsys)
+    assert not out.exists()
+
+
+# -- 7. a lock directory shared by several users -------------------------------------------------
+
+
+def other_user():
+    """A second user to run a child as: `nobody`, when these tests run as root."""
+    import pwd
+
+    if os.getuid() != 0:
+        pytest.skip("needs root, to run a child as a second user")
+    try:
+        return pwd.getpwnam("nobody")
+    except KeyError:
+        pytest.skip("no user 'nobody'")
+
+
+LOCKER = """
+import os, sys, time
+from warpsheet.io.lock import RunLock
+if sys.argv[3] != "-":  # the interpreter may be private to us: become the user after it started
+    os.setegid(int(sys.argv[4]))
+    os.seteuid(int(sys.argv[3]))
+lock = RunLock(sys.argv[1]).acquire()
+print("held", flush=True)
+if sys.argv[2] == "die":
+    os.kill(os.getpid(), 9)  # killed while it holds the lock: its file stays behind
+time.sleep(60)
+"""
+
+
+def lock_as(user, run_file, lock_dir, then="sleep", **kwargs):
+    """A child that takes `run_file`'s lock as `user` (None: as us)."""
+    env = {**os.environ, "WARPSHEET_LOCK_DIR": str(lock_dir),
+           "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p)}
+    ids = ["-", "-"] if user is None else [str(user.pw_uid), str(user.pw_gid)]
+    return subprocess.Popen([sys.executable, "-c", LOCKER, str(run_file), then, *ids], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+@pytest.fixture
+def shared(monkeypatch):
+    """A world-writable lock directory (the documented multi-user set-up) and a run file name,
+    where the second user can reach them (pytest's own temporary directory is private)."""
+    import pathlib
+    import tempfile
+
+    root = pathlib.Path(tempfile.mkdtemp(prefix="warpsheet-shared-"))
+    os.chmod(root, 0o755)
+    lock_dir = root / "locks"
+    lock_dir.mkdir()
+    os.chmod(lock_dir, 0o777)
+    monkeypatch.setenv("WARPSHEET_LOCK_DIR", str(lock_dir))
+    yield lock_dir, root / "run.h5"
+    shutil.rmtree(root)
+
+
+@pytest.mark.parametrize("mode", [0o666, 0o644], ids=["0666", "0644"])
+@pytest.mark.parametrize("sticky", [False, True], ids=["plain", "sticky"])
+def test_a_killed_writers_lock_is_taken_over_by_another_user(shared, sticky, mode):
+    user = other_user()
+    lock_dir, run_file = shared
+    if sticky:
+        os.chmod(lock_dir, 0o1777)
+    proc = lock_as(None, run_file, lock_dir, then="die")
+    assert proc.wait(timeout=60) == -9
+    assert RunLock(run_file).path.exists()  # the dead writer's lock file, ours (root's)
+    os.chmod(RunLock(run_file).path, mode)  # 0644: one the other user cannot write
+    child = lock_as(user, run_file, lock_dir)
+    try:
+        assert child.stdout.readline().strip() == "held", child.stderr.read()
+        who = (rf"another process \(the lock names pid {proc.pid}, which has ended\)" if sticky and mode == 0o644
+               else rf"pid {child.pid} of user nobody")  # kept their name, could not record itself
+        with pytest.raises(RunFileLocked, match=rf"{who} is writing it"):
+            RunLock(run_file).acquire()
+    finally:
+        child.kill()
+        child.wait()
+    with RunLock(run_file):  # and back: nobody's writer died too
+        pass
+
+
+def test_another_users_lock_is_one_line_naming_its_owner(shared, tmp_path):
+    user = other_user()
+    lock_dir, run_file = shared
+    holder = lock_as(None, run_file, lock_dir)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        child = lock_as(user, run_file, lock_dir)
+        _, err = child.communicate(timeout=60)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert child.returncode == 1 and "Traceback" in err  # the child does not catch: see what it raised
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("warpsheet.io.errors.RunFileLocked:") and f"pid {holder.pid} of user root is writing it" in last
+
+
+@pytest.mark.parametrize("case", ["read-only directory", "unreadable lock"])
+def test_a_lock_another_user_cannot_use_is_one_line(shared, case):
+    user = other_user()
+    lock_dir, run_file = shared
+    if case == "read-only directory":
+        os.chmod(lock_dir, 0o755)
+        expected = "lock directory '.*': this user may not write it; set WARPSHEET_LOCK_DIR"
+    else:
+        lock = RunLock(run_file).path
+        lock.write_text("1\n")
+        os.chmod(lock, 0o600)  # an older version's lock
+        expected = r"its lock .* belongs to user root and cannot be read \(Permission denied\)"
+    child = lock_as(user, run_file, lock_dir)
+    _, err = child.communicate(timeout=60)
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("warpsheet.io.errors.RunFileError:") and re.search(expected, last), err
+
+
+# -- 11. --scheduler addresses, and a listener that never answers --------------------------------
+
+
+SCHEDULERS = [("foo://", "unknown scheme 'foo'"), ("tcp://[::1", "'[::1' is not HOST:PORT"),
+              ("tcp://host:70000", "is not HOST:PORT"), ("tls://127.0.0.1:8786", "tls:// needs Dask's TLS settings"),
+              ("inproc://", "reaches only a scheduler in this same process"),
+              ("inproc://10.0.0.1/1/1", "reaches only a scheduler in this same process"),
+              ("ucx://127.0.0.1:8786", "ucx:// is not supported"), ("", "unknown scheme")]
+
+
+@pytest.mark.parametrize("address,expected", SCHEDULERS, ids=[a or "empty" for a, _ in SCHEDULERS])
+def test_a_malformed_scheduler_address_is_one_line(tmp_path, capsys, address, expected):
+    sweep_file = scene_file(tmp_path)
+    out = tmp_path / "out"
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--scheduler", address or "://", "--quiet"]) == 2
+    assert expected in one_line(capsys)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("service", ["silent", "http"])
+def test_a_scheduler_that_never_answers_times_out_in_time(tmp_path, capsys, monkeypatch, service):
+    import http.server
+    import socket
+    import threading
+    import time
+
+    from warpsheet.study import sweep
+
+    monkeypatch.setattr(sweep, "CONNECT_SECONDS", 2.0)
+    if service == "silent":  # accepts the connection (the kernel does), never says a word
+        listener = socket.socket()
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(4)
+        port, stop = listener.getsockname()[1], listener.close
+    else:  # another service: answers Dask's handshake with an HTTP error
+        class Quiet(http.server.BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+        server = http.server.HTTPServer(("127.0.0.1", 0), Quiet)
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        port, stop = server.server_address[1], server.shutdown
+    out = tmp_path / "out"
+    start = time.monotonic()
+    try:
+        assert main(["sweep", str(scene_file(tmp_path)), "--out", str(out), "--scheduler",
+                     f"tcp://127.0.0.1:{port}", "--quiet"]) == 2
+    finally:
+        stop()
+    assert time.monotonic() - start < 2.0 + 3.0
+    assert re.search(r"cannot connect \(no answer within 2 s|cannot connect|not as a Dask scheduler", one_line(capsys))
+    assert not out.exists()
+
+
+# -- 11. crafted run-file attributes: one line, never a traceback --------------------------------
+
+DEEP = "[" * 100000 + "]" * 100000
+ATTRIBUTES = [  # (group, attribute, value, what a resume says, what info says: None = describes the file)
+    ("/", "scene", b"ca = \xff\xfe\n", "attribute scene is not UTF-8 text (byte 0xff at character 5)",
+     "attribute scene is not UTF-8 text"),
+    ("checkpoint", "scene", b"ca = \xff\n", "attribute scene is not UTF-8 text", None),
+    ("checkpoint", "checksums", DEEP, "checksums is unreadable (nested more than 32 levels deep)", None),
+    ("/", "resumes", DEEP, None, None),  # rebuilt by the resume; info shows none
+    ("/", "mesh_quality", DEEP, None, None),
+    ("/", "resumed", "ten", "attribute resumed = 'ten': must be an integer >= 0", "attribute resumed = 'ten'"),
+    ("/", "steps", "80", "attribute steps = '80': must be an integer >= 0", "attribute steps = '80'"),
+    ("checkpoint", "step", "ten", "attribute step = 'ten': must be an integer >= 0", None),
+    ("/", "wall_time", "ten", "attribute wall_time = 'ten': must be a number", "attribute wall_time = 'ten'"),
+    ("/", "device_name", "x" * 100, None, None),  # any text: info prints it
+]
+
+
+@pytest.mark.parametrize("command", ["info", "resume"])
+@pytest.mark.parametrize("group,key,value,on_resume,on_info", ATTRIBUTES,
+                         ids=[f"{g.strip('/') or 'root'}.{k}={'deep' if v is DEEP else 'text'}" for g, k, v, *_ in ATTRIBUTES])
+def test_crafted_attributes_are_one_line_never_a_traceback(run_file, capsys, command, group, key, value, on_resume, on_info):
+    with h5py.File(run_file, "a") as f:
+        f[group].attrs[key] = value
+    expected = on_info if command == "info" else on_resume
+    argv = ["info", str(run_file)] if command == "info" else ["run", "--resume", str(run_file), "--quiet"]
+    code = main(argv)
+    if expected is None:
+        assert code == 0
+        assert "Traceback" not in capsys.readouterr().err
+    else:
+        assert code == 2
+        assert expected in one_line(capsys)
+
+
+# -- 12. two sweeps on one --out; the disk a resume still needs ----------------------------------
+
+
+def test_a_run_another_sweep_is_writing_is_left_to_it_not_failed(tmp_path, capsys):
+    from warpsheet.study import sweep
+    from warpsheet.study.runs import read_table
+
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(SCENE.to_toml() + "\n[grid]\nca = [0.3, 0.35]\n")
+    out = tmp_path / "out"
+    jobs = sweep.plan(sweep.load_sweep(sweep_file), out.resolve())
+    (out / "runs").mkdir(parents=True)
+    with RunLock(jobs[0]["path"]):  # the other sweep, writing the first run
+        assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet", "--in-process", "--workers", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "failed" not in err.replace("(0 failed)", "") and "left to that process" in err, err
+    table = read_table(out / "results.h5")
+    assert list(table["status"]) == ["finished"] and list(table["ca"]) == [0.35]
+
+
+def test_the_disk_check_of_a_resume_counts_the_file_it_continues(run_file, monkeypatch, capsys):
+    import collections
+
+    size = run_file.stat().st_size
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10 * size, 9 * size, size))
+    assert main(["run", "--resume", str(run_file), "--quiet"]) == 2
+    line = one_line(capsys)
+    assert "refused before start" in line and "free where it goes" in line and "resume" in line, line
+    assert checkpoint.read(run_file).status == "interrupted"

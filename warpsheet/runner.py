@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from warpsheet.core import integrators, interrupts
-from warpsheet.core.engine import BlowUp, Engine, perturbed
+from warpsheet.core.engine import BlowUp, Engine, StepLimit, perturbed
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.checkpoint import Cadence, Checkpoint, resume_point
@@ -166,6 +166,7 @@ class Simulation(Engine):
         interrupt_point = None  # the state at the last frame that passed the stop tests, for Ctrl-C
         if writer is not None:
             self._before_step = checkpoint_if_due
+        self._step_bound = self.step_limit  # a run far past its cost estimate stops (core/budget.py)
         # leave=True: the final bar stays on screen, with where and why the run stopped
         bar = tqdm(total=round(scene.strain, 6), unit="strain", disable=not progress, leave=True,
                    bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]")
@@ -195,13 +196,14 @@ class Simulation(Engine):
             for sink in sinks:
                 sink.finish("blowup", self.steps, time.perf_counter() - t0, blowup=exc)
             raise
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, StepLimit):
             if writer is not None:  # keep the frames, and resume from the last frame (a step may be half done)
                 writer.commit(checkpoint=interrupt_point, status="interrupted", stop_reason="interrupted",
                               steps=self.steps, wall_time=time.perf_counter() - t0)
             raise
         finally:
             self._before_step = None
+            self._step_bound = math.inf
             bar.close()
         wall = time.perf_counter() - t0
         for sink in sinks:

@@ -44,8 +44,9 @@ from tqdm import tqdm
 from warpsheet.core import budget
 from warpsheet.core.scene import Scene, SceneError, apply_overrides, read_text, resolve_initial, resolve_paths  # noqa: F401 (resolve_initial: re-exported)
 from warpsheet.io.safeopen import path_problem, shown
-from warpsheet.study.ramp import RampSpec, check_name, load_manifest, run_ramp
+from warpsheet.study.ramp import RampSpec, check_name, check_ramp_cost, load_manifest, run_ramp
 from warpsheet.study.runs import (  # noqa: F401
+    ELSEWHERE,
     ResultsTable,
     failed_row,
     is_finished,
@@ -205,21 +206,24 @@ def plan(spec: SweepSpec, out: Path) -> list[dict]:
 def check_costs(jobs: list[dict], allow_costly: bool = False) -> str:
     """The runs' cost estimates (core/budget.py) before any worker starts: a SceneError naming
     the first run beyond the limits, and how many are, unless `allow_costly`; else one line with
-    the total. Disc meshes only (a mesh file is checked by each run once it is loaded); a ramp's
-    steps are checked as each starts."""
+    the total. Disc meshes only (a mesh file is checked by each run once it is loaded); a ramp
+    counts as all the runs it makes (study/ramp.py check_ramp_cost)."""
     total_steps = total_pairs = 0.0
     refused, counted = [], 0
     for job in jobs:
-        if job["kind"] != "run":
-            continue
         scene = _scene_from_toml(job["scene_toml"])
         nodes, l_min = scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min()
         if nodes is None:
             continue
         try:
-            est = budget.check(scene, nodes, l_min, allow_costly)
+            if job["kind"] == "run":
+                est = budget.check(scene, nodes, l_min, allow_costly)
+            else:
+                est = check_ramp_cost(scene, RampSpec.from_dict(job["ramp"]), allow_costly)
         except SceneError as exc:
             refused.append((job["label"], str(exc).removeprefix("scene: ")))
+            continue
+        if est is None:
             continue
         counted += 1
         total_steps += est.steps
@@ -261,7 +265,7 @@ def run_job(job: dict) -> dict:
 
     try:
         spec = RampSpec.from_dict(job["ramp"])
-        result = run_ramp(scene, spec, job["path"], threads=threads)
+        result = run_ramp(scene, spec, job["path"], threads=threads, allow_costly=bool(job.get("allow_costly")))
     except Exception as exc:
         return {"runs": [{**failed_row(scene, exc, job["path"], time.perf_counter() - t0), **common,
                           "kind": "ramp", "ramp": job["params"].get("ramp", ""), "step": -1, "run_id": job["job_id"]}],
@@ -359,6 +363,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
             table.upsert(done)
     skipped = len(jobs) - len(todo)
     cost = check_costs(todo, allow_costly)
+    check_parallelism(spec, workers, scheduler)
     client = cluster = None
     if scheduler:  # an unreachable scheduler is refused before anything is created
         client, cluster = _connect(scheduler, 0, processes, log)
@@ -396,6 +401,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
                     row = failed_row(None, exc, job["path"], 0.0)
                     result = {"runs": [{**row, "job_id": job["job_id"], "label": job["label"], "run_id": job["job_id"],
                                         "kind": job["kind"], **param_columns(job["params"])}]}
+                result = _left_to_others(result, job_of[future.key], log)
                 bad = [r for r in result.get("runs", []) if r.get("status") == "failed"]
                 failed += bool(bad)
                 for r in bad:
@@ -418,6 +424,41 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     return SweepSummary(out / TABLE_NAME, len(jobs), skipped, len(todo), failed, wall)
 
 
+# More processes (or threads) than this many per core only wait for each other and share
+# the memory: 1024 workers on 2 cores start 1024 Python processes before the first run ends.
+PER_CORE = 4
+
+
+def check_parallelism(spec: SweepSpec, workers: int | None, scheduler: str | None) -> None:
+    """LocalCluster workers and threads per run: at most PER_CORE per core of this machine
+    (a SceneError naming the field). A --scheduler's workers run on its machines."""
+    if scheduler:
+        return
+    limit = PER_CORE * (os.cpu_count() or 1)
+    given = [("--workers", workers), ("sweep.workers", None if workers else spec.options.get("workers")),
+             ("sweep.threads_per_run", spec.options.get("threads_per_run"))]
+    for field, value in given:
+        if value is not None and value > limit:
+            raise SceneError(f"{field} = {value}: more than {PER_CORE} per core of this machine's "
+                             f"{os.cpu_count() or 1} (at most {limit})")
+
+
+def _left_to_others(result: dict, job: dict, log) -> dict:
+    """A job's rows without those of runs another process was writing (another sweep on this
+    --out): that process reports them. If it has finished the job meanwhile, its rows."""
+    runs = result.get("runs", [])
+    if not any(r.get("status") == ELSEWHERE for r in runs):
+        return result
+    done = finished_result(job)
+    if done is not None:
+        return done
+    for r in runs:
+        if r.get("status") == ELSEWHERE:
+            log(f"sweep: {r.get('label')}: {str(r.get('error')).removeprefix('warpsheet.io.errors.RunFileLocked: ')}; "
+                "left to that process")
+    return {**result, "runs": [r for r in runs if r.get("status") != ELSEWHERE]}
+
+
 def check_out_dir(out: Path) -> None:
     """--out is a directory or will be one: not a file, and under a directory that exists."""
     problem = path_problem(out)
@@ -431,7 +472,79 @@ def check_out_dir(out: Path) -> None:
 
 
 LOOPBACK = "127.0.0.1"
-CONNECT_TIMEOUT = "20s"  # for --scheduler
+CONNECT_SECONDS = 20.0  # for --scheduler: the connection, Dask's handshake and the first reply, in all
+SCHEMES = ("tcp", "tls", "ws", "wss")  # inproc:// is one process's own; ucx:// needs UCX-Py
+_HOST_PORT = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9._-]*)(?::([0-9]{1,5}))?")
+
+
+def check_scheduler_address(address: str) -> str:
+    """`--scheduler` as Dask will take it (SCHEME://HOST:PORT, tcp:// when no scheme is given),
+    or a SceneError saying what is allowed: malformed addresses made Dask raise ValueError
+    or TypeError from deep inside. tls:// and wss:// need TLS in Dask's configuration."""
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    allowed = "give SCHEME://HOST:PORT with SCHEME tcp, tls, ws or wss (e.g. tls://node1:8786)"
+    if scheme == "inproc" and _in_this_process(rest):
+        return address  # a scheduler of this very process (the Python API, tests)
+    if scheme not in SCHEMES:
+        why = {"inproc": "inproc:// reaches only a scheduler in this same process",
+               "ucx": "ucx:// is not supported"}.get(scheme, f"unknown scheme {scheme!r}")
+        raise SceneError(f"--scheduler {address!r}: {why}; {allowed}")
+    match = _HOST_PORT.fullmatch(rest)
+    if not match or (match.group(2) is not None and not 0 < int(match.group(2)) < 65536):
+        raise SceneError(f"--scheduler {address!r}: {rest!r} is not HOST:PORT (a name, an IPv4 address or "
+                         f"[IPv6], and a port from 1 to 65535); {allowed}")
+    if scheme in ("tls", "wss") and _tls_args().get("ssl_context") is None:
+        raise SceneError(f"--scheduler {address!r}: {scheme}:// needs Dask's TLS settings (distributed.comm.tls."
+                         "ca-file, client.cert, client.key; docs/commands.md, sweeps), and there are none")
+    return address
+
+
+def _in_this_process(location: str) -> bool:
+    from distributed.comm.inproc import global_manager
+
+    try:
+        return bool(location) and global_manager.get_listener_for(location) is not None
+    except ValueError:  # another process's or host's inproc address
+        return False
+
+
+def _tls_args() -> dict:
+    from distributed.security import Security
+
+    try:
+        return Security().get_connection_args("client")
+    except (OSError, ValueError, TypeError) as exc:  # a certificate file that is missing or not one
+        raise SceneError(f"--scheduler: Dask's TLS settings cannot be used ({exc})") from None
+
+
+def _probe_scheduler(address: str, seconds: float) -> None:
+    """Connect, handshake and ask the scheduler who it is, all within `seconds`: Dask's own
+    timeout covers the connection only, and a listener that never answers its handshake
+    (or a service that is not Dask) held the client past it."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def ask():
+        comm = await connect(address, timeout=seconds, **_tls_args())
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        reply = asyncio.run(asyncio.wait_for(ask(), seconds))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise SceneError(f"--scheduler {address}: cannot connect (no answer within {seconds:g} s: not a Dask "
+                         "scheduler, or not reachable)") from None
+    except Exception as exc:  # refused, reset, garbage from another service: whatever Dask raises
+        raise SceneError(f"--scheduler {address}: cannot connect ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else 'no detail'})"[:400]) from None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        raise SceneError(f"--scheduler {address}: answered, but not as a Dask scheduler")
 
 
 def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboard: str | None = None):
@@ -441,9 +554,12 @@ def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboar
     from dask.distributed import Client, LocalCluster  # Dask loads in seconds: only for sweeps
 
     if scheduler:
+        deadline = time.monotonic() + CONNECT_SECONDS
+        if not check_scheduler_address(scheduler).startswith("inproc://"):
+            _probe_scheduler(scheduler, CONNECT_SECONDS)
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except OSError as exc:
+            client = Client(scheduler, timeout=f"{max(1.0, deadline - time.monotonic()):.3f}s")
+        except (OSError, ValueError, TypeError) as exc:
             raise SceneError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         client.register_plugin(_private_warp_cache_plugin())
         log(f"sweep: connected to {scheduler} ({len(client.scheduler_info()['workers'])} workers)")
