@@ -36,7 +36,7 @@ def test_a_traced_case_records_its_fold_and_resumes(script, tmp_path):
 
 def row(mesh: str, n: int, ca: float) -> dict:
     return {"key": f"trace {mesh} n={n} c=0", "mesh": mesh, "n": n, "c": 0.0, "ca_c": ca, "ca_s": None,
-            "omega_start": 0.0}
+            "folds": [{"kind": "max", "ca": ca, "l": 3.0}], "omega_start": 0.0}
 
 
 def test_the_report_averages_orientations_and_seeds(script, tmp_path):
@@ -61,3 +61,11 @@ def test_the_report_averages_orientations_and_seeds(script, tmp_path):
 def test_no_fit_for_a_sequence_that_turns(script):
     assert script.fit_or_none({14: 0.401, 20: 0.4004, 28: 0.3988, 40: 0.3968}, 14) is None
     assert script.fit_or_none({14: 0.38, 20: 0.383}, 14) is None  # too few meshes
+
+
+def test_the_stretched_end_ignores_a_wiggle_of_the_stretched_branch(script):
+    folds = [{"kind": "max", "ca": 0.3935, "l": 3.34}, {"kind": "min", "ca": 0.3702, "l": 6.86},
+             {"kind": "max", "ca": 0.4429, "l": 10.27}, {"kind": "min", "ca": 0.44, "l": 10.11}]
+    assert script.critical_values(folds) == (0.3935, 0.3702)
+    assert script.critical_values([{"kind": "max", "ca": 0.38, "l": 3.0}]) == (0.38, None)
+    assert script.critical_values([]) == (None, None)

@@ -103,15 +103,24 @@ def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> 
         z = branch.states[fold.index]
         folds.append({"kind": fold.kind, "ca": fold.param, "error": fold.error, "l": fold.measure,
                       "frame_rotation_rate": problem.frame_rotation_rate(z)})
-    maxes = [f for f in folds if f["kind"] == "max"]
-    mins = [f for f in folds if f["kind"] == "min"]
+    ca_c, ca_s = critical_values(folds)
     return {"mesh": mesh, "n": n, "c": c, "nodes": problem.n_nodes, "quality": problem.mesh.quality,
-            "symmetries": branch.symmetries, "folds": folds,
-            "ca_c": min(maxes, key=lambda f: f["l"])["ca"] if maxes else None,
-            "ca_s": max(mins, key=lambda f: f["l"])["ca"] if mins else None,
+            "symmetries": branch.symmetries, "folds": folds, "ca_c": ca_c, "ca_s": ca_s,
             "l_start": float(branch.measures[0]), "omega_start": problem.frame_rotation_rate(branch.states[0]),
             "stop_reason": branch.stop_reason, "points": len(branch.params), "evaluations": branch.evaluations,
             "tol": tol, "wall_s": wall, "device": machine(device), "warp": wp.__version__}
+
+
+def critical_values(folds: list[dict]) -> tuple[float | None, float | None]:
+    """Ca_c, the compact branch's end (the max fold of smallest l), and Ca_s, the stretched
+    branch's end: the smallest Ca of a min fold beyond it (a wiggle of the branch at larger l,
+    as a mesh off its mirrors can have, does not end the stretched branch)."""
+    maxes = [f for f in folds if f["kind"] == "max"]
+    if not maxes:
+        return None, None
+    compact = min(maxes, key=lambda f: f["l"])
+    mins = [f for f in folds if f["kind"] == "min" and f["l"] > compact["l"]]
+    return compact["ca"], (min(f["ca"] for f in mins) if mins else None)
 
 
 def torque_case(mesh: dict, n: int, device: str) -> dict:
@@ -191,7 +200,7 @@ def fit_or_none(values: dict[int, float], min_n: int) -> dict | None:
 
 def series(folds: list[dict], key: str, quantity: str, c: float) -> dict[int, float]:
     rows = [r for r in folds if mesh_key(r["mesh"]) == key and r["c"] == c]
-    out = {r["n"]: r["ca_c" if quantity == "Ca_c" else "ca_s"] for r in rows}
+    out = {r["n"]: critical_values(r["folds"])[0 if quantity == "Ca_c" else 1] for r in rows}
     return {n: v for n, v in out.items() if v is not None}
 
 
