@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import importlib
 
-__version__ = "0.1.0"
+from warpsheet._version import __version__  # noqa: F401  (re-exported; one place for the version)
 
 # public name -> module that defines it
 _PUBLIC = {

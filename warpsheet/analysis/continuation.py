@@ -66,7 +66,7 @@ import numpy as np
 from scipy.optimize import NoConvergence, newton_krylov
 from tqdm import tqdm
 
-from warpsheet import __version__
+from warpsheet._version import __version__
 from warpsheet.analysis.steady import DEFAULT_TOL, SteadyProblem, check_parameter, solve_steady
 from warpsheet.analysis.symmetry import broken_by, fixed_subspace, is_invariant, isotypic_bases
 from warpsheet.core.scene import SceneError

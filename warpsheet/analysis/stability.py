@@ -39,7 +39,7 @@ import warp as wp
 from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigs
 from tqdm import tqdm
 
-from warpsheet import __version__
+from warpsheet._version import __version__
 from warpsheet.core.engine import build_mesh
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io.modes import MODE_FILE_KIND, real_shape

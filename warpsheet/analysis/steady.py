@@ -212,10 +212,6 @@ class SteadyProblem:
         self.params[name] = value
         self.model.set_parameters(**{name: value})
 
-    def scene_at(self, name: str, value: float) -> Scene:
-        """The scene with one parameter changed (for time-stepping the same state)."""
-        return self.scene.replace(**{name: float(value)})
-
     # -- residual --------------------------------------------------------------
 
     def velocity(self, positions: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ import argparse
 import signal
 import threading
 
-from warpsheet import __version__
+from warpsheet._version import __version__
 from warpsheet.cli import continuation, pictures, run, stability, study, warmup
 from warpsheet.cli.common import BAD_INPUT, log
 from warpsheet.core import interrupts

@@ -24,12 +24,6 @@ def dipole_eigenvalues(dipole: np.ndarray) -> np.ndarray:
     return np.linalg.eigvalsh(0.5 * (dipole + dipole.T))
 
 
-def net_force_and_torque(positions: np.ndarray, forces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sum of forces and of torques about the centroid (both vanish for internal forces)."""
-    centred = positions - positions.mean(axis=0)
-    return forces.sum(axis=0), np.cross(centred, forces).sum(axis=0)
-
-
 def material_rotation(reference: np.ndarray, positions: np.ndarray) -> float:
     """In-plane rotation (degrees, from x towards z) of the material against the reference:
     the rotation factor of the polar decomposition of the least-squares linear map taking

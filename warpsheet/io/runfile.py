@@ -42,7 +42,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from warpsheet import __version__
+from warpsheet._version import __version__
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io import provenance
 from warpsheet.io.atomic import atomic_update, stale_temporaries
