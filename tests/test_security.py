@@ -142,10 +142,10 @@ def test_initial_run_file_with_an_external_link_is_a_scene_error(run_file, tmp_p
     assert "scene.initial" in capsys.readouterr().err
 
 
-def test_deeply_nested_groups_are_refused_fast(tmp_path):
-    """HDF5's recursive visitors crashed (SIGSEGV) on 20000 levels and took minutes on thousands."""
-    import time
-
+def test_deeply_nested_groups_are_refused_fast(tmp_path, monkeypatch):
+    """HDF5's recursive visitors crashed (SIGSEGV) on 20000 levels and took minutes on thousands:
+    the check opens no object below MAX_DEPTH, however deep the file goes."""
+    from warpsheet.io import safety
     from warpsheet.io.safety import MAX_DEPTH, check_plain_hdf5
 
     path = tmp_path / "deep.h5"
@@ -153,10 +153,14 @@ def test_deeply_nested_groups_are_refused_fast(tmp_path):
         g = f
         for _ in range(200):
             g = g.create_group("g")
-    t0 = time.perf_counter()
+    opened = []
+    real_open = safety.h5o.open
     with h5py.File(path, "r") as f, pytest.raises(RunFileError, match=f"nested more than {MAX_DEPTH} groups deep"):
+        monkeypatch.setattr(safety.h5o, "open", lambda *a, **k: opened.append(a[1]) or real_open(*a, **k))
         check_plain_hdf5(f, str(path))
-    assert time.perf_counter() - t0 < 1.0
+    monkeypatch.undo()
+    # The root, then the chain down to the first group past the bound, and no further.
+    assert len(opened) == MAX_DEPTH + 2 and opened[0] == b"/"
     with pytest.raises(RunFileError, match="nested more than"):
         load_run(path)
     with h5py.File(path, "w") as f:  # within the bound, with a hard-link cycle: walked once, accepted

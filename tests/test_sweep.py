@@ -36,12 +36,18 @@ def mtimes(out: Path) -> dict:
     return {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.h5")}
 
 
-def test_grid_sweep_writes_table_and_resumes(tmp_path, capsys):
+def swept(tmp_path, capsys) -> tuple[Path, Path]:
+    """The SWEEP file run once into tmp_path/out: (its TOML, the output directory)."""
     toml = tmp_path / "sweep.toml"
     toml.write_text(SWEEP)
     out = tmp_path / "out"
     code, err = sweep(toml, out, capsys)
     assert code == 0, err
+    return toml, out
+
+
+def test_grid_sweep_writes_table_and_resumes(tmp_path, capsys):
+    toml, out = swept(tmp_path, capsys)
     t = read_table(out / "results.h5")
     assert len(t["run_id"]) == 4
     combos = sorted(zip(t["ca"].tolist(), t["mesh.n"].tolist()))
@@ -209,11 +215,7 @@ TABLE_DAMAGES = {
 
 
 def test_a_damaged_table_is_rebuilt_from_the_run_files(tmp_path, capsys):
-    toml = tmp_path / "sweep.toml"
-    toml.write_text(SWEEP)
-    out = tmp_path / "out"
-    code, err = sweep(toml, out, capsys)
-    assert code == 0, err
+    toml, out = swept(tmp_path, capsys)
     before, runs = mtimes(out), read_table(out / "results.h5")
     for name, damage in TABLE_DAMAGES.items():
         damage(out / "results.h5")
