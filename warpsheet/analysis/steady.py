@@ -143,7 +143,7 @@ class SteadyProblem:
         # The in-plane rotation as an unknown (module docstring): a frame that turns with the lattice.
         self.frame_axis = None
         if frame_rotation == "auto":
-            frame_rotation = scene.stiff and len(self._mirror_maps) < 2 and self._flow_has_mirrors()
+            frame_rotation = scene.stiff and len(self._flow_mirrors) == 2 and len(self._mirror_maps) < 2
             if frame_rotation and log:
                 log("steady: the mesh lacks a mirror x -> -x or z -> -z, so it turns slowly in its plane (lattice "
                     "torque); solving in a frame that turns with it (its rate is reported)")
@@ -276,16 +276,11 @@ class SteadyProblem:
     def _mirror_maps(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """(name, node permutation, sign of each of x, y, z) of every mirror of mesh and flow."""
         out = []
-        grad = self.scene.velocity_gradient
         v = self.mesh.vertices - self.mesh.vertices.mean(axis=0)
         scale = np.abs(v).max()
         key = {tuple(np.round(p / scale, 8) + 0.0): i for i, p in enumerate(v)}
         tri_set = {tuple(sorted(t)) for t in self.mesh.triangles.tolist()}
-        for axis in (0, 2):
-            sign = np.ones(3)
-            sign[axis] = -1.0
-            if np.abs(sign[:, None] * grad * sign[None, :] - grad).max() > 1e-12 * np.abs(grad).max():
-                continue  # the flow is not mirror-symmetric in this plane
+        for axis, sign in self._flow_mirrors:
             perm = [key.get(tuple(np.round(p * sign / scale, 8) + 0.0), -1) for p in v]
             if min(perm) < 0:
                 continue
@@ -295,15 +290,18 @@ class SteadyProblem:
             out.append((f"mirror {'xyz'[axis]}", perm, sign))
         return out
 
-    def _flow_has_mirrors(self) -> bool:
-        """Both mirrors x -> -x and z -> -z map the flow onto itself (uniaxial, planar, biaxial)."""
+    @cached_property
+    def _flow_mirrors(self) -> list[tuple[int, np.ndarray]]:
+        """(axis, sign of each of x, y, z) of the mirrors x -> -x and z -> -z that map the flow onto
+        itself (both for uniaxial, planar and biaxial extension)."""
         grad = self.scene.velocity_gradient
+        out = []
         for axis in (0, 2):
             sign = np.ones(3)
             sign[axis] = -1.0
-            if np.abs(sign[:, None] * grad * sign[None, :] - grad).max() > 1e-12 * np.abs(grad).max():
-                return False
-        return True
+            if np.abs(sign[:, None] * grad * sign[None, :] - grad).max() <= 1e-12 * np.abs(grad).max():
+                out.append((axis, sign))
+        return out
 
     def _signed_permutation(self, perm: np.ndarray, sign: np.ndarray, with_frame: bool):
         """The mirror as a sparse matrix on the free node components (and, with_frame, on u and omega too)."""

@@ -21,16 +21,30 @@ from warpsheet.core.observables import half_length
 from warpsheet.core.scene import MeshSpec, Scene
 
 
-def run(ca: float, start: str, strain: float) -> dict:
-    scene = Scene(ca=ca, kb=math.inf, c=1e-5, integrator="bs32", rtol=1e-6, strain=strain, steady_tol=1e-5,
-                  steady_window=2.0, max_half_length=20.0, kappa_rule="spacing",
-                  mesh=MeshSpec(n=20, family="hex"))
-    mesh = ws.build_disc("hex", 20)
+def stiff_scene(ca: float, strain: float, max_half_length: float = 20.0) -> Scene:
+    """The stiff c = 1e-5 sheet on the hexagonal disc, n = 20, time-stepped to its steady test."""
+    return Scene(ca=ca, kb=math.inf, c=1e-5, integrator="bs32", rtol=1e-6, strain=strain, steady_tol=1e-5,
+                 steady_window=2.0, max_half_length=max_half_length, kappa_rule="spacing",
+                 mesh=MeshSpec(n=20, family="hex"))
+
+
+def stretched_start(mesh) -> np.ndarray:
+    """The rest disc stretched affinely to l = 8.5 along z (area kept), plus 1e-4 in-plane noise."""
     x = mesh.vertices.copy()
-    if start == "stretched":
-        x[:, 2] *= 8.5
-        x[:, 0] /= math.sqrt(8.5)
+    x[:, 2] *= 8.5
+    x[:, 0] /= math.sqrt(8.5)
     x[:, [0, 2]] += 1e-4 * np.random.default_rng(1).standard_normal((len(x), 2))
+    return x
+
+
+def run(ca: float, start: str, strain: float) -> dict:
+    scene = stiff_scene(ca, strain)
+    mesh = ws.build_disc("hex", 20)
+    if start == "stretched":
+        x = stretched_start(mesh)
+    else:
+        x = mesh.vertices.copy()
+        x[:, [0, 2]] += 1e-4 * np.random.default_rng(1).standard_normal((len(x), 2))
     path = Path(tempfile.mkdtemp()) / "run.h5"
     result = ws.Simulation(scene, mesh=mesh, positions=x).run(out=path, progress=False)
     saved = ws.load_run(path)

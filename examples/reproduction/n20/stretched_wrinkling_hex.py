@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path
@@ -19,20 +18,16 @@ import h5py
 import numpy as np
 
 import warpsheet as ws
-from warpsheet.core.scene import MeshSpec, Scene
+from bistability_hex import stiff_scene, stretched_start  # the sibling script in this directory
 
 
 def stretched_state(ca: float, work: Path) -> Path:
     out = work / f"stretched-ca{ca:g}.h5"
     if out.exists():
         return out
-    scene = Scene(ca=ca, kb=math.inf, c=1e-5, integrator="bs32", rtol=1e-6, strain=150.0, steady_tol=1e-5,
-                  steady_window=2.0, max_half_length=30.0, kappa_rule="spacing", mesh=MeshSpec(n=20, family="hex"))
+    scene = stiff_scene(ca, 150.0, max_half_length=30.0)
     mesh = ws.build_disc("hex", 20)
-    x = mesh.vertices.copy()
-    x[:, 2] *= 8.5
-    x[:, 0] /= math.sqrt(8.5)
-    x[:, [0, 2]] += 1e-4 * np.random.default_rng(1).standard_normal((len(x), 2))
+    x = stretched_start(mesh)
     ws.Simulation(scene, mesh=mesh, positions=x).run(out=out, progress=False)
     return out
 
