@@ -26,6 +26,7 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -94,7 +95,12 @@ def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> 
 
     scene = scene_for(mesh, n, c, device, max_half_length=MAX_L[c])
     t0 = time.perf_counter()
-    branch, problem = trace_sheet(scene, "ca", CA_START, CA_STOP, frame_rotation=True, stability=False,
+    started = time.perf_counter()
+
+    def log(message: str) -> None:  # to the worker's log: where a long case spends its time
+        print(f"[{mesh_key(mesh)} n={n} c={c:g} {time.perf_counter() - started:7.1f} s] {message}", file=sys.stderr, flush=True)
+
+    branch, problem = trace_sheet(scene, "ca", CA_START, CA_STOP, frame_rotation=True, stability=False, log=log,
                                   branch_points=False, progress=False, max_points=MAX_POINTS, tol=tol,
                                   corrector_iter=CORRECTOR_ITER)
     wall = time.perf_counter() - t0

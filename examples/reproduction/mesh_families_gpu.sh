@@ -3,11 +3,12 @@
 # through claim files, in order of worth; results are packed into $OUT/results.tar every
 # 20 s, so a machine taken back mid-call still returns what was traced. Processes on one
 # GPU take turns on it: a few, each with few BLAS threads, go further than many.
-#   OUT=out WORKERS=8 [PREVIOUS=folds.jsonl] bash examples/reproduction/mesh_families_gpu.sh
+#   OUT=out WORKERS=8 [PREVIOUS=folds.jsonl] [WORK=dir] bash examples/reproduction/mesh_families_gpu.sh [JOB ...]
+# Each JOB is one argument list of `mesh_families.py trace` (default: the list below).
 set -u
 OUT=${OUT:-out}; WORKERS=${WORKERS:-6}; LIMIT=${LIMIT:-560}; DEVICE=${DEVICE:-cuda:0}
-WORK=$(mktemp -d); mkdir -p "$OUT"
-export OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 PYTHONUNBUFFERED=1 WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp-cache} MPLBACKEND=Agg
+WORK=${WORK:-$(mktemp -d)}; mkdir -p "$OUT" "$WORK"
+export OMP_NUM_THREADS=${BLAS_THREADS:-2} OPENBLAS_NUM_THREADS=${BLAS_THREADS:-2} PYTHONUNBUFFERED=1 WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp-cache} MPLBACKEND=Agg
 script=examples/reproduction/mesh_families.py
 { date -Is; nvidia-smi --query-gpu=name,driver_version --format=csv,noheader 2>/dev/null
   python3 -c 'import sys, numpy, scipy, warp; print(sys.version.split()[0], "numpy", numpy.__version__, "scipy", scipy.__version__, "warp", warp.__version__)'; } > "$WORK/env.txt" 2>&1
@@ -19,6 +20,7 @@ ASYM="diamond:15 diamond:22.5 diamond:30 delaunay:0@1/spacing delaunay:0@2/spaci
 JOBS=("--n 56 --meshes $SYM --c 0" "--n 28 --meshes $ASYM --c 0" "--n 40 --meshes hex:0/spacing --c 0"
       "--n 28 40 --meshes $SYM --c 1e-5" "--n 80 --meshes diamond:0 diamond:45 --c 0" "--n 40 --meshes $ASYM --c 0"
       "--n 80 --meshes hex:0/spacing --c 0" "--n 56 --meshes $SYM --c 1e-5")
+[ $# -gt 0 ] && JOBS=("$@")
 worker() {
   local k=$1 log="$WORK/worker$1.log" out="$WORK/folds$1.jsonl"
   for job in "${JOBS[@]}"; do

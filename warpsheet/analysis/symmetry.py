@@ -41,11 +41,13 @@ def _is_signed_permutation(op: sp.csr_matrix) -> bool:
                 and len(np.unique(op.indices)) == op.shape[1])
 
 
-def isotypic_bases(ops: list, names: list[str], dim: int) -> dict[str, np.ndarray]:
+def isotypic_bases(ops: list, names: list[str], dim: int, sparse: bool = False) -> dict:
     """Orthonormal bases (dim x m_s) of every sector, keyed by `sector_label`.
 
     The ops must be commuting involutions (S^2 = I, S_i S_j = S_j S_i); sectors
-    that are empty are left out. Without ops: {'all': identity}."""
+    that are empty are left out. Without ops: {'all': identity}. With `sparse`, the
+    bases of signed permutations are scipy.sparse (CSC) matrices: a column per orbit
+    of at most 2^k entries, so applying one costs O(dim), not O(dim m_s)."""
     if not ops:
         return {"all": np.eye(dim)}
     mats = [sp.csr_matrix(op) for op in ops]
@@ -63,7 +65,12 @@ def isotypic_bases(ops: list, names: list[str], dim: int) -> dict[str, np.ndarra
         proj = eye
         for s, m in zip(signs, mats):
             proj = (0.5 * (eye + s * m)) @ proj
-        if signed:
+        if signed and sparse:
+            cols = sp.csc_matrix(proj[:, reps])
+            norms = np.sqrt(np.asarray(cols.multiply(cols).sum(axis=0)).ravel())
+            keep = np.flatnonzero(norms > 1e-12)
+            basis = sp.csc_matrix(cols[:, keep] @ sp.diags(1.0 / norms[keep]))
+        elif signed:
             cols = proj[:, reps].toarray()
             norms = np.linalg.norm(cols, axis=0)
             keep = norms > 1e-12
@@ -76,10 +83,11 @@ def isotypic_bases(ops: list, names: list[str], dim: int) -> dict[str, np.ndarra
     return out
 
 
-def fixed_subspace(ops: list, dim: int) -> np.ndarray:
-    """Orthonormal basis of the vectors every op leaves unchanged."""
+def fixed_subspace(ops: list, dim: int):
+    """Orthonormal basis of the vectors every op leaves unchanged: sparse (CSC) for signed
+    permutations (a chart's every Newton step applies it twice), else dense."""
     names = [f"s{i}" for i in range(len(ops))]
-    return isotypic_bases(ops, names, dim).get("even" if ops else "all", np.zeros((dim, 0)))
+    return isotypic_bases(ops, names, dim, sparse=True).get("even" if ops else "all", np.zeros((dim, 0)))
 
 
 def is_invariant(op, z: np.ndarray, tol: float = 1e-7) -> bool:
