@@ -208,7 +208,7 @@ class Watch:
         against = np.bincount(self.pairs[cos < 0].ravel(), minlength=len(t))
         inverted = int(np.sum((self.neighbours >= 2) & (against == self.neighbours)))
         self.max_inverted = max(self.max_inverted, inverted)
-        if m.repulsion is not None:
+        if m.term("repulsion") is not None:
             _, nearest = m.repulsion_stats(wp.array(x, dtype=m.types.vec3, device=m.device), radius=self.radius)
             self.min_pair = min(self.min_pair, float(nearest.min()))
 
@@ -246,7 +246,7 @@ def run_case(fields: dict, integrator: str, n: int) -> dict:
         step_min=sim.step_min, step_max=sim.step_max, max_inverted=watch.max_inverted,
         rejected=getattr(sim.integrator, "rejected", 0), min_pair=watch.min_pair, min_area_ratio=watch.min_area_ratio,
         min_hinge_cos=watch.min_hinge_cos if math.isfinite(watch.min_hinge_cos) else math.nan,
-        repulsion=sim.model.repulsion is not None,
+        repulsion=sim.model.term("repulsion") is not None,
     )
     return row
 

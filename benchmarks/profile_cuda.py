@@ -71,6 +71,15 @@ def kernel_breakdown(sim, device: str, steps: int) -> list[dict]:
                     "calls_per_step": count[name] / steps} for name in total), key=lambda row: -row["us_per_step"])
 
 
+def repulsion_search(model) -> str | None:
+    """"all-pairs", "hash-grid", or None without repulsion (also on older trees, before core/terms.py)."""
+    term = model.term("repulsion") if hasattr(model, "term") else getattr(model, "repulsion", None)
+    if term is None:
+        return None
+    all_pairs = term.all_pairs if hasattr(model, "term") else getattr(model, "repulsion_all_pairs", False)
+    return "all-pairs" if all_pairs else "hash-grid"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cuda:0")
@@ -95,13 +104,14 @@ def main() -> int:
     variants = [("fused", t, nt) for t in lanes(args.split_threads) for nt in lanes(args.node_threads)]
     variants += [] if args.no_unfused else [("unfused", 32, None)]
     # getattr: this script also profiles older trees (a baseline), which lack the switches
-    all_pairs_max = getattr(warpsheet.core.model, "REPULSION_ALL_PAIRS_MAX_NODES", 0)
+    terms_module = getattr(warpsheet.core, "terms", warpsheet.core.model)  # where the term switches live
+    all_pairs_max = getattr(terms_module, "REPULSION_ALL_PAIRS_MAX_NODES", 0)
     module_defaults = [(warpsheet.core.stokeslet_sum, name) for name in ("SPLIT_THREADS", "SPLIT_THREADS_WIDE")]
     module_defaults += [(warpsheet.core.model, name) for name in ("NODE_FORCE_THREADS", "NODE_FORCE_THREADS_REPULSION")]
     defaults = [(module, name, getattr(module, name, None)) for module, name in module_defaults]
     for precision, (kind, deterministic, search), (variant, split_threads, node_threads) in (
             (p, c, v) for p in args.precisions.split(",") for c in cases for v in variants):
-        warpsheet.core.model.REPULSION_ALL_PAIRS_MAX_NODES = all_pairs_max if search == "all-pairs" else 0
+        terms_module.REPULSION_ALL_PAIRS_MAX_NODES = all_pairs_max if search == "all-pairs" else 0
         warpsheet.core.model.PULL_ON_CUDA = warpsheet.core.integrators.FUSE_ON_CUDA = variant == "fused"
         for module, name, value in defaults:
             setattr(module, name, value)
@@ -120,8 +130,7 @@ def main() -> int:
                    node_threads=node_forces.threads if node_forces is not None else None,
                    force_path=getattr(sim.model, "force_path", "terms"),
                    fused_stages=getattr(sim.integrator, "fused", None) is not None,
-                   repulsion_search=None if sim.model.repulsion is None else
-                   "all-pairs" if getattr(sim.model, "repulsion_all_pairs", False) else "hash-grid",
+                   repulsion_search=repulsion_search(sim.model),
                    device_name=wp.get_device(args.device).name, us_per_step_graph=1e6 * graph,
                    us_per_step_launched=1e6 * launched, stokeslet_path=sim.model.stokeslet_sum.method,
                    gpu_us_per_step=sum(k["us_per_step"] for k in kernels), kernels=kernels)
@@ -133,7 +142,7 @@ def main() -> int:
               f"launched {1e6 * launched:8.1f}, timed GPU activity {row['gpu_us_per_step']:8.1f}", flush=True)
         for k in kernels[:10]:
             print(f"    {k['us_per_step']:8.1f} us  x{k['calls_per_step']:5.1f}  {(k['source'] or k['name'])[:90]}", flush=True)
-    warpsheet.core.model.REPULSION_ALL_PAIRS_MAX_NODES = all_pairs_max
+    terms_module.REPULSION_ALL_PAIRS_MAX_NODES = all_pairs_max
     warpsheet.core.model.PULL_ON_CUDA = warpsheet.core.integrators.FUSE_ON_CUDA = True
     for module, name, value in defaults:
         setattr(module, name, value)

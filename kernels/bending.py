@@ -3,21 +3,20 @@
 A hinge (i, j, k, l) joins triangles (i, j, k) and (j, i, l). The gradient of
 n1 . n2 is taken directly (no acos), so it stays finite when flat.
 k_b = (3 sqrt 3 / 2) KB is passed per sheet. Needed by flexible sheets only.
-`forces` scatters with atomic adds; `corner_forces` writes each hinge's four corner
-forces to slots of their own, for the fixed-order sum (kernels/gather.py) that makes
-CUDA runs repeat exactly.
+`build(scalar)` returns the law of one hinge (kernels/assemble.py builds the kernels from
+it): `forces`, the force -dE/dx on each of its four nodes, and `energy`.
 """
 
 import functools
-import types
 
 import warp as wp
 
 from ._types import types_for
+from .assemble import ElementLaw
 
 
 @functools.cache
-def build(scalar) -> types.SimpleNamespace:
+def build(scalar) -> ElementLaw:
     t = types_for(scalar)
     vec3 = t.vec3
 
@@ -47,63 +46,23 @@ def build(scalar) -> types.SimpleNamespace:
         gl = wp.cross(w2, xi - xj)
         return gi2 - gj1 - gk, gj1 - gi2 - gl, gk, gl
 
-    @wp.kernel(enable_backward=False, module="unique")
-    def forces(
-        x: wp.array(dtype=vec3),
-        hinges: wp.array2d(dtype=wp.int32),
-        k_b: wp.array(dtype=scalar),
-        n_nodes: int,
-        f: wp.array(dtype=vec3),
-    ):
-        sheet, h = wp.tid()
-        base = sheet * n_nodes
-        i = base + hinges[h, 0]
-        j = base + hinges[h, 1]
-        k = base + hinges[h, 2]
-        l = base + hinges[h, 3]
-        gi, gj, gk, gl = hinge_gradients(x[i], x[j], x[k], x[l])
-        kb = k_b[sheet]
-        # force = -dE/dx = +k_b d(n1.n2)/dx
-        wp.atomic_add(f, i, kb * gi)
-        wp.atomic_add(f, j, kb * gj)
-        wp.atomic_add(f, k, kb * gk)
-        wp.atomic_add(f, l, kb * gl)
+    @wp.struct
+    class Params:
+        elements: wp.array2d(dtype=wp.int32)  # the hinges (i, j, k, l)
+        k_b: wp.array(dtype=scalar)  # per sheet
 
-    @wp.kernel(enable_backward=False, module="unique")
-    def corner_forces(
-        x: wp.array(dtype=vec3),
-        hinges: wp.array2d(dtype=wp.int32),
-        k_b: wp.array(dtype=scalar),
-        n_nodes: int,
-        corners: wp.array(dtype=vec3),
-        slot_base: int,
-        stride: int,
-    ):
-        """The force on corner c of hinge h of each sheet, at slot sheet * stride + slot_base + 4 h + c."""
-        sheet, h = wp.tid()
-        base = sheet * n_nodes
-        gi, gj, gk, gl = hinge_gradients(x[base + hinges[h, 0]], x[base + hinges[h, 1]],
-                                         x[base + hinges[h, 2]], x[base + hinges[h, 3]])
-        kb = k_b[sheet]
-        slot = sheet * stride + slot_base + h * 4
-        corners[slot] = kb * gi
-        corners[slot + 1] = kb * gj
-        corners[slot + 2] = kb * gk
-        corners[slot + 3] = kb * gl
+    @wp.func
+    def forces(x: wp.array(dtype=vec3), base: int, p: Params, sheet: int, h: int):
+        """Force -dE/dx = +k_b d(n1.n2)/dx on corners i, j, k, l of hinge h."""
+        gi, gj, gk, gl = hinge_gradients(x[base + p.elements[h, 0]], x[base + p.elements[h, 1]],
+                                         x[base + p.elements[h, 2]], x[base + p.elements[h, 3]])
+        kb = p.k_b[sheet]
+        return wp.matrix_from_rows(kb * gi, kb * gj, kb * gk, kb * gl)
 
-    @wp.kernel(enable_backward=False, module="unique")
-    def energy(
-        x: wp.array(dtype=vec3),
-        hinges: wp.array2d(dtype=wp.int32),
-        k_b: wp.array(dtype=scalar),
-        n_nodes: int,
-        hinge_energy: wp.array2d(dtype=scalar),
-    ):
-        sheet, h = wp.tid()
-        base = sheet * n_nodes
-        m1, m2 = hinge_normals(
-            x[base + hinges[h, 0]], x[base + hinges[h, 1]], x[base + hinges[h, 2]], x[base + hinges[h, 3]]
-        )
-        hinge_energy[sheet, h] = k_b[sheet] * (scalar(1.0) - wp.dot(wp.normalize(m1), wp.normalize(m2)))
+    @wp.func
+    def energy(x: wp.array(dtype=vec3), base: int, p: Params, sheet: int, h: int) -> scalar:
+        m1, m2 = hinge_normals(x[base + p.elements[h, 0]], x[base + p.elements[h, 1]],
+                               x[base + p.elements[h, 2]], x[base + p.elements[h, 3]])
+        return p.k_b[sheet] * (scalar(1.0) - wp.dot(wp.normalize(m1), wp.normalize(m2)))
 
-    return types.SimpleNamespace(hinge_gradients=hinge_gradients, forces=forces, corner_forces=corner_forces, energy=energy)
+    return ElementLaw(name="bending", scalar=scalar, corners=4, Params=Params, forces=forces, energy=energy)

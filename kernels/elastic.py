@@ -2,22 +2,20 @@
 
 W = 1/2 (I1 - 3) + c (I1 - 3)^3 per reference area (G = 1), with
 I1 = tr C + 1/det C, C = F^T F, F = Ds Dm^-1 (3x2). c = 0 is neo-Hookean.
-Forces are -dE/dx: `forces` scatters them to the three nodes with atomic adds;
-`corner_forces` writes each triangle's three corner forces to slots of their own, for the
-fixed-order sum (kernels/gather.py) that makes CUDA runs repeat exactly.
-Needed by every scene.
+`build(scalar)` returns the law of one triangle (kernels/assemble.py builds the kernels
+from it): `forces`, the force -dE/dx on each corner, and `energy`. Needed by every scene.
 """
 
 import functools
-import types
 
 import warp as wp
 
 from ._types import types_for
+from .assemble import ElementLaw
 
 
 @functools.cache
-def build(scalar) -> types.SimpleNamespace:
+def build(scalar) -> ElementLaw:
     t = types_for(scalar)
     vec3, mat22 = t.vec3, t.mat22
 
@@ -55,67 +53,31 @@ def build(scalar) -> types.SimpleNamespace:
         g2 = area * (p0 * d[1, 0] + p1 * d[1, 1])
         return g1, g2
 
-    @wp.kernel(enable_backward=False, module="unique")
-    def forces(
-        x: wp.array(dtype=vec3),
-        triangles: wp.array2d(dtype=wp.int32),
-        dm_inv: wp.array(dtype=mat22),
-        area0: wp.array(dtype=scalar),
-        yeoh_c: wp.array(dtype=scalar),
-        n_nodes: int,
-        f: wp.array(dtype=vec3),
-    ):
-        sheet, tri = wp.tid()
-        base = sheet * n_nodes
-        i0 = base + triangles[tri, 0]
-        i1 = base + triangles[tri, 1]
-        i2 = base + triangles[tri, 2]
-        g1, g2 = corner_gradients(x[i0], x[i1], x[i2], dm_inv[tri], area0[tri], yeoh_c[sheet])
-        wp.atomic_add(f, i1, -g1)
-        wp.atomic_add(f, i2, -g2)
-        wp.atomic_add(f, i0, g1 + g2)
+    @wp.struct
+    class Params:
+        elements: wp.array2d(dtype=wp.int32)  # the triangles' corner nodes
+        dm_inv: wp.array(dtype=mat22)  # per triangle: Dm^-1 of its reference shape
+        area0: wp.array(dtype=scalar)  # per triangle: reference area
+        yeoh_c: wp.array(dtype=scalar)  # per sheet
 
-    @wp.kernel(enable_backward=False, module="unique")
-    def corner_forces(
-        x: wp.array(dtype=vec3),
-        triangles: wp.array2d(dtype=wp.int32),
-        dm_inv: wp.array(dtype=mat22),
-        area0: wp.array(dtype=scalar),
-        yeoh_c: wp.array(dtype=scalar),
-        n_nodes: int,
-        corners: wp.array(dtype=vec3),
-        slot_base: int,
-        stride: int,
-    ):
-        """The force on corner k of triangle t of each sheet, at slot sheet * stride + slot_base + 3 t + k."""
-        sheet, tri = wp.tid()
-        base = sheet * n_nodes
-        g1, g2 = corner_gradients(x[base + triangles[tri, 0]], x[base + triangles[tri, 1]], x[base + triangles[tri, 2]],
-                                  dm_inv[tri], area0[tri], yeoh_c[sheet])
-        slot = sheet * stride + slot_base + tri * 3
-        corners[slot] = g1 + g2
-        corners[slot + 1] = -g1
-        corners[slot + 2] = -g2
+    @wp.func
+    def forces(x: wp.array(dtype=vec3), base: int, p: Params, sheet: int, tri: int):
+        """Force -dE/dx on corners 0, 1, 2 of triangle `tri` of the sheet whose nodes start at `base`."""
+        g1, g2 = corner_gradients(x[base + p.elements[tri, 0]], x[base + p.elements[tri, 1]],
+                                  x[base + p.elements[tri, 2]], p.dm_inv[tri], p.area0[tri], p.yeoh_c[sheet])
+        return wp.matrix_from_rows(g1 + g2, -g1, -g2)
 
-    @wp.kernel(enable_backward=False, module="unique")
-    def energy(
-        x: wp.array(dtype=vec3),
-        triangles: wp.array2d(dtype=wp.int32),
-        dm_inv: wp.array(dtype=mat22),
-        area0: wp.array(dtype=scalar),
-        yeoh_c: wp.array(dtype=scalar),
-        n_nodes: int,
-        element_energy: wp.array2d(dtype=scalar),
-    ):
-        sheet, tri = wp.tid()
-        base = sheet * n_nodes
-        i0 = base + triangles[tri, 0]
-        a, b = deformation_columns(x[base + triangles[tri, 1]] - x[i0], x[base + triangles[tri, 2]] - x[i0], dm_inv[tri])
+    @wp.func
+    def energy(x: wp.array(dtype=vec3), base: int, p: Params, sheet: int, tri: int) -> scalar:
+        """Strain energy of triangle `tri` (reference area times W)."""
+        i0 = base + p.elements[tri, 0]
+        a, b = deformation_columns(x[base + p.elements[tri, 1]] - x[i0], x[base + p.elements[tri, 2]] - x[i0],
+                                   p.dm_inv[tri])
         caa = wp.dot(a, a)
         cab = wp.dot(a, b)
         cbb = wp.dot(b, b)
         det_c = caa * cbb - cab * cab
         i1 = caa + cbb + scalar(1.0) / det_c
-        element_energy[sheet, tri] = area0[tri] * yeoh_energy_density(i1, yeoh_c[sheet])
+        return p.area0[tri] * yeoh_energy_density(i1, p.yeoh_c[sheet])
 
-    return types.SimpleNamespace(corner_gradients=corner_gradients, forces=forces, corner_forces=corner_forces, energy=energy)
+    return ElementLaw(name="elastic", scalar=scalar, corners=3, Params=Params, forces=forces, energy=energy)

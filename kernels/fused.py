@@ -1,15 +1,9 @@
 """Fused kernels for the CUDA RK4 step: fewer, larger launches. A step at n = 20 is bound
 by its launches on a GPU (about 3 us each in a graph, whatever their size), so these
-compose the terms' own `@wp.func`s into three kernels and hold no physics of their own:
+compose other modules' `@wp.func`s into kernels and hold no physics of their own. The
+whole force on each node in one launch is `assemble.node_forces`, built from the terms' laws;
+here are the other two:
 
-- `node_forces`: the whole force on each node, pulled by a block of threads per node:
-  its triangle corners (`elastic.corner_gradients`), hinge corners
-  (`bending.hinge_gradients`) and repulsion pairs over every node of its sheet
-  (`repulsion.lj_pair_force_over_r`), dealt round the lanes and reduced with
-  `wp.tile_sum` (a fixed tree: no atomics, runs repeat bit for bit). Each triangle is
-  evaluated once per corner and each hinge once per node: for small batches cheaper than
-  the launches it replaces (per-term kernels, slot sum), for large ones not
-  (core/model.PULL_MAX_TARGETS).
 - `stokeslet_stage`: the split Stokeslet sum (`stokeslet_tiled.split_velocity`) with the
   background flow and the RK4 stage update in its epilogue: the stage velocity k_s is
   stored and the next stage input (or, at the last stage, the new positions) written.
@@ -24,7 +18,7 @@ import types
 
 import warp as wp
 
-from . import bending, elastic, flow, repulsion, stokeslet_tiled
+from . import flow, stokeslet_tiled
 from ._types import types_for
 
 RK4_STAGE_WEIGHTS = (0.5, 0.5, 1.0)  # stage input s + 1 = x + w_s dt k_s
@@ -33,80 +27,9 @@ RK4_STAGE_WEIGHTS = (0.5, 0.5, 1.0)  # stage input s + 1 = x + w_s dt k_s
 @functools.cache
 def build(scalar) -> types.SimpleNamespace:
     t = types_for(scalar)
-    vec3, mat22, mat33 = t.vec3, t.mat22, t.mat33
-    corner_gradients = elastic.build(scalar).corner_gradients
-    hinge_gradients = bending.build(scalar).hinge_gradients
-    rep = repulsion.build(scalar)
+    vec3, mat33 = t.vec3, t.mat33
     background_velocity = flow.build(scalar).background_velocity
     strided_velocity = stokeslet_tiled.build(scalar).strided_velocity
-
-    @functools.cache
-    def node_forces(has_bending: bool, has_repulsion: bool, threads: int):
-        """Kernel for one set of terms, `threads` lanes per node (launch_tiled, block_dim = threads).
-
-        Node i's lanes share its incident corners `corners[corner_offsets[i]:corner_offsets[i + 1]]`
-        (3 t + c for corner c of triangle t; 3 n_triangles + 4 h + c for corner c of hinge h)
-        and, with repulsion, every node of its sheet (`repulsion.strided_pair_forces`)."""
-
-        @wp.kernel(enable_backward=False, module="unique", module_options={"block_dim": threads})
-        def node_forces_kernel(
-            x: wp.array(dtype=vec3),
-            triangles: wp.array2d(dtype=wp.int32),
-            dm_inv: wp.array(dtype=mat22),
-            area0: wp.array(dtype=scalar),
-            yeoh_c: wp.array(dtype=scalar),
-            hinges: wp.array2d(dtype=wp.int32),
-            k_b: wp.array(dtype=scalar),
-            exclusion_offsets: wp.array(dtype=wp.int32),
-            exclusion_list: wp.array(dtype=wp.int32),
-            sigma: scalar,
-            phi0: wp.array(dtype=scalar),
-            corner_offsets: wp.array(dtype=wp.int32),
-            corners: wp.array(dtype=wp.int32),
-            n_nodes: int,
-            f: wp.array(dtype=vec3),
-        ):
-            """f = the elastic (+ bending, + repulsion) force on every node."""
-            sheet, i, lane = wp.tid()
-            base = sheet * n_nodes
-            first = corner_offsets[i]
-            n_corners = corner_offsets[i + 1] - first
-            triangle_slots = triangles.shape[0] * 3
-            acc = vec3()
-            if wp.static(has_repulsion):
-                acc = rep.strided_pair_forces(x, exclusion_offsets, exclusion_list, sigma, phi0[sheet], n_nodes, base, i,
-                                              lane, wp.block_dim())
-            for item in range(lane, n_corners, wp.block_dim()):
-                slot = corners[first + item]
-                if slot < triangle_slots:
-                    tri = slot // 3
-                    c = slot - 3 * tri
-                    g1, g2 = corner_gradients(x[base + triangles[tri, 0]], x[base + triangles[tri, 1]],
-                                              x[base + triangles[tri, 2]], dm_inv[tri], area0[tri], yeoh_c[sheet])
-                    if c == 0:
-                        acc = acc + (g1 + g2)
-                    elif c == 1:
-                        acc = acc - g1
-                    else:
-                        acc = acc - g2
-                elif wp.static(has_bending):
-                    h = (slot - triangle_slots) // 4
-                    c = slot - triangle_slots - 4 * h
-                    gi, gj, gk, gl = hinge_gradients(x[base + hinges[h, 0]], x[base + hinges[h, 1]],
-                                                     x[base + hinges[h, 2]], x[base + hinges[h, 3]])
-                    g = gl
-                    if c == 0:
-                        g = gi
-                    elif c == 1:
-                        g = gj
-                    elif c == 2:
-                        g = gk
-                    acc = acc + k_b[sheet] * g
-            total = wp.tile_sum(wp.tile(acc, preserve_type=True))
-            if lane == 0:
-                f[base + i] = wp.tile_extract(total, 0)
-
-        return node_forces_kernel
 
     @functools.cache
     def stokeslet_stage(threads: int):
@@ -174,4 +97,4 @@ def build(scalar) -> types.SimpleNamespace:
 
         return recentre_kernel
 
-    return types.SimpleNamespace(node_forces=node_forces, stokeslet_stage=stokeslet_stage, recentre=recentre)
+    return types.SimpleNamespace(stokeslet_stage=stokeslet_stage, recentre=recentre)

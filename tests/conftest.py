@@ -49,28 +49,13 @@ def term_forces(model: Model, term: str, x: np.ndarray) -> np.ndarray:
     """Force of one term ('elastic', 'bending', 'repulsion', or 'repulsion-all-pairs': the
     repulsion without the hash grid, as on CUDA for small sheets) on every node, (B*N,3)."""
     xw = to_device(model, x)
-    f = wp.zeros(len(xw), dtype=model.types.vec3, device=model.device)
-    dev, b = model.device, model.n_sheets
-    if term == "elastic":
-        wp.launch(model.elastic.forces, dim=(b, model.mesh.n_triangles),
-                  inputs=[xw, model.triangles, model.dm_inv, model.area0, model.yeoh_c, model.n_nodes, f], device=dev)
-    elif term == "bending":
-        wp.launch(model.bending.forces, dim=(b, len(model.mesh.hinges)),
-                  inputs=[xw, model.hinges, model.k_b, model.n_nodes, f], device=dev)
-    elif term == "repulsion":
-        model.grid.build(xw, float(model.scenes[0].sigma), groups=model.groups)
-        wp.launch(model.repulsion.forces, dim=(b, model.n_nodes),
-                  inputs=[model.grid.id, xw, model.exclusion_offsets, model.exclusion_list, model.sigma,
-                          model.phi0, model.n_nodes, f], device=dev)
-    elif term == "repulsion-all-pairs":
+    if term == "repulsion-all-pairs":
         n_parts = 7  # the node count is no multiple of it
-        parts = wp.zeros(len(xw) * n_parts, dtype=model.types.vec3, device=dev)
-        wp.launch(model.repulsion.forces_all_pairs, dim=(b, model.n_nodes, n_parts),
-                  inputs=[xw, model.exclusion_offsets, model.exclusion_list, model.sigma, model.phi0, model.n_nodes,
-                          n_parts, parts, 0, model.n_nodes * n_parts], device=dev)
+        parts = wp.zeros(len(xw) * n_parts, dtype=model.types.vec3, device=model.device)
+        model.term("repulsion").write_slots(xw, parts, 0, model.n_nodes * n_parts, parts=n_parts)
         return parts.numpy().astype(np.float64).reshape(len(xw), n_parts, 3).sum(axis=1)
-    else:
-        raise ValueError(term)
+    f = wp.zeros(len(xw), dtype=model.types.vec3, device=model.device)
+    model.term(term).add_forces(xw, f)
     return f.numpy().astype(np.float64)
 
 

@@ -24,7 +24,7 @@ import warpsheet as ws
 from kernels import flow
 from kernels._types import types_for
 from warpsheet.study.ensemble import Ensemble
-from warpsheet.core.model import REPULSION_PARTS, Model
+from warpsheet.core.model import Model
 from warpsheet.core.stokeslet_sum import StokesletSum
 
 
@@ -205,17 +205,17 @@ def test_cuda_all_pairs_repulsion_equals_the_hash_grid_search():
     mesh = ws.disc(6)
     model = Model([ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, device="cuda", mesh=ws.MeshSpec(n=6))], mesh,
                   force_path="terms")
-    assert model.repulsion_all_pairs and model.grid is None
+    repulsion = model.term("repulsion")
+    assert repulsion.all_pairs and repulsion.grid is None
     x = wp.array(folded(mesh, np.random.default_rng(2)), dtype=model.types.vec3, device="cuda")
-    args = [x, model.exclusion_offsets, model.exclusion_list, model.sigma, model.phi0, model.n_nodes]
     f_all, f_grid = wp.zeros_like(x), wp.zeros_like(x)
     model.force_sum.values.zero_()
-    wp.launch(model.repulsion.forces_all_pairs, dim=(1, model.n_nodes, REPULSION_PARTS),
-              inputs=[*args, REPULSION_PARTS, *model.force_sum.slots_of("repulsion")], device="cuda")
+    repulsion.write_slots(x, *model.force_sum.slots_of("repulsion"))
     model.force_sum.sum_into(f_all)  # the other terms' slots hold zeros
     grid = wp.HashGrid(32, 32, 32, device="cuda", dtype=model.scalar)
-    grid.build(x, SIGMA, groups=model.groups)
-    wp.launch(model.repulsion.forces, dim=(1, model.n_nodes), inputs=[grid.id, *args, f_grid], device="cuda")
+    grid.build(x, SIGMA, groups=repulsion.groups)
+    wp.launch(repulsion.kernels.forces, dim=(1, model.n_nodes), inputs=[grid.id, x, repulsion.params, model.n_nodes, f_grid],
+              device="cuda")
     assert np.count_nonzero(np.abs(f_grid.numpy()).sum(axis=1)) >= 20
     np.testing.assert_allclose(f_all.numpy(), f_grid.numpy(), rtol=0, atol=1e-13 * np.abs(f_grid.numpy()).max())
 

@@ -50,14 +50,14 @@ def test_stiff_sheet_stays_exactly_in_its_plane(cpu, precision):
 
 def test_model_leaves_out_the_terms_a_scene_does_not_need(disc4):
     stiff = Model([Scene()], disc4, "cpu")
-    assert stiff.bending is None and stiff.repulsion is None
+    assert [t.name for t in stiff.terms] == ["elastic"]
     assert {name for name, _ in stiff.left_out} == {"bending", "repulsion"}
     assert "left out: bending (stiff sheet" in stiff.describe()
     no_lj = Model([Scene(kb=1e-3, phi0=0.0)], disc4, "cpu")
-    assert no_lj.bending is not None and no_lj.repulsion is None
+    assert [t.name for t in no_lj.terms] == ["elastic", "bending"]
     assert no_lj.left_out == [("repulsion", "phi0 = 0")]
     full = Model([Scene(kb=1e-3)], disc4, "cpu")
-    assert full.left_out == [] and full.repulsion is not None
+    assert full.left_out == [] and [t.name for t in full.terms] == ["elastic", "bending", "repulsion"]
     assert "repulsion" in full.describe() and "bending" in full.describe()
 
 

@@ -64,14 +64,16 @@ def test_uncached_lists_what_compiles_and_load_compiles_it(cpu, tmp_path):
 
 
 def test_model_kernels_are_only_the_scenes_terms(cpu):
-    names = lambda model: {k.key.split("__")[-1] + "@" + k.func.__module__ for k in model.kernels()}  # noqa: E731
-    stiff = names(Model([Scene()], ws.disc(2), cpu, load=False))
-    no_lj = names(Model([Scene(kb=1e-3, phi0=0.0)], ws.disc(2), cpu, load=False))
-    full = names(Model([Scene(kb=1e-3)], ws.disc(2), cpu, load=False))
-    assert not any("bending" in n or "repulsion" in n for n in stiff)
-    assert {n for n in no_lj - stiff} == {"forces@kernels.bending"}
-    assert {n for n in full - no_lj} == {"forces@kernels.repulsion"}
-    assert not any("energy" in n or "float32" in n for n in full)  # no diagnostics, one precision
+    def kernels(model):
+        return {id(k): k for k in model.kernels()}
+
+    stiff = Model([Scene()], ws.disc(2), cpu, load=False)
+    no_lj = Model([Scene(kb=1e-3, phi0=0.0)], ws.disc(2), cpu, load=False)
+    full = Model([Scene(kb=1e-3)], ws.disc(2), cpu, load=False)
+    assert set(kernels(no_lj)) - set(kernels(stiff)) == {id(no_lj.term("bending").kernels.forces)}
+    assert set(kernels(full)) - set(kernels(no_lj)) == {id(full.term("repulsion").kernels.forces)}
+    names = {k.key for k in kernels(full).values()}
+    assert not any("energy" in n or "stats" in n for n in names)  # no diagnostics
     f32 = Model([Scene(kb=1e-3, precision="float32")], ws.disc(2), cpu, load=False)
     assert not set(map(id, f32.kernels())) & set(map(id, Model([Scene(kb=1e-3)], ws.disc(2), cpu, load=False).kernels()))
 

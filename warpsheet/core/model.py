@@ -1,37 +1,28 @@
-"""Model assembly: the static mesh data on the device and the force terms a scene needs.
+"""Model assembly: the force terms a scene needs, and how their forces are added up.
 
 A `Model` holds one or more sheets (a batch) that share a mesh, precision and
 device; each sheet has its own rate, bending, hardening and repulsion strength.
-Only the terms the scenes need are built; `Model.left_out` says which were
-skipped and why. `Model.velocity(x, v)` is the right-hand side dx/dt = v(x).
+It is a list of `Term`s (core/terms.py): only those the scenes need are built;
+`Model.left_out` says which were skipped and why. `Model.velocity(x, v)` is the
+right-hand side dx/dt = v(x).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import warp as wp
 
-from kernels import bending, elastic, flow, fused, gather, repulsion
+from kernels import assemble, flow, gather
 from kernels._types import types_for
 from warpsheet.core import kernel_loading
 from warpsheet.core.launches import Launcher
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.scene import Scene
 from warpsheet.core.stokeslet_sum import StokesletSum
+from warpsheet.core.terms import TERMS, Batch, ElementTerm, PairTerm, Term, elastic_law  # noqa: F401 (elastic_law)
 
-BENDING_PREFACTOR = 1.5 * math.sqrt(3.0)  # k_b = (3 sqrt 3 / 2) KB
-# Hash-grid cells (hashed, so a sheet larger than the grid only adds candidates);
-# small enough that rebuilding every evaluation stays cheap on the CPU.
-GRID_DIMS = (32, 32, 32)
 MIN_NODES_PER_THREAD = 250
-# On CUDA a sheet this small tries all its node pairs for repulsion, in REPULSION_PARTS parts
-# per node: at 841 nodes the hash-grid query leaves the GPU waiting on memory with one
-# thread per node (benchmarks/profile_cuda.py).
-REPULSION_ALL_PAIRS_MAX_NODES = 4096
-REPULSION_PARTS = 32
-# CUDA: the whole force on a node in one launch, by a block of this many lanes (kernels/fused.py);
+# CUDA: the whole force on a node in one launch, by a block of this many lanes (kernels/assemble.py);
 # more with repulsion, whose lanes walk every node of the sheet.
 NODE_FORCE_THREADS = 32
 NODE_FORCE_THREADS_REPULSION = 128
@@ -57,7 +48,7 @@ class Model:
         """load: compile (where not cached) and load the kernels of `kernels()` now, in parallel;
         False leaves that to the caller (the engine adds the integrator's and loads them together).
         force_path: "terms" launches one kernel per term (and, where sums must be fixed-order, a
-        slot sum); "pull" one kernel for every term (`fused.node_forces`: a block of lanes per
+        slot sum); "pull" one kernel for every term (`assemble.node_forces`: a block of lanes per
         node); "auto" pulls on CUDA for batches of at most PULL_MAX_TARGETS nodes whose repulsion,
         if any, tries all pairs."""
         if force_path not in FORCE_PATHS:
@@ -89,65 +80,37 @@ class Model:
 
         dev, s = self.device, self.scalar
         self.launch = Launcher(dev)  # the step's launches repeat: packed once, replayed after
-        dm_inv, area0 = mesh.reference_frames
-        self.triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.int32, device=dev)
-        self.dm_inv = wp.array(dm_inv, dtype=self.types.mat22, device=dev)
-        self.area0 = wp.array(area0, dtype=s, device=dev)
         self.rate = wp.array([sc.ca for sc in scenes], dtype=s, device=dev)
-        self.yeoh_c = wp.array([sc.c for sc in scenes], dtype=s, device=dev)
         self.gradient = self.types.mat33(*first.velocity_gradient.flatten())
-        self.elastic = elastic.build(s)
         self.flow = flow.build(s)
 
-        self.active: list[str] = [elastic_law(scenes), "hydrodynamics (regularized Stokeslets + background flow)"]
+        batch = Batch(scenes, mesh, dev, s, self.launch)
+        self.terms: list[Term] = []
         self.left_out: list[tuple[str, str]] = []
-
-        self.bending = None
+        for name, build in TERMS:
+            term = build(batch)
+            if isinstance(term, str):
+                self.left_out.append((name, term))
+            else:
+                self.terms.append(term)
+        self.active: list[str] = [self.terms[0].description, "hydrodynamics (regularized Stokeslets + background flow)"]
         if self.stiff:
-            self.left_out.append(("bending", "stiff sheet (kb = inf) stays flat"))
             self.active.append("in-plane constraint (stiff sheet: no out-of-plane motion)")
-        else:
-            self.hinges = wp.array(mesh.hinges, dtype=wp.int32, device=dev)
-            self.k_b = wp.array([BENDING_PREFACTOR * sc.kb for sc in scenes], dtype=s, device=dev)
-            self.bending = bending.build(s)
-            self.active.append(f"bending ({len(mesh.hinges)} hinges)")
+        self.active += [t.description for t in self.terms[1:]]
 
-        self.repulsion, self.repulsion_all_pairs = None, False
-        if self.stiff:
-            self.left_out.append(("repulsion", "stiff sheet (kb = inf) cannot fold onto itself"))
-        elif all(sc.phi0 == 0 for sc in scenes):
-            self.left_out.append(("repulsion", "phi0 = 0"))
-        else:
-            rings = mesh.neighbours_within(first.exclusion_rings)
-            offsets = np.concatenate([[0], np.cumsum([len(r) for r in rings])]).astype(np.int32)
-            self.exclusion_offsets = wp.array(offsets, dtype=wp.int32, device=dev)
-            self.exclusion_list = wp.array(np.concatenate(rings).astype(np.int32), dtype=wp.int32, device=dev)
-            self.phi0 = wp.array([sc.phi0 for sc in scenes], dtype=s, device=dev)
-            self.sigma = s(first.sigma)
-            groups = np.repeat(np.arange(self.n_sheets, dtype=np.int32), self.n_nodes)
-            self.groups = wp.array(groups, dtype=wp.int32, device=dev)
-            self.repulsion = repulsion.build(s)
-            self.repulsion_all_pairs = dev.is_cuda and self.n_nodes <= REPULSION_ALL_PAIRS_MAX_NODES
-            self.grid = None if self.repulsion_all_pairs else wp.HashGrid(*GRID_DIMS, device=dev, dtype=s)
-            search = f"all pairs in {REPULSION_PARTS} parts" if self.repulsion_all_pairs else "hash grid"
-            self.active.append(f"repulsion (truncated LJ, {first.exclusion_rings}-ring exclusion, {search})")
-        corner_regions = {"elastic": mesh.triangles.ravel()}
-        if self.bending is not None:
-            corner_regions["bending"] = np.asarray(mesh.hinges).ravel()
-        pull_ok = ((self.repulsion is None or self.repulsion_all_pairs or force_path == "pull")
-                   and self.n_sheets * self.n_nodes <= PULL_MAX_TARGETS)
+        pairs = [t for t in self.terms if isinstance(t, PairTerm)]
+        pull_ok = (all(t.all_pairs for t in pairs) or force_path == "pull") and self.n_sheets * self.n_nodes <= PULL_MAX_TARGETS
         self.force_path = force_path if force_path != "auto" else ("pull" if dev.is_cuda and PULL_ON_CUDA and pull_ok else "terms")
         self.force_sum, self.node_forces = None, None
         if self.force_path == "pull":
-            self.node_forces = NodeForces(corner_regions, self)
+            self.node_forces = NodeForces(self)
             self.active.append(f"forces: one launch, {self.node_forces.threads} lanes per node")
         else:
             # Terms that write their contributions to slots, for one fixed-order sum per node: all
             # of them on CUDA with scene.deterministic (CPU launches are serial, so the atomic
             # scatter repeats there anyway), and the all-pairs repulsion's parts.
-            regions = dict(corner_regions) if self.device.is_cuda and first.deterministic else {}
-            if self.repulsion is not None and self.repulsion_all_pairs:
-                regions["repulsion"] = np.repeat(np.arange(self.n_nodes), REPULSION_PARTS)
+            fixed_order = self.device.is_cuda and first.deterministic
+            regions = {t.name: t.slot_nodes for t in self.terms if t.slotted(fixed_order)}
             self.force_sum = ForceSum(regions, self) if regions else None
         if load:
             kernel_loading.load(self.kernels(), dev)  # now, not inside a step or a graph capture
@@ -160,57 +123,45 @@ class Model:
         if self.node_forces is not None:
             return out  # the pulled forces' kernel loads itself (its block size)
         slotted = self.force_sum.base if self.force_sum is not None else {}
-        out.append(self.elastic.corner_forces if "elastic" in slotted else self.elastic.forces)
-        if self.bending is not None:
-            out.append(self.bending.corner_forces if "bending" in slotted else self.bending.forces)
-        if self.repulsion is not None:
-            out.append(self.repulsion.forces_all_pairs if "repulsion" in slotted else self.repulsion.forces)
+        out += [t.force_kernel(t.name in slotted) for t in self.terms]
         if slotted:
             out.append(self.force_sum.kernel)
         return out
 
+    def term(self, name: str) -> Term | None:
+        """The term called `name`, or None where the scenes left it out."""
+        return next((t for t in self.terms if t.name == name), None)
+
     def set_parameters(self, ca: float | None = None, c: float | None = None, kb: float | None = None) -> None:
-        """Change ca, c or kb of every sheet on the built model (no rebuild, no recompile): the one
-        place that maps these scene values to device arrays (k_b = (3 sqrt 3 / 2) KB)."""
-        n = self.n_sheets
+        """Change ca, c or kb of every sheet on the built model (no rebuild, no recompile); each
+        term maps its scene values to its device arrays (`Term.per_sheet`)."""
         if ca is not None:
-            self.rate.assign(np.full(n, float(ca)))
-        if c is not None:
-            self.yeoh_c.assign(np.full(n, float(c)))
-        if kb is not None and self.bending is not None:
-            self.k_b.assign(np.full(n, BENDING_PREFACTOR * float(kb)))
+            self.rate.assign(np.full(self.n_sheets, float(ca)))
+        for field, value in (("c", c), ("kb", kb)):
+            if value is not None:
+                for t in self.terms:
+                    t.set_parameter(field, value)
 
     # -- the right-hand side --------------------------------------------------
 
     def forces(self, x: wp.array, f: wp.array) -> None:
-        """Elastic force on each node (the force it passes to the fluid)."""
+        """The force of every term on each node (the force it passes to the fluid): the slotted
+        terms' through the fixed-order sum, which writes f whole, then the others' added."""
         if self.node_forces is not None:
             self.node_forces(x, f)
             return
         fs = self.force_sum
         slotted = fs.base if fs is not None else {}
-        if "elastic" not in slotted:
-            f.zero_()  # else the slot sum writes f whole
-        elastic_args = [x, self.triangles, self.dm_inv, self.area0, self.yeoh_c, self.n_nodes]
-        if "elastic" in slotted:
-            self.launch(self.elastic.corner_forces, (self.n_sheets, self.mesh.n_triangles), [*elastic_args, *fs.slots_of("elastic")])
-        else:
-            self.launch(self.elastic.forces, (self.n_sheets, self.mesh.n_triangles), [*elastic_args, f])
-        if self.bending is not None:
-            bending_args = [x, self.hinges, self.k_b, self.n_nodes]
-            if "bending" in slotted:
-                self.launch(self.bending.corner_forces, (self.n_sheets, len(self.mesh.hinges)), [*bending_args, *fs.slots_of("bending")])
-            else:
-                self.launch(self.bending.forces, (self.n_sheets, len(self.mesh.hinges)), [*bending_args, f])
-        pair_args = [x, self.exclusion_offsets, self.exclusion_list, self.sigma, self.phi0, self.n_nodes] if self.repulsion is not None else []
-        if "repulsion" in slotted:
-            self.launch(self.repulsion.forces_all_pairs, (self.n_sheets, self.n_nodes, REPULSION_PARTS),
-                        [*pair_args, REPULSION_PARTS, *fs.slots_of("repulsion")])
         if fs is not None:
-            fs.sum_into(f, overwrite="elastic" in slotted)
-        if self.repulsion is not None and "repulsion" not in slotted:  # after the sum: it adds to f
-            self.grid.build(x, float(self.scenes[0].sigma), groups=self.groups)
-            self.launch(self.repulsion.forces, (self.n_sheets, self.n_nodes), [self.grid.id, *pair_args, f])
+            for t in self.terms:
+                if t.name in slotted:
+                    t.write_slots(x, *fs.slots_of(t.name))
+            fs.sum_into(f, overwrite=True)
+        else:
+            f.zero_()
+        for t in self.terms:
+            if t.name not in slotted:
+                t.add_forces(x, f)
 
     def velocity(self, x: wp.array, f: wp.array, v: wp.array) -> None:
         """Nodal velocities v(x): forces into f, then the Stokeslet sum plus background flow."""
@@ -229,57 +180,20 @@ class Model:
 
     def energies(self, x: wp.array) -> dict[str, np.ndarray]:
         """Energy of each active term, per sheet."""
-        out = {}
-        e = wp.zeros((self.n_sheets, self.mesh.n_triangles), dtype=self.scalar, device=self.device)
-        wp.launch(
-            self.elastic.energy,
-            dim=e.shape,
-            inputs=[x, self.triangles, self.dm_inv, self.area0, self.yeoh_c, self.n_nodes, e],
-            device=self.device,
-        )
-        out["elastic"] = e.numpy().sum(axis=1)
-        if self.bending is not None:
-            e = wp.zeros((self.n_sheets, len(self.mesh.hinges)), dtype=self.scalar, device=self.device)
-            wp.launch(self.bending.energy, dim=e.shape, inputs=[x, self.hinges, self.k_b, self.n_nodes, e], device=self.device)
-            out["bending"] = e.numpy().sum(axis=1)
-        if self.repulsion is not None:
-            energy, _ = self.repulsion_stats(x, radius=self.scenes[0].sigma)
-            out["repulsion"] = energy
-        return out
+        return {t.name: t.energy(x) for t in self.terms}
 
     def repulsion_stats(self, x: wp.array, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Repulsion energy per sheet and the smallest non-excluded node distance (capped at radius)."""
-        if self.repulsion is None:
+        term = self.term("repulsion")
+        if term is None:
             raise RuntimeError("repulsion is not active in this model")
-        n = self.n_sheets * self.n_nodes
-        energy = wp.zeros(n, dtype=self.scalar, device=self.device)
-        nearest = wp.zeros(n, dtype=self.scalar, device=self.device)
-        grid = wp.HashGrid(*GRID_DIMS, device=self.device, dtype=self.scalar)
-        grid.build(x, float(radius), groups=self.groups)
-        wp.launch(
-            self.repulsion.pair_stats,
-            dim=(self.n_sheets, self.n_nodes),
-            inputs=[grid.id, x, self.exclusion_offsets, self.exclusion_list, self.sigma, self.scalar(radius), self.phi0, self.n_nodes, energy, nearest],
-            device=self.device,
-        )
-        shape = (self.n_sheets, self.n_nodes)
-        return energy.numpy().reshape(shape).sum(axis=1), nearest.numpy().reshape(shape).min(axis=1)
+        return term.stats(x, radius)
 
     def describe(self) -> str:
         lines = ["active terms: " + "; ".join(self.active)]
         for name, why in self.left_out:
             lines.append(f"left out: {name} ({why})")
         return "\n".join(lines)
-
-
-def elastic_law(scenes: list[Scene]) -> str:
-    """The elastic term's name for these sheets: Yeoh with c = 0 is neo-Hookean."""
-    cs = sorted({sc.c for sc in scenes})
-    if cs == [0.0]:
-        return "elastic (neo-Hookean)"
-    if len(cs) == 1:
-        return f"elastic (Yeoh, c = {cs[0]:g})"
-    return "elastic (Yeoh, c per sheet: " + ", ".join(f"{c:g}" for c in cs) + ")"
 
 
 def corner_incidence(regions: dict[str, np.ndarray], n_nodes: int) -> tuple[dict[str, int], int, np.ndarray, np.ndarray]:
@@ -296,30 +210,34 @@ def corner_incidence(regions: dict[str, np.ndarray], n_nodes: int) -> tuple[dict
 
 
 class NodeForces:
-    """The whole force on every node in one launch (`fused.node_forces`): node i's lanes take
-    its triangle and hinge corners (slots numbered as `ForceSum`'s) and, with repulsion, every
-    node of its sheet. Arguments of absent terms are one-element placeholders."""
+    """The whole force on every node in one launch (`assemble.node_forces`): node i's lanes take
+    its element terms' corners (slots numbered as `ForceSum`'s) and, with a pair term, every
+    node of its sheet. The kernel takes the terms' Params as the fields of one struct."""
 
-    def __init__(self, corner_regions: dict[str, np.ndarray], model: Model):
+    def __init__(self, model: Model):
         self.model = model
-        dev, s = model.device, model.scalar
-        _, _, offsets, slots = corner_incidence(corner_regions, model.n_nodes)
+        dev = model.device
+        elements = [t for t in model.terms if isinstance(t, ElementTerm)]
+        pairs = [t for t in model.terms if isinstance(t, PairTerm)]
+        if len(elements) + len(pairs) != len(model.terms) or len(pairs) > 1:
+            raise ValueError("the pulled forces take element terms and at most one pair term")
+        pair = pairs[0] if pairs else None
+        _, _, offsets, slots = corner_incidence({t.name: t.slot_nodes for t in elements}, model.n_nodes)
         self.offsets = wp.array(offsets, dtype=wp.int32, device=dev)
         self.slots = wp.array(slots, dtype=wp.int32, device=dev)
-        self.threads = NODE_FORCE_THREADS_REPULSION if model.repulsion is not None else NODE_FORCE_THREADS
-        self.kernel = fused.build(s).node_forces(model.bending is not None, model.repulsion is not None, self.threads)
-        no_index = wp.zeros(1, dtype=wp.int32, device=dev)
-        no_value = wp.zeros(model.n_sheets, dtype=s, device=dev)
-        m = model
-        hinges = (m.hinges, m.k_b) if m.bending is not None else (wp.zeros((1, 4), dtype=wp.int32, device=dev), no_value)
-        pairs = ((m.exclusion_offsets, m.exclusion_list, m.sigma, m.phi0) if m.repulsion is not None
-                 else (no_index, no_index, s(0.0), no_value))
-        self.inputs = [m.triangles, m.dm_inv, m.area0, m.yeoh_c, *hinges, *pairs, self.offsets, self.slots, m.n_nodes]
+        self.threads = NODE_FORCE_THREADS_REPULSION if pair is not None else NODE_FORCE_THREADS
+        built = assemble.node_forces(tuple(t.law for t in elements), pair.law if pair else None, self.threads)
+        self.kernel = built.kernel
+        self.terms = built.Terms()
+        for index, t in enumerate(elements):
+            setattr(self.terms, f"term{index}", t.params)
+        if pair is not None:
+            self.terms.pair = pair.params
         wp.load_module(self.kernel.module, device=dev, block_dim=self.threads)
 
     def __call__(self, x: wp.array, f: wp.array) -> None:
         m = self.model
-        wp.launch_tiled(self.kernel, dim=(m.n_sheets, m.n_nodes), inputs=[x, *self.inputs, f],
+        wp.launch_tiled(self.kernel, dim=(m.n_sheets, m.n_nodes), inputs=[x, self.terms, self.offsets, self.slots, m.n_nodes, f],
                         device=m.device, block_dim=self.threads)
 
 
