@@ -220,15 +220,16 @@ def test_cuda_all_pairs_repulsion_equals_the_hash_grid_search():
     np.testing.assert_allclose(f_all.numpy(), f_grid.numpy(), rtol=0, atol=1e-13 * np.abs(f_grid.numpy()).max())
 
 
+@pytest.mark.parametrize("law", ["lj", "wca"])
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-def test_cuda_pulled_node_forces_equal_the_term_kernels(precision):
+def test_cuda_pulled_node_forces_equal_the_term_kernels(precision, law):
     """The CUDA default (one launch, a block of lanes per node) against one kernel per term with
-    atomic adds, on two sheets of the folded disc with bending and repulsion."""
+    atomic adds, on two sheets of the folded disc with bending and repulsion (either law)."""
     from test_repulsion import PHI0, SIGMA, folded
 
     mesh = ws.disc(6)
     scene = ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, c=1e-2, device="cuda", precision=precision,
-                     mesh=ws.MeshSpec(n=6), deterministic=False)
+                     mesh=ws.MeshSpec(n=6), deterministic=False, repulsion=law)
     pulled = Model([scene, scene.replace(kb=3e-4)], mesh)
     terms = Model([scene, scene.replace(kb=3e-4)], mesh, force_path="terms")
     assert pulled.force_path == "pull" and terms.force_sum is not None  # the repulsion's parts only

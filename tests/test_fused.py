@@ -27,6 +27,7 @@ CASES = {
     "stiff": dict(ca=0.3),
     "bending": dict(ca=0.3, kb=1e-3, phi0=0.0),
     "bending+repulsion": dict(ca=0.3, kb=1e-3, phi0=PHI0, sigma=SIGMA),
+    "bending+wca": dict(ca=0.3, kb=1e-3, phi0=PHI0, sigma=SIGMA, repulsion="wca"),
 }
 
 
@@ -52,7 +53,7 @@ def test_pulled_node_forces_equal_the_term_kernels(case, precision):
     scale = np.abs(out[1]).max()
     assert scale > 0 and np.isfinite(out[0]).all()
     np.testing.assert_allclose(out[0], out[1], rtol=0, atol=TOL[precision] * scale)
-    if "repulsion" in case:  # the repulsion is in the sum, not left out
+    if "repulsion" in case or "wca" in case:  # the repulsion is in the sum, not left out
         no_rep = _model(scene.replace(phi0=0.0), mesh, 2, force_path="pull")
         f = wp.zeros(len(x_np), dtype=no_rep.types.vec3, device="cpu")
         no_rep.forces(wp.array(x_np, dtype=no_rep.types.vec3, device="cpu"), f)

@@ -1,5 +1,5 @@
-"""Tests of kernels/repulsion.py: truncated Lennard-Jones between nodes more than
-`exclusion_rings` edges apart, found through a hash grid.
+"""Tests of kernels/repulsion.py: truncated Lennard-Jones and WCA (scene.repulsion) between
+nodes more than `exclusion_rings` edges apart, found through a hash grid or every pair.
 
 The test state is the disc folded over onto itself (a U-shaped fold with a gap
 smaller than sigma), so that many non-excluded node pairs are within range while
@@ -53,6 +53,21 @@ def numpy_lj(x, hops, rings, sigma, phi0):
     return energy, np.einsum("ij,ijk->ik", f_over_r, d), int(active.sum() // 2)
 
 
+def numpy_wca(x, hops, rings, sigma, phi0):
+    """Energy and forces of WCA, phi0 ((s/r)^6 - 1)^2 within s, over all pairs more than `rings` hops apart."""
+    d = x[:, None, :] - x[None, :, :]
+    r = np.linalg.norm(d, axis=2)
+    active = (hops > rings) & (r < sigma)
+    rr = np.where(active, r, 1.0)
+    q = (sigma / rr) ** 6
+    energy = 0.5 * np.sum(np.where(active, phi0 * (q - 1) ** 2, 0.0))
+    f_over_r = np.where(active, 12 * phi0 * q * (q - 1) / rr**2, 0.0)
+    return energy, np.einsum("ij,ijk->ik", f_over_r, d), int(active.sum() // 2)
+
+
+NUMPY_LAWS = {"lj": numpy_lj, "wca": numpy_wca}
+
+
 def repelling(kit, mesh, rings=3, **fields):
     return kit.model(mesh, kb=1e-3, phi0=fields.pop("phi0", PHI0), sigma=SIGMA, exclusion_rings=rings, **fields)
 
@@ -62,13 +77,14 @@ def hops(disc6):
     return graph_distance(disc6)
 
 
+@pytest.mark.parametrize("law", list(NUMPY_LAWS))
 @pytest.mark.parametrize("search", ["repulsion", "repulsion-all-pairs"])
 @pytest.mark.parametrize("rings", [0, 1, 3])
-def test_energy_and_forces_match_brute_force_numpy(kit, disc6, rng, hops, rings, search):
-    """Both candidate searches (hash grid; every pair, as on CUDA for small sheets)."""
-    model = repelling(kit, disc6, rings=rings)
+def test_energy_and_forces_match_brute_force_numpy(kit, disc6, rng, hops, rings, search, law):
+    """Both candidate searches (hash grid; every pair, as on CUDA for small sheets), both laws."""
+    model = repelling(kit, disc6, rings=rings, repulsion=law)
     x = folded(disc6, rng)
-    energy, forces, pairs = numpy_lj(x, hops, rings, SIGMA, PHI0)
+    energy, forces, pairs = NUMPY_LAWS[law](x, hops, rings, SIGMA, PHI0)
     assert pairs >= 20  # the fold really brings non-excluded nodes within range
     assert kit.energy(model, "repulsion", x)[0] == pytest.approx(energy, rel=1e-12)
     np.testing.assert_allclose(kit.forces(model, search, x), forces, rtol=0, atol=1e-12 * np.abs(forces).max())
@@ -84,8 +100,9 @@ def test_exclusion_removes_pairs_across_the_hinge(kit, disc6, rng, hops):
     assert e0 > e3 > 0
 
 
-def test_force_is_minus_energy_gradient(kit, disc6, rng):
-    model = repelling(kit, disc6)
+@pytest.mark.parametrize("law", list(NUMPY_LAWS))
+def test_force_is_minus_energy_gradient(kit, disc6, rng, law):
+    model = repelling(kit, disc6, repulsion=law)
     x = folded(disc6, rng)
     r = np.linalg.norm(x[:, None] - x[None], axis=2)
     assert np.abs(r - SIGMA).min() > 1e-4  # no pair sits on the cut-off, where the force jumps
@@ -130,8 +147,50 @@ def test_sheets_of_a_batch_do_not_repel_each_other(kit, disc6, rng, search):
     np.testing.assert_allclose(f_batch[n:], f_batch[:n] / 4, rtol=1e-14, atol=0)
 
 
-def test_float32_matches_float64(kit, disc6, rng):
+@pytest.mark.parametrize("law", list(NUMPY_LAWS))
+def test_float32_matches_float64(kit, disc6, rng, law):
     x = folded(disc6, rng)
-    f64 = kit.forces(repelling(kit, disc6), "repulsion", x)
-    f32 = kit.forces(repelling(kit, disc6, precision="float32"), "repulsion", x)
+    f64 = kit.forces(repelling(kit, disc6, repulsion=law), "repulsion", x)
+    f32 = kit.forces(repelling(kit, disc6, precision="float32", repulsion=law), "repulsion", x)
     np.testing.assert_allclose(f32, f64, rtol=0, atol=1e-5 * np.abs(f64).max())
+
+
+def test_wca_goes_to_zero_smoothly_at_sigma_and_lj_does_not(kit, disc6):
+    """Two non-excluded nodes moved apart through r = sigma: the WCA force and energy fall
+    continuously to 0; the truncated LJ force jumps from 24 phi0 / sigma."""
+    def pair_at(model, r):
+        x = disc6.vertices.copy()
+        far = int(np.argmax(np.linalg.norm(x - x[0], axis=1)))  # the node farthest from node 0
+        x[far] = x[0] + [0.0, r, 0.0]  # above node 0: every other node is farther than r
+        return kit.forces(model, "repulsion", x)[far, 1], kit.energy(model, "repulsion", x)[0]
+
+    wca, lj = repelling(kit, disc6, repulsion="wca"), repelling(kit, disc6)
+    inside = [pair_at(wca, SIGMA * (1 - h)) for h in (1e-2, 1e-3, 1e-4)]
+    assert all(f > 0 and e > 0 for f, e in inside)
+    forces = [f for f, _ in inside]
+    assert forces[0] > 5 * forces[1] > 25 * forces[2]  # linear in sigma - r
+    assert pair_at(wca, SIGMA * (1 + 1e-4)) == (0.0, 0.0)
+    assert pair_at(lj, SIGMA * (1 - 1e-6))[0] == pytest.approx(24 * PHI0 / SIGMA, rel=1e-4)
+
+
+def test_the_law_is_the_scenes_and_named_in_describe(kit, disc6, rng, hops):
+    """scene.repulsion picks the law: WCA forces are not LJ's, and describe() says which."""
+    x = folded(disc6, rng)
+    wca, lj = repelling(kit, disc6, repulsion="wca"), repelling(kit, disc6)
+    assert "repulsion (WCA, 3-ring exclusion" in wca.describe()
+    assert "repulsion (truncated LJ, 3-ring exclusion" in lj.describe()
+    f_wca, f_lj = kit.forces(wca, "repulsion", x), kit.forces(lj, "repulsion", x)
+    assert np.abs(f_wca - f_lj).max() > 0.1 * np.abs(f_lj).max()
+    with pytest.raises(ValueError, match="must share repulsion"):
+        Model([Scene(kb=1e-3), Scene(kb=1e-3, repulsion="wca")], disc6, "cpu")
+
+
+def test_scene_repulsion_is_checked_and_written_only_when_not_the_default():
+    from warpsheet.core.scene import SceneError
+
+    with pytest.raises(SceneError, match=r"scene\.repulsion = 'morse': must be lj or wca"):
+        Scene(repulsion="morse")
+    assert "repulsion" not in Scene().to_toml()  # scenes written before the field read the same
+    wca = Scene(kb=1e-3, repulsion="wca")
+    assert 'repulsion = "wca"' in wca.to_toml()
+    assert Scene.from_dict(Scene.parse_toml_text(wca.to_toml())) == wca

@@ -57,7 +57,8 @@ class Model:
             raise ValueError("a model needs at least one scene")
         first = scenes[0]
         for s in scenes[1:]:
-            for field in ("stiff", "precision", "flow", "kappa_lmin", "kappa_rule", "sigma", "exclusion_rings", "mesh", "deterministic"):
+            for field in ("stiff", "precision", "flow", "kappa_lmin", "kappa_rule", "sigma", "exclusion_rings", "mesh", "deterministic",
+                          "repulsion"):
                 if getattr(s, field) != getattr(first, field):
                     raise ValueError(f"scenes of one batch must share {field}")
         self.scenes = scenes

@@ -42,6 +42,7 @@ class SceneError(ValueError):
 
 MESH_FAMILIES = ("diamond", "hex", "delaunay")
 KAPPA_RULES = ("l_min", "spacing")
+REPULSION_LAWS = ("lj", "wca")  # the laws of kernels/repulsion.py (core/terms.REPULSION_LAWS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,6 +112,7 @@ class Scene:
     phi0: float = 4e-6  # Lennard-Jones strength; 0 turns repulsion off
     sigma: float = 0.06  # Lennard-Jones range (cut-off)
     exclusion_rings: int = 3  # node pairs this close in the mesh graph do not repel
+    repulsion: str = "lj"  # lj (truncated Lennard-Jones) | wca (LJ shifted to zero force and energy at sigma)
     kappa_lmin: float = 2.1842  # regularisation: kappa times the length of kappa_rule
     kappa_rule: str = "l_min"  # l_min (the shortest edge, the study's rule) | spacing (from the node count)
     dt: Any = "auto"  # strain per step, or "auto" (see step_size); the first step of adaptive integrators
@@ -149,6 +151,8 @@ class Scene:
         _check_number("sigma", self.sigma, lo=0.0, hi=0.5, lo_open=True, allowed="a number in (0, 0.5]")
         if not _is_int(self.exclusion_rings) or not 0 <= self.exclusion_rings <= 10:
             _fail("exclusion_rings", self.exclusion_rings, "an integer from 0 to 10")
+        if self.repulsion not in REPULSION_LAWS:
+            _fail("repulsion", self.repulsion, " or ".join(REPULSION_LAWS))
         _check_number("kappa_lmin", self.kappa_lmin, lo=0.0, hi=100.0, lo_open=True, allowed="a number in (0, 100]")
         if self.kappa_rule not in KAPPA_RULES:
             _fail("kappa_rule", self.kappa_rule, " or ".join(KAPPA_RULES))
@@ -252,7 +256,7 @@ class Scene:
         d = self.to_dict()
         lines = []
         for key, value in d.items():
-            if key == "mesh":
+            if key == "mesh" or (key == "repulsion" and value == "lj"):  # old scenes read the same
                 continue
             if isinstance(value, float) and math.isinf(value):
                 lines.append(f"{key} = inf")

@@ -33,7 +33,7 @@ GRID_DIMS = (32, 32, 32)
 REPULSION_ALL_PAIRS_MAX_NODES = 4096
 REPULSION_PARTS = 32
 # scene.repulsion -> the pair law of kernels/repulsion.py and its name in Model.describe().
-REPULSION_LAWS = {"lj": "truncated LJ"}
+REPULSION_LAWS = {"lj": "truncated LJ", "wca": "WCA"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,7 +232,7 @@ def repulsion_term(batch: Batch) -> Term | str:
         return "stiff sheet (kb = inf) cannot fold onto itself"
     if all(sc.phi0 == 0 for sc in batch.scenes):
         return "phi0 = 0"
-    law = repulsion.build(batch.scalar).lj
+    law = getattr(repulsion.build(batch.scalar), first.repulsion)
     phi0 = batch.per_sheet(sc.phi0 for sc in batch.scenes)
     term = PairTerm(batch, "repulsion", law, first.exclusion_rings, first.sigma, "", per_sheet={"phi0": (phi0, float)}, phi0=phi0)
     term.description = (f"repulsion ({REPULSION_LAWS[law.name]}, {first.exclusion_rings}-ring exclusion, "
