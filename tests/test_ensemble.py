@@ -12,6 +12,8 @@ import pytest
 
 import warpsheet as ws
 from warpsheet.study.ensemble import Ensemble
+from warpsheet.core.batch import SHARED_FIELDS
+from warpsheet.core.model import Model
 from warpsheet.core.scene import SceneError
 
 MESH = ws.MeshSpec(n=4)
@@ -93,3 +95,32 @@ def test_batch_refuses_scenes_that_cannot_share_a_model(cpu):
         Ensemble([ws.Scene(mesh=MESH, integrator="dopri5")])
     with pytest.raises(SceneError, match="at least one"):
         Ensemble([])
+
+
+# A scene that differs from ws.Scene(mesh=MESH) in one shared field, for each field of the list.
+ONE_FIELD_OFF = {
+    "mesh": dict(mesh=ws.MeshSpec(n=5)), "precision": dict(precision="float32"), "device": dict(device="cuda"),
+    "flow": dict(flow="planar"), "kappa_lmin": dict(kappa_lmin=2.0), "kappa_rule": dict(kappa_rule="spacing"),
+    "sigma": dict(sigma=0.05), "exclusion_rings": dict(exclusion_rings=2), "deterministic": dict(deterministic=False),
+    "integrator": dict(integrator="bs32"), "stiff": dict(kb=1e-3),
+}
+
+
+@pytest.mark.parametrize("field", sorted(ONE_FIELD_OFF))
+def test_model_and_ensemble_refuse_the_same_fields(cpu, disc4, field):
+    """One list of batch-shared fields: a Model and an Ensemble of two scenes that differ in
+    one of them both refuse, naming the field (kb for stiff) and both values."""
+    assert set(ONE_FIELD_OFF) == set(SHARED_FIELDS)
+    scenes = [ws.Scene(mesh=MESH), ws.Scene(**{"mesh": MESH, **ONE_FIELD_OFF[field]})]
+    name = "kb" if field == "stiff" else field
+    values = [repr(getattr(sc, name)) for sc in scenes]
+    for build in (lambda: Model(scenes, disc4, "cpu"), lambda: Ensemble(scenes, cpu_threads=1)):
+        with pytest.raises(SceneError, match=rf"scenes\[1\]\.{name} = ") as caught:
+            build()
+        assert all(v in str(caught.value) for v in values)
+
+
+def test_fields_a_batch_does_not_share_are_accepted(cpu, disc4):
+    """The check can pass: sheets of one batch differ in ca, kb, c, phi0 and seed."""
+    scenes = [ws.Scene(mesh=MESH, kb=1e-3), ws.Scene(mesh=MESH, ca=0.4, kb=3e-3, c=0.1, phi0=0.0, seed=7)]
+    assert Model(scenes, disc4, "cpu").n_sheets == 2

@@ -16,6 +16,7 @@ import warp as wp
 from kernels import bending, elastic, flow, fused, gather, repulsion
 from kernels._types import types_for
 from warpsheet.core import kernel_loading
+from warpsheet.core.batch import check_shared
 from warpsheet.core.launches import Launcher
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.scene import Scene
@@ -65,10 +66,7 @@ class Model:
         if not scenes:
             raise ValueError("a model needs at least one scene")
         first = scenes[0]
-        for s in scenes[1:]:
-            for field in ("stiff", "precision", "flow", "kappa_lmin", "kappa_rule", "sigma", "exclusion_rings", "mesh", "deterministic"):
-                if getattr(s, field) != getattr(first, field):
-                    raise ValueError(f"scenes of one batch must share {field}")
+        check_shared(scenes, "model")
         self.scenes = scenes
         self.mesh = mesh
         self.device = wp.get_device(device or first.device)

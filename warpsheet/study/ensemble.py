@@ -24,16 +24,13 @@ import warp as wp
 from tqdm import tqdm
 
 from warpsheet.core import integrators
+from warpsheet.core.batch import check_shared
 from warpsheet.core.device import check_device, default_cpu_threads
 from warpsheet.core.engine import build_mesh
 from warpsheet.core.model import Model
 from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_length
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.runner import SteadyState, initial_positions
-
-# Fields every sheet of one batch must share (one mesh, one kernel build, one flow).
-SHARED_FIELDS = ("mesh", "precision", "device", "flow", "kappa_lmin", "kappa_rule", "sigma", "exclusion_rings", "integrator")
-
 
 @dataclasses.dataclass
 class EnsembleResult:
@@ -55,16 +52,11 @@ def check_scenes(scenes) -> list[Scene]:
     scenes = list(scenes)
     if not scenes:
         raise SceneError("ensemble: give at least one scene")
-    first = scenes[0]
     for i, sc in enumerate(scenes):
         if not isinstance(sc, Scene):
             raise SceneError(f"ensemble: scenes[{i}] is a {type(sc).__name__}, not a Scene")
-        for field in SHARED_FIELDS:
-            if getattr(sc, field) != getattr(first, field):
-                raise SceneError(f"ensemble: scenes[{i}].{field} = {getattr(sc, field)!r} differs from "
-                                 f"scenes[0].{field} = {getattr(first, field)!r}; a batch shares {field}")
-        if sc.stiff != first.stiff:
-            raise SceneError(f"ensemble: scenes[{i}].kb = {sc.kb!r}: a batch is all stiff (kb = inf) or all flexible")
+    check_shared(scenes, "ensemble")
+    first = scenes[0]
     if first.integrator != "rk4":
         raise SceneError(f"ensemble: integrator = {first.integrator!r}: ensembles take fixed RK4 steps (integrator = \"rk4\")")
     return scenes
