@@ -124,3 +124,70 @@ def test_fields_a_batch_does_not_share_are_accepted(cpu, disc4):
     """The check can pass: sheets of one batch differ in ca, kb, c, phi0 and seed."""
     scenes = [ws.Scene(mesh=MESH, kb=1e-3), ws.Scene(mesh=MESH, ca=0.4, kb=3e-3, c=0.1, phi0=0.0, seed=7)]
     assert Model(scenes, disc4, "cpu").n_sheets == 2
+
+
+def test_an_ensemble_of_one_is_the_engine(cpu):
+    """The ensemble is the engine with B = 1: the same positions, bit for bit, step by step."""
+    scene = ws.Scene(mesh=MESH, dt=DT, ca=0.3, kb=1e-2, seed=6, perturb=2e-3, phi0=1e-7, sigma=0.3, exclusion_rings=1)
+    batch, engine = Ensemble([scene], cpu_threads=1), ws.Engine(scene, cpu_threads=1)
+    batch.step(15)
+    engine.step(15)
+    assert batch.positions().shape == (1, engine.mesh.n_nodes, 3)
+    np.testing.assert_array_equal(batch.positions()[0], engine.positions())
+    assert batch.strain == engine.strain and batch.steps == engine.steps
+
+
+# A stiff n = 4 disc at 0.06 strain a step: stable at ca >= 0.2 (0.3 time units or less a
+# step), not at ca = 0.05 (1.2). Alone, these end unbounded, blowup, steady and at the strain.
+STOPPING = dict(kb=math.inf, dt=0.06, strain=6.0, output_every=0.18, steady_tol=1e-3, steady_window=0.9, mesh=MESH)
+STOPPING_SCENES = [ws.Scene(ca=1.0, **STOPPING), ws.Scene(ca=0.05, **STOPPING), ws.Scene(ca=0.2, **STOPPING),
+                   ws.Scene(ca=0.3, **STOPPING)]
+
+
+def alone(scene) -> tuple[str, float | None]:
+    """A Simulation's stop reason and final half-length (None after a blow-up)."""
+    try:
+        result = ws.Simulation(scene, cpu_threads=1).run(progress=False)
+    except ws.BlowUp:
+        return "blowup", None
+    return result.stop_reason, result.half_length
+
+
+def test_each_sheet_stops_as_its_own_run_would(cpu):
+    """Every stop reason, one sheet each: the ensemble checks each sheet with the run's guard
+    and stop tests, so each ends as its Simulation does (a blow-up included), at that run's
+    half-length, and the sheet that blows up does not stop the others."""
+    result = Ensemble(STOPPING_SCENES, cpu_threads=1).run(progress=False)
+    runs = [alone(sc) for sc in STOPPING_SCENES]
+    assert [reason for reason, _ in runs] == ["unbounded", "blowup", "steady", "strain"]
+    assert result.stop_reasons == [reason for reason, _ in runs]
+    for b, (_, hl) in enumerate(runs):
+        if hl is not None:
+            assert result.half_length[b] == pytest.approx(hl, rel=1e-12)
+    assert result.steps == math.ceil(STOPPING["strain"] / STOPPING["dt"] - 1e-9)
+
+
+def test_one_sheet_ensemble_run_is_the_simulation_run(cpu):
+    """Same engine, same checks: an ensemble of one sheet stops where its Simulation stops,
+    with the same positions bit for bit."""
+    scene = STOPPING_SCENES[2]
+    run = ws.Simulation(scene, cpu_threads=1).run(progress=False)
+    result = Ensemble([scene], cpu_threads=1).run(progress=False)
+    assert result.stop_reasons == [run.stop_reason] == ["steady"]
+    assert result.steps == run.steps and result.strain == run.strain
+    np.testing.assert_array_equal(result.positions[0], run.positions)
+
+
+def test_health_problems_are_per_sheet(cpu):
+    """The blow-up guard of a batch names the sheet that failed and leaves the others alone."""
+    engine = ws.Engine(STOPPING_SCENES[2:], cpu_threads=1)
+    engine.step(2)
+    assert engine.health_problems() == [None, None]
+    x = engine.positions()
+    x[engine.mesh.n_nodes + 3] = np.nan  # a node of sheet 1
+    assert engine.health_problems(x)[0] is None and "NaN" in engine.health_problems(x)[1]
+    assert engine.health_problems(x, sheets=[0]) == [None, None]
+    with pytest.raises(ws.BlowUp, match="sheet 1: positions became NaN"):
+        engine.check_health(x, None, 0.0)
+    with pytest.raises(ValueError, match="observe_sheets"):
+        engine.observe()

@@ -1,9 +1,12 @@
 """A run: the engine plus what watches it. Every saved frame goes to the run file
 (HDF5, with atomic checkpoints), to any observers (a USD movie, ...) and through the
-blow-up guard and the steady test; a progress bar shows the strain.
+blow-up guard and the stop tests (`StopTests`: unbounded, steady); a progress bar shows
+the strain.
 
     sim = Simulation(Scene(ca=0.25, kb=1e-3, mesh=MeshSpec(n=12)))
     result = sim.run(out="run.h5")
+
+`warpsheet.Ensemble` runs a batch of sheets through the same engine, guard and stop tests.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from warpsheet.core import integrators, interrupts
-from warpsheet.core.engine import BlowUp, Engine, StepLimit, perturbed
+from warpsheet.core.engine import BlowUp, Engine, StepLimit, perturbed, stacked
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.checkpoint import Cadence, Checkpoint, resume_point
@@ -69,10 +72,11 @@ COMPILED_AFTER = 1.0
 
 class Simulation(Engine):
     """One sheet's run: the engine, its initial state from the scene (files included), and
-    `run()`, the loop that saves, checks and stops."""
+    `run()`, the loop that saves, checks and stops. Given a list of scenes it is a batch
+    whose initial states come from the scenes too (warpsheet.Ensemble runs those)."""
 
     def initial_positions(self) -> np.ndarray:
-        return initial_positions(self.scene, self.mesh)
+        return stacked([initial_positions(sc, self.mesh) for sc in self.scenes])
 
     def checkpoint(self, frames: int = 0, wall_time: float = 0.0) -> Checkpoint:
         """The engine's snapshot with what the run file adds: `frames` saved frames belong to it."""
@@ -107,6 +111,8 @@ class Simulation(Engine):
         (the scene must be the one stored there) exactly as if it had never stopped;
         `resume=checkpoint` does the same with a checkpoint already read from `out`."""
         scene = self.scene
+        if self.n_sheets != 1:
+            raise SceneError(f"run: a run file holds one sheet, this batch has {self.n_sheets} (warpsheet.Ensemble runs batches)")
         self.log(self.model.describe())
         stepping = (f"{scene.integrator}, first dt = {self.dt:.4g} strain, rtol = {self.integrator.rtol:g}, "
                     f"atol = {self.integrator.atol:g}" if self.integrator.adaptive else f"dt = {self.dt:.4g} strain")
@@ -136,8 +142,7 @@ class Simulation(Engine):
         total_steps = max(1, math.ceil(scene.strain / self.dt - 1e-9))
         every = max(1, round(scene.output_every / self.dt))
         frame_strain = scene.output_every if self.integrator.adaptive else every * self.dt
-        window = max(1, round(scene.steady_window / frame_strain))
-        steady = SteadyState(scene.steady_tol, window)
+        stop_tests = StopTests(scene, frame_strain)
         stop = "strain"
         seconds = self.setup_seconds + self.load_kernels()
         compiled = self.compiled_modules if self.compiled_modules is not None else seconds > COMPILED_AFTER
@@ -150,7 +155,7 @@ class Simulation(Engine):
             saved = writer.saved
             for hl, eig, pos in zip(saved["observables/half_length"][1:], saved["observables/dipole_eigenvalues"][1:],
                                     saved["trajectory/positions"][1:]):
-                steady.update(hl, eig, pos)
+                stop_tests.record({"half_length": hl, "dipole_eigenvalues": eig, "positions": pos})
             last_good, last_good_strain = saved["trajectory/positions"][-1], float(saved["trajectory/strain"][-1])
         else:
             last_good, last_good_strain = obs["positions"], 0.0
@@ -178,15 +183,12 @@ class Simulation(Engine):
                 last_good, last_good_strain = obs["positions"], self.strain
                 for sink in sinks:
                     sink.append(obs)
-                settled = steady.update(obs["half_length"], obs["dipole_eigenvalues"], obs["positions"])
+                verdict = stop_tests(obs)
                 rate = self.steps / (time.perf_counter() - t0)
                 bar.set_postfix_str(f"l={obs['half_length']:.4f}, {rate:.0f} steps/s", refresh=False)
                 bar.update(round(min(self.strain, scene.strain), 6) - bar.n)
-                if obs["half_length"] > scene.max_half_length:
-                    stop = "unbounded"
-                    break
-                if settled:
-                    stop = "steady"
+                if verdict:
+                    stop = verdict
                     break
                 if writer is not None:
                     checkpoint_if_due()  # after the stop tests, so a resume never skips one
@@ -213,6 +215,29 @@ class Simulation(Engine):
                      f"step {self.step_min:.3g} to {self.step_max:.3g} strain")
         return RunResult(stop, self.strain, self.steps, obs["half_length"], obs["dipole_eigenvalues"], wall,
                          obs["positions"], None if out is None else Path(out), step_min=self.step_min, step_max=self.step_max)
+
+
+class StopTests:
+    """The stop tests of one sheet at each saved frame, after the blow-up guard: unbounded
+    stretching (the half-length past scene.max_half_length), then the steady test
+    (`SteadyState` over scene.steady_window). The run loop and each sheet of an ensemble use it."""
+
+    def __init__(self, scene: Scene, frame_strain: float):
+        """frame_strain: the strain between two saved frames (the steady window counts frames)."""
+        self.max_half_length = scene.max_half_length
+        self.steady = SteadyState(scene.steady_tol, max(1, round(scene.steady_window / frame_strain)))
+
+    def record(self, obs: dict) -> bool:
+        """Add a frame (half_length, dipole_eigenvalues, positions) to the steady test's history;
+        True once it is steady."""
+        return self.steady.update(obs["half_length"], obs["dipole_eigenvalues"], obs["positions"])
+
+    def __call__(self, obs: dict) -> str:
+        """Record the frame `obs`; "" while the sheet goes on, else "unbounded" or "steady"."""
+        settled = self.record(obs)
+        if obs["half_length"] > self.max_half_length:
+            return "unbounded"
+        return "steady" if settled else ""
 
 
 class SteadyState:

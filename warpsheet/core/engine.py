@@ -1,12 +1,18 @@
-"""The engine: one sheet's state on the device and the steps that advance it.
+"""The engine: a batch of B >= 1 sheets' state on the device and the steps that advance it.
 
     engine = Engine(Scene(ca=0.25, kb=1e-3, mesh=MeshSpec(n=12)))
     engine.advance_to(1.0)          # strain
     obs = engine.observe()          # half-length, force dipole, positions
 
+`Engine(scene)` is a batch of one; `Engine([scene, ...])` advances several sheets of one
+mesh together (core/batch.py: what they share), every kernel launch covering all of
+them, positions flat (B * N, 3) with node i of sheet b at b * N + i. The sheets do not
+interact; they take one step, the smallest any scene's step rule asks for.
+
 It knows no files: the run loop with output, checkpoints, the steady test and
-progress is `warpsheet.runner.Simulation`, a subclass. The blow-up guard
-(`check_health`) lives here because it needs the state and the integrator.
+progress is `warpsheet.runner.Simulation`, a subclass; `warpsheet.Ensemble` runs a
+batch through the same stop tests. The blow-up guard (`check_health`, per sheet
+`health_problems`) lives here because it needs the state and the integrator.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import warp as wp
 
 from warpsheet.core import budget, integrators, interrupts, kernel_loading
 from warpsheet.core import mesh as meshes
+from warpsheet.core.batch import check_shared
 from warpsheet.core.device import check_device, default_cpu_threads
 from warpsheet.core.model import Model
 from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_length
@@ -32,8 +39,6 @@ MAX_NODES_CPU = 2_000_000
 RUNAWAY_EDGE_STRAIN_PER_STEP = 0.5
 # Blow-up guard of fixed steps: largest gap (in l_min) between one step and two half steps.
 UNRESOLVED_STEP_GAP = 1e-3
-
-
 
 
 class BlowUp(RuntimeError):
@@ -64,38 +69,58 @@ def perturbed(scene: Scene, x: np.ndarray) -> np.ndarray:
     return x - x.mean(axis=0)
 
 
+def stacked(states: list[np.ndarray]) -> np.ndarray:
+    """The sheets' (N, 3) states as one flat (B * N, 3) array (one sheet's as it is)."""
+    return states[0] if len(states) == 1 else np.concatenate(states)
+
+
 class StepLimit(SceneError):
     """A run that passed budget.step_limit: stopped between two steps, its state intact."""
 
 
 class Engine:
-    """One sheet advanced by its integrator with every stage on the device; no files.
+    """A batch of sheets (one: `Engine(scene)`) advanced by its integrator with every stage on
+    the device; no files.
 
     `snapshot()` / `restore()` carry the exact state across a stop (the runner stores it)."""
 
-    def __init__(self, scene: Scene, cpu_threads: int | None = None, log=None, mesh: meshes.SheetMesh | None = None,
-                 positions: np.ndarray | None = None, allow_costly: bool = False):
-        """`positions`: the starting state (default: `initial_positions()`). A run whose cost
-        estimate is absurd (core/budget.py) is refused unless `allow_costly`."""
-        self.scene = scene
+    def __init__(self, scene: Scene | list[Scene], cpu_threads: int | None = None, log=None,
+                 mesh: meshes.SheetMesh | None = None, positions: np.ndarray | None = None,
+                 allow_costly: bool = False, stokeslet_method: str = "auto"):
+        """`scene`: one scene, or a list of scenes that share SHARED_FIELDS (core/batch.py);
+        `self.scene` is the first. `positions`: the starting state, (B * N, 3) (default:
+        `initial_positions()`). A run whose cost estimate is absurd (core/budget.py, each
+        sheet's) is refused unless `allow_costly`."""
+        self.scenes = [scene] if isinstance(scene, Scene) else list(scene)
+        if not self.scenes:
+            raise SceneError("engine: give at least one scene")
+        check_shared(self.scenes, "engine")
+        self.scene = scene = self.scenes[0]
+        if len(self.scenes) > 1 and scene.integrator != "rk4":
+            raise SceneError(f"engine: integrator = {scene.integrator!r}: a batch of sheets takes fixed RK4 steps")
         self.log = log or (lambda msg: None)
         self.device = check_device(scene.device)
         if mesh is None and scene.mesh.estimated_nodes() is not None:
             self._check_memory(scene.mesh.estimated_nodes())  # refuse before building anything
-            budget.check(scene, scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min(), allow_costly)
+            for sc in self.scenes:
+                budget.check(sc, scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min(), allow_costly)
         self.mesh = mesh if mesh is not None else build_mesh(scene.mesh, allow_costly)
         self._check_memory()
-        budget.check(scene, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
+        for sc in self.scenes:
+            budget.check(sc, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
         # The estimate is checked again while a run goes (the runner sets `_step_bound` to this):
         # one far past it is stopped. Stepping by hand (`step`, `advance_to`) is not bounded.
-        self.step_limit = budget.step_limit(scene, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
+        self.step_limit = max(budget.step_limit(sc, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
+                              for sc in self.scenes)
         self._step_bound = math.inf
         threads = default_cpu_threads() if cpu_threads is None else cpu_threads
         # The starting state before the kernels: a bad initial file is refused without compiling anything.
         x0 = self.initial_positions() if positions is None else np.asarray(positions, dtype=np.float64)
         start = time.perf_counter()
-        self.model = Model([scene], self.mesh, self.device, cpu_threads=threads, load=False)
-        self.dt = scene.step_size(self.mesh.l_min)
+        self.model = Model(self.scenes, self.mesh, self.device, cpu_threads=threads, load=False,
+                           stokeslet_method=stokeslet_method)
+        # One step for every sheet: each is integrated at least as finely as it would be alone.
+        self.dt = min(sc.step_size(self.mesh.l_min) for sc in self.scenes)
         self.integrator = integrators.make(scene.integrator, self.model, self.dt, rtol=scene.rtol, atol=scene.atol)
         # Every module a step launches, compiled in one parallel batch (only the scene's terms).
         modules = kernel_loading.modules_of(self.model.kernels() + self.integrator.kernels_used())
@@ -118,8 +143,12 @@ class Engine:
         self._before_step = None  # set by run(): writes a checkpoint when one is due between frames
         self._reference_sign = np.sign(self.mesh.signed_areas(self.mesh.vertices))
 
+    @property
+    def n_sheets(self) -> int:
+        return len(self.scenes)
+
     def _check_memory(self, n_nodes: int | None = None):
-        n_nodes = self.mesh.n_nodes if n_nodes is None else n_nodes
+        n_nodes = len(self.scenes) * (self.mesh.n_nodes if n_nodes is None else n_nodes)
         need = n_nodes * BYTES_PER_NODE
         if self.device == "cpu":
             avail = psutil.virtual_memory().available
@@ -179,12 +208,13 @@ class Engine:
     # -- checkpoints ----------------------------------------------------------
 
     def initial_positions(self) -> np.ndarray:
-        """The rest shape plus the scene's perturbations. States from files (scene.initial a run
-        or a stability file) are read by the runner (warpsheet.runner.Simulation)."""
-        if self.scene.initial != "rest":
-            raise SceneError(f"scene.initial = {self.scene.initial!r}: the engine starts from rest or from given "
-                             "positions; warpsheet.Simulation reads initial states from files")
-        return perturbed(self.scene, self.mesh.vertices)
+        """The rest shape plus each scene's perturbations, (B * N, 3). States from files
+        (scene.initial a run or a stability file) are read by the runner (warpsheet.runner.Simulation)."""
+        for sc in self.scenes:
+            if sc.initial != "rest":
+                raise SceneError(f"scene.initial = {sc.initial!r}: the engine starts from rest or from given "
+                                 "positions; warpsheet.Simulation reads initial states from files")
+        return stacked([perturbed(sc, self.mesh.vertices) for sc in self.scenes])
 
     def snapshot(self) -> dict:
         """Everything needed to continue exactly from this step boundary."""
@@ -196,9 +226,10 @@ class Engine:
         """Continue from a snapshot of this scene (anything with snapshot()'s fields as attributes:
         a checkpoint read from a run file). The driver counters are read by name and type, never
         set by whatever names a file holds."""
-        if state.positions.shape != (self.mesh.n_nodes, 3) or state.integrator_name != self.integrator.name:
+        nodes = self.n_sheets * self.mesh.n_nodes
+        if state.positions.shape != (nodes, 3) or state.integrator_name != self.integrator.name:
             raise SceneError(f"checkpoint of {state.positions.shape[0]} nodes, {state.integrator_name} does not fit "
-                             f"this run ({self.mesh.n_nodes} nodes, {self.integrator.name})")
+                             f"this run ({nodes} nodes, {self.integrator.name})")
         dt = float(state.integrator.get("dt", math.nan))
         if not self.integrator.adaptive and not abs(dt - self.dt) <= 1e-12 * self.dt:
             # A fixed step other than the scene's would change the run (or, tiny, make it endless).
@@ -211,32 +242,46 @@ class Engine:
         self.integrator.load_state(state.integrator)
 
     def positions(self) -> np.ndarray:
+        """Node positions, (B * N, 3): (N, 3) for one sheet."""
         return self.x.numpy().astype(np.float64)
 
     def forces(self) -> np.ndarray:
-        """Elastic (fluid-borne) forces at the current state."""
+        """Elastic (fluid-borne) forces at the current state, (B * N, 3)."""
         f = self.integrator.f
         self.model.forces(self.x, f)
         return f.numpy().astype(np.float64)
 
     def velocities(self) -> np.ndarray:
-        """Node velocities (time units) at the current state."""
+        """Node velocities (time units) at the current state, (B * N, 3)."""
         v = wp.zeros_like(self.x)
         self.model.velocity(self.x, self.integrator.f, v)
         return v.numpy().astype(np.float64)
 
     def observe(self) -> dict:
-        x = self.positions()
-        d = force_dipole(x, self.forces())
-        return {
-            "strain": self.strain,
-            "half_length": half_length(x, self.scene.stretching_axis),
-            "dipole": d,
-            # NaN positions must reach check_health, not crash the eigenvalue solver first.
-            "dipole_eigenvalues": dipole_eigenvalues(d) if np.all(np.isfinite(d)) else np.full(3, np.nan),
-            "positions": x,
-            "steps": self.steps,
-        }
+        """The one sheet's observables: strain, half-length, force dipole and its eigenvalues,
+        positions (N, 3), steps. A batch has `observe_sheets()`."""
+        if self.n_sheets != 1:
+            raise ValueError(f"observe() is one sheet's; this batch has {self.n_sheets} (observe_sheets())")
+        return self.observe_sheets()[0]
+
+    def observe_sheets(self) -> list[dict]:
+        """`observe()`'s dictionary for each sheet of the batch, in order."""
+        n = self.mesh.n_nodes
+        x, f = self.positions(), self.forces()
+        out = []
+        for b, sc in enumerate(self.scenes):
+            xb = x if self.n_sheets == 1 else x[b * n:(b + 1) * n]
+            d = force_dipole(xb, f[b * n:(b + 1) * n])
+            out.append({
+                "strain": self.strain,
+                "half_length": half_length(xb, sc.stretching_axis),
+                "dipole": d,
+                # NaN positions must reach check_health, not crash the eigenvalue solver first.
+                "dipole_eigenvalues": dipole_eigenvalues(d) if np.all(np.isfinite(d)) else np.full(3, np.nan),
+                "positions": xb,
+                "steps": self.steps,
+            })
+        return out
 
     def step_hint(self) -> str:
         """The knob to turn when a run blows up, for the integrator and step rule in use."""
@@ -250,37 +295,63 @@ class Engine:
 
     def check_health(self, x: np.ndarray, last_good: np.ndarray | None, last_good_strain: float) -> None:
         """Raise BlowUp on NaN/Inf, inverted or collapsed triangles, a runaway size or speed, or a
-        fixed step that does not resolve the motion (step doubling)."""
-        dt_hint = self.step_hint()
-        if not np.all(np.isfinite(x)):
-            raise BlowUp(self.strain, "positions became NaN or infinite", dt_hint, last_good, last_good_strain)
-        _, area0 = self.mesh.reference_frames
-        t = self.mesh.triangles
-        area = 0.5 * np.linalg.norm(np.cross(x[t[:, 1]] - x[t[:, 0]], x[t[:, 2]] - x[t[:, 0]]), axis=1)
-        if np.any(area < 1e-3 * area0):
-            raise BlowUp(self.strain, f"{int((area < 1e-3 * area0).sum())} triangles collapsed", dt_hint, last_good, last_good_strain)
-        if self.scene.stiff and np.any(np.sign(self.mesh.signed_areas(x)) != self._reference_sign):
-            raise BlowUp(self.strain, "a triangle inverted in the sheet's plane", dt_hint, last_good, last_good_strain)
-        if np.abs(x).max() > 1e3:
-            raise BlowUp(self.strain, "runaway node positions (|x| > 1000)", dt_hint, last_good, last_good_strain)
-        if math.isfinite(self.last_step):
+        fixed step that does not resolve the motion (step doubling); in a batch, of the first
+        sheet with any (`health_problems`)."""
+        for b, cause in enumerate(self.health_problems(x)):
+            if cause is not None:
+                where = f"sheet {b}: " if self.n_sheets > 1 else ""
+                raise BlowUp(self.strain, where + cause, self.step_hint(), last_good, last_good_strain)
+
+    def health_problems(self, x: np.ndarray | None = None, sheets=None) -> list[str | None]:
+        """For each sheet, why it is unphysical (the first of check_health's tests it fails),
+        or None. `x`: positions (B * N, 3), default the current ones; `sheets`: the sheets to
+        test (default all; the others get None). The tests that cost evaluations (speed, step
+        doubling) run once for the batch, and only while a tested sheet has passed the others."""
+        x = self.positions() if x is None else np.asarray(x)
+        n = self.mesh.n_nodes
+        tested = range(self.n_sheets) if sheets is None else list(sheets)
+        causes: list[str | None] = [None] * self.n_sheets
+        for b in tested:
+            causes[b] = self._shape_problem(x[b * n:(b + 1) * n], self.scenes[b])
+        healthy = [b for b in tested if causes[b] is None]
+        if healthy and math.isfinite(self.last_step):
             # Edge deformation in one step: |v_i - v_j| / |x_i - x_j| * step (time units). A step that
             # changes an edge by more than half its length does not resolve the motion: an explicit
             # instability growing, long before positions overflow.
             e = self.mesh.edges
             v = self.velocities()
-            rate = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1) / np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)
-            per_step = float(np.nan_to_num(rate, nan=np.inf).max()) * self.last_step / self.scene.ca
-            if per_step > RUNAWAY_EDGE_STRAIN_PER_STEP:
-                raise BlowUp(self.strain, f"runaway speed (an edge would change by {per_step:.3g} of its length "
-                             f"in one step of {self.last_step:.3g} strain)", dt_hint, last_good, last_good_strain)
-        if not self.integrator.adaptive and math.isfinite(self.last_step):
+            for b in healthy:
+                xb, vb = x[b * n:(b + 1) * n], v[b * n:(b + 1) * n]
+                rate = np.linalg.norm(vb[e[:, 0]] - vb[e[:, 1]], axis=1) / np.linalg.norm(xb[e[:, 0]] - xb[e[:, 1]], axis=1)
+                per_step = float(np.nan_to_num(rate, nan=np.inf).max()) * self.last_step / self.scenes[b].ca
+                if per_step > RUNAWAY_EDGE_STRAIN_PER_STEP:
+                    causes[b] = (f"runaway speed (an edge would change by {per_step:.3g} of its length "
+                                 f"in one step of {self.last_step:.3g} strain)")
+            healthy = [b for b in healthy if causes[b] is None]
+        if healthy and not self.integrator.adaptive and math.isfinite(self.last_step):
             # Past its stability limit a fixed step may not explode: bending forces saturate, and the
             # run settles into a bounded mesh-scale oscillation that no other test sees.
-            gap = self.step_doubling_gap()
-            if gap > UNRESOLVED_STEP_GAP:
-                raise BlowUp(self.strain, f"the step does not resolve the motion (one step and two half steps differ "
-                             f"by {gap:.2g} l_min: an explicit-integration instability)", dt_hint, last_good, last_good_strain)
+            gaps = self.step_doubling_gaps()
+            for b in healthy:
+                if gaps[b] > UNRESOLVED_STEP_GAP:
+                    causes[b] = (f"the step does not resolve the motion (one step and two half steps differ "
+                                 f"by {gaps[b]:.2g} l_min: an explicit-integration instability)")
+        return causes
+
+    def _shape_problem(self, x: np.ndarray, scene: Scene) -> str | None:
+        """One sheet's positions (N, 3): NaN, collapsed or inverted triangles, or runaway size."""
+        if not np.all(np.isfinite(x)):
+            return "positions became NaN or infinite"
+        _, area0 = self.mesh.reference_frames
+        t = self.mesh.triangles
+        area = 0.5 * np.linalg.norm(np.cross(x[t[:, 1]] - x[t[:, 0]], x[t[:, 2]] - x[t[:, 0]]), axis=1)
+        if np.any(area < 1e-3 * area0):
+            return f"{int((area < 1e-3 * area0).sum())} triangles collapsed"
+        if scene.stiff and np.any(np.sign(self.mesh.signed_areas(x)) != self._reference_sign):
+            return "a triangle inverted in the sheet's plane"
+        if np.abs(x).max() > 1e3:
+            return "runaway node positions (|x| > 1000)"
+        return None
 
     def load_kernels(self) -> float:
         """Load every kernel a step launches (Warp compiles a module on its first use and caches
@@ -303,7 +374,12 @@ class Engine:
         """Largest node distance, in units of l_min, between one fixed step and two half steps
         taken from the current state on scratch copies (the run does not advance). It is of
         order h^5 while the step resolves the motion, and of the order of the fast modes'
-        amplitude past the stability limit: 1e-8 against 1e-2 in docs/accuracy.md."""
+        amplitude past the stability limit: 1e-8 against 1e-2 in docs/accuracy.md. In a
+        batch, the largest of `step_doubling_gaps()`."""
+        return float(self.step_doubling_gaps().max())
+
+    def step_doubling_gaps(self) -> np.ndarray:
+        """`step_doubling_gap()` of each sheet, (B,)."""
         integ = self.integrator
         saved = integ.state()
         one, two = wp.clone(self.x), wp.clone(self.x)
@@ -314,5 +390,5 @@ class Engine:
             integ.step(two)
         finally:
             integ.load_state(saved)
-        gap = np.linalg.norm(one.numpy().astype(np.float64) - two.numpy(), axis=1)
-        return float(np.nan_to_num(gap, nan=np.inf).max()) / self.mesh.l_min
+        gap = np.linalg.norm(one.numpy().astype(np.float64) - two.numpy(), axis=1).reshape(self.n_sheets, -1)
+        return np.nan_to_num(gap, nan=np.inf).max(axis=1) / self.mesh.l_min
