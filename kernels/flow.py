@@ -2,6 +2,9 @@
 (uniaxial, planar, biaxial extension, simple shear, or any traceless tensor).
 Needed by every scene: the nodal velocity is the Stokeslet sum plus this flow, with
 the out-of-plane (y) component zeroed for stiff sheets, which stay in the x-z plane.
+
+The integrators step in strain (rate t), whose velocity is the Stokeslet sum / rate
+plus L x (`strain_velocity`): the rate enters once, on the Stokeslet sum.
 """
 
 import functools
@@ -39,4 +42,28 @@ def build(scalar) -> types.SimpleNamespace:
             vi[1] = scalar(0.0)
         v[gi] = vi
 
-    return types.SimpleNamespace(background_velocity=background_velocity, add_background_flow=add_background_flow)
+    @wp.func
+    def strain_velocity(stokeslet: vec3, gradient: mat33, rate: scalar, x: vec3) -> vec3:
+        """dx/d(strain) = stokeslet / rate + L x, the Stokeslet sum `stokeslet` in time units."""
+        return stokeslet / rate + gradient @ x
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def to_strain_velocity(
+        x: wp.array(dtype=vec3),
+        gradient: mat33,
+        rate: wp.array(dtype=scalar),
+        in_plane: int,
+        n_points: int,
+        v: wp.array(dtype=vec3),
+    ):
+        """v = v / rate[sheet] + L x (v the Stokeslet sum): the velocity per unit strain at
+        every point of every sheet; then, if in_plane != 0, v_y = 0."""
+        sheet, i = wp.tid()
+        gi = sheet * n_points + i
+        vi = strain_velocity(v[gi], gradient, rate[sheet], x[gi])
+        if in_plane != 0:
+            vi[1] = scalar(0.0)
+        v[gi] = vi
+
+    return types.SimpleNamespace(background_velocity=background_velocity, add_background_flow=add_background_flow,
+                                 strain_velocity=strain_velocity, to_strain_velocity=to_strain_velocity)

@@ -37,7 +37,7 @@ def build(scalar) -> types.SimpleNamespace:
     corner_gradients = elastic.build(scalar).corner_gradients
     hinge_gradients = bending.build(scalar).hinge_gradients
     rep = repulsion.build(scalar)
-    background_velocity = flow.build(scalar).background_velocity
+    strain_velocity = flow.build(scalar).strain_velocity
     strided_velocity = stokeslet_tiled.build(scalar).strided_velocity
 
     @functools.cache
@@ -128,10 +128,10 @@ def build(scalar) -> types.SimpleNamespace:
             dt: wp.array(dtype=scalar),
             x_out: wp.array(dtype=vec3),
         ):
-            """k[stage] = v(xs), the Stokeslet sum plus background flow (y zeroed with in_plane);
-            then x_out = x + w dt k[stage] / rate for stages 0 to 2, and at stage 3
-            x_out = x + dt/6 (k0 + 2 k1 + 2 k2 + k3) / rate. x_out must not be xs (other
-            blocks still read it) but may be x at stage 3."""
+            """k[stage] = v(xs) per unit strain, the Stokeslet sum / rate plus L xs (y zeroed with
+            in_plane); then x_out = x + w dt k[stage] for stages 0 to 2, and at stage 3
+            x_out = x + dt/6 (k0 + 2 k1 + 2 k2 + k3). x_out must not be xs (other blocks
+            still read it) but may be x at stage 3."""
             sheet, i, lane = wp.tid()
             base = sheet * n_nodes
             gi = base + i
@@ -139,7 +139,7 @@ def build(scalar) -> types.SimpleNamespace:
             acc = strided_velocity(xi, xs, f, base, n_nodes, lane, wp.block_dim(), kappa, near_r2)
             total = wp.tile_sum(wp.tile(acc, preserve_type=True))
             if lane == 0:
-                v = wp.tile_extract(total, 0) + background_velocity(gradient, rate[sheet], xi)
+                v = strain_velocity(wp.tile_extract(total, 0), gradient, rate[sheet], xi)
                 if in_plane != 0:
                     v[1] = scalar(0.0)
                 k[stage, gi] = v
@@ -147,9 +147,9 @@ def build(scalar) -> types.SimpleNamespace:
                     weight = scalar(0.5)
                     if stage == 2:
                         weight = scalar(1.0)
-                    x_out[gi] = x[gi] + v * (weight * dt[0] / rate[sheet])
+                    x_out[gi] = x[gi] + v * (weight * dt[0])
                 else:
-                    h = dt[0] / (scalar(6.0) * rate[sheet])
+                    h = dt[0] / scalar(6.0)
                     x_out[gi] = x[gi] + (k[0, gi] + scalar(2.0) * (k[1, gi] + k[2, gi]) + v) * h
 
         return stokeslet_stage_kernel

@@ -1,9 +1,10 @@
 """Time integration on the device: RK4 stage updates, the stages and error norm
 of embedded (adaptive) Runge-Kutta pairs, and recentring on the centroid.
 
-Integration runs in strain units: dx/d(strain) = v / rate, so each sheet of a
-batch scales by its own rate. The step `dt` (strain) lives in a one-element
-device array so that a captured graph reads its current value.
+Integration runs in strain units: the stages are velocities per unit strain
+(kernels/flow.py `strain_velocity`, where each sheet's rate enters), so no kernel
+here needs the rate. The step `dt` (strain) lives in a one-element device array so
+that a captured graph reads its current value.
 
 Embedded pairs keep their stage velocities in one (stages, nodes) array and
 their Butcher tableau on the device, one row of coefficients per combination,
@@ -29,14 +30,13 @@ def build(scalar) -> types.SimpleNamespace:
         k: wp.array(dtype=vec3),
         weight: scalar,
         dt: wp.array(dtype=scalar),
-        rate: wp.array(dtype=scalar),
         n_nodes: int,
         x_out: wp.array(dtype=vec3),
     ):
-        """x_out = x + weight * dt * k / rate."""
+        """x_out = x + weight * dt * k."""
         sheet, i = wp.tid()
         gi = sheet * n_nodes + i
-        x_out[gi] = x[gi] + k[gi] * (weight * dt[0] / rate[sheet])
+        x_out[gi] = x[gi] + k[gi] * (weight * dt[0])
 
     @wp.kernel(enable_backward=False, module="unique")
     def rk4_combine(
@@ -45,14 +45,13 @@ def build(scalar) -> types.SimpleNamespace:
         k3: wp.array(dtype=vec3),
         k4: wp.array(dtype=vec3),
         dt: wp.array(dtype=scalar),
-        rate: wp.array(dtype=scalar),
         n_nodes: int,
         x: wp.array(dtype=vec3),
     ):
-        """x += dt/6 (k1 + 2 k2 + 2 k3 + k4) / rate."""
+        """x += dt/6 (k1 + 2 k2 + 2 k3 + k4)."""
         sheet, i = wp.tid()
         gi = sheet * n_nodes + i
-        h = dt[0] / (scalar(6.0) * rate[sheet])
+        h = dt[0] / scalar(6.0)
         x[gi] = x[gi] + (k1[gi] + scalar(2.0) * (k2[gi] + k3[gi]) + k4[gi]) * h
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -86,14 +85,13 @@ def build(scalar) -> types.SimpleNamespace:
         row: int,
         n_terms: int,
         dt: wp.array(dtype=scalar),
-        rate: wp.array(dtype=scalar),
         n_nodes: int,
         x_out: wp.array(dtype=vec3),
     ):
-        """x_out = x + dt / rate * sum_j coeffs[row, j] k_j (a stage input or the new solution)."""
+        """x_out = x + dt * sum_j coeffs[row, j] k_j (a stage input or the new solution)."""
         sheet, i = wp.tid()
         gi = sheet * n_nodes + i
-        x_out[gi] = x[gi] + stage_sum(stages, coeffs, row, n_terms, gi) * (dt[0] / rate[sheet])
+        x_out[gi] = x[gi] + stage_sum(stages, coeffs, row, n_terms, gi) * dt[0]
 
     @wp.func
     def scaled_error(
@@ -104,15 +102,14 @@ def build(scalar) -> types.SimpleNamespace:
         row: int,
         n_terms: int,
         dt: wp.array(dtype=scalar),
-        rate: scalar,
         atol: scalar,
         rtol: scalar,
         gi: int,
     ) -> scalar:
-        """|e_i| / (atol + rtol max(|x_i|, |x_new_i|)), e_i = dt / rate * sum_j coeffs[row, j] k_j
+        """|e_i| / (atol + rtol max(|x_i|, |x_new_i|)), e_i = dt * sum_j coeffs[row, j] k_j
         the embedded error estimate of node i. Node vectors (not components) are scaled, so the
         norm does not depend on the frame's orientation."""
-        e = stage_sum(stages, coeffs, row, n_terms, gi) * (dt[0] / rate)
+        e = stage_sum(stages, coeffs, row, n_terms, gi) * dt[0]
         scale = atol + rtol * wp.max(wp.length(x[gi]), wp.length(x_new[gi]))
         return wp.length(e) / scale
 
@@ -125,7 +122,6 @@ def build(scalar) -> types.SimpleNamespace:
         row: int,
         n_terms: int,
         dt: wp.array(dtype=scalar),
-        rate: wp.array(dtype=scalar),
         atol: scalar,
         rtol: scalar,
         n_nodes: int,
@@ -135,7 +131,7 @@ def build(scalar) -> types.SimpleNamespace:
         would land in a varying order on CUDA). NaN or Inf anywhere makes the sum non-finite,
         which rejects the step."""
         sheet, i = wp.tid()
-        r = scaled_error(x, x_new, stages, coeffs, row, n_terms, dt, rate[sheet], atol, rtol, sheet * n_nodes + i)
+        r = scaled_error(x, x_new, stages, coeffs, row, n_terms, dt, atol, rtol, sheet * n_nodes + i)
         node_sq[sheet, i] = r * r
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -143,16 +139,15 @@ def build(scalar) -> types.SimpleNamespace:
         v: wp.array(dtype=vec3),
         centre: wp.array(dtype=vec3),
         gradient: mat33,
-        rate: wp.array(dtype=scalar),
         in_plane: int,
         n_nodes: int,
     ):
-        """v(x - c) = v(x) - rate L c: the velocity after the sheet is moved by -c.
+        """v(x - c) = v(x) - L c: the velocity per unit strain after the sheet is moved by -c.
         Forces and the Stokeslet sum depend on node differences only; the background
         flow is linear. Lets a first-same-as-last stage survive recentring."""
         sheet, i = wp.tid()
         gi = sheet * n_nodes + i
-        vi = v[gi] - rate[sheet] * (gradient @ centre[sheet])
+        vi = v[gi] - gradient @ centre[sheet]
         if in_plane != 0:
             vi[1] = scalar(0.0)
         v[gi] = vi

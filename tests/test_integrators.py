@@ -2,8 +2,8 @@
 
 The adaptive ones are checked on an ODE with a known solution that runs through
 the same device code: a Model-free harness whose right-hand side is the
-background-flow kernel alone, dx/dt = rate L x, solved exactly by expm(L s) x0
-in strain s (the recentring keeps it exact: the centroid follows the same map).
+strain-velocity kernel with no Stokeslet sum, dx/ds = L x in strain s, solved exactly
+by expm(L s) x0 (the recentring keeps it exact: the centroid follows the same map).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ ADAPTIVE = ["dopri5", "bs32"]
 
 
 class LinearFlowModel:
-    """The part of `Model` an integrator uses, with v = rate L x (no elastic forces)."""
+    """The part of `Model` an integrator uses, with v = L x per unit strain (no elastic forces)."""
 
     stiff = False
 
@@ -43,13 +43,13 @@ class LinearFlowModel:
         self.poison = poison  # every velocity NaN: no step can be accepted
         self.evaluations = 0
 
-    def velocity(self, x, f, v):
+    def strain_velocity(self, x, f, v):
         self.evaluations += 1
         if self.poison:
             v.fill_(self.types.vec3(math.nan, math.nan, math.nan))
             return
         v.zero_()
-        wp.launch(self.flow.add_background_flow, dim=(self.n_sheets, self.n_nodes),
+        wp.launch(self.flow.to_strain_velocity, dim=(self.n_sheets, self.n_nodes),
                   inputs=[x, self.gradient, self.rate, 0, self.n_nodes, v], device=self.device)
 
 
@@ -148,7 +148,7 @@ def test_first_same_as_last_survives_recentring_and_outside_edits(name, start):
     integ = integrators.make(name, model, 0.02, rtol=1e-8, atol=1e-8)
     integ.step(x)
     fresh = wp.zeros_like(x)
-    model.velocity(x, None, fresh)
+    model.strain_velocity(x, None, fresh)
     np.testing.assert_allclose(integ.stages[0].numpy(), fresh.numpy(), rtol=0, atol=1e-12)
 
     x.assign(x.numpy() * 1.1)
@@ -284,7 +284,7 @@ def test_recentre_moves_each_centroid_to_the_origin(precision):
 @pytest.mark.parametrize("name", ADAPTIVE)
 def test_error_norm_equals_a_numpy_evaluation(name, start):
     """The error norm (per-node terms on the device, summed per sheet on the host) equals the
-    RMS over nodes, of the worse sheet, of |dt / rate sum_j E_j k_j| / (atol + rtol max(|x|,
+    RMS over nodes, of the worse sheet, of |dt sum_j E_j k_j| / (atol + rtol max(|x|,
     |x_new|)) evaluated in NumPy from the same stages, on a step whose error is far from zero."""
     model = LinearFlowModel([0.7, 1.3], 12)
     x = wp.array(start, dtype=model.types.vec3)
@@ -295,8 +295,7 @@ def test_error_norm_equals_a_numpy_evaluation(name, start):
     ns = integ.n_stages
     stages = integ.stages.numpy()[: ns + 1].reshape(ns + 1, model.n_sheets, model.n_nodes, 3)
     weights = integ.coeffs.numpy()[ns, : ns + 1]
-    dt_over_rate = float(integ.dt_device.numpy()[0]) / model.rate.numpy()
-    e = np.einsum("j,jbnc->bnc", weights, stages) * dt_over_rate[:, None, None]
+    e = np.einsum("j,jbnc->bnc", weights, stages) * float(integ.dt_device.numpy()[0])
     x_np = x0.numpy().reshape(model.n_sheets, model.n_nodes, 3)
     x_new = integ.x_new.numpy().reshape(x_np.shape)
     scale = integ.atol + integ.rtol * np.maximum(np.linalg.norm(x_np, axis=2), np.linalg.norm(x_new, axis=2))
@@ -304,3 +303,21 @@ def test_error_norm_equals_a_numpy_evaluation(name, start):
     expected = math.sqrt((r ** 2).sum(axis=1).max() / model.n_nodes)
     assert norm == pytest.approx(expected, rel=1e-12)
     assert norm > 1e-3
+
+
+@pytest.mark.parametrize("name", ADAPTIVE)
+def test_an_older_checkpoints_time_unit_stage_is_not_reused(name, start):
+    """The carried-over stage travels per unit strain (fsal_strain_velocity); an older
+    checkpoint's stage in time units (fsal_velocity) is read but evaluated afresh."""
+    model = LinearFlowModel([0.7, 1.3], 12)
+    x = wp.array(start, dtype=model.types.vec3)
+    integ = integrators.make(name, model, 0.02, rtol=1e-8, atol=1e-8)
+    integ.step(x)
+    state = integ.state()
+    assert "fsal_strain_velocity" in state and "fsal_velocity" not in state
+    integ.load_state(state)
+    assert integ._still_fsal(x)
+    older = {k: v for k, v in state.items() if k != "fsal_strain_velocity"}
+    older["fsal_velocity"] = 0.7 * state["fsal_strain_velocity"]
+    integ.load_state(older)
+    assert not integ._still_fsal(x)

@@ -162,7 +162,7 @@ def node_speed(sim: Simulation, positions: np.ndarray) -> float:
     (left in `sim`)."""
     dtype = np.float32 if sim.scene.precision == "float32" else np.float64
     sim.x.assign(np.ascontiguousarray(positions, dtype=dtype))
-    v = sim.velocities() / sim.scene.ca
+    v = sim.strain_velocities()
     return float(np.abs(v - v.mean(axis=0)).max())
 
 

@@ -217,9 +217,9 @@ class SteadyProblem:
     def velocity(self, positions: np.ndarray) -> np.ndarray:
         """Node velocities per unit strain, v / ca, at `positions` (N,3)."""
         self._x.assign(positions.astype(np.float64))
-        self.model.velocity(self._x, self._f, self._v)
+        self.model.strain_velocity(self._x, self._f, self._v)
         self.evaluations += 1
-        return self._v.numpy().astype(np.float64) / self.params["ca"]
+        return self._v.numpy().astype(np.float64)
 
     def residual(self, z: np.ndarray, param: tuple[str, float] | None = None) -> np.ndarray:
         """r(z): node velocity in the rigidly moving frame, then the gauge constraints."""
@@ -400,10 +400,10 @@ class SteadyProblem:
             chunk = states[start:start + size]
             buf[:len(chunk)] = chunk
             self._bx.assign(buf.reshape(-1, 3))
-            b.velocity(self._bx, self._bf, self._bv)
+            b.strain_velocity(self._bx, self._bf, self._bv)
             out[start:start + size] = self._bv.numpy().astype(np.float64).reshape(size, self.n_nodes, 3)[:len(chunk)]
         self.evaluations += len(states)
-        return out / self.params["ca"]
+        return out
 
     def jacobian(self, x: np.ndarray, basis: np.ndarray) -> np.ndarray:
         """basis^T J basis, J the Jacobian of the centred free-component velocity at x,
@@ -550,7 +550,7 @@ def compare_with_rk4(scene: Scene, result: SteadyResult, cpu_threads: int | None
         raise SceneError("scene.steady_tol = 0: the RK4 comparison needs a steady test to stop it (e.g. 1e-4)")
     sim = Simulation(scene, cpu_threads=cpu_threads)
     run = sim.run(out=None, progress=progress)
-    problem_velocity = sim.velocities() / scene.ca
+    problem_velocity = sim.strain_velocities()
     drift = problem_velocity - problem_velocity.mean(axis=0)
     return {
         "stop_reason": run.stop_reason,

@@ -257,6 +257,12 @@ class Engine:
         self.model.velocity(self.x, self.integrator.f, v)
         return v.numpy().astype(np.float64)
 
+    def strain_velocities(self) -> np.ndarray:
+        """Node velocities per unit strain (what the integrator steps) at the current state, (B * N, 3)."""
+        v = wp.zeros_like(self.x)
+        self.model.strain_velocity(self.x, self.integrator.f, v)
+        return v.numpy().astype(np.float64)
+
     def observe(self) -> dict:
         """The one sheet's observables: strain, half-length, force dipole and its eigenvalues,
         positions (N, 3), steps. A batch has `observe_sheets()`."""
@@ -315,15 +321,15 @@ class Engine:
             causes[b] = self._shape_problem(x[b * n:(b + 1) * n], self.scenes[b])
         healthy = [b for b in tested if causes[b] is None]
         if healthy and math.isfinite(self.last_step):
-            # Edge deformation in one step: |v_i - v_j| / |x_i - x_j| * step (time units). A step that
+            # Edge deformation in one step: |v_i - v_j| / |x_i - x_j| * step (strain units). A step that
             # changes an edge by more than half its length does not resolve the motion: an explicit
             # instability growing, long before positions overflow.
             e = self.mesh.edges
-            v = self.velocities()
+            v = self.strain_velocities()
             for b in healthy:
                 xb, vb = x[b * n:(b + 1) * n], v[b * n:(b + 1) * n]
                 rate = np.linalg.norm(vb[e[:, 0]] - vb[e[:, 1]], axis=1) / np.linalg.norm(xb[e[:, 0]] - xb[e[:, 1]], axis=1)
-                per_step = float(np.nan_to_num(rate, nan=np.inf).max()) * self.last_step / self.scenes[b].ca
+                per_step = float(np.nan_to_num(rate, nan=np.inf).max()) * self.last_step
                 if per_step > RUNAWAY_EDGE_STRAIN_PER_STEP:
                     causes[b] = (f"runaway speed (an edge would change by {per_step:.3g} of its length "
                                  f"in one step of {self.last_step:.3g} strain)")

@@ -69,14 +69,14 @@ class RK4:
         dims = (m.n_sheets, m.n_nodes)
         xs, f, (k1, k2, k3, k4) = self.x_stage, self.f, self.k
         s = m.scalar
-        m.velocity(x, f, k1)
-        self.launch(kern.stage, dims, [x, k1, s(0.5), self.dt_device, m.rate, m.n_nodes, xs])
-        m.velocity(xs, f, k2)
-        self.launch(kern.stage, dims, [x, k2, s(0.5), self.dt_device, m.rate, m.n_nodes, xs])
-        m.velocity(xs, f, k3)
-        self.launch(kern.stage, dims, [x, k3, s(1.0), self.dt_device, m.rate, m.n_nodes, xs])
-        m.velocity(xs, f, k4)
-        self.launch(kern.rk4_combine, dims, [k1, k2, k3, k4, self.dt_device, m.rate, m.n_nodes, x])
+        m.strain_velocity(x, f, k1)
+        self.launch(kern.stage, dims, [x, k1, s(0.5), self.dt_device, m.n_nodes, xs])
+        m.strain_velocity(xs, f, k2)
+        self.launch(kern.stage, dims, [x, k2, s(0.5), self.dt_device, m.n_nodes, xs])
+        m.strain_velocity(xs, f, k3)
+        self.launch(kern.stage, dims, [x, k3, s(1.0), self.dt_device, m.n_nodes, xs])
+        m.strain_velocity(xs, f, k4)
+        self.launch(kern.rk4_combine, dims, [k1, k2, k3, k4, self.dt_device, m.n_nodes, x])
         self.recentre(x)
         return self.dt
 
@@ -243,7 +243,7 @@ class EmbeddedRK:
     def _error_norm(self, x: wp.array) -> float:
         """RMS over nodes of the scaled error estimate, of the sheet where it is largest."""
         m, ns = self.model, self.n_stages
-        args = [x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device, m.rate,
+        args = [x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device,
                 m.scalar(self.atol), m.scalar(self.rtol), m.n_nodes]
         self.launch(self.kernels.rk_error_terms, (m.n_sheets, m.n_nodes), [*args, self.node_sq])
         # A running sum in the array's precision: the order and rounding of a serial sum.
@@ -262,7 +262,7 @@ class EmbeddedRK:
         ns = self.n_stages
         k = [self.stages[j] for j in range(ns + 1)]
         if not self._still_fsal(x):
-            m.velocity(x, self.f, k[0])
+            m.strain_velocity(x, self.f, k[0])
         h = self.dt
         if max_step is not None and float(max_step) < 2.0 * self.dt:
             # Land on max_step in one step, or in two even ones: never leave a sliver for later.
@@ -276,11 +276,11 @@ class EmbeddedRK:
                 self.dt_device.assign([h])
             for s in range(1, ns):
                 self.launch(kern.rk_combine_stages, dims,
-                            [x, self.stages, self.coeffs, s - 1, s, self.dt_device, m.rate, m.n_nodes, self.x_stage])
-                m.velocity(self.x_stage, self.f, k[s])
+                            [x, self.stages, self.coeffs, s - 1, s, self.dt_device, m.n_nodes, self.x_stage])
+                m.strain_velocity(self.x_stage, self.f, k[s])
             self.launch(kern.rk_combine_stages, dims,
-                        [x, self.stages, self.coeffs, ns - 1, ns, self.dt_device, m.rate, m.n_nodes, self.x_new])
-            m.velocity(self.x_new, self.f, k[ns])
+                        [x, self.stages, self.coeffs, ns - 1, ns, self.dt_device, m.n_nodes, self.x_new])
+            m.strain_velocity(self.x_new, self.f, k[ns])
             err = self._error_norm(x)
             if math.isfinite(err) and err <= 1.0:
                 break
@@ -296,7 +296,7 @@ class EmbeddedRK:
         # Accept: recentre the new state, carry its velocity over as the next first stage.
         self.recentre(self.x_new)
         self.launch(kern.shift_velocity, dims,
-                    [k[ns], self.recentre.centre, m.gradient, m.rate, 1 if getattr(m, "stiff", False) else 0, m.n_nodes])
+                    [k[ns], self.recentre.centre, m.gradient, 1 if getattr(m, "stiff", False) else 0, m.n_nodes])
         wp.copy(k[0], k[ns])
         wp.copy(x, self.x_new)
         self._fsal = True
@@ -333,7 +333,7 @@ class EmbeddedRK:
             # The carried-over first stage is a shifted velocity, not one evaluated at x: a resume
             # that re-evaluated it would differ in the last bits, so it travels with the checkpoint.
             # Copies: on the CPU .numpy() is a view that the next step would overwrite.
-            state["fsal_velocity"] = self.stages[0].numpy().copy()
+            state["fsal_strain_velocity"] = self.stages[0].numpy().copy()
             state["fsal_positions"] = self.x_new.numpy().copy()
         return state
 
@@ -342,9 +342,11 @@ class EmbeddedRK:
         self.err_prev = float(state.get("err_prev", 1.0))
         self.accepted = int(state.get("accepted", 0))
         self.rejected = int(state.get("rejected", 0))
-        self._fsal = "fsal_velocity" in state
+        # An older checkpoint's carried stage ("fsal_velocity", time units) is not reused: the
+        # first stage is evaluated afresh.
+        self._fsal = "fsal_strain_velocity" in state
         if self._fsal:
-            self.stages[0].assign(state["fsal_velocity"])
+            self.stages[0].assign(state["fsal_strain_velocity"])
             self.x_new.assign(state["fsal_positions"])
 
 

@@ -3,7 +3,8 @@
 A `Model` holds one or more sheets (a batch) that share a mesh, precision and
 device; each sheet has its own rate, bending, hardening and repulsion strength.
 Only the terms the scenes need are built; `Model.left_out` says which were
-skipped and why. `Model.velocity(x, v)` is the right-hand side dx/dt = v(x).
+skipped and why. `Model.strain_velocity(x, f, v)` is the integrators' right-hand side
+dx/d(strain) = v(x) / ca; `Model.velocity(x, f, v)` is v(x) in time units.
 """
 
 from __future__ import annotations
@@ -154,7 +155,7 @@ class Model:
         """The kernels a velocity evaluation launches (only the active terms'; no energy kernels),
         the slowest to compile first."""
         out = list(self.stokeslet_sum.kernels()) if self.device.is_cpu else []
-        out += [self.flow.add_background_flow]
+        out += [self.flow.to_strain_velocity]
         if self.node_forces is not None:
             return out  # the pulled forces' kernel loads itself (its block size)
         slotted = self.force_sum.base if self.force_sum is not None else {}
@@ -214,6 +215,14 @@ class Model:
         """Nodal velocities v(x): forces into f, then the Stokeslet sum plus background flow."""
         self.forces(x, f)
         self.node_velocity(x, f, v)
+
+    def strain_velocity(self, x: wp.array, f: wp.array, v: wp.array) -> None:
+        """Nodal velocities per unit strain, v(x) / ca: forces into f, then the Stokeslet sum
+        divided by each sheet's ca plus L x (y zeroed for stiff sheets)."""
+        self.forces(x, f)
+        self.stokeslet_sum(x, f, v)
+        self.launch(self.flow.to_strain_velocity, (self.n_sheets, self.n_nodes),
+                    [x, self.gradient, self.rate, 1 if self.stiff else 0, self.n_nodes, v])
 
     def node_velocity(self, x, f, v, far_cut: float | None = None, method: str | None = None) -> None:
         """Stokeslet sum plus background flow at the nodes (y zeroed for stiff sheets).

@@ -62,7 +62,8 @@ class UnverifiedCheckpointWarning(UserWarning):
 
 # The integrator state a checkpoint may hold: scalars (name -> kind) and (N,3) arrays.
 STATE_SCALARS = {"dt": "positive", "err_prev": "nonnegative", "accepted": "count", "rejected": "count"}
-STATE_ARRAYS = ("fsal_velocity", "fsal_positions")
+# fsal_velocity: the carried-over stage in time units, as older files hold it (read, not reused).
+STATE_ARRAYS = ("fsal_strain_velocity", "fsal_positions", "fsal_velocity")
 CHECKSUM_ALGORITHM = "sha256"
 
 
@@ -154,8 +155,10 @@ class Checkpoint:
                     raise CheckpointError(f"{where}: dataset /checkpoint/integrator/{key} is not part of any "
                                           f"integrator's state (known: {', '.join(STATE_ARRAYS)})")
                 integrator[key] = _array(state, key, where, n)
-            if ("fsal_velocity" in integrator) != ("fsal_positions" in integrator):
-                raise CheckpointError(f"{where}: /checkpoint/integrator needs both or neither of {' and '.join(STATE_ARRAYS)}")
+            carried = "fsal_strain_velocity" in integrator or "fsal_velocity" in integrator
+            if carried != ("fsal_positions" in integrator):
+                raise CheckpointError(f"{where}: /checkpoint/integrator needs both or neither of a carried velocity "
+                                      f"({STATE_ARRAYS[0]}) and {STATE_ARRAYS[1]}")
             driver = {}
             if "driver" in g:
                 for key in g["driver"].attrs:
