@@ -181,7 +181,7 @@ def test_the_law_is_the_scenes_and_named_in_describe(kit, disc6, rng, hops):
     assert "repulsion (truncated LJ, 3-ring exclusion" in lj.describe()
     f_wca, f_lj = kit.forces(wca, "repulsion", x), kit.forces(lj, "repulsion", x)
     assert np.abs(f_wca - f_lj).max() > 0.1 * np.abs(f_lj).max()
-    with pytest.raises(ValueError, match="must share repulsion"):
+    with pytest.raises(ValueError, match="a batch shares repulsion"):
         Model([Scene(kb=1e-3), Scene(kb=1e-3, repulsion="wca")], disc6, "cpu")
 
 
