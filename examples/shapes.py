@@ -1,95 +1,61 @@
-"""Run the wrinkling-shape scenes in examples/shapes/ and write, for each, the run
-file, a USD movie (coloured by out-of-plane displacement) and a snapshot PNG, then
-name the final shape with the classifier.
+"""Run the wrinkling-shape scenes of examples/shapes/: for each, a run file, a USD movie
+(coloured by out-of-plane displacement) and a snapshot PNG, and the classifier's name for the
+final shape. A scene that starts from a run file ("folded.h5") runs after that scene.
 
-    python examples/shapes.py                      # every scene, outputs in runs/shapes/
-    python examples/shapes.py --only taco S roll   # some of them
-    python examples/shapes.py --device cuda        # on a GPU
-
-Scenes whose `initial` is a run file (e.g. "stretched.h5") start from a run of
-the same directory: `stretched.toml` (a stiff sheet stretched at high Ca) runs
-first when another scene needs it. Snapshots go to runs/shapes/NAME.png (--docs docs/shapes refreshes the docs).
+    python examples/shapes.py                                      # every scene (minutes on a CPU)
+    python examples/shapes.py --only taco S --device cuda          # some of them, on a GPU
+    python examples/shapes.py --only taco --set mesh.n=4 --set strain=2   # a quick look
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
+import warpsheet as ws
+from warpsheet.analysis.plots import snapshot
+from warpsheet.io.usd import UsdWriter
 
-import warpsheet as ws  # noqa: E402
-from warpsheet.analysis.plots import snapshot  # noqa: E402
-from warpsheet.io.usd import UsdWriter  # noqa: E402
-
-SCENES = HERE / "shapes"
+SCENES = Path(__file__).resolve().parent / "shapes"
 ORDER = ["stretched", "folded", "taco", "S", "M", "heart", "double-S", "roll", "roll-attempt"]
 
 
-def scene_paths(only: list[str] | None) -> list[Path]:
-    available = {p.stem: p for p in SCENES.glob("*.toml")}
-    names = [n for n in ORDER if n in available] + sorted(set(available) - set(ORDER))
-    if only:
-        unknown = sorted(set(only) - set(available))
-        if unknown:
-            raise SystemExit(f"unknown scene(s) {', '.join(unknown)}; available: {', '.join(names)}")
-        wanted = set(only)
-        # Pull in the runs that the chosen scenes start from.
-        for name in only:
-            initial = ws.Scene.from_toml(available[name]).initial
-            if initial.endswith(".h5"):
-                wanted.add(Path(initial.split("@")[0]).stem)
-        names = [n for n in names if n in wanted]
-    return [available[n] for n in names]
-
-
-def run_one(path: Path, out_dir: Path, docs_dir: Path, device: str | None) -> dict:
-    scene = ws.Scene.from_toml(path)
-    changes = {}
-    if scene.initial != "rest":
-        # Initial run files are named relative to the output directory.
-        changes["initial"] = str(out_dir / scene.initial)
-    if device:
-        changes["device"] = device
-    scene = scene.replace(**changes) if changes else scene
-    name = path.stem
-    h5, usd, png = out_dir / f"{name}.h5", out_dir / f"{name}.usdc", docs_dir / f"{name}.png"
-    sim = ws.Simulation(scene, log=lambda msg: print(f"  {msg}", file=sys.stderr))
-    writer = UsdWriter(usd, sim.mesh.triangles, scene=scene, reference=sim.mesh.vertices, color="displacement",
-                       overwrite=True)
-    t0 = time.perf_counter()
-    result = sim.run(out=h5, overwrite=True, observers=[writer])
-    wall = time.perf_counter() - t0
-    snapshot(h5, png, overwrite=True)
-    shape, features = ws.classify(result.positions, axis=scene.stretching_axis, triangles=sim.mesh.triangles)
-    return {
-        "scene": name, "shape": shape, "strain": result.strain, "l": result.half_length, "wall_s": wall,
-        "lobes": [round(x, 2) for x in features["lobes"]], "mirror": features["mirror_symmetry"],
-        "device": sim.device, "nodes": sim.mesh.n_nodes, "h5": h5, "usd": usd, "png": png,
-    }
+def with_starts(names: list[str]) -> list[str]:
+    """`names` and the scenes they start from, in ORDER (each start comes before its users)."""
+    wanted = set(names)
+    for name in names:
+        initial = ws.Scene.from_toml(SCENES / f"{name}.toml").initial
+        if initial.endswith(".h5"):
+            wanted.add(Path(initial.split("@")[0]).stem)
+    return [n for n in ORDER if n in wanted]
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--only", nargs="+", help="scene names (file stems in examples/shapes/)")
+    p.add_argument("--only", nargs="+", choices=ORDER, default=ORDER, help="scene names (file stems)")
     p.add_argument("--out", default="runs/shapes", help="directory for run files and USD movies")
-    p.add_argument("--docs", default=str(HERE.parent / "runs" / "shapes"), help="directory for snapshot PNGs (docs/shapes to refresh the docs)")
+    p.add_argument("--docs", default="runs/shapes", help="directory for the snapshots (docs/shapes refreshes the docs)")
     p.add_argument("--device", help="cpu, cuda or cuda:N (overrides the scenes)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a field of every scene")
     args = p.parse_args(argv)
-    out_dir, docs_dir = Path(args.out), Path(args.docs)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    docs_dir.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for path in scene_paths(args.only):
-        print(f"{path.stem}: running {path}", file=sys.stderr)
-        row = run_one(path, out_dir, docs_dir, args.device)
-        rows.append(row)
-        print(f"{row['scene']:>10}: classified {row['shape']!r} at strain {row['strain']:.3g}, l = {row['l']:.4f}, "
-              f"lobes {row['lobes']}, mirror symmetry {row['mirror']:.2f}; {row['nodes']} nodes on {row['device']}, "
-              f"{row['wall_s']:.0f} s; wrote {row['usd']} and {row['png']}", flush=True)
+    out, docs = Path(args.out), Path(args.docs)
+    for folder in (out, docs):
+        folder.mkdir(parents=True, exist_ok=True)
+    for name in with_starts(args.only):
+        scene = ws.Scene.from_toml(SCENES / f"{name}.toml", overrides=args.set)
+        changes = {"device": args.device} if args.device else {}
+        if scene.initial != "rest":
+            # from_toml resolved the start against examples/shapes/; it is a run of --out
+            changes["initial"] = str(out / Path(scene.initial).relative_to(SCENES))
+        scene = scene.replace(**changes)
+        sim = ws.Simulation(scene)
+        usd = UsdWriter(out / f"{name}.usdc", sim.mesh.triangles, scene=scene, reference=sim.mesh.vertices,
+                        color="displacement", overwrite=True)
+        result = sim.run(out=out / f"{name}.h5", overwrite=True, observers=[usd], progress=False)
+        snapshot(out / f"{name}.h5", docs / f"{name}.png", overwrite=True)
+        shape, features = ws.classify(result.positions, axis=scene.stretching_axis, triangles=sim.mesh.triangles)
+        print(f"{name:>12}: {shape!r} at strain {result.strain:.3g}, l = {result.half_length:.4f}, mirror symmetry "
+              f"{features['mirror_symmetry']:.2f}; {sim.mesh.n_nodes} nodes on {sim.device}", flush=True)
     return 0
 
 

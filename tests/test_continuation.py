@@ -499,3 +499,14 @@ def test_style_runs_join_equal_segments_into_one_line():
     assert style_runs(["-", "-", "--", "--", "--", "-"]) == [(0, 2, "-"), (2, 5, "--"), (5, 6, "-")]
     assert style_runs(["--"]) == [(0, 1, "--")]
     assert style_runs([]) == []
+
+
+def test_the_branch_ends_ignore_a_wiggle_of_the_stretched_branch():
+    from warpsheet.analysis.continuation import branch_ends
+
+    folds = [{"kind": "max", "ca": 0.3935, "l": 3.34}, {"kind": "min", "ca": 0.3702, "l": 6.86},
+             {"kind": "max", "ca": 0.4429, "l": 10.27}, {"kind": "min", "ca": 0.44, "l": 10.11}]
+    assert branch_ends(folds) == (0.3935, 0.3702)
+    assert branch_ends([{"kind": "min", "ca": 0.35, "l": 2.0}, *folds[:1]]) == (0.3935, None)  # a min below is no end
+    assert branch_ends([{"kind": "max", "ca": 0.38, "l": 3.0}]) == (0.38, None)
+    assert branch_ends([]) == (None, None)

@@ -137,3 +137,14 @@ def test_richardson_recovers_a_known_limit_and_order():
     assert fit["ca0"] == pytest.approx(0.38, abs=1e-10) and fit["p"] == pytest.approx(1.5, abs=1e-8)
     noisy = 0.38 + 0.5 * h**1.5 + 1e-4 * np.array([1, -1, 1, -1, 1])
     assert richardson(h, noisy)["ca0_err"] > 1e-5  # noise shows in the uncertainty
+
+
+def test_a_limit_is_fitted_only_to_a_monotone_sequence_of_three_or_more_meshes():
+    from warpsheet.analysis.convergence import monotone_limit
+
+    ns = (10, 14, 20, 28)
+    fit = monotone_limit({n: 0.39 - 0.2 / n for n in ns}, 10)
+    assert fit["ca0"] == pytest.approx(0.39, abs=1e-6) and fit["p"] == pytest.approx(1.0, abs=1e-3)
+    assert monotone_limit({n: 0.39 - 0.2 / n for n in ns}, 20) is None  # too few meshes from n = 20 on
+    assert monotone_limit({14: 0.401, 20: 0.4004, 28: 0.3988, 40: 0.3968}, 14) is None  # the changes grow: p < 0.2
+    assert monotone_limit({10: 0.38, 14: 0.383, 20: 0.381}, 10) is None  # turns

@@ -9,7 +9,7 @@ import pytest
 
 import warpsheet as ws
 from warpsheet.core import mesh as meshes
-from warpsheet.analysis.permeation import carry_shape, permeation, trend
+from warpsheet.analysis.permeation import permeation, trend
 from warpsheet.core.scene import FLOWS
 
 
@@ -47,17 +47,6 @@ def test_curved_state_permeates():
     p = permeation(ws.Scene(ca=0.3, kb=1e-3, mesh=ws.MeshSpec(n=5)), mesh, x)
     assert p.mean_abs > 1e-5 * 0.3
     assert p.area_weighted > 0 and p.w.shape == (mesh.n_triangles,)
-
-
-def test_carried_shape_is_the_same_surface():
-    src, x = stretched_disc(6)
-    x[:, 1] = 0.3 * x[:, 0] ** 2
-    np.testing.assert_allclose(carry_shape(src.vertices, x, src.vertices), x, atol=1e-9)  # interpolates its nodes
-    fine = meshes.disc(12)
-    y = carry_shape(src.vertices, x, fine.vertices)
-    # The map is smooth: new nodes follow the same quadratic surface and stretch.
-    np.testing.assert_allclose(y[:, 1], 0.3 * (y[:, 0] / 1.0) ** 2, atol=0.02)
-    np.testing.assert_allclose(y[:, 2].max() / fine.vertices[:, 2].max(), 1.35, rtol=0.02)
 
 
 def test_trend_rows_cover_the_sizes(tmp_path):

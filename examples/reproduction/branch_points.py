@@ -433,11 +433,11 @@ def stage_carried(out: Path, n: int, c: float, threads: int, relax_strain: float
                   corrector_iter: int = ASYM_CORRECTOR_ITER) -> None:
     """The n = 20 half-turn stretched branch on another mesh, whose own stretched start lands on
     the z-kept branch instead: the n = 20 state at Ca 0.36 carried to this mesh's disc
-    (permeation.carry_shape: a thin-plate spline of the displacement), relaxed by `relax_strain`
+    (mesh_transfer.carry_shape: a thin-plate spline of the displacement), relaxed by `relax_strain`
     of time-stepping (n = 28: 30, as for its asymmetric start), Newton there, and the
     leg traced down through its fold, folds only (no spectra): NAME-carried.json, -carried-down.h5."""
     import h5py
-    from warpsheet.analysis.permeation import carry_shape
+    from warpsheet.core.mesh_transfer import carry_shape
     from warpsheet.analysis.steady import SteadyProblem, solve_steady
     from warpsheet.core.mesh import disc
 

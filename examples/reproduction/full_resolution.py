@@ -24,8 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(1, str(Path(__file__).resolve().parents[1]))  # examples/stability.py (map_low_kb)
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling scripts make_figures.py and stability.py
 from make_figures import (  # noqa: E402
     SHAPE_COLOURS,
     _inside_fold,
@@ -561,7 +560,7 @@ def viscosity(data, figs):
 
 # -- item 9 across the flexible map: [eta]_E of the n = 20 map runs and ramps ------------------------
 
-MAP_WORK = Path(os.environ.get("MAP_WORK", "runs/stability-n20"))  # examples/stability.py --work of the n = 20 map
+MAP_WORK = Path(os.environ.get("MAP_WORK", "runs/stability-n20"))  # examples/reproduction/stability.py --work of the n = 20 map
 COMPACT_L = 4.0  # l_s below which a ramp step is on the compact branch (the stretched ones have l_s > 10)
 
 
@@ -572,7 +571,7 @@ def eta_drift(r, window=5.0) -> float:
 
 
 def map_runs(work: Path) -> list[dict]:
-    """One row per time-stepping run of the n = 20 compact map (examples/stability.py): Ca,
+    """One row per time-stepping run of the n = 20 compact map (examples/reproduction/stability.py): Ca,
     KB, seed, shape and [eta]_E at its last frame, and how fast [eta]_E still moved there."""
     rows = []
     for path in sorted(work.glob("run-compact-*-n20-strain*.h5")):
@@ -743,7 +742,7 @@ def map_low_kb(data, figs):
     entries = continued_chains(*sorted(data.glob("map_low_kb*/steady_continue.json")))
     if not entries:
         return None
-    import stability as example  # examples/stability.py: the map's classify_final and MARKERS
+    import stability as example  # examples/reproduction/stability.py: the map's classify_final and MARKERS
 
     scenes = [read_scene(chain[0]["file"]) for chain in entries]
     kbs = sorted({sc.kb for sc in scenes})
@@ -800,7 +799,7 @@ STRETCHED_MESH_CHECK = (14, 17)  # meshes of the KB = 1e-4 column computed again
 
 
 def map_stretched(data, figs):
-    """Items 4 and 5 for the stretched c = 1e-5 states at n = 20 (examples/stability.py stretched
+    """Items 4 and 5 for the stretched c = 1e-5 states at n = 20 (examples/reproduction/stability.py stretched
     --map-mesh 20): each map run's thickness against strain beside the leading growth rate of its
     cell's spectrum, the rate fitted to every run against that linear rate, and the KB = 1e-4
     column's leading rate on n = 14, 17 and 20 (the n = 14 map's fast "bend along the stretching

@@ -88,7 +88,7 @@ $PY "$EX/n20/steady_continue.py" "$OUT"/above_critical_folded/runs/*.h5 --out "$
 MAP_OUT=docs/stability/n20
 [ "${1:-}" != "--runs-only" ] || MAP_OUT=runs/stability-n20
 MAP_ARGS="compact --map-mesh 20 --map-grid 6x6 --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3"
-$PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out runs/stability-n20
+$PY examples/reproduction/stability.py $MAP_ARGS --work runs/stability-n20 --out runs/stability-n20
 $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,15}-kb0.005-n20-strain20.h5 \
     --out "$OUT/map_kb5e-3_steady" --leg 40 --until 200 --set steady_tol=1e-4 --set steady_window=5
 $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.1-kb0.003-n20-strain20.h5 \
@@ -147,11 +147,11 @@ $PY "$EX/n20/settled_chains.py" "$OUT"/rtol_check_1e-4 "$OUT"/rtol_check_1e-5
 #       benchmarks/results/gpu_ensemble_h100_map_compact_n20{,_more,_more2,_high_flat,_high_kb5e-3,_high_kb2e-3,_high_flat_more,_high_kb2e-3_more}.json
 # the taco at Ca = 0.3, KB = 1e-2 is on the neutral curve: spectra of two neighbouring cells (about 10 min)
 $PY "$EX/n20/neutral_taco.py" --work runs/stability-n20
-$PY examples/stability.py $MAP_ARGS --work runs/stability-n20 --out "$MAP_OUT" --map-continued "$OUT/map_kb5e-3_steady" \
+$PY examples/reproduction/stability.py $MAP_ARGS --work runs/stability-n20 --out "$MAP_OUT" --map-continued "$OUT/map_kb5e-3_steady" \
     --map-continued "$OUT/map_kb3e-3_steady" --map-continued "$OUT/map_kb2e-3_steady"
 # ... and drawn again with the GPU runs' final shapes as its markers (the JSONs above, kept in the
 # repository; map-compact-runs.md keeps the CPU runs' record)
-$PY examples/stability.py $MAP_ARGS --map-no-spectra --work runs/stability-n20 --out "$MAP_OUT" \
+$PY examples/reproduction/stability.py $MAP_ARGS --map-no-spectra --work runs/stability-n20 --out "$MAP_OUT" \
     $(for s in "" _more _more2 _high_flat _high_kb5e-3 _high_kb2e-3 _high_flat_more _high_kb2e-3_more; do
       echo --map-final benchmarks/results/gpu_ensemble_h100_map_compact_n20$s.json; done)
 # items 4 and 5 for the stretched c = 1e-5 states: the stiff sheet at Ca = 0.5 from rest, each Ca's
@@ -160,16 +160,16 @@ $PY examples/stability.py $MAP_ARGS --map-no-spectra --work runs/stability-n20 -
 # of one core), the KB = 1e-4 column again on n = 14 and 17 (the n = 14 map's fast bend checked;
 # 2 and 3 min) and the leading rates checked from amplitude 1e-6 (stretched_rate_check.py, 8 min)
 S_ARGS="stretched --map-mesh 20 --map-grid 6x6 --work runs/stability-n20"
-$PY examples/stability.py $S_ARGS --no-map-runs --map-no-spectra --out runs/stability-n20
-$PY examples/stability.py $S_ARGS --no-map-runs --map-spectra-kb 1e-4,2e-4,3e-4,5e-4 --out runs/stability-n20 &
-$PY examples/stability.py $S_ARGS --no-map-runs --map-spectra-kb 1e-3,3e-3 --out runs/stability-n20
+$PY examples/reproduction/stability.py $S_ARGS --no-map-runs --map-no-spectra --out runs/stability-n20
+$PY examples/reproduction/stability.py $S_ARGS --no-map-runs --map-spectra-kb 1e-4,2e-4,3e-4,5e-4 --out runs/stability-n20 &
+$PY examples/reproduction/stability.py $S_ARGS --no-map-runs --map-spectra-kb 1e-3,3e-3 --out runs/stability-n20
 wait
-$PY examples/stability.py $S_ARGS --map-no-spectra --map-run-kb-max 5e-4 --map-run-seeds 1,2,3 --out runs/stability-n20 &
-$PY examples/stability.py $S_ARGS --map-no-spectra --map-run-kb-min 1e-3 --map-run-seeds 1,2,3 \
+$PY examples/reproduction/stability.py $S_ARGS --map-no-spectra --map-run-kb-max 5e-4 --map-run-seeds 1,2,3 --out runs/stability-n20 &
+$PY examples/reproduction/stability.py $S_ARGS --map-no-spectra --map-run-kb-min 1e-3 --map-run-seeds 1,2,3 \
     --map-run-seeds-kb-max 1e-3 --out runs/stability-n20
 wait
 for n in 14 17; do
-    $PY examples/stability.py stretched --map-mesh $n --map-grid 6x6 --no-map-runs --map-spectra-kb 1e-4 \
+    $PY examples/reproduction/stability.py stretched --map-mesh $n --map-grid 6x6 --no-map-runs --map-spectra-kb 1e-4 \
         --work runs/stability-n$n --out runs/stability-n$n
 done
 $PY "$EX/n20/stretched_rate_check.py" --work runs/stability-n20
@@ -200,7 +200,7 @@ done
 wait
 STRETCHED_OUT=docs/stability/n20
 [ "${1:-}" != "--runs-only" ] || STRETCHED_OUT=runs/stability-n20
-$PY examples/stability.py $S_ARGS --map-no-spectra --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 --out "$STRETCHED_OUT" \
+$PY examples/reproduction/stability.py $S_ARGS --map-no-spectra --map-run-seeds 1,2,3 --map-run-seeds-kb-max 1e-3 --out "$STRETCHED_OUT" \
     --map-continued "$OUT/stretched_kb1e-3_a" --map-continued "$OUT/stretched_kb1e-3_b" \
     --map-continued "$OUT/stretched_seed1_c" --map-continued "$OUT/stretched_seed1_d" \
     --map-continued "$OUT/stretched_seed2" --map-continued "$OUT/stretched_seed3" \
@@ -221,7 +221,7 @@ $PY examples/stability.py $S_ARGS --map-no-spectra --map-run-seeds 1,2,3 --map-r
 #       $(for s in kb1e-4_2e-4 kb3e-4_5e-4 kb1e-3 kb3e-3 kb1e-4_2e-4_more kb3e-4_5e-4_more kb1e-3_more; do
 #         echo benchmarks/results/gpu_ensemble_h100_map_stretched_n20_$s.json; done)
 # The map drawn again with those final shapes as its markers (map-stretched-runs.md keeps the CPU runs):
-$PY examples/stability.py $S_ARGS --map-no-spectra --out "$STRETCHED_OUT" \
+$PY examples/reproduction/stability.py $S_ARGS --map-no-spectra --out "$STRETCHED_OUT" \
     $(for s in kb1e-4_2e-4 kb3e-4_5e-4 kb1e-3 kb3e-3 kb1e-4_2e-4_more kb3e-4_5e-4_more kb1e-3_more; do
       echo --map-final benchmarks/results/gpu_ensemble_h100_map_stretched_n20_$s.json; done)
 # what picks the shape where the GPU's strain-20 shape differs from the CPU's: four integrator settings, and

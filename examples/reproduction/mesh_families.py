@@ -31,6 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from warpsheet.analysis.continuation import branch_ends
+from warpsheet.analysis.convergence import monotone_limit
+
 CA_START, CA_STOP = 0.3, 0.45
 # Where a trace stops along l: past the c = 0 fold (l about 3) and past the c = 1e-5
 # stretched branch's end (l about 9 to 10 at n = 20).
@@ -103,24 +106,12 @@ def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> 
         z = branch.states[fold.index]
         folds.append({"kind": fold.kind, "ca": fold.param, "error": fold.error, "l": fold.measure,
                       "frame_rotation_rate": problem.frame_rotation_rate(z)})
-    ca_c, ca_s = critical_values(folds)
+    ca_c, ca_s = branch_ends(folds)
     return {"mesh": mesh, "n": n, "c": c, "nodes": problem.n_nodes, "quality": problem.mesh.quality,
             "symmetries": branch.symmetries, "folds": folds, "ca_c": ca_c, "ca_s": ca_s,
             "l_start": float(branch.measures[0]), "omega_start": problem.frame_rotation_rate(branch.states[0]),
             "stop_reason": branch.stop_reason, "points": len(branch.params), "evaluations": branch.evaluations,
             "tol": tol, "wall_s": wall, "device": machine(device), "warp": wp.__version__}
-
-
-def critical_values(folds: list[dict]) -> tuple[float | None, float | None]:
-    """Ca_c, the compact branch's end (the max fold of smallest l), and Ca_s, the stretched
-    branch's end: the smallest Ca of a min fold beyond it (a wiggle of the branch at larger l,
-    as a mesh off its mirrors can have, does not end the stretched branch)."""
-    maxes = [f for f in folds if f["kind"] == "max"]
-    if not maxes:
-        return None, None
-    compact = min(maxes, key=lambda f: f["l"])
-    mins = [f for f in folds if f["kind"] == "min" and f["l"] > compact["l"]]
-    return compact["ca"], (min(f["ca"] for f in mins) if mins else None)
 
 
 def torque_case(mesh: dict, n: int, device: str) -> dict:
@@ -182,25 +173,9 @@ def load(path) -> list[dict]:
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()] if path else []
 
 
-def fit_or_none(values: dict[int, float], min_n: int) -> dict | None:
-    """Ca(h) = Ca_0 + A h^p over the meshes from `min_n` up (h = 1/n), or None where the
-    sequence is too short or not monotone there (no power law describes it)."""
-    from warpsheet.analysis.convergence import richardson
-
-    ns = np.array(sorted(n for n in values if n >= min_n))
-    if len(ns) < 3:
-        return None
-    f = np.array([values[n] for n in ns])
-    steps = np.diff(f)
-    if not (np.all(steps > 0) or np.all(steps < 0)):
-        return None
-    ex = richardson(1.0 / ns, f)
-    return ex if math.isfinite(ex["ca0"]) and 0.2 < ex["p"] < 6 else None
-
-
 def series(folds: list[dict], key: str, quantity: str, c: float) -> dict[int, float]:
     rows = [r for r in folds if mesh_key(r["mesh"]) == key and r["c"] == c]
-    out = {r["n"]: critical_values(r["folds"])[0 if quantity == "Ca_c" else 1] for r in rows}
+    out = {r["n"]: branch_ends(r["folds"])[0 if quantity == "Ca_c" else 1] for r in rows}
     return {n: v for n, v in out.items() if v is not None}
 
 
@@ -233,7 +208,7 @@ def report(args) -> int:
             if not values:
                 continue
             spread = "spread" in key
-            ex = None if spread else fit_or_none(values, args.fit_from)
+            ex = None if spread else monotone_limit(values, args.fit_from)
             fits[(quantity, c, key)] = (ex, values)
             cells = [(f"{values[n]:.1g}" if spread else f"{values[n]:.4f}") if n in values else "" for n in args.n]
             fit = f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}" if ex else ""

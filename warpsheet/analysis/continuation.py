@@ -97,6 +97,20 @@ class Fold:
     estimates: list[float]  # vertex from the coarse points, then each refinement
 
 
+def branch_ends(folds: list[dict]) -> tuple[float | None, float | None]:
+    """Ca_c, the compact branch's end, and Ca_s, the stretched branch's end, from the folds of a
+    traced S-shaped branch (dicts with "kind" "max" or "min", "ca" and the half-length "l"):
+    Ca_c is the max fold of smallest l; Ca_s the smallest Ca of a min fold beyond it (a wiggle of
+    the branch at larger l, as a mesh off its mirrors can have, does not end the stretched
+    branch). None where there is no such fold."""
+    maxes = [f for f in folds if f["kind"] == "max"]
+    if not maxes:
+        return None, None
+    compact = min(maxes, key=lambda f: f["l"])
+    mins = [f for f in folds if f["kind"] == "min" and f["l"] > compact["l"]]
+    return compact["ca"], (min(f["ca"] for f in mins) if mins else None)
+
+
 @dataclasses.dataclass
 class BranchPoint:
     """A point where a real eigenvalue crosses zero without a fold: another branch meets this one."""

@@ -48,3 +48,18 @@ def richardson(h: np.ndarray, f: np.ndarray) -> dict:
     perr = np.nanmax([pe, abs(p - p_drop) if np.isfinite(p_drop) else np.nan]) if np.isfinite([pe, p_drop]).any() else float("nan")
     return {"ca0": float(c0), "ca0_err": float(err), "p": float(p), "p_err": float(perr), "meshes": int(len(h)),
             "ca0_without_coarsest": float(c0_drop), "fit_std_error": float(c0e)}
+
+
+def monotone_limit(values: dict[int, float], min_n: int) -> dict | None:
+    """`richardson` over the meshes n >= `min_n` of `values` (n -> f, h = 1/n), or None where
+    fewer than three remain, the sequence is not monotone there (no power law describes it), or
+    the fit gives no finite limit with an order between 0.2 and 6."""
+    ns = np.array(sorted(n for n in values if n >= min_n))
+    if len(ns) < 3:
+        return None
+    f = np.array([values[n] for n in ns])
+    steps = np.diff(f)
+    if not (np.all(steps > 0) or np.all(steps < 0)):
+        return None
+    fit = richardson(1.0 / ns, f)
+    return fit if np.isfinite(fit["ca0"]) and 0.2 < fit["p"] < 6 else None

@@ -30,10 +30,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import warp as wp
-from scipy.interpolate import RBFInterpolator
 from tqdm import tqdm
 
 from warpsheet.core import mesh as meshes
+from warpsheet.core.mesh_transfer import carry_shape
 from warpsheet.core.model import Model
 from warpsheet.core.scene import MeshSpec, Scene, SceneError
 from warpsheet.core.velocity import stokeslet_velocity
@@ -87,14 +87,6 @@ def permeation(scene: Scene, mesh, positions: np.ndarray, forces: np.ndarray | N
     normal /= double_area[:, None]
     w = np.einsum("ij,ij->i", normal, v_interp - v_fluid)
     return Permeation(w, 0.5 * double_area, scene.ca)
-
-
-def carry_shape(reference: np.ndarray, positions: np.ndarray, target_reference: np.ndarray) -> np.ndarray:
-    """The displacement field of (reference -> positions), interpolated with a thin-plate
-    spline over the reference disc, applied to another mesh's reference nodes."""
-    uv = reference[:, [0, 2]]
-    spline = RBFInterpolator(uv, positions - reference, kernel="thin_plate_spline")
-    return target_reference + spline(target_reference[:, [0, 2]])
 
 
 def relax(scene: Scene, mesh, positions: np.ndarray, strain: float, device: str = "cpu") -> np.ndarray:

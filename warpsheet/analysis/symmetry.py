@@ -11,14 +11,21 @@ branch point where the mirror S_i breaks.
 Operators are matrices (dense or scipy.sparse). Signed permutations (each row one
 entry +-1, the case of mesh mirrors) get an exact sparse orbit basis; anything
 else an eigen-decomposition of the dense projector.
+
+`mesh_mirror` and `mirror_image` take a run file's state to its mirror image across the
+stretching axis, node labels mirrored too, so that the same seeded noise meets the other image.
 """
 
 from __future__ import annotations
 
 import itertools
+import shutil
+from pathlib import Path
 
+import h5py
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 
 def sector_label(names: list[str], signs: tuple[int, ...]) -> str:
@@ -85,3 +92,37 @@ def fixed_subspace(ops: list, dim: int) -> np.ndarray:
 def is_invariant(op, z: np.ndarray, tol: float = 1e-7) -> bool:
     """|S z - z| small against |z| (max-norm)."""
     return float(np.abs(op @ z - z).max()) <= tol * max(1.0, float(np.abs(z).max()))
+
+
+def mesh_mirror(reference: np.ndarray, triangles: np.ndarray, axis: int = 0, tol: float = 1e-12) -> np.ndarray:
+    """The node permutation of the mirror `axis` -> -`axis` of a reference mesh: node i's mirror
+    point is node perm[i]. ValueError where the mesh does not map onto itself (nodes or triangles)."""
+    sign = np.ones(3)
+    sign[axis] = -1.0
+    distance, perm = cKDTree(reference).query(reference * sign)
+    if distance.max() > tol or len(set(perm.tolist())) != len(perm) or \
+            {tuple(sorted(t)) for t in triangles.tolist()} != {tuple(sorted(t)) for t in perm[triangles].tolist()}:
+        raise ValueError(f"the mesh is not mirror-symmetric across {'xyz'[axis]} = 0")
+    return perm
+
+
+def mirror_image(run_file: str | Path, out: str | Path, axis: int = 0) -> Path:
+    """A copy of `run_file` whose positions (every trajectory frame and the checkpoint) are
+    mirrored across `axis` = 0 (the stretching axis x by default) with node labels mirrored too:
+    node i takes the mirrored position of the node at its mirror point in the reference disc.
+    A plain reflection of the positions would mirror a later seeded perturbation with them."""
+    with h5py.File(run_file, "r") as f:
+        reference, triangles = f["mesh/reference"][...], f["mesh/triangles"][...]
+    try:
+        perm = mesh_mirror(reference, triangles, axis)
+    except ValueError as exc:
+        raise ValueError(f"{run_file}: {exc}") from None
+    out = Path(out)
+    shutil.copy(run_file, out)
+    sign = np.ones(3)
+    sign[axis] = -1.0
+    with h5py.File(out, "r+") as f:
+        for name in ("trajectory/positions", "checkpoint/positions"):
+            if name in f:
+                f[name][...] = f[name][...][..., perm, :] * sign
+    return out

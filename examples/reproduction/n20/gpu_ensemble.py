@@ -1,10 +1,10 @@
-"""The n = 20 flexible sheets at Ca = 0.25 (issue 15, item 2) as one batched ensemble:
+"""The n = 20 flexible sheets at Ca = 0.25 as one batched ensemble:
 every KB of `flexible_ca025.toml` times several seeds, each run to the steady test or
 the strain limit, on a GPU in minutes instead of CPU-hours.
 
     python examples/reproduction/n20/gpu_ensemble.py --device cuda:0 --out out/n20/gpu_ensemble
     python examples/reproduction/n20/gpu_ensemble.py --device cpu --kb 1e-3 --seeds 2 --strain 1   # a check
-    python examples/reproduction/n20/gpu_ensemble.py --n 28 --permeation OUT.npz   # item 7 of its sheets, CPU
+    python examples/reproduction/n20/gpu_ensemble.py --n 28 --permeation OUT.npz   # permeation of its sheets, CPU
     python examples/reproduction/n20/gpu_ensemble.py --n 40 --kb 1e-3 --initial OUT.npz --out OUT2   # carry on
     python examples/reproduction/n20/gpu_ensemble.py --plot l.png OUT.json [OUT2.json ...] --reference 1.391522 --reference-label "n = 20 steady taco"
     python examples/reproduction/n20/gpu_ensemble.py --n 40 --kb 1e-3 --carry N28.npz --strain 40 --out OUT3   # n = 28 shapes on n = 40
@@ -15,14 +15,14 @@ the strain limit, on a GPU in minutes instead of CPU-hours.
         --kb 1e-4 2e-4 3e-4 5e-4 --dt 2e-3 --out out/n20/gpu_map_stretched   # the stretched map's
 
 `--map compact` runs the nonlinear runs of the compact stability map instead (the scenes of
-`examples/stability.py compact --map-mesh N --map-grid 6x6`: each Ca's flat steady state from
+`examples/reproduction/stability.py compact --map-mesh N --map-grid 6x6`: each Ca's flat steady state from
 `--steady-dir`, plus 2e-2 random out-of-plane noise, the FINE_STEP rule), but to the steady
 test (1e-4 over 5 strain) or `--strain` instead of 20 strain, and with the ensemble's RK4 in
 place of bs32. `--carry` starts each sheet from the same (Ca, KB, seed) sheet of an OUT.npz
 made on another mesh, interpolated onto this one (`carried_positions`). `--cells` names
 (Ca, KB) cells instead of the grid `--ca` x `--kb`, so that cells with similar steps share one
 ensemble. `--map stretched` does the same for the stretched map (c = 1e-5, from each Ca's
-stretched steady state, `examples/stability.py stretched --map-mesh N`). `--dt` fixes every
+stretched steady state, `examples/reproduction/stability.py stretched --map-mesh N`). `--dt` fixes every
 sheet's step: the step rule takes the reference mesh's shortest edge, and a stretched sheet's
 squeezed elements need a smaller step (about half of bs32's mean step there, from the CPU runs).
 
@@ -48,22 +48,32 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT / "examples"))  # examples/stability.py: the map's scenes and markers
+sys.path.insert(0, str(ROOT / "examples" / "reproduction"))  # stability.py there: the map's scenes and markers
 
 import warp as wp  # noqa: E402
 
 wp.config.quiet = True
 
 import warpsheet as ws  # noqa: E402
-from stokeslet import machine_info  # noqa: E402
+from warpsheet.core.mesh import MeshError  # noqa: E402
+from warpsheet.core.mesh_transfer import carried_positions, disc_n  # noqa: E402
+from warpsheet.io import provenance  # noqa: E402
 from warpsheet.runner import sheet_thickness  # noqa: E402
 from warpsheet.study.ensemble import Ensemble  # noqa: E402
+from warpsheet.study.map_ensembles import (  # noqa: E402
+    MAP_RUN_STRAIN,
+    map_finals,
+    shape_key,
+    step_text,
+    stems,
+    thin_trajectories,
+    trim_steady,
+)
 from warpsheet.study.runs import classify_state  # noqa: E402
 
 SCENE_FILE = Path(__file__).with_name("flexible_ca025.toml")
-SHAPE_AT = 20.0  # the strain of the stability maps' runs: each sheet's shape there is recorded too
-SHAPE_AT_KEY = f"shape_at_strain_{SHAPE_AT:g}"  # its field in OUT.json
+SHAPE_AT = MAP_RUN_STRAIN  # the strain of the stability maps' runs: each sheet's shape there is recorded too
+SHAPE_AT_KEY = shape_key(SHAPE_AT)  # its field in OUT.json
 
 
 def base_scene(n: int, device: str, strain: float) -> ws.Scene:
@@ -81,14 +91,14 @@ def base_scene(n: int, device: str, strain: float) -> ws.Scene:
 def map_scene(ca: float, kb: float, seed: int, n: int, device: str, strain: float, steady_dir: Path,
               branch: str = "compact") -> ws.Scene:
     """The nonlinear run at (ca, kb, seed) of a stability map (`branch` compact or stretched) as
-    examples/stability.py builds it, but run to the steady test (1e-4 over 5 strain) or `strain`
+    examples/reproduction/stability.py builds it, but run to the steady test (1e-4 over 5 strain) or `strain`
     instead of its 20 strain."""
     import stability as example
 
     c = example.MAP_C[branch]
     steady = steady_dir / f"steady-{branch}-ca{ca:g}-c{c:g}-n{n}.h5"  # example.Cache.steady's name
     if not steady.is_file():
-        raise SystemExit(f"--steady-dir: no {steady} (examples/stability.py {branch} --map-mesh {n} makes it)")
+        raise SystemExit(f"--steady-dir: no {steady} (examples/reproduction/stability.py {branch} --map-mesh {n} makes it)")
     return example.map_run(example.flexible(ca, kb, c, n, **example.FINE_STEP), steady, seed, strain=strain,
                            steady_tol=1e-4, steady_window=5.0, device=device)
 
@@ -99,13 +109,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/n20/gpu_ensemble", help="stem of OUT.json and OUT.npz")
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--map", choices=["compact", "stretched"],
-                    help="a stability map's runs (above; stretched: from the c = 1e-5 stretched states) instead of item 2's")
+                    help="a stability map's runs (above; stretched: from the c = 1e-5 stretched states) instead of flexible_ca025.toml's")
     ap.add_argument("--ca", type=float, nargs="+", default=[0.25], help="--map: the capillary numbers")
     ap.add_argument("--cells", type=map_cell, nargs="+", metavar="CA,KB",
                     help="--map: these (Ca, KB) cells instead of the grid --ca x --kb, so that cells of "
                          "similar step share one ensemble (its step is the smallest of its sheets')")
     ap.add_argument("--steady-dir", type=Path, default=Path("runs/stability-n20"),
-                    help="--map: examples/stability.py's --work with the flat steady states")
+                    help="--map: examples/reproduction/stability.py's --work with the flat steady states")
     ap.add_argument("--kb", type=float, nargs="+", default=[5e-3, 1e-3, 3e-4, 1e-4])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--strain", type=float, default=150.0, help="strain limit (a safety stop)")
@@ -120,7 +130,7 @@ def main(argv=None) -> int:
                     "script (same --n, --kb, --seeds) instead of rest; strains then count from that file's")
     ap.add_argument("--carry", metavar="NPZ", help="start every sheet from the same sheet of an OUT.npz of this "
                     "script on another mesh, interpolated onto mesh --n; strains count from that file's")
-    ap.add_argument("--permeation", metavar="NPZ", help="print the permeation error (item 7) of each sheet in an "
+    ap.add_argument("--permeation", metavar="NPZ", help="print the permeation error of each sheet in an "
                     "OUT.npz of this script (mesh --n) on the CPU, and exit")
     ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="draw l and the largest dipole eigenvalue "
                     "against strain of every sheet in OUT.json files of this script, and exit")
@@ -133,15 +143,24 @@ def main(argv=None) -> int:
                     help="write a copy of an OUT.json with each trajectory thinned to about one point per STRAIN "
                          "(and its last), for keeping in the repository, and exit")
     ap.add_argument("--trim-steady", nargs=2, metavar=("DIR", "OUT_DIR"),
-                    help="copy the steady-*.h5 files of examples/stability.py's --work DIR with their last frame "
+                    help="copy the steady-*.h5 files of examples/reproduction/stability.py's --work DIR with their last frame "
                          "only (what --steady-dir reads), small enough to carry to a GPU machine, and exit")
     ap.add_argument("--reference", type=float, default=None, help="--plot: a horizontal line at this l")
     ap.add_argument("--reference-label", default="reference", help="--plot: what the --reference line is")
     args = ap.parse_args(argv)
     if args.trim_steady:
-        return trim_steady(Path(args.trim_steady[0]), Path(args.trim_steady[1]))
+        try:
+            written = trim_steady(args.trim_steady[0], args.trim_steady[1])
+        except FileNotFoundError as exc:
+            raise SystemExit(f"--trim-steady: {exc}") from None
+        for path in written:
+            print(f"{path}: {path.stat().st_size} bytes")
+        return 0
     if args.thin:
-        return thin(float(args.thin[0]), Path(args.thin[1]), Path(args.thin[2]))
+        src = Path(args.thin[1])
+        dst = thin_trajectories(float(args.thin[0]), src, args.thin[2])
+        print(f"wrote {dst} ({src.stat().st_size} -> {dst.stat().st_size} bytes)")
+        return 0
     if args.plot_map:
         if len(args.plot_map) < 2:
             ap.error("--plot-map: give PNG and at least one JSON")
@@ -179,7 +198,7 @@ def main(argv=None) -> int:
         start_strain = carry_from(ens, Path(args.carry), labels)
     every = max(1, round(base.output_every / ens.dt))
     save_every = max(1, round(args.save_every / (every * ens.dt)))  # in output intervals
-    report = {"meta": machine_info([args.device]), "scene": base.to_toml(), "dt": ens.dt, "sheets": labels,
+    report = {"meta": machine(args.device), "scene": base.to_toml(), "dt": ens.dt, "sheets": labels,
               "stokeslet_path": ens.model.stokeslet_sum.method, "map": args.map, "carried_from": args.carry}
     traj = [[] for _ in scenes]
     shape_at = [None] * len(scenes)  # each sheet's shape at strain SHAPE_AT
@@ -267,12 +286,18 @@ def map_cell(text: str) -> tuple[float, float]:
     return ca, kb
 
 
+def machine(device: str) -> dict:
+    """OUT.json's "meta": this process's provenance, the machine and the device's name."""
+    return {**provenance.record(device), "cpu": provenance.cpu_model(), "cpu_count": os.cpu_count(),
+            "warp": wp.__version__, "numpy": np.__version__, "devices": {device: provenance.device_name(device)}}
+
+
 def label(lab: dict) -> str:
     return f"Ca {lab['ca']:g} kb {lab['kb']:g} s{lab['seed']}"
 
 
 def saved_labels(data) -> list[dict]:
-    """The sheets of an OUT.npz (files from before --ca have Ca = 0.25, flexible_ca025.toml's)."""
+    """The sheets of an OUT.npz (one without a Ca field has Ca = 0.25, flexible_ca025.toml's)."""
     cas = data["ca"] if "ca" in data.files else [0.25] * len(data["kb"])
     return [{"ca": float(ca), "kb": float(kb), "seed": int(seed)} for ca, kb, seed in zip(cas, data["kb"], data["seed"])]
 
@@ -297,7 +322,10 @@ def carry_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
     missing = [lab for lab in labels if lab not in saved]
     if missing:
         raise SystemExit(f"--carry {npz}: no sheets {missing} (it has {saved})")
-    source_mesh = ws.disc(mesh_n(data["positions"].shape[1]))
+    try:
+        source_mesh = ws.disc(disc_n(data["positions"].shape[1]))
+    except MeshError as exc:
+        raise SystemExit(f"--carry {npz}: {exc}") from None
     x = [carried_positions(source_mesh, data["positions"][saved.index(lab)], ens.mesh) for lab in labels]
     ens.x.assign(np.concatenate(x))
     return reached_strain(npz)
@@ -307,31 +335,6 @@ def reached_strain(npz: Path) -> float:
     """The strain since rest that an OUT.npz of this script holds (from its OUT.json beside it)."""
     report = json.loads(npz.with_suffix(".json").read_text())
     return float(report["strain"]) + float(report.get("start_strain", 0.0))
-
-
-def mesh_n(n_nodes: int) -> int:
-    """The n of the disc with n_nodes nodes (2 n^2 + 2 n + 1)."""
-    n = round((math.sqrt(2 * n_nodes - 1) - 1) / 2)
-    if 2 * n * n + 2 * n + 1 != n_nodes:
-        raise SystemExit(f"{n_nodes} nodes is no disc mesh of this project")
-    return n
-
-
-def carried_positions(source, x_source: np.ndarray, target) -> np.ndarray:
-    """Positions of `target`'s nodes on the deformed `source` sheet: each node's place in the
-    flat reference (x, z) is written in barycentric coordinates of the source triangle that
-    holds it (or, for a rim node just outside the coarser polygon, the nearest one, slightly
-    extrapolated), and those weights applied to the triangle's deformed corners."""
-    corners = source.vertices[source.triangles][:, :, [0, 2]]  # (T, 3, 2) flat reference
-    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
-    p = target.vertices[:, None, [0, 2]]  # (N, 1, 2)
-    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
-    w1 = ((p[..., 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1])) / det
-    w2 = ((b[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1]) - (p[..., 0] - a[:, 0]) * (b[:, 1] - a[:, 1])) / det
-    w = np.stack([1.0 - w1 - w2, w1, w2], axis=-1)  # (N, T, 3)
-    best = np.argmax(w.min(axis=-1), axis=1)  # inside: all weights >= 0
-    weights = w[np.arange(len(best)), best]
-    return np.einsum("nk,nkd->nd", weights, x_source[source.triangles[best]])
 
 
 def plot(png: str, files: list[Path], reference: float | None, reference_label: str, start: float = 0.0) -> int:
@@ -387,7 +390,7 @@ def plot(png: str, files: list[Path], reference: float | None, reference_label: 
 
 def plot_map(png: str, paths: list[Path]) -> int:
     """Two panels over the (Ca, KB) grid of --map OUT.json files (legs first to last, of one
-    ensemble or of several: examples/stability.py's map_finals): each seed's shape at strain
+    ensemble or of several: warpsheet.study.map_ensembles.map_finals): each seed's shape at strain
     SHAPE_AT (the stability map's markers, from the first file with that sheet) and at its end
     (from the last); filled where the sheet passed the steady test, open where it was still
     moving at its strain or time limit."""
@@ -399,7 +402,7 @@ def plot_map(png: str, paths: list[Path]) -> int:
     import matplotlib.pyplot as plt
     import stability as example
 
-    finals, legs = example.map_finals(paths)
+    finals, legs = map_finals(paths)
     report, rows = legs[-1], list(finals.values())
     cas, kbs = sorted({r["ca"] for r in rows}), sorted({r["kb"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
@@ -440,57 +443,13 @@ def plot_map(png: str, paths: list[Path]) -> int:
         f"{stems(paths)}: n = {n}, seeds {', '.join(map(str, seeds))} left to right; "
         f"filled: passed the steady test (1e-4 over 5 strain), open: still moving; number: the strain where it "
         f"first passed, or (open) where its last leg ended; "
-        f"RK4 dt {example.step_text(legs)}, {sum(leg['steps'] for leg in legs)} steps, "
+        f"RK4 dt {step_text(legs)}, {sum(leg['steps'] for leg in legs)} steps, "
         f"{sum(leg['wall_seconds'] for leg in legs):.0f} s on {device} - "
         f"examples/reproduction/n20/gpu_ensemble.py --plot-map", 140), fontsize=7)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(png)
     plt.close(fig)
     print(f"wrote {png}")
-    return 0
-
-
-def stems(paths: list[Path]) -> str:
-    """The files' stems, their common start written once: 'run{, _more, _more2}'."""
-    names = [path.stem for path in paths]
-    common = os.path.commonprefix(names) if len(names) > 1 else ""
-    return f"{common}{{{', '.join(name[len(common):] for name in names)}}}" if common else " + ".join(names)
-
-
-def trim_steady(src: Path, dst: Path) -> int:
-    """Copy every steady-*.h5 run file of `src` into `dst` with its mesh, attributes and last
-    frame only: a map run starts from that frame (warpsheet's read_frame), and the copy is a
-    fiftieth of the size."""
-    import h5py
-
-    dst.mkdir(parents=True, exist_ok=True)
-    paths = sorted(src.glob("steady-*.h5"))
-    if not paths:
-        raise SystemExit(f"--trim-steady: no steady-*.h5 in {src}")
-    for path in paths:
-        with h5py.File(path) as f, h5py.File(dst / path.name, "w") as g:
-            g.attrs.update(dict(f.attrs))
-            f.copy("mesh", g)
-            for group in ("observables", "trajectory"):
-                for name, data in f[group].items():
-                    g.create_dataset(f"{group}/{name}", data=data[-1:])
-        print(f"{dst / path.name}: {path.stat().st_size} -> {(dst / path.name).stat().st_size} bytes")
-    return 0
-
-
-def thin(every: float, src: Path, dst: Path) -> int:
-    """Copy OUT.json `src` to `dst` keeping about one trajectory point per `every` strain, and
-    each sheet's last point (where it stopped): the numbers of its results are unchanged."""
-    report = json.loads(src.read_text())
-    for row in report["results"]:
-        points = row["trajectory"]
-        if len(points) > 1:
-            spacing = (points[-1][0] - points[0][0]) / (len(points) - 1)
-            stride = max(1, round(every / spacing)) if spacing > 0 else 1
-            row["trajectory"] = points[:-1:stride] + points[-1:]
-    report["trajectory_thinned_to_strain"] = every
-    dst.write_text(json.dumps(report, indent=1, default=float))
-    print(f"wrote {dst} ({src.stat().st_size} -> {dst.stat().st_size} bytes)")
     return 0
 
 

@@ -19,8 +19,8 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from stability import FINE_STEP, FINE_TAU, Cache, flexible  # noqa: E402  (examples/stability.py)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # examples/reproduction/stability.py
+from stability import FINE_STEP, FINE_TAU, Cache, flexible  # noqa: E402
 
 CELLS = ((0.3, 1.2e-2), (0.31, 1e-2), (0.3, 1e-2))
 

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from scipy.spatial import cKDTree
 
+from warpsheet.analysis.contacts import rms_about_line, touching_pairs
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.io.runfile import read_scene
-from warpsheet.runner import SteadyState, trend_and_scatter
+from warpsheet.runner import SteadyState
 
 
 def chain_frames(chain: list[dict]):
@@ -45,23 +45,6 @@ def chain_frames(chain: list[dict]):
             positions = f["trajectory/positions"]
             for k in range(0 if index == 0 else 1, len(strain)):
                 yield start + strain[k], float(half_length[k]), eigenvalues[k], positions[k]
-
-
-CONTACT = 1.01  # pairs chatter across r = s, so count those within 1 % of it
-
-
-def touching_pairs(positions: np.ndarray, mesh: SheetMesh, sigma: float, rings: int) -> int:
-    """Node pairs within CONTACT * sigma that the repulsion does not exclude."""
-    pairs = cKDTree(positions).query_pairs(CONTACT * sigma, output_type="ndarray")
-    if len(pairs) == 0:
-        return 0
-    near = [set(ring) for ring in mesh.neighbours_within(rings)]
-    return int(sum(1 for i, j in pairs if j not in near[i]))
-
-
-def scatter(values: np.ndarray) -> float:
-    """Root mean square about the least-squares line (the steady test's measure)."""
-    return float(trend_and_scatter(np.asarray(values, dtype=np.float64)[:, None])[1][0])
 
 
 def chain_row(stem: str, entry: dict) -> dict:
@@ -81,7 +64,7 @@ def chain_row(stem: str, entry: dict) -> dict:
     return {"stem": stem, "ca": scene.ca, "kb": scene.kb, "seed": scene.seed, "shape": end["shape"],
             "recorded": (end["stop_reason"], end["total_strain"]), "l_end": end["l"], "replayed": replayed,
             "touching": touching_pairs(last, mesh, scene.sigma, scene.exclusion_rings),
-            "scatter": scatter(recent) / abs(recent[-1]), "tol": scene.steady_tol}
+            "scatter": rms_about_line(recent) / abs(recent[-1]), "tol": scene.steady_tol}
 
 
 def table(rows: list[dict]) -> str:

@@ -13,7 +13,7 @@ imaginary part, so their fitted slopes only approximate the real part).
 
     python examples/reproduction/n20/stretched_rate_check.py [--work runs/stability-n20]
 
-Needs the map's steady states and spectra in WORK (examples/stability.py stretched --map-mesh 20
+Needs the map's steady states and spectra in WORK (examples/reproduction/stability.py stretched --map-mesh 20
 --map-grid 6x6); writes WORK/ratecheck-*.h5 (resumable) and WORK/stretched_rate_check.json.
 """
 
@@ -27,8 +27,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from stability import FINE_STEP, FINE_TAU, Cache, flexible  # noqa: E402  (examples/stability.py)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # examples/reproduction/stability.py
+from stability import FINE_STEP, FINE_TAU, Cache, flexible  # noqa: E402
 
 from warpsheet.analysis import stability as st  # noqa: E402
 

@@ -17,25 +17,24 @@ positions would mirror the noise with them and change nothing.
 
     python examples/reproduction/n20/stretched_selection_check.py --work runs/stability-n20
 
-Needs the stretched steady states in WORK (examples/stability.py stretched --map-mesh 20
+Needs the stretched steady states in WORK (examples/reproduction/stability.py stretched --map-mesh 20
 --map-grid 6x6); writes WORK/selection-*.h5 (resumable) and prints a table.
 """
 
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 import time
 from pathlib import Path
 
 import h5py
-from scipy.spatial import cKDTree
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # examples/reproduction/stability.py
 from stability import FINE_STEP, MAP_C, classify_final, flexible, map_run  # noqa: E402
 
 import warpsheet as ws  # noqa: E402
+from warpsheet.analysis.symmetry import mirror_image  # noqa: E402
 from warpsheet.io.runfile import read_frame  # noqa: E402
 from warpsheet.runner import sheet_thickness  # noqa: E402
 
@@ -53,22 +52,6 @@ SETTINGS = {  # name -> the scene's stepping fields
 C = MAP_C["stretched"]
 
 
-def mirror_image(steady: Path, out: Path) -> Path:
-    """A copy of the run file `steady` whose positions are mirrored across the sheet's stretching
-    axis (x -> -x) with node labels mirrored too: node i takes the mirrored position of the node
-    at its mirror point in the reference disc (which the mesh maps onto itself)."""
-    shutil.copy(steady, out)
-    with h5py.File(out, "r+") as f:
-        reference, triangles = f["mesh/reference"][...], f["mesh/triangles"][...]
-        distance, mirror = cKDTree(reference).query(reference * [-1.0, 1.0, 1.0])
-        if distance.max() > 1e-12 or len(set(mirror)) != len(mirror) or \
-                {tuple(sorted(t)) for t in triangles} != {tuple(sorted(t)) for t in mirror[triangles]}:
-            raise SystemExit(f"{steady}: the mesh is not mirror-symmetric across x = 0")
-        for name in ("trajectory/positions", "checkpoint/positions"):
-            f[name][...] = f[name][...][..., mirror, :] * [-1.0, 1.0, 1.0]
-    return out
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", type=Path, default=Path("runs/stability-n20"))
@@ -79,7 +62,7 @@ def main() -> int:
     for ca, kb, seed in CELLS:
         steady = args.work / f"steady-stretched-ca{ca:g}-c{C:g}-n{args.n}.h5"
         if not steady.is_file():
-            raise SystemExit(f"--work: no {steady} (examples/stability.py stretched --map-mesh {args.n} makes it)")
+            raise SystemExit(f"--work: no {steady} (examples/reproduction/stability.py stretched --map-mesh {args.n} makes it)")
         for i, (name, stepping) in enumerate(SETTINGS.items()):
             path = args.work / f"selection-ca{ca:g}-kb{kb:g}-seed{seed}-{i}.h5"
             if not path.exists():
