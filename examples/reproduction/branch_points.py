@@ -1,4 +1,4 @@
-"""Every branch of the stiff sheet's l_s(Ca), with folds and branch points (issue 17).
+"""Every branch of the stiff sheet's l_s(Ca), with folds and branch points.
 
     python examples/reproduction/branch_points.py --n 20 --c 1e-5            # one case
     python examples/reproduction/branch_points.py --n 20 --c 0 1e-5 5e-5 --stages trace,rk4

@@ -98,17 +98,16 @@ $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,1
     --out "$OUT/map_kb3e-3_steady" --leg 40 --until 200 --set steady_tol=1e-4 --set steady_window=5
 $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{35,3,25,2,15,1}-kb0.002-n20-strain20.h5 \
     --out "$OUT/map_kb2e-3_steady" --leg 40 --until 100 --set steady_tol=1e-4 --set steady_window=5
-# ... and the KB <= 1e-3 runs (seeds 1 to 3, folded by strain 20) to strain 140 (fourth session: about 2 h
-# of one core per seed set; `full_resolution.py --only map_low_kb` draws them)
+# ... and the KB <= 1e-3 runs (seeds 1 to 3, folded by strain 20) to strain 140 (about 2 h of one
+# core per seed set; `full_resolution.py --only map_low_kb` draws them)
 for kb in 0.0003 0.001; do
   $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{1,15,2,25,3,35}-kb$kb-n20-strain20.h5 \
       --out "$OUT/map_low_kb${kb}_seed1" --leg 40 --until 140 --set steady_tol=1e-4 --set steady_window=5
   $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{1,15,2,25,3,35}-kb$kb-n20-strain20-seed{2,3}.h5 \
       --out "$OUT/map_low_kb${kb}_seeds23" --leg 40 --until 140 --set steady_tol=1e-4 --set steady_window=5
 done
-# ... (fifth session) KB = 3e-4 on to strain 260, and the KB = 1e-3 roll still moving at 140
-# (about 50 min on the 2 cores; seeds 1 and 3 ran with the spread-only steady test, seed 2 and
-# the roll with the one that allows a chattering dipole, warpsheet.runner.settled_with_noise)
+# ... KB = 3e-4 on to strain 260, and the KB = 1e-3 roll still moving at 140 (about 50 min on
+# 2 cores; the steady test allows a chattering dipole, warpsheet.runner.settled_with_noise)
 A="--leg 40 --until 260 --set steady_tol=1e-4 --set steady_window=5"
 $PY "$EX/n20/steady_continue.py" runs/stability-n20/run-compact-ca0.{1,15,2,25,3,35}-kb0.0003-n20-strain20.h5 \
     --out "$OUT/map_low_kb0.0003_seed1" $A
@@ -124,36 +123,15 @@ for r in 1e-4 1e-5; do
       --out "$OUT/rtol_check_$r" --leg 4 --until 144 --set rtol=$r --set atol=$($PY -c "print($r * 1e-4)")
 done
 $PY "$EX/n20/settled_chains.py" "$OUT"/rtol_check_1e-4 "$OUT"/rtol_check_1e-5
-# The same 36 runs as one ensemble on a GPU, fixed-step RK4 at 1.25e-3, to the steady test (2026-12-22,
-# NVIDIA H100, 388,161 steps, 482 s; not run by this script, which is CPU-only; .steady/ holds the
-# six flat states, runs/stability-n20/steady-compact-ca*-c0-n20.h5):
-#   python examples/reproduction/n20/gpu_ensemble.py --device cuda:0 --map compact --ca 0.1 0.15 0.2 0.25 0.3 0.35 \
-#       --kb 3e-4 1e-3 --seeds 1 2 3 --steady-dir .steady --strain 150 --out gpu_map_compact_n20
-#   ... --strain 350 --initial gpu_map_compact_n20.npz --out gpu_map_compact_n20_more, then --strain 550 (_more2)
-#   python examples/reproduction/n20/gpu_ensemble.py --plot-map docs/figures/reproduction-gpu-map-compact-n20.png \
-#       benchmarks/results/gpu_ensemble_h100_map_compact_n20{,_more,_more2}.json
-# and the 24 cells at KB >= 2e-3 (seed 1), grouped by step so that each group's RK4 step is its sheets'
-# own, three processes on one GPU (2026-12-22, sixth session, H100; 1,466,952 steps, 1182 s summed):
-#   G="python examples/reproduction/n20/gpu_ensemble.py --device cuda:0 --map compact --seeds 1 --steady-dir .steady"
-#   $G --strain 20 --out gpu_map_high_flat --cells 0.1,1e-2 0.15,1e-2 0.2,1e-2 0.25,1e-2 0.3,1e-2 0.35,1e-2 0.1,5e-3 &
-#   $G --strain 250 --out gpu_map_high_kb5e-3 --cells 0.15,5e-3 0.2,5e-3 0.25,5e-3 0.3,5e-3 0.35,5e-3 0.1,3e-3 &
-#   $G --strain 250 --out gpu_map_high_kb2e-3 --cells 0.15,3e-3 0.2,3e-3 0.25,3e-3 0.3,3e-3 0.35,3e-3 \
-#       0.1,2e-3 0.15,2e-3 0.2,2e-3 0.25,2e-3 0.3,2e-3 0.35,2e-3 &
-#   then the sheets still moving, from the positions where they stopped (--carry: the same mesh):
-#   $G --strain 100 --carry gpu_map_high_flat.npz --out gpu_map_high_flat_more --cells 0.35,1e-2 0.1,5e-3
-#   $G --strain 600 --carry gpu_map_high_kb2e-3.npz --out gpu_map_high_kb2e-3_more --cells 0.3,3e-3 0.35,3e-3 0.3,2e-3 0.35,2e-3
-#   (each JSON kept with its trajectories thinned: gpu_ensemble.py --thin 2.5 OUT.json KEPT.json), and the figure:
-#   python examples/reproduction/n20/gpu_ensemble.py --plot-map docs/figures/reproduction-gpu-map-compact-n20.png \
-#       benchmarks/results/gpu_ensemble_h100_map_compact_n20{,_more,_more2,_high_flat,_high_kb5e-3,_high_kb2e-3,_high_flat_more,_high_kb2e-3_more}.json
 # the taco at Ca = 0.3, KB = 1e-2 is on the neutral curve: spectra of two neighbouring cells (about 10 min)
 $PY "$EX/n20/neutral_taco.py" --work runs/stability-n20
 $PY examples/reproduction/stability.py $MAP_ARGS --work runs/stability-n20 --out "$MAP_OUT" --map-continued "$OUT/map_kb5e-3_steady" \
     --map-continued "$OUT/map_kb3e-3_steady" --map-continued "$OUT/map_kb2e-3_steady"
-# ... and drawn again with the GPU runs' final shapes as its markers (the JSONs above, kept in the
-# repository; map-compact-runs.md keeps the CPU runs' record)
+# ... and drawn again with the final shapes of the GPU ensembles as its markers (gpu_maps.sh
+# makes n20/results/gpu_ensemble_h100_map_compact_n20*.json; map-compact-runs.md keeps the CPU runs' record)
 $PY examples/reproduction/stability.py $MAP_ARGS --map-no-spectra --work runs/stability-n20 --out "$MAP_OUT" \
     $(for s in "" _more _more2 _high_flat _high_kb5e-3 _high_kb2e-3 _high_flat_more _high_kb2e-3_more; do
-      echo --map-final benchmarks/results/gpu_ensemble_h100_map_compact_n20$s.json; done)
+      echo --map-final examples/reproduction/n20/results/gpu_ensemble_h100_map_compact_n20$s.json; done)
 # items 4 and 5 for the stretched c = 1e-5 states: the stiff sheet at Ca = 0.5 from rest, each Ca's
 # stretched steady state from it (157 s), the 36 spectra in two processes (KB <= 5e-4, and 1e-3 and
 # 3e-3: 1048 s and 2362 s), the runs (seeds 1 to 3 at KB <= 1e-3, seed 1 at 3e-3; about 1.5 h
@@ -205,25 +183,11 @@ $PY examples/reproduction/stability.py $S_ARGS --map-no-spectra --map-run-seeds 
     --map-continued "$OUT/stretched_seed1_c" --map-continued "$OUT/stretched_seed1_d" \
     --map-continued "$OUT/stretched_seed2" --map-continued "$OUT/stretched_seed3" \
     --map-continued "$OUT/stretched_kb1e-3_seeds23"
-# The same 96 runs on a GPU, each to the steady test (2026-12-22, seventh session, H100; four
-# processes on one GPU, each its own fixed RK4 step, about half of bs32's mean step in the CPU runs:
-# the default step rule takes the reference mesh's l_min and misses the squeezed elements of a
-# stretched sheet; 646,618 steps, 1630 s summed):
-#   G="python examples/reproduction/n20/gpu_ensemble.py --device cuda:0 --map stretched --ca 0.38 0.4 0.42 0.45 0.47 0.5 --steady-dir .steady"
-#   $G --kb 1e-4 2e-4 --seeds 1 2 3 --dt 2e-3 --strain 300 --time-limit 230 --out st_kb1e-4_2e-4 &
-#   $G --kb 3e-4 5e-4 --seeds 1 2 3 --dt 2e-3 --strain 300 --time-limit 230 --out st_kb3e-4_5e-4 &
-#   $G --kb 1e-3 --seeds 1 2 3 --dt 1e-3 --strain 300 --time-limit 230 --out st_kb1e-3 &
-#   $G --kb 3e-3 --seeds 1 --dt 3e-4 --strain 100 --out st_kb3e-3
-#   then the first three again from where they stopped: --initial st_NAME.npz --strain 600
-#   --time-limit 400 --out st_NAME_more; each JSON thinned (--thin 2.5) into benchmarks/results/
-#   gpu_ensemble_h100_map_stretched_n20_NAME.json; the figure:
-#   python examples/reproduction/n20/gpu_ensemble.py --plot-map docs/figures/reproduction-gpu-map-stretched-n20.png \
-#       $(for s in kb1e-4_2e-4 kb3e-4_5e-4 kb1e-3 kb3e-3 kb1e-4_2e-4_more kb3e-4_5e-4_more kb1e-3_more; do
-#         echo benchmarks/results/gpu_ensemble_h100_map_stretched_n20_$s.json; done)
-# The map drawn again with those final shapes as its markers (map-stretched-runs.md keeps the CPU runs):
+# The map drawn again with the final shapes of the GPU ensembles as its markers (gpu_maps.sh makes
+# n20/results/gpu_ensemble_h100_map_stretched_n20_*.json; map-stretched-runs.md keeps the CPU runs):
 $PY examples/reproduction/stability.py $S_ARGS --map-no-spectra --out "$STRETCHED_OUT" \
     $(for s in kb1e-4_2e-4 kb3e-4_5e-4 kb1e-3 kb3e-3 kb1e-4_2e-4_more kb3e-4_5e-4_more kb1e-3_more; do
-      echo --map-final benchmarks/results/gpu_ensemble_h100_map_stretched_n20_$s.json; done)
+      echo --map-final examples/reproduction/n20/results/gpu_ensemble_h100_map_stretched_n20_$s.json; done)
 # what picks the shape where the GPU's strain-20 shape differs from the CPU's: four integrator settings, and
 # the other mirror image of the stiff start (10 runs of 20 strain, about 30 min; stretched-selection-check.md)
 $PY "$EX/n20/stretched_selection_check.py" --work runs/stability-n20

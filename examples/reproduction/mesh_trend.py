@@ -1,5 +1,5 @@
 """Mesh trend of the points that decide the stiff sheet's bistable range, with Richardson
-extrapolation to l_min -> 0 (issue 17 item 5; the discrete and extrapolated critical Ca of issue 15).
+extrapolation to l_min -> 0: the discrete and extrapolated critical Ca of docs/continuation.md.
 
     python examples/reproduction/mesh_trend.py --out out/branch_points --n 6 8 10 14 20 --c 0 1e-5 5e-5
 

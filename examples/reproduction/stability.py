@@ -471,7 +471,7 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
             elif runs and run_kb_min <= kb <= run_kb_max:
                 stepping = {} if n == MAP_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
                 finals, labels = [], []  # each seed's final shape, and that with where its chain stopped
-                for seed in run_seeds if kb <= seeds_kb_max else run_seeds[:1]:  # seed 1 keeps its earlier name
+                for seed in run_seeds if kb <= seeds_kb_max else run_seeds[:1]:  # seed 1's file has no seed suffix
                     run = cache.run(f"{tag}-strain{RUN_STRAIN:g}" + ("" if seed == 1 else f"-seed{seed}"),
                                     map_run(scene, steady, seed, **stepping))
                     early = final = label = classify_final(run)

@@ -26,7 +26,7 @@ from warpsheet.study.runs import ResultsTable, is_finished, param_columns, summa
 from warpsheet.study.sweep import TABLE_NAME, load_sweep, plan
 
 HERE = Path(__file__).resolve().parent
-# Wall minutes per run on the shared 2-core CPU (load 5 to 15 while these were set).
+# Wall minutes per run on a shared 2-core CPU.
 BUDGET_MINUTES = {"flexible_ca025": 12.0, "above_critical": 10.0, "taco_mesh": 8.0, "flexible_ca025_seeds": 4.0, "flexible_ca025_seeds_n20": 12.0,
                   "map_compact": 3.0, "viscosity_stiff": 60.0, "stiff_ca025": 10.0, "taco_continue": 30.0, "stiff_ca04_check": 10.0, "kappa": 10.0}
 # Jobs left out: the stiff sheet loses any out-of-plane perturbation, so one perturbation is enough.

@@ -2,7 +2,7 @@
 
 For each chain of `steady_continue.py` (its OUT/steady_continue.json), this reads every leg's
 saved frames and
-- replays the steady test of `warpsheet.runner.SteadyState` as it is now, with the chain's own
+- replays the steady test of `warpsheet.runner.SteadyState` (this checkout's), with the chain's own
   tolerance and window, to give the strain where it would have stopped and l there (the
   recorded stop is that of the rule the runs were made with);
 - counts, in the last frame, the node pairs in contact: within 1 % of the repulsion's range s
@@ -92,8 +92,8 @@ def main(argv=None) -> int:
         for stem, entry in json.loads((folder / "steady_continue.json").read_text()).items():
             rows.append(chain_row(stem, entry))
     text = (f"Written by `python examples/reproduction/n20/settled_chains.py {' '.join(str(d) for d in args.dirs)}`: "
-            "each steady_continue.py chain's recorded stop, the steady test of `warpsheet.runner.SteadyState` as it "
-            "is now replayed over its saved frames (legs joined), the node pairs in rim contact in its last frame, "
+            "each steady_continue.py chain's recorded stop, the steady test of `warpsheet.runner.SteadyState` of this "
+            "checkout replayed over its saved frames (legs joined), the node pairs in rim contact in its last frame, "
             "and the scatter of its largest dipole eigenvalue over the last window.\n\n" + table(rows))
     recorded = sum(r["recorded"][0] == "steady" for r in rows)
     replayed = sum(r["replayed"] is not None for r in rows)

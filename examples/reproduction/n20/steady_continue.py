@@ -1,5 +1,5 @@
-"""Continue n = 20 runs that stopped at their strain limit until they pass the steady test
-(issue 15, item 2: "each run to a steady state, not the strain limit").
+"""Continue n = 20 runs that stopped at their strain limit until they pass the steady test,
+so that each ends at a steady state rather than at its strain limit.
 
 Each run that stopped at `strain` is continued in legs of --leg strain: a new run file whose
 scene is the old one with `initial` = the previous leg's file (its last frame), no
