@@ -2,7 +2,7 @@
 
 For each chain of `steady_continue.py` (its OUT/steady_continue.json), this reads every leg's
 saved frames and
-- replays the steady test of `warpsheet.runner.SteadyState` as it is now, with the chain's own
+- replays the steady test of `warpsheet.runner.SteadyState` (this checkout's), with the chain's own
   tolerance and window, to give the strain where it would have stopped and l there (the
   recorded stop is that of the rule the runs were made with);
 - counts, in the last frame, the node pairs in contact: within 1 % of the repulsion's range s
@@ -24,11 +24,11 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from scipy.spatial import cKDTree
 
+from warpsheet.analysis.contacts import rms_about_line, touching_pairs
 from warpsheet.core.mesh import SheetMesh
 from warpsheet.io.runfile import read_scene
-from warpsheet.runner import SteadyState, trend_and_scatter
+from warpsheet.runner import SteadyState
 
 
 def chain_frames(chain: list[dict]):
@@ -45,23 +45,6 @@ def chain_frames(chain: list[dict]):
             positions = f["trajectory/positions"]
             for k in range(0 if index == 0 else 1, len(strain)):
                 yield start + strain[k], float(half_length[k]), eigenvalues[k], positions[k]
-
-
-CONTACT = 1.01  # pairs chatter across r = s, so count those within 1 % of it
-
-
-def touching_pairs(positions: np.ndarray, mesh: SheetMesh, sigma: float, rings: int) -> int:
-    """Node pairs within CONTACT * sigma that the repulsion does not exclude."""
-    pairs = cKDTree(positions).query_pairs(CONTACT * sigma, output_type="ndarray")
-    if len(pairs) == 0:
-        return 0
-    near = [set(ring) for ring in mesh.neighbours_within(rings)]
-    return int(sum(1 for i, j in pairs if j not in near[i]))
-
-
-def scatter(values: np.ndarray) -> float:
-    """Root mean square about the least-squares line (the steady test's measure)."""
-    return float(trend_and_scatter(np.asarray(values, dtype=np.float64)[:, None])[1][0])
 
 
 def chain_row(stem: str, entry: dict) -> dict:
@@ -81,7 +64,7 @@ def chain_row(stem: str, entry: dict) -> dict:
     return {"stem": stem, "ca": scene.ca, "kb": scene.kb, "seed": scene.seed, "shape": end["shape"],
             "recorded": (end["stop_reason"], end["total_strain"]), "l_end": end["l"], "replayed": replayed,
             "touching": touching_pairs(last, mesh, scene.sigma, scene.exclusion_rings),
-            "scatter": scatter(recent) / abs(recent[-1]), "tol": scene.steady_tol}
+            "scatter": rms_about_line(recent) / abs(recent[-1]), "tol": scene.steady_tol}
 
 
 def table(rows: list[dict]) -> str:
@@ -109,8 +92,8 @@ def main(argv=None) -> int:
         for stem, entry in json.loads((folder / "steady_continue.json").read_text()).items():
             rows.append(chain_row(stem, entry))
     text = (f"Written by `python examples/reproduction/n20/settled_chains.py {' '.join(str(d) for d in args.dirs)}`: "
-            "each steady_continue.py chain's recorded stop, the steady test of `warpsheet.runner.SteadyState` as it "
-            "is now replayed over its saved frames (legs joined), the node pairs in rim contact in its last frame, "
+            "each steady_continue.py chain's recorded stop, the steady test of `warpsheet.runner.SteadyState` of this "
+            "checkout replayed over its saved frames (legs joined), the node pairs in rim contact in its last frame, "
             "and the scatter of its largest dipole eigenvalue over the last window.\n\n" + table(rows))
     recorded = sum(r["recorded"][0] == "steady" for r in rows)
     replayed = sum(r["replayed"] is not None for r in rows)
