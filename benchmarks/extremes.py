@@ -125,7 +125,7 @@ def stability_part(quick: bool) -> list[dict]:
     for n, ca, kb in cells:
         mesh = ws.disc(n)
         l_min = mesh.l_min
-        scene = ws.Scene(ca=ca, kb=kb, perturb=1e-3, perturb_inplane=1e-3, seed=3, mesh=ws.MeshSpec(n=n))
+        scene = ws.Scene(ca=ca, kb=kb, perturb=1e-3, perturb_inplane=1e-3, seed=3, integrator="rk4", mesh=ws.MeshSpec(n=n))
         t0 = time.perf_counter()
         linear = linear_rk4_limit(scene, mesh) * ca  # strain units
         lo, hi, trials = largest_stable_step(scene, linear, steps, bisections)
@@ -294,8 +294,8 @@ def guard_part(quick: bool) -> list[dict]:
     stability limit, every 50 steps, with the guard itself switched off."""
     from warpsheet.core import engine as simulation
 
-    bending = dict(ca=0.02, kb=1.0, perturb=1e-3, perturb_inplane=1e-3, seed=3, mesh=ws.MeshSpec(n=8))
-    stiff = dict(ca=0.1, kb=math.inf, perturb_inplane=1e-3, seed=3, mesh=ws.MeshSpec(n=8))
+    bending = dict(ca=0.02, kb=1.0, perturb=1e-3, perturb_inplane=1e-3, seed=3, integrator="rk4", mesh=ws.MeshSpec(n=8))
+    stiff = dict(ca=0.1, kb=math.inf, perturb_inplane=1e-3, seed=3, integrator="rk4", mesh=ws.MeshSpec(n=8))
     bending_limit = 8.5e-6  # measured in part 1 (n = 8, ca = 0.02, KB = 1)
     stiff_limit = linear_rk4_limit(ws.Scene(**stiff), ws.disc(8)) * stiff["ca"]
     runs = [("KB = 1", bending, bending_limit, f) for f in (0.46, 0.94, 1.17, 3.5)]

@@ -56,8 +56,10 @@ DATASETS = ("trajectory/strain", "trajectory/positions", "observables/strain", "
 
 def scene_toml(n: int, strain: float, checkpoint_every: int) -> str:
     # A flexible sheet: elastic, bending and repulsion kernels, a random start from the seed.
+    # Fixed RK4 steps, so that checkpoint_every (in steps) falls at the same strains in every trial.
     return f"""ca = 0.3
 kb = 0.01
+integrator = "rk4"
 strain = {strain}
 output_every = 0.05
 steady_tol = 0.0

@@ -37,7 +37,7 @@ KBS = (5e-3, 1e-3, 3e-4, 1e-4)
 
 
 def scene(device: str, n: int = 20, **fields) -> ws.Scene:
-    base = dict(ca=0.25, kb=1e-3, strain=20.0, seed=1, mesh=ws.MeshSpec(n=n), device=device)
+    base = dict(ca=0.25, kb=1e-3, strain=20.0, seed=1, integrator="rk4", mesh=ws.MeshSpec(n=n), device=device)
     return ws.Scene(**{**base, **fields})
 
 

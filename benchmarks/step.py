@@ -52,7 +52,7 @@ SCENES = {
 
 
 def scene_for(kind: str, n: int, device: str, precision: str, **extra) -> ws.Scene:
-    return ws.Scene(mesh=ws.MeshSpec(n=n), device=device, precision=precision, **{"seed": 1, **SCENES[kind], **extra})
+    return ws.Scene(mesh=ws.MeshSpec(n=n), device=device, precision=precision, **{"seed": 1, "integrator": "rk4", **SCENES[kind], **extra})
 
 
 def sync(device: str) -> None:

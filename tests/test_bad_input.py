@@ -27,8 +27,9 @@ class Killed(BaseException):
     pass
 
 
+# Fixed RK4 steps: checkpoint_every counts steps, and the tests below rely on where they fall.
 RESUMABLE_SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.02, output_every=0.005, steady_tol=0.0,
-                           checkpoint_every=5, mesh=ws.MeshSpec(n=4))
+                           checkpoint_every=5, integrator="rk4", mesh=ws.MeshSpec(n=4))
 
 
 @pytest.fixture(scope="module")

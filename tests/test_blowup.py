@@ -19,7 +19,8 @@ from warpsheet.core import integrators
 # A stiff disc of n = 4 (l_min = 0.25): RK4 is linearly stable up to about 1.2 l_min
 # in time units here, i.e. 0.03 strain at ca = 0.1 (docs/accuracy.md). 0.12 is 4x that.
 GUARD_CAUSES = ("NaN", "collapsed", "inverted", "runaway node positions", "runaway speed")
-UNSTABLE = dict(ca=0.1, kb=math.inf, dt=0.12, strain=3.0, output_every=0.36, steady_tol=0.0, mesh=ws.MeshSpec(n=4))
+UNSTABLE = dict(ca=0.1, kb=math.inf, dt=0.12, strain=3.0, output_every=0.36, steady_tol=0.0, integrator="rk4",
+                mesh=ws.MeshSpec(n=4))
 
 
 def test_unstable_step_stops_with_cause_and_knob(cpu, tmp_path):
@@ -106,7 +107,7 @@ def test_bounded_oscillation_past_the_stability_limit_is_caught(cpu, monkeypatch
     step-doubling test sees it; with that test switched off the run "finishes"."""
     limit = 0.219 * 0.02 * ws.disc(4).l_min ** 3 / 1.0  # linear RK4 limit in strain (docs/accuracy.md)
     scene = ws.Scene(ca=0.02, kb=1.0, dt=1.5 * limit, strain=300 * limit, output_every=50 * limit,
-                     steady_tol=0.0, perturb=1e-3, mesh=ws.MeshSpec(n=4))
+                     steady_tol=0.0, perturb=1e-3, integrator="rk4", mesh=ws.MeshSpec(n=4))
     from warpsheet.core import engine as simulation
 
     monkeypatch.setattr(simulation, "UNRESOLVED_STEP_GAP", math.inf)

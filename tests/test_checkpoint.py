@@ -21,9 +21,9 @@ from warpsheet.io import atomic, checkpoint
 from run_observers import StopAfter
 
 # A flexible sheet (bending and repulsion active, random perturbation from the seed) on a
-# tiny disc: 600 steps, a frame every 100 steps, checkpoints every 25 steps, so most
+# tiny disc: 600 fixed RK4 steps, a frame every 100 steps, checkpoints every 25 steps, so most
 # checkpoints fall between frames.
-SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.3, output_every=0.05, steady_tol=0.0, seed=3,
+SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.3, output_every=0.05, steady_tol=0.0, seed=3, integrator="rk4",
                  perturb_inplane=1e-3, checkpoint_every=25, checkpoint_seconds=0.0, mesh=ws.MeshSpec(n=4))
 DATASETS = ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
             "observables/dipole", "observables/dipole_eigenvalues", "observables/steps")

@@ -153,7 +153,8 @@ def test_middle_branch_separates_compact_from_stretched(sheet_branch):
     for sign in (+1, -1):
         x0 = x_s.copy()
         x0[:, [0, 2]] += sign * 1e-3 * mode
-        sim = ws.Simulation(problem.scene.replace(ca=float(ca), dt=4e-3), cpu_threads=1, positions=x0)
+        sim = ws.Simulation(problem.scene.replace(ca=float(ca), dt=4e-3, integrator="rk4"), cpu_threads=1,
+                            positions=x0)
         sim.step(round(strain / 4e-3))
         starts.append(half_length(x0, axis) - l_s)
         ends.append(half_length(sim.positions(), axis) - l_s)

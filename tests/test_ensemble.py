@@ -16,14 +16,15 @@ from warpsheet.core.scene import SceneError
 
 MESH = ws.MeshSpec(n=4)
 DT = 2e-3  # one explicit step for every sheet, so single runs and the batch take the same steps
+# Ensembles step fixed RK4 (integrator = "rk4"); the scene default (adaptive) is refused.
 
 
 def flexible(**fields):
-    return ws.Scene(mesh=MESH, dt=DT, strain=0.05, phi0=0.0, perturb=2e-3, **fields)
+    return ws.Scene(mesh=MESH, integrator="rk4", dt=DT, strain=0.05, phi0=0.0, perturb=2e-3, **fields)
 
 
 @pytest.mark.parametrize("make", [
-    lambda: [ws.Scene(ca=ca, c=c, seed=s, mesh=MESH, dt=DT, strain=0.05, perturb_inplane=1e-3)
+    lambda: [ws.Scene(ca=ca, c=c, seed=s, mesh=MESH, integrator="rk4", dt=DT, strain=0.05, perturb_inplane=1e-3)
              for ca, c, s in [(0.1, 0.0, 1), (0.3, 0.2, 2), (0.6, 0.05, 3)]],
     lambda: [flexible(ca=0.2, kb=1e-2, seed=4), flexible(ca=0.4, kb=3e-2, c=0.1, seed=5)],
 ], ids=["stiff", "flexible"])
@@ -42,7 +43,7 @@ def test_batch_reproduces_independent_runs(cpu, make):
 
 
 def test_step_is_the_smallest_any_scene_asks_for(cpu):
-    scenes = [ws.Scene(ca=ca, mesh=MESH, dt_max=1.0) for ca in (0.05, 0.5)]
+    scenes = [ws.Scene(ca=ca, mesh=MESH, integrator="rk4", dt_max=1.0) for ca in (0.05, 0.5)]
     batch = Ensemble(scenes, cpu_threads=1)
     l_min = batch.mesh.l_min
     assert batch.dt == pytest.approx(min(s.step_size(l_min) for s in scenes))
@@ -52,7 +53,7 @@ def test_step_is_the_smallest_any_scene_asks_for(cpu):
 def test_each_sheet_stops_on_its_own(cpu):
     """A sheet with a tiny max_half_length stops as unbounded early; the others carry on to
     the total strain and end where they would have alone."""
-    base = dict(mesh=MESH, dt=DT, strain=0.1, steady_tol=0.0, output_every=0.02)
+    base = dict(mesh=MESH, integrator="rk4", dt=DT, strain=0.1, steady_tol=0.0, output_every=0.02)
     scenes = [ws.Scene(ca=0.5, **base), ws.Scene(ca=0.5, max_half_length=1.0 + 1e-4, **base), ws.Scene(ca=0.2, **base)]
     result = Ensemble(scenes, cpu_threads=1).run(progress=False)
     assert result.stop_reasons == ["strain", "unbounded", "strain"]
@@ -67,7 +68,7 @@ def test_each_sheet_stops_on_its_own(cpu):
 def test_on_frame_sees_every_check_and_can_end_the_run(cpu):
     """The callback gets each output interval's observables and stop reasons, in order, and a
     true return ends the run at that frame with the positions of that frame."""
-    base = dict(mesh=MESH, dt=DT, strain=0.1, steady_tol=0.0, output_every=0.02)
+    base = dict(mesh=MESH, integrator="rk4", dt=DT, strain=0.1, steady_tol=0.0, output_every=0.02)
     scenes = [ws.Scene(ca=0.5, **base), ws.Scene(ca=0.5, max_half_length=1.0 + 1e-4, **base)]
     seen = []
     full = Ensemble(scenes, cpu_threads=1).run(progress=False, on_frame=lambda obs, r: seen.append((obs, r)) and False)
@@ -82,13 +83,23 @@ def test_on_frame_sees_every_check_and_can_end_the_run(cpu):
     assert cut.stop_reasons[0] == "strain"
 
 
+def test_a_batch_of_default_scenes_is_refused_naming_the_integrator(cpu):
+    """The scene default is adaptive and a batch takes one fixed RK4 step for every sheet: a batch
+    left at the default is refused before any kernel loads, with the field and the value to set."""
+    default = ws.Scene().integrator
+    assert default != "rk4"
+    with pytest.raises(SceneError, match=rf"integrator = '{default}'.*\(integrator = \"rk4\"\)"):
+        Ensemble([ws.Scene(mesh=MESH), ws.Scene(ca=0.3, mesh=MESH)])
+    assert Ensemble([ws.Scene(mesh=MESH, integrator="rk4")], cpu_threads=1).n_sheets == 1  # the one setting it needs
+
+
 def test_batch_refuses_scenes_that_cannot_share_a_model(cpu):
     with pytest.raises(SceneError, match=r"scenes\[1\]\.mesh"):
-        Ensemble([ws.Scene(mesh=MESH), ws.Scene(mesh=ws.MeshSpec(n=5))])
+        Ensemble([ws.Scene(mesh=MESH, integrator="rk4"), ws.Scene(mesh=ws.MeshSpec(n=5))])
     with pytest.raises(SceneError, match=r"scenes\[1\]\.precision"):
-        Ensemble([ws.Scene(mesh=MESH), ws.Scene(mesh=MESH, precision="float32")])
+        Ensemble([ws.Scene(mesh=MESH, integrator="rk4"), ws.Scene(mesh=MESH, integrator="rk4", precision="float32")])
     with pytest.raises(SceneError, match="all stiff"):
-        Ensemble([ws.Scene(mesh=MESH), ws.Scene(mesh=MESH, kb=1e-3)])
+        Ensemble([ws.Scene(mesh=MESH, integrator="rk4"), ws.Scene(mesh=MESH, integrator="rk4", kb=1e-3)])
     with pytest.raises(SceneError, match="integrator"):
         Ensemble([ws.Scene(mesh=MESH, integrator="dopri5")])
     with pytest.raises(SceneError, match="at least one"):

@@ -224,7 +224,7 @@ SHEET = dict(ca=0.1, kb=math.inf, strain=0.6, output_every=0.2, steady_tol=0.0, 
 @pytest.fixture(scope="module")
 def fine_rk4(cpu):
     """The stiff test sheet by fixed-step RK4 at a step far below its stability limit."""
-    return ws.Simulation(ws.Scene(dt=5e-4, **SHEET), cpu_threads=1).run(progress=False)
+    return ws.Simulation(ws.Scene(dt=5e-4, integrator="rk4", **SHEET), cpu_threads=1).run(progress=False)
 
 
 @pytest.mark.parametrize("name", ADAPTIVE)

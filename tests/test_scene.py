@@ -113,3 +113,20 @@ def test_step_rule_and_regularisation():
 @pytest.mark.parametrize("flow", ["uniaxial", "planar", "biaxial"])
 def test_extensional_flows_stretch_along_z(flow):
     np.testing.assert_allclose(Scene(flow=flow).stretching_axis, [0.0, 0.0, 1.0])
+
+
+def test_the_main_job_a_scene_file_and_the_api_share_one_set_of_integrator_defaults(tmp_path):
+    """Scene(), a scene file that names no integrator and the main job (`warpsheet run` with
+    no file) step alike; the study's fixed-step RK4 is the one setting `integrator = "rk4"`."""
+    from warpsheet.cli.common import load_scene
+
+    keys = ("integrator", "rtol", "atol", "dt", "dt_factor", "dt_max", "dt_bending_factor")
+    api = Scene()
+    (tmp_path / "s.toml").write_text("ca = 0.25\nkb = 1e-3\n")
+    from_file = Scene.from_toml(tmp_path / "s.toml")
+    main_job = load_scene(None, [], None)
+    assert api.integrator in ("dopri5", "bs32")  # adaptive
+    for key in keys:
+        assert getattr(from_file, key) == getattr(main_job, key) == getattr(api, key), key
+    rk4 = Scene.from_toml(tmp_path / "s.toml", ["integrator=rk4"])
+    assert rk4.integrator == "rk4" and rk4.step_size(0.05) == pytest.approx(5e-4)  # the study's step at n = 20

@@ -29,7 +29,7 @@ from warpsheet.io.runfile import RunFileError, load_run, read_frame, read_scene
 from warpsheet.study.ramp import RampSpec
 from run_observers import StopAfter
 
-SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.1, output_every=0.02, steady_tol=0.0, seed=1,
+SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.1, output_every=0.02, steady_tol=0.0, seed=1, integrator="rk4",
                  checkpoint_every=10, checkpoint_seconds=0.0, mesh=ws.MeshSpec(n=4))
 
 

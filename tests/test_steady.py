@@ -41,7 +41,7 @@ def test_newton_krylov_reaches_the_long_rk4_state(stiff_steady):
     h = result.residual_history
     assert h[-1] < 1e-6 * h[0] and h[-1] < 1e-2 * h[-2]
 
-    sim = ws.Simulation(scene.replace(dt=RK4_DT), cpu_threads=1)
+    sim = ws.Simulation(scene.replace(dt=RK4_DT, integrator="rk4"), cpu_threads=1)
     sim.step(round(10.0 / RK4_DT))  # 10 strain from rest: the slowest symmetric mode decays by ~e^-20
     x_rk4 = sim.positions()
     v = sim.velocities() / scene.ca
@@ -93,7 +93,7 @@ def test_growth_rate_is_the_decay_rate_seen_by_rk4(stiff_steady):
     eps, strain = 1e-4, 0.5
     x0 = x_s.copy()
     x0[:, [0, 2]] += eps * mode / np.abs(mode).max()
-    sim = ws.Simulation(scene.replace(dt=RK4_DT / 4), cpu_threads=1, positions=x0)
+    sim = ws.Simulation(scene.replace(dt=RK4_DT / 4, integrator="rk4"), cpu_threads=1, positions=x0)
     sim.step(round(strain / (RK4_DT / 4)))
 
     def coordinate(x):

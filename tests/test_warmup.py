@@ -85,7 +85,7 @@ def warmup(argv, cache, cwd):
 
 def test_warmup_compiles_a_scene_once_and_then_only_counts(tmp_path):
     scene = tmp_path / "small.toml"
-    scene.write_text("kb = 1e-3\nphi0 = 0.0\n[mesh]\nn = 3\n")
+    scene.write_text('kb = 1e-3\nphi0 = 0.0\nintegrator = "rk4"\n[mesh]\nn = 3\n')
     first = warmup([str(scene), "--quiet"], tmp_path / "cache", tmp_path)
     second = warmup([str(scene), "--quiet"], tmp_path / "cache", tmp_path)
     assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr

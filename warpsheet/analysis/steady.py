@@ -548,7 +548,7 @@ def compare_with_rk4(scene: Scene, result: SteadyResult, cpu_threads: int | None
     report its wall time, final half-length and how far it is from steady."""
     if scene.steady_tol <= 0:
         raise SceneError("scene.steady_tol = 0: the RK4 comparison needs a steady test to stop it (e.g. 1e-4)")
-    sim = Simulation(scene, cpu_threads=cpu_threads)
+    sim = Simulation(scene.replace(integrator="rk4"), cpu_threads=cpu_threads)  # the study's rule, whatever the scene's
     run = sim.run(out=None, progress=progress)
     problem_velocity = sim.velocities() / scene.ca
     drift = problem_velocity - problem_velocity.mean(axis=0)

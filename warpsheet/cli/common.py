@@ -15,9 +15,9 @@ from warpsheet.core.scene import Scene, SceneError, apply_overrides
 from warpsheet.io.errors import CheckpointError, RunFileError
 
 # The main job: a flexible neo-Hookean sheet in uniaxial extension that folds into a taco
-# and settles there, on a coarse disc (n = 8, 145 nodes) with the adaptive Dormand-Prince
-# integrator (about 1650 steps, set by stability, not by rtol), so that it ends in under
-# 30 s on 2 idle CPU cores. The perturbation (1e-2 a, seed 1) is large enough that the fold
+# and settles there, on a coarse disc (n = 8, 145 nodes) with the scene defaults' integrator
+# (dopri5, rtol 1e-5, core/scene.py: about 1650 steps, set by stability, not by rtol), so that
+# it ends in under 30 s on 2 idle CPU cores. The perturbation (1e-2 a, seed 1) is large enough that the fold
 # grows within the run, mirror-symmetric. steady_tol = 3e-4 stops it at strain 66.5 with
 # l = 1.58075; the default 1e-4 runs on to strain 76 for l = 1.58064 (7e-5 apart).
 DEFAULT_SCENE = """\
@@ -26,8 +26,6 @@ kb = 1e-3
 c = 0.0
 flow = "uniaxial"
 strain = 100.0
-integrator = "dopri5"
-rtol = 1e-5
 perturb = 1e-2
 seed = 1
 output_every = 0.5

@@ -28,8 +28,8 @@ def common_scenes(device: str, precisions: list[str]) -> list[tuple[str, Scene]]
         fields = {"device": device, "precision": precision, "mesh": {"n": 2}}
         out += [
             (f"main job ({precision})", Scene.from_dict({**main_job, **fields})),
-            (f"stiff sheet, rk4 ({precision})", Scene.from_dict(fields)),
-            (f"flexible sheet, rk4 ({precision})", Scene.from_dict({**fields, "kb": 1e-3})),
+            (f"stiff sheet, {Scene().integrator} ({precision})", Scene.from_dict(fields)),  # the scene defaults
+            (f"flexible sheet, rk4 ({precision})", Scene.from_dict({**fields, "kb": 1e-3, "integrator": "rk4"})),
         ]
     return out
 

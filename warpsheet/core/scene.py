@@ -120,8 +120,10 @@ class Scene:
     # Linear RK4 stability is 0.22 l_min^3 / kb in time units (docs/accuracy.md); 0.1 halves it.
     dt_bending_factor: float = 0.1
     strain: float = 10.0  # total strain to run
-    integrator: str = "rk4"  # rk4 (fixed dt) | dopri5 | bs32 (adaptive, error-controlled)
-    rtol: float = 1e-6  # adaptive integrators: relative tolerance per node and step
+    # dopri5 at rtol 1e-5: errors of 1e-8 or less in l, 8 to 30x cheaper than RK4 (docs/accuracy.md).
+    # "rk4" is the study's rule: fixed steps of dt (auto: step_size).
+    integrator: str = "dopri5"  # dopri5 | bs32 (adaptive, error-controlled) | rk4 (fixed dt)
+    rtol: float = 1e-5  # adaptive integrators: relative tolerance per node and step
     atol: float = 1e-8  # adaptive integrators: absolute tolerance (lengths in a)
     initial: str = "rest"  # rest | RUN.h5 (last frame) | RUN.h5@STRAIN | mode:STABILITY.h5#K (perturb = amplitude)
     perturb: float = 1e-3  # out-of-plane random perturbation amplitude (flexible sheets)

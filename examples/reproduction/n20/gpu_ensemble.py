@@ -72,8 +72,9 @@ def base_scene(n: int, device: str, strain: float) -> ws.Scene:
 
     fields = tomllib.loads(SCENE_FILE.read_text())
     fields.pop("grid", None)
-    for k in ("integrator", "rtol", "atol", "checkpoint_seconds"):  # the ensemble steps RK4 at a fixed step
+    for k in ("rtol", "atol", "checkpoint_seconds"):  # the ensemble steps RK4 at a fixed step
         fields.pop(k, None)
+    fields["integrator"] = "rk4"
     fields["mesh"] = ws.MeshSpec(n=n)
     return ws.Scene(**{**fields, "device": device, "strain": strain})
 
