@@ -153,7 +153,9 @@ def check_run_file(path: Path, scene: ws.Scene, stiff: bool):
         assert ws.Scene.from_dict(ws.Scene.parse_toml_text(a["scene"])) == scene
         assert a["warpsheet_version"] == ws.__version__ and a["warp_version"] == wp.__version__
         assert a["device"] == "cpu" and a["precision"] == scene.precision
-        assert a["status"] == "finished" and a["stop_reason"] == "strain" and a["steps"] == 20
+        assert a["status"] == "finished" and a["stop_reason"] == "strain"
+        # fixed RK4: 0.01 / 5e-4 steps; adaptive: what the file's per-frame count says
+        assert a["steps"] == (20 if scene.integrator == "rk4" else f["observables/steps"][-1]) > 0
         assert float(a["wall_time"]) > 0
         left_out = " ".join(a["left_out"])
         assert ("bending" in left_out) == stiff and ("repulsion" in left_out) == stiff
@@ -182,12 +184,15 @@ def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
     assert not scene.stiff and scene.mesh.n == 4
     check_run_file(flexible, scene, stiff=False)
 
-    # A tiny stiff sheet from a scene file.
+    # A tiny stiff sheet from a scene file, at the scene defaults (adaptive steps).
     (tmp_path / "stiff.toml").write_text("ca = 0.3\nkb = inf\n" + TINY)
     stiff = tmp_path / "stiff.h5"
     assert main(["run", str(tmp_path / "stiff.toml"), "--out", str(stiff), "--quiet"]) == 0
     check_run_file(stiff, ws.Scene.from_toml(tmp_path / "stiff.toml"), stiff=True)
-    capsys.readouterr()
+    # A scene-file run leaves its movie and picture too, of every frame of the run file.
+    err = capsys.readouterr().err
+    assert movie_frames(stiff.with_suffix(".usdc")) == run_frames(stiff) == 3
+    assert stiff.with_suffix(".png").stat().st_size > 0 and str(stiff.with_suffix(".png")) in err
 
     assert main(["info", str(stiff)]) == 0
     text = capsys.readouterr().out
@@ -200,6 +205,73 @@ def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
     proc = subprocess.run([sys.executable, "-m", "warpsheet", "info", str(flexible)],
                           capture_output=True, text=True, env=subprocess_env(), timeout=120)
     assert proc.returncode == 0 and "41 nodes" in proc.stdout and f"kb = {scene.kb!r}" in proc.stdout
+
+
+def movie_frames(path: Path) -> int:
+    """Time samples of the points of /World/sheet_0 in a USD movie (0 if the file is empty)."""
+    from pxr import Usd, UsdGeom
+
+    assert path.is_file() and path.stat().st_size > 0, path
+    stage = Usd.Stage.Open(str(path))
+    return len(UsdGeom.Mesh(stage.GetPrimAtPath("/World/sheet_0")).GetPointsAttr().GetTimeSamples())
+
+
+def run_frames(path: Path) -> int:
+    with h5py.File(path) as f:
+        return len(f["trajectory/strain"])
+
+
+def test_no_pictures_writes_only_the_run_file(tmp_path, capsys):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = tmp_path / "tiny.h5"
+    assert main(["run", str(tmp_path / "tiny.toml"), "--out", str(out), "--no-pictures", "--quiet"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.h5", "tiny.toml"]
+    assert "usdc" not in capsys.readouterr().err
+    # --usd still names a movie to write, without the snapshot.
+    assert main(["run", str(tmp_path / "tiny.toml"), "--out", str(out), "--no-pictures", "--overwrite",
+                 "--usd", str(tmp_path / "movie.usda"), "--quiet"]) == 0
+    assert movie_frames(tmp_path / "movie.usda") == run_frames(out) and not out.with_suffix(".png").exists()
+
+
+def test_an_interrupted_run_leaves_its_frames_in_the_movie_and_a_resume_rewrites_it(tmp_path, capsys, monkeypatch):
+    """Ctrl-C after a few frames: the movie holds the frames the run file kept and the snapshot
+    shows the last; `--resume` finishes the run and makes both again, with every frame."""
+    from warpsheet.runner import Simulation
+
+    scene = tmp_path / "long.toml"
+    scene.write_text('ca = 0.3\nkb = 1e-2\nstrain = 0.05\noutput_every = 0.005\nsteady_tol = 0\n'
+                     'integrator = "rk4"\n[mesh]\nn = 4\n')
+    out = tmp_path / "long.h5"
+    movie, png = out.with_suffix(".usdc"), out.with_suffix(".png")
+    next_frame = Simulation._next_frame
+    calls = []
+
+    def stop_at_the_fourth(self, *args):  # stands in for Ctrl-C while the run steps to its 4th frame
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return next_frame(self, *args)
+
+    monkeypatch.setattr(Simulation, "_next_frame", stop_at_the_fourth)
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err.strip().splitlines()[-1] and str(movie) in err
+    with h5py.File(out) as f:
+        assert f.attrs["status"] == "interrupted"
+        kept = f["trajectory/positions"][-1]
+    assert movie_frames(movie) == run_frames(out) == 4  # strain 0 and the three frames before the stop
+    first_png = png.read_bytes()
+    assert len(first_png) > 0
+
+    monkeypatch.setattr(Simulation, "_next_frame", next_frame)
+    assert main(["run", "--resume", str(out), "--quiet"]) == 0
+    assert movie_frames(movie) == run_frames(out) == 11  # strain 0 to 0.05: the frames from before the stop too
+    assert png.read_bytes() != first_png  # the snapshot of the new last frame
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(movie))
+    points = UsdGeom.Mesh(stage.GetPrimAtPath("/World/sheet_0")).GetPointsAttr()
+    np.testing.assert_array_equal(np.array(points.Get(points.GetTimeSamples()[3])), kept.astype(np.float32))
 
 
 def test_info_refuses_a_file_that_is_not_a_run(tmp_path, capsys):
@@ -266,6 +338,9 @@ def test_ctrl_c_under_tee_exits_130(tmp_path):
     assert proc.wait(timeout=120) == 130
     with h5py.File(out) as f:
         assert f.attrs["status"] == "interrupted"
+    # A real Ctrl-C leaves the movie of the frames so far (the log's reader had gone: no matter).
+    assert movie_frames(out.with_suffix(".usdc")) == run_frames(out) >= 1
+    assert out.with_suffix(".png").stat().st_size > 0
 
 
 def test_the_progress_bar_stays_when_the_steady_test_stops_the_run(tmp_path, capsys):

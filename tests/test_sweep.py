@@ -27,9 +27,14 @@ ca = [0.15, 0.3]
 """
 
 
-def sweep(path, out, capsys):
-    code = main(["sweep", str(path), "--out", str(out), "--workers", "1", "--in-process", "--quiet"])
+def sweep(path, out, capsys, *extra):
+    code = main(["sweep", str(path), "--out", str(out), "--workers", "1", "--in-process", "--quiet", *extra])
     return code, capsys.readouterr().err
+
+
+def pictures(out: Path) -> dict:
+    """mtimes of the grid points' movies and snapshots (OUT/runs/RUN.usdc, RUN.png)."""
+    return {p.name: p.stat().st_mtime_ns for p in (out / "runs").iterdir() if p.suffix in (".usdc", ".png")}
 
 
 def mtimes(out: Path) -> dict:
@@ -70,11 +75,30 @@ def test_grid_sweep_writes_table_and_resumes(tmp_path, capsys):
     assert [r.split()[:3] for r in printed[4:8]] == [["0.15", "3", "finished"], ["0.15", "4", "finished"],
                                                      ["0.3", "3", "finished"], ["0.3", "4", "finished"]]
 
-    # Second invocation: nothing runs and no run file is touched.
-    before = mtimes(out)
+    # Each point's movie (every frame of its run file) and snapshot lie beside its run file.
+    from pxr import Usd, UsdGeom
+
+    for path in t["run_file"]:
+        movie, png = Path(path).with_suffix(".usdc"), Path(path).with_suffix(".png")
+        stage = Usd.Stage.Open(str(movie))
+        samples = UsdGeom.Mesh(stage.GetPrimAtPath("/World/sheet_0")).GetPointsAttr().GetTimeSamples()
+        with h5py.File(path) as f:
+            assert len(samples) == len(f["trajectory/strain"]) == 4
+        assert png.stat().st_size > 0
+
+    # Second invocation: nothing runs and no run file or picture is touched.
+    before, drawn = mtimes(out), pictures(out)
+    assert len(drawn) == 8
     code, err = sweep(toml, out, capsys)
     assert code == 0 and "4 already finished (skipped), 0 to run" in err
-    assert mtimes(out) == before
+    assert mtimes(out) == before and pictures(out) == drawn
+    # A missing picture of a finished point is made again, and only that one.
+    lost = next(iter(sorted(drawn)))
+    (out / "runs" / lost).unlink()
+    code, err = sweep(toml, out, capsys)
+    assert code == 0 and mtimes(out) == before
+    again = pictures(out)
+    assert again.keys() == drawn.keys() and [k for k in drawn if again[k] != drawn[k]] == [lost]
 
     # A lost table is rebuilt from the finished run files, still without running anything.
     (out / "results.h5").unlink()
@@ -101,8 +125,9 @@ def test_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys):
     toml = tmp_path / "sweep.toml"
     toml.write_text(SWEEP.replace('"mesh.n" = [3, 4]', 'initial = ["rest", "missing.h5"]').replace("[0.15, 0.3]", "[0.3]"))
     out = tmp_path / "out"
-    code, err = sweep(toml, out, capsys)
+    code, err = sweep(toml, out, capsys, "--no-pictures")
     assert code == 1 and "failed" in err
+    assert sorted(p.suffix for p in (out / "runs").iterdir()) == [".h5"]  # --no-pictures: run files only
     t = read_table(out / "results.h5")
     by_initial = {Path(i).name: k for k, i in enumerate(t["initial"])}
     bad, good = by_initial["missing.h5"], by_initial["rest"]

@@ -36,58 +36,94 @@ def cmd_run(args) -> int:
         out = Path(args.out) if args.out else default_out(args.scene)
         check_cost(scene, out, args.allow_costly)  # ... and so is an absurd cost, for the disc
     from warpsheet.io.runfile import RunLock, check_writable  # h5py: only once the scene is good
-    from warpsheet.io.usd import UsdWriter, check_usd_path
+    from warpsheet.io.usd import check_usd_path
 
     if not args.resume:
         out = Path(args.out) if args.out else default_out(args.scene)
         check_writable(out, args.overwrite)
         positions, ckpt = None, None
     RunLock(out).acquire().release()  # another writer of this file: say so now, not after Warp loads
-    # The main job (no scene file) also leaves a movie and a picture to look at.
-    pictures = args.scene is None and not args.resume and not args.no_pictures
-    usd = args.usd or (str(out.with_suffix(".usdc")) if pictures else None)
-    snapshot_path = out.with_suffix(".png") if pictures else None
-    outputs = {"the run file": out, "--usd": usd and Path(usd), "the snapshot": snapshot_path}
+    # Every run leaves a movie and a picture beside its run file (--no-pictures: none; --usd: the
+    # movie goes there). A resume rewrites them, with the frames from before the stop too.
+    movie = args.usd or (str(out.with_suffix(".usdc")) if not args.no_pictures else None)
+    snapshot_path = out.with_suffix(".png") if not args.no_pictures else None
+    outputs = {"the run file": out, "--usd": movie and Path(movie), "the snapshot": snapshot_path}
     check_distinct({name: path for name, path in outputs.items() if path is not None})
-    if usd:
-        check_usd_path(Path(usd), args.overwrite)
+    replace_pictures = args.overwrite or bool(args.resume)
+    if movie:
+        check_usd_path(Path(movie), replace_pictures)
     if snapshot_path is not None:
-        check_writable(snapshot_path, args.overwrite)
+        check_writable(snapshot_path, replace_pictures)
     mesh = preflight(scene, out, args.allow_costly, resume=ckpt)
     from warpsheet.analysis.summary import shape_line  # SciPy and Warp: only once the input has been checked
     from warpsheet.runner import BlowUp, Simulation
 
     sim = Simulation(scene, cpu_threads=args.threads, log=log, positions=positions, mesh=mesh,
                      allow_costly=args.allow_costly)
-    observers = []
-    if usd:
-        observers.append(UsdWriter(usd, sim.mesh.triangles, scene=scene, reference=sim.mesh.vertices,
-                                   color=args.usd_color or ("displacement" if pictures else None),
-                                   overwrite=args.overwrite))
+
+    def pictures() -> list[str]:
+        return write_run_pictures(out, movie, snapshot_path, args.usd_color, replace_pictures)
+
     try:
         # SIGTERM ends the run like Ctrl-C (cli.main's handler): the frames so far are committed
-        result = sim.run(out=out, progress=not args.quiet, overwrite=args.overwrite, observers=observers,
+        result = sim.run(out=out, progress=not args.quiet, overwrite=args.overwrite,
                          resume=ckpt if ckpt is not None else False)
     except BlowUp as exc:
-        log(f"warpsheet: {exc}. The last good state (strain {exc.last_good_strain:.4g}) is in {out}:/last_good")
+        shown = pictures()
+        log(f"warpsheet: {exc}. The last good state (strain {exc.last_good_strain:.4g}) is in {out}:/last_good"
+            + (f"; the frames up to it in {', '.join(map(str, shown))}" if shown else ""))
         return 3
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, BrokenPipeError) as exc:
+        if not isinstance(exc, KeyboardInterrupt) and not during_a_stop(exc):
+            raise
+        # (`run 2>&1 | tee log` and Ctrl-C: tee is gone first, and the progress bar's last write
+        # fails while the stop is handled; the run file is committed, and the pictures are made.)
         interrupts.handled()
-        log(f"warpsheet: interrupted; the frames so far are kept in {out} (continue with: warpsheet run --resume {out})")
+        try:
+            shown = pictures()
+        except KeyboardInterrupt:  # a second stop: leave the pictures, not the run file, unmade
+            interrupts.handled()
+            shown = []
+            log("warpsheet: stopped again while writing the pictures; none written "
+                f"(make them later: warpsheet export {out} --usd ..., warpsheet snapshot {out})")
+        log(f"warpsheet: interrupted; the frames so far are kept in {out}"
+            + (f" and shown in {', '.join(map(str, shown))}" if shown else "")
+            + f" (continue with: warpsheet run --resume {out})")
         return 130
     log(f"done: {STOPPED.get(result.stop_reason, result.stop_reason)} at strain {result.strain:.4g} after "
         f"{result.steps} steps in {result.wall_time:.1f} s ({1e3 * result.seconds_per_step:.2f} ms/step, compile "
         f"excluded); half-length {result.half_length:.5f}")
     log(shape_line(result.positions, sim.mesh.triangles, scene))
     written = [f"{out} (warpsheet info {out})"]
-    if usd:
-        written.append(f"{usd} (USD movie)")
-    if snapshot_path is not None:
-        from warpsheet.analysis.plots import snapshot  # matplotlib: only for the picture
-
-        written.append(f"{snapshot(out, snapshot_path, overwrite=args.overwrite)} (snapshot of the last frame)")
+    for path in pictures():
+        written.append(f"{path} ({'USD movie' if path.suffix != '.png' else 'snapshot of the last frame'})")
     log("wrote " + ", ".join(written))
     return 0
+
+
+def during_a_stop(exc: BaseException) -> bool:
+    """True when `exc` was raised while a Ctrl-C or SIGTERM was being handled."""
+    while exc is not None:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        exc = exc.__context__
+    return interrupts.pending is not None
+
+
+def write_run_pictures(out: Path, movie: str | None, snapshot_path: Path | None, color: str | None,
+                       overwrite: bool) -> list[Path]:
+    """The run's movie and snapshot, made from its run file (analysis/pictures.py); none, with a
+    line saying why, when the file holds no frame yet (a stop during start-up)."""
+    if movie is None and snapshot_path is None:
+        return []
+    from warpsheet.analysis.pictures import write_pictures  # matplotlib and usd-core: only for pictures
+    from warpsheet.io.errors import RunFileError
+
+    try:
+        return write_pictures(out, movie, snapshot_path, color=color, overwrite=overwrite)
+    except RunFileError as exc:
+        log(f"warpsheet: no pictures: {exc}")
+        return []
 
 
 def check_distinct(outputs: dict[str, Path]) -> None:
@@ -204,24 +240,27 @@ def cmd_info(args) -> int:
 
 def register(subparsers) -> None:
     run = subparsers.add_parser("run", help="run a scene (the main job, an embedded default, when no file is given)")
-    add_scene_args(run, "scene TOML file; omitted: the main job (see --show-scene), which also writes RUN.usdc and RUN.png")
+    add_scene_args(run, "scene TOML file; omitted: the main job (see --show-scene)")
     run.add_argument("--out", type=path_text, help="run file to write (default: SCENE.h5, or run.h5 for the main job)")
     run.add_argument("--show-scene", action="store_true", help="print the full scene (with --set applied) as TOML and exit")
-    run.add_argument("--no-pictures", action="store_true", help="main job: write no USD movie or PNG snapshot")
+    run.add_argument("--no-pictures", action="store_true",
+                     help="write no USD movie (RUN.usdc) or PNG snapshot (RUN.png) beside the run file")
     run.add_argument("--resume", type=path_text, metavar="RUN.h5", help="continue a stopped run from its last checkpoint (same scene)")
     run.add_argument("--threads", type=count, default=None, help="CPU threads for the Stokeslet sum (default: all cores)")
     add_output_args(run)
-    run.add_argument("--usd", type=path_text, metavar="RUN.usd[a|c|z]", help="also write a USD movie while the run goes")
+    run.add_argument("--usd", type=path_text, metavar="RUN.usd[a|c|z]",
+                     help="write the USD movie here instead of RUN.usdc (also with --no-pictures)")
     run.add_argument("--allow-costly", action="store_true",
                      help="run even if the estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations (docs/faults.md)")
     run.add_argument("--usd-color", choices=COLOR_CHOICES, default=None,
-                     help="per-vertex displayColor of the USD movie")
+                     help="per-vertex displayColor of the USD movie (default: displacement; energy for a stiff sheet)")
     run.set_defaults(func=cmd_run)
 
     info = subparsers.add_parser("info", help="describe a run file (where it came from, what it holds) or print a results table")
     info.add_argument("run", metavar="RUN.h5|results.h5")
     info.add_argument("--csv", action="store_true",
-                      help="print CSV instead: a run's observables per saved frame (strain, l, dipole eigenvalues, steps), "
+                      help="print CSV instead: a run's observables per saved frame (strain, l, dipole eigenvalues, steps, "
+                           "step size, each term's energy), "
                            "or a results table's every column, one row per run")
     info.set_defaults(func=cmd_info)
 

@@ -52,7 +52,7 @@ def sweep_command(args) -> int:
     from warpsheet.study import sweep  # loads Warp and Dask: only when the command runs
     summary = sweep.run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
                         processes=not args.in_process, overrides=args.set, device=args.device, progress=not args.quiet,
-                        dashboard=args.dashboard, allow_costly=args.allow_costly)
+                        dashboard=args.dashboard, allow_costly=args.allow_costly, pictures=not args.no_pictures)
     return 1 if summary.failed else 0
 
 
@@ -128,6 +128,8 @@ def register(subparsers) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a base scene field")
     p.add_argument("--allow-costly", action="store_true",
                    help="run points whose cost estimate is beyond the limits (docs/faults.md); else the sweep is refused")
+    p.add_argument("--no-pictures", action="store_true",
+                   help="write no USD movie or PNG snapshot beside each grid point's run file (OUT/runs/RUN.usdc, RUN.png)")
     add_device_arg(p)
     add_output_args(p, overwrite=False)
     p.set_defaults(func=sweep_command)

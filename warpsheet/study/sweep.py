@@ -41,6 +41,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from warpsheet.analysis.pictures import movie_color, picture_paths, write_pictures
 from warpsheet.core import budget
 from warpsheet.core.scene import Scene, SceneError, apply_overrides, read_text, resolve_initial, resolve_paths  # noqa: F401 (resolve_initial: re-exported)
 from warpsheet.io.safeopen import path_problem, shown
@@ -260,7 +261,10 @@ def run_job(job: dict) -> dict:
         return {"runs": [{**failed_row(None, exc, job["path"], 0.0), **common, "kind": job["kind"], "run_id": job["job_id"]}],
                 "brackets": []}
     if job["kind"] == "run":
+        ran = not is_finished(job["path"])
         row = run_scene(scene, job["path"], threads=threads, allow_costly=bool(job.get("allow_costly")))
+        if job.get("pictures") and row.get("status") != ELSEWHERE:  # another process's run: its pictures too
+            point_pictures(job["path"], scene, again=ran)
         return {"runs": [{**row, **common, "kind": "run", "ramp": "", "step": -1, "run_id": job["job_id"]}], "brackets": []}
 
     try:
@@ -271,6 +275,22 @@ def run_job(job: dict) -> dict:
                           "kind": "ramp", "ramp": job["params"].get("ramp", ""), "step": -1, "run_id": job["job_id"]}],
                 "brackets": []}
     return ramp_rows(result, common)
+
+
+def point_pictures(run_file, scene: Scene, again: bool) -> None:
+    """A grid point's movie and snapshot beside its run file (OUT/runs/RUN.usdc, RUN.png), made
+    from the file: again when the run has just run or resumed, else only the one that is missing
+    (a sweep stopped between a run's end and its pictures). A run file without frames (a run that
+    failed before its first) gets none; a picture that cannot be made is a warning, not a failed run."""
+    movie, png = picture_paths(run_file)
+    if not again:
+        movie, png = (None if movie.exists() else movie), (None if png.exists() else png)
+    if not Path(run_file).is_file() or (movie is None and png is None):
+        return
+    try:
+        write_pictures(run_file, movie, png, color=movie_color(scene), overwrite=True)
+    except Exception as exc:  # the row stays that of the run: its pictures are extras
+        logging.getLogger("warpsheet.sweep").warning("sweep: no pictures of %s: %s", run_file, exc)
 
 
 def finished_result(job: dict) -> dict | None:
@@ -338,10 +358,12 @@ def default_workers() -> int:
 
 def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None = None, processes: bool = True,
               overrides: list[str] | None = None, device: str | None = None, progress: bool = True,
-              log=None, dashboard: str | None = None, allow_costly: bool = False) -> SweepSummary:
+              log=None, dashboard: str | None = None, allow_costly: bool = False,
+              pictures: bool = True) -> SweepSummary:
     """Plan the sweep, skip finished runs, run the rest as Dask tasks, keep the table current.
     Runs whose cost estimate is beyond core/budget.py's limits are refused before any starts,
-    unless `allow_costly`."""
+    unless `allow_costly`. `pictures`: a movie and a snapshot beside each grid point's run file
+    (`point_pictures`; ramp steps get none)."""
     log = log or (lambda msg: print(msg, file=sys.stderr))
     spec = load_sweep(sweep_path, overrides, device)
     out = Path(out).resolve()
@@ -351,6 +373,7 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     for job in jobs:
         job["threads"] = threads
         job["allow_costly"] = allow_costly
+        job["pictures"] = pictures
     # Read what earlier invocations finished and check the cost of the rest before anything is
     # created: a refused sweep leaves no --out and no table behind.
     table = ResultsTable(out / TABLE_NAME, rebuild=True)
