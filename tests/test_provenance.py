@@ -140,6 +140,26 @@ def test_info_csv_is_the_observables_of_every_frame(tmp_path, capsys):
     sim_dt = ws.Simulation(SCENE.replace(integrator="rk4")).dt
     for r in rows[1:]:
         assert float(r["mean_step"]) == pytest.approx(sim_dt, rel=1e-9)  # fixed steps: dt
+    # The energy of each active term, recomputed from the frame: the elastic one against the
+    # neo-Hookean formula in NumPy (W = (I1 - 3) / 2, I1 = tr C + 1 / det C, times the rest area).
+    assert list(rows[0])[-3:] == ["energy_elastic", "energy_bending", "energy_repulsion"]
+    with h5py.File(path) as f:
+        positions, reference, triangles = f["trajectory/positions"][:], f["mesh/reference"][:], f["mesh/triangles"][:]
+    for r, x in zip(rows, positions):
+        assert float(r["energy_elastic"]) == pytest.approx(neo_hookean_energy(x, reference, triangles), rel=1e-10)
+        assert float(r["energy_bending"]) > 0 and float(r["energy_repulsion"]) >= 0
+    assert float(rows[-1]["energy_elastic"]) > 10 * float(rows[0]["energy_elastic"])  # the flow stretches it
+
+
+def neo_hookean_energy(x, reference, triangles) -> float:
+    t = triangles
+    ref = reference[:, [0, 2]]  # the rest sheet lies in the x-z plane
+    dm = np.stack([ref[t[:, 1]] - ref[t[:, 0]], ref[t[:, 2]] - ref[t[:, 0]]], axis=2)
+    ds = np.stack([x[t[:, 1]] - x[t[:, 0]], x[t[:, 2]] - x[t[:, 0]]], axis=2)
+    F = ds @ np.linalg.inv(dm)
+    C = np.swapaxes(F, 1, 2) @ F
+    i1 = np.trace(C, axis1=1, axis2=2) + 1.0 / np.linalg.det(C)
+    return float(np.sum(0.5 * (i1 - 3.0) * 0.5 * np.abs(np.linalg.det(dm))))
 
 
 def test_info_csv_of_a_file_from_before_the_step_count(tmp_path, capsys):
@@ -149,7 +169,8 @@ def test_info_csv_of_a_file_from_before_the_step_count(tmp_path, capsys):
         del f["observables/steps"]
     assert main(["info", str(path), "--csv"]) == 0
     text = capsys.readouterr().out
-    assert text.splitlines()[0] == "frame,strain,half_length,dipole_eigenvalue_1,dipole_eigenvalue_2,dipole_eigenvalue_3"
+    assert text.splitlines()[0] == ("frame,strain,half_length,dipole_eigenvalue_1,dipole_eigenvalue_2,dipole_eigenvalue_3,"
+                                    "energy_elastic,energy_bending,energy_repulsion")
     assert len(read_csv(text)) == 4
     assert ws.load_run(path).steps is None
 

@@ -1,5 +1,5 @@
 """ParaView output (`warpsheet export RUN.h5 --vtk DIR`): read back with meshio, it holds every
-saved frame with the run file's displacement and a finite-difference velocity; outputs are
+saved frame with the run file's displacement, a finite-difference velocity and the node forces; outputs are
 refused or replaced as every output is."""
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ def run(tmp_path_factory, cpu):
     assert cli.main(argv) == 0
     with h5py.File(h5, "r") as f:
         data = {key: f[path][()] for key, path in (("strain", "trajectory/strain"), ("positions", "trajectory/positions"),
-                                                    ("triangles", "mesh/triangles"), ("reference", "mesh/reference"))}
+                                                    ("triangles", "mesh/triangles"), ("reference", "mesh/reference"),
+                                                    ("dipole", "observables/dipole"))}
     return h5, data
 
 
@@ -47,8 +48,14 @@ def test_every_frame_reads_back_with_the_run_files_values(run, tmp_path, capsys)
     velocity = np.gradient(data["positions"], data["strain"], axis=0)
     for k, (_, name) in enumerate(frames):
         mesh = meshio.read(tmp_path / "pv" / name)
-        assert set(mesh.point_data) == {"displacement", "velocity"}  # the run file stores no force
+        assert set(mesh.point_data) == {"displacement", "velocity", "force"}
         np.testing.assert_array_equal(mesh.points, data["positions"][k])
+        # The force recomputed for the export gives the run's own force dipole D = -sum F X^T,
+        # and, internal to the sheet, sums to zero.
+        force = mesh.point_data["force"]
+        np.testing.assert_allclose(-force.T @ data["positions"][k], data["dipole"][k],
+                                   atol=1e-12 * max(np.abs(data["dipole"][k]).max(), 1e-300))
+        np.testing.assert_allclose(force.sum(axis=0), 0.0, atol=1e-12 * max(np.abs(force).max(), 1e-300))
         np.testing.assert_array_equal(mesh.point_data["displacement"], data["positions"][k] - data["reference"])
         np.testing.assert_allclose(mesh.point_data["velocity"], velocity[k], rtol=1e-12, atol=1e-15)
         np.testing.assert_array_equal(mesh.cells_dict["triangle"], data["triangles"])
@@ -74,7 +81,7 @@ def test_a_run_of_one_frame_has_no_velocity_and_a_damaged_strain_is_refused(run,
             f[key].resize(1, axis=0)
     assert cli.main(["export", str(one), "--vtk", str(tmp_path / "pv"), "--quiet"]) == 0
     (_, name), = series(tmp_path / "pv" / "one.pvd")
-    assert set(meshio.read(tmp_path / "pv" / name).point_data) == {"displacement"}
+    assert set(meshio.read(tmp_path / "pv" / name).point_data) == {"displacement", "force"}
     with h5py.File(one, "r+") as f:
         for key in ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
                     "observables/dipole", "observables/dipole_eigenvalues", "observables/steps"):

@@ -115,11 +115,13 @@ CSV_COLUMNS = ("frame", "strain", "half_length", "dipole_eigenvalue_1", "dipole_
 CSV_STEP_COLUMNS = ("steps", "mean_step")
 
 
-def observables_csv(path, stream) -> None:
+def observables_csv(path, stream, energies: bool = True) -> None:
     """The run's observables per saved frame as CSV on `stream` (`warpsheet info RUN.h5 --csv`):
-    frame, strain, half_length (l / a), the three dipole eigenvalues (ascending, G a^3) and,
-    in files that count steps, the step count and the mean strain step since the frame before
-    (empty for the first frame). Numbers are written in full (they read back exactly)."""
+    frame, strain, half_length (l / a), the three dipole eigenvalues (ascending, G a^3); in
+    files that count steps, the step count and the mean strain step since the frame before
+    (empty for the first frame); with `energies`, the energy of each active term
+    (energy_elastic, energy_bending, energy_repulsion; G a^2), recomputed from the frame's
+    positions (analysis/frames.py). Numbers are written in full (they read back exactly)."""
     import csv
 
     with open_run(path) as f, reading(path):
@@ -127,8 +129,15 @@ def observables_csv(path, stream) -> None:
         hl = f["observables/half_length"][:]
         eig = f["observables/dipole_eigenvalues"][:]
         steps = f[STEPS][:] if STEPS in f else None
+        positions = f["trajectory/positions"][:] if energies else None
+    terms = None
+    if energies and len(strain):
+        from warpsheet.analysis.frames import FrameTerms  # loads Warp: only for this table
+
+        terms = FrameTerms(path)
     writer = csv.writer(stream, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS + (CSV_STEP_COLUMNS if steps is not None else ()))
+    writer.writerow(CSV_COLUMNS + (CSV_STEP_COLUMNS if steps is not None else ())
+                    + (tuple(f"energy_{t}" for t in terms.terms) if terms is not None else ()))
     for k in range(len(strain)):
         row = [k, repr(float(strain[k])), repr(float(hl[k])), *(repr(float(e)) for e in eig[k])]
         if steps is not None:
@@ -136,6 +145,9 @@ def observables_csv(path, stream) -> None:
             taken = int(steps[k] - steps[k - 1]) if k > 0 and counted and steps[k - 1] >= 0 else 0
             mean = repr(float((strain[k] - strain[k - 1]) / taken)) if taken > 0 else ""
             row += [int(steps[k]) if counted else "", mean]
+        if terms is not None:
+            e = terms.energies(positions[k])
+            row += [repr(e[t]) for t in terms.terms]
         writer.writerow(row)
 
 

@@ -26,14 +26,16 @@ def _default_out(run: str, tag: str, suffix: str) -> Path:
 
 def cmd_export(args) -> int:
     if args.vtk:
+        from warpsheet.analysis.frames import FrameTerms  # loads Warp: the forces need the run's model
         from warpsheet.io.vtk import export_vtk
 
         usd_only = [flag for flag, value in (("--color", args.color), ("--fps", args.fps),
                                              ("--meters-per-unit", args.meters_per_unit)) if value is not None]
         if usd_only:
-            raise SceneError(f"{usd_only[0]}: a USD setting; --vtk writes displacement and velocity, time = strain")
+            raise SceneError(f"{usd_only[0]}: a USD setting; --vtk writes displacement, velocity and force, time = strain")
 
-        out = export_vtk(args.run, args.vtk, every=args.every, overwrite=args.overwrite, progress=not args.quiet)
+        out = export_vtk(args.run, args.vtk, every=args.every, overwrite=args.overwrite, progress=not args.quiet,
+                         node_forces=FrameTerms(args.run).forces)
         print(f"wrote {out} (open it in ParaView) and its frames", file=sys.stderr)
         return 0
     from warpsheet.io.usd import export_usd
@@ -80,7 +82,7 @@ def register(subparsers) -> None:
     to.add_argument("--usd", type=path_text, metavar="OUT.usd[a|c|z]", help="USD file to write (format by extension)")
     to.add_argument("--vtk", type=path_text, metavar="DIR",
                     help="directory for ParaView: DIR/RUN.pvd (time = strain) and one .vtu per frame with "
-                         "displacement and velocity (--color, --fps, --meters-per-unit are USD only)")
+                         "displacement, velocity and force (--color, --fps, --meters-per-unit are USD only)")
     p.add_argument("--every", type=count, default=1, metavar="K", help="keep every K-th saved frame (default 1)")
     p.add_argument("--color", choices=COLOR_CHOICES, default=None, help="per-vertex displayColor from this field")
     p.add_argument("--fps", type=positive, default=None, help="time codes per second (default 24)")

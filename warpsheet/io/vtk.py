@@ -9,7 +9,9 @@ Point data of each frame:
                    finite difference of the saved frames (second order in the interior,
                    first order at the first and last frame). Run files store no velocity;
                    a run of one frame has none to difference, so it gets no velocity.
-Run files store no node forces either, so none are written.
+    force          the force on each node (units G a), which it passes to the fluid: run
+                   files store none, so it is written when the caller recomputes it
+                   (`node_forces`; `warpsheet export --vtk` does, analysis/frames.py).
 
 meshio writes by name, so each file is written in a private directory and published to
 DIR as every output is (io/safeopen.py): never through a link planted in DIR.
@@ -31,7 +33,7 @@ from warpsheet.io.runfile import frame_positions, open_run, reading
 from warpsheet.io.safeopen import check_output, publish, shown, write_bytes
 from warpsheet.io.safety import RunFileError
 
-POINT_DATA = ("displacement", "velocity")
+POINT_DATA = ("displacement", "velocity", "force")
 
 
 def frame_names(stem: str, frames: int) -> list[str]:
@@ -62,10 +64,12 @@ def check_out_dir(out: Path) -> None:
         raise SceneError(f"{where}: is not a directory")
 
 
-def export_vtk(run, out, every: int = 1, overwrite: bool = False, progress: bool = False) -> Path:
+def export_vtk(run, out, every: int = 1, overwrite: bool = False, progress: bool = False,
+               node_forces=None) -> Path:
     """Write every `every`-th saved frame of run file `run` (and its last) to directory `out`
     as VTU files with a PVD time series; returns the .pvd's path. Every output name is checked
-    before any is written (an existing one needs `overwrite`)."""
+    before any is written (an existing one needs `overwrite`). `node_forces(x)`: the (N, 3)
+    force on each node at positions x, written as the point array `force`."""
     import meshio  # only for this export
 
     if not isinstance(every, int) or isinstance(every, bool) or every < 1:
@@ -95,6 +99,8 @@ def export_vtk(run, out, every: int = 1, overwrite: bool = False, progress: bool
                 data = {"displacement": x - reference}
                 if len(strain) > 1:
                     data["velocity"] = velocity(strain, positions, k)
+                if node_forces is not None:
+                    data["force"] = np.asarray(node_forces(x), dtype=np.float64)
                 source = Path(private) / names[k]
                 meshio.write(source, meshio.Mesh(x, cells, point_data=data), file_format="vtu")
                 publish(source, out / names[k], "ParaView output")
