@@ -12,6 +12,7 @@ import dataclasses
 import math
 import re
 import sys
+import textwrap
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -44,24 +45,122 @@ MESH_FAMILIES = ("diamond", "hex", "delaunay")
 KAPPA_RULES = ("l_min", "spacing")
 
 
+# -- each field's documentation, as data ---------------------------------------
+# Every field of Scene and MeshSpec carries metadata {"doc", "unit", "range"}: the class
+# docstrings (help(ws.Scene)) and docs/scene-reference.md are made from it, and
+# tests/test_scene_reference.py checks each stated range against the validation below.
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """A numeric range: lo to hi, each end open or closed; `integer` for whole numbers,
+    `also` for non-numeric values allowed besides (dt's "auto")."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+    hi_open: bool = False
+    integer: bool = False
+    also: tuple = ()
+
+    def __str__(self) -> str:
+        def num(v):
+            return "2^63" if v == 2**63 else _toml_value(float(v))
+
+        text = f"{'(' if self.lo_open else '['}{num(self.lo)}, {num(self.hi)}{')' if self.hi_open else ']'}"
+        if self.integer:
+            text = f"integer in {text}"
+        return " or ".join([*(f'"{v}"' for v in self.also), text])
+
+
+@dataclasses.dataclass(frozen=True)
+class OneOf:
+    """One of a fixed list of values."""
+
+    values: tuple
+
+    def __str__(self) -> str:
+        return " | ".join(_toml_value(v) for v in self.values)
+
+
+@dataclasses.dataclass(frozen=True)
+class Described:
+    """A range said in words, with values it accepts (`valid`) and refuses (`invalid`),
+    which the tests try."""
+
+    text: str
+    valid: tuple = ()
+    invalid: tuple = ()
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def _field(default, doc: str, unit: str, range_, *, factory=None):
+    """A dataclass field with its documentation: meaning, unit ("1": dimensionless) and range."""
+    metadata = {"doc": doc, "unit": unit, "range": range_}
+    if factory is not None:
+        return dataclasses.field(default_factory=factory, metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def _toml_value(value) -> str:
+    """A default as a scene file writes it."""
+    if value is None:
+        return "(none)"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, float) and math.isinf(value):
+        return "inf"
+    if isinstance(value, float):  # 4e-6 and 1e6 as people write them, not 4e-06 and 1e+06
+        return re.sub(r"e\+?(-?)0*(\d)", r"e\1\2", f"{value:g}")
+    return str(value)
+
+
+def field_docs(cls) -> list[dict]:
+    """Name, meaning, unit, default (as TOML) and range of each field of Scene or MeshSpec,
+    in their order; the mesh table's fields follow as mesh.n, mesh.file, ..."""
+    rows = []
+    for f in dataclasses.fields(cls):
+        table = f.default_factory is not dataclasses.MISSING  # the [mesh] table, whose rows follow
+        rows.append({"name": f.name, "doc": f.metadata["doc"], "unit": f.metadata["unit"],
+                     "default": "[mesh] table" if table else _toml_value(f.default),
+                     "range": str(f.metadata["range"])})
+    return rows
+
+
+def _fields_docstring(cls, intro: str) -> str:
+    """A class docstring: `intro`, then every field with its meaning, unit, default and range."""
+    lines = [intro.strip(), "", "Fields, in order (unit 1: dimensionless):", ""]
+    for row in field_docs(cls):
+        lines.append(f"    {row['name']} = {row['default']}    unit: {row['unit']}; range: {row['range']}")
+        lines.append(textwrap.fill(row["doc"], 88, initial_indent=" " * 8, subsequent_indent=" " * 8))
+    return "\n".join(lines) + "\n"
+
+
 @dataclasses.dataclass(frozen=True)
 class MeshSpec:
-    """The `[mesh]` table: a built-in disc of radius 1 (`family`, `n`, `seed`) or a `file`,
-    turned in its plane by `angle` degrees (from x towards z) about its centroid.
+    # The docstring (help(ws.MeshSpec)) is made from the fields' metadata below the class.
 
-    - family: "diamond" (the study's disc), "hex" (equilateral lattice, isotropic at
-      leading order) or "delaunay" (unstructured, seeded); docs/meshes.md compares them.
-    - n: resolution, 4n nodes on the rim; the diamond disc has 2n^2 + 2n + 1 nodes
-      (n = 20: 841), the others as many (hex: the nearest count its lattice allows).
-    - seed: the random interior nodes of the delaunay family (ignored by the others).
-    - angle: in-plane rotation in degrees, any family or file (default 0).
-    """
-
-    n: int | None = 20
-    file: str | None = None
-    family: str = "diamond"
-    angle: float = 0.0
-    seed: int = 0
+    n: int | None = _field(
+        20, "resolution of a built-in disc: 4n nodes on the rim; the diamond disc has 2n^2 + 2n + 1 "
+        "nodes (n = 20: 841), the other families about as many; none when `file` is given",
+        "1", Bounds(1, 400, integer=True))
+    file: str | None = _field(
+        None, "a flat triangulated sheet that trimesh reads (OBJ, PLY, STL, ...), in units of a, "
+        "instead of a built-in disc; relative to the scene file", "path",
+        Described("a path to a mesh file", valid=("sheet.obj",), invalid=("",)))
+    family: str = _field(
+        "diamond", "the built-in disc: diamond (the study's disc), hex (equilateral lattice, "
+        "isotropic at leading order) or delaunay (unstructured, from `seed`)", "1", OneOf(MESH_FAMILIES))
+    angle: float = _field(
+        0.0, "in-plane rotation of the disc or file about its centroid, from x towards z",
+        "degrees", Bounds(-360.0, 360.0))
+    seed: int = _field(
+        0, "random interior nodes of the delaunay family (the others ignore it)", "1",
+        Bounds(0, 2**63, hi_open=True, integer=True))
 
     def __post_init__(self):
         if self.file is not None:
@@ -99,44 +198,107 @@ class MeshSpec:
 
 @dataclasses.dataclass(frozen=True)
 class Scene:
-    """Inputs of one run, in units of the disc radius a, the in-plane modulus G and eta.
+    # The docstring (help(ws.Scene)) is made from the fields' metadata below the class.
 
-    Times are strains (t * rate); rate = ca in these units.
-    """
-
-    ca: float = 0.2  # capillary number = strain rate
-    kb: float = math.inf  # bending parameter K_B/(a^2 G); inf = stiff sheet (stays flat)
-    c: float = 0.0  # Yeoh strain hardening; 0 = neo-Hookean
-    flow: Any = "uniaxial"  # uniaxial | planar | biaxial | shear | 3x3 velocity gradient
-    phi0: float = 4e-6  # Lennard-Jones strength; 0 turns repulsion off
-    sigma: float = 0.06  # Lennard-Jones range (cut-off)
-    exclusion_rings: int = 3  # node pairs this close in the mesh graph do not repel
-    kappa_lmin: float = 2.1842  # regularisation: kappa times the length of kappa_rule
-    kappa_rule: str = "l_min"  # l_min (the shortest edge, the study's rule) | spacing (from the node count)
-    dt: Any = "auto"  # strain per step, or "auto" (see step_size); the first step of adaptive integrators
-    dt_factor: float = 0.1
-    dt_max: float = 5e-4
+    ca: float = _field(
+        0.2, "capillary number Ca = eta rate a / G, which in these units is the strain rate",
+        "1", Bounds(0.0, MAX_RATE, lo_open=True))
+    kb: float = _field(
+        math.inf, "bending parameter K_B / (a^2 G); inf is a stiff sheet, kept exactly in its plane "
+        "(no bending, no repulsion)", "1", Bounds(0.0, math.inf, lo_open=True))
+    c: float = _field(
+        0.0, "Yeoh strain hardening: W = G/2 (I1 - 3) + c G (I1 - 3)^3; 0 is neo-Hookean",
+        "1", Bounds(0.0, 1.0))
+    flow: Any = _field(
+        "uniaxial", "background flow v = ca E x: a named E (uniaxial stretches along z; shear is "
+        "v_x = ca z) or a 3x3 velocity gradient E", "1",
+        Described(f"{OneOf(tuple(FLOWS))}, or a traceless, non-zero 3x3 tensor with entries of at most "
+                  f"{MAX_RATE:g} in magnitude",
+                  valid=("planar", ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))),
+                  invalid=("extension", ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+                           ((0.0, 0.0), (0.0, 0.0)), ((0.0,) * 3,) * 3)))
+    phi0: float = _field(
+        4e-6, "Lennard-Jones strength, E = 4 phi0 ((sigma/r)^12 - (sigma/r)^6) for r < sigma; "
+        "0 turns repulsion off", "G a^2", Bounds(0.0, 1e-2))
+    sigma: float = _field(
+        0.06, "Lennard-Jones range, where the truncated potential is cut off", "a",
+        Bounds(0.0, 0.5, lo_open=True))
+    exclusion_rings: int = _field(
+        3, "node pairs at most this many mesh edges apart do not repel",
+        "mesh rings", Bounds(0, 10, integer=True))
+    kappa_lmin: float = _field(
+        2.1842, "Stokeslet regularisation: kappa times the length that `kappa_rule` names",
+        "1", Bounds(0.0, 100.0, lo_open=True))
+    kappa_rule: str = _field(
+        "l_min", "the length kappa is set against: l_min (the shortest reference edge, the study's "
+        "rule) or spacing (from the node count); fixed for the run", "1", OneOf(KAPPA_RULES))
+    dt: Any = _field(
+        "auto", "strain per step; auto = min(dt_factor ca l_min, dt_max, dt_bending_factor "
+        "ca l_min^3 / kb); for the adaptive integrators the first step", "strain",
+        Bounds(0.0, 1.0, lo_open=True, also=("auto",)))
+    dt_factor: float = _field(
+        0.1, "the auto step's elastic limit, dt <= dt_factor ca l_min (l_min in a)", "1",
+        Bounds(0.0, 10.0, lo_open=True))
+    dt_max: float = _field(
+        5e-4, "the auto step's cap", "strain", Bounds(0.0, 1.0, lo_open=True))
     # Bending limit of the auto rule: dt <= dt_bending_factor * ca * l_min^3 / kb (strain).
     # Linear RK4 stability is 0.22 l_min^3 / kb in time units (docs/accuracy.md); 0.1 halves it.
-    dt_bending_factor: float = 0.1
-    strain: float = 10.0  # total strain to run
-    integrator: str = "rk4"  # rk4 (fixed dt) | dopri5 | bs32 (adaptive, error-controlled)
-    rtol: float = 1e-6  # adaptive integrators: relative tolerance per node and step
-    atol: float = 1e-8  # adaptive integrators: absolute tolerance (lengths in a)
-    initial: str = "rest"  # rest | RUN.h5 (last frame) | RUN.h5@STRAIN | mode:STABILITY.h5#K (perturb = amplitude)
-    perturb: float = 1e-3  # out-of-plane random perturbation amplitude (flexible sheets)
-    perturb_inplane: float = 0.0  # in-plane random perturbation amplitude
-    seed: int = 0
-    output_every: float = 0.1  # strain between saved frames
-    checkpoint_every: int = 10000  # steps between checkpoints in the run file; 0 = off
-    checkpoint_seconds: float = 120.0  # wall-time seconds between checkpoints; 0 = off
-    steady_tol: float = 1e-4  # relative change of l and largest dipole eigenvalue per window; 0 = off
-    steady_window: float = 1.0  # strain window of the steady test
-    max_half_length: float = 10.0  # stop as "unbounded" when the half-length passes this
-    precision: str = "float64"
-    deterministic: bool = True  # CUDA: reduce element and hinge forces in a fixed order (runs repeat exactly)
-    device: str = "cpu"
-    mesh: MeshSpec = dataclasses.field(default_factory=MeshSpec)
+    dt_bending_factor: float = _field(
+        0.1, "the auto step's bending limit, dt <= dt_bending_factor ca l_min^3 / kb (flexible "
+        "sheets; linear RK4 is stable to 0.22)", "1", Bounds(0.0, 10.0, lo_open=True))
+    strain: float = _field(
+        10.0, "total strain to run (time t times rate)", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True))
+    integrator: str = _field(
+        "rk4", "rk4 (classical, fixed step dt), dopri5 (Dormand-Prince 5(4)) or bs32 "
+        "(Bogacki-Shampine 3(2)), both adaptive and error-controlled", "1", OneOf(INTEGRATORS))
+    rtol: float = _field(
+        1e-6, "adaptive integrators: relative tolerance, per node and step, of atol + rtol |x| "
+        "(floored at 100 machine epsilons)", "1", Bounds(0.0, 0.1, lo_open=True))
+    atol: float = _field(
+        1e-8, "adaptive integrators: absolute tolerance of atol + rtol |x|", "a", Bounds(0.0, 0.1))
+    initial: str = _field(
+        "rest", "initial state: rest (the flat disc), RUN.h5 (its last frame), RUN.h5@STRAIN, or "
+        "mode:STABILITY.h5#K (mode K of `warpsheet stability` added to its steady state, largest "
+        "displacement `perturb`; flexible sheets)", "1",
+        Described('"rest", "RUN.h5", "RUN.h5@STRAIN" or "mode:STABILITY.h5#K"',
+                  valid=("rest", "run.h5", "run.h5@2.5"), invalid=("start", "run.h5@x", "run.txt")))
+    perturb: float = _field(
+        1e-3, "standard deviation of the random out-of-plane displacement added to the initial "
+        "state (flexible sheets); with a mode initial state, the mode's largest displacement",
+        "a", Bounds(0.0, 1.0))
+    perturb_inplane: float = _field(
+        0.0, "standard deviation of a random in-plane displacement (tests symmetric states "
+        "against asymmetric disturbances)", "a", Bounds(0.0, 1.0))
+    seed: int = _field(
+        0, "random seed of the perturbations (drawn once, at the start)", "1",
+        Bounds(0, 2**63, hi_open=True, integer=True))
+    output_every: float = _field(
+        0.1, "strain between saved frames", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True))
+    checkpoint_every: int = _field(
+        10000, "steps between checkpoints in the run file; 0 = off", "steps",
+        Bounds(0, 2**63, hi_open=True, integer=True))
+    checkpoint_seconds: float = _field(
+        120.0, "wall-clock time between checkpoints; 0 = off", "s", Bounds(0.0, 1e9))
+    steady_tol: float = _field(
+        1e-4, "steady test: stop when l, the thickness and the dipole eigenvalues change by less "
+        "than this (relative) over `steady_window`; 0 = off", "1", Bounds(0.0, 1.0))
+    steady_window: float = _field(
+        1.0, "strain window of the steady test", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True))
+    max_half_length: float = _field(
+        10.0, "stop as unbounded when the half-length l passes this", "a",
+        Bounds(1.0, 1e6, lo_open=True))
+    precision: str = _field(
+        "float64", "floating-point precision of every array and kernel", "1", OneOf(PRECISIONS))
+    deterministic: bool = _field(
+        True, "CUDA: reduce element, hinge and repulsion forces in a fixed order, so runs repeat "
+        "exactly (false: atomic adds); no effect on the CPU, nor on CUDA sheets of up to 4096 nodes "
+        "(their one-launch forces are fixed-order anyway)", "1", OneOf((True, False)))
+    device: str = _field(
+        "cpu", "the Warp device that runs every stage", "1",
+        Described('"cpu", "cuda" or "cuda:N"', valid=("cpu", "cuda", "cuda:1"), invalid=("gpu", "cuda:x", "")))
+    mesh: MeshSpec = _field(
+        None, "the sheet: a built-in disc or a mesh file (the mesh.* rows)", "table",
+        Described("a [mesh] table with n or file", valid=({"n": 8},), invalid=(3, {"m": 8})), factory=MeshSpec)
 
     def __post_init__(self):
         _check_number("ca", self.ca, lo=0.0, hi=MAX_RATE, lo_open=True, allowed=f"a finite number > 0 and <= {MAX_RATE:g}")
@@ -457,3 +619,19 @@ def _check_normal(name, value) -> None:
 
 def _fail(name, value, allowed):
     raise SceneError(f"scene.{name} = {value!r}: must be {allowed}")
+
+# The docstrings are made last, from the fields and the helpers above.
+
+MeshSpec.__doc__ = _fields_docstring(MeshSpec, """
+The `[mesh]` table: a built-in disc of radius 1 (`family`, `n`, `seed`) or a `file`,
+turned in its plane by `angle` degrees (from x towards z) about its centroid;
+docs/reports/meshes.md compares the families.
+""")
+
+
+Scene.__doc__ = _fields_docstring(Scene, """
+Inputs of one run, in units of the disc radius a, the in-plane modulus G and the viscosity
+eta. Times are strains (t * rate); rate = ca in these units. Every field is validated:
+a value outside its range raises SceneError naming the field. docs/scene-reference.md
+is made from the same data.
+""")
