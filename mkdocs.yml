@@ -13,24 +13,41 @@ theme:
 
 nav:
   - Home: index.md
-  - Using warpsheet:
+  - Getting started: getting-started.md
+  - Physics and units: physics.md
+  - Scene reference: scene-reference.md
+  - Tutorials:
+      - A scene file: tutorials/scene-file.md
+      - A Python driver: tutorials/python-driver.md
+      - A sweep: tutorials/sweep.md
+      - Stability: tutorials/stability.md
+      - Steady states and continuation: tutorials/continuation.md
+      - On a GPU: tutorials/gpu.md
+      - Mesh files: tutorials/mesh-files.md
+  - How-tos:
+      - Resume a run: howto/resume.md
+      - ParaView and Blender: howto/paraview-blender.md
+      - Checkpoints on a cluster: howto/cluster.md
+  - Reference:
       - Commands: commands.md
-      - Scenes: scenes.md
-      - Meshes: meshes.md
-      - Shapes: shapes.md
+      - Run files: run-files.md
       - Python API: api.md
-  - The physics and the study:
-      - Study against engine: study-vs-engine.md
-      - Reproducing the study: reproduction.md
-      - Stability: stability.md
-      - Continuation: continuation.md
-      - Viscosity: viscosity.md
+  - Reproducing the study:
+      - The study against the engine: study-vs-engine.md
+      - The reproduction runs: reports/reproduction.md
+  - Research reports:
+      - Meshes and orientation: reports/meshes.md
+      - Shapes: reports/shapes.md
+      - Stability: reports/stability.md
+      - Continuation: reports/continuation.md
+      - Viscosity: reports/viscosity.md
+      - Faults and restart: reports/faults.md
   - Engineering:
-      - Accuracy: accuracy.md
       - Performance: performance.md
-      - Faults and restart: faults.md
+      - Accuracy: accuracy.md
       - Security: security.md
       - Architecture: architecture.md
+      - Adding a term: adding-a-term.md
 
 # Pages below docs/ that the nav leaves out (data notes linked from the pages above).
 not_in_nav: |
@@ -38,13 +55,14 @@ not_in_nav: |
   meshes/*.md
   stability/**/*.md
 
-# The pages link to the README and to source files beside docs/, which the site does not
-# hold: those links are reported, not failed; links within docs/ must resolve.
+# Every link within docs/ must resolve, anchors included: with strict, a broken one fails
+# the build (and CI). Pages name files beside docs/ in backticks, not as links.
 validation:
   links:
-    not_found: info
+    not_found: warn
     anchors: warn
-    unrecognized_links: info
+    absolute_links: warn
+    unrecognized_links: warn
 
 markdown_extensions:
   - tables

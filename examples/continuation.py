@@ -1,4 +1,4 @@
-"""Steady states and S-shaped branches of stiff sheets: everything in docs/continuation.md.
+"""Steady states and S-shaped branches of stiff sheets: everything in docs/reports/continuation.md.
 
     python examples/continuation.py --out runs/continuation            # all stages (~25 min on 2 shared CPU cores)
     python examples/continuation.py --out runs/continuation --stages branch,ramps,figure

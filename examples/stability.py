@@ -1,5 +1,5 @@
 """Linear stability of flat sheets in uniaxial extension: spectra, the eps/tau study,
-unstable-mode maps over (Ca, KB) and mode-seeded runs (the figures of docs/stability.md).
+unstable-mode maps over (Ca, KB) and mode-seeded runs (the figures of docs/reports/stability.md).
 
     python examples/stability.py                      # everything (about 30 min on 2 CPU cores)
     python examples/stability.py spectra seeded       # some parts only
@@ -16,7 +16,7 @@ analyses and runs are cached under --work, so a second call only redraws.
 By default the meshes are coarse (n = 8 for spectra, study and seeded runs, n = 6
 for the maps) so that it all runs on a CPU in half an hour; --mesh and --map-mesh
 choose others. On meshes other than n = 8 the spectra run RK4 at 2e-3 strain (FINE_STEP:
-the growth rates do not depend on the step, docs/stability.md), the seeded runs use
+the growth rates do not depend on the step, docs/reports/stability.md), the seeded runs use
 the adaptive bs32, and tau is the command's default. Part "convergence" gives the leading
 growth rates at Ca = 0.2 on n = 8, 12, 16 and 20 with one step rule.
 """
@@ -49,7 +49,7 @@ SPECTRA_MESH, MAP_MESH = 8, 6
 MAP_KB = {"compact": (1e-3, 3e-3, 1e-2), "stretched": (3e-4, 1e-3, 3e-3)}
 MAP_CA = {"compact": (0.1, 0.2, 0.3), "stretched": (0.4, 0.45, 0.5)}
 MAP_C = {"compact": 0.0, "stretched": 1e-5}
-# The spectra and maps of docs/stability.md were made with tau = 0.05, before the tau study
+# The spectra and maps of docs/reports/stability.md were made with tau = 0.05, before the tau study
 # moved the default to 0.0125; the growth rates agree to 1e-6, the application counts do not.
 DOC_TAU = 0.05
 RUN_STRAIN, RUN_PERTURB = 20.0, 2e-2  # nonlinear runs of the maps: random out-of-plane noise, then this strain

@@ -76,12 +76,31 @@ def test_links_from_the_docs_into_the_readme_resolve():
                 assert anchor in headings, f"{page.relative_to(REPO)} links to README.md#{anchor}: no such heading"
 
 
+def glob_regex(pattern: str) -> str:
+    """A not_in_nav pattern (gitignore style: `**/` any folders, `*` within one) as a regex."""
+    parts = re.split(r"(\*\*/|\*)", pattern)
+    return "".join("(?:.*/)?" if part == "**/" else "[^/]*" if part == "*" else re.escape(part) for part in parts)
+
+
 def test_the_docs_site_lists_every_page():
-    """mkdocs.yml's nav names every top-level page of docs/ (`mkdocs build --strict` builds it)."""
+    """mkdocs.yml's nav names every page of docs/ but the data notes it leaves out (not_in_nav),
+    and names no page that is not there (`mkdocs build --strict` builds it)."""
     config = (REPO / "mkdocs.yml").read_text()
     listed = set(re.findall(r"^\s+- (?:[^:\n]+: )?([\w./-]+\.md)$", config, flags=re.M))
-    assert listed == {p.name for p in (REPO / "docs").glob("*.md")}
-    for name in re.findall(r"^::: ([\w.]+)$", (REPO / "docs" / "api.md").read_text(), flags=re.M):
+    left_out = re.search(r"^not_in_nav: \|\n((?:  .+\n)+)", config, flags=re.M).group(1).split()
+    docs = REPO / "docs"
+    pages = {p.relative_to(docs).as_posix() for p in docs.rglob("*.md")}
+    pages = {page for page in pages if not any(re.fullmatch(glob_regex(pattern), page) for pattern in left_out)}
+    assert listed == pages
+    for name in re.findall(r"^::: ([\w.]+)$", (docs / "api.md").read_text(), flags=re.M):
         module, _, attr = name.rpartition(".")
         source = (REPO / (module.replace(".", "/") + ".py")).read_text()
         assert re.search(rf"^(class|def) {attr}\b", source, flags=re.M), f"docs/api.md: {name} is not defined there"
+
+
+def test_ci_builds_the_docs_with_warnings_as_errors():
+    ci = (REPO / ".ci" / "run").read_text().splitlines()
+    assert 'python3 -m pip install ".[docs]"' in ci and any(line.startswith("mkdocs build --strict") for line in ci)
+    config = (REPO / "mkdocs.yml").read_text()
+    assert re.search(r"^strict: true$", config, flags=re.M)
+    assert re.search(r"^\s+not_found: warn$", config, flags=re.M), "a broken link must fail the strict build"

@@ -109,7 +109,7 @@ def test_stiff_sheet_tends_to_the_rigid_disc():
     c = (values[1] - values[2]) / (meshes[1] ** -p - meshes[2] ** -p)
     extrapolated = values[2] - c * meshes[2] ** -p
     # This triple extrapolates to 3.0996 (-0.37%), the finer n = 6, 8, 12 to 3.1034 (-0.25%,
-    # docs/viscosity.md): 1% tolerates the fits' own error and nothing more.
+    # docs/reports/viscosity.md): 1% tolerates the fits' own error and nothing more.
     assert extrapolated == pytest.approx(RIGID_DISC_IN_PLANE, rel=1e-2)
 
 

@@ -1,4 +1,4 @@
-"""Numbers and figures of the full-resolution (n = 20) section of docs/reproduction.md, from
+"""Numbers and figures of the full-resolution (n = 20) section of docs/reports/reproduction.md, from
 the run files and results tables that examples/reproduction/full_resolution.sh writes
 under out/n20. A part whose data is missing is skipped with a message; every number it
 prints is also kept in OUT/full_resolution_summary.json and FIGURES/reproduction-n20-summary.json.

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The study at full resolution (n = 20, 841 nodes), CPU, float64: every run behind the
-# "Full resolution" section of docs/reproduction.md, then its numbers and figures.
+# "Full resolution" section of docs/reports/reproduction.md, then its numbers and figures.
 #   bash examples/reproduction/full_resolution.sh            # from the repository root
 #   SCALE=4 bash examples/reproduction/full_resolution.sh    # 4x the wall-time budget per run
 # Resumable: finished runs are skipped, and a run that its wall-time budget stopped is
@@ -37,7 +37,7 @@ for s in 2 3; do
     $PY "$EX/n20/steady_continue.py" "$OUT/steady/seed=${s}_kb=0.0001__to400.h5" --out "$OUT/steady_rtol1e-5" \
         --leg 40 --until 440 --set rtol=1e-5 --set atol=1e-9
 done
-# items 1 and 9, stiff sheets by continuation (docs/continuation.md): every branch of c = 0, 1e-5
+# items 1 and 9, stiff sheets by continuation (docs/reports/continuation.md): every branch of c = 0, 1e-5
 # and 5e-5 with its spectra, the time-stepping checks, the half-turn branch carried to n = 14
 # and 28, and the viscosity along every branch (out/branch_points; resumable per stage)
 for c in 0 1e-5 5e-5; do

@@ -1,4 +1,4 @@
-"""Every figure of docs/reproduction.md, from the run files and results tables that
+"""Every figure of docs/reports/reproduction.md, from the run files and results tables that
 examples/reproduction/run_all.sh writes (a figure whose data is missing is skipped
 with a message). Each figure names the mesh and the device that made its runs.
 

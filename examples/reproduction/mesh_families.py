@@ -1,5 +1,5 @@
 """The stiff sheet's critical capillary numbers on every mesh family, orientation and
-resolution, extrapolated to the continuum (docs/meshes.md).
+resolution, extrapolated to the continuum (docs/reports/meshes.md).
 
     python examples/reproduction/mesh_families.py trace --out out/meshes/folds.jsonl \
         --meshes diamond:0 diamond:45 hex:0 --n 10 14 20 --c 0 1e-5 [--device cuda:0]
@@ -40,7 +40,7 @@ MAX_POINTS = 160
 # in-plane mode, and needs more than the default 14 to hold its step length.
 CORRECTOR_ITER = 30
 TORQUE_STRAINS = (5.0, 10.0, 15.0, 20.0)
-# The continuum values that docs/meshes.md concludes from these tables, drawn as bands.
+# The continuum values that docs/reports/meshes.md concludes from these tables, drawn as bands.
 CONTINUUM = {("Ca_c", 0.0): (0.390, 0.002), ("Ca_c", 1e-5): (0.392, 0.002), ("Ca_s", 1e-5): (0.36, 0.03)}
 
 
@@ -295,7 +295,7 @@ def plot(path, fits, omega) -> None:
                 ax.errorbar([0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=colours[key], ms=4, capsize=3)
         if (q, c) in CONTINUUM:
             value, error = CONTINUUM[(q, c)]
-            ax.axhspan(value - error, value + error, color="0.85", zorder=0, label="continuum value (docs/meshes.md)")
+            ax.axhspan(value - error, value + error, color="0.85", zorder=0, label="continuum value (docs/reports/meshes.md)")
         ax.set_xlabel("1/n (mesh spacing)")
         ax.set_ylabel(q)
         ax.set_title(f"{q}, c = {c:g}")

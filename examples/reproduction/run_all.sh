@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every engine run behind docs/reproduction.md, then every figure in docs/figures.
+# Every engine run behind docs/reports/reproduction.md, then every figure in docs/figures.
 # Resumable: finished runs are skipped, so this can be stopped and started again.
 #   bash examples/reproduction/run_all.sh            # from the repository root
 # OUT (default out/reproduction) holds the run files and results tables, WORKERS

@@ -49,8 +49,8 @@ from warpsheet.io.safety import open_plain
 from warpsheet.io.usd import UsdWriter
 from warpsheet.runner import Simulation
 
-DEFAULT_TAU = 0.0125  # strain per application of Phi_tau; the tau study in docs/stability.md
-DEFAULT_EPS = {"float64": 1e-5, "float32": 1e-3}  # from the eps study in docs/stability.md
+DEFAULT_TAU = 0.0125  # strain per application of Phi_tau; the tau study in docs/reports/stability.md
+DEFAULT_EPS = {"float64": 1e-5, "float32": 1e-3}  # from the eps study in docs/reports/stability.md
 DEFAULT_K = 8
 STEADY_LIMIT = 1e-3  # largest node speed (a per unit strain) of a state accepted as steady
 TIGHTER_STEADY = 3  # times steady_from_scene tightens a steady test that left the nodes moving
@@ -456,7 +456,7 @@ class StabilityResult:
     # -- output -------------------------------------------------------------------
 
     def save(self, path, overwrite: bool = False) -> Path:
-        """Eigenvalues, modes and the steady state into an HDF5 file (layout in docs/stability.md)."""
+        """Eigenvalues, modes and the steady state into an HDF5 file (layout in docs/reports/stability.md)."""
 
 
         path = Path(path)

@@ -19,7 +19,7 @@ def _common(p) -> None:
     p.add_argument("--threads", type=count, default=1, help="CPU threads for the Stokeslet sum (default 1)")
     p.add_argument("--frame-rotation", choices=("auto", "on", "off"), default="auto",
                    help="solve in a frame turning in the sheet's plane (its rate is an unknown): a stiff sheet on a "
-                        "mesh without both mirrors turns slowly and has no steady state otherwise (docs/meshes.md); "
+                        "mesh without both mirrors turns slowly and has no steady state otherwise (docs/reports/meshes.md); "
                         "auto (default): on for exactly those")
     add_output_args(p)
 

@@ -213,7 +213,7 @@ def register(subparsers) -> None:
     add_output_args(run)
     run.add_argument("--usd", type=path_text, metavar="RUN.usd[a|c|z]", help="also write a USD movie while the run goes")
     run.add_argument("--allow-costly", action="store_true",
-                     help="run even if the estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations (docs/faults.md)")
+                     help="run even if the estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations (docs/reports/faults.md)")
     run.add_argument("--usd-color", choices=COLOR_CHOICES, default=None,
                      help="per-vertex displayColor of the USD movie")
     run.set_defaults(func=cmd_run)

@@ -24,7 +24,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("input", metavar="RUN.h5|SCENE.toml")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)")
-    p.add_argument("--tau", type=positive, default=None, help="strain per application of Phi_tau (default 0.0125: docs/stability.md)")
+    p.add_argument("--tau", type=positive, default=None, help="strain per application of Phi_tau (default 0.0125: docs/reports/stability.md)")
     p.add_argument("--eps", type=positive, default=None, help="finite-difference amplitude (default 1e-5; 1e-3 in float32)")
     p.add_argument("--k", type=count, default=None, help="number of eigenpairs (default 8)")
     p.add_argument("--ncv", type=count, default=None, help="Arnoldi basis size (default max(2k+1, 20))")

@@ -127,7 +127,7 @@ def register(subparsers) -> None:
                    help="serve the LocalCluster's Dask dashboard (default off; bare flag: 127.0.0.1:8787)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a base scene field")
     p.add_argument("--allow-costly", action="store_true",
-                   help="run points whose cost estimate is beyond the limits (docs/faults.md); else the sweep is refused")
+                   help="run points whose cost estimate is beyond the limits (docs/reports/faults.md); else the sweep is refused")
     add_device_arg(p)
     add_output_args(p, overwrite=False)
     p.set_defaults(func=sweep_command)

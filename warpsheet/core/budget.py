@@ -154,7 +154,7 @@ def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
     allow = "" if not math.isfinite(est.steps) or "free" in why else "; pass --allow-costly to run it anyway"
     raise SceneError(f"scene: refused before start, {why}: {nodes} nodes, l_min = {l_min:.3g}, "
                      f"{scene.integrator}, strain {scene.strain:g} -> {est.describe()} "
-                     f"(docs/faults.md, 'Cost refused up front'){allow}")
+                     f"(docs/reports/faults.md, 'Cost refused up front'){allow}")
 
 
 def checkpoints(scene: Scene, est: Estimate) -> float:

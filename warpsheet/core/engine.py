@@ -170,7 +170,7 @@ class Engine:
                 f"{budget.count_text(self.step_limit)} steps is {budget.STEP_LIMIT_FACTOR}x the estimate "
                 f"({self.scene.integrator}, rtol = {self.scene.rtol:g}, atol = {self.scene.atol:g}); "
                 "loosen the tolerances, or pass --allow-costly (allow_costly=True) to let it go on "
-                "(docs/faults.md, 'Cost refused up front')")
+                "(docs/reports/faults.md, 'Cost refused up front')")
         self.steps += 1
         self.strain += h
         self.last_step = h

@@ -364,7 +364,7 @@ def _orient_positive(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 
 # The finest reference disc (mesh.n = 400) has 320801 nodes: a mesh file may have as many
-# (the all-pairs Stokeslet sum costs N^2 per stage; docs/faults.md, "Cost refused up front").
+# (the all-pairs Stokeslet sum costs N^2 per stage; docs/reports/faults.md, "Cost refused up front").
 MAX_NODES = 2 * 400 * 400 + 2 * 400 + 1
 TEXT_FORMATS = (".obj", ".off")  # read as text by trimesh (decoded here, see `load`)
 MESH_FORMATS = (".obj", ".off", ".ply", ".stl")  # those whose vertex count `count_vertices` reads

@@ -483,7 +483,7 @@ def read_text(path: Path, what: str) -> str:
 
 def resolve_paths(data: dict, root: Path) -> dict:
     """Scene data with a relative `mesh.file` and the file of a relative `initial` made
-    absolute against `root`: one rule for runs and sweeps (docs/faults.md, "Relative paths")."""
+    absolute against `root`: one rule for runs and sweeps (docs/reports/faults.md, "Relative paths")."""
     data = dict(data)
     initial = data.get("initial")
     if isinstance(initial, str) and initial != "rest":

@@ -62,7 +62,7 @@ def _alive(pid: int) -> bool:
 # Run files up to this size are committed through memory: HDF5 edits an in-memory copy and
 # the result is written out with plain os.write, so a full disk is a clean OSError before the
 # rename. (HDF5 writing to a full disk itself fails on close, leaves its library in a state
-# that crashed the interpreter at exit: measured, docs/faults.md.) Larger files are edited in
+# that crashed the interpreter at exit: measured, docs/reports/faults.md.) Larger files are edited in
 # an on-disk copy after a free-space check.
 IN_MEMORY_BYTES = 512 * 2**20
 # Room a commit asks for beyond the file and its new data (HDF5 metadata, a checkpoint).

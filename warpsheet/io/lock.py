@@ -5,7 +5,7 @@ other's frames.
 The lock is `flock` on a small side file that records the owner's pid and host (for the
 error message). It lives in a lock directory, not beside the run file: a killed run must
 leave nothing beside its run file but the commit temporary the next resume removes
-(docs/faults.md), and a lock beside it would outlive a SIGKILL. The lock file is named
+(docs/reports/faults.md), and a lock beside it would outlive a SIGKILL. The lock file is named
 after the run file's resolved path, so it is per machine; the directory is
 `$WARPSHEET_LOCK_DIR` (point it at a shared filesystem whose flock works across hosts
 to cover several machines and users) or a private `warpsheet-locks-UID` under the

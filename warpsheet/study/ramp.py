@@ -350,7 +350,7 @@ def check_ramp_cost(base: Scene, spec: RampSpec, allow_costly: bool = False) -> 
            if total_pairs > budget.MAX_PAIR_EVALUATIONS else None)
     if why and not allow_costly:
         raise SceneError(f"ramp {spec.name!r}: refused before start, {why} ({len(spec.values)} values, "
-                         f"refine {spec.refine}) (docs/faults.md, 'Cost refused up front'); "
+                         f"refine {spec.refine}) (docs/reports/faults.md, 'Cost refused up front'); "
                          "pass --allow-costly to run it anyway")
     return budget.Estimate(nodes=nodes, steps=total_steps, pair_evaluations=total_pairs, frames=0.0,
                            file_bytes=0.0, memory_bytes=0.0)

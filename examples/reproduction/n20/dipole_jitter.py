@@ -1,7 +1,7 @@
 """Where the jitter of a settled folded sheet's dipole comes from: the force-dipole eigenvalues
 of the last frames of a run file, with every force term and with the repulsion left out
 (phi0 = 0), at the same positions. The KB = 1e-4 n = 20 sheets fail the steady test on
-their two small eigenvalues (docs/reproduction.md, item 2); this tells whether the
+their two small eigenvalues (docs/reports/reproduction.md, item 2); this tells whether the
 contact (repulsion) forces carry the jitter.
 
     python examples/reproduction/n20/dipole_jitter.py out/n20/steady_rtol1e-5/seed=2_kb=0.0001__to440.h5 --frames 41
