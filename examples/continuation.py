@@ -5,7 +5,7 @@ the stability of each point.
     python examples/continuation.py                 # c = 1e-5 on the n = 8 disc (minutes on a CPU)
     python examples/continuation.py --n 4 --c 0     # a coarse disc, no hardening
 
-The study behind docs/continuation.md (families, ramps, passage times, branch points) is
+The study behind docs/reports/continuation.md (families, ramps, passage times, branch points) is
 examples/reproduction/continuation.py.
 """
 

@@ -5,7 +5,7 @@ it, and a picture of their modes.
     python examples/stability.py                        # Ca = 0.2, KB = 1e-3, n = 8 (minutes on a CPU)
     python examples/stability.py --kb 3e-3 --n 6 --k 4  # another sheet
 
-The study behind docs/stability.md (spectra, maps over Ca and KB, mode-seeded runs) is
+The study behind docs/reports/stability.md (spectra, maps over Ca and KB, mode-seeded runs) is
 examples/reproduction/stability.py.
 """
 

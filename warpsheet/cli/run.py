@@ -251,7 +251,7 @@ def register(subparsers) -> None:
     run.add_argument("--usd", type=path_text, metavar="RUN.usd[a|c|z]",
                      help="write the USD movie here instead of RUN.usdc (also with --no-pictures)")
     run.add_argument("--allow-costly", action="store_true",
-                     help="run even if the estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations (docs/faults.md)")
+                     help="run even if the estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations (docs/reports/faults.md)")
     run.add_argument("--usd-color", choices=COLOR_CHOICES, default=None,
                      help="per-vertex displayColor of the USD movie (default: displacement; energy for a stiff sheet)")
     run.set_defaults(func=cmd_run)
