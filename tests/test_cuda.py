@@ -111,7 +111,8 @@ def run_scene(scene: ws.Scene, strain: float = 1.0) -> ws.Simulation:
     return sim
 
 
-FLEXIBLE = dict(ca=0.25, kb=1e-3, mesh=ws.MeshSpec(n=8), seed=3, perturb=1e-2)
+# The study's fixed RK4 steps: graphs are captured for fixed steps, and ensembles take only RK4.
+FLEXIBLE = dict(ca=0.25, kb=1e-3, mesh=ws.MeshSpec(n=8), seed=3, perturb=1e-2, integrator="rk4")
 
 
 @pytest.mark.parametrize("phi0", [0.0, 4e-6], ids=["no-repulsion", "repulsion"])
@@ -131,8 +132,8 @@ def test_captured_graph_step_equals_launched_step(phi0):
 @pytest.mark.parametrize("phi0, integrator", [(0.0, "rk4"), (4e-6, "rk4"), (4e-6, "dopri5")],
                          ids=["no-repulsion", "repulsion", "repulsion-dopri5"])
 def test_deterministic_cuda_runs_repeat_exactly(phi0, integrator):
-    scene = ws.Scene(**FLEXIBLE, phi0=phi0, device="cuda", strain=0.5, output_every=0.1, deterministic=True,
-                     integrator=integrator)
+    scene = ws.Scene(**{**FLEXIBLE, "integrator": integrator}, phi0=phi0, device="cuda", strain=0.5,
+                     output_every=0.1, deterministic=True)
     a = ws.Simulation(scene).run(progress=False)
     b = ws.Simulation(scene).run(progress=False)
     assert a.steps == b.steps > 0
@@ -145,10 +146,10 @@ def observed(sim: ws.Simulation) -> tuple[float, np.ndarray]:
 
 
 @pytest.mark.parametrize("case", [
-    dict(ca=0.25, mesh=ws.MeshSpec(n=10)),  # stiff
+    dict(ca=0.25, mesh=ws.MeshSpec(n=10), integrator="rk4"),  # stiff
     dict(FLEXIBLE),
     dict(FLEXIBLE, phi0=0.0, integrator="dopri5"),
-    dict(ca=0.3, kb=3e-4, mesh=ws.MeshSpec(n=12), seed=1, perturb=2e-2, perturb_inplane=1e-3),
+    dict(ca=0.3, kb=3e-4, mesh=ws.MeshSpec(n=12), seed=1, perturb=2e-2, perturb_inplane=1e-3, integrator="rk4"),
 ], ids=["stiff", "flexible", "flexible-dopri5", "flexible-n12"])
 def test_cuda_and_cpu_agree_after_strain_one(case):
     scene = ws.Scene(**case, precision="float64")

@@ -108,7 +108,7 @@ def test_batch_refuses_scenes_that_cannot_share_a_model(cpu):
         Ensemble([])
 
 
-# A scene that differs from ws.Scene(mesh=MESH) in one shared field, for each field of the list.
+# A scene that differs from ws.Scene(mesh=MESH, integrator="rk4") in one shared field, for each field of the list.
 ONE_FIELD_OFF = {
     "mesh": dict(mesh=ws.MeshSpec(n=5)), "precision": dict(precision="float32"), "device": dict(device="cuda"),
     "flow": dict(flow="planar"), "kappa_lmin": dict(kappa_lmin=2.0), "kappa_rule": dict(kappa_rule="spacing"),
@@ -122,7 +122,7 @@ def test_model_and_ensemble_refuse_the_same_fields(cpu, disc4, field):
     """One list of batch-shared fields: a Model and an Ensemble of two scenes that differ in
     one of them both refuse, naming the field (kb for stiff) and both values."""
     assert set(ONE_FIELD_OFF) == set(SHARED_FIELDS)
-    scenes = [ws.Scene(mesh=MESH), ws.Scene(**{"mesh": MESH, **ONE_FIELD_OFF[field]})]
+    scenes = [ws.Scene(mesh=MESH, integrator="rk4"), ws.Scene(**{"mesh": MESH, "integrator": "rk4", **ONE_FIELD_OFF[field]})]
     name = "kb" if field == "stiff" else field
     values = [repr(getattr(sc, name)) for sc in scenes]
     for build in (lambda: Model(scenes, disc4, "cpu"), lambda: Ensemble(scenes, cpu_threads=1)):
@@ -139,7 +139,7 @@ def test_fields_a_batch_does_not_share_are_accepted(cpu, disc4):
 
 def test_an_ensemble_of_one_is_the_engine(cpu):
     """The ensemble is the engine with B = 1: the same positions, bit for bit, step by step."""
-    scene = ws.Scene(mesh=MESH, dt=DT, ca=0.3, kb=1e-2, seed=6, perturb=2e-3, phi0=1e-7, sigma=0.3, exclusion_rings=1)
+    scene = ws.Scene(mesh=MESH, integrator="rk4", dt=DT, ca=0.3, kb=1e-2, seed=6, perturb=2e-3, phi0=1e-7, sigma=0.3, exclusion_rings=1)
     batch, engine = Ensemble([scene], cpu_threads=1), ws.Engine(scene, cpu_threads=1)
     batch.step(15)
     engine.step(15)
@@ -150,7 +150,7 @@ def test_an_ensemble_of_one_is_the_engine(cpu):
 
 # A stiff n = 4 disc at 0.06 strain a step: stable at ca >= 0.2 (0.3 time units or less a
 # step), not at ca = 0.05 (1.2). Alone, these end unbounded, blowup, steady and at the strain.
-STOPPING = dict(kb=math.inf, dt=0.06, strain=6.0, output_every=0.18, steady_tol=1e-3, steady_window=0.9, mesh=MESH)
+STOPPING = dict(kb=math.inf, integrator="rk4", dt=0.06, strain=6.0, output_every=0.18, steady_tol=1e-3, steady_window=0.9, mesh=MESH)
 STOPPING_SCENES = [ws.Scene(ca=1.0, **STOPPING), ws.Scene(ca=0.05, **STOPPING), ws.Scene(ca=0.2, **STOPPING),
                    ws.Scene(ca=0.3, **STOPPING)]
 

@@ -236,7 +236,7 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrat
             t0 = time.perf_counter()
             # A fixed step well inside RK4's stability limit (2.8 / the fastest decay rate, about 0.01 at n = 20);
             # steady states do not depend on it.
-            scene = scene0.replace(ca=ca, strain=strain, steady_tol=0.0, dt=RK4_DT, max_half_length=14.0)
+            scene = scene0.replace(ca=ca, strain=strain, steady_tol=0.0, integrator="rk4", dt=RK4_DT, max_half_length=14.0)
             if integrator != "rk4":  # adaptive (--rk4-integrator): long runs whose elements are squeezed as l grows
                 scene = scene.replace(dt="auto", integrator=integrator, rtol=1e-6, atol=1e-9)
             if start == "stretched-affine":

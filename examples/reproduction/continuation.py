@@ -44,6 +44,7 @@ DEVICE = f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} c
 
 def stiff(c=C_S, n=N, **kw):
     kw.setdefault("max_half_length", 15.0)
+    kw.setdefault("integrator", "rk4")  # the ramps and passage times: fixed RK4 steps, as the study
     return ws.Scene(ca=0.25, c=c, kb=float("inf"), mesh=ws.MeshSpec(n=n), **kw)
 
 

@@ -239,7 +239,7 @@ def report(args) -> int:
     devices = sorted({f"{r.get('device')} (Warp {r.get('warp')})" for r in folds + torque if r.get("device")})
     title = ["# The stiff sheet's folds on every mesh family, orientation and resolution", "",
              "Written by `python examples/reproduction/mesh_families.py report`; explained in",
-             "[../meshes.md](../meshes.md). A mesh is `FAMILY:ANGLE[@SEED][/spacing]` (`/spacing`: kappa on",
+             "[the meshes report](../reports/meshes.md). A mesh is `FAMILY:ANGLE[@SEED][/spacing]` (`/spacing`: kappa on",
              "the node spacing). Devices: " + "; ".join(devices) + "."]
     text = "\n".join(title + lines).strip() + "\n"
     print(text)
@@ -332,7 +332,7 @@ def main(argv=None) -> int:
     r = sub.add_parser("report")
     r.add_argument("--folds")
     r.add_argument("--torque")
-    r.add_argument("--n", nargs="+", type=int, default=[10, 14, 20, 28, 40, 56])
+    r.add_argument("--n", nargs="+", type=int, default=[10, 14, 20, 28, 40, 56, 80])
     r.add_argument("--fit-from", type=int, default=14, help="smallest n of the fits (default 14)")
     r.add_argument("--table")
     r.add_argument("--json")

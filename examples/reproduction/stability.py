@@ -96,7 +96,7 @@ class Cache:
             # n = 6 and 8: fixed RK4 as in the docs; finer meshes: bs32 (fixed 5e-4 steps would take hours)
             # (a 5-strain window: over 1 strain l settles to 1e-5 while nodes still move 2e-3 a/strain,
             # above the node-speed limit of st.analyse, at Ca = 0.1, n = 20; steady_from_scene tightens further)
-            stepping = {} if n in (SPECTRA_MESH, MAP_MESH) else {"integrator": "bs32", "rtol": 1e-6, "atol": 1e-9,
+            stepping = {"integrator": "rk4"} if n in (SPECTRA_MESH, MAP_MESH) else {"integrator": "bs32", "rtol": 1e-6, "atol": 1e-9,
                                                                    "steady_window": 5.0}
             scene = ws.Scene(ca=ca, c=c, kb=INF, perturb=0.0, strain=60.0, steady_tol=1e-5, max_half_length=30.0,
                              initial=initial, mesh=ws.MeshSpec(n=n), device=self.device, **stepping)
@@ -260,7 +260,7 @@ def seeded(cache: Cache, out: Path, results: dict, n: int = SPECTRA_MESH) -> Non
     _, tag = spectrum(cache, 1e-3, n)
     stab_file = cache.root / f"stability-{tag}.h5"
     # n = 8: fixed RK4 as in the docs; finer meshes: the adaptive integrator of the n = 20 study
-    stepping = {} if n == SPECTRA_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
+    stepping = {"integrator": "rk4"} if n == SPECTRA_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
     # The leading mode, and the leading real (non-oscillating) one with a different name.
     first = 0
     unstable = [i for i in range(1, len(r.names)) if r.growth[i].real > st.UNSTABLE_MIN and r.names[i] != r.names[0]]
@@ -469,7 +469,7 @@ def maps(cache: Cache, out: Path, branch: str, n: int = MAP_MESH, grid: str = "3
                 cell += (f"; final: {labels[0]}" if len(labels) == 1 else
                          f"; final (seeds {', '.join(str(key[2]) for key, _ in mine)}): {', '.join(labels)}")
             elif runs and run_kb_min <= kb <= run_kb_max:
-                stepping = {} if n == MAP_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
+                stepping = {"integrator": "rk4"} if n == MAP_MESH else {"integrator": "bs32", "rtol": 1e-4, "atol": 1e-8}
                 finals, labels = [], []  # each seed's final shape, and that with where its chain stopped
                 for seed in run_seeds if kb <= seeds_kb_max else run_seeds[:1]:  # seed 1's file has no seed suffix
                     run = cache.run(f"{tag}-strain{RUN_STRAIN:g}" + ("" if seed == 1 else f"-seed{seed}"),

@@ -34,8 +34,7 @@ class FrameTerms:
             mesh = SheetMesh(f["mesh/reference"][()].astype(np.float64), f["mesh/triangles"][()].astype(np.int64))
         self._wp = wp
         self.model = Model([scene], mesh, "cpu")
-        self.terms = [term for term in ("elastic", "bending", "repulsion")
-                      if term == "elastic" or getattr(self.model, term) is not None]
+        self.terms = [term.name for term in self.model.terms]
 
     def _array(self, x):
         return self._wp.array(np.asarray(x, dtype=np.float64), dtype=self.model.types.vec3, device=self.model.device)
