@@ -88,15 +88,30 @@ class Frames:
         pass
 
 
-def run_setting(problem: str, n: int | None = None, integrator: str = "rk4", precision: str = "float64",
-                multiple: float | None = None, rtol: float | None = None, strain: float | None = None,
-                positions: np.ndarray | None = None, **extra) -> dict:
+def run_setting(
+    problem: str,
+    n: int | None = None,
+    integrator: str = "rk4",
+    precision: str = "float64",
+    multiple: float | None = None,
+    rtol: float | None = None,
+    strain: float | None = None,
+    positions: np.ndarray | None = None,
+    **extra,
+) -> dict:
     """One run of a problem; returns its measurements (or its blow-up)."""
     spec = PROBLEMS[problem]
     n = spec["n"] if n is None else n
     mesh = ws.disc(n)
-    fields = dict(spec["scene"], steady_tol=0.0, output_every=FRAME, integrator=integrator, precision=precision,
-                  mesh=ws.MeshSpec(n=n), **extra)
+    fields = dict(
+        spec["scene"],
+        steady_tol=0.0,
+        output_every=FRAME,
+        integrator=integrator,
+        precision=precision,
+        mesh=ws.MeshSpec(n=n),
+        **extra,
+    )
     if strain is not None:
         fields["strain"] = strain
     if rtol is not None:
@@ -108,17 +123,30 @@ def run_setting(problem: str, n: int | None = None, integrator: str = "rk4", pre
     sim = ws.Simulation(scene, cpu_threads=1, mesh=mesh, positions=x0)
     frames = Frames()
     t0, c0 = time.perf_counter(), time.process_time()
-    row = dict(problem=problem, n=n, integrator=integrator, precision=precision, multiple=multiple, rtol=rtol,
-               dt=scene.step_size(mesh.l_min), strain=scene.strain)
+    row = dict(
+        problem=problem,
+        n=n,
+        integrator=integrator,
+        precision=precision,
+        multiple=multiple,
+        rtol=rtol,
+        dt=scene.step_size(mesh.l_min),
+        strain=scene.strain,
+    )
     try:
         sim.run(progress=False, observers=[frames])
         row["blowup"] = None
     except ws.BlowUp as exc:
         row["blowup"] = exc.cause
     row.update(
-        wall=time.perf_counter() - t0, cpu=time.process_time() - c0, steps=sim.steps,
-        rejected=getattr(sim.integrator, "rejected", 0), step_min=sim.step_min, step_max=sim.step_max,
-        frame_strain=frames.strain, frame_l=frames.half_length,
+        wall=time.perf_counter() - t0,
+        cpu=time.process_time() - c0,
+        steps=sim.steps,
+        rejected=getattr(sim.integrator, "rejected", 0),
+        step_min=sim.step_min,
+        step_max=sim.step_max,
+        frame_strain=frames.strain,
+        frame_l=frames.half_length,
         l_final=frames.half_length[-1] if frames.half_length else math.nan,
         positions=None if frames.positions is None else frames.positions.tolist(),
     )
@@ -178,10 +206,15 @@ def time_knobs(problem: str, quick: bool, log) -> dict:
     """Every (integrator, precision, step or tolerance) on the problem's base mesh."""
     multiples = [1, 4, 16] if quick else [1, 2, 4, 8, 16, 32]
     settings = [dict(integrator="rk4", multiple=m) for m in multiples]
-    settings += [dict(integrator="dopri5", rtol=r) for r in ([1e-3, 1e-5, 1e-7] if quick else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8])]
+    settings += [
+        dict(integrator="dopri5", rtol=r)
+        for r in ([1e-3, 1e-5, 1e-7] if quick else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8])
+    ]
     settings += [dict(integrator="bs32", rtol=r) for r in ([1e-3, 1e-5] if quick else [1e-3, 1e-4, 1e-5, 1e-6])]
     settings += [dict(integrator="rk4", multiple=m, precision="float32") for m in ([1, 16] if quick else [1, 4, 16])]
-    settings += [dict(integrator="dopri5", rtol=r, precision="float32") for r in ([1e-4] if quick else [1e-3, 1e-4, 1e-5])]
+    settings += [
+        dict(integrator="dopri5", rtol=r, precision="float32") for r in ([1e-4] if quick else [1e-3, 1e-4, 1e-5])
+    ]
     ref_settings = [dict(integrator="dopri5", rtol=1e-11), dict(integrator="dopri5", rtol=1e-10)]
     rows = []
     for setting in ref_settings + settings:
@@ -189,18 +222,25 @@ def time_knobs(problem: str, quick: bool, log) -> dict:
         if problem != "taco":
             row["positions"] = None  # only the taco's shape error needs them
         rows.append(row)
-        log(f"  {label(row)}: l = {row['l_final']:.10f}, {row['steps']} steps, cpu {row['cpu']:.1f} s"
-            + (f", BLOWUP {row['blowup']}" if row["blowup"] else ""))
+        log(
+            f"  {label(row)}: l = {row['l_final']:.10f}, {row['steps']} steps, cpu {row['cpu']:.1f} s"
+            + (f", BLOWUP {row['blowup']}" if row["blowup"] else "")
+        )
     return {"rows": rows}
 
 
 def analyse_time_knobs(problem: str, data: dict) -> dict:
     rows = data["rows"]
     ref, ref_check = rows[0], rows[1]
-    rk4 = sorted([r for r in rows if r["integrator"] == "rk4" and r["precision"] == "float64" and not r["blowup"]],
-                 key=lambda r: r["multiple"])
-    out = {"reference": label(ref), "l_ref": ref["l_final"],
-           "ref_vs_looser": abs(ref["l_final"] - ref_check["l_final"]) / ref["l_final"]}
+    rk4 = sorted(
+        [r for r in rows if r["integrator"] == "rk4" and r["precision"] == "float64" and not r["blowup"]],
+        key=lambda r: r["multiple"],
+    )
+    out = {
+        "reference": label(ref),
+        "l_ref": ref["l_final"],
+        "ref_vs_looser": abs(ref["l_final"] - ref_check["l_final"]) / ref["l_final"],
+    }
     if len(rk4) >= 2:
         fine, coarse = rk4[0], rk4[1]
         ratio = coarse["multiple"] / fine["multiple"]
@@ -212,9 +252,19 @@ def analyse_time_knobs(problem: str, data: dict) -> dict:
         out["shape_ref_vs_looser"] = rotation_aligned_rms(np.array(ref_check["positions"]), ref_x)
     table = []
     for r in rows[2:]:
-        e = {"label": label(r), "integrator": r["integrator"], "precision": r["precision"], "knob": r["multiple"] or r["rtol"],
-             "cpu": r["cpu"], "wall": r["wall"], "steps": r["steps"], "rejected": r["rejected"],
-             "step_min": r["step_min"], "step_max": r["step_max"], "blowup": r["blowup"]}
+        e = {
+            "label": label(r),
+            "integrator": r["integrator"],
+            "precision": r["precision"],
+            "knob": r["multiple"] or r["rtol"],
+            "cpu": r["cpu"],
+            "wall": r["wall"],
+            "steps": r["steps"],
+            "rejected": r["rejected"],
+            "step_min": r["step_min"],
+            "step_max": r["step_max"],
+            "blowup": r["blowup"],
+        }
         if not r["blowup"]:
             e["err_l"] = abs(r["l_final"] - ref["l_final"]) / ref["l_final"]
             if problem == "stiff":
@@ -258,9 +308,14 @@ def stiff_mesh_knob(quick: bool, log) -> dict:
         rows[20], rows[28] = restarted[20], restarted[28]
     ns = sorted(rows)
     l = {n: rows[n]["l_final"] for n in ns}
-    out = {"l": l, "cpu": {n: rows[n]["cpu"] for n in ns}, "wall": {n: rows[n]["wall"] for n in ns},
-           "steps": {n: rows[n]["steps"] for n in ns}, "strain": {n: rows[n]["strain"] for n in ns},
-           "l_min": {n: ws.disc(n).l_min for n in ns}}
+    out = {
+        "l": l,
+        "cpu": {n: rows[n]["cpu"] for n in ns},
+        "wall": {n: rows[n]["wall"] for n in ns},
+        "steps": {n: rows[n]["steps"] for n in ns},
+        "strain": {n: rows[n]["strain"] for n in ns},
+        "l_min": {n: ws.disc(n).l_min for n in ns},
+    }
     if restarted:
         out["restart_check_16"] = abs(restarted[16]["l_final"] - rows[16]["l_final"]) / rows[16]["l_final"]
     out.update(mesh_extrapolation(out["l_min"], l))
@@ -323,12 +378,26 @@ def steady_tol_knob(log) -> dict:
     """Where the steady-state test stops the stiff problem, and the error in l_s it leaves."""
     out = []
     for tol in (1e-3, 1e-4, 1e-5, 1e-6):
-        scene = ws.Scene(**dict(PROBLEMS["stiff"]["scene"], strain=10.0), steady_tol=tol, output_every=0.1,
-                         integrator="dopri5", rtol=1e-9, atol=1e-11, mesh=ws.MeshSpec(n=PROBLEMS["stiff"]["n"]))
+        scene = ws.Scene(
+            **dict(PROBLEMS["stiff"]["scene"], strain=10.0),
+            steady_tol=tol,
+            output_every=0.1,
+            integrator="dopri5",
+            rtol=1e-9,
+            atol=1e-11,
+            mesh=ws.MeshSpec(n=PROBLEMS["stiff"]["n"]),
+        )
         c0 = time.process_time()
         result = ws.Simulation(scene, cpu_threads=1).run(progress=False)
-        out.append({"steady_tol": tol, "stop": result.stop_reason, "strain": result.strain, "l": result.half_length,
-                    "cpu": time.process_time() - c0})
+        out.append(
+            {
+                "steady_tol": tol,
+                "stop": result.stop_reason,
+                "strain": result.strain,
+                "l": result.half_length,
+                "cpu": time.process_time() - c0,
+            }
+        )
         log(f"  steady_tol {tol:g}: {result.stop_reason} at strain {result.strain:.3g}, l = {result.half_length:.10f}")
     return {"rows": out}
 
@@ -352,8 +421,10 @@ def plot_time_knobs(problem: str, res: dict, path: Path, header: str) -> None:
     import matplotlib.pyplot as plt
 
     second = "err_transient" if problem == "stiff" else "err_shape"
-    titles = {"stiff": ("error in l_s (l at strain 3.2)", "largest error of l(strain) over the transient, strain <= 1"),
-              "taco": ("error in l at strain 12", "shape error at strain 12 (RMS node distance, a)")}[problem]
+    titles = {
+        "stiff": ("error in l_s (l at strain 3.2)", "largest error of l(strain) over the transient, strain <= 1"),
+        "taco": ("error in l at strain 12", "shape error at strain 12 (RMS node distance, a)"),
+    }[problem]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     for ax, key, title in zip(axes, ("err_l", second), titles):
         for (integ, prec), style in STYLE.items():
@@ -371,7 +442,9 @@ def plot_time_knobs(problem: str, res: dict, path: Path, header: str) -> None:
                 ax.text(ax.get_xlim()[0], target, f" {text}", fontsize=6, va="bottom", color="grey")
         ax.axhline(FLOOR, color="grey", lw=0.6)
         ax.set_xlabel("run time (CPU s, one thread)")
-        ax.set_ylabel(("relative error" if key != "err_shape" else "RMS distance (a)") + f"  (drawn at {FLOOR:g} if below)")
+        ax.set_ylabel(
+            ("relative error" if key != "err_shape" else "RMS distance (a)") + f"  (drawn at {FLOOR:g} if below)"
+        )
         ax.set_title(title, fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
@@ -411,9 +484,17 @@ def plot_mesh(stiff: dict, taco: dict | None, path: Path, header: str) -> None:
     h = [stiff["l_min"][n] for n in ns]
     ax.loglog(h, errs, "o-", color="C3", label=f"stiff (fitted order {stiff['order']:.2f})")
     if taco:
-        ax.loglog([ws.disc(int(n)).l_min for n in tn], te, "s-", color="C4", label=f"taco l(12) (order {taco['order']:.2f})")
-        ax.loglog([ws.disc(int(n)).l_min for n in tn[:-1]], [taco["shape_rms"][n] for n in tn[:-1]], "s--", color="C4",
-                  mfc="none", label=f"taco shape RMS vs n={ref_n} (a)")
+        ax.loglog(
+            [ws.disc(int(n)).l_min for n in tn], te, "s-", color="C4", label=f"taco l(12) (order {taco['order']:.2f})"
+        )
+        ax.loglog(
+            [ws.disc(int(n)).l_min for n in tn[:-1]],
+            [taco["shape_rms"][n] for n in tn[:-1]],
+            "s--",
+            color="C4",
+            mfc="none",
+            label=f"taco shape RMS vs n={ref_n} (a)",
+        )
     ax.set_xlabel("l_min (a)")
     ax.set_title("mesh knob: error against l_min", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
@@ -436,45 +517,67 @@ def tables(data: dict, analysed: dict, header: str) -> str:
         res = analysed[problem]
         second = "err_transient" if problem == "stiff" else "err_shape"
         parts.append(f"### {problem} (n = {PROBLEMS[problem]['n']}), time knobs\n")
-        parts.append(f"Reference: {res['reference']}, l = {res['l_ref']:.10f}; against rtol 1e-10: "
-                     f"{_e(res['ref_vs_looser'])}; against Richardson of the two finest RK4 runs: "
-                     f"{_e(res.get('ref_vs_richardson'))}"
-                     + (f"; shape against rtol 1e-10: {_e(res.get('shape_ref_vs_looser'))} a" if problem == "taco" else "")
-                     + ".\n")
-        parts.append(f"| setting | error in l | {'transient error' if problem == 'stiff' else 'shape RMS (a)'} | CPU s | wall s | steps (rejected) | step min..max |")
+        parts.append(
+            f"Reference: {res['reference']}, l = {res['l_ref']:.10f}; against rtol 1e-10: "
+            f"{_e(res['ref_vs_looser'])}; against Richardson of the two finest RK4 runs: "
+            f"{_e(res.get('ref_vs_richardson'))}"
+            + (f"; shape against rtol 1e-10: {_e(res.get('shape_ref_vs_looser'))} a" if problem == "taco" else "")
+            + ".\n"
+        )
+        parts.append(
+            f"| setting | error in l | {'transient error' if problem == 'stiff' else 'shape RMS (a)'} | CPU s | wall s | steps (rejected) | step min..max |"
+        )
         parts.append("|---|---|---|---|---|---|---|")
         for e in sorted(res["table"], key=lambda e: (e["precision"], e["integrator"], -e["cpu"])):
             if e["blowup"]:
-                parts.append(f"| {e['label']} | blew up: {e['blowup']} | | {e['cpu']:.1f} | {e['wall']:.1f} | {e['steps']} | |")
+                parts.append(
+                    f"| {e['label']} | blew up: {e['blowup']} | | {e['cpu']:.1f} | {e['wall']:.1f} | {e['steps']} | |"
+                )
                 continue
-            parts.append(f"| {e['label']} | {_e(e['err_l'])} | {_e(e[second])} | {e['cpu']:.1f} | {e['wall']:.1f} | "
-                         f"{e['steps']} ({e['rejected']}) | {e['step_min']:.2g}..{e['step_max']:.2g} |")
+            parts.append(
+                f"| {e['label']} | {_e(e['err_l'])} | {_e(e[second])} | {e['cpu']:.1f} | {e['wall']:.1f} | "
+                f"{e['steps']} ({e['rejected']}) | {e['step_min']:.2g}..{e['step_max']:.2g} |"
+            )
         parts.append("")
     if "stiff_mesh" in analysed:
         m = analysed["stiff_mesh"]
         parts.append("### stiff, mesh knob (dopri5, rtol 1e-9)\n")
-        parts.append(f"Extrapolated l_s = {m['l_inf']:.8f} (fitted order {m['order']:.2f} in l_min; uncertainty "
-                     f"{_e(m['l_inf_uncertainty'])} from the next-coarser triple)"
-                     + (f"; restart protocol checked on n = 16: {_e(m.get('restart_check_16'))}" if "restart_check_16" in m else "")
-                     + ".\n")
+        parts.append(
+            f"Extrapolated l_s = {m['l_inf']:.8f} (fitted order {m['order']:.2f} in l_min; uncertainty "
+            f"{_e(m['l_inf_uncertainty'])} from the next-coarser triple)"
+            + (
+                f"; restart protocol checked on n = 16: {_e(m.get('restart_check_16'))}"
+                if "restart_check_16" in m
+                else ""
+            )
+            + ".\n"
+        )
         parts.append("| n | l_min | l_s | error vs extrapolated | strain run | steps | CPU s | wall s |")
         parts.append("|---|---|---|---|---|---|---|---|")
         for n in sorted(m["l"], key=int):
-            parts.append(f"| {n} | {m['l_min'][n]:.4f} | {m['l'][n]:.8f} | {_e(abs(m['l'][n] - m['l_inf']) / m['l_inf'])} | "
-                         f"{m['strain'][n]:g} | {m['steps'][n]} | {m['cpu'][n]:.1f} | {m['wall'][n]:.1f} |")
+            parts.append(
+                f"| {n} | {m['l_min'][n]:.4f} | {m['l'][n]:.8f} | {_e(abs(m['l'][n] - m['l_inf']) / m['l_inf'])} | "
+                f"{m['strain'][n]:g} | {m['steps'][n]} | {m['cpu'][n]:.1f} | {m['wall'][n]:.1f} |"
+            )
         parts.append("")
     if "taco_mesh" in analysed:
         m = analysed["taco_mesh"]
         ref_n = m["reference_n"]
         parts.append(f"### taco, mesh knob (dopri5, rtol 1e-7; shapes against n = {ref_n})\n")
-        parts.append(f"l(12) extrapolated in l_min from the three finest meshes: {m['l_inf']:.6f} (fitted order "
-                     f"{m['order']:.2f}; uncertainty {_e(m['l_inf_uncertainty'])} from the next-coarser triple). "
-                     f"Shapes have no extrapolation: their RMS distances are to the finest mesh.\n")
-        parts.append("| n | l(12) | error in l vs extrapolated | shape RMS vs finest on the 41 common nodes (a) | steps | CPU s | wall s |")
+        parts.append(
+            f"l(12) extrapolated in l_min from the three finest meshes: {m['l_inf']:.6f} (fitted order "
+            f"{m['order']:.2f}; uncertainty {_e(m['l_inf_uncertainty'])} from the next-coarser triple). "
+            f"Shapes have no extrapolation: their RMS distances are to the finest mesh.\n"
+        )
+        parts.append(
+            "| n | l(12) | error in l vs extrapolated | shape RMS vs finest on the 41 common nodes (a) | steps | CPU s | wall s |"
+        )
         parts.append("|---|---|---|---|---|---|---|")
         for n in sorted(m["l"], key=int):
-            parts.append(f"| {n} | {m['l'][n]:.6f} | {_e(abs(m['l'][n] - m['l_inf']) / m['l_inf'])} | "
-                         f"{_e(m['shape_rms'][n])} | {m['steps'][n]} | {m['cpu'][n]:.1f} | {m['wall'][n]:.1f} |")
+            parts.append(
+                f"| {n} | {m['l'][n]:.6f} | {_e(abs(m['l'][n] - m['l_inf']) / m['l_inf'])} | "
+                f"{_e(m['shape_rms'][n])} | {m['steps'][n]} | {m['cpu'][n]:.1f} | {m['wall'][n]:.1f} |"
+            )
         parts.append("")
     if "steady" in data:
         l_ref = analysed.get("stiff", {}).get("l_ref")
@@ -483,7 +586,9 @@ def tables(data: dict, analysed: dict, header: str) -> str:
         parts.append("|---|---|---|---|---|---|")
         for r in data["steady"]["rows"]:
             err = abs(r["l"] - l_ref) / l_ref if l_ref else math.nan
-            parts.append(f"| {r['steady_tol']:g} | {r['stop']} | {r['strain']:.3g} | {r['l']:.10f} | {_e(err)} | {r['cpu']:.1f} |")
+            parts.append(
+                f"| {r['steady_tol']:g} | {r['stop']} | {r['strain']:.3g} | {r['l']:.10f} | {_e(err)} | {r['cpu']:.1f} |"
+            )
         parts.append("")
     return "\n".join(parts)
 
@@ -493,8 +598,12 @@ def tables(data: dict, analysed: dict, header: str) -> str:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", choices=["stiff", "taco", "stiff-mesh", "taco-mesh", "steady"], action="append",
-                   help="run only these parts (repeatable); the others keep their saved results")
+    p.add_argument(
+        "--only",
+        choices=["stiff", "taco", "stiff-mesh", "taco-mesh", "steady"],
+        action="append",
+        help="run only these parts (repeatable); the others keep their saved results",
+    )
     p.add_argument("--quick", action="store_true", help="fewer settings and meshes (a smoke test)")
     p.add_argument("--replot", action="store_true", help="no runs: redraw from the saved JSON")
     p.add_argument("--outdir", type=Path, default=RESULTS)
@@ -504,8 +613,11 @@ def main(argv=None):
     args.figdir.mkdir(parents=True, exist_ok=True)
     store = args.outdir / "accuracy.json"
     data = json.loads(store.read_text()) if store.exists() else {}
-    command = "python benchmarks/accuracy.py" + "".join(f" --only {o}" for o in (args.only or [])) + (
-        " --quick" if args.quick else "")
+    command = (
+        "python benchmarks/accuracy.py"
+        + "".join(f" --only {o}" for o in (args.only or []))
+        + (" --quick" if args.quick else "")
+    )
 
     def log(msg):
         print(msg, flush=True)
@@ -539,8 +651,10 @@ def main(argv=None):
         if isinstance(m, dict):
             by_command.setdefault(m["command"], []).append(f"{part} {m['date']}")
     runs = "; ".join(f"`{cmd}` ({', '.join(parts)})" for cmd, parts in by_command.items())
-    header = (f"Produced by {runs or command} on the CPU device ({meta.get('machine', '?')}), "
-              f"warp {meta.get('warp', '?')}, cpu_threads = 1")
+    header = (
+        f"Produced by {runs or command} on the CPU device ({meta.get('machine', '?')}), "
+        f"warp {meta.get('warp', '?')}, cpu_threads = 1"
+    )
     analysed = {}
     for problem in ("stiff", "taco"):
         if problem in data:

@@ -59,8 +59,11 @@ def adaptive() -> np.ndarray:
 
 def ensemble() -> np.ndarray:
     shared = dict(sigma=REPELLING["sigma"], exclusion_rings=REPELLING["exclusion_rings"])
-    scenes = [scene(ca=0.2, seed=1, phi0=0.0, **shared), scene(ca=0.3, kb=3e-4, seed=2, phi0=4e-8, **shared),
-              scene(ca=0.25, c=0.1, seed=3, **REPELLING)]
+    scenes = [
+        scene(ca=0.2, seed=1, phi0=0.0, **shared),
+        scene(ca=0.3, kb=3e-4, seed=2, phi0=4e-8, **shared),
+        scene(ca=0.25, c=0.1, seed=3, **REPELLING),
+    ]
     batch = ws.Ensemble(scenes, cpu_threads=1)
     batch.step(400)
     return batch.positions()
@@ -74,8 +77,13 @@ def simulation() -> np.ndarray:
         return np.concatenate([np.asarray(run.positions).ravel(), np.asarray(run.half_length).ravel()])
 
 
-CASES = {"stiff": stiff, "flexible_with_repulsion": flexible_with_repulsion, "adaptive": adaptive,
-         "ensemble": ensemble, "simulation": simulation}
+CASES = {
+    "stiff": stiff,
+    "flexible_with_repulsion": flexible_with_repulsion,
+    "adaptive": adaptive,
+    "ensemble": ensemble,
+    "simulation": simulation,
+}
 
 
 def main(argv=None) -> int:
@@ -97,7 +105,11 @@ def main(argv=None) -> int:
     for name, value in results.items():
         old = saved[name] if name in saved.files else None
         same = old is not None and old.shape == value.shape and np.array_equal(old, value)
-        gap = "" if same or old is None or old.shape != value.shape else f", largest gap {np.max(np.abs(old - value)):.3g}"
+        gap = (
+            ""
+            if same or old is None or old.shape != value.shape
+            else f", largest gap {np.max(np.abs(old - value)):.3g}"
+        )
         print(f"{name}: {'bit-identical' if same else 'DIFFERS'}{gap}")
         failed += not same
     return 1 if failed else 0

@@ -64,7 +64,8 @@ def child(config: str, out: str) -> None:
     for key, value in settings.items():
         setattr(wp.config, key, value)
     from warpsheet.cli.common import DEFAULT_SCENE
-    from warpsheet.core import integrators, kernel_loading, mesh as meshes
+    from warpsheet.core import integrators, kernel_loading
+    from warpsheet.core import mesh as meshes
     from warpsheet.core.engine import perturbed
     from warpsheet.core.model import Model
     from warpsheet.core.scene import MeshSpec, Scene
@@ -80,7 +81,11 @@ def child(config: str, out: str) -> None:
         name = k.key.split("__")[-1]
         name = name if name != "forces" else f"{k.func.__module__.split('.')[-1]}.forces"
         names.append(name)
-        opts = {**options.get("*", {}), **options.get(name, {}), **(options.get("small", {}) if name not in big else {})}
+        opts = {
+            **options.get("*", {}),
+            **options.get(name, {}),
+            **(options.get("small", {}) if name not in big else {}),
+        }
         if opts:
             k.module.options.update(opts)
             k.module.mark_modified()
@@ -119,20 +124,35 @@ def child(config: str, out: str) -> None:
     big_mesh = meshes.disc(20)
     big_model = Model([Scene(kb=1e-3, mesh=MeshSpec(n=20))], big_mesh, "cpu", cpu_threads=1)
     rng = np.random.default_rng(0)
-    xb = wp.array(big_mesh.vertices + 0.05 * rng.standard_normal(big_mesh.vertices.shape), dtype=model.types.vec3, device="cpu")
+    xb = wp.array(
+        big_mesh.vertices + 0.05 * rng.standard_normal(big_mesh.vertices.shape), dtype=model.types.vec3, device="cpu"
+    )
     fb = wp.array(rng.standard_normal(big_mesh.vertices.shape), dtype=model.types.vec3, device="cpu")
     vb = wp.zeros_like(xb)
     sum_ms = 1e3 * per_call(lambda: big_model.stokeslet_sum(xb, fb, vb), repeats=50)
     np.savez(out + ".npz", v_main=v_main, v_big=vb.numpy())
-    Path(out).write_text(json.dumps(dict(config=config, workers=workers, total=total, total_cpu=total_cpu, modules=rows,
-                                         velocity_ms_n8=velocity_ms, stokeslet_sum_ms_n20_1thread=sum_ms)))
+    Path(out).write_text(
+        json.dumps(
+            dict(
+                config=config,
+                workers=workers,
+                total=total,
+                total_cpu=total_cpu,
+                modules=rows,
+                velocity_ms_n8=velocity_ms,
+                stokeslet_sum_ms_n20_1thread=sum_ms,
+            )
+        )
+    )
 
 
 def measure(config: str, scratch: Path, index: int) -> dict:
     out = scratch / f"{config}-{index}.json"
     env = {**os.environ, "WARP_CACHE_PATH": tempfile.mkdtemp(prefix="warp-cold-"), "PYTHONPATH": str(ROOT)}
     load0 = os.getloadavg()[0]
-    done = subprocess.run([sys.executable, __file__, "--child", config, str(out)], env=env, capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, __file__, "--child", config, str(out)], env=env, capture_output=True, text=True
+    )
     if done.returncode != 0:
         raise RuntimeError(f"{config}: {done.stderr[-3000:]}")
     row = json.loads(out.read_text())
@@ -169,10 +189,19 @@ def main() -> int:
         ap.error(f"--configs: unknown {', '.join(unknown)}; known: {', '.join(CONFIGS)}")
     import warp
 
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
-               platform.processor())
-    meta = dict(date=time.strftime("%Y-%m-%dT%H:%M:%S"), cpu=cpu, cores=os.cpu_count(), load=os.getloadavg(),
-                python=platform.python_version(), warp=warp.__version__, command=" ".join(sys.argv))
+    cpu = next(
+        (line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
+        platform.processor(),
+    )
+    meta = dict(
+        date=time.strftime("%Y-%m-%dT%H:%M:%S"),
+        cpu=cpu,
+        cores=os.cpu_count(),
+        load=os.getloadavg(),
+        python=platform.python_version(),
+        warp=warp.__version__,
+        command=" ".join(sys.argv),
+    )
     print(meta, flush=True)
     scratch = Path(tempfile.mkdtemp(prefix="compile-bench-"))
     results = []
@@ -186,9 +215,12 @@ def main() -> int:
             if reference is None and config == REFERENCE:
                 reference = row["arrays"]
             results.append(row)
-            print(f"{config:>15} #{i}: batch {row['total']:.1f} s, cpu {row['total_cpu']:.1f} s, "
-                  f"v(n=8) {row['velocity_ms_n8']:.3f} ms, sum(n=20) {row['stokeslet_sum_ms_n20_1thread']:.3f} ms, "
-                  f"load {row['load_before']:.2f}-{row['load_after']:.2f}", flush=True)
+            print(
+                f"{config:>15} #{i}: batch {row['total']:.1f} s, cpu {row['total_cpu']:.1f} s, "
+                f"v(n=8) {row['velocity_ms_n8']:.3f} ms, sum(n=20) {row['stokeslet_sum_ms_n20_1thread']:.3f} ms, "
+                f"load {row['load_before']:.2f}-{row['load_after']:.2f}",
+                flush=True,
+            )
     summary = {}
     for config in configs:
         rows = [r for r in results if r["config"] == config]
@@ -200,18 +232,23 @@ def main() -> int:
             batch_wall_median=statistics.median(r["total"] for r in rows),
             batch_wall_all=[round(r["total"], 2) for r in rows],
             cpu_sum_median=statistics.median(r["total_cpu"] for r in rows),
-            modules={k: dict(wall=statistics.median(m["wall"] for m in v), cpu=statistics.median(m["cpu"] for m in v))
-                     for k, v in per_module.items()},
+            modules={
+                k: dict(wall=statistics.median(m["wall"] for m in v), cpu=statistics.median(m["cpu"] for m in v))
+                for k, v in per_module.items()
+            },
             velocity_ms_n8=statistics.median(r["velocity_ms_n8"] for r in rows),
             stokeslet_sum_ms_n20_1thread=statistics.median(r["stokeslet_sum_ms_n20_1thread"] for r in rows),
             deviation_from_reference=deviation(rows[0]["arrays"], reference),
             load=[(round(r["load_before"], 2), round(r["load_after"], 2)) for r in rows],
         )
         s = summary[config]
-        print(f"{config:>15}: batch {s['batch_wall_median']:.1f} s (median of {len(rows)}), cpu "
-              f"{s['cpu_sum_median'] if s['cpu_sum_median'] is None else round(s['cpu_sum_median'], 1)} s, "
-              f"v(n=8) {s['velocity_ms_n8']:.3f} ms, sum(n=20) {s['stokeslet_sum_ms_n20_1thread']:.3f} ms, "
-              f"dev {s['deviation_from_reference']}", flush=True)
+        print(
+            f"{config:>15}: batch {s['batch_wall_median']:.1f} s (median of {len(rows)}), cpu "
+            f"{s['cpu_sum_median'] if s['cpu_sum_median'] is None else round(s['cpu_sum_median'], 1)} s, "
+            f"v(n=8) {s['velocity_ms_n8']:.3f} ms, sum(n=20) {s['stokeslet_sum_ms_n20_1thread']:.3f} ms, "
+            f"dev {s['deviation_from_reference']}",
+            flush=True,
+        )
         for name, m in s["modules"].items():
             print(f"{'':>17}{name:<20} wall {m['wall']:.2f} s, cpu {m['cpu']:.2f} s")
     if args.json:

@@ -125,19 +125,33 @@ def stability_part(quick: bool) -> list[dict]:
     for n, ca, kb in cells:
         mesh = ws.disc(n)
         l_min = mesh.l_min
-        scene = ws.Scene(ca=ca, kb=kb, perturb=1e-3, perturb_inplane=1e-3, seed=3, integrator="rk4", mesh=ws.MeshSpec(n=n))
+        scene = ws.Scene(
+            ca=ca, kb=kb, perturb=1e-3, perturb_inplane=1e-3, seed=3, integrator="rk4", mesh=ws.MeshSpec(n=n)
+        )
         t0 = time.perf_counter()
         linear = linear_rk4_limit(scene, mesh) * ca  # strain units
         lo, hi, trials = largest_stable_step(scene, linear, steps, bisections)
         row = {
-            "n": n, "l_min": l_min, "ca": ca, "kb": kb, "linear_limit": linear, "stable": lo, "unstable": hi,
-            "elastic_scale": ca * l_min, "bending_scale": (ca * l_min**3 / kb) if math.isfinite(kb) else math.inf,
-            "auto": scene.step_size(l_min), "trials": trials, "steps_per_trial": steps,
+            "n": n,
+            "l_min": l_min,
+            "ca": ca,
+            "kb": kb,
+            "linear_limit": linear,
+            "stable": lo,
+            "unstable": hi,
+            "elastic_scale": ca * l_min,
+            "bending_scale": (ca * l_min**3 / kb) if math.isfinite(kb) else math.inf,
+            "auto": scene.step_size(l_min),
+            "trials": trials,
+            "steps_per_trial": steps,
             "seconds": time.perf_counter() - t0,
         }
         rows.append(row)
-        print(f"n={n} ca={ca:g} kb={kb:g}: stable {lo:.3g} < limit < {hi:.3g} strain (linear {linear:.3g}); "
-              f"auto {row['auto']:.3g}; {row['seconds']:.0f} s", flush=True)
+        print(
+            f"n={n} ca={ca:g} kb={kb:g}: stable {lo:.3g} < limit < {hi:.3g} strain (linear {linear:.3g}); "
+            f"auto {row['auto']:.3g}; {row['seconds']:.0f} s",
+            flush=True,
+        )
     return rows
 
 
@@ -223,8 +237,11 @@ CASES = [
     ("strong hardening, c = 1e-3", dict(ca=0.5, kb=math.inf, c=1e-3, strain=20.0), "stretched, bounded"),
     ("tiny Ca = 0.005", dict(ca=0.005, kb=math.inf, strain=3.0), "tiny elastic step"),
     ("large Ca = 1, c = 1e-5", dict(ca=1.0, kb=math.inf, c=1e-5, strain=40.0), "very stretched triangles"),
-    ("large Ca = 1, c = 1e-5, length limit 40", dict(ca=1.0, kb=math.inf, c=1e-5, strain=40.0, max_half_length=40.0),
-     "does hardening stop it?"),
+    (
+        "large Ca = 1, c = 1e-5, length limit 40",
+        dict(ca=1.0, kb=math.inf, c=1e-5, strain=40.0, max_half_length=40.0),
+        "does hardening stop it?",
+    ),
     ("float32, KB = 1e-5", dict(ca=0.25, kb=1e-5, strain=15.0, steady_tol=0.0, precision="float32"), "round-off"),
     ("stiff bending, KB = 1", dict(ca=0.25, kb=1.0, strain=0.5, steady_tol=0.0), "bending step limit"),
 ]
@@ -242,9 +259,15 @@ def run_case(fields: dict, integrator: str, n: int) -> dict:
     except ws.BlowUp as exc:
         row.update(finished=False, stop=f"blowup: {exc.cause}", strain=exc.strain, half_length=math.nan)
     row.update(
-        steps=sim.steps, wall=time.perf_counter() - t0, cpu=time.process_time() - c0,
-        step_min=sim.step_min, step_max=sim.step_max, max_inverted=watch.max_inverted,
-        rejected=getattr(sim.integrator, "rejected", 0), min_pair=watch.min_pair, min_area_ratio=watch.min_area_ratio,
+        steps=sim.steps,
+        wall=time.perf_counter() - t0,
+        cpu=time.process_time() - c0,
+        step_min=sim.step_min,
+        step_max=sim.step_max,
+        max_inverted=watch.max_inverted,
+        rejected=getattr(sim.integrator, "rejected", 0),
+        min_pair=watch.min_pair,
+        min_area_ratio=watch.min_area_ratio,
         min_hinge_cos=watch.min_hinge_cos if math.isfinite(watch.min_hinge_cos) else math.nan,
         repulsion=sim.model.term("repulsion") is not None,
     )
@@ -261,10 +284,13 @@ def cases_part(quick: bool) -> list[dict]:
             row = run_case(fields, integrator, n)
             row.update(case=name, probe=probe, scene={k: v for k, v in fields.items()})
             rows.append(row)
-            print(f"{name} [{integrator}]: {row['stop']} at strain {row['strain']:.4g}, {row['steps']} steps, "
-                  f"{row['wall']:.1f} s, steps {row['step_min']:.3g}..{row['step_max']:.3g}, "
-                  f"min pair {_fmt(row['min_pair'])}, min A/A0 {row['min_area_ratio']:.3g}, "
-                  f"min cos {_fmt(row['min_hinge_cos'])}", flush=True)
+            print(
+                f"{name} [{integrator}]: {row['stop']} at strain {row['strain']:.4g}, {row['steps']} steps, "
+                f"{row['wall']:.1f} s, steps {row['step_min']:.3g}..{row['step_max']:.3g}, "
+                f"min pair {_fmt(row['min_pair'])}, min A/A0 {row['min_area_ratio']:.3g}, "
+                f"min cos {_fmt(row['min_hinge_cos'])}",
+                flush=True,
+            )
     return rows
 
 
@@ -332,8 +358,10 @@ def _fmt(v) -> str:
 
 
 def _header(command: str) -> str:
-    return (f"Produced by `{command}` on {platform.processor() or platform.machine()} "
-            f"({os.cpu_count()} cores, shared), warp {wp.__version__}, cpu_threads = 1.")
+    return (
+        f"Produced by `{command}` on {platform.processor() or platform.machine()} "
+        f"({os.cpu_count()} cores, shared), warp {wp.__version__}, cpu_threads = 1."
+    )
 
 
 def main(argv=None):
@@ -344,11 +372,17 @@ def main(argv=None):
     args = p.parse_args(argv)
     wp.init()
     args.outdir.mkdir(parents=True, exist_ok=True)
-    command = "python benchmarks/extremes.py" + (f" --part {args.part}" if args.part != "all" else "") + (
-        " --quick" if args.quick else "")
+    command = (
+        "python benchmarks/extremes.py"
+        + (f" --part {args.part}" if args.part != "all" else "")
+        + (" --quick" if args.quick else "")
+    )
     parts = ["stability", "cases", "guard"] if args.part == "all" else [args.part]
-    run_part = {"stability": (stability_part, stability_table), "cases": (cases_part, cases_table),
-                "guard": (guard_part, guard_table)}
+    run_part = {
+        "stability": (stability_part, stability_table),
+        "cases": (cases_part, cases_table),
+        "guard": (guard_part, guard_table),
+    }
     for part in parts:
         t0 = time.perf_counter()
         compute, tabulate = run_part[part]

@@ -50,8 +50,14 @@ from warpsheet.io import atomic, checkpoint  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import faults_files  # noqa: E402
 
-DATASETS = ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
-            "observables/dipole", "observables/dipole_eigenvalues")
+DATASETS = (
+    "trajectory/strain",
+    "trajectory/positions",
+    "observables/strain",
+    "observables/half_length",
+    "observables/dipole",
+    "observables/dipole_eigenvalues",
+)
 
 
 def scene_toml(n: int, strain: float, checkpoint_every: int) -> str:
@@ -75,9 +81,13 @@ n = {n}
 
 
 def start(args: list[str], capture: bool = False) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "warpsheet", "run", "--quiet", *args], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE if capture else subprocess.DEVNULL,
-                            text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "warpsheet", "run", "--quiet", *args],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE if capture else subprocess.DEVNULL,
+        text=True,
+    )
 
 
 def temporaries(path: Path, pid: int | None = None) -> list[Path]:
@@ -120,8 +130,11 @@ def kill_in_commit(proc: subprocess.Popen, path: Path, delay: float) -> dict:
         if time.monotonic() - t0 >= delay and temporaries(path, proc.pid):
             proc.send_signal(signal.SIGKILL)
             proc.wait()
-            return {"killed": True, "in_commit": bool(temporaries(path, proc.pid)),
-                    "after": round(time.monotonic() - t0, 3)}
+            return {
+                "killed": True,
+                "in_commit": bool(temporaries(path, proc.pid)),
+                "after": round(time.monotonic() - t0, 3),
+            }
         time.sleep(0.0005)
 
 
@@ -190,12 +203,19 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--json", help="also write the trial records here")
     ap.add_argument("--workdir", help="where the run files go (default: a temporary directory)")
-    ap.add_argument("--bitflips", type=int, default=0, metavar="N", help="flip N random single bits of the reference file")
+    ap.add_argument(
+        "--bitflips", type=int, default=0, metavar="N", help="flip N random single bits of the reference file"
+    )
     ap.add_argument("--writers", type=int, default=0, metavar="K", help="start K writers of one run file at once")
     ap.add_argument("--writer-trials", type=int, default=5)
     ap.add_argument("--disk-full", type=int, default=0, metavar="T", help="fill a 2 MiB tmpfs mid-run, T times (root)")
-    ap.add_argument("--inplace-control", type=int, default=0, metavar="KILLS",
-                    help="only run the negative control: an in-place appending h5py writer killed KILLS times")
+    ap.add_argument(
+        "--inplace-control",
+        type=int,
+        default=0,
+        metavar="KILLS",
+        help="only run the negative control: an in-place appending h5py writer killed KILLS times",
+    )
     args = ap.parse_args(argv)
 
     rng = np.random.default_rng(args.seed)
@@ -218,9 +238,12 @@ def main(argv=None) -> int:
         return 1
     run_seconds = time.monotonic() - t_file
     reference = arrays(ref)
-    print(f"reference: mesh n = {args.n}, strain {args.strain}, {reference['trajectory/strain'].shape[0]} frames, "
-          f"checkpoint every {args.checkpoint_every} steps; {time.monotonic() - t0:.1f} s in all, "
-          f"{run_seconds:.1f} s after the run file appeared; work dir {work}", flush=True)
+    print(
+        f"reference: mesh n = {args.n}, strain {args.strain}, {reference['trajectory/strain'].shape[0]} frames, "
+        f"checkpoint every {args.checkpoint_every} steps; {time.monotonic() - t0:.1f} s in all, "
+        f"{run_seconds:.1f} s after the run file appeared; work dir {work}",
+        flush=True,
+    )
 
     # Commit cost: one atomic update (copy, write, fsync, rename) of a file of the reference's size.
     probe = work / "commit-probe.h5"
@@ -236,18 +259,28 @@ def main(argv=None) -> int:
     extra = {}
     if args.bitflips:
         extra["bit_flips"] = faults_files.bit_flips(ref, args.bitflips, rng, work)
-        print("bit flips: " + ", ".join(f"{k} = {v}" for k, v in extra["bit_flips"].items() if k != "examples"), flush=True)
+        print(
+            "bit flips: " + ", ".join(f"{k} = {v}" for k, v in extra["bit_flips"].items() if k != "examples"),
+            flush=True,
+        )
         for example in extra["bit_flips"]["examples"]:
             print(f"  bit {example['bit']}: {example['outcome']} {example.get('why', '')}", flush=True)
     if args.writers:
-        extra["concurrent_writers"] = faults_files.concurrent_writers(scene, reference, args.writers, args.writer_trials,
-                                                                      work, start, identical)
-        print("concurrent writers: " + ", ".join(f"{k} = {v}" for k, v in extra["concurrent_writers"].items()
-                                                 if k != "records"), flush=True)
+        extra["concurrent_writers"] = faults_files.concurrent_writers(
+            scene, reference, args.writers, args.writer_trials, work, start, identical
+        )
+        print(
+            "concurrent writers: "
+            + ", ".join(f"{k} = {v}" for k, v in extra["concurrent_writers"].items() if k != "records"),
+            flush=True,
+        )
     if args.disk_full:
-        extra["disk_full"] = faults_files.disk_full(scene, reference, args.disk_full, rng, work, start, identical,
-                                                    run_seconds)
-        print("disk full: " + ", ".join(f"{k} = {v}" for k, v in extra["disk_full"].items() if k != "records"), flush=True)
+        extra["disk_full"] = faults_files.disk_full(
+            scene, reference, args.disk_full, rng, work, start, identical, run_seconds
+        )
+        print(
+            "disk full: " + ", ".join(f"{k} = {v}" for k, v in extra["disk_full"].items() if k != "records"), flush=True
+        )
     if extra and not args.kills:
         if args.json:
             Path(args.json).write_text(json.dumps({**extra, "args": vars(args)}, indent=1))
@@ -278,8 +311,12 @@ def main(argv=None) -> int:
             second = kill_in_commit(proc, path, float(rng.uniform(0.0, 0.5 * run_seconds)))
             second.update(inspect(path))
             record["kills"].append(second)
-        resumed = subprocess.run([sys.executable, "-m", "warpsheet", "run", "--quiet", "--resume", str(path)],
-                                 cwd=REPO, capture_output=True, text=True)
+        resumed = subprocess.run(
+            [sys.executable, "-m", "warpsheet", "run", "--quiet", "--resume", str(path)],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+        )
         record["resume_rc"] = resumed.returncode
         record["resumed"] = resumed.returncode == 0
         record["identical"] = record["resumed"] and identical(path, reference)
@@ -288,11 +325,24 @@ def main(argv=None) -> int:
             record["resume_error"] = resumed.stderr.strip().splitlines()[-1:] if resumed.stderr else []
         records.append(record)
         ks = "; ".join(
-            (f"killed {k['after']:.2f} s in" + (" [during a checkpoint write]" if k["in_commit"] else "")
-             + (f", file readable, checkpoint at step {k['checkpoint_step']}" if k["readable"] else ", FILE UNREADABLE"))
-            if k["killed"] else "finished before the kill" for k in record["kills"])
-        print(f"trial {trial:2d} {kind:9s}: {ks}; resume rc {record['resume_rc']}, "
-              f"{'bit-identical' if record['identical'] else 'DIFFERENT'}", flush=True)
+            (
+                f"killed {k['after']:.2f} s in"
+                + (" [during a checkpoint write]" if k["in_commit"] else "")
+                + (
+                    f", file readable, checkpoint at step {k['checkpoint_step']}"
+                    if k["readable"]
+                    else ", FILE UNREADABLE"
+                )
+            )
+            if k["killed"]
+            else "finished before the kill"
+            for k in record["kills"]
+        )
+        print(
+            f"trial {trial:2d} {kind:9s}: {ks}; resume rc {record['resume_rc']}, "
+            f"{'bit-identical' if record['identical'] else 'DIFFERENT'}",
+            flush=True,
+        )
         path.unlink(missing_ok=True)
         trial += 1
 

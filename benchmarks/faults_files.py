@@ -23,7 +23,6 @@ import tempfile
 import time
 from pathlib import Path
 
-
 REPO = Path(__file__).resolve().parents[1]
 
 # Run in a child per batch of flips: prints one JSON line per flip as it goes.
@@ -74,8 +73,13 @@ def bit_flips(run_file: Path, flips: int, rng, work: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     t0 = time.monotonic()
     while todo:
-        proc = subprocess.run([sys.executable, "-c", FLIP_CHECKER, str(run_file), str(work / "flipped.h5")],
-                              input="\n".join(map(str, todo)) + "\n", capture_output=True, text=True, env=env)
+        proc = subprocess.run(
+            [sys.executable, "-c", FLIP_CHECKER, str(run_file), str(work / "flipped.h5")],
+            input="\n".join(map(str, todo)) + "\n",
+            capture_output=True,
+            text=True,
+            env=env,
+        )
         done = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
         finished = [r for r in done if r["outcome"] != "started"]
         records.extend(finished)
@@ -83,14 +87,20 @@ def bit_flips(run_file: Path, flips: int, rng, work: Path) -> dict:
         if proc.returncode != 0:  # the child died on the last flip it started
             crashed = started[-1] if started else todo[0]
             records.append({"bit": crashed, "outcome": "crash", "why": f"exit {proc.returncode}: {proc.stderr[-160:]}"})
-            todo = todo[todo.index(crashed) + 1:]
+            todo = todo[todo.index(crashed) + 1 :]
         else:
             todo = []
-    counts = {k: sum(r["outcome"] == k for r in records)
-              for k in ("refused", "harmless", "silently different", "traceback", "crash")}
-    return {"file_bytes": run_file.stat().st_size, "flips": len(records), **counts,
-            "seconds": round(time.monotonic() - t0, 1),
-            "examples": [r for r in records if r["outcome"] not in ("refused", "harmless")][:10]}
+    counts = {
+        k: sum(r["outcome"] == k for r in records)
+        for k in ("refused", "harmless", "silently different", "traceback", "crash")
+    }
+    return {
+        "file_bytes": run_file.stat().st_size,
+        "flips": len(records),
+        **counts,
+        "seconds": round(time.monotonic() - t0, 1),
+        "examples": [r for r in records if r["outcome"] not in ("refused", "harmless")][:10],
+    }
 
 
 def concurrent_writers(scene: Path, reference: dict, writers: int, trials: int, work: Path, start, identical) -> dict:
@@ -105,17 +115,26 @@ def concurrent_writers(scene: Path, reference: dict, writers: int, trials: int, 
             codes.append(p.returncode)
             errors.append(err.strip().splitlines()[-1] if err.strip() else "")
         losers = [e for c, e in zip(codes, errors) if c != 0]
-        outcomes.append({
-            "trial": trial, "codes": codes, "winners": codes.count(0),
-            "losers_exit_2_naming_the_writer": sum(c == 2 and "pid" in e for c, e in zip(codes, errors)),
-            "tracebacks": sum("Traceback" in e for e in errors),
-            "identical": path.exists() and identical(path, reference), "loser_message": losers[:1],
-        })
+        outcomes.append(
+            {
+                "trial": trial,
+                "codes": codes,
+                "winners": codes.count(0),
+                "losers_exit_2_naming_the_writer": sum(c == 2 and "pid" in e for c, e in zip(codes, errors)),
+                "tracebacks": sum("Traceback" in e for e in errors),
+                "identical": path.exists() and identical(path, reference),
+                "loser_message": losers[:1],
+            }
+        )
         path.unlink(missing_ok=True)
-    return {"trials": trials, "writers": writers,
-            "one_winner": sum(o["winners"] == 1 for o in outcomes),
-            "losers_refused_cleanly": sum(o["losers_exit_2_naming_the_writer"] == writers - 1 for o in outcomes),
-            "bit_identical": sum(o["identical"] for o in outcomes), "records": outcomes}
+    return {
+        "trials": trials,
+        "writers": writers,
+        "one_winner": sum(o["winners"] == 1 for o in outcomes),
+        "losers_refused_cleanly": sum(o["losers_exit_2_naming_the_writer"] == writers - 1 for o in outcomes),
+        "bit_identical": sum(o["identical"] for o in outcomes),
+        "records": outcomes,
+    }
 
 
 def disk_full(scene: Path, reference: dict, trials: int, rng, work: Path, start, identical, run_seconds: float) -> dict:
@@ -142,25 +161,47 @@ def disk_full(scene: Path, reference: dict, trials: int, rng, work: Path, start,
             _, err = proc.communicate()
             last = err.strip().splitlines()[-1] if err.strip() else ""
             record = {"trial": trial, "rc": proc.returncode, "message": last[:200], "traceback": "Traceback" in err}
-            readable = subprocess.run([sys.executable, "-c", "import sys; from warpsheet.io import checkpoint; "
-                                       "checkpoint.read(sys.argv[1])", str(path)], capture_output=True,
-                                      env={**os.environ, "PYTHONPATH": str(REPO)}).returncode == 0
+            readable = (
+                subprocess.run(
+                    [
+                        sys.executable,
+                        "-c",
+                        "import sys; from warpsheet.io import checkpoint; checkpoint.read(sys.argv[1])",
+                        str(path),
+                    ],
+                    capture_output=True,
+                    env={**os.environ, "PYTHONPATH": str(REPO)},
+                ).returncode
+                == 0
+            )
             record["readable_after"] = readable
             (mount / "filler").unlink()
-            resumed = subprocess.run([sys.executable, "-m", "warpsheet", "run", "--quiet", "--resume", str(path)],
-                                     cwd=REPO, capture_output=True, text=True)
+            resumed = subprocess.run(
+                [sys.executable, "-m", "warpsheet", "run", "--quiet", "--resume", str(path)],
+                cwd=REPO,
+                capture_output=True,
+                text=True,
+            )
             record["resume_rc"] = resumed.returncode
             record["identical_after_resume"] = resumed.returncode == 0 and identical(path, reference)
             records.append(record)
-            print(f"disk full trial {trial}: rc {record['rc']}, readable {readable}, resume rc {record['resume_rc']}, "
-                  f"{'bit-identical' if record['identical_after_resume'] else 'DIFFERENT'}; {record['message'][:110]}",
-                  flush=True)
+            print(
+                f"disk full trial {trial}: rc {record['rc']}, readable {readable}, resume rc {record['resume_rc']}, "
+                f"{'bit-identical' if record['identical_after_resume'] else 'DIFFERENT'}; {record['message'][:110]}",
+                flush=True,
+            )
     finally:
         subprocess.run(["umount", str(mount)], capture_output=True)
-    return {"trials": trials, "exit_2": sum(r["rc"] == 2 for r in records),
-            "finished_first": sum(r["rc"] == 0 for r in records), "other_exit": sum(r["rc"] not in (0, 2) for r in records),
-            "tracebacks": sum(r["traceback"] for r in records), "readable_after": sum(r["readable_after"] for r in records),
-            "bit_identical_after_resume": sum(r["identical_after_resume"] for r in records), "records": records}
+    return {
+        "trials": trials,
+        "exit_2": sum(r["rc"] == 2 for r in records),
+        "finished_first": sum(r["rc"] == 0 for r in records),
+        "other_exit": sum(r["rc"] not in (0, 2) for r in records),
+        "tracebacks": sum(r["traceback"] for r in records),
+        "readable_after": sum(r["readable_after"] for r in records),
+        "bit_identical_after_resume": sum(r["identical_after_resume"] for r in records),
+        "records": records,
+    }
 
 
 def temporary_dir() -> Path:

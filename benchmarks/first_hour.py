@@ -65,9 +65,18 @@ def main_job(cwd: Path, env: dict) -> dict:
     shape = re.search(r"shape of the last frame: (.*)", err)
     stop = re.search(r"done: (.*?) at strain ([\d.]+) after (\d+) steps", err)
     half = re.search(r"half-length ([\d.]+)", err)
-    return dict(wall_seconds=wall, cpu_seconds=done.cpu_seconds, half_length=half.group(1), run_seconds=float(run.group(1)), ms_per_step=float(run.group(2)),
-                kernel_seconds=float(kernels.group(1)), stop=stop.group(1), strain=float(stop.group(2)),
-                steps=int(stop.group(3)), shape=shape.group(1) if shape else "?")
+    return dict(
+        wall_seconds=wall,
+        cpu_seconds=done.cpu_seconds,
+        half_length=half.group(1),
+        run_seconds=float(run.group(1)),
+        ms_per_step=float(run.group(2)),
+        kernel_seconds=float(kernels.group(1)),
+        stop=stop.group(1),
+        strain=float(stop.group(2)),
+        steps=int(stop.group(3)),
+        shape=shape.group(1) if shape else "?",
+    )
 
 
 def median_row(runs: list[dict]) -> dict:
@@ -91,19 +100,27 @@ def measure(label: str, skip: set, repeats: int, main_repeats: int, cache: Path,
     # PYTHONPATH: the checkout this script is in, not whatever warpsheet the interpreter has installed.
     env = {**os.environ, "WARP_CACHE_PATH": str(cache), "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)}
     rows = []
-    for name, argv in (("--help", ["--help"]), ("--version", ["--version"]), ("run --help", ["run", "--help"]),
-                       ("bad input", ["run", "--set", "ca=-1", "--out", "bad.h5"])):
+    for name, argv in (
+        ("--help", ["--help"]),
+        ("--version", ["--version"]),
+        ("run --help", ["run", "--help"]),
+        ("bad input", ["run", "--set", "ca=-1", "--out", "bad.h5"]),
+    ):
         times = [timed(argv, work, env)[0] for _ in range(repeats)]
         rows.append(dict(load=label, what=name, wall_seconds=statistics.median(times)))
         print(f"{label:>9}  {name:<12} {rows[-1]['wall_seconds']:.2f} s", flush=True)
     if "cold" not in skip:
-        runs = [with_load(lambda: main_job(work, {**env, "WARP_CACHE_PATH": tempfile.mkdtemp(prefix="warp-cold-")}))
-                for _ in range(main_repeats)]
+        runs = [
+            with_load(lambda: main_job(work, {**env, "WARP_CACHE_PATH": tempfile.mkdtemp(prefix="warp-cold-")}))
+            for _ in range(main_repeats)
+        ]
         rows.append(dict(load=label, what="main job, cold cache", **median_row(runs)))
         print(f"{label:>9}  main job, cold cache: {rows[-1]}", flush=True)
 
         def warmup():
-            wall, done = timed(["warmup", "--quiet"], work, {**env, "WARP_CACHE_PATH": tempfile.mkdtemp(prefix="warp-cold-")})
+            wall, done = timed(
+                ["warmup", "--quiet"], work, {**env, "WARP_CACHE_PATH": tempfile.mkdtemp(prefix="warp-cold-")}
+            )
             if done.returncode != 0:
                 raise RuntimeError(f"warmup failed ({done.returncode}): {done.stderr[-2000:]}")
             return dict(wall_seconds=wall, summary=done.stderr.strip().splitlines()[0])
@@ -127,12 +144,21 @@ def main() -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
-               platform.processor())
+    cpu = next(
+        (line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
+        platform.processor(),
+    )
     import warp  # noqa: F401  (only for its version in the report)
 
-    info = dict(date=time.strftime("%Y-%m-%dT%H:%M:%S"), cpu=cpu, cores=os.cpu_count(), load=os.getloadavg(),
-                python=platform.python_version(), warp=warp.__version__, command=" ".join(sys.argv))
+    info = dict(
+        date=time.strftime("%Y-%m-%dT%H:%M:%S"),
+        cpu=cpu,
+        cores=os.cpu_count(),
+        load=os.getloadavg(),
+        python=platform.python_version(),
+        warp=warp.__version__,
+        command=" ".join(sys.argv),
+    )
     print(info, flush=True)
     work = Path(tempfile.mkdtemp(prefix="first-hour-"))
     cache = Path(tempfile.mkdtemp(prefix="warp-cache-"))

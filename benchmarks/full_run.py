@@ -29,8 +29,9 @@ import warp as wp  # noqa: E402
 
 wp.config.quiet = True
 
-import warpsheet as ws  # noqa: E402
 from stokeslet import machine_info  # noqa: E402
+
+import warpsheet as ws  # noqa: E402
 from warpsheet.study.ensemble import Ensemble  # noqa: E402
 
 KBS = (5e-3, 1e-3, 3e-4, 1e-4)
@@ -43,8 +44,10 @@ def scene(device: str, n: int = 20, **fields) -> ws.Scene:
 
 def shape(positions: np.ndarray) -> dict:
     name, features = ws.classify(positions)
-    return {"shape": name, "features": {k: float(v) for k, v in features.items()
-                                        if isinstance(v, (int, float, np.floating))}}
+    return {
+        "shape": name,
+        "features": {k: float(v) for k, v in features.items() if isinstance(v, (int, float, np.floating))},
+    }
 
 
 def main() -> int:
@@ -56,7 +59,9 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=20, help="mesh resolution (841 nodes at 20)")
     ap.add_argument("--strain", type=float, default=20.0, help="strain limit of the single runs")
     ap.add_argument("--steady-only", action="store_true", help="only the single run with the steady test on")
-    ap.add_argument("--compare", nargs=2, metavar="NPZ", help="compare the ensembles of two runs of this script and exit")
+    ap.add_argument(
+        "--compare", nargs=2, metavar="NPZ", help="compare the ensembles of two runs of this script and exit"
+    )
     args = ap.parse_args()
     if args.compare:
         return compare(*args.compare)
@@ -82,14 +87,24 @@ def main() -> int:
             t0 = time.perf_counter()
             result = sim.run(progress=False)
             wall = time.perf_counter() - t0
-            row = dict(label=label, wall_seconds=wall, steps=result.steps, strain=result.strain,
-                       stop=result.stop_reason, half_length=result.half_length,
-                       us_per_step=1e6 * wall / max(result.steps, 1), graph=sim._graph is not None,
-                       stokeslet_path=sim.model.stokeslet_sum.method, **shape(result.positions))
+            row = dict(
+                label=label,
+                wall_seconds=wall,
+                steps=result.steps,
+                strain=result.strain,
+                stop=result.stop_reason,
+                half_length=result.half_length,
+                us_per_step=1e6 * wall / max(result.steps, 1),
+                graph=sim._graph is not None,
+                stokeslet_path=sim.model.stokeslet_sum.method,
+                **shape(result.positions),
+            )
             report[label] = row
             arrays[label] = result.positions
-            log(f"{label}: {wall:.2f} s, {result.steps} steps ({row['us_per_step']:.1f} us/step), "
-                f"stop {result.stop_reason} at strain {result.strain:.3g}, l = {result.half_length:.5f}, {row['shape']}")
+            log(
+                f"{label}: {wall:.2f} s, {result.steps} steps ({row['us_per_step']:.1f} us/step), "
+                f"stop {result.stop_reason} at strain {result.strain:.3g}, l = {result.half_length:.5f}, {row['shape']}"
+            )
             save()
     if "ensemble" not in skip:
         scenes = [scene(args.device, args.n, kb=kb, strain=args.ensemble_strain) for kb in KBS]
@@ -101,11 +116,24 @@ def main() -> int:
         wall = time.perf_counter() - t0
         rows = []
         for b, kb in enumerate(KBS):
-            rows.append(dict(kb=kb, stop=result.stop_reasons[b], half_length=float(result.half_length[b]),
-                             dipole_max=float(np.max(result.dipole_eigenvalues[b])), **shape(result.positions[b])))
+            rows.append(
+                dict(
+                    kb=kb,
+                    stop=result.stop_reasons[b],
+                    half_length=float(result.half_length[b]),
+                    dipole_max=float(np.max(result.dipole_eigenvalues[b])),
+                    **shape(result.positions[b]),
+                )
+            )
             log(f"  kb = {kb:g}: {rows[-1]['stop']}, l = {rows[-1]['half_length']:.5f}, {rows[-1]['shape']}")
-        report["ensemble"] = dict(wall_seconds=wall, steps=result.steps, strain=result.strain, dt=ens.dt,
-                                  sheet_steps_per_s=result.sheet_steps_per_second, sheets=rows)
+        report["ensemble"] = dict(
+            wall_seconds=wall,
+            steps=result.steps,
+            strain=result.strain,
+            dt=ens.dt,
+            sheet_steps_per_s=result.sheet_steps_per_second,
+            sheets=rows,
+        )
         arrays["ensemble"] = result.positions
         log(f"ensemble of {len(KBS)}: {wall:.2f} s, {result.steps} steps to strain {result.strain:.3g}")
         save()
@@ -118,8 +146,10 @@ def compare(a_path: str, b_path: str) -> int:
         gap = np.abs(a[i] - b[i]).max()
         la = 0.5 * np.ptp(a[i][:, 2])
         lb = 0.5 * np.ptp(b[i][:, 2])
-        print(f"kb = {kb:g}: largest node gap {gap:.3g}, l {la:.6f} vs {lb:.6f}, "
-              f"shapes {ws.classify(a[i])[0]} vs {ws.classify(b[i])[0]}")
+        print(
+            f"kb = {kb:g}: largest node gap {gap:.3g}, l {la:.6f} vs {lb:.6f}, "
+            f"shapes {ws.classify(a[i])[0]} vs {ws.classify(b[i])[0]}"
+        )
     return 0
 
 

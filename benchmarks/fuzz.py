@@ -21,8 +21,17 @@ REPO = Path(__file__).resolve().parents[1]
 
 def main(argv: list[str]) -> int:
     env = {**os.environ, "WARPSHEET_FUZZ": "long", "PYTHONPATH": str(REPO)}
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(REPO / "tests" / "test_fuzz.py"),
-           "--hypothesis-show-statistics", *argv]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pytest",
+        "-q",
+        "-p",
+        "no:cacheprovider",
+        str(REPO / "tests" / "test_fuzz.py"),
+        "--hypothesis-show-statistics",
+        *argv,
+    ]
     return subprocess.call(cmd, cwd=REPO, env=env)
 
 

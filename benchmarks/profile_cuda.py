@@ -28,11 +28,12 @@ import warp as wp  # noqa: E402
 
 wp.config.quiet = True
 
+from step import SCENES, scene_for, sync  # noqa: E402
+
 import warpsheet as ws  # noqa: E402
 import warpsheet.core.integrators  # noqa: E402
 import warpsheet.core.model  # noqa: E402
 import warpsheet.core.stokeslet_sum  # noqa: E402
-from step import SCENES, scene_for, sync  # noqa: E402
 
 
 def seconds_per_step(sim, device: str, steps: int) -> float:
@@ -67,12 +68,22 @@ def kernel_breakdown(sim, device: str, steps: int) -> list[dict]:
         total[r.name] += r.elapsed
         count[r.name] += 1
     sources = kernel_sources(sim)
-    return sorted(({"name": name, "source": sources.get(name), "us_per_step": 1e3 * total[name] / steps,
-                    "calls_per_step": count[name] / steps} for name in total), key=lambda row: -row["us_per_step"])
+    return sorted(
+        (
+            {
+                "name": name,
+                "source": sources.get(name),
+                "us_per_step": 1e3 * total[name] / steps,
+                "calls_per_step": count[name] / steps,
+            }
+            for name in total
+        ),
+        key=lambda row: -row["us_per_step"],
+    )
 
 
 def repulsion_search(model) -> str | None:
-    """"all-pairs", "hash-grid", or None without repulsion (also on older trees, before core/terms.py)."""
+    """ "all-pairs", "hash-grid", or None without repulsion (also on older trees, before core/terms.py)."""
     term = model.term("repulsion") if hasattr(model, "term") else getattr(model, "repulsion", None)
     if term is None:
         return None
@@ -87,8 +98,11 @@ def main() -> int:
     ap.add_argument("--precisions", default="float64,float32")
     ap.add_argument("--kinds", default=",".join(SCENES))
     ap.add_argument("--n", type=int, default=20)
-    ap.add_argument("--split-threads", default="default,256", help="Stokeslet lanes per target tried fused "
-                    "(default: the engine's choice)")
+    ap.add_argument(
+        "--split-threads",
+        default="default,256",
+        help="Stokeslet lanes per target tried fused (default: the engine's choice)",
+    )
     ap.add_argument("--node-threads", default="default,32,128", help="node-force lanes per node tried fused")
     ap.add_argument("--no-hash-grid", action="store_true", help="skip the hash-grid repulsion case")
     ap.add_argument("--no-unfused", action="store_true", help="skip the unfused baseline")
@@ -110,7 +124,8 @@ def main() -> int:
     module_defaults += [(warpsheet.core.model, name) for name in ("NODE_FORCE_THREADS", "NODE_FORCE_THREADS_REPULSION")]
     defaults = [(module, name, getattr(module, name, None)) for module, name in module_defaults]
     for precision, (kind, deterministic, search), (variant, split_threads, node_threads) in (
-            (p, c, v) for p in args.precisions.split(",") for c in cases for v in variants):
+        (p, c, v) for p in args.precisions.split(",") for c in cases for v in variants
+    ):
         terms_module.REPULSION_ALL_PAIRS_MAX_NODES = all_pairs_max if search == "all-pairs" else 0
         warpsheet.core.model.PULL_ON_CUDA = warpsheet.core.integrators.FUSE_ON_CUDA = variant == "fused"
         for module, name, value in defaults:
@@ -125,23 +140,40 @@ def main() -> int:
         launched = seconds_per_step(sim, args.device, 100)
         kernels = kernel_breakdown(sim, args.device, 20)
         node_forces = getattr(sim.model, "node_forces", None)
-        row = dict(precision=precision, scene=kind, deterministic=deterministic, n_nodes=sim.mesh.n_nodes,
-                   variant=variant, split_threads=sim.model.stokeslet_sum.split_threads,
-                   node_threads=node_forces.threads if node_forces is not None else None,
-                   force_path=getattr(sim.model, "force_path", "terms"),
-                   fused_stages=getattr(sim.integrator, "fused", None) is not None,
-                   repulsion_search=repulsion_search(sim.model),
-                   device_name=wp.get_device(args.device).name, us_per_step_graph=1e6 * graph,
-                   us_per_step_launched=1e6 * launched, stokeslet_path=sim.model.stokeslet_sum.method,
-                   gpu_us_per_step=sum(k["us_per_step"] for k in kernels), kernels=kernels)
+        row = dict(
+            precision=precision,
+            scene=kind,
+            deterministic=deterministic,
+            n_nodes=sim.mesh.n_nodes,
+            variant=variant,
+            split_threads=sim.model.stokeslet_sum.split_threads,
+            node_threads=node_forces.threads if node_forces is not None else None,
+            force_path=getattr(sim.model, "force_path", "terms"),
+            fused_stages=getattr(sim.integrator, "fused", None) is not None,
+            repulsion_search=repulsion_search(sim.model),
+            device_name=wp.get_device(args.device).name,
+            us_per_step_graph=1e6 * graph,
+            us_per_step_launched=1e6 * launched,
+            stokeslet_path=sim.model.stokeslet_sum.method,
+            gpu_us_per_step=sum(k["us_per_step"] for k in kernels),
+            kernels=kernels,
+        )
         rows.append(row)
         Path(args.json).write_text(json.dumps(rows, indent=1))
-        label = (f"{kind}{'/' + row['repulsion_search'] if row['repulsion_search'] else ''} "
-                 f"{variant}/{row['split_threads']}/{row['node_threads']}")
-        print(f"{precision} {label:32s} deterministic={deterministic!s:5s} graph {1e6 * graph:8.1f} us/step, "
-              f"launched {1e6 * launched:8.1f}, timed GPU activity {row['gpu_us_per_step']:8.1f}", flush=True)
+        label = (
+            f"{kind}{'/' + row['repulsion_search'] if row['repulsion_search'] else ''} "
+            f"{variant}/{row['split_threads']}/{row['node_threads']}"
+        )
+        print(
+            f"{precision} {label:32s} deterministic={deterministic!s:5s} graph {1e6 * graph:8.1f} us/step, "
+            f"launched {1e6 * launched:8.1f}, timed GPU activity {row['gpu_us_per_step']:8.1f}",
+            flush=True,
+        )
         for k in kernels[:10]:
-            print(f"    {k['us_per_step']:8.1f} us  x{k['calls_per_step']:5.1f}  {(k['source'] or k['name'])[:90]}", flush=True)
+            print(
+                f"    {k['us_per_step']:8.1f} us  x{k['calls_per_step']:5.1f}  {(k['source'] or k['name'])[:90]}",
+                flush=True,
+            )
     terms_module.REPULSION_ALL_PAIRS_MAX_NODES = all_pairs_max
     warpsheet.core.model.PULL_ON_CUDA = warpsheet.core.integrators.FUSE_ON_CUDA = True
     for module, name, value in defaults:

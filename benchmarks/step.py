@@ -34,16 +34,22 @@ import warp as wp  # noqa: E402
 
 wp.config.quiet = True
 
+from stokeslet import disc_n_for, machine_info, save  # noqa: E402
+
 import warpsheet as ws  # noqa: E402
 import warpsheet.core.integrators  # noqa: E402
 import warpsheet.core.model  # noqa: E402
-from stokeslet import disc_n_for, machine_info, save  # noqa: E402
 from warpsheet.study.ensemble import Ensemble  # noqa: E402
 
 FULL_RUN_STRAIN = 20.0
 # --ensemble-variants: (Stokeslet method, pulled node forces and fused RK4 stages where they apply)
-ENSEMBLE_VARIANTS = {"auto": ("auto", True), "split": ("split", True), "split-terms": ("split", False),
-                     "tiled-terms": ("tiled", False), "tiled": ("tiled", True)}
+ENSEMBLE_VARIANTS = {
+    "auto": ("auto", True),
+    "split": ("split", True),
+    "split-terms": ("split", False),
+    "tiled-terms": ("tiled", False),
+    "tiled": ("tiled", True),
+}
 SCENES = {
     "stiff": dict(ca=0.25, kb=math.inf),
     "flexible-norep": dict(ca=0.25, kb=1e-3, phi0=0.0),
@@ -52,7 +58,12 @@ SCENES = {
 
 
 def scene_for(kind: str, n: int, device: str, precision: str, **extra) -> ws.Scene:
-    return ws.Scene(mesh=ws.MeshSpec(n=n), device=device, precision=precision, **{"seed": 1, "integrator": "rk4", **SCENES[kind], **extra})
+    return ws.Scene(
+        mesh=ws.MeshSpec(n=n),
+        device=device,
+        precision=precision,
+        **{"seed": 1, "integrator": "rk4", **SCENES[kind], **extra},
+    )
 
 
 def sync(device: str) -> None:
@@ -107,10 +118,19 @@ def bench_steps(device, precision, threads_list, log, budget) -> list[dict]:
             except Exception as exc:
                 log(f"  {device} {precision} {kind}: FAILED {type(exc).__name__}: {str(exc)[:300]}")
                 continue
-            row = dict(kind="step", device=device, device_name=wp.get_device(device).name, precision=precision,
-                       scene=kind, n_nodes=sim.mesh.n_nodes, threads=sim.model.cpu_threads, seconds_per_step=t,
-                       cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
-                       graph=sim._graph is not None, stokeslet_path=sim.model.stokeslet_sum.method)
+            row = dict(
+                kind="step",
+                device=device,
+                device_name=wp.get_device(device).name,
+                precision=precision,
+                scene=kind,
+                n_nodes=sim.mesh.n_nodes,
+                threads=sim.model.cpu_threads,
+                seconds_per_step=t,
+                cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
+                graph=sim._graph is not None,
+                stokeslet_path=sim.model.stokeslet_sum.method,
+            )
             if kind == "flexible":
                 # Full run: steps of the scene's own step rule, plus the per-frame observation and checks.
                 full = scene_for(kind, 20, device, precision, strain=FULL_RUN_STRAIN)
@@ -122,12 +142,18 @@ def bench_steps(device, precision, threads_list, log, budget) -> list[dict]:
                     obs = sim.observe()
                     sim.check_health(obs["positions"], obs["positions"], sim.strain)
                     frame_times.append(time.perf_counter() - t0)
-                row.update(full_run_steps=steps, full_run_frames=frames, seconds_per_frame=statistics.median(frame_times),
-                           full_run_seconds=steps * t + frames * statistics.median(frame_times))
+                row.update(
+                    full_run_steps=steps,
+                    full_run_frames=frames,
+                    seconds_per_frame=statistics.median(frame_times),
+                    full_run_seconds=steps * t + frames * statistics.median(frame_times),
+                )
             rows.append(row)
             extra = f", full run {row['full_run_seconds']:.1f} s" if "full_run_seconds" in row else ""
-            log(f"  {device} {precision} {kind:15s} threads={row['threads']} {t * 1e6:10.1f} us/step "
-                f"(cpu {row['cpu_seconds_per_step'] * 1e6:.0f} us; graph {row['graph']}, {row['stokeslet_path']}){extra}")
+            log(
+                f"  {device} {precision} {kind:15s} threads={row['threads']} {t * 1e6:10.1f} us/step "
+                f"(cpu {row['cpu_seconds_per_step'] * 1e6:.0f} us; graph {row['graph']}, {row['stokeslet_path']}){extra}"
+            )
     return rows
 
 
@@ -138,8 +164,10 @@ def bench_ensembles(device, precision, batches, threads, log, budget, kinds, var
         for b in batches:
             if b > kind_batches:
                 continue
-            scenes = [scene_for(kind, 20, device, precision, ca=float(ca), kb=float(kb), seed=int(s))
-                      for ca, kb, s in zip(rng.uniform(0.15, 0.35, b), 10 ** rng.uniform(-3.2, -2.8, b), range(b))]
+            scenes = [
+                scene_for(kind, 20, device, precision, ca=float(ca), kb=float(kb), seed=int(s))
+                for ca, kb, s in zip(rng.uniform(0.15, 0.35, b), 10 ** rng.uniform(-3.2, -2.8, b), range(b))
+            ]
             method, fused = ENSEMBLE_VARIANTS[variant]
             warpsheet.core.model.PULL_ON_CUDA = warpsheet.core.integrators.FUSE_ON_CUDA = fused
             try:
@@ -152,18 +180,32 @@ def bench_ensembles(device, precision, batches, threads, log, budget, kinds, var
             finally:
                 warpsheet.core.model.PULL_ON_CUDA = warpsheet.core.integrators.FUSE_ON_CUDA = True
             steps_per_run = math.ceil(FULL_RUN_STRAIN / ens.dt - 1e-9)
-            row = dict(kind="ensemble", device=device, device_name=wp.get_device(device).name, precision=precision,
-                       scene=kind, batch=b, n_nodes=ens.mesh.n_nodes, threads=ens.model.cpu_threads,
-                       seconds_per_step=t, cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
-                       sheet_steps_per_s=b / t, steps_per_run=steps_per_run,
-                       runs_per_s=b / (steps_per_run * t), graph=ens._graph is not None,
-                       stokeslet_path=ens.model.stokeslet_sum.method, variant=variant,
-                       force_path=getattr(ens.model, "force_path", "terms"),
-                       fused_stages=getattr(ens.integrator, "fused", None) is not None)
+            row = dict(
+                kind="ensemble",
+                device=device,
+                device_name=wp.get_device(device).name,
+                precision=precision,
+                scene=kind,
+                batch=b,
+                n_nodes=ens.mesh.n_nodes,
+                threads=ens.model.cpu_threads,
+                seconds_per_step=t,
+                cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
+                sheet_steps_per_s=b / t,
+                steps_per_run=steps_per_run,
+                runs_per_s=b / (steps_per_run * t),
+                graph=ens._graph is not None,
+                stokeslet_path=ens.model.stokeslet_sum.method,
+                variant=variant,
+                force_path=getattr(ens.model, "force_path", "terms"),
+                fused_stages=getattr(ens.integrator, "fused", None) is not None,
+            )
             rows.append(row)
-            log(f"  {device} {precision} ensemble {kind:15s} B={b:4d} {t * 1e3:9.3f} ms/step  {b / t:9.1f} sheet-steps/s  "
+            log(
+                f"  {device} {precision} ensemble {kind:15s} B={b:4d} {t * 1e3:9.3f} ms/step  {b / t:9.1f} sheet-steps/s  "
                 f"{row['runs_per_s'] * 3600:8.2f} full runs/hour ({row['stokeslet_path']}, {row['force_path']} forces"
-                f"{', fused stages' if row['fused_stages'] else ''}; variant {variant})")
+                f"{', fused stages' if row['fused_stages'] else ''}; variant {variant})"
+            )
     return rows
 
 
@@ -172,24 +214,39 @@ def bench_scaling(device, precision, sizes, threads, log, budget) -> list[dict]:
     for nodes in sizes:
         try:
             # A few timed steps, not a run: the cost guard's whole-run estimate does not apply.
-            sim = ws.Simulation(scene_for("stiff", disc_n_for(nodes), device, precision), cpu_threads=threads,
-                                allow_costly=True)
+            sim = ws.Simulation(
+                scene_for("stiff", disc_n_for(nodes), device, precision), cpu_threads=threads, allow_costly=True
+            )
             guess = probe(sim, device)
             t = time_steps(sim, device, chunk_for(guess), 5, budget)
         except Exception as exc:
             log(f"  {device} {precision} scaling N~{nodes}: FAILED {type(exc).__name__}: {str(exc)[:300]}")
             continue
-        rows.append(dict(kind="scaling", device=device, device_name=wp.get_device(device).name, precision=precision,
-                         scene="stiff", n_nodes=sim.mesh.n_nodes, threads=sim.model.cpu_threads, seconds_per_step=t,
-                         cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
-                         stokeslet_path=sim.model.stokeslet_sum.method))
-        log(f"  {device} {precision} scaling N={sim.mesh.n_nodes:6d} {t * 1e3:10.3f} ms/step ({sim.model.stokeslet_sum.method})")
+        rows.append(
+            dict(
+                kind="scaling",
+                device=device,
+                device_name=wp.get_device(device).name,
+                precision=precision,
+                scene="stiff",
+                n_nodes=sim.mesh.n_nodes,
+                threads=sim.model.cpu_threads,
+                seconds_per_step=t,
+                cpu_seconds_per_step=LAST_CPU_TIME["seconds_per_step"],
+                stokeslet_path=sim.model.stokeslet_sum.method,
+            )
+        )
+        log(
+            f"  {device} {precision} scaling N={sim.mesh.n_nodes:6d} {t * 1e3:10.3f} ms/step ({sim.model.stokeslet_sum.method})"
+        )
     if not rows:
         return rows
     fit = fit_exponent([r["n_nodes"] for r in rows], [r["seconds_per_step"] for r in rows])
     for r in rows:
         r["fit"] = fit
-    log(f"  {device} {precision} step time ~ N^{fit['exponent']:.2f} (N >= {fit['from_n']}; all points: N^{fit['exponent_all']:.2f})")
+    log(
+        f"  {device} {precision} step time ~ N^{fit['exponent']:.2f} (N >= {fit['from_n']}; all points: N^{fit['exponent_all']:.2f})"
+    )
     return rows
 
 
@@ -228,22 +285,44 @@ def plot(out: str, files: list[str]) -> None:
     paths = sorted({(name, path) for name, path, _ in keys})
     colours = {key: plt.cm.tab20(i % 20) for i, key in enumerate(paths)}
     for name, path, prec in keys:
-        pts = sorted((r["n_nodes"], r["pairs_per_s"]) for r in sums if (r["device_name"], r["path"], r["precision"]) == (name, path, prec))
+        pts = sorted(
+            (r["n_nodes"], r["pairs_per_s"])
+            for r in sums
+            if (r["device_name"], r["path"], r["precision"]) == (name, path, prec)
+        )
         label = path if name == path else f"{name[:14]} {path}"
-        ax1.plot(*zip(*pts), "-" if prec == "float64" else "--", marker="o", ms=3, color=colours[(name, path)],
-                 label=f"{label} {'f64' if prec == 'float64' else 'f32'}")
-    ax1.set(xscale="log", yscale="log", xlabel="nodes N", ylabel="pairs / s (N^2 per evaluation / time)",
-            title="Stokeslet sum at the nodes (solid f64, dashed f32)")
+        ax1.plot(
+            *zip(*pts),
+            "-" if prec == "float64" else "--",
+            marker="o",
+            ms=3,
+            color=colours[(name, path)],
+            label=f"{label} {'f64' if prec == 'float64' else 'f32'}",
+        )
+    ax1.set(
+        xscale="log",
+        yscale="log",
+        xlabel="nodes N",
+        ylabel="pairs / s (N^2 per evaluation / time)",
+        title="Stokeslet sum at the nodes (solid f64, dashed f32)",
+    )
     ax1.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.13))  # below: no line hidden
     scaling = [r for r in rows if r.get("kind") == "scaling"]
     for name, prec in sorted({(r["device_name"], r["precision"]) for r in scaling}):
-        pts = sorted((r["n_nodes"], r["seconds_per_step"]) for r in scaling if (r["device_name"], r["precision"]) == (name, prec))
+        pts = sorted(
+            (r["n_nodes"], r["seconds_per_step"]) for r in scaling if (r["device_name"], r["precision"]) == (name, prec)
+        )
         fit = fit_exponent(*zip(*pts))
-        line, = ax2.plot(*zip(*pts), "o", ms=4, label=f"{name[:18]} {prec[-2:]}: N^{fit['exponent']:.2f}")
+        (line,) = ax2.plot(*zip(*pts), "o", ms=4, label=f"{name[:18]} {prec[-2:]}: N^{fit['exponent']:.2f}")
         nn = np.geomspace(pts[0][0], pts[-1][0], 50)
         ax2.plot(nn, np.exp(fit["log_prefactor"]) * nn ** fit["exponent"], ":", color=line.get_color())
-    ax2.set(xscale="log", yscale="log", xlabel="nodes N", ylabel="seconds per RK4 step",
-            title="RK4 step, stiff sheet (fit over N >= 2000)")
+    ax2.set(
+        xscale="log",
+        yscale="log",
+        xlabel="nodes N",
+        ylabel="seconds per RK4 step",
+        title="RK4 step, stiff sheet (fit over N >= 2000)",
+    )
     ax2.legend(fontsize=7)
     for ax in (ax1, ax2):
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
@@ -261,12 +340,20 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default=None, help="node counts of the scaling series")
     ap.add_argument("--budget", type=float, default=8.0, help="seconds per timed series at most")
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: steps, ensembles, scaling")
-    ap.add_argument("--ensemble-kinds", default="flexible-norep:100000,flexible:16",
-                    help="scene kinds of the ensemble series, each with the largest batch to time")
-    ap.add_argument("--ensemble-variants", default="auto",
-                    help=f"CUDA ensemble paths to time, comma-separated: {', '.join(ENSEMBLE_VARIANTS)}")
+    ap.add_argument(
+        "--ensemble-kinds",
+        default="flexible-norep:100000,flexible:16",
+        help="scene kinds of the ensemble series, each with the largest batch to time",
+    )
+    ap.add_argument(
+        "--ensemble-variants",
+        default="auto",
+        help=f"CUDA ensemble paths to time, comma-separated: {', '.join(ENSEMBLE_VARIANTS)}",
+    )
     ap.add_argument("--json", default=None)
-    ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="write the scaling plot from JSON files and exit")
+    ap.add_argument(
+        "--plot", nargs="+", metavar=("PNG", "JSON"), help="write the scaling plot from JSON files and exit"
+    )
     args = ap.parse_args(argv)
     if args.plot:
         plot(args.plot[0], args.plot[1:])
@@ -276,12 +363,19 @@ def main(argv=None) -> int:
     is_cuda = wp.get_device(device).is_cuda
     info = machine_info([device])
     log = lambda msg: print(msg, flush=True)  # noqa: E731
-    log(f"{info['date']}  {info['cpu']} ({info['cpu_count']} cores, load {info['load_average'][0]:.1f})  "
-        f"warp {info['warp']}  device {info['devices']}")
+    log(
+        f"{info['date']}  {info['cpu']} ({info['cpu_count']} cores, load {info['load_average'][0]:.1f})  "
+        f"warp {info['warp']}  device {info['devices']}"
+    )
     threads_list = [1] if is_cuda else [int(t) for t in args.threads.split(",")]
-    batches = [int(b) for b in args.batches.split(",")] if args.batches else ([1, 16, 64, 256] if is_cuda else [1, 4, 16])
-    sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else (
-        [841, 4141, 16381, 40000, 65161, 99905] if is_cuda else [221, 841, 2113, 3281, 5101])
+    batches = (
+        [int(b) for b in args.batches.split(",")] if args.batches else ([1, 16, 64, 256] if is_cuda else [1, 4, 16])
+    )
+    sizes = (
+        [int(s) for s in args.sizes.split(",")]
+        if args.sizes
+        else ([841, 4141, 16381, 40000, 65161, 99905] if is_cuda else [221, 841, 2113, 3281, 5101])
+    )
     skip = set(filter(None, args.skip.split(",")))
     rows = []
     for precision in args.precision.split(","):
@@ -290,8 +384,16 @@ def main(argv=None) -> int:
             save(args.json, info, rows)  # after each part, so that a run cut short keeps what it measured
         if "ensembles" not in skip:
             kinds = [(k, int(b)) for k, b in (item.split(":") for item in args.ensemble_kinds.split(","))]
-            rows += bench_ensembles(device, precision, batches, max(threads_list), log, args.budget, kinds,
-                                    args.ensemble_variants.split(","))
+            rows += bench_ensembles(
+                device,
+                precision,
+                batches,
+                max(threads_list),
+                log,
+                args.budget,
+                kinds,
+                args.ensemble_variants.split(","),
+            )
             save(args.json, info, rows)
         if "scaling" not in skip:
             rows += bench_scaling(device, precision, sizes, max(threads_list), log, args.budget)

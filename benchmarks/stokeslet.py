@@ -74,7 +74,7 @@ def numpy_velocity(x: np.ndarray, f: np.ndarray, k: float, chunk_bytes: float = 
     chunk = max(1, int(chunk_bytes // (n * 9 * 8 * 3)))
     eye = np.eye(3)
     for a in range(0, n, chunk):
-        d = x[a:a + chunk, None, :] - x[None, :, :]
+        d = x[a : a + chunk, None, :] - x[None, :, :]
         r = np.linalg.norm(d, axis=2)
         safe = np.where(r > 0, r, 1.0)
         dd = d[..., :, None] * d[..., None, :] / safe[..., None, None] ** 2
@@ -82,7 +82,7 @@ def numpy_velocity(x: np.ndarray, f: np.ndarray, k: float, chunk_bytes: float = 
         b_ = k * np.exp(-((k * safe) ** 2)) / (4 * np.pi**1.5)
         g = (a_ + b_)[..., None, None] * eye + (a_ - b_)[..., None, None] * dd
         g[r == 0] = k / (2 * np.pi**1.5) * eye
-        out[a:a + chunk] = np.einsum("tjab,jb->ta", g, f)
+        out[a : a + chunk] = np.einsum("tjab,jb->ta", g, f)
     return out
 
 
@@ -95,8 +95,22 @@ def keops_velocity(x, f, k, lazy):
     inv_r = r2.rsqrt()
     kr = k * r2 * inv_r
     t = 1.0 / (1.0 + 0.5 * kr)
-    poly = -1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (-0.18628806 + t * (
-        0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277))))))))
+    poly = -1.26551223 + t * (
+        1.00002368
+        + t
+        * (
+            0.37409196
+            + t
+            * (
+                0.09678418
+                + t
+                * (
+                    -0.18628806
+                    + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277))))
+                )
+            )
+        )
+    )
     erf = 1.0 - t * (poly - kr**2).exp()
     a = erf * inv_r * (1.0 / (8 * math.pi))
     b = k * (-(kr**2)).exp() * (1.0 / (4 * math.pi**1.5))
@@ -196,9 +210,21 @@ def machine_info(devices: list[str]) -> dict:
     return info
 
 
-def bench_device(device: str, precision: str, sizes: list[int], threads: int, repeats: int, budget: float,
-                 split_threads: list[int], keops, log, warp_paths: bool = True, outside: bool = True,
-                 tiles: tuple[int, ...] = (64,), split_max_n: int = SPLIT_MAX_N) -> list[dict]:
+def bench_device(
+    device: str,
+    precision: str,
+    sizes: list[int],
+    threads: int,
+    repeats: int,
+    budget: float,
+    split_threads: list[int],
+    keops,
+    log,
+    warp_paths: bool = True,
+    outside: bool = True,
+    tiles: tuple[int, ...] = (64,),
+    split_max_n: int = SPLIT_MAX_N,
+) -> list[dict]:
     """Time every Warp path (warp_paths) and/or the outside references (outside: NumPy, pykeops)
     at each size; errors are against the shortcut-free plain kernel on the same device."""
     scalar = SCALARS[precision]
@@ -212,7 +238,11 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
         x = wp.array(xn, dtype=t.vec3, device=device)
         f = wp.array(fn_, dtype=t.vec3, device=device)
         one = StokesletSum(scalar, 1, mesh.vertices, k, device, cpu_threads=1, method="plain")
-        many = StokesletSum(scalar, 1, mesh.vertices, k, device, cpu_threads=threads, method="plain") if not is_cuda else one
+        many = (
+            StokesletSum(scalar, 1, mesh.vertices, k, device, cpu_threads=threads, method="plain")
+            if not is_cuda
+            else one
+        )
 
         variants = [("plain-nocut", one, "plain", 1e30, None), ("plain", one, "plain", None, None)]
         if is_cuda:
@@ -265,15 +295,26 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
             if reference is None:
                 reference = out
             err = float(np.abs(out - reference).max() / np.abs(reference).max())
-            row = dict(device=device, device_name=wp.get_device(device).name, precision=precision, n_nodes=n,
-                       path=name, threads=summer.cpu_threads, seconds=wall, pairs_per_s=pairs / wall,
-                       rel_err_vs_plain_nocut=err, repeatable=repeatable)
+            row = dict(
+                device=device,
+                device_name=wp.get_device(device).name,
+                precision=precision,
+                n_nodes=n,
+                path=name,
+                threads=summer.cpu_threads,
+                seconds=wall,
+                pairs_per_s=pairs / wall,
+                rel_err_vs_plain_nocut=err,
+                repeatable=repeatable,
+            )
             if cpu is not None:
                 row["cpu_seconds"] = cpu
                 row["pairs_per_cpu_s"] = pairs / cpu
             rows.append(row)
-            log(f"  {device} {precision} N={n:6d} {name:14s} {wall * 1e3:9.3f} ms  {pairs / wall:9.3g} pairs/s  "
-                f"err {err:.1e}{'' if repeatable else '  NOT REPEATABLE'}")
+            log(
+                f"  {device} {precision} N={n:6d} {name:14s} {wall * 1e3:9.3f} ms  {pairs / wall:9.3g} pairs/s  "
+                f"err {err:.1e}{'' if repeatable else '  NOT REPEATABLE'}"
+            )
 
         # Outside references, same state, same machine, same run.
         extra = []
@@ -291,12 +332,24 @@ def bench_device(device: str, precision: str, sizes: list[int], threads: int, re
                 wall, _ = median_time_cpu(kcall, max(3, repeats // 2), budget)
                 extra.append(("pykeops", wall, to_numpy(kcall()).astype(np.float64)))
             except Exception as exc:
-                log(f"  pykeops failed at N={n}: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}")
+                log(
+                    f"  pykeops failed at N={n}: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}"
+                )
         for name, wall, out in extra:
             err = float(np.abs(out - reference).max() / np.abs(reference).max())
-            rows.append(dict(device="cpu" if name == "numpy-dense" else kdev, device_name=name, precision=precision,
-                             n_nodes=n, path=name, threads=1, seconds=wall, pairs_per_s=pairs / wall,
-                             rel_err_vs_plain_nocut=err))
+            rows.append(
+                dict(
+                    device="cpu" if name == "numpy-dense" else kdev,
+                    device_name=name,
+                    precision=precision,
+                    n_nodes=n,
+                    path=name,
+                    threads=1,
+                    seconds=wall,
+                    pairs_per_s=pairs / wall,
+                    rel_err_vs_plain_nocut=err,
+                )
+            )
             log(f"  {name} {precision} N={n:6d} {wall * 1e3:9.3f} ms  {pairs / wall:9.3g} pairs/s  err {err:.1e}")
     return rows
 
@@ -305,20 +358,27 @@ def add_ratios(rows: list[dict]) -> None:
     """Speed-ups over the outside references measured in the same run (same N and precision)."""
     for row in rows:
         for ref_name in ("numpy-dense", "pykeops"):
-            ref = [r for r in rows if r["path"] == ref_name and r["n_nodes"] == row["n_nodes"]
-                   and r["precision"] == row["precision"]]
+            ref = [
+                r
+                for r in rows
+                if r["path"] == ref_name and r["n_nodes"] == row["n_nodes"] and r["precision"] == row["precision"]
+            ]
             if ref and row["path"] not in ("numpy-dense", "pykeops"):
                 row[f"x_{ref_name.split('-')[0]}"] = row["pairs_per_s"] / ref[0]["pairs_per_s"]
 
 
 def print_table(rows: list[dict]) -> None:
-    print(f"\n{'device':8s} {'prec':7s} {'N':>6s} {'path':14s} {'thr':>3s} {'ms':>10s} {'pairs/s':>10s} "
-          f"{'x numpy':>8s} {'x keops':>8s} {'err':>8s}")
+    print(
+        f"\n{'device':8s} {'prec':7s} {'N':>6s} {'path':14s} {'thr':>3s} {'ms':>10s} {'pairs/s':>10s} "
+        f"{'x numpy':>8s} {'x keops':>8s} {'err':>8s}"
+    )
     for r in rows:
         xn = f"{r['x_numpy']:.0f}" if "x_numpy" in r else "-"
         xk = f"{r['x_pykeops']:.1f}" if "x_pykeops" in r else "-"
-        print(f"{r['device']:8s} {r['precision']:7s} {r['n_nodes']:6d} {r['path']:14s} {r['threads']:3d} "
-              f"{r['seconds'] * 1e3:10.3f} {r['pairs_per_s']:10.3g} {xn:>8s} {xk:>8s} {r['rel_err_vs_plain_nocut']:8.1e}")
+        print(
+            f"{r['device']:8s} {r['precision']:7s} {r['n_nodes']:6d} {r['path']:14s} {r['threads']:3d} "
+            f"{r['seconds'] * 1e3:10.3f} {r['pairs_per_s']:10.3g} {xn:>8s} {xk:>8s} {r['rel_err_vs_plain_nocut']:8.1e}"
+        )
 
 
 def main(argv=None) -> int:
@@ -339,12 +399,18 @@ def main(argv=None) -> int:
     devices = [d.alias for d in wp.get_devices()] if args.device == "all" else [args.device]
     log = lambda msg: print(msg, flush=True)  # noqa: E731
     info = machine_info(devices)
-    log(f"{info['date']}  {info['cpu']} ({info['cpu_count']} cores, load {info['load_average'][0]:.1f})  "
-        f"warp {info['warp']}  devices {info['devices']}")
+    log(
+        f"{info['date']}  {info['cpu']} ({info['cpu_count']} cores, load {info['load_average'][0]:.1f})  "
+        f"warp {info['warp']}  devices {info['devices']}"
+    )
     rows = []
     for device in devices:
         is_cuda = wp.get_device(device).is_cuda
-        sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else ([841, 4141, 16381, 65161] if is_cuda else [841, 2113])
+        sizes = (
+            [int(s) for s in args.sizes.split(",")]
+            if args.sizes
+            else ([841, 4141, 16381, 65161] if is_cuda else [841, 2113])
+        )
         keops = (None, "disabled") if args.no_keops else keops_backend("cuda" if is_cuda else "cpu")
         info.setdefault("keops", {})[device] = keops[1]
         log(f"{device}: {keops[1]}")
@@ -352,9 +418,21 @@ def main(argv=None) -> int:
         # Warp paths first, outside references last: a run cut short loses the references, not ours.
         for warp_paths, outside in ((True, False), (False, True)):
             for precision in args.precision.split(","):
-                rows += bench_device(device, precision, sizes, args.threads, args.repeats, args.budget, split,
-                                     keops, log, warp_paths=warp_paths, outside=outside,
-                                     tiles=tuple(int(t) for t in args.tiles.split(",")), split_max_n=args.split_max_n)
+                rows += bench_device(
+                    device,
+                    precision,
+                    sizes,
+                    args.threads,
+                    args.repeats,
+                    args.budget,
+                    split,
+                    keops,
+                    log,
+                    warp_paths=warp_paths,
+                    outside=outside,
+                    tiles=tuple(int(t) for t in args.tiles.split(",")),
+                    split_max_n=args.split_max_n,
+                )
                 add_ratios(rows)
                 save(args.json, info, rows)  # after each series, so that a run cut short keeps what it measured
     print_table(rows)

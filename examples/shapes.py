@@ -49,13 +49,22 @@ def main(argv=None) -> int:
             changes["initial"] = str(out / Path(scene.initial).relative_to(SCENES))
         scene = scene.replace(**changes)
         sim = ws.Simulation(scene)
-        usd = UsdWriter(out / f"{name}.usdc", sim.mesh.triangles, scene=scene, reference=sim.mesh.vertices,
-                        color="displacement", overwrite=True)
+        usd = UsdWriter(
+            out / f"{name}.usdc",
+            sim.mesh.triangles,
+            scene=scene,
+            reference=sim.mesh.vertices,
+            color="displacement",
+            overwrite=True,
+        )
         result = sim.run(out=out / f"{name}.h5", overwrite=True, observers=[usd], progress=False)
         snapshot(out / f"{name}.h5", docs / f"{name}.png", overwrite=True)
         shape, features = ws.classify(result.positions, axis=scene.stretching_axis, triangles=sim.mesh.triangles)
-        print(f"{name:>12}: {shape!r} at strain {result.strain:.3g}, l = {result.half_length:.4f}, mirror symmetry "
-              f"{features['mirror_symmetry']:.2f}; {sim.mesh.n_nodes} nodes on {sim.device}", flush=True)
+        print(
+            f"{name:>12}: {shape!r} at strain {result.strain:.3g}, l = {result.half_length:.4f}, mirror symmetry "
+            f"{features['mirror_symmetry']:.2f}; {sim.mesh.n_nodes} nodes on {sim.device}",
+            flush=True,
+        )
     return 0
 
 

@@ -74,8 +74,9 @@ def element_kernels(law: ElementLaw) -> types.SimpleNamespace:
             wp.atomic_add(f, base + p.elements[e, c], corner[c])
 
     @wp.kernel(enable_backward=False, module="unique")
-    def corner_forces(x: wp.array(dtype=vec3), p: Params, n_nodes: int, corners: wp.array(dtype=vec3),
-                      slot_base: int, stride: int):
+    def corner_forces(
+        x: wp.array(dtype=vec3), p: Params, n_nodes: int, corners: wp.array(dtype=vec3), slot_base: int, stride: int
+    ):
         """The force on corner c of element e of each sheet, at slot sheet * stride + slot_base + corners e + c."""
         sheet, e = wp.tid()
         corner = element_forces(x, sheet * n_nodes, p, sheet, e)
@@ -100,8 +101,9 @@ def element_kernels(law: ElementLaw) -> types.SimpleNamespace:
         e = slot // n_corners
         return element_forces(x, base, p, sheet, e)[slot - n_corners * e]
 
-    return types.SimpleNamespace(forces=forces, corner_forces=corner_forces, energy=energy,
-                                 region_size=region_size, slot_force=slot_force)
+    return types.SimpleNamespace(
+        forces=forces, corner_forces=corner_forces, energy=energy, region_size=region_size, slot_force=slot_force
+    )
 
 
 @functools.cache
@@ -121,8 +123,9 @@ def pair_kernels(law: PairLaw) -> types.SimpleNamespace:
         return False
 
     @wp.func
-    def strided_pair_forces(x: wp.array(dtype=vec3), p: Params, sheet: int, n_nodes: int, base: int, i: int,
-                            first: int, stride: int) -> vec3:
+    def strided_pair_forces(
+        x: wp.array(dtype=vec3), p: Params, sheet: int, n_nodes: int, base: int, i: int, first: int, stride: int
+    ) -> vec3:
         """Force on node i from nodes j = first, first + stride, ... of its sheet (nodes base
         to base + n_nodes - 1), skipping i and its exclusion list."""
         xi = x[base + i]
@@ -145,7 +148,7 @@ def pair_kernels(law: PairLaw) -> types.SimpleNamespace:
         xi = x[gi]
         acc = vec3()
         query = wp.hash_grid_query(grid, xi, p.sigma, sheet)
-        gj = int(0)
+        gj = int(0)  # a dynamic variable: Warp may not mutate a constant in a loop
         while wp.hash_grid_query_next(query, gj):
             j = gj - sheet * n_nodes
             if j == i:
@@ -160,8 +163,15 @@ def pair_kernels(law: PairLaw) -> types.SimpleNamespace:
         f[gi] = f[gi] + acc
 
     @wp.kernel(enable_backward=False, module="unique")
-    def forces_all_pairs(x: wp.array(dtype=vec3), p: Params, n_nodes: int, n_parts: int,
-                         parts: wp.array(dtype=vec3), slot_base: int, stride: int):
+    def forces_all_pairs(
+        x: wp.array(dtype=vec3),
+        p: Params,
+        n_nodes: int,
+        n_parts: int,
+        parts: wp.array(dtype=vec3),
+        slot_base: int,
+        stride: int,
+    ):
         """Part q of the force on node i from nodes j = q, q + P, ... of its sheet (P = n_parts:
         enough threads to hide a GPU's memory latency), at slot sheet * stride + slot_base + P i + q,
         for the fixed-order sum of kernels/gather.py."""
@@ -170,8 +180,15 @@ def pair_kernels(law: PairLaw) -> types.SimpleNamespace:
         parts[sheet * stride + slot_base + i * n_parts + q] = acc
 
     @wp.kernel(enable_backward=False, module="unique")
-    def pair_stats(grid: wp.uint64, x: wp.array(dtype=vec3), p: Params, radius: scalar, n_nodes: int,
-                   node_energy: wp.array(dtype=scalar), node_min_distance: wp.array(dtype=scalar)):
+    def pair_stats(
+        grid: wp.uint64,
+        x: wp.array(dtype=vec3),
+        p: Params,
+        radius: scalar,
+        n_nodes: int,
+        node_energy: wp.array(dtype=scalar),
+        node_min_distance: wp.array(dtype=scalar),
+    ):
         """Half the pair energy of each node, and its nearest non-excluded node within `radius`."""
         sheet, i = wp.tid()
         gi = sheet * n_nodes + i
@@ -179,7 +196,7 @@ def pair_kernels(law: PairLaw) -> types.SimpleNamespace:
         e = scalar(0.0)
         nearest = radius
         query = wp.hash_grid_query(grid, xi, radius, sheet)
-        gj = int(0)
+        gj = int(0)  # a dynamic variable: Warp may not mutate a constant in a loop
         while wp.hash_grid_query_next(query, gj):
             j = gj - sheet * n_nodes
             if j == i or is_excluded(j, p, i):
@@ -192,8 +209,9 @@ def pair_kernels(law: PairLaw) -> types.SimpleNamespace:
         node_energy[gi] = e
         node_min_distance[gi] = nearest
 
-    return types.SimpleNamespace(strided_pair_forces=strided_pair_forces, forces=forces,
-                                 forces_all_pairs=forces_all_pairs, pair_stats=pair_stats)
+    return types.SimpleNamespace(
+        strided_pair_forces=strided_pair_forces, forces=forces, forces_all_pairs=forces_all_pairs, pair_stats=pair_stats
+    )
 
 
 # Kernel arguments are fixed in number, so `node_forces` takes its element terms' Params as the
@@ -255,8 +273,14 @@ def node_forces(element_laws: tuple, pair_law: PairLaw | None, threads: int) -> 
     strided_pair_forces = pair_kernels(pair_law).strided_pair_forces if has_pairs else None
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"block_dim": threads})
-    def node_forces_kernel(x: wp.array(dtype=vec3), terms: Terms, corner_offsets: wp.array(dtype=wp.int32),
-                           corners: wp.array(dtype=wp.int32), n_nodes: int, f: wp.array(dtype=vec3)):
+    def node_forces_kernel(
+        x: wp.array(dtype=vec3),
+        terms: Terms,
+        corner_offsets: wp.array(dtype=wp.int32),
+        corners: wp.array(dtype=wp.int32),
+        n_nodes: int,
+        f: wp.array(dtype=vec3),
+    ):
         """f = the force of every term on every node."""
         sheet, i, lane = wp.tid()
         base = sheet * n_nodes
@@ -267,7 +291,7 @@ def node_forces(element_laws: tuple, pair_law: PairLaw | None, threads: int) -> 
             acc = wp.static(strided_pair_forces)(x, terms.pair, sheet, n_nodes, base, i, lane, wp.block_dim())
         for item in range(lane, n_corners, wp.block_dim()):
             slot = corners[first + item]
-            start = int(0)
+            start = int(0)  # dynamic (see gj)
             for t in range(wp.static(n_terms)):
                 size = wp.static(region_sizes[t])(wp.static(READERS[t])(terms))
                 if slot >= start and slot < start + size:

@@ -54,15 +54,23 @@ def build(scalar) -> ElementLaw:
     @wp.func
     def forces(x: wp.array(dtype=vec3), base: int, p: Params, sheet: int, h: int):
         """Force -dE/dx = +k_b d(n1.n2)/dx on corners i, j, k, l of hinge h."""
-        gi, gj, gk, gl = hinge_gradients(x[base + p.elements[h, 0]], x[base + p.elements[h, 1]],
-                                         x[base + p.elements[h, 2]], x[base + p.elements[h, 3]])
+        gi, gj, gk, gl = hinge_gradients(
+            x[base + p.elements[h, 0]],
+            x[base + p.elements[h, 1]],
+            x[base + p.elements[h, 2]],
+            x[base + p.elements[h, 3]],
+        )
         kb = p.k_b[sheet]
         return wp.matrix_from_rows(kb * gi, kb * gj, kb * gk, kb * gl)
 
     @wp.func
     def energy(x: wp.array(dtype=vec3), base: int, p: Params, sheet: int, h: int) -> scalar:
-        m1, m2 = hinge_normals(x[base + p.elements[h, 0]], x[base + p.elements[h, 1]],
-                               x[base + p.elements[h, 2]], x[base + p.elements[h, 3]])
+        m1, m2 = hinge_normals(
+            x[base + p.elements[h, 0]],
+            x[base + p.elements[h, 1]],
+            x[base + p.elements[h, 2]],
+            x[base + p.elements[h, 3]],
+        )
         return p.k_b[sheet] * (scalar(1.0) - wp.dot(wp.normalize(m1), wp.normalize(m2)))
 
     return ElementLaw(name="bending", scalar=scalar, corners=4, Params=Params, forces=forces, energy=energy)

@@ -63,16 +63,23 @@ def build(scalar) -> ElementLaw:
     @wp.func
     def forces(x: wp.array(dtype=vec3), base: int, p: Params, sheet: int, tri: int):
         """Force -dE/dx on corners 0, 1, 2 of triangle `tri` of the sheet whose nodes start at `base`."""
-        g1, g2 = corner_gradients(x[base + p.elements[tri, 0]], x[base + p.elements[tri, 1]],
-                                  x[base + p.elements[tri, 2]], p.dm_inv[tri], p.area0[tri], p.yeoh_c[sheet])
+        g1, g2 = corner_gradients(
+            x[base + p.elements[tri, 0]],
+            x[base + p.elements[tri, 1]],
+            x[base + p.elements[tri, 2]],
+            p.dm_inv[tri],
+            p.area0[tri],
+            p.yeoh_c[sheet],
+        )
         return wp.matrix_from_rows(g1 + g2, -g1, -g2)
 
     @wp.func
     def energy(x: wp.array(dtype=vec3), base: int, p: Params, sheet: int, tri: int) -> scalar:
         """Strain energy of triangle `tri` (reference area times W)."""
         i0 = base + p.elements[tri, 0]
-        a, b = deformation_columns(x[base + p.elements[tri, 1]] - x[i0], x[base + p.elements[tri, 2]] - x[i0],
-                                   p.dm_inv[tri])
+        a, b = deformation_columns(
+            x[base + p.elements[tri, 1]] - x[i0], x[base + p.elements[tri, 2]] - x[i0], p.dm_inv[tri]
+        )
         caa = wp.dot(a, a)
         cab = wp.dot(a, b)
         cbb = wp.dot(b, b)

@@ -65,5 +65,9 @@ def build(scalar) -> types.SimpleNamespace:
             vi[1] = scalar(0.0)
         v[gi] = vi
 
-    return types.SimpleNamespace(background_velocity=background_velocity, add_background_flow=add_background_flow,
-                                 strain_velocity=strain_velocity, to_strain_velocity=to_strain_velocity)
+    return types.SimpleNamespace(
+        background_velocity=background_velocity,
+        add_background_flow=add_background_flow,
+        strain_velocity=strain_velocity,
+        to_strain_velocity=to_strain_velocity,
+    )

@@ -70,7 +70,9 @@ def build(scalar) -> types.SimpleNamespace:
         x[gi] = x[gi] - centre[sheet]
 
     @wp.func
-    def stage_sum(stages: wp.array2d(dtype=vec3), coeffs: wp.array2d(dtype=scalar), row: int, n_terms: int, gi: int) -> vec3:
+    def stage_sum(
+        stages: wp.array2d(dtype=vec3), coeffs: wp.array2d(dtype=scalar), row: int, n_terms: int, gi: int
+    ) -> vec3:
         """sum_j coeffs[row, j] * stages[j, gi] over the first n_terms stages."""
         acc = vec3()
         for j in range(n_terms):

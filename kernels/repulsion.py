@@ -31,7 +31,9 @@ def build(scalar) -> types.SimpleNamespace:
 
     @wp.struct
     class Params:
-        exclusion_offsets: wp.array(dtype=wp.int32)  # node i's excluded nodes: exclusion_list[offsets[i]:offsets[i + 1]]
+        exclusion_offsets: wp.array(
+            dtype=wp.int32
+        )  # node i's excluded nodes: exclusion_list[offsets[i]:offsets[i + 1]]
         exclusion_list: wp.array(dtype=wp.int32)
         sigma: scalar  # range: no force at r >= sigma
         phi0: wp.array(dtype=scalar)  # strength, per sheet

@@ -416,7 +416,7 @@ def far_pairs_kernel(scalar):
             bx = lane_vec()
             by = lane_vec()
             bz = lane_vec()
-            for step in range(lanes):
+            for _step in range(lanes):
                 dx = tx - sx
                 dy = ty - sy
                 dz = tz - sz
@@ -516,7 +516,7 @@ def near_pairs_kernel(scalar):
                 bx = acc[c, kj]
                 by = acc[c + 1, kj]
                 bz = acc[c + 2, kj]
-                touched = int(0)
+                touched = int(0)  # a dynamic variable: set inside the loop
                 for jl in range(lanes):
                     for lane in range(lanes):
                         # Same operations, same order as far_pairs' mask: a pair is in exactly one of the two.

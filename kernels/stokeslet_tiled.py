@@ -36,8 +36,17 @@ def build(scalar, tile: int | None = None) -> types.SimpleNamespace:
     pair_velocity = stokeslet_pair.build(scalar).fast_pair_velocity
 
     @wp.func
-    def strided_velocity(xi: vec3, x: wp.array(dtype=vec3), f: wp.array(dtype=vec3), base: int, n_nodes: int,
-                         first: int, stride: int, kappa: scalar, near_r2: scalar) -> vec3:
+    def strided_velocity(
+        xi: vec3,
+        x: wp.array(dtype=vec3),
+        f: wp.array(dtype=vec3),
+        base: int,
+        n_nodes: int,
+        first: int,
+        stride: int,
+        kappa: scalar,
+        near_r2: scalar,
+    ) -> vec3:
         """Velocity at xi from the sources j = first, first + stride, ... of one sheet (nodes
         base to base + n_nodes - 1): one lane's share of the split path's source loop."""
         acc = vec3()

@@ -98,8 +98,13 @@ def rigid_motion(x: np.ndarray, rng) -> np.ndarray:
 def kit(cpu):
     """Helpers shared by the kernel tests (needs Warp initialised on the CPU)."""
     return types.SimpleNamespace(
-        model=make_model, to_device=to_device, forces=term_forces, energy=term_energy,
-        fd_gradient=fd_gradient, deformed=deformed, rigid_motion=rigid_motion,
+        model=make_model,
+        to_device=to_device,
+        forces=term_forces,
+        energy=term_energy,
+        fd_gradient=fd_gradient,
+        deformed=deformed,
+        rigid_motion=rigid_motion,
     )
 
 
@@ -107,8 +112,20 @@ def kit(cpu):
 # every kernel against NumPy and its energy, the scene, mesh, classifier, public API, command
 # line and bad-input table, and the basic run loop. `pytest -q` runs everything.
 QUICK_MODULES = {
-    "test_elastic", "test_bending", "test_repulsion", "test_stokeslet", "test_stokeslet_pair", "test_stokeslet_fast",
-    "test_flow", "test_scene", "test_mesh", "test_classify", "test_api", "test_bad_input", "test_cli", "test_simulation",
+    "test_elastic",
+    "test_bending",
+    "test_repulsion",
+    "test_stokeslet",
+    "test_stokeslet_pair",
+    "test_stokeslet_fast",
+    "test_flow",
+    "test_scene",
+    "test_mesh",
+    "test_classify",
+    "test_api",
+    "test_bad_input",
+    "test_cli",
+    "test_simulation",
     "test_launches",
 }
 

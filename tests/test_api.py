@@ -12,12 +12,22 @@ from warpsheet.core.stokeslet_sum import StokesletSum
 
 
 def test_import_is_light_and_names_load_on_use():
-    code = ("import sys, warpsheet as ws; assert 'warp' not in sys.modules and 'scipy' not in sys.modules; "
-            "ws.Scene(); assert 'warp' not in sys.modules; ws.Simulation; assert 'warp' in sys.modules")
+    code = (
+        "import sys, warpsheet as ws; assert 'warp' not in sys.modules and 'scipy' not in sys.modules; "
+        "ws.Scene(); assert 'warp' not in sys.modules; ws.Simulation; assert 'warp' in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
-    assert set(ws.__all__) >= {"Scene", "Simulation", "load_run", "stokeslet_velocity", "StokesletOperator", "stability", "continue_branch"}
+    assert set(ws.__all__) >= {
+        "Scene",
+        "Simulation",
+        "load_run",
+        "stokeslet_velocity",
+        "StokesletOperator",
+        "stability",
+        "continue_branch",
+    }
     with pytest.raises(AttributeError):
-        ws.no_such_name
+        ws.no_such_name  # noqa: B018 (the attribute access is the test)
 
 
 def test_load_run_returns_what_the_run_wrote(tmp_path, cpu):
@@ -54,16 +64,20 @@ def test_stability_and_continuation_entry_points(cpu):
     scene = ws.Scene(ca=0.2, kb=1e-2, mesh=ws.MeshSpec(n=4), strain=40.0, dt_max=5e-3)  # the stiff twin settles fast
     modes = ws.stability(scene, k=3, progress=False)
     assert len(modes.growth) == 3 and modes.n_unstable == 0  # a stiff-ish small disc stays flat
-    branch = ws.continue_branch(ws.Scene(ca=0.1, mesh=ws.MeshSpec(n=4)), "ca", 0.1, 0.15, progress=False, stability=False)
+    branch = ws.continue_branch(
+        ws.Scene(ca=0.1, mesh=ws.MeshSpec(n=4)), "ca", 0.1, 0.15, progress=False, stability=False
+    )
     assert branch.params[0] == pytest.approx(0.1) and branch.params.max() >= 0.15 - 1e-9
     assert np.all(np.diff(branch.measures) > 0)  # the compact branch lengthens with Ca
 
 
 def test_help_and_bad_input_answer_before_warp_scipy_or_matplotlib_load(tmp_path):
     """The command line parses and validates before the engine loads (README: instant commands)."""
-    code = ("import sys; from warpsheet.cli import build_parser, main; build_parser(); "
-            f"rc = main(['run', '--set', 'ca=-1', '--out', {str(tmp_path / 'x.h5')!r}]); assert rc == 2, rc; "
-            "heavy = {'warp', 'scipy', 'matplotlib'} & set(sys.modules); assert not heavy, heavy")
+    code = (
+        "import sys; from warpsheet.cli import build_parser, main; build_parser(); "
+        f"rc = main(['run', '--set', 'ca=-1', '--out', {str(tmp_path / 'x.h5')!r}]); assert rc == 2, rc; "
+        "heavy = {'warp', 'scipy', 'matplotlib'} & set(sys.modules); assert not heavy, heavy"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "scene.ca = -1" in done.stderr and not (tmp_path / "x.h5").exists()

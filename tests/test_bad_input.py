@@ -16,11 +16,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from run_observers import StopAfter
 
 import warpsheet as ws
 import warpsheet.core.engine
 from warpsheet import cli
-from run_observers import StopAfter
 
 
 class Killed(BaseException):
@@ -28,8 +28,16 @@ class Killed(BaseException):
 
 
 # Fixed RK4 steps: checkpoint_every counts steps, and the tests below rely on where they fall.
-RESUMABLE_SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.02, output_every=0.005, steady_tol=0.0,
-                           checkpoint_every=5, integrator="rk4", mesh=ws.MeshSpec(n=4))
+RESUMABLE_SCENE = ws.Scene(
+    ca=0.3,
+    kb=1e-2,
+    strain=0.02,
+    output_every=0.005,
+    steady_tol=0.0,
+    checkpoint_every=5,
+    integrator="rk4",
+    mesh=ws.MeshSpec(n=4),
+)
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +134,11 @@ CASES = [
     ("toml-syntax", lambda t, o, r, m: [str(write(t / "s.toml", "ca = = 0.2\n"))], "TOML syntax error"),
     ("unknown-key", lambda t, o, r, m: [str(write(t / "s.toml", "speed = 1\n"))], "unknown key 'speed'"),
     ("wrong-type", lambda t, o, r, m: [str(write(t / "s.toml", 'ca = "fast"\n'))], "scene.ca = 'fast'"),
-    ("unknown-mesh-key", lambda t, o, r, m: [str(write(t / "s.toml", "[mesh]\nsize = 3\n"))], "mesh: unknown key 'size'"),
+    (
+        "unknown-mesh-key",
+        lambda t, o, r, m: [str(write(t / "s.toml", "[mesh]\nsize = 3\n"))],
+        "mesh: unknown key 'size'",
+    ),
     ("ca-negative", lambda t, o, r, m: ["--set", "ca=-0.1"], "scene.ca = -0.1"),
     ("ca-zero", lambda t, o, r, m: ["--set", "ca=0"], "scene.ca = 0"),
     ("ca-nan", lambda t, o, r, m: ["--set", "ca=nan"], "scene.ca = nan"),
@@ -140,33 +152,60 @@ CASES = [
     ("checkpoint-every-negative", lambda t, o, r, m: ["--set", "checkpoint_every=-5"], "scene.checkpoint_every = -5"),
     ("set-without-value", lambda t, o, r, m: ["--set", "ca"], "--set 'ca': expected key=value"),
     ("mesh-not-flat", lambda t, o, r, m: mesh_scene(t, [(0, 0, 0.3)] + FAN[1:], FAN_FACES), "not flat"),
-    ("mesh-not-manifold", lambda t, o, r, m: mesh_scene(
-        t, [(0, 0, 0), (1, 0, 0), (0.5, 1, 0), (0.5, -1, 0), (0.5, 0.5, 0)], [(0, 1, 2), (0, 1, 3), (0, 1, 4)]),
-        "not manifold"),
-    ("mesh-degenerate-triangle", lambda t, o, r, m: mesh_scene(
-        t, [(0, 0, 0), (1, 0, 0), (2, 0, 0), (1, 1, 0)], [(0, 1, 3), (1, 2, 3), (0, 1, 2)]), "degenerate"),
-    ("mesh-duplicate-vertices", lambda t, o, r, m: mesh_scene(
-        t, [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 0, 0)], [(0, 1, 2), (0, 2, 3)]), "duplicate vertices"),
-    ("mesh-several-pieces", lambda t, o, r, m: mesh_scene(
-        t, [(0, 0, 0), (1, 0, 0), (0, 1, 0), (5, 0, 0), (6, 0, 0), (5, 1, 0)], [(0, 1, 2), (3, 4, 5)]),
-        "2 separate pieces"),
-    ("mesh-file-missing", lambda t, o, r, m: [str(write(t / "s.toml", '[mesh]\nfile = "nowhere.obj"\n'))],
-     "nowhere.obj': no such file"),
+    (
+        "mesh-not-manifold",
+        lambda t, o, r, m: mesh_scene(
+            t, [(0, 0, 0), (1, 0, 0), (0.5, 1, 0), (0.5, -1, 0), (0.5, 0.5, 0)], [(0, 1, 2), (0, 1, 3), (0, 1, 4)]
+        ),
+        "not manifold",
+    ),
+    (
+        "mesh-degenerate-triangle",
+        lambda t, o, r, m: mesh_scene(
+            t, [(0, 0, 0), (1, 0, 0), (2, 0, 0), (1, 1, 0)], [(0, 1, 3), (1, 2, 3), (0, 1, 2)]
+        ),
+        "degenerate",
+    ),
+    (
+        "mesh-duplicate-vertices",
+        lambda t, o, r, m: mesh_scene(t, [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 0, 0)], [(0, 1, 2), (0, 2, 3)]),
+        "duplicate vertices",
+    ),
+    (
+        "mesh-several-pieces",
+        lambda t, o, r, m: mesh_scene(
+            t, [(0, 0, 0), (1, 0, 0), (0, 1, 0), (5, 0, 0), (6, 0, 0), (5, 1, 0)], [(0, 1, 2), (3, 4, 5)]
+        ),
+        "2 separate pieces",
+    ),
+    (
+        "mesh-file-missing",
+        lambda t, o, r, m: [str(write(t / "s.toml", '[mesh]\nfile = "nowhere.obj"\n'))],
+        "nowhere.obj': no such file",
+    ),
     ("scene-file-missing", lambda t, o, r, m: [str(t / "nowhere.toml")], "nowhere.toml': no such file"),
     ("initial-file-missing", lambda t, o, r, m: ["--set", 'initial="nowhere.h5"'], "scene.initial"),
-    ("initial-file-truncated", lambda t, o, r, m: ["--set", f'initial="{truncated_copy(r, t)}"'],
-     "not a readable HDF5 file"),
+    (
+        "initial-file-truncated",
+        lambda t, o, r, m: ["--set", f'initial="{truncated_copy(r, t)}"'],
+        "not a readable HDF5 file",
+    ),
     ("output-dir-missing", lambda t, o, r, m: ["--out", str(t / "no" / "run.h5")], "does not exist"),
     ("output-dir-unwritable", lambda t, o, r, m: ["--out", str(unwritable_dir(t) / "run.h5")], "is not writable"),
     ("output-exists", lambda t, o, r, m: ["--out", str(copy(r, t, "out.h5"))], "exists; pass --overwrite"),
     ("device-missing", lambda t, o, r, m: ["--device", "cuda:3"], "scene.device = 'cuda:3': not available"),
     ("device-unknown", lambda t, o, r, m: ["--device", "tpu"], "scene.device = 'tpu'"),
-    ("mesh-too-large-for-memory", lambda t, o, r, m: tiny_memory(m) or ["--set", "mesh.n=100"],
-     "20201 nodes"),
-    ("resume-changed-scene", lambda t, o, r, m: ["--resume", str(copy(r, t)), "--set", "ca=0.25"],
-     "ca: stored 0.3, given 0.25"),
-    ("resume-changed-scene-file", lambda t, o, r, m: ["--resume", str(copy(r, t)),
-                                                      str(write(t / "s.toml", "ca = 0.3\nkb = 0.1\n"))], "kb: stored"),
+    ("mesh-too-large-for-memory", lambda t, o, r, m: tiny_memory(m) or ["--set", "mesh.n=100"], "20201 nodes"),
+    (
+        "resume-changed-scene",
+        lambda t, o, r, m: ["--resume", str(copy(r, t)), "--set", "ca=0.25"],
+        "ca: stored 0.3, given 0.25",
+    ),
+    (
+        "resume-changed-scene-file",
+        lambda t, o, r, m: ["--resume", str(copy(r, t)), str(write(t / "s.toml", "ca = 0.3\nkb = 0.1\n"))],
+        "kb: stored",
+    ),
     ("resume-other-output", lambda t, o, r, m: ["--resume", str(copy(r, t)), "--out", str(o)], "--out"),
     ("resume-blown-up", lambda t, o, r, m: ["--resume", str(_blown_up(t))], "blew up (a resume would repeat it)"),
     ("resume-truncated", lambda t, o, r, m: ["--resume", str(truncated_copy(r, t))], "not a readable HDF5 file"),
@@ -177,8 +216,11 @@ CASES = [
 
 
 def snapshot(directory: Path) -> dict[str, str]:
-    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(directory.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(directory.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.mark.parametrize("build,expected", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
@@ -206,11 +248,18 @@ def test_corrupt_run_file_for_info(tmp_path, capsys, stopped_run):
 
 def test_the_real_command_exits_2_without_traceback(tmp_path):
     out = tmp_path / "out.h5"
-    proc = subprocess.run([sys.executable, "-m", "warpsheet", "run", "--set", "ca=-1", "--out", str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "warpsheet", "run", "--set", "ca=-1", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == "warpsheet: error: scene.ca = -1: must be a finite number > 0 and <= 1000"
+    assert (
+        proc.stderr.strip().splitlines()[-1]
+        == "warpsheet: error: scene.ca = -1: must be a finite number > 0 and <= 1000"
+    )
     assert not out.exists()
 
 
@@ -273,32 +322,101 @@ def parser_refused(tmp_path, capsys, argv, flag):
 # -- numbers: every scene field against values that parse but cannot run -----------------
 
 # Float fields with a finite range (each refuses all of BAD_FLOATS).
-FLOAT_FIELDS = ("ca", "c", "phi0", "sigma", "kappa_lmin", "dt", "dt_factor", "dt_max", "dt_bending_factor",
-                "strain", "rtol", "atol", "perturb", "perturb_inplane", "output_every", "checkpoint_seconds",
-                "steady_tol", "steady_window", "max_half_length")
-BAD_FLOATS = {"nan": "nan", "inf": "inf", "-inf": "-inf", "near-overflow": "1e308", "-near-overflow": "-1.7e308",
-              "subnormal": "5e-324", "-subnormal": "-4e-320", "text": '"fast"', "bool": "true", "list": "[0.1]",
-              "table": "{x = 1}"}
+FLOAT_FIELDS = (
+    "ca",
+    "c",
+    "phi0",
+    "sigma",
+    "kappa_lmin",
+    "dt",
+    "dt_factor",
+    "dt_max",
+    "dt_bending_factor",
+    "strain",
+    "rtol",
+    "atol",
+    "perturb",
+    "perturb_inplane",
+    "output_every",
+    "checkpoint_seconds",
+    "steady_tol",
+    "steady_window",
+    "max_half_length",
+)
+BAD_FLOATS = {
+    "nan": "nan",
+    "inf": "inf",
+    "-inf": "-inf",
+    "near-overflow": "1e308",
+    "-near-overflow": "-1.7e308",
+    "subnormal": "5e-324",
+    "-subnormal": "-4e-320",
+    "text": '"fast"',
+    "bool": "true",
+    "list": "[0.1]",
+    "table": "{x = 1}",
+}
 INT_FIELDS = ("exclusion_rings", "seed", "checkpoint_every")
-BAD_INTS = {"negative": "-1", "fraction": "1.5", "float-huge": "1e308", "nan": "nan", "text": '"3"', "bool": "false",
-            "beyond-int64": "9223372036854775808"}
+BAD_INTS = {
+    "negative": "-1",
+    "fraction": "1.5",
+    "float-huge": "1e308",
+    "nan": "nan",
+    "text": '"3"',
+    "bool": "false",
+    "beyond-int64": "9223372036854775808",
+}
 OTHER_BAD = [
-    ("kb", "nan"), ("kb", "-inf"), ("kb", "-1"), ("kb", "0"), ("kb", "5e-324"), ("kb", '"stiff"'), ("kb", "true"),
-    ("mesh.n", "0"), ("mesh.n", "-3"), ("mesh.n", "401"), ("mesh.n", "2.5"), ("mesh.n", '"8"'), ("mesh.n", "true"),
-    ("mesh.n", "nan"), ("mesh.file", '""'), ("mesh.file", "3"),
-    ("integrator", '"euler"'), ("integrator", "4"), ("integrator", '""'), ("precision", '"float16"'),
-    ("precision", "64"), ("device", '"tpu"'), ("device", '"cuda:x"'), ("device", "0"), ("device", '""'),
-    ("deterministic", "1"), ("deterministic", '"yes"'),
-    ("initial", '"nowhere"'), ("initial", '"x.h5@abc"'), ("initial", '"x.h5@nan"'), ("initial", '"x.h5@1e999"'),
-    ("initial", '"mode:x.h5#-1"'), ("initial", '"mode:x.h5#k"'), ("initial", "1"), ("initial", '""'),
-    ("flow", '"vortex"'), ("flow", "[[1, 0], [0, -1]]"), ("flow", "[[1, 0, 0], [0, 1, 0], [0, 0, 1]]"),
-    ("flow", "[[0, 0, 0], [0, 0, 0], [0, 0, 0]]"), ("flow", "[[1e308, 0, 0], [0, -1e308, 0], [0, 0, 0]]"),
-    ("flow", "[[1, 0, 0], [0, -1, 5e-324], [0, 0, 0]]"), ("flow", '[["a", 0, 0], [0, 0, 0], [0, 0, 0]]'),
+    ("kb", "nan"),
+    ("kb", "-inf"),
+    ("kb", "-1"),
+    ("kb", "0"),
+    ("kb", "5e-324"),
+    ("kb", '"stiff"'),
+    ("kb", "true"),
+    ("mesh.n", "0"),
+    ("mesh.n", "-3"),
+    ("mesh.n", "401"),
+    ("mesh.n", "2.5"),
+    ("mesh.n", '"8"'),
+    ("mesh.n", "true"),
+    ("mesh.n", "nan"),
+    ("mesh.file", '""'),
+    ("mesh.file", "3"),
+    ("integrator", '"euler"'),
+    ("integrator", "4"),
+    ("integrator", '""'),
+    ("precision", '"float16"'),
+    ("precision", "64"),
+    ("device", '"tpu"'),
+    ("device", '"cuda:x"'),
+    ("device", "0"),
+    ("device", '""'),
+    ("deterministic", "1"),
+    ("deterministic", '"yes"'),
+    ("initial", '"nowhere"'),
+    ("initial", '"x.h5@abc"'),
+    ("initial", '"x.h5@nan"'),
+    ("initial", '"x.h5@1e999"'),
+    ("initial", '"mode:x.h5#-1"'),
+    ("initial", '"mode:x.h5#k"'),
+    ("initial", "1"),
+    ("initial", '""'),
+    ("flow", '"vortex"'),
+    ("flow", "[[1, 0], [0, -1]]"),
+    ("flow", "[[1, 0, 0], [0, 1, 0], [0, 0, 1]]"),
+    ("flow", "[[0, 0, 0], [0, 0, 0], [0, 0, 0]]"),
+    ("flow", "[[1e308, 0, 0], [0, -1e308, 0], [0, 0, 0]]"),
+    ("flow", "[[1, 0, 0], [0, -1, 5e-324], [0, 0, 0]]"),
+    ("flow", '[["a", 0, 0], [0, 0, 0], [0, 0, 0]]'),
     ("flow", "[[1e-13, 0, 0], [0, 1e-13, 0], [0, 0, 0]]"),  # tiny but compressible: the trace check is relative
     ("flow", "3"),
 ]
-NUMBER_CASES = ([(f, v) for f in FLOAT_FIELDS for v in BAD_FLOATS.values()]
-                + [(f, v) for f in INT_FIELDS for v in BAD_INTS.values()] + OTHER_BAD)
+NUMBER_CASES = (
+    [(f, v) for f in FLOAT_FIELDS for v in BAD_FLOATS.values()]
+    + [(f, v) for f in INT_FIELDS for v in BAD_INTS.values()]
+    + OTHER_BAD
+)
 
 
 @pytest.mark.parametrize("field,value", NUMBER_CASES, ids=[f"{f}={v}" for f, v in NUMBER_CASES])
@@ -332,10 +450,17 @@ COST_CASES = [
     ("kb-huge-rk4", ["--set", "integrator=rk4", "--set", "kb=1e12"], "steps is more than 1e+08"),
     ("output-every-tiny", ["--set", "output_every=1e-300"], "steps is more than 1e+08"),
     ("strain-1e6-rk4", ["--set", "integrator=rk4", "--set", "strain=1e6"], "2e+09 steps is more than 1e+08"),
-    ("pairs", ["--set", "kb=inf", "--set", "mesh.n=100", "--set", "strain=2000"],
-     "Stokeslet pair evaluations is more than 1e+15"),
+    (
+        "pairs",
+        ["--set", "kb=inf", "--set", "mesh.n=100", "--set", "strain=2000"],
+        "Stokeslet pair evaluations is more than 1e+15",
+    ),
     ("dt_factor-tiny", ["--set", "integrator=rk4", "--set", "dt_factor=1e-200"], "steps is more than 1e+08"),
-    ("bending-factor-tiny", ["--set", "integrator=rk4", "--set", "dt_bending_factor=1e-200"], "steps is more than 1e+08"),
+    (
+        "bending-factor-tiny",
+        ["--set", "integrator=rk4", "--set", "dt_bending_factor=1e-200"],
+        "steps is more than 1e+08",
+    ),
 ]
 
 
@@ -349,10 +474,27 @@ def test_an_absurd_cost_is_refused_with_the_estimate(tmp_path, monkeypatch, caps
 def test_allow_costly_lifts_the_step_and_pair_limits_only(tmp_path, monkeypatch, capsys, no_engine):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(Reached):  # passes every check; the engine would be built next
-        cli.main(["run", "--quiet", "--allow-costly", "--set", "kb=inf", "--set", "mesh.n=100", "--set", "strain=2000",
-                  "--out", "o.h5"])
-    refused(tmp_path, capsys, ["--quiet", "--allow-costly", "--set", "integrator=rk4", "--set", "ca=1e-307",
-                               "--out", "o.h5"], "the step size underflows")
+        cli.main(
+            [
+                "run",
+                "--quiet",
+                "--allow-costly",
+                "--set",
+                "kb=inf",
+                "--set",
+                "mesh.n=100",
+                "--set",
+                "strain=2000",
+                "--out",
+                "o.h5",
+            ]
+        )
+    refused(
+        tmp_path,
+        capsys,
+        ["--quiet", "--allow-costly", "--set", "integrator=rk4", "--set", "ca=1e-307", "--out", "o.h5"],
+        "the step size underflows",
+    )
 
 
 def test_the_step_estimate_of_fixed_steps_is_the_step_count_of_a_run():
@@ -381,8 +523,12 @@ def test_a_run_file_larger_than_the_free_disk_is_refused(tmp_path, monkeypatch, 
     usage = collections.namedtuple("usage", "total used free")(2**20, 0, 2**20)
     monkeypatch.setattr(shutil, "disk_usage", lambda path: usage)
     monkeypatch.chdir(tmp_path)
-    refused(tmp_path, capsys, ["--quiet", "--set", "output_every=1e-4", "--out", "o.h5"],
-            "more than the 1 MiB free where it goes (raise output_every)")
+    refused(
+        tmp_path,
+        capsys,
+        ["--quiet", "--set", "output_every=1e-4", "--out", "o.h5"],
+        "more than the 1 MiB free where it goes (raise output_every)",
+    )
 
 
 # -- encodings ------------------------------------------------------------------------
@@ -431,8 +577,14 @@ def test_a_huge_scene_file_is_refused_unread(tmp_path, monkeypatch, capsys, no_e
 def test_an_obj_with_8_bit_comments_loads(tmp_path, comment):
     from warpsheet.core import mesh as meshes
 
-    text = "\n".join(f"v {x} {y} {z}" for x, y, z in FAN).encode() + b"\n" + comment + b"\n" + \
-        "\n".join(f"f {a + 1} {b + 1} {c + 1}" for a, b, c in FAN_FACES).encode() + b"\n"
+    text = (
+        "\n".join(f"v {x} {y} {z}" for x, y, z in FAN).encode()
+        + b"\n"
+        + comment
+        + b"\n"
+        + "\n".join(f"f {a + 1} {b + 1} {c + 1}" for a, b, c in FAN_FACES).encode()
+        + b"\n"
+    )
     (tmp_path / "m.obj").write_bytes(text)
     mesh = meshes.load(tmp_path / "m.obj")
     assert mesh.n_nodes == 5 and mesh.n_triangles == 4
@@ -450,10 +602,18 @@ def scaled(vertices, factor):
 
 
 MESH_CASES = [
-    ("sliver-area-1e-9", [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0.5, 0.5 + 1e-9, 0)], [(0, 1, 3), (0, 3, 2), (1, 2, 3)],
-     "sliver triangles"),
-    ("sliver-quality-0.005", [(0, 0, 0), (1, 0, 0), (0.5, 0.003, 0), (0.5, -1, 0)], [(0, 2, 1), (0, 1, 3)],
-     "sliver triangles"),
+    (
+        "sliver-area-1e-9",
+        [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0.5, 0.5 + 1e-9, 0)],
+        [(0, 1, 3), (0, 3, 2), (1, 2, 3)],
+        "sliver triangles",
+    ),
+    (
+        "sliver-quality-0.005",
+        [(0, 0, 0), (1, 0, 0), (0.5, 0.003, 0), (0.5, -1, 0)],
+        [(0, 2, 1), (0, 1, 3)],
+        "sliver triangles",
+    ),
     ("duplicate-face", SQUARE, [(0, 1, 2), (0, 2, 3), (0, 1, 2)], "duplicate triangles"),
     ("duplicate-face-reversed", SQUARE, [(0, 1, 2), (0, 2, 3), (2, 1, 0)], "duplicate triangles"),
     ("duplicate-face-in-grid", GRID, GRID_FACES + [GRID_FACES[3]], "duplicate triangles"),
@@ -462,7 +622,12 @@ MESH_CASES = [
     ("scale-1e6", scaled(FAN, 1e6), FAN_FACES, "lengths are in units of the disc radius a"),
     ("scale-1e300", scaled(FAN, 1e300), FAN_FACES, "lengths are in units of the disc radius a"),
     ("bowtie", [(0, 0, 0), (1, 0, 0), (1, 1, 0), (-1, 0, 0), (-1, -1, 0)], [(0, 1, 2), (0, 3, 4)], "2 separate pieces"),
-    ("two-fans-at-a-point", FAN + [(2, 0, 0), (1, 1, 0), (2, 1, 0)], FAN_FACES + [(1, 5, 7), (1, 7, 6)], "2 separate pieces"),
+    (
+        "two-fans-at-a-point",
+        FAN + [(2, 0, 0), (1, 1, 0), (2, 1, 0)],
+        FAN_FACES + [(1, 5, 7), (1, 7, 6)],
+        "2 separate pieces",
+    ),
     ("folded", [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)], [(0, 1, 2), (0, 1, 3)], "not flat"),
     ("nan-vertex", [(0, 0, 0), (1, 0, 0), (0, float("nan"), 0)], [(0, 1, 2)], "NaN or infinity"),
 ]
@@ -484,8 +649,11 @@ MESH_TEXT_CASES = [
     ("garbage.stl", b"\x00" * 80 + (10**6).to_bytes(4, "little") + b"\x00" * 100, "mesh.file"),
     ("garbage.ply", b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n", "mesh.file"),
     ("huge-header.off", b"OFF\n10000000 1 0\n0 0 0\n", "10000000 vertices, more than the 320801"),
-    ("huge-header.ply", b"ply\nformat ascii 1.0\nelement vertex 99999999\nproperty float x\nend_header\n",
-     "99999999 vertices, more than the 320801"),
+    (
+        "huge-header.ply",
+        b"ply\nformat ascii 1.0\nelement vertex 99999999\nproperty float x\nend_header\n",
+        "99999999 vertices, more than the 320801",
+    ),
     ("huge-binary.stl", b"\x00" * 80 + (10**7).to_bytes(4, "little"), "30000000 vertices, more than the 320801"),
     ("unknown.xyz", b"0 0 0\n", "mesh.file"),
 ]
@@ -527,6 +695,7 @@ def _replace(name, data):
     def change(f):
         del f[name]
         f[name] = data
+
     return change
 
 
@@ -539,38 +708,81 @@ def _set_value(name, index, value):
         data = f[name][()]
         data[index] = value
         f[name][...] = data
+
     return change
 
 
 def _del_attr(name):
     def change(f):
         del f.attrs[name]
+
     return change
 
 
 DAMAGES = [
-    *[(f"deleted-{name.replace('/', '-')}", (lambda n: lambda f: f.__delitem__(n))(name), f"dataset /{name} is missing")
-      for name in ("mesh/reference", "mesh/triangles", "trajectory/strain", "observables/strain",
-                   "observables/half_length", "observables/dipole", "observables/dipole_eigenvalues")],
-    ("positions-resized-1e13", _resize("trajectory/positions", 10**13), "dataset /trajectory/positions has shape (10000000000000"),
-    ("strain-resized-1e13", _resize("trajectory/strain", 10**13), "dataset /trajectory/strain has shape (10000000000000,)"),
-    ("all-frames-resized-1e13", lambda f: [f[k].resize(10**13, axis=0) for k in
-                                           ("trajectory/strain", "trajectory/positions", "observables/strain",
-                                            "observables/half_length", "observables/dipole", "observables/dipole_eigenvalues")],
-     "bytes are stored (the file is damaged)"),
+    *[
+        (
+            f"deleted-{name.replace('/', '-')}",
+            (lambda n: lambda f: f.__delitem__(n))(name),
+            f"dataset /{name} is missing",
+        )
+        for name in (
+            "mesh/reference",
+            "mesh/triangles",
+            "trajectory/strain",
+            "observables/strain",
+            "observables/half_length",
+            "observables/dipole",
+            "observables/dipole_eigenvalues",
+        )
+    ],
+    (
+        "positions-resized-1e13",
+        _resize("trajectory/positions", 10**13),
+        "dataset /trajectory/positions has shape (10000000000000",
+    ),
+    (
+        "strain-resized-1e13",
+        _resize("trajectory/strain", 10**13),
+        "dataset /trajectory/strain has shape (10000000000000,)",
+    ),
+    (
+        "all-frames-resized-1e13",
+        lambda f: [
+            f[k].resize(10**13, axis=0)
+            for k in (
+                "trajectory/strain",
+                "trajectory/positions",
+                "observables/strain",
+                "observables/half_length",
+                "observables/dipole",
+                "observables/dipole_eigenvalues",
+            )
+        ],
+        "bytes are stored (the file is damaged)",
+    ),
     ("triangle-index-too-large", _set_value("mesh/triangles", (0, 0), 10**6), "/mesh/triangles indexes node 1000000"),
     ("triangle-index-negative", _set_value("mesh/triangles", (0, 1), -5), "/mesh/triangles indexes node -5"),
-    ("triangles-as-floats", lambda f: _replace("mesh/triangles", f["mesh/triangles"][()].astype("f8"))(f),
-     "/mesh/triangles holds float64, not integers"),
+    (
+        "triangles-as-floats",
+        lambda f: _replace("mesh/triangles", f["mesh/triangles"][()].astype("f8"))(f),
+        "/mesh/triangles holds float64, not integers",
+    ),
     ("reference-nan", _set_value("mesh/reference", (2, 0), np.nan), "/mesh/reference holds NaN or infinity"),
     ("reference-wrong-shape", _replace("mesh/reference", np.zeros((4, 2))), "/mesh/reference must have shape (N, 3)"),
     ("strain-inf", _set_value("trajectory/strain", 0, np.inf), "/trajectory/strain holds NaN or infinity"),
-    ("dipole-wrong-shape", lambda f: _replace("observables/dipole", np.zeros((f["trajectory/strain"].shape[0], 2, 2)))(f),
-     "dataset /observables/dipole has shape"),
+    (
+        "dipole-wrong-shape",
+        lambda f: _replace("observables/dipole", np.zeros((f["trajectory/strain"].shape[0], 2, 2)))(f),
+        "dataset /observables/dipole has shape",
+    ),
     ("scene-attribute-deleted", _del_attr("scene"), "not a warpsheet run"),
     ("scene-attribute-a-number", lambda f: f.attrs.__setitem__("scene", 3), "attribute scene must be TOML text"),
-    ("trajectory-a-group", lambda f: (f.__delitem__("trajectory/strain"), f.create_group("trajectory/strain")),
-     "dataset /trajectory/strain is missing"),
+    (
+        "trajectory-a-group",
+        lambda f: (f.__delitem__("trajectory/strain"), f.create_group("trajectory/strain")),
+        "dataset /trajectory/strain is missing",
+    ),
 ]
 DAMAGE_COMMANDS = {
     "initial": lambda p: ["run", "--quiet", "--set", f'initial="{p}"', "--out", "out.h5"],
@@ -580,9 +792,12 @@ DAMAGE_COMMANDS = {
 DAMAGE_CASES = [(cmd, *d) for cmd in DAMAGE_COMMANDS for d in DAMAGES]
 
 
-@pytest.mark.parametrize("command,damage,expected", [c[:1] + c[2:] for c in DAMAGE_CASES],
-                         ids=[f"{c[0]}-{c[1]}" for c in DAMAGE_CASES])
-def test_damaged_run_files_name_the_dataset(tmp_path, monkeypatch, capsys, stopped_run, no_engine, command, damage, expected):
+@pytest.mark.parametrize(
+    "command,damage,expected", [c[:1] + c[2:] for c in DAMAGE_CASES], ids=[f"{c[0]}-{c[1]}" for c in DAMAGE_CASES]
+)
+def test_damaged_run_files_name_the_dataset(
+    tmp_path, monkeypatch, capsys, stopped_run, no_engine, command, damage, expected
+):
     monkeypatch.chdir(tmp_path)
     path = _edit(stopped_run, tmp_path, damage)
     argv = DAMAGE_COMMANDS[command](path.name)
@@ -597,7 +812,9 @@ FRAME_CASES = [
 
 
 @pytest.mark.parametrize("suffix,expected", [c[1:] for c in FRAME_CASES], ids=[c[0] for c in FRAME_CASES])
-def test_an_initial_strain_outside_the_run_is_refused(tmp_path, monkeypatch, capsys, no_engine, stopped_run, suffix, expected):
+def test_an_initial_strain_outside_the_run_is_refused(
+    tmp_path, monkeypatch, capsys, no_engine, stopped_run, suffix, expected
+):
     monkeypatch.chdir(tmp_path)
     run = copy(stopped_run, tmp_path)
     line = refused(tmp_path, capsys, ["--quiet", "--set", f'initial="{run.name}{suffix}"', "--out", "o.h5"], expected)
@@ -619,12 +836,18 @@ NAN_STATES = [("nan", np.nan), ("inf", np.inf), ("-inf", -np.inf)]
 
 @pytest.mark.parametrize("value", [v for _, v in NAN_STATES], ids=[k for k, _ in NAN_STATES])
 @pytest.mark.parametrize("frame", [0, -1], ids=["first-frame", "last-frame"])
-def test_non_finite_positions_in_a_state_read_are_refused(tmp_path, monkeypatch, capsys, no_engine, stopped_run, value, frame):
+def test_non_finite_positions_in_a_state_read_are_refused(
+    tmp_path, monkeypatch, capsys, no_engine, stopped_run, value, frame
+):
     monkeypatch.chdir(tmp_path)
     path = _edit(stopped_run, tmp_path, _set_value("trajectory/positions", (frame, 3, 1), value))
     strain = "@0" if frame == 0 else ""
-    refused(tmp_path, capsys, ["--quiet", "--set", f'initial="{path.name}{strain}"', "--out", "o.h5"],
-            "of /trajectory/positions holds NaN or infinity")
+    refused(
+        tmp_path,
+        capsys,
+        ["--quiet", "--set", f'initial="{path.name}{strain}"', "--out", "o.h5"],
+        "of /trajectory/positions holds NaN or infinity",
+    )
 
 
 def test_a_stability_file_with_a_deleted_dataset_names_it(tmp_path):
@@ -678,7 +901,9 @@ def test_usd_onto_the_run_file_creates_nothing(tmp_path, monkeypatch, capsys, no
     monkeypatch.chdir(tmp_path)
     refused(tmp_path, capsys, ["--quiet", "--usd", "x.usda", "--out", "x.usda"], "--usd 'x.usda' is also the run file")
     refused(tmp_path, capsys, ["--quiet", "--usd", "./x.usda", "--out", "x.usda"], "is also the run file")
-    refused(tmp_path, capsys, ["--quiet", "--out", "run.h5", "--usd", "run.png"], "the snapshot 'run.png' is also --usd")
+    refused(
+        tmp_path, capsys, ["--quiet", "--out", "run.h5", "--usd", "run.png"], "the snapshot 'run.png' is also --usd"
+    )
 
 
 def test_sweep_out_onto_a_file_is_refused(tmp_path, monkeypatch, capsys):
@@ -705,14 +930,24 @@ def test_an_unreachable_scheduler_creates_nothing(tmp_path, monkeypatch, capsys)
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sweep, "CONNECT_SECONDS", 1.0)
     write(tmp_path / "sweep.toml", "ca = 0.2\nstrain = 0.01\n[mesh]\nn = 2\n")
-    refused(tmp_path, capsys, ["sweep.toml", "--out", "out", "--scheduler", "tcp://127.0.0.1:9"],
-            "--scheduler tcp://127.0.0.1:9: cannot connect", command="sweep")
+    refused(
+        tmp_path,
+        capsys,
+        ["sweep.toml", "--out", "out", "--scheduler", "tcp://127.0.0.1:9"],
+        "--scheduler tcp://127.0.0.1:9: cannot connect",
+        command="sweep",
+    )
 
 
 FLAG_CASES = [
-    (["run", "--threads", "0"], "--threads"), (["run", "--threads", "-2"], "--threads"),
-    (["run", "--threads", "two"], "--threads"), (["run", "--out", ""], "--out"), (["run", "--out", " "], "--out"),
-    (["run", "--out", "a\nb.h5"], "--out"), (["run", "--usd", ""], "--usd"), (["run", "--resume", ""], "--resume"),
+    (["run", "--threads", "0"], "--threads"),
+    (["run", "--threads", "-2"], "--threads"),
+    (["run", "--threads", "two"], "--threads"),
+    (["run", "--out", ""], "--out"),
+    (["run", "--out", " "], "--out"),
+    (["run", "--out", "a\nb.h5"], "--out"),
+    (["run", "--usd", ""], "--usd"),
+    (["run", "--resume", ""], "--resume"),
     (["run", ""], "scene"),
     (["sweep", "s.toml", "--out", "o", "--workers", "0"], "--workers"),
     (["sweep", "s.toml", "--out", ""], "--out"),
@@ -720,18 +955,27 @@ FLAG_CASES = [
     (["ramp", "--values", "0.1,0.2", "--out", "o", "--refine", "-1"], "--refine"),
     (["ramp", "--values", "0.1,0.2", "--out", "o", "--jump", "nan"], "--jump"),
     (["ramp", "--values", "0.1,0.2", "--out", "o", "--stretch-to", "-1"], "--stretch-to"),
-    (["stability", "r.h5", "--k", "0"], "--k"), (["stability", "r.h5", "--tau", "0"], "--tau"),
-    (["stability", "r.h5", "--tau", "inf"], "--tau"), (["stability", "r.h5", "--eps", "nan"], "--eps"),
-    (["stability", "r.h5", "--ncv", "-1"], "--ncv"), (["stability", "r.h5", "--tol", "-1e-7"], "--tol"),
-    (["stability", "r.h5", "--threads", "0"], "--threads"), (["stability", "r.h5", "--out", ""], "--out"),
-    (["field", "r.h5", "--resolution", "1"], "--resolution"), (["field", "r.h5", "--resolution", "100000"], "--resolution"),
-    (["field", "r.h5", "--extent", "-1"], "--extent"), (["field", "r.h5", "--strain", "nan"], "--strain"),
-    (["permeation", "r.h5", "--relax", "-0.1"], "--relax"), (["permeation", "r.h5", "--strain", "inf"], "--strain"),
-    (["steady", "s.toml", "--max-iter", "0"], "--max-iter"), (["steady", "s.toml", "--warmup", "-1"], "--warmup"),
+    (["stability", "r.h5", "--k", "0"], "--k"),
+    (["stability", "r.h5", "--tau", "0"], "--tau"),
+    (["stability", "r.h5", "--tau", "inf"], "--tau"),
+    (["stability", "r.h5", "--eps", "nan"], "--eps"),
+    (["stability", "r.h5", "--ncv", "-1"], "--ncv"),
+    (["stability", "r.h5", "--tol", "-1e-7"], "--tol"),
+    (["stability", "r.h5", "--threads", "0"], "--threads"),
+    (["stability", "r.h5", "--out", ""], "--out"),
+    (["field", "r.h5", "--resolution", "1"], "--resolution"),
+    (["field", "r.h5", "--resolution", "100000"], "--resolution"),
+    (["field", "r.h5", "--extent", "-1"], "--extent"),
+    (["field", "r.h5", "--strain", "nan"], "--strain"),
+    (["permeation", "r.h5", "--relax", "-0.1"], "--relax"),
+    (["permeation", "r.h5", "--strain", "inf"], "--strain"),
+    (["steady", "s.toml", "--max-iter", "0"], "--max-iter"),
+    (["steady", "s.toml", "--warmup", "-1"], "--warmup"),
     (["continue", "s.toml", "--param", "ca", "--from", "nan", "--to", "0.3"], "--from"),
     (["continue", "s.toml", "--param", "ca", "--from", "0.2", "--to", "0.3", "--ds", "0"], "--ds"),
     (["continue", "s.toml", "--param", "ca", "--from", "0.2", "--to", "0.3", "--max-points", "0"], "--max-points"),
-    (["movie", "r.h5", "--every", "0"], "--every"), (["movie", "r.h5", "--fps", "0"], "--fps"),
+    (["movie", "r.h5", "--every", "0"], "--every"),
+    (["movie", "r.h5", "--fps", "0"], "--fps"),
     (["export", "r.h5", "--usd", "o.usda", "--fps", "-24"], "--fps"),
     (["export", "r.h5", "--usd", "o.usda", "--meters-per-unit", "0"], "--meters-per-unit"),
 ]
@@ -744,12 +988,21 @@ def test_flag_values_the_parser_refuses(tmp_path, monkeypatch, capsys, argv, fla
 
 
 SET_SYNTAX_CASES = [
-    ("ca=0.2\nkb=1", "contains a control character"), ("ca=0.2\rkb=1", "contains a control character"),
-    ("ca\t=0.2", "contains a control character"), ("ca=\x00", "contains a control character"),
-    ("=0.2", "is not a field name"), ("1ca=0.2", "is not a field name"), ("c a=0.2", "is not a field name"),
-    ("ca-x=1", "is not a field name"), ("mesh..n=2", "is not a field name"), ("mesh.n.x=2", "is not a field name"),
-    ("flow.x=1", "only the mesh table has sub-keys"), ("mesh.size=2", "mesh: unknown key 'size'"),
-    ("speed=1", "unknown key 'speed'"), ("Ca=0.2", "unknown key 'Ca'"), ("ca", "expected key=value"),
+    ("ca=0.2\nkb=1", "contains a control character"),
+    ("ca=0.2\rkb=1", "contains a control character"),
+    ("ca\t=0.2", "contains a control character"),
+    ("ca=\x00", "contains a control character"),
+    ("=0.2", "is not a field name"),
+    ("1ca=0.2", "is not a field name"),
+    ("c a=0.2", "is not a field name"),
+    ("ca-x=1", "is not a field name"),
+    ("mesh..n=2", "is not a field name"),
+    ("mesh.n.x=2", "is not a field name"),
+    ("flow.x=1", "only the mesh table has sub-keys"),
+    ("mesh.size=2", "mesh: unknown key 'size'"),
+    ("speed=1", "unknown key 'speed'"),
+    ("Ca=0.2", "unknown key 'Ca'"),
+    ("ca", "expected key=value"),
     ("ca=" + "[" * 5000, "scene.ca = "),
 ]
 
@@ -826,9 +1079,27 @@ def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path, launch
     """Imports, input checks, Warp loading, kernels: a stop at any of these moments is exit 130, one line.
     (Before warpsheet held stops during extension-module loads, one that landed in SciPy's or
     h5py's initialisation was swallowed there, and the run went on to the end: exit 0.)"""
-    proc = subprocess.Popen(_launcher(launcher) + ["run", "--quiet", "--set", "mesh.n=2", "--set",
-                             "strain=1000", "--set", "integrator=rk4", "--set", "kb=inf", "--out", "out.h5"],
-                            cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
+    proc = subprocess.Popen(
+        _launcher(launcher)
+        + [
+            "run",
+            "--quiet",
+            "--set",
+            "mesh.n=2",
+            "--set",
+            "strain=1000",
+            "--set",
+            "integrator=rk4",
+            "--set",
+            "kb=inf",
+            "--out",
+            "out.h5",
+        ],
+        cwd=tmp_path,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_sigint,
+    )
     t0 = time.monotonic()
     while not _in_our_code(proc.pid) and proc.poll() is None and time.monotonic() - t0 < 60:
         time.sleep(0.001)

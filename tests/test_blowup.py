@@ -19,8 +19,9 @@ from warpsheet.core import integrators
 # A stiff disc of n = 4 (l_min = 0.25): RK4 is linearly stable up to about 1.2 l_min
 # in time units here, i.e. 0.03 strain at ca = 0.1 (docs/accuracy.md). 0.12 is 4x that.
 GUARD_CAUSES = ("NaN", "collapsed", "inverted", "runaway node positions", "runaway speed")
-UNSTABLE = dict(ca=0.1, kb=math.inf, dt=0.12, strain=3.0, output_every=0.36, steady_tol=0.0, integrator="rk4",
-                mesh=ws.MeshSpec(n=4))
+UNSTABLE = dict(
+    ca=0.1, kb=math.inf, dt=0.12, strain=3.0, output_every=0.36, steady_tol=0.0, integrator="rk4", mesh=ws.MeshSpec(n=4)
+)
 
 
 def test_unstable_step_stops_with_cause_and_knob(cpu, tmp_path):
@@ -39,7 +40,16 @@ def test_unstable_step_stops_with_cause_and_knob(cpu, tmp_path):
 
 def test_warpsheet_run_exits_with_code_3_and_names_the_knob(cpu, tmp_path, capsys):
     out = tmp_path / "cli.h5"
-    argv = ["run", "--quiet", "--out", str(out), "--threads", "1", "--set", "integrator=rk4"]  # the main job's is adaptive
+    argv = [
+        "run",
+        "--quiet",
+        "--out",
+        str(out),
+        "--threads",
+        "1",
+        "--set",
+        "integrator=rk4",
+    ]  # the main job's is adaptive
     for key, value in UNSTABLE.items():
         argv += ["--set", f"{key}={'inf' if value == math.inf else value}"] if key != "mesh" else ["--set", "mesh.n=4"]
     assert cli.main(argv) == 3
@@ -93,9 +103,28 @@ def test_collapsing_adaptive_step_is_a_blowup_with_exit_code_3(cpu, tmp_path, ca
     half, at a tolerance the first step cannot meet) ends as a blow-up naming rtol."""
     monkeypatch.setattr(integrators.EmbeddedRK, "MIN_STEP_FRACTION", 0.5)
     out = tmp_path / "adaptive.h5"
-    argv = ["run", "--quiet", "--out", str(out), "--threads", "1", "--set", "mesh.n=3", "--set", "kb=inf",
-            "--set", "integrator=dopri5", "--set", "rtol=1e-12", "--set", "atol=0", "--set", "dt=0.05",
-            "--set", "strain=0.5"]
+    argv = [
+        "run",
+        "--quiet",
+        "--out",
+        str(out),
+        "--threads",
+        "1",
+        "--set",
+        "mesh.n=3",
+        "--set",
+        "kb=inf",
+        "--set",
+        "integrator=dopri5",
+        "--set",
+        "rtol=1e-12",
+        "--set",
+        "atol=0",
+        "--set",
+        "dt=0.05",
+        "--set",
+        "strain=0.5",
+    ]
     assert cli.main(argv) == 3
     err = capsys.readouterr().err
     assert "adaptive step collapsed" in err and "rtol" in err
@@ -106,8 +135,17 @@ def test_bounded_oscillation_past_the_stability_limit_is_caught(cpu, monkeypatch
     and the sheet settles into a bounded mesh-scale zig-zag, wrong but finite. Only the
     step-doubling test sees it; with that test switched off the run "finishes"."""
     limit = 0.219 * 0.02 * ws.disc(4).l_min ** 3 / 1.0  # linear RK4 limit in strain (docs/accuracy.md)
-    scene = ws.Scene(ca=0.02, kb=1.0, dt=1.5 * limit, strain=300 * limit, output_every=50 * limit,
-                     steady_tol=0.0, perturb=1e-3, integrator="rk4", mesh=ws.MeshSpec(n=4))
+    scene = ws.Scene(
+        ca=0.02,
+        kb=1.0,
+        dt=1.5 * limit,
+        strain=300 * limit,
+        output_every=50 * limit,
+        steady_tol=0.0,
+        perturb=1e-3,
+        integrator="rk4",
+        mesh=ws.MeshSpec(n=4),
+    )
     from warpsheet.core import engine as simulation
 
     monkeypatch.setattr(simulation, "UNRESOLVED_STEP_GAP", math.inf)

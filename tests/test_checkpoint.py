@@ -14,19 +14,37 @@ import textwrap
 import h5py
 import numpy as np
 import pytest
+from run_observers import StopAfter
 
 import warpsheet as ws
 from warpsheet.core.scene import SceneError
 from warpsheet.io import atomic, checkpoint
-from run_observers import StopAfter
 
 # A flexible sheet (bending and repulsion active, random perturbation from the seed) on a
 # tiny disc: 600 fixed RK4 steps, a frame every 100 steps, checkpoints every 25 steps, so most
 # checkpoints fall between frames.
-SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.3, output_every=0.05, steady_tol=0.0, seed=3, integrator="rk4",
-                 perturb_inplane=1e-3, checkpoint_every=25, checkpoint_seconds=0.0, mesh=ws.MeshSpec(n=4))
-DATASETS = ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
-            "observables/dipole", "observables/dipole_eigenvalues", "observables/steps")
+SCENE = ws.Scene(
+    ca=0.3,
+    kb=1e-2,
+    strain=0.3,
+    output_every=0.05,
+    steady_tol=0.0,
+    seed=3,
+    integrator="rk4",
+    perturb_inplane=1e-3,
+    checkpoint_every=25,
+    checkpoint_seconds=0.0,
+    mesh=ws.MeshSpec(n=4),
+)
+DATASETS = (
+    "trajectory/strain",
+    "trajectory/positions",
+    "observables/strain",
+    "observables/half_length",
+    "observables/dipole",
+    "observables/dipole_eigenvalues",
+    "observables/steps",
+)
 
 
 class Killed(BaseException):
@@ -51,8 +69,11 @@ def file_digest(path) -> str:
 
 def variant(precision: str = "float64", integrator: str = "rk4") -> ws.Scene:
     # The adaptive integrator takes ~20 steps here: checkpoint every other one.
-    return SCENE.replace(precision=precision, integrator=integrator,
-                         checkpoint_every=SCENE.checkpoint_every if integrator == "rk4" else 2)
+    return SCENE.replace(
+        precision=precision,
+        integrator=integrator,
+        checkpoint_every=SCENE.checkpoint_every if integrator == "rk4" else 2,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +88,10 @@ def reference(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("precision,integrator,stop_at_frame",
-                         [("float64", "rk4", 2), ("float64", "rk4", 5), ("float32", "rk4", 3), ("float64", "dopri5", 4)])
+@pytest.mark.parametrize(
+    "precision,integrator,stop_at_frame",
+    [("float64", "rk4", 2), ("float64", "rk4", 5), ("float32", "rk4", 3), ("float64", "dopri5", 4)],
+)
 def test_resume_after_a_kill_equals_the_uninterrupted_run(tmp_path, reference, precision, integrator, stop_at_frame):
     scene = variant(precision, integrator)
     path = tmp_path / "run.h5"
@@ -215,8 +238,13 @@ KILL_SCRIPT = textwrap.dedent("""
 @pytest.mark.parametrize("point", ["mid-write", "before-rename"])
 def test_a_kill_during_a_checkpoint_write_keeps_the_previous_checkpoint(tmp_path, reference, point):
     path = tmp_path / "run.h5"
-    proc = subprocess.run([sys.executable, "-c", KILL_SCRIPT, point, str(path), SCENE.to_toml()],
-                          capture_output=True, text=True, env=os.environ.copy(), timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", KILL_SCRIPT, point, str(path), SCENE.to_toml()],
+        capture_output=True,
+        text=True,
+        env=os.environ.copy(),
+        timeout=120,
+    )
     assert proc.returncode == -9, proc.stderr
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "run.h5"]
     # A commit edits its copy in memory (io/atomic.py): killed mid-write it leaves nothing on disk;

@@ -54,14 +54,17 @@ def test_bad_scene_exits_2_with_one_line(tmp_path, capsys, case):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("argv, names", [
-    (["run", "--set", "c=5"], "scene.c"),
-    (["run", "--set", "mesh.n=-1"], "scene.mesh.n"),
-    (["run", "--set", "nonsense"], "expected key=value"),
-    (["run", "no-such-scene.toml"], "no such file"),
-    (["run", "--device", "tpu"], "scene.device"),
-    (["info", "no-such-run.h5"], "no such file"),
-])
+@pytest.mark.parametrize(
+    "argv, names",
+    [
+        (["run", "--set", "c=5"], "scene.c"),
+        (["run", "--set", "mesh.n=-1"], "scene.mesh.n"),
+        (["run", "--set", "nonsense"], "expected key=value"),
+        (["run", "no-such-scene.toml"], "no such file"),
+        (["run", "--device", "tpu"], "scene.device"),
+        (["info", "no-such-run.h5"], "no such file"),
+    ],
+)
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, argv, names):
     out = tmp_path / "x.h5"
     full = argv + (["--out", str(out), "--quiet"] if argv[0] == "run" else [])
@@ -111,8 +114,14 @@ def test_python_m_warpsheet_refuses_a_bad_scene(tmp_path):
     scene = tmp_path / "bad.toml"
     scene.write_text("ca = -1\n")
     out = tmp_path / "bad.h5"
-    proc = subprocess.run([sys.executable, "-m", "warpsheet", "run", str(scene), "--out", str(out)],
-                          capture_output=True, text=True, env=subprocess_env(), cwd=tmp_path, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "warpsheet", "run", str(scene), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=subprocess_env(),
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert_one_error_line(proc.stderr, "scene.ca")
     assert not out.exists()
@@ -171,8 +180,22 @@ def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
     # A tiny flexible sheet: the embedded default scene, cut down with --set.
     flexible = tmp_path / "flexible.h5"
     # (integrator=rk4: the file's step count below is that of fixed steps; the main job's is adaptive)
-    argv = ["run", "--set", "strain=0.01", "--set", "output_every=0.005", "--set", "mesh.n=4", "--set", "integrator=rk4",
-            "--out", str(flexible), "--device", "cpu", "--quiet"]
+    argv = [
+        "run",
+        "--set",
+        "strain=0.01",
+        "--set",
+        "output_every=0.005",
+        "--set",
+        "mesh.n=4",
+        "--set",
+        "integrator=rk4",
+        "--out",
+        str(flexible),
+        "--device",
+        "cpu",
+        "--quiet",
+    ]
     assert main(argv) == 0
     err = capsys.readouterr().err
     assert "done: ran to the end strain" in err and "active terms" in err and "kernels ready in" in err
@@ -202,8 +225,13 @@ def test_run_writes_a_well_formed_file_and_info_prints_it(tmp_path, capsys):
     assert "checkpoint: none to resume (the run has finished)" in text and "step 0" not in text
     assert "elastic (neo-Hookean)" in text and "Yeoh" not in text
 
-    proc = subprocess.run([sys.executable, "-m", "warpsheet", "info", str(flexible)],
-                          capture_output=True, text=True, env=subprocess_env(), timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "warpsheet", "info", str(flexible)],
+        capture_output=True,
+        text=True,
+        env=subprocess_env(),
+        timeout=120,
+    )
     assert proc.returncode == 0 and "41 nodes" in proc.stdout and f"kb = {scene.kb!r}" in proc.stdout
 
 
@@ -228,8 +256,22 @@ def test_no_pictures_writes_only_the_run_file(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.h5", "tiny.toml"]
     assert "usdc" not in capsys.readouterr().err
     # --usd still names a movie to write, without the snapshot.
-    assert main(["run", str(tmp_path / "tiny.toml"), "--out", str(out), "--no-pictures", "--overwrite",
-                 "--usd", str(tmp_path / "movie.usda"), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(tmp_path / "tiny.toml"),
+                "--out",
+                str(out),
+                "--no-pictures",
+                "--overwrite",
+                "--usd",
+                str(tmp_path / "movie.usda"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert movie_frames(tmp_path / "movie.usda") == run_frames(out) and not out.with_suffix(".png").exists()
 
 
@@ -239,8 +281,9 @@ def test_an_interrupted_run_leaves_its_frames_in_the_movie_and_a_resume_rewrites
     from warpsheet.runner import Simulation
 
     scene = tmp_path / "long.toml"
-    scene.write_text('ca = 0.3\nkb = 1e-2\nstrain = 0.05\noutput_every = 0.005\nsteady_tol = 0\n'
-                     'integrator = "rk4"\n[mesh]\nn = 4\n')
+    scene.write_text(
+        'ca = 0.3\nkb = 1e-2\nstrain = 0.05\noutput_every = 0.005\nsteady_tol = 0\nintegrator = "rk4"\n[mesh]\nn = 4\n'
+    )
     out = tmp_path / "long.h5"
     movie, png = out.with_suffix(".usdc"), out.with_suffix(".png")
     next_frame = Simulation._next_frame
@@ -285,8 +328,24 @@ def test_info_refuses_a_file_that_is_not_a_run(tmp_path, capsys):
 def test_blow_up_exits_3_and_keeps_the_last_good_state(tmp_path, capsys):
     # A stiff sheet at a step 100 times too large inverts a triangle on its first output step.
     out = tmp_path / "blown.h5"
-    argv = ["run", "--set", "kb=inf", "--set", "ca=0.02", "--set", "dt=0.5", "--set", "output_every=0.5", "--set", "integrator=rk4",
-            "--set", "mesh.n=4", "--out", str(out), "--quiet"]
+    argv = [
+        "run",
+        "--set",
+        "kb=inf",
+        "--set",
+        "ca=0.02",
+        "--set",
+        "dt=0.5",
+        "--set",
+        "output_every=0.5",
+        "--set",
+        "integrator=rk4",
+        "--set",
+        "mesh.n=4",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert main(argv) == 3
     err = capsys.readouterr().err
     assert "blew up at strain 0.5" in err and "dt" in err and "Traceback" not in err
@@ -308,8 +367,12 @@ def test_info_into_a_reader_that_closes_early_exits_141_quietly(tmp_path):
     out = tmp_path / "tiny.h5"
     (tmp_path / "tiny.toml").write_text(TINY)
     assert main(["run", str(tmp_path / "tiny.toml"), "--out", str(out), "--quiet"]) == 0
-    proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "info", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=subprocess_env())
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "warpsheet", "info", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=subprocess_env(),
+    )
     proc.stdout.close()  # before the child has written anything: its write meets a closed pipe
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141, err
@@ -320,10 +383,27 @@ def test_ctrl_c_under_tee_exits_130(tmp_path):
     """`warpsheet run 2>&1 | tee log` and Ctrl-C: tee gets the stop too and is gone when the
     command says where the frames are kept. Still exit 130, and the run file says interrupted."""
     out = tmp_path / "long.h5"
-    proc = subprocess.Popen([sys.executable, "-m", "warpsheet", "run", "--set", "mesh.n=4", "--set", "strain=1000",
-                             "--set", "integrator=rk4", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=subprocess_env(), cwd=tmp_path,
-                            preexec_fn=_default_sigint)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "warpsheet",
+            "run",
+            "--set",
+            "mesh.n=4",
+            "--set",
+            "strain=1000",
+            "--set",
+            "integrator=rk4",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        env=subprocess_env(),
+        cwd=tmp_path,
+        preexec_fn=_default_sigint,
+    )
     seen = b""
     while b"kernels ready" not in seen:
         chunk = os.read(proc.stdout.fileno(), 4096)

@@ -10,12 +10,22 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
+from warpsheet.analysis.continuation import (
+    ContinuationError,
+    NoFoldError,
+    Tracer,
+    load_branch,
+    load_branches,
+    make_tracer,
+    plot_branch,
+    save_branch,
+    trace,
+    trace_sheet,
+)
 from warpsheet.cli import main
-from warpsheet.study.overlays import load_overlay
-from warpsheet.analysis.continuation import (ContinuationError, NoFoldError, Tracer, load_branch, load_branches, make_tracer,
-                                             plot_branch, save_branch, trace, trace_sheet)
 from warpsheet.core.observables import half_length
 from warpsheet.core.scene import SceneError
+from warpsheet.study.overlays import load_overlay
 
 A = 1.0  # S-curve p = y^3 - A y: folds at y = +-sqrt(A/3), p = -+2 (A/3)^1.5
 FOLD = 2.0 * (A / 3.0) ** 1.5
@@ -120,9 +130,9 @@ def test_stiff_sheet_s_curve_has_two_folds_and_an_unstable_middle(sheet_branch):
     assert upper.error < 1e-4 and lower.error < 1e-4
     k1, k2 = upper.index, lower.index
     # Stable, then one mirror-symmetric unstable mode between the folds, then stable again.
-    assert np.all(branch.n_unstable_symmetric[:k1 - 1] == 0)
-    assert np.all(branch.n_unstable_symmetric[k1 + 2:k2 - 1] == 1)
-    assert np.all(branch.n_unstable_symmetric[k2 + 2:] == 0)
+    assert np.all(branch.n_unstable_symmetric[: k1 - 1] == 0)
+    assert np.all(branch.n_unstable_symmetric[k1 + 2 : k2 - 1] == 1)
+    assert np.all(branch.n_unstable_symmetric[k2 + 2 :] == 0)
     # The determinant changes sign at each fold.
     assert branch.det_sign[k1 - 2] == -branch.det_sign[k1 + 2]
     assert branch.det_sign[k2 - 2] == -branch.det_sign[k2 + 2]
@@ -153,8 +163,7 @@ def test_middle_branch_separates_compact_from_stretched(sheet_branch):
     for sign in (+1, -1):
         x0 = x_s.copy()
         x0[:, [0, 2]] += sign * 1e-3 * mode
-        sim = ws.Simulation(problem.scene.replace(ca=float(ca), dt=4e-3, integrator="rk4"), cpu_threads=1,
-                            positions=x0)
+        sim = ws.Simulation(problem.scene.replace(ca=float(ca), dt=4e-3, integrator="rk4"), cpu_threads=1, positions=x0)
         sim.step(round(strain / 4e-3))
         starts.append(half_length(x0, axis) - l_s)
         ends.append(half_length(sim.positions(), axis) - l_s)
@@ -170,7 +179,7 @@ def test_stretched_sheet_branch_point_breaks_the_fore_aft_mirror(sheet_branch):
     that leaves it keeps x -> -x, is steady, and is really asymmetric."""
     branch, problem = sheet_branch
     assert branch.symmetries == ["mirror x", "mirror z"]
-    bp, = branch.branch_points
+    (bp,) = branch.branch_points
     assert bp.sector == "odd in mirror z" and bp.broken == ["mirror z"]
     assert branch.folds[1].param < bp.param and bp.measure > branch.folds[1].measure  # on the stretched branch
     assert bp.error < 1e-6 and abs(bp.eigenvalue) < 1e-6
@@ -222,13 +231,49 @@ def test_continue_command_exit_codes(tmp_path, cpu, capsys):
     out = tmp_path / "b.h5"
     assert main(["continue", str(scene_file), "--param", "nope", "--from", "0.1", "--to", "0.2"]) == 2
     assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.2", "--to", "0.2"]) == 2
-    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.2", "--to", "0.3", "--require-folds",
-                 "--no-stability", "--quiet", "--out", str(out)]) == 2
+    assert (
+        main(
+            [
+                "continue",
+                str(scene_file),
+                "--param",
+                "ca",
+                "--from",
+                "0.2",
+                "--to",
+                "0.3",
+                "--require-folds",
+                "--no-stability",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     lines = [s for s in capsys.readouterr().err.splitlines() if s.startswith("warpsheet:")]
     assert len(lines) == 3
     assert "nope" in lines[0] and "two different" in lines[1] and "no fold" in lines[2]
-    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.2", "--to", "0.3", "--ds-max", "0.2",
-                 "--quiet", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "continue",
+                str(scene_file),
+                "--param",
+                "ca",
+                "--from",
+                "0.2",
+                "--to",
+                "0.3",
+                "--ds-max",
+                "0.2",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     with h5py.File(out) as f:
         assert f.attrs["param"] == "ca" and "scene" in f.attrs
         assert f["branch/positions"].shape[1:] == (41, 3)
@@ -268,8 +313,9 @@ class PitchforkNoSymmetry(Pitchfork):
 
 
 def _pitchfork_branches(problem, ds, switch=True):
-    return trace(problem, "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=ds, ds_max=max(ds, 0.1), switch=switch,
-                 progress=False)
+    return trace(
+        problem, "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=ds, ds_max=max(ds, 0.1), switch=switch, progress=False
+    )
 
 
 @pytest.fixture(scope="module")
@@ -281,7 +327,7 @@ def test_pitchfork_is_located_where_it_is(pitchfork_branches):
     main_branch = pitchfork_branches[0]
     assert main_branch.symmetries == ["mirror"] and main_branch.sectors == ["even", "odd in mirror"]
     assert main_branch.stop_reason == "reached_end" and not main_branch.folds
-    bp, = main_branch.branch_points
+    (bp,) = main_branch.branch_points
     assert bp.sector == "odd in mirror" and bp.broken == ["mirror"]
     assert abs(bp.param - PITCHFORK) < 1e-8
     assert abs(bp.param - PITCHFORK) <= bp.error < 1e-6  # the error estimate bounds the actual error
@@ -329,7 +375,7 @@ def test_branch_point_without_declared_symmetry():
     branches = _pitchfork_branches(PitchforkNoSymmetry(), 0.05)
     main_branch = branches[0]
     assert main_branch.sectors == ["all"]
-    bp, = main_branch.branch_points
+    (bp,) = main_branch.branch_points
     assert bp.sector == "all" and bp.broken == []
     assert abs(bp.param - PITCHFORK) < 1e-7 and abs(bp.param - PITCHFORK) <= bp.error
     # Switching along the null vector still reaches both halves.
@@ -360,8 +406,18 @@ def test_on_branch_sees_each_finished_branch_in_order(pitchfork_branches):
     """A long switched trace reports every branch as it finishes (what a script saves
     partial results from); the lists it is given grow by one and end as the returned list."""
     seen = []
-    branches = trace(Pitchfork(), "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=0.05, ds_max=0.1, switch=True,
-                     progress=False, on_branch=lambda bs: seen.append(list(bs)))
+    branches = trace(
+        Pitchfork(),
+        "p",
+        0.1,
+        0.6,
+        np.array([0.0, 0.01, 0.0]),
+        ds=0.05,
+        ds_max=0.1,
+        switch=True,
+        progress=False,
+        on_branch=lambda bs: seen.append(list(bs)),
+    )
     assert [len(bs) for bs in seen] == list(range(1, len(branches) + 1)) == [1, 2, 3]
     for bs in seen:
         assert all(a is b for a, b in zip(bs, branches))
@@ -387,12 +443,53 @@ def test_continue_command_reports_and_switches_at_branch_points(tmp_path, cpu, c
     scene_file = tmp_path / "s.toml"
     scene_file.write_text("ca = 0.345\nc = 1e-5\nmax_half_length = 12\n[mesh]\nn = 4\n")
     out = tmp_path / "b.h5"
-    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.345", "--to", "0.356", "--switch",
-                 "--no-stability", "--quiet", "--out", str(out)]) == 2
+    assert (
+        main(
+            [
+                "continue",
+                str(scene_file),
+                "--param",
+                "ca",
+                "--from",
+                "0.345",
+                "--to",
+                "0.356",
+                "--switch",
+                "--no-stability",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     assert "--switch: needs branch points" in capsys.readouterr().err
-    assert main(["continue", str(scene_file), "--param", "ca", "--from", "0.3", "--to", "0.356", "--ds-max", "0.15",
-                 "--switch", "--stability-stride", "3", "--max-points", "40", "--quiet", "--out", str(out),
-                 "--overwrite"]) == 0
+    assert (
+        main(
+            [
+                "continue",
+                str(scene_file),
+                "--param",
+                "ca",
+                "--from",
+                "0.3",
+                "--to",
+                "0.356",
+                "--ds-max",
+                "0.15",
+                "--switch",
+                "--stability-stride",
+                "3",
+                "--max-points",
+                "40",
+                "--quiet",
+                "--out",
+                str(out),
+                "--overwrite",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert "branch point: ca = 0.35276" in err and "sector 'odd in mirror z', breaks mirror z" in err
     branches = load_branches(out)
@@ -404,8 +501,6 @@ def test_continue_command_reports_and_switches_at_branch_points(tmp_path, cpu, c
     assert np.allclose(branches[1]["half_length"][-1], branches[2]["half_length"][-1], atol=1e-8)  # mirror images
     assert np.allclose(branches[1]["asymmetry"], -branches[2]["asymmetry"], atol=1e-8)
     assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
-
-
 
 
 class TwoMirrorPitchfork:
@@ -427,10 +522,19 @@ class TwoMirrorPitchfork:
 
 
 def test_mode_odd_under_two_mirrors_keeps_their_product():
-    branches = trace(TwoMirrorPitchfork(), "p", 0.1, 0.6, np.array([0.0, 0.01, 0.0]), ds=0.05, switch=True,
-                     directions=(1,), progress=False)
+    branches = trace(
+        TwoMirrorPitchfork(),
+        "p",
+        0.1,
+        0.6,
+        np.array([0.0, 0.01, 0.0]),
+        ds=0.05,
+        switch=True,
+        directions=(1,),
+        progress=False,
+    )
     main_branch, half = branches
-    bp, = main_branch.branch_points
+    (bp,) = main_branch.branch_points
     assert bp.sector == "odd in m1 & m2" and bp.broken == ["m1", "m2"]
     assert abs(bp.param - PITCHFORK) <= bp.error
     assert half.symmetries == ["m1*m2"] and half.sectors == ["even", "odd in m1*m2"]
@@ -473,7 +577,9 @@ def test_a_coarse_step_gets_round_both_folds_with_the_three_point_tangent(monkey
     assert branch.stop_reason == "reached_end"
     assert any("three-point tangent did" in line for line in logs)
 
-    monkeypatch.setattr(continuation, "three_point_tangent", lambda first, prev, last, norm: (last - prev) / norm(last - prev))
+    monkeypatch.setattr(
+        continuation, "three_point_tangent", lambda first, prev, last, norm: (last - prev) / norm(last - prev)
+    )
     secant_only = trace(problem, "p", -1.0, 1.0, problem.state(y1), ds=0.2, ds_max=0.4, progress=False)
     assert secant_only.stop_reason == "step_too_small" and not secant_only.folds
 
@@ -505,8 +611,12 @@ def test_style_runs_join_equal_segments_into_one_line():
 def test_the_branch_ends_ignore_a_wiggle_of_the_stretched_branch():
     from warpsheet.analysis.continuation import branch_ends
 
-    folds = [{"kind": "max", "ca": 0.3935, "l": 3.34}, {"kind": "min", "ca": 0.3702, "l": 6.86},
-             {"kind": "max", "ca": 0.4429, "l": 10.27}, {"kind": "min", "ca": 0.44, "l": 10.11}]
+    folds = [
+        {"kind": "max", "ca": 0.3935, "l": 3.34},
+        {"kind": "min", "ca": 0.3702, "l": 6.86},
+        {"kind": "max", "ca": 0.4429, "l": 10.27},
+        {"kind": "min", "ca": 0.44, "l": 10.11},
+    ]
     assert branch_ends(folds) == (0.3935, 0.3702)
     assert branch_ends([{"kind": "min", "ca": 0.35, "l": 2.0}, *folds[:1]]) == (0.3935, None)  # a min below is no end
     assert branch_ends([{"kind": "max", "ca": 0.38, "l": 3.0}]) == (0.38, None)

@@ -23,9 +23,9 @@ import warp as wp
 import warpsheet as ws
 from kernels import flow
 from kernels._types import types_for
-from warpsheet.study.ensemble import Ensemble
 from warpsheet.core.model import Model
 from warpsheet.core.stokeslet_sum import StokesletSum
+from warpsheet.study.ensemble import Ensemble
 
 
 def _cuda_available() -> bool:
@@ -49,8 +49,12 @@ def velocities(summer: StokesletSum, x: np.ndarray, f: np.ndarray, rates, device
     v = wp.array(np.full(x.shape, np.nan), dtype=t.vec3, device=device)  # poisoned: every node must be written
     rate = wp.array(rates, dtype=summer.scalar, device=device)
     summer(xw, fw, v, **kwargs)
-    wp.launch(flow.build(summer.scalar).add_background_flow, dim=(summer.n_sheets, summer.n_nodes),
-              inputs=[xw, t.mat33(*UNIAXIAL.flatten()), rate, 0, summer.n_nodes, v], device=device)
+    wp.launch(
+        flow.build(summer.scalar).add_background_flow,
+        dim=(summer.n_sheets, summer.n_nodes),
+        inputs=[xw, t.mat33(*UNIAXIAL.flatten()), rate, 0, summer.n_nodes, v],
+        device=device,
+    )
     return v.numpy().astype(np.float64)
 
 
@@ -85,7 +89,21 @@ def test_plain_cuda_kernel_equals_its_cpu_build(batch, precision):
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-@pytest.mark.parametrize("path", ["plain", "tiled-64", "tiled-128", "tiled-256", "split-16", "split-32", "split-64", "split-128", "split-256", "auto"])
+@pytest.mark.parametrize(
+    "path",
+    [
+        "plain",
+        "tiled-64",
+        "tiled-128",
+        "tiled-256",
+        "split-16",
+        "split-32",
+        "split-64",
+        "split-128",
+        "split-256",
+        "auto",
+    ],
+)
 def test_cuda_paths_equal_the_plain_kernel_without_shortcut(batch, precision, path):
     mesh, x, f = batch
     reference = velocities(summer(mesh, precision, "cuda:0", "plain"), x, f, [0.3, 0.7], "cuda:0", far_cut=1e30)
@@ -129,11 +147,20 @@ def test_captured_graph_step_equals_launched_step(phi0):
     assert graph_sim._graph is not None and plain_sim._graph is None
 
 
-@pytest.mark.parametrize("phi0, integrator", [(0.0, "rk4"), (4e-6, "rk4"), (4e-6, "dopri5")],
-                         ids=["no-repulsion", "repulsion", "repulsion-dopri5"])
+@pytest.mark.parametrize(
+    "phi0, integrator",
+    [(0.0, "rk4"), (4e-6, "rk4"), (4e-6, "dopri5")],
+    ids=["no-repulsion", "repulsion", "repulsion-dopri5"],
+)
 def test_deterministic_cuda_runs_repeat_exactly(phi0, integrator):
-    scene = ws.Scene(**{**FLEXIBLE, "integrator": integrator}, phi0=phi0, device="cuda", strain=0.5,
-                     output_every=0.1, deterministic=True)
+    scene = ws.Scene(
+        **{**FLEXIBLE, "integrator": integrator},
+        phi0=phi0,
+        device="cuda",
+        strain=0.5,
+        output_every=0.1,
+        deterministic=True,
+    )
     a = ws.Simulation(scene).run(progress=False)
     b = ws.Simulation(scene).run(progress=False)
     assert a.steps == b.steps > 0
@@ -145,12 +172,16 @@ def observed(sim: ws.Simulation) -> tuple[float, np.ndarray]:
     return obs["half_length"], obs["dipole"]
 
 
-@pytest.mark.parametrize("case", [
-    dict(ca=0.25, mesh=ws.MeshSpec(n=10), integrator="rk4"),  # stiff
-    dict(FLEXIBLE),
-    dict(FLEXIBLE, phi0=0.0, integrator="dopri5"),
-    dict(ca=0.3, kb=3e-4, mesh=ws.MeshSpec(n=12), seed=1, perturb=2e-2, perturb_inplane=1e-3, integrator="rk4"),
-], ids=["stiff", "flexible", "flexible-dopri5", "flexible-n12"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        dict(ca=0.25, mesh=ws.MeshSpec(n=10), integrator="rk4"),  # stiff
+        dict(FLEXIBLE),
+        dict(FLEXIBLE, phi0=0.0, integrator="dopri5"),
+        dict(ca=0.3, kb=3e-4, mesh=ws.MeshSpec(n=12), seed=1, perturb=2e-2, perturb_inplane=1e-3, integrator="rk4"),
+    ],
+    ids=["stiff", "flexible", "flexible-dopri5", "flexible-n12"],
+)
 def test_cuda_and_cpu_agree_after_strain_one(case):
     scene = ws.Scene(**case, precision="float64")
     l_cpu, d_cpu = observed(run_scene(scene.replace(device="cpu")))
@@ -168,8 +199,10 @@ def test_float32_cuda_run_tracks_the_float64_one():
 
 
 def test_cuda_ensemble_equals_its_sheets_run_alone():
-    scenes = [ws.Scene(**{**FLEXIBLE, "kb": kb, "seed": seed}, device="cuda", strain=0.5, steady_tol=0.0)
-              for kb, seed in ((5e-3, 1), (1e-3, 2), (3e-4, 3))]
+    scenes = [
+        ws.Scene(**{**FLEXIBLE, "kb": kb, "seed": seed}, device="cuda", strain=0.5, steady_tol=0.0)
+        for kb, seed in ((5e-3, 1), (1e-3, 2), (3e-4, 3))
+    ]
     ens = Ensemble(scenes)
     result = ens.run(progress=False)
     for b, sc in enumerate(scenes):
@@ -204,8 +237,9 @@ def test_cuda_all_pairs_repulsion_equals_the_hash_grid_search():
     from test_repulsion import PHI0, SIGMA, folded
 
     mesh = ws.disc(6)
-    model = Model([ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, device="cuda", mesh=ws.MeshSpec(n=6))], mesh,
-                  force_path="terms")
+    model = Model(
+        [ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, device="cuda", mesh=ws.MeshSpec(n=6))], mesh, force_path="terms"
+    )
     repulsion = model.term("repulsion")
     assert repulsion.all_pairs and repulsion.grid is None
     x = wp.array(folded(mesh, np.random.default_rng(2)), dtype=model.types.vec3, device="cuda")
@@ -215,8 +249,12 @@ def test_cuda_all_pairs_repulsion_equals_the_hash_grid_search():
     model.force_sum.sum_into(f_all)  # the other terms' slots hold zeros
     grid = wp.HashGrid(32, 32, 32, device="cuda", dtype=model.scalar)
     grid.build(x, SIGMA, groups=repulsion.groups)
-    wp.launch(repulsion.kernels.forces, dim=(1, model.n_nodes), inputs=[grid.id, x, repulsion.params, model.n_nodes, f_grid],
-              device="cuda")
+    wp.launch(
+        repulsion.kernels.forces,
+        dim=(1, model.n_nodes),
+        inputs=[grid.id, x, repulsion.params, model.n_nodes, f_grid],
+        device="cuda",
+    )
     assert np.count_nonzero(np.abs(f_grid.numpy()).sum(axis=1)) >= 20
     np.testing.assert_allclose(f_all.numpy(), f_grid.numpy(), rtol=0, atol=1e-13 * np.abs(f_grid.numpy()).max())
 
@@ -229,8 +267,17 @@ def test_cuda_pulled_node_forces_equal_the_term_kernels(precision, law):
     from test_repulsion import PHI0, SIGMA, folded
 
     mesh = ws.disc(6)
-    scene = ws.Scene(kb=1e-3, phi0=PHI0, sigma=SIGMA, c=1e-2, device="cuda", precision=precision,
-                     mesh=ws.MeshSpec(n=6), deterministic=False, repulsion=law)
+    scene = ws.Scene(
+        kb=1e-3,
+        phi0=PHI0,
+        sigma=SIGMA,
+        c=1e-2,
+        device="cuda",
+        precision=precision,
+        mesh=ws.MeshSpec(n=6),
+        deterministic=False,
+        repulsion=law,
+    )
     pulled = Model([scene, scene.replace(kb=3e-4)], mesh)
     terms = Model([scene, scene.replace(kb=3e-4)], mesh, force_path="terms")
     assert pulled.force_path == "pull" and terms.force_sum is not None  # the repulsion's parts only
@@ -274,12 +321,15 @@ def test_cuda_batches_take_the_paths_measured_fastest():
 
     mesh = ws.disc(20)
     scene = ws.Scene(**{**FLEXIBLE, "mesh": ws.MeshSpec(n=20)}, device="cuda")
-    for sheets, force_path, method in ((1, "pull", "split"), (4, "pull", "split"), (16, "terms", "split"),
-                                       (128, "terms", "tiled")):
+    for sheets, force_path, method in (
+        (1, "pull", "split"),
+        (4, "pull", "split"),
+        (16, "terms", "split"),
+        (128, "terms", "tiled"),
+    ):
         model = Model([scene] * sheets, mesh)
         assert (model.force_path, model.stokeslet_sum.method) == (force_path, method), sheets
         assert (RK4(model, 1e-3).fused is not None) == (method == "split")
-
 
 
 @pytest.mark.parametrize("precision", [wp.float64, wp.float32])

@@ -17,11 +17,25 @@ import warp as wp
 import warpsheet as ws
 import warpsheet.core.model
 
-DATASETS = ("trajectory/strain", "trajectory/positions", "observables/half_length", "observables/dipole",
-            "observables/dipole_eigenvalues")
+DATASETS = (
+    "trajectory/strain",
+    "trajectory/positions",
+    "observables/half_length",
+    "observables/dipole",
+    "observables/dipole_eigenvalues",
+)
 # Flexible sheet: elastic, bending, repulsion, and both random perturbations of the start.
-SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.1, output_every=0.02, steady_tol=0.0, seed=11, perturb=1e-2,
-                 perturb_inplane=1e-3, mesh=ws.MeshSpec(n=5))
+SCENE = ws.Scene(
+    ca=0.3,
+    kb=1e-2,
+    strain=0.1,
+    output_every=0.02,
+    steady_tol=0.0,
+    seed=11,
+    perturb=1e-2,
+    perturb_inplane=1e-3,
+    mesh=ws.MeshSpec(n=5),
+)
 
 
 def run_arrays(path, scene=SCENE, cpu_threads=1) -> dict[str, np.ndarray]:
@@ -91,7 +105,7 @@ def test_fixed_order_force_sum_gives_the_atomic_scatters_forces_on_the_cpu():
         f = wp.array(np.full(atomic.shape, np.nan), dtype=model.types.vec3, device="cpu")  # overwritten whole
         model.forces(x, f)
         gathered = f.numpy()
-        assert np.abs(atomic).max() > 0 and not np.allclose(atomic[: mesh.n_nodes], atomic[mesh.n_nodes:])
+        assert np.abs(atomic).max() > 0 and not np.allclose(atomic[: mesh.n_nodes], atomic[mesh.n_nodes :])
         if stiff:
             np.testing.assert_array_equal(gathered, atomic)
         else:

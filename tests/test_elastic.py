@@ -92,7 +92,9 @@ def test_sheets_of_a_batch_are_independent(kit, disc4, rng):
     e_batch = kit.energy(batch, "elastic", np.concatenate(xs))
     for b, (scene, x) in enumerate(zip(scenes, xs)):
         single = Model([scene], disc4, "cpu")
-        np.testing.assert_array_equal(f_batch[b * disc4.n_nodes:(b + 1) * disc4.n_nodes], kit.forces(single, "elastic", x))
+        np.testing.assert_array_equal(
+            f_batch[b * disc4.n_nodes : (b + 1) * disc4.n_nodes], kit.forces(single, "elastic", x)
+        )
         assert e_batch[b] == kit.energy(single, "elastic", x)[0]
 
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet.study.ensemble import Ensemble
 from warpsheet.core.batch import SHARED_FIELDS
 from warpsheet.core.model import Model
 from warpsheet.core.scene import SceneError
+from warpsheet.study.ensemble import Ensemble
 
 MESH = ws.MeshSpec(n=4)
 DT = 2e-3  # one explicit step for every sheet, so single runs and the batch take the same steps
@@ -25,11 +25,17 @@ def flexible(**fields):
     return ws.Scene(mesh=MESH, integrator="rk4", dt=DT, strain=0.05, phi0=0.0, perturb=2e-3, **fields)
 
 
-@pytest.mark.parametrize("make", [
-    lambda: [ws.Scene(ca=ca, c=c, seed=s, mesh=MESH, integrator="rk4", dt=DT, strain=0.05, perturb_inplane=1e-3)
-             for ca, c, s in [(0.1, 0.0, 1), (0.3, 0.2, 2), (0.6, 0.05, 3)]],
-    lambda: [flexible(ca=0.2, kb=1e-2, seed=4), flexible(ca=0.4, kb=3e-2, c=0.1, seed=5)],
-], ids=["stiff", "flexible"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: [
+            ws.Scene(ca=ca, c=c, seed=s, mesh=MESH, integrator="rk4", dt=DT, strain=0.05, perturb_inplane=1e-3)
+            for ca, c, s in [(0.1, 0.0, 1), (0.3, 0.2, 2), (0.6, 0.05, 3)]
+        ],
+        lambda: [flexible(ca=0.2, kb=1e-2, seed=4), flexible(ca=0.4, kb=3e-2, c=0.1, seed=5)],
+    ],
+    ids=["stiff", "flexible"],
+)
 def test_batch_reproduces_independent_runs(cpu, make):
     scenes = make()
     batch = Ensemble(scenes, cpu_threads=1)
@@ -79,7 +85,9 @@ def test_on_frame_sees_every_check_and_can_end_the_run(cpu):
     assert seen[-1][1] == ["", "unbounded"] and seen[0][1][0] == ""
     np.testing.assert_array_equal(seen[-1][0]["positions"][0], full.positions[0])
     frames = []
-    cut = Ensemble(scenes, cpu_threads=1).run(progress=False, on_frame=lambda obs, r: frames.append(obs) or len(frames) == 2)
+    cut = Ensemble(scenes, cpu_threads=1).run(
+        progress=False, on_frame=lambda obs, r: frames.append(obs) or len(frames) == 2
+    )
     assert len(frames) == 2 and cut.steps == round(0.04 / DT)
     np.testing.assert_array_equal(cut.positions[0], seen[1][0]["positions"][0])
     assert cut.stop_reasons[0] == "strain"
@@ -110,10 +118,18 @@ def test_batch_refuses_scenes_that_cannot_share_a_model(cpu):
 
 # A scene that differs from ws.Scene(mesh=MESH, integrator="rk4") in one shared field, for each field of the list.
 ONE_FIELD_OFF = {
-    "mesh": dict(mesh=ws.MeshSpec(n=5)), "precision": dict(precision="float32"), "device": dict(device="cuda"),
-    "flow": dict(flow="planar"), "kappa_lmin": dict(kappa_lmin=2.0), "kappa_rule": dict(kappa_rule="spacing"),
-    "sigma": dict(sigma=0.05), "exclusion_rings": dict(exclusion_rings=2), "deterministic": dict(deterministic=False),
-    "integrator": dict(integrator="bs32"), "repulsion": dict(repulsion="wca"), "stiff": dict(kb=1e-3),
+    "mesh": dict(mesh=ws.MeshSpec(n=5)),
+    "precision": dict(precision="float32"),
+    "device": dict(device="cuda"),
+    "flow": dict(flow="planar"),
+    "kappa_lmin": dict(kappa_lmin=2.0),
+    "kappa_rule": dict(kappa_rule="spacing"),
+    "sigma": dict(sigma=0.05),
+    "exclusion_rings": dict(exclusion_rings=2),
+    "deterministic": dict(deterministic=False),
+    "integrator": dict(integrator="bs32"),
+    "repulsion": dict(repulsion="wca"),
+    "stiff": dict(kb=1e-3),
 }
 
 
@@ -122,7 +138,10 @@ def test_model_and_ensemble_refuse_the_same_fields(cpu, disc4, field):
     """One list of batch-shared fields: a Model and an Ensemble of two scenes that differ in
     one of them both refuse, naming the field (kb for stiff) and both values."""
     assert set(ONE_FIELD_OFF) == set(SHARED_FIELDS)
-    scenes = [ws.Scene(mesh=MESH, integrator="rk4"), ws.Scene(**{"mesh": MESH, "integrator": "rk4", **ONE_FIELD_OFF[field]})]
+    scenes = [
+        ws.Scene(mesh=MESH, integrator="rk4"),
+        ws.Scene(**{"mesh": MESH, "integrator": "rk4", **ONE_FIELD_OFF[field]}),
+    ]
     name = "kb" if field == "stiff" else field
     values = [repr(getattr(sc, name)) for sc in scenes]
     for build in (lambda: Model(scenes, disc4, "cpu"), lambda: Ensemble(scenes, cpu_threads=1)):
@@ -139,7 +158,18 @@ def test_fields_a_batch_does_not_share_are_accepted(cpu, disc4):
 
 def test_an_ensemble_of_one_is_the_engine(cpu):
     """The ensemble is the engine with B = 1: the same positions, bit for bit, step by step."""
-    scene = ws.Scene(mesh=MESH, integrator="rk4", dt=DT, ca=0.3, kb=1e-2, seed=6, perturb=2e-3, phi0=1e-7, sigma=0.3, exclusion_rings=1)
+    scene = ws.Scene(
+        mesh=MESH,
+        integrator="rk4",
+        dt=DT,
+        ca=0.3,
+        kb=1e-2,
+        seed=6,
+        perturb=2e-3,
+        phi0=1e-7,
+        sigma=0.3,
+        exclusion_rings=1,
+    )
     batch, engine = Ensemble([scene], cpu_threads=1), ws.Engine(scene, cpu_threads=1)
     batch.step(15)
     engine.step(15)
@@ -150,9 +180,15 @@ def test_an_ensemble_of_one_is_the_engine(cpu):
 
 # A stiff n = 4 disc at 0.06 strain a step: stable at ca >= 0.2 (0.3 time units or less a
 # step), not at ca = 0.05 (1.2). Alone, these end unbounded, blowup, steady and at the strain.
-STOPPING = dict(kb=math.inf, integrator="rk4", dt=0.06, strain=6.0, output_every=0.18, steady_tol=1e-3, steady_window=0.9, mesh=MESH)
-STOPPING_SCENES = [ws.Scene(ca=1.0, **STOPPING), ws.Scene(ca=0.05, **STOPPING), ws.Scene(ca=0.2, **STOPPING),
-                   ws.Scene(ca=0.3, **STOPPING)]
+STOPPING = dict(
+    kb=math.inf, integrator="rk4", dt=0.06, strain=6.0, output_every=0.18, steady_tol=1e-3, steady_window=0.9, mesh=MESH
+)
+STOPPING_SCENES = [
+    ws.Scene(ca=1.0, **STOPPING),
+    ws.Scene(ca=0.05, **STOPPING),
+    ws.Scene(ca=0.2, **STOPPING),
+    ws.Scene(ca=0.3, **STOPPING),
+]
 
 
 def alone(scene) -> tuple[str, float | None]:

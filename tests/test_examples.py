@@ -17,8 +17,9 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 def run_example(name: str, *args: str) -> str:
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    done = subprocess.run([sys.executable, str(EXAMPLES / name), *args], capture_output=True, text=True, env=env,
-                          timeout=600)
+    done = subprocess.run(
+        [sys.executable, str(EXAMPLES / name), *args], capture_output=True, text=True, env=env, timeout=600
+    )
     assert done.returncode == 0, f"{name}: exit {done.returncode}\n{done.stdout}\n{done.stderr}"
     return done.stdout
 
@@ -33,8 +34,10 @@ def test_the_stability_example_finds_the_unstable_modes_of_a_flexible_sheet(tmp_
 
 def test_the_continuation_example_finds_both_folds_of_the_s_curve(tmp_path):
     text = run_example("continuation.py", "--n", "3", "--ca", "0.3", "0.4", "--out", str(tmp_path))
-    folds = {kind: (float(ca), float(l)) for kind, ca, l in
-             re.findall(r"^\s+(max|min) at Ca = (\S+) \+- \S+, l = (\S+)$", text, flags=re.M)}
+    folds = {
+        kind: (float(ca), float(l))
+        for kind, ca, l in re.findall(r"^\s+(max|min) at Ca = (\S+) \+- \S+, l = (\S+)$", text, flags=re.M)
+    }
     assert set(folds) == {"max", "min"}
     assert folds["min"][0] < folds["max"][0]  # bistable between the folds
     assert folds["min"][1] > folds["max"][1]  # the compact branch ends below the stretched one
@@ -42,8 +45,9 @@ def test_the_continuation_example_finds_both_folds_of_the_s_curve(tmp_path):
 
 
 def test_the_shapes_example_runs_every_scene_and_chains_the_starts(tmp_path):
-    text = run_example("shapes.py", "--set", "mesh.n=3", "--set", "strain=0.3", "--out", str(tmp_path),
-                       "--docs", str(tmp_path))
+    text = run_example(
+        "shapes.py", "--set", "mesh.n=3", "--set", "strain=0.3", "--out", str(tmp_path), "--docs", str(tmp_path)
+    )
     scenes = sorted(p.stem for p in (EXAMPLES / "shapes").glob("*.toml"))
     assert sorted(line.split(":")[0].strip() for line in text.splitlines()) == scenes
     for name in scenes:

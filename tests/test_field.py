@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet.io.runfile import read_scene
+from warpsheet.analysis.field import flow_velocity, load_state, parse_plane, plane_trace
 from warpsheet.cli import main
-from warpsheet.analysis.field import load_state, flow_velocity, parse_plane, plane_trace
+from warpsheet.io.runfile import read_scene
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,9 @@ def tiny_run(tmp_path_factory):
 def test_far_field_approaches_the_background_flow(tiny_run, tmp_path):
     path, _ = tiny_run
     prefix = tmp_path / "far"
-    assert main(["field", str(path), "--plane", "y=0", "--extent", "32", "--resolution", "33", "--out", str(prefix)]) == 0
+    assert (
+        main(["field", str(path), "--plane", "y=0", "--extent", "32", "--resolution", "33", "--out", str(prefix)]) == 0
+    )
     with h5py.File(prefix.with_suffix(".h5")) as f:
         points, velocity, disturbance = f["points"][:], f["velocity"][:], f["disturbance"][:]
         assert f.attrs["plane"] == "y=0"

@@ -65,9 +65,19 @@ def test_add_background_flow_on_a_batch(cpu, rng, precision, in_plane):
     v0 = rng.normal(size=x.shape)
     v = wp.array(v0, dtype=vec3, device=cpu)
     grad = GRADIENTS["custom"]
-    wp.launch(kern.add_background_flow, dim=(2, n_points),
-              inputs=[wp.array(x, dtype=vec3, device=cpu), mat33(*grad.flatten()),
-                      wp.array(rates, dtype=scalar, device=cpu), in_plane, n_points, v], device=cpu)
+    wp.launch(
+        kern.add_background_flow,
+        dim=(2, n_points),
+        inputs=[
+            wp.array(x, dtype=vec3, device=cpu),
+            mat33(*grad.flatten()),
+            wp.array(rates, dtype=scalar, device=cpu),
+            in_plane,
+            n_points,
+            v,
+        ],
+        device=cpu,
+    )
     expected = v0 + np.repeat(rates, n_points)[:, None] * x @ grad.T
     if in_plane:
         expected[:, 1] = 0.0
@@ -91,9 +101,19 @@ def test_to_strain_velocity_on_a_batch(cpu, rng, precision, in_plane):
     v0 = rng.normal(size=x.shape)
     v = wp.array(v0, dtype=vec3, device=cpu)
     grad = GRADIENTS["custom"]
-    wp.launch(kern.to_strain_velocity, dim=(2, n_points),
-              inputs=[wp.array(x, dtype=vec3, device=cpu), mat33(*grad.flatten()),
-                      wp.array(rates, dtype=scalar, device=cpu), in_plane, n_points, v], device=cpu)
+    wp.launch(
+        kern.to_strain_velocity,
+        dim=(2, n_points),
+        inputs=[
+            wp.array(x, dtype=vec3, device=cpu),
+            mat33(*grad.flatten()),
+            wp.array(rates, dtype=scalar, device=cpu),
+            in_plane,
+            n_points,
+            v,
+        ],
+        device=cpu,
+    )
     expected = v0 / np.repeat(rates, n_points)[:, None] + x @ grad.T
     if in_plane:
         expected[:, 1] = 0.0

@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
+from test_repulsion import PHI0, SIGMA, folded
 
 import warpsheet as ws
 from kernels import fused
 from kernels._types import types_for
-from test_repulsion import PHI0, SIGMA, folded
 from warpsheet.core.engine import perturbed
 from warpsheet.core.integrators import RK4
 from warpsheet.core.model import Model
@@ -90,7 +90,10 @@ def test_fused_recentre_moves_each_centroid_to_the_origin():
     vec3 = types_for(wp.float64).vec3
     x = wp.array(x_np.reshape(-1, 3), dtype=vec3, device="cpu")
     centre = wp.zeros(n_sheets, dtype=vec3, device="cpu")
-    wp.launch_tiled(fused.build(wp.float64).recentre(64), dim=(n_sheets,), inputs=[x, n_nodes, centre], device="cpu",
-                    block_dim=64)
+    wp.launch_tiled(
+        fused.build(wp.float64).recentre(64), dim=(n_sheets,), inputs=[x, n_nodes, centre], device="cpu", block_dim=64
+    )
     np.testing.assert_allclose(centre.numpy(), x_np.mean(axis=1), rtol=0, atol=1e-14)
-    np.testing.assert_allclose(x.numpy().reshape(x_np.shape), x_np - x_np.mean(axis=1, keepdims=True), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(
+        x.numpy().reshape(x_np.shape), x_np - x_np.mean(axis=1, keepdims=True), rtol=0, atol=1e-14
+    )

@@ -30,12 +30,12 @@ import h5py
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, Phase, event, given, settings
-from hypothesis.errors import InvalidArgument
 from hypothesis import strategies as st
+from hypothesis.errors import InvalidArgument
+from run_observers import StopAfter
 
 import warpsheet as ws
 from warpsheet import cli
-from run_observers import StopAfter
 
 # One command may take this long (an input that makes a check hang or crawl fails the test);
 # generous, for 2 shared cores. Timed around the command only: building an example (an HDF5
@@ -43,10 +43,22 @@ from run_observers import StopAfter
 DEADLINE = 10.0
 # ci does not shrink a failure (its time has no bound: every try rebuilds an example); the
 # failing example is reported as found, and `long` shrinks.
-settings.register_profile("ci", max_examples=80, deadline=None, derandomize=True, print_blob=True,
-                          phases=(Phase.explicit, Phase.reuse, Phase.generate), suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-settings.register_profile("long", max_examples=2000, deadline=None, print_blob=True,
-                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.register_profile(
+    "ci",
+    max_examples=80,
+    deadline=None,
+    derandomize=True,
+    print_blob=True,
+    phases=(Phase.explicit, Phase.reuse, Phase.generate),
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+settings.register_profile(
+    "long",
+    max_examples=2000,
+    deadline=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 PROFILE = settings.get_profile(os.environ.get("WARPSHEET_FUZZ", "ci"))
 EXPECTED_CODES = (0, 2)
 
@@ -73,8 +85,11 @@ def no_engine():
 
 
 def snapshot(directory: Path) -> dict[str, str]:
-    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(directory.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(directory.rglob("*"))
+        if p.is_file()
+    }
 
 
 @contextlib.contextmanager
@@ -130,8 +145,29 @@ def check(argv: list[str], work: Path, outside: Path) -> int:
 
 # -- values that parse but may not run ------------------------------------------------
 
-WEIRD_FLOATS = st.sampled_from([0.0, -0.0, 5e-324, -5e-324, 2.2e-308, 1e-300, 1e-12, 1e308, 1.7976931348623157e308,
-                                -1e308, math.inf, -math.inf, math.nan, 1.0, -1.0, 0.5, 400.0, 401.0, 2.0**63])
+WEIRD_FLOATS = st.sampled_from(
+    [
+        0.0,
+        -0.0,
+        5e-324,
+        -5e-324,
+        2.2e-308,
+        1e-300,
+        1e-12,
+        1e308,
+        1.7976931348623157e308,
+        -1e308,
+        math.inf,
+        -math.inf,
+        math.nan,
+        1.0,
+        -1.0,
+        0.5,
+        400.0,
+        401.0,
+        2.0**63,
+    ]
+)
 
 
 def toml_value(value) -> str:
@@ -153,15 +189,36 @@ def toml_value(value) -> str:
 
 
 PLAIN_VALUES = st.one_of(
-    WEIRD_FLOATS, st.floats(allow_nan=True, allow_infinity=True), st.integers(-(2**70), 2**70), st.booleans(),
-    st.text(max_size=12), st.sampled_from(["rest", "run.h5", "run.h5@1", "mode:run.h5#0", "auto", "rk4", "cuda:0",
-                                           "uniaxial", "shear", "../outside/keep.h5", "/etc/passwd"]),
+    WEIRD_FLOATS,
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(2**70), 2**70),
+    st.booleans(),
+    st.text(max_size=12),
+    st.sampled_from(
+        [
+            "rest",
+            "run.h5",
+            "run.h5@1",
+            "mode:run.h5#0",
+            "auto",
+            "rk4",
+            "cuda:0",
+            "uniaxial",
+            "shear",
+            "../outside/keep.h5",
+            "/etc/passwd",
+        ]
+    ),
 )
-VALUES = st.one_of(PLAIN_VALUES, st.lists(st.one_of(WEIRD_FLOATS, st.integers(-3, 3)), max_size=4),
-                   st.lists(st.lists(WEIRD_FLOATS, min_size=3, max_size=3), min_size=3, max_size=3))
+VALUES = st.one_of(
+    PLAIN_VALUES,
+    st.lists(st.one_of(WEIRD_FLOATS, st.integers(-3, 3)), max_size=4),
+    st.lists(st.lists(WEIRD_FLOATS, min_size=3, max_size=3), min_size=3, max_size=3),
+)
 FIELDS = [f.name for f in __import__("dataclasses").fields(ws.Scene)]
-KEYS = st.one_of(st.sampled_from(FIELDS + ["mesh.n", "mesh.file", "mesh.x", "grid", "x"]),
-                 st.text(min_size=1, max_size=8))
+KEYS = st.one_of(
+    st.sampled_from(FIELDS + ["mesh.n", "mesh.file", "mesh.x", "grid", "x"]), st.text(min_size=1, max_size=8)
+)
 
 VALID_SCENE = """ca = 0.3
 kb = 0.001
@@ -231,7 +288,9 @@ def test_fuzz_set_items(items):
 
 # -- sweep files ------------------------------------------------------------------------
 
-VALID_SWEEP = VALID_SCENE.replace("[mesh]\nn = 3\n", "") + """
+VALID_SWEEP = (
+    VALID_SCENE.replace("[mesh]\nn = 3\n", "")
+    + """
 [mesh]
 n = 3
 
@@ -248,10 +307,31 @@ refine = 1
 workers = 2
 threads_per_run = 1
 """
-SWEEP_KEYS = st.one_of(KEYS, st.sampled_from(["workers", "threads_per_run", "name", "values", "refine", "jump",
-                                              "stretch_to", "on_unbounded", "ca", "kb", "parameter"]))
-SWEEP_VALUES = st.one_of(VALUES, st.integers(0, 5000), st.lists(st.integers(0, 4), max_size=3),
-                         st.sampled_from(["up", "../x", ".hidden", "a/b", "0:1:1e-9"]))
+)
+SWEEP_KEYS = st.one_of(
+    KEYS,
+    st.sampled_from(
+        [
+            "workers",
+            "threads_per_run",
+            "name",
+            "values",
+            "refine",
+            "jump",
+            "stretch_to",
+            "on_unbounded",
+            "ca",
+            "kb",
+            "parameter",
+        ]
+    ),
+)
+SWEEP_VALUES = st.one_of(
+    VALUES,
+    st.integers(0, 5000),
+    st.lists(st.integers(0, 4), max_size=3),
+    st.sampled_from(["up", "../x", ".hidden", "a/b", "0:1:1e-9"]),
+)
 
 
 @PROFILE
@@ -266,8 +346,9 @@ def test_fuzz_sweep_files(data):
 
 
 def obj_text(mesh: ws.SheetMesh) -> str:
-    return "".join(f"v {float(x)!r} {float(y)!r} {float(z)!r}\n" for x, y, z in mesh.vertices) + \
-        "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in mesh.triangles)
+    return "".join(f"v {float(x)!r} {float(y)!r} {float(z)!r}\n" for x, y, z in mesh.vertices) + "".join(
+        f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in mesh.triangles
+    )
 
 
 VALID_OBJ = obj_text(ws.disc(2))
@@ -298,8 +379,10 @@ def mutated_obj(draw) -> bytes:
             lines.insert(i, lines[i])
         elif op == "scale":
             factor = 10.0 ** draw(st.integers(-12, 12))
-            lines = [" ".join(["v", *(_scaled(w, factor) for w in line.split()[1:])]) if line.startswith("v ")
-                     else line for line in lines]
+            lines = [
+                " ".join(["v", *(_scaled(w, factor) for w in line.split()[1:])]) if line.startswith("v ") else line
+                for line in lines
+            ]
         else:
             lines.insert(i, "# " + draw(st.text(max_size=10)))
     data = ("\n".join(lines) + "\n").encode("utf-8", errors="surrogatepass")
@@ -329,8 +412,16 @@ def valid_run(tmp_path_factory) -> Path:
     import warpsheet.runner
 
     path = tmp_path_factory.mktemp("fuzz-run") / "run.h5"
-    scene = ws.Scene(ca=0.3, kb=1e-2, strain=0.02, output_every=0.005, steady_tol=0.0, checkpoint_every=5,
-                     integrator="rk4", mesh=ws.MeshSpec(n=3))
+    scene = ws.Scene(
+        ca=0.3,
+        kb=1e-2,
+        strain=0.02,
+        output_every=0.005,
+        steady_tol=0.0,
+        checkpoint_every=5,
+        integrator="rk4",
+        mesh=ws.MeshSpec(n=3),
+    )
     with pytest.MonkeyPatch.context() as mp:
         init = warpsheet.runner.Engine.__init__  # the real engine for this one run
         mp.setattr(warpsheet.runner.Simulation, "__init__", init)
@@ -351,9 +442,15 @@ def _attributes(f: h5py.File) -> list[tuple[str, str]]:
     return sorted(found)
 
 
-RUN_EDITS = st.lists(st.tuples(st.sampled_from(["delete", "resize", "element", "retype", "attribute", "drop-attribute"]),
-                               st.integers(0, 10**6), st.one_of(WEIRD_FLOATS, st.integers(-(10**13), 10**13),
-                                                                st.text(max_size=8))), min_size=1, max_size=3)
+RUN_EDITS = st.lists(
+    st.tuples(
+        st.sampled_from(["delete", "resize", "element", "retype", "attribute", "drop-attribute"]),
+        st.integers(0, 10**6),
+        st.one_of(WEIRD_FLOATS, st.integers(-(10**13), 10**13), st.text(max_size=8)),
+    ),
+    min_size=1,
+    max_size=3,
+)
 
 
 def apply_edit(f: h5py.File, op: str, pick: int, value) -> None:
@@ -390,7 +487,16 @@ COMMANDS = {
     "resume": lambda p: ["run", "--quiet", "--resume", p],
     "info": lambda p: ["info", p],
     "initial": lambda p: ["run", "--quiet", "--set", f'initial="{p}"', "--set", "mesh.n=3", "--out", "out.h5"],
-    "initial-strain": lambda p: ["run", "--quiet", "--set", f'initial="{p}@0.01"', "--set", "mesh.n=3", "--out", "o.h5"],
+    "initial-strain": lambda p: [
+        "run",
+        "--quiet",
+        "--set",
+        f'initial="{p}@0.01"',
+        "--set",
+        "mesh.n=3",
+        "--out",
+        "o.h5",
+    ],
 }
 
 
@@ -410,8 +516,20 @@ CRAFTED = st.one_of(
     st.binary(max_size=16).map(lambda b: b"\xff" + b.replace(b"\0", b"")),  # not UTF-8 (HDF5 stores no NUL)
     st.integers(1, 100000).map(lambda n: "[" * n + "]" * n),  # nested JSON, up to far past any parser's stack
     st.integers(1, 2000).map(lambda n: '{"a": ' * n + "1" + "}" * n),
-    st.sampled_from(["ten", "1e5", "nan", "-1", "", "{}", "[]", "null", '{"/checkpoint attributes": 1}',
-                     "ca = 0.3\n[mesh]\nn = 3\n"]),
+    st.sampled_from(
+        [
+            "ten",
+            "1e5",
+            "nan",
+            "-1",
+            "",
+            "{}",
+            "[]",
+            "null",
+            '{"/checkpoint attributes": 1}',
+            "ca = 0.3\n[mesh]\nn = 3\n",
+        ]
+    ),
     st.one_of(st.integers(-(2**62), 2**62), WEIRD_FLOATS, st.booleans()),
 )
 

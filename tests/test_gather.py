@@ -29,9 +29,20 @@ def test_corner_sums_equal_a_numpy_scatter(precision, tol, overwrite):
     offsets = np.concatenate([[0], np.cumsum(np.bincount(nodes, minlength=mesh.n_nodes))]).astype(np.int32)
     vec3 = types_for(precision).vec3
     f = wp.array(start.reshape(-1, 3), dtype=vec3, device="cpu")
-    wp.launch(gather.build(precision).add_corner_sums, dim=(n_sheets, mesh.n_nodes),
-              inputs=[wp.array(corners.reshape(-1, 3), dtype=vec3, device="cpu"), wp.array(offsets, dtype=wp.int32),
-                      wp.array(order, dtype=wp.int32), mesh.n_nodes, elements.size, overwrite, f], device="cpu")
+    wp.launch(
+        gather.build(precision).add_corner_sums,
+        dim=(n_sheets, mesh.n_nodes),
+        inputs=[
+            wp.array(corners.reshape(-1, 3), dtype=vec3, device="cpu"),
+            wp.array(offsets, dtype=wp.int32),
+            wp.array(order, dtype=wp.int32),
+            mesh.n_nodes,
+            elements.size,
+            overwrite,
+            f,
+        ],
+        device="cpu",
+    )
     got = f.numpy().reshape(n_sheets, mesh.n_nodes, 3)
     np.testing.assert_allclose(got, expected, rtol=0, atol=tol * np.abs(expected).max())
     # every node has corners here, so a gather that skipped any would move it

@@ -49,8 +49,12 @@ class LinearFlowModel:
             v.fill_(self.types.vec3(math.nan, math.nan, math.nan))
             return
         v.zero_()
-        wp.launch(self.flow.to_strain_velocity, dim=(self.n_sheets, self.n_nodes),
-                  inputs=[x, self.gradient, self.rate, 0, self.n_nodes, v], device=self.device)
+        wp.launch(
+            self.flow.to_strain_velocity,
+            dim=(self.n_sheets, self.n_nodes),
+            inputs=[x, self.gradient, self.rate, 0, self.n_nodes, v],
+            device=self.device,
+        )
 
 
 def exact(x0: np.ndarray, n_sheets: int, strain: float) -> np.ndarray:
@@ -258,18 +262,25 @@ def recentre_matches_numpy(device: str, precision, n_nodes: int = 145) -> integr
     centroids against NumPy; returns the Recentre (tests/test_cuda.py uses it too)."""
     rng = np.random.default_rng(5)
     n_sheets = 3
-    x_np = rng.standard_normal((n_sheets * n_nodes, 3)) + np.repeat([[1.0, -2.0, 0.5], [0, 0, 3], [4, 1, 1]], n_nodes, 0)
+    x_np = rng.standard_normal((n_sheets * n_nodes, 3)) + np.repeat(
+        [[1.0, -2.0, 0.5], [0, 0, 3], [4, 1, 1]], n_nodes, 0
+    )
     dev = wp.get_device(device)
-    model = types.SimpleNamespace(device=dev, types=types_for(precision), n_sheets=n_sheets, n_nodes=n_nodes,
-                                  scalar=precision)
+    model = types.SimpleNamespace(
+        device=dev, types=types_for(precision), n_sheets=n_sheets, n_nodes=n_nodes, scalar=precision
+    )
     recentre = integrators.Recentre(model, integrate_kernels.build(precision), Launcher(dev))
     x = wp.array(x_np, dtype=model.types.vec3, device=dev)
     recentre(x)
     expected = x_np.reshape(n_sheets, n_nodes, 3).mean(axis=1)
     tol = 1e-14 if precision == wp.float64 else 1e-6
     np.testing.assert_allclose(recentre.centre.numpy(), expected, rtol=0, atol=tol * 5)
-    np.testing.assert_allclose(x.numpy().reshape(n_sheets, n_nodes, 3), x_np.reshape(n_sheets, n_nodes, 3) - expected[:, None],
-                               rtol=0, atol=tol * 20)
+    np.testing.assert_allclose(
+        x.numpy().reshape(n_sheets, n_nodes, 3),
+        x_np.reshape(n_sheets, n_nodes, 3) - expected[:, None],
+        rtol=0,
+        atol=tol * 20,
+    )
     return recentre
 
 
@@ -300,7 +311,7 @@ def test_error_norm_equals_a_numpy_evaluation(name, start):
     x_new = integ.x_new.numpy().reshape(x_np.shape)
     scale = integ.atol + integ.rtol * np.maximum(np.linalg.norm(x_np, axis=2), np.linalg.norm(x_new, axis=2))
     r = np.linalg.norm(e, axis=2) / scale
-    expected = math.sqrt((r ** 2).sum(axis=1).max() / model.n_nodes)
+    expected = math.sqrt((r**2).sum(axis=1).max() / model.n_nodes)
     assert norm == pytest.approx(expected, rel=1e-12)
     assert norm > 1e-3
 

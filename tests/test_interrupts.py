@@ -24,6 +24,7 @@ def _swallowing_code(sig=signal.SIGINT):
 @pytest.fixture(autouse=True)
 def python_handlers():
     """SIGINT raises KeyboardInterrupt and SIGTERM too, as under the command line."""
+
     def term(signum, frame):
         raise KeyboardInterrupt
 
@@ -156,8 +157,11 @@ def test_importlibs_module_lock_callback_is_the_code_named_as_discarding():
     stop at start-up printed "Exception ignored in ... cb"), is the code DISCARDING_CODE names."""
     import importlib._bootstrap as bootstrap
 
-    callbacks = {(c.co_filename, c.co_name) for c in bootstrap._get_module_lock.__code__.co_consts
-                 if hasattr(c, "co_name") and c.co_name == "cb"}
+    callbacks = {
+        (c.co_filename, c.co_name)
+        for c in bootstrap._get_module_lock.__code__.co_consts
+        if hasattr(c, "co_name") and c.co_name == "cb"
+    }
     assert callbacks and callbacks <= interrupts.DISCARDING_CODE
 
 

@@ -13,27 +13,45 @@ import pytest
 
 import warpsheet as ws
 from warpsheet.io.runfile import read_frame, read_scene
-from warpsheet.study.map_ensembles import map_finals, step_text, stems, thin_trajectories, trim_steady
+from warpsheet.study.map_ensembles import map_finals, stems, step_text, thin_trajectories, trim_steady
 
 
 def map_report(results, dt=1e-3, steps=100, wall=1.0, is_map="compact"):
     """A minimal gpu_ensemble.py --map OUT.json."""
-    return {"map": is_map, "dt": dt, "steps": steps, "wall_seconds": wall, "meta": {"devices": {"cuda:0": "GPU"}},
-            "results": results}
+    return {
+        "map": is_map,
+        "dt": dt,
+        "steps": steps,
+        "wall_seconds": wall,
+        "meta": {"devices": {"cuda:0": "GPU"}},
+        "results": results,
+    }
 
 
 def sheet(ca, kb, seed, stop, strain, shape, at20=None):
-    return {"ca": ca, "kb": kb, "seed": seed, "stop": stop, "strain": strain, "half_length": 1.0 + strain / 1e3,
-            "shape": shape, "shape_at_strain_20": at20, "trajectory": [[strain, 1.0, 2.0, 0.1]]}
+    return {
+        "ca": ca,
+        "kb": kb,
+        "seed": seed,
+        "stop": stop,
+        "strain": strain,
+        "half_length": 1.0 + strain / 1e3,
+        "shape": shape,
+        "shape_at_strain_20": at20,
+        "trajectory": [[strain, 1.0, 2.0, 0.1]],
+    }
 
 
 def test_map_finals_joins_the_legs_of_several_ensembles(tmp_path):
     """The last file with a sheet gives its end, the first its strain-20 shape, and the first
     steady stop where it settled: a later leg starts the sheet again and passes a window on."""
     files = {
-        "a.json": map_report([sheet(0.1, 1e-3, 1, "steady", 90.0, "taco", "S"), sheet(0.1, 1e-3, 2, "strain", 100.0, "S", "S")]),
-        "a_more.json": map_report([sheet(0.1, 1e-3, 1, "steady", 105.0, "taco"), sheet(0.1, 1e-3, 2, "steady", 150.0, "taco")],
-                                  dt=5e-4),
+        "a.json": map_report(
+            [sheet(0.1, 1e-3, 1, "steady", 90.0, "taco", "S"), sheet(0.1, 1e-3, 2, "strain", 100.0, "S", "S")]
+        ),
+        "a_more.json": map_report(
+            [sheet(0.1, 1e-3, 1, "steady", 105.0, "taco"), sheet(0.1, 1e-3, 2, "steady", 150.0, "taco")], dt=5e-4
+        ),
         "b.json": map_report([sheet(0.2, 2e-3, 1, "strain", 250.0, "taco", "S")]),
     }
     for name, report in files.items():
@@ -41,7 +59,12 @@ def test_map_finals_joins_the_legs_of_several_ensembles(tmp_path):
     finals, reports = map_finals([tmp_path / name for name in files])
     assert len(reports) == 3 and set(finals) == {(0.1, 1e-3, 1), (0.1, 1e-3, 2), (0.2, 2e-3, 1)}
     first = finals[(0.1, 1e-3, 1)]
-    assert (first["first_steady"], first["strain"], first["file"], first["shape_at_strain_20"]) == (90.0, 105.0, "a_more.json", "S")
+    assert (first["first_steady"], first["strain"], first["file"], first["shape_at_strain_20"]) == (
+        90.0,
+        105.0,
+        "a_more.json",
+        "S",
+    )
     second = finals[(0.1, 1e-3, 2)]
     assert (second["first_steady"], second["shape"], second["shape_at_strain_20"]) == (150.0, "taco", "S")
     assert finals[(0.2, 2e-3, 1)]["first_steady"] is None
@@ -71,7 +94,9 @@ def test_thinning_keeps_every_result_and_each_last_point(tmp_path):
     assert thinned["results"][1]["trajectory"] == rows[1]["trajectory"]
     assert thinned["trajectory_thinned_to_strain"] == 2.5
     for before, after in zip(rows, thinned["results"]):
-        assert {k: v for k, v in before.items() if k != "trajectory"} == {k: v for k, v in after.items() if k != "trajectory"}
+        assert {k: v for k, v in before.items() if k != "trajectory"} == {
+            k: v for k, v in after.items() if k != "trajectory"
+        }
 
 
 def test_a_trimmed_steady_file_holds_the_last_frame_of_the_run(tmp_path):

@@ -25,7 +25,9 @@ def mirror_maps_onto_itself(mesh, axis: int) -> bool:
     if min(perm) < 0:
         return False
     perm = np.array(perm)
-    return {tuple(sorted(t)) for t in perm[mesh.triangles].tolist()} == {tuple(sorted(t)) for t in mesh.triangles.tolist()}
+    return {tuple(sorted(t)) for t in perm[mesh.triangles].tolist()} == {
+        tuple(sorted(t)) for t in mesh.triangles.tolist()
+    }
 
 
 @pytest.mark.parametrize("n", [10, 14, 20])
@@ -43,7 +45,9 @@ def test_families_match_the_diamond_disc_in_resolution(family, n):
     assert radius.max() <= 1.0 + 1e-14
     assert np.all(mesh.signed_areas(mesh.vertices) > 0)
     # A disc: Euler characteristic 1, one boundary loop of 4n edges.
-    e = np.sort(np.concatenate([mesh.triangles[:, [0, 1]], mesh.triangles[:, [1, 2]], mesh.triangles[:, [2, 0]]]), axis=1)
+    e = np.sort(
+        np.concatenate([mesh.triangles[:, [0, 1]], mesh.triangles[:, [1, 2]], mesh.triangles[:, [2, 0]]]), axis=1
+    )
     _, counts = np.unique(e, axis=0, return_counts=True)
     assert int((counts == 1).sum()) == 4 * n and counts.max() == 2
     assert mesh.n_nodes - len(counts) + mesh.n_triangles == 1
@@ -62,7 +66,11 @@ def test_hex_disc_is_equilateral_inside_and_keeps_both_mirrors():
 
 
 def test_delaunay_disc_is_reproducible_by_seed_and_has_no_mirror():
-    a, b, c = ws.build_disc("delaunay", 8, seed=1), ws.build_disc("delaunay", 8, seed=1), ws.build_disc("delaunay", 8, seed=2)
+    a, b, c = (
+        ws.build_disc("delaunay", 8, seed=1),
+        ws.build_disc("delaunay", 8, seed=1),
+        ws.build_disc("delaunay", 8, seed=2),
+    )
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.triangles, b.triangles)
     assert not np.allclose(a.vertices, c.vertices)
     assert not mirror_maps_onto_itself(a, 0) and not mirror_maps_onto_itself(a, 2)

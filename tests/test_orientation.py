@@ -4,7 +4,6 @@ odd under the mirror image (the lattice torque) and zero on a mirror-symmetric d
 
 import math
 
-import numpy as np
 import pytest
 
 import warpsheet as ws
@@ -17,8 +16,9 @@ def stiff(mesh: MeshSpec, **extra) -> Scene:
 
 
 def fold(scene: Scene, **kwargs):
-    branch, problem = trace_sheet(scene, "ca", 0.3, 0.45, stability=False, branch_points=False, progress=False,
-                                  max_points=80, **kwargs)
+    branch, problem = trace_sheet(
+        scene, "ca", 0.3, 0.45, stability=False, branch_points=False, progress=False, max_points=80, **kwargs
+    )
     top = [f for f in branch.folds if f.kind == "max"]
     assert top, branch.stop_reason
     return top[0], branch, problem

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet.core import mesh as meshes
 from warpsheet.analysis.permeation import permeation, trend
+from warpsheet.core import mesh as meshes
 from warpsheet.core.scene import FLOWS
 
 
@@ -51,8 +51,9 @@ def test_curved_state_permeates():
 
 def test_trend_rows_cover_the_sizes(tmp_path):
     path = tmp_path / "r.h5"
-    ws.Simulation(ws.Scene(ca=0.3, kb=1e-3, strain=0.1, output_every=0.1, perturb=0.05, steady_tol=0.0,
-                           mesh=ws.MeshSpec(n=4))).run(out=path, progress=False)
+    ws.Simulation(
+        ws.Scene(ca=0.3, kb=1e-3, strain=0.1, output_every=0.1, perturb=0.05, steady_tol=0.0, mesh=ws.MeshSpec(n=4))
+    ).run(out=path, progress=False)
     from warpsheet.analysis.field import load_state
 
     state = load_state(path)

@@ -13,8 +13,17 @@ from warpsheet.analysis import plots
 @pytest.fixture(scope="module")
 def run_file(tmp_path_factory, cpu):
     path = tmp_path_factory.mktemp("plots") / "run.h5"
-    scene = ws.Scene(ca=0.3, kb=1e-3, strain=0.4, output_every=0.1, dt_max=2e-3, perturb=0.05, steady_tol=0.0,
-                     seed=2, mesh=ws.MeshSpec(n=4))
+    scene = ws.Scene(
+        ca=0.3,
+        kb=1e-3,
+        strain=0.4,
+        output_every=0.1,
+        dt_max=2e-3,
+        perturb=0.05,
+        steady_tol=0.0,
+        seed=2,
+        mesh=ws.MeshSpec(n=4),
+    )
     ws.Simulation(scene).run(out=path, progress=False)
     return path
 

@@ -16,21 +16,31 @@ import h5py
 import numpy as np
 import pytest
 import warp as wp
+from run_observers import StopAfter
 
 import warpsheet as ws
 from warpsheet.cli import main
 from warpsheet.io import provenance
-from run_observers import StopAfter
 
 REPO = Path(__file__).resolve().parents[1]
-SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.06, output_every=0.02, steady_tol=0.0, seed=3,
-                 checkpoint_every=20, checkpoint_seconds=0.0, mesh=ws.MeshSpec(n=4))
+SCENE = ws.Scene(
+    ca=0.3,
+    kb=1e-2,
+    strain=0.06,
+    output_every=0.02,
+    steady_tol=0.0,
+    seed=3,
+    checkpoint_every=20,
+    checkpoint_seconds=0.0,
+    mesh=ws.MeshSpec(n=4),
+)
 
 
 def git_head() -> str | None:
     try:
-        top = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--show-toplevel"], capture_output=True,
-                             text=True, timeout=10)
+        top = subprocess.run(
+            ["git", "-C", str(REPO), "rev-parse", "--show-toplevel"], capture_output=True, text=True, timeout=10
+        )
         head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
     except OSError:
         return None
@@ -42,12 +52,12 @@ def git_head() -> str | None:
 def test_a_run_file_says_when_how_and_on_what_it_was_made(tmp_path, capsys):
     (tmp_path / "tiny.toml").write_text("strain = 0.01\noutput_every = 0.005\n[mesh]\nn = 4\n")
     out = tmp_path / "tiny.h5"
-    before = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
+    before = datetime.datetime.now(datetime.UTC).replace(microsecond=0)
     assert main(["run", str(tmp_path / "tiny.toml"), "--out", str(out), "--quiet"]) == 0
-    after = datetime.datetime.now(datetime.timezone.utc)
+    after = datetime.datetime.now(datetime.UTC)
     with h5py.File(out) as f:
         a = dict(f.attrs)
-    started = datetime.datetime.strptime(a["started_utc"], "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=datetime.timezone.utc)
+    started = datetime.datetime.strptime(a["started_utc"], "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=datetime.UTC)
     assert before <= started <= after
     assert a["command_line"] == shlex.join(sys.argv)  # in-process: this test runner's own command line
     assert a["warpsheet_version"] == ws.__version__ and a["warp_version"] == wp.__version__
@@ -68,8 +78,22 @@ def test_a_run_file_says_when_how_and_on_what_it_was_made(tmp_path, capsys):
 
 def test_the_command_line_of_python_m_warpsheet_is_written_as_typed(tmp_path):
     out = tmp_path / "tiny.h5"
-    argv = ["-m", "warpsheet", "run", "--set", "strain=0.005", "--set", "output_every=0.005", "--set", "kb=inf",
-            "--set", "mesh.n=4", "--out", str(out), "--quiet"]
+    argv = [
+        "-m",
+        "warpsheet",
+        "run",
+        "--set",
+        "strain=0.005",
+        "--set",
+        "output_every=0.005",
+        "--set",
+        "kb=inf",
+        "--set",
+        "mesh.n=4",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     env = {**__import__("os").environ, "PYTHONPATH": str(REPO)}
     subprocess.run([sys.executable, *argv], check=True, capture_output=True, env=env, cwd=tmp_path, timeout=120)
     with h5py.File(out) as f:
@@ -169,8 +193,10 @@ def test_info_csv_of_a_file_from_before_the_step_count(tmp_path, capsys):
         del f["observables/steps"]
     assert main(["info", str(path), "--csv"]) == 0
     text = capsys.readouterr().out
-    assert text.splitlines()[0] == ("frame,strain,half_length,dipole_eigenvalue_1,dipole_eigenvalue_2,dipole_eigenvalue_3,"
-                                    "energy_elastic,energy_bending,energy_repulsion")
+    assert text.splitlines()[0] == (
+        "frame,strain,half_length,dipole_eigenvalue_1,dipole_eigenvalue_2,dipole_eigenvalue_3,"
+        "energy_elastic,energy_bending,energy_repulsion"
+    )
     assert len(read_csv(text)) == 4
     assert ws.load_run(path).steps is None
 

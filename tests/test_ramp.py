@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
-from warpsheet.core import mesh as meshes
 from warpsheet.analysis.field import elastic_forces
+from warpsheet.core import mesh as meshes
 from warpsheet.core.observables import dipole_eigenvalues, force_dipole, half_length
-from warpsheet.study.ramp import RampSpec, expand_values, load_manifest, run_ramp
 from warpsheet.runner import SteadyState
+from warpsheet.study.ramp import RampSpec, expand_values, load_manifest, run_ramp
 
 AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -66,7 +66,9 @@ def test_rotation_about_another_axis_or_stretching_is_not_steady(wrinkled_state)
 
 
 def test_ramp_spec_from_table_and_ranges():
-    spec = RampSpec.from_dict({"name": "down", "ca": {"start": 0.4, "stop": 0.2, "step": 0.1}, "refine": 2, "strain": 5.0})
+    spec = RampSpec.from_dict(
+        {"name": "down", "ca": {"start": 0.4, "stop": 0.2, "step": 0.1}, "refine": 2, "strain": 5.0}
+    )
     assert spec.parameter == "ca" and spec.values == (0.4, 0.3, 0.2)
     assert spec.overrides == {"strain": 5.0} and spec.refine == 2
     assert expand_values("0.1:0.3:0.1", "x") == [0.1, 0.2, 0.3]
@@ -79,8 +81,15 @@ def test_ramp_spec_from_table_and_ranges():
         expand_values({"start": 0.1, "stop": 0.3, "step": -0.1}, "ramp.ca")
 
 
-STIFF = dict(kb=float("inf"), strain=20.0, dt_max=2.5e-3, output_every=0.1, steady_tol=1e-4, max_half_length=4.0,
-             mesh=ws.MeshSpec(n=3))
+STIFF = dict(
+    kb=float("inf"),
+    strain=20.0,
+    dt_max=2.5e-3,
+    output_every=0.1,
+    steady_tol=1e-4,
+    max_half_length=4.0,
+    mesh=ws.MeshSpec(n=3),
+)
 
 
 def test_up_ramp_brackets_the_end_of_the_compact_branch(tmp_path):
@@ -114,7 +123,9 @@ def test_up_ramp_brackets_the_end_of_the_compact_branch(tmp_path):
 
 def test_down_ramp_from_a_stretched_state_restarts_after_runaways(tmp_path):
     base = ws.Scene(ca=0.2, **STIFF)
-    spec = RampSpec(parameter="ca", values=(0.6, 0.2), stretch_to=2.5, stretch_ca=0.6, on_unbounded="restart", name="down")
+    spec = RampSpec(
+        parameter="ca", values=(0.6, 0.2), stretch_to=2.5, stretch_ca=0.6, on_unbounded="restart", name="down"
+    )
     result = run_ramp(base, spec, tmp_path / "down")
     pre, high, low = result.steps
     assert pre.role == "prestretch" and pre.row["half_length"] > 2.5 and pre.row["stop_reason"] == "unbounded"
@@ -133,7 +144,11 @@ def _fake_runs(l_of_value):
 
     def run(role, index, value, initial, path, **changes):
         l_s = l_of_value(value)
-        row = {"status": "finished", "stop_reason": "unbounded" if l_s is None else "steady", "half_length": l_s or 99.0}
+        row = {
+            "status": "finished",
+            "stop_reason": "unbounded" if l_s is None else "steady",
+            "half_length": l_s or 99.0,
+        }
         made.append(Step(role, index, value, str(path), initial, row))
         return made[-1]
 
@@ -186,8 +201,13 @@ def _moving_runs(l_of_value, moving):
     def run(role, index, value, initial, path, **changes):
         l_s = l_of_value(value)
         still = any(abs(value - m) < 1e-12 for m in moving)
-        row = {"status": "finished", "stop_reason": "unbounded" if l_s is None else ("strain" if still else "steady"),
-               "half_length": l_s or 99.0, "steady_tol": 1e-4, "l_spread": 3e-3 if still else 2e-5}
+        row = {
+            "status": "finished",
+            "stop_reason": "unbounded" if l_s is None else ("strain" if still else "steady"),
+            "half_length": l_s or 99.0,
+            "steady_tol": 1e-4,
+            "l_spread": 3e-3 if still else 2e-5,
+        }
         made.append(Step(role, index, value, str(path), initial, row))
         return made[-1]
 
@@ -243,8 +263,9 @@ def test_a_real_step_cut_short_while_stretching_is_unsettled_and_its_bracket_fla
     (again,) = load_manifest(tmp_path / "short").brackets
     assert again.from_value == 0.3 and again.unsettled is True
     # Run long enough, the same step settles by the steady test, whose spread the row reports.
-    (long,) = run_ramp(ws.Scene(ca=0.2, **STIFF), RampSpec(parameter="ca", values=(0.3,), name="long"),
-                       tmp_path / "long").ramp_steps()
+    (long,) = run_ramp(
+        ws.Scene(ca=0.2, **STIFF), RampSpec(parameter="ca", values=(0.3,), name="long"), tmp_path / "long"
+    ).ramp_steps()
     assert long.row["stop_reason"] == "steady" and long.settled
     assert summarize_run(long.path)["l_spread"] <= 1e-4
 

@@ -27,13 +27,14 @@ def anchors(markdown: str) -> set[str]:
 def test_readme_python_example_runs_and_prints_what_its_comments_say(tmp_path, monkeypatch, capsys):
     block = code_blocks(README.read_text(), "python")[0]
     assert len(block.splitlines()) <= 15, "the front page's example stays about 10 lines"
-    expected = [line.split("#", 1)[1].strip() for line in block.splitlines()
-                if line.startswith("print(") and "#" in line]
+    expected = [
+        line.split("#", 1)[1].strip() for line in block.splitlines() if line.startswith("print(") and "#" in line
+    ]
     assert expected, "the example's print lines say what they print"
     monkeypatch.chdir(tmp_path)
     exec(compile(block, str(README), "exec"), {"__name__": "__readme__"})
     printed = [line.strip() for line in capsys.readouterr().out.splitlines()]
-    assert printed[-len(expected):] == expected
+    assert printed[-len(expected) :] == expected
     assert (tmp_path / "run.h5").exists()
 
 

@@ -25,17 +25,40 @@ def run_script(script: Path, *args: str, check: bool = True) -> subprocess.Compl
 
 def test_a_fixed_step_replaces_the_step_rule(tmp_path):
     out = tmp_path / "ens"
-    run_script(REPRODUCTION / "n20" / "gpu_ensemble.py", "--device", "cpu", "--n", "3", "--kb", "1e-3", "--seeds", "1",
-               "--strain", "1e-3", "--dt", "2.5e-4", "--save-every", "1e-3", "--out", str(out))
+    run_script(
+        REPRODUCTION / "n20" / "gpu_ensemble.py",
+        "--device",
+        "cpu",
+        "--n",
+        "3",
+        "--kb",
+        "1e-3",
+        "--seeds",
+        "1",
+        "--strain",
+        "1e-3",
+        "--dt",
+        "2.5e-4",
+        "--save-every",
+        "1e-3",
+        "--out",
+        str(out),
+    )
     report = json.loads(out.with_suffix(".json").read_text())
     assert report["dt"] == pytest.approx(2.5e-4, rel=1e-12)
     assert report["steps"] == 4
     assert set(report["meta"]["devices"]) == {"cpu"}
 
 
-@pytest.mark.parametrize("args, message", [(["--dt", "0"], "must be positive"), (["--dt", "x"], "is not a number"),
-                                           (["--map", "compact", "--cells", "0.1,x"], "--cells"),
-                                           (["--map", "compact", "--cells", "0.1,-1e-3"], "must be positive")])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--dt", "0"], "must be positive"),
+        (["--dt", "x"], "is not a number"),
+        (["--map", "compact", "--cells", "0.1,x"], "--cells"),
+        (["--map", "compact", "--cells", "0.1,-1e-3"], "must be positive"),
+    ],
+)
 def test_bad_arguments_are_named(args, message):
     done = run_script(REPRODUCTION / "n20" / "gpu_ensemble.py", *args, check=False)
     assert done.returncode == 2 and message in done.stderr
@@ -58,8 +81,16 @@ def test_a_traced_case_records_its_fold_and_resumes(tmp_path):
 def row(mesh: dict, n: int, ca: float) -> dict:
     key = f"{mesh['family']}:{mesh['angle']:g}" + (f"@{mesh['seed']}" if mesh["family"] == "delaunay" else "")
     key += "/spacing" if mesh["kappa_rule"] == "spacing" else ""
-    return {"key": f"trace {key} n={n} c=0", "mesh": mesh, "n": n, "c": 0.0, "ca_c": ca, "ca_s": None,
-            "folds": [{"kind": "max", "ca": ca, "l": 3.0}], "omega_start": 0.0}
+    return {
+        "key": f"trace {key} n={n} c=0",
+        "mesh": mesh,
+        "n": n,
+        "c": 0.0,
+        "ca_c": ca,
+        "ca_s": None,
+        "folds": [{"kind": "max", "ca": ca, "l": 3.0}],
+        "omega_start": 0.0,
+    }
 
 
 def test_the_report_averages_orientations_and_seeds(tmp_path):
@@ -74,8 +105,9 @@ def test_the_report_averages_orientations_and_seeds(tmp_path):
     folds = tmp_path / "folds.jsonl"
     folds.write_text("".join(json.dumps(r) + "\n" for r in rows))
     table = tmp_path / "table.md"
-    run_script(REPRODUCTION / "mesh_families.py", "report", "--folds", str(folds), "--table", str(table),
-               "--n", *map(str, ns))
+    run_script(
+        REPRODUCTION / "mesh_families.py", "report", "--folds", str(folds), "--table", str(table), "--n", *map(str, ns)
+    )
     text = table.read_text()
     mean = next(line for line in text.splitlines() if line.startswith("| diamond, mean of 0 and 45 deg"))
     assert mean.count("0.3900") == len(ns)  # the cos 4 theta term cancels exactly here

@@ -142,7 +142,7 @@ def test_sheets_of_a_batch_do_not_repel_each_other(kit, disc6, rng, search):
     n = disc6.n_nodes
     for b, scene in enumerate(scenes):
         single = Model([scene], disc6, "cpu")
-        np.testing.assert_array_equal(f_batch[b * n:(b + 1) * n], kit.forces(single, search, x))
+        np.testing.assert_array_equal(f_batch[b * n : (b + 1) * n], kit.forces(single, search, x))
         assert e_batch[b] == pytest.approx(kit.energy(single, "repulsion", x)[0], rel=1e-14)
     np.testing.assert_allclose(f_batch[n:], f_batch[:n] / 4, rtol=1e-14, atol=0)
 
@@ -158,6 +158,7 @@ def test_float32_matches_float64(kit, disc6, rng, law):
 def test_wca_goes_to_zero_smoothly_at_sigma_and_lj_does_not(kit, disc6):
     """Two non-excluded nodes moved apart through r = sigma: the WCA force and energy fall
     continuously to 0; the truncated LJ force jumps from 24 phi0 / sigma."""
+
     def pair_at(model, r):
         x = disc6.vertices.copy()
         far = int(np.argmax(np.linalg.norm(x - x[0], axis=1)))  # the node farthest from node 0

@@ -9,14 +9,38 @@ import pytest
 from warpsheet.core.scene import MeshSpec, Scene, SceneError, apply_overrides
 
 BAD_VALUES = [
-    ("ca", -1.0), ("ca", 0.0), ("ca", math.inf), ("ca", "fast"), ("ca", True),
-    ("kb", 0.0), ("kb", -1e-3), ("kb", math.nan), ("kb", "stiff"),
-    ("c", 2.0), ("c", -0.1),
-    ("flow", "swirl"), ("flow", [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]), ("flow", [[0.0, 1.0], [1.0, 0.0]]),
-    ("phi0", -1e-6), ("sigma", 0.0), ("exclusion_rings", 1.5), ("kappa_lmin", 0.0),
-    ("dt", 0.0), ("dt", "big"), ("dt_max", -1.0), ("strain", -1.0), ("integrator", "euler"),
-    ("initial", "positions.txt"), ("perturb", -0.1), ("seed", -1), ("seed", 1.5), ("output_every", 0.0),
-    ("steady_tol", 2.0), ("max_half_length", 0.5), ("precision", "float16"), ("device", "tpu"),
+    ("ca", -1.0),
+    ("ca", 0.0),
+    ("ca", math.inf),
+    ("ca", "fast"),
+    ("ca", True),
+    ("kb", 0.0),
+    ("kb", -1e-3),
+    ("kb", math.nan),
+    ("kb", "stiff"),
+    ("c", 2.0),
+    ("c", -0.1),
+    ("flow", "swirl"),
+    ("flow", [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+    ("flow", [[0.0, 1.0], [1.0, 0.0]]),
+    ("phi0", -1e-6),
+    ("sigma", 0.0),
+    ("exclusion_rings", 1.5),
+    ("kappa_lmin", 0.0),
+    ("dt", 0.0),
+    ("dt", "big"),
+    ("dt_max", -1.0),
+    ("strain", -1.0),
+    ("integrator", "euler"),
+    ("initial", "positions.txt"),
+    ("perturb", -0.1),
+    ("seed", -1),
+    ("seed", 1.5),
+    ("output_every", 0.0),
+    ("steady_tol", 2.0),
+    ("max_half_length", 0.5),
+    ("precision", "float16"),
+    ("device", "tpu"),
 ]
 
 
@@ -81,12 +105,15 @@ def test_mesh_file_is_relative_to_the_scene_file(tmp_path):
     assert Scene.from_toml(path).mesh.file == str((tmp_path / "sub" / "sheet.obj").resolve())
 
 
-@pytest.mark.parametrize("override, match", [
-    ("kb", "expected key=value"),
-    ("flux.n=3", "only the mesh table"),
-    ("ca=-2", r"scene\.ca"),
-    ("mesh.n=0", r"scene\.mesh\.n"),
-])
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("kb", "expected key=value"),
+        ("flux.n=3", "only the mesh table"),
+        ("ca=-2", r"scene\.ca"),
+        ("mesh.n=0", r"scene\.mesh\.n"),
+    ],
+)
 def test_bad_overrides(override, match):
     with pytest.raises(SceneError, match=match):
         Scene.from_dict(apply_overrides({}, [override]))

@@ -89,7 +89,9 @@ def test_the_stated_range_is_the_validated_one(cls, f):
     for value in rejected:
         message = refused(cls, f.name, value)
         assert message is not None, f"{name} = {value!r} is outside the stated range {rng} but accepted"
-        assert re.search(rf"\b{re.escape(name)}\b", message), f"{name} = {value!r}: the message names no field: {message}"
+        assert re.search(rf"\b{re.escape(name)}\b", message), (
+            f"{name} = {value!r}: the message names no field: {message}"
+        )
 
 
 def test_help_lists_every_field_with_its_default():
@@ -102,7 +104,9 @@ def test_help_lists_every_field_with_its_default():
 
 def test_the_reference_page_is_made_from_the_fields():
     page = (REPO / "docs" / "scene-reference.md").read_text()
-    assert page == scene_reference.markdown(), "docs/scene-reference.md is stale: python -m warpsheet.core.scene_reference"
+    assert page == scene_reference.markdown(), (
+        "docs/scene-reference.md is stale: python -m warpsheet.core.scene_reference"
+    )
     for cls, f in all_fields():
         assert f"| `{label(cls, f.name)}` |" in page
 

@@ -18,6 +18,7 @@ import warnings
 import h5py
 import numpy as np
 import pytest
+from run_observers import StopAfter
 
 import warpsheet as ws
 from warpsheet.cli import main
@@ -27,10 +28,19 @@ from warpsheet.io.lock import RunFileLocked, RunLock
 from warpsheet.io.modes import MODE_FILE_KIND, seeded_state
 from warpsheet.io.runfile import RunFileError, load_run, read_frame, read_scene
 from warpsheet.study.ramp import RampSpec
-from run_observers import StopAfter
 
-SCENE = ws.Scene(ca=0.3, kb=1e-2, strain=0.1, output_every=0.02, steady_tol=0.0, seed=1, integrator="rk4",
-                 checkpoint_every=10, checkpoint_seconds=0.0, mesh=ws.MeshSpec(n=4))
+SCENE = ws.Scene(
+    ca=0.3,
+    kb=1e-2,
+    strain=0.1,
+    output_every=0.02,
+    steady_tol=0.0,
+    seed=1,
+    integrator="rk4",
+    checkpoint_every=10,
+    checkpoint_seconds=0.0,
+    mesh=ws.MeshSpec(n=4),
+)
 
 
 def interrupted_run(path, scene=SCENE, frames=3):
@@ -90,8 +100,15 @@ def test_every_reader_refuses_a_file_that_points_elsewhere(run_file, tmp_path, k
     from warpsheet.study.overlays import load_overlay
     from warpsheet.study.runs import ResultsTable, is_finished, read_table
 
-    for reader in (load_run, read_scene, checkpoint.read, load_branch, read_table, ResultsTable,
-                   lambda p: load_overlay(p, "ca")):
+    for reader in (
+        load_run,
+        read_scene,
+        checkpoint.read,
+        load_branch,
+        read_table,
+        ResultsTable,
+        lambda p: load_overlay(p, "ca"),
+    ):
         with pytest.raises(RunFileError, match="refused"):
             reader(run_file)
     with pytest.raises(SceneError, match="refused"):
@@ -123,8 +140,9 @@ def test_resume_never_writes_through_external_storage(run_file, tmp_path, capsys
         data = f["checkpoint/positions"][()]
         victim.write_bytes(b"\0" * data.nbytes)
         del f["checkpoint/positions"]
-        f.create_dataset("checkpoint/positions", data.shape, data.dtype, data=data,
-                         external=[(str(victim), 0, data.nbytes)])
+        f.create_dataset(
+            "checkpoint/positions", data.shape, data.dtype, data=data, external=[(str(victim), 0, data.nbytes)]
+        )
     before = victim.read_bytes()
     assert main(["run", "--resume", str(run_file), "--quiet"]) == 2
     assert "external file" in capsys.readouterr().err
@@ -191,14 +209,25 @@ def test_a_file_of_too_many_objects_is_refused(tmp_path, monkeypatch):
 
 
 CRAFTED = [
-    ("step", -1, "step"), ("step", "ten", "step"), ("step", 1.5, "step"),
-    ("strain", np.nan, "strain"), ("strain", -1.0, "strain"),
-    ("frames", -3, "frames"), ("wall_time", np.inf, "wall_time"),
-    ("integrator", "os.system", "integrator"), ("integrator", 7, "integrator"),
-    ("integrator/dt", np.nan, "dt"), ("integrator/dt", 0.0, "dt"), ("integrator/dt", "fast", "dt"),
-    ("integrator/__class__", 1.0, "__class__"), ("driver/__dict__", 1.0, "__dict__"), ("driver/step_max", "big", "step_max"),
-    ("positions", "nan", "/checkpoint/positions"), ("positions", "shape", "/checkpoint/positions"),
-    ("integrator/fsal_velocity", "dataset", "fsal"), ("integrator/evil", "dataset", "evil"),
+    ("step", -1, "step"),
+    ("step", "ten", "step"),
+    ("step", 1.5, "step"),
+    ("strain", np.nan, "strain"),
+    ("strain", -1.0, "strain"),
+    ("frames", -3, "frames"),
+    ("wall_time", np.inf, "wall_time"),
+    ("integrator", "os.system", "integrator"),
+    ("integrator", 7, "integrator"),
+    ("integrator/dt", np.nan, "dt"),
+    ("integrator/dt", 0.0, "dt"),
+    ("integrator/dt", "fast", "dt"),
+    ("integrator/__class__", 1.0, "__class__"),
+    ("driver/__dict__", 1.0, "__dict__"),
+    ("driver/step_max", "big", "step_max"),
+    ("positions", "nan", "/checkpoint/positions"),
+    ("positions", "shape", "/checkpoint/positions"),
+    ("integrator/fsal_velocity", "dataset", "fsal"),
+    ("integrator/evil", "dataset", "evil"),
 ]
 
 
@@ -243,10 +272,10 @@ def test_a_fixed_step_that_is_not_the_scenes_is_refused(run_file):
 
 
 def test_sweep_local_cluster_binds_loopback_and_has_no_dashboard_by_default():
+    from distributed.comm.utils import get_tcp_server_addresses
+
     from warpsheet.cli import build_parser
     from warpsheet.study.sweep import _connect
-
-    from distributed.comm.utils import get_tcp_server_addresses
 
     def status_page(cluster) -> int:
         """HTTP status of the dashboard's /status page on the scheduler's HTTP server."""
@@ -272,15 +301,18 @@ def test_sweep_local_cluster_binds_loopback_and_has_no_dashboard_by_default():
 
 
 def test_the_log_names_the_address_the_dashboard_really_listens_on():
-    from warpsheet.study.sweep import _connect
-
     from distributed.comm.utils import get_tcp_server_addresses
 
-    for asked, says in (("127.0.0.1:0", "(this machine only)"), ("0.0.0.0:0", "every host that can reach this machine")):
+    from warpsheet.study.sweep import _connect
+
+    for asked, says in (
+        ("127.0.0.1:0", "(this machine only)"),
+        ("0.0.0.0:0", "every host that can reach this machine"),
+    ):
         lines = []
         client, cluster = _connect(None, 1, False, lines.append, dashboard=asked)
         try:
-            (host, port), = get_tcp_server_addresses(cluster.scheduler.http_server)
+            ((host, port),) = get_tcp_server_addresses(cluster.scheduler.http_server)
             assert f"dashboard listening on {host}:{port}" in lines[-1] and says in lines[-1], lines
             assert host == asked.split(":")[0]
         finally:
@@ -358,8 +390,13 @@ def test_a_second_writer_is_refused_naming_the_pid(run_file, tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p)}
     with RunLock(run_file):
         for args in (["run", str(scene), "--out", str(run_file), "--overwrite"], ["run", "--resume", str(run_file)]):
-            proc = subprocess.run([sys.executable, "-m", "warpsheet", *args, "--quiet"], capture_output=True, text=True,
-                                  env=env, timeout=120)
+            proc = subprocess.run(
+                [sys.executable, "-m", "warpsheet", *args, "--quiet"],
+                capture_output=True,
+                text=True,
+                env=env,
+                timeout=120,
+            )
             assert proc.returncode == 2, proc.stderr
             assert f"pid {os.getpid()} is writing it" in proc.stderr
         with pytest.raises(RunFileLocked, match=f"pid {os.getpid()}"):
@@ -520,8 +557,12 @@ def test_only_a_regular_file_or_nothing_may_be_replaced(tmp_path, capsys, kind):
     else:
         out.symlink_to(tmp_path)
     before = os.lstat(out).st_mode
-    expected = {"fifo": "is a FIFO", "directory": "is a directory", "link to a device": "link to a character device",
-                "link to a directory": "link to a directory"}[kind]
+    expected = {
+        "fifo": "is a FIFO",
+        "directory": "is a directory",
+        "link to a device": "link to a character device",
+        "link to a directory": "link to a directory",
+    }[kind]
     scene = scene_file(tmp_path)
     assert main(["run", str(scene), "--out", str(out), "--overwrite", "--quiet"]) == 2
     err = capsys.readouterr().err
@@ -537,8 +578,9 @@ def test_only_a_regular_file_or_nothing_may_be_replaced(tmp_path, capsys, kind):
 def warpsheet_cli(args, timeout=60):
     """The real command in a subprocess, so that a hang fails the test instead of stalling it."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p)}
-    return subprocess.run([sys.executable, "-m", "warpsheet", *args], capture_output=True, text=True, env=env,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "warpsheet", *args], capture_output=True, text=True, env=env, timeout=timeout
+    )
 
 
 @pytest.mark.parametrize("case", ["scene fifo", "scene /dev/zero", "sweep fifo", "mesh fifo", "mesh /dev/zero"])
@@ -627,10 +669,15 @@ def one_line(capsys) -> str:
     return lines[0]
 
 
-RAMP_VALUES = [("nan:1:0.1", "start = nan: must be a finite number"), ("0:inf:0.1", "stop = inf: must be a finite number"),
-               ("0:1:nan", "step = nan: must be a finite number"), ("0.1:0.2:1e-300", "gives 1e+299 values"),
-               ("0:1:1e-9", "gives 1e+09 values; a ramp has at most 10000"), ("0.1,nan", "list of finite numbers"),
-               ("0.1,inf", "list of finite numbers")]
+RAMP_VALUES = [
+    ("nan:1:0.1", "start = nan: must be a finite number"),
+    ("0:inf:0.1", "stop = inf: must be a finite number"),
+    ("0:1:nan", "step = nan: must be a finite number"),
+    ("0.1:0.2:1e-300", "gives 1e+299 values"),
+    ("0:1:1e-9", "gives 1e+09 values; a ramp has at most 10000"),
+    ("0.1,nan", "list of finite numbers"),
+    ("0.1,inf", "list of finite numbers"),
+]
 
 
 @pytest.mark.parametrize("values,expected", RAMP_VALUES, ids=[v for v, _ in RAMP_VALUES])
@@ -640,20 +687,30 @@ def test_ramp_values_that_cannot_run_are_one_line(tmp_path, capsys, values, expe
     assert expected in one_line(capsys)
     assert not out.exists()
     with pytest.raises(SceneError, match="finite|values"):
-        RampSpec.from_dict({"ca": dict(zip(("start", "stop", "step"), map(float, values.split(":"))))
-                            if ":" in values else [float(v) for v in values.split(",")]})
+        RampSpec.from_dict(
+            {
+                "ca": dict(zip(("start", "stop", "step"), map(float, values.split(":"))))
+                if ":" in values
+                else [float(v) for v in values.split(",")]
+            }
+        )
 
 
 @pytest.mark.parametrize("name", ["bytes", "long"])
 @pytest.mark.parametrize("command", ["run", "sweep", "ramp", "snapshot", "resume"])
-def test_output_names_that_are_not_utf8_or_too_long_are_one_line(run_file, tmp_path, monkeypatch, capsys, name, command):
+def test_output_names_that_are_not_utf8_or_too_long_are_one_line(
+    run_file, tmp_path, monkeypatch, capsys, name, command
+):
     monkeypatch.chdir(tmp_path)
     out = os.fsdecode(b"out\xff.h5") if name == "bytes" else "a" * 300 + ".h5"
     scene = scene_file(tmp_path)
-    argv = {"run": ["run", str(scene), "--out", out, "--quiet"], "sweep": ["sweep", str(scene), "--out", out, "--quiet"],
-            "ramp": ["ramp", str(scene), "--values", "0.1,0.2", "--out", out, "--quiet"],
-            "snapshot": ["snapshot", str(run_file), "--out", out[:-3] + ".png"],
-            "resume": ["run", "--resume", out, "--quiet"]}[command]
+    argv = {
+        "run": ["run", str(scene), "--out", out, "--quiet"],
+        "sweep": ["sweep", str(scene), "--out", out, "--quiet"],
+        "ramp": ["ramp", str(scene), "--values", "0.1,0.2", "--out", out, "--quiet"],
+        "snapshot": ["snapshot", str(run_file), "--out", out[:-3] + ".png"],
+        "resume": ["run", "--resume", out, "--quiet"],
+    }[command]
     before = sorted(os.listdir(tmp_path))
     assert main(argv) == 2
     line = one_line(capsys)
@@ -683,8 +740,9 @@ def test_an_adaptive_estimate_follows_the_tolerances():
 def test_a_run_far_past_its_estimate_stops_with_one_line_and_resumes(tmp_path, monkeypatch, capsys):
     from warpsheet.core import budget
 
-    monkeypatch.setattr(budget, "step_limit", lambda scene, nodes, l_min, allow_costly=False:
-                        math.inf if allow_costly else 30.0)
+    monkeypatch.setattr(
+        budget, "step_limit", lambda scene, nodes, l_min, allow_costly=False: math.inf if allow_costly else 30.0
+    )
     scene = scene_file(tmp_path, SCENE.replace(integrator="bs32", rtol=1e-12, atol=1e-12))
     out = tmp_path / "run.h5"
     assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 2
@@ -712,8 +770,10 @@ def test_a_ramp_is_estimated_as_a_whole_before_its_first_step(tmp_path, monkeypa
     assert "ramp 'ramp': refused before start" in line and "steps in all" in line, line
     assert not out.exists()
     sweep_file = tmp_path / "sweep.toml"
-    sweep_file.write_text(SCENE.replace(strain=100.0, output_every=1.0, checkpoint_every=10000).to_toml()
-                          + '\n[[ramp]]\nname = "up"\nca = {start = 0.2, stop = 0.3, step = 0.0001}\n')
+    sweep_file.write_text(
+        SCENE.replace(strain=100.0, output_every=1.0, checkpoint_every=10000).to_toml()
+        + '\n[[ramp]]\nname = "up"\nca = {start = 0.2, stop = 0.3, step = 0.0001}\n'
+    )
     assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet", "--in-process"]) == 2
     assert "steps in all" in one_line(capsys)
     assert not out.exists()
@@ -738,7 +798,9 @@ def test_more_workers_than_cores_can_carry_are_refused_naming_the_field(tmp_path
     out = tmp_path / "out"
     extra = ["--workers", "1000"] if where == "option" else []
     assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet", "--in-process", *extra]) == 2
-    field = {"file": "sweep.workers = 1024", "option": "--workers = 1000", "threads": "sweep.threads_per_run = 1024"}[where]
+    field = {"file": "sweep.workers = 1024", "option": "--workers = 1000", "threads": "sweep.threads_per_run = 1024"}[
+        where
+    ]
     assert f"{field}: more than 4 per core" in one_line(capsys)
     assert not out.exists()
 
@@ -774,11 +836,20 @@ time.sleep(60)
 
 def lock_as(user, run_file, lock_dir, then="sleep", **kwargs):
     """A child that takes `run_file`'s lock as `user` (None: as us)."""
-    env = {**os.environ, "WARPSHEET_LOCK_DIR": str(lock_dir),
-           "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p)}
+    env = {
+        **os.environ,
+        "WARPSHEET_LOCK_DIR": str(lock_dir),
+        "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), os.getcwd()) if p),
+    }
     ids = ["-", "-"] if user is None else [str(user.pw_uid), str(user.pw_gid)]
-    return subprocess.Popen([sys.executable, "-c", LOCKER, str(run_file), then, *ids], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, "-c", LOCKER, str(run_file), then, *ids],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kwargs,
+    )
 
 
 @pytest.fixture
@@ -812,8 +883,11 @@ def test_a_killed_writers_lock_is_taken_over_by_another_user(shared, sticky, mod
     child = lock_as(user, run_file, lock_dir)
     try:
         assert child.stdout.readline().strip() == "held", child.stderr.read()
-        who = (rf"another process \(the lock names pid {proc.pid}, which has ended\)" if sticky and mode == 0o644
-               else rf"pid {child.pid} of user nobody")  # kept their name, could not record itself
+        who = (
+            rf"another process \(the lock names pid {proc.pid}, which has ended\)"
+            if sticky and mode == 0o644
+            else rf"pid {child.pid} of user nobody"
+        )  # kept their name, could not record itself
         with pytest.raises(RunFileLocked, match=rf"{who} is writing it"):
             RunLock(run_file).acquire()
     finally:
@@ -836,7 +910,9 @@ def test_another_users_lock_is_one_line_naming_its_owner(shared, tmp_path):
         holder.wait()
     assert child.returncode == 1 and "Traceback" in err  # the child does not catch: see what it raised
     last = err.strip().splitlines()[-1]
-    assert last.startswith("warpsheet.io.errors.RunFileLocked:") and f"pid {holder.pid} of user root is writing it" in last
+    assert (
+        last.startswith("warpsheet.io.errors.RunFileLocked:") and f"pid {holder.pid} of user root is writing it" in last
+    )
 
 
 @pytest.mark.parametrize("case", ["read-only directory", "unreadable lock"])
@@ -860,11 +936,16 @@ def test_a_lock_another_user_cannot_use_is_one_line(shared, case):
 # -- 11. --scheduler addresses, and a listener that never answers --------------------------------
 
 
-SCHEDULERS = [("foo://", "unknown scheme 'foo'"), ("tcp://[::1", "'[::1' is not HOST:PORT"),
-              ("tcp://host:70000", "is not HOST:PORT"), ("tls://127.0.0.1:8786", "tls:// needs Dask's TLS settings"),
-              ("inproc://", "reaches only a scheduler in this same process"),
-              ("inproc://10.0.0.1/1/1", "reaches only a scheduler in this same process"),
-              ("ucx://127.0.0.1:8786", "ucx:// is not supported"), ("", "unknown scheme")]
+SCHEDULERS = [
+    ("foo://", "unknown scheme 'foo'"),
+    ("tcp://[::1", "'[::1' is not HOST:PORT"),
+    ("tcp://host:70000", "is not HOST:PORT"),
+    ("tls://127.0.0.1:8786", "tls:// needs Dask's TLS settings"),
+    ("inproc://", "reaches only a scheduler in this same process"),
+    ("inproc://10.0.0.1/1/1", "reaches only a scheduler in this same process"),
+    ("ucx://127.0.0.1:8786", "ucx:// is not supported"),
+    ("", "unknown scheme"),
+]
 
 
 @pytest.mark.parametrize("address,expected", SCHEDULERS, ids=[a or "empty" for a, _ in SCHEDULERS])
@@ -892,6 +973,7 @@ def test_a_scheduler_that_never_answers_times_out_in_time(tmp_path, capsys, monk
         listener.listen(4)
         port, stop = listener.getsockname()[1], listener.close
     else:  # another service: answers Dask's handshake with an HTTP error
+
         class Quiet(http.server.BaseHTTPRequestHandler):
             def log_message(self, *args):
                 pass
@@ -902,8 +984,20 @@ def test_a_scheduler_that_never_answers_times_out_in_time(tmp_path, capsys, monk
     out = tmp_path / "out"
     start = time.monotonic()
     try:
-        assert main(["sweep", str(scene_file(tmp_path)), "--out", str(out), "--scheduler",
-                     f"tcp://127.0.0.1:{port}", "--quiet"]) == 2
+        assert (
+            main(
+                [
+                    "sweep",
+                    str(scene_file(tmp_path)),
+                    "--out",
+                    str(out),
+                    "--scheduler",
+                    f"tcp://127.0.0.1:{port}",
+                    "--quiet",
+                ]
+            )
+            == 2
+        )
     finally:
         stop()
     assert time.monotonic() - start < 2.0 + 3.0
@@ -915,8 +1009,13 @@ def test_a_scheduler_that_never_answers_times_out_in_time(tmp_path, capsys, monk
 
 DEEP = "[" * 100000 + "]" * 100000
 ATTRIBUTES = [  # (group, attribute, value, what a resume says, what info says: None = describes the file)
-    ("/", "scene", b"ca = \xff\xfe\n", "attribute scene is not UTF-8 text (byte 0xff at character 5)",
-     "attribute scene is not UTF-8 text"),
+    (
+        "/",
+        "scene",
+        b"ca = \xff\xfe\n",
+        "attribute scene is not UTF-8 text (byte 0xff at character 5)",
+        "attribute scene is not UTF-8 text",
+    ),
     ("checkpoint", "scene", b"ca = \xff\n", "attribute scene is not UTF-8 text", None),
     ("checkpoint", "checksums", DEEP, "checksums is unreadable (nested more than 32 levels deep)", None),
     ("/", "resumes", DEEP, None, None),  # rebuilt by the resume; info shows none
@@ -930,9 +1029,14 @@ ATTRIBUTES = [  # (group, attribute, value, what a resume says, what info says: 
 
 
 @pytest.mark.parametrize("command", ["info", "resume"])
-@pytest.mark.parametrize("group,key,value,on_resume,on_info", ATTRIBUTES,
-                         ids=[f"{g.strip('/') or 'root'}.{k}={'deep' if v is DEEP else 'text'}" for g, k, v, *_ in ATTRIBUTES])
-def test_crafted_attributes_are_one_line_never_a_traceback(run_file, capsys, command, group, key, value, on_resume, on_info):
+@pytest.mark.parametrize(
+    "group,key,value,on_resume,on_info",
+    ATTRIBUTES,
+    ids=[f"{g.strip('/') or 'root'}.{k}={'deep' if v is DEEP else 'text'}" for g, k, v, *_ in ATTRIBUTES],
+)
+def test_crafted_attributes_are_one_line_never_a_traceback(
+    run_file, capsys, command, group, key, value, on_resume, on_info
+):
     with h5py.File(run_file, "a") as f:
         f[group].attrs[key] = value
     expected = on_info if command == "info" else on_resume

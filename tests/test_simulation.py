@@ -38,8 +38,16 @@ def run_frames(scene, **kwargs):
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
 def test_stiff_sheet_stays_exactly_in_its_plane(cpu, precision):
-    scene = Scene(ca=0.3, flow=OUT_OF_PLANE_FLOW, perturb=1e-2, perturb_inplane=1e-3, strain=0.05,
-                  output_every=0.01, precision=precision, mesh=MeshSpec(n=4))
+    scene = Scene(
+        ca=0.3,
+        flow=OUT_OF_PLANE_FLOW,
+        perturb=1e-2,
+        perturb_inplane=1e-3,
+        strain=0.05,
+        output_every=0.01,
+        precision=precision,
+        mesh=MeshSpec(n=4),
+    )
     sim, result, frames = run_frames(scene)
     positions = frames.stacked("positions")
     assert len(positions) == 6 and frames.finished == ("strain", result.steps)
@@ -70,8 +78,18 @@ def test_the_elastic_term_is_named_by_c():
 
 
 def flexible_scene(**fields):
-    base = dict(ca=0.2, kb=1e-3, c=0.1, perturb=1e-2, perturb_inplane=1e-3, seed=3, strain=0.01,
-                output_every=0.0025, integrator="rk4", mesh=MeshSpec(n=6))
+    base = dict(
+        ca=0.2,
+        kb=1e-3,
+        c=0.1,
+        perturb=1e-2,
+        perturb_inplane=1e-3,
+        seed=3,
+        strain=0.01,
+        output_every=0.0025,
+        integrator="rk4",
+        mesh=MeshSpec(n=6),
+    )
     return Scene(**{**base, **fields})
 
 
@@ -98,8 +116,9 @@ def test_cpu_threads_give_bit_identical_positions(cpu):
 
 
 def test_stiff_sheet_at_small_ca_reaches_a_steady_state(cpu):
-    scene = Scene(ca=0.05, strain=20.0, dt_max=2e-3, steady_window=0.5, steady_tol=1e-4, integrator="rk4",
-                  mesh=MeshSpec(n=4))
+    scene = Scene(
+        ca=0.05, strain=20.0, dt_max=2e-3, steady_window=0.5, steady_tol=1e-4, integrator="rk4", mesh=MeshSpec(n=4)
+    )
     sim, result, frames = run_frames(scene)
     assert result.stop_reason == "steady" and result.strain < scene.strain
     assert 1.0 < result.half_length < 1.5  # stretched, but not far
@@ -145,8 +164,9 @@ def test_rk4_converges_at_fourth_order(cpu):
     strain = 0.4
 
     def final(dt):
-        sim = ws.Simulation(Scene(ca=0.5, kb=1e-2, phi0=0.0, perturb=0.05, seed=2, dt=dt, integrator="rk4",
-                                  mesh=MeshSpec(n=4)))
+        sim = ws.Simulation(
+            Scene(ca=0.5, kb=1e-2, phi0=0.0, perturb=0.05, seed=2, dt=dt, integrator="rk4", mesh=MeshSpec(n=4))
+        )
         sim.step(round(strain / dt))
         return sim.positions()
 

@@ -159,7 +159,7 @@ def test_leading_skips_the_neutral_rotation(wrinkling):
 
     result, _ = wrinkling
     assert result.growth[result.leading].real > 0.1  # the wrinkle, not the rotation
-    assert np.all(np.abs(result.growth[:result.leading]) < st.NEUTRAL_MAX)
+    assert np.all(np.abs(result.growth[: result.leading]) < st.NEUTRAL_MAX)
     # the rotation (|lambda_L| ~ 1e-7) ahead of an unstable and a stable mode; only the rotation: -1
     names = [st.ROTATION, "taco", "S"]
     ordered = dataclasses.replace(result, growth=np.array([1e-7 + 0j, 0.3 + 0.1j, -0.2 + 0j]), names=names)
@@ -187,8 +187,9 @@ def test_seeded_mode_grows_at_its_growth_rate(wrinkling):
     i = int(np.argmax(result.growth.real))
     assert abs(result.growth[i].imag) < 1e-9  # a real mode: it keeps its shape
     amplitude, strain = 1e-4, 0.4
-    scene = result.scene.replace(initial=f"mode:{path}#{i}", perturb=amplitude, strain=strain, steady_tol=0.0,
-                                 output_every=strain)
+    scene = result.scene.replace(
+        initial=f"mode:{path}#{i}", perturb=amplitude, strain=strain, steady_tol=0.0, output_every=strain
+    )
     sim = ws.Simulation(scene)
     start = sim.positions()
     np.testing.assert_allclose(start, result.seeded(i, amplitude), atol=1e-12)
@@ -302,7 +303,9 @@ def test_cli_writes_modes(flat_run, tmp_path, capsys):
     with h5py.File(out) as f:
         assert f.attrs["kind"] == st.MODE_FILE_KIND and f.attrs["applications"] > 0
         assert f["stability/modes"].shape == (3, len(positions))
-        np.testing.assert_allclose(f["stability/growth_rates"][:], np.log(f["stability/multipliers"][:]) / f.attrs["tau"])
+        np.testing.assert_allclose(
+            f["stability/growth_rates"][:], np.log(f["stability/multipliers"][:]) / f.attrs["tau"]
+        )
         assert f["steady/positions"].shape == positions.shape
     assert out.with_suffix(".png").stat().st_size > 0
     from pxr import Usd, UsdGeom

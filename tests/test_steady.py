@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import warpsheet as ws
+from warpsheet.analysis.steady import SteadyProblem, gauge_rotation_axes, solve_steady
 from warpsheet.cli import main
 from warpsheet.core.observables import half_length
-from warpsheet.analysis.steady import SteadyProblem, gauge_rotation_axes, solve_steady
 
 # A coarse stiff, slightly hardening sheet, well below its critical Ca.
 STIFF = dict(ca=0.2, c=1e-5, mesh=ws.MeshSpec(n=4))

@@ -92,7 +92,9 @@ def test_auto_step_lies_inside_the_rk4_stability_region(cpu, disc3, kb):
 def test_stiff_bending_scene_runs_with_the_auto_rule(cpu):
     """KB = 1 on a tiny mesh: the auto step runs cleanly; the step the rule gave before it
     had a bending limit (dt_max here) blows up, so the limit is what keeps it alive."""
-    common = dict(ca=0.02, kb=1.0, strain=0.02, output_every=0.005, steady_tol=0.0, integrator="rk4", mesh=ws.MeshSpec(n=4))
+    common = dict(
+        ca=0.02, kb=1.0, strain=0.02, output_every=0.005, steady_tol=0.0, integrator="rk4", mesh=ws.MeshSpec(n=4)
+    )
     result = ws.Simulation(ws.Scene(**common), cpu_threads=1).run(progress=False)
     assert result.stop_reason == "strain" and np.all(np.isfinite(result.positions))
     assert result.step_max == pytest.approx(0.1 * 0.02 * ws.disc(4).l_min ** 3)
@@ -104,8 +106,16 @@ def test_adaptive_integrator_copes_with_stiff_bending(cpu):
     """dopri5 on the same scene needs no step rule: error control settles on a step near
     its stability boundary (of the order of RK4's linear limit, neither far past it nor
     crawling far below it) and the run finishes."""
-    scene = ws.Scene(ca=0.02, kb=1.0, strain=0.02, output_every=0.005, steady_tol=0.0, integrator="dopri5",
-                     rtol=1e-6, mesh=ws.MeshSpec(n=4))
+    scene = ws.Scene(
+        ca=0.02,
+        kb=1.0,
+        strain=0.02,
+        output_every=0.005,
+        steady_tol=0.0,
+        integrator="dopri5",
+        rtol=1e-6,
+        mesh=ws.MeshSpec(n=4),
+    )
     sim = ws.Simulation(scene, cpu_threads=1)
     result = sim.run(progress=False)
     assert result.stop_reason == "strain" and np.all(np.isfinite(result.positions))

@@ -26,7 +26,9 @@ def numpy_g(d: np.ndarray, k: float) -> np.ndarray:
     eye = np.eye(3)
     safe_r = np.where(r > 0, r, 1.0)
     dd = d[..., :, None] * d[..., None, :] / safe_r**2
-    g = erf(k * safe_r) / (8 * np.pi * safe_r) * (eye + dd) + k * np.exp(-(k * safe_r) ** 2) / (4 * np.pi**1.5) * (eye - dd)
+    g = erf(k * safe_r) / (8 * np.pi * safe_r) * (eye + dd) + k * np.exp(-((k * safe_r) ** 2)) / (4 * np.pi**1.5) * (
+        eye - dd
+    )
     return np.where(r > 0, g, k / (2 * np.pi**1.5) * eye)
 
 
@@ -61,7 +63,9 @@ def test_self_term_is_the_limit_of_close_pairs(cpu):
     """G_k is continuous at r = 0: a target 1e-7/k away sees (almost) the self term."""
     force = np.array([[1.0, 0.5, -0.2]])
     at = ws.stokeslet_velocity(np.zeros((1, 3)), force, KAPPA, targets=np.zeros((1, 3)), device=cpu)
-    near = ws.stokeslet_velocity(np.zeros((1, 3)), force, KAPPA, targets=np.array([[1e-7, 2e-7, -1e-7]]) / KAPPA, device=cpu)
+    near = ws.stokeslet_velocity(
+        np.zeros((1, 3)), force, KAPPA, targets=np.array([[1e-7, 2e-7, -1e-7]]) / KAPPA, device=cpu
+    )
     np.testing.assert_allclose(near, at, rtol=1e-12)
 
 
@@ -87,8 +91,12 @@ def test_float32_matches_float64(cpu, cloud):
 def test_kernel_is_symmetric_and_even(cpu, rng):
     """G_k(d) = G_k(d)^T = G_k(-d), read off the kernel column by column."""
     for d in [np.array([0.01, 0.02, -0.015]), rng.normal(size=3) * 0.3, np.array([0.0, 0.0, 2.0])]:
-        cols = [ws.stokeslet_velocity(np.zeros((1, 3)), e[None], KAPPA, targets=d[None], device=cpu)[0] for e in np.eye(3)]
-        colsm = [ws.stokeslet_velocity(np.zeros((1, 3)), e[None], KAPPA, targets=-d[None], device=cpu)[0] for e in np.eye(3)]
+        cols = [
+            ws.stokeslet_velocity(np.zeros((1, 3)), e[None], KAPPA, targets=d[None], device=cpu)[0] for e in np.eye(3)
+        ]
+        colsm = [
+            ws.stokeslet_velocity(np.zeros((1, 3)), e[None], KAPPA, targets=-d[None], device=cpu)[0] for e in np.eye(3)
+        ]
         g, gm = np.array(cols).T, np.array(colsm).T
         np.testing.assert_allclose(g, g.T, rtol=0, atol=1e-15 * np.abs(g).max())
         np.testing.assert_allclose(g, gm, rtol=0, atol=1e-15 * np.abs(g).max())
@@ -155,8 +163,12 @@ def test_the_operator_gives_stokeslet_velocity_and_numpy(cpu, cloud, rng, precis
     second = op(moved, pushed)
     expected = numpy_velocity(moved, pushed, KAPPA, moved)
     np.testing.assert_allclose(second, expected, rtol=0, atol=tol * np.abs(expected).max())
-    np.testing.assert_allclose(second, ws.stokeslet_velocity(moved, pushed, KAPPA, device=cpu, precision=precision),
-                               rtol=0, atol=tol * np.abs(expected).max())
+    np.testing.assert_allclose(
+        second,
+        ws.stokeslet_velocity(moved, pushed, KAPPA, device=cpu, precision=precision),
+        rtol=0,
+        atol=tol * np.abs(expected).max(),
+    )
     # Each call's result is its own array; the kept buffers carry nothing over.
     np.testing.assert_array_equal(op(points, forces), first)
     assert first.dtype == np.float64 and not np.shares_memory(first, second)

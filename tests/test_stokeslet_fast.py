@@ -15,8 +15,8 @@ import warp as wp
 
 import warpsheet as ws
 from kernels import flow
-from warpsheet.core.model import Model
 from kernels._types import types_for
+from warpsheet.core.model import Model
 from warpsheet.core.stokeslet_sum import StokesletSum, block_order, padded_slots
 
 UNIAXIAL = np.diag([-0.5, -0.5, 1.0])
@@ -33,8 +33,12 @@ def velocities(summer, xs, fs, rates, in_plane=0, **kwargs) -> np.ndarray:
     v = wp.array(np.full((len(x), 3), np.nan), dtype=t.vec3, device="cpu")  # poisoned: every node must be written
     rate = wp.array(rates, dtype=summer.scalar, device="cpu")
     summer(x, f, v, **kwargs)
-    wp.launch(flow.build(summer.scalar).add_background_flow, dim=(summer.n_sheets, summer.n_nodes),
-              inputs=[x, t.mat33(*UNIAXIAL.flatten()), rate, in_plane, summer.n_nodes, v], device="cpu")
+    wp.launch(
+        flow.build(summer.scalar).add_background_flow,
+        dim=(summer.n_sheets, summer.n_nodes),
+        inputs=[x, t.mat33(*UNIAXIAL.flatten()), rate, in_plane, summer.n_nodes, v],
+        device="cpu",
+    )
     return v.numpy().astype(np.float64)
 
 
@@ -62,8 +66,9 @@ def sheets():
 
 
 def summer_for(mesh, precision, n_sheets=2, threads=1, method="auto"):
-    return StokesletSum(SCALAR[precision], n_sheets, mesh.vertices, 2.1842 / mesh.l_min, "cpu",
-                        cpu_threads=threads, method=method)
+    return StokesletSum(
+        SCALAR[precision], n_sheets, mesh.vertices, 2.1842 / mesh.l_min, "cpu", cpu_threads=threads, method=method
+    )
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
@@ -100,7 +105,9 @@ def test_folded_sheet_has_near_pairs_from_distant_blocks(cpu, sheets):
 def test_in_plane_sheets_have_no_normal_velocity(cpu, sheets, precision):
     mesh, xs, fs = sheets
     flat = [np.column_stack([x[:, 0], np.zeros(len(x)), x[:, 2]]) for x in xs[:1]]
-    reference = velocities(summer_for(mesh, precision, 1, method="plain"), flat, fs[:1], [0.5], in_plane=1, far_cut=1e30)
+    reference = velocities(
+        summer_for(mesh, precision, 1, method="plain"), flat, fs[:1], [0.5], in_plane=1, far_cut=1e30
+    )
     fast = velocities(summer_for(mesh, precision, 1), flat, fs[:1], [0.5], in_plane=1)
     assert np.all(fast[:, 1] == 0.0)
     np.testing.assert_allclose(fast, reference, rtol=0, atol=TOL[precision] * np.abs(reference).max())
@@ -131,8 +138,9 @@ def test_split_and_tiled_blocks_with_many_threads(cpu, sheets, monkeypatch, thre
     split.set_split_threads(threads)
     tol = TOL["float64"] * np.abs(reference).max()
     np.testing.assert_allclose(velocities(split, xs, fs, [0.3, 0.7]), reference, rtol=0, atol=tol)
-    np.testing.assert_allclose(velocities(summer_for(mesh, "float64", method="tiled"), xs, fs, [0.3, 0.7]),
-                               reference, rtol=0, atol=tol)
+    np.testing.assert_allclose(
+        velocities(summer_for(mesh, "float64", method="tiled"), xs, fs, [0.3, 0.7]), reference, rtol=0, atol=tol
+    )
 
 
 def test_model_uses_the_pairs_path_and_matches_the_plain_one(cpu, sheets):
@@ -155,10 +163,11 @@ def test_block_order_is_a_compact_permutation():
         assert np.array_equal(np.sort(order), np.arange(len(points)))
         slots = padded_slots(points, size)
         assert len(slots) % size == 0 and np.array_equal(slots[: len(points)], order)
-        assert np.all(slots[len(points):] == order[-1])  # pads repeat a real node of the last block
+        assert np.all(slots[len(points) :] == order[-1])  # pads repeat a real node of the last block
+
         # Compact: the mean block radius is well under that of blocks of the mesh's own order.
         def mean_radius(idx):
-            groups = [idx[i:i + size] for i in range(0, len(idx), size)]
+            groups = [idx[i : i + size] for i in range(0, len(idx), size)]
             return np.mean([np.linalg.norm(points[g] - points[g].mean(0), axis=1).max() for g in groups])
 
         assert mean_radius(order) < 0.7 * mean_radius(np.arange(len(points)))

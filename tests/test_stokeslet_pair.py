@@ -77,8 +77,12 @@ def test_every_path_sums_numpy_pairs(cpu, star, precision, far_cut, method):
     vec3 = wp.types.vector(3, scalar)
     summer = StokesletSum(scalar, n_sheets, reference, KAPPA, cpu, method=method)
     v = wp.array(np.full((n_sheets * NODES, 3), np.nan), dtype=vec3, device=cpu)
-    summer(wp.array(x.reshape(-1, 3), dtype=vec3, device=cpu), wp.array(f.reshape(-1, 3), dtype=vec3, device=cpu), v,
-           far_cut=far_cut)
+    summer(
+        wp.array(x.reshape(-1, 3), dtype=vec3, device=cpu),
+        wp.array(f.reshape(-1, 3), dtype=vec3, device=cpu),
+        v,
+        far_cut=far_cut,
+    )
     v = v.numpy().astype(np.float64).reshape(n_sheets, NODES, 3)
     rows = np.arange(n_sheets)
     force = f[rows, sources]
@@ -117,8 +121,12 @@ def test_coefficients_match_numpy(cpu, precision):
     r = np.concatenate([[0.0], np.geomspace(1e-3, 30.0, 200) / KAPPA])
     r = r.astype(np.float32 if precision == "float32" else np.float64).astype(np.float64)
     out = wp.zeros((3, len(r)), dtype=stokeslet_pair.build(scalar).vec2, device=cpu)
-    wp.launch(coefficient_kernel(scalar), dim=len(r), inputs=[wp.array(r * r, dtype=scalar, device=cpu),
-              scalar(KAPPA), out], device=cpu)
+    wp.launch(
+        coefficient_kernel(scalar),
+        dim=len(r),
+        inputs=[wp.array(r * r, dtype=scalar, device=cpu), scalar(KAPPA), out],
+        device=cpu,
+    )
     out = out.numpy().astype(np.float64)
     # Along x: G_yy = c0, G_xx = c0 + c1 r^2.
     g = numpy_g(np.column_stack([r, np.zeros_like(r), np.zeros_like(r)]), KAPPA)

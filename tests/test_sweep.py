@@ -72,8 +72,12 @@ def test_grid_sweep_writes_table_and_resumes(tmp_path, capsys):
     assert main(["info", str(out / "results.h5")]) == 0
     printed = capsys.readouterr().out.splitlines()
     assert printed[1] == "runs: 4 (4 finished)" and printed[3].split()[:3] == ["ca", "mesh.n", "status"]
-    assert [r.split()[:3] for r in printed[4:8]] == [["0.15", "3", "finished"], ["0.15", "4", "finished"],
-                                                     ["0.3", "3", "finished"], ["0.3", "4", "finished"]]
+    assert [r.split()[:3] for r in printed[4:8]] == [
+        ["0.15", "3", "finished"],
+        ["0.15", "4", "finished"],
+        ["0.3", "3", "finished"],
+        ["0.3", "4", "finished"],
+    ]
 
     # Each point's movie (every frame of its run file) and snapshot lie beside its run file.
     from pxr import Usd, UsdGeom
@@ -123,7 +127,9 @@ def test_grid_sweep_writes_table_and_resumes(tmp_path, capsys):
 
 def test_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys):
     toml = tmp_path / "sweep.toml"
-    toml.write_text(SWEEP.replace('"mesh.n" = [3, 4]', 'initial = ["rest", "missing.h5"]').replace("[0.15, 0.3]", "[0.3]"))
+    toml.write_text(
+        SWEEP.replace('"mesh.n" = [3, 4]', 'initial = ["rest", "missing.h5"]').replace("[0.15, 0.3]", "[0.3]")
+    )
     out = tmp_path / "out"
     code, err = sweep(toml, out, capsys, "--no-pictures")
     assert code == 1 and "failed" in err
@@ -157,7 +163,9 @@ def test_sweep_on_an_existing_scheduler(tmp_path, capsys):
     toml = tmp_path / "sweep.toml"
     toml.write_text(SWEEP.replace('"mesh.n" = [3, 4]', "").replace("[0.15, 0.3]", "[0.3]"))
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
-        code = main(["sweep", str(toml), "--out", str(tmp_path / "out"), "--scheduler", cluster.scheduler_address, "--quiet"])
+        code = main(
+            ["sweep", str(toml), "--out", str(tmp_path / "out"), "--scheduler", cluster.scheduler_address, "--quiet"]
+        )
     assert code == 0, capsys.readouterr().err
     t = read_table(tmp_path / "out" / "results.h5")
     assert list(t["status"]) == ["finished"] and t["half_length"][0] > 1.0
@@ -167,8 +175,15 @@ def test_interrupted_run_continues_from_its_checkpoint(tmp_path):
     import warpsheet as ws
     from warpsheet.study.runs import run_scene
 
-    scene = ws.Scene(ca=0.3, kb=float("inf"), strain=0.5, output_every=0.05, steady_tol=0.0, checkpoint_every=20,
-                     mesh=ws.MeshSpec(n=3))
+    scene = ws.Scene(
+        ca=0.3,
+        kb=float("inf"),
+        strain=0.5,
+        output_every=0.05,
+        steady_tol=0.0,
+        checkpoint_every=20,
+        mesh=ws.MeshSpec(n=3),
+    )
     path = tmp_path / "r.h5"
 
     class Interrupt:  # stands in for Ctrl-C after a few frames
@@ -196,7 +211,11 @@ def test_interrupted_run_continues_from_its_checkpoint(tmp_path):
 def test_a_sweep_with_a_run_beyond_the_cost_limits_is_refused_before_any_runs(tmp_path, capsys):
     """Up front, naming the point and how many are over; nothing is created: no --out, no table."""
     toml = tmp_path / "sweep.toml"
-    toml.write_text(SWEEP.replace('"mesh.n" = [3, 4]', 'dt_max = [1e-3, 1e-12, 1e-13]').replace("kb = inf", "kb = inf\nintegrator = \"rk4\""))
+    toml.write_text(
+        SWEEP.replace('"mesh.n" = [3, 4]', "dt_max = [1e-3, 1e-12, 1e-13]").replace(
+            "kb = inf", 'kb = inf\nintegrator = "rk4"'
+        )
+    )
     out = tmp_path / "out"
     code, err = sweep(toml, out, capsys)
     assert code == 2, err
@@ -218,7 +237,9 @@ def test_the_sweep_states_its_total_cost_up_front(tmp_path, capsys):
     for ca in (0.15, 0.3):
         for n in (3, 4):
             scene = Scene(ca=ca, kb=float("inf"), strain=0.3, output_every=0.1, steady_tol=0.0, mesh=MeshSpec(n=n))
-            expected += budget.estimate(scene, scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min()).pair_evaluations
+            expected += budget.estimate(
+                scene, scene.mesh.estimated_nodes(), scene.mesh.estimated_l_min()
+            ).pair_evaluations
     assert "the 4 runs to do need about" in err and f"{expected:.3g} Stokeslet pair evaluations in all" in err
     code, err = sweep(toml, tmp_path / "out", capsys)  # all finished: nothing to do, no estimate
     assert code == 0 and "runs to do" not in err

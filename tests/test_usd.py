@@ -7,12 +7,21 @@ import pytest
 from pxr import Usd, UsdGeom
 
 import warpsheet as ws
-from warpsheet.io.runfile import read_scene
 from warpsheet import cli
+from warpsheet.io.runfile import read_scene
 from warpsheet.io.usd import UsdWriter, export_usd
 
-RUN_SETTINGS = ["mesh.n=4", "ca=0.3", "kb=1e-3", "strain=0.6", "output_every=0.1", "dt_max=2e-3",
-                "perturb=0.05", "steady_tol=0", "seed=3"]
+RUN_SETTINGS = [
+    "mesh.n=4",
+    "ca=0.3",
+    "kb=1e-3",
+    "strain=0.6",
+    "output_every=0.1",
+    "dt_max=2e-3",
+    "perturb=0.05",
+    "steady_tol=0",
+    "seed=3",
+]
 
 
 @pytest.fixture(scope="module")
@@ -128,8 +137,9 @@ def test_export_every_k_keeps_a_steady_strain_rate(run):
     np.testing.assert_allclose(codes * 0.2, data["strain"][picks], atol=1e-7)
     np.testing.assert_array_equal(np.diff(codes), 1.0)
     for code, k in zip(codes, picks):
-        np.testing.assert_array_equal(np.array(sheet(stage).GetPointsAttr().Get(code)),
-                                      data["positions"][k].astype(np.float32))
+        np.testing.assert_array_equal(
+            np.array(sheet(stage).GetPointsAttr().Get(code)), data["positions"][k].astype(np.float32)
+        )
 
 
 def test_usdz_package_reopens(run):
@@ -160,8 +170,9 @@ def test_displacement_colour_field(run):
 def test_energy_density_of_a_homogeneous_stretch(tmp_path):
     mesh = ws.disc(4)
     c, l1, l2 = 0.1, 1.3, 0.9
-    writer = UsdWriter(tmp_path / "energy.usda", mesh.triangles, scene=ws.Scene(c=c), reference=mesh.vertices,
-                       color="energy")
+    writer = UsdWriter(
+        tmp_path / "energy.usda", mesh.triangles, scene=ws.Scene(c=c), reference=mesh.vertices, color="energy"
+    )
     x = mesh.vertices * np.array([l1, 1.0, l2])
     writer.append({"strain": 0.0, "positions": x})
     writer.finish()
@@ -174,8 +185,9 @@ def test_energy_density_of_a_homogeneous_stretch(tmp_path):
 
 def test_speed_of_a_translation_and_two_sheets(tmp_path):
     mesh = ws.disc(4)
-    writer = UsdWriter(tmp_path / "speed.usda", mesh.triangles, reference=mesh.vertices, color="speed",
-                       strain_per_code=0.5)
+    writer = UsdWriter(
+        tmp_path / "speed.usda", mesh.triangles, reference=mesh.vertices, color="speed", strain_per_code=0.5
+    )
     velocity = np.array([0.3, -0.4, 1.2])  # per strain unit
     for k in range(3):
         strain = 0.5 * k

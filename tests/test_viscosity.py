@@ -57,12 +57,22 @@ def disc_single_layer(x0, b):
         inner = []
         for j in range(2):
             a0, a1 = float((b @ x0)[j]), float((b @ e)[j])
-            inner.append(quad(lambda r: (a0 + a1 * r) / math.sqrt(r - r_minus), 0.0, r_plus,
-                              weight="alg", wvar=(0.0, -0.5), epsabs=1e-13, epsrel=1e-12)[0])
+            inner.append(
+                quad(
+                    lambda r: (a0 + a1 * r) / math.sqrt(r - r_minus),
+                    0.0,
+                    r_plus,
+                    weight="alg",
+                    wvar=(0.0, -0.5),
+                    epsabs=1e-13,
+                    epsrel=1e-12,
+                )[0]
+            )
         return float(m[k] @ np.array(inner))
 
-    return np.array([quad(along, 0.0, 2 * math.pi, args=(k,), limit=200, epsabs=1e-13, epsrel=1e-12)[0]
-                     for k in range(2)])
+    return np.array(
+        [quad(along, 0.0, 2 * math.pi, args=(k,), limit=200, epsabs=1e-13, epsrel=1e-12)[0] for k in range(2)]
+    )
 
 
 @pytest.mark.parametrize("x0", [(0.1, 0.5), (-0.6, 0.2)])
@@ -82,14 +92,25 @@ def test_rigid_disc_reference_follows_from_the_constants():
     b = -(16 / math.pi) * 0.25 * np.eye(2) - 32 / (3 * math.pi) * 0.75 * np.diag([-1.0, 1.0])
     s_plane = -(2 * math.pi / 3) * b
     assert np.allclose(np.diag(s_plane), [RIGID_DISC_DIPOLE[0, 0], RIGID_DISC_DIPOLE[2, 2]], rtol=1e-14)
-    assert intrinsic_viscosity(RIGID_DISC_DIPOLE, FLOWS["uniaxial"], 1.0) == pytest.approx(RIGID_DISC_IN_PLANE, rel=1e-14)
+    assert intrinsic_viscosity(RIGID_DISC_DIPOLE, FLOWS["uniaxial"], 1.0) == pytest.approx(
+        RIGID_DISC_IN_PLANE, rel=1e-14
+    )
 
 
 def steady_stiff_viscosity(n, ca):
     """[eta] of a stiff sheet's steady state: a steady sheet does not move, so it is a rigid body
     of its steady shape, and that shape tends to the disc as ca -> 0."""
-    scene = ws.Scene(ca=ca, kb=math.inf, strain=2.0, integrator="dopri5", rtol=1e-8, steady_tol=1e-7,
-                     steady_window=0.2, output_every=0.05, mesh=ws.MeshSpec(n=n))
+    scene = ws.Scene(
+        ca=ca,
+        kb=math.inf,
+        strain=2.0,
+        integrator="dopri5",
+        rtol=1e-8,
+        steady_tol=1e-7,
+        steady_window=0.2,
+        output_every=0.05,
+        mesh=ws.MeshSpec(n=n),
+    )
     sim = Simulation(scene, cpu_threads=1)
     result = sim.run(progress=False)
     assert result.stop_reason == "steady"
@@ -117,7 +138,7 @@ def _order(ratio, meshes):
     from scipy.optimize import brentq
 
     n0, n1, n2 = meshes
-    return brentq(lambda p: (n0 ** -p - n1 ** -p) / (n1 ** -p - n2 ** -p) - ratio, 0.1, 5.0)
+    return brentq(lambda p: (n0**-p - n1**-p) / (n1**-p - n2**-p) - ratio, 0.1, 5.0)
 
 
 def test_info_and_results_table_report_it(tmp_path):

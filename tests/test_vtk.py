@@ -27,9 +27,16 @@ def run(tmp_path_factory, cpu):
         argv += ["--set", item]
     assert cli.main(argv) == 0
     with h5py.File(h5, "r") as f:
-        data = {key: f[path][()] for key, path in (("strain", "trajectory/strain"), ("positions", "trajectory/positions"),
-                                                    ("triangles", "mesh/triangles"), ("reference", "mesh/reference"),
-                                                    ("dipole", "observables/dipole"))}
+        data = {
+            key: f[path][()]
+            for key, path in (
+                ("strain", "trajectory/strain"),
+                ("positions", "trajectory/positions"),
+                ("triangles", "mesh/triangles"),
+                ("reference", "mesh/reference"),
+                ("dipole", "observables/dipole"),
+            )
+        }
     return h5, data
 
 
@@ -53,8 +60,11 @@ def test_every_frame_reads_back_with_the_run_files_values(run, tmp_path, capsys)
         # The force recomputed for the export gives the run's own force dipole D = -sum F X^T,
         # and, internal to the sheet, sums to zero.
         force = mesh.point_data["force"]
-        np.testing.assert_allclose(-force.T @ data["positions"][k], data["dipole"][k],
-                                   atol=1e-12 * max(np.abs(data["dipole"][k]).max(), 1e-300))
+        np.testing.assert_allclose(
+            -force.T @ data["positions"][k],
+            data["dipole"][k],
+            atol=1e-12 * max(np.abs(data["dipole"][k]).max(), 1e-300),
+        )
         np.testing.assert_allclose(force.sum(axis=0), 0.0, atol=1e-12 * max(np.abs(force).max(), 1e-300))
         np.testing.assert_array_equal(mesh.point_data["displacement"], data["positions"][k] - data["reference"])
         np.testing.assert_allclose(mesh.point_data["velocity"], velocity[k], rtol=1e-12, atol=1e-15)
@@ -76,15 +86,29 @@ def test_a_run_of_one_frame_has_no_velocity_and_a_damaged_strain_is_refused(run,
     one = tmp_path / "one.h5"
     one.write_bytes(h5.read_bytes())
     with h5py.File(one, "r+") as f:
-        for key in ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
-                    "observables/dipole", "observables/dipole_eigenvalues", "observables/steps"):
+        for key in (
+            "trajectory/strain",
+            "trajectory/positions",
+            "observables/strain",
+            "observables/half_length",
+            "observables/dipole",
+            "observables/dipole_eigenvalues",
+            "observables/steps",
+        ):
             f[key].resize(1, axis=0)
     assert cli.main(["export", str(one), "--vtk", str(tmp_path / "pv"), "--quiet"]) == 0
-    (_, name), = series(tmp_path / "pv" / "one.pvd")
+    ((_, name),) = series(tmp_path / "pv" / "one.pvd")
     assert set(meshio.read(tmp_path / "pv" / name).point_data) == {"displacement", "force"}
     with h5py.File(one, "r+") as f:
-        for key in ("trajectory/strain", "trajectory/positions", "observables/strain", "observables/half_length",
-                    "observables/dipole", "observables/dipole_eigenvalues", "observables/steps"):
+        for key in (
+            "trajectory/strain",
+            "trajectory/positions",
+            "observables/strain",
+            "observables/half_length",
+            "observables/dipole",
+            "observables/dipole_eigenvalues",
+            "observables/steps",
+        ):
             f[key].resize(2, axis=0)
         f["trajectory/strain"][1] = f["trajectory/strain"][0]
         f["trajectory/positions"][1] = f["trajectory/positions"][0]

@@ -13,11 +13,11 @@ import pytest
 import warp as wp
 from warp._src import build as warp_build
 
+import warpsheet as ws
 from warpsheet.cli import main
 from warpsheet.core import kernel_loading
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene
-import warpsheet as ws
 
 
 @contextlib.contextmanager
@@ -75,14 +75,21 @@ def test_model_kernels_are_only_the_scenes_terms(cpu):
     names = {k.key for k in kernels(full).values()}
     assert not any("energy" in n or "stats" in n for n in names)  # no diagnostics
     f32 = Model([Scene(kb=1e-3, precision="float32")], ws.disc(2), cpu, load=False)
-    assert not set(map(id, f32.kernels())) & set(map(id, Model([Scene(kb=1e-3)], ws.disc(2), cpu, load=False).kernels()))
+    assert not set(map(id, f32.kernels())) & set(
+        map(id, Model([Scene(kb=1e-3)], ws.disc(2), cpu, load=False).kernels())
+    )
 
 
 def warmup(argv, cache, cwd):
     """`python -m warpsheet warmup ARGV` with its own kernel cache (a process of its own: modules
     this test process loaded already would not be compiled into the fresh cache)."""
-    return subprocess.run([sys.executable, "-m", "warpsheet", "warmup", *argv], capture_output=True, text=True,
-                          cwd=cwd, env={**os.environ, "WARP_CACHE_PATH": str(cache), "PYTHONPATH": os.getcwd()})
+    return subprocess.run(
+        [sys.executable, "-m", "warpsheet", "warmup", *argv],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**os.environ, "WARP_CACHE_PATH": str(cache), "PYTHONPATH": os.getcwd()},
+    )
 
 
 def test_warmup_compiles_a_scene_once_and_then_only_counts(tmp_path):
@@ -99,11 +106,14 @@ def test_warmup_compiles_a_scene_once_and_then_only_counts(tmp_path):
     assert len([d for d in os.listdir(cache) if d.startswith("wp_")]) == 11
 
 
-@pytest.mark.parametrize("argv", [
-    ["warmup", "--precision", "float16"],
-    ["warmup", "--workers", "-1"],
-    ["warmup", "--no-such-flag"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["warmup", "--precision", "float16"],
+        ["warmup", "--workers", "-1"],
+        ["warmup", "--no-such-flag"],
+    ],
+)
 def test_warmup_refuses_bad_flags(argv, capsys):
     with pytest.raises(SystemExit) as stop:
         main(argv)
@@ -112,9 +122,18 @@ def test_warmup_refuses_bad_flags(argv, capsys):
 
 
 def test_warmup_refuses_bad_flags_before_warp_loads(tmp_path):
-    done = subprocess.run([sys.executable, "-c", "import sys; from warpsheet.cli import main; rc = main(['warmup', "
-                           "'--set', 'ca=1']); print('warp' in sys.modules); sys.exit(rc)"],
-                          capture_output=True, text=True, cwd=tmp_path, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from warpsheet.cli import main; rc = main(['warmup', "
+            "'--set', 'ca=1']); print('warp' in sys.modules); sys.exit(rc)",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": os.getcwd()},
+    )
     assert done.returncode == 2
     assert "--set: give scene files" in done.stderr
     assert done.stdout.strip() == "False"  # refused without loading Warp (a speed claim: benchmarks/first_hour.py)

@@ -4,7 +4,6 @@ import os
 import signal
 import sys
 
-
 BROKEN_PIPE = 141  # 128 + SIGPIPE, as 130 is 128 + SIGINT
 
 
@@ -56,6 +55,7 @@ def entry() -> int:
     try:
         interrupts.hold_interrupts_in_extension_imports()  # else a stop during SciPy's or h5py's load can be lost
         from warpsheet.cli import main
+
         interrupts.check_pending()
     except KeyboardInterrupt:
         _exit_interrupted(say_so=True)

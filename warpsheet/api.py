@@ -21,8 +21,15 @@ def stability(source: Scene | str | Path, progress: bool = False, **options) -> 
     return _stability.analyse_run(source, progress=progress, **options)
 
 
-def continue_branch(scene: Scene, parameter: str, start: float, stop: float, guess: np.ndarray | None = None,
-                    switch: bool = False, **options) -> continuation.Branch | list[continuation.Branch]:
+def continue_branch(
+    scene: Scene,
+    parameter: str,
+    start: float,
+    stop: float,
+    guess: np.ndarray | None = None,
+    switch: bool = False,
+    **options,
+) -> continuation.Branch | list[continuation.Branch]:
     """Steady states of `scene` from `parameter` = start to stop (ca, c or kb) by pseudo-arclength
     continuation, with folds, branch points and stability marks (options: those of
     `continuation.trace`). With switch=True, a list: the branch, then the branches that leave

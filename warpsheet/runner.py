@@ -58,9 +58,7 @@ def initial_positions(scene: Scene, mesh: SheetMesh) -> np.ndarray:
     else:
         x = read_frame(source[0], source[1], field="initial")
         if x.shape != mesh.vertices.shape:
-            raise SceneError(
-                f"scene.initial = {scene.initial!r}: has {len(x)} nodes but the mesh has {mesh.n_nodes}"
-            )
+            raise SceneError(f"scene.initial = {scene.initial!r}: has {len(x)} nodes but the mesh has {mesh.n_nodes}")
     return perturbed(scene, x)
 
 
@@ -97,11 +95,19 @@ class Simulation(Engine):
         try:
             self.advance_to(min(frame * every_strain, end))
         except integrators.StepSizeError as exc:
-            raise BlowUp(self.strain, f"the adaptive step collapsed: {exc}", self.step_hint(), last_good, last_good_strain) from None
+            raise BlowUp(
+                self.strain, f"the adaptive step collapsed: {exc}", self.step_hint(), last_good, last_good_strain
+            ) from None
         return True
 
-    def run(self, out: str | Path | None = None, progress: bool = True, overwrite: bool = False,
-            observers: list | tuple = (), resume: bool | Checkpoint = False) -> RunResult:
+    def run(
+        self,
+        out: str | Path | None = None,
+        progress: bool = True,
+        overwrite: bool = False,
+        observers: list | tuple = (),
+        resume: bool | Checkpoint = False,
+    ) -> RunResult:
         """Run to the scene's total strain, a steady state, or unbounded stretching.
 
         Every saved frame goes to the run file `out` (if given) and to each observer's
@@ -112,10 +118,16 @@ class Simulation(Engine):
         `resume=checkpoint` does the same with a checkpoint already read from `out`."""
         scene = self.scene
         if self.n_sheets != 1:
-            raise SceneError(f"run: a run file holds one sheet, this batch has {self.n_sheets} (warpsheet.Ensemble runs batches)")
+            raise SceneError(
+                f"run: a run file holds one sheet, this batch has {self.n_sheets} (warpsheet.Ensemble runs batches)"
+            )
         self.log(self.model.describe())
-        stepping = (f"{scene.integrator}, first dt = {self.dt:.4g} strain, rtol = {self.integrator.rtol:g}, "
-                    f"atol = {self.integrator.atol:g}" if self.integrator.adaptive else f"dt = {self.dt:.4g} strain")
+        stepping = (
+            f"{scene.integrator}, first dt = {self.dt:.4g} strain, rtol = {self.integrator.rtol:g}, "
+            f"atol = {self.integrator.atol:g}"
+            if self.integrator.adaptive
+            else f"dt = {self.dt:.4g} strain"
+        )
         self.log(self.mesh.describe())
         self.log(f"{stepping}; device {self.device}, {scene.precision}")
         sinks = list(observers)
@@ -146,15 +158,21 @@ class Simulation(Engine):
         stop = "strain"
         seconds = self.setup_seconds + self.load_kernels()
         compiled = self.compiled_modules if self.compiled_modules is not None else seconds > COMPILED_AFTER
-        self.log(f"kernels ready in {seconds:.1f} s" + (" (compiled now; cached for later runs)" if compiled else "")
-                 + "; the run's time and ms/step below leave this out")
+        self.log(
+            f"kernels ready in {seconds:.1f} s"
+            + (" (compiled now; cached for later runs)" if compiled else "")
+            + "; the run's time and ms/step below leave this out"
+        )
         t0 = time.perf_counter() - (ckpt.wall_time if ckpt is not None else 0.0)
         obs = self.observe()
         if ckpt is not None and writer.frames > 0:
             # Carry on from the saved frames: the steady-state history and the last good state.
             saved = writer.saved
-            for hl, eig, pos in zip(saved["observables/half_length"][1:], saved["observables/dipole_eigenvalues"][1:],
-                                    saved["trajectory/positions"][1:]):
+            for hl, eig, pos in zip(
+                saved["observables/half_length"][1:],
+                saved["observables/dipole_eigenvalues"][1:],
+                saved["trajectory/positions"][1:],
+            ):
                 stop_tests.record({"half_length": hl, "dipole_eigenvalues": eig, "positions": pos})
             last_good, last_good_strain = saved["trajectory/positions"][-1], float(saved["trajectory/strain"][-1])
         else:
@@ -173,8 +191,13 @@ class Simulation(Engine):
             self._before_step = checkpoint_if_due
         self._step_bound = self.step_limit  # a run far past its cost estimate stops (core/budget.py)
         # leave=True: the final bar stays on screen, with where and why the run stopped
-        bar = tqdm(total=round(scene.strain, 6), unit="strain", disable=not progress, leave=True,
-                   bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]")
+        bar = tqdm(
+            total=round(scene.strain, 6),
+            unit="strain",
+            disable=not progress,
+            leave=True,
+            bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]",
+        )
         try:
             while self._next_frame(total_steps, every, last_good, last_good_strain):
                 interrupts.check_pending()  # a Ctrl-C that landed where Python discards exceptions
@@ -200,8 +223,13 @@ class Simulation(Engine):
             raise
         except (KeyboardInterrupt, StepLimit):
             if writer is not None:  # keep the frames, and resume from the last frame (a step may be half done)
-                writer.commit(checkpoint=interrupt_point, status="interrupted", stop_reason="interrupted",
-                              steps=self.steps, wall_time=time.perf_counter() - t0)
+                writer.commit(
+                    checkpoint=interrupt_point,
+                    status="interrupted",
+                    stop_reason="interrupted",
+                    steps=self.steps,
+                    wall_time=time.perf_counter() - t0,
+                )
             raise
         finally:
             self._before_step = None
@@ -211,10 +239,22 @@ class Simulation(Engine):
         for sink in sinks:
             sink.finish(stop, self.steps, wall)
         if self.integrator.adaptive:
-            self.log(f"{self.integrator.name}: {self.integrator.accepted} steps accepted, {self.integrator.rejected} rejected; "
-                     f"step {self.step_min:.3g} to {self.step_max:.3g} strain")
-        return RunResult(stop, self.strain, self.steps, obs["half_length"], obs["dipole_eigenvalues"], wall,
-                         obs["positions"], None if out is None else Path(out), step_min=self.step_min, step_max=self.step_max)
+            self.log(
+                f"{self.integrator.name}: {self.integrator.accepted} steps accepted, {self.integrator.rejected} rejected; "
+                f"step {self.step_min:.3g} to {self.step_max:.3g} strain"
+            )
+        return RunResult(
+            stop,
+            self.strain,
+            self.steps,
+            obs["half_length"],
+            obs["dipole_eigenvalues"],
+            wall,
+            obs["positions"],
+            None if out is None else Path(out),
+            step_min=self.step_min,
+            step_max=self.step_max,
+        )
 
 
 class StopTests:
@@ -285,8 +325,10 @@ class SteadyState:
         eig_scale = max(float(np.abs(h[:, 2:]).max()), 1e-12)
         return bool(
             spread[0] <= self.tol * abs(h[-1, 0])
-            and (spread[1] <= self.tol * max(h[-1, 1], self.THICKNESS_FLOOR)
-                 or (h[-1, 1] <= self.FLAT_THICKNESS and h[-1, 1] < h[0, 1]))
+            and (
+                spread[1] <= self.tol * max(h[-1, 1], self.THICKNESS_FLOOR)
+                or (h[-1, 1] <= self.FLAT_THICKNESS and h[-1, 1] < h[0, 1])
+            )
             and np.all((spread[2:] <= self.tol * eig_scale) | settled_with_noise(h[:, 2:], self.tol * eig_scale))
         )
 

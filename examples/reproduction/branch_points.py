@@ -106,25 +106,46 @@ def segments(branch) -> list[dict]:
     start = 0
     for k in range(1, len(key) + 1):
         if k == len(key) or key[k] != key[start]:
-            out.append({"ca_from": float(branch.params[start]), "ca_to": float(branch.params[k - 1]),
-                        "l_from": float(branch.measures[start]), "l_to": float(branch.measures[k - 1]),
-                        "unstable_by_sector": dict(zip(branch.sectors, key[start])),
-                        "stable": sum(key[start]) == 0, "points": k - start})
+            out.append(
+                {
+                    "ca_from": float(branch.params[start]),
+                    "ca_to": float(branch.params[k - 1]),
+                    "l_from": float(branch.measures[start]),
+                    "l_to": float(branch.measures[k - 1]),
+                    "unstable_by_sector": dict(zip(branch.sectors, key[start])),
+                    "stable": sum(key[start]) == 0,
+                    "points": k - start,
+                }
+            )
             start = k
     return out
 
 
 def summary(branch) -> dict:
     return {
-        "origin": branch.origin, "symmetries": branch.symmetries, "stop_reason": branch.stop_reason,
-        "stop_detail": branch.stop_detail, "points": len(branch.params), "corrector_solves": branch.steps_tried,
-        "evaluations": branch.evaluations, "wall_time_s": branch.wall_time,
+        "origin": branch.origin,
+        "symmetries": branch.symmetries,
+        "stop_reason": branch.stop_reason,
+        "stop_detail": branch.stop_detail,
+        "points": len(branch.params),
+        "corrector_solves": branch.steps_tried,
+        "evaluations": branch.evaluations,
+        "wall_time_s": branch.wall_time,
         "ca_range": [float(branch.params.min()), float(branch.params.max())],
         "l_range": [float(branch.measures.min()), float(branch.measures.max())],
         "folds": [{"ca": f.param, "error": f.error, "l": f.measure, "kind": f.kind} for f in branch.folds],
-        "branch_points": [{"ca": b.param, "error": b.error, "l": b.measure, "sector": b.sector, "breaks": b.broken,
-                           "eigenvalue_bracket": list(b.bracket_eigenvalues), "evaluations": b.evaluations}
-                          for b in branch.branch_points],
+        "branch_points": [
+            {
+                "ca": b.param,
+                "error": b.error,
+                "l": b.measure,
+                "sector": b.sector,
+                "breaks": b.broken,
+                "eigenvalue_bracket": list(b.bracket_eigenvalues),
+                "evaluations": b.evaluations,
+            }
+            for b in branch.branch_points
+        ],
         "segments": segments(branch),
     }
 
@@ -141,15 +162,29 @@ def stage_trace(out: Path, n: int, c: float, threads: int, differences: str, cor
     def write(branches, complete):
         # After every branch, so that a trace stopped while switching keeps the branches it finished.
         save_branch(out / f"{name(n, c)}.h5", branches, problem=problem, scene=scene, overwrite=True)
-        result = {"n": n, "c": c, "complete": complete, "nodes": problem.n_nodes, "unknowns": problem.n_unknowns,
-                  "l_min": float(problem.mesh.l_min), "corrector_iter": corrector_iter,
-                  "jacobian_differences": differences, "ds_max": DS_MAX, "stability_stride": STRIDE,
-                  "spectra_computed": [int(np.sum(b.spectrum_computed)) for b in branches],
-                  "wall_time_s": time.perf_counter() - t0,
-                  "load_before": load0, "load_after": os.getloadavg(), "cpu": cpu_name(), "threads": threads,
-                  "warp": __import__("warp").__version__, "ca_range": CA_RANGE, "max_half_length": MAX_HALF_LENGTH,
-                  "other_half": "the mirror image of each switched branch (same l_s and spectrum), not traced",
-                  "branches": [summary(b) for b in branches]}
+        result = {
+            "n": n,
+            "c": c,
+            "complete": complete,
+            "nodes": problem.n_nodes,
+            "unknowns": problem.n_unknowns,
+            "l_min": float(problem.mesh.l_min),
+            "corrector_iter": corrector_iter,
+            "jacobian_differences": differences,
+            "ds_max": DS_MAX,
+            "stability_stride": STRIDE,
+            "spectra_computed": [int(np.sum(b.spectrum_computed)) for b in branches],
+            "wall_time_s": time.perf_counter() - t0,
+            "load_before": load0,
+            "load_after": os.getloadavg(),
+            "cpu": cpu_name(),
+            "threads": threads,
+            "warp": __import__("warp").__version__,
+            "ca_range": CA_RANGE,
+            "max_half_length": MAX_HALF_LENGTH,
+            "other_half": "the mirror image of each switched branch (same l_s and spectrum), not traced",
+            "branches": [summary(b) for b in branches],
+        }
         path.write_text(json.dumps(result, indent=1))
         return result
 
@@ -159,13 +194,28 @@ def stage_trace(out: Path, n: int, c: float, threads: int, differences: str, cor
         write(branches, complete=False)
         log(f"trace {name(n, c)}: {len(branches)} branch(es) saved so far")
 
-    branches, problem = trace_sheet(scene, "ca", *CA_RANGE, ds=0.02, ds_max=DS_MAX, cpu_threads=threads,
-                                    stability_stride=STRIDE, corrector_iter=corrector_iter,
-                                    progress=False, switch=True, directions=(1,), log=log, log_points=True,
-                                    jacobian_differences=differences, on_branch=on_branch)
+    branches, problem = trace_sheet(
+        scene,
+        "ca",
+        *CA_RANGE,
+        ds=0.02,
+        ds_max=DS_MAX,
+        cpu_threads=threads,
+        stability_stride=STRIDE,
+        corrector_iter=corrector_iter,
+        progress=False,
+        switch=True,
+        directions=(1,),
+        log=log,
+        log_points=True,
+        jacobian_differences=differences,
+        on_branch=on_branch,
+    )
     result = write(branches, complete=True)
-    log(f"trace {name(n, c)}: {result['wall_time_s']:.0f} s, "
-        f"{sum(b['points'] for b in result['branches'])} points; wrote {path}")
+    log(
+        f"trace {name(n, c)}: {result['wall_time_s']:.0f} s, "
+        f"{sum(b['points'] for b in result['branches'])} points; wrote {path}"
+    )
 
 
 def _asymmetry(problem, x: np.ndarray) -> dict:
@@ -176,8 +226,9 @@ def _asymmetry(problem, x: np.ndarray) -> dict:
 def bs32_scene(scene, strain: float):
     """`scene` for a plain adaptive run to `strain`: bs32 at rtol 1e-6, no steady stop, stopped
     only past l = 14 (the settings of every stretched start here)."""
-    return scene.replace(strain=strain, steady_tol=0.0, dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9,
-                         max_half_length=14.0)
+    return scene.replace(
+        strain=strain, steady_tol=0.0, dt="auto", integrator="bs32", rtol=1e-6, atol=1e-9, max_half_length=14.0
+    )
 
 
 def affine_stretched_start(x_rest: np.ndarray, axis, target: float = 8.5) -> np.ndarray:
@@ -191,8 +242,9 @@ def affine_stretched_start(x_rest: np.ndarray, axis, target: float = 8.5) -> np.
     return x0
 
 
-def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrator: str = "rk4",
-              redo_unsettled: bool = False) -> None:
+def stage_rk4(
+    out: Path, n: int, c: float, threads: int, strain: float, integrator: str = "rk4", redo_unsettled: bool = False
+) -> None:
     """RK4 from a compact and a stretched start at a few Ca; the stretched start is the
     symmetric stretched state (l > 7) within 0.01 of that Ca plus an in-plane perturbation, or,
     where the traced branch has none there, the affine stretch of the rest disc. With
@@ -211,8 +263,10 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrat
             kept.write_text(json.dumps(earlier + unsettled, indent=1))
             rows = [r for r in rows if r not in unsettled]
             path.write_text(json.dumps(rows, indent=1))
-            log(f"rk4 {name(n, c)}: again with {integrator} to strain {strain:g}: "
-                f"{[(r['ca'], r['start']) for r in unsettled]} (the first runs kept in {kept.name})")
+            log(
+                f"rk4 {name(n, c)}: again with {integrator} to strain {strain:g}: "
+                f"{[(r['ca'], r['start']) for r in unsettled]} (the first runs kept in {kept.name})"
+            )
     done = {(r["ca"], r["start"]) for r in rows}
     scene0 = scene_for(n, c)
     problem = SteadyProblem(scene0)
@@ -236,7 +290,9 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrat
             t0 = time.perf_counter()
             # A fixed step well inside RK4's stability limit (2.8 / the fastest decay rate, about 0.01 at n = 20);
             # steady states do not depend on it.
-            scene = scene0.replace(ca=ca, strain=strain, steady_tol=0.0, integrator="rk4", dt=RK4_DT, max_half_length=14.0)
+            scene = scene0.replace(
+                ca=ca, strain=strain, steady_tol=0.0, integrator="rk4", dt=RK4_DT, max_half_length=14.0
+            )
             if integrator != "rk4":  # adaptive (--rk4-integrator): long runs whose elements are squeezed as l grows
                 scene = scene.replace(dt="auto", integrator=integrator, rtol=1e-6, atol=1e-9)
             if start == "stretched-affine":
@@ -271,11 +327,15 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrat
                 x = sim.positions()
                 l_now = float(half_length(x, scene.stretching_axis))
                 if not np.isfinite(x).all():
-                    raise SystemExit(f"rk4 {name(n, c)} ca={ca} {start}: the state is not finite at strain "
-                                     f"{sim.strain:.3g} (dt {sim.dt:.3g}): a smaller step is needed")
+                    raise SystemExit(
+                        f"rk4 {name(n, c)} ca={ca} {start}: the state is not finite at strain "
+                        f"{sim.strain:.3g} (dt {sim.dt:.3g}): a smaller step is needed"
+                    )
                 traj.append([sim.strain, l_now, _asymmetry(problem, x)])
-                log(f"rk4 {name(n, c)} ca={ca} {start}: strain {sim.strain:.1f}, l = {l_now:.4f}, "
-                    f"asymmetry {traj[-1][2]}")
+                log(
+                    f"rk4 {name(n, c)} ca={ca} {start}: strain {sim.strain:.1f}, l = {l_now:.4f}, "
+                    f"asymmetry {traj[-1][2]}"
+                )
                 change = abs(l_now - float(half_length(before, scene.stretching_axis)))
                 asym_change = max(abs(a - b) for a, b in zip(traj[-1][2].values(), traj[-2][2].values()))
                 # Steady only when neither l nor the asymmetry moves: a growing asymmetry can leave l still.
@@ -289,19 +349,35 @@ def stage_rk4(out: Path, n: int, c: float, threads: int, strain: float, integrat
 
             try:
                 polished = solve_steady(scene0.replace(ca=ca), guess=x, retry_strain=0, cpu_threads=threads)
-                newton = {"converged": polished.converged, "l": polished.half_length,
-                          "asymmetry": _asymmetry(problem, polished.positions), "message": polished.message}
+                newton = {
+                    "converged": polished.converged,
+                    "l": polished.half_length,
+                    "asymmetry": _asymmetry(problem, polished.positions),
+                    "message": polished.message,
+                }
             except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
                 newton = {"converged": False, "message": f"Newton from the RK4 end failed: {exc}"}
-            row = {"ca": ca, "start": start, "integrator": scene.integrator, "final_l": traj[-1][1],
-                   "final_asymmetry": traj[-1][2],
-                   "newton_from_end": newton,
-                   "strain": sim.strain, "steady": steady, "dt": sim.dt, "steps": sim.steps,
-                   "wall_time_s": time.perf_counter() - t0, "load": os.getloadavg(), "trajectory": traj}
+            row = {
+                "ca": ca,
+                "start": start,
+                "integrator": scene.integrator,
+                "final_l": traj[-1][1],
+                "final_asymmetry": traj[-1][2],
+                "newton_from_end": newton,
+                "strain": sim.strain,
+                "steady": steady,
+                "dt": sim.dt,
+                "steps": sim.steps,
+                "wall_time_s": time.perf_counter() - t0,
+                "load": os.getloadavg(),
+                "trajectory": traj,
+            }
             rows.append(row)
             path.write_text(json.dumps(rows, indent=1))
-            log(f"rk4 {name(n, c)} ca={ca} {start}: l={row['final_l']:.4f} asym={row['final_asymmetry']} "
-                f"strain {row['strain']:.1f} ({row['steps']} steps, dt {row['dt']:.3g}) in {row['wall_time_s']:.0f} s")
+            log(
+                f"rk4 {name(n, c)} ca={ca} {start}: l={row['final_l']:.4f} asym={row['final_asymmetry']} "
+                f"strain {row['strain']:.1f} ({row['steps']} steps, dt {row['dt']:.3g}) in {row['wall_time_s']:.0f} s"
+            )
 
 
 def parse_log(path: Path) -> list[dict]:
@@ -316,9 +392,15 @@ def parse_log(path: Path) -> list[dict]:
         msg = line.split("] ", 1)[-1]
         if msg.startswith("continuation: the start keeps") or msg.startswith("switched at"):
             keeps = (msg.split("keeps ", 1)[1].split(";")[0] if "keeps " in msg else "").replace(", ", ",")
-            cur = {"origin": "traced" if msg.startswith("continuation") else msg.split(";")[0], "param": [],
-                   "symmetries": "" if keeps == "no symmetry" else keeps,
-                   "half_length": [], "leading": {}, "folds": [], "branch_points": []}
+            cur = {
+                "origin": "traced" if msg.startswith("continuation") else msg.split(";")[0],
+                "param": [],
+                "symmetries": "" if keeps == "no symmetry" else keeps,
+                "half_length": [],
+                "leading": {},
+                "folds": [],
+                "branch_points": [],
+            }
             branches.append(cur)
         elif cur is None:
             continue
@@ -330,8 +412,9 @@ def parse_log(path: Path) -> list[dict]:
         elif m := re.match(r"fold at ca = ([-\d.e]+) \+- ([-\d.e]+) \(l = ([-\d.e]+)\)", msg):
             cur["folds"].append({"ca": float(m.group(1)), "error": float(m.group(2)), "l": float(m.group(3))})
         elif m := re.match(r"branch point at ca = ([-\d.e]+) \+- ([-\d.e]+) \(l = ([-\d.e]+)\), (.*), tracked", msg):
-            cur["branch_points"].append({"ca": float(m.group(1)), "error": float(m.group(2)), "l": float(m.group(3)),
-                                         "sector": m.group(4)})
+            cur["branch_points"].append(
+                {"ca": float(m.group(1)), "error": float(m.group(2)), "l": float(m.group(3)), "sector": m.group(4)}
+            )
     return branches
 
 
@@ -350,13 +433,23 @@ def _log_as_branches(parsed: list[dict]) -> list[dict]:
         for i, j in zip(known[:-1], known[1:]):
             if nu[i] == nu[j]:
                 nu[i:j] = nu[i]
-        out.append({"param": np.array(b["param"]), "half_length": np.array(b["half_length"]), "n_unstable": nu,
-                    "origin": b["origin"], "asymmetry": None, "symmetries": b["symmetries"],
-                    "folds": {"param": [f["ca"] for f in b["folds"]], "half_length": [f["l"] for f in b["folds"]]},
-                    "branch_points": {"param": [p["ca"] for p in b["branch_points"]],
-                                      "half_length": [p["l"] for p in b["branch_points"]],
-                                      "sector": [p["sector"] for p in b["branch_points"]]},
-                    "param_name": "ca"})
+        out.append(
+            {
+                "param": np.array(b["param"]),
+                "half_length": np.array(b["half_length"]),
+                "n_unstable": nu,
+                "origin": b["origin"],
+                "asymmetry": None,
+                "symmetries": b["symmetries"],
+                "folds": {"param": [f["ca"] for f in b["folds"]], "half_length": [f["l"] for f in b["folds"]]},
+                "branch_points": {
+                    "param": [p["ca"] for p in b["branch_points"]],
+                    "half_length": [p["l"] for p in b["branch_points"]],
+                    "sector": [p["sector"] for p in b["branch_points"]],
+                },
+                "param_name": "ca",
+            }
+        )
     return out
 
 
@@ -382,15 +475,31 @@ def _asymmetric_start(out: Path, n: int, c: float, ca: float, threads: int, stra
     if not polished.converged:
         raise SystemExit(f"asymmetric {name(n, c)}: Newton from the bs32 end did not converge: {polished.message}")
     asym = _asymmetry(problem, polished.positions)
-    log(f"asymmetric {name(n, c)}: start at Ca {ca}: l_s = {polished.half_length:.6f}, asymmetry {asym}, "
-        f"{sim.steps} bs32 steps + Newton in {time.perf_counter() - t0:.0f} s")
-    np.savez(cache, positions=polished.positions, half_length=polished.half_length, ca=ca,
-             asymmetry=json.dumps(asym), seconds=time.perf_counter() - t0)
+    log(
+        f"asymmetric {name(n, c)}: start at Ca {ca}: l_s = {polished.half_length:.6f}, asymmetry {asym}, "
+        f"{sim.steps} bs32 steps + Newton in {time.perf_counter() - t0:.0f} s"
+    )
+    np.savez(
+        cache,
+        positions=polished.positions,
+        half_length=polished.half_length,
+        ca=ca,
+        asymmetry=json.dumps(asym),
+        seconds=time.perf_counter() - t0,
+    )
     return polished.positions
 
 
-def stage_asymmetric(out: Path, n: int, c: float, threads: int, differences: str, legs=("down", "up"),
-                     stability: bool = True, start_strain: float = 15.0) -> None:
+def stage_asymmetric(
+    out: Path,
+    n: int,
+    c: float,
+    threads: int,
+    differences: str,
+    legs=("down", "up"),
+    stability: bool = True,
+    start_strain: float = 15.0,
+) -> None:
     """Continue the asymmetric stretched branch both ways from ASYM_CA, one leg at a time
     (each leg's result is written as soon as it ends, so a stopped stage resumes at the next);
     without `stability`, folds only (no spectra: the fine meshes of the mesh trend)."""
@@ -408,38 +517,68 @@ def stage_asymmetric(out: Path, n: int, c: float, threads: int, differences: str
             log(f"asymmetric {name(n, c)} {leg}: done before, skipped")
             continue
         t0, load0 = time.perf_counter(), os.getloadavg()
-        branch, problem = trace_sheet(scene, "ca", ASYM_CA[c], stop, guess=x_start, ds=0.02, ds_max=DS_MAX,
-                                      max_points=max_points, cpu_threads=threads, stability_stride=STRIDE,
-                                      stability=stability, branch_points=stability,
-                                      corrector_iter=ASYM_CORRECTOR_ITER,
-                                      progress=False, log=lambda m: log(f"[{leg}] {m}"), log_points=True,
-                                      jacobian_differences=differences)
+        branch, problem = trace_sheet(
+            scene,
+            "ca",
+            ASYM_CA[c],
+            stop,
+            guess=x_start,
+            ds=0.02,
+            ds_max=DS_MAX,
+            max_points=max_points,
+            cpu_threads=threads,
+            stability_stride=STRIDE,
+            stability=stability,
+            branch_points=stability,
+            corrector_iter=ASYM_CORRECTOR_ITER,
+            progress=False,
+            log=lambda m: log(f"[{leg}] {m}"),
+            log_points=True,
+            jacobian_differences=differences,
+        )
         save_branch(out / f"{name(n, c)}-asym-{leg}.h5", branch, problem=problem, scene=scene, overwrite=True)
-        result["legs"][leg] = {**summary(branch), "stop": stop, "max_points": max_points,
-                               "wall_time_s": time.perf_counter() - t0, "load_before": load0,
-                               "load_after": os.getloadavg(), "unknowns": problem.n_unknowns,
-                               "spectra": stability, "corrector_iter": ASYM_CORRECTOR_ITER}
-        result.update(cpu=cpu_name(), threads=threads, warp=__import__("warp").__version__,
-                      jacobian_differences=differences, ds_max=DS_MAX, stability_stride=STRIDE)
+        result["legs"][leg] = {
+            **summary(branch),
+            "stop": stop,
+            "max_points": max_points,
+            "wall_time_s": time.perf_counter() - t0,
+            "load_before": load0,
+            "load_after": os.getloadavg(),
+            "unknowns": problem.n_unknowns,
+            "spectra": stability,
+            "corrector_iter": ASYM_CORRECTOR_ITER,
+        }
+        result.update(
+            cpu=cpu_name(),
+            threads=threads,
+            warp=__import__("warp").__version__,
+            jacobian_differences=differences,
+            ds_max=DS_MAX,
+            stability_stride=STRIDE,
+        )
         path.write_text(json.dumps(result, indent=1))
-        log(f"asymmetric {name(n, c)} {leg}: {len(branch.params)} points, folds "
-            f"{[(round(f.param, 7), f.error) for f in branch.folds]}, {result['legs'][leg]['wall_time_s']:.0f} s")
+        log(
+            f"asymmetric {name(n, c)} {leg}: {len(branch.params)} points, folds "
+            f"{[(round(f.param, 7), f.error) for f in branch.folds]}, {result['legs'][leg]['wall_time_s']:.0f} s"
+        )
 
 
 CARRY_FROM = (20, "switched/1", 0.36)  # (mesh, branch group, Ca): the n = 20 c = 1e-5 half-turn branch
 
 
-def stage_carried(out: Path, n: int, c: float, threads: int, relax_strain: float = 5.0,
-                  corrector_iter: int = ASYM_CORRECTOR_ITER) -> None:
+def stage_carried(
+    out: Path, n: int, c: float, threads: int, relax_strain: float = 5.0, corrector_iter: int = ASYM_CORRECTOR_ITER
+) -> None:
     """The n = 20 half-turn stretched branch on another mesh, whose own stretched start lands on
     the z-kept branch instead: the n = 20 state at Ca 0.36 carried to this mesh's disc
     (mesh_transfer.carry_shape: a thin-plate spline of the displacement), relaxed by `relax_strain`
     of time-stepping (n = 28: 30, as for its asymmetric start), Newton there, and the
     leg traced down through its fold, folds only (no spectra): NAME-carried.json, -carried-down.h5."""
     import h5py
-    from warpsheet.core.mesh_transfer import carry_shape
+
     from warpsheet.analysis.steady import SteadyProblem, solve_steady
     from warpsheet.core.mesh import disc
+    from warpsheet.core.mesh_transfer import carry_shape
 
     source_n, group, ca = CARRY_FROM
     source = out / f"{name(source_n, c)}.h5"
@@ -464,8 +603,9 @@ def stage_carried(out: Path, n: int, c: float, threads: int, relax_strain: float
         x[:, 1] = 0.0  # a stiff sheet stays in its plane
         # The carried shape has mesh-scale force noise that Newton alone does not get past (n = 14:
         # stalled at max |r| 0.7): relax it by time-stepping first (the branch is stable).
-        sim = ws.Simulation(bs32_scene(scene.replace(ca=ca), relax_strain), cpu_threads=threads,
-                            positions=x - x.mean(axis=0))
+        sim = ws.Simulation(
+            bs32_scene(scene.replace(ca=ca), relax_strain), cpu_threads=threads, positions=x - x.mean(axis=0)
+        )
         sim.advance_to(relax_strain)
         start = solve_steady(scene.replace(ca=ca), guess=sim.positions(), retry_strain=0, cpu_threads=threads)
         if not start.converged:
@@ -474,24 +614,50 @@ def stage_carried(out: Path, n: int, c: float, threads: int, relax_strain: float
         np.savez(cache, positions=start_x, half_length=start_l, message=message)
     problem = SteadyProblem(scene.replace(ca=ca))
     asym = _asymmetry_all(problem, start_x)
-    log(f"carried {name(n, c)}: {origin} (keeps {kept}) carried from n = {source_n} at Ca {ca}: l_s "
+    log(
+        f"carried {name(n, c)}: {origin} (keeps {kept}) carried from n = {source_n} at Ca {ca}: l_s "
         f"{start_l:.6f} (n = {source_n}: {at_ca.half_length:.6f}), asymmetry {asym}, "
-        f"{time.perf_counter() - t0:.0f} s")
+        f"{time.perf_counter() - t0:.0f} s"
+    )
     leg, stop, max_points = ASYM_LEGS[0]
-    branch, problem = trace_sheet(scene, "ca", ca, stop, guess=start_x, ds=0.02, ds_max=DS_MAX,
-                                  max_points=max_points, cpu_threads=threads, stability=False, branch_points=False,
-                                  corrector_iter=corrector_iter, progress=False,
-                                  log=lambda m: log(f"[carried {leg}] {m}"), log_points=True)
+    branch, problem = trace_sheet(
+        scene,
+        "ca",
+        ca,
+        stop,
+        guess=start_x,
+        ds=0.02,
+        ds_max=DS_MAX,
+        max_points=max_points,
+        cpu_threads=threads,
+        stability=False,
+        branch_points=False,
+        corrector_iter=corrector_iter,
+        progress=False,
+        log=lambda m: log(f"[carried {leg}] {m}"),
+        log_points=True,
+    )
     save_branch(out / f"{name(n, c)}-carried-{leg}.h5", branch, problem=problem, scene=scene, overwrite=True)
-    result = {"n": n, "c": c, "from": {"n": source_n, "group": group, "origin": origin, "kept": kept, "ca": ca,
-                                       "l_s": at_ca.half_length}, "relax_strain": relax_strain,
-              "start": {"l_s": start_l, "asymmetry": asym, "newton": message}, "corrector_iter": corrector_iter,
-              "legs": {leg: {**summary(branch), "stop": stop, "max_points": max_points, "spectra": False}},
-              "wall_time_s": time.perf_counter() - t0, "load_before": load0, "load_after": os.getloadavg(),
-              "cpu": cpu_name(), "threads": threads, "warp": __import__("warp").__version__}
+    result = {
+        "n": n,
+        "c": c,
+        "from": {"n": source_n, "group": group, "origin": origin, "kept": kept, "ca": ca, "l_s": at_ca.half_length},
+        "relax_strain": relax_strain,
+        "start": {"l_s": start_l, "asymmetry": asym, "newton": message},
+        "corrector_iter": corrector_iter,
+        "legs": {leg: {**summary(branch), "stop": stop, "max_points": max_points, "spectra": False}},
+        "wall_time_s": time.perf_counter() - t0,
+        "load_before": load0,
+        "load_after": os.getloadavg(),
+        "cpu": cpu_name(),
+        "threads": threads,
+        "warp": __import__("warp").__version__,
+    }
     path.write_text(json.dumps(result, indent=1))
-    log(f"carried {name(n, c)} {leg}: {len(branch.params)} points, folds "
-        f"{[(round(f.param, 7), f.error, round(f.measure, 4)) for f in branch.folds]}, {result['wall_time_s']:.0f} s")
+    log(
+        f"carried {name(n, c)} {leg}: {len(branch.params)} points, folds "
+        f"{[(round(f.param, 7), f.error, round(f.measure, 4)) for f in branch.folds]}, {result['wall_time_s']:.0f} s"
+    )
 
 
 CONFIRM_CA = {1e-5: 0.36, 5e-5: 0.41}  # inside the stable stretch of every stable switched branch (n = 20)
@@ -514,6 +680,7 @@ def stage_confirm(out: Path, n: int, c: float, threads: int) -> None:
     symmetry, the kept one too), bs32 for CONFIRM_STRAIN with no symmetry imposed, then Newton
     from the end. A stable state comes back to itself: NAME-confirm.json."""
     import h5py
+
     from warpsheet.analysis.steady import SteadyProblem, solve_steady
 
     branch_file = out / f"{name(n, c)}.h5"
@@ -560,24 +727,42 @@ def stage_confirm(out: Path, n: int, c: float, threads: int) -> None:
                 x = sim.positions()
                 if not np.isfinite(x).all():
                     raise SystemExit(f"confirm {name(n, c)} {g}: not finite at strain {sim.strain:.3g}")
-                traj.append([sim.strain, float(half_length(x, scene.stretching_axis)), away(x),
-                             _asymmetry_all(problem, x)])
+                traj.append(
+                    [sim.strain, float(half_length(x, scene.stretching_axis)), away(x), _asymmetry_all(problem, x)]
+                )
             end = solve_steady(scene0, guess=x, retry_strain=0, cpu_threads=threads)
             end_away = away(end.positions)
-            row = {"group": g, "origin": origin, "kept": kept, "ca": ca, "from_point": k,
-                   "branch_state": {"l": state.half_length, "asymmetry": _asymmetry_all(problem, state.positions)},
-                   "perturbation": 1e-4, "strain": sim.strain, "steps": sim.steps,
-                   "end": {"l": traj[-1][1], "distance_to_branch_state": traj[-1][2], "asymmetry": traj[-1][3]},
-                   "newton_from_end": {"converged": end.converged, "l": end.half_length, "message": end.message,
-                                       "distance_to_branch_state": end_away,
-                                       "asymmetry": _asymmetry_all(problem, end.positions)},
-                   "trajectory": traj, "wall_time_s": time.perf_counter() - t0, "load": os.getloadavg(),
-                   "cpu": cpu_name(), "warp": __import__("warp").__version__}
+            row = {
+                "group": g,
+                "origin": origin,
+                "kept": kept,
+                "ca": ca,
+                "from_point": k,
+                "branch_state": {"l": state.half_length, "asymmetry": _asymmetry_all(problem, state.positions)},
+                "perturbation": 1e-4,
+                "strain": sim.strain,
+                "steps": sim.steps,
+                "end": {"l": traj[-1][1], "distance_to_branch_state": traj[-1][2], "asymmetry": traj[-1][3]},
+                "newton_from_end": {
+                    "converged": end.converged,
+                    "l": end.half_length,
+                    "message": end.message,
+                    "distance_to_branch_state": end_away,
+                    "asymmetry": _asymmetry_all(problem, end.positions),
+                },
+                "trajectory": traj,
+                "wall_time_s": time.perf_counter() - t0,
+                "load": os.getloadavg(),
+                "cpu": cpu_name(),
+                "warp": __import__("warp").__version__,
+            }
             rows.append(row)
             path.write_text(json.dumps(rows, indent=1))
-            log(f"confirm {name(n, c)} {g} ({origin}, keeps {kept}): branch l_s {state.half_length:.6f}; "
+            log(
+                f"confirm {name(n, c)} {g} ({origin}, keeps {kept}): branch l_s {state.half_length:.6f}; "
                 f"after {sim.strain:g} strain from 1e-4 off it: {traj[-1][2]:.2e} away, Newton l_s "
-                f"{end.half_length:.6f} ({end_away:.1e} from the branch state), {row['wall_time_s']:.0f} s")
+                f"{end.half_length:.6f} ({end_away:.1e} from the branch state), {row['wall_time_s']:.0f} s"
+            )
 
 
 ASYM_SPECTRA_OFFSETS = (-2, 0, 1, 3)  # points around the fold (index k: the last point before it), plus the start
@@ -588,6 +773,7 @@ def stage_asym_spectra(out: Path, n: int, c: float, threads: int, differences: s
     start and the points either side of each fold, each Newton-polished in the leg's symmetry
     chart first. Added to NAME-asym.json under legs.down.spectra_at."""
     import h5py
+
     from warpsheet.analysis.continuation import DEFAULT_TOL, make_tracer
     from warpsheet.analysis.steady import SteadyProblem
 
@@ -603,7 +789,9 @@ def stage_asym_spectra(out: Path, n: int, c: float, threads: int, differences: s
         params, measures, positions = f["branch/param"][:], f["branch/half_length"][:], f["branch/positions"][:]
         fold_index = f["branch/folds/index"][:]
         kept = [k for k in str(f["branch"].attrs["symmetries"]).split(",") if k]
-    picks = sorted({0} | {int(k) + d for k in fold_index for d in ASYM_SPECTRA_OFFSETS if 0 <= int(k) + d < len(params)})
+    picks = sorted(
+        {0} | {int(k) + d for k in fold_index for d in ASYM_SPECTRA_OFFSETS if 0 <= int(k) + d < len(params)}
+    )
     x_start = np.load(out / f"{name(n, c)}-asym-start.npz")["positions"]
     scene = scene_for(n, c).replace(ca=float(params[0]))
     problem = SteadyProblem(scene, cpu_threads=threads)
@@ -622,15 +810,22 @@ def stage_asym_spectra(out: Path, n: int, c: float, threads: int, differences: s
             log(f"asym spectra {name(n, c)}: Newton failed at point {k} (Ca {params[k]:.7f}), skipped")
             continue
         spectrum = tracer.spectrum(point)
-        row = {"index": k, "ca": float(params[k]), "l": float(measures[k]),
-               "side": "start" if k == 0 else ("before the fold" if k <= int(fold_index[0]) else "after the fold"),
-               "leading_by_sector": {lab: [float(v.real) for v in lam[:3]] for lab, lam in spectrum.items()},
-               "unstable_by_sector": {lab: int(np.sum(lam.real > 0)) for lab, lam in spectrum.items()},
-               "seconds": time.perf_counter() - t0, "load": os.getloadavg()}
+        row = {
+            "index": k,
+            "ca": float(params[k]),
+            "l": float(measures[k]),
+            "side": "start" if k == 0 else ("before the fold" if k <= int(fold_index[0]) else "after the fold"),
+            "leading_by_sector": {lab: [float(v.real) for v in lam[:3]] for lab, lam in spectrum.items()},
+            "unstable_by_sector": {lab: int(np.sum(lam.real > 0)) for lab, lam in spectrum.items()},
+            "seconds": time.perf_counter() - t0,
+            "load": os.getloadavg(),
+        }
         rows.append(row)
         path.write_text(json.dumps(result, indent=1))
-        log(f"asym spectra {name(n, c)}: point {k}, Ca {row['ca']:.7f}, l {row['l']:.4f}: "
-            f"unstable {row['unstable_by_sector']}, leading {row['leading_by_sector']} ({row['seconds']:.0f} s)")
+        log(
+            f"asym spectra {name(n, c)}: point {k}, Ca {row['ca']:.7f}, l {row['l']:.4f}: "
+            f"unstable {row['unstable_by_sector']}, leading {row['leading_by_sector']} ({row['seconds']:.0f} s)"
+        )
 
 
 def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
@@ -641,6 +836,7 @@ def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from warpsheet.analysis.steady import SteadyProblem
 
     info_path = out / f"{name(n, c)}-asym.json"
@@ -659,15 +855,23 @@ def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
         styles = _stability_styles(nu)
         for j, (k0, k1, style) in enumerate(style_runs(styles)):
             kw = {"label": f"{leg} from Ca {info['start_ca']}"} if j == 0 else {}
-            ax.plot(ca[k0:k1 + 1], ls[k0:k1 + 1], style, color=colours.get(leg, "k"), lw=1.8, **kw)
-            ax2.plot(ca[k0:k1 + 1], asym[k0:k1 + 1], style, color=colours.get(leg, "k"), lw=1.8)
+            ax.plot(ca[k0 : k1 + 1], ls[k0 : k1 + 1], style, color=colours.get(leg, "k"), lw=1.8, **kw)
+            ax2.plot(ca[k0 : k1 + 1], asym[k0 : k1 + 1], style, color=colours.get(leg, "k"), lw=1.8)
         for fold in info["legs"][leg]["folds"]:
             ax.plot([fold["ca"]], [fold["l"]], "kx", ms=9)
-            ax.annotate(f"fold {fold['ca']:.7f}", (fold["ca"], fold["l"]), textcoords="offset points",
-                        xytext=(6, -4), fontsize=7)
+            ax.annotate(
+                f"fold {fold['ca']:.7f}",
+                (fold["ca"], fold["l"]),
+                textcoords="offset points",
+                xytext=(6, -4),
+                fontsize=7,
+            )
     rk4_path = out / f"{name(n, c)}-rk4.json"
-    ends = [r["newton_from_end"] | {"ca": r["ca"]} for r in (json.loads(rk4_path.read_text()) if rk4_path.is_file() else [])
-            if r.get("newton_from_end", {}).get("converged")]
+    ends = [
+        r["newton_from_end"] | {"ca": r["ca"]}
+        for r in (json.loads(rk4_path.read_text()) if rk4_path.is_file() else [])
+        if r.get("newton_from_end", {}).get("converged")
+    ]
     for e in ends:
         ax.plot([e["ca"]], [e["l"]], "o", mfc="none", ms=7, color="tab:red")
         ax2.plot([e["ca"]], [e["asymmetry"]["mirror x"]], "o", mfc="none", ms=7, color="tab:red")
@@ -685,9 +889,12 @@ def stage_asym_figure(out: Path, figures: Path, n: int, c: float) -> None:
         a_.grid(alpha=0.3)
     start = np.load(out / f"{name(n, c)}-asym-start.npz")["positions"]
     kept = [k for k, v in _asymmetry_all(problem, start).items() if v < 1e-6]
-    fig.suptitle(f"stiff sheet, c = {c:g}, n = {n}: the mirror-asymmetric stretched branch "
-                 f"(keeps {', '.join(kept) or 'no symmetry'}); "
-                 f"CPU {info.get('cpu', '')}, Warp {info.get('warp', '')}", fontsize=9)
+    fig.suptitle(
+        f"stiff sheet, c = {c:g}, n = {n}: the mirror-asymmetric stretched branch "
+        f"(keeps {', '.join(kept) or 'no symmetry'}); "
+        f"CPU {info.get('cpu', '')}, Warp {info.get('warp', '')}",
+        fontsize=9,
+    )
     fig.tight_layout()
     figures.mkdir(parents=True, exist_ok=True)
     target = figures / f"branch_points-{name(n, c)}-asym.png"
@@ -713,8 +920,10 @@ def _stability_styles(n_unstable) -> list[str]:
     """Line style of each segment k -> k+1: solid if both ends are stable, dashed if both are
     unstable, dotted otherwise (a change of stability, or a point without a spectrum)."""
     nu = n_unstable
-    return ["-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
-            for k in range(len(nu) - 1)]
+    return [
+        "-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) > 0 else ":")
+        for k in range(len(nu) - 1)
+    ]
 
 
 VISCOSITY_CA = (0.30, 0.32, 0.34, 0.35, 0.36, 0.37, 0.38, 0.39, 0.40, 0.42)
@@ -736,12 +945,19 @@ def _stable_viscosity_rows(curves: list[dict]) -> list[dict]:
             while j + 1 < len(ca) and stable[j + 1]:
                 j += 1
             if j > k:
-                order = np.argsort(ca[k:j + 1])
-                x, yl, ye = ca[k:j + 1][order], l[k:j + 1][order], eta[k:j + 1][order]
+                order = np.argsort(ca[k : j + 1])
+                x, yl, ye = ca[k : j + 1][order], l[k : j + 1][order], eta[k : j + 1][order]
                 at = sorted({float(x[0]), float(x[-1])} | {v for v in VISCOSITY_CA if x[0] <= v <= x[-1]})
-                rows += [{"curve": cv["label"], "ca": v, "l": float(np.interp(v, x, yl)),
-                          "viscosity": float(np.interp(v, x, ye)), "end": v in (float(x[0]), float(x[-1]))}
-                         for v in at]
+                rows += [
+                    {
+                        "curve": cv["label"],
+                        "ca": v,
+                        "l": float(np.interp(v, x, yl)),
+                        "viscosity": float(np.interp(v, x, ye)),
+                        "end": v in (float(x[0]), float(x[-1])),
+                    }
+                    for v in at
+                ]
             k = j + 1
     return rows
 
@@ -755,11 +971,13 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from warpsheet.analysis.steady import SteadyProblem
     from warpsheet.analysis.viscosity import intrinsic_viscosity
 
-    sources = [(out / f"{name(n, c)}.h5", "traced")] + [(out / f"{name(n, c)}-asym-{leg}.h5", f"asymmetric {leg}")
-                                                         for leg in ("down", "up")]
+    sources = [(out / f"{name(n, c)}.h5", "traced")] + [
+        (out / f"{name(n, c)}-asym-{leg}.h5", f"asymmetric {leg}") for leg in ("down", "up")
+    ]
     sources = [(path, label) for path, label in sources if path.is_file()]
     if not sources:
         log(f"viscosity {name(n, c)}: no branch file, skipped")
@@ -776,16 +994,32 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
             for g in groups:
                 ca, ls = f[f"{g}/param"][:], f[f"{g}/half_length"][:]
                 nu = _fill_stability(f[f"{g}/n_unstable"][:])
-                eta = [float(intrinsic_viscosity(problem.dipole(x), scene.velocity_gradient, float(p)))
-                       for x, p in zip(f[f"{g}/positions"][:], ca)]
+                eta = [
+                    float(intrinsic_viscosity(problem.dipole(x), scene.velocity_gradient, float(p)))
+                    for x, p in zip(f[f"{g}/positions"][:], ca)
+                ]
                 origin = str(f[g].attrs.get("origin", ""))
-                curves.append({"source": path.name, "group": g, "label": label if g == "branch" else origin,
-                               "symmetries": str(f[g].attrs.get("symmetries", "")), "ca": ca.tolist(),
-                               "l": ls.tolist(), "viscosity": eta, "n_unstable": nu.tolist()})
-    result = {"n": n, "c": c, "cpu": cpu_name(), "warp": __import__("warp").__version__,
-              "wall_time_s": time.perf_counter() - t0,
-              "definition": "[eta]_E = S:E / (2 eta a^3 E:E), S the stresslet (warpsheet.analysis.viscosity)",
-              "curves": curves}
+                curves.append(
+                    {
+                        "source": path.name,
+                        "group": g,
+                        "label": label if g == "branch" else origin,
+                        "symmetries": str(f[g].attrs.get("symmetries", "")),
+                        "ca": ca.tolist(),
+                        "l": ls.tolist(),
+                        "viscosity": eta,
+                        "n_unstable": nu.tolist(),
+                    }
+                )
+    result = {
+        "n": n,
+        "c": c,
+        "cpu": cpu_name(),
+        "warp": __import__("warp").__version__,
+        "wall_time_s": time.perf_counter() - t0,
+        "definition": "[eta]_E = S:E / (2 eta a^3 E:E), S the stresslet (warpsheet.analysis.viscosity)",
+        "curves": curves,
+    }
     result["stable_table"] = _stable_viscosity_rows(curves)
     (out / f"{name(n, c)}-viscosity.json").write_text(json.dumps(result, indent=1))
 
@@ -797,8 +1031,8 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
         styles = _stability_styles(nu)
         for j, (k0, k1, style) in enumerate(style_runs(styles)):
             kw = {"label": f"{cv['label']} (keeps {cv['symmetries'] or 'no mirror'})"} if j == 0 else {}
-            ax.plot(ca[k0:k1 + 1], eta[k0:k1 + 1], style, color=colour, lw=1.8, **kw)
-            ax2.plot(ls[k0:k1 + 1], eta[k0:k1 + 1], style, color=colour, lw=1.8)
+            ax.plot(ca[k0 : k1 + 1], eta[k0 : k1 + 1], style, color=colour, lw=1.8, **kw)
+            ax2.plot(ls[k0 : k1 + 1], eta[k0 : k1 + 1], style, color=colour, lw=1.8)
     from warpsheet.analysis.viscosity import RIGID_DISC_IN_PLANE
 
     for a_ in (ax, ax2):
@@ -814,15 +1048,20 @@ def stage_viscosity(out: Path, figures: Path, n: int, c: float) -> None:
     ax2.set_xlabel("steady half-length $l_s / a$")
     handles, labels = ax.get_legend_handles_labels()  # below the panels: the S-curve fills every corner
     fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=2, frameon=False)
-    fig.suptitle(f"stiff sheet, c = {c:g}, n = {n}: viscosity along every steady branch; "
-                 f"CPU {result['cpu']}, Warp {result['warp']}", fontsize=9)
+    fig.suptitle(
+        f"stiff sheet, c = {c:g}, n = {n}: viscosity along every steady branch; "
+        f"CPU {result['cpu']}, Warp {result['warp']}",
+        fontsize=9,
+    )
     fig.tight_layout(rect=(0, 0.035 * ((len(labels) + 1) // 2) + 0.02, 1, 1))
     figures.mkdir(parents=True, exist_ok=True)
     target = figures / f"branch_points-{name(n, c)}-viscosity.png"
     fig.savefig(target, dpi=130)
     plt.close(fig)
-    log(f"viscosity {name(n, c)}: {sum(len(cv['ca']) for cv in curves)} states in {result['wall_time_s']:.0f} s; "
-        f"wrote {target}")
+    log(
+        f"viscosity {name(n, c)}: {sum(len(cv['ca']) for cv in curves)} states in {result['wall_time_s']:.0f} s; "
+        f"wrote {target}"
+    )
 
 
 def stage_upper(out: Path, n: int, c: float, threads: int) -> None:
@@ -832,32 +1071,60 @@ def stage_upper(out: Path, n: int, c: float, threads: int) -> None:
         log(f"upper {name(n, c)}: done before, skipped")
         return
     t0, load0 = time.perf_counter(), os.getloadavg()
-    branch, problem = trace_sheet(scene_for(n, c), "ca", *CA_RANGE, ds=0.02, ds_max=DS_MAX, max_points=UPPER_POINTS,
-                                  cpu_threads=threads, stability=False, branch_points=False, progress=False, log=log)
+    branch, problem = trace_sheet(
+        scene_for(n, c),
+        "ca",
+        *CA_RANGE,
+        ds=0.02,
+        ds_max=DS_MAX,
+        max_points=UPPER_POINTS,
+        cpu_threads=threads,
+        stability=False,
+        branch_points=False,
+        progress=False,
+        log=log,
+    )
     maxes = [f for f in branch.folds if f.kind == "max"]
     if not maxes:
-        raise SystemExit(f"upper {name(n, c)}: no fold within {UPPER_POINTS} points "
-                         f"(Ca {branch.params.min():.4f} to {branch.params.max():.4f}); raise UPPER_POINTS")
+        raise SystemExit(
+            f"upper {name(n, c)}: no fold within {UPPER_POINTS} points "
+            f"(Ca {branch.params.min():.4f} to {branch.params.max():.4f}); raise UPPER_POINTS"
+        )
     fold = min(maxes, key=lambda f: f.measure)
-    result = {"n": n, "c": c, "nodes": problem.n_nodes, "l_min": float(problem.mesh.l_min),
-              "upper_fold": {"ca": fold.param, "error": fold.error, "l": fold.measure},
-              "points": len(branch.params), "evaluations": branch.evaluations,
-              "wall_time_s": time.perf_counter() - t0, "load_before": load0, "load_after": os.getloadavg(),
-              "cpu": cpu_name(), "threads": threads, "warp": __import__("warp").__version__}
+    result = {
+        "n": n,
+        "c": c,
+        "nodes": problem.n_nodes,
+        "l_min": float(problem.mesh.l_min),
+        "upper_fold": {"ca": fold.param, "error": fold.error, "l": fold.measure},
+        "points": len(branch.params),
+        "evaluations": branch.evaluations,
+        "wall_time_s": time.perf_counter() - t0,
+        "load_before": load0,
+        "load_after": os.getloadavg(),
+        "cpu": cpu_name(),
+        "threads": threads,
+        "warp": __import__("warp").__version__,
+    }
     path.write_text(json.dumps(result, indent=1))
-    log(f"upper {name(n, c)}: fold {fold.param:.7f} +- {fold.error:.1g} (l {fold.measure:.4f}), "
-        f"{result['wall_time_s']:.0f} s")
+    log(
+        f"upper {name(n, c)}: fold {fold.param:.7f} +- {fold.error:.1g} (l {fold.measure:.4f}), "
+        f"{result['wall_time_s']:.0f} s"
+    )
 
 
 def stage_trend(out: Path, ns: list[int], cs: list[float], table: Path | None) -> None:
     """Both ends of the bistable range per mesh, and their extrapolation to l_min -> 0."""
-    from warpsheet.core.mesh import disc
     from mesh_trend import fit_cells, richardson  # noqa: E402  (sibling script)
+
+    from warpsheet.core.mesh import disc
 
     rows = []
     for c in cs:
-        for role, suffix in (("upper fold (the compact branch ends)", "upper"),
-                             ("fold of the asymmetric stretched branch (the stretched state ends)", "asym")):
+        for role, suffix in (
+            ("upper fold (the compact branch ends)", "upper"),
+            ("fold of the asymmetric stretched branch (the stretched state ends)", "asym"),
+        ):
             pts = {}
             for n in ns:
                 path = out / f"{name(n, c)}-{suffix}.json"
@@ -868,8 +1135,7 @@ def stage_trend(out: Path, ns: list[int], cs: list[float], table: Path | None) -
                     pts[n] = r["upper_fold"]
                 elif r["legs"].get("down", {}).get("folds"):
                     f = r["legs"]["down"]["folds"][0]
-                    pts[n] = {"ca": f["ca"], "error": f["error"], "l": f["l"],
-                              "keeps": r["legs"]["down"]["symmetries"]}
+                    pts[n] = {"ca": f["ca"], "error": f["error"], "l": f["l"], "keeps": r["legs"]["down"]["symmetries"]}
             if not pts:
                 continue
             fit_n = [n for n in sorted(pts) if n >= 8]
@@ -878,8 +1144,10 @@ def stage_trend(out: Path, ns: list[int], cs: list[float], table: Path | None) -
             rows.append({"c": c, "role": role, "discrete": {str(n): pts[n] for n in sorted(pts)}, "extrapolated": ex})
     doc = {"method": "Ca(h) = Ca_0 + A h^p, h = l_min (mesh_trend.richardson), meshes n >= 8", "rows": rows}
     (out / "bistable_trend.json").write_text(json.dumps(doc, indent=1))
-    lines = ["| c | point | " + " | ".join(f"n = {n}" for n in ns) + " | Ca_0 (l_min -> 0) | order p |",
-             "|---|---|" + "---|" * len(ns) + "---|---|"]
+    lines = [
+        "| c | point | " + " | ".join(f"n = {n}" for n in ns) + " | Ca_0 (l_min -> 0) | order p |",
+        "|---|---|" + "---|" * len(ns) + "---|---|",
+    ]
     for r in rows:
         cells = [f"{r['discrete'][str(n)]['ca']:.6f}" if str(n) in r["discrete"] else "" for n in ns]
         lines.append(f"| {r['c']:g} | {r['role']} | " + " | ".join(cells + fit_cells(r["extrapolated"])) + " |")
@@ -904,8 +1172,11 @@ def stage_transients(out: Path, figures: Path, n: int, c: float) -> None:
     figures.mkdir(parents=True, exist_ok=True)
     fig, (ax_l, ax_a) = plt.subplots(1, 2, figsize=(10, 3.8))
     cas = sorted({r["ca"] for r in rows})
-    lines = ["| Ca | start | time-stepping | strain | l at the end | asymmetry x, z at the end | Newton from the end: l_s, "
-             "asymmetry x, z | wall time |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| Ca | start | time-stepping | strain | l at the end | asymmetry x, z at the end | Newton from the end: l_s, "
+        "asymmetry x, z | wall time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         traj = r["trajectory"]
         strain = [t[0] for t in traj]
@@ -916,15 +1187,18 @@ def stage_transients(out: Path, figures: Path, n: int, c: float) -> None:
         ax_a.semilogy(strain, asym, style, color=colour)
         newton = r["newton_from_end"]
         if newton.get("converged"):
-            polished = (f"{newton['l']:.6f}, {newton['asymmetry']['mirror x']:.2g}, "
-                        f"{newton['asymmetry']['mirror z']:.2g}")
+            polished = (
+                f"{newton['l']:.6f}, {newton['asymmetry']['mirror x']:.2g}, {newton['asymmetry']['mirror z']:.2g}"
+            )
             ax_l.plot([strain[-1]], [newton["l"]], "o", color=colour, mfc="none")
         else:
             polished = f"not converged ({newton.get('message', '')})"
         fa = r["final_asymmetry"]
-        lines.append(f"| {r['ca']:g} | {r['start']} | {r.get('integrator', 'rk4')} | {r['strain']:.0f} "
-                     f"| {r['final_l']:.5f} | {fa['mirror x']:.2g}, {fa['mirror z']:.2g} | {polished} "
-                     f"| {r['wall_time_s']:.0f} s |")
+        lines.append(
+            f"| {r['ca']:g} | {r['start']} | {r.get('integrator', 'rk4')} | {r['strain']:.0f} "
+            f"| {r['final_l']:.5f} | {fa['mirror x']:.2g}, {fa['mirror z']:.2g} | {polished} "
+            f"| {r['wall_time_s']:.0f} s |"
+        )
     ax_l.set_xlabel("strain")
     ax_l.set_ylabel("half-length l (a)")
     ax_l.legend(fontsize=7)
@@ -948,9 +1222,12 @@ def stage_figures(out: Path, figures: Path, n: int, c: float, from_log: Path | N
         target = figures / f"branch_points-{name(n, c)}.png"
         parsed = parse_log(from_log)
         (out / f"{name(n, c)}-from-log.json").write_text(json.dumps(parsed, indent=1))
-        plot_branches(target, _log_as_branches(parsed),
-                      title=f"stiff sheet, c = {c:g}, n = {n}: PARTIAL (from the run log {from_log.name}; "
-                            f"dash-dot: spectrum not computed); CPU {cpu_name()}, Warp {__import__('warp').__version__}")
+        plot_branches(
+            target,
+            _log_as_branches(parsed),
+            title=f"stiff sheet, c = {c:g}, n = {n}: PARTIAL (from the run log {from_log.name}; "
+            f"dash-dot: spectrum not computed); CPU {cpu_name()}, Warp {__import__('warp').__version__}",
+        )
         log(f"figures: wrote {target} from {from_log}")
         return
     if not path.is_file():
@@ -961,19 +1238,33 @@ def stage_figures(out: Path, figures: Path, n: int, c: float, from_log: Path | N
     rk4 = json.loads(rk4_path.read_text()) if rk4_path.is_file() else []
     figures.mkdir(parents=True, exist_ok=True)
     target = figures / f"branch_points-{name(n, c)}.png"
-    title = (f"stiff sheet, c = {c:g}, n = {n} ({info['nodes']} nodes); continuation + branch switching; "
-             f"CPU {info['cpu']}, Warp {info['warp']}, {info['wall_time_s'] / 60:.0f} min")
+    title = (
+        f"stiff sheet, c = {c:g}, n = {n} ({info['nodes']} nodes); continuation + branch switching; "
+        f"CPU {info['cpu']}, Warp {info['warp']}, {info['wall_time_s'] / 60:.0f} min"
+    )
     top = info["max_half_length"]
-    overlays = [{"param": [r["ca"]], "half_length": [r["final_l"]],
-                 "label": f"time-stepping from the {r['start']} start at Ca {r['ca']:g}" +
-                          ("" if r["steady"] else " (not steady)"), "kind": "run"}
-                for r in rk4 if r["final_l"] <= top]
+    overlays = [
+        {
+            "param": [r["ca"]],
+            "half_length": [r["final_l"]],
+            "label": f"time-stepping from the {r['start']} start at Ca {r['ca']:g}"
+            + ("" if r["steady"] else " (not steady)"),
+            "kind": "run",
+        }
+        for r in rk4
+        if r["final_l"] <= top
+    ]
     ran_away = [r for r in rk4 if r["final_l"] > top]
     if ran_away:  # drawn at the top edge, not at their l of 15 to 20
-        overlays.append({"param": [r["ca"] for r in ran_away], "half_length": [top] * len(ran_away),
-                         "label": f"time-stepping that ran away (l > {top:g}): "
-                                  + ", ".join(f"{r['start']} at {r['ca']:g}" for r in ran_away),
-                         "kind": "ramp up"})
+        overlays.append(
+            {
+                "param": [r["ca"] for r in ran_away],
+                "half_length": [top] * len(ran_away),
+                "label": f"time-stepping that ran away (l > {top:g}): "
+                + ", ".join(f"{r['start']} at {r['ca']:g}" for r in ran_away),
+                "kind": "ramp up",
+            }
+        )
     plot_branches(target, load_branches(path), overlays=overlays, title=title, zoom=ZOOM.get(c))
     log(f"figures: wrote {target}")
 
@@ -986,25 +1277,53 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="out/branch_points")
     p.add_argument("--figures", default=None, help="folder for the figures (default: --out)")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--differences", default="forward", choices=("forward", "central"),
-                   help="finite differences of the dense stability Jacobian (forward: half the cost)")
-    p.add_argument("--trace-corrector-iter", type=int, default=14,
-                   help="trace stage: Newton corrector budget per step (14, the library default; the asymmetric "
-                        f"stage uses {ASYM_CORRECTOR_ITER}: see ASYM_CORRECTOR_ITER)")
+    p.add_argument(
+        "--differences",
+        default="forward",
+        choices=("forward", "central"),
+        help="finite differences of the dense stability Jacobian (forward: half the cost)",
+    )
+    p.add_argument(
+        "--trace-corrector-iter",
+        type=int,
+        default=14,
+        help="trace stage: Newton corrector budget per step (14, the library default; the asymmetric "
+        f"stage uses {ASYM_CORRECTOR_ITER}: see ASYM_CORRECTOR_ITER)",
+    )
     p.add_argument("--rk4-strain", type=float, default=15.0)
-    p.add_argument("--rk4-integrator", default="rk4", choices=("rk4", "bs32", "dopri5"),
-                   help="rk4 stage: fixed-step RK4 (RK4_DT) or an adaptive pair for every start")
+    p.add_argument(
+        "--rk4-integrator",
+        default="rk4",
+        choices=("rk4", "bs32", "dopri5"),
+        help="rk4 stage: fixed-step RK4 (RK4_DT) or an adaptive pair for every start",
+    )
     p.add_argument("--asym-legs", default="down,up", help="asymmetric stage: which legs (down, up)")
-    p.add_argument("--rk4-redo-unsettled", action="store_true",
-                   help="rk4 stage: run again (with --rk4-strain, --rk4-integrator) the runs that neither settled nor ran away")
-    p.add_argument("--carry-corrector-iter", type=int, default=ASYM_CORRECTOR_ITER,
-                   help="carried stage: Newton steps per continuation step (n = 28 needs 15 or more: 30)")
-    p.add_argument("--carry-relax-strain", type=float, default=5.0,
-                   help="carried stage: strain of time-stepping before Newton (n = 28: 30)")
-    p.add_argument("--asym-start-strain", type=float, default=15.0,
-                   help="asymmetric stage: bs32 strain from the affine stretch before Newton")
-    p.add_argument("--asym-no-stability", action="store_true",
-                   help="asymmetric stage: folds only, no spectra (fine meshes)")
+    p.add_argument(
+        "--rk4-redo-unsettled",
+        action="store_true",
+        help="rk4 stage: run again (with --rk4-strain, --rk4-integrator) the runs that neither settled nor ran away",
+    )
+    p.add_argument(
+        "--carry-corrector-iter",
+        type=int,
+        default=ASYM_CORRECTOR_ITER,
+        help="carried stage: Newton steps per continuation step (n = 28 needs 15 or more: 30)",
+    )
+    p.add_argument(
+        "--carry-relax-strain",
+        type=float,
+        default=5.0,
+        help="carried stage: strain of time-stepping before Newton (n = 28: 30)",
+    )
+    p.add_argument(
+        "--asym-start-strain",
+        type=float,
+        default=15.0,
+        help="asymmetric stage: bs32 strain from the affine stretch before Newton",
+    )
+    p.add_argument(
+        "--asym-no-stability", action="store_true", help="asymmetric stage: folds only, no spectra (fine meshes)"
+    )
     p.add_argument("--table", default=None, help="trend stage: the markdown table to write")
     p.add_argument("--from-log", default=None, help="figures stage: draw a run that did not finish from its log")
     args = p.parse_args(argv)
@@ -1034,8 +1353,16 @@ def main(argv=None) -> int:
             if "asym-figure" in stages:
                 stage_asym_figure(out, Path(args.figures or out), n, c)
             if "asymmetric" in stages:
-                stage_asymmetric(out, n, c, args.threads, args.differences, args.asym_legs.split(","),
-                                 not args.asym_no_stability, args.asym_start_strain)
+                stage_asymmetric(
+                    out,
+                    n,
+                    c,
+                    args.threads,
+                    args.differences,
+                    args.asym_legs.split(","),
+                    not args.asym_no_stability,
+                    args.asym_start_strain,
+                )
     if "trend" in stages:
         stage_trend(out, args.n, args.c, Path(args.table) if args.table else None)
     if "table" in stages:

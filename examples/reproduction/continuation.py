@@ -29,10 +29,10 @@ import numpy as np
 
 import warpsheet as ws
 from warpsheet.analysis.continuation import plot_branch, save_branch, trace_sheet
-from warpsheet.study.overlays import load_overlay
-from warpsheet.io.runfile import read_scene
-from warpsheet.core.observables import half_length
 from warpsheet.analysis.steady import SteadyProblem, compare_with_rk4, solve_steady, write_steady
+from warpsheet.core.observables import half_length
+from warpsheet.io.runfile import read_scene
+from warpsheet.study.overlays import load_overlay
 
 # Figures go under runs/ unless WARPSHEET_FIGURES names a folder (docs/continuation refreshes the docs).
 DOCS = Path(os.environ.get("WARPSHEET_FIGURES", Path(__file__).resolve().parents[2] / "runs" / "continuation"))
@@ -59,12 +59,28 @@ def fold_list(branch):
 def stage_branch(out: Path, results: dict) -> None:
     branch, problem = trace_sheet(stiff(), "ca", 0.25, 0.45, ds=0.02, ds_max=0.05, progress=False, log=log)
     save_branch(out / "branch.h5", branch, problem=problem, scene=stiff(), overwrite=True)
-    changes = [(float(branch.params[k]), float(branch.measures[k]), int(branch.n_unstable[k - 1]),
-                int(branch.n_unstable[k]), int(branch.n_unstable_symmetric[k - 1]), int(branch.n_unstable_symmetric[k]))
-               for k in range(1, len(branch.params)) if branch.n_unstable[k] != branch.n_unstable[k - 1]]
-    results["branch"] = {"mesh": f"n={N}", "nodes": problem.n_nodes, "c": C_S, "points": len(branch.params),
-                         "wall_time": branch.wall_time, "evaluations": branch.evaluations, "folds": fold_list(branch),
-                         "stability_changes": changes}
+    changes = [
+        (
+            float(branch.params[k]),
+            float(branch.measures[k]),
+            int(branch.n_unstable[k - 1]),
+            int(branch.n_unstable[k]),
+            int(branch.n_unstable_symmetric[k - 1]),
+            int(branch.n_unstable_symmetric[k]),
+        )
+        for k in range(1, len(branch.params))
+        if branch.n_unstable[k] != branch.n_unstable[k - 1]
+    ]
+    results["branch"] = {
+        "mesh": f"n={N}",
+        "nodes": problem.n_nodes,
+        "c": C_S,
+        "points": len(branch.params),
+        "wall_time": branch.wall_time,
+        "evaluations": branch.evaluations,
+        "folds": fold_list(branch),
+        "stability_changes": changes,
+    }
     log(f"branch: {results['branch']}")
 
 
@@ -74,8 +90,17 @@ def stage_family(out: Path, results: dict) -> None:
         scene = stiff(c=c, n=n)
         branch, problem = trace_sheet(scene, "ca", 0.25, 0.45, ds=0.02, ds_max=0.05, stability=False, progress=False)
         save_branch(out / f"family-c{c:g}-n{n}.h5", branch, problem=problem, scene=scene, overwrite=True)
-        fam.append({"c": c, "n": n, "nodes": problem.n_nodes, "folds": fold_list(branch), "stop": branch.stop_reason,
-                    "wall_time": branch.wall_time, "l_max": float(branch.measures.max())})
+        fam.append(
+            {
+                "c": c,
+                "n": n,
+                "nodes": problem.n_nodes,
+                "folds": fold_list(branch),
+                "stop": branch.stop_reason,
+                "wall_time": branch.wall_time,
+                "l_max": float(branch.measures.max()),
+            }
+        )
         log(f"family: {fam[-1]}")
     results["family"] = fam
 
@@ -99,14 +124,25 @@ def stage_ramps(out: Path, results: dict) -> None:
     t0 = time.perf_counter()
     up = RampSpec(parameter="ca", values=(0.30, 0.34, 0.355, 0.365, 0.37, 0.38), name="up", refine=4, jump=0.3)
     ramps["up"] = run_ramp(base, up, out / "ramp-up", log=log)
-    down = RampSpec(parameter="ca", values=(0.40, 0.37, 0.35, 0.34, 0.335, 0.33, 0.32), name="down", refine=4,
-                    jump=0.3)
+    down = RampSpec(parameter="ca", values=(0.40, 0.37, 0.35, 0.34, 0.335, 0.33, 0.32), name="down", refine=4, jump=0.3)
     ramps["down"] = run_ramp(base.replace(initial=str(out / "stretched-0.40.h5")), down, out / "ramp-down", log=log)
     results["ramps"] = {
-        name: {"brackets": [[b.lo, b.hi, b.from_outcome, b.to_outcome] for b in r.brackets],
-               "steps": [[s.role, s.value, s.row.get("half_length"), s.row.get("stop_reason"), s.row.get("strain"),
-                          s.row.get("wall_time")] for s in r.steps]}
-        for name, r in ramps.items()}
+        name: {
+            "brackets": [[b.lo, b.hi, b.from_outcome, b.to_outcome] for b in r.brackets],
+            "steps": [
+                [
+                    s.role,
+                    s.value,
+                    s.row.get("half_length"),
+                    s.row.get("stop_reason"),
+                    s.row.get("strain"),
+                    s.row.get("wall_time"),
+                ]
+                for s in r.steps
+            ],
+        }
+        for name, r in ramps.items()
+    }
     results["ramps"]["wall_time"] = time.perf_counter() - t0
     results["ramps"]["dt"] = RAMP_DT
     log(f"ramps: {json.dumps(results['ramps'], default=str)}")
@@ -141,8 +177,14 @@ def stage_passage(out: Path, results: dict) -> None:
         times = []
         for ca in values:
             path = out / f"passage-{kind}-ca{ca:g}.h5"
-            scene = stiff(dt=2 * RAMP_DT, strain=150.0, output_every=0.1, steady_tol=0.0, initial=str(start),
-                          max_half_length=threshold if rising else 15.0).replace(ca=ca)
+            scene = stiff(
+                dt=2 * RAMP_DT,
+                strain=150.0,
+                output_every=0.1,
+                steady_tol=0.0,
+                initial=str(start),
+                max_half_length=threshold if rising else 15.0,
+            ).replace(ca=ca)
             if not path.is_file():
                 if not rising:
                     scene = scene.replace(steady_tol=1e-6)  # stops once collapsed, not in the slow creep
@@ -154,9 +196,16 @@ def stage_passage(out: Path, results: dict) -> None:
         model = lambda ca, a, b, cac: a / np.sqrt(np.maximum(sign * (ca - cac), 1e-12)) + b  # noqa: E731
         guess_c = v.min() - 2e-3 if rising else v.max() + 2e-3
         popt, pcov = curve_fit(model, v, t, p0=(1.0, 0.0, guess_c), maxfev=20000)
-        rows[kind] = {"start": start.name, "ca": list(values), "strain": times, "threshold": threshold,
-                      "ca_c": float(popt[2]), "ca_c_std": float(np.sqrt(pcov[2, 2])), "A": float(popt[0]),
-                      "B": float(popt[1])}
+        rows[kind] = {
+            "start": start.name,
+            "ca": list(values),
+            "strain": times,
+            "threshold": threshold,
+            "ca_c": float(popt[2]),
+            "ca_c_std": float(np.sqrt(pcov[2, 2])),
+            "A": float(popt[0]),
+            "B": float(popt[1]),
+        }
         log(f"passage {kind}: {rows[kind]}")
     results["passage"] = rows
 
@@ -174,9 +223,17 @@ def stage_agree(out: Path, results: dict) -> None:
                 x, l_rk4 = f["trajectory/positions"][-1], f["observables/half_length"][-1]
             scene = read_scene(path)
             res = solve_steady(scene, guess=x, retry_strain=0)
-            rows.append({"ramp": d, "ca": scene.ca, "l_rk4": float(l_rk4), "l_newton": res.half_length,
-                         "diff": abs(res.half_length - float(l_rk4)), "rk4_residual": res.residual_history[0],
-                         "converged": res.converged})
+            rows.append(
+                {
+                    "ramp": d,
+                    "ca": scene.ca,
+                    "l_rk4": float(l_rk4),
+                    "l_newton": res.half_length,
+                    "diff": abs(res.half_length - float(l_rk4)),
+                    "rk4_residual": res.residual_history[0],
+                    "converged": res.converged,
+                }
+            )
             log(f"agree: {rows[-1]}")
     results["agree"] = rows
 
@@ -188,8 +245,9 @@ def stage_asym(out: Path, results: dict) -> None:
     for ca in (0.35, 0.40):
         scene = stiff(dt=2 * RAMP_DT, strain=40.0, output_every=0.5, steady_tol=0.0, perturb_inplane=1e-4, seed=3)
         scene = scene.replace(ca=ca)
-        guess = solve_steady(scene.replace(perturb_inplane=0.0, initial="rest"),
-                             guess=_branch_state(out, ca, upper=True), retry_strain=0)
+        guess = solve_steady(
+            scene.replace(perturb_inplane=0.0, initial="rest"), guess=_branch_state(out, ca, upper=True), retry_strain=0
+        )
         start = out / f"stretched-{ca:g}.h5"
         write_steady(start, scene, SteadyProblem(scene.replace(perturb_inplane=0.0)), guess, overwrite=True)
         sim = ws.Simulation(scene.replace(initial=str(start)), cpu_threads=1)
@@ -201,8 +259,16 @@ def stage_asym(out: Path, results: dict) -> None:
             asym.append(_asymmetry(problem, sim.positions()))
             hl.append(float(half_length(sim.positions(), scene.stretching_axis)))
         lam, lam_sym = problem.stability(guess.positions)
-        rows.append({"ca": ca, "l_s": guess.half_length, "asymmetry_every_5_strain": asym, "half_length": hl,
-                     "leading_growth": float(lam[0].real), "leading_symmetric_growth": float(lam_sym[0].real)})
+        rows.append(
+            {
+                "ca": ca,
+                "l_s": guess.half_length,
+                "asymmetry_every_5_strain": asym,
+                "half_length": hl,
+                "leading_growth": float(lam[0].real),
+                "leading_symmetric_growth": float(lam_sym[0].real),
+            }
+        )
         log(f"asym: {rows[-1]}")
     results["asym"] = rows
 
@@ -228,9 +294,18 @@ def stage_speedup(out: Path, results: dict) -> None:
         problem = SteadyProblem(scene)
         res = solve_steady(scene, problem=problem)
         rk4 = compare_with_rk4(scene, res)
-        rows.append({"ca": ca, "newton_time": res.wall_time, "newton_evaluations": res.evaluations,
-                     "newton_steps": len(res.residual_history) - 1, "newton_residual": res.residual,
-                     "half_length": res.half_length, "history": res.residual_history, **{f"rk4_{k}": v for k, v in rk4.items()}})
+        rows.append(
+            {
+                "ca": ca,
+                "newton_time": res.wall_time,
+                "newton_evaluations": res.evaluations,
+                "newton_steps": len(res.residual_history) - 1,
+                "newton_residual": res.residual,
+                "half_length": res.half_length,
+                "history": res.residual_history,
+                **{f"rk4_{k}": v for k, v in rk4.items()},
+            }
+        )
         log(f"speedup: {rows[-1]}")
     results["speedup"] = rows
 
@@ -245,14 +320,33 @@ def stage_figure(out: Path, results: dict) -> None:
 
     DOCS.mkdir(parents=True, exist_ok=True)
     data = load_branch(out / "branch.h5")
-    folds = [Fold(p, e, m, int(i), k.decode(), []) for p, e, m, i, k in
-             zip(*(data["folds"][key] for key in ("param", "error", "half_length", "index", "kind")))]
-    branch = Branch("ca", data["param"], data["half_length"], data["arclength"], np.zeros((len(data["param"]), 0)),
-                    data["n_unstable"], data["n_unstable_symmetric"], data["leading_growth_rate"], data["det_sign"],
-                    data["newton_steps"], folds, "", 0.0, 0)
+    folds = [
+        Fold(p, e, m, int(i), k.decode(), [])
+        for p, e, m, i, k in zip(*(data["folds"][key] for key in ("param", "error", "half_length", "index", "kind")))
+    ]
+    branch = Branch(
+        "ca",
+        data["param"],
+        data["half_length"],
+        data["arclength"],
+        np.zeros((len(data["param"]), 0)),
+        data["n_unstable"],
+        data["n_unstable_symmetric"],
+        data["leading_growth_rate"],
+        data["det_sign"],
+        data["newton_steps"],
+        folds,
+        "",
+        0.0,
+        0,
+    )
     overlays = [load_overlay(out / f"ramp-{d}", "ca") for d in ("up", "down") if (out / f"ramp-{d}").is_dir()]
-    plot_branch(DOCS / "branch-c1e-5-n8.png", branch, overlays,
-                title=f"stiff sheet, c = 1e-5, mesh n = {N} (145 nodes), {DEVICE}")
+    plot_branch(
+        DOCS / "branch-c1e-5-n8.png",
+        branch,
+        overlays,
+        title=f"stiff sheet, c = 1e-5, mesh n = {N} (145 nodes), {DEVICE}",
+    )
 
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
     for entry in results.get("family", []):
@@ -288,9 +382,16 @@ def stage_figure(out: Path, results: dict) -> None:
     (DOCS / "results.json").write_text(json.dumps(results, indent=1, default=str))
 
 
-STAGES = {"branch": stage_branch, "family": stage_family, "ramps": stage_ramps, "passage": stage_passage, "agree": stage_agree,
-          "asym": stage_asym,
-          "speedup": stage_speedup, "figure": stage_figure}
+STAGES = {
+    "branch": stage_branch,
+    "family": stage_family,
+    "ramps": stage_ramps,
+    "passage": stage_passage,
+    "agree": stage_agree,
+    "asym": stage_asym,
+    "speedup": stage_speedup,
+    "figure": stage_figure,
+}
 
 
 def main():

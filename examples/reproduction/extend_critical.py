@@ -40,7 +40,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default="out/reproduction")
     p.add_argument("--strain", type=float, default=40.0)
-    p.add_argument("--window", type=float, default=1e-9, help="Ca distance from a bracket end that counts as next to it")
+    p.add_argument(
+        "--window", type=float, default=1e-9, help="Ca distance from a bracket end that counts as next to it"
+    )
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args(argv)
     data = Path(args.data).resolve()
@@ -67,8 +69,11 @@ def main(argv=None) -> int:
             row.update(run_id=Path(row["run_file"]).stem, continued_from=source[future.key], kind="extension")
             table.upsert({"runs": [row]})
             table.save()
-            print(f"{Path(row['run_file']).stem}: {row['stop_reason']} at +{row['strain']:.3g} strain, "
-                  f"l={row['half_length']:.4f}", file=sys.stderr)
+            print(
+                f"{Path(row['run_file']).stem}: {row['stop_reason']} at +{row['strain']:.3g} strain, "
+                f"l={row['half_length']:.4f}",
+                file=sys.stderr,
+            )
     return 0
 
 

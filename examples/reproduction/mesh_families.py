@@ -57,15 +57,25 @@ def parse_mesh(text: str) -> dict:
 
 
 def mesh_key(m: dict) -> str:
-    return (f"{m['family']}:{m['angle']:g}" + (f"@{m['seed']}" if m["family"] == "delaunay" else "")
-            + ("/spacing" if m.get("kappa_rule", "l_min") == "spacing" else ""))
+    return (
+        f"{m['family']}:{m['angle']:g}"
+        + (f"@{m['seed']}" if m["family"] == "delaunay" else "")
+        + ("/spacing" if m.get("kappa_rule", "l_min") == "spacing" else "")
+    )
 
 
 def scene_for(mesh: dict, n: int, c: float, device: str, **extra):
     from warpsheet.core.scene import MeshSpec, Scene
 
-    fields = {"ca": CA_START, "kb": math.inf, "c": c, "device": device, "strain": 20.0,
-              "kappa_rule": mesh.get("kappa_rule", "l_min"), **extra}
+    fields = {
+        "ca": CA_START,
+        "kb": math.inf,
+        "c": c,
+        "device": device,
+        "strain": 20.0,
+        "kappa_rule": mesh.get("kappa_rule", "l_min"),
+        **extra,
+    }
     return Scene(mesh=MeshSpec(n=n, family=mesh["family"], angle=mesh["angle"], seed=mesh["seed"]), **fields)
 
 
@@ -86,8 +96,14 @@ def machine(device: str) -> str:
         import warp as wp
 
         return wp.get_device(device).name
-    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                  if line.startswith("model name")), platform.processor())
+    model = next(
+        (
+            line.split(":", 1)[1].strip()
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("model name")
+        ),
+        platform.processor(),
+    )
     return model
 
 
@@ -101,23 +117,60 @@ def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> 
     started = time.perf_counter()
 
     def log(message: str) -> None:  # to the worker's log: where a long case spends its time
-        print(f"[{mesh_key(mesh)} n={n} c={c:g} {time.perf_counter() - started:7.1f} s] {message}", file=sys.stderr, flush=True)
+        print(
+            f"[{mesh_key(mesh)} n={n} c={c:g} {time.perf_counter() - started:7.1f} s] {message}",
+            file=sys.stderr,
+            flush=True,
+        )
 
-    branch, problem = trace_sheet(scene, "ca", CA_START, CA_STOP, frame_rotation=True, stability=False, log=log,
-                                  branch_points=False, progress=False, max_points=MAX_POINTS, tol=tol,
-                                  corrector_iter=CORRECTOR_ITER)
+    branch, problem = trace_sheet(
+        scene,
+        "ca",
+        CA_START,
+        CA_STOP,
+        frame_rotation=True,
+        stability=False,
+        log=log,
+        branch_points=False,
+        progress=False,
+        max_points=MAX_POINTS,
+        tol=tol,
+        corrector_iter=CORRECTOR_ITER,
+    )
     wall = time.perf_counter() - t0
     folds = []
     for fold in branch.folds:
         z = branch.states[fold.index]
-        folds.append({"kind": fold.kind, "ca": fold.param, "error": fold.error, "l": fold.measure,
-                      "frame_rotation_rate": problem.frame_rotation_rate(z)})
+        folds.append(
+            {
+                "kind": fold.kind,
+                "ca": fold.param,
+                "error": fold.error,
+                "l": fold.measure,
+                "frame_rotation_rate": problem.frame_rotation_rate(z),
+            }
+        )
     ca_c, ca_s = branch_ends(folds)
-    return {"mesh": mesh, "n": n, "c": c, "nodes": problem.n_nodes, "quality": problem.mesh.quality,
-            "symmetries": branch.symmetries, "folds": folds, "ca_c": ca_c, "ca_s": ca_s,
-            "l_start": float(branch.measures[0]), "omega_start": problem.frame_rotation_rate(branch.states[0]),
-            "stop_reason": branch.stop_reason, "points": len(branch.params), "evaluations": branch.evaluations,
-            "tol": tol, "wall_s": wall, "device": machine(device), "warp": wp.__version__}
+    return {
+        "mesh": mesh,
+        "n": n,
+        "c": c,
+        "nodes": problem.n_nodes,
+        "quality": problem.mesh.quality,
+        "symmetries": branch.symmetries,
+        "folds": folds,
+        "ca_c": ca_c,
+        "ca_s": ca_s,
+        "l_start": float(branch.measures[0]),
+        "omega_start": problem.frame_rotation_rate(branch.states[0]),
+        "stop_reason": branch.stop_reason,
+        "points": len(branch.params),
+        "evaluations": branch.evaluations,
+        "tol": tol,
+        "wall_s": wall,
+        "device": machine(device),
+        "warp": wp.__version__,
+    }
 
 
 def torque_case(mesh: dict, n: int, device: str) -> dict:
@@ -133,13 +186,25 @@ def torque_case(mesh: dict, n: int, device: str) -> dict:
     for strain in TORQUE_STRAINS:
         sim.advance_to(strain)
         x = sim.positions()
-        rows.append({"strain": strain, "rotation_deg": material_rotation(sim.mesh.vertices, x),
-                     "l": half_length(x, scene.stretching_axis)})
+        rows.append(
+            {
+                "strain": strain,
+                "rotation_deg": material_rotation(sim.mesh.vertices, x),
+                "l": half_length(x, scene.stretching_axis),
+            }
+        )
     s = np.array([r["strain"] for r in rows])
     a = np.array([r["rotation_deg"] for r in rows])
     rate = float(np.polyfit(s[1:], a[1:], 1)[0])  # after the first 5 strain of start-up
-    return {"mesh": mesh, "n": n, "rows": rows, "rate_deg_per_strain": rate, "wall_s": time.perf_counter() - t0,
-            "device": machine(device), "warp": wp.__version__}
+    return {
+        "mesh": mesh,
+        "n": n,
+        "rows": rows,
+        "rate_deg_per_strain": rate,
+        "wall_s": time.perf_counter() - t0,
+        "device": machine(device),
+        "warp": wp.__version__,
+    }
 
 
 def run_cases(args, kind: str) -> None:
@@ -153,13 +218,20 @@ def run_cases(args, kind: str) -> None:
                 if key in done or not claimed(args.claims, key):
                     continue
                 try:
-                    row = trace_case(mesh, n, c, args.device, args.tol) if kind == "trace" else torque_case(mesh, n, args.device)
+                    row = (
+                        trace_case(mesh, n, c, args.device, args.tol)
+                        if kind == "trace"
+                        else torque_case(mesh, n, args.device)
+                    )
                 except Exception as exc:  # one failed case is recorded, the others go on
                     row = {"mesh": mesh, "n": n, "c": c, "error": f"{type(exc).__name__}: {exc}"[:500]}
                 row["key"] = key
                 append(out, row)
-                brief = {k: row.get(k) for k in ("ca_c", "ca_s", "omega_start", "rate_deg_per_strain", "wall_s", "error")
-                         if row.get(k) is not None}
+                brief = {
+                    k: row.get(k)
+                    for k in ("ca_c", "ca_s", "omega_start", "rate_deg_per_strain", "wall_s", "error")
+                    if row.get(k) is not None
+                }
                 print(key, json.dumps(brief), flush=True)
 
 
@@ -201,7 +273,7 @@ def derived(folds: list[dict], quantity: str, c: float) -> dict[str, dict[int, f
 def report(args) -> int:
     folds = [r for r in load(args.folds) if "error" not in r]
     torque = [r for r in load(args.torque) if "error" not in r]
-    head = "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + " | fit Ca_0 (n >= %d) | order p |" % args.fit_from
+    head = "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + f" | fit Ca_0 (n >= {args.fit_from}) | order p |"
     rule = "|---|" + "---|" * len(args.n) + "---|---|"
     lines = []
     fits = {}
@@ -222,33 +294,56 @@ def report(args) -> int:
             lines.append(f"| {key} | " + " | ".join(cells) + f" | {fit} | {order} |")
     omega = {}
     for r in folds:
-        if r["c"] == 0.0 and r.get("omega_start") is not None and r["mesh"]["family"] + str(r["mesh"]["angle"]) not in ("diamond0.0", "diamond45.0", "hex0.0"):
+        if (
+            r["c"] == 0.0
+            and r.get("omega_start") is not None
+            and r["mesh"]["family"] + str(r["mesh"]["angle"]) not in ("diamond0.0", "diamond45.0", "hex0.0")
+        ):
             omega.setdefault(mesh_key(r["mesh"]), {})[r["n"]] = r["omega_start"]
     if omega:
-        lines += ["", "**In-plane rotation rate of the frame, Ca = 0.3, c = 0 (rad per strain)**", "",
-                  "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + " |", "|---|" + "---|" * len(args.n)]
+        lines += [
+            "",
+            "**In-plane rotation rate of the frame, Ca = 0.3, c = 0 (rad per strain)**",
+            "",
+            "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + " |",
+            "|---|" + "---|" * len(args.n),
+        ]
         for key in sorted(omega):
-            lines.append(f"| {key} | " + " | ".join(f"{omega[key][n]:+.2e}" if n in omega[key] else "" for n in args.n) + " |")
+            lines.append(
+                f"| {key} | " + " | ".join(f"{omega[key][n]:+.2e}" if n in omega[key] else "" for n in args.n) + " |"
+            )
     if torque:
-        lines += ["", "**Material rotation by time-stepping, Ca = 0.3, c = 0 (deg per strain, strain 5 to 20)**", "",
-                  "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + " |", "|---|" + "---|" * len(args.n)]
+        lines += [
+            "",
+            "**Material rotation by time-stepping, Ca = 0.3, c = 0 (deg per strain, strain 5 to 20)**",
+            "",
+            "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + " |",
+            "|---|" + "---|" * len(args.n),
+        ]
         for key in sorted({mesh_key(r["mesh"]) for r in torque}):
             rows = {r["n"]: r for r in torque if mesh_key(r["mesh"]) == key}
-            lines.append(f"| {key} | " + " | ".join(f"{rows[n]['rate_deg_per_strain']:+.4f}" if n in rows else ""
-                                                   for n in args.n) + " |")
+            lines.append(
+                f"| {key} | "
+                + " | ".join(f"{rows[n]['rate_deg_per_strain']:+.4f}" if n in rows else "" for n in args.n)
+                + " |"
+            )
     devices = sorted({f"{r.get('device')} (Warp {r.get('warp')})" for r in folds + torque if r.get("device")})
-    title = ["# The stiff sheet's folds on every mesh family, orientation and resolution", "",
-             "Written by `python examples/reproduction/mesh_families.py report`; explained in",
-             "[the meshes report](../reports/meshes.md). A mesh is `FAMILY:ANGLE[@SEED][/spacing]` (`/spacing`: kappa on",
-             "the node spacing). Devices: " + "; ".join(devices) + "."]
+    title = [
+        "# The stiff sheet's folds on every mesh family, orientation and resolution",
+        "",
+        "Written by `python examples/reproduction/mesh_families.py report`; explained in",
+        "[the meshes report](../reports/meshes.md). A mesh is `FAMILY:ANGLE[@SEED][/spacing]` (`/spacing`: kappa on",
+        "the node spacing). Devices: " + "; ".join(devices) + ".",
+    ]
     text = "\n".join(title + lines).strip() + "\n"
     print(text)
     if args.table:
         Path(args.table).parent.mkdir(parents=True, exist_ok=True)
         Path(args.table).write_text(text)
     if args.json:
-        Path(args.json).write_text(json.dumps({f"{q} c={c:g} {k}": {"fit": ex, "values": v}
-                                               for (q, c, k), (ex, v) in fits.items()}, indent=1))
+        Path(args.json).write_text(
+            json.dumps({f"{q} c={c:g} {k}": {"fit": ex, "values": v} for (q, c, k), (ex, v) in fits.items()}, indent=1)
+        )
     if args.plot:
         plot(args.plot, fits, omega)
     return 0
@@ -266,17 +361,30 @@ def plot(path, fits, omega) -> None:
     fig, axes = plt.subplots(1, 4, figsize=(21, 5.2))
     for ax, (q, c) in zip(axes, panels):
         for (qq, cc, key), (ex, values) in sorted(fits.items()):
-            if (qq, cc) != (q, c) or "spread" in key or (key.split(":")[0] in ("delaunay", "hex") and "spacing" not in key):
+            if (
+                (qq, cc) != (q, c)
+                or "spread" in key
+                or (key.split(":")[0] in ("delaunay", "hex") and "spacing" not in key)
+            ):
                 continue
             ns = np.array(sorted(values))
             mean = "mean" in key
-            ax.plot(1.0 / ns, [values[n] for n in ns], "s--" if mean else "o-", ms=4, lw=1.6 if mean else 0.8,
-                    color=colours[key], label=key)
+            ax.plot(
+                1.0 / ns,
+                [values[n] for n in ns],
+                "s--" if mean else "o-",
+                ms=4,
+                lw=1.6 if mean else 0.8,
+                color=colours[key],
+                label=key,
+            )
             if ex:
                 ax.errorbar([0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=colours[key], ms=4, capsize=3)
         if (q, c) in CONTINUUM:
             value, error = CONTINUUM[(q, c)]
-            ax.axhspan(value - error, value + error, color="0.85", zorder=0, label="continuum value (docs/reports/meshes.md)")
+            ax.axhspan(
+                value - error, value + error, color="0.85", zorder=0, label="continuum value (docs/reports/meshes.md)"
+            )
         ax.set_xlabel("1/n (mesh spacing)")
         ax.set_ylabel(q)
         ax.set_title(f"{q}, c = {c:g}")
@@ -303,15 +411,20 @@ def quality(args) -> int:
     """Mesh quality of every family at the given resolutions, as a markdown table."""
     from warpsheet.core.mesh import build_disc
 
-    lines = ["| mesh | n | nodes | rim nodes | smallest angle (deg) | largest angle (deg) | longest / shortest edge "
-             "| edge cv | l_min | spacing |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| mesh | n | nodes | rim nodes | smallest angle (deg) | largest angle (deg) | longest / shortest edge "
+        "| edge cv | l_min | spacing |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for text in args.meshes:
         m = parse_mesh(text)
         for n in args.n:
             q = build_disc(m["family"], n, m["angle"], m["seed"]).quality
-            lines.append(f"| {mesh_key(m)} | {n} | {q['nodes']} | {q['boundary_nodes']} | {q['min_angle']:.1f} | "
-                         f"{q['max_angle']:.1f} | {q['edge_ratio']:.2f} | {q['edge_cv']:.3f} | {q['l_min']:.4f} | "
-                         f"{q['spacing']:.4f} |")
+            lines.append(
+                f"| {mesh_key(m)} | {n} | {q['nodes']} | {q['boundary_nodes']} | {q['min_angle']:.1f} | "
+                f"{q['max_angle']:.1f} | {q['edge_ratio']:.2f} | {q['edge_cv']:.3f} | {q['l_min']:.4f} | "
+                f"{q['spacing']:.4f} |"
+            )
     print("\n".join(lines))
     return 0
 
@@ -338,7 +451,9 @@ def main(argv=None) -> int:
     r.add_argument("--json")
     r.add_argument("--plot")
     qp = sub.add_parser("quality")
-    qp.add_argument("--meshes", nargs="+", default=["diamond:0", "hex:0", "delaunay:0@1", "delaunay:0@2", "delaunay:0@3"])
+    qp.add_argument(
+        "--meshes", nargs="+", default=["diamond:0", "hex:0", "delaunay:0@1", "delaunay:0@2", "delaunay:0@3"]
+    )
     qp.add_argument("--n", nargs="+", type=int, default=[10, 14, 20, 28, 40])
     args = p.parse_args(argv)
     if args.command == "quality":

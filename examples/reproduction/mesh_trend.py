@@ -43,8 +43,9 @@ def roles(result: dict) -> dict[str, dict]:
     if mins:
         out["lower fold"] = max(mins, key=lambda f: f["l"])
     # Folds in between (a wiggle of the middle branch, n = 14): named by kind and order in l.
-    extra = sorted((f for f in folds if f is not out.get("upper fold") and f is not out.get("lower fold")),
-                   key=lambda f: f["l"])
+    extra = sorted(
+        (f for f in folds if f is not out.get("upper fold") and f is not out.get("lower fold")), key=lambda f: f["l"]
+    )
     for k, f in enumerate(extra):
         out[f"middle-branch fold ({f['kind']}) #{k + 1}"] = f
     by_sector: dict[str, list] = {}
@@ -58,14 +59,21 @@ def roles(result: dict) -> dict[str, dict]:
         out[f"asym fold #{k + 1}"] = f
     l_upper = out["upper fold"]["l"] if "upper fold" in out else None
     if l_upper is not None:
-        stable = [s for b in result["branches"] for s in b["segments"] if s["stable"] and min(s["l_from"], s["l_to"]) > l_upper]
+        stable = [
+            s
+            for b in result["branches"]
+            for s in b["segments"]
+            if s["stable"] and min(s["l_from"], s["l_to"]) > l_upper
+        ]
         if stable:
             lowest = min(stable, key=lambda s: min(s["ca_from"], s["ca_to"]))
             ca = min(lowest["ca_from"], lowest["ca_to"])
             # At a fold the segment ends on a continuation point; the fold itself is the located end.
             ends = [f for f in list(out.values()) if "kind" in f and f["kind"] == "min" and f["l"] > l_upper]
             near = [f for f in ends if abs(f["ca"] - ca) < 5e-3]
-            out["lowest stable stretched Ca"] = min(near, key=lambda f: f["ca"]) if near else {"ca": ca, "error": float("nan"), "l": None}
+            out["lowest stable stretched Ca"] = (
+                min(near, key=lambda f: f["ca"]) if near else {"ca": ca, "error": float("nan"), "l": None}
+            )
     return out
 
 
@@ -88,8 +96,12 @@ def from_log(path: Path, n: int) -> dict:
         kind = "max" if p[k] >= max(p[k - 1], p[k + 1]) else "min"
         folds.append({**f, "kind": kind})
     bps = [{**b, "breaks": []} for b in parsed["branch_points"]]
-    return {"n": n, "l_min": 1.0 / n, "partial": True,
-            "branches": [{"folds": folds, "branch_points": bps, "segments": []}]}
+    return {
+        "n": n,
+        "l_min": 1.0 / n,
+        "partial": True,
+        "branches": [{"folds": folds, "branch_points": bps, "segments": []}],
+    }
 
 
 def write_table(out: Path, ns: list[int], cs: list[float], table: Path | None = None, min_n: int = 8) -> dict:
@@ -113,16 +125,27 @@ def write_table(out: Path, ns: list[int], cs: list[float], table: Path | None = 
             pts = {n: per_n[n][role] for n in have if role in per_n[n]}
             h = np.array([results[(n, c)]["l_min"] for n in pts if n >= min_n])
             f = np.array([pts[n]["ca"] for n in pts if n >= min_n])
-            rows.append({"c": c, "role": role, "partial_meshes": [n for n in pts if results[(n, c)].get("partial")],
-                         "discrete": {str(n): {"ca": p["ca"], "error": p.get("error"), "l": p.get("l")} for n, p in pts.items()},
-                         # Branch points are matched by sector and order only, and change branch with the
-                         # mesh (stretched branch on n <= 10, middle branch on n >= 14): not extrapolated.
-                         "extrapolated": richardson(h, f) if role in ("upper fold", "lower fold")
-                         else richardson(h[:0], f[:0])})
+            rows.append(
+                {
+                    "c": c,
+                    "role": role,
+                    "partial_meshes": [n for n in pts if results[(n, c)].get("partial")],
+                    "discrete": {
+                        str(n): {"ca": p["ca"], "error": p.get("error"), "l": p.get("l")} for n, p in pts.items()
+                    },
+                    # Branch points are matched by sector and order only, and change branch with the
+                    # mesh (stretched branch on n <= 10, middle branch on n >= 14): not extrapolated.
+                    "extrapolated": richardson(h, f)
+                    if role in ("upper fold", "lower fold")
+                    else richardson(h[:0], f[:0]),
+                }
+            )
     doc = {"method": __doc__.split("\n\n")[0], "rows": rows}
     (out / "critical_ca.json").write_text(json.dumps(doc, indent=1))
-    lines = ["| c | point | " + " | ".join(f"n = {n}" for n in ns) + " | Ca_0 (l_min -> 0) | order p |",
-             "|---|---|" + "---|" * len(ns) + "---|---|"]
+    lines = [
+        "| c | point | " + " | ".join(f"n = {n}" for n in ns) + " | Ca_0 (l_min -> 0) | order p |",
+        "|---|---|" + "---|" * len(ns) + "---|---|",
+    ]
     for r in rows:
         cells = []
         for n in ns:

@@ -10,16 +10,25 @@ from __future__ import annotations
 
 import time
 
-import warpsheet as ws
 from branch_points import affine_stretched_start, scene_for  # noqa: E402  (sibling script)
+
+import warpsheet as ws
 from warpsheet.core.observables import half_length
 
 CA, STRAIN, RUNAWAY = 0.36, 15, 25.0
 
 
 def main() -> int:
-    scene = scene_for(20, 0.0).replace(ca=CA, strain=float(STRAIN), steady_tol=0.0, dt="auto", integrator="bs32",
-                                       rtol=1e-6, atol=1e-9, max_half_length=30.0)
+    scene = scene_for(20, 0.0).replace(
+        ca=CA,
+        strain=float(STRAIN),
+        steady_tol=0.0,
+        dt="auto",
+        integrator="bs32",
+        rtol=1e-6,
+        atol=1e-9,
+        max_half_length=30.0,
+    )
     x0 = affine_stretched_start(ws.Simulation(scene).positions(), scene.stretching_axis)
     sim = ws.Simulation(scene, positions=x0)
     t0 = time.perf_counter()

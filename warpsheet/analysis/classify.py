@@ -245,8 +245,6 @@ def _default_triangles(n_nodes: int) -> np.ndarray:
     """Triangles of the reference disc with n_nodes = 2n^2 + 2n + 1 nodes."""
     n = int(round((-2 + np.sqrt(4 - 8 * (1 - n_nodes))) / 4))
     if 2 * n * n + 2 * n + 1 != n_nodes:
-        raise ValueError(
-            f"{n_nodes} nodes is not a reference disc (2n^2+2n+1 nodes); pass triangles= for other meshes"
-        )
+        raise ValueError(f"{n_nodes} nodes is not a reference disc (2n^2+2n+1 nodes); pass triangles= for other meshes")
 
     return disc(n).triangles.astype(np.int64)

@@ -149,7 +149,9 @@ class Branch:
     wall_time: float
     evaluations: int
     branch_points: list[BranchPoint] = dataclasses.field(default_factory=list)
-    symmetries: list[str] = dataclasses.field(default_factory=list)  # symmetries every state keeps (traced in their subspace)
+    symmetries: list[str] = dataclasses.field(
+        default_factory=list
+    )  # symmetries every state keeps (traced in their subspace)
     sectors: list[str] = dataclasses.field(default_factory=list)  # sector labels of the columns below
     sector_unstable: np.ndarray | None = None  # (K, S) unstable eigenvalues per sector
     sector_det_sign: np.ndarray | None = None  # (K, S) determinant sign per sector
@@ -175,9 +177,20 @@ class _Point:
 class Tracer:
     """Pseudo-arclength continuation of `problem` in parameter `name`."""
 
-    def __init__(self, problem, name: str, p_scale: float, tol: float = 1e-9, corrector_iter: int = 14,
-                 inner_maxiter: int = 60, fd_step: float | None = None, max_turn: float = 0.5,
-                 keep_symmetry: bool = True, log_points: bool = False, stability_stride: int = 1):
+    def __init__(
+        self,
+        problem,
+        name: str,
+        p_scale: float,
+        tol: float = 1e-9,
+        corrector_iter: int = 14,
+        inner_maxiter: int = 60,
+        fd_step: float | None = None,
+        max_turn: float = 0.5,
+        keep_symmetry: bool = True,
+        log_points: bool = False,
+        stability_stride: int = 1,
+    ):
         self.problem, self.name = problem, name
         self.p_scale = float(p_scale)
         self.tol = tol
@@ -245,8 +258,17 @@ class Tracer:
             return x0.copy(), 0
         try:
             with np.errstate(all="raise"):
-                x = newton_krylov(func, x0, f_tol=self.tol, maxiter=maxiter, method="lgmres", rdiff=self.fd_step,
-                                  inner_maxiter=self.inner_maxiter, line_search="armijo", callback=count)
+                x = newton_krylov(
+                    func,
+                    x0,
+                    f_tol=self.tol,
+                    maxiter=maxiter,
+                    method="lgmres",
+                    rdiff=self.fd_step,
+                    inner_maxiter=self.inner_maxiter,
+                    line_search="armijo",
+                    callback=count,
+                )
         except (NoConvergence, ValueError, FloatingPointError, np.linalg.LinAlgError, SceneError):
             return None, steps[0]
         return x, steps[0]
@@ -284,8 +306,10 @@ class Tracer:
         if hasattr(self.problem, "sector_jacobian"):
             return self.problem.sector_jacobian(point.z, basis)
         h = self.fd_step * max(1.0, np.abs(point.z).max())
-        cols = [(self.residual(point.z + h * b, point.p) - self.residual(point.z - h * b, point.p)) / (2 * h)
-                for b in basis.T]
+        cols = [
+            (self.residual(point.z + h * b, point.p) - self.residual(point.z - h * b, point.p)) / (2 * h)
+            for b in basis.T
+        ]
         return basis.T @ np.array(cols).T
 
     def mode_to_z(self, mode: np.ndarray) -> np.ndarray:
@@ -313,9 +337,22 @@ class Tracer:
 
     # -- tracing ----------------------------------------------------------------
 
-    def trace(self, z0: np.ndarray, start: float, stop: float, ds: float = 0.02, ds_min: float = 1e-5,
-              ds_max: float = 0.1, max_points: int = 400, stability: bool = True, max_measure: float | None = None,
-              refine_folds: bool = True, branch_points: bool = True, progress: bool = True, log=None) -> Branch:
+    def trace(
+        self,
+        z0: np.ndarray,
+        start: float,
+        stop: float,
+        ds: float = 0.02,
+        ds_min: float = 1e-5,
+        ds_max: float = 0.1,
+        max_points: int = 400,
+        stability: bool = True,
+        max_measure: float | None = None,
+        refine_folds: bool = True,
+        branch_points: bool = True,
+        progress: bool = True,
+        log=None,
+    ) -> Branch:
         log = log or (lambda msg: None)
         direction = 1.0 if stop > start else -1.0
         t0 = time.perf_counter()
@@ -327,7 +364,8 @@ class Tracer:
         if first is None:
             raise ContinuationError(
                 f"--from {start:g}: no steady state found at {self.name} = {start:g} from the initial guess "
-                f"(Newton-Krylov did not converge); start where the guess is close to steady")
+                f"(Newton-Krylov did not converge); start where the guess is close to steady"
+            )
         if self.keep_symmetry and self.ops:
             kept = self.symmetries_of(first.z)
             if kept:
@@ -342,15 +380,41 @@ class Tracer:
                 dp *= 0.5
         if second is None:
             raise ContinuationError(f"--from {start:g}: could not take a first step from {self.name} = {start:g}")
-        points, stop_reason, detail = self._march([first, second], start, stop, ds, ds_min, ds_max, max_points,
-                                                  max_measure, progress, log)
-        return self._finish(points, stop_reason, detail, stability, refine_folds, branch_points, ds_min, progress, log,
-                            t0, evals0, solves0)
+        points, stop_reason, detail = self._march(
+            [first, second], start, stop, ds, ds_min, ds_max, max_points, max_measure, progress, log
+        )
+        return self._finish(
+            points,
+            stop_reason,
+            detail,
+            stability,
+            refine_folds,
+            branch_points,
+            ds_min,
+            progress,
+            log,
+            t0,
+            evals0,
+            solves0,
+        )
 
-    def switch(self, bp: BranchPoint, direction: int, start: float, stop: float, ds: float = 0.02,
-               ds_min: float = 1e-5, ds_max: float = 0.1, max_points: int = 400, stability: bool = True,
-               max_measure: float | None = None, refine_folds: bool = True, branch_points: bool = True,
-               progress: bool = True, log=None) -> Branch:
+    def switch(
+        self,
+        bp: BranchPoint,
+        direction: int,
+        start: float,
+        stop: float,
+        ds: float = 0.02,
+        ds_min: float = 1e-5,
+        ds_max: float = 0.1,
+        max_points: int = 400,
+        stability: bool = True,
+        max_measure: float | None = None,
+        refine_folds: bool = True,
+        branch_points: bool = True,
+        progress: bool = True,
+        log=None,
+    ) -> Branch:
         """The branch that leaves `bp` along its null vector (direction +1 or -1), traced until it
         leaves [start, stop], rejoins the branch it left (the null-vector component changes sign),
         or runs out of points. It keeps the symmetries both the point and the null vector keep."""
@@ -371,28 +435,58 @@ class Tracer:
             if first is None:
                 h *= 0.5
         if first is None:
-            raise ContinuationError(f"branch switching at {self.name} = {bp.param:.6g}: no point found off the branch "
-                                    f"along the null vector ({bp.sector})")
-        log(f"switched at {self.name} = {bp.param:.7g} ({bp.sector}), direction {direction:+d}; "
-            f"keeps {', '.join(keep) or 'no symmetry'}")
+            raise ContinuationError(
+                f"branch switching at {self.name} = {bp.param:.6g}: no point found off the branch "
+                f"along the null vector ({bp.sector})"
+            )
+        log(
+            f"switched at {self.name} = {bp.param:.7g} ({bp.sector}), direction {direction:+d}; "
+            f"keeps {', '.join(keep) or 'no symmetry'}"
+        )
         lo, hi = min(start, stop), max(start, stop)
         sign0 = math.copysign(1.0, self._asym(first.z, phi, origin.z))
 
         def rejoined(pt):
             return self._asym(pt.z, phi, origin.z) * sign0 < 0
 
-        points, stop_reason, detail = self._march([origin, first], lo, hi, h, ds_min, ds_max, max_points, max_measure,
-                                                  progress, log, extra_stop=(rejoined, "rejoined_branch"), any_end=True)
+        points, stop_reason, detail = self._march(
+            [origin, first],
+            lo,
+            hi,
+            h,
+            ds_min,
+            ds_max,
+            max_points,
+            max_measure,
+            progress,
+            log,
+            extra_stop=(rejoined, "rejoined_branch"),
+            any_end=True,
+        )
         asym = np.abs([self._asym(pt.z, phi, origin.z) for pt in points])
         if stop_reason == "step_too_small" and asym[-1] < 0.05 * asym.max():
             # Stuck where it meets the branch it left again: that crossing is itself a branch
             # point, singular for the bordered corrector.
             stop_reason = "rejoined_branch"
-            detail = f"stuck {asym[-1] / asym.max():.2g} of its largest asymmetry away from the branch it left; " + detail
+            detail = (
+                f"stuck {asym[-1] / asym.max():.2g} of its largest asymmetry away from the branch it left; " + detail
+            )
         self._switched_origin = True
         try:
-            branch = self._finish(points, stop_reason, detail, stability, refine_folds, branch_points, ds_min,
-                                  progress, log, t0, evals0, solves0)
+            branch = self._finish(
+                points,
+                stop_reason,
+                detail,
+                stability,
+                refine_folds,
+                branch_points,
+                ds_min,
+                progress,
+                log,
+                t0,
+                evals0,
+                solves0,
+            )
         finally:
             self._switched_origin = False
         branch.asymmetry = np.array([self._asym(z, phi, origin.z) for z in branch.states])
@@ -410,7 +504,7 @@ class Tracer:
         # name (x * (x*z) = z).
         odd = [n for n in have if n not in keep and "*" not in n]
         for i, a in enumerate(odd):
-            for b in odd[i + 1:]:
+            for b in odd[i + 1 :]:
                 if any(a in k.split("*") or b in k.split("*") for k in keep):
                     continue  # already generated
                 label = f"{a}*{b}"
@@ -427,13 +521,31 @@ class Tracer:
         """RMS component of z - origin along phi: zero on a branch that phi breaks a symmetry of."""
         return float(phi @ (z - origin)) / len(z)
 
-    def _march(self, points, start, stop, ds, ds_min, ds_max, max_points, max_measure, progress, log,
-               extra_stop=None, any_end=False):
+    def _march(
+        self,
+        points,
+        start,
+        stop,
+        ds,
+        ds_min,
+        ds_max,
+        max_points,
+        max_measure,
+        progress,
+        log,
+        extra_stop=None,
+        any_end=False,
+    ):
         """Extend `points` along the branch; returns (points, stop reason, detail)."""
         lo, hi = min(start, stop), max(start, stop)
         direction = 1.0 if stop > start else -1.0
-        bar = tqdm(total=max_points, disable=not progress, leave=False, unit="pt",
-                   bar_format="{l_bar}{bar}| {n}/{total} points [{elapsed}{postfix}]")
+        bar = tqdm(
+            total=max_points,
+            disable=not progress,
+            leave=False,
+            unit="pt",
+            bar_format="{l_bar}{bar}| {n}/{total} points [{elapsed}{postfix}]",
+        )
         stop_reason, detail = "max_points", ""
         ds0 = ds = min(max(ds, ds_min), ds_max)
         jumped_at = None
@@ -445,13 +557,16 @@ class Tracer:
                 new = self._accept(last, tangent, ds)
                 if new is None and len(points) >= 3:
                     first = points[-3]
-                    curved = three_point_tangent(np.append(first.z, first.p), np.append(prev.z, prev.p),
-                                                 np.append(last.z, last.p), self.norm)
+                    curved = three_point_tangent(
+                        np.append(first.z, first.p), np.append(prev.z, prev.p), np.append(last.z, last.p), self.norm
+                    )
                     new = self._accept(last, curved, ds)
                     if new is not None:
                         self.three_point_steps += 1
-                        log(f"continuation: the secant's prediction did not correct at {self.name} = {last.p:.6g}; "
-                            f"the three-point tangent did (ds {ds:.3g})")
+                        log(
+                            f"continuation: the secant's prediction did not correct at {self.name} = {last.p:.6g}; "
+                            f"the three-point tangent did (ds {ds:.3g})"
+                        )
                 if new is None and ds * 0.5 < ds_min and jumped_at is not len(points):
                     # A near-singular stretch (two eigenvalues near zero) can defeat short steps:
                     # try once to step over it with a step of the starting size.
@@ -473,8 +588,10 @@ class Tracer:
                 m = self.problem.measure(new.z)
                 bar.set_postfix_str(f"{self.name}={new.p:.5g}, l={m:.4f}, ds={ds:.3g}", refresh=False)
                 if self.log_points:
-                    log(f"point {len(points) - 1}: {self.name} = {new.p:.7g}, measure {m:.5f}, ds {ds:.3g}, "
-                        f"{new.steps} Newton steps")
+                    log(
+                        f"point {len(points) - 1}: {self.name} = {new.p:.7g}, measure {m:.5f}, ds {ds:.3g}, "
+                        f"{new.steps} Newton steps"
+                    )
                 # Inexact Newton (Eisenstat-Walker forcing) takes 5-8 steps almost whatever ds is,
                 # so only a corrector that nearly ran out of steps asks for a shorter step.
                 if new.steps <= self.corrector_iter - 4:
@@ -519,26 +636,32 @@ class Tracer:
         parts = []
         for label, lam in spec.items():
             near = lam[np.argsort(np.abs(lam))[:2]]
-            parts.append(f"{label}: " + ", ".join(f"{v.real:+.4g}" + (f"{v.imag:+.2g}j" if abs(v.imag) > 1e-10 else "")
-                                                  for v in near))
+            parts.append(
+                f"{label}: "
+                + ", ".join(f"{v.real:+.4g}" + (f"{v.imag:+.2g}j" if abs(v.imag) > 1e-10 else "") for v in near)
+            )
         kept = f" (traced keeping {', '.join(self.kept)})" if self.kept else ""
         return f"eigenvalues nearest zero at {self.name} = {point.p:.6g}{kept}: " + "; ".join(parts)
 
-    def _finish(self, points, stop_reason, detail, stability, refine_folds, find_bps, ds_min, progress, log,
-                t0, evals0, solves0) -> Branch:
+    def _finish(
+        self, points, stop_reason, detail, stability, refine_folds, find_bps, ds_min, progress, log, t0, evals0, solves0
+    ) -> Branch:
         params = np.array([pt.p for pt in points])
         states = np.array([pt.z for pt in points])
         steps = np.array([pt.steps for pt in points])
-        arclength = np.concatenate([[0.0], np.cumsum([self.norm(np.append(b.z - a.z, b.p - a.p))
-                                                      for a, b in zip(points[:-1], points[1:])])])
+        arclength = np.concatenate(
+            [[0.0], np.cumsum([self.norm(np.append(b.z - a.z, b.p - a.p)) for a, b in zip(points[:-1], points[1:])])]
+        )
         measures = np.array([self.problem.measure(pt.z) for pt in points])
 
         folds = []
         for k in range(1, len(points) - 1):
             if (params[k + 1] - params[k]) * (params[k] - params[k - 1]) < 0:
                 folds.append(self._locate_fold(points, arclength, measures, k, refine_folds, ds_min))
-                log(f"fold at {self.name} = {folds[-1].param:.7g} +- {folds[-1].error:.2g} "
-                    f"(l = {folds[-1].measure:.4f})")
+                log(
+                    f"fold at {self.name} = {folds[-1].param:.7g} +- {folds[-1].error:.2g} "
+                    f"(l = {folds[-1].measure:.4f})"
+                )
 
         K = len(points)
         n_unstable = np.full(K, -1)
@@ -574,19 +697,46 @@ class Tracer:
                 for k, label in self._branch_point_candidates(params, labels, sec_det, folds):
                     if k == 1 and points[0].steps == 0 and self._switched_origin:
                         continue  # the first point of a switched branch is the branch point it left
-                    bp = self._locate_branch_point(points, arclength, k, label, sec_near[k - 1, labels.index(label)],
-                                                   sec_near[k, labels.index(label)])
+                    bp = self._locate_branch_point(
+                        points,
+                        arclength,
+                        k,
+                        label,
+                        sec_near[k - 1, labels.index(label)],
+                        sec_near[k, labels.index(label)],
+                    )
                     bps.append(bp)
-                    log(f"branch point at {self.name} = {bp.param:.7g} +- {bp.error:.2g} (l = {bp.measure:.4f}), "
+                    log(
+                        f"branch point at {self.name} = {bp.param:.7g} +- {bp.error:.2g} (l = {bp.measure:.4f}), "
                         f"{bp.sector}, tracked eigenvalue {bp.bracket_eigenvalues[0]:+.3g} -> "
-                        f"{bp.bracket_eigenvalues[1]:+.3g}")
+                        f"{bp.bracket_eigenvalues[1]:+.3g}"
+                    )
 
-        return Branch(self.name, params, measures, arclength, states, n_unstable, n_unstable_sym, leading, det_sign,
-                      steps, folds, stop_reason, time.perf_counter() - t0,
-                      getattr(self.problem, "evaluations", 0) - evals0, branch_points=bps, symmetries=list(self.kept),
-                      sectors=labels, sector_unstable=sec_unst, sector_det_sign=sec_det, sector_near_zero=sec_near,
-                      stop_detail=detail, steps_tried=self.solves - solves0,
-                      spectrum_computed=np.array(self.spectra_computed) if stability else None)
+        return Branch(
+            self.name,
+            params,
+            measures,
+            arclength,
+            states,
+            n_unstable,
+            n_unstable_sym,
+            leading,
+            det_sign,
+            steps,
+            folds,
+            stop_reason,
+            time.perf_counter() - t0,
+            getattr(self.problem, "evaluations", 0) - evals0,
+            branch_points=bps,
+            symmetries=list(self.kept),
+            sectors=labels,
+            sector_unstable=sec_unst,
+            sector_det_sign=sec_det,
+            sector_near_zero=sec_near,
+            stop_detail=detail,
+            steps_tried=self.solves - solves0,
+            spectrum_computed=np.array(self.spectra_computed) if stability else None,
+        )
 
     def _spectra(self, points, folds, progress, log) -> list[dict]:
         """The spectrum at every point; with `stability_stride` s > 1 at every s-th point first, then
@@ -718,8 +868,11 @@ class Tracer:
             p_lo, p_hi = lo[2].p, hi[2].p
             glo, ghi = lo[1], hi[1]
             estimates.append(float(p_lo + (p_hi - p_lo) * glo / (glo - ghi)))
-            if abs(p_hi - p_lo) <= 1e-9 * self.p_scale or abs(g) <= 1e-11 or (
-                    len(estimates) > 2 and abs(estimates[-1] - estimates[-2]) <= 1e-10 * self.p_scale):
+            if (
+                abs(p_hi - p_lo) <= 1e-9 * self.p_scale
+                or abs(g) <= 1e-11
+                or (len(estimates) > 2 and abs(estimates[-1] - estimates[-2]) <= 1e-10 * self.p_scale)
+            ):
                 break
         if best is None:
             pt, g, phi, noise = a, g_a, self.near_zero(a, label)[1], 0.0
@@ -729,8 +882,9 @@ class Tracer:
             width = abs(hi[2].p - lo[2].p)
             lam = self.near_zero(pt, label)[0]
             p_est = estimates[-1] if estimates else pt.p
-            return self._bp(pt, label, lam, max(width, abs(p_est - pt.p)), k - 1, (g_a, g_b), estimates, phi, evals,
-                            p_est)
+            return self._bp(
+                pt, label, lam, max(width, abs(p_est - pt.p)), k - 1, (g_a, g_b), estimates, phi, evals, p_est
+            )
         width = abs(hi[2].p - lo[2].p)
         p_est = estimates[-1] if estimates else pt.p
         # The bracket bounds the crossing; inside it, the linearised distance to the root, the last
@@ -743,17 +897,29 @@ class Tracer:
     def _bp(self, pt, label, g, error, index, bracket, estimates, phi, evals, param=None) -> BranchPoint:
         phi = phi / max(self.norm(np.append(phi, 0.0)), 1e-300)
         broken = broken_by(label) if label not in ("even", "all") else []
-        return BranchPoint(float(pt.p if param is None else param), float(error), float(self.problem.measure(pt.z)),
-                           int(index), label, broken, float(g), (float(bracket[0]), float(bracket[1])),
-                           [float(e) for e in estimates], pt.z.copy(), float(pt.p), phi, int(evals))
+        return BranchPoint(
+            float(pt.p if param is None else param),
+            float(error),
+            float(self.problem.measure(pt.z)),
+            int(index),
+            label,
+            broken,
+            float(g),
+            (float(bracket[0]), float(bracket[1])),
+            [float(e) for e in estimates],
+            pt.z.copy(),
+            float(pt.p),
+            phi,
+            int(evals),
+        )
 
     def _locate_fold(self, points, arclength, measures, k, refine: bool, ds_min: float) -> Fold:
         """Vertex of p(s) around point k; then re-trace that stretch with 4x, then 16x shorter steps."""
-        s3 = arclength[k - 1:k + 2]
-        trio = points[k - 1:k + 2]
+        s3 = arclength[k - 1 : k + 2]
+        trio = points[k - 1 : k + 2]
         s_star, p_star = _parabola_vertex(s3, np.array([q.p for q in trio]))
         estimates = [p_star]
-        measure = float(np.polyval(np.polyfit(s3, measures[k - 1:k + 2], 2), s_star))
+        measure = float(np.polyval(np.polyfit(s3, measures[k - 1 : k + 2], 2), s_star))
         kind = "max" if trio[1].p > trio[0].p else "min"
         if refine:
             h = (s3[2] - s3[0]) / 2
@@ -818,23 +984,44 @@ def _parabola_vertex(s: np.ndarray, p: np.ndarray) -> tuple[float, float]:
 
 def check_range(start, stop) -> None:
     """Refuse a range with equal or non-numeric ends."""
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (start, stop)) \
-            or start == stop:
+    if (
+        not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (start, stop))
+        or start == stop
+    ):
         raise ContinuationError(f"--from {start!r} --to {stop!r}: the range needs two different finite ends")
 
 
-TRACER_OPTIONS = ("corrector_iter", "inner_maxiter", "fd_step", "max_turn", "keep_symmetry", "log_points",
-                  "stability_stride")
+TRACER_OPTIONS = (
+    "corrector_iter",
+    "inner_maxiter",
+    "fd_step",
+    "max_turn",
+    "keep_symmetry",
+    "log_points",
+    "stability_stride",
+)
 
 
 def make_tracer(problem, name: str, start: float, stop: float, tol: float, kwargs: dict) -> Tracer:
     """A Tracer for the range [start, stop]; pops its own options out of kwargs."""
-    return Tracer(problem, name, p_scale=abs(stop - start), tol=tol,
-                  **{k: kwargs.pop(k) for k in TRACER_OPTIONS if k in kwargs})
+    return Tracer(
+        problem, name, p_scale=abs(stop - start), tol=tol, **{k: kwargs.pop(k) for k in TRACER_OPTIONS if k in kwargs}
+    )
 
 
-def trace(problem, name: str, start: float, stop: float, z0: np.ndarray, ds: float = 0.02, tol: float = 1e-9,
-          require_folds: bool = False, switch: bool = False, on_branch=None, **kwargs) -> Branch | list[Branch]:
+def trace(
+    problem,
+    name: str,
+    start: float,
+    stop: float,
+    z0: np.ndarray,
+    ds: float = 0.02,
+    tol: float = 1e-9,
+    require_folds: bool = False,
+    switch: bool = False,
+    on_branch=None,
+    **kwargs,
+) -> Branch | list[Branch]:
     """Trace the branch of `problem` from (z0 near steady at `start`) towards `stop`.
 
     ds, ds_min, ds_max are arclength steps in the weighted norm, where the whole
@@ -852,16 +1039,19 @@ def trace(problem, name: str, start: float, stop: float, z0: np.ndarray, ds: flo
         raise NoFoldError(
             f"--from {start:g} --to {stop:g}: no fold in this range; {name} moved monotonically along the branch "
             f"from {branch.params[0]:.6g} to {branch.params[-1]:.6g} ({branch.stop_reason}), "
-            f"half-length {branch.measures[0]:.4f} to {branch.measures[-1]:.4f}")
+            f"half-length {branch.measures[0]:.4f} to {branch.measures[-1]:.4f}"
+        )
     if not switch:
         return branch
     on_switched = None if on_branch is None else (lambda switched: on_branch([branch] + switched))
-    return [branch] + switch_all(tracer, branch, start, stop, directions=directions, ds=ds,
-                                 on_branch=on_switched, **kwargs)
+    return [branch] + switch_all(
+        tracer, branch, start, stop, directions=directions, ds=ds, on_branch=on_switched, **kwargs
+    )
 
 
-def switch_all(tracer: Tracer, branch: Branch, start: float, stop: float, directions=(1, -1), on_branch=None,
-               **kwargs) -> list[Branch]:
+def switch_all(
+    tracer: Tracer, branch: Branch, start: float, stop: float, directions=(1, -1), on_branch=None, **kwargs
+) -> list[Branch]:
     """The branches leaving every branch point of `branch` that breaks a symmetry (or, without
     declared symmetries, every branch point), both ways, in the range [start, stop];
     `on_branch(switched so far)` after each."""
@@ -889,9 +1079,19 @@ def check_sheet_request(scene, name: str, start: float, stop: float) -> None:
     check_parameter(name, stop, scene, flag="--to")
 
 
-def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray | None = None, cpu_threads: int = 1,
-                log=None, jacobian_differences: str = "central", on_branch=None, frame_rotation: bool | str = "auto",
-                **kwargs):
+def trace_sheet(
+    scene,
+    name: str,
+    start: float,
+    stop: float,
+    guess: np.ndarray | None = None,
+    cpu_threads: int = 1,
+    log=None,
+    jacobian_differences: str = "central",
+    on_branch=None,
+    frame_rotation: bool | str = "auto",
+    **kwargs,
+):
     """Trace l_s of a sheet scene in `name` (ca, c or kb); returns (branch, problem), or with
     switch=True (list of branches: the traced one, then those switched to, problem).
     `jacobian_differences` ("central" or "forward", half the cost) is the scheme of the dense
@@ -900,8 +1100,13 @@ def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray |
     check_sheet_request(scene, name, start, stop)
     if jacobian_differences not in ("central", "forward"):
         raise ContinuationError(f"jacobian_differences = {jacobian_differences!r}: choose 'central' or 'forward'")
-    problem = SteadyProblem(scene.replace(**{name: float(start)}), cpu_threads=cpu_threads, log=log, guess=guess,
-                            frame_rotation=frame_rotation)
+    problem = SteadyProblem(
+        scene.replace(**{name: float(start)}),
+        cpu_threads=cpu_threads,
+        log=log,
+        guess=guess,
+        frame_rotation=frame_rotation,
+    )
     problem.jacobian_differences = jacobian_differences
     x0 = problem.sim.positions() if guess is None else np.asarray(guess, dtype=np.float64)
     x0 = x0 - x0.mean(axis=0)  # centroid at the origin, so that the mesh mirrors map z to z
@@ -914,14 +1119,18 @@ def trace_sheet(scene, name: str, start: float, stop: float, guess: np.ndarray |
         # Newton from the guess failed: time-step it closer (up to the scene's strain), then trace from there.
         start_state = solve_steady(problem.scene, guess=x0, problem=problem, log=log)
         if not start_state.converged:
-            raise ContinuationError(f"--from {start:g}: no steady state found at {name} = {start:g}, not even after "
-                                    f"{start_state.rk4_strain:.3g} strain of time-stepping ({start_state.message})")
+            raise ContinuationError(
+                f"--from {start:g}: no steady state found at {name} = {start:g}, not even after "
+                f"{start_state.rk4_strain:.3g} strain of time-stepping ({start_state.message})"
+            )
         x0 = start_state.positions - start_state.positions.mean(axis=0)
         problem.set_reference(x0)
         z0 = problem.pack(x0, start_state.frame_velocity, start_state.rotation_rate)
         if log:
-            log(f"continuation: Newton from the guess failed; started from the state {start_state.rk4_strain:.3g} "
-                f"strain of time-stepping later")
+            log(
+                f"continuation: Newton from the guess failed; started from the state {start_state.rk4_strain:.3g} "
+                f"strain of time-stepping later"
+            )
     kwargs.setdefault("tol", DEFAULT_TOL[scene.precision])
     kwargs.setdefault("max_measure", scene.max_half_length)
     if on_branch is not None:
@@ -939,10 +1148,14 @@ def save_branch(path, branch: Branch | list[Branch], problem=None, scene=None, o
     check_writable(path, overwrite)
     branches = branch if isinstance(branch, list) else [branch]
     with hdf5_output(path, "branch file") as f:
-        f.attrs.update(param=branches[0].param_name, stop_reason=branches[0].stop_reason,
-                       wall_time=sum(b.wall_time for b in branches), evaluations=sum(b.evaluations for b in branches),
-                       warpsheet_version=__version__,
-                       method="pseudo-arclength continuation, scipy.optimize.newton_krylov corrector")
+        f.attrs.update(
+            param=branches[0].param_name,
+            stop_reason=branches[0].stop_reason,
+            wall_time=sum(b.wall_time for b in branches),
+            evaluations=sum(b.evaluations for b in branches),
+            warpsheet_version=__version__,
+            method="pseudo-arclength continuation, scipy.optimize.newton_krylov corrector",
+        )
         if scene is not None:
             f.attrs["scene"] = scene.to_toml()
         if problem is not None and hasattr(problem, "model"):
@@ -966,9 +1179,17 @@ def _write_branch(g, branch: Branch, problem) -> None:
     g["leading_growth_rate"] = branch.leading_growth
     g["det_sign"] = branch.det_sign
     g["newton_steps"] = branch.newton_steps
-    g.attrs.update(param_name=branch.param_name, stop_reason=branch.stop_reason, stop_detail=branch.stop_detail,
-                   origin=branch.origin, symmetries=",".join(branch.symmetries), sectors="|".join(branch.sectors),
-                   wall_time=branch.wall_time, evaluations=branch.evaluations, steps_tried=branch.steps_tried)
+    g.attrs.update(
+        param_name=branch.param_name,
+        stop_reason=branch.stop_reason,
+        stop_detail=branch.stop_detail,
+        origin=branch.origin,
+        symmetries=",".join(branch.symmetries),
+        sectors="|".join(branch.sectors),
+        wall_time=branch.wall_time,
+        evaluations=branch.evaluations,
+        steps_tried=branch.steps_tried,
+    )
     if branch.sector_unstable is not None:
         g["sector_unstable"] = branch.sector_unstable
         g["sector_det_sign"] = branch.sector_det_sign
@@ -1050,22 +1271,27 @@ def plot_branch(path, branch: Branch, overlays: list[dict] = (), title: str | No
         def style(k):  # 0 stable, 1 unstable to symmetric modes, 2 unstable only to mirror-breaking ones
             return 0 if branch.n_unstable[k] == 0 else 1 if sym[k] > 0 else 2
 
-        looks = {0: ("-", "tab:blue", "stable"), 1: ("--", "tab:red", "unstable"),
-                 2: (":", "tab:orange", "unstable to mirror-breaking modes only")}
+        looks = {
+            0: ("-", "tab:blue", "stable"),
+            1: ("--", "tab:red", "unstable"),
+            2: (":", "tab:orange", "unstable to mirror-breaking modes only"),
+        }
         seen = set()
         for k in range(len(p) - 1):
             if not (known[k] and known[k + 1]):
                 continue
             st = max(style(k), style(k + 1), key=lambda v: (v > 0, v == 1))  # either end unstable -> unstable look
             ls, color, label = looks[st]
-            ax.plot(p[k:k + 2], m[k:k + 2], ls, color=color, lw=2, label=None if st in seen else label)
+            ax.plot(p[k : k + 2], m[k : k + 2], ls, color=color, lw=2, label=None if st in seen else label)
             seen.add(st)
     else:
         ax.plot(p, m, "-", color="tab:blue", lw=2, label="branch (stability not computed)")
     ax.plot(p, m, ".", color="k", ms=3, alpha=0.5)
     markers = {"run": "o", "ramp up": "^", "ramp down": "v", "branch": "s"}
     for ov in overlays:
-        line, = ax.plot(ov["param"], ov["half_length"], markers.get(ov["kind"], "o"), mfc="none", ms=7, label=ov["label"])
+        (line,) = ax.plot(
+            ov["param"], ov["half_length"], markers.get(ov["kind"], "o"), mfc="none", ms=7, label=ov["label"]
+        )
         for lo, hi in ov.get("brackets", ()):
             ax.axvspan(lo, hi, color=line.get_color(), alpha=0.15, lw=0)
     for fo in branch.folds:
@@ -1086,16 +1312,27 @@ def _as_dict(b) -> dict:
     """A Branch or a loaded branch dict, as the dict `load_branches` gives."""
     if isinstance(b, dict):
         return b
-    return {"param": b.params, "half_length": b.measures, "n_unstable": b.n_unstable,
-            "n_unstable_symmetric": b.n_unstable_symmetric, "origin": b.origin,
-            "asymmetry": b.asymmetry, "symmetries": ",".join(b.symmetries),
-            "folds": {"param": np.array([f.param for f in b.folds]), "half_length": np.array([f.measure for f in b.folds]),
-                      "error": np.array([f.error for f in b.folds])},
-            "branch_points": {"param": np.array([p.param for p in b.branch_points]),
-                              "half_length": np.array([p.measure for p in b.branch_points]),
-                              "error": np.array([p.error for p in b.branch_points]),
-                              "sector": [p.sector for p in b.branch_points]},
-            "param_name": b.param_name}
+    return {
+        "param": b.params,
+        "half_length": b.measures,
+        "n_unstable": b.n_unstable,
+        "n_unstable_symmetric": b.n_unstable_symmetric,
+        "origin": b.origin,
+        "asymmetry": b.asymmetry,
+        "symmetries": ",".join(b.symmetries),
+        "folds": {
+            "param": np.array([f.param for f in b.folds]),
+            "half_length": np.array([f.measure for f in b.folds]),
+            "error": np.array([f.error for f in b.folds]),
+        },
+        "branch_points": {
+            "param": np.array([p.param for p in b.branch_points]),
+            "half_length": np.array([p.measure for p in b.branch_points]),
+            "error": np.array([p.error for p in b.branch_points]),
+            "sector": [p.sector for p in b.branch_points],
+        },
+        "param_name": b.param_name,
+    }
 
 
 def style_runs(styles: list[str]) -> list[tuple[int, int, str]]:
@@ -1111,8 +1348,13 @@ def style_runs(styles: list[str]) -> list[tuple[int, int, str]]:
     return runs
 
 
-def plot_branches(path, branches, overlays: list[dict] = (), title: str | None = None,
-                  zoom: tuple[float, float, float, float] | None = None) -> None:
+def plot_branches(
+    path,
+    branches,
+    overlays: list[dict] = (),
+    title: str | None = None,
+    zoom: tuple[float, float, float, float] | None = None,
+) -> None:
     """Every branch: l_s against the parameter (left) and the asymmetry of switched branches
     (right; the traced branch keeps its symmetry, so it lies on 0). Stable solid, unstable
     dashed, one colour per branch; x folds, squares branch points, with their parameter.
@@ -1139,8 +1381,10 @@ def plot_branches(path, branches, overlays: list[dict] = (), title: str | None =
         label = "traced branch" if i == 0 else f"switched: {d.get('origin', '')}".replace("switched at ", "from ")
         keeps = d.get("symmetries") or "no mirror"
         label += f" (keeps {keeps})"
-        styles = ["-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) >= 0 else "-.")
-                  for k in range(len(p) - 1)]
+        styles = [
+            "-" if nu[k] == 0 and nu[k + 1] == 0 else ("--" if min(nu[k], nu[k + 1]) >= 0 else "-.")
+            for k in range(len(p) - 1)
+        ]
         for j, (k0, k1, ls) in enumerate(style_runs(styles)):
             part = slice(k0, k1 + 1)
             for a_ in panels:
@@ -1152,8 +1396,10 @@ def plot_branches(path, branches, overlays: list[dict] = (), title: str | None =
         f = d["folds"]
         bp = d.get("branch_points", {})
         points = [(fp, fm, f"{fp:.5f}", "x") for fp, fm in zip(f["param"], f["half_length"])]
-        points += [(bpp, bpm, f"BP {bpp:.5f}\n{sec}", "s") for bpp, bpm, sec in
-                   zip(bp.get("param", []), bp.get("half_length", []), bp.get("sector", []))]
+        points += [
+            (bpp, bpm, f"BP {bpp:.5f}\n{sec}", "s")
+            for bpp, bpm, sec in zip(bp.get("param", []), bp.get("half_length", []), bp.get("sector", []))
+        ]
         marked += points
     # Labels cycle through three places in order of the parameter: folds and branch points of
     # different branches come in close groups.
@@ -1182,8 +1428,11 @@ def plot_branches(path, branches, overlays: list[dict] = (), title: str | None =
         axes[1].set_xlim(zoom[0], zoom[1])
         axes[1].set_ylim(zoom[2], zoom[3])
         axes[1].set_title("zoom", fontsize=8)
-        ax.add_patch(plt.Rectangle((zoom[0], zoom[2]), zoom[1] - zoom[0], zoom[3] - zoom[2], fill=False, ec="0.4",
-                                   lw=0.8, ls=":"))
+        ax.add_patch(
+            plt.Rectangle(
+                (zoom[0], zoom[2]), zoom[1] - zoom[0], zoom[3] - zoom[2], fill=False, ec="0.4", lw=0.8, ls=":"
+            )
+        )
     ax2.set_xlabel(data[0].get("param_name", "ca"))
     ax2.set_ylabel("component along the branch point's null vector (RMS)")
     ax2.set_title("asymmetry (faint: the mirror-image half)", fontsize=8)

@@ -18,7 +18,13 @@ def richardson(h: np.ndarray, f: np.ndarray) -> dict:
     order = np.argsort(h)
     h, f = h[order], f[order]
     if len(h) < 3:
-        return {"ca0": float("nan"), "ca0_err": float("nan"), "p": float("nan"), "p_err": float("nan"), "meshes": len(h)}
+        return {
+            "ca0": float("nan"),
+            "ca0_err": float("nan"),
+            "p": float("nan"),
+            "p_err": float("nan"),
+            "meshes": len(h),
+        }
 
     def model(x, c0, a, p):
         return c0 + a * x**p
@@ -27,15 +33,16 @@ def richardson(h: np.ndarray, f: np.ndarray) -> dict:
         if len(hh) == 3:
             # Exact: the order from the two differences, then Ca_0.
             def g(p):
-                return (ff[1] - ff[0]) * (hh[2]**p - hh[1]**p) - (ff[2] - ff[1]) * (hh[1]**p - hh[0]**p)
+                return (ff[1] - ff[0]) * (hh[2] ** p - hh[1] ** p) - (ff[2] - ff[1]) * (hh[1] ** p - hh[0] ** p)
+
             grid = np.linspace(0.2, 6, 300)
             vals = [g(p) for p in grid]
             roots = [brentq(g, grid[i], grid[i + 1]) for i in range(len(grid) - 1) if vals[i] * vals[i + 1] < 0]
             if not roots:
                 return float("nan"), float("nan"), float("nan"), float("nan")
             p = roots[0]
-            a = (ff[1] - ff[0]) / (hh[1]**p - hh[0]**p)
-            return ff[0] - a * hh[0]**p, float("nan"), p, float("nan")
+            a = (ff[1] - ff[0]) / (hh[1] ** p - hh[0] ** p)
+            return ff[0] - a * hh[0] ** p, float("nan"), p, float("nan")
         p0 = (f[0], (f[-1] - f[0]) / (h[-1] - h[0]), 1.0)
         popt, pcov = curve_fit(model, hh, ff, p0=p0, maxfev=20000)
         err = np.sqrt(np.diag(pcov)) if np.all(np.isfinite(pcov)) else [float("nan")] * 3
@@ -45,9 +52,20 @@ def richardson(h: np.ndarray, f: np.ndarray) -> dict:
     c0_drop, _, p_drop, _ = fit(h[:-1], f[:-1]) if len(h) > 3 else (float("nan"),) * 4
     spread = abs(c0 - c0_drop) if np.isfinite(c0_drop) else float("nan")
     err = np.nanmax([c0e, spread]) if np.isfinite([c0e, spread]).any() else float("nan")
-    perr = np.nanmax([pe, abs(p - p_drop) if np.isfinite(p_drop) else np.nan]) if np.isfinite([pe, p_drop]).any() else float("nan")
-    return {"ca0": float(c0), "ca0_err": float(err), "p": float(p), "p_err": float(perr), "meshes": int(len(h)),
-            "ca0_without_coarsest": float(c0_drop), "fit_std_error": float(c0e)}
+    perr = (
+        np.nanmax([pe, abs(p - p_drop) if np.isfinite(p_drop) else np.nan])
+        if np.isfinite([pe, p_drop]).any()
+        else float("nan")
+    )
+    return {
+        "ca0": float(c0),
+        "ca0_err": float(err),
+        "p": float(p),
+        "p_err": float(perr),
+        "meshes": int(len(h)),
+        "ca0_without_coarsest": float(c0_drop),
+        "fit_std_error": float(c0e),
+    }
 
 
 def monotone_limit(values: dict[int, float], min_n: int) -> dict | None:

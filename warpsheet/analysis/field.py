@@ -16,7 +16,6 @@ import dataclasses
 import re
 from pathlib import Path
 
-import h5py
 import numpy as np
 import warp as wp
 
@@ -53,7 +52,6 @@ class SavedState:
 def elastic_forces(scene: Scene, mesh, positions: np.ndarray, device: str = "cpu") -> np.ndarray:
     """Force each node passes to the fluid at `positions`, from the scene's active terms (float64)."""
 
-
     model = Model([scene.replace(precision="float64", device=device)], mesh, device)
     x = wp.array(np.asarray(positions, dtype=np.float64), dtype=model.types.vec3, device=model.device)
     f = wp.zeros_like(x)
@@ -71,7 +69,9 @@ def load_state(path, strain: float | None = None, device: str = "cpu") -> SavedS
         triangles = f["mesh/triangles"][:]
     scene = read_scene(path)
     mesh = meshes.SheetMesh(reference, triangles.astype(np.int32))
-    return SavedState(scene, mesh, positions, elastic_forces(scene, mesh, positions, device), float(strains[frame]), Path(path))
+    return SavedState(
+        scene, mesh, positions, elastic_forces(scene, mesh, positions, device), float(strains[frame]), Path(path)
+    )
 
 
 def parse_plane(text: str) -> tuple[int, float]:
@@ -100,7 +100,9 @@ def plane_grid(axis: int, offset: float, extent: tuple[float, float], resolution
 def flow_velocity(state: SavedState, points: np.ndarray, device: str = "cpu") -> np.ndarray:
     """Background flow plus the regularized Stokeslet sum of the nodal forces at `points` (...,3)."""
     flat = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    v = stokeslet_velocity(state.positions, state.forces, state.kappa, targets=flat, device=device) + state.background(flat)
+    v = stokeslet_velocity(state.positions, state.forces, state.kappa, targets=flat, device=device) + state.background(
+        flat
+    )
     return v.reshape(np.shape(points))
 
 
@@ -138,8 +140,9 @@ class PlaneField:
         return np.linalg.norm(self.velocity, axis=-1)
 
 
-def plane_field(state: SavedState, axis: int, offset: float, extent=None, resolution: int = 121,
-                device: str = "cpu") -> PlaneField:
+def plane_field(
+    state: SavedState, axis: int, offset: float, extent=None, resolution: int = 121, device: str = "cpu"
+) -> PlaneField:
     """Velocity on a resolution x resolution grid of the plane x[axis] = offset.
     extent: half-widths along the plane's two axes (default: 1.3 x the sheet's extent, at least 1.2)."""
     if not isinstance(resolution, int) or resolution < 2:
@@ -159,7 +162,9 @@ def plane_field(state: SavedState, axis: int, offset: float, extent=None, resolu
     return PlaneField(axis, offset, u, v, points, velocity, disturbance, trace)
 
 
-def write_field(field: PlaneField, state: SavedState, prefix, what: str = "velocity", device: str = "cpu") -> tuple[Path, Path]:
+def write_field(
+    field: PlaneField, state: SavedState, prefix, what: str = "velocity", device: str = "cpu"
+) -> tuple[Path, Path]:
     """PREFIX.h5 (the data) and PREFIX.png (heat map of |v|, or of |v - v_inf| with what="disturbance")."""
     import matplotlib  # optional and slow to load: only for pictures
 
@@ -179,13 +184,25 @@ def write_field(field: PlaneField, state: SavedState, prefix, what: str = "veloc
         f["magnitude"] = field.magnitude
         f["disturbance"] = field.disturbance
         f["trace"] = field.trace
-        f.attrs.update(plane=f"{AXES[field.axis]}={field.offset:g}", u_axis=names[0], v_axis=names[1],
-                       strain=state.strain, run_file=str(state.path.resolve()), scene=state.scene.to_toml(),
-                       device=device, velocity_units="a * rate (the strain rate is ca)")
+        f.attrs.update(
+            plane=f"{AXES[field.axis]}={field.offset:g}",
+            u_axis=names[0],
+            v_axis=names[1],
+            strain=state.strain,
+            run_file=str(state.path.resolve()),
+            scene=state.scene.to_toml(),
+            device=device,
+            velocity_units="a * rate (the strain rate is ca)",
+        )
     values = field.magnitude if what == "velocity" else np.linalg.norm(field.disturbance, axis=-1)
     fig, ax = plt.subplots(figsize=(5.2, 4.4), dpi=150)
-    im = ax.imshow(values / state.scene.ca, origin="lower", cmap="viridis",
-                   extent=(field.u[0], field.u[-1], field.v[0], field.v[-1]), interpolation="bilinear")
+    im = ax.imshow(
+        values / state.scene.ca,
+        origin="lower",
+        cmap="viridis",
+        extent=(field.u[0], field.u[-1], field.v[0], field.v[-1]),
+        interpolation="bilinear",
+    )
     fig.colorbar(im, ax=ax, label=("|v|" if what == "velocity" else "|v - v_inf|") + " / (rate a)")
     if len(field.trace):
         ax.add_collection(LineCollection(field.trace[:, :, [u_axis, v_axis]], colors="white", linewidths=1.6))
@@ -193,8 +210,11 @@ def write_field(field: PlaneField, state: SavedState, prefix, what: str = "veloc
     ax.set_xlabel(names[0])
     ax.set_ylabel(names[1])
     ax.set_aspect("equal")
-    ax.set_title(f"{state.path.name} at strain {state.strain:.3g}: plane {AXES[field.axis]}={field.offset:g}\n"
-                 f"ca={state.scene.ca:g}, kb={state.scene.kb:g}, c={state.scene.c:g}, mesh n={n}, {device}", fontsize=8)
+    ax.set_title(
+        f"{state.path.name} at strain {state.strain:.3g}: plane {AXES[field.axis]}={field.offset:g}\n"
+        f"ca={state.scene.ca:g}, kb={state.scene.kb:g}, c={state.scene.c:g}, mesh n={n}, {device}",
+        fontsize=8,
+    )
     fig.tight_layout()
     save_figure(fig, png_path)
     plt.close(fig)

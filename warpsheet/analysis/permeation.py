@@ -27,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import h5py
 import numpy as np
 import warp as wp
 from tqdm import tqdm
@@ -58,10 +57,10 @@ class Permeation:
         return float(np.sum(np.abs(self.w) * self.areas) / np.sum(self.areas))
 
 
-def permeation(scene: Scene, mesh, positions: np.ndarray, forces: np.ndarray | None = None,
-               device: str = "cpu") -> Permeation:
+def permeation(
+    scene: Scene, mesh, positions: np.ndarray, forces: np.ndarray | None = None, device: str = "cpu"
+) -> Permeation:
     """w = n . (v_interp - v_stokeslet) at every triangle centre of the state `positions`."""
-
 
     x = np.asarray(positions, dtype=np.float64)
     # One model serves both the forces (when not given) and the nodal velocities.
@@ -92,14 +91,17 @@ def permeation(scene: Scene, mesh, positions: np.ndarray, forces: np.ndarray | N
 def relax(scene: Scene, mesh, positions: np.ndarray, strain: float, device: str = "cpu") -> np.ndarray:
     """Advance a state by `strain` with the engine (no perturbation): a carried shape's
     mesh-scale force noise relaxes within a small fraction of a strain unit."""
-    run_scene = scene.replace(initial="rest", perturb=0.0, perturb_inplane=0.0, strain=max(strain, 1e-9),
-                              steady_tol=0.0, device=device)
+    run_scene = scene.replace(
+        initial="rest", perturb=0.0, perturb_inplane=0.0, strain=max(strain, 1e-9), steady_tol=0.0, device=device
+    )
     sim = Simulation(run_scene, cpu_threads=1, mesh=mesh, positions=positions - positions.mean(axis=0))
     sim.advance_to(strain)
     return sim.positions()
 
 
-def trend(state, sizes=TREND_SIZES, device: str = "cpu", relax_strain: float = 0.0, progress: bool = False) -> list[dict]:
+def trend(
+    state, sizes=TREND_SIZES, device: str = "cpu", relax_strain: float = 0.0, progress: bool = False
+) -> list[dict]:
     """Mean |w| of the saved state carried to discs of its mesh family with n in `sizes`
     (then advanced by `relax_strain` on each disc, if > 0)."""
     if state.scene.mesh.n is None:
@@ -115,8 +117,17 @@ def trend(state, sizes=TREND_SIZES, device: str = "cpu", relax_strain: float = 0
         if relax_strain > 0:
             x = relax(scene, mesh, x, relax_strain, device)
         p = permeation(scene, mesh, x, device=device)
-        rows.append(dict(n=int(n), nodes=mesh.n_nodes, mean_abs=p.mean_abs, area_weighted=p.area_weighted,
-                         max_abs=float(np.abs(p.w).max()), rate=p.rate, relax_strain=relax_strain))
+        rows.append(
+            dict(
+                n=int(n),
+                nodes=mesh.n_nodes,
+                mean_abs=p.mean_abs,
+                area_weighted=p.area_weighted,
+                max_abs=float(np.abs(p.w).max()),
+                rate=p.rate,
+                relax_strain=relax_strain,
+            )
+        )
     return rows
 
 
@@ -141,8 +152,14 @@ def write_trend(rows: list[dict], state, prefix, device: str = "cpu") -> tuple[P
     with hdf5_output(h5_path, "permeation file") as f:
         for key in rows[0]:
             f[key] = np.array([r[key] for r in rows])
-        f.attrs.update(run_file=str(state.path.resolve()), strain=state.strain, scene=state.scene.to_toml(), device=device,
-                       order=fitted_order(rows), units="mean |w| in a * rate / rate (divided by ca)")
+        f.attrs.update(
+            run_file=str(state.path.resolve()),
+            strain=state.strain,
+            scene=state.scene.to_toml(),
+            device=device,
+            order=fitted_order(rows),
+            units="mean |w| in a * rate / rate (divided by ca)",
+        )
     n = [r["n"] for r in rows]
     fig, ax = plt.subplots(figsize=(4.6, 3.4), dpi=150)
     ax.loglog(n, [r["mean_abs"] / r["rate"] for r in rows], "o-", label="mean |w|")
@@ -152,9 +169,12 @@ def write_trend(rows: list[dict], state, prefix, device: str = "cpu") -> tuple[P
     ax.set_xticks(n, [str(k) for k in n])
     ax.legend(fontsize=7)
     relaxed = rows[0].get("relax_strain", 0.0)
-    ax.set_title(f"{state.path.name} @ strain {state.strain:.3g} (run mesh n={state.scene.mesh.n})"
-                 f"{f', relaxed {relaxed:g} strain' if relaxed else ''}; slope "
-                 f"{fitted_order(rows):.2f}; {device}", fontsize=7)
+    ax.set_title(
+        f"{state.path.name} @ strain {state.strain:.3g} (run mesh n={state.scene.mesh.n})"
+        f"{f', relaxed {relaxed:g} strain' if relaxed else ''}; slope "
+        f"{fitted_order(rows):.2f}; {device}",
+        fontsize=7,
+    )
     fig.tight_layout()
     save_figure(fig, png_path)
     plt.close(fig)

@@ -32,8 +32,13 @@ def movie_color(scene: Scene) -> str:
     return "energy" if scene.stiff else "displacement"
 
 
-def write_pictures(run_file: str | Path, movie: str | Path | None, snapshot_path: str | Path | None,
-                   color: str | None = None, overwrite: bool = True) -> list[Path]:
+def write_pictures(
+    run_file: str | Path,
+    movie: str | Path | None,
+    snapshot_path: str | Path | None,
+    color: str | None = None,
+    overwrite: bool = True,
+) -> list[Path]:
     """Write the movie (`movie`, any USD extension) and the snapshot of the last frame
     (`snapshot_path`) of `run_file`; either may be None (not written). `color`: the movie's
     colour field (default `movie_color`). Returns the paths written. A run file without

@@ -71,9 +71,13 @@ def _read(run, strain: float | None = None):
             if not strains[0] - 1e-9 <= strain <= strains[-1] + 1e-9:
                 raise SceneError(f"--strain {strain}: the run has frames from {strains[0]:.4g} to {strains[-1]:.4g}")
             k = int(np.argmin(np.abs(strains - strain)))
-        return strains, k, f["trajectory/positions"][k].astype(np.float64), f["mesh/triangles"][:], f[
-            "observables/half_length"
-        ][:]
+        return (
+            strains,
+            k,
+            f["trajectory/positions"][k].astype(np.float64),
+            f["mesh/triangles"][:],
+            f["observables/half_length"][:],
+        )
 
 
 def plot(run, out, size=PLOT_SIZE, dpi: int = 200, overwrite: bool = False) -> Path:
@@ -99,8 +103,9 @@ def plot(run, out, size=PLOT_SIZE, dpi: int = 200, overwrite: bool = False) -> P
     return save_figure(fig, out, dpi=dpi)
 
 
-def snapshot(run, out, strain: float | None = None, size=SNAPSHOT_SIZE, dpi: int = 200,
-             overwrite: bool = False) -> Path:
+def snapshot(
+    run, out, strain: float | None = None, size=SNAPSHOT_SIZE, dpi: int = 200, overwrite: bool = False
+) -> Path:
     """Top view (x-y) and front view (x-z) of the frame nearest `strain` (default: the last)."""
     out = _check_out(out, overwrite, (".png", ".pdf", ".svg"))
     strains, k, x, triangles, half = _read(run, strain)
@@ -115,8 +120,16 @@ def snapshot(run, out, strain: float | None = None, size=SNAPSHOT_SIZE, dpi: int
     return save_figure(fig, out, dpi=dpi)
 
 
-def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int = 100,
-          overwrite: bool = False, progress: bool = True) -> Path:
+def movie(
+    run,
+    out,
+    every: int = 1,
+    fps: float = 10.0,
+    size=MOVIE_SIZE,
+    dpi: int = 100,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
     """Both views over the run, one picture per `every` saved frames; .gif or .mp4."""
     from matplotlib import animation  # optional and slow to load: only for pictures
 
@@ -127,8 +140,10 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
         raise SceneError(f"--fps {fps!r}: must be > 0")
     if out.suffix.lower() == ".mp4":
         if not animation.writers.is_available("ffmpeg"):
-            raise SceneError(f"movie '{out}': writing .mp4 needs ffmpeg, which is not on PATH; "
-                             "install ffmpeg or write a .gif instead")
+            raise SceneError(
+                f"movie '{out}': writing .mp4 needs ffmpeg, which is not on PATH; "
+                "install ffmpeg or write a .gif instead"
+            )
         writer = animation.FFMpegWriter(fps=fps)
     else:
         writer = animation.PillowWriter(fps=fps)
@@ -158,8 +173,10 @@ def movie(run, out, every: int = 1, fps: float = 10.0, size=MOVIE_SIZE, dpi: int
     colour_bar(fig, axes, scale)
     anim = animation.FuncAnimation(fig, draw, frames=len(picks), blit=False, repeat=False)
     # The writers save by name (ffmpeg too): into a private directory, then published like every output.
-    with tempfile.TemporaryDirectory(prefix="warpsheet-movie-") as private, \
-            tqdm(total=len(picks), desc="movie frames", disable=not progress, leave=False) as bar:
+    with (
+        tempfile.TemporaryDirectory(prefix="warpsheet-movie-") as private,
+        tqdm(total=len(picks), desc="movie frames", disable=not progress, leave=False) as bar,
+    ):
         movie_file = Path(private) / f"movie{out.suffix.lower()}"
         anim.save(str(movie_file), writer=writer, dpi=dpi, progress_callback=lambda i, n: bar.update(1))
         publish(movie_file, out, "movie")
@@ -185,8 +202,9 @@ def displacement_scale(run) -> float:
     every saved frame (units of a), at least DISPLACEMENT_FLOOR."""
     with open_run(run) as f:
         positions = f["trajectory/positions"]
-        largest = max((float(np.abs(rest_plane_displacement(positions[k])).max())
-                       for k in range(positions.shape[0])), default=0.0)
+        largest = max(
+            (float(np.abs(rest_plane_displacement(positions[k])).max()) for k in range(positions.shape[0])), default=0.0
+        )
     return max(largest, DISPLACEMENT_FLOOR)
 
 
@@ -201,8 +219,9 @@ def colour_bar(fig, axes, scale: float) -> None:
     bar.ax.tick_params(labelsize="small")
 
 
-def draw_views(axes, x: np.ndarray, triangles: np.ndarray, limits: dict, axis=(0.0, 0.0, 1.0),
-               scale: float = DISPLACEMENT_FLOOR) -> None:
+def draw_views(
+    axes, x: np.ndarray, triangles: np.ndarray, limits: dict, axis=(0.0, 0.0, 1.0), scale: float = DISPLACEMENT_FLOOR
+) -> None:
     """Top view (x-y, seen from +z) into axes[0], front view (x-z, seen from -y) into axes[1],
     triangles coloured by their displacement from the rest plane (`rest_plane_displacement`)
     on a fixed scale of +-`scale` (units of a)."""
@@ -212,7 +231,9 @@ def draw_views(axes, x: np.ndarray, triangles: np.ndarray, limits: dict, axis=(0
     _draw_projected(top, x, triangles, face_value, dims=(0, 1), depth=2, toward_viewer=+1)
     _draw_projected(front, x, triangles, face_value, dims=(0, 2), depth=1, toward_viewer=-1)
     _draw_profile(top, x, triangles, axis)
-    top.set(xlim=limits["x"], ylim=limits["y"], xlabel="$x/a$", ylabel="$y/a$", title="top view (down the stretching axis)")
+    top.set(
+        xlim=limits["x"], ylim=limits["y"], xlabel="$x/a$", ylabel="$y/a$", title="top view (down the stretching axis)"
+    )
     front.set(xlim=limits["x"], ylim=limits["z"], xlabel="$x/a$", ylabel="$z/a$", title="front view")
     for ax in axes:
         ax.set_aspect("equal")
@@ -235,8 +256,9 @@ def _draw_projected(ax, x, triangles, face_value, dims, depth, toward_viewer) ->
     order = np.argsort(toward_viewer * corners[:, :, depth].mean(axis=1))
     rgba = matplotlib.colormaps[COLOURMAP](0.5 + 0.5 * np.clip(face_value, -1, 1))
     rgba[:, :3] *= (0.6 + 0.4 * facing)[:, None]
-    polys = PolyCollection(corners[order][:, :, list(dims)], facecolors=rgba[order], edgecolors=(0, 0, 0, 0.15),
-                           linewidths=0.2)
+    polys = PolyCollection(
+        corners[order][:, :, list(dims)], facecolors=rgba[order], edgecolors=(0, 0, 0, 0.15), linewidths=0.2
+    )
     ax.add_collection(polys)
 
 

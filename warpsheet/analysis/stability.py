@@ -120,8 +120,9 @@ def stepper_scene(scene: Scene) -> Scene:
     return scene.replace(initial="rest", perturb=0.0, perturb_inplane=0.0, integrator="rk4")
 
 
-def steady_from_scene(scene: Scene, progress: bool = False, log=None, steady_limit: float = STEADY_LIMIT,
-                      out=None) -> np.ndarray:
+def steady_from_scene(
+    scene: Scene, progress: bool = False, log=None, steady_limit: float = STEADY_LIMIT, out=None
+) -> np.ndarray:
     """Flat steady state of a flexible scene: its stiff twin (same in-plane physics, kept flat) run to steady.
 
     The run's steady test watches l, the dipole and the thickness. These can settle while a slow
@@ -152,9 +153,11 @@ def steady_from_scene(scene: Scene, progress: bool = False, log=None, steady_lim
             return result.positions  # (analyse refuses it, naming its speed)
         tol, window = tol / 10, max(window, 5.0)
         if log:
-            log(f"the flat run passed its steady test at strain {result.strain:.3g}, but its nodes still move at "
+            log(
+                f"the flat run passed its steady test at strain {result.strain:.3g}, but its nodes still move at "
                 f"{speed:.2g} a per strain (limit {steady_limit:g}); running it again to steady_tol {tol:g} over "
-                f"{window:g} strain")
+                f"{window:g} strain"
+            )
 
 
 def node_speed(sim: Simulation, positions: np.ndarray) -> float:
@@ -189,8 +192,14 @@ class TimeStepper:
     sheet's elements are squeezed across the flow (3x at l = 10), and the elastic and
     bending limits shrink with them (the rest mesh's rule then gives NaN)."""
 
-    def __init__(self, scene: Scene, tau: float = DEFAULT_TAU, mesh=None, cpu_threads: int | None = None,
-                 state: np.ndarray | None = None):
+    def __init__(
+        self,
+        scene: Scene,
+        tau: float = DEFAULT_TAU,
+        mesh=None,
+        cpu_threads: int | None = None,
+        state: np.ndarray | None = None,
+    ):
         if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
             raise SceneError(f"--tau = {tau!r}: must be a strain > 0")
         run_scene = stepper_scene(scene)
@@ -234,7 +243,12 @@ class OutOfPlaneOperator(LinearOperator):
             raise SceneError(f"--eps = {eps!r}: must be a number > 0")
         n = len(base)
         super().__init__(dtype=np.dtype(np.float64), shape=(n, n))
-        self.stepper, self.base, self.normal, self.eps = stepper, np.asarray(base, float), np.asarray(normal, float), eps
+        self.stepper, self.base, self.normal, self.eps = (
+            stepper,
+            np.asarray(base, float),
+            np.asarray(normal, float),
+            eps,
+        )
         self.reference = np.asarray(stepper(self.base), dtype=np.float64)
         self.applications = 0
         self._progress = progress
@@ -271,8 +285,14 @@ def check_k(k, n_nodes: int) -> None:
         raise SceneError(f"--k = {k!r}: must be an integer from 1 to {n_nodes - 2} (the number of nodes minus 2)")
 
 
-def dominant_eigenpairs(operator: LinearOperator, k: int, ncv: int | None = None, tol: float = 1e-7,
-                        maxiter: int | None = None, seed: int = 0) -> tuple[np.ndarray, np.ndarray, bool]:
+def dominant_eigenpairs(
+    operator: LinearOperator,
+    k: int,
+    ncv: int | None = None,
+    tol: float = 1e-7,
+    maxiter: int | None = None,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """The k largest-magnitude eigenpairs by ARPACK, sorted by decreasing |lambda|.
 
     Returns (values, vectors (N,k), converged); an unconverged run returns what converged."""
@@ -424,8 +444,9 @@ class StabilityResult:
         another shape is kept however small its rate (a taco on the neutral curve has
         |lambda_L| ~ 1e-5). -1 if every mode is that rotation."""
         names = self.names if len(self.names) == len(self.growth) else [ROTATION] * len(self.growth)
-        return next((i for i, (g, name) in enumerate(zip(self.growth, names))
-                     if abs(g) >= NEUTRAL_MAX or name != ROTATION), -1)
+        return next(
+            (i for i, (g, name) in enumerate(zip(self.growth, names)) if abs(g) >= NEUTRAL_MAX or name != ROTATION), -1
+        )
 
     @property
     def all_unstable(self) -> bool:
@@ -436,7 +457,9 @@ class StabilityResult:
         lines = [f"{'#':>3} {'lambda_A':>26} {'lambda_L (per strain)':>28} {'residual':>9}  name"]
         for i, (lam, g, r, name) in enumerate(zip(self.multipliers, self.growth, self.residuals, self.names)):
             tag = " unstable" if g.real > UNSTABLE_MIN else (" neutral" if abs(g) < NEUTRAL_MAX else "")
-            lines.append(f"{i:>3} {lam.real:+.6f}{lam.imag:+.6f}j {g.real:+12.5f}{g.imag:+11.5f}j {r:9.1e}  {name}{tag}")
+            lines.append(
+                f"{i:>3} {lam.real:+.6f}{lam.imag:+.6f}j {g.real:+12.5f}{g.imag:+11.5f}j {r:9.1e}  {name}{tag}"
+            )
         return "\n".join(lines)
 
     def summary(self) -> str:
@@ -458,24 +481,36 @@ class StabilityResult:
     def save(self, path, overwrite: bool = False) -> Path:
         """Eigenvalues, modes and the steady state into an HDF5 file (layout in docs/reports/stability.md)."""
 
-
         path = Path(path)
         check_writable(path, overwrite)
         with hdf5_output(path, "stability file") as f:
             f.attrs.update(
-                kind=MODE_FILE_KIND, scene=self.scene.to_toml(), source=self.source, tau=self.tau, eps=self.eps,
-                n_steps=self.n_steps, dt=self.dt, applications=self.applications,
-                residual_applications=self.residual_applications, n_unstable=self.n_unstable,
-                converged=self.converged, steady_residual=self.steady_residual, wall_time=self.wall_time,
-                device=self.device, precision=self.scene.precision, warpsheet_version=__version__,
-                warp_version=wp.__version__, unstable_min=UNSTABLE_MIN,
+                kind=MODE_FILE_KIND,
+                scene=self.scene.to_toml(),
+                source=self.source,
+                tau=self.tau,
+                eps=self.eps,
+                n_steps=self.n_steps,
+                dt=self.dt,
+                applications=self.applications,
+                residual_applications=self.residual_applications,
+                n_unstable=self.n_unstable,
+                converged=self.converged,
+                steady_residual=self.steady_residual,
+                wall_time=self.wall_time,
+                device=self.device,
+                precision=self.scene.precision,
+                warpsheet_version=__version__,
+                warp_version=wp.__version__,
+                unstable_min=UNSTABLE_MIN,
             )
             f["mesh/triangles"] = self.triangles.astype(np.int32)
             f["mesh/reference"] = self.reference
             g = f.create_group("steady")
             g["positions"] = self.state.positions
-            g.attrs.update(normal=self.state.normal, across=self.state.across, along=self.state.along,
-                           flatness=self.state.flatness)
+            g.attrs.update(
+                normal=self.state.normal, across=self.state.across, along=self.state.along, flatness=self.state.flatness
+            )
             g = f.create_group("stability")
             g["multipliers"] = self.multipliers
             g["growth_rates"] = self.growth
@@ -485,7 +520,7 @@ class StabilityResult:
         return path
 
     @classmethod
-    def load(cls, path) -> "StabilityResult":
+    def load(cls, path) -> StabilityResult:
         """Read back a file written by `save`."""
         path = Path(path)
         with open_plain(path, f"stability file '{path}'", SceneError) as f:  # plain data before anything is read
@@ -494,14 +529,26 @@ class StabilityResult:
             a, g, st = f.attrs, f["steady"].attrs, f["stability"]
             state = FlatState(f["steady/positions"][:], g["normal"], g["across"], g["along"], float(g["flatness"]))
             return cls(
-                scene=Scene.from_dict(Scene.parse_toml_text(a["scene"], str(path))), state=state,
-                triangles=f["mesh/triangles"][:], reference=f["mesh/reference"][:],
-                multipliers=st["multipliers"][:], growth=st["growth_rates"][:], modes=st["modes"][:],
-                residuals=st["residuals"][:], names=[n.decode() if isinstance(n, bytes) else str(n) for n in st["names"][:]],
-                tau=float(a["tau"]), eps=float(a["eps"]), n_steps=int(a["n_steps"]), dt=float(a["dt"]),
-                applications=int(a["applications"]), residual_applications=int(a["residual_applications"]),
-                converged=bool(a["converged"]), steady_residual=float(a["steady_residual"]),
-                wall_time=float(a["wall_time"]), device=str(a["device"]), source=str(a["source"]),
+                scene=Scene.from_dict(Scene.parse_toml_text(a["scene"], str(path))),
+                state=state,
+                triangles=f["mesh/triangles"][:],
+                reference=f["mesh/reference"][:],
+                multipliers=st["multipliers"][:],
+                growth=st["growth_rates"][:],
+                modes=st["modes"][:],
+                residuals=st["residuals"][:],
+                names=[n.decode() if isinstance(n, bytes) else str(n) for n in st["names"][:]],
+                tau=float(a["tau"]),
+                eps=float(a["eps"]),
+                n_steps=int(a["n_steps"]),
+                dt=float(a["dt"]),
+                applications=int(a["applications"]),
+                residual_applications=int(a["residual_applications"]),
+                converged=bool(a["converged"]),
+                steady_residual=float(a["steady_residual"]),
+                wall_time=float(a["wall_time"]),
+                device=str(a["device"]),
+                source=str(a["source"]),
             )
 
     def plot(self, path, title: str | None = None, columns: int = 4) -> Path:
@@ -532,8 +579,12 @@ class StabilityResult:
             im = f"{g.imag:+.2f}i" if abs(g.imag) > 1e-6 else ""
             ax.set_title(f"#{i} {self.names[i]}\n$\\lambda_L$ = {g.real:+.3f}{im}", fontsize=7.5)
         sc = self.scene
-        fig.suptitle(title or f"Ca = {sc.ca:g}, KB = {sc.kb:g}, c = {sc.c:g}, {self.state.positions.shape[0]} nodes; "
-                     f"{self.n_unstable} unstable (stretching axis vertical)", fontsize=9)
+        fig.suptitle(
+            title
+            or f"Ca = {sc.ca:g}, KB = {sc.kb:g}, c = {sc.c:g}, {self.state.positions.shape[0]} nodes; "
+            f"{self.n_unstable} unstable (stretching axis vertical)",
+            fontsize=9,
+        )
         fig.tight_layout()
         path = save_figure(fig, path, dpi=130)
         plt.close(fig)
@@ -546,8 +597,9 @@ class StabilityResult:
         u, _ = self.state.coordinates()
         width = float(np.ptp(u)) + spacing
         sheets = [self.seeded(i, amplitude) + i * width * self.state.across for i in range(len(self.multipliers))]
-        writer = UsdWriter(path, self.triangles, scene=self.scene, reference=self.reference, color="displacement",
-                           overwrite=overwrite)
+        writer = UsdWriter(
+            path, self.triangles, scene=self.scene, reference=self.reference, color="displacement", overwrite=overwrite
+        )
         writer.append({"strain": 0.0, "positions": np.concatenate(sheets)})
         for i, mesh in enumerate(writer.meshes):
             prim = mesh.GetPrim()
@@ -558,10 +610,21 @@ class StabilityResult:
         return Path(path)
 
 
-def analyse(scene: Scene, positions: np.ndarray, k: int = DEFAULT_K, tau: float = DEFAULT_TAU,
-            eps: float | None = None, ncv: int | None = None, tol: float = 1e-7, maxiter: int | None = None,
-            steady_limit: float = STEADY_LIMIT, progress: bool = False, cpu_threads: int | None = None,
-            source: str = "", mesh=None) -> StabilityResult:
+def analyse(
+    scene: Scene,
+    positions: np.ndarray,
+    k: int = DEFAULT_K,
+    tau: float = DEFAULT_TAU,
+    eps: float | None = None,
+    ncv: int | None = None,
+    tol: float = 1e-7,
+    maxiter: int | None = None,
+    steady_limit: float = STEADY_LIMIT,
+    progress: bool = False,
+    cpu_threads: int | None = None,
+    source: str = "",
+    mesh=None,
+) -> StabilityResult:
     """Dominant out-of-plane eigenpairs of Phi_tau about the flat steady state `positions` of `scene`."""
     check_flexible(scene)
     eps = DEFAULT_EPS[scene.precision] if eps is None else eps
@@ -589,11 +652,26 @@ def analyse(scene: Scene, positions: np.ndarray, k: int = DEFAULT_K, tau: float 
     mesh = stepper.sim.mesh
     names = [name_mode(real_shape(v), u, s, mesh.triangles) for v in vectors.T]
     return StabilityResult(
-        scene=scene, state=state, triangles=mesh.triangles, reference=mesh.vertices, multipliers=values,
-        growth=growth_rates(values, stepper.tau), modes=vectors.T.copy(), residuals=residuals, names=names,
-        tau=stepper.tau, eps=eps, n_steps=stepper.n_steps, dt=stepper.sim.dt, applications=applications,
-        residual_applications=operator.applications - applications, converged=converged, steady_residual=residual,
-        wall_time=time.perf_counter() - t0, device=stepper.sim.device, source=source,
+        scene=scene,
+        state=state,
+        triangles=mesh.triangles,
+        reference=mesh.vertices,
+        multipliers=values,
+        growth=growth_rates(values, stepper.tau),
+        modes=vectors.T.copy(),
+        residuals=residuals,
+        names=names,
+        tau=stepper.tau,
+        eps=eps,
+        n_steps=stepper.n_steps,
+        dt=stepper.sim.dt,
+        applications=applications,
+        residual_applications=operator.applications - applications,
+        converged=converged,
+        steady_residual=residual,
+        wall_time=time.perf_counter() - t0,
+        device=stepper.sim.device,
+        source=source,
     )
 
 
@@ -601,9 +679,10 @@ def analyse_scene(scene: Scene, progress: bool = False, log=None, **options) -> 
     """Stability of the flat steady state of a flexible scene (found by running its stiff twin)."""
     check_flexible(scene)
     check_k(options.get("k", DEFAULT_K), build_mesh(scene.mesh).n_nodes)
-    steady = steady_from_scene(scene, progress=progress, log=log, steady_limit=options.get("steady_limit", STEADY_LIMIT))
-    return analyse(scene, steady, progress=progress,
-                   source="scene (flat steady state of its stiff twin)", **options)
+    steady = steady_from_scene(
+        scene, progress=progress, log=log, steady_limit=options.get("steady_limit", STEADY_LIMIT)
+    )
+    return analyse(scene, steady, progress=progress, source="scene (flat steady state of its stiff twin)", **options)
 
 
 def analyse_run(path, overrides: list[str] | None = None, progress: bool = False, **options) -> StabilityResult:

@@ -43,9 +43,9 @@ import time
 from functools import cached_property
 
 import numpy as np
+import scipy.sparse as sp
 import warp as wp
 from scipy.optimize import NoConvergence, newton_krylov
-import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, eigs
 
 from warpsheet.analysis.symmetry import isotypic_bases
@@ -73,8 +73,10 @@ DENSE_JACOBIAN_LIMIT = 2500
 def check_parameter(name: str, value: float | None = None, scene: Scene | None = None, flag: str = "--param") -> None:
     """Refuse a parameter that continuation cannot vary, or a value it cannot take."""
     if name not in PARAMETERS:
-        raise SceneError(f"{flag} {name!r}: not a continuation parameter; choose one of "
-                         + ", ".join(f"{k} ({v})" for k, v in PARAMETERS.items()))
+        raise SceneError(
+            f"{flag} {name!r}: not a continuation parameter; choose one of "
+            + ", ".join(f"{k} ({v})" for k, v in PARAMETERS.items())
+        )
     if name == "kb" and scene is not None and scene.stiff:
         raise SceneError(f"{flag} kb: the scene's sheet is stiff (kb = inf), so it has no bending to vary")
     if value is None:
@@ -128,8 +130,14 @@ class SteadyProblem:
     Holds a `Simulation` (model, mesh, initial guess, RK4 for comparisons) and
     maps between node positions (N,3) and the unknown vector z."""
 
-    def __init__(self, scene: Scene, cpu_threads: int | None = 1, log=None, guess: np.ndarray | None = None,
-                 frame_rotation: bool | str = "auto"):
+    def __init__(
+        self,
+        scene: Scene,
+        cpu_threads: int | None = 1,
+        log=None,
+        guess: np.ndarray | None = None,
+        frame_rotation: bool | str = "auto",
+    ):
         """`frame_rotation`: True, False or "auto" (on for a stiff sheet whose mesh lacks a
         mirror x -> -x or z -> -z, which turns slowly in its plane: see the module docstring)."""
         self.scene = scene
@@ -145,8 +153,10 @@ class SteadyProblem:
         if frame_rotation == "auto":
             frame_rotation = scene.stiff and len(self._flow_mirrors) == 2 and len(self._mirror_maps) < 2
             if frame_rotation and log:
-                log("steady: the mesh lacks a mirror x -> -x or z -> -z, so it turns slowly in its plane (lattice "
-                    "torque); solving in a frame that turns with it (its rate is reported)")
+                log(
+                    "steady: the mesh lacks a mirror x -> -x or z -> -z, so it turns slowly in its plane (lattice "
+                    "torque); solving in a frame that turns with it (its rate is reported)"
+                )
         if frame_rotation and not any(np.allclose(a, normal) for a in self.axes):
             self.axes.append(normal)
             self.frame_axis = len(self.axes) - 1
@@ -189,7 +199,7 @@ class SteadyProblem:
         k = self.n_nodes * nf
         x = self.fixed.copy()
         x[:, self.free] = z[:k].reshape(self.n_nodes, nf)
-        return x, z[k:k + nf], z[k + nf:]
+        return x, z[k : k + nf], z[k + nf :]
 
     def positions(self, z: np.ndarray) -> np.ndarray:
         return self.unpack(z)[0]
@@ -251,7 +261,7 @@ class SteadyProblem:
         gauge rotations removed (those modes are neutral by symmetry)."""
         modes = self._gauge_modes(x)
         q, _ = np.linalg.qr(modes, mode="complete")
-        return q[:, modes.shape[1]:]
+        return q[:, modes.shape[1] :]
 
     def _gauge_modes(self, x: np.ndarray) -> np.ndarray:
         """Translations and gauge rotations as columns (free-component displacements)."""
@@ -363,7 +373,9 @@ class SteadyProblem:
     def is_symmetric(self, x: np.ndarray, tol: float = 1e-7) -> bool:
         """Whether the state has every mirror symmetry of the mesh and flow."""
         xc = (x - x.mean(axis=0))[:, self.free]
-        return all(np.abs(xc[perm] * sign - xc).max() <= tol * max(1.0, np.abs(xc).max()) for perm, sign in self.mirrors)
+        return all(
+            np.abs(xc[perm] * sign - xc).max() <= tol * max(1.0, np.abs(xc).max()) for perm, sign in self.mirrors
+        )
 
     def _symmetric_basis(self, q: np.ndarray) -> np.ndarray | None:
         """Orthonormal basis (in the coordinates of q) of the displacement fields
@@ -397,11 +409,11 @@ class SteadyProblem:
         out = np.empty_like(states)
         buf = np.repeat(states[:1], size, axis=0)
         for start in range(0, len(states), size):
-            chunk = states[start:start + size]
-            buf[:len(chunk)] = chunk
+            chunk = states[start : start + size]
+            buf[: len(chunk)] = chunk
             self._bx.assign(buf.reshape(-1, 3))
             b.strain_velocity(self._bx, self._bf, self._bv)
-            out[start:start + size] = self._bv.numpy().astype(np.float64).reshape(size, self.n_nodes, 3)[:len(chunk)]
+            out[start : start + size] = self._bv.numpy().astype(np.float64).reshape(size, self.n_nodes, 3)[: len(chunk)]
         self.evaluations += len(states)
         return out
 
@@ -417,7 +429,7 @@ class SteadyProblem:
             jv = (v[1:] - v[:1]) / h
         else:
             v = self._batch_velocity(np.concatenate([x + h * d, x - h * d]))[:, :, self.free]
-            jv = (v[:len(d)] - v[len(d):]) / (2 * h)
+            jv = (v[: len(d)] - v[len(d) :]) / (2 * h)
         jv -= jv.mean(axis=1, keepdims=True)
         return basis.T @ jv.reshape(len(d), -1).T
 
@@ -464,8 +476,14 @@ class SteadyProblem:
 
     # -- solving ---------------------------------------------------------------
 
-    def solve(self, z0: np.ndarray, tol: float | None = None, max_iter: int = 40, param: tuple[str, float] | None = None,
-              inner_maxiter: int = 60) -> tuple[np.ndarray, bool, list[float], str]:
+    def solve(
+        self,
+        z0: np.ndarray,
+        tol: float | None = None,
+        max_iter: int = 40,
+        param: tuple[str, float] | None = None,
+        inner_maxiter: int = 60,
+    ) -> tuple[np.ndarray, bool, list[float], str]:
         """Newton-Krylov from z0; returns (z, converged, residual history, message)."""
         if param is not None:
             self.set_param(*param)
@@ -478,8 +496,17 @@ class SteadyProblem:
             history.append(float(np.abs(r).max()))
 
         try:
-            z = newton_krylov(self.residual, z0, f_tol=tol, maxiter=max_iter, method="lgmres", rdiff=self.fd_step,
-                              inner_maxiter=inner_maxiter, line_search="armijo", callback=record)
+            z = newton_krylov(
+                self.residual,
+                z0,
+                f_tol=tol,
+                maxiter=max_iter,
+                method="lgmres",
+                rdiff=self.fd_step,
+                inner_maxiter=inner_maxiter,
+                line_search="armijo",
+                callback=record,
+            )
             return z, True, history, f"converged in {len(history) - 1} Newton steps"
         except NoConvergence as exc:
             z = np.asarray(exc.args[0])
@@ -490,13 +517,32 @@ class SteadyProblem:
     def result(self, z, converged, history, message, wall, evaluations) -> SteadyResult:
         x, u, w = self.unpack(z)
         d = self.dipole(x)
-        return SteadyResult(converged, x, half_length(x, self.scene.stretching_axis), dipole_eigenvalues(d),
-                            history[-1], history, evaluations, wall, u.copy(), w.copy(), message)
+        return SteadyResult(
+            converged,
+            x,
+            half_length(x, self.scene.stretching_axis),
+            dipole_eigenvalues(d),
+            history[-1],
+            history,
+            evaluations,
+            wall,
+            u.copy(),
+            w.copy(),
+            message,
+        )
 
 
-def solve_steady(scene: Scene, guess: np.ndarray | None = None, tol: float | None = None, max_iter: int = 40,
-                 warmup: float = 0.0, retry_strain: float = 1.0, cpu_threads: int | None = 1, log=None,
-                 problem: SteadyProblem | None = None) -> SteadyResult:
+def solve_steady(
+    scene: Scene,
+    guess: np.ndarray | None = None,
+    tol: float | None = None,
+    max_iter: int = 40,
+    warmup: float = 0.0,
+    retry_strain: float = 1.0,
+    cpu_threads: int | None = 1,
+    log=None,
+    problem: SteadyProblem | None = None,
+) -> SteadyResult:
     """Steady shape of `scene` by Newton-Krylov, from `guess` (N,3) or the scene's initial state.
 
     Newton converges only from close enough. If it fails, RK4 (the scene's own
@@ -506,8 +552,10 @@ def solve_steady(scene: Scene, guess: np.ndarray | None = None, tol: float | Non
     log = log or (lambda msg: None)
     if guess is not None and not np.isfinite(np.asarray(guess, dtype=np.float64)).all():
         # Else ARPACK or LAPACK fails deep inside Newton-Krylov ("Eigenvalues did not converge").
-        raise SceneError("steady: the guess has positions that are not finite (NaN or inf: a run that blew up?); "
-                         "nothing to solve from")
+        raise SceneError(
+            "steady: the guess has positions that are not finite (NaN or inf: a run that blew up?); "
+            "nothing to solve from"
+        )
     problem = problem or SteadyProblem(scene, cpu_threads=cpu_threads, guess=guess)
     x = problem.sim.positions() if guess is None else np.asarray(guess, dtype=np.float64)
     sim = problem.sim
@@ -523,7 +571,9 @@ def solve_steady(scene: Scene, guess: np.ndarray | None = None, tol: float | Non
             x = sim.positions()
             sim.check_health(x, None, before)
             rk4_strain += sim.strain - before
-            log(f"steady: RK4 advanced the guess to strain {rk4_strain:.4g} (l = {half_length(x, scene.stretching_axis):.5f})")
+            log(
+                f"steady: RK4 advanced the guess to strain {rk4_strain:.4g} (l = {half_length(x, scene.stretching_axis):.5f})"
+            )
         problem.set_reference(x)
         # After a failure, try briefly: from close enough Newton needs well under 15 steps.
         iters = max_iter if not history else min(max_iter, 15)
@@ -564,8 +614,9 @@ def compare_with_rk4(scene: Scene, result: SteadyResult, cpu_threads: int | None
     }
 
 
-def write_steady(path, scene: Scene, problem: SteadyProblem, result: SteadyResult, overwrite: bool = False,
-                 rk4: dict | None = None) -> None:
+def write_steady(
+    path, scene: Scene, problem: SteadyProblem, result: SteadyResult, overwrite: bool = False, rk4: dict | None = None
+) -> None:
     """A run file with the steady state as its one frame (so `initial = "STEADY.h5"`
     and `warpsheet info` work), plus /steady with the Newton history."""
     d = problem.dipole(result.positions)
@@ -575,16 +626,31 @@ def write_steady(path, scene: Scene, problem: SteadyProblem, result: SteadyResul
         g["residual_history"] = np.array(result.residual_history)
         g["frame_velocity"] = result.frame_velocity
         g["rotation_rate"] = result.rotation_rate
-        g.attrs.update(method="scipy.optimize.newton_krylov (lgmres)", converged=result.converged, rk4_strain=result.rk4_strain,
-                       residual=result.residual, evaluations=result.evaluations, wall_time=result.wall_time,
-                       message=result.message, gauge_axes=np.array(problem.axes).reshape(-1, 3))
+        g.attrs.update(
+            method="scipy.optimize.newton_krylov (lgmres)",
+            converged=result.converged,
+            rk4_strain=result.rk4_strain,
+            residual=result.residual,
+            evaluations=result.evaluations,
+            wall_time=result.wall_time,
+            message=result.message,
+            gauge_axes=np.array(problem.axes).reshape(-1, 3),
+        )
         if rk4 is not None:
             r = g.create_group("rk4")
             r.attrs.update(**rk4)
+
     writer = RunWriter(path, scene, problem.mesh, problem.model, overwrite=overwrite)
     try:
-        writer.append({"strain": 0.0, "positions": result.positions, "half_length": result.half_length,
-                       "dipole": d, "dipole_eigenvalues": dipole_eigenvalues(d)})
+        writer.append(
+            {
+                "strain": 0.0,
+                "positions": result.positions,
+                "half_length": result.half_length,
+                "dipole": d,
+                "dipole_eigenvalues": dipole_eigenvalues(d),
+            }
+        )
         writer.finish("steady" if result.converged else "not converged", 0, result.wall_time, extra=steady_group)
     finally:
         writer.close()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import h5py
 import numpy as np
 
@@ -36,7 +35,9 @@ def summary(path) -> str:
             f"frames: {frames}, strain {strain[0] if len(strain) else 0:.4g} to {strain[-1] if len(strain) else 0:.4g}",
         ]
         if len(hl):
-            lines.append(f"final half-length l = {hl[-1]:.6g}; dipole eigenvalues = {np.array2string(eig[-1], precision=5)}")
+            lines.append(
+                f"final half-length l = {hl[-1]:.6g}; dipole eigenvalues = {np.array2string(eig[-1], precision=5)}"
+            )
         if dipole is not None:
             lines.append(viscosity_line(dipole, str(a["scene"])))
         if last is not None:
@@ -47,9 +48,15 @@ def summary(path) -> str:
             lines.append("checkpoint: none to resume (the run has finished)")
         elif isinstance(f.get("checkpoint"), h5py.Group):
             c = dict(f["checkpoint"].attrs)
-            resume = "; continue with: warpsheet run --resume " + str(path) if _text(a, "status") in ("running", "interrupted") else ""
-            lines.append(f"checkpoint: step {_text(c, 'step')}, strain {_number(c, 'strain', '.4g')}, "
-                         f"{_text(c, 'frames')} frames{resume}")
+            resume = (
+                "; continue with: warpsheet run --resume " + str(path)
+                if _text(a, "status") in ("running", "interrupted")
+                else ""
+            )
+            lines.append(
+                f"checkpoint: step {_text(c, 'step')}, strain {_number(c, 'strain', '.4g')}, "
+                f"{_text(c, 'frames')} frames{resume}"
+            )
         lines.append("active terms: " + "; ".join(_texts(a, "active_terms")))
         lines.extend(f"left out: {s}" for s in _texts(a, "left_out") if s)
         lines.append("scene:")
@@ -66,12 +73,15 @@ def mesh_lines(a: dict) -> list[str]:
         q = {}
     label = _text(a, "mesh_label") if "mesh_label" in a else ""
     if isinstance(q, dict) and q:
+
         def num(key, fmt):
             value = q.get(key)
             return format(value, fmt) if isinstance(value, (int, float)) else "?"
 
-        lines.append(f"  {label + ': ' if label else ''}angles {num('min_angle', '.1f')} to {num('max_angle', '.1f')} deg, "
-                     f"edges {num('edge_ratio', '.2f')}:1, l_min {num('l_min', '.4g')}, spacing {num('spacing', '.4g')}")
+        lines.append(
+            f"  {label + ': ' if label else ''}angles {num('min_angle', '.1f')} to {num('max_angle', '.1f')} deg, "
+            f"edges {num('edge_ratio', '.2f')}:1, l_min {num('l_min', '.4g')}, spacing {num('spacing', '.4g')}"
+        )
     if "mesh_rotation" in a:
         rot = np.asarray(a["mesh_rotation"], dtype=np.float64)
         shift = np.asarray(a.get("mesh_translation", np.zeros(3)), dtype=np.float64)
@@ -80,8 +90,11 @@ def mesh_lines(a: dict) -> list[str]:
                 how = "translation only"
             else:
                 turn = np.degrees(np.arctan2(rot[2, 0], rot[0, 0])) if np.allclose(rot[1], [0, 1, 0]) else None
-                how = (f"turned {turn:.6g} deg in its plane" if turn is not None
-                       else "rotation " + np.array2string(rot, precision=6, separator=", ").replace("\n", ""))
+                how = (
+                    f"turned {turn:.6g} deg in its plane"
+                    if turn is not None
+                    else "rotation " + np.array2string(rot, precision=6, separator=", ").replace("\n", "")
+                )
             lines.append(f"  placed: {how}; translation {np.array2string(shift, precision=6, separator=', ')}")
     return lines
 
@@ -92,14 +105,18 @@ def provenance_lines(a: dict) -> list[str]:
     git = f" (git {_text(a, 'git_commit')})" if "git_commit" in a else ""
     python = f", Python {_text(a, 'python_version')}" if "python_version" in a else ""
     model = f" ({_text(a, 'device_name')})" if "device_name" in a else ""
-    lines = [f"software: warpsheet {_text(a, 'warpsheet_version')}{git}, warp {_text(a, 'warp_version')}{python}; "
-             f"device {_text(a, 'device')}{model}"]
+    lines = [
+        f"software: warpsheet {_text(a, 'warpsheet_version')}{git}, warp {_text(a, 'warp_version')}{python}; "
+        f"device {_text(a, 'device')}{model}"
+    ]
     if "started_utc" in a or "command_line" in a:
         lines.append(f"started: {_text(a, 'started_utc')} (UTC) by: {_text(a, 'command_line')}")
     for k, r in enumerate(_resumes(a), 1):
         git = f" (git {r['git_commit']})" if r.get("git_commit") else ""
-        lines.append(f"resume {k}: {r.get('started_utc', '?')} (UTC) by: {r.get('command_line', '?')}; warpsheet "
-                     f"{r.get('warpsheet_version', '?')}{git}, warp {r.get('warp_version', '?')}; device {r.get('device_name', '?')}")
+        lines.append(
+            f"resume {k}: {r.get('started_utc', '?')} (UTC) by: {r.get('command_line', '?')}; warpsheet "
+            f"{r.get('warpsheet_version', '?')}{git}, warp {r.get('warp_version', '?')}; device {r.get('device_name', '?')}"
+        )
     return lines
 
 
@@ -136,8 +153,11 @@ def observables_csv(path, stream, energies: bool = True) -> None:
 
         terms = FrameTerms(path)
     writer = csv.writer(stream, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS + (CSV_STEP_COLUMNS if steps is not None else ())
-                    + (tuple(f"energy_{t}" for t in terms.terms) if terms is not None else ()))
+    writer.writerow(
+        CSV_COLUMNS
+        + (CSV_STEP_COLUMNS if steps is not None else ())
+        + (tuple(f"energy_{t}" for t in terms.terms) if terms is not None else ())
+    )
     for k in range(len(strain)):
         row = [k, repr(float(strain[k])), repr(float(hl[k])), *(repr(float(e)) for e in eig[k])]
         if steps is not None:
@@ -185,9 +205,11 @@ def shape_line(positions, triangles, scene) -> str:
         name, feat = classify(positions, axis=axis, triangles=triangles)
     except (ValueError, SceneError) as exc:
         return f"shape of the last frame: not classified ({exc})"
-    return (f"shape of the last frame: {name} (central cut: {_count(len(feat['lobes']), 'curvature lobe')}, turning "
-            f"{feat['total_turning']:.2f} rad, mirror symmetry {feat['mirror_symmetry']:.2f}, "
-            f"fold depth {fold_depth(feat['profile']):.3f} a, deviation from flat {feat['deviation']:.3f})")
+    return (
+        f"shape of the last frame: {name} (central cut: {_count(len(feat['lobes']), 'curvature lobe')}, turning "
+        f"{feat['total_turning']:.2f} rad, mirror symmetry {feat['mirror_symmetry']:.2f}, "
+        f"fold depth {fold_depth(feat['profile']):.3f} a, deviation from flat {feat['deviation']:.3f})"
+    )
 
 
 def viscosity_line(dipole, scene) -> str:
@@ -197,9 +219,15 @@ def viscosity_line(dipole, scene) -> str:
     if not isinstance(scene, Scene):
         scene = Scene.from_dict(Scene.parse_toml_text(scene))
     value = float(intrinsic_viscosity(dipole, scene.velocity_gradient, scene.ca))
-    what = "extensional viscosity" if isinstance(scene.flow, str) and scene.flow == "uniaxial" else "viscosity in the scene's flow"
-    return (f"intrinsic {what} [eta] = {value:.5g} per n a^3 (eta_eff = eta (1 + [eta] n a^3); "
-            f"a rigid disc in the stretching plane: 28/9 = {RIGID_DISC_IN_PLANE:.4f})")
+    what = (
+        "extensional viscosity"
+        if isinstance(scene.flow, str) and scene.flow == "uniaxial"
+        else "viscosity in the scene's flow"
+    )
+    return (
+        f"intrinsic {what} [eta] = {value:.5g} per n a^3 (eta_eff = eta (1 + [eta] n a^3); "
+        f"a rigid disc in the stretching plane: 28/9 = {RIGID_DISC_IN_PLANE:.4f})"
+    )
 
 
 def fold_depth(profile: np.ndarray) -> float:

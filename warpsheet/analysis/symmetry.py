@@ -38,14 +38,17 @@ def sector_label(names: list[str], signs: tuple[int, ...]) -> str:
 
 def broken_by(label: str) -> list[str]:
     """Names of the symmetries a sector's vectors are odd under."""
-    return label[len("odd in "):].split(" & ") if label.startswith("odd in ") else []
+    return label[len("odd in ") :].split(" & ") if label.startswith("odd in ") else []
 
 
 def _is_signed_permutation(op: sp.csr_matrix) -> bool:
     op = op.tocsr()
     op.eliminate_zeros()
-    return bool(np.all(np.diff(op.indptr) == 1) and np.allclose(np.abs(op.data), 1.0)
-                and len(np.unique(op.indices)) == op.shape[1])
+    return bool(
+        np.all(np.diff(op.indptr) == 1)
+        and np.allclose(np.abs(op.data), 1.0)
+        and len(np.unique(op.indices)) == op.shape[1]
+    )
 
 
 def isotypic_bases(ops: list, names: list[str], dim: int, sparse: bool = False) -> dict:
@@ -67,7 +70,7 @@ def isotypic_bases(ops: list, names: list[str], dim: int, sparse: bool = False) 
         for m in mats:
             support = support + abs(m) @ support
         support = support.tocsc()
-        reps = [j for j in range(dim) if support.indices[support.indptr[j]:support.indptr[j + 1]].min() == j]
+        reps = [j for j in range(dim) if support.indices[support.indptr[j] : support.indptr[j + 1]].min() == j]
     for signs in itertools.product((1, -1), repeat=len(mats)):
         proj = eye
         for s, m in zip(signs, mats):
@@ -108,8 +111,11 @@ def mesh_mirror(reference: np.ndarray, triangles: np.ndarray, axis: int = 0, tol
     sign = np.ones(3)
     sign[axis] = -1.0
     distance, perm = cKDTree(reference).query(reference * sign)
-    if distance.max() > tol or len(set(perm.tolist())) != len(perm) or \
-            {tuple(sorted(t)) for t in triangles.tolist()} != {tuple(sorted(t)) for t in perm[triangles].tolist()}:
+    if (
+        distance.max() > tol
+        or len(set(perm.tolist())) != len(perm)
+        or {tuple(sorted(t)) for t in triangles.tolist()} != {tuple(sorted(t)) for t in perm[triangles].tolist()}
+    ):
         raise ValueError(f"the mesh is not mirror-symmetric across {'xyz'[axis]} = 0")
     return perm
 

@@ -13,11 +13,29 @@ from warpsheet.io.table import read_table
 # Scene fields stored as columns (= study/runs.py's SCENE_COLUMNS), and the grid's others (grid.*).
 PARAMETERS = ("ca", "kb", "c", "mesh.n", "seed", "perturb", "initial")
 # The text table's result columns: (column, heading).
-RESULTS = (("status", "status"), ("stop_reason", "stop"), ("strain", "strain"), ("half_length", "l"),
-           ("l_spread", "l spread"), ("shape", "shape"), ("intrinsic_viscosity", "[eta]"), ("wall_time", "wall s"))
+RESULTS = (
+    ("status", "status"),
+    ("stop_reason", "stop"),
+    ("strain", "strain"),
+    ("half_length", "l"),
+    ("l_spread", "l spread"),
+    ("shape", "shape"),
+    ("intrinsic_viscosity", "[eta]"),
+    ("wall_time", "wall s"),
+)
 RAMP = (("ramp", "ramp"), ("step", "step"), ("kind", "kind"))
-BRACKETS = ("ramp", "parameter", "below", "above", "from_value", "from_outcome", "to_value", "to_outcome",
-            "bisections", "unsettled")
+BRACKETS = (
+    "ramp",
+    "parameter",
+    "below",
+    "above",
+    "from_value",
+    "from_outcome",
+    "to_value",
+    "to_outcome",
+    "bisections",
+    "unsettled",
+)
 
 
 def _cell(value) -> str:

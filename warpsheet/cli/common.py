@@ -43,6 +43,7 @@ BAD_INPUT = (SceneError, MeshError, RunFileError, CheckpointError)  # StorageErr
 
 # Argument types: a bad flag value is refused by the parser (exit 2, usage and the flag named).
 
+
 def count(text: str) -> int:
     """An integer >= 1 (--threads, --workers, --every, ...)."""
     return int_range(1, None)(text)
@@ -57,6 +58,7 @@ def int_range(lo: int, hi: int | None):
         if value < lo or (hi is not None and value > hi):
             raise argparse.ArgumentTypeError(f"{value} must be " + (f">= {lo}" if hi is None else f"from {lo} to {hi}"))
         return value
+
     parse.__name__ = "integer"
     return parse
 
@@ -67,7 +69,9 @@ def _number(text: str, lo: float | None, open_lo: bool) -> float:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(value) or (lo is not None and (value < lo or (open_lo and value == lo))):
-        raise argparse.ArgumentTypeError(f"{text} must be a finite number" + ("" if lo is None else f" {'>' if open_lo else '>='} {lo:g}"))
+        raise argparse.ArgumentTypeError(
+            f"{text} must be a finite number" + ("" if lo is None else f" {'>' if open_lo else '>='} {lo:g}")
+        )
     return value
 
 
@@ -107,15 +111,21 @@ def log(msg: str) -> None:
         sys.stderr = open(os.devnull, "w")
 
 
-def add_scene_args(p, scene_help: str = "scene TOML file (the embedded default when omitted)", optional: bool = True) -> None:
+def add_scene_args(
+    p, scene_help: str = "scene TOML file (the embedded default when omitted)", optional: bool = True
+) -> None:
     """SCENE, --set KEY=VALUE (repeatable) and --device."""
     p.add_argument("scene", nargs="?" if optional else None, type=path_text, help=scene_help)
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)"
+    )
     add_device_arg(p)
 
 
 def add_device_arg(p, default: str | None = None) -> None:
-    p.add_argument("--device", default=default, help="cpu, cuda or cuda:N" + (" (overrides the scene)" if default is None else ""))
+    p.add_argument(
+        "--device", default=default, help="cpu, cuda or cuda:N" + (" (overrides the scene)" if default is None else "")
+    )
 
 
 def add_output_args(p, overwrite: bool = True, quiet: bool = True) -> None:

@@ -29,21 +29,42 @@ def cmd_export(args) -> int:
         from warpsheet.analysis.frames import FrameTerms  # loads Warp: the forces need the run's model
         from warpsheet.io.vtk import export_vtk
 
-        usd_only = [flag for flag, value in (("--color", args.color), ("--fps", args.fps),
-                                             ("--meters-per-unit", args.meters_per_unit)) if value is not None]
+        usd_only = [
+            flag
+            for flag, value in (
+                ("--color", args.color),
+                ("--fps", args.fps),
+                ("--meters-per-unit", args.meters_per_unit),
+            )
+            if value is not None
+        ]
         if usd_only:
-            raise SceneError(f"{usd_only[0]}: a USD setting; --vtk writes displacement, velocity and force, time = strain")
+            raise SceneError(
+                f"{usd_only[0]}: a USD setting; --vtk writes displacement, velocity and force, time = strain"
+            )
 
-        out = export_vtk(args.run, args.vtk, every=args.every, overwrite=args.overwrite, progress=not args.quiet,
-                         node_forces=FrameTerms(args.run).forces)
+        out = export_vtk(
+            args.run,
+            args.vtk,
+            every=args.every,
+            overwrite=args.overwrite,
+            progress=not args.quiet,
+            node_forces=FrameTerms(args.run).forces,
+        )
         print(f"wrote {out} (open it in ParaView) and its frames", file=sys.stderr)
         return 0
     from warpsheet.io.usd import export_usd
 
-    out = export_usd(args.run, args.usd, every=args.every, color=args.color,
-                     codes_per_second=24.0 if args.fps is None else args.fps,
-                     meters_per_unit=1.0 if args.meters_per_unit is None else args.meters_per_unit,
-                     overwrite=args.overwrite, progress=not args.quiet)
+    out = export_usd(
+        args.run,
+        args.usd,
+        every=args.every,
+        color=args.color,
+        codes_per_second=24.0 if args.fps is None else args.fps,
+        meters_per_unit=1.0 if args.meters_per_unit is None else args.meters_per_unit,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+    )
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
@@ -60,8 +81,9 @@ def cmd_snapshot(args) -> int:
     from warpsheet.analysis.plots import snapshot
 
     tag = "snapshot" if args.strain is None else f"snapshot-{args.strain:g}"
-    out = snapshot(args.run, args.out or _default_out(args.run, tag, ".png"), strain=args.strain,
-                   overwrite=args.overwrite)
+    out = snapshot(
+        args.run, args.out or _default_out(args.run, tag, ".png"), strain=args.strain, overwrite=args.overwrite
+    )
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
@@ -69,8 +91,7 @@ def cmd_snapshot(args) -> int:
 def cmd_movie(args) -> int:
     from warpsheet.analysis.plots import movie
 
-    out = movie(args.run, args.out, every=args.every, fps=args.fps, overwrite=args.overwrite,
-                progress=not args.quiet)
+    out = movie(args.run, args.out, every=args.every, fps=args.fps, overwrite=args.overwrite, progress=not args.quiet)
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
@@ -80,13 +101,19 @@ def register(subparsers) -> None:
     p.add_argument("run", help="run file (HDF5)")
     to = p.add_mutually_exclusive_group(required=True)
     to.add_argument("--usd", type=path_text, metavar="OUT.usd[a|c|z]", help="USD file to write (format by extension)")
-    to.add_argument("--vtk", type=path_text, metavar="DIR",
-                    help="directory for ParaView: DIR/RUN.pvd (time = strain) and one .vtu per frame with "
-                         "displacement, velocity and force (--color, --fps, --meters-per-unit are USD only)")
+    to.add_argument(
+        "--vtk",
+        type=path_text,
+        metavar="DIR",
+        help="directory for ParaView: DIR/RUN.pvd (time = strain) and one .vtu per frame with "
+        "displacement, velocity and force (--color, --fps, --meters-per-unit are USD only)",
+    )
     p.add_argument("--every", type=count, default=1, metavar="K", help="keep every K-th saved frame (default 1)")
     p.add_argument("--color", choices=COLOR_CHOICES, default=None, help="per-vertex displayColor from this field")
     p.add_argument("--fps", type=positive, default=None, help="time codes per second (default 24)")
-    p.add_argument("--meters-per-unit", type=positive, default=None, help="stage metersPerUnit (default 1: 1 unit = disc radius)")
+    p.add_argument(
+        "--meters-per-unit", type=positive, default=None, help="stage metersPerUnit (default 1: 1 unit = disc radius)"
+    )
     add_output_args(p)
     p.set_defaults(func=cmd_export)
 

@@ -8,7 +8,6 @@ from warpsheet.cli.common import COLOR_CHOICES, add_output_args, add_scene_args,
 from warpsheet.core import interrupts
 from warpsheet.core.scene import Scene, SceneError, apply_overrides
 
-
 STOPPED = {
     "steady": "reached a steady state",
     "strain": "ran to the end strain (no steady state yet)",
@@ -58,20 +57,24 @@ def cmd_run(args) -> int:
     from warpsheet.analysis.summary import shape_line  # SciPy and Warp: only once the input has been checked
     from warpsheet.runner import BlowUp, Simulation
 
-    sim = Simulation(scene, cpu_threads=args.threads, log=log, positions=positions, mesh=mesh,
-                     allow_costly=args.allow_costly)
+    sim = Simulation(
+        scene, cpu_threads=args.threads, log=log, positions=positions, mesh=mesh, allow_costly=args.allow_costly
+    )
 
     def pictures() -> list[str]:
         return write_run_pictures(out, movie, snapshot_path, args.usd_color, replace_pictures)
 
     try:
         # SIGTERM ends the run like Ctrl-C (cli.main's handler): the frames so far are committed
-        result = sim.run(out=out, progress=not args.quiet, overwrite=args.overwrite,
-                         resume=ckpt if ckpt is not None else False)
+        result = sim.run(
+            out=out, progress=not args.quiet, overwrite=args.overwrite, resume=ckpt if ckpt is not None else False
+        )
     except BlowUp as exc:
         shown = pictures()
-        log(f"warpsheet: {exc}. The last good state (strain {exc.last_good_strain:.4g}) is in {out}:/last_good"
-            + (f"; the frames up to it in {', '.join(map(str, shown))}" if shown else ""))
+        log(
+            f"warpsheet: {exc}. The last good state (strain {exc.last_good_strain:.4g}) is in {out}:/last_good"
+            + (f"; the frames up to it in {', '.join(map(str, shown))}" if shown else "")
+        )
         return 3
     except (KeyboardInterrupt, BrokenPipeError) as exc:
         if not isinstance(exc, KeyboardInterrupt) and not during_a_stop(exc):
@@ -84,15 +87,21 @@ def cmd_run(args) -> int:
         except KeyboardInterrupt:  # a second stop: leave the pictures, not the run file, unmade
             interrupts.handled()
             shown = []
-            log("warpsheet: stopped again while writing the pictures; none written "
-                f"(make them later: warpsheet export {out} --usd ..., warpsheet snapshot {out})")
-        log(f"warpsheet: interrupted; the frames so far are kept in {out}"
+            log(
+                "warpsheet: stopped again while writing the pictures; none written "
+                f"(make them later: warpsheet export {out} --usd ..., warpsheet snapshot {out})"
+            )
+        log(
+            f"warpsheet: interrupted; the frames so far are kept in {out}"
             + (f" and shown in {', '.join(map(str, shown))}" if shown else "")
-            + f" (continue with: warpsheet run --resume {out})")
+            + f" (continue with: warpsheet run --resume {out})"
+        )
         return 130
-    log(f"done: {STOPPED.get(result.stop_reason, result.stop_reason)} at strain {result.strain:.4g} after "
+    log(
+        f"done: {STOPPED.get(result.stop_reason, result.stop_reason)} at strain {result.strain:.4g} after "
         f"{result.steps} steps in {result.wall_time:.1f} s ({1e3 * result.seconds_per_step:.2f} ms/step, compile "
-        f"excluded); half-length {result.half_length:.5f}")
+        f"excluded); half-length {result.half_length:.5f}"
+    )
     log(shape_line(result.positions, sim.mesh.triangles, scene))
     written = [f"{out} (warpsheet info {out})"]
     for path in pictures():
@@ -110,8 +119,9 @@ def during_a_stop(exc: BaseException) -> bool:
     return interrupts.pending is not None
 
 
-def write_run_pictures(out: Path, movie: str | None, snapshot_path: Path | None, color: str | None,
-                       overwrite: bool) -> list[Path]:
+def write_run_pictures(
+    out: Path, movie: str | None, snapshot_path: Path | None, color: str | None, overwrite: bool
+) -> list[Path]:
     """The run's movie and snapshot, made from its run file (analysis/pictures.py); none, with a
     line saying why, when the file holds no frame yet (a stop during start-up)."""
     if movie is None and snapshot_path is None:
@@ -136,8 +146,15 @@ def check_distinct(outputs: dict[str, Path]) -> None:
         seen[key] = name
 
 
-def check_cost(scene: Scene, out: Path, allow_costly: bool, nodes: int | None = None, l_min: float | None = None,
-               memory: bool = False, resume=None) -> None:
+def check_cost(
+    scene: Scene,
+    out: Path,
+    allow_costly: bool,
+    nodes: int | None = None,
+    l_min: float | None = None,
+    memory: bool = False,
+    resume=None,
+) -> None:
     """The run's cost estimate against the limits of core/budget.py and (`memory`: once the
     output has been checked) the free memory and the free disk where `out` goes; the disc's size
     is known from the scene, so it needs no mesh. `resume`: the checkpoint `out` continues from
@@ -242,25 +259,52 @@ def register(subparsers) -> None:
     run = subparsers.add_parser("run", help="run a scene (the main job, an embedded default, when no file is given)")
     add_scene_args(run, "scene TOML file; omitted: the main job (see --show-scene)")
     run.add_argument("--out", type=path_text, help="run file to write (default: SCENE.h5, or run.h5 for the main job)")
-    run.add_argument("--show-scene", action="store_true", help="print the full scene (with --set applied) as TOML and exit")
-    run.add_argument("--no-pictures", action="store_true",
-                     help="write no USD movie (RUN.usdc) or PNG snapshot (RUN.png) beside the run file")
-    run.add_argument("--resume", type=path_text, metavar="RUN.h5", help="continue a stopped run from its last checkpoint (same scene)")
-    run.add_argument("--threads", type=count, default=None, help="CPU threads for the Stokeslet sum (default: all cores)")
+    run.add_argument(
+        "--show-scene", action="store_true", help="print the full scene (with --set applied) as TOML and exit"
+    )
+    run.add_argument(
+        "--no-pictures",
+        action="store_true",
+        help="write no USD movie (RUN.usdc) or PNG snapshot (RUN.png) beside the run file",
+    )
+    run.add_argument(
+        "--resume",
+        type=path_text,
+        metavar="RUN.h5",
+        help="continue a stopped run from its last checkpoint (same scene)",
+    )
+    run.add_argument(
+        "--threads", type=count, default=None, help="CPU threads for the Stokeslet sum (default: all cores)"
+    )
     add_output_args(run)
-    run.add_argument("--usd", type=path_text, metavar="RUN.usd[a|c|z]",
-                     help="write the USD movie here instead of RUN.usdc (also with --no-pictures)")
-    run.add_argument("--allow-costly", action="store_true",
-                     help="run even if the estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations (docs/reports/faults.md)")
-    run.add_argument("--usd-color", choices=COLOR_CHOICES, default=None,
-                     help="per-vertex displayColor of the USD movie (default: displacement; energy for a stiff sheet)")
+    run.add_argument(
+        "--usd",
+        type=path_text,
+        metavar="RUN.usd[a|c|z]",
+        help="write the USD movie here instead of RUN.usdc (also with --no-pictures)",
+    )
+    run.add_argument(
+        "--allow-costly",
+        action="store_true",
+        help="run even if the estimate passes 1e8 steps or 1e15 Stokeslet pair evaluations (docs/reports/faults.md)",
+    )
+    run.add_argument(
+        "--usd-color",
+        choices=COLOR_CHOICES,
+        default=None,
+        help="per-vertex displayColor of the USD movie (default: displacement; energy for a stiff sheet)",
+    )
     run.set_defaults(func=cmd_run)
 
-    info = subparsers.add_parser("info", help="describe a run file (where it came from, what it holds) or print a results table")
+    info = subparsers.add_parser(
+        "info", help="describe a run file (where it came from, what it holds) or print a results table"
+    )
     info.add_argument("run", metavar="RUN.h5|results.h5")
-    info.add_argument("--csv", action="store_true",
-                      help="print CSV instead: a run's observables per saved frame (strain, l, dipole eigenvalues, steps, "
-                           "step size, each term's energy), "
-                           "or a results table's every column, one row per run")
+    info.add_argument(
+        "--csv",
+        action="store_true",
+        help="print CSV instead: a run's observables per saved frame (strain, l, dipole eigenvalues, steps, "
+        "step size, each term's energy), "
+        "or a results table's every column, one row per run",
+    )
     info.set_defaults(func=cmd_info)
-

@@ -23,14 +23,27 @@ def register(subparsers) -> None:
         "--set kb=...); SCENE.toml: the flat steady state of the scene is found first.",
     )
     p.add_argument("input", metavar="RUN.h5|SCENE.toml")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)")
-    p.add_argument("--tau", type=positive, default=None, help="strain per application of Phi_tau (default 0.0125: docs/reports/stability.md)")
-    p.add_argument("--eps", type=positive, default=None, help="finite-difference amplitude (default 1e-5; 1e-3 in float32)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field (repeatable)"
+    )
+    p.add_argument(
+        "--tau",
+        type=positive,
+        default=None,
+        help="strain per application of Phi_tau (default 0.0125: docs/reports/stability.md)",
+    )
+    p.add_argument(
+        "--eps", type=positive, default=None, help="finite-difference amplitude (default 1e-5; 1e-3 in float32)"
+    )
     p.add_argument("--k", type=count, default=None, help="number of eigenpairs (default 8)")
     p.add_argument("--ncv", type=count, default=None, help="Arnoldi basis size (default max(2k+1, 20))")
     p.add_argument("--tol", type=positive, default=1e-7, help="ARPACK relative tolerance (default 1e-7)")
-    p.add_argument("--steady-limit", type=positive, default=None,
-                   help="largest node speed (a per strain) accepted as steady (default 1e-3)")
+    p.add_argument(
+        "--steady-limit",
+        type=positive,
+        default=None,
+        help="largest node speed (a per strain) accepted as steady (default 1e-3)",
+    )
     add_device_arg(p)
     p.add_argument("--out", type=path_text, help="HDF5 file of eigenvalues and modes (default: INPUT-stability.h5)")
     p.add_argument("--png", type=path_text, help="top views of the modes (default: next to --out, .png)")
@@ -60,8 +73,13 @@ def cmd_stability(args) -> int:
     overrides = list(args.set) + ([f'device="{args.device}"'] if args.device else [])
     defaults = dict(k=stability.DEFAULT_K, tau=stability.DEFAULT_TAU, steady_limit=stability.STEADY_LIMIT)
     given = dict(k=args.k, tau=args.tau, steady_limit=args.steady_limit)
-    options = dict(eps=args.eps, ncv=args.ncv, tol=args.tol, cpu_threads=args.threads,
-                   **{key: defaults[key] if value is None else value for key, value in given.items()})
+    options = dict(
+        eps=args.eps,
+        ncv=args.ncv,
+        tol=args.tol,
+        cpu_threads=args.threads,
+        **{key: defaults[key] if value is None else value for key, value in given.items()},
+    )
     if source.suffix == ".h5":
         result = stability.analyse_run(source, overrides, progress=not args.quiet, **options)
     else:
@@ -77,5 +95,5 @@ def cmd_stability(args) -> int:
         written.append(str(result.plot(png)))
     if usd is not None:
         written.append(str(result.write_usd(usd)))
-    log("wrote " + ", ".join(written) + f"; seed a run with initial = \"mode:{out}#K\" and perturb = amplitude")
+    log("wrote " + ", ".join(written) + f'; seed a run with initial = "mode:{out}#K" and perturb = amplitude')
     return 0

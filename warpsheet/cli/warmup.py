@@ -72,12 +72,16 @@ def cmd_warmup(args) -> int:
     start = time.perf_counter()
     kernels = [step_kernels(scene) for _, scene in scenes]
     # The slowest first, so that they start at once and the small ones fill the other cores.
-    modules = kernel_loading.modules_of([k for slow, _ in kernels for k in slow] + [k for _, rest in kernels for k in rest])
+    modules = kernel_loading.modules_of(
+        [k for slow, _ in kernels for k in slow] + [k for _, rest in kernels for k in rest]
+    )
     todo = kernel_loading.uncached(modules, device)
     todo = modules if todo is None else todo
-    log(f"warmup: {len(modules)} kernel modules for {', '.join(label for label, _ in scenes)} on {device}; "
+    log(
+        f"warmup: {len(modules)} kernel modules for {', '.join(label for label, _ in scenes)} on {device}; "
         f"{len(modules) - len(todo)} already cached, {len(todo)} to compile "
-        f"({kernel_loading.default_workers() if args.workers is None else args.workers} at a time)")
+        f"({kernel_loading.default_workers() if args.workers is None else args.workers} at a time)"
+    )
     bar = tqdm(total=len(todo), unit="module", disable=args.quiet or not todo, leave=False)
     try:
         kernel_loading.load(todo, device, workers=args.workers, on_loaded=lambda m: bar.update(1))
@@ -88,15 +92,31 @@ def cmd_warmup(args) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("warmup", help="compile the kernels that runs use, ahead of the first run",
-                              description=__doc__)
+    p = subparsers.add_parser(
+        "warmup", help="compile the kernels that runs use, ahead of the first run", description=__doc__
+    )
     p.add_argument("scene", nargs="*", help="scene TOML files to compile for (default: the common scenes)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a field of the scene files (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a field of the scene files (repeatable)",
+    )
     add_device_arg(p)
-    p.add_argument("--precision", choices=(*PRECISIONS, "both"), default="float64",
-                   help="precisions of the common scenes (default float64; scene files say their own)")
-    p.add_argument("--workers", type=int, default=None, choices=range(0, 65), metavar="N",
-                   help="compile threads (default: one per core, at most 4)")
+    p.add_argument(
+        "--precision",
+        choices=(*PRECISIONS, "both"),
+        default="float64",
+        help="precisions of the common scenes (default float64; scene files say their own)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        choices=range(0, 65),
+        metavar="N",
+        help="compile threads (default: one per core, at most 4)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_warmup)

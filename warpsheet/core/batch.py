@@ -10,8 +10,20 @@ from __future__ import annotations
 from warpsheet.core.scene import SceneError
 
 # `stiff` (kb = inf) is derived from kb: stiff and flexible sheets take different terms.
-SHARED_FIELDS = ("mesh", "precision", "device", "flow", "kappa_lmin", "kappa_rule", "sigma", "exclusion_rings",
-                 "deterministic", "integrator", "repulsion", "stiff")
+SHARED_FIELDS = (
+    "mesh",
+    "precision",
+    "device",
+    "flow",
+    "kappa_lmin",
+    "kappa_rule",
+    "sigma",
+    "exclusion_rings",
+    "deterministic",
+    "integrator",
+    "repulsion",
+    "stiff",
+)
 
 
 def check_shared(scenes, who: str = "batch") -> None:
@@ -22,8 +34,12 @@ def check_shared(scenes, who: str = "batch") -> None:
         for field in SHARED_FIELDS:
             if field == "stiff":
                 if sc.stiff != first.stiff:
-                    raise SceneError(f"{who}: scenes[{i}].kb = {sc.kb!r}: a batch is all stiff (kb = inf) "
-                                     f"or all flexible (scenes[0].kb = {first.kb!r})")
+                    raise SceneError(
+                        f"{who}: scenes[{i}].kb = {sc.kb!r}: a batch is all stiff (kb = inf) "
+                        f"or all flexible (scenes[0].kb = {first.kb!r})"
+                    )
             elif getattr(sc, field) != getattr(first, field):
-                raise SceneError(f"{who}: scenes[{i}].{field} = {getattr(sc, field)!r} differs from "
-                                 f"scenes[0].{field} = {getattr(first, field)!r}; a batch shares {field}")
+                raise SceneError(
+                    f"{who}: scenes[{i}].{field} = {getattr(sc, field)!r} differs from "
+                    f"scenes[0].{field} = {getattr(first, field)!r}; a batch shares {field}"
+                )

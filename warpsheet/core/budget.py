@@ -65,8 +65,10 @@ class Estimate:
     memory_bytes: float
 
     def describe(self) -> str:
-        return (f"{count_text(self.steps)} steps, {self.pair_evaluations:.3g} Stokeslet pair evaluations, "
-                f"{count_text(self.frames)} frames ({_bytes(self.file_bytes)} run file), {_bytes(self.memory_bytes)} memory")
+        return (
+            f"{count_text(self.steps)} steps, {self.pair_evaluations:.3g} Stokeslet pair evaluations, "
+            f"{count_text(self.frames)} frames ({_bytes(self.file_bytes)} run file), {_bytes(self.memory_bytes)} memory"
+        )
 
 
 def steps(scene: Scene, l_min: float) -> float:
@@ -86,7 +88,9 @@ def steps(scene: Scene, l_min: float) -> float:
 def accuracy_step(scene: Scene) -> float:
     """The adaptive step (strain) its tolerances allow (ACCURACY_STEP)."""
     rtol = max(scene.rtol, 100 * EPSILON.get(scene.precision, EPSILON["float32"]))
-    return ACCURACY_STEP[scene.integrator] * (scene.atol + CENTRE_RADIUS * rtol) ** (1.0 / (ORDER[scene.integrator] + 1))
+    return ACCURACY_STEP[scene.integrator] * (scene.atol + CENTRE_RADIUS * rtol) ** (
+        1.0 / (ORDER[scene.integrator] + 1)
+    )
 
 
 def step_limit(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False) -> float:
@@ -111,13 +115,25 @@ def estimate(scene: Scene, nodes: int, l_min: float) -> Estimate:
     # Besides the frames: the mesh (reference and triangles), and the checkpoint (positions,
     # integrator stages, the last good state).
     fixed = nodes * 3 * 8 * 2 + nodes * 3 * 8 * (STAGES[scene.integrator] + 3)
-    return Estimate(nodes=nodes, steps=n_steps, pair_evaluations=pairs, frames=float(frames),
-                    file_bytes=frames * per_frame + fixed, memory_bytes=float(nodes) * BYTES_PER_NODE)
+    return Estimate(
+        nodes=nodes,
+        steps=n_steps,
+        pair_evaluations=pairs,
+        frames=float(frames),
+        file_bytes=frames * per_frame + fixed,
+        memory_bytes=float(nodes) * BYTES_PER_NODE,
+    )
 
 
-def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
-          free_disk: float | None = None, free_memory: float | None = None,
-          resume: tuple[float, float] | None = None) -> Estimate:
+def check(
+    scene: Scene,
+    nodes: int,
+    l_min: float,
+    allow_costly: bool = False,
+    free_disk: float | None = None,
+    free_memory: float | None = None,
+    resume: tuple[float, float] | None = None,
+) -> Estimate:
     """The estimate, or a SceneError naming it when the run is beyond MAX_STEPS,
     MAX_PAIR_EVALUATIONS, 80% of `free_memory` or (twice the file: a commit copies it)
     `free_disk` bytes. `resume` = (bytes of the run file now, strain it has run): a commit
@@ -137,24 +153,32 @@ def check(scene: Scene, nodes: int, l_min: float, allow_costly: bool = False,
     elif not allow_costly and est.pair_evaluations > MAX_PAIR_EVALUATIONS:
         why = f"{est.pair_evaluations:.3g} Stokeslet pair evaluations is more than {MAX_PAIR_EVALUATIONS:.0e}"
     elif not allow_costly and checkpoints(scene, est) > MAX_CHECKPOINTS:
-        why = (f"checkpoint_every = {scene.checkpoint_every} would write {count_text(checkpoints(scene, est))} "
-               f"checkpoints (at most {MAX_CHECKPOINTS} more often than every {MIN_CHECKPOINT_EVERY} steps; "
-               f"raise checkpoint_every, or 0 for none)")
+        why = (
+            f"checkpoint_every = {scene.checkpoint_every} would write {count_text(checkpoints(scene, est))} "
+            f"checkpoints (at most {MAX_CHECKPOINTS} more often than every {MIN_CHECKPOINT_EVERY} steps; "
+            f"raise checkpoint_every, or 0 for none)"
+        )
     elif free_memory is not None and est.memory_bytes > 0.8 * free_memory:
         why = f"{_bytes(est.memory_bytes)} of memory is more than 80% of the {_bytes(free_memory)} free"
     elif free_disk is not None and need_disk > free_disk and resume is not None:
-        why = (f"a resume of this run file ({_bytes(resume[0])} now) needs {_bytes(need_disk)} of disk (a commit "
-               f"writes the whole file again, with {_bytes(need_disk - resume[0])} still to add, twice), more than "
-               f"the {_bytes(free_disk)} free where it goes")
+        why = (
+            f"a resume of this run file ({_bytes(resume[0])} now) needs {_bytes(need_disk)} of disk (a commit "
+            f"writes the whole file again, with {_bytes(need_disk - resume[0])} still to add, twice), more than "
+            f"the {_bytes(free_disk)} free where it goes"
+        )
     elif free_disk is not None and need_disk > free_disk:
-        why = (f"the run file would reach {_bytes(est.file_bytes)} (twice that while a commit copies it), "
-               f"more than the {_bytes(free_disk)} free where it goes (raise output_every)")
+        why = (
+            f"the run file would reach {_bytes(est.file_bytes)} (twice that while a commit copies it), "
+            f"more than the {_bytes(free_disk)} free where it goes (raise output_every)"
+        )
     if why is None:
         return est
     allow = "" if not math.isfinite(est.steps) or "free" in why else "; pass --allow-costly to run it anyway"
-    raise SceneError(f"scene: refused before start, {why}: {nodes} nodes, l_min = {l_min:.3g}, "
-                     f"{scene.integrator}, strain {scene.strain:g} -> {est.describe()} "
-                     f"(docs/reports/faults.md, 'Cost refused up front'){allow}")
+    raise SceneError(
+        f"scene: refused before start, {why}: {nodes} nodes, l_min = {l_min:.3g}, "
+        f"{scene.integrator}, strain {scene.strain:g} -> {est.describe()} "
+        f"(docs/reports/faults.md, 'Cost refused up front'){allow}"
+    )
 
 
 def checkpoints(scene: Scene, est: Estimate) -> float:

@@ -14,7 +14,6 @@ wp.config.log_level = wp.LOG_WARNING
 
 from warpsheet.core.scene import SceneError  # noqa: E402
 
-
 # Warp's native start-up prints this when a machine has no GPU driver; a CPU run did not ask for one.
 NO_DRIVER_WARNING = b"Could not find or load the NVIDIA CUDA driver"
 

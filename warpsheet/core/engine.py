@@ -84,9 +84,16 @@ class Engine:
 
     `snapshot()` / `restore()` carry the exact state across a stop (the runner stores it)."""
 
-    def __init__(self, scene: Scene | list[Scene], cpu_threads: int | None = None, log=None,
-                 mesh: meshes.SheetMesh | None = None, positions: np.ndarray | None = None,
-                 allow_costly: bool = False, stokeslet_method: str = "auto"):
+    def __init__(
+        self,
+        scene: Scene | list[Scene],
+        cpu_threads: int | None = None,
+        log=None,
+        mesh: meshes.SheetMesh | None = None,
+        positions: np.ndarray | None = None,
+        allow_costly: bool = False,
+        stokeslet_method: str = "auto",
+    ):
         """`scene`: one scene, or a list of scenes that share SHARED_FIELDS (core/batch.py);
         `self.scene` is the first. `positions`: the starting state, (B * N, 3) (default:
         `initial_positions()`). A run whose cost estimate is absurd (core/budget.py, each
@@ -110,15 +117,17 @@ class Engine:
             budget.check(sc, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
         # The estimate is checked again while a run goes (the runner sets `_step_bound` to this):
         # one far past it is stopped. Stepping by hand (`step`, `advance_to`) is not bounded.
-        self.step_limit = max(budget.step_limit(sc, self.mesh.n_nodes, self.mesh.l_min, allow_costly)
-                              for sc in self.scenes)
+        self.step_limit = max(
+            budget.step_limit(sc, self.mesh.n_nodes, self.mesh.l_min, allow_costly) for sc in self.scenes
+        )
         self._step_bound = math.inf
         threads = default_cpu_threads() if cpu_threads is None else cpu_threads
         # The starting state before the kernels: a bad initial file is refused without compiling anything.
         x0 = self.initial_positions() if positions is None else np.asarray(positions, dtype=np.float64)
         start = time.perf_counter()
-        self.model = Model(self.scenes, self.mesh, self.device, cpu_threads=threads, load=False,
-                           stokeslet_method=stokeslet_method)
+        self.model = Model(
+            self.scenes, self.mesh, self.device, cpu_threads=threads, load=False, stokeslet_method=stokeslet_method
+        )
         # One step for every sheet: each is integrated at least as finely as it would be alone.
         self.dt = min(sc.step_size(self.mesh.l_min) for sc in self.scenes)
         self.integrator = integrators.make(scene.integrator, self.model, self.dt, rtol=scene.rtol, atol=scene.atol)
@@ -127,11 +136,15 @@ class Engine:
         to_compile = kernel_loading.uncached(modules, self.device)
         self.compiled_modules = len(to_compile) if to_compile is not None else None
         if to_compile is None:  # CUDA: Warp compiles what its cache lacks
-            self.log(f"loading {len(modules)} kernel modules (a first run compiles them; cached in "
-                     f"{kernel_loading.cache_dir()}) ...")
+            self.log(
+                f"loading {len(modules)} kernel modules (a first run compiles them; cached in "
+                f"{kernel_loading.cache_dir()}) ..."
+            )
         elif to_compile:
-            self.log(f"compiling {len(to_compile)} of {len(modules)} kernel modules (first run on this machine only, "
-                     f"about 20 s of CPU time for the main job; then cached in {kernel_loading.cache_dir()}) ...")
+            self.log(
+                f"compiling {len(to_compile)} of {len(modules)} kernel modules (first run on this machine only, "
+                f"about 20 s of CPU time for the main job; then cached in {kernel_loading.cache_dir()}) ..."
+            )
         kernel_loading.load(modules, self.device)
         interrupts.check_pending()  # a stop lost during the (many-threaded) kernel load
         self.setup_seconds = time.perf_counter() - start  # mostly the compile, on a first run
@@ -199,7 +212,8 @@ class Engine:
                 f"{budget.count_text(self.step_limit)} steps is {budget.STEP_LIMIT_FACTOR}x the estimate "
                 f"({self.scene.integrator}, rtol = {self.scene.rtol:g}, atol = {self.scene.atol:g}); "
                 "loosen the tolerances, or pass --allow-costly (allow_costly=True) to let it go on "
-                "(docs/reports/faults.md, 'Cost refused up front')")
+                "(docs/reports/faults.md, 'Cost refused up front')"
+            )
         self.steps += 1
         self.strain += h
         self.last_step = h
@@ -212,15 +226,22 @@ class Engine:
         (scene.initial a run or a stability file) are read by the runner (warpsheet.runner.Simulation)."""
         for sc in self.scenes:
             if sc.initial != "rest":
-                raise SceneError(f"scene.initial = {sc.initial!r}: the engine starts from rest or from given "
-                                 "positions; warpsheet.Simulation reads initial states from files")
+                raise SceneError(
+                    f"scene.initial = {sc.initial!r}: the engine starts from rest or from given "
+                    "positions; warpsheet.Simulation reads initial states from files"
+                )
         return stacked([perturbed(sc, self.mesh.vertices) for sc in self.scenes])
 
     def snapshot(self) -> dict:
         """Everything needed to continue exactly from this step boundary."""
-        return dict(step=self.steps, strain=self.strain, positions=self.x.numpy().copy(),
-                    integrator=self.integrator.state(), integrator_name=self.integrator.name,
-                    driver={"last_step": self.last_step, "step_min": self.step_min, "step_max": self.step_max})
+        return dict(
+            step=self.steps,
+            strain=self.strain,
+            positions=self.x.numpy().copy(),
+            integrator=self.integrator.state(),
+            integrator_name=self.integrator.name,
+            driver={"last_step": self.last_step, "step_min": self.step_min, "step_max": self.step_max},
+        )
 
     def restore(self, state) -> None:
         """Continue from a snapshot of this scene (anything with snapshot()'s fields as attributes:
@@ -228,8 +249,10 @@ class Engine:
         set by whatever names a file holds."""
         nodes = self.n_sheets * self.mesh.n_nodes
         if state.positions.shape != (nodes, 3) or state.integrator_name != self.integrator.name:
-            raise SceneError(f"checkpoint of {state.positions.shape[0]} nodes, {state.integrator_name} does not fit "
-                             f"this run ({nodes} nodes, {self.integrator.name})")
+            raise SceneError(
+                f"checkpoint of {state.positions.shape[0]} nodes, {state.integrator_name} does not fit "
+                f"this run ({nodes} nodes, {self.integrator.name})"
+            )
         dt = float(state.integrator.get("dt", math.nan))
         if not self.integrator.adaptive and not abs(dt - self.dt) <= 1e-12 * self.dt:
             # A fixed step other than the scene's would change the run (or, tiny, make it endless).
@@ -276,17 +299,19 @@ class Engine:
         x, f = self.positions(), self.forces()
         out = []
         for b, sc in enumerate(self.scenes):
-            xb = x if self.n_sheets == 1 else x[b * n:(b + 1) * n]
-            d = force_dipole(xb, f[b * n:(b + 1) * n])
-            out.append({
-                "strain": self.strain,
-                "half_length": half_length(xb, sc.stretching_axis),
-                "dipole": d,
-                # NaN positions must reach check_health, not crash the eigenvalue solver first.
-                "dipole_eigenvalues": dipole_eigenvalues(d) if np.all(np.isfinite(d)) else np.full(3, np.nan),
-                "positions": xb,
-                "steps": self.steps,
-            })
+            xb = x if self.n_sheets == 1 else x[b * n : (b + 1) * n]
+            d = force_dipole(xb, f[b * n : (b + 1) * n])
+            out.append(
+                {
+                    "strain": self.strain,
+                    "half_length": half_length(xb, sc.stretching_axis),
+                    "dipole": d,
+                    # NaN positions must reach check_health, not crash the eigenvalue solver first.
+                    "dipole_eigenvalues": dipole_eigenvalues(d) if np.all(np.isfinite(d)) else np.full(3, np.nan),
+                    "positions": xb,
+                    "steps": self.steps,
+                }
+            )
         return out
 
     def step_hint(self) -> str:
@@ -295,9 +320,11 @@ class Engine:
         if self.integrator.adaptive:
             return f"a tighter tolerance (now rtol = {sc.rtol:g}; e.g. --set rtol={sc.rtol / 100:g}), or a coarser mesh"
         if sc.dt != "auto":
-            return f"a smaller dt (now {self.dt:.3g} strain; e.g. --set dt={self.dt / 4:.3g}), or dt = \"auto\""
-        return (f"a smaller step (now {self.dt:.3g} strain from the auto rule; e.g. --set dt={self.dt / 4:.3g}), "
-                f"or an adaptive integrator (--set integrator=dopri5)")
+            return f'a smaller dt (now {self.dt:.3g} strain; e.g. --set dt={self.dt / 4:.3g}), or dt = "auto"'
+        return (
+            f"a smaller step (now {self.dt:.3g} strain from the auto rule; e.g. --set dt={self.dt / 4:.3g}), "
+            f"or an adaptive integrator (--set integrator=dopri5)"
+        )
 
     def check_health(self, x: np.ndarray, last_good: np.ndarray | None, last_good_strain: float) -> None:
         """Raise BlowUp on NaN/Inf, inverted or collapsed triangles, a runaway size or speed, or a
@@ -318,7 +345,7 @@ class Engine:
         tested = range(self.n_sheets) if sheets is None else list(sheets)
         causes: list[str | None] = [None] * self.n_sheets
         for b in tested:
-            causes[b] = self._shape_problem(x[b * n:(b + 1) * n], self.scenes[b])
+            causes[b] = self._shape_problem(x[b * n : (b + 1) * n], self.scenes[b])
         healthy = [b for b in tested if causes[b] is None]
         if healthy and math.isfinite(self.last_step):
             # Edge deformation in one step: |v_i - v_j| / |x_i - x_j| * step (strain units). A step that
@@ -327,12 +354,16 @@ class Engine:
             e = self.mesh.edges
             v = self.strain_velocities()
             for b in healthy:
-                xb, vb = x[b * n:(b + 1) * n], v[b * n:(b + 1) * n]
-                rate = np.linalg.norm(vb[e[:, 0]] - vb[e[:, 1]], axis=1) / np.linalg.norm(xb[e[:, 0]] - xb[e[:, 1]], axis=1)
+                xb, vb = x[b * n : (b + 1) * n], v[b * n : (b + 1) * n]
+                rate = np.linalg.norm(vb[e[:, 0]] - vb[e[:, 1]], axis=1) / np.linalg.norm(
+                    xb[e[:, 0]] - xb[e[:, 1]], axis=1
+                )
                 per_step = float(np.nan_to_num(rate, nan=np.inf).max()) * self.last_step
                 if per_step > RUNAWAY_EDGE_STRAIN_PER_STEP:
-                    causes[b] = (f"runaway speed (an edge would change by {per_step:.3g} of its length "
-                                 f"in one step of {self.last_step:.3g} strain)")
+                    causes[b] = (
+                        f"runaway speed (an edge would change by {per_step:.3g} of its length "
+                        f"in one step of {self.last_step:.3g} strain)"
+                    )
             healthy = [b for b in healthy if causes[b] is None]
         if healthy and not self.integrator.adaptive and math.isfinite(self.last_step):
             # Past its stability limit a fixed step may not explode: bending forces saturate, and the
@@ -340,8 +371,10 @@ class Engine:
             gaps = self.step_doubling_gaps()
             for b in healthy:
                 if gaps[b] > UNRESOLVED_STEP_GAP:
-                    causes[b] = (f"the step does not resolve the motion (one step and two half steps differ "
-                                 f"by {gaps[b]:.2g} l_min: an explicit-integration instability)")
+                    causes[b] = (
+                        f"the step does not resolve the motion (one step and two half steps differ "
+                        f"by {gaps[b]:.2g} l_min: an explicit-integration instability)"
+                    )
         return causes
 
     def _shape_problem(self, x: np.ndarray, scene: Scene) -> str | None:

@@ -135,8 +135,14 @@ class FusedStages:
         self.stage_x = [wp.zeros(n, dtype=vec3, device=dev) for _ in range(2)]
         self.k = wp.zeros((4, n), dtype=vec3, device=dev)
         near_r2, _ = summer.near_r2()
-        self.sum_args = [model.n_nodes, model.scalar(summer.kappa), near_r2, model.gradient, model.rate,
-                         1 if model.stiff else 0]
+        self.sum_args = [
+            model.n_nodes,
+            model.scalar(summer.kappa),
+            near_r2,
+            model.gradient,
+            model.rate,
+            1 if model.stiff else 0,
+        ]
         wp.load_module(self.stage_kernel.module, device=dev, block_dim=self.threads)
 
     def step(self, x: wp.array, f: wp.array) -> None:
@@ -145,9 +151,13 @@ class FusedStages:
         a, b = self.stage_x
         for stage, (source, target) in enumerate([(x, a), (a, b), (b, a), (a, x)]):
             m.forces(source, f)
-            wp.launch_tiled(self.stage_kernel, dim=(m.n_sheets, m.n_nodes),
-                            inputs=[source, f, *self.sum_args, x, self.k, stage, self.dt_device, target],
-                            device=m.device, block_dim=self.threads)
+            wp.launch_tiled(
+                self.stage_kernel,
+                dim=(m.n_sheets, m.n_nodes),
+                inputs=[source, f, *self.sum_args, x, self.k, stage, self.dt_device, target],
+                device=m.device,
+                block_dim=self.threads,
+            )
         self.recentre(x)
 
 
@@ -174,8 +184,13 @@ class Recentre:
     def __call__(self, x: wp.array) -> None:
         m, kern = self.model, self.kern
         if self.tiled is not None:
-            wp.launch_tiled(self.tiled, dim=(m.n_sheets,), inputs=[x, m.n_nodes, self.centre], device=m.device,
-                            block_dim=self.CUDA_THREADS)
+            wp.launch_tiled(
+                self.tiled,
+                dim=(m.n_sheets,),
+                inputs=[x, m.n_nodes, self.centre],
+                device=m.device,
+                block_dim=self.CUDA_THREADS,
+            )
             return
         self.launch(kern.centroid, m.n_sheets, [x, m.n_nodes, self.centre])
         self.launch(kern.subtract_centroid, (m.n_sheets, m.n_nodes), [x, self.centre, m.n_nodes])
@@ -243,8 +258,18 @@ class EmbeddedRK:
     def _error_norm(self, x: wp.array) -> float:
         """RMS over nodes of the scaled error estimate, of the sheet where it is largest."""
         m, ns = self.model, self.n_stages
-        args = [x, self.x_new, self.stages, self.coeffs, ns, ns + 1, self.dt_device,
-                m.scalar(self.atol), m.scalar(self.rtol), m.n_nodes]
+        args = [
+            x,
+            self.x_new,
+            self.stages,
+            self.coeffs,
+            ns,
+            ns + 1,
+            self.dt_device,
+            m.scalar(self.atol),
+            m.scalar(self.rtol),
+            m.n_nodes,
+        ]
         self.launch(self.kernels.rk_error_terms, (m.n_sheets, m.n_nodes), [*args, self.node_sq])
         # A running sum in the array's precision: the order and rounding of a serial sum.
         sum_sq = np.cumsum(self.node_sq.numpy(), axis=1)[:, -1]
@@ -275,18 +300,28 @@ class EmbeddedRK:
             else:
                 self.dt_device.assign([h])
             for s in range(1, ns):
-                self.launch(kern.rk_combine_stages, dims,
-                            [x, self.stages, self.coeffs, s - 1, s, self.dt_device, m.n_nodes, self.x_stage])
+                self.launch(
+                    kern.rk_combine_stages,
+                    dims,
+                    [x, self.stages, self.coeffs, s - 1, s, self.dt_device, m.n_nodes, self.x_stage],
+                )
                 m.strain_velocity(self.x_stage, self.f, k[s])
-            self.launch(kern.rk_combine_stages, dims,
-                        [x, self.stages, self.coeffs, ns - 1, ns, self.dt_device, m.n_nodes, self.x_new])
+            self.launch(
+                kern.rk_combine_stages,
+                dims,
+                [x, self.stages, self.coeffs, ns - 1, ns, self.dt_device, m.n_nodes, self.x_new],
+            )
             m.strain_velocity(self.x_new, self.f, k[ns])
             err = self._error_norm(x)
             if math.isfinite(err) and err <= 1.0:
                 break
             self.rejected += 1
             rejected_here = True
-            shrink = self.FAC_MIN if not math.isfinite(err) else max(self.FAC_MIN, self.SAFETY * err ** (-1.0 / (self.order_low + 1)))
+            shrink = (
+                self.FAC_MIN
+                if not math.isfinite(err)
+                else max(self.FAC_MIN, self.SAFETY * err ** (-1.0 / (self.order_low + 1)))
+            )
             h *= shrink
             if h < self.min_step:
                 raise StepSizeError(f"adaptive step fell below {self.min_step:.3g} strain (error norm {err:.3g})")
@@ -295,8 +330,11 @@ class EmbeddedRK:
 
         # Accept: recentre the new state, carry its velocity over as the next first stage.
         self.recentre(self.x_new)
-        self.launch(kern.shift_velocity, dims,
-                    [k[ns], self.recentre.centre, m.gradient, 1 if getattr(m, "stiff", False) else 0, m.n_nodes])
+        self.launch(
+            kern.shift_velocity,
+            dims,
+            [k[ns], self.recentre.centre, m.gradient, 1 if getattr(m, "stiff", False) else 0, m.n_nodes],
+        )
         wp.copy(k[0], k[ns])
         wp.copy(x, self.x_new)
         self._fsal = True
@@ -305,7 +343,7 @@ class EmbeddedRK:
         if err == 0.0:
             factor = self.FAC_MAX
         else:
-            factor = self.SAFETY * err ** (-alpha) * self.err_prev ** self.BETA
+            factor = self.SAFETY * err ** (-alpha) * self.err_prev**self.BETA
             factor = min(self.FAC_MAX, max(self.FAC_MIN, factor))
         if rejected_here:
             factor = min(factor, 1.0)

@@ -46,8 +46,13 @@ def _scalar_key(a):
     return (id(type(a)), value.hex() if isinstance(value, float) else value)
 
 
-_KEYS = {wp.array: _array_key, int: lambda a: a, bool: lambda a: a, float: _float_key,
-         **{t: _scalar_key for t in (wp.float64, wp.float32, wp.float16, wp.int32, wp.int64, wp.uint32, wp.uint64)}}
+_KEYS = {
+    wp.array: _array_key,
+    int: lambda a: a,
+    bool: lambda a: a,
+    float: _float_key,
+    **{t: _scalar_key for t in (wp.float64, wp.float32, wp.float16, wp.int32, wp.int64, wp.uint32, wp.uint64)},
+}
 
 
 def _arg_key(a):
@@ -69,7 +74,12 @@ def _direct_replay(command):
         args = type("ReplayArgs", (ctypes.Structure,), {"_fields_": fields})()
         for (name, _), value in zip(fields, params[1:]):
             setattr(args, name, value)
-        forward, bounds_ref, args_ref, device = hooks.forward, ctypes.byref(params[0]), ctypes.byref(args), command.device
+        forward, bounds_ref, args_ref, device = (
+            hooks.forward,
+            ctypes.byref(params[0]),
+            ctypes.byref(args),
+            command.device,
+        )
     except (AttributeError, ImportError, TypeError, ValueError):
         return None
 

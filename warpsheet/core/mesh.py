@@ -106,18 +106,26 @@ class SheetMesh:
             angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
         angles = np.concatenate(angles)
         lengths = self.edge_lengths
-        return {"min_angle": float(angles.min()), "max_angle": float(angles.max()),
-                "edge_ratio": float(lengths.max() / lengths.min()),
-                "edge_cv": float(lengths.std() / lengths.mean()), "l_min": self.l_min, "spacing": self.spacing,
-                "nodes": self.n_nodes, "boundary_nodes": len(self.boundary_nodes)}
+        return {
+            "min_angle": float(angles.min()),
+            "max_angle": float(angles.max()),
+            "edge_ratio": float(lengths.max() / lengths.min()),
+            "edge_cv": float(lengths.std() / lengths.mean()),
+            "l_min": self.l_min,
+            "spacing": self.spacing,
+            "nodes": self.n_nodes,
+            "boundary_nodes": len(self.boundary_nodes),
+        }
 
     def describe(self) -> str:
         """One line for logs: what the mesh is and its quality."""
         q = self.quality
         name = f"{self.label}: " if self.label else ""
-        return (f"mesh {name}{self.n_nodes} nodes ({q['boundary_nodes']} on the rim), {self.n_triangles} triangles; "
-                f"angles {q['min_angle']:.1f} to {q['max_angle']:.1f} deg, edges {q['edge_ratio']:.2f}:1 "
-                f"(cv {q['edge_cv']:.3f}), l_min {q['l_min']:.4g}, spacing {q['spacing']:.4g}")
+        return (
+            f"mesh {name}{self.n_nodes} nodes ({q['boundary_nodes']} on the rim), {self.n_triangles} triangles; "
+            f"angles {q['min_angle']:.1f} to {q['max_angle']:.1f} deg, edges {q['edge_ratio']:.2f}:1 "
+            f"(cv {q['edge_cv']:.3f}), l_min {q['l_min']:.4g}, spacing {q['spacing']:.4g}"
+        )
 
     @cached_property
     def hinges(self) -> np.ndarray:
@@ -180,7 +188,7 @@ class SheetMesh:
         digits = {"digits": 17} if Path(path).suffix.lower() in TEXT_FORMATS else {}
         trimesh.Trimesh(verts, self.triangles, process=False).export(str(path), **digits)
 
-    def rotated(self, angle: float) -> "SheetMesh":
+    def rotated(self, angle: float) -> SheetMesh:
         """The sheet turned in its plane by `angle` degrees (from x towards z) about its centroid."""
         if angle == 0:
             return self
@@ -189,8 +197,13 @@ class SheetMesh:
         vertices = (self.vertices - centre) @ rot.T
         vertices[:, 1] = 0.0
         label = f"{self.label}, turned {angle:g} deg" if self.label else f"turned {angle:g} deg"
-        return SheetMesh(vertices, self.triangles, rotation=rot @ self.rotation,
-                         translation=self.translation + np.linalg.solve(self.rotation, centre), label=label)
+        return SheetMesh(
+            vertices,
+            self.triangles,
+            rotation=rot @ self.rotation,
+            translation=self.translation + np.linalg.solve(self.rotation, centre),
+            label=label,
+        )
 
 
 def in_plane_rotation(angle: float) -> np.ndarray:
@@ -290,8 +303,12 @@ def hex_disc(n: int = 20) -> SheetMesh:
         h = min(counts, key=lambda v: (abs(counts[v] - target), v))
         inner = _hex_points(h, 0.5 * h)
     near_rim = np.hypot(inner[:, 0], inner[:, 1]) > 1.0 - 2.5 * h
-    points = _smooth(np.concatenate([rim, inner]), np.concatenate([np.zeros(len(rim), bool), near_rim]),
-                     iterations=8, margin=0.35 * h)
+    points = _smooth(
+        np.concatenate([rim, inner]),
+        np.concatenate([np.zeros(len(rim), bool), near_rim]),
+        iterations=8,
+        margin=0.35 * h,
+    )
     return _from_points(points, f"hex disc n = {n}")
 
 
@@ -309,8 +326,9 @@ def delaunay_disc(n: int = 20, seed: int = 0) -> SheetMesh:
     t = 2.0 * np.pi * rng.random(count)
     inner = np.stack([r * np.cos(t), r * np.sin(t)], axis=1)
     rim = _rim(n)
-    points = _smooth(np.concatenate([rim, inner]), np.arange(len(rim) + count) >= len(rim),
-                     iterations=40, margin=0.35 * h)
+    points = _smooth(
+        np.concatenate([rim, inner]), np.arange(len(rim) + count) >= len(rim), iterations=40, margin=0.35 * h
+    )
     return _from_points(points, f"delaunay disc n = {n}, seed {seed}")
 
 
@@ -416,16 +434,20 @@ def load(path: str | Path, flat_tolerance: float = 1e-8, max_nodes: int | None =
     try:
         data = read_regular(path, MAX_MESH_BYTES)  # a FIFO or a device is refused before any read
     except NotReadable as exc:
-        raise MeshError(f"{source}: {exc} (a mesh file is a regular file of at most {MAX_MESH_BYTES // 2**20} MiB)") from None
+        raise MeshError(
+            f"{source}: {exc} (a mesh file is a regular file of at most {MAX_MESH_BYTES // 2**20} MiB)"
+        ) from None
     except FileNotFoundError:
         raise MeshError(f"{source}: no such file") from None
     except OSError as exc:
         raise MeshError(f"{source}: cannot be read ({exc.strerror})") from None
     declared = count_vertices(data, suffix)
     if max_nodes is not None and declared is not None and declared > max_nodes:
-        raise MeshError(f"{source}: {declared} vertices, more than the {max_nodes} of the finest disc (mesh.n = 400); "
-                        f"the all-pairs Stokeslet sum would need {float(declared) ** 2:.2g} pair evaluations per stage "
-                        "(a coarser mesh, or warpsheet run --allow-costly)")
+        raise MeshError(
+            f"{source}: {declared} vertices, more than the {max_nodes} of the finest disc (mesh.n = 400); "
+            f"the all-pairs Stokeslet sum would need {float(declared) ** 2:.2g} pair evaluations per stage "
+            "(a coarser mesh, or warpsheet run --allow-costly)"
+        )
     if suffix in TEXT_FORMATS:
         # Numbers and keywords are ASCII; a comment or name in Latin-1 (or another 8-bit
         # code) must not stop the load, and trimesh would need charset_normalizer to guess.
@@ -448,8 +470,10 @@ def load(path: str | Path, flat_tolerance: float = 1e-8, max_nodes: int | None =
     vertices = np.asarray(loaded.vertices, dtype=np.float64)
     triangles = np.asarray(loaded.faces, dtype=np.int64)
     if max_nodes is not None and len(vertices) > max_nodes:
-        raise MeshError(f"{source}: {len(vertices)} vertices, more than the {max_nodes} of the finest disc "
-                        "(mesh.n = 400) (a coarser mesh, or warpsheet run --allow-costly)")
+        raise MeshError(
+            f"{source}: {len(vertices)} vertices, more than the {max_nodes} of the finest disc "
+            "(mesh.n = 400) (a coarser mesh, or warpsheet run --allow-costly)"
+        )
     return from_arrays(vertices, triangles, source=source, flat_tolerance=flat_tolerance)
 
 
@@ -467,14 +491,20 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
         raise MeshError(f"{source}: vertices contain NaN or infinity")
     _, first, counts = np.unique(vertices, axis=0, return_index=True, return_counts=True)
     if np.any(counts > 1):
-        raise MeshError(f"{source}: {int((counts > 1).sum())} duplicate vertices (e.g. vertex {int(first[counts > 1][0])})")
+        raise MeshError(
+            f"{source}: {int((counts > 1).sum())} duplicate vertices (e.g. vertex {int(first[counts > 1][0])})"
+        )
     repeated = np.any(np.diff(np.sort(triangles, axis=1), axis=1) == 0, axis=1)
     if np.any(repeated):
-        raise MeshError(f"{source}: {int(repeated.sum())} triangles use one vertex twice (e.g. triangle {int(np.argmax(repeated))})")
+        raise MeshError(
+            f"{source}: {int(repeated.sum())} triangles use one vertex twice (e.g. triangle {int(np.argmax(repeated))})"
+        )
     _, first_face, face_counts = np.unique(np.sort(triangles, axis=1), axis=0, return_index=True, return_counts=True)
     if np.any(face_counts > 1):
-        raise MeshError(f"{source}: {int((face_counts > 1).sum())} duplicate triangles (the same three vertices twice, "
-                        f"e.g. triangle {int(first_face[face_counts > 1][0])})")
+        raise MeshError(
+            f"{source}: {int((face_counts > 1).sum())} duplicate triangles (the same three vertices twice, "
+            f"e.g. triangle {int(first_face[face_counts > 1][0])})"
+        )
     used = np.unique(triangles)
     if len(used) != len(vertices):
         raise MeshError(f"{source}: {len(vertices) - len(used)} vertices belong to no triangle")
@@ -482,8 +512,10 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     centred = vertices - vertices.mean(axis=0)
     size = float(np.abs(centred).max())
     if not SIZE_RANGE[0] <= size <= SIZE_RANGE[1]:
-        raise MeshError(f"{source}: the sheet reaches {size:.3g} from its centroid; lengths are in units of the "
-                        f"disc radius a, so it must be between {SIZE_RANGE[0]:g} and {SIZE_RANGE[1]:g} (rescale the file)")
+        raise MeshError(
+            f"{source}: the sheet reaches {size:.3g} from its centroid; lengths are in units of the "
+            f"disc radius a, so it must be between {SIZE_RANGE[0]:g} and {SIZE_RANGE[1]:g} (rescale the file)"
+        )
     _, sing, vt = np.linalg.svd(centred, full_matrices=False)
     if sing[2] > flat_tolerance * max(sing[0], 1e-300):
         raise MeshError(f"{source}: not flat (out-of-plane extent {sing[2]:.3g} vs in-plane {sing[0]:.3g})")
@@ -497,19 +529,26 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     scale = np.median(area)
     if np.any(area <= 1e-10 * scale) or scale <= 0:
         raise MeshError(f"{source}: {int((area <= 1e-10 * scale).sum())} degenerate (zero-area) triangles")
-    squared_edges = (np.sum(a * a, axis=1) + np.sum(b * b, axis=1)
-                     + np.sum((planar[triangles[:, 2]] - planar[triangles[:, 1]]) ** 2, axis=1))
+    squared_edges = (
+        np.sum(a * a, axis=1)
+        + np.sum(b * b, axis=1)
+        + np.sum((planar[triangles[:, 2]] - planar[triangles[:, 1]]) ** 2, axis=1)
+    )
     quality = 4.0 * np.sqrt(3.0) * area / squared_edges
     if np.any(quality < MIN_QUALITY):
         worst = int(np.argmin(quality))
-        raise MeshError(f"{source}: {int((quality < MIN_QUALITY).sum())} sliver triangles (shape quality "
-                        f"4*sqrt(3)*area/sum(edge^2) below {MIN_QUALITY:g}; worst {quality[worst]:.2g} at triangle {worst}, "
-                        "1 is equilateral): remesh them")
+        raise MeshError(
+            f"{source}: {int((quality < MIN_QUALITY).sum())} sliver triangles (shape quality "
+            f"4*sqrt(3)*area/sum(edge^2) below {MIN_QUALITY:g}; worst {quality[worst]:.2g} at triangle {worst}, "
+            "1 is equilateral): remesh them"
+        )
 
     e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
     _, edge_counts = np.unique(e, axis=0, return_counts=True)
     if np.any(edge_counts > 2):
-        raise MeshError(f"{source}: not manifold ({int((edge_counts > 2).sum())} edges shared by more than 2 triangles)")
+        raise MeshError(
+            f"{source}: not manifold ({int((edge_counts > 2).sum())} edges shared by more than 2 triangles)"
+        )
 
     import scipy.sparse as sp  # SciPy loads in ~0.3 s: only for connectivity, not at --help (cli imports MeshError)
     from scipy.sparse.csgraph import connected_components
@@ -522,11 +561,18 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
     incidence = sp.coo_matrix((np.ones(3 * m), (tri_of, edge_of.ravel())), shape=(m, edge_of.max() + 1)).tocsr()
     pieces, _ = connected_components(incidence @ incidence.T, directed=False)
     if pieces != 1:
-        raise MeshError(f"{source}: the mesh has {pieces} separate pieces (triangles joined through shared edges); "
-                        "one connected sheet is needed")
+        raise MeshError(
+            f"{source}: the mesh has {pieces} separate pieces (triangles joined through shared edges); "
+            "one connected sheet is needed"
+        )
 
-    return SheetMesh(planar, _orient_positive(planar, triangles.astype(np.int32)), rotation=rotation,
-                     translation=vertices.mean(axis=0), label=source)
+    return SheetMesh(
+        planar,
+        _orient_positive(planar, triangles.astype(np.int32)),
+        rotation=rotation,
+        translation=vertices.mean(axis=0),
+        label=source,
+    )
 
 
 # A flat mesh in a coordinate plane keeps its axes: the rotation (a signed permutation) that

@@ -45,8 +45,16 @@ def warp_scalar(precision: str):
 class Model:
     """Static data and force terms for a batch of sheets on one mesh."""
 
-    def __init__(self, scenes: list[Scene], mesh: SheetMesh, device: str | None = None, cpu_threads: int = 1,
-                 stokeslet_method: str = "auto", load: bool = True, force_path: str = "auto"):
+    def __init__(
+        self,
+        scenes: list[Scene],
+        mesh: SheetMesh,
+        device: str | None = None,
+        cpu_threads: int = 1,
+        stokeslet_method: str = "auto",
+        load: bool = True,
+        force_path: str = "auto",
+    ):
         """load: compile (where not cached) and load the kernels of `kernels()` now, in parallel;
         False leaves that to the caller (the engine adds the integrator's and loads them together).
         force_path: "terms" launches one kernel per term (and, where sums must be fixed-order, a
@@ -73,9 +81,16 @@ class Model:
         self.cpu_threads = max(1, int(cpu_threads)) if self.device.is_cpu and big_enough else 1
         # The Stokeslet sum picks its path (CPU SIMD blocks, CUDA tiles, ...) and owns the thread split.
         # CPU paths join the model's parallel load; CUDA paths load themselves (their own block sizes).
-        self.stokeslet_sum = StokesletSum(self.scalar, self.n_sheets, mesh.vertices, self.kappa, self.device,
-                                          cpu_threads=self.cpu_threads, method=stokeslet_method,
-                                          load=not self.device.is_cpu)
+        self.stokeslet_sum = StokesletSum(
+            self.scalar,
+            self.n_sheets,
+            mesh.vertices,
+            self.kappa,
+            self.device,
+            cpu_threads=self.cpu_threads,
+            method=stokeslet_method,
+            load=not self.device.is_cpu,
+        )
 
         dev, s = self.device, self.scalar
         self.launch = Launcher(dev)  # the step's launches repeat: packed once, replayed after
@@ -98,8 +113,12 @@ class Model:
         self.active += [t.description for t in self.terms[1:]]
 
         pairs = [t for t in self.terms if isinstance(t, PairTerm)]
-        pull_ok = (all(t.all_pairs for t in pairs) or force_path == "pull") and self.n_sheets * self.n_nodes <= PULL_MAX_TARGETS
-        self.force_path = force_path if force_path != "auto" else ("pull" if dev.is_cuda and PULL_ON_CUDA and pull_ok else "terms")
+        pull_ok = (
+            all(t.all_pairs for t in pairs) or force_path == "pull"
+        ) and self.n_sheets * self.n_nodes <= PULL_MAX_TARGETS
+        self.force_path = (
+            force_path if force_path != "auto" else ("pull" if dev.is_cuda and PULL_ON_CUDA and pull_ok else "terms")
+        )
         self.force_sum, self.node_forces = None, None
         if self.force_path == "pull":
             self.node_forces = NodeForces(self)
@@ -172,16 +191,22 @@ class Model:
         divided by each sheet's ca plus L x (y zeroed for stiff sheets)."""
         self.forces(x, f)
         self.stokeslet_sum(x, f, v)
-        self.launch(self.flow.to_strain_velocity, (self.n_sheets, self.n_nodes),
-                    [x, self.gradient, self.rate, 1 if self.stiff else 0, self.n_nodes, v])
+        self.launch(
+            self.flow.to_strain_velocity,
+            (self.n_sheets, self.n_nodes),
+            [x, self.gradient, self.rate, 1 if self.stiff else 0, self.n_nodes, v],
+        )
 
     def node_velocity(self, x, f, v, far_cut: float | None = None, method: str | None = None) -> None:
         """Stokeslet sum plus background flow at the nodes (y zeroed for stiff sheets).
         method: a `stokeslet_sum.METHODS` path, default the model's; far_cut: k r past which
         pairs take the plain Stokeslet (default: exact for the precision; 1e30 = never)."""
         self.stokeslet_sum(x, f, v, far_cut=far_cut, method=method)
-        self.launch(self.flow.add_background_flow, (self.n_sheets, self.n_nodes),
-                    [x, self.gradient, self.rate, 1 if self.stiff else 0, self.n_nodes, v])
+        self.launch(
+            self.flow.add_background_flow,
+            (self.n_sheets, self.n_nodes),
+            [x, self.gradient, self.rate, 1 if self.stiff else 0, self.n_nodes, v],
+        )
 
     # -- diagnostics ----------------------------------------------------------
 
@@ -203,7 +228,9 @@ class Model:
         return "\n".join(lines)
 
 
-def corner_incidence(regions: dict[str, np.ndarray], n_nodes: int) -> tuple[dict[str, int], int, np.ndarray, np.ndarray]:
+def corner_incidence(
+    regions: dict[str, np.ndarray], n_nodes: int
+) -> tuple[dict[str, int], int, np.ndarray, np.ndarray]:
     """Each term's base slot, the slots per sheet, and node i's slots in a fixed order:
     `slots[offsets[i]:offsets[i + 1]]`. `regions` maps each term to the node of each of its
     slots in one sheet (triangle corners: triangles.ravel()), the regions one after another."""
@@ -244,8 +271,13 @@ class NodeForces:
 
     def __call__(self, x: wp.array, f: wp.array) -> None:
         m = self.model
-        wp.launch_tiled(self.kernel, dim=(m.n_sheets, m.n_nodes), inputs=[x, self.terms, self.offsets, self.slots, m.n_nodes, f],
-                        device=m.device, block_dim=self.threads)
+        wp.launch_tiled(
+            self.kernel,
+            dim=(m.n_sheets, m.n_nodes),
+            inputs=[x, self.terms, self.offsets, self.slots, m.n_nodes, f],
+            device=m.device,
+            block_dim=self.threads,
+        )
 
 
 class ForceSum:
@@ -272,5 +304,8 @@ class ForceSum:
     def sum_into(self, f: wp.array, overwrite: bool = False) -> None:
         """f += each node's sum (f = it with `overwrite`, which spares zeroing f first)."""
         m = self.model
-        m.launch(self.kernel, (m.n_sheets, m.n_nodes),
-                 [self.values, self.offsets, self.slots, m.n_nodes, self.stride, int(overwrite), f])
+        m.launch(
+            self.kernel,
+            (m.n_sheets, m.n_nodes),
+            [self.values, self.offsets, self.slots, m.n_nodes, self.stride, int(overwrite), f],
+        )

@@ -126,9 +126,15 @@ def field_docs(cls) -> list[dict]:
     rows = []
     for f in dataclasses.fields(cls):
         table = f.default_factory is not dataclasses.MISSING  # the [mesh] table, whose rows follow
-        rows.append({"name": f.name, "doc": f.metadata["doc"], "unit": f.metadata["unit"],
-                     "default": "[mesh] table" if table else _toml_value(f.default),
-                     "range": str(f.metadata["range"])})
+        rows.append(
+            {
+                "name": f.name,
+                "doc": f.metadata["doc"],
+                "unit": f.metadata["unit"],
+                "default": "[mesh] table" if table else _toml_value(f.default),
+                "range": str(f.metadata["range"]),
+            }
+        )
     return rows
 
 
@@ -146,22 +152,38 @@ class MeshSpec:
     # The docstring (help(ws.MeshSpec)) is made from the fields' metadata below the class.
 
     n: int | None = _field(
-        20, "resolution of a built-in disc: 4n nodes on the rim; the diamond disc has 2n^2 + 2n + 1 "
+        20,
+        "resolution of a built-in disc: 4n nodes on the rim; the diamond disc has 2n^2 + 2n + 1 "
         "nodes (n = 20: 841), the other families about as many; none when `file` is given",
-        "1", Bounds(1, 400, integer=True))
+        "1",
+        Bounds(1, 400, integer=True),
+    )
     file: str | None = _field(
-        None, "a flat triangulated sheet that trimesh reads (OBJ, PLY, STL, ...), in units of a, "
-        "instead of a built-in disc; relative to the scene file", "path",
-        Described("a path to a mesh file", valid=("sheet.obj",), invalid=("",)))
+        None,
+        "a flat triangulated sheet that trimesh reads (OBJ, PLY, STL, ...), in units of a, "
+        "instead of a built-in disc; relative to the scene file",
+        "path",
+        Described("a path to a mesh file", valid=("sheet.obj",), invalid=("",)),
+    )
     family: str = _field(
-        "diamond", "the built-in disc: diamond (the study's disc), hex (equilateral lattice, "
-        "isotropic at leading order) or delaunay (unstructured, from `seed`)", "1", OneOf(MESH_FAMILIES))
+        "diamond",
+        "the built-in disc: diamond (the study's disc), hex (equilateral lattice, "
+        "isotropic at leading order) or delaunay (unstructured, from `seed`)",
+        "1",
+        OneOf(MESH_FAMILIES),
+    )
     angle: float = _field(
-        0.0, "in-plane rotation of the disc or file about its centroid, from x towards z",
-        "degrees", Bounds(-360.0, 360.0))
+        0.0,
+        "in-plane rotation of the disc or file about its centroid, from x towards z",
+        "degrees",
+        Bounds(-360.0, 360.0),
+    )
     seed: int = _field(
-        0, "random interior nodes of the delaunay family (the others ignore it)", "1",
-        Bounds(0, 2**63, hi_open=True, integer=True))
+        0,
+        "random interior nodes of the delaunay family (the others ignore it)",
+        "1",
+        Bounds(0, 2**63, hi_open=True, integer=True),
+    )
 
     def __post_init__(self):
         if self.file is not None:
@@ -202,114 +224,191 @@ class Scene:
     # The docstring (help(ws.Scene)) is made from the fields' metadata below the class.
 
     ca: float = _field(
-        0.2, "capillary number Ca = eta rate a / G, which in these units is the strain rate",
-        "1", Bounds(0.0, MAX_RATE, lo_open=True))
+        0.2,
+        "capillary number Ca = eta rate a / G, which in these units is the strain rate",
+        "1",
+        Bounds(0.0, MAX_RATE, lo_open=True),
+    )
     kb: float = _field(
-        math.inf, "bending parameter K_B / (a^2 G); inf is a stiff sheet, kept exactly in its plane "
-        "(no bending, no repulsion)", "1", Bounds(0.0, math.inf, lo_open=True))
+        math.inf,
+        "bending parameter K_B / (a^2 G); inf is a stiff sheet, kept exactly in its plane (no bending, no repulsion)",
+        "1",
+        Bounds(0.0, math.inf, lo_open=True),
+    )
     c: float = _field(
-        0.0, "Yeoh strain hardening: W = G/2 (I1 - 3) + c G (I1 - 3)^3; 0 is neo-Hookean",
-        "1", Bounds(0.0, 1.0))
+        0.0, "Yeoh strain hardening: W = G/2 (I1 - 3) + c G (I1 - 3)^3; 0 is neo-Hookean", "1", Bounds(0.0, 1.0)
+    )
     flow: Any = _field(
-        "uniaxial", "background flow v = ca E x: a named E (uniaxial stretches along z; shear is "
-        "v_x = ca z) or a 3x3 velocity gradient E", "1",
-        Described(f"{OneOf(tuple(FLOWS))}, or a traceless, non-zero 3x3 tensor with entries of at most "
-                  f"{MAX_RATE:g} in magnitude",
-                  valid=("planar", ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))),
-                  invalid=("extension", ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
-                           ((0.0, 0.0), (0.0, 0.0)), ((0.0,) * 3,) * 3)))
+        "uniaxial",
+        "background flow v = ca E x: a named E (uniaxial stretches along z; shear is "
+        "v_x = ca z) or a 3x3 velocity gradient E",
+        "1",
+        Described(
+            f"{OneOf(tuple(FLOWS))}, or a traceless, non-zero 3x3 tensor with entries of at most "
+            f"{MAX_RATE:g} in magnitude",
+            valid=("planar", ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))),
+            invalid=(
+                "extension",
+                ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+                ((0.0, 0.0), (0.0, 0.0)),
+                ((0.0,) * 3,) * 3,
+            ),
+        ),
+    )
     phi0: float = _field(
-        4e-6, "Lennard-Jones strength, E = 4 phi0 ((sigma/r)^12 - (sigma/r)^6) for r < sigma; "
-        "0 turns repulsion off", "G a^2", Bounds(0.0, 1e-2))
+        4e-6,
+        "Lennard-Jones strength, E = 4 phi0 ((sigma/r)^12 - (sigma/r)^6) for r < sigma; 0 turns repulsion off",
+        "G a^2",
+        Bounds(0.0, 1e-2),
+    )
     sigma: float = _field(
-        0.06, "Lennard-Jones range, where the truncated potential is cut off", "a",
-        Bounds(0.0, 0.5, lo_open=True))
+        0.06, "Lennard-Jones range, where the truncated potential is cut off", "a", Bounds(0.0, 0.5, lo_open=True)
+    )
     exclusion_rings: int = _field(
-        3, "node pairs at most this many mesh edges apart do not repel",
-        "mesh rings", Bounds(0, 10, integer=True))
+        3, "node pairs at most this many mesh edges apart do not repel", "mesh rings", Bounds(0, 10, integer=True)
+    )
     repulsion: str = _field(
-        "lj", "the repulsion law: lj (the truncated Lennard-Jones of phi0 and sigma) or wca "
-        "(E = phi0 ((sigma/r)^6 - 1)^2 for r < sigma: force and energy reach 0 at sigma)", "1",
-        OneOf(REPULSION_LAWS))
+        "lj",
+        "the repulsion law: lj (the truncated Lennard-Jones of phi0 and sigma) or wca "
+        "(E = phi0 ((sigma/r)^6 - 1)^2 for r < sigma: force and energy reach 0 at sigma)",
+        "1",
+        OneOf(REPULSION_LAWS),
+    )
     kappa_lmin: float = _field(
-        2.1842, "Stokeslet regularisation: kappa times the length that `kappa_rule` names",
-        "1", Bounds(0.0, 100.0, lo_open=True))
+        2.1842,
+        "Stokeslet regularisation: kappa times the length that `kappa_rule` names",
+        "1",
+        Bounds(0.0, 100.0, lo_open=True),
+    )
     kappa_rule: str = _field(
-        "l_min", "the length kappa is set against: l_min (the shortest reference edge, the study's "
-        "rule) or spacing (from the node count); fixed for the run", "1", OneOf(KAPPA_RULES))
+        "l_min",
+        "the length kappa is set against: l_min (the shortest reference edge, the study's "
+        "rule) or spacing (from the node count); fixed for the run",
+        "1",
+        OneOf(KAPPA_RULES),
+    )
     dt: Any = _field(
-        "auto", "strain per step; auto = min(dt_factor ca l_min, dt_max, dt_bending_factor "
-        "ca l_min^3 / kb); for the adaptive integrators the first step", "strain",
-        Bounds(0.0, 1.0, lo_open=True, also=("auto",)))
+        "auto",
+        "strain per step; auto = min(dt_factor ca l_min, dt_max, dt_bending_factor "
+        "ca l_min^3 / kb); for the adaptive integrators the first step",
+        "strain",
+        Bounds(0.0, 1.0, lo_open=True, also=("auto",)),
+    )
     dt_factor: float = _field(
-        0.1, "the auto step's elastic limit, dt <= dt_factor ca l_min (l_min in a)", "1",
-        Bounds(0.0, 10.0, lo_open=True))
-    dt_max: float = _field(
-        5e-4, "the auto step's cap", "strain", Bounds(0.0, 1.0, lo_open=True))
+        0.1,
+        "the auto step's elastic limit, dt <= dt_factor ca l_min (l_min in a)",
+        "1",
+        Bounds(0.0, 10.0, lo_open=True),
+    )
+    dt_max: float = _field(5e-4, "the auto step's cap", "strain", Bounds(0.0, 1.0, lo_open=True))
     # Bending limit of the auto rule: dt <= dt_bending_factor * ca * l_min^3 / kb (strain).
     # Linear RK4 stability is 0.22 l_min^3 / kb in time units (docs/accuracy.md); 0.1 halves it.
     dt_bending_factor: float = _field(
-        0.1, "the auto step's bending limit, dt <= dt_bending_factor ca l_min^3 / kb (flexible "
-        "sheets; linear RK4 is stable to 0.22)", "1", Bounds(0.0, 10.0, lo_open=True))
+        0.1,
+        "the auto step's bending limit, dt <= dt_bending_factor ca l_min^3 / kb (flexible "
+        "sheets; linear RK4 is stable to 0.22)",
+        "1",
+        Bounds(0.0, 10.0, lo_open=True),
+    )
     strain: float = _field(
-        10.0, "total strain to run (time t times rate)", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True))
+        10.0, "total strain to run (time t times rate)", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True)
+    )
     # dopri5 at rtol 1e-5: errors of 1e-8 or less in l, and several times cheaper than RK4
     # (docs/accuracy.md); "rk4" is the study's rule: fixed steps of dt (auto: step_size).
     integrator: str = _field(
-        "dopri5", "dopri5 (Dormand-Prince 5(4)) or bs32 (Bogacki-Shampine 3(2)), both adaptive and "
-        "error-controlled; or rk4, the study's rule: classical RK4 at the fixed step dt", "1",
-        OneOf(INTEGRATORS))
+        "dopri5",
+        "dopri5 (Dormand-Prince 5(4)) or bs32 (Bogacki-Shampine 3(2)), both adaptive and "
+        "error-controlled; or rk4, the study's rule: classical RK4 at the fixed step dt",
+        "1",
+        OneOf(INTEGRATORS),
+    )
     rtol: float = _field(
-        1e-5, "adaptive integrators: relative tolerance, per node and step, of atol + rtol |x| "
-        "(floored at 100 machine epsilons)", "1", Bounds(0.0, 0.1, lo_open=True))
-    atol: float = _field(
-        1e-8, "adaptive integrators: absolute tolerance of atol + rtol |x|", "a", Bounds(0.0, 0.1))
+        1e-5,
+        "adaptive integrators: relative tolerance, per node and step, of atol + rtol |x| "
+        "(floored at 100 machine epsilons)",
+        "1",
+        Bounds(0.0, 0.1, lo_open=True),
+    )
+    atol: float = _field(1e-8, "adaptive integrators: absolute tolerance of atol + rtol |x|", "a", Bounds(0.0, 0.1))
     initial: str = _field(
-        "rest", "initial state: rest (the flat disc), RUN.h5 (its last frame), RUN.h5@STRAIN, or "
+        "rest",
+        "initial state: rest (the flat disc), RUN.h5 (its last frame), RUN.h5@STRAIN, or "
         "mode:STABILITY.h5#K (mode K of `warpsheet stability` added to its steady state, largest "
-        "displacement `perturb`; flexible sheets)", "1",
-        Described('"rest", "RUN.h5", "RUN.h5@STRAIN" or "mode:STABILITY.h5#K"',
-                  valid=("rest", "run.h5", "run.h5@2.5"), invalid=("start", "run.h5@x", "run.txt")))
+        "displacement `perturb`; flexible sheets)",
+        "1",
+        Described(
+            '"rest", "RUN.h5", "RUN.h5@STRAIN" or "mode:STABILITY.h5#K"',
+            valid=("rest", "run.h5", "run.h5@2.5"),
+            invalid=("start", "run.h5@x", "run.txt"),
+        ),
+    )
     perturb: float = _field(
-        1e-3, "standard deviation of the random out-of-plane displacement added to the initial "
+        1e-3,
+        "standard deviation of the random out-of-plane displacement added to the initial "
         "state (flexible sheets); with a mode initial state, the mode's largest displacement",
-        "a", Bounds(0.0, 1.0))
+        "a",
+        Bounds(0.0, 1.0),
+    )
     perturb_inplane: float = _field(
-        0.0, "standard deviation of a random in-plane displacement (tests symmetric states "
-        "against asymmetric disturbances)", "a", Bounds(0.0, 1.0))
+        0.0,
+        "standard deviation of a random in-plane displacement (tests symmetric states against asymmetric disturbances)",
+        "a",
+        Bounds(0.0, 1.0),
+    )
     seed: int = _field(
-        0, "random seed of the perturbations (drawn once, at the start)", "1",
-        Bounds(0, 2**63, hi_open=True, integer=True))
-    output_every: float = _field(
-        0.1, "strain between saved frames", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True))
+        0,
+        "random seed of the perturbations (drawn once, at the start)",
+        "1",
+        Bounds(0, 2**63, hi_open=True, integer=True),
+    )
+    output_every: float = _field(0.1, "strain between saved frames", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True))
     checkpoint_every: int = _field(
-        10000, "steps between checkpoints in the run file; 0 = off", "steps",
-        Bounds(0, 2**63, hi_open=True, integer=True))
-    checkpoint_seconds: float = _field(
-        120.0, "wall-clock time between checkpoints; 0 = off", "s", Bounds(0.0, 1e9))
+        10000,
+        "steps between checkpoints in the run file; 0 = off",
+        "steps",
+        Bounds(0, 2**63, hi_open=True, integer=True),
+    )
+    checkpoint_seconds: float = _field(120.0, "wall-clock time between checkpoints; 0 = off", "s", Bounds(0.0, 1e9))
     steady_tol: float = _field(
-        1e-4, "steady test: stop when l, the thickness and the dipole eigenvalues change by less "
-        "than this (relative) over `steady_window`; 0 = off", "1", Bounds(0.0, 1.0))
+        1e-4,
+        "steady test: stop when l, the thickness and the dipole eigenvalues change by less "
+        "than this (relative) over `steady_window`; 0 = off",
+        "1",
+        Bounds(0.0, 1.0),
+    )
     steady_window: float = _field(
-        1.0, "strain window of the steady test", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True))
+        1.0, "strain window of the steady test", "strain", Bounds(0.0, MAX_STRAIN, lo_open=True)
+    )
     max_half_length: float = _field(
-        10.0, "stop as unbounded when the half-length l passes this", "a",
-        Bounds(1.0, 1e6, lo_open=True))
-    precision: str = _field(
-        "float64", "floating-point precision of every array and kernel", "1", OneOf(PRECISIONS))
+        10.0, "stop as unbounded when the half-length l passes this", "a", Bounds(1.0, 1e6, lo_open=True)
+    )
+    precision: str = _field("float64", "floating-point precision of every array and kernel", "1", OneOf(PRECISIONS))
     deterministic: bool = _field(
-        True, "CUDA: reduce element, hinge and repulsion forces in a fixed order, so runs repeat "
+        True,
+        "CUDA: reduce element, hinge and repulsion forces in a fixed order, so runs repeat "
         "exactly (false: atomic adds); no effect on the CPU, nor on CUDA sheets of up to 4096 nodes "
-        "(their one-launch forces are fixed-order anyway)", "1", OneOf((True, False)))
+        "(their one-launch forces are fixed-order anyway)",
+        "1",
+        OneOf((True, False)),
+    )
     device: str = _field(
-        "cpu", "the Warp device that runs every stage", "1",
-        Described('"cpu", "cuda" or "cuda:N"', valid=("cpu", "cuda", "cuda:1"), invalid=("gpu", "cuda:x", "")))
+        "cpu",
+        "the Warp device that runs every stage",
+        "1",
+        Described('"cpu", "cuda" or "cuda:N"', valid=("cpu", "cuda", "cuda:1"), invalid=("gpu", "cuda:x", "")),
+    )
     mesh: MeshSpec = _field(
-        None, "the sheet: a built-in disc or a mesh file (the mesh.* rows)", "table",
-        Described("a [mesh] table with n or file", valid=({"n": 8},), invalid=(3, {"m": 8})), factory=MeshSpec)
+        None,
+        "the sheet: a built-in disc or a mesh file (the mesh.* rows)",
+        "table",
+        Described("a [mesh] table with n or file", valid=({"n": 8},), invalid=(3, {"m": 8})),
+        factory=MeshSpec,
+    )
 
     def __post_init__(self):
-        _check_number("ca", self.ca, lo=0.0, hi=MAX_RATE, lo_open=True, allowed=f"a finite number > 0 and <= {MAX_RATE:g}")
+        _check_number(
+            "ca", self.ca, lo=0.0, hi=MAX_RATE, lo_open=True, allowed=f"a finite number > 0 and <= {MAX_RATE:g}"
+        )
         if isinstance(self.kb, bool) or not isinstance(self.kb, (int, float)) or math.isnan(self.kb) or self.kb <= 0:
             _fail("kb", self.kb, "a number > 0, or inf for a stiff sheet")
         _check_normal("kb", self.kb)
@@ -328,7 +427,9 @@ class Scene:
             _check_number("dt", self.dt, lo=0.0, hi=1.0, lo_open=True, allowed='"auto" or a strain step in (0, 1]')
         _check_number("dt_factor", self.dt_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]")
         _check_number("dt_max", self.dt_max, lo=0.0, hi=1.0, lo_open=True, allowed="a number in (0, 1]")
-        _check_number("dt_bending_factor", self.dt_bending_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]")
+        _check_number(
+            "dt_bending_factor", self.dt_bending_factor, lo=0.0, hi=10.0, lo_open=True, allowed="a number in (0, 10]"
+        )
         _check_number("strain", self.strain, lo=0.0, hi=MAX_STRAIN, lo_open=True, allowed="a number in (0, 1e6]")
         if self.integrator not in INTEGRATORS:
             _fail("integrator", self.integrator, " or ".join(INTEGRATORS))
@@ -339,18 +440,42 @@ class Scene:
         ):
             _fail("initial", self.initial, '"rest", "RUN.h5", "RUN.h5@STRAIN" or "mode:STABILITY.h5#K"')
         if _initial_mode(self.initial) and self.stiff:
-            _fail("initial", self.initial, "a run file or rest for a stiff sheet (an out-of-plane mode needs finite kb)")
+            _fail(
+                "initial", self.initial, "a run file or rest for a stiff sheet (an out-of-plane mode needs finite kb)"
+            )
         _check_number("perturb", self.perturb, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
         _check_number("perturb_inplane", self.perturb_inplane, lo=0.0, hi=1.0, allowed="a number from 0 to 1")
         if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
             _fail("seed", self.seed, "an integer >= 0")
-        _check_number("output_every", self.output_every, lo=0.0, hi=MAX_STRAIN, lo_open=True, allowed="a strain interval in (0, 1e6]")
+        _check_number(
+            "output_every",
+            self.output_every,
+            lo=0.0,
+            hi=MAX_STRAIN,
+            lo_open=True,
+            allowed="a strain interval in (0, 1e6]",
+        )
         if not _is_int(self.checkpoint_every) or not 0 <= self.checkpoint_every < 2**63:
             _fail("checkpoint_every", self.checkpoint_every, "a number of steps >= 0 (0 = off)")
-        _check_number("checkpoint_seconds", self.checkpoint_seconds, lo=0.0, hi=1e9, allowed="a number of seconds from 0 (off) to 1e9")
+        _check_number(
+            "checkpoint_seconds",
+            self.checkpoint_seconds,
+            lo=0.0,
+            hi=1e9,
+            allowed="a number of seconds from 0 (off) to 1e9",
+        )
         _check_number("steady_tol", self.steady_tol, lo=0.0, hi=1.0, allowed="a number from 0 (off) to 1")
-        _check_number("steady_window", self.steady_window, lo=0.0, hi=MAX_STRAIN, lo_open=True, allowed="a strain window in (0, 1e6]")
-        _check_number("max_half_length", self.max_half_length, lo=1.0, hi=1e6, lo_open=True, allowed="a length in (1, 1e6]")
+        _check_number(
+            "steady_window",
+            self.steady_window,
+            lo=0.0,
+            hi=MAX_STRAIN,
+            lo_open=True,
+            allowed="a strain window in (0, 1e6]",
+        )
+        _check_number(
+            "max_half_length", self.max_half_length, lo=1.0, hi=1e6, lo_open=True, allowed="a length in (1, 1e6]"
+        )
         if not isinstance(self.deterministic, bool):
             _fail("deterministic", self.deterministic, "true or false")
         if self.precision not in PRECISIONS:
@@ -435,7 +560,7 @@ class Scene:
         return "\n".join(lines) + "\n"
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Scene":
+    def from_dict(cls, data: dict) -> Scene:
         fields = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - fields)
         if unknown:
@@ -443,7 +568,7 @@ class Scene:
         return cls(**data)
 
     @classmethod
-    def from_toml(cls, path: str | Path, overrides: list[str] | None = None) -> "Scene":
+    def from_toml(cls, path: str | Path, overrides: list[str] | None = None) -> Scene:
         """A scene file with `--set` overrides. Relative paths (`mesh.file`, the file of `initial`)
         in the file are relative to the file; in overrides, to the working directory."""
         path = Path(path)
@@ -460,7 +585,7 @@ class Scene:
         except RecursionError:
             raise SceneError(f"scene file '{source}': TOML nested too deeply to read") from None
 
-    def replace(self, **changes) -> "Scene":
+    def replace(self, **changes) -> Scene:
         return dataclasses.replace(self, **changes)
 
 
@@ -474,8 +599,9 @@ def read_text(path: Path, what: str) -> str:
     try:
         data = read_regular(path, MAX_TEXT_BYTES)  # a FIFO or /dev/zero is refused before any read
     except NotReadable as exc:
-        raise SceneError(f"{what} '{path}': {exc} (a scene or sweep file is a regular file of at most "
-                         f"{MAX_TEXT_BYTES // 2**20} MiB)") from None
+        raise SceneError(
+            f"{what} '{path}': {exc} (a scene or sweep file is a regular file of at most {MAX_TEXT_BYTES // 2**20} MiB)"
+        ) from None
     except FileNotFoundError:
         raise SceneError(f"{what} '{path}': no such file") from None
     except IsADirectoryError:
@@ -486,8 +612,10 @@ def read_text(path: Path, what: str) -> str:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
-        raise SceneError(f"{what} '{path}': not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}); "
-                         "TOML files must be UTF-8 (re-save it as UTF-8)") from None
+        raise SceneError(
+            f"{what} '{path}': not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}); "
+            "TOML files must be UTF-8 (re-save it as UTF-8)"
+        ) from None
     return text.removeprefix("\ufeff")  # a byte-order mark some editors write
 
 
@@ -499,8 +627,12 @@ def resolve_paths(data: dict, root: Path) -> dict:
     if isinstance(initial, str) and initial != "rest":
         data["initial"] = resolve_initial(initial, root)
     mesh = data.get("mesh")
-    if isinstance(mesh, dict) and isinstance(mesh.get("file"), str) and mesh["file"] \
-            and not Path(mesh["file"]).is_absolute():
+    if (
+        isinstance(mesh, dict)
+        and isinstance(mesh.get("file"), str)
+        and mesh["file"]
+        and not Path(mesh["file"]).is_absolute()
+    ):
         data["mesh"] = {**mesh, "file": str((root / mesh["file"]).resolve())}
     return data
 
@@ -623,25 +755,33 @@ def _check_normal(name, value) -> None:
     on them runs on the CPU's slow path; no field means anything at that scale."""
     v = float(value)
     if v != 0.0 and abs(v) < sys.float_info.min:
-        raise SceneError(f"scene.{name} = {value!r}: a subnormal number (below {sys.float_info.min:.3g}); "
-                         "use 0 or a normal number")
+        raise SceneError(
+            f"scene.{name} = {value!r}: a subnormal number (below {sys.float_info.min:.3g}); use 0 or a normal number"
+        )
 
 
 def _fail(name, value, allowed):
     raise SceneError(f"scene.{name} = {value!r}: must be {allowed}")
 
+
 # The docstrings are made last, from the fields and the helpers above.
 
-MeshSpec.__doc__ = _fields_docstring(MeshSpec, """
+MeshSpec.__doc__ = _fields_docstring(
+    MeshSpec,
+    """
 The `[mesh]` table: a built-in disc of radius 1 (`family`, `n`, `seed`) or a `file`,
 turned in its plane by `angle` degrees (from x towards z) about its centroid;
 docs/reports/meshes.md compares the families.
-""")
+""",
+)
 
 
-Scene.__doc__ = _fields_docstring(Scene, """
+Scene.__doc__ = _fields_docstring(
+    Scene,
+    """
 Inputs of one run, in units of the disc radius a, the in-plane modulus G and the viscosity
 eta. Times are strains (t * rate); rate = ca in these units. Every field is validated:
 a value outside its range raises SceneError naming the field. docs/scene-reference.md
 is made from the same data.
-""")
+""",
+)

@@ -59,20 +59,40 @@ def _cell(text: str) -> str:
 def _table(rows: list[dict], prefix: str = "") -> list[str]:
     out = ["| key | meaning | unit | default | range |", "|---|---|---|---|---|"]
     for row in rows:
-        out.append("| " + " | ".join([
-            f"`{prefix}{row['name']}`", _cell(row["doc"]), _cell(row["unit"]),
-            f"`{row['default']}`" if row["default"] != "[mesh] table" else "[mesh] table",
-            _cell(row["range"])]) + " |")
+        out.append(
+            "| "
+            + " | ".join(
+                [
+                    f"`{prefix}{row['name']}`",
+                    _cell(row["doc"]),
+                    _cell(row["unit"]),
+                    f"`{row['default']}`" if row["default"] != "[mesh] table" else "[mesh] table",
+                    _cell(row["range"]),
+                ]
+            )
+            + " |"
+        )
     return out
 
 
 def markdown() -> str:
     """The whole page."""
-    lines = [HEADER, "## Scene", "", *_table(field_docs(Scene)), "",
-             "## The `[mesh]` table", "",
-             "A built-in disc (`n`, `family`, `seed`) or a mesh `file`; `angle` turns either. "
-             "The families compared: [meshes](reports/meshes.md).", "",
-             *_table(field_docs(MeshSpec), prefix="mesh."), "", FOOTER.strip(), ""]
+    lines = [
+        HEADER,
+        "## Scene",
+        "",
+        *_table(field_docs(Scene)),
+        "",
+        "## The `[mesh]` table",
+        "",
+        "A built-in disc (`n`, `family`, `seed`) or a mesh `file`; `angle` turns either. "
+        "The families compared: [meshes](reports/meshes.md).",
+        "",
+        *_table(field_docs(MeshSpec), prefix="mesh."),
+        "",
+        FOOTER.strip(),
+        "",
+    ]
     return "\n".join(lines)
 
 

@@ -86,8 +86,18 @@ def balanced_rows(n_blocks: int, parts: int) -> list[np.ndarray]:
 class StokesletSum:
     """v_i = sum_j G_k(x_i - x_j) f_j at every node of a batch of sheets on one mesh."""
 
-    def __init__(self, scalar, n_sheets: int, reference: np.ndarray, kappa: float, device,
-                 cpu_threads: int = 1, method: str = "auto", tile: int | None = None, load: bool = True):
+    def __init__(
+        self,
+        scalar,
+        n_sheets: int,
+        reference: np.ndarray,
+        kappa: float,
+        device,
+        cpu_threads: int = 1,
+        method: str = "auto",
+        tile: int | None = None,
+        load: bool = True,
+    ):
         """tile: sources per shared-memory tile of the tiled path (default per precision);
         load=False: the kernels load at the caller's `kernel_loading.load(self.kernels())`
         (or at their first launch)."""
@@ -101,7 +111,9 @@ class StokesletSum:
         self.reference = np.asarray(reference, dtype=np.float64)
         self.plain = stokeslet.build(scalar)
         self.vec3 = wp.types.vector(3, scalar)
-        self.split_threads = SPLIT_THREADS_WIDE if self.n_sheets * self.n_nodes <= SPLIT_WIDE_MAX_TARGETS else SPLIT_THREADS
+        self.split_threads = (
+            SPLIT_THREADS_WIDE if self.n_sheets * self.n_nodes <= SPLIT_WIDE_MAX_TARGETS else SPLIT_THREADS
+        )
         self._pool = ThreadPoolExecutor(self.cpu_threads - 1) if self.cpu_threads > 1 else None
         self._buffers: dict[str, dict] = {}
         self.launch = Launcher(self.device)  # CPU paths: packed once, replayed after
@@ -139,27 +151,43 @@ class StokesletSum:
             slots = padded_slots(self.reference, k.lanes)
             n_blocks = len(slots) // k.lanes
             nb = self.n_sheets * n_blocks
-            buf = dict(kernels=k, n_blocks=n_blocks, slot_node=wp.array(slots, dtype=wp.int32, device=dev),
-                       xb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), fb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
-                       vb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev))
+            buf = dict(
+                kernels=k,
+                n_blocks=n_blocks,
+                slot_node=wp.array(slots, dtype=wp.int32, device=dev),
+                xb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
+                fb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
+                vb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
+                sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev),
+            )
         elif method == "pairs":
             k = stokeslet.build_blocked(self.scalar)
             slots = padded_slots(self.reference, k.lanes)
             n_blocks = len(slots) // k.lanes
             nb = self.n_sheets * n_blocks
             parts = max(PARTS, self.cpu_threads)
-            buf = dict(kernels=k, n_blocks=n_blocks, parts=parts,
-                       rows=[wp.array(r, dtype=wp.int32, device=dev) for r in balanced_rows(n_blocks, parts)],
-                       slot_node=wp.array(slots, dtype=wp.int32, device=dev),
-                       xb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev), fb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
-                       acc=wp.zeros((3 * parts, nb), dtype=k.lane_vec, device=dev),
-                       sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev))
+            buf = dict(
+                kernels=k,
+                n_blocks=n_blocks,
+                parts=parts,
+                rows=[wp.array(r, dtype=wp.int32, device=dev) for r in balanced_rows(n_blocks, parts)],
+                slot_node=wp.array(slots, dtype=wp.int32, device=dev),
+                xb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
+                fb=wp.zeros((3, nb), dtype=k.lane_vec, device=dev),
+                acc=wp.zeros((3 * parts, nb), dtype=k.lane_vec, device=dev),
+                sphere=wp.zeros(nb, dtype=k.sphere_t, device=dev),
+            )
         elif method == "tiled":
             k = stokeslet_tiled.build(self.scalar, self.tile)
             slots = padded_slots(self.reference, k.tile)
             n = self.n_sheets * len(slots)
-            buf = dict(kernels=k, n_slots=len(slots), slot_node=wp.array(slots, dtype=wp.int32, device=dev),
-                       xp=wp.zeros(n, dtype=self.vec3, device=dev), fp=wp.zeros(n, dtype=self.vec3, device=dev))
+            buf = dict(
+                kernels=k,
+                n_slots=len(slots),
+                slot_node=wp.array(slots, dtype=wp.int32, device=dev),
+                xp=wp.zeros(n, dtype=self.vec3, device=dev),
+                fp=wp.zeros(n, dtype=self.vec3, device=dev),
+            )
         else:  # split
             buf = dict(kernels=stokeslet_tiled.build(self.scalar))
         if load:
@@ -233,13 +261,29 @@ class StokesletSum:
         b = self._buffers["blocked"]
         k, s, nb = b["kernels"], self.scalar, b["n_blocks"]
         near_r2, r_cut = self._near_r2(cut)
-        self.launch(k.pack_blocks, (self.n_sheets, nb), [x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]])
+        self.launch(
+            k.pack_blocks, (self.n_sheets, nb), [x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]]
+        )
 
         def launch(start, count):
             self.launch(k.far_blocks, (self.n_sheets, count), [b["xb"], b["fb"], nb, start, near_r2, b["vb"]])
-            self.launch(k.near_blocks, (self.n_sheets, count),
-                        [b["xb"], b["fb"], b["sphere"], b["slot_node"], self.n_nodes, nb, start,
-                         s(self.kappa), r_cut, b["vb"], v])
+            self.launch(
+                k.near_blocks,
+                (self.n_sheets, count),
+                [
+                    b["xb"],
+                    b["fb"],
+                    b["sphere"],
+                    b["slot_node"],
+                    self.n_nodes,
+                    nb,
+                    start,
+                    s(self.kappa),
+                    r_cut,
+                    b["vb"],
+                    v,
+                ],
+            )
 
         self._run_ranges(launch, nb)
 
@@ -247,14 +291,19 @@ class StokesletSum:
         b = self._buffers["pairs"]
         k, s, nb = b["kernels"], self.scalar, b["n_blocks"]
         near_r2, r_cut = self._near_r2(cut)
-        self.launch(k.pack_blocks, (self.n_sheets, nb), [x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]])
+        self.launch(
+            k.pack_blocks, (self.n_sheets, nb), [x, f, b["slot_node"], self.n_nodes, nb, b["xb"], b["fb"], b["sphere"]]
+        )
         b["acc"].zero_()
 
         def part(p):
             rows = b["rows"][p]
             self.launch(k.far_pairs, (self.n_sheets, len(rows)), [b["xb"], b["fb"], rows, nb, near_r2, p, b["acc"]])
-            self.launch(k.near_pairs, (self.n_sheets, len(rows)),
-                        [b["xb"], b["fb"], b["sphere"], rows, nb, s(self.kappa), r_cut, p, b["acc"]])
+            self.launch(
+                k.near_pairs,
+                (self.n_sheets, len(rows)),
+                [b["xb"], b["fb"], b["sphere"], rows, nb, s(self.kappa), r_cut, p, b["acc"]],
+            )
 
         if self._pool is None:
             for p in range(b["parts"]):
@@ -267,18 +316,30 @@ class StokesletSum:
         b = self._buffers["tiled"]
         k, s, dev, ns = b["kernels"], self.scalar, self.device, b["n_slots"]
         near_r2, _ = self._near_r2(cut)
-        wp.launch(k.pack, dim=(self.n_sheets, ns),
-                  inputs=[x, f, b["slot_node"], self.n_nodes, ns, b["xp"], b["fp"]], device=dev)
-        wp.launch(k.tiled_velocity, dim=(self.n_sheets, ns),
-                  inputs=[b["xp"], b["fp"], b["slot_node"], self.n_nodes, ns, s(self.kappa), near_r2, v],
-                  device=dev, block_dim=k.tile)
+        wp.launch(
+            k.pack,
+            dim=(self.n_sheets, ns),
+            inputs=[x, f, b["slot_node"], self.n_nodes, ns, b["xp"], b["fp"]],
+            device=dev,
+        )
+        wp.launch(
+            k.tiled_velocity,
+            dim=(self.n_sheets, ns),
+            inputs=[b["xp"], b["fp"], b["slot_node"], self.n_nodes, ns, s(self.kappa), near_r2, v],
+            device=dev,
+            block_dim=k.tile,
+        )
 
     def _split(self, x, f, v, cut):
         k, s, threads = self._buffers["split"]["kernels"], self.scalar, self.split_threads
         near_r2, _ = self._near_r2(cut)
-        wp.launch_tiled(k.split_velocity(threads), dim=(self.n_sheets, self.n_nodes),
-                        inputs=[x, f, self.n_nodes, s(self.kappa), near_r2, v],
-                        device=self.device, block_dim=threads)
+        wp.launch_tiled(
+            k.split_velocity(threads),
+            dim=(self.n_sheets, self.n_nodes),
+            inputs=[x, f, self.n_nodes, s(self.kappa), near_r2, v],
+            device=self.device,
+            block_dim=threads,
+        )
 
     def set_split_threads(self, threads: int) -> None:
         """Threads per target of the split path (benchmarks tune it)."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import warp as wp
@@ -106,8 +106,15 @@ class ElementTerm(Term):
     """A law on mesh elements (kernels/assemble.ElementLaw). `params` is the law's Params struct
     on the device; its `elements` are the elements' local corner nodes."""
 
-    def __init__(self, batch: Batch, law: assemble.ElementLaw, elements: np.ndarray, description: str,
-                 per_sheet: dict | None = None, **arrays):
+    def __init__(
+        self,
+        batch: Batch,
+        law: assemble.ElementLaw,
+        elements: np.ndarray,
+        description: str,
+        per_sheet: dict | None = None,
+        **arrays,
+    ):
         super().__init__(batch, law.name, description, per_sheet or {})
         self.law = law
         self.kernels = assemble.element_kernels(law)
@@ -124,8 +131,9 @@ class ElementTerm(Term):
 
     def write_slots(self, x, values, base, stride):
         b = self.batch
-        b.launch(self.kernels.corner_forces, (b.n_sheets, self.n_elements),
-                 [x, self.params, b.n_nodes, values, base, stride])
+        b.launch(
+            self.kernels.corner_forces, (b.n_sheets, self.n_elements), [x, self.params, b.n_nodes, values, base, stride]
+        )
 
     def slotted(self, fixed_order):
         return fixed_order
@@ -146,8 +154,17 @@ class PairTerm(Term):
     REPULSION_ALL_PAIRS_MAX_NODES nodes try every pair, in REPULSION_PARTS parts per node that
     the slot sum adds up; elsewhere a hash grid finds the candidates."""
 
-    def __init__(self, batch: Batch, name: str, law: assemble.PairLaw, rings: int, sigma: float, description: str,
-                 per_sheet: dict | None = None, **arrays):
+    def __init__(
+        self,
+        batch: Batch,
+        name: str,
+        law: assemble.PairLaw,
+        rings: int,
+        sigma: float,
+        description: str,
+        per_sheet: dict | None = None,
+        **arrays,
+    ):
         super().__init__(batch, name, description, per_sheet or {})
         self.law = law
         self.kernels = assemble.pair_kernels(law)
@@ -174,8 +191,11 @@ class PairTerm(Term):
     def write_slots(self, x, values, base, stride, parts: int | None = None):
         """`parts` (default REPULSION_PARTS) must match the slots' layout."""
         b, parts = self.batch, parts or self.parts
-        b.launch(self.kernels.forces_all_pairs, (b.n_sheets, b.n_nodes, parts),
-                 [x, self.params, b.n_nodes, parts, values, base, stride])
+        b.launch(
+            self.kernels.forces_all_pairs,
+            (b.n_sheets, b.n_nodes, parts),
+            [x, self.params, b.n_nodes, parts, values, base, stride],
+        )
 
     def slotted(self, fixed_order):
         return self.all_pairs
@@ -194,8 +214,12 @@ class PairTerm(Term):
         nearest = wp.zeros(n, dtype=b.scalar, device=b.device)
         grid = wp.HashGrid(*GRID_DIMS, device=b.device, dtype=b.scalar)
         grid.build(x, float(radius), groups=self.groups)
-        wp.launch(self.kernels.pair_stats, dim=(b.n_sheets, b.n_nodes),
-                  inputs=[grid.id, x, self.params, b.scalar(radius), b.n_nodes, energy, nearest], device=b.device)
+        wp.launch(
+            self.kernels.pair_stats,
+            dim=(b.n_sheets, b.n_nodes),
+            inputs=[grid.id, x, self.params, b.scalar(radius), b.n_nodes, energy, nearest],
+            device=b.device,
+        )
         shape = (b.n_sheets, b.n_nodes)
         return energy.numpy().reshape(shape).sum(axis=1), nearest.numpy().reshape(shape).min(axis=1)
 
@@ -208,9 +232,16 @@ def elastic_term(batch: Batch) -> Term:
     dm_inv, area0 = batch.mesh.reference_frames
     law = elastic.build(batch.scalar)
     yeoh_c = batch.per_sheet(sc.c for sc in batch.scenes)
-    return ElementTerm(batch, law, batch.mesh.triangles, elastic_law(batch.scenes), per_sheet={"c": (yeoh_c, float)},
-                       dm_inv=wp.array(dm_inv, dtype=types_for(batch.scalar).mat22, device=batch.device),
-                       area0=wp.array(area0, dtype=batch.scalar, device=batch.device), yeoh_c=yeoh_c)
+    return ElementTerm(
+        batch,
+        law,
+        batch.mesh.triangles,
+        elastic_law(batch.scenes),
+        per_sheet={"c": (yeoh_c, float)},
+        dm_inv=wp.array(dm_inv, dtype=types_for(batch.scalar).mat22, device=batch.device),
+        area0=wp.array(area0, dtype=batch.scalar, device=batch.device),
+        yeoh_c=yeoh_c,
+    )
 
 
 def bending_term(batch: Batch) -> Term | str:
@@ -222,8 +253,14 @@ def bending_term(batch: Batch) -> Term | str:
         return BENDING_PREFACTOR * kb
 
     array = batch.per_sheet(k_b(sc.kb) for sc in batch.scenes)
-    return ElementTerm(batch, bending.build(batch.scalar), hinges, f"bending ({len(hinges)} hinges)",
-                       per_sheet={"kb": (array, k_b)}, k_b=array)
+    return ElementTerm(
+        batch,
+        bending.build(batch.scalar),
+        hinges,
+        f"bending ({len(hinges)} hinges)",
+        per_sheet={"kb": (array, k_b)},
+        k_b=array,
+    )
 
 
 def repulsion_term(batch: Batch) -> Term | str:
@@ -234,9 +271,10 @@ def repulsion_term(batch: Batch) -> Term | str:
         return "phi0 = 0"
     law = getattr(repulsion.build(batch.scalar), first.repulsion)
     phi0 = batch.per_sheet(sc.phi0 for sc in batch.scenes)
-    term = PairTerm(batch, "repulsion", law, first.exclusion_rings, first.sigma, "", per_sheet={"phi0": (phi0, float)}, phi0=phi0)
-    term.description = (f"repulsion ({REPULSION_LAWS[law.name]}, {first.exclusion_rings}-ring exclusion, "
-                        f"{term.search})")
+    term = PairTerm(
+        batch, "repulsion", law, first.exclusion_rings, first.sigma, "", per_sheet={"phi0": (phi0, float)}, phi0=phi0
+    )
+    term.description = f"repulsion ({REPULSION_LAWS[law.name]}, {first.exclusion_rings}-ring exclusion, {term.search})"
     return term
 
 

@@ -21,8 +21,17 @@ from warpsheet.core.stokeslet_sum import StokesletSum
 THREADED_FROM = 500
 
 
-def stokeslet_velocity(points, forces, kappa: float, targets=None, device: str = "cpu", precision: str = "float64",
-                       far_cut: float | None = None, method: str = "auto", cpu_threads: int | None = None) -> np.ndarray:
+def stokeslet_velocity(
+    points,
+    forces,
+    kappa: float,
+    targets=None,
+    device: str = "cpu",
+    precision: str = "float64",
+    far_cut: float | None = None,
+    method: str = "auto",
+    cpu_threads: int | None = None,
+) -> np.ndarray:
     """Regularized Stokeslet velocity (eta = 1, no background flow) of point `forces`
     at `points`, evaluated at `targets` (default: the points themselves).
     far_cut: k r beyond which the plain Stokeslet is used (default: exact for the precision);
@@ -41,16 +50,28 @@ def stokeslet_velocity(points, forces, kappa: float, targets=None, device: str =
     _, near_r2 = stokeslet_pair.near_radius(k.far_cut if far_cut is None else float(far_cut), float(kappa))
     device = check_device(device)
     if targets is None:
-        op = StokesletOperator(len(points), kappa, device=device, precision=precision, far_cut=far_cut,
-                               method=method, cpu_threads=cpu_threads, reference=points)
+        op = StokesletOperator(
+            len(points),
+            kappa,
+            device=device,
+            precision=precision,
+            far_cut=far_cut,
+            method=method,
+            cpu_threads=cpu_threads,
+            reference=points,
+        )
         return op(points, forces)
     tgt = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
     x = wp.array(points, dtype=t.vec3, device=device)
     f = wp.array(forces, dtype=t.vec3, device=device)
     xt = wp.array(tgt, dtype=t.vec3, device=device)
     v = wp.zeros(len(tgt), dtype=t.vec3, device=device)
-    wp.launch(k.target_velocity, dim=(1, len(tgt)), inputs=[xt, len(tgt), x, f, len(points), scalar(kappa), scalar(near_r2), v],
-              device=device)
+    wp.launch(
+        k.target_velocity,
+        dim=(1, len(tgt)),
+        inputs=[xt, len(tgt), x, f, len(points), scalar(kappa), scalar(near_r2), v],
+        device=device,
+    )
     return v.numpy().astype(np.float64)
 
 
@@ -72,9 +93,17 @@ class StokesletOperator:
     first call's positions. A call with the reference itself gives exactly
     `stokeslet_velocity`'s numbers; other positions agree with it to round-off."""
 
-    def __init__(self, n_nodes: int, kappa: float, device: str = "cpu", precision: str = "float64",
-                 far_cut: float | None = None, method: str = "auto", cpu_threads: int | None = None,
-                 reference=None):
+    def __init__(
+        self,
+        n_nodes: int,
+        kappa: float,
+        device: str = "cpu",
+        precision: str = "float64",
+        far_cut: float | None = None,
+        method: str = "auto",
+        cpu_threads: int | None = None,
+        reference=None,
+    ):
         if isinstance(n_nodes, bool) or not isinstance(n_nodes, (int, np.integer)) or n_nodes < 1:
             raise ValueError(f"n_nodes = {n_nodes!r}: must be an integer >= 1")
         if not kappa > 0:
@@ -100,8 +129,9 @@ class StokesletOperator:
         return a
 
     def _build(self, reference: np.ndarray) -> None:
-        self._sum = StokesletSum(self._scalar, 1, reference, self.kappa, self.device,
-                                 cpu_threads=self.cpu_threads, method=self.method)
+        self._sum = StokesletSum(
+            self._scalar, 1, reference, self.kappa, self.device, cpu_threads=self.cpu_threads, method=self.method
+        )
         self._x = wp.zeros(self.n_nodes, dtype=self._vec3, device=self.device)
         self._f = wp.zeros_like(self._x)
         self._v = wp.zeros_like(self._x)

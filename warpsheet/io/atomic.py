@@ -25,8 +25,8 @@ from pathlib import Path
 
 import h5py
 
-from warpsheet.io.errors import RunFileError, StorageError
 from warpsheet.io import safeopen
+from warpsheet.io.errors import RunFileError, StorageError
 from warpsheet.io.safety import check_plain_hdf5
 
 
@@ -108,7 +108,9 @@ def atomic_update(path, create: bool = False, new_bytes: int = 0):
             # Created by this process alone (O_EXCL | O_NOFOLLOW): nothing planted at its name is written.
             fd = safeopen.create_exclusive(tmp)
             try:
-                _write_file(fd, buffer.getbuffer(), mode)  # fsyncs: the data must be on disk before the name points at it
+                _write_file(
+                    fd, buffer.getbuffer(), mode
+                )  # fsyncs: the data must be on disk before the name points at it
             finally:
                 os.close(fd)
         else:
@@ -131,8 +133,10 @@ def atomic_update(path, create: bool = False, new_bytes: int = 0):
 def _check_room(path: Path, need: int) -> None:
     free = shutil.disk_usage(path.parent if str(path.parent) else ".").free
     if free < need:
-        raise OSError(errno.ENOSPC, f"No space left on device (the commit needs about {need / 2**20:.1f} MiB, "
-                                    f"{free / 2**20:.1f} MiB are free)")
+        raise OSError(
+            errno.ENOSPC,
+            f"No space left on device (the commit needs about {need / 2**20:.1f} MiB, {free / 2**20:.1f} MiB are free)",
+        )
 
 
 def _write_file(fd: int, data, mode: int) -> None:
@@ -140,16 +144,20 @@ def _write_file(fd: int, data, mode: int) -> None:
     the file system's OSError."""
     view = memoryview(data)
     while view:
-        view = view[os.write(fd, view):]
+        view = view[os.write(fd, view) :]
     safeopen.seal(fd, mode)
 
 
 def storage_error(path: Path, exc: OSError, create: bool = False) -> RunFileError:
     if "checksum" in str(exc).lower():  # a Fletcher-32 mismatch reading the copy: damage, not storage
-        return RunFileError(f"run file '{path}': damaged data ({str(exc).splitlines()[0][:160]}); "
-                            "the file is unchanged")
+        return RunFileError(
+            f"run file '{path}': damaged data ({str(exc).splitlines()[0][:160]}); the file is unchanged"
+        )
     reason = exc.strerror or str(exc) or type(exc).__name__
     state = "was not created" if create else "is intact at its last commit"
-    return StorageError(f"run file '{path}': a commit failed ({reason}); the file {state} "
-                        "(free some space, then continue with warpsheet run --resume)" if not create else
-                        f"run file '{path}': could not be written ({reason}); the file {state}")
+    return StorageError(
+        f"run file '{path}': a commit failed ({reason}); the file {state} "
+        "(free some space, then continue with warpsheet run --resume)"
+        if not create
+        else f"run file '{path}': could not be written ({reason}); the file {state}"
+    )

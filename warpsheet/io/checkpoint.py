@@ -86,12 +86,20 @@ class Checkpoint:
         """Write (or overwrite in place) /checkpoint in an open run file."""
         g = f.require_group(GROUP)
         _put(g, "positions", self.positions)
-        g.attrs.update(step=int(self.step), strain=float(self.strain), frames=int(self.frames),
-                       wall_time=float(self.wall_time), integrator=self.integrator_name, scene=self.scene,
-                       rng=RNG_NOTE, written=time.time())
+        g.attrs.update(
+            step=int(self.step),
+            strain=float(self.strain),
+            frames=int(self.frames),
+            wall_time=float(self.wall_time),
+            integrator=self.integrator_name,
+            scene=self.scene,
+            rng=RNG_NOTE,
+            written=time.time(),
+        )
         state = g.require_group("integrator")
-        arrays = {k: np.asarray(v.numpy() if hasattr(v, "numpy") else v)
-                  for k, v in self.integrator.items() if _is_array(v)}
+        arrays = {
+            k: np.asarray(v.numpy() if hasattr(v, "numpy") else v) for k, v in self.integrator.items() if _is_array(v)
+        }
         scalars = {k: v for k, v in self.integrator.items() if k not in arrays}
         for key in set(state.attrs) - set(scalars):
             del state.attrs[key]
@@ -119,13 +127,20 @@ class Checkpoint:
                 scalars[key] = value
         parts["/checkpoint/integrator attributes"] = _scalars_digest(scalars)
         parts["/checkpoint/driver attributes"] = _scalars_digest(self.driver)
-        parts["/checkpoint attributes"] = _scalars_digest(dict(
-            step=self.step, strain=self.strain, frames=self.frames, wall_time=self.wall_time,
-            integrator=self.integrator_name, scene=self.scene))
+        parts["/checkpoint attributes"] = _scalars_digest(
+            dict(
+                step=self.step,
+                strain=self.strain,
+                frames=self.frames,
+                wall_time=self.wall_time,
+                integrator=self.integrator_name,
+                scene=self.scene,
+            )
+        )
         return parts
 
     @classmethod
-    def from_file(cls, f: h5py.File, source: str, verify: bool = True, check_frames: bool = True) -> "Checkpoint":
+    def from_file(cls, f: h5py.File, source: str, verify: bool = True, check_frames: bool = True) -> Checkpoint:
         """Read /checkpoint by a fixed schema: every value is checked for type and range and
         (`verify`) against the checksums written with it; anything else is a CheckpointError
         naming the attribute or dataset."""
@@ -139,50 +154,73 @@ class Checkpoint:
             a, state = g.attrs, g["integrator"]
             name = _text(a, "integrator", where)
             if name not in INTEGRATORS:
-                raise CheckpointError(f"{where}: attribute integrator = {name!r}: must be one of {', '.join(INTEGRATORS)}")
+                raise CheckpointError(
+                    f"{where}: attribute integrator = {name!r}: must be one of {', '.join(INTEGRATORS)}"
+                )
             positions = _array(g, "positions", where, None)
             n = positions.shape[0]
             integrator = {}
             for key in state.attrs:
                 if key not in STATE_SCALARS:
-                    raise CheckpointError(f"{where}: integrator attribute {key!r} is not part of any integrator's state "
-                                          f"(known: {', '.join(STATE_SCALARS)})")
+                    raise CheckpointError(
+                        f"{where}: integrator attribute {key!r} is not part of any integrator's state "
+                        f"(known: {', '.join(STATE_SCALARS)})"
+                    )
                 integrator[key] = _number(state.attrs, key, where + " integrator", STATE_SCALARS[key])
             if "dt" not in integrator:
                 raise CheckpointError(f"{where}: integrator attribute 'dt' is missing")
             for key in state:
                 if key not in STATE_ARRAYS:
-                    raise CheckpointError(f"{where}: dataset /checkpoint/integrator/{key} is not part of any "
-                                          f"integrator's state (known: {', '.join(STATE_ARRAYS)})")
+                    raise CheckpointError(
+                        f"{where}: dataset /checkpoint/integrator/{key} is not part of any "
+                        f"integrator's state (known: {', '.join(STATE_ARRAYS)})"
+                    )
                 integrator[key] = _array(state, key, where, n)
             carried = "fsal_strain_velocity" in integrator or "fsal_velocity" in integrator
             if carried != ("fsal_positions" in integrator):
-                raise CheckpointError(f"{where}: /checkpoint/integrator needs both or neither of a carried velocity "
-                                      f"({STATE_ARRAYS[0]}) and {STATE_ARRAYS[1]}")
+                raise CheckpointError(
+                    f"{where}: /checkpoint/integrator needs both or neither of a carried velocity "
+                    f"({STATE_ARRAYS[0]}) and {STATE_ARRAYS[1]}"
+                )
             driver = {}
             if "driver" in g:
                 for key in g["driver"].attrs:
                     if key not in DRIVER_COUNTERS:
-                        raise CheckpointError(f"{where}: driver attribute {key!r} is not a counter of the run loop "
-                                              f"(known: {', '.join(DRIVER_COUNTERS)})")
+                        raise CheckpointError(
+                            f"{where}: driver attribute {key!r} is not a counter of the run loop "
+                            f"(known: {', '.join(DRIVER_COUNTERS)})"
+                        )
                     driver[key] = _number(g["driver"].attrs, key, where + " driver", "real")
-            ckpt = cls(step=_number(a, "step", where, "count"), strain=_number(a, "strain", where, "nonnegative"),
-                       frames=_number(a, "frames", where, "count"), wall_time=_number(a, "wall_time", where, "nonnegative"),
-                       positions=positions, integrator=integrator, integrator_name=name, scene=_text(a, "scene", where),
-                       driver=driver, status=str(_plain(f.attrs.get("status", "running"))))
+            ckpt = cls(
+                step=_number(a, "step", where, "count"),
+                strain=_number(a, "strain", where, "nonnegative"),
+                frames=_number(a, "frames", where, "count"),
+                wall_time=_number(a, "wall_time", where, "nonnegative"),
+                positions=positions,
+                integrator=integrator,
+                integrator_name=name,
+                scene=_text(a, "scene", where),
+                driver=driver,
+                status=str(_plain(f.attrs.get("status", "running"))),
+            )
             if verify:
                 ckpt._verify(a, where)
         except (KeyError, OSError) as exc:
             raise CheckpointError(f"{where}: incomplete or corrupt ({exc})") from None
         frames_on_file = f["trajectory/strain"].shape[0] if "trajectory/strain" in f else 0
         if check_frames and ckpt.frames > frames_on_file:
-            raise CheckpointError(f"run file '{source}': the checkpoint needs {ckpt.frames} frames, the file has {frames_on_file}")
+            raise CheckpointError(
+                f"run file '{source}': the checkpoint needs {ckpt.frames} frames, the file has {frames_on_file}"
+            )
         return ckpt
 
     def _verify(self, attrs, where: str) -> None:
         if "checksums" not in attrs:
-            warnings.warn(f"{where} predates checksums (written before warpsheet stored them): its data is not "
-                          "verified", UnverifiedCheckpointWarning, stacklevel=3)
+            warnings.warn(
+                f"{where} predates checksums (written before warpsheet stored them): its data is not verified",
+                UnverifiedCheckpointWarning,
+                stacklevel=3,
+            )
             return
         try:
             stored = load_json(_text(attrs, "checksums", where))
@@ -195,8 +233,10 @@ class Checkpoint:
         actual = self.checksums()
         for part in sorted(set(stored) | set(actual)):
             if stored.get(part) != actual.get(part):
-                raise CheckpointError(f"{where}: {part} does not match its checksum (the file was damaged or edited "
-                                      "after it was written); refusing to resume from it")
+                raise CheckpointError(
+                    f"{where}: {part} does not match its checksum (the file was damaged or edited "
+                    "after it was written); refusing to resume from it"
+                )
 
 
 def read(path) -> Checkpoint:
@@ -211,8 +251,11 @@ def read(path) -> Checkpoint:
 def scene_differences(stored, given) -> list[str]:
     """Fields in which `given` differs from the `stored` scene ("ca: stored 0.25, given 0.3")."""
     a, b = stored.to_dict(), given.to_dict()
-    return [f"{key}: stored {a.get(key)!r}, given {b.get(key)!r}"
-            for key in a if key not in RESUME_MAY_CHANGE and a.get(key) != b.get(key)]
+    return [
+        f"{key}: stored {a.get(key)!r}, given {b.get(key)!r}"
+        for key in a
+        if key not in RESUME_MAY_CHANGE and a.get(key) != b.get(key)
+    ]
 
 
 class Cadence:
@@ -304,8 +347,9 @@ def _number(attrs, key: str, where: str, kind: str):
     if kind == "real":
         return value
     if not math.isfinite(value) or value < 0 or (kind == "positive" and value == 0):
-        raise CheckpointError(f"{where}: attribute {key} = {value!r}: must be a finite number "
-                              f"{'> 0' if kind == 'positive' else '>= 0'}")
+        raise CheckpointError(
+            f"{where}: attribute {key} = {value!r}: must be a finite number {'> 0' if kind == 'positive' else '>= 0'}"
+        )
     return value
 
 
@@ -315,10 +359,17 @@ def _array(group, key: str, where: str, n: int | None) -> np.ndarray:
     if key not in group or not isinstance(group[key], h5py.Dataset):
         raise CheckpointError(f"{where}: dataset {full} is missing")
     ds = group[key]
-    if ds.dtype not in (np.float32, np.float64) or ds.ndim != 2 or ds.shape[1] != 3 or ds.shape[0] == 0 \
-            or (n is not None and ds.shape[0] != n):
-        raise CheckpointError(f"{where}: dataset {full} must be a float32/float64 array of shape "
-                              f"({'N' if n is None else n}, 3), is {ds.dtype} {ds.shape}")
+    if (
+        ds.dtype not in (np.float32, np.float64)
+        or ds.ndim != 2
+        or ds.shape[1] != 3
+        or ds.shape[0] == 0
+        or (n is not None and ds.shape[0] != n)
+    ):
+        raise CheckpointError(
+            f"{where}: dataset {full} must be a float32/float64 array of shape "
+            f"({'N' if n is None else n}, 3), is {ds.dtype} {ds.shape}"
+        )
     value = ds[()]
     if not np.all(np.isfinite(value)):
         raise CheckpointError(f"{where}: dataset {full} holds non-finite values")
@@ -342,9 +393,11 @@ def resume_point(path, scene, ckpt: Checkpoint | None = None) -> Checkpoint:
     stored = Scene.from_dict(Scene.parse_toml_text(ckpt.scene, source=f"{path}:/checkpoint"))
     changed = scene_differences(stored, scene)
     if changed:
-        raise SceneError(f"resume '{path}': the scene differs from the one the run was started with "
-                         f"({'; '.join(changed)}); a resume continues the stored scene unchanged "
-                         f"(start a new run with initial = \"{path}\" to change it)")
+        raise SceneError(
+            f"resume '{path}': the scene differs from the one the run was started with "
+            f"({'; '.join(changed)}); a resume continues the stored scene unchanged "
+            f'(start a new run with initial = "{path}" to change it)'
+        )
     if ckpt.status in ("finished", "blew up"):
         done = "has finished" if ckpt.status == "finished" else "blew up (a resume would repeat it)"
         raise SceneError(f"resume '{path}': the run {done}; there is nothing to continue")

@@ -43,8 +43,10 @@ def lock_directory() -> Path:
         try:
             path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise RunFileError(f"lock directory '{_shown(path)}' (WARPSHEET_LOCK_DIR): cannot create it "
-                               f"({exc.strerror}); give a directory this user may write") from None
+            raise RunFileError(
+                f"lock directory '{_shown(path)}' (WARPSHEET_LOCK_DIR): cannot create it "
+                f"({exc.strerror}); give a directory this user may write"
+            ) from None
         return path
     path = Path(tempfile.gettempdir()) / f"warpsheet-locks-{os.getuid()}"
     with contextlib.suppress(FileExistsError):
@@ -76,7 +78,7 @@ class RunLock:
     def held(self) -> bool:
         return self._fd is not None
 
-    def acquire(self) -> "RunLock":
+    def acquire(self) -> RunLock:
         if self._fd is not None:
             return self
         for _ in range(10):
@@ -86,8 +88,10 @@ class RunLock:
             except BlockingIOError:
                 holder = _holder(fd)
                 os.close(fd)
-                raise RunFileLocked(f"run file '{self.run_file}': {holder} is writing it (lock {self.path}); "
-                                    "wait for it to end, or stop it first") from None
+                raise RunFileLocked(
+                    f"run file '{self.run_file}': {holder} is writing it (lock {self.path}); "
+                    "wait for it to end, or stop it first"
+                ) from None
             except OSError as exc:
                 os.close(fd)
                 raise RunFileError(f"lock {self.path}: cannot lock it ({exc.strerror})") from None
@@ -131,12 +135,16 @@ class RunLock:
         try:
             return os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW), False
         except FileNotFoundError:
-            raise RunFileError(f"lock directory '{_shown(self.path.parent)}': this user may not write it; "
-                               "set WARPSHEET_LOCK_DIR to a directory all writers may write") from None
+            raise RunFileError(
+                f"lock directory '{_shown(self.path.parent)}': this user may not write it; "
+                "set WARPSHEET_LOCK_DIR to a directory all writers may write"
+            ) from None
         except OSError as exc:
-            raise RunFileError(f"run file '{self.run_file}': its lock {self.path} belongs to {_owner(self.path)} "
-                               f"and cannot be read ({exc.strerror}); if no run of theirs writes this file, "
-                               "they can remove the lock") from None
+            raise RunFileError(
+                f"run file '{self.run_file}': its lock {self.path} belongs to {_owner(self.path)} "
+                f"and cannot be read ({exc.strerror}); if no run of theirs writes this file, "
+                "they can remove the lock"
+            ) from None
 
     def release(self) -> None:
         if self._fd is None:

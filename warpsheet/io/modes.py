@@ -35,8 +35,10 @@ def seeded_state(path, k: int, amplitude: float, n_nodes: int, field: str = "ini
         modes = _dataset(f, "stability/modes", where)
         steady = _dataset(f, "steady/positions", where)
         if modes.ndim != 2 or steady.ndim != 2 or steady.shape[1] != 3:
-            raise SceneError(f"{where}: datasets /stability/modes {modes.shape} and /steady/positions {steady.shape} "
-                             "must have shapes (K, N) and (N, 3)")
+            raise SceneError(
+                f"{where}: datasets /stability/modes {modes.shape} and /steady/positions {steady.shape} "
+                "must have shapes (K, N) and (N, 3)"
+            )
         if not 0 <= k < modes.shape[0]:
             raise SceneError(f"{where}: the file has modes 0 to {modes.shape[0] - 1}")
         if steady.shape[0] != n_nodes or modes.shape[1] != n_nodes:

@@ -54,8 +54,10 @@ from warpsheet.io.safety import RunFileError, load_json, open_plain, unwritten_p
 def mesh_attributes(mesh) -> dict:
     """What the run file says of its mesh: its name, how the loader placed it (the rotation
     and translation applied: vertices = (source - translation) @ rotation.T) and its quality."""
-    out = {"mesh_label": str(getattr(mesh, "label", "") or ""),
-           "mesh_quality": json.dumps(getattr(mesh, "quality", {}))}
+    out = {
+        "mesh_label": str(getattr(mesh, "label", "") or ""),
+        "mesh_quality": json.dumps(getattr(mesh, "quality", {})),
+    }
     if getattr(mesh, "rotation", None) is not None:
         out["mesh_rotation"] = np.asarray(mesh.rotation, dtype=np.float64)
         out["mesh_translation"] = np.asarray(mesh.translation, dtype=np.float64)
@@ -110,13 +112,20 @@ class RunWriter:
             with atomic_update(self.path) as f:
                 # The checkpoint was read before we held the lock: another writer may have moved on since.
                 on_file = f["checkpoint"].attrs.get("checksums") if "checkpoint" in f else None
-                if on_file is not None and hasattr(resume, "checksums") and \
-                        _json(on_file, "checkpoint attribute checksums", self.path) != resume.checksums():
-                    raise RunFileError(f"run file '{self.path}': its checkpoint changed since it was read "
-                                       "(another writer?); run the resume again")
+                if (
+                    on_file is not None
+                    and hasattr(resume, "checksums")
+                    and _json(on_file, "checkpoint attribute checksums", self.path) != resume.checksums()
+                ):
+                    raise RunFileError(
+                        f"run file '{self.path}': its checkpoint changed since it was read "
+                        "(another writer?); run the resume again"
+                    )
                 if f["mesh/reference"].shape != mesh.vertices.shape:
-                    raise RunFileError(f"run file '{self.path}': its mesh has {f['mesh/reference'].shape[0]} nodes, "
-                                       f"the scene's {mesh.n_nodes}")
+                    raise RunFileError(
+                        f"run file '{self.path}': its mesh has {f['mesh/reference'].shape[0]} nodes, "
+                        f"the scene's {mesh.n_nodes}"
+                    )
                 # The same node count is not the same mesh: compare contents (a mesh file may have been edited).
                 # Files from before mesh_sha256 are compared with the mesh they store.
                 stored = f.attrs.get("mesh_sha256")
@@ -124,20 +133,29 @@ class RunWriter:
                     stored = mesh_digest(f["mesh/reference"][()], f["mesh/triangles"][()])
                 if str(stored) != mesh_digest(mesh.vertices, mesh.triangles):
                     source = f"mesh.file '{scene.mesh.file}'" if scene.mesh.file else "the scene's mesh"
-                    raise RunFileError(f"run file '{self.path}': {source} differs from the mesh the run started with "
-                                       f"(attribute mesh_sha256); a resume needs the same mesh")
+                    raise RunFileError(
+                        f"run file '{self.path}': {source} differs from the mesh the run started with "
+                        f"(attribute mesh_sha256); a resume needs the same mesh"
+                    )
                 for key in FRAME_DATASETS:
                     f[key].resize(self.frames, axis=0)
                 self.counts_steps = isinstance(f.get(STEPS), h5py.Dataset)  # files from before it go on without
                 if self.counts_steps:
                     f[STEPS].resize(self.frames, axis=0)
                 resumes = _json_list(f.attrs.get("resumes"))
-                resumes.append({**provenance.record(model.device), "warpsheet_version": __version__,
-                                "warp_version": _warp_version()})
+                resumes.append(
+                    {
+                        **provenance.record(model.device),
+                        "warpsheet_version": __version__,
+                        "warp_version": _warp_version(),
+                    }
+                )
                 resumed = _plain_attr(f.attrs.get("resumed", 0))
                 if isinstance(resumed, (bool, np.bool_)) or not isinstance(resumed, (int, np.integer)) or resumed < 0:
-                    raise RunFileError(f"run file '{self.path}': attribute resumed = {resumed!r}: must be a count "
-                                       "of resumes (an integer >= 0; the file is damaged)"[:300])
+                    raise RunFileError(
+                        f"run file '{self.path}': attribute resumed = {resumed!r}: must be a count "
+                        "of resumes (an integer >= 0; the file is damaged)"[:300]
+                    )
                 f.attrs.update(status="running", resumed=int(resumed) + 1, resumes=json.dumps(resumes))
                 # What the run loop needs to carry on as if never stopped (steady-state history, last good frame).
                 self.saved = {key: f[key][: self.frames] for key in FRAME_DATASETS}
@@ -183,7 +201,9 @@ class RunWriter:
         """Atomically add the frames kept since the last commit, a new checkpoint (if given),
         root attributes and whatever `extra(file)` writes."""
         pending = sum(np.asarray(obs["positions"]).nbytes for _, obs in self._pending)
-        with atomic_update(self.path, new_bytes=pending + (0 if checkpoint is None else 4 * checkpoint.positions.nbytes)) as f:
+        with atomic_update(
+            self.path, new_bytes=pending + (0 if checkpoint is None else 4 * checkpoint.positions.nbytes)
+        ) as f:
             on_disk = f["trajectory/strain"].shape[0]
             new = [obs for index, obs in self._pending if index >= on_disk]  # an interrupted commit may have landed
             if new:
@@ -213,7 +233,9 @@ class RunWriter:
                 extra(f)
 
         if blowup is not None:
-            attrs.update(status="blew up", blowup_cause=blowup.cause, blowup_strain=blowup.strain, blowup_knob=blowup.knob)
+            attrs.update(
+                status="blew up", blowup_cause=blowup.cause, blowup_strain=blowup.strain, blowup_knob=blowup.knob
+            )
         try:
             self.commit(extra=last, **attrs)
         finally:
@@ -264,7 +286,9 @@ def check_writable(path: Path, overwrite: bool) -> None:
         with tempfile.TemporaryFile(dir=parent, prefix=".warpsheet-probe-"):
             pass
     except OSError as exc:
-        raise SceneError(f"output '{shown(path)}': directory '{shown(parent)}' is not writable ({exc.strerror})") from None
+        raise SceneError(
+            f"output '{shown(path)}': directory '{shown(parent)}' is not writable ({exc.strerror})"
+        ) from None
 
 
 @contextlib.contextmanager
@@ -310,8 +334,10 @@ def check_layout(f: h5py.File, source: str) -> None:
         value = _plain_attr(f.attrs.get(key, 0))
         number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
         if not number or (count and not (math.isfinite(value) and int(value) == value and value >= 0)):
-            raise RunFileError(f"{where}: attribute {key} = {value!r}: must be "
-                               f"{'an integer >= 0' if count else 'a number'} (the file is damaged)"[:300])
+            raise RunFileError(
+                f"{where}: attribute {key} = {value!r}: must be "
+                f"{'an integer >= 0' if count else 'a number'} (the file is damaged)"[:300]
+            )
     sets = {}
     for name in ("mesh/reference", "mesh/triangles", *FRAME_DATASETS):
         ds = f.get(name)
@@ -319,7 +345,9 @@ def check_layout(f: h5py.File, source: str) -> None:
             raise RunFileError(f"{where}: dataset /{name} is missing (the file is damaged)")
         kind = "iu" if name == "mesh/triangles" else "f"
         if ds.dtype.kind not in kind:
-            raise RunFileError(f"{where}: dataset /{name} holds {ds.dtype}, not {'integers' if kind == 'iu' else 'floats'}")
+            raise RunFileError(
+                f"{where}: dataset /{name} holds {ds.dtype}, not {'integers' if kind == 'iu' else 'floats'}"
+            )
         problem = unwritten_part(ds)
         if problem:
             raise RunFileError(f"{where}: dataset /{name} {problem} (the file is damaged)")
@@ -334,16 +362,24 @@ def check_layout(f: h5py.File, source: str) -> None:
     for name, dims in FRAME_DATASETS.items():
         want = (frames, *(n if d == "N" else d for d in dims))
         if sets[name].shape != want:
-            raise RunFileError(f"{where}: dataset /{name} has shape {sets[name].shape}; "
-                               f"the run's {max(frames, 0)} frames of {n} nodes need {want}")
+            raise RunFileError(
+                f"{where}: dataset /{name} has shape {sets[name].shape}; "
+                f"the run's {max(frames, 0)} frames of {n} nodes need {want}"
+            )
     steps = f.get(STEPS)
-    if steps is not None and not (isinstance(steps, h5py.Dataset) and steps.dtype.kind in "iu" and steps.shape == (max(frames, 0),)
-                                  and not unwritten_part(steps)):
+    if steps is not None and not (
+        isinstance(steps, h5py.Dataset)
+        and steps.dtype.kind in "iu"
+        and steps.shape == (max(frames, 0),)
+        and not unwritten_part(steps)
+    ):
         raise RunFileError(f"{where}: dataset /{STEPS} must hold one integer per frame (the file is damaged)")
     triangles = tri[()]
     if triangles.min() < 0 or triangles.max() >= n:
-        raise RunFileError(f"{where}: dataset /mesh/triangles indexes node {int(triangles.max() if triangles.max() >= n else triangles.min())}, "
-                           f"outside the {n} nodes of /mesh/reference")
+        raise RunFileError(
+            f"{where}: dataset /mesh/triangles indexes node {int(triangles.max() if triangles.max() >= n else triangles.min())}, "
+            f"outside the {n} nodes of /mesh/reference"
+        )
     if not np.all(np.isfinite(ref[()])):
         raise RunFileError(f"{where}: dataset /mesh/reference holds NaN or infinity")
     if not np.all(np.isfinite(sets["trajectory/strain"][()])):
@@ -372,7 +408,9 @@ def frame_index(f: h5py.File, source: str, strain: float | None) -> int:
     lo, hi = float(strains.min()), float(strains.max())
     slack = 1e-9 * max(1.0, abs(hi))
     if not lo - slack <= strain <= hi + slack:
-        raise RunFileError(f"run file '{source}': no frame at strain {strain:g}; its frames cover strain {lo:g} to {hi:g}")
+        raise RunFileError(
+            f"run file '{source}': no frame at strain {strain:g}; its frames cover strain {lo:g} to {hi:g}"
+        )
     return int(np.argmin(np.abs(strains - strain)))
 
 
@@ -426,12 +464,20 @@ def load_run(path) -> Run:
         if not np.all(np.isfinite(positions)):
             raise RunFileError(f"run file '{path}': dataset /trajectory/positions holds NaN or infinity")
         try:
-            return Run(path=Path(path), scene=Scene.from_dict(Scene.parse_toml_text(str(attrs["scene"]), str(path))),
-                       status=str(attrs.get("status", "?")), stop_reason=attrs.get("stop_reason"),
-                       strain=f["trajectory/strain"][:], positions=positions,
-                       half_length=f["observables/half_length"][:], dipole=f["observables/dipole"][:],
-                       dipole_eigenvalues=f["observables/dipole_eigenvalues"][:],
-                       triangles=f["mesh/triangles"][:], reference=f["mesh/reference"][:], attrs=attrs,
-                       steps=f[STEPS][:] if STEPS in f else None)
+            return Run(
+                path=Path(path),
+                scene=Scene.from_dict(Scene.parse_toml_text(str(attrs["scene"]), str(path))),
+                status=str(attrs.get("status", "?")),
+                stop_reason=attrs.get("stop_reason"),
+                strain=f["trajectory/strain"][:],
+                positions=positions,
+                half_length=f["observables/half_length"][:],
+                dipole=f["observables/dipole"][:],
+                dipole_eigenvalues=f["observables/dipole_eigenvalues"][:],
+                triangles=f["mesh/triangles"][:],
+                reference=f["mesh/reference"][:],
+                attrs=attrs,
+                steps=f[STEPS][:] if STEPS in f else None,
+            )
         except KeyError as exc:
             raise RunFileError(f"run file '{path}': missing dataset ({exc})") from None

@@ -26,6 +26,7 @@ from warpsheet.io.errors import StorageError
 
 NAME_MAX = 255  # bytes of one path component on the common file systems
 
+
 def path_problem(path) -> str | None:
     """Why `path` cannot name a file at all (not UTF-8, a component over NAME_MAX bytes), or None."""
     text = os.fspath(path)
@@ -62,14 +63,20 @@ def check_output(path, overwrite: bool, what: str = "output") -> None:
         try:
             target = os.stat(path)
         except OSError:
-            raise SceneError(f"{where}: is a symbolic link to nothing ({shown(os.readlink(path))}); "
-                             "warpsheet never writes through a link: remove it") from None
+            raise SceneError(
+                f"{where}: is a symbolic link to nothing ({shown(os.readlink(path))}); "
+                "warpsheet never writes through a link: remove it"
+            ) from None
         if not stat.S_ISREG(target.st_mode):
-            raise SceneError(f"{where}: is a symbolic link to {file_kind(target.st_mode)}; only a regular file "
-                             "(or nothing) may be replaced")
+            raise SceneError(
+                f"{where}: is a symbolic link to {file_kind(target.st_mode)}; only a regular file "
+                "(or nothing) may be replaced"
+            )
         if not overwrite:
-            raise SceneError(f"{where}: exists (a symbolic link); pass --overwrite to replace the link itself "
-                             "(its target is never written)")
+            raise SceneError(
+                f"{where}: exists (a symbolic link); pass --overwrite to replace the link itself "
+                "(its target is never written)"
+            )
         return
     if not stat.S_ISREG(info.st_mode):
         raise SceneError(f"{where}: is {file_kind(info.st_mode)}; only a regular file (or nothing) may be replaced")
@@ -124,8 +131,10 @@ def replace(tmp: Path, path: Path) -> None:
     nothing may be there) and fsync the directory, so that the new name is on disk too."""
     info = _lstat(path)
     if info is not None and not (stat.S_ISREG(info.st_mode) or stat.S_ISLNK(info.st_mode)):
-        raise SceneError(f"output '{shown(path)}': is now {file_kind(info.st_mode)}; only a regular file "
-                         "(or nothing) may be replaced")
+        raise SceneError(
+            f"output '{shown(path)}': is now {file_kind(info.st_mode)}; only a regular file "
+            "(or nothing) may be replaced"
+        )
     os.replace(tmp, path)
     fsync_directory(path.parent)
 

@@ -20,7 +20,6 @@ from h5py import h5d, h5g, h5l, h5o, h5z
 
 from warpsheet.io.errors import RunFileError
 
-
 # Filters HDF5 applies from its own code (no plugin library is loaded for them).
 ALLOWED_FILTERS = {h5z.FILTER_DEFLATE: "gzip", h5z.FILTER_SHUFFLE: "shuffle", h5z.FILTER_FLETCHER32: "fletcher32"}
 LINK_KINDS = {h5l.TYPE_SOFT: "a soft link", h5l.TYPE_EXTERNAL: "an external link"}
@@ -37,8 +36,10 @@ def check_plain_hdf5(f: h5py.File, source: str, error: type[Exception] = RunFile
     except (RuntimeError, OSError, KeyError, ValueError, TypeError) as exc:
         if isinstance(exc, error):
             raise
-        raise error(f"run file '{source}': damaged HDF5 structure ({type(exc).__name__}: "
-                    f"{str(exc).splitlines()[0][:160] if str(exc) else ''})") from None
+        raise error(
+            f"run file '{source}': damaged HDF5 structure ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0][:160] if str(exc) else ''})"
+        ) from None
 
 
 # Bounds on a file's structure. warpsheet's files are a few levels deep and hold at most some
@@ -101,8 +102,10 @@ def _check_plain(f: h5py.File, source: str, error: type[Exception]) -> None:
     def spend(n: int) -> None:
         budget[0] -= n
         if budget[0] < 0:
-            raise error(f"run file '{source}': refused, more than {MAX_OBJECTS} objects and attributes "
-                        "(warpsheet files hold far fewer)")
+            raise error(
+                f"run file '{source}': refused, more than {MAX_OBJECTS} objects and attributes "
+                "(warpsheet files hold far fewer)"
+            )
 
     spend(_attribute_count(f.id))
     _check_attrs(f, "/", problems)
@@ -130,8 +133,10 @@ def _check_plain(f: h5py.File, source: str, error: type[Exception]) -> None:
             spend(_attribute_count(oid))
             if isinstance(oid, h5g.GroupID):
                 if depth + 1 > MAX_DEPTH:
-                    raise error(f"run file '{source}': refused, {where[:200]} is nested more than {MAX_DEPTH} "
-                                "groups deep (warpsheet files are a few levels deep)")
+                    raise error(
+                        f"run file '{source}': refused, {where[:200]} is nested more than {MAX_DEPTH} "
+                        "groups deep (warpsheet files are a few levels deep)"
+                    )
                 obj = h5py.Group(oid)
                 queue.append((where, oid, depth + 1))
             elif isinstance(oid, h5d.DatasetID):
@@ -141,8 +146,10 @@ def _check_plain(f: h5py.File, source: str, error: type[Exception]) -> None:
                 obj = h5py.Datatype(oid)
             _check_attrs(obj, where, problems)
     if link_problems:
-        raise error(f"run file '{source}': refused, {link_problems[0]} (warpsheet files hold only data, "
-                    "never links to other objects or files)")
+        raise error(
+            f"run file '{source}': refused, {link_problems[0]} (warpsheet files hold only data, "
+            "never links to other objects or files)"
+        )
     if problems:
         raise error(f"run file '{source}': refused, {problems[0]} (warpsheet files hold only their own data)")
 
@@ -161,8 +168,10 @@ def _dataset_problems(ds: h5py.Dataset, where: str) -> list[str]:
     for i in range(plist.get_nfilters()):
         code, _flags, _values, fname = plist.get_filter(i)
         if code not in ALLOWED_FILTERS:
-            return [f"{where} uses HDF5 filter {code} ({fname.decode(errors='replace')!r}); "
-                    f"allowed: {', '.join(ALLOWED_FILTERS.values())}"]
+            return [
+                f"{where} uses HDF5 filter {code} ({fname.decode(errors='replace')!r}); "
+                f"allowed: {', '.join(ALLOWED_FILTERS.values())}"
+            ]
     if _is_reference(ds.dtype):
         return [f"{where} holds object references"]
     return []

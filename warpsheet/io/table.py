@@ -55,7 +55,7 @@ def read_table(path, group: str = "runs") -> dict[str, np.ndarray]:
         raise RunFileError(f"{where}: not a readable HDF5 file ({str(exc).splitlines()[0][:160]})") from None
     lengths = {len(column) for column in out.values()}
     if len(lengths) > 1:
-        raise RunFileError(f"{where}: the columns of /{group} have different lengths {sorted(lengths)} (the file is damaged)")
+        raise RunFileError(
+            f"{where}: the columns of /{group} have different lengths {sorted(lengths)} (the file is damaged)"
+        )
     return out
-
-

@@ -61,7 +61,6 @@ def _import_pxr() -> None:
         importlib.import_module(f"pxr.{name}")
 
 
-
 class UsdWriter:
     """Observer for `Simulation.run(observers=[...])` that writes a time-sampled USD mesh.
 
@@ -110,7 +109,9 @@ class UsdWriter:
         # A .usdz is a package of that layer, made at the end.
         self._tmpdir = tempfile.mkdtemp(prefix="warpsheet-usd-")
         self._cleanup = weakref.finalize(self, shutil.rmtree, self._tmpdir, True)
-        self.layer_path = Path(self._tmpdir) / (self.path.stem + (".usdc" if self.path.suffix == ".usdz" else self.path.suffix))
+        self.layer_path = Path(self._tmpdir) / (
+            self.path.stem + (".usdc" if self.path.suffix == ".usdz" else self.path.suffix)
+        )
         self.stage = Usd.Stage.CreateNew(str(self.layer_path))
         stage = self.stage
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -252,6 +253,7 @@ class UsdWriter:
 
     def _write_colors(self) -> None:
         import matplotlib  # optional and slow to load: only for pictures
+
         _load_pxr()
         from pxr import Gf
 

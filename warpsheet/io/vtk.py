@@ -59,13 +59,14 @@ def check_out_dir(out: Path) -> None:
             raise SceneError(f"{where}: directory '{shown(parent)}' does not exist") from None
         return
     if stat.S_ISLNK(info.st_mode):
-        raise SceneError(f"{where}: is a symbolic link; give the directory itself (warpsheet never writes through a link)")
+        raise SceneError(
+            f"{where}: is a symbolic link; give the directory itself (warpsheet never writes through a link)"
+        )
     if not stat.S_ISDIR(info.st_mode):
         raise SceneError(f"{where}: is not a directory")
 
 
-def export_vtk(run, out, every: int = 1, overwrite: bool = False, progress: bool = False,
-               node_forces=None) -> Path:
+def export_vtk(run, out, every: int = 1, overwrite: bool = False, progress: bool = False, node_forces=None) -> Path:
     """Write every `every`-th saved frame of run file `run` (and its last) to directory `out`
     as VTU files with a PVD time series; returns the .pvd's path. Every output name is checked
     before any is written (an existing one needs `overwrite`). `node_forces(x)`: the (N, 3)
@@ -105,10 +106,13 @@ def export_vtk(run, out, every: int = 1, overwrite: bool = False, progress: bool
                 meshio.write(source, meshio.Mesh(x, cells, point_data=data), file_format="vtu")
                 publish(source, out / names[k], "ParaView output")
                 source.unlink()
-    entries = "\n".join(f'    <DataSet timestep="{float(strain[k])!r}" group="" part="0" file={quoteattr(names[k])}/>'
-                        for k in picks)
-    text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
-            f"  <Collection>\n{entries}\n  </Collection>\n</VTKFile>\n")
+    entries = "\n".join(
+        f'    <DataSet timestep="{float(strain[k])!r}" group="" part="0" file={quoteattr(names[k])}/>' for k in picks
+    )
+    text = (
+        '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
+        f"  <Collection>\n{entries}\n  </Collection>\n</VTKFile>\n"
+    )
     return write_bytes(pvd, text.encode(), what="ParaView output")
 
 

@@ -53,18 +53,31 @@ def check_scenes(scenes) -> list[Scene]:
     check_shared(scenes, "ensemble")
     first = scenes[0]
     if first.integrator != "rk4":
-        raise SceneError(f"ensemble: integrator = {first.integrator!r}: ensembles take fixed RK4 steps (integrator = \"rk4\")")
+        raise SceneError(
+            f'ensemble: integrator = {first.integrator!r}: ensembles take fixed RK4 steps (integrator = "rk4")'
+        )
     return scenes
 
 
 class Ensemble:
     """B sheets of one mesh advanced together by RK4, every stage on the device."""
 
-    def __init__(self, scenes, cpu_threads: int | None = None, mesh=None, stokeslet_method: str = "auto",
-                 allow_costly: bool = False):
+    def __init__(
+        self,
+        scenes,
+        cpu_threads: int | None = None,
+        mesh=None,
+        stokeslet_method: str = "auto",
+        allow_costly: bool = False,
+    ):
         self.scenes = check_scenes(scenes)
-        self.engine = Simulation(self.scenes, cpu_threads=cpu_threads, mesh=mesh, stokeslet_method=stokeslet_method,
-                                 allow_costly=allow_costly)
+        self.engine = Simulation(
+            self.scenes,
+            cpu_threads=cpu_threads,
+            mesh=mesh,
+            stokeslet_method=stokeslet_method,
+            allow_costly=allow_costly,
+        )
         self.device, self.mesh, self.model = self.engine.device, self.engine.mesh, self.engine.model
         self.dt, self.integrator = self.engine.dt, self.engine.integrator
 
@@ -124,8 +137,13 @@ class Ensemble:
         frozen: dict[int, dict] = {}  # sheet -> its observables when it stopped
         t0 = time.perf_counter()
         sheets = engine.observe_sheets()
-        bar = tqdm(total=round(total, 6), unit="strain", disable=not progress, leave=False,
-                   bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]")
+        bar = tqdm(
+            total=round(total, 6),
+            unit="strain",
+            disable=not progress,
+            leave=False,
+            bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} strain [{elapsed}<{remaining}{postfix}]",
+        )
         try:
             while engine.steps < total_steps and not all(reasons):
                 engine.step(min(every, total_steps - engine.steps))
@@ -144,11 +162,23 @@ class Ensemble:
             bar.close()
         wall = time.perf_counter() - t0
         obs = stack_sheets([frozen.get(b, sheet) for b, sheet in enumerate(sheets)], self.strain)
-        return EnsembleResult(self.strain, self.steps, wall, [r or "strain" for r in reasons],
-                              obs["half_length"], obs["dipole_eigenvalues"], obs["positions"])
+        return EnsembleResult(
+            self.strain,
+            self.steps,
+            wall,
+            [r or "strain" for r in reasons],
+            obs["half_length"],
+            obs["dipole_eigenvalues"],
+            obs["positions"],
+        )
 
 
 def stack_sheets(sheets: list[dict], strain: float) -> dict:
     """The engine's per-sheet observables as arrays with the sheet first."""
-    return {"strain": strain, **{key: np.array([sheet[key] for sheet in sheets])
-                                 for key in ("half_length", "dipole", "dipole_eigenvalues", "positions")}}
+    return {
+        "strain": strain,
+        **{
+            key: np.array([sheet[key] for sheet in sheets])
+            for key in ("half_length", "dipole", "dipole_eigenvalues", "positions")
+        },
+    }

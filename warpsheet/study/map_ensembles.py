@@ -59,7 +59,7 @@ def stems(paths) -> str:
     """The files' stems, their common start written once: 'run{, _more, _more2}'; else 'a + b'."""
     names = [Path(path).stem for path in paths]
     common = os.path.commonprefix(names) if len(names) > 1 else ""
-    return f"{common}{{{', '.join(name[len(common):] for name in names)}}}" if common else " + ".join(names)
+    return f"{common}{{{', '.join(name[len(common) :] for name in names)}}}" if common else " + ".join(names)
 
 
 def thin_trajectories(every: float, src: str | Path, dst: str | Path) -> Path:

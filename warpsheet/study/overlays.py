@@ -28,21 +28,34 @@ def load_overlay(path, name: str) -> dict:
         if "scene" in f.attrs and "observables/half_length" in f and "branch" not in f:
             scene = Scene.from_dict(Scene.parse_toml_text(f.attrs["scene"], str(path)))
             hl = f["observables/half_length"][-1]
-            return {"label": f"RK4 run {path.name} ({f.attrs.get('stop_reason', '?')})",
-                    "param": np.array([getattr(scene, name)]), "half_length": np.array([hl]), "kind": "run"}
+            return {
+                "label": f"RK4 run {path.name} ({f.attrs.get('stop_reason', '?')})",
+                "param": np.array([getattr(scene, name)]),
+                "half_length": np.array([hl]),
+                "kind": "run",
+            }
         for group in (f.get("ramp"), f):
             if group is None:
                 continue
             key = name if name in group else "param" if "param" in group else None
             if key is not None and "half_length" in group and isinstance(group[key], h5py.Dataset):
                 direction = group.attrs.get("direction", "")
-                return {"label": f"RK4 ramp {direction}".strip() + f" ({path.name})", "param": group[key][()],
-                        "half_length": group["half_length"][()], "kind": f"ramp {direction}".strip()}
+                return {
+                    "label": f"RK4 ramp {direction}".strip() + f" ({path.name})",
+                    "param": group[key][()],
+                    "half_length": group["half_length"][()],
+                    "kind": f"ramp {direction}".strip(),
+                }
         if "branch" in f:
-            return {"label": f"branch {path.name}", "param": f["branch/param"][()],
-                    "half_length": f["branch/half_length"][()], "kind": "branch"}
-    raise RunFileError(f"--overlay '{path}': neither a run file, a ramp (datasets {name}/param and half_length) "
-                       "nor a branch file")
+            return {
+                "label": f"branch {path.name}",
+                "param": f["branch/param"][()],
+                "half_length": f["branch/half_length"][()],
+                "kind": "branch",
+            }
+    raise RunFileError(
+        f"--overlay '{path}': neither a run file, a ramp (datasets {name}/param and half_length) nor a branch file"
+    )
 
 
 def _ramp_overlay(path: Path) -> dict:
@@ -54,6 +67,10 @@ def _ramp_overlay(path: Path) -> dict:
     steps = [s for s in result.steps if s.role in ("step", "refine") and s.outcome == "bounded"]
     values = result.spec.values
     direction = "up" if values[-1] >= values[0] else "down"
-    return {"label": f"RK4 ramp {direction} ({result.spec.name})", "param": np.array([s.value for s in steps]),
-            "half_length": np.array([s.row["half_length"] for s in steps]), "kind": f"ramp {direction}",
-            "brackets": [(b.lo, b.hi) for b in result.brackets]}
+    return {
+        "label": f"RK4 ramp {direction} ({result.spec.name})",
+        "param": np.array([s.value for s in steps]),
+        "half_length": np.array([s.row["half_length"] for s in steps]),
+        "kind": f"ramp {direction}",
+        "brackets": [(b.lo, b.hi) for b in result.brackets],
+    }

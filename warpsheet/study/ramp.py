@@ -63,14 +63,26 @@ def check_name(name, field: str) -> str:
     one plain path component, so it can never point outside it (SceneError naming `field`)."""
     if not isinstance(name, str) or not name:
         raise SceneError(f"{field} = {name!r}: must be non-empty text")
-    bad = ("contains '/'" if "/" in name else "contains '\\'" if "\\" in name
-           else "contains NUL" if "\0" in name
-           else "contains control characters" if any(ord(ch) < 32 or ord(ch) == 127 for ch in name)
-           else "starts with '.'" if name.startswith(".")
-           else f"is longer than {MAX_NAME} characters" if len(name) > MAX_NAME else None)
+    bad = (
+        "contains '/'"
+        if "/" in name
+        else "contains '\\'"
+        if "\\" in name
+        else "contains NUL"
+        if "\0" in name
+        else "contains control characters"
+        if any(ord(ch) < 32 or ord(ch) == 127 for ch in name)
+        else "starts with '.'"
+        if name.startswith(".")
+        else f"is longer than {MAX_NAME} characters"
+        if len(name) > MAX_NAME
+        else None
+    )
     if bad:
-        raise SceneError(f"{field} = {name!r}: {bad}; a name becomes a file name under the output "
-                         "directory (letters, digits, -, _, = ...; no path)")
+        raise SceneError(
+            f"{field} = {name!r}: {bad}; a name becomes a file name under the output "
+            "directory (letters, digits, -, _, = ...; no path)"
+        )
     return name
 
 
@@ -111,7 +123,7 @@ class RampSpec:
             raise SceneError(f"{where}: {bad[0]!r} is not a scene field a ramp may set")
 
     @classmethod
-    def from_dict(cls, d: dict, field: str = "ramp") -> "RampSpec":
+    def from_dict(cls, d: dict, field: str = "ramp") -> RampSpec:
         """From a [[ramp]] table: options, one scene field given as a list (or a
         {start, stop, step} table) that is ramped, and scalar scene fields to set."""
         if not isinstance(d, dict):
@@ -125,12 +137,16 @@ class RampSpec:
             parameter = options.pop("parameter", "ca")
             values = options.pop("values")
             if ramped:
-                raise SceneError(f"{field}: give the values either as values = [...] or as {next(iter(ramped))} = [...]")
+                raise SceneError(
+                    f"{field}: give the values either as values = [...] or as {next(iter(ramped))} = [...]"
+                )
         else:
             options.pop("parameter", None)
             if len(ramped) != 1:
-                raise SceneError(f"{field}: exactly one scene field must be a list of values to ramp (e.g. ca = [0.1, 0.2]); "
-                                 f"got {sorted(ramped) or 'none'}")
+                raise SceneError(
+                    f"{field}: exactly one scene field must be a list of values to ramp (e.g. ca = [0.1, 0.2]); "
+                    f"got {sorted(ramped) or 'none'}"
+                )
             parameter, values = next(iter(ramped.items()))
             d.pop(parameter)
         values = expand_values(values, f"{field}.{parameter}")
@@ -166,8 +182,10 @@ def expand_values(values, field: str) -> list[float]:
             raise SceneError(f"{field}: step = {step!r}: must be > 0 (the direction comes from start and stop)")
         count = abs(stop - start) / step + 1  # a float: a tiny step must not become a huge integer first
         if not count <= MAX_VALUES:
-            raise SceneError(f"{field}: {start:g} to {stop:g} in steps of {step:g} gives {count:.3g} values; "
-                             f"a ramp has at most {MAX_VALUES}")
+            raise SceneError(
+                f"{field}: {start:g} to {stop:g} in steps of {step:g} gives {count:.3g} values; "
+                f"a ramp has at most {MAX_VALUES}"
+            )
         return [float(v) for v in np.round(np.linspace(start, stop, int(round(count - 1)) + 1), 12)]
     if not isinstance(values, list) or not values or not all(_is_number(v) for v in values):
         raise SceneError(f"{field} = {values!r}: must be a non-empty list of finite numbers"[:300])
@@ -220,7 +238,9 @@ class Step:
         if self.outcome != "bounded":
             return self.outcome
         moving = "" if self.settled else f", still moving: l spread {self.row['l_spread']:.2g} over the last window"
-        return f"l_s={self.row['half_length']:.4g} ({self.row.get('shape') or '?'}, {self.row.get('stop_reason')}{moving})"
+        return (
+            f"l_s={self.row['half_length']:.4g} ({self.row.get('shape') or '?'}, {self.row.get('stop_reason')}{moving})"
+        )
 
 
 @dataclasses.dataclass
@@ -255,13 +275,19 @@ class RampResult:
         return [s for s in self.steps if s.role == "step"]
 
     def to_json(self) -> str:
-        return json.dumps({
-            "spec": self.spec.to_dict(),
-            "complete": self.complete,
-            "steps": [{k: getattr(s, k) for k in ("role", "index", "value", "path", "initial")}
-                      | ({"row": _jsonable(s.row)} if s.outcome == "failed" else {}) for s in self.steps],
-            "brackets": [dataclasses.asdict(b) for b in self.brackets],
-        }, indent=1)
+        return json.dumps(
+            {
+                "spec": self.spec.to_dict(),
+                "complete": self.complete,
+                "steps": [
+                    {k: getattr(s, k) for k in ("role", "index", "value", "path", "initial")}
+                    | ({"row": _jsonable(s.row)} if s.outcome == "failed" else {})
+                    for s in self.steps
+                ],
+                "brackets": [dataclasses.asdict(b) for b in self.brackets],
+            },
+            indent=1,
+        )
 
 
 def _jsonable(row: dict) -> dict:
@@ -321,8 +347,12 @@ def ramp_scenes(base: Scene, spec: RampSpec) -> list[Scene]:
     base = Scene.from_dict({**base.to_dict(), **spec.overrides})
     scenes = [base.replace(**{spec.parameter: v}) for v in spec.values]
     if spec.stretch_to is not None:
-        scenes.append(base.replace(max_half_length=spec.stretch_to, ca=spec.stretch_ca or (
-            max(spec.values) if spec.parameter == "ca" else base.ca)))
+        scenes.append(
+            base.replace(
+                max_half_length=spec.stretch_to,
+                ca=spec.stretch_ca or (max(spec.values) if spec.parameter == "ca" else base.ca),
+            )
+        )
     if len(spec.values) > 1:
         scenes += [scenes[-1]] * spec.refine
     return scenes
@@ -340,24 +370,39 @@ def check_ramp_cost(base: Scene, spec: RampSpec, allow_costly: bool = False) -> 
         try:
             est = budget.check(scene, nodes, l_min, allow_costly)
         except SceneError as exc:
-            raise SceneError(f"ramp {spec.name!r} at {spec.parameter} = {getattr(scene, spec.parameter)!r}: "
-                             f"{str(exc).removeprefix('scene: ')}") from None
+            raise SceneError(
+                f"ramp {spec.name!r} at {spec.parameter} = {getattr(scene, spec.parameter)!r}: "
+                f"{str(exc).removeprefix('scene: ')}"
+            ) from None
         total_steps += est.steps
         total_pairs += est.pair_evaluations
-    why = (f"{budget.count_text(total_steps)} steps in all is more than {budget.MAX_STEPS:.0e}"
-           if total_steps > budget.MAX_STEPS else
-           f"{total_pairs:.3g} Stokeslet pair evaluations in all is more than {budget.MAX_PAIR_EVALUATIONS:.0e}"
-           if total_pairs > budget.MAX_PAIR_EVALUATIONS else None)
+    why = (
+        f"{budget.count_text(total_steps)} steps in all is more than {budget.MAX_STEPS:.0e}"
+        if total_steps > budget.MAX_STEPS
+        else f"{total_pairs:.3g} Stokeslet pair evaluations in all is more than {budget.MAX_PAIR_EVALUATIONS:.0e}"
+        if total_pairs > budget.MAX_PAIR_EVALUATIONS
+        else None
+    )
     if why and not allow_costly:
-        raise SceneError(f"ramp {spec.name!r}: refused before start, {why} ({len(spec.values)} values, "
-                         f"refine {spec.refine}) (docs/reports/faults.md, 'Cost refused up front'); "
-                         "pass --allow-costly to run it anyway")
-    return budget.Estimate(nodes=nodes, steps=total_steps, pair_evaluations=total_pairs, frames=0.0,
-                           file_bytes=0.0, memory_bytes=0.0)
+        raise SceneError(
+            f"ramp {spec.name!r}: refused before start, {why} ({len(spec.values)} values, "
+            f"refine {spec.refine}) (docs/reports/faults.md, 'Cost refused up front'); "
+            "pass --allow-costly to run it anyway"
+        )
+    return budget.Estimate(
+        nodes=nodes, steps=total_steps, pair_evaluations=total_pairs, frames=0.0, file_bytes=0.0, memory_bytes=0.0
+    )
 
 
-def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress: bool = False, log=None,
-             allow_costly: bool = False) -> RampResult:
+def run_ramp(
+    base: Scene,
+    spec: RampSpec,
+    directory,
+    threads: int = 1,
+    progress: bool = False,
+    log=None,
+    allow_costly: bool = False,
+) -> RampResult:
     """Run the ramp into `directory` (reusing finished step files); see the module docstring.
     Its total cost is checked first (`check_ramp_cost`), unless `allow_costly`."""
     log = log or (lambda msg: None)
@@ -383,7 +428,9 @@ def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress:
 
     def run(role, index, value, initial, path, **changes) -> Step:
         scene = base.replace(**{spec.parameter: value, "initial": initial, **changes})
-        step = Step(role, index, value, str(path), initial, run_scene(scene, path, threads=threads, allow_costly=allow_costly))
+        step = Step(
+            role, index, value, str(path), initial, run_scene(scene, path, threads=threads, allow_costly=allow_costly)
+        )
         result.steps.append(step)
         save()
         log(f"ramp {spec.name}: {role} {spec.parameter}={value:.6g} -> {step.describe()}")
@@ -392,12 +439,20 @@ def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress:
     start = base.initial
     if spec.stretch_to is not None:
         if spec.stretch_to >= base.max_half_length:
-            raise SceneError(f"ramp {spec.name!r}: stretch_to = {spec.stretch_to} must be below max_half_length = "
-                             f"{base.max_half_length} (past it a step counts as unbounded)")
+            raise SceneError(
+                f"ramp {spec.name!r}: stretch_to = {spec.stretch_to} must be below max_half_length = "
+                f"{base.max_half_length} (past it a step counts as unbounded)"
+            )
         ca = spec.stretch_ca or (max(spec.values) if spec.parameter == "ca" else base.ca)
         value = spec.values[0]
-        changes = {"max_half_length": spec.stretch_to, "ca": ca} if spec.parameter != "ca" else {"max_half_length": spec.stretch_to}
-        pre = run("prestretch", -1, ca if spec.parameter == "ca" else value, start, directory / "prestretch.h5", **changes)
+        changes = (
+            {"max_half_length": spec.stretch_to, "ca": ca}
+            if spec.parameter != "ca"
+            else {"max_half_length": spec.stretch_to}
+        )
+        pre = run(
+            "prestretch", -1, ca if spec.parameter == "ca" else value, start, directory / "prestretch.h5", **changes
+        )
         if pre.outcome in ("failed", "blowup"):
             return result
         start = pre.path
@@ -414,11 +469,15 @@ def run_ramp(base: Scene, spec: RampSpec, directory, threads: int = 1, progress:
             if previous is not None and _distance(previous, step) > spec.jump:
                 bracket = _bisect(previous, step, spec, directory, run)
                 if bracket is not None and bracket.unsettled:
-                    log(f"ramp {spec.name}: warning: the bracket [{bracket.lo:.6g}, {bracket.hi:.6g}] is not sure: its "
+                    log(
+                        f"ramp {spec.name}: warning: the bracket [{bracket.lo:.6g}, {bracket.hi:.6g}] is not sure: its "
                         f"on-branch end {spec.parameter} = {bracket.from_value:.6g} was still moving at its strain "
-                        "limit and may be leaving the branch too; run that step longer (a larger strain)")
+                        "limit and may be leaving the branch too; run that step longer (a larger strain)"
+                    )
                 if bracket is None:
-                    log(f"ramp {spec.name}: {spec.parameter} {previous.value:.6g} -> {value:.6g} is a steep but continuous change")
+                    log(
+                        f"ramp {spec.name}: {spec.parameter} {previous.value:.6g} -> {value:.6g} is a steep but continuous change"
+                    )
                 else:
                     result.brackets.append(bracket)
                 save()
@@ -446,8 +505,13 @@ def _bisect(on_branch: Step, off_branch: Step, spec: RampSpec, directory: Path, 
     done = 0
     for k in range(spec.refine):
         mid = 0.5 * (lo.value + hi.value)
-        step = run("refine", off_branch.index, mid, off_branch.initial,
-                   directory / f"refine-{off_branch.index:03d}-{k}_{spec.parameter}={mid:.6g}.h5")
+        step = run(
+            "refine",
+            off_branch.index,
+            mid,
+            off_branch.initial,
+            directory / f"refine-{off_branch.index:03d}-{k}_{spec.parameter}={mid:.6g}.h5",
+        )
         if step.outcome == "failed":
             break
         done += 1
@@ -464,7 +528,9 @@ def _bisect(on_branch: Step, off_branch: Step, spec: RampSpec, directory: Path, 
 # -- plotting ----------------------------------------------------------------------
 
 
-def plot_branches(ax, results: list[RampResult], labels: list[str] | None = None, colors=None, show_refine: bool = True):
+def plot_branches(
+    ax, results: list[RampResult], labels: list[str] | None = None, colors=None, show_refine: bool = True
+):
     """Draw l_s against the ramp parameter for each ramp: steady states as filled markers
     (open where the strain limit came first), runaways as triangles along the top edge, brackets shaded."""
     import matplotlib.pyplot as plt  # optional and slow to load: only for pictures
@@ -478,11 +544,20 @@ def plot_branches(ax, results: list[RampResult], labels: list[str] | None = None
         steady = [s for s in pts if s.row.get("stop_reason") == "steady"]
         unsettled = [s for s in pts if s.row.get("stop_reason") != "steady"]
         ax.plot([s.value for s in steady], [s.row["half_length"] for s in steady], "o", color=color, label=label, ms=5)
-        ax.plot([s.value for s in unsettled], [s.row["half_length"] for s in unsettled], "o", mfc="none", color=color, ms=5)
+        ax.plot(
+            [s.value for s in unsettled], [s.row["half_length"] for s in unsettled], "o", mfc="none", color=color, ms=5
+        )
         runaway = [s for s in res.ramp_steps() if s.outcome == "unbounded"]
         if runaway:  # (an empty unclipped line counts at the figure's origin in tight_layout)
-            ax.plot([s.value for s in runaway], [0.97] * len(runaway), "^", color=color, ms=6,
-                    transform=ax.get_xaxis_transform(), clip_on=False)
+            ax.plot(
+                [s.value for s in runaway],
+                [0.97] * len(runaway),
+                "^",
+                color=color,
+                ms=6,
+                transform=ax.get_xaxis_transform(),
+                clip_on=False,
+            )
         if show_refine:
             ref = [s for s in res.steps if s.role == "refine" and s.outcome == "bounded"]
             ax.plot([s.value for s in ref], [s.row["half_length"] for s in ref], ".", color=color, ms=4)

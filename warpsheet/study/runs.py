@@ -89,7 +89,7 @@ def last_window_spread(strain, half_length, window: float) -> float:
     be told settled or still moving. NaN for a run shorter than one window."""
     if len(strain) < 2 or strain[-1] - strain[0] < window:
         return math.nan
-    tail = half_length[np.searchsorted(strain, strain[-1] - window * (1 + 1e-9)):]
+    tail = half_length[np.searchsorted(strain, strain[-1] - window * (1 + 1e-9)) :]
     return float((tail.max() - tail.min()) / abs(tail[-1]))
 
 
@@ -101,8 +101,15 @@ def final_viscosity(dipole, scene: Scene) -> float:
 
 
 def _scene_columns(scene: Scene) -> dict:
-    return {"ca": scene.ca, "kb": scene.kb, "c": scene.c, "seed": scene.seed,
-            "mesh.n": -1 if scene.mesh.n is None else scene.mesh.n, "perturb": scene.perturb, "initial": scene.initial}
+    return {
+        "ca": scene.ca,
+        "kb": scene.kb,
+        "c": scene.c,
+        "seed": scene.seed,
+        "mesh.n": -1 if scene.mesh.n is None else scene.mesh.n,
+        "perturb": scene.perturb,
+        "initial": scene.initial,
+    }
 
 
 def _json_default(value):
@@ -115,8 +122,20 @@ def _json_default(value):
 
 def failed_row(scene: Scene | None, error: BaseException | str, path, wall_time: float) -> dict:
     text = error if isinstance(error, str) else "".join(traceback.format_exception_only(type(error), error)).strip()
-    row = dict(status="failed", stop_reason="failed", error=text, wall_time=wall_time, steps=0, half_length=math.nan,
-               strain=math.nan, dipole_eigenvalues=np.full(3, math.nan), intrinsic_viscosity=math.nan, run_file=str(path), shape="", shape_features="{}")
+    row = dict(
+        status="failed",
+        stop_reason="failed",
+        error=text,
+        wall_time=wall_time,
+        steps=0,
+        half_length=math.nan,
+        strain=math.nan,
+        dipole_eigenvalues=np.full(3, math.nan),
+        intrinsic_viscosity=math.nan,
+        run_file=str(path),
+        shape="",
+        shape_features="{}",
+    )
     if scene is not None:
         row.update(_scene_columns(scene))
     return row
@@ -173,16 +192,33 @@ def ramp_rows(result, common: dict) -> dict:
     """Table rows of a finished ramp: one per step (and per bisection run), one per bracket."""
     runs = []
     for step in result.steps:
-        runs.append({**step.row, **common, "kind": f"ramp-{step.role}", "ramp": result.spec.name, "step": step.index,
-                     "run_id": f"{common['job_id']}-{step.role}-{step.index}-{step.value:.9g}"})
+        runs.append(
+            {
+                **step.row,
+                **common,
+                "kind": f"ramp-{step.role}",
+                "ramp": result.spec.name,
+                "step": step.index,
+                "run_id": f"{common['job_id']}-{step.role}-{step.index}-{step.value:.9g}",
+            }
+        )
     brackets = [{**common, **_bracket_row(b, result.spec)} for b in result.brackets]
     return {"runs": runs, "brackets": brackets}
 
 
 def _bracket_row(b, spec) -> dict:
-    return dict(ramp=spec.name, parameter=spec.parameter, below=b.lo, above=b.hi, from_value=b.from_value,
-                to_value=b.to_value, from_outcome=b.from_outcome, to_outcome=b.to_outcome, bisections=b.bisections,
-                unsettled=int(b.unsettled))  # 1: the on-branch end was still moving (not sure)
+    return dict(
+        ramp=spec.name,
+        parameter=spec.parameter,
+        below=b.lo,
+        above=b.hi,
+        from_value=b.from_value,
+        to_value=b.to_value,
+        from_outcome=b.from_outcome,
+        to_outcome=b.to_outcome,
+        bisections=b.bisections,
+        unsettled=int(b.unsettled),
+    )  # 1: the on-branch end was still moving (not sure)
 
 
 def param_columns(params: dict) -> dict:
@@ -191,7 +227,9 @@ def param_columns(params: dict) -> dict:
     for key, value in params.items():
         if key in SCENE_COLUMNS or key == "ramp":
             continue
-        out[f"grid.{key}"] = value if isinstance(value, (int, float, str)) and not isinstance(value, bool) else json.dumps(value)
+        out[f"grid.{key}"] = (
+            value if isinstance(value, (int, float, str)) and not isinstance(value, bool) else json.dumps(value)
+        )
     return out
 
 
@@ -222,8 +260,11 @@ class ResultsTable:
                             self.groups[group][self._key(group, row)] = row
             except (RunFileError, KeyError, TypeError, ValueError) as exc:  # KeyError: a row without its key columns
                 if not rebuild:
-                    raise RunFileError(str(exc) if isinstance(exc, RunFileError) else
-                                       f"results table '{self.path}': damaged ({type(exc).__name__}: {exc})") from None
+                    raise RunFileError(
+                        str(exc)
+                        if isinstance(exc, RunFileError)
+                        else f"results table '{self.path}': damaged ({type(exc).__name__}: {exc})"
+                    ) from None
                 self.damaged = str(exc)
                 self.groups = {"runs": {}, "brackets": {}}
 
@@ -285,7 +326,9 @@ def _write_columns(group, rows: list[dict]) -> None:
             group.create_dataset(key, data=data)
         elif present and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in present):
             group.create_dataset(key, data=np.array([-1 if v is None else v for v in values], dtype=np.int64))
-        elif present and all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in present):
+        elif present and all(
+            isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in present
+        ):
             group.create_dataset(key, data=np.array([np.nan if v is None else v for v in values], dtype=np.float64))
         else:
             group.create_dataset(key, data=["" if v is None else str(v) for v in values], dtype=h5py.string_dtype())

@@ -109,7 +109,9 @@ def load_sweep(path, overrides: list[str] | None = None, device: str | None = No
     fields = {f.name for f in dataclasses.fields(Scene)}
     for key, values in grid.items():
         if key not in fields and key not in ("mesh.n", "mesh.file"):
-            raise SceneError(f"grid.{key}: not a scene field; allowed keys are {', '.join(sorted(fields))}, mesh.n, mesh.file")
+            raise SceneError(
+                f"grid.{key}: not a scene field; allowed keys are {', '.join(sorted(fields))}, mesh.n, mesh.file"
+            )
         if not isinstance(values, list) or not values:
             raise SceneError(f"grid.{key} = {values!r}: must be a non-empty list of values")
 
@@ -151,7 +153,11 @@ def scene_for(spec: SweepSpec, point: dict) -> Scene:
     data = spec.base
     for key, value in point.items():
         if key in ("initial", "mesh.file") and isinstance(value, str):
-            value = resolve_initial(value, spec.source.parent) if key == "initial" else str((spec.source.parent / value).resolve())
+            value = (
+                resolve_initial(value, spec.source.parent)
+                if key == "initial"
+                else str((spec.source.parent / value).resolve())
+            )
         data = with_value(data, key, value)
     try:
         return Scene.from_dict(data)
@@ -169,7 +175,13 @@ def label_for(point: dict) -> str:
         return "base"
     parts = []
     for key, value in point.items():
-        text = Path(value).stem if isinstance(value, str) and value.endswith(".h5") else f"{value:.6g}" if isinstance(value, float) else str(value)
+        text = (
+            Path(value).stem
+            if isinstance(value, str) and value.endswith(".h5")
+            else f"{value:.6g}"
+            if isinstance(value, float)
+            else str(value)
+        )
         parts.append(f"{key.replace('mesh.', '')}={text}")
     return re.sub(r"[^A-Za-z0-9=._+-]", "-", "_".join(parts))[:120]
 
@@ -189,14 +201,30 @@ def plan(spec: SweepSpec, out: Path) -> list[dict]:
         label = check_name(label_for(point), "sweep run label")
         if not spec.ramps:
             rid = run_id_for(toml)
-            jobs.append(dict(kind="run", job_id=rid, label=label, params=point, scene_toml=toml,
-                             path=_existing(out / "runs", rid, ".h5") or str(out / "runs" / f"{label}__{rid}.h5")))
+            jobs.append(
+                dict(
+                    kind="run",
+                    job_id=rid,
+                    label=label,
+                    params=point,
+                    scene_toml=toml,
+                    path=_existing(out / "runs", rid, ".h5") or str(out / "runs" / f"{label}__{rid}.h5"),
+                )
+            )
         for ramp in spec.ramps:
             rid = run_id_for(toml, ramp)
             name = check_name(ramp.get("name", "ramp"), "ramp name")
-            jobs.append(dict(kind="ramp", job_id=rid, label=f"{name}_{label}", params={**point, "ramp": name},
-                             scene_toml=toml, ramp=ramp,
-                             path=_existing(out / "ramps", rid, "") or str(out / "ramps" / f"{name}_{label}__{rid}")))
+            jobs.append(
+                dict(
+                    kind="ramp",
+                    job_id=rid,
+                    label=f"{name}_{label}",
+                    params={**point, "ramp": name},
+                    scene_toml=toml,
+                    ramp=ramp,
+                    path=_existing(out / "ramps", rid, "") or str(out / "ramps" / f"{name}_{label}__{rid}"),
+                )
+            )
     root = out.resolve()
     for job in jobs:
         if not Path(job["path"]).resolve().is_relative_to(root):
@@ -235,8 +263,10 @@ def check_costs(jobs: list[dict], allow_costly: bool = False) -> str:
         raise SceneError(f"sweep run {label!r}{more}: {why}")
     if not counted:
         return ""
-    return (f"sweep: the {counted} runs to do need about {budget.count_text(total_steps)} steps and "
-            f"{total_pairs:.3g} Stokeslet pair evaluations in all (estimate, core/budget.py)")
+    return (
+        f"sweep: the {counted} runs to do need about {budget.count_text(total_steps)} steps and "
+        f"{total_pairs:.3g} Stokeslet pair evaluations in all (estimate, core/budget.py)"
+    )
 
 
 def _existing(directory: Path, run_id: str, suffix: str) -> str | None:
@@ -258,22 +288,39 @@ def run_job(job: dict) -> dict:
     try:
         scene = _scene_from_toml(job["scene_toml"])
     except Exception as exc:
-        return {"runs": [{**failed_row(None, exc, job["path"], 0.0), **common, "kind": job["kind"], "run_id": job["job_id"]}],
-                "brackets": []}
+        return {
+            "runs": [
+                {**failed_row(None, exc, job["path"], 0.0), **common, "kind": job["kind"], "run_id": job["job_id"]}
+            ],
+            "brackets": [],
+        }
     if job["kind"] == "run":
         ran = not is_finished(job["path"])
         row = run_scene(scene, job["path"], threads=threads, allow_costly=bool(job.get("allow_costly")))
         if job.get("pictures") and row.get("status") != ELSEWHERE:  # another process's run: its pictures too
             point_pictures(job["path"], scene, again=ran)
-        return {"runs": [{**row, **common, "kind": "run", "ramp": "", "step": -1, "run_id": job["job_id"]}], "brackets": []}
+        return {
+            "runs": [{**row, **common, "kind": "run", "ramp": "", "step": -1, "run_id": job["job_id"]}],
+            "brackets": [],
+        }
 
     try:
         spec = RampSpec.from_dict(job["ramp"])
         result = run_ramp(scene, spec, job["path"], threads=threads, allow_costly=bool(job.get("allow_costly")))
     except Exception as exc:
-        return {"runs": [{**failed_row(scene, exc, job["path"], time.perf_counter() - t0), **common,
-                          "kind": "ramp", "ramp": job["params"].get("ramp", ""), "step": -1, "run_id": job["job_id"]}],
-                "brackets": []}
+        return {
+            "runs": [
+                {
+                    **failed_row(scene, exc, job["path"], time.perf_counter() - t0),
+                    **common,
+                    "kind": "ramp",
+                    "ramp": job["params"].get("ramp", ""),
+                    "step": -1,
+                    "run_id": job["job_id"],
+                }
+            ],
+            "brackets": [],
+        }
     return ramp_rows(result, common)
 
 
@@ -356,10 +403,20 @@ def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
-def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None = None, processes: bool = True,
-              overrides: list[str] | None = None, device: str | None = None, progress: bool = True,
-              log=None, dashboard: str | None = None, allow_costly: bool = False,
-              pictures: bool = True) -> SweepSummary:
+def run_sweep(
+    sweep_path,
+    out,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    processes: bool = True,
+    overrides: list[str] | None = None,
+    device: str | None = None,
+    progress: bool = True,
+    log=None,
+    dashboard: str | None = None,
+    allow_costly: bool = False,
+    pictures: bool = True,
+) -> SweepSummary:
     """Plan the sweep, skip finished runs, run the rest as Dask tasks, keep the table current.
     Runs whose cost estimate is beyond core/budget.py's limits are refused before any starts,
     unless `allow_costly`. `pictures`: a movie and a snapshot beside each grid point's run file
@@ -400,7 +457,9 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
     table.save(attrs)
     if table.damaged:
         log(f"sweep: {table.damaged}; rebuilt it from the run files")
-    log(f"sweep: {len(jobs)} tasks planned, {skipped} already finished (skipped), {len(todo)} to run; table {out / TABLE_NAME}")
+    log(
+        f"sweep: {len(jobs)} tasks planned, {skipped} already finished (skipped), {len(todo)} to run; table {out / TABLE_NAME}"
+    )
     if cost:
         log(cost)
     t0 = time.perf_counter()
@@ -422,8 +481,18 @@ def run_sweep(sweep_path, out, scheduler: str | None = None, workers: int | None
                 except Exception as exc:  # the worker died or the task could not be shipped
                     job = job_of[future.key]
                     row = failed_row(None, exc, job["path"], 0.0)
-                    result = {"runs": [{**row, "job_id": job["job_id"], "label": job["label"], "run_id": job["job_id"],
-                                        "kind": job["kind"], **param_columns(job["params"])}]}
+                    result = {
+                        "runs": [
+                            {
+                                **row,
+                                "job_id": job["job_id"],
+                                "label": job["label"],
+                                "run_id": job["job_id"],
+                                "kind": job["kind"],
+                                **param_columns(job["params"]),
+                            }
+                        ]
+                    }
                 result = _left_to_others(result, job_of[future.key], log)
                 bad = [r for r in result.get("runs", []) if r.get("status") == "failed"]
                 failed += bool(bad)
@@ -458,12 +527,17 @@ def check_parallelism(spec: SweepSpec, workers: int | None, scheduler: str | Non
     if scheduler:
         return
     limit = PER_CORE * (os.cpu_count() or 1)
-    given = [("--workers", workers), ("sweep.workers", None if workers else spec.options.get("workers")),
-             ("sweep.threads_per_run", spec.options.get("threads_per_run"))]
+    given = [
+        ("--workers", workers),
+        ("sweep.workers", None if workers else spec.options.get("workers")),
+        ("sweep.threads_per_run", spec.options.get("threads_per_run")),
+    ]
     for field, value in given:
         if value is not None and value > limit:
-            raise SceneError(f"{field} = {value}: more than {PER_CORE} per core of this machine's "
-                             f"{os.cpu_count() or 1} (at most {limit})")
+            raise SceneError(
+                f"{field} = {value}: more than {PER_CORE} per core of this machine's "
+                f"{os.cpu_count() or 1} (at most {limit})"
+            )
 
 
 def _left_to_others(result: dict, job: dict, log) -> dict:
@@ -477,8 +551,10 @@ def _left_to_others(result: dict, job: dict, log) -> dict:
         return done
     for r in runs:
         if r.get("status") == ELSEWHERE:
-            log(f"sweep: {r.get('label')}: {str(r.get('error')).removeprefix('warpsheet.io.errors.RunFileLocked: ')}; "
-                "left to that process")
+            log(
+                f"sweep: {r.get('label')}: {str(r.get('error')).removeprefix('warpsheet.io.errors.RunFileLocked: ')}; "
+                "left to that process"
+            )
     return {**result, "runs": [r for r in runs if r.get("status") != ELSEWHERE]}
 
 
@@ -511,16 +587,22 @@ def check_scheduler_address(address: str) -> str:
     if scheme == "inproc" and _in_this_process(rest):
         return address  # a scheduler of this very process (the Python API, tests)
     if scheme not in SCHEMES:
-        why = {"inproc": "inproc:// reaches only a scheduler in this same process",
-               "ucx": "ucx:// is not supported"}.get(scheme, f"unknown scheme {scheme!r}")
+        why = {
+            "inproc": "inproc:// reaches only a scheduler in this same process",
+            "ucx": "ucx:// is not supported",
+        }.get(scheme, f"unknown scheme {scheme!r}")
         raise SceneError(f"--scheduler {address!r}: {why}; {allowed}")
     match = _HOST_PORT.fullmatch(rest)
     if not match or (match.group(2) is not None and not 0 < int(match.group(2)) < 65536):
-        raise SceneError(f"--scheduler {address!r}: {rest!r} is not HOST:PORT (a name, an IPv4 address or "
-                         f"[IPv6], and a port from 1 to 65535); {allowed}")
+        raise SceneError(
+            f"--scheduler {address!r}: {rest!r} is not HOST:PORT (a name, an IPv4 address or "
+            f"[IPv6], and a port from 1 to 65535); {allowed}"
+        )
     if scheme in ("tls", "wss") and _tls_args().get("ssl_context") is None:
-        raise SceneError(f"--scheduler {address!r}: {scheme}:// needs Dask's TLS settings (distributed.comm.tls."
-                         "ca-file, client.cert, client.key; docs/commands.md, sweeps), and there are none")
+        raise SceneError(
+            f"--scheduler {address!r}: {scheme}:// needs Dask's TLS settings (distributed.comm.tls."
+            "ca-file, client.cert, client.key; docs/commands.md, sweeps), and there are none"
+        )
     return address
 
 
@@ -560,12 +642,16 @@ def _probe_scheduler(address: str, seconds: float) -> None:
 
     try:
         reply = asyncio.run(asyncio.wait_for(ask(), seconds))
-    except (asyncio.TimeoutError, TimeoutError):
-        raise SceneError(f"--scheduler {address}: cannot connect (no answer within {seconds:g} s: not a Dask "
-                         "scheduler, or not reachable)") from None
+    except TimeoutError:
+        raise SceneError(
+            f"--scheduler {address}: cannot connect (no answer within {seconds:g} s: not a Dask "
+            "scheduler, or not reachable)"
+        ) from None
     except Exception as exc:  # refused, reset, garbage from another service: whatever Dask raises
-        raise SceneError(f"--scheduler {address}: cannot connect ({type(exc).__name__}: "
-                         f"{str(exc).splitlines()[0] if str(exc) else 'no detail'})"[:400]) from None
+        raise SceneError(
+            f"--scheduler {address}: cannot connect ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else 'no detail'})"[:400]
+        ) from None
     if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
         raise SceneError(f"--scheduler {address}: answered, but not as a Dask scheduler")
 
@@ -590,14 +676,23 @@ def _connect(scheduler: str | None, workers: int, processes: bool, log, dashboar
     # dashboard_address=None alone still serves the dashboard on :8787; the scheduler's own switch turns it off.
     # Its HTTP server (/health, /info) starts anyway: bind it to loopback too (in-process clusters would
     # otherwise put it on every interface). Threads talk inproc://, which takes no host.
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                           host=LOOPBACK if processes else None, dashboard_address=dashboard or f"{LOOPBACK}:0",
-                           scheduler_kwargs={"dashboard": dashboard is not None}, silence_logs=logging.ERROR)
+    cluster = LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=processes,
+        host=LOOPBACK if processes else None,
+        dashboard_address=dashboard or f"{LOOPBACK}:0",
+        scheduler_kwargs={"dashboard": dashboard is not None},
+        silence_logs=logging.ERROR,
+    )
     client = Client(cluster)
     if processes:
         client.register_plugin(_private_warp_cache_plugin())
-    log(f"sweep: LocalCluster with {workers} worker{'s' if workers > 1 else ''} ({'processes' if processes else 'threads'}) "
-        f"on {LOOPBACK if processes else 'inproc:// (no socket)'}" + (f", {dashboard_line(cluster)}" if dashboard else ""))
+    log(
+        f"sweep: LocalCluster with {workers} worker{'s' if workers > 1 else ''} ({'processes' if processes else 'threads'}) "
+        f"on {LOOPBACK if processes else 'inproc:// (no socket)'}"
+        + (f", {dashboard_line(cluster)}" if dashboard else "")
+    )
     return client, cluster
 
 
@@ -619,8 +714,20 @@ def dashboard_line(cluster) -> str:
 
     if all(loopback(host) for host, _ in bound):
         return f"dashboard listening on {text} (this machine only): http://{text.split(', ')[0]}/status"
-    return (f"dashboard listening on {text}: every host that can reach this machine can open it "
-            "(give 127.0.0.1:PORT to keep it on this machine)")
+    return (
+        f"dashboard listening on {text}: every host that can reach this machine can open it "
+        "(give 127.0.0.1:PORT to keep it on this machine)"
+    )
 
-__all__ = ["ResultsTable", "SweepSpec", "SweepSummary", "load_sweep", "plan", "read_table", "run_scene", "run_sweep",
-           "summarize_run"]
+
+__all__ = [
+    "ResultsTable",
+    "SweepSpec",
+    "SweepSummary",
+    "load_sweep",
+    "plan",
+    "read_table",
+    "run_scene",
+    "run_sweep",
+    "summarize_run",
+]

@@ -23,9 +23,19 @@ from warpsheet.core.scene import MeshSpec, Scene
 
 def stiff_scene(ca: float, strain: float, max_half_length: float = 20.0) -> Scene:
     """The stiff c = 1e-5 sheet on the hexagonal disc, n = 20, time-stepped to its steady test."""
-    return Scene(ca=ca, kb=math.inf, c=1e-5, integrator="bs32", rtol=1e-6, strain=strain, steady_tol=1e-5,
-                 steady_window=2.0, max_half_length=max_half_length, kappa_rule="spacing",
-                 mesh=MeshSpec(n=20, family="hex"))
+    return Scene(
+        ca=ca,
+        kb=math.inf,
+        c=1e-5,
+        integrator="bs32",
+        rtol=1e-6,
+        strain=strain,
+        steady_tol=1e-5,
+        steady_window=2.0,
+        max_half_length=max_half_length,
+        kappa_rule="spacing",
+        mesh=MeshSpec(n=20, family="hex"),
+    )
 
 
 def stretched_start(mesh) -> np.ndarray:
@@ -51,8 +61,14 @@ def run(ca: float, start: str, strain: float) -> dict:
     strains, lengths = saved.strain, saved.half_length
     tail = strains >= strains[-1] - 10.0
     drift = float(np.polyfit(strains[tail], lengths[tail], 1)[0]) if tail.sum() > 2 else float("nan")
-    return {"ca": ca, "start": start, "stop_reason": result.stop_reason, "strain": result.strain,
-            "l": half_length(result.positions, scene.stretching_axis), "dl_per_strain_last_10": drift}
+    return {
+        "ca": ca,
+        "start": start,
+        "stop_reason": result.stop_reason,
+        "strain": result.strain,
+        "l": half_length(result.positions, scene.stretching_axis),
+        "dl_per_strain_last_10": drift,
+    }
 
 
 def main(argv=None) -> int:
@@ -64,8 +80,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     rows = [run(ca, start, args.strain) for ca in args.ca for start in args.starts]
     for r in rows:
-        print(f"Ca = {r['ca']:g}, from {r['start']}: l = {r['l']:.4f} at strain {r['strain']:.4g} ({r['stop_reason']}), "
-              f"dl/dstrain over the last 10 strain {r['dl_per_strain_last_10']:+.2e}")
+        print(
+            f"Ca = {r['ca']:g}, from {r['start']}: l = {r['l']:.4f} at strain {r['strain']:.4g} ({r['stop_reason']}), "
+            f"dl/dstrain over the last 10 strain {r['dl_per_strain_last_10']:+.2e}"
+        )
     Path(args.out).write_text(json.dumps(rows, indent=1))
     return 0
 

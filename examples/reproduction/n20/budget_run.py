@@ -27,12 +27,25 @@ from warpsheet.study.sweep import TABLE_NAME, load_sweep, plan
 
 HERE = Path(__file__).resolve().parent
 # Wall minutes per run on a shared 2-core CPU.
-BUDGET_MINUTES = {"flexible_ca025": 12.0, "above_critical": 10.0, "taco_mesh": 8.0, "flexible_ca025_seeds": 4.0, "flexible_ca025_seeds_n20": 12.0,
-                  "map_compact": 3.0, "viscosity_stiff": 60.0, "stiff_ca025": 10.0, "taco_continue": 30.0, "stiff_ca04_check": 10.0, "kappa": 10.0}
+BUDGET_MINUTES = {
+    "flexible_ca025": 12.0,
+    "above_critical": 10.0,
+    "taco_mesh": 8.0,
+    "flexible_ca025_seeds": 4.0,
+    "flexible_ca025_seeds_n20": 12.0,
+    "map_compact": 3.0,
+    "viscosity_stiff": 60.0,
+    "stiff_ca025": 10.0,
+    "taco_continue": 30.0,
+    "stiff_ca04_check": 10.0,
+    "kappa": 10.0,
+}
 # Jobs left out: the stiff sheet loses any out-of-plane perturbation, so one perturbation is enough.
 SKIP = {"above_critical": lambda p: p.get("kb") == float("inf") and p.get("perturb") != 1e-3}
-CHILD = ("import json, sys; from warpsheet.study.sweep import run_job; "
-         "rows = run_job(json.loads(sys.argv[1])); print(json.dumps([r.get('status') for r in rows['runs']]))")
+CHILD = (
+    "import json, sys; from warpsheet.study.sweep import run_job; "
+    "rows = run_job(json.loads(sys.argv[1])); print(json.dumps([r.get('status') for r in rows['runs']]))"
+)
 
 
 def run_within(job: dict, seconds: float) -> str:
@@ -61,8 +74,22 @@ def write_table(out: Path, jobs: list[dict]) -> None:
         except Exception as exc:  # a file killed while it was created: no row yet
             print(f"budget_run: no row for {job['path']}: {exc}", file=sys.stderr)
             continue
-        table.upsert({"runs": [{**row, "job_id": job["job_id"], "label": job["label"], **param_columns(job["params"]),
-                                "kind": "run", "ramp": "", "step": -1, "run_id": job["job_id"]}]})
+        table.upsert(
+            {
+                "runs": [
+                    {
+                        **row,
+                        "job_id": job["job_id"],
+                        "label": job["label"],
+                        **param_columns(job["params"]),
+                        "kind": "run",
+                        "ramp": "",
+                        "step": -1,
+                        "run_id": job["job_id"],
+                    }
+                ]
+            }
+        )
     table.save()
 
 
@@ -71,9 +98,13 @@ def main(argv=None) -> int:
     p.add_argument("stages", nargs="+", choices=sorted(BUDGET_MINUTES))
     p.add_argument("--out", default="out/n20")
     p.add_argument("--scale", type=float, default=1.0, help="multiplies every run's budget")
-    p.add_argument("--tables-only", action="store_true", help="run nothing: rebuild the results tables from the run files")
+    p.add_argument(
+        "--tables-only", action="store_true", help="run nothing: rebuild the results tables from the run files"
+    )
     p.add_argument("--new-only", action="store_true", help="start the runs that have no file yet; continue none")
-    p.add_argument("--label", action="append", help="run only the jobs with this label (repeatable), e.g. kb=0.0003_seed=1")
+    p.add_argument(
+        "--label", action="append", help="run only the jobs with this label (repeatable), e.g. kb=0.0003_seed=1"
+    )
     args = p.parse_args(argv)
     for name in args.stages:
         spec = load_sweep(HERE / f"{name}.toml")
@@ -84,8 +115,20 @@ def main(argv=None) -> int:
                 write_table(out, jobs)
             continue
         if spec.ramps:  # cheap: the sweep itself, whole
-            subprocess.run([sys.executable, "-m", "warpsheet", "sweep", str(HERE / f"{name}.toml"), "--out", str(out),
-                            "--workers", "1"], check=False)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "warpsheet",
+                    "sweep",
+                    str(HERE / f"{name}.toml"),
+                    "--out",
+                    str(out),
+                    "--workers",
+                    "1",
+                ],
+                check=False,
+            )
             continue
         for job in jobs:
             if is_finished(job["path"]) or (args.new_only and Path(job["path"]).is_file()):
@@ -94,7 +137,11 @@ def main(argv=None) -> int:
                 continue
             t0 = time.perf_counter()
             how = run_within(job, 60.0 * BUDGET_MINUTES[name] * args.scale)
-            print(f"budget_run: {name} {job['label']}: {how} after {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+            print(
+                f"budget_run: {name} {job['label']}: {how} after {time.perf_counter() - t0:.0f} s",
+                file=sys.stderr,
+                flush=True,
+            )
             write_table(out, jobs)
         write_table(out, jobs)
     return 0

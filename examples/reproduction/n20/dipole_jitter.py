@@ -36,14 +36,16 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     scene = read_scene(args.run)
     with h5py.File(args.run, "r") as f:
-        frames = f["trajectory/positions"][-args.frames:]
-        strain = f["trajectory/strain"][-args.frames:] if "trajectory/strain" in f else None
+        frames = f["trajectory/positions"][-args.frames :]
+        strain = f["trajectory/strain"][-args.frames :] if "trajectory/strain" in f else None
     span = f" (strain {strain[0]:g} to {strain[-1]:g})" if strain is not None else ""
     print(f"{args.run}: last {len(frames)} frames{span}, KB = {scene.kb:g}, n = {scene.mesh.n}")
     for label, sim in (("every term", ws.Simulation(scene)), ("no repulsion", ws.Simulation(scene.replace(phi0=0.0)))):
         e = eigenvalues(sim, frames)
-        print(f"  {label:13s} eigenvalues mean {np.array2string(e.mean(axis=0), precision=5)}, "
-              f"std {np.array2string(e.std(axis=0), precision=2)}")
+        print(
+            f"  {label:13s} eigenvalues mean {np.array2string(e.mean(axis=0), precision=5)}, "
+            f"std {np.array2string(e.std(axis=0), precision=2)}"
+        )
     return 0
 
 

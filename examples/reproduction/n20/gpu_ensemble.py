@@ -64,8 +64,8 @@ from warpsheet.study.map_ensembles import (  # noqa: E402
     MAP_RUN_STRAIN,
     map_finals,
     shape_key,
-    step_text,
     stems,
+    step_text,
     thin_trajectories,
     trim_steady,
 )
@@ -89,8 +89,9 @@ def base_scene(n: int, device: str, strain: float) -> ws.Scene:
     return ws.Scene(**{**fields, "device": device, "strain": strain})
 
 
-def map_scene(ca: float, kb: float, seed: int, n: int, device: str, strain: float, steady_dir: Path,
-              branch: str = "compact") -> ws.Scene:
+def map_scene(
+    ca: float, kb: float, seed: int, n: int, device: str, strain: float, steady_dir: Path, branch: str = "compact"
+) -> ws.Scene:
     """The nonlinear run at (ca, kb, seed) of a stability map (`branch` compact or stretched) as
     examples/reproduction/stability.py builds it, but run to the steady test (1e-4 over 5 strain) or `strain`
     instead of its 20 strain."""
@@ -99,9 +100,18 @@ def map_scene(ca: float, kb: float, seed: int, n: int, device: str, strain: floa
     c = example.MAP_C[branch]
     steady = steady_dir / f"steady-{branch}-ca{ca:g}-c{c:g}-n{n}.h5"  # example.Cache.steady's name
     if not steady.is_file():
-        raise SystemExit(f"--steady-dir: no {steady} (examples/reproduction/stability.py {branch} --map-mesh {n} makes it)")
-    return example.map_run(example.flexible(ca, kb, c, n, **example.FINE_STEP), steady, seed, strain=strain,
-                           steady_tol=1e-4, steady_window=5.0, device=device)
+        raise SystemExit(
+            f"--steady-dir: no {steady} (examples/reproduction/stability.py {branch} --map-mesh {n} makes it)"
+        )
+    return example.map_run(
+        example.flexible(ca, kb, c, n, **example.FINE_STEP),
+        steady,
+        seed,
+        strain=strain,
+        steady_tol=1e-4,
+        steady_window=5.0,
+        device=device,
+    )
 
 
 def main(argv=None) -> int:
@@ -109,43 +119,97 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cuda:0")
     ap.add_argument("--out", default="out/n20/gpu_ensemble", help="stem of OUT.json and OUT.npz")
     ap.add_argument("--n", type=int, default=20)
-    ap.add_argument("--map", choices=["compact", "stretched"],
-                    help="a stability map's runs (above; stretched: from the c = 1e-5 stretched states) instead of flexible_ca025.toml's")
+    ap.add_argument(
+        "--map",
+        choices=["compact", "stretched"],
+        help="a stability map's runs (above; stretched: from the c = 1e-5 stretched states) instead of flexible_ca025.toml's",
+    )
     ap.add_argument("--ca", type=float, nargs="+", default=[0.25], help="--map: the capillary numbers")
-    ap.add_argument("--cells", type=map_cell, nargs="+", metavar="CA,KB",
-                    help="--map: these (Ca, KB) cells instead of the grid --ca x --kb, so that cells of "
-                         "similar step share one ensemble (its step is the smallest of its sheets')")
-    ap.add_argument("--steady-dir", type=Path, default=Path("runs/stability-n20"),
-                    help="--map: examples/reproduction/stability.py's --work with the flat steady states")
+    ap.add_argument(
+        "--cells",
+        type=map_cell,
+        nargs="+",
+        metavar="CA,KB",
+        help="--map: these (Ca, KB) cells instead of the grid --ca x --kb, so that cells of "
+        "similar step share one ensemble (its step is the smallest of its sheets')",
+    )
+    ap.add_argument(
+        "--steady-dir",
+        type=Path,
+        default=Path("runs/stability-n20"),
+        help="--map: examples/reproduction/stability.py's --work with the flat steady states",
+    )
     ap.add_argument("--kb", type=float, nargs="+", default=[5e-3, 1e-3, 3e-4, 1e-4])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--strain", type=float, default=150.0, help="strain limit (a safety stop)")
-    ap.add_argument("--dt", type=positive, default=None,
-                    help="every sheet's fixed RK4 step (strain), in place of the scenes' step rule, which takes the "
-                         "reference mesh's shortest edge and so misses the squeezed elements of a stretched sheet")
-    ap.add_argument("--steady-tol", type=float, default=None,
-                    help="the steady test's tolerance of every scene (0: none, run to --strain); default the scene's")
+    ap.add_argument(
+        "--dt",
+        type=positive,
+        default=None,
+        help="every sheet's fixed RK4 step (strain), in place of the scenes' step rule, which takes the "
+        "reference mesh's shortest edge and so misses the squeezed elements of a stretched sheet",
+    )
+    ap.add_argument(
+        "--steady-tol",
+        type=float,
+        default=None,
+        help="the steady test's tolerance of every scene (0: none, run to --strain); default the scene's",
+    )
     ap.add_argument("--save-every", type=float, default=5.0, help="strain between writes of the results")
     ap.add_argument("--time-limit", type=float, default=math.inf, help="wall seconds; then write and stop")
-    ap.add_argument("--initial", metavar="NPZ", help="start every sheet from its positions in an OUT.npz of this "
-                    "script (same --n, --kb, --seeds) instead of rest; strains then count from that file's")
-    ap.add_argument("--carry", metavar="NPZ", help="start every sheet from the same sheet of an OUT.npz of this "
-                    "script on another mesh, interpolated onto mesh --n; strains count from that file's")
-    ap.add_argument("--permeation", metavar="NPZ", help="print the permeation error of each sheet in an "
-                    "OUT.npz of this script (mesh --n) on the CPU, and exit")
-    ap.add_argument("--plot", nargs="+", metavar=("PNG", "JSON"), help="draw l and the largest dipole eigenvalue "
-                    "against strain of every sheet in OUT.json files of this script, and exit")
-    ap.add_argument("--plot-map", nargs="+", metavar=("PNG", "JSON"), help="draw the (Ca, KB) grid of a --map OUT.json "
-                    f"(or of its legs, first to last, joined by --initial): each seed's shape at strain {SHAPE_AT:g} "
-                    "(from the first) and at its end (from the last), and exit")
-    ap.add_argument("--plot-from", type=float, default=0.0, metavar="STRAIN",
-                    help="--plot: draw from this strain on (the axes fit what is drawn)")
-    ap.add_argument("--thin", nargs=3, metavar=("STRAIN", "JSON", "OUT_JSON"),
-                    help="write a copy of an OUT.json with each trajectory thinned to about one point per STRAIN "
-                         "(and its last), for keeping in the repository, and exit")
-    ap.add_argument("--trim-steady", nargs=2, metavar=("DIR", "OUT_DIR"),
-                    help="copy the steady-*.h5 files of examples/reproduction/stability.py's --work DIR with their last frame "
-                         "only (what --steady-dir reads), small enough to carry to a GPU machine, and exit")
+    ap.add_argument(
+        "--initial",
+        metavar="NPZ",
+        help="start every sheet from its positions in an OUT.npz of this "
+        "script (same --n, --kb, --seeds) instead of rest; strains then count from that file's",
+    )
+    ap.add_argument(
+        "--carry",
+        metavar="NPZ",
+        help="start every sheet from the same sheet of an OUT.npz of this "
+        "script on another mesh, interpolated onto mesh --n; strains count from that file's",
+    )
+    ap.add_argument(
+        "--permeation",
+        metavar="NPZ",
+        help="print the permeation error of each sheet in an OUT.npz of this script (mesh --n) on the CPU, and exit",
+    )
+    ap.add_argument(
+        "--plot",
+        nargs="+",
+        metavar=("PNG", "JSON"),
+        help="draw l and the largest dipole eigenvalue "
+        "against strain of every sheet in OUT.json files of this script, and exit",
+    )
+    ap.add_argument(
+        "--plot-map",
+        nargs="+",
+        metavar=("PNG", "JSON"),
+        help="draw the (Ca, KB) grid of a --map OUT.json "
+        f"(or of its legs, first to last, joined by --initial): each seed's shape at strain {SHAPE_AT:g} "
+        "(from the first) and at its end (from the last), and exit",
+    )
+    ap.add_argument(
+        "--plot-from",
+        type=float,
+        default=0.0,
+        metavar="STRAIN",
+        help="--plot: draw from this strain on (the axes fit what is drawn)",
+    )
+    ap.add_argument(
+        "--thin",
+        nargs=3,
+        metavar=("STRAIN", "JSON", "OUT_JSON"),
+        help="write a copy of an OUT.json with each trajectory thinned to about one point per STRAIN "
+        "(and its last), for keeping in the repository, and exit",
+    )
+    ap.add_argument(
+        "--trim-steady",
+        nargs=2,
+        metavar=("DIR", "OUT_DIR"),
+        help="copy the steady-*.h5 files of examples/reproduction/stability.py's --work DIR with their last frame "
+        "only (what --steady-dir reads), small enough to carry to a GPU machine, and exit",
+    )
     ap.add_argument("--reference", type=float, default=None, help="--plot: a horizontal line at this l")
     ap.add_argument("--reference-label", default="reference", help="--plot: what the --reference line is")
     args = ap.parse_args(argv)
@@ -167,8 +231,9 @@ def main(argv=None) -> int:
             ap.error("--plot-map: give PNG and at least one JSON")
         return plot_map(args.plot_map[0], [Path(p) for p in args.plot_map[1:]])
     if args.plot:
-        return plot(args.plot[0], [Path(p) for p in args.plot[1:]], args.reference, args.reference_label,
-                    args.plot_from)
+        return plot(
+            args.plot[0], [Path(p) for p in args.plot[1:]], args.reference, args.reference_label, args.plot_from
+        )
     wp.init()
     if args.permeation:
         return print_permeation(Path(args.permeation), args.n)
@@ -178,8 +243,11 @@ def main(argv=None) -> int:
         ap.error("--cells needs --map")
     if args.map:
         cells = args.cells or [(ca, kb) for ca in args.ca for kb in args.kb]
-        scenes = [map_scene(ca, kb, seed, args.n, args.device, args.strain, args.steady_dir, args.map)
-                  for ca, kb in cells for seed in args.seeds]
+        scenes = [
+            map_scene(ca, kb, seed, args.n, args.device, args.strain, args.steady_dir, args.map)
+            for ca, kb in cells
+            for seed in args.seeds
+        ]
     else:
         base = base_scene(args.n, args.device, args.strain)
         scenes = [base.replace(ca=ca, kb=kb, seed=seed) for ca in args.ca for kb in args.kb for seed in args.seeds]
@@ -199,8 +267,15 @@ def main(argv=None) -> int:
         start_strain = carry_from(ens, Path(args.carry), labels)
     every = max(1, round(base.output_every / ens.dt))
     save_every = max(1, round(args.save_every / (every * ens.dt)))  # in output intervals
-    report = {"meta": machine(args.device), "scene": base.to_toml(), "dt": ens.dt, "sheets": labels,
-              "stokeslet_path": ens.model.stokeslet_sum.method, "map": args.map, "carried_from": args.carry}
+    report = {
+        "meta": machine(args.device),
+        "scene": base.to_toml(),
+        "dt": ens.dt,
+        "sheets": labels,
+        "stokeslet_path": ens.model.stokeslet_sum.method,
+        "map": args.map,
+        "carried_from": args.carry,
+    }
     traj = [[] for _ in scenes]
     shape_at = [None] * len(scenes)  # each sheet's shape at strain SHAPE_AT
     reasons = [""] * len(scenes)
@@ -212,19 +287,41 @@ def main(argv=None) -> int:
         rows = []
         for b, lab in enumerate(labels):
             x = final[b]
-            shape, feats = classify_state(x, base.stretching_axis, triangles) if np.isfinite(x).all() else ("blowup", {})
-            rows.append({**lab, "stop": reasons[b] or "running", "strain": traj[b][-1][0] if traj[b] else 0.0,
-                         "half_length": traj[b][-1][1] if traj[b] else None, "shape": shape,
-                         SHAPE_AT_KEY: shape_at[b],
-                         "features": {k: float(v) for k, v in feats.items() if isinstance(v, (int, float, np.floating))},
-                         "trajectory": traj[b]})
+            shape, feats = (
+                classify_state(x, base.stretching_axis, triangles) if np.isfinite(x).all() else ("blowup", {})
+            )
+            rows.append(
+                {
+                    **lab,
+                    "stop": reasons[b] or "running",
+                    "strain": traj[b][-1][0] if traj[b] else 0.0,
+                    "half_length": traj[b][-1][1] if traj[b] else None,
+                    "shape": shape,
+                    SHAPE_AT_KEY: shape_at[b],
+                    "features": {k: float(v) for k, v in feats.items() if isinstance(v, (int, float, np.floating))},
+                    "trajectory": traj[b],
+                }
+            )
         wall = time.perf_counter() - t_start
-        report.update(status=state, steps=ens.steps, strain=ens.strain, start_strain=start_strain,
-                      wall_seconds=wall, graph=ens._graph is not None,
-                      us_per_step_with_observation=1e6 * wall / max(ens.steps, 1), results=rows)
+        report.update(
+            status=state,
+            steps=ens.steps,
+            strain=ens.strain,
+            start_strain=start_strain,
+            wall_seconds=wall,
+            graph=ens._graph is not None,
+            us_per_step_with_observation=1e6 * wall / max(ens.steps, 1),
+            results=rows,
+        )
         out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
-        np.savez(out.with_suffix(".npz"), positions=final, ca=[lab["ca"] for lab in labels],
-                 kb=[lab["kb"] for lab in labels], seed=[lab["seed"] for lab in labels], triangles=triangles)
+        np.savez(
+            out.with_suffix(".npz"),
+            positions=final,
+            ca=[lab["ca"] for lab in labels],
+            kb=[lab["kb"] for lab in labels],
+            seed=[lab["seed"] for lab in labels],
+            triangles=triangles,
+        )
 
     def on_frame(obs, now) -> bool:
         """Record the sheets that ran up to this frame; write every save_every frames."""
@@ -233,35 +330,56 @@ def main(argv=None) -> int:
                 continue
             x = obs["positions"][b]
             final[b] = x
-            traj[b].append([start_strain + obs["strain"], float(obs["half_length"][b]), float(np.max(obs["dipole_eigenvalues"][b])),
-                            sheet_thickness(x)])
+            traj[b].append(
+                [
+                    start_strain + obs["strain"],
+                    float(obs["half_length"][b]),
+                    float(np.max(obs["dipole_eigenvalues"][b])),
+                    sheet_thickness(x),
+                ]
+            )
             if shape_at[b] is None and start_strain + obs["strain"] >= SHAPE_AT - 1e-9:
                 shape_at[b] = classify_state(x, base.stretching_axis, triangles)[0]
         reasons[:] = now
         frames[0] += 1
         if frames[0] % save_every == 0 or all(now):
             save("running")
-            print(f"strain {start_strain + obs['strain']:7.2f}: " + ", ".join(
-                f"{label(lab)} l {traj[b][-1][1]:.5f}{'*' if reasons[b] else ''}"
-                for b, lab in enumerate(labels) if traj[b]) +
-                f"  ({1e6 * (time.perf_counter() - t_start) / max(ens.steps, 1):.0f} us/step)", flush=True)
+            print(
+                f"strain {start_strain + obs['strain']:7.2f}: "
+                + ", ".join(
+                    f"{label(lab)} l {traj[b][-1][1]:.5f}{'*' if reasons[b] else ''}"
+                    for b, lab in enumerate(labels)
+                    if traj[b]
+                )
+                + f"  ({1e6 * (time.perf_counter() - t_start) / max(ens.steps, 1):.0f} us/step)",
+                flush=True,
+            )
         if time.perf_counter() - t_start > args.time_limit:
             status[0] = "time-limit"
             return True
         return False
 
-    print(f"{len(scenes)} sheets, n = {args.n}, dt {ens.dt:g}, {math.ceil((args.strain - start_strain) / ens.dt - 1e-9)} steps from strain {start_strain:g} to "
-          f"strain {args.strain:g}, device {args.device}, path {report['stokeslet_path']}", flush=True)
+    print(
+        f"{len(scenes)} sheets, n = {args.n}, dt {ens.dt:g}, {math.ceil((args.strain - start_strain) / ens.dt - 1e-9)} steps from strain {start_strain:g} to "
+        f"strain {args.strain:g}, device {args.device}, path {report['stokeslet_path']}",
+        flush=True,
+    )
     result = ens.run(args.strain - start_strain, progress=False, on_frame=on_frame)
     final = result.positions
     if all(reasons):
         status[0] = "all stopped"
     save(status[0])
     for b, lab in enumerate(labels):
-        print(f"{label(lab)}: {reasons[b] or status[0]} at strain "
-              f"{traj[b][-1][0] if traj[b] else 0:.2f}, l = {traj[b][-1][1] if traj[b] else float('nan'):.5f}", flush=True)
-    print(f"{status[0]}: {ens.steps} steps, {result.wall_time:.1f} s of stepping and checks, "
-          f"{time.perf_counter() - t_start:.1f} s wall", flush=True)
+        print(
+            f"{label(lab)}: {reasons[b] or status[0]} at strain "
+            f"{traj[b][-1][0] if traj[b] else 0:.2f}, l = {traj[b][-1][1] if traj[b] else float('nan'):.5f}",
+            flush=True,
+        )
+    print(
+        f"{status[0]}: {ens.steps} steps, {result.wall_time:.1f} s of stepping and checks, "
+        f"{time.perf_counter() - t_start:.1f} s wall",
+        flush=True,
+    )
     return 0
 
 
@@ -289,8 +407,14 @@ def map_cell(text: str) -> tuple[float, float]:
 
 def machine(device: str) -> dict:
     """OUT.json's "meta": this process's provenance, the machine and the device's name."""
-    return {**provenance.record(device), "cpu": provenance.cpu_model(), "cpu_count": os.cpu_count(),
-            "warp": wp.__version__, "numpy": np.__version__, "devices": {device: provenance.device_name(device)}}
+    return {
+        **provenance.record(device),
+        "cpu": provenance.cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "warp": wp.__version__,
+        "numpy": np.__version__,
+        "devices": {device: provenance.device_name(device)},
+    }
 
 
 def label(lab: dict) -> str:
@@ -300,7 +424,9 @@ def label(lab: dict) -> str:
 def saved_labels(data) -> list[dict]:
     """The sheets of an OUT.npz (one without a Ca field has Ca = 0.25, flexible_ca025.toml's)."""
     cas = data["ca"] if "ca" in data.files else [0.25] * len(data["kb"])
-    return [{"ca": float(ca), "kb": float(kb), "seed": int(seed)} for ca, kb, seed in zip(cas, data["kb"], data["seed"])]
+    return [
+        {"ca": float(ca), "kb": float(kb), "seed": int(seed)} for ca, kb, seed in zip(cas, data["kb"], data["seed"])
+    ]
 
 
 def continue_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
@@ -309,8 +435,9 @@ def continue_from(ens: Ensemble, npz: Path, labels: list[dict]) -> float:
     data = np.load(npz)
     saved = saved_labels(data)
     if saved != labels or data["positions"].shape[1] != ens.mesh.n_nodes:
-        raise SystemExit(f"{npz}: sheets {saved} of {data['positions'].shape[1]} nodes; this run has {labels} "
-                         f"of {ens.mesh.n_nodes}")
+        raise SystemExit(
+            f"{npz}: sheets {saved} of {data['positions'].shape[1]} nodes; this run has {labels} of {ens.mesh.n_nodes}"
+        )
     ens.x.assign(data["positions"].reshape(-1, 3))
     return reached_strain(npz)
 
@@ -381,7 +508,9 @@ def plot(png: str, files: list[Path], reference: float | None, reference_label: 
     else:  # below the panels, where it hides no line
         fig.set_size_inches(10, 4.2 + below)
         fig.legend(*ax_l.get_legend_handles_labels(), fontsize=6, loc="lower center", ncol=2, frameon=False)
-    fig.suptitle(textwrap.fill("; ".join(sources) + " - examples/reproduction/n20/gpu_ensemble.py --plot", 160), fontsize=7)
+    fig.suptitle(
+        textwrap.fill("; ".join(sources) + " - examples/reproduction/n20/gpu_ensemble.py --plot", 160), fontsize=7
+    )
     fig.tight_layout(rect=(0, 0 if below == 0.0 else below / fig.get_size_inches()[1] + 0.05, 1, 1))
     fig.savefig(png)
     plt.close(fig)
@@ -412,8 +541,9 @@ def plot_map(png: str, paths: list[Path]) -> int:
         cell_seeds.setdefault((r["ca"], r["kb"]), []).append(r["seed"])
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 4.6), dpi=150, sharey=True)
     seen = set()
-    for ax, title, key in zip(axes, [f"at strain {SHAPE_AT:g}", "at the end (strain in the cell)"],
-                              [SHAPE_AT_KEY, "shape"]):
+    for ax, title, key in zip(
+        axes, [f"at strain {SHAPE_AT:g}", "at the end (strain in the cell)"], [SHAPE_AT_KEY, "shape"]
+    ):
         for r in rows:
             mine = sorted(cell_seeds[(r["ca"], r["kb"])])
             a, b, j = cas.index(r["ca"]), kbs.index(r["kb"]), mine.index(r["seed"])
@@ -426,8 +556,16 @@ def plot_map(png: str, paths: list[Path]) -> int:
             legend_label = name if name not in seen else None
             seen.add(name)
             x = b + 0.28 * (j - (len(mine) - 1) / 2)
-            ax.scatter(x, a, marker=example.MARKERS.get(name, "X"), s=70, c="k" if steady else "w", edgecolors="k",
-                       label=legend_label, zorder=3)
+            ax.scatter(
+                x,
+                a,
+                marker=example.MARKERS.get(name, "X"),
+                s=70,
+                c="k" if steady else "w",
+                edgecolors="k",
+                label=legend_label,
+                zorder=3,
+            )
             if key == "shape":
                 ax.text(x, a - 0.3, f"{end:.0f}", ha="center", va="center", fontsize=6)
         ax.set_xticks(range(len(kbs)), [f"{kb:g}" for kb in kbs])
@@ -440,13 +578,18 @@ def plot_map(png: str, paths: list[Path]) -> int:
     fig.legend(loc="lower center", ncol=8, fontsize=7, frameon=False)
     n = ws.MeshSpec(**__import__("tomllib").loads(report["scene"])["mesh"]).n
     device = next(iter(report["meta"]["devices"].values()))
-    fig.suptitle(textwrap.fill(
-        f"{stems(paths)}: n = {n}, seeds {', '.join(map(str, seeds))} left to right; "
-        f"filled: passed the steady test (1e-4 over 5 strain), open: still moving; number: the strain where it "
-        f"first passed, or (open) where its last leg ended; "
-        f"RK4 dt {step_text(legs)}, {sum(leg['steps'] for leg in legs)} steps, "
-        f"{sum(leg['wall_seconds'] for leg in legs):.0f} s on {device} - "
-        f"examples/reproduction/n20/gpu_ensemble.py --plot-map", 140), fontsize=7)
+    fig.suptitle(
+        textwrap.fill(
+            f"{stems(paths)}: n = {n}, seeds {', '.join(map(str, seeds))} left to right; "
+            f"filled: passed the steady test (1e-4 over 5 strain), open: still moving; number: the strain where it "
+            f"first passed, or (open) where its last leg ended; "
+            f"RK4 dt {step_text(legs)}, {sum(leg['steps'] for leg in legs)} steps, "
+            f"{sum(leg['wall_seconds'] for leg in legs):.0f} s on {device} - "
+            f"examples/reproduction/n20/gpu_ensemble.py --plot-map",
+            140,
+        ),
+        fontsize=7,
+    )
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(png)
     plt.close(fig)
@@ -466,8 +609,11 @@ def print_permeation(npz: Path, n: int) -> int:
         raise SystemExit(f"{npz}: {data['positions'].shape[1]} nodes, but the n = {n} disc has {mesh.n_nodes}")
     for x, kb, seed in zip(data["positions"], data["kb"], data["seed"]):
         p = permeation(base.replace(kb=float(kb), seed=int(seed)), mesh, x)
-        print(f"n = {n}, kb {float(kb):g}, seed {int(seed)}: mean |w|/rate = {p.mean_abs / p.rate:.4g}, "
-              f"max {np.abs(p.w).max() / p.rate:.3g}, area-weighted {p.area_weighted / p.rate:.4g}", flush=True)
+        print(
+            f"n = {n}, kb {float(kb):g}, seed {int(seed)}: mean |w|/rate = {p.mean_abs / p.rate:.4g}, "
+            f"max {np.abs(p.w).max() / p.rate:.3g}, area-weighted {p.area_weighted / p.rate:.4g}",
+            flush=True,
+        )
     return 0
 
 

@@ -32,8 +32,9 @@ def main(argv=None) -> int:
     cache = Cache(args.work, "cpu")
     for ca, kb in CELLS:
         steady = cache.steady(ca, 0.0, 20)
-        r = cache.stability(f"compact-ca{ca:g}-kb{kb:g}-n20", flexible(ca, kb, 0.0, 20, **FINE_STEP), steady,
-                            k=8, tau=FINE_TAU)
+        r = cache.stability(
+            f"compact-ca{ca:g}-kb{kb:g}-n20", flexible(ca, kb, 0.0, 20, **FINE_STEP), steady, k=8, tau=FINE_TAU
+        )
         modes = ", ".join(f"{g.real:+.6f} {name}" for g, name in zip(r.growth[:4], r.names[:4]))
         print(f"Ca = {ca:g}, KB = {kb:g}: {modes}", flush=True)
     return 0

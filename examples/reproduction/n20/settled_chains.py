@@ -61,21 +61,34 @@ def chain_row(stem: str, entry: dict) -> dict:
     with h5py.File(chain[-1]["file"], "r") as f:
         mesh = SheetMesh(f["mesh/reference"][:], f["mesh/triangles"][:])
     end = chain[-1]
-    return {"stem": stem, "ca": scene.ca, "kb": scene.kb, "seed": scene.seed, "shape": end["shape"],
-            "recorded": (end["stop_reason"], end["total_strain"]), "l_end": end["l"], "replayed": replayed,
-            "touching": touching_pairs(last, mesh, scene.sigma, scene.exclusion_rings),
-            "scatter": rms_about_line(recent) / abs(recent[-1]), "tol": scene.steady_tol}
+    return {
+        "stem": stem,
+        "ca": scene.ca,
+        "kb": scene.kb,
+        "seed": scene.seed,
+        "shape": end["shape"],
+        "recorded": (end["stop_reason"], end["total_strain"]),
+        "l_end": end["l"],
+        "replayed": replayed,
+        "touching": touching_pairs(last, mesh, scene.sigma, scene.exclusion_rings),
+        "scatter": rms_about_line(recent) / abs(recent[-1]),
+        "tol": scene.steady_tol,
+    }
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| Ca | KB | seed | final shape | recorded stop, at strain | replayed (current rule): stop at strain, l there "
-             "| l at the chain's end | pairs at contact (last frame) | scatter of the largest dipole eigenvalue / tol |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| Ca | KB | seed | final shape | recorded stop, at strain | replayed (current rule): stop at strain, l there "
+        "| l at the chain's end | pairs at contact (last frame) | scatter of the largest dipole eigenvalue / tol |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in sorted(rows, key=lambda r: (r["kb"], r["ca"], r["seed"])):
         replayed = "strain limit" if r["replayed"] is None else f"{r['replayed'][0]:.4g}, {r['replayed'][1]:.7f}"
-        lines.append(f"| {r['ca']:g} | {r['kb']:g} | {r['seed']} | {r['shape']} | {r['recorded'][0]}, "
-                     f"{r['recorded'][1]:.4g} | {replayed} | {r['l_end']:.7f} | {r['touching']} | "
-                     f"{r['scatter'] / r['tol']:.2f} |")
+        lines.append(
+            f"| {r['ca']:g} | {r['kb']:g} | {r['seed']} | {r['shape']} | {r['recorded'][0]}, "
+            f"{r['recorded'][1]:.4g} | {replayed} | {r['l_end']:.7f} | {r['touching']} | "
+            f"{r['scatter'] / r['tol']:.2f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -91,14 +104,18 @@ def main(argv=None) -> int:
     for folder in args.dirs:
         for stem, entry in json.loads((folder / "steady_continue.json").read_text()).items():
             rows.append(chain_row(stem, entry))
-    text = (f"Written by `python examples/reproduction/n20/settled_chains.py {' '.join(str(d) for d in args.dirs)}`: "
-            "each steady_continue.py chain's recorded stop, the steady test of `warpsheet.runner.SteadyState` of this "
-            "checkout replayed over its saved frames (legs joined), the node pairs in rim contact in its last frame, "
-            "and the scatter of its largest dipole eigenvalue over the last window.\n\n" + table(rows))
+    text = (
+        f"Written by `python examples/reproduction/n20/settled_chains.py {' '.join(str(d) for d in args.dirs)}`: "
+        "each steady_continue.py chain's recorded stop, the steady test of `warpsheet.runner.SteadyState` of this "
+        "checkout replayed over its saved frames (legs joined), the node pairs in rim contact in its last frame, "
+        "and the scatter of its largest dipole eigenvalue over the last window.\n\n" + table(rows)
+    )
     recorded = sum(r["recorded"][0] == "steady" for r in rows)
     replayed = sum(r["replayed"] is not None for r in rows)
-    text += (f"\n{len(rows)} chains: {recorded} passed the steady test they ran with; replayed with the current "
-             f"rule, {replayed} pass.\n")
+    text += (
+        f"\n{len(rows)} chains: {recorded} passed the steady test they ran with; replayed with the current "
+        f"rule, {replayed} pass.\n"
+    )
     print(text, end="")
     if args.table is not None:
         args.table.parent.mkdir(parents=True, exist_ok=True)

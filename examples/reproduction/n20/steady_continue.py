@@ -49,24 +49,42 @@ def total_strain(path: Path) -> float:
     """Strain since rest: a leg's own strain plus that of the chain behind it (attrs of this script)."""
     with h5py.File(path, "r") as f:
         own = float(f["observables/strain"][-1])
-    before = json.loads(path.with_suffix(".chain.json").read_text())["strain_before"] if path.with_suffix(
-        ".chain.json").is_file() else 0.0
+    before = (
+        json.loads(path.with_suffix(".chain.json").read_text())["strain_before"]
+        if path.with_suffix(".chain.json").is_file()
+        else 0.0
+    )
     return before + own
 
 
 def leg_row(path: Path) -> dict:
     row = summarize_run(path)
     with h5py.File(path, "r") as f:
-        s, l, dmax = f["observables/strain"][:], f["observables/half_length"][:], f["observables/dipole_eigenvalues"][:, -1]
-    return {"file": str(path), "stop_reason": row["stop_reason"], "status": row["status"], "shape": row["shape"],
-            "l": row["half_length"], "largest_dipole_eigenvalue": float(row["dipole_eigenvalues"][-1]),
-            "intrinsic_viscosity": row["intrinsic_viscosity"], "leg_strain": row["strain"],
-            "total_strain": total_strain(path), "drift_l": drift(s, l), "drift_dipole": drift(s, dmax),
-            "steps": row["steps"], "wall_time_s": row["wall_time"]}
+        s, l, dmax = (
+            f["observables/strain"][:],
+            f["observables/half_length"][:],
+            f["observables/dipole_eigenvalues"][:, -1],
+        )
+    return {
+        "file": str(path),
+        "stop_reason": row["stop_reason"],
+        "status": row["status"],
+        "shape": row["shape"],
+        "l": row["half_length"],
+        "largest_dipole_eigenvalue": float(row["dipole_eigenvalues"][-1]),
+        "intrinsic_viscosity": row["intrinsic_viscosity"],
+        "leg_strain": row["strain"],
+        "total_strain": total_strain(path),
+        "drift_l": drift(s, l),
+        "drift_dipole": drift(s, dmax),
+        "steps": row["steps"],
+        "wall_time_s": row["wall_time"],
+    }
 
 
-def continue_chain(source: Path, out: Path, leg: float, until: float, threads: int,
-                   overrides: list[str] = ()) -> list[dict]:
+def continue_chain(
+    source: Path, out: Path, leg: float, until: float, threads: int, overrides: list[str] = ()
+) -> list[dict]:
     rows = [leg_row(source)]
     current = source
     while rows[-1]["stop_reason"] == "strain" and rows[-1]["total_strain"] < until - 1e-9:
@@ -78,21 +96,33 @@ def continue_chain(source: Path, out: Path, leg: float, until: float, threads: i
         stem = source.stem.split("__")[0]
         target = out / f"{stem}__to{before + length:g}.h5"
         target.with_suffix(".chain.json").parent.mkdir(parents=True, exist_ok=True)
-        target.with_suffix(".chain.json").write_text(json.dumps({"source": str(source), "previous": str(current),
-                                                                 "strain_before": before}))
+        target.with_suffix(".chain.json").write_text(
+            json.dumps({"source": str(source), "previous": str(current), "strain_before": before})
+        )
         t0 = time.perf_counter()
-        print(f"[{time.strftime('%H:%M:%S')}] {stem}: strain {before:g} -> {before + length:g} into {target}",
-              flush=True)
+        print(
+            f"[{time.strftime('%H:%M:%S')}] {stem}: strain {before:g} -> {before + length:g} into {target}", flush=True
+        )
         result = run_scene(scene, target, threads=threads)
         if result.get("status") == "failed":
-            rows.append({"file": str(target), "status": "failed", "error": result.get("error", ""),
-                         "stop_reason": "failed", "total_strain": before})
+            rows.append(
+                {
+                    "file": str(target),
+                    "status": "failed",
+                    "error": result.get("error", ""),
+                    "stop_reason": "failed",
+                    "total_strain": before,
+                }
+            )
             break
         rows.append(leg_row(target) | {"this_call_s": time.perf_counter() - t0})
         r = rows[-1]
-        print(f"[{time.strftime('%H:%M:%S')}] {stem}: stop {r['stop_reason']} at total strain {r['total_strain']:.4g}, "
-              f"{r['shape']}, l = {r['l']:.6g}, drift l {r['drift_l']:.2g}/strain, dipole {r['drift_dipole']:.2g}/strain, "
-              f"[eta] {r['intrinsic_viscosity']:.4g}", flush=True)
+        print(
+            f"[{time.strftime('%H:%M:%S')}] {stem}: stop {r['stop_reason']} at total strain {r['total_strain']:.4g}, "
+            f"{r['shape']}, l = {r['l']:.6g}, drift l {r['drift_l']:.2g}/strain, dipole {r['drift_dipole']:.2g}/strain, "
+            f"[eta] {r['intrinsic_viscosity']:.4g}",
+            flush=True,
+        )
         current = target
     return rows
 
@@ -148,8 +178,11 @@ def plot_chains(summary: dict, target: Path) -> None:
     handles, labels = ax.get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=7, ncol=5, loc="lower center", frameon=False)
     cpu = next(iter(summary.values()))["cpu"]
-    fig.suptitle(f"n = 20 flexible sheets, Ca = 0.25, continued to a steady state (legs of 100 strain); "
-                 f"CPU {cpu}, Warp {next(iter(summary.values()))['warp']}", fontsize=9)
+    fig.suptitle(
+        f"n = 20 flexible sheets, Ca = 0.25, continued to a steady state (legs of 100 strain); "
+        f"CPU {cpu}, Warp {next(iter(summary.values()))['warp']}",
+        fontsize=9,
+    )
     fig.tight_layout(rect=(0, 0.1, 1, 1))
     target.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(target, dpi=130)
@@ -164,8 +197,14 @@ def main(argv=None) -> int:
     p.add_argument("--until", type=float, default=300.0, help="total strain (from rest) at which a chain gives up")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--figure", type=Path, default=None, help="draw every chain in the table into this PNG")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="change every leg's scene, e.g. --set rtol=1e-5 (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change every leg's scene, e.g. --set rtol=1e-5 (repeatable)",
+    )
     args = p.parse_args(argv)
     if not args.leg > 0 or not args.until > 0:
         p.error("--leg and --until must be > 0")
@@ -174,9 +213,13 @@ def main(argv=None) -> int:
         p.error(f"runs: no such file: {', '.join(missing)}")
     summary_path = args.out / "steady_continue.json"
     for source in args.runs:
-        entry = {"chain": continue_chain(source, args.out, args.leg, args.until, args.threads, args.overrides),
-                 "overrides": args.overrides,
-                 "cpu": cpu_name(), "warp": __import__("warp").__version__, "load": os.getloadavg()}
+        entry = {
+            "chain": continue_chain(source, args.out, args.leg, args.until, args.threads, args.overrides),
+            "overrides": args.overrides,
+            "cpu": cpu_name(),
+            "warp": __import__("warp").__version__,
+            "load": os.getloadavg(),
+        }
         args.out.mkdir(parents=True, exist_ok=True)
         # Read the table again just before writing (and replace it whole): two of these running
         # at once on different runs each keep the other's chains.

@@ -62,8 +62,21 @@ def main(argv=None) -> int:
         mode = st.real_shape(r.modes[lead])
         stab_file = cache.root / f"stability-{tag}.h5"
         for start, initial in (("mode", f"mode:{stab_file}#{lead}"), ("noise", str(steady))):
-            scene = flexible(ca, kb, C, 20, initial=initial, perturb=AMPLITUDE, seed=1, strain=strain_limit, steady_tol=0.0,
-                             output_every=0.05, integrator="bs32", rtol=1e-6, atol=1e-12)
+            scene = flexible(
+                ca,
+                kb,
+                C,
+                20,
+                initial=initial,
+                perturb=AMPLITUDE,
+                seed=1,
+                strain=strain_limit,
+                steady_tol=0.0,
+                output_every=0.05,
+                integrator="bs32",
+                rtol=1e-6,
+                atol=1e-12,
+            )
             run = cache.run(f"ratecheck-{start}-ca{ca:g}-kb{kb:g}-n20", scene)
             with h5py.File(run) as f:
                 strain, traj = f["trajectory/strain"][:], f["trajectory/positions"][:]
@@ -72,11 +85,19 @@ def main(argv=None) -> int:
             height = np.abs(w - w.mean(axis=1, keepdims=True)).max(axis=1)
             projection = np.abs(w @ mode) / (mode @ mode)
             # the linear range: from 3x the smallest value to 1e-3 a (1e-3 of the sheet's 0.6 a width and less)
-            row = dict(ca=ca, kb=kb, start=start, leading_rate=rate, leading_frequency=float(r.growth[lead].imag),
-                       leading_name=r.names[lead],
-                       height_rate=fitted_rate(strain, height, 3 * height.min(), 1e-3),
-                       projection_rate=fitted_rate(strain, projection, 3 * projection.min(), 1e-3),
-                       height_end=float(height[-1]), steps=steps, wall_s=wall)
+            row = dict(
+                ca=ca,
+                kb=kb,
+                start=start,
+                leading_rate=rate,
+                leading_frequency=float(r.growth[lead].imag),
+                leading_name=r.names[lead],
+                height_rate=fitted_rate(strain, height, 3 * height.min(), 1e-3),
+                projection_rate=fitted_rate(strain, projection, 3 * projection.min(), 1e-3),
+                height_end=float(height[-1]),
+                steps=steps,
+                wall_s=wall,
+            )
             rows.append(row)
             print(json.dumps(row), flush=True)
     (args.work / "stretched_rate_check.json").write_text(json.dumps(rows, indent=1))

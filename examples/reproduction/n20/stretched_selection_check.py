@@ -57,17 +57,24 @@ def main() -> int:
     ap.add_argument("--work", type=Path, default=Path("runs/stability-n20"))
     ap.add_argument("--n", type=int, default=20)
     args = ap.parse_args()
-    rows = ["| Ca | KB | seed | stepping | shape at strain 20 | thickness (a) | steps | wall (s) |",
-            "|---|---|---|---|---|---|---|---|"]
+    rows = [
+        "| Ca | KB | seed | stepping | shape at strain 20 | thickness (a) | steps | wall (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for ca, kb, seed in CELLS:
         steady = args.work / f"steady-stretched-ca{ca:g}-c{C:g}-n{args.n}.h5"
         if not steady.is_file():
-            raise SystemExit(f"--work: no {steady} (examples/reproduction/stability.py stretched --map-mesh {args.n} makes it)")
+            raise SystemExit(
+                f"--work: no {steady} (examples/reproduction/stability.py stretched --map-mesh {args.n} makes it)"
+            )
         for i, (name, stepping) in enumerate(SETTINGS.items()):
             path = args.work / f"selection-ca{ca:g}-kb{kb:g}-seed{seed}-{i}.h5"
             if not path.exists():
-                start = steady if name != MIRRORED else mirror_image(
-                    steady, args.work / f"selection-mirrored-{steady.name}")
+                start = (
+                    steady
+                    if name != MIRRORED
+                    else mirror_image(steady, args.work / f"selection-mirrored-{steady.name}")
+                )
                 scene = map_run(flexible(ca, kb, C, args.n, **{**FINE_STEP, **stepping}), start, seed)
                 t0 = time.perf_counter()
                 part = path.with_suffix(".part.h5")
@@ -77,8 +84,10 @@ def main() -> int:
             with h5py.File(path) as f:
                 steps, wall = int(f.attrs.get("steps", 0)), float(f.attrs.get("wall_time", float("nan")))
             thickness = sheet_thickness(read_frame(path))
-            rows.append(f"| {ca:g} | {kb:g} | {seed} | {name} | {classify_final(path)} | {thickness:.4f} | "
-                        f"{steps} | {wall:.0f} |")
+            rows.append(
+                f"| {ca:g} | {kb:g} | {seed} | {name} | {classify_final(path)} | {thickness:.4f} | "
+                f"{steps} | {wall:.0f} |"
+            )
     print("\n".join(rows))
     return 0
 

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from bistability_hex import stiff_scene, stretched_start  # the sibling script in this directory
 
 import warpsheet as ws
-from bistability_hex import stiff_scene, stretched_start  # the sibling script in this directory
 
 
 def stretched_state(ca: float, work: Path) -> Path:
@@ -35,8 +35,24 @@ def stretched_state(ca: float, work: Path) -> Path:
 def spectrum(state: Path, kb: float, work: Path) -> dict:
     out = work / f"{state.stem}-kb{kb:g}-stability.h5"
     if not out.exists():
-        subprocess.run([sys.executable, "-m", "warpsheet", "stability", str(state), "--set", f"kb={kb:g}", "--k", "6",
-                        "--no-pictures", "--quiet", "--out", str(out)], check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "warpsheet",
+                "stability",
+                str(state),
+                "--set",
+                f"kb={kb:g}",
+                "--k",
+                "6",
+                "--no-pictures",
+                "--quiet",
+                "--out",
+                str(out),
+            ],
+            check=True,
+        )
     with h5py.File(out, "r") as f:
         rates = np.sort(np.real(f["stability/growth_rates"][()]))[::-1]
     # The neutral rotation about the stretching axis has a rate of order 1e-7: not an instability.
@@ -56,10 +72,18 @@ def main(argv=None) -> int:
         state = stretched_state(ca, work)
         run = ws.load_run(state)
         for kb in args.kb:
-            row = {"ca": ca, "l": float(run.half_length[-1]), "stop_reason": run.stop_reason, **spectrum(state, kb, work)}
+            row = {
+                "ca": ca,
+                "l": float(run.half_length[-1]),
+                "stop_reason": run.stop_reason,
+                **spectrum(state, kb, work),
+            }
             rows.append(row)
-            print(f"Ca = {ca:g} (l = {row['l']:.3f}, {row['stop_reason']}), KB = {kb:g}: {row['unstable']} unstable, "
-                  f"leading rate {row['leading']:+.4f} per strain", flush=True)
+            print(
+                f"Ca = {ca:g} (l = {row['l']:.3f}, {row['stop_reason']}), KB = {kb:g}: {row['unstable']} unstable, "
+                f"leading rate {row['leading']:+.4f} per strain",
+                flush=True,
+            )
     (work / "summary.json").write_text(json.dumps(rows, indent=1))
     return 0
 
