@@ -106,31 +106,3 @@ def kit(cpu):
         deformed=deformed,
         rigid_motion=rigid_motion,
     )
-
-
-# The quick tier (`pytest -m quick`, under a minute on 2 idle cores) for the edit-test loop:
-# every kernel against NumPy and its energy, the scene, mesh, classifier, public API, command
-# line and bad-input table, and the basic run loop. `pytest -q` runs everything.
-QUICK_MODULES = {
-    "test_elastic",
-    "test_bending",
-    "test_repulsion",
-    "test_stokeslet",
-    "test_stokeslet_pair",
-    "test_stokeslet_fast",
-    "test_flow",
-    "test_scene",
-    "test_mesh",
-    "test_classify",
-    "test_api",
-    "test_bad_input",
-    "test_cli",
-    "test_simulation",
-    "test_launches",
-}
-
-
-def pytest_collection_modifyitems(config, items):
-    for item in items:
-        if item.module.__name__.rsplit(".", 1)[-1] in QUICK_MODULES:
-            item.add_marker(pytest.mark.quick)

@@ -10,6 +10,8 @@ import pytest
 import warpsheet as ws
 from warpsheet.core.stokeslet_sum import StokesletSum
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 
 def test_import_is_light_and_names_load_on_use():
     code = (

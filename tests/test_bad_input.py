@@ -22,6 +22,8 @@ import warpsheet as ws
 import warpsheet.core.engine
 from warpsheet import cli
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 
 class Killed(BaseException):
     pass

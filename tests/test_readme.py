@@ -105,3 +105,17 @@ def test_ci_builds_the_docs_with_warnings_as_errors():
     config = (REPO / "mkdocs.yml").read_text()
     assert re.search(r"^strict: true$", config, flags=re.M)
     assert re.search(r"^\s+not_found: warn$", config, flags=re.M), "a broken link must fail the strict build"
+
+
+def test_license_and_citation_are_there_and_agree():
+    """The licence named in pyproject.toml is the text in LICENSE, and CITATION.cff names the
+    software, its version and licence, and the study it follows."""
+    from warpsheet._version import __version__
+
+    license_text = (REPO / "LICENSE").read_text()
+    assert "Apache License" in license_text and "Version 2.0, January 2004" in license_text
+    assert 'license = "Apache-2.0"' in (REPO / "pyproject.toml").read_text()
+    cff = (REPO / "CITATION.cff").read_text()
+    for line in ("cff-version: 1.2.0", "type: software", f"version: {__version__}", "license: Apache-2.0"):
+        assert line in cff.splitlines(), line
+    assert "references:" in cff and "type: article" in cff

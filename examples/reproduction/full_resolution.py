@@ -596,7 +596,9 @@ def viscosity(data, figs):
     above = merged(table(data / "above_critical"), table(data / "taco_continue"))
     if not stiff and fmap is None and flex20 is None:
         return None
-    lines = [f"rigid disc in the stretching plane: [eta] = 28/9 = {RIGID_DISC_IN_PLANE:.4f} (tests/test_viscosity.py)"]
+    lines = [
+        f"rigid disc in the stretching plane: [eta] = 28/9 = {RIGID_DISC_IN_PLANE:.4f} (tests/analysis/test_viscosity.py)"
+    ]
     fig, (ax_s, ax_f) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=150)
     markers = {8: "o", 12: "s", 20: "D"}
     for n, results in sorted(stiff.items()):

@@ -29,7 +29,7 @@ problem, f = B x / sqrt(a^2 - r^2) (exact for a linear in-plane velocity: the di
 single layer maps an isotropic B to (pi/16) B x and a traceless B to (3 pi/32) B x on the
 disc), the disc that holds the in-plane part of the flow still has
 S = eta rate a^3 diag(-8/3, 0, 8) (x across, y normal, z along the stretching axis,
-before removing the trace), so [eta] = (28/3) / 3 = 28/9. tests/test_viscosity.py checks
+before removing the trace), so [eta] = (28/3) / 3 = 28/9. tests/analysis/test_viscosity.py checks
 the single-layer constants by quadrature and the engine against 28/9.
 """
 

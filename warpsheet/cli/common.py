@@ -35,7 +35,7 @@ steady_tol = 3e-4
 n = 8
 """
 
-# USD colour fields (= warpsheet.io.usd.COLOR_FIELDS, which loads h5py; tests/test_usd.py checks they agree).
+# USD colour fields (= warpsheet.io.usd.COLOR_FIELDS, which loads h5py; tests/io/test_usd.py checks they agree).
 COLOR_CHOICES = ("displacement", "energy", "speed")
 
 BAD_INPUT = (SceneError, MeshError, RunFileError, CheckpointError)  # StorageError (disk full) is a RunFileError

@@ -120,7 +120,7 @@ class FusedStages:
     """The RK4 step of `kernels/fused.py`: per stage `model.forces` and one `stokeslet_stage`
     launch, whose stage inputs alternate between two buffers (a stage reads every node of
     its input while it writes the next); then `recentre`. The same sums in the same order as
-    the unfused step with the split path (bit-identical on the CPU, tests/test_fused.py)."""
+    the unfused step with the split path (bit-identical on the CPU, tests/kernels/test_fused.py)."""
 
     def __init__(self, model, dt_device: wp.array):
         self.model, self.dt_device = model, dt_device

@@ -49,7 +49,7 @@ REPULSION_LAWS = ("lj", "wca")  # the laws of kernels/repulsion.py (core/terms.R
 # -- each field's documentation, as data ---------------------------------------
 # Every field of Scene and MeshSpec carries metadata {"doc", "unit", "range"}: the class
 # docstrings (help(ws.Scene)) and docs/scene-reference.md are made from it, and
-# tests/test_scene_reference.py checks each stated range against the validation below.
+# tests/core/test_scene_reference.py checks each stated range against the validation below.
 
 
 @dataclasses.dataclass(frozen=True)

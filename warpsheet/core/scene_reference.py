@@ -3,7 +3,7 @@
 Each field's meaning, unit and range live in its metadata in `warpsheet/core/scene.py`;
 this module lays them out as the site's reference page, so the page cannot drift from the
 code. `python -m warpsheet.core.scene_reference` rewrites the page;
-tests/test_scene_reference.py fails when the committed page is stale.
+tests/core/test_scene_reference.py fails when the committed page is stale.
 """
 
 from __future__ import annotations

@@ -13,6 +13,8 @@ from scipy.integrate import cumulative_trapezoid
 from warpsheet import classify, disc
 from warpsheet.analysis.classify import classify_cuts
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 MESH = disc(12)
 
 

@@ -8,6 +8,8 @@ from scipy.spatial.transform import Rotation
 import warpsheet as ws
 from warpsheet.core.mesh import MeshError, SheetMesh, from_arrays
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 
 def interior_and_boundary_edges(mesh):
     t = mesh.triangles

@@ -287,7 +287,7 @@ def recentre_matches_numpy(device: str, precision, n_nodes: int = 145) -> integr
 @pytest.mark.parametrize("precision", [wp.float64, wp.float32])
 def test_recentre_moves_each_centroid_to_the_origin(precision):
     """`Recentre` (the CPU's serial sum) moves each sheet of a batch to its NumPy centroid
-    and reports the centroid it moved (the CUDA one-launch kernel: tests/test_fused.py, test_cuda.py)."""
+    and reports the centroid it moved (the CUDA one-launch kernel: tests/kernels/test_fused.py, test_cuda.py)."""
     recentre = recentre_matches_numpy("cpu", precision)
     assert len(recentre.kernels) == 2  # the serial sum, then the subtraction
 

@@ -10,6 +10,8 @@ import warp as wp
 
 from warpsheet.core.launches import Launcher
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 
 @wp.kernel(enable_backward=False, module="unique")
 def axpy(x: wp.array(dtype=wp.float64), a: wp.float64, shift: int, y: wp.array(dtype=wp.float64)):

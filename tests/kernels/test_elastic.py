@@ -12,6 +12,8 @@ from scipy.spatial.transform import Rotation
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 
 def reference_area(mesh) -> float:
     """Area of the flat reference mesh (shoelace per triangle, in the x-z plane)."""

@@ -22,7 +22,7 @@ import warpsheet as ws
 from warpsheet.cli import main
 from warpsheet.io import provenance
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SCENE = ws.Scene(
     ca=0.3,
     kb=1e-2,

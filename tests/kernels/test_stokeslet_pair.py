@@ -18,6 +18,8 @@ from scipy.special import erf
 from kernels import stokeslet_pair
 from warpsheet.core.stokeslet_sum import METHODS, StokesletSum, padded_slots
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 SCALAR = {"float64": wp.float64, "float32": wp.float32}
 KAPPA = 2.1842 / 0.05  # the n = 20 disc's regularisation
 # One pair, relative to |G f|: a few ulps of rounding (and erf) in either precision.

@@ -16,7 +16,7 @@ from warpsheet.core.scene import Bounds, Described, MeshSpec, OneOf, Scene, Scen
 
 pytestmark = pytest.mark.quick
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CLASSES = (Scene, MeshSpec)
 
 

@@ -8,6 +8,8 @@ import pytest
 
 from warpsheet.core.scene import MeshSpec, Scene, SceneError, apply_overrides
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 BAD_VALUES = [
     ("ca", -1.0),
     ("ca", 0.0),

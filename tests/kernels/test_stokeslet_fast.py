@@ -19,6 +19,8 @@ from kernels._types import types_for
 from warpsheet.core.model import Model
 from warpsheet.core.stokeslet_sum import StokesletSum, block_order, padded_slots
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 UNIAXIAL = np.diag([-0.5, -0.5, 1.0])
 TOL = {"float64": 1e-13, "float32": 3e-5}
 SCALAR = {"float64": wp.float64, "float32": wp.float32}

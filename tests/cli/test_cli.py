@@ -17,7 +17,9 @@ import warpsheet as ws
 from warpsheet.cli import main
 from warpsheet.core.model import Model
 
-REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
+REPO = Path(__file__).resolve().parents[2]
 TINY = "strain = 0.01\noutput_every = 0.005\n[mesh]\nn = 4\n"
 
 BAD_SCENES = {

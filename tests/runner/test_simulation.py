@@ -10,6 +10,8 @@ import warpsheet as ws
 from warpsheet.core.model import Model
 from warpsheet.core.scene import MeshSpec, Scene
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 OUT_OF_PLANE_FLOW = [[0.1, 0.4, -0.2], [0.3, -0.5, 0.2], [0.0, 0.1, 0.4]]  # traceless; moves nodes along y
 
 

@@ -16,6 +16,8 @@ from scipy.spatial.transform import Rotation
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 SIGMA = 0.3
 GAP = 0.2
 PHI0 = 1e-3

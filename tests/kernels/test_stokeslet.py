@@ -17,6 +17,8 @@ import warpsheet as ws
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 KAPPA = 2.1842 / 0.05  # the n = 20 disc
 
 

@@ -15,6 +15,8 @@ from warpsheet.core.mesh import SheetMesh
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 KB = 0.02
 
 

@@ -11,6 +11,8 @@ from kernels import flow
 from warpsheet.core.model import Model
 from warpsheet.core.scene import Scene
 
+pytestmark = pytest.mark.quick  # the edit-test tier: pytest -m quick
+
 CUSTOM = [[0.1, 0.4, -0.2], [0.3, -0.5, 0.2], [0.0, 0.1, 0.4]]  # traceless, with out-of-plane parts
 GRADIENTS = {
     "uniaxial": np.diag([-0.5, -0.5, 1.0]),
