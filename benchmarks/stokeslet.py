@@ -45,7 +45,9 @@ from warpsheet.core.stokeslet_sum import StokesletSum  # noqa: E402
 
 KAPPA_LMIN = 2.1842
 SCALARS = {"float64": wp.float64, "float32": wp.float32}
-NUMPY_MAX_N = 2200  # the dense reference costs ~0.4 us a pair: stop before it dominates the run
+# The dense NumPy reference is the slowest path by far (docs/performance.md#cpu-the-stokeslet-sum):
+# stop before it dominates the run.
+NUMPY_MAX_N = 2200
 KEOPS_MAX_N = {"cpu": 2200, "cuda": 20_000}
 SPLIT_MAX_N = 20_000  # default --split-max-n: the split path is timed up to this N
 

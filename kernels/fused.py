@@ -1,8 +1,8 @@
 """Fused kernels for the CUDA RK4 step: fewer, larger launches. A step at n = 20 is bound
-by its launches on a GPU (about 3 us each in a graph, whatever their size), so these
-compose other modules' `@wp.func`s into kernels and hold no physics of their own. The
-whole force on each node in one launch is `assemble.node_forces`, built from the terms' laws;
-here are the other two:
+by its launches on a GPU (each costs about the same in a graph, whatever its size:
+docs/performance.md#launches-in-a-graph), so these compose other modules' `@wp.func`s
+into kernels and hold no physics of their own. The whole force on each node in one
+launch is `assemble.node_forces`, built from the terms' laws; here are the other two:
 
 - `stokeslet_stage`: the split Stokeslet sum (`stokeslet_tiled.split_velocity`) with the
   background flow and the RK4 stage update in its epilogue: the stage velocity k_s is

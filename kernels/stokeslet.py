@@ -45,9 +45,9 @@ NO_CUT = 1.0e30
 # Lanes per target block: one AVX-512 register of float64, or two AVX2 ones; float32 twice as many.
 BLOCK_LANES = {wp.float64: 8, wp.float32: 8}
 # Host SIMD features with LLVM's default SLP-vectoriser depth (Warp's default CPU flags cap
-# that depth at 4, which leaves the lane arithmetic of the blocked kernels scalar, 2x slower),
-# and 512-bit vectors preferred: the symmetric kernel rotates lanes, one permute per vector
-# when a block fills one AVX-512 register.
+# that depth at 4, which leaves the lane arithmetic of the blocked kernels scalar and slower:
+# docs/performance.md#cpu-the-stokeslet-sum), and 512-bit vectors preferred: the symmetric
+# kernel rotates lanes, one permute per vector when a block fills one AVX-512 register.
 PAIRS_CPU_FLAGS = "-march=native -mprefer-vector-width=512"
 
 
@@ -138,14 +138,15 @@ def build_blocked(scalar) -> types.SimpleNamespace:
 
 
 # Every blocked and symmetric kernel compiles with the symmetric kernels' flags: Warp builds a
-# precompiled header per compiler-flag set (about 6 s of CPU on the first module of each), so
-# one set for the SIMD modules saves one. The wider vector preference does not change results
-# (no fast math: the same IEEE operations, vectorised or not).
+# precompiled header per compiler-flag set (most of the first module's compile time), so one set
+# for the SIMD modules saves one (docs/performance.md#cold-start-compiling-the-kernels). The wider
+# vector preference does not change results (no fast math: the same IEEE operations,
+# vectorised or not).
 BLOCKED_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": PAIRS_CPU_FLAGS}
 PAIRS_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": PAIRS_CPU_FLAGS}
 # The symmetric kernels' lane loops stay loops (wp.static ones still unroll): Warp's unrolling
-# of them made 120 kB and 840 kB of C++ that took 31 s and 21 s of CPU to compile, against
-# 6.6 s and 2-4 s now, with the same bits and the same speed (benchmarks/compile.py).
+# of them made far more C++, several times slower to compile, for the same bits and the same
+# speed (docs/performance.md#cold-start-compiling-the-kernels).
 ROLLED = {"max_unroll": 1}
 
 

@@ -17,9 +17,10 @@ from warpsheet.io.errors import CheckpointError, RunFileError
 # The main job: a flexible neo-Hookean sheet in uniaxial extension that folds into a taco
 # and settles there, on a coarse disc (n = 8, 145 nodes) with the scene defaults' integrator
 # (dopri5, rtol 1e-5, core/scene.py: about 1650 steps, set by stability, not by rtol), so that
-# it ends in under 30 s on 2 idle CPU cores. The perturbation (1e-2 a, seed 1) is large enough that the fold
-# grows within the run, mirror-symmetric. steady_tol = 3e-4 stops it at strain 66.5 with
-# l = 1.58075; the default 1e-4 runs on to strain 76 for l = 1.58064 (7e-5 apart).
+# it meets the main job's time target (docs/performance.md#start-up-and-the-main-job). The
+# perturbation (1e-2 a, seed 1) is large enough that the fold grows within the run,
+# mirror-symmetric. steady_tol = 3e-4 stops it at strain 66.5 with l = 1.58075; the default
+# 1e-4 runs on to strain 76 for l = 1.58064 (7e-5 apart).
 DEFAULT_SCENE = """\
 ca = 0.3
 kb = 1e-3

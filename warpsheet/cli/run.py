@@ -171,7 +171,9 @@ def check_cost(
     free_disk = shutil.disk_usage(parent).free if memory and parent.is_dir() else None
     free_memory = None
     if memory and scene.device == "cpu":
-        import psutil  # 60 ms to load: not for the first, scene-only check
+        # Imported here, so that its import cost stays off the first, scene-only check:
+        # docs/performance.md#start-up-and-the-main-job.
+        import psutil
 
         free_memory = psutil.virtual_memory().available
     written = None

@@ -90,9 +90,10 @@ class RK4:
 
 class GraphStep:
     """One fixed integrator step captured as a CUDA graph on first use and replayed after
-    (about 2 us a kernel instead of 13). The repulsion's hash grid is rebuilt inside the
-    graph from the current positions. Elsewhere (CPU, adaptive steps, `enabled = False`)
-    the step is launched kernel by kernel; both give the same bits (tests/test_cuda.py)."""
+    (a replayed kernel costs less than a launch: docs/performance.md#launches-in-a-graph). The
+    repulsion's hash grid is rebuilt inside the graph from the current positions. Elsewhere
+    (CPU, adaptive steps, `enabled = False`) the step is launched kernel by kernel; both give
+    the same bits (tests/test_cuda.py)."""
 
     def __init__(self, integrator, x: wp.array, enabled: bool = True):
         self.integrator, self.x = integrator, x
@@ -240,7 +241,8 @@ class EmbeddedRK:
         self.node_sq = wp.zeros((model.n_sheets, model.n_nodes), dtype=model.scalar, device=dev)
         self.changed = wp.zeros(1, dtype=wp.int32, device=dev)
         self.dt_device = wp.array([dt], dtype=model.scalar, device=dev)
-        # On the CPU the step size is written through a NumPy view (assign() costs ~50 us a call).
+        # On the CPU the step size is written through a NumPy view: assign() wraps and copies on every
+        # call (docs/performance.md#the-main-jobs-step-on-the-cpu-launch-overhead).
         self._dt_host = self.dt_device.numpy() if self.dt_device.device.is_cpu else None
         # Below ~100 eps the error estimate is round-off; tighter tolerances only shrink the step.
         eps = float(np.finfo(np.float32 if model.scalar == wp.float32 else np.float64).eps)

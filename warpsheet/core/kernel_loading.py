@@ -2,13 +2,14 @@
 
 Warp compiles a module the first time it is loaded on a device and keeps the object
 file in its kernel cache (`~/.cache/warp/<version>`, or `WARP_CACHE_PATH`); later
-loads take milliseconds. A cold start of the main job compiles 14 modules, about 23 s
-of CPU on this project's machine: the four SIMD Stokeslet modules (their own compiler
-flags) 14 s, the ten others 9 s, 6 of it for the precompiled header of Warp's default
-flags, which Warp builds once per thread. `load` therefore compiles the two flag groups
-in two threads at once (Warp's native compile releases the GIL), each group in the
-order given (slowest first). `uncached` says beforehand which modules will compile, for
-the log line of a first run.
+loads take milliseconds. A cold start of the main job compiles 14 modules in two
+compiler-flag groups: the four SIMD Stokeslet modules (their own flags) and the ten
+others (Warp's default flags). Much of each group's time is its precompiled header,
+which Warp builds once per thread and flag set
+(docs/performance.md#cold-start-compiling-the-kernels). `load` therefore compiles the
+two flag groups in two threads at once (Warp's native compile releases the GIL), each
+group in the order given (slowest first). `uncached` says beforehand which modules will
+compile, for the log line of a first run.
 """
 
 from __future__ import annotations
@@ -68,7 +69,8 @@ def default_workers() -> int:
 def _compile_groups(modules, device) -> list[list]:
     """Modules in the groups that load() hands to one thread each: on the CPU one group per
     compiler-flag set, because Warp builds its precompiled header once per thread and flag set
-    (about 6 s of CPU here), so that each thread builds it once; on CUDA one module a group."""
+    (docs/performance.md#cold-start-compiling-the-kernels), so that each thread builds it once;
+    on CUDA one module a group."""
     if not device.is_cpu:
         return [[m] for m in modules]
     groups: dict = {}

@@ -1,8 +1,8 @@
 """Replaying kernel launches whose arguments repeat.
 
-`wp.launch` packs every argument into C structures on each call: about 25 us of Python per
-launch on this project's CPU when idle (70 us with the machine loaded), against 5 to 100 us of
-work for a kernel on the main job's 145-node sheet, whose step launches about 80 kernels.
+`wp.launch` packs every argument into C structures on each call, which costs about as much
+as a kernel's work on the main job's 145-node sheet, whose step launches about 80 kernels
+(docs/performance.md#the-main-jobs-step-on-the-cpu-launch-overhead).
 A `Launcher` records a launch the first time it sees a kernel with given arguments
 (`wp.launch(..., record_cmd=True)`) and replays that command when the same kernel comes with
 the same arguments again: the same kernel on the same data, so the same results bit for bit.
@@ -14,7 +14,7 @@ cannot be reused by something else while the command is kept; the oldest command
 dropped past `capacity`.
 
 A replay calls the kernel's entry point with the argument structure packed once. Warp's own
-`Launch.launch()` re-packs that structure on each call (10 us); it is used instead wherever
+`Launch.launch()` re-packs that structure on each call (slower); it is used instead wherever
 this shortcut's preconditions (Warp 1.20's CPU `Launch` layout, no CPU graph capture, one
 thread per block) do not hold.
 

@@ -550,7 +550,9 @@ def from_arrays(vertices, triangles, source: str = "mesh", flat_tolerance: float
             f"{source}: not manifold ({int((edge_counts > 2).sum())} edges shared by more than 2 triangles)"
         )
 
-    import scipy.sparse as sp  # SciPy loads in ~0.3 s: only for connectivity, not at --help (cli imports MeshError)
+    # Imported here, for connectivity only: its import cost stays off --help, whose cli imports
+    # MeshError (docs/performance.md#start-up-and-the-main-job).
+    import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
     # Pieces of the sheet: triangles joined through shared edges (a bowtie, two triangles that

@@ -30,8 +30,7 @@ NODE_FORCE_THREADS = 32
 NODE_FORCE_THREADS_REPULSION = 128
 PULL_ON_CUDA = True  # force_path "auto" on CUDA (benchmarks switch it off for a same-run baseline)
 # ... for batches of at most this many nodes: past it the per-term kernels win (each triangle once,
-# not once per corner); on an H200 pulling was 1.4 times faster at 4 x 841, 0.7 times at 16 x 841
-# with repulsion (benchmarks/step.py --ensemble-variants).
+# not once per corner): docs/performance.md#which-path-a-batch-takes.
 PULL_MAX_TARGETS = 4096
 FORCE_PATHS = ("auto", "terms", "pull")
 

@@ -35,13 +35,12 @@ from warpsheet.core.launches import Launcher
 
 METHODS = ("auto", "plain", "blocked", "pairs", "tiled", "split")
 PARTS = 2  # symmetric CPU path: pair-triangle parts, each summed into its own buffer
-# CUDA: below this many targets in the batch the shared-memory tiles leave most SMs idle. On an H200
-# (benchmarks/stokeslet.py, step.py --ensemble-variants) split beat tiled 2.2 times at one sheet of
-# 16,381 nodes and by 10% at 64 sheets of 841; tiled won by 20% at 65,161 nodes and 256 x 841.
+# CUDA: below this many targets in the batch the shared-memory tiles leave most SMs idle, and the
+# split path wins: docs/performance.md#which-path-a-batch-takes.
 SPLIT_BELOW_TARGETS = 60_000
 SPLIT_THREADS = 32  # threads per target on the split path
 # ... and for batches of at most SPLIT_WIDE_MAX_TARGETS targets, where 32 leave the GPU waiting on
-# latency: 128 took 841 nodes' RK4 step from 72 to 53 us on an H200 (benchmarks/profile_cuda.py).
+# latency: docs/performance.md#lanes-per-target-and-per-node.
 SPLIT_THREADS_WIDE = 128
 SPLIT_WIDE_MAX_TARGETS = 2048
 

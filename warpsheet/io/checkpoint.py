@@ -4,8 +4,8 @@ Each commit of the run file (`warpsheet/io/atomic.py`: copy, write, fsync, renam
 carries the frames saved since the last commit and the new `/checkpoint`. Frames
 between commits stay in memory: a killed run loses them, and the resume
 computes them again, bit for bit. A commit costs a copy of the file and two
-fsyncs (about 20 ms for a small run file on this project's 2-core machine, see
-docs/reports/faults.md), so commits come at a cadence (`Cadence`), not per frame.
+fsyncs (docs/reports/faults.md#result-of-the-fault-test), so commits come at a cadence
+(`Cadence`), not per frame.
 
 Layout (in the run file, beside /trajectory and /observables):
 
