@@ -121,7 +121,7 @@ class SteadyResult:
     frame_velocity: np.ndarray  # u, per unit strain
     rotation_rate: np.ndarray  # omega about each gauge axis, per unit strain
     message: str
-    rk4_strain: float = 0.0  # RK4 strain spent bringing the guess close enough
+    rk4_strain: float = 0.0  # strain time-stepped (scene's integrator) bringing the guess close enough
 
 
 class SteadyProblem:
@@ -545,10 +545,11 @@ def solve_steady(
 ) -> SteadyResult:
     """Steady shape of `scene` by Newton-Krylov, from `guess` (N,3) or the scene's initial state.
 
-    Newton converges only from close enough. If it fails, RK4 (the scene's own
-    step) advances the guess by `retry_strain` and Newton tries again, until the
-    RK4 strain reaches `scene.strain`; `warmup` runs RK4 before the first try.
-    The result says how much RK4 strain was spent."""
+    Newton converges only from close enough. If it fails, the scene's own integrator
+    advances the guess by `retry_strain` and Newton tries again, until the strain
+    time-stepped reaches `scene.strain`; `warmup` time-steps before the first try.
+    The result says how much strain was time-stepped (`rk4_strain`, its name in
+    result files whatever the integrator)."""
     log = log or (lambda msg: None)
     if guess is not None and not np.isfinite(np.asarray(guess, dtype=np.float64)).all():
         # Else ARPACK or LAPACK fails deep inside Newton-Krylov ("Eigenvalues did not converge").
@@ -572,7 +573,8 @@ def solve_steady(
             sim.check_health(x, None, before)
             rk4_strain += sim.strain - before
             log(
-                f"steady: RK4 advanced the guess to strain {rk4_strain:.4g} (l = {half_length(x, scene.stretching_axis):.5f})"
+                f"steady: {scene.integrator} advanced the guess to strain {rk4_strain:.4g} "
+                f"(l = {half_length(x, scene.stretching_axis):.5f})"
             )
         problem.set_reference(x)
         # After a failure, try briefly: from close enough Newton needs well under 15 steps.
@@ -583,13 +585,13 @@ def solve_steady(
             converged, message = False, "Newton-Krylov reached a state with inverted triangles (not physical)"
         if converged or rk4_strain + retry_strain > scene.strain + 1e-9 or retry_strain <= 0:
             break
-        log(f"steady: {message}; advancing the guess by RK4")
+        log(f"steady: {message}; advancing the guess by time-stepping ({scene.integrator})")
         advance = retry_strain
     wall = time.perf_counter() - t0
     result = problem.result(z, converged, history, message, wall, problem.evaluations - start_evals)
     result.rk4_strain = rk4_strain
     if rk4_strain > 0:
-        result.message += f" (after {rk4_strain:.4g} strain of RK4)"
+        result.message += f" (after {rk4_strain:.4g} strain of time-stepping, {scene.integrator})"
     return result
 
 
