@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Everything issue 16 measures on a GPU, in one call of a short lease, in order of worth:
+# Every GPU measurement of docs/performance.md, in one call of a short lease, in order of worth:
 #   1. pytest -m cuda (every CUDA test), 2. where a step's time goes (benchmarks/profile_cuda.py;
 #   also on a baseline tree packed as .baseline.tar.xz, when present), 3. the whole n = 20 runs
 #   (benchmarks/full_run.py), 4. benchmarks/cuda_run.sh (Stokeslet pairs/s, RK4 step, ensembles, scaling).

@@ -1,4 +1,4 @@
-"""Faults of files and machines for benchmarks/faults.py (issue 14, robustness):
+"""Faults of files and machines for benchmarks/faults.py (robustness):
 
 - bit flips: every one of a sample of single-bit flips of a real run file is read by what a
   resume and `warpsheet info` read; each must be refused (exit 2's errors) or harmless (the

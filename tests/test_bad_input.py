@@ -274,7 +274,7 @@ def test_resume_of_a_finished_run_does_nothing(tmp_path, capsys, stopped_run):
     assert snapshot(tmp_path) == before
 
 
-# == The whole table (issue 14, robustness): every class of bad input, in-process ===========
+# == The whole table: every class of bad input, in-process ==================================
 #
 # Each row is refused with exit 2, one `warpsheet: error:` line naming the field, dataset or
 # flag, and nothing created or changed in the working directory. Rows are built from small

@@ -1,4 +1,4 @@
-"""Security (issue 14): run files are data, never pointers; checkpoints are read by a
+"""Security: run files are data, never pointers; checkpoints are read by a
 fixed schema and verified by checksums; the sweep's LocalCluster listens on loopback
 only; names from a sweep file cannot leave --out; one writer per run file; a resumed
 mesh file must be the same mesh. See docs/security.md."""

@@ -104,9 +104,9 @@ def test_extension_module_initialisation_runs_held(monkeypatch):
 
 
 def test_a_stop_lost_in_a_weakref_callback_is_raised_at_the_next_check(monkeypatch):
-    """The CI failure of 2026-12-16: Ctrl-C landed in a WeakValueDictionary callback, Python
-    printed "Exception ignored" and discarded it, and the run went on to the end. The command's
-    handler remembers the stop, and the run loop's check raises it."""
+    """A Ctrl-C that lands in a WeakValueDictionary callback is printed by Python as "Exception
+    ignored" and discarded, so the run would go on to the end: the command's handler remembers
+    the stop, and the run loop's check raises it."""
     import gc
     import weakref
 
