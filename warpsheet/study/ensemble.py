@@ -1,8 +1,9 @@
 """Batched ensembles: B independent sheets on one mesh, each with its own ca, kb,
-c, phi0 and seed, advanced together by RK4 so that every kernel launch covers the
-whole batch. This is what fills a GPU at n = 20 and what sweeps use.
+c, phi0 and seed, advanced together by fixed RK4 steps (each scene sets integrator = "rk4")
+so that every kernel launch covers the whole batch. This is what fills a GPU at n = 20.
 
-    scenes = [Scene(ca=ca, kb=1e-3, seed=s, mesh=MeshSpec(n=12)) for ca in (0.1, 0.2) for s in (0, 1)]
+    scenes = [Scene(ca=ca, kb=1e-3, seed=s, integrator="rk4", mesh=MeshSpec(n=12))
+              for ca in (0.1, 0.2) for s in (0, 1)]
     result = Ensemble(scenes).run()
     result.half_length  # one per sheet
 
