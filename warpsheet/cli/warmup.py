@@ -4,9 +4,9 @@ run on a machine (or after an upgrade of Warp) starts at once.
 Warp compiles a kernel module the first time it is loaded and keeps it in its kernel cache
 (`~/.cache/warp/<version>`, or `WARP_CACHE_PATH`). Without scene files this compiles the
 step kernels of the common scenes: the main job (flexible sheet with repulsion, dopri5),
-the default of a scene file (stiff sheet, RK4) and a flexible RK4 scene, in the precisions
-asked for. With scene files it compiles what those scenes need. Modules already in the
-cache are only counted.
+the default of a scene file (stiff sheet, the default integrator) and a flexible RK4 scene
+(the study's rule), in the precisions asked for. With scene files it compiles what those
+scenes need. Modules already in the cache are only counted.
 """
 
 from __future__ import annotations
