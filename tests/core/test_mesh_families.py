@@ -156,3 +156,5 @@ def test_a_limit_is_fitted_only_to_a_monotone_sequence_of_three_or_more_meshes()
     assert monotone_limit({n: 0.39 - 0.2 / n for n in ns}, 20) is None  # too few meshes from n = 20 on
     assert monotone_limit({14: 0.401, 20: 0.4004, 28: 0.3988, 40: 0.3968}, 14) is None  # the changes grow: p < 0.2
     assert monotone_limit({10: 0.38, 14: 0.383, 20: 0.381}, 10) is None  # turns
+    # Flat within noise: whatever limit fits, its uncertainty is larger than the data's range.
+    assert monotone_limit({14: 0.3915, 20: 0.3905, 28: 0.39039, 40: 0.39038, 56: 0.3897}, 14) is None

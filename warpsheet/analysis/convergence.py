@@ -70,8 +70,9 @@ def richardson(h: np.ndarray, f: np.ndarray) -> dict:
 
 def monotone_limit(values: dict[int, float], min_n: int) -> dict | None:
     """`richardson` over the meshes n >= `min_n` of `values` (n -> f, h = 1/n), or None where
-    fewer than three remain, the sequence is not monotone there (no power law describes it), or
-    the fit gives no finite limit with an order between 0.2 and 6."""
+    fewer than three remain, the sequence is not monotone there (no power law describes it),
+    the fit gives no finite limit with an order between 0.2 and 6, or the limit's uncertainty
+    is not finite or exceeds the range of the values themselves (such a fit says nothing)."""
     ns = np.array(sorted(n for n in values if n >= min_n))
     if len(ns) < 3:
         return None
@@ -80,4 +81,6 @@ def monotone_limit(values: dict[int, float], min_n: int) -> dict | None:
     if not (np.all(steps > 0) or np.all(steps < 0)):
         return None
     fit = richardson(1.0 / ns, f)
-    return fit if np.isfinite(fit["ca0"]) and 0.2 < fit["p"] < 6 else None
+    if not (np.isfinite(fit["ca0"]) and 0.2 < fit["p"] < 6):
+        return None
+    return fit if np.isfinite(fit["ca0_err"]) and fit["ca0_err"] < abs(f[-1] - f[0]) else None
