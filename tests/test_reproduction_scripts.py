@@ -94,7 +94,7 @@ def row(mesh: dict, n: int, ca: float) -> dict:
 
 
 def test_the_report_averages_orientations_and_seeds(tmp_path):
-    ns = (10, 14, 20, 28)
+    ns = (10, 14, 20, 28, 40)  # four meshes from n = 14: a fit with one degree of freedom left
 
     def mesh(family, angle, seed=0, rule="l_min"):
         return {"family": family, "angle": angle, "seed": seed, "kappa_rule": rule}
