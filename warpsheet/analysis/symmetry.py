@@ -75,16 +75,16 @@ def isotypic_bases(ops: list, names: list[str], dim: int, sparse: bool = False) 
         proj = eye
         for s, m in zip(signs, mats):
             proj = (0.5 * (eye + s * m)) @ proj
-        if signed and sparse:
+        if signed:
+            # Projections of distinct orbits are orthogonal: normalised, they are the basis.
             cols = sp.csc_matrix(proj[:, reps])
+            cols.sort_indices()
             norms = np.sqrt(np.asarray(cols.multiply(cols).sum(axis=0)).ravel())
             keep = np.flatnonzero(norms > 1e-12)
-            basis = sp.csc_matrix(cols[:, keep] @ sp.diags(1.0 / norms[keep]))
-        elif signed:
-            cols = proj[:, reps].toarray()
-            norms = np.linalg.norm(cols, axis=0)
-            keep = norms > 1e-12
-            basis = cols[:, keep] / norms[keep]  # projections of distinct orbits are orthogonal
+            basis = sp.csc_matrix(cols[:, keep])
+            basis.data /= np.repeat(norms[keep], np.diff(basis.indptr))
+            if not sparse:
+                basis = basis.toarray()
         else:
             w, vecs = np.linalg.eigh(proj.toarray())
             basis = vecs[:, w > 0.5]
