@@ -158,3 +158,38 @@ def test_a_limit_is_fitted_only_to_a_monotone_sequence_of_three_or_more_meshes()
     assert monotone_limit({10: 0.38, 14: 0.383, 20: 0.381}, 10) is None  # turns
     # Flat within noise: whatever limit fits, its uncertainty is larger than the data's range.
     assert monotone_limit({14: 0.3915, 20: 0.3905, 28: 0.39039, 40: 0.39038, 56: 0.3897}, 14) is None
+
+
+def test_rising_and_falling_sequences_bracket_their_limit():
+    from warpsheet.analysis.convergence import bracket
+
+    ns = (10, 14, 20, 28, 40)
+    sequences = {
+        "below": {n: 0.39 - 0.2 / n for n in ns},
+        "above": {n: 0.39 + 0.1 / n**0.7 for n in ns},
+        "far above": {n: 0.39 + 0.5 / n for n in ns},
+        "turns": {10: 0.38, 14: 0.395, 20: 0.392, 28: 0.3905},  # falls over its last three: used
+        "short": {10: 0.30, 14: 0.31},
+        "wobbles": {20: 0.389, 28: 0.3895, 40: 0.3893},
+    }
+    b = bracket(sequences)
+    assert b["lower"] == (pytest.approx(0.39 - 0.2 / 40), "below", 40)
+    assert b["upper"] == (pytest.approx(0.3905), "turns", 28)
+    assert b["consistent"] and sorted(b["unused"]) == ["short", "wobbles"]
+    assert b["lower"][0] < 0.39 < b["upper"][0]
+    crossed = bracket({"a": {n: 0.40 - 0.1 / n for n in ns}, "b": {n: 0.38 + 0.1 / n for n in ns}})
+    assert not crossed["consistent"]  # a limit cannot lie above 0.3975 and below 0.3825 at once
+
+
+def test_principal_stretches_of_affine_and_rigid_maps():
+    from warpsheet.core.observables import principal_stretches
+
+    sheet = ws.disc(6)
+    x = sheet.vertices * np.array([3.0, 1.0, 0.5])  # stretch 3 along x, 0.5 along z
+    stretches = principal_stretches(sheet.vertices, sheet.triangles, x)
+    np.testing.assert_allclose(stretches, np.tile([3.0, 0.5], (sheet.n_triangles, 1)), rtol=1e-12)
+    turn = np.radians(37.0)
+    rot = np.array([[np.cos(turn), 0.0, -np.sin(turn)], [0.0, 1.0, 0.0], [np.sin(turn), 0.0, np.cos(turn)]])
+    tilt = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(0.4), -np.sin(0.4)], [0.0, np.sin(0.4), np.cos(0.4)]])
+    moved = sheet.vertices @ (tilt @ rot).T + np.array([0.2, -1.0, 5.0])  # any rigid motion, out of plane too
+    np.testing.assert_allclose(principal_stretches(sheet.vertices, sheet.triangles, moved), 1.0, rtol=1e-12)

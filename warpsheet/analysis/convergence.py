@@ -5,6 +5,10 @@ The fit is least squares (`scipy.optimize.curve_fit`) over every mesh. The uncer
 of f_0 (and of p) is the fit's standard error, raised to the change of f_0 when the
 coarsest mesh is dropped, whichever is larger; with three meshes the three-point
 solution is exact and the fit carries no standard error.
+
+`bracket` makes no assumption on the form of the error: given several discretisations of
+one continuum problem, a sequence rising over its finest meshes bounds the limit from
+below and one falling bounds it from above, once each is monotone.
 """
 
 from __future__ import annotations
@@ -84,3 +88,27 @@ def monotone_limit(values: dict[int, float], min_n: int) -> dict | None:
     if not (np.isfinite(fit["ca0"]) and 0.2 < fit["p"] < 6):
         return None
     return fit if np.isfinite(fit["ca0_err"]) and fit["ca0_err"] < abs(f[-1] - f[0]) else None
+
+
+def bracket(sequences: dict[str, dict[int, float]], last: int = 3) -> dict:
+    """Bounds on a common limit from sequences (name -> {n: f}) of discretisations that share
+    it. A sequence whose `last` finest meshes rise bounds the limit from below by its finest
+    value; one whose finest meshes fall, from above. Sequences with fewer meshes, or that
+    turn over them, are listed as `unused`. `lower`/`upper` are (value, name, n) or None;
+    `consistent` is False where a lower bound exceeds an upper one (some sequence is not yet
+    monotone to its limit, or the limits differ)."""
+    lower = upper = None
+    unused = []
+    for name, values in sequences.items():
+        ns = sorted(values)[-last:]
+        steps = np.diff([values[n] for n in ns])
+        if len(ns) < last or not (np.all(steps > 0) or np.all(steps < 0)):
+            unused.append(name)
+            continue
+        finest = (float(values[ns[-1]]), name, ns[-1])
+        if steps[0] > 0 and (lower is None or finest[0] > lower[0]):
+            lower = finest
+        if steps[0] < 0 and (upper is None or finest[0] < upper[0]):
+            upper = finest
+    consistent = lower is None or upper is None or lower[0] <= upper[0]
+    return {"lower": lower, "upper": upper, "consistent": consistent, "unused": unused}

@@ -1,6 +1,7 @@
 """What users measure on a state: half-length along the stretching axis, the
 force dipole D = -sum_i F_i X_i^T (F_i the force on the fluid) with its eigenvalues,
-and the in-plane material rotation of a sheet against its reference mesh."""
+the in-plane material rotation of a sheet against its reference mesh, and the
+principal stretches of its triangles."""
 
 from __future__ import annotations
 
@@ -35,3 +36,21 @@ def material_rotation(reference: np.ndarray, positions: np.ndarray) -> float:
     u, _, vt = np.linalg.svd(linear)
     rot = u @ vt
     return float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0])))
+
+
+def principal_stretches(reference: np.ndarray, triangles: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """(M, 2) principal stretches (l2 <= l1) of each linear triangle: the square roots of the
+    eigenvalues of C = F^T F, F = Ds Dm^-1 the deformation gradient against the flat
+    reference (x, z). A rigid motion gives 1, 1; a stretch by a along x and b along z gives a, b."""
+    ref = reference[:, [0, 2]]
+    dm = np.stack([ref[triangles[:, 1]] - ref[triangles[:, 0]], ref[triangles[:, 2]] - ref[triangles[:, 0]]], axis=-1)
+    ds = np.stack(
+        [
+            positions[triangles[:, 1]] - positions[triangles[:, 0]],
+            positions[triangles[:, 2]] - positions[triangles[:, 0]],
+        ],
+        axis=-1,
+    )
+    f = ds @ np.linalg.inv(dm)
+    eig = np.linalg.eigvalsh(np.swapaxes(f, 1, 2) @ f)
+    return np.sqrt(np.clip(eig[:, ::-1], 0.0, None))
