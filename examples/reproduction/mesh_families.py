@@ -9,7 +9,7 @@ resolution, extrapolated to the continuum (docs/reports/meshes.md).
     python examples/reproduction/mesh_families.py report --folds out/meshes/folds.jsonl \
         --torque out/meshes/torque.jsonl --table docs/meshes/critical_ca.md --plot docs/meshes/critical_ca.png
 
-A mesh is FAMILY:ANGLE[@SEED]. `trace` follows the stiff sheet's branch from rest at
+A mesh is FAMILY:ANGLE[@SEED][/spacing][~KAPPA]. `trace` follows the stiff sheet's branch from rest at
 Ca = 0.3 up (`warpsheet continue`, frame rotation on, no stability) and records its
 folds: for c = 0 the compact branch's end Ca_c; for c = 1e-5 also the stretched
 branch's end Ca_s (the lower fold of largest l). `torque` time-steps Ca = 0.3, c = 0
@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from warpsheet.analysis.continuation import branch_ends
-from warpsheet.analysis.convergence import monotone_limit
+from warpsheet.analysis.convergence import bracket, monotone_limit
 
 CA_START, CA_STOP = 0.3, 0.45
 # Where a trace stops along l: past the c = 0 fold (l about 3) and past the c = 1e-5
@@ -45,15 +45,20 @@ MAX_POINTS = 160
 CORRECTOR_ITER = 30
 TORQUE_STRAINS = (5.0, 10.0, 15.0, 20.0)
 # The continuum values that docs/reports/meshes.md concludes from these tables, drawn as bands.
-CONTINUUM = {("Ca_c", 0.0): (0.390, 0.002), ("Ca_c", 1e-5): (0.392, 0.002), ("Ca_s", 1e-5): (0.36, 0.03)}
+CONTINUUM = {("Ca_c", 0.0): (0.390, 0.003), ("Ca_c", 1e-5): (0.392, 0.003), ("Ca_s", 1e-5): (0.36, 0.04)}
 
 
 def parse_mesh(text: str) -> dict:
-    """FAMILY:ANGLE[@SEED][/spacing]: /spacing sets kappa on the node spacing (kappa_rule)."""
+    """FAMILY:ANGLE[@SEED][/spacing][~KAPPA]: /spacing sets kappa on the node spacing
+    (kappa_rule); ~KAPPA replaces the scene's kappa_lmin (the regularisation study)."""
+    text, _, kappa = text.partition("~")
     text, _, rule = text.partition("/")
     family, _, rest = text.partition(":")
     angle, _, seed = rest.partition("@")
-    return {"family": family, "angle": float(angle or 0), "seed": int(seed or 0), "kappa_rule": rule or "l_min"}
+    mesh = {"family": family, "angle": float(angle or 0), "seed": int(seed or 0), "kappa_rule": rule or "l_min"}
+    if kappa:
+        mesh["kappa_lmin"] = float(kappa)
+    return mesh
 
 
 def mesh_key(m: dict) -> str:
@@ -61,6 +66,7 @@ def mesh_key(m: dict) -> str:
         f"{m['family']}:{m['angle']:g}"
         + (f"@{m['seed']}" if m["family"] == "delaunay" else "")
         + ("/spacing" if m.get("kappa_rule", "l_min") == "spacing" else "")
+        + (f"~{m['kappa_lmin']:g}" if "kappa_lmin" in m else "")
     )
 
 
@@ -74,6 +80,7 @@ def scene_for(mesh: dict, n: int, c: float, device: str, **extra):
         "device": device,
         "strain": 20.0,
         "kappa_rule": mesh.get("kappa_rule", "l_min"),
+        **({"kappa_lmin": mesh["kappa_lmin"]} if "kappa_lmin" in mesh else {}),
         **extra,
     }
     return Scene(mesh=MeshSpec(n=n, family=mesh["family"], angle=mesh["angle"], seed=mesh["seed"]), **fields)
@@ -107,12 +114,30 @@ def machine(device: str) -> str:
     return model
 
 
-def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> dict:
+def deformation(sheet, x: np.ndarray, kappa: float) -> dict:
+    """How far a state strains the mesh: the largest principal stretch of each triangle
+    (max and median over triangles), and the longest current edge in units of the
+    regularisation length 1/kappa (the Stokeslet sum resolves the sheet while this is small)."""
+    from warpsheet.core.observables import principal_stretches
+
+    stretch = principal_stretches(sheet.vertices, sheet.triangles, x)[:, 0]
+    e = sheet.edges
+    edge = np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)
+    return {
+        "max_stretch": float(stretch.max()),
+        "median_stretch": float(np.median(stretch)),
+        "max_edge_kappa": float(kappa * edge.max()),
+    }
+
+
+def trace_case(
+    mesh: dict, n: int, c: float, device: str, tol: float = 1e-9, ca_start: float = CA_START, upper_only: bool = False
+) -> dict:
     import warp as wp
 
     from warpsheet.analysis.continuation import trace_sheet
 
-    scene = scene_for(mesh, n, c, device, max_half_length=MAX_L[c])
+    scene = scene_for(mesh, n, c, device, ca=ca_start, max_half_length=MAX_L[0.0 if upper_only else c])
     t0 = time.perf_counter()
     started = time.perf_counter()
 
@@ -126,7 +151,7 @@ def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> 
     branch, problem = trace_sheet(
         scene,
         "ca",
-        CA_START,
+        ca_start,
         CA_STOP,
         frame_rotation=True,
         stability=False,
@@ -148,6 +173,7 @@ def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> 
                 "error": fold.error,
                 "l": fold.measure,
                 "frame_rotation_rate": problem.frame_rotation_rate(z),
+                **deformation(problem.mesh, problem.positions(z), problem.model.kappa),
             }
         )
     ca_c, ca_s = branch_ends(folds)
@@ -167,6 +193,7 @@ def trace_case(mesh: dict, n: int, c: float, device: str, tol: float = 1e-9) -> 
         "points": len(branch.params),
         "evaluations": branch.evaluations,
         "tol": tol,
+        "ca_start": ca_start,
         "wall_s": wall,
         "device": machine(device),
         "warp": wp.__version__,
@@ -215,11 +242,12 @@ def run_cases(args, kind: str) -> None:
         for mesh in map(parse_mesh, args.meshes):
             for c in cs:
                 key = f"{kind} {mesh_key(mesh)} n={n}" + (f" c={c:g}" if kind == "trace" else "")
+                key += " upper" if kind == "trace" and args.upper_only and c > 0 else ""
                 if key in done or not claimed(args.claims, key):
                     continue
                 try:
                     row = (
-                        trace_case(mesh, n, c, args.device, args.tol)
+                        trace_case(mesh, n, c, args.device, args.tol, args.ca_start, args.upper_only)
                         if kind == "trace"
                         else torque_case(mesh, n, args.device)
                     )
@@ -259,10 +287,14 @@ def series(folds: list[dict], key: str, quantity: str, c: float) -> dict[int, fl
 
 def derived(folds: list[dict], quantity: str, c: float) -> dict[str, dict[int, float]]:
     """Orientation average of the diamond disc (0 and 45 deg: cancels the lattice's cos 4 theta
-    term) and the mean over the unstructured seeds (spacing rule)."""
+    term), for each regularisation in the rows, and the mean over the unstructured seeds (spacing rule)."""
     out = {}
-    d0, d45 = series(folds, "diamond:0", quantity, c), series(folds, "diamond:45", quantity, c)
-    out["diamond, mean of 0 and 45 deg"] = {n: 0.5 * (d0[n] + d45[n]) for n in d0 if n in d45}
+    kappas = sorted({mesh_key(r["mesh"]).partition("~")[2] for r in folds if r["mesh"]["family"] == "diamond"})
+    for k in kappas:
+        suffix = f"~{k}" if k else ""
+        d0, d45 = series(folds, "diamond:0" + suffix, quantity, c), series(folds, "diamond:45" + suffix, quantity, c)
+        name = "diamond, mean of 0 and 45 deg" + (f", kappa l_min = {k}" if k else "")
+        out[name] = {n: 0.5 * (d0[n] + d45[n]) for n in d0 if n in d45}
     seeds = [series(folds, f"delaunay:0@{s}/spacing", quantity, c) for s in (1, 2, 3)]
     common = {n for n in seeds[0] if all(n in s for s in seeds)}
     out["delaunay (spacing), mean of 3 seeds"] = {n: float(np.mean([s[n] for s in seeds])) for n in common}
@@ -270,8 +302,31 @@ def derived(folds: list[dict], quantity: str, c: float) -> dict[str, dict[int, f
     return out
 
 
+def consistent_rule(key: str) -> bool:
+    """A mesh whose regularisation length shrinks as its spacing: the diamond disc (l_min is
+    its spacing) and the others on the spacing rule. On hex and delaunay discs l_min is set by
+    one short edge and shrinks faster than the spacing, so that rule is left out of the bounds.
+    Derived rows (means, spreads) are left out too."""
+    return ":" in key and " " not in key and (key.startswith("diamond:") or "/spacing" in key)
+
+
+def bounds_line(b: dict) -> str:
+    def part(bound, word):
+        return f"{word} {bound[0]:.4f} ({bound[1]}, n = {bound[2]})" if bound else f"no {word} bound"
+
+    text = (
+        "Bounds from the meshes whose last three values are monotone: "
+        + part(b["lower"], "at least")
+        + "; "
+        + part(b["upper"], "at most")
+    )
+    return text + ("." if b["consistent"] else ". **These cross**: some sequence is not yet monotone to its limit.")
+
+
 def report(args) -> int:
-    folds = [r for r in load(args.folds) if "error" not in r]
+    folds = [r for path in args.folds or [] for r in load(path) if "error" not in r]
+    if args.only:
+        folds = [r for r in folds if mesh_key(r["mesh"]).partition("~")[0] in args.only]
     torque = [r for r in load(args.torque) if "error" not in r]
     head = "| mesh | " + " | ".join(f"n = {n}" for n in args.n) + f" | fit Ca_0 (n >= {args.fit_from}) | order p |"
     rule = "|---|" + "---|" * len(args.n) + "---|---|"
@@ -292,6 +347,8 @@ def report(args) -> int:
             fit = f"{ex['ca0']:.4f} +- {ex['ca0_err']:.1g}" if ex else ""
             order = f"{ex['p']:.2f} +- {ex['p_err']:.1g}" if ex else ""
             lines.append(f"| {key} | " + " | ".join(cells) + f" | {fit} | {order} |")
+        bounds = bracket({key: values for key, values in rows if values and consistent_rule(key)})
+        lines += ["", bounds_line(bounds)]
     omega = {}
     for r in folds:
         if (
@@ -329,11 +386,12 @@ def report(args) -> int:
             )
     devices = sorted({f"{r.get('device')} (Warp {r.get('warp')})" for r in folds + torque if r.get("device")})
     title = [
-        "# The stiff sheet's folds on every mesh family, orientation and resolution",
+        "# " + (args.title or "The stiff sheet's folds on every mesh family, orientation and resolution"),
         "",
         "Written by `python examples/reproduction/mesh_families.py report`; explained in",
-        "[the meshes report](../reports/meshes.md). A mesh is `FAMILY:ANGLE[@SEED][/spacing]` (`/spacing`: kappa on",
-        "the node spacing). Devices: " + "; ".join(devices) + ".",
+        "[the meshes report](../reports/meshes.md). A mesh is `FAMILY:ANGLE[@SEED][/spacing][~KAPPA]` (`/spacing`:",
+        "kappa on the node spacing; `~KAPPA`: kappa times that length, 2.1842 when not given).",
+        "Devices: " + "; ".join(devices) + ".",
     ]
     text = "\n".join(title + lines).strip() + "\n"
     print(text)
@@ -355,7 +413,10 @@ def plot(path, fits, omega) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = sorted({k for (_, _, k) in fits if "spread" not in k} | set(omega))
+    def base(key: str) -> str:  # one colour per mesh; the regularisation constant sets the line style
+        return key.partition("~")[0].partition(", kappa")[0]
+
+    keys = sorted({base(k) for (_, _, k) in fits if "spread" not in k} | set(omega))
     colours = {k: plt.get_cmap("tab20")(i % 20) for i, k in enumerate(keys)}
     panels = [("Ca_c", 0.0), ("Ca_c", 1e-5), ("Ca_s", 1e-5)]
     fig, axes = plt.subplots(1, 4, figsize=(21, 5.2))
@@ -369,17 +430,22 @@ def plot(path, fits, omega) -> None:
                 continue
             ns = np.array(sorted(values))
             mean = "mean" in key
+            constant = key.partition("~")[2] or key.partition("kappa l_min = ")[2]
+            line = "--" if mean else {"": "-", "1.5": ":", "3": "-."}.get(constant, (0, (5, 1, 1, 1)))
             ax.plot(
                 1.0 / ns,
                 [values[n] for n in ns],
-                "s--" if mean else "o-",
+                ("s" if mean else "o"),
+                ls=line,
                 ms=4,
                 lw=1.6 if mean else 0.8,
-                color=colours[key],
+                color=colours[base(key)],
                 label=key,
             )
             if ex:
-                ax.errorbar([0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=colours[key], ms=4, capsize=3)
+                ax.errorbar(
+                    [0.0], [ex["ca0"]], yerr=[ex["ca0_err"]], fmt="s", color=colours[base(key)], ms=4, capsize=3
+                )
         if (q, c) in CONTINUUM:
             value, error = CONTINUUM[(q, c)]
             ax.axhspan(
@@ -435,15 +501,28 @@ def main(argv=None) -> int:
     for name in ("trace", "torque"):
         s = sub.add_parser(name)
         s.add_argument("--out", required=True)
-        s.add_argument("--meshes", nargs="+", required=True, metavar="FAMILY:ANGLE[@SEED]")
+        s.add_argument("--meshes", nargs="+", required=True, metavar="FAMILY:ANGLE[@SEED][/spacing][~KAPPA]")
         s.add_argument("--n", nargs="+", type=int, required=True)
         s.add_argument("--device", default="cpu")
         s.add_argument("--claims", metavar="DIR", help="share the cases with other processes (one claim file each)")
         if name == "trace":
             s.add_argument("--c", nargs="+", type=float, default=[0.0, 1e-5])
             s.add_argument("--tol", type=float, default=1e-9, help="max |residual| of each point (default 1e-9)")
+            s.add_argument(
+                "--ca-start",
+                type=float,
+                default=CA_START,
+                help=f"Ca of the first point, from rest (default {CA_START})",
+            )
+            s.add_argument(
+                "--upper-only",
+                action="store_true",
+                help="stop past the compact branch's fold (as for c = 0): the upper fold without Ca_s",
+            )
     r = sub.add_parser("report")
-    r.add_argument("--folds")
+    r.add_argument("--folds", nargs="+", help="one or more JSON-lines files of traced cases")
+    r.add_argument("--only", nargs="+", metavar="MESH", help="only these meshes (any regularisation)")
+    r.add_argument("--title", help="the table's heading")
     r.add_argument("--torque")
     r.add_argument("--n", nargs="+", type=int, default=[10, 14, 20, 28, 40, 56, 80])
     r.add_argument("--fit-from", type=int, default=14, help="smallest n of the fits (default 14)")
