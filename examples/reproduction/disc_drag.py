@@ -26,7 +26,6 @@ one JSON line, appended as it finishes, and a case already in the file is skippe
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -37,7 +36,7 @@ from scipy import integrate
 from scipy.sparse.linalg import LinearOperator, cg
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mesh_families import load, machine, mesh_key, parse_mesh  # noqa: E402
+from mesh_families import append, deformation, done_keys, load, machine, mesh_key, parse_mesh  # noqa: E402
 
 CG_RTOL = 1e-10
 
@@ -92,8 +91,6 @@ def drag_case(mesh: dict, n: int, kappa_lmin: float, shape: tuple[float, float],
         drags.append(float(forces.reshape(nodes, 2)[:, axis].sum()))
         iterations.append(count[0])
     exact = exact_drag(*shape)
-    edges = sheet.edges
-    longest = float(np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1).max())
     return {
         "mesh": mesh,
         "n": n,
@@ -103,7 +100,7 @@ def drag_case(mesh: dict, n: int, kappa_lmin: float, shape: tuple[float, float],
         "drag": drags,
         "exact": list(exact),
         "error": [d / e - 1.0 for d, e in zip(drags, exact)],
-        "max_edge_kappa": kappa * longest,
+        "max_edge_kappa": deformation(sheet, x, kappa)["max_edge_kappa"],
         "cg_iterations": iterations,
         "wall_s": time.perf_counter() - t0,
         "device": machine(device),
@@ -117,7 +114,7 @@ def case_key(mesh: dict, n: int, kappa_lmin: float, shape) -> str:
 
 def run(args) -> int:
     out = Path(args.out)
-    done = {r["key"] for r in load(out)} if out.exists() else set()
+    done = done_keys(out)
     shapes = [tuple(float(v) for v in s.split(",")) for s in args.shapes]
     for n in args.n:
         for text in args.meshes:
@@ -129,9 +126,7 @@ def run(args) -> int:
                         continue
                     row = drag_case(mesh, n, kappa_lmin, shape, args.device)
                     row["key"] = key
-                    out.parent.mkdir(parents=True, exist_ok=True)
-                    with open(out, "a") as f:
-                        f.write(json.dumps(row) + "\n")
+                    append(out, row)
                     print(key, "error along x, z:", " ".join(f"{e:+.2e}" for e in row["error"]), flush=True)
     return 0
 

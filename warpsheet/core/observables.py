@@ -38,19 +38,22 @@ def material_rotation(reference: np.ndarray, positions: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0])))
 
 
-def principal_stretches(reference: np.ndarray, triangles: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """(M, 2) principal stretches (l2 <= l1) of each linear triangle: the square roots of the
-    eigenvalues of C = F^T F, F = Ds Dm^-1 the deformation gradient against the flat
-    reference (x, z). A rigid motion gives 1, 1; a stretch by a along x and b along z gives a, b."""
+def deformation_gradients(
+    reference: np.ndarray, triangles: np.ndarray, positions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per linear triangle: the deformation gradient F = Ds Dm^-1 (M, 3, 2) against the flat
+    reference (x, z), and the reference area (M,)."""
     ref = reference[:, [0, 2]]
-    dm = np.stack([ref[triangles[:, 1]] - ref[triangles[:, 0]], ref[triangles[:, 2]] - ref[triangles[:, 0]]], axis=-1)
-    ds = np.stack(
-        [
-            positions[triangles[:, 1]] - positions[triangles[:, 0]],
-            positions[triangles[:, 2]] - positions[triangles[:, 0]],
-        ],
-        axis=-1,
-    )
-    f = ds @ np.linalg.inv(dm)
+    t = triangles
+    dm = np.stack([ref[t[:, 1]] - ref[t[:, 0]], ref[t[:, 2]] - ref[t[:, 0]]], axis=2)
+    ds = np.stack([positions[t[:, 1]] - positions[t[:, 0]], positions[t[:, 2]] - positions[t[:, 0]]], axis=2)
+    return ds @ np.linalg.inv(dm), 0.5 * np.abs(np.linalg.det(dm))
+
+
+def principal_stretches(reference: np.ndarray, triangles: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """(M, 2) principal stretches of each linear triangle, largest first: the square roots of
+    the eigenvalues of C = F^T F (`deformation_gradients`). A rigid motion gives 1, 1; a
+    stretch by a along x and b along z gives a, b."""
+    f, _ = deformation_gradients(reference, triangles, positions)
     eig = np.linalg.eigvalsh(np.swapaxes(f, 1, 2) @ f)
     return np.sqrt(np.clip(eig[:, ::-1], 0.0, None))

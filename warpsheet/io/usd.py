@@ -38,6 +38,7 @@ import numpy as np
 from tqdm import tqdm
 
 from warpsheet.core.interrupts import interrupts_held
+from warpsheet.core.observables import deformation_gradients
 from warpsheet.core.scene import Scene, SceneError
 from warpsheet.io.runfile import RunFileError, check_writable, open_run, read_scene
 from warpsheet.io.safeopen import publish
@@ -364,11 +365,7 @@ def out_of_plane_displacement(x: np.ndarray) -> np.ndarray:
 def node_energy_density(x: np.ndarray, reference: np.ndarray, triangles: np.ndarray, c: float) -> np.ndarray:
     """Yeoh strain energy density W = (I1-3)/2 + c (I1-3)^3 per triangle, reference-area averaged to nodes."""
     t = triangles
-    ref = reference[:, [0, 2]]  # the reference sheet lies in the x-z plane
-    dm = np.stack([ref[t[:, 1]] - ref[t[:, 0]], ref[t[:, 2]] - ref[t[:, 0]]], axis=2)
-    area0 = 0.5 * np.abs(np.linalg.det(dm))
-    ds = np.stack([x[t[:, 1]] - x[t[:, 0]], x[t[:, 2]] - x[t[:, 0]]], axis=2)  # (M,3,2)
-    F = ds @ np.linalg.inv(dm)
+    F, area0 = deformation_gradients(reference, t, x)  # the reference sheet lies in the x-z plane
     C = np.swapaxes(F, 1, 2) @ F
     i1 = np.trace(C, axis1=1, axis2=2) + 1.0 / np.linalg.det(C)
     w = 0.5 * (i1 - 3.0) + c * (i1 - 3.0) ** 3
