@@ -189,10 +189,9 @@ def main() -> int:
         ap.error(f"--configs: unknown {', '.join(unknown)}; known: {', '.join(CONFIGS)}")
     import warp
 
-    cpu = next(
-        (line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
-        platform.processor(),
-    )
+    from warpsheet.io.provenance import cpu_model
+
+    cpu = cpu_model()
     meta = dict(
         date=time.strftime("%Y-%m-%dT%H:%M:%S"),
         cpu=cpu,

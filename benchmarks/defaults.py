@@ -18,27 +18,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
-import subprocess
 import time
 from pathlib import Path
 
 import warp as wp
 
 import warpsheet as ws
+from warpsheet.io.provenance import cpu_model
 
 RESULTS = Path(__file__).parent / "results" / "defaults_cpu.json"
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor() or platform.machine()
-    for line in out.splitlines():
-        if line.startswith("Model name:"):
-            return line.split(":", 1)[1].strip()
-    return platform.machine()
 
 
 def timed_run(scene: ws.Scene) -> dict:

@@ -144,10 +144,9 @@ def main() -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
-    cpu = next(
-        (line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
-        platform.processor(),
-    )
+    from warpsheet.io.provenance import cpu_model
+
+    cpu = cpu_model()
     import warp  # noqa: F401  (only for its version in the report)
 
     info = dict(

@@ -25,7 +25,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -99,19 +98,10 @@ def append(path: Path, row: dict) -> None:
 
 
 def machine(device: str) -> str:
-    if device.startswith("cuda"):
-        import warp as wp
+    """The GPU's name for a CUDA device, the CPU model otherwise (as run files record it)."""
+    from warpsheet.io.provenance import device_name
 
-        return wp.get_device(device).name
-    model = next(
-        (
-            line.split(":", 1)[1].strip()
-            for line in Path("/proc/cpuinfo").read_text().splitlines()
-            if line.startswith("model name")
-        ),
-        platform.processor(),
-    )
-    return model
+    return device_name(device)
 
 
 def deformation(sheet, x: np.ndarray, kappa: float) -> dict:

@@ -31,18 +31,12 @@ from pathlib import Path
 import h5py
 
 from warpsheet.core.scene import Scene, apply_overrides
+from warpsheet.io.provenance import cpu_model
 from warpsheet.io.runfile import read_scene
 from warpsheet.study.runs import run_scene, summarize_run
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from full_resolution import drift  # noqa: E402  (sibling script: the same drift measure as the report)
-
-
-def cpu_name() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return "unknown"
 
 
 def total_strain(path: Path) -> float:
@@ -216,7 +210,7 @@ def main(argv=None) -> int:
         entry = {
             "chain": continue_chain(source, args.out, args.leg, args.until, args.threads, args.overrides),
             "overrides": args.overrides,
-            "cpu": cpu_name(),
+            "cpu": cpu_model(),
             "warp": __import__("warp").__version__,
             "load": os.getloadavg(),
         }
