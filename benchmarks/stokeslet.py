@@ -42,6 +42,7 @@ wp.config.quiet = True
 import warpsheet as ws  # noqa: E402
 from kernels._types import types_for  # noqa: E402
 from warpsheet.core.stokeslet_sum import StokesletSum  # noqa: E402
+from warpsheet.io.provenance import cpu_model  # noqa: E402
 
 KAPPA_LMIN = 2.1842
 SCALARS = {"float64": wp.float64, "float32": wp.float32}
@@ -195,7 +196,7 @@ def machine_info(devices: list[str]) -> dict:
         "date": datetime.datetime.now().isoformat(timespec="seconds"),
         "command": " ".join([Path(sys.executable).name] + sys.argv),
         "host": platform.node(),
-        "cpu": platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
         "load_average": os.getloadavg(),
         "python": platform.python_version(),
@@ -203,12 +204,6 @@ def machine_info(devices: list[str]) -> dict:
         "numpy": np.__version__,
         "devices": {d: wp.get_device(d).name for d in devices},
     }
-    try:
-        with open("/proc/cpuinfo") as fh:
-            names = [line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")]
-        info["cpu"] = names[0] if names else info["cpu"]
-    except OSError:
-        pass
     return info
 
 
